@@ -1,0 +1,71 @@
+"""Batch inverse and forward kinematics: poses per second, map versus a plain Python loop.
+
+Run: python benchmarks/bench_kinematics.py [--n 10000]
+The loop baseline calls the very same CasADi Function once per pose, on a subsample.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from psu_opt.config import load_config
+from psu_opt.kinematics import geodesic_angle_np, nominal_model
+
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "paper_3psu_s.yaml"
+
+
+def best_of(f, repeats=3):
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = f()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=10_000)
+    ap.add_argument("--loop-n", type=int, default=1_000)
+    args = ap.parse_args()
+    cfg = load_config(CONFIG)
+    kin = nominal_model(cfg.geometry, cfg.workspace)
+    rng = np.random.default_rng(0)
+    lo, hi = cfg.workspace.bounds_rad().T
+    ang = rng.uniform(lo, hi, size=(args.n, 3))
+    R = kin.rotations(ang)
+    r9 = R.reshape(-1, 9)
+    kin.inverse(R), kin.forward(kin.inverse(R[:10]))  # build the maps once
+
+    t_ik, d = best_of(lambda: kin.inverse(R))
+    sub = r9[: args.loop_n]
+    t_loop, _ = best_of(lambda: [kin.ik_matrix(x) for x in sub])
+    t_fk, R_back = best_of(lambda: kin.forward(d))
+    err = geodesic_angle_np(R, R_back).max()
+    # Forward loop baseline: the same Newton iteration, one pose at a time through fk_step.
+    def fk_loop():
+        for k in range(args.loop_n // 10):
+            x = kin._seed(d[k:k + 1])[0].reshape(9)
+            for _ in range(30):
+                x, res = kin.fk_step(x, d[k])
+                if float(np.abs(np.array(res)).max()) < 1e-11:
+                    break
+    t_fk_loop, _ = best_of(fk_loop)
+
+    ik_rate, ik_loop_rate = args.n / t_ik, args.loop_n / t_loop
+    fk_rate, fk_loop_rate = args.n / t_fk, (args.loop_n // 10) / t_fk_loop
+    print(f"inverse kinematics, map over {args.n}: {ik_rate:,.0f} poses/s")
+    print(f"inverse kinematics, Python loop over the same Function: {ik_loop_rate:,.0f} poses/s "
+          f"(map is {ik_rate / ik_loop_rate:.0f}x faster)")
+    print(f"forward kinematics, batched Newton over {args.n}: {fk_rate:,.0f} poses/s "
+          f"(max round-trip error {err:.2e} rad)")
+    print(f"forward kinematics, Python loop over fk_step: {fk_loop_rate:,.0f} poses/s "
+          f"(batched is {fk_rate / fk_loop_rate:.0f}x faster)")
+
+
+if __name__ == "__main__":
+    main()

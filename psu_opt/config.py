@@ -1,0 +1,261 @@
+"""Typed, frozen configuration loaded once from YAML and validated at the edge.
+
+The contract is in INTERFACES.md: ``geometry``, ``workspace_deg`` and ``tracker`` are required.
+Every error names the file, the key path and what was expected.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import yaml
+
+from psu_opt.exceptions import InputError
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Nominal dimensions of the 3-PSU&S manipulator (paper Table 3), mm."""
+
+    a_mm: float
+    b_mm: float
+    l_mm: float
+    h_mm: float
+    h0_mm: float
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """Prescribed workspace as closed ranges of the tilt-and-torsion angles, degrees."""
+
+    psi_deg: tuple[float, float]
+    theta_deg: tuple[float, float]
+    phi_deg: tuple[float, float]
+
+    def bounds_rad(self, margin_deg: float = 0.0) -> np.ndarray:
+        """(3, 2) array of [low, high] in rad for (psi, theta, phi), widened by ``margin_deg``.
+
+        theta is never widened below 0, since the tilt is non-negative by definition.
+        """
+        out = np.radians(np.array([self.psi_deg, self.theta_deg, self.phi_deg], dtype=float))
+        out[:, 0] -= math.radians(margin_deg)
+        out[:, 1] += math.radians(margin_deg)
+        out[1, 0] = max(out[1, 0], 0.0)
+        return out
+
+
+@dataclass(frozen=True)
+class Tracker:
+    """Laser-tracker set-up: datum targets in O'-uvw, registration, noise.
+
+    ``registration_rotation`` and ``registration_translation_mm`` give the tracker frame in the
+    base frame: p_base = rotation @ p_tracker + translation.
+    """
+
+    target_names: tuple[str, ...]
+    targets_mm: tuple[tuple[float, float, float], ...]
+    registration_rotation: tuple[tuple[float, float, float], ...]
+    registration_translation_mm: tuple[float, float, float]
+    noise_std_mm: float
+
+    def targets_array(self) -> np.ndarray:
+        """(K, 3) nominal target coordinates in O'-uvw, mm."""
+        return np.array(self.targets_mm, dtype=float)
+
+    def rotation_array(self) -> np.ndarray:
+        return np.array(self.registration_rotation, dtype=float)
+
+    def translation_array(self) -> np.ndarray:
+        return np.array(self.registration_translation_mm, dtype=float)
+
+
+@dataclass(frozen=True)
+class Config:
+    """A validated manipulator + measurement set-up."""
+
+    geometry: Geometry
+    workspace: Workspace
+    tracker: Tracker
+    tolerances: tuple[tuple[str, float], ...] = ()
+    source: str = field(default="<memory>", compare=False)
+
+    def tolerance_overrides(self) -> dict[str, float]:
+        """Tolerances given in the config, by catalog name, in catalog units."""
+        return dict(self.tolerances)
+
+
+class _Reader:
+    """Validation helpers that all report ``file: key.path: what was expected``."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, key: str, what: str) -> InputError:
+        return InputError(f"{self.source}: {key}: {what}")
+
+    def mapping(self, value: Any, key: str, required: set[str], optional: set[str] = frozenset()):
+        if not isinstance(value, Mapping):
+            raise self.fail(key, f"expected a mapping, got {type(value).__name__}")
+        for k in value:
+            if not isinstance(k, str):
+                raise self.fail(key, f"keys must be strings, got {k!r}")
+        unknown = sorted(set(value) - required - set(optional))
+        if unknown:
+            allowed = ", ".join(sorted(required | set(optional)))
+            raise self.fail(f"{key}.{unknown[0]}" if key else unknown[0],
+                            f"unknown key (allowed here: {allowed})")
+        missing = sorted(required - set(value))
+        if missing:
+            raise self.fail(f"{key}.{missing[0]}" if key else missing[0], "required key is missing")
+        return value
+
+    def number(self, value: Any, key: str, positive: bool = False, nonneg: bool = False) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(key, f"expected a number, got {type(value).__name__} {value!r}")
+        x = float(value)
+        if not math.isfinite(x):
+            raise self.fail(key, f"expected a finite number, got {value!r}")
+        if positive and x <= 0:
+            raise self.fail(key, f"expected a positive length, got {value!r}")
+        if nonneg and x < 0:
+            raise self.fail(key, f"expected a non-negative number, got {value!r}")
+        return x
+
+    def vector(self, value: Any, key: str, n: int) -> tuple[float, ...]:
+        if not isinstance(value, (list, tuple)) or len(value) != n:
+            raise self.fail(key, f"expected a list of {n} numbers, got {value!r}")
+        return tuple(self.number(v, f"{key}[{i}]") for i, v in enumerate(value))
+
+
+def _parse_geometry(r: _Reader, data: Any) -> Geometry:
+    keys = {"a_mm", "b_mm", "l_mm", "h_mm", "h0_mm"}
+    g = r.mapping(data, "geometry", keys)
+    return Geometry(**{k: r.number(g[k], f"geometry.{k}", positive=True) for k in sorted(keys)})
+
+
+def _parse_workspace(r: _Reader, data: Any) -> Workspace:
+    w = r.mapping(data, "workspace_deg", {"psi", "theta", "phi"})
+    ranges = {}
+    for k in ("psi", "theta", "phi"):
+        lo, hi = r.vector(w[k], f"workspace_deg.{k}", 2)
+        if not lo < hi:
+            raise r.fail(f"workspace_deg.{k}", f"expected [low, high] with low < high, got {[lo, hi]}")
+        ranges[k] = (lo, hi)
+    th_lo, th_hi = ranges["theta"]
+    if th_lo < 0 or th_hi >= 90:
+        raise r.fail("workspace_deg.theta", f"the tilt must lie in [0, 90) deg, got {[th_lo, th_hi]}")
+    if ranges["psi"][1] - ranges["psi"][0] > 360 or ranges["phi"][1] - ranges["phi"][0] > 360:
+        raise r.fail("workspace_deg", "a range of psi or phi wider than 360 deg")
+    return Workspace(psi_deg=ranges["psi"], theta_deg=ranges["theta"], phi_deg=ranges["phi"])
+
+
+def _parse_tracker(r: _Reader, data: Any) -> Tracker:
+    t = r.mapping(data, "tracker", {"targets_mm", "registration", "noise_std_mm"})
+    targets = t["targets_mm"]
+    if not isinstance(targets, Mapping) or not targets:
+        raise r.fail("tracker.targets_mm", "expected a mapping of target name to [u, v, w]")
+    names, coords = [], []
+    for name, xyz in targets.items():
+        if not isinstance(name, str) or not name.strip() or "," in name:
+            raise r.fail("tracker.targets_mm", f"target names must be non-empty text without commas, got {name!r}")
+        names.append(name)
+        coords.append(r.vector(xyz, f"tracker.targets_mm.{name}", 3))
+    pts = np.array(coords, dtype=float)
+    if len(names) < 3:
+        raise r.fail("tracker.targets_mm", f"expected at least three targets, got {len(names)}")
+    centred = pts - pts.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    if sv[1] <= 1e-6 * max(sv[0], 1.0):
+        raise r.fail("tracker.targets_mm", "the targets are collinear; at least three non-collinear targets are needed")
+    reg = r.mapping(t["registration"], "tracker.registration", {"rotation", "translation_mm"})
+    rot = reg["rotation"]
+    if not isinstance(rot, (list, tuple)) or len(rot) != 3:
+        raise r.fail("tracker.registration.rotation", "expected a 3x3 list of lists")
+    rows = tuple(r.vector(row, f"tracker.registration.rotation[{i}]", 3) for i, row in enumerate(rot))
+    rmat = np.array(rows)
+    orth_err = float(np.abs(rmat.T @ rmat - np.eye(3)).max())
+    if orth_err > 1e-6:
+        raise r.fail("tracker.registration.rotation", f"not orthonormal (max |R^T R - I| = {orth_err:.3g})")
+    if np.linalg.det(rmat) < 0:
+        raise r.fail("tracker.registration.rotation", "a reflection (det = -1), expected a proper rotation")
+    trans = r.vector(reg["translation_mm"], "tracker.registration.translation_mm", 3)
+    noise = r.number(t["noise_std_mm"], "tracker.noise_std_mm", positive=True)
+    return Tracker(target_names=tuple(names), targets_mm=tuple(coords),
+                   registration_rotation=rows, registration_translation_mm=trans,
+                   noise_std_mm=noise)
+
+
+def _parse_tolerances(r: _Reader, data: Any) -> tuple[tuple[str, float], ...]:
+    from psu_opt.errors.catalog import catalog_names
+
+    if not isinstance(data, Mapping):
+        raise r.fail("tolerances", "expected a mapping of error name to tolerance")
+    known = set(catalog_names())
+    out = []
+    for name, value in data.items():
+        if name not in known:
+            raise r.fail(f"tolerances.{name}", "unknown error name (see `psu_opt.errors.catalog`)")
+        out.append((name, r.number(value, f"tolerances.{name}", positive=True)))
+    return tuple(sorted(out))
+
+
+def config_from_dict(data: Any, source: str = "<memory>") -> Config:
+    """Validate a parsed YAML document and return a frozen :class:`Config`."""
+    r = _Reader(source)
+    top = r.mapping(data, "", {"geometry", "workspace_deg", "tracker"}, {"tolerances"})
+    return Config(
+        geometry=_parse_geometry(r, top["geometry"]),
+        workspace=_parse_workspace(r, top["workspace_deg"]),
+        tracker=_parse_tracker(r, top["tracker"]),
+        tolerances=_parse_tolerances(r, top["tolerances"]) if "tolerances" in top else (),
+        source=source,
+    )
+
+
+def load_yaml(path: str | Path) -> Any:
+    """Read a YAML file with ``safe_load``; a missing or malformed file is an :class:`InputError`."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read file ({exc.strerror})") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "malformed YAML"
+        raise InputError(f"{p}: malformed YAML{where}: {problem}") from None
+
+
+def load_config(path: str | Path) -> Config:
+    """Load and validate a config file (INTERFACES.md)."""
+    return config_from_dict(load_yaml(path), source=str(path))
+
+
+def config_to_dict(cfg: Config) -> dict:
+    """The inverse of :func:`config_from_dict`: a plain mapping that reloads to an equal config."""
+    g = cfg.geometry
+    out = {
+        "geometry": {k: getattr(g, k) for k in ("a_mm", "b_mm", "l_mm", "h_mm", "h0_mm")},
+        "workspace_deg": {
+            "psi": list(cfg.workspace.psi_deg),
+            "theta": list(cfg.workspace.theta_deg),
+            "phi": list(cfg.workspace.phi_deg),
+        },
+        "tracker": {
+            "targets_mm": {n: list(c) for n, c in zip(cfg.tracker.target_names, cfg.tracker.targets_mm)},
+            "registration": {
+                "rotation": [list(row) for row in cfg.tracker.registration_rotation],
+                "translation_mm": list(cfg.tracker.registration_translation_mm),
+            },
+            "noise_std_mm": cfg.tracker.noise_std_mm,
+        },
+    }
+    if cfg.tolerances:
+        out["tolerances"] = dict(cfg.tolerances)
+    return out

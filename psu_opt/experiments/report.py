@@ -1,0 +1,80 @@
+"""A report: Markdown text, PNG figures and a JSON results file, written atomically together."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import yaml
+
+from psu_opt.io import atomic_directory
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return v if math.isfinite(v) else str(v)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.bool_,)):
+        return bool(x)
+    return x
+
+
+def markdown_table(header: list[str], rows: list[list[Any]], fmt: str = "{:.4g}") -> str:
+    def cell(v):
+        if isinstance(v, (float, np.floating)):
+            return fmt.format(v)
+        return str(v)
+
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+@dataclass
+class Report:
+    """Collects the parts of an experiment's output; :meth:`write` puts them on disk."""
+
+    title: str
+    sections: list[str] = field(default_factory=list)
+    figures: list[tuple[str, str, Callable[[Path], None]]] = field(default_factory=list)
+    results: dict[str, Any] = field(default_factory=dict)
+
+    def text(self, markdown: str) -> None:
+        self.sections.append(markdown.strip())
+
+    def figure(self, filename: str, caption: str, draw: Callable[[Path], None]) -> None:
+        """Register a figure; ``draw(path)`` writes the PNG when the report is written."""
+        self.figures.append((filename, caption, draw))
+        self.sections.append(f"![{caption}]({filename})\n\n*{caption}*")
+
+    def write(self, out_dir: str | Path, provenance: dict[str, Any], config_text: str) -> Path:
+        out = Path(out_dir)
+        with atomic_directory(out) as tmp:
+            for filename, _, draw in self.figures:
+                draw(tmp / filename)
+            body = [f"# {self.title}", self._provenance_md(provenance)] + self.sections
+            (tmp / "report.md").write_text("\n\n".join(body) + "\n")
+            results = {"provenance": provenance, **self.results}
+            (tmp / "results.json").write_text(json.dumps(_jsonable(results), indent=2) + "\n")
+            (tmp / "config.yaml").write_text(config_text)
+            (tmp / "experiment.yaml").write_text(yaml.safe_dump(_jsonable(provenance["experiment"]), sort_keys=False))
+        return out
+
+    @staticmethod
+    def _provenance_md(p: dict[str, Any]) -> str:
+        return (f"Experiment `{p['experiment_file']}` (kind `{p['experiment']['kind']}`), seed "
+                f"{p['experiment']['seed']}, config `{p['config_file']}`, psu_opt {p['version']}. "
+                "The resolved experiment and configuration are in `experiment.yaml` and `config.yaml`; "
+                "the figures below are also in `results.json`.")

@@ -1,0 +1,314 @@
+"""Nominal inverse and forward position, screw-theory Jacobians and singularity measure.
+
+Everything is built once per :class:`~psu_opt.config.Geometry` as named CasADi SX Functions and
+evaluated in batches through ``Function.map``.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+
+import casadi as cs
+import numpy as np
+from scipy.spatial import cKDTree
+
+from psu_opt.config import Geometry, Workspace
+from psu_opt.exceptions import InputError
+from psu_opt.kinematics.rotation import (
+    angles_from_matrix,
+    cayley,
+    matrix_from_angles,
+    matrix_from_r9,
+    r9_from_matrix,
+    skew,
+)
+
+log = logging.getLogger(__name__)
+
+#: Angle of limb i about the base normal, beta_i = (i - 1) 2 pi / 3.
+BETA = tuple(i * 2.0 * math.pi / 3.0 for i in range(3))
+E_Z = cs.DM([0.0, 0.0, 1.0])
+#: Seed box used when no workspace is given: the paper's workspace (Table 3) widened by 12 deg.
+DEFAULT_SEED_BOUNDS_RAD = np.radians([[-12.0, 372.0], [0.0, 42.0], [-72.0, -3.0]])
+#: Margin by which a config's workspace is widened for seeding forward solves, deg. It stops
+#: short of 15 deg because the paper's workspace ends 15 deg from the torsion singularity phi = 0,
+#: where the mirror branch (phi -> -phi) meets this one.
+SEED_MARGIN_DEG = 12.0
+#: Largest rotation (rad) of one forward Newton step: damps steps near the torsion singularity.
+MAX_STEP_RAD = 0.1
+
+
+def limb_points(geometry: Geometry) -> tuple[np.ndarray, np.ndarray]:
+    """(b_i, a_i0): (3, 3) base points B_i in O-xyz and platform points A_i in O'-uvw, mm (Eq. 2)."""
+    ang = np.array(BETA)
+    unit = np.stack([np.cos(ang), np.sin(ang), np.zeros(3)], axis=1)
+    return geometry.b_mm * unit, geometry.a_mm * unit
+
+
+def platform_origin(geometry: Geometry, R):
+    """O' = C4 + h0 w with C4 = h e: the platform origin for orientation R (SX), mm."""
+    return geometry.h_mm * E_Z + geometry.h0_mm * R[:, 2]
+
+
+def inverse_from_matrix(geometry: Geometry, R):
+    """Closed-form inverse position, Eq. (3), for a symbolic rotation R.
+
+    Returns (d, radicand, w) where d (3,) are the slider positions (minus branch: slider below the
+    U joint), radicand (3,) is l^2 - horizontal distance^2 (negative: unreachable) and w (3x3)
+    holds the leg unit vectors w_i as columns.
+    """
+    b, a0 = limb_points(geometry)
+    l = geometry.l_mm
+    origin = platform_origin(geometry, R)
+    d, rad, legs = [], [], []
+    for i in range(3):
+        A = origin + R @ cs.DM(a0[i])
+        dx, dy = A[0] - b[i, 0], A[1] - b[i, 1]
+        radicand = l ** 2 - dx ** 2 - dy ** 2
+        di = A[2] - cs.sqrt(radicand)
+        C = cs.vertcat(b[i, 0], b[i, 1], di)
+        d.append(di)
+        rad.append(radicand)
+        legs.append((A - C) / l)
+    return cs.vertcat(*d), cs.vertcat(*rad), cs.horzcat(*legs)
+
+
+def screw_jacobians(geometry: Geometry, R):
+    """Jx, Jrho of Eq. (8)-(9) at orientation R (SX), twists (v; w) at O'.
+
+    Jxa rows are [w_i^T, (a_i x w_i)^T]; Jxc rows are [s^T, (h0v x s)^T] for an orthonormal triad s
+    at C4 (the paper's s2,4, n1,4, s1,4 are one such triad; any other gives the same constraint and
+    the same singular values). Jrho = diag(Jrho_a, E3) with Jrho_a = diag(s1,i^T w_i).
+    """
+    _, a0 = limb_points(geometry)
+    _, _, W = inverse_from_matrix(geometry, R)
+    rows = []
+    for i in range(3):
+        wi = W[:, i]
+        ai = R @ cs.DM(a0[i])
+        rows.append(cs.horzcat(wi.T, cs.cross(ai, wi).T))
+    h0v = -geometry.h0_mm * R[:, 2]
+    for s in (cs.DM([1.0, 0, 0]), cs.DM([0, 1.0, 0]), cs.DM([0, 0, 1.0])):
+        rows.append(cs.horzcat(s.T, cs.cross(h0v, s).T))
+    Jx = cs.vertcat(*rows)
+    Jrho = cs.diagcat(cs.diag(W[2, :].T), cs.SX.eye(3))
+    return Jx, Jrho
+
+
+def omega_map(geometry: Geometry, R):
+    """K (3x3) with dd = K omega for a feasible platform angular velocity omega (base axes).
+
+    Feasible twists keep C4 fixed: v = omega x (O' - C4) = omega x (h0 w). From the leg rows of
+    Eq. (8): w_iz dd_i = w_i . v + (a_i x w_i) . omega.
+    """
+    Jx, Jrho = screw_jacobians(geometry, R)
+    G = cs.vertcat(-geometry.h0_mm * skew(R[:, 2]), cs.SX.eye(3))
+    return cs.solve(Jrho[:3, :3], Jx[:3, :] @ G)
+
+
+class NominalModel:
+    """Nominal kinematics for one geometry: CasADi Functions plus batched NumPy wrappers."""
+
+    def __init__(self, geometry: Geometry, seed_bounds_rad: np.ndarray | None = None):
+        self.geometry = geometry
+        #: (3, 2) [low, high] of (psi, theta, phi) in rad over which forward solves are seeded.
+        self.seed_bounds_rad = (np.array(DEFAULT_SEED_BOUNDS_RAD) if seed_bounds_rad is None
+                                else np.asarray(seed_bounds_rad, dtype=float))
+        self._maps: dict[tuple[str, int], cs.Function] = {}
+        r9 = cs.SX.sym("R", 9)
+        R = matrix_from_r9(r9)
+        ang = cs.SX.sym("angles", 3)
+        d_target = cs.SX.sym("d", 3)
+        omega = cs.SX.sym("omega", 3)
+
+        d, rad, W = inverse_from_matrix(geometry, R)
+        Jx, Jrho = screw_jacobians(geometry, R)
+        K = omega_map(geometry, R)
+        scale = cs.diagcat(cs.SX.eye(3), cs.SX.eye(3) / geometry.a_mm)
+
+        self.ik_matrix = cs.Function("ik_matrix", [r9], [d, rad, W[2, :].T],
+                                     ["R_rowmajor"], ["d_mm", "radicand_mm2", "leg_wz"])
+        Ra = matrix_from_angles(ang[0], ang[1], ang[2])
+        self.rotation = cs.Function("rotation", [ang], [r9_from_matrix(Ra)], ["angles_rad"], ["R_rowmajor"])
+        self.angles = cs.Function("angles", [r9], [angles_from_matrix(R)], ["R_rowmajor"], ["angles_rad"])
+        d_a, rad_a, _ = inverse_from_matrix(geometry, Ra)
+        self.ik = cs.Function("ik", [ang], [d_a, rad_a], ["angles_rad"], ["d_mm", "radicand_mm2"])
+        self.jacobians = cs.Function("jacobians", [r9], [Jx, Jrho, K], ["R_rowmajor"], ["Jx", "Jrho", "K"])
+        self.scaled_jx = cs.Function("scaled_jx", [r9], [Jx @ scale], ["R_rowmajor"], ["Jx_scaled"])
+        # One Newton step of the forward position on SO(3): omega = K^-1 (d* - d(R)), R <- Cay(omega) R.
+        step = cs.solve(K, d_target - d)
+        step = step * cs.fmin(1.0, MAX_STEP_RAD / (cs.norm_2(step) + 1e-300))
+        R_new = cayley(step) @ R
+        self.fk_step = cs.Function("fk_step", [r9, d_target], [r9_from_matrix(R_new), d_target - d],
+                                   ["R_rowmajor", "d_mm"], ["R_next", "d_residual_mm"])
+        # d(Cay(omega) R) as a function of omega, for automatic-differentiation checks.
+        d_pert, _, _ = inverse_from_matrix(geometry, cayley(omega) @ R)
+        self.ik_perturbed = cs.Function("ik_perturbed", [r9, omega], [d_pert], ["R_rowmajor", "omega_rad"], ["d_mm"])
+        for f in (self.ik_matrix, self.rotation, self.angles, self.ik, self.jacobians,
+                  self.scaled_jx, self.fk_step, self.ik_perturbed):
+            assert not f.has_free(), f.name()
+
+    # ---- batching -------------------------------------------------------------------------
+
+    def batch(self, f: cs.Function, *args: np.ndarray) -> list[np.ndarray]:
+        """Evaluate ``f`` over N rows of each (N, k) argument with ``f.map(N)``; outputs (N, ...)."""
+        arrays = [np.atleast_2d(np.asarray(a, dtype=float)) for a in args]
+        n = arrays[0].shape[0]
+        key = (f.name(), n)
+        if key not in self._maps:
+            self._maps[key] = f.map(n, "serial")
+        out = self._maps[key](*[a.T for a in arrays])
+        out = out if isinstance(out, (list, tuple)) else [out]
+        res = []
+        for k, o in enumerate(out):
+            o = np.asarray(o)
+            r, c = f.size_out(k)
+            if c == 1:
+                res.append(o.T.reshape(n, r))
+            else:
+                res.append(o.reshape(r, n, c).transpose(1, 0, 2))
+        return res
+
+    # ---- public numeric API ---------------------------------------------------------------
+
+    def rotations(self, angles_rad: np.ndarray) -> np.ndarray:
+        """(N, 3) angles -> (N, 3, 3) rotation matrices, Eq. (1)."""
+        return self.batch(self.rotation, angles_rad)[0].reshape(-1, 3, 3)
+
+    def angles_of(self, R: np.ndarray) -> np.ndarray:
+        """(N, 3, 3) rotations -> (N, 3) tilt-and-torsion angles in rad, Eq. (38)."""
+        return self.batch(self.angles, np.asarray(R).reshape(-1, 9))[0]
+
+    def reachable(self, R: np.ndarray, min_leg_wz: float = 1e-3) -> np.ndarray:
+        """(N,) bool: every leg reaches (radicand > 0) and is not horizontal."""
+        _, rad, wz = self.batch(self.ik_matrix, np.asarray(R).reshape(-1, 9))
+        return np.all(rad > 0, axis=1) & np.all(wz > min_leg_wz, axis=1)
+
+    def inverse(self, R: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
+        """Closed-form inverse position, Eq. (3): (N, 3, 3) rotations -> (N, 3) slider positions, mm.
+
+        An unreachable pose raises :class:`InputError` naming the pose (``labels[k]`` or its index).
+        """
+        R = np.asarray(R, dtype=float).reshape(-1, 3, 3)
+        d, rad, wz = self.batch(self.ik_matrix, R.reshape(-1, 9))
+        bad = np.flatnonzero(~(np.all(rad > 0, axis=1) & np.all(wz > 1e-3, axis=1)))
+        if bad.size:
+            k = int(bad[0])
+            limb = int(np.argmin(rad[k])) + 1
+            ang = np.degrees(self.angles_of(R[k:k + 1])[0])
+            name = labels[k] if labels is not None else f"pose {k}"
+            raise InputError(
+                f"{name} (psi={ang[0]:.4f}, theta={ang[1]:.4f}, phi={ang[2]:.4f} deg) is unreachable: "
+                f"leg {limb} cannot span the horizontal distance (l^2 - r^2 = {rad[k, limb - 1]:.1f} mm^2)"
+                + (f"; {bad.size - 1} more unreachable" if bad.size > 1 else ""))
+        return d
+
+    def inverse_angles(self, angles_rad: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
+        """Inverse position from (N, 3) tilt-and-torsion angles in rad."""
+        return self.inverse(self.rotations(angles_rad), labels)
+
+    def forward(self, d_mm: np.ndarray, labels: list[str] | None = None, tol_mm: float = 1e-11,
+                max_iter: int = 30, seed_R: np.ndarray | None = None) -> np.ndarray:
+        """Forward position: (N, 3) slider positions -> (N, 3, 3) platform rotations.
+
+        Newton's method on SO(3) with the screw-theory velocity map as Jacobian (quadratic
+        convergence), seeded from the nearest node of a precomputed inverse-kinematics grid, so the
+        solution is the assembly branch that the inverse uses. A pose that does not converge to
+        ``tol_mm`` in slider units, or that converges to an unreachable pose, raises
+        :class:`InputError` naming it.
+        """
+        d = np.atleast_2d(np.asarray(d_mm, dtype=float))
+        if seed_R is None:
+            R = self._seed(d)
+        else:
+            R = np.asarray(seed_R, dtype=float).reshape(-1, 3, 3).copy()
+        r9 = R.reshape(-1, 9)
+        active = np.arange(len(d))
+        for _ in range(max_iter):
+            r9_new, res = self.batch(self.fk_step, r9[active], d[active])
+            res = np.abs(res).max(axis=1)
+            finite = np.isfinite(r9_new).all(axis=1) & np.isfinite(res)
+            r9[active[finite]] = r9_new[finite]
+            # Poses already converged leave the batch; the others take another step.
+            active = active[~(finite & (res < tol_mm))]
+            if active.size == 0:
+                break
+        R = r9.reshape(-1, 3, 3)
+        # Re-orthonormalise the last Cayley product (round-off only) with an SVD.
+        U, _, Vt = np.linalg.svd(R)
+        R = U @ Vt
+        _, res_final = self.batch(self.fk_step, R.reshape(-1, 9), d)
+        res_final = np.abs(res_final).max(axis=1)
+        fine = np.isfinite(res_final) & (res_final < max(10 * tol_mm, 1e-9)) & self.reachable(R)
+        bad = np.flatnonzero(~fine)
+        if bad.size:
+            k = int(bad[0])
+            name = labels[k] if labels is not None else f"pose {k}"
+            raise InputError(
+                f"{name} (d = {d[k, 0]:.4f}, {d[k, 1]:.4f}, {d[k, 2]:.4f} mm): forward position did not "
+                f"converge (slider residual {res_final[k]:.3g} mm); the readings are outside the reachable set"
+                + (f"; {bad.size - 1} more" if bad.size > 1 else ""))
+        return R
+
+    def jacobians_at(self, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(Jx, Jrho, K) stacked over (N, 3, 3) rotations: shapes (N, 6, 6), (N, 6, 6), (N, 3, 3)."""
+        return tuple(self.batch(self.jacobians, np.asarray(R).reshape(-1, 9)))
+
+    def twist_from_dd(self, R: np.ndarray) -> np.ndarray:
+        """(N, 6, 3): platform twist (v; omega) at O' per unit slider motion, $t = Jx^-1 Jrho (dd; 0)."""
+        Jx, Jrho, _ = self.jacobians_at(R)
+        return np.linalg.solve(Jx, Jrho[:, :, :3])
+
+    def dd_from_twist(self, R: np.ndarray) -> np.ndarray:
+        """(N, 3, 6): slider motion per platform twist, dd = Jrho_a^-1 Jxa $t (leg rows of Eq. 8)."""
+        Jx, Jrho, _ = self.jacobians_at(R)
+        return Jx[:, :3, :] / np.diagonal(Jrho[:, :3, :3], axis1=1, axis2=2)[:, :, None]
+
+    def condition_number(self, R: np.ndarray) -> np.ndarray:
+        """(N,) condition number of Jx with the angular columns scaled by the platform radius a.
+
+        The scaling makes Jx dimensionless (a twist (v; a omega) in mm), so the figure does not
+        depend on the unit of length. Large values mean near-singular poses.
+        """
+        J = self.batch(self.scaled_jx, np.asarray(R).reshape(-1, 9))[0]
+        return np.linalg.cond(J)
+
+    # ---- seeding ----------------------------------------------------------------------------
+
+    def _seed(self, d: np.ndarray) -> np.ndarray:
+        tree, R_grid = self._seed_grid()
+        _, idx = tree.query(d)
+        return R_grid[idx].copy()
+
+    @functools.cached_property
+    def _seed_grid_cache(self):
+        lo, hi = self.seed_bounds_rad[:, 0], self.seed_bounds_rad[:, 1]
+        step = np.radians([5.0, 2.0, 3.0])
+        psi, theta, phi = (np.arange(lo[k], hi[k] + 0.5 * step[k], step[k]) for k in range(3))
+        P, T, F = np.meshgrid(psi, theta, phi, indexing="ij")
+        ang = np.stack([P.ravel(), T.ravel(), F.ravel()], axis=1)
+        R = self.rotations(ang)
+        ok = self.reachable(R, min_leg_wz=0.05)
+        R = R[ok]
+        d, _, _ = self.batch(self.ik_matrix, R.reshape(-1, 9))
+        return cKDTree(d), R
+
+    def _seed_grid(self):
+        return self._seed_grid_cache
+
+
+def nominal_model(geometry: Geometry, workspace: Workspace | None = None) -> NominalModel:
+    """The cached :class:`NominalModel` for ``geometry``, seeding forward solves over ``workspace``.
+
+    The forward position has mirror branches (torsion phi and about -phi give nearly the same
+    slider positions), so the branch is fixed by the workspace the manipulator is used in.
+    """
+    box = None if workspace is None else workspace.bounds_rad(SEED_MARGIN_DEG)
+    return _cached_model(geometry, None if box is None else tuple(map(tuple, box)))
+
+
+@functools.lru_cache(maxsize=16)
+def _cached_model(geometry: Geometry, box: tuple | None) -> NominalModel:
+    return NominalModel(geometry, None if box is None else np.array(box))

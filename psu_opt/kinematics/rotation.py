@@ -1,0 +1,124 @@
+"""Tilt-and-torsion rotations (Eq. 1, 38), elementary transforms, and rotation distances.
+
+Symbolic forms take and return CasADi SX; the ``*_np`` forms are batched NumPy twins used at
+the edges (CSV output, tests). Both follow the same formulas.
+"""
+
+from __future__ import annotations
+
+import casadi as cs
+import numpy as np
+
+
+def rot_x(a):
+    """3x3 rotation about x by ``a`` rad (SX)."""
+    c, s = cs.cos(a), cs.sin(a)
+    return cs.vertcat(cs.horzcat(1, 0, 0), cs.horzcat(0, c, -s), cs.horzcat(0, s, c))
+
+
+def rot_y(a):
+    c, s = cs.cos(a), cs.sin(a)
+    return cs.vertcat(cs.horzcat(c, 0, s), cs.horzcat(0, 1, 0), cs.horzcat(-s, 0, c))
+
+
+def rot_z(a):
+    c, s = cs.cos(a), cs.sin(a)
+    return cs.vertcat(cs.horzcat(c, -s, 0), cs.horzcat(s, c, 0), cs.horzcat(0, 0, 1))
+
+
+def skew(v):
+    """[v x] as a 3x3 SX matrix."""
+    return cs.vertcat(cs.horzcat(0, -v[2], v[1]), cs.horzcat(v[2], 0, -v[0]), cs.horzcat(-v[1], v[0], 0))
+
+
+def cayley(w):
+    """Cayley map of the rotation vector ``w``: exact rotation, equal to Exp(w) to first order.
+
+    Smooth everywhere (no sin(x)/x), which keeps Newton steps and automatic derivatives clean.
+    """
+    W = skew(w)
+    return cs.SX.eye(3) + (4.0 / (4.0 + cs.dot(w, w))) * (W + W @ W / 2)
+
+
+def matrix_from_angles(psi, theta, phi):
+    """R(psi, theta, phi) = Rz(psi) Ry(theta) Rz(phi - psi), Eq. (1)."""
+    return rot_z(psi) @ rot_y(theta) @ rot_z(phi - psi)
+
+
+def angles_from_matrix(R):
+    """(psi, theta, phi) from a rotation matrix, the quadrant-safe form of Eq. (38).
+
+    theta = atan2(hypot(R13, R23), R33) equals acos(R33) but keeps full precision near 0;
+    phi = atan2(R21 - R12, R11 + R22) equals psi + atan2(R32, -R31) for theta > 0 and stays
+    defined at theta = 0, where R = Rz(phi). At theta = 0, psi is undefined and returned as 0.
+    """
+    theta = cs.atan2(cs.sqrt(R[0, 2] ** 2 + R[1, 2] ** 2), R[2, 2])
+    psi = cs.atan2(R[1, 2], R[0, 2])
+    phi = cs.atan2(R[1, 0] - R[0, 1], R[0, 0] + R[1, 1])
+    return cs.vertcat(psi, theta, phi)
+
+
+def vee_rotation_error(Ra, Rb):
+    """Small-angle rotation vector of Rb relative to Ra, in base axes: vee(skew part of Rb Ra^T).
+
+    Zero exactly when Ra == Rb; equal to the rotation vector to first order.
+    """
+    M = Rb @ Ra.T
+    return 0.5 * cs.vertcat(M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1])
+
+
+def r9_from_matrix(R):
+    """Row-major 9-vector of a 3x3 SX matrix (the layout NumPy's reshape(-1, 9) uses)."""
+    return cs.reshape(R.T, 9, 1)
+
+
+def matrix_from_r9(r):
+    """Inverse of :func:`r9_from_matrix`."""
+    return cs.reshape(r, 3, 3).T
+
+
+# ---- NumPy twins -------------------------------------------------------------------------
+
+def matrix_from_angles_np(angles_rad: np.ndarray) -> np.ndarray:
+    """(N, 3) angles (psi, theta, phi) in rad -> (N, 3, 3) rotations, Eq. (1)."""
+    a = np.atleast_2d(np.asarray(angles_rad, dtype=float))
+    psi, theta, phi = a[:, 0], a[:, 1], a[:, 2]
+    return _rz(psi) @ _ry(theta) @ _rz(phi - psi)
+
+
+def angles_from_matrix_np(R: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations -> (N, 3) angles in rad, same formulas as :func:`angles_from_matrix`."""
+    R = np.asarray(R, dtype=float).reshape(-1, 3, 3)
+    theta = np.arctan2(np.hypot(R[:, 0, 2], R[:, 1, 2]), R[:, 2, 2])
+    psi = np.arctan2(R[:, 1, 2], R[:, 0, 2])
+    phi = np.arctan2(R[:, 1, 0] - R[:, 0, 1], R[:, 0, 0] + R[:, 1, 1])
+    return np.stack([psi, theta, phi], axis=1)
+
+
+def geodesic_angle_np(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
+    """Angle of Ra^T Rb in rad, (N,), computed with atan2 so it is exact near zero.
+
+    This is acos((tr(Ra^T Rb) - 1) / 2) without the loss of precision acos has near 1.
+    """
+    M = np.swapaxes(np.asarray(Ra, dtype=float).reshape(-1, 3, 3), 1, 2) @ np.asarray(Rb, dtype=float).reshape(-1, 3, 3)
+    s = 0.5 * np.linalg.norm(np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0],
+                                       M[:, 1, 0] - M[:, 0, 1]], axis=1), axis=1)
+    c = 0.5 * (np.trace(M, axis1=1, axis2=2) - 1.0)
+    return np.arctan2(s, c)
+
+
+def wrap_deg(x: np.ndarray, low: float = -180.0) -> np.ndarray:
+    """Wrap angles in degrees into [low, low + 360)."""
+    return (np.asarray(x, dtype=float) - low) % 360.0 + low
+
+
+def _rz(a):
+    c, s = np.cos(a), np.sin(a)
+    z, o = np.zeros_like(a), np.ones_like(a)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+
+
+def _ry(a):
+    c, s = np.cos(a), np.sin(a)
+    z, o = np.zeros_like(a), np.ones_like(a)
+    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)

@@ -1,0 +1,50 @@
+"""All plotting lives here: the only module that imports matplotlib."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _save(fig, path: Path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def condition_maps(path: Path, psi_deg: np.ndarray, theta_deg: np.ndarray, phi_deg: np.ndarray,
+                   cond: np.ndarray) -> None:
+    """One polar map of cond(Jx) over (psi, theta) per torsion slice; cond is (psi, theta, phi)."""
+    n = len(phi_deg)
+    fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.8), subplot_kw={"projection": "polar"})
+    axes = np.atleast_1d(axes)
+    vmax = np.nanpercentile(cond, 99)
+    P, T = np.meshgrid(np.radians(psi_deg), theta_deg, indexing="ij")
+    for k, ax in enumerate(axes):
+        m = ax.pcolormesh(P, T, cond[:, :, k], shading="auto", vmin=np.nanmin(cond), vmax=vmax, cmap="viridis")
+        ax.set_title(f"phi = {phi_deg[k]:.0f} deg", fontsize=9)
+        ax.set_yticklabels([])
+    fig.colorbar(m, ax=list(axes), shrink=0.8, label="cond(Jx), angular columns scaled by a")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def histogram(path: Path, values: np.ndarray, xlabel: str, title: str, log: bool = False,
+              overlay: np.ndarray | None = None, labels: tuple[str, str] = ("", "")) -> None:
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    bins = np.geomspace(max(values.min(), 1e-300), values.max(), 50) if log else 50
+    ax.hist(values, bins=bins, alpha=0.7, label=labels[0] or None, density=overlay is not None)
+    if overlay is not None:
+        ax.hist(overlay, bins=bins, alpha=0.5, label=labels[1] or None, density=True)
+        ax.legend()
+    if log:
+        ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("count" if overlay is None else "density")
+    ax.set_title(title)
+    _save(fig, path)

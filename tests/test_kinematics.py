@@ -1,0 +1,160 @@
+"""Nominal kinematics: round trips, Eq. (38) versus Eq. (1), Jacobians versus AD and FD."""
+
+import math
+
+import numpy as np
+import pytest
+
+from psu_opt.exceptions import InputError
+from psu_opt.kinematics import angles_from_matrix_np, geodesic_angle_np, matrix_from_angles_np
+from psu_opt.kinematics.rotation import wrap_deg
+from tests.conftest import random_angles
+
+
+def _cayley_np(w):
+    W = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    return np.eye(3) + 4.0 / (4.0 + w @ w) * (W + W @ W / 2)
+
+
+@pytest.mark.parametrize("margin", [0.0, 10.0])
+def test_inverse_then_forward_is_identity(cfg, kin, margin):
+    rng = np.random.default_rng(1234)
+    ang = random_angles(cfg, 1500, rng, margin)
+    R = kin.rotations(ang)
+    d = kin.inverse(R)
+    R_back = kin.forward(d)
+    assert geodesic_angle_np(R, R_back).max() < 1e-9
+    # The angles too. psi's error is ill-conditioned at small tilt (1/sin(theta)), so what the
+    # pose fixes is the azimuth error times sin(theta).
+    a_back = kin.angles_of(R_back)
+    dpsi = np.radians(wrap_deg(np.degrees(a_back[:, 0] - ang[:, 0])))
+    assert np.abs(dpsi * np.sin(ang[:, 1])).max() < 1e-9
+    assert np.abs(a_back[:, 1] - ang[:, 1]).max() < 1e-9
+    assert np.abs(np.radians(wrap_deg(np.degrees(a_back[:, 2] - ang[:, 2])))).max() < 1e-9
+
+
+def test_symbolic_and_numpy_rotations_agree(kin):
+    rng = np.random.default_rng(5)
+    ang = rng.uniform([-np.pi, 0, -np.pi], [np.pi, 1.5, np.pi], size=(200, 3))
+    assert np.abs(kin.rotations(ang) - matrix_from_angles_np(ang)).max() < 1e-14
+    R = matrix_from_angles_np(ang)
+    assert np.abs(kin.angles_of(R) - angles_from_matrix_np(R)).max() < 1e-12
+
+
+def test_eq38_inverts_eq1_except_at_zero_tilt():
+    rng = np.random.default_rng(7)
+    ang = rng.uniform([-np.pi, 1e-4, -np.pi], [np.pi, np.pi - 1e-3, np.pi], size=(2000, 3))
+    R = matrix_from_angles_np(ang)
+    back = angles_from_matrix_np(R)
+    diff = (back - ang + np.pi) % (2 * np.pi) - np.pi
+    assert np.abs(diff).max() < 1e-9
+    # The literal Eq. (38): theta = acos(R33), psi = atan(R23/R13), phi = psi - atan(R32 / R31)
+    # with the quadrant taken by atan2 as in PAPER_NOTES sec. 2. It agrees with ours for theta > 0.
+    lit = np.stack([np.arctan2(R[:, 1, 2], R[:, 0, 2]), np.arccos(R[:, 2, 2]),
+                    np.arctan2(R[:, 1, 2], R[:, 0, 2]) + np.arctan2(R[:, 2, 1], -R[:, 2, 0])], axis=1)
+    diff_lit = (lit - back + np.pi) % (2 * np.pi) - np.pi
+    assert np.abs(diff_lit).max() < 1e-6  # acos loses precision near theta = 0
+    # At theta = 0, R = Rz(phi): psi is undefined. We return psi = 0 and still recover phi,
+    # so R is reproduced; the literal Eq. (38) would give phi = atan2(0, 0) = 0 there.
+    phi = rng.uniform(-np.pi, np.pi, 50)
+    R0 = matrix_from_angles_np(np.stack([rng.uniform(-np.pi, np.pi, 50), np.zeros(50), phi], axis=1))
+    back0 = angles_from_matrix_np(R0)
+    assert np.all(back0[:, 0] == 0.0) and np.all(back0[:, 1] == 0.0)
+    assert np.abs((back0[:, 2] - phi + np.pi) % (2 * np.pi) - np.pi).max() < 1e-12
+    assert np.abs(matrix_from_angles_np(back0) - R0).max() < 1e-14
+
+
+def test_inverse_matches_paper_closed_form(cfg, kin):
+    """Eq. (3) written out as printed (d1 with M1, d2 with M2, d3 with M3)."""
+    a, b, l, h, h0 = 160.0, 216.0, 280.0, 567.0, 75.0
+    s3 = math.sqrt(3)
+    poses = np.radians([[35, 15, 60], [15, 10, 20], [345, 20, 40], [120, 25, -40], [0, 0, -30]])
+    R = matrix_from_angles_np(poses)
+    for Rk, d in zip(R, kin.inverse_angles(poses)):
+        (R11, R12, R13), (R21, R22, R23), (R31, R32, R33) = Rk
+        M1 = math.sqrt(l**2 - (h0 * R13 + a * R11 - b) ** 2 - (h0 * R23 + a * R21) ** 2)
+        M2 = math.sqrt(l**2 - (h0 * R13 - a * R11 / 2 + s3 * a * R12 / 2 + b / 2) ** 2
+                       - (h0 * R23 - a * R21 / 2 + s3 * a * R22 / 2 - s3 * b / 2) ** 2)
+        M3 = math.sqrt(l**2 - (h0 * R13 - a * R11 / 2 - s3 * a * R12 / 2 + b / 2) ** 2
+                       - (h0 * R23 - a * R21 / 2 - s3 * a * R22 / 2 + s3 * b / 2) ** 2)
+        d_paper = [h + h0 * R33 + a * R31 - M1,
+                   h + h0 * R33 - a * R31 / 2 + s3 * a * R32 / 2 - M2,
+                   h + h0 * R33 - a * R31 / 2 - s3 * a * R32 / 2 - M3]
+        assert np.allclose(d, d_paper, atol=1e-10, rtol=0)
+
+
+def test_unreachable_pose_is_named(kin):
+    # Table 2 pose II (phi = 120 deg) puts A_i 327 mm from B_i horizontally: legs of 280 mm cannot reach.
+    with pytest.raises(InputError, match=r"row 7 \(psi=45\.0000, theta=20\.0000, phi=120\.0000 deg\) is unreachable: leg"):
+        kin.inverse_angles(np.radians([[45, 20, 120]]), labels=["row 7"])
+    assert not kin.reachable(matrix_from_angles_np(np.radians([[45, 20, 120]])))[0]
+
+
+def test_forward_reports_non_convergence(kin):
+    with pytest.raises(InputError, match=r"pose 1 \(d = 100\.0000, 900\.0000, 400\.0000 mm\): forward position did not converge"):
+        kin.forward(np.array([[380.0, 380.0, 380.0], [100.0, 900.0, 400.0]]))
+
+
+def test_omega_map_matches_automatic_differentiation(cfg, kin):
+    """K (screw theory) against the CasADi AD Jacobian of d(Cay(omega) R) at omega = 0."""
+    import casadi as cs
+    rng = np.random.default_rng(11)
+    R = kin.rotations(random_angles(cfg, 60, rng, 5.0))
+    _, _, K = kin.jacobians_at(R)
+    om = cs.SX.sym("om", 3)
+    r9 = cs.SX.sym("r", 9)
+    jac = cs.Function("ik_jac", [r9, om], [cs.jacobian(kin.ik_perturbed(r9, om), om)])
+    for k in range(len(R)):
+        J_ad = np.array(jac(R[k].reshape(9), np.zeros(3)))
+        # Both are exact derivatives: they may differ only by round-off, relative to |K|.
+        assert np.abs(J_ad - K[k]).max() < 1e-10 * np.abs(K[k]).max()
+
+
+def test_twist_from_dd_matches_forward_finite_differences(cfg, kin):
+    """$t = Jx^-1 Jrho dd versus central differences of the forward position.
+
+    With step h = 1e-3 mm the truncation error is O(h^2 |d^3 R / dd^3|) ~ 1e-6 h^2 and the round-off
+    of two forward solves converged to 1e-11 mm is ~ 1e-11 / h times |K^-1| ~ 1e-10 rad/mm;
+    so 1e-6 relative is a safe bound that a wrong row or sign would break by orders of magnitude.
+    """
+    rng = np.random.default_rng(12)
+    R = kin.rotations(random_angles(cfg, 20, rng))
+    d = kin.inverse(R)
+    T = kin.twist_from_dd(R)
+    origin = lambda Rs: cfg.geometry.h_mm * np.array([0, 0, 1.0]) + cfg.geometry.h0_mm * Rs[:, :, 2]
+    h = 1e-3
+    for j in range(3):
+        e = np.zeros(3)
+        e[j] = h
+        Rp, Rm = kin.forward(d + e, seed_R=R), kin.forward(d - e, seed_R=R)
+        M = Rp @ np.swapaxes(Rm, 1, 2)
+        omega = np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], 1) / 2 / (2 * h)
+        v = (origin(Rp) - origin(Rm)) / (2 * h)
+        fd = np.concatenate([v, omega], axis=1)
+        scale = np.abs(T[:, :, j]).max(axis=1, keepdims=True)
+        assert np.abs(fd - T[:, :, j]).max() / scale.min() < 1e-6
+
+
+def test_dd_from_twist_matches_inverse_automatic_differentiation(cfg, kin):
+    """dd = Jrho_a^-1 Jxa $t for a feasible twist equals the AD derivative of Eq. (3)."""
+    import casadi as cs
+    rng = np.random.default_rng(13)
+    R = kin.rotations(random_angles(cfg, 30, rng))
+    D = kin.dd_from_twist(R)
+    om = cs.SX.sym("om", 3)
+    r9 = cs.SX.sym("r", 9)
+    jac = cs.Function("ik_jac", [r9, om], [cs.jacobian(kin.ik_perturbed(r9, om), om)])
+    for k in range(len(R)):
+        w = R[k][:, 2]
+        G = np.vstack([-cfg.geometry.h0_mm * np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]), np.eye(3)])
+        J_ad = np.array(jac(R[k].reshape(9), np.zeros(3)))
+        assert np.abs(D[k] @ G - J_ad).max() < 1e-10 * np.abs(J_ad).max()
+        # And the two Jacobians are mutually inverse on feasible twists.
+        T = kin.twist_from_dd(R[k:k + 1])[0]
+        assert np.abs(D[k] @ T - np.eye(3)).max() < 1e-10
+
+
+def test_condition_number_flags_torsion_singularity(kin):
+    R = matrix_from_angles_np(np.radians([[30, 15, -40], [0, 0, 0.0]]))
+    c = kin.condition_number(R)
+    assert c[0] < 20 and c[1] > 1e8
