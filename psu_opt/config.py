@@ -189,12 +189,12 @@ def _parse_tracker(r: _Reader, data: Any) -> Tracker:
                    noise_std_mm=noise)
 
 
-def _parse_tolerances(r: _Reader, data: Any) -> tuple[tuple[str, float], ...]:
+def _parse_tolerances(r: _Reader, data: Any, target_names) -> tuple[tuple[str, float], ...]:
     from psu_opt.errors.catalog import catalog_names
 
     if not isinstance(data, Mapping):
         raise r.fail("tolerances", "expected a mapping of error name to tolerance")
-    known = set(catalog_names())
+    known = set(catalog_names(target_names))
     out = []
     for name, value in data.items():
         if name not in known:
@@ -207,11 +207,13 @@ def config_from_dict(data: Any, source: str = "<memory>") -> Config:
     """Validate a parsed YAML document and return a frozen :class:`Config`."""
     r = _Reader(source)
     top = r.mapping(data, "", {"geometry", "workspace_deg", "tracker"}, {"tolerances"})
+    tracker = _parse_tracker(r, top["tracker"])
     return Config(
         geometry=_parse_geometry(r, top["geometry"]),
         workspace=_parse_workspace(r, top["workspace_deg"]),
-        tracker=_parse_tracker(r, top["tracker"]),
-        tolerances=_parse_tolerances(r, top["tolerances"]) if "tolerances" in top else (),
+        tracker=tracker,
+        tolerances=(_parse_tolerances(r, top["tolerances"], tracker.target_names)
+                    if "tolerances" in top else ()),
         source=source,
     )
 

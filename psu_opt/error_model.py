@@ -1,0 +1,158 @@
+"""Linear screw-theory error model (Eq. 11, 15, 18-23): Jc maps errors to the platform twist.
+
+Columns are built from the adjoint formula of Eq. (11)/(15) at the nominal joint values: an error
+of frame j (relative to frame j-1, about frame j's origin o_j) moves everything downstream by the
+twist (dp + dtheta x (O' - o_j); dtheta) in base axes. Projecting each limb's error twist on the
+wrenches reciprocal to its passive joints (the leg force (w_i; a_i x w_i), and three forces
+through C4) gives Ee eps = Jx $t (Eq. 22), so Jc = Jx^-1 Ee (Eq. 23-24).
+
+:func:`exact_jacobian` is the independent check: automatic differentiation, through the
+closure rootfinder, of the exact chain of :mod:`psu_opt.errors.chain` at eps = 0.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import casadi as cs
+import numpy as np
+
+from psu_opt.errors.chain import HALF_PI, ErrorChain, _h, _perturb, _rot, _rt, _trans, _inv
+from psu_opt.kinematics.model import BETA, screw_jacobians
+from psu_opt.kinematics.rotation import matrix_from_r9
+
+_ZERO6 = [0] * 6
+
+
+def _limb_frames(chain: ErrorChain, R, z):
+    """Nominal frames (rotation, origin) of every limb: {(limb, transform): (R_prev, o_frame)}."""
+    g = chain.geometry
+    zeros = {k: _ZERO6 for k in ("01", "12", "23", "34", "45", "56", "76")}
+    frames = {}
+    origin = g.h_mm * cs.DM([0, 0, 1.0]) + g.h0_mm * R[:, 2]
+    for i in range(3):
+        q = z[3 + 5 * i: 8 + 5 * i]
+        # Recompute the PSU chain step by step (nominal), recording frames.
+        T = _rot("z", BETA[i])
+        steps = [("01", _trans("x", g.b_mm)), ("12", None), ("23", _rot("x", HALF_PI) @ _rot("z", -HALF_PI + q[1])),
+                 ("34", _rot("x", HALF_PI) @ _rot("z", q[2])), ("45", _trans("x", g.l_mm) @ _rot("z", q[3])),
+                 ("56", _rot("x", HALF_PI) @ _rot("z", HALF_PI + q[4]))]
+        d_i = None
+        for tr, Tj in steps:
+            if tr == "12":
+                # The slider position is that of the nominal inverse at this pose.
+                from psu_opt.kinematics.model import inverse_from_matrix
+                d_all, _, _ = inverse_from_matrix(g, R)
+                d_i = d_all[i]
+                frames[(i + 1, "d")] = (T[:3, :3], None)
+                Tj = _trans("z", d_i) @ _rot("z", HALF_PI + q[0])
+            R_prev = T[:3, :3]
+            T = T @ Tj
+            frames[(i + 1, tr)] = (R_prev, T[:3, 3])
+        R_O7 = R @ cs.DM(np.array([[math.cos(BETA[i]), -math.sin(BETA[i]), 0],
+                                   [math.sin(BETA[i]), math.cos(BETA[i]), 0], [0, 0, 1]]))
+        frames[(i + 1, "76")] = (R_O7, T[:3, 3])  # frame 6 origin = A_i
+    T = _rot("z", math.pi)
+    qs = z[0:3]
+    steps = [("01", _trans("z", g.h_mm) @ _rot("z", HALF_PI + qs[0])),
+             ("12", _rot("x", HALF_PI) @ _rot("z", HALF_PI + qs[1])),
+             ("23", _rot("x", HALF_PI) @ _rot("z", HALF_PI + qs[2])),
+             ("34", _trans("y", -g.h0_mm) @ _rot("x", HALF_PI))]
+    for tr, Tj in steps:
+        R_prev = T[:3, :3]
+        T = T @ Tj
+        frames[(4, tr)] = (R_prev, T[:3, 3])
+    return frames, origin
+
+
+def screw_jc(chain: ErrorChain):
+    """CasADi Function: row-major R -> (Jc (6 x n), Ee (6 x n)), internal units, twist (v; w) at O'."""
+    r9 = cs.SX.sym("R", 9)
+    R = matrix_from_r9(r9)
+    z = chain.seed(r9)
+    frames, origin = _limb_frames(chain, R, z)
+    Jx, _ = screw_jacobians(chain.geometry, R)
+    cols_E = []
+    for e in chain.catalog.entries:
+        if e.limb == 0:
+            cols_E.append(cs.SX.zeros(6, 1))
+            continue
+        if e.transform == "d":
+            R_prev, _ = frames[(e.limb, "d")]
+            twist = cs.vertcat(R_prev[:, 2], cs.SX.zeros(3, 1))
+        else:
+            R_prev, o = frames[(e.limb, e.transform)]
+            unit = [0.0] * 6
+            unit[e.component] = -1.0 if e.name == "dh0" else 1.0
+            dp = R_prev @ cs.DM(unit[:3])
+            dth = R_prev @ cs.DM(unit[3:])
+            twist = cs.vertcat(dp + cs.cross(dth, origin - o), dth)
+            if e.transform == "76":
+                twist = -twist
+        row = cs.SX.zeros(6, 1)
+        if e.limb <= 3:
+            row[e.limb - 1] = cs.dot(Jx[e.limb - 1, :].T, twist)
+        else:
+            for k in range(3):
+                row[3 + k] = cs.dot(Jx[3 + k, :].T, twist)
+        cols_E.append(row)
+    Ee = cs.horzcat(*cols_E)
+    Jc = cs.solve(Jx, Ee)
+    f = cs.Function("screw_jc", [r9], [Jc, Ee], ["R_rowmajor"], ["Jc", "Ee"])
+    assert not f.has_free()
+    return f
+
+
+@functools.lru_cache(maxsize=8)
+def _screw_jc_cached(chain: ErrorChain):
+    return screw_jc(chain)
+
+
+class LinearErrorModel:
+    """Jc(pose) in batches, plus the AD check through the exact chain."""
+
+    def __init__(self, chain: ErrorChain):
+        self.chain = chain
+        self.f = _screw_jc_cached(chain)
+        self._maps: dict = {}
+
+    def jc(self, R: np.ndarray) -> np.ndarray:
+        """(N, 3, 3) nominal rotations -> (N, 6, n) Jc, internal units (mm and rad per mm or rad)."""
+        R = np.asarray(R).reshape(-1, 9)
+        n = len(R)
+        if n not in self._maps:
+            self._maps[n] = self.f.map(n, "serial")
+        Jc = np.asarray(self._maps[n](R.T)[0])
+        return Jc.reshape(6, n, self.chain.n).transpose(1, 0, 2)
+
+    @functools.cached_property
+    def _ad(self):
+        ch = self.chain
+        z0 = cs.MX.sym("z0", 18)
+        d = cs.MX.sym("d", 3)
+        eps = cs.MX.sym("eps", ch.n)
+        Rs, ps, _, _ = ch.solve(z0, d, eps)
+        J = cs.jacobian(cs.vertcat(Rs, ps), eps)
+        return cs.Function("exact_jc", [z0, d, eps], [J, Rs, ps])
+
+    def exact_jacobian(self, d_mm: np.ndarray, R_nominal: np.ndarray) -> np.ndarray:
+        """(N, 6, n): AD derivative of the exact platform twist w.r.t. eps at eps = 0."""
+        d = np.atleast_2d(d_mm)
+        R_nominal = np.asarray(R_nominal).reshape(-1, 3, 3)
+        z0 = self.chain.nominal_joints(R_nominal)
+        out = np.zeros((len(d), 6, self.chain.n))
+        for k in range(len(d)):
+            J, Rs, _ = self._ad(z0[k], d[k], np.zeros(self.chain.n))
+            J = np.asarray(J)
+            R0 = np.asarray(Rs).reshape(3, 3)
+            for m in range(self.chain.n):
+                dR = J[:9, m].reshape(3, 3)
+                W = dR @ R0.T
+                out[k, 3:, m] = 0.5 * np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]])
+                out[k, :3, m] = J[9:, m]
+        return out
+
+
+def linear_model(chain: ErrorChain) -> LinearErrorModel:
+    return LinearErrorModel(chain)

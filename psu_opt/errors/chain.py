@@ -1,0 +1,262 @@
+"""The exact erroneous kinematic chain: the virtual prototype (Eq. 10, 12, 14 with Eq. 13, 17).
+
+Every limb is a serial chain of homogeneous transforms from the base to the platform frame, and
+every catalog error is applied as an exact rigid displacement (see :mod:`psu_opt.errors.catalog`
+for the convention). For actuator readings d and an error vector eps, the closure solve finds the
+18 passive joint values (3 in the S limb, 5 in each PSU limb) that close all four limbs on one
+platform, by Newton's method (CasADi ``rootfinder``), seeded from the nominal joint values.
+
+The platform frame O'-uvw is the end of the S limb (frame 4,4 turned back by Rot(z, pi)); the
+PSU limbs close on it through R7,i = platform Rot(z, beta_i).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+
+import casadi as cs
+import numpy as np
+
+from psu_opt.config import Config, Geometry
+from psu_opt.errors.catalog import Catalog, build_catalog
+from psu_opt.exceptions import InputError
+from psu_opt.kinematics.model import BETA, nominal_model
+from psu_opt.kinematics.rotation import r9_from_matrix, rot_x, rot_y, rot_z, vee_rotation_error
+
+log = logging.getLogger(__name__)
+
+HALF_PI = math.pi / 2
+#: Closure residual (mm, or rad for the orientation rows) below which a solve counts as converged.
+CLOSURE_TOL = 1e-9
+
+
+def _h(R, p):
+    return cs.vertcat(cs.horzcat(R, p), cs.horzcat(cs.SX.zeros(1, 3), cs.SX.ones(1, 1)))
+
+
+def _rt(T):
+    return T[:3, :3], T[:3, 3]
+
+
+def _inv(T):
+    R, p = _rt(T)
+    return _h(R.T, -R.T @ p)
+
+
+def _trans(axis: str, v):
+    p = [0, 0, 0]
+    p["xyz".index(axis)] = v
+    return _h(cs.SX.eye(3), cs.vertcat(*p))
+
+
+def _rot(axis: str, a):
+    return _h({"x": rot_x, "y": rot_y, "z": rot_z}[axis](a), cs.SX.zeros(3, 1))
+
+
+def _perturb(T, delta):
+    """Actual transform: rotation Rx(da) Ry(db) Rz(dg) R, origin r + dp (frame j-1 axes)."""
+    R, r = _rt(T)
+    Rerr = rot_x(delta[3]) @ rot_y(delta[4]) @ rot_z(delta[5])
+    return _h(Rerr @ R, r + cs.vertcat(delta[0], delta[1], delta[2]))
+
+
+class ErrorChain:
+    """Symbolic exact chain for one geometry and catalog, with the closure rootfinder."""
+
+    def __init__(self, geometry: Geometry, catalog: Catalog):
+        self.geometry = geometry
+        self.catalog = catalog
+        self.n = len(catalog)
+        eps = cs.SX.sym("eps", self.n)
+        z = cs.SX.sym("z", 18)
+        d = cs.SX.sym("d", 3)
+        deltas = self._deltas(eps)
+
+        T_P = self.s_limb(z[0:3], deltas)
+        R_P, p_P = _rt(T_P)
+        res = []
+        for i in range(3):
+            T7 = self.psu_limb(i, d[i] + deltas[(i + 1, "d")], z[3 + 5 * i: 8 + 5 * i], deltas)
+            target = T_P @ _rot("z", BETA[i])
+            R7, p7 = _rt(T7)
+            Rt, pt = _rt(target)
+            res += [p7 - pt, vee_rotation_error(Rt, R7)]
+        residual = cs.vertcat(*res)
+        self.residual = cs.Function("closure_residual", [z, d, eps], [residual], ["z", "d_mm", "eps"], ["residual"])
+        self.platform = cs.Function("platform_from_joints", [z, eps], [r9_from_matrix(R_P), p_P],
+                                    ["z", "eps"], ["R_rowmajor", "origin_mm"])
+        g = cs.Function("closure", [z, cs.vertcat(d, eps)], [residual])
+        self.solver = cs.rootfinder("closure_solve", "newton", g,
+                                    {"abstol": 1e-13, "abstolStep": 1e-15, "max_iter": 40,
+                                     "error_on_fail": False})
+        z0 = cs.SX.sym("z0", 18)
+        zs = self.solver(z0, cs.vertcat(d, eps))
+        Rs, ps = self.platform(zs, eps)
+        self.solve = cs.Function("exact_pose", [z0, d, eps], [Rs, ps, zs, cs.norm_inf(self.residual(zs, d, eps))],
+                                 ["z0", "d_mm", "eps"], ["R_rowmajor", "origin_mm", "z", "residual"])
+        r9 = cs.SX.sym("R", 9)
+        self.seed = cs.Function("nominal_joints", [r9], [self._nominal_joints(cs.reshape(r9, 3, 3).T)],
+                                ["R_rowmajor"], ["z"])
+        for f in (self.residual, self.platform, self.seed):
+            assert not f.has_free()
+        self._maps: dict = {}
+
+    # ---- the chain ------------------------------------------------------------------------
+
+    def _deltas(self, eps):
+        """{(limb, transform): 6-vector of SX} from the catalog; (limb, "d") the home error."""
+        out: dict = {}
+        for k, e in enumerate(self.catalog.entries):
+            if e.limb == 0:
+                continue
+            if e.transform == "d":
+                out[(e.limb, "d")] = eps[k]
+                continue
+            vec = out.setdefault((e.limb, e.transform), [cs.SX(0)] * 6)
+            # dh0 lengthens |C4 O'|: frame 4,4 sits at -h0 along y3, so it enters as -dy.
+            vec[e.component] = -eps[k] if e.name == "dh0" else eps[k]
+        zero = [cs.SX(0)] * 6
+        for limb in (1, 2, 3):
+            out.setdefault((limb, "d"), cs.SX(0))
+            for tr in ("01", "12", "23", "34", "45", "56", "76"):
+                out.setdefault((limb, tr), zero)
+        for tr in ("01", "12", "23", "34"):
+            out.setdefault((4, tr), zero)
+        return out
+
+    def psu_limb(self, i: int, d_actual, q, deltas):
+        """T from O to R7,i for PSU limb i (0-based) with passive joints q = (theta2..theta6), Eq. (12)."""
+        g = self.geometry
+        L = i + 1
+        T = _rot("z", BETA[i])
+        T = T @ _perturb(_trans("x", g.b_mm), deltas[(L, "01")])
+        T = T @ _perturb(_trans("z", d_actual) @ _rot("z", HALF_PI + q[0]), deltas[(L, "12")])
+        T = T @ _perturb(_rot("x", HALF_PI) @ _rot("z", -HALF_PI + q[1]), deltas[(L, "23")])
+        T = T @ _perturb(_rot("x", HALF_PI) @ _rot("z", q[2]), deltas[(L, "34")])
+        T = T @ _perturb(_trans("x", g.l_mm) @ _rot("z", q[3]), deltas[(L, "45")])
+        T = T @ _perturb(_rot("x", HALF_PI) @ _rot("z", HALF_PI + q[4]), deltas[(L, "56")])
+        T67 = _trans("z", -g.a_mm) @ _rot("x", HALF_PI) @ _rot("z", HALF_PI)
+        T76 = _perturb(_inv(T67), deltas[(L, "76")])
+        return T @ _inv(T76)
+
+    def s_limb(self, q, deltas):
+        """Platform frame O'-uvw from the S limb with joints q = (theta1..theta3), Eq. (14)."""
+        g = self.geometry
+        T = _rot("z", math.pi)
+        T = T @ _perturb(_trans("z", g.h_mm) @ _rot("z", HALF_PI + q[0]), deltas[(4, "01")])
+        T = T @ _perturb(_rot("x", HALF_PI) @ _rot("z", HALF_PI + q[1]), deltas[(4, "12")])
+        T = T @ _perturb(_rot("x", HALF_PI) @ _rot("z", HALF_PI + q[2]), deltas[(4, "23")])
+        T = T @ _perturb(_trans("y", -g.h0_mm) @ _rot("x", HALF_PI), deltas[(4, "34")])
+        return T @ _rot("z", -math.pi)
+
+    def _nominal_joints(self, R):
+        """Nominal passive joint values for platform orientation R (closed form, SX)."""
+        g = self.geometry
+        ez = cs.DM([0, 0, 1.0])
+        Rx90 = rot_x(HALF_PI)
+
+        def next_axis_angle(Rprev, z_next):
+            # Rprev Rz(alpha) Rx(pi/2) e_z = z_next  ->  alpha
+            q = Rprev.T @ z_next
+            return cs.atan2(q[0], -q[1])
+
+        def unit(v):
+            return v / cs.norm_2(v)
+
+        origin = g.h_mm * ez + g.h0_mm * R[:, 2]
+        out = []
+        # S limb: z3 = -v of the platform, z2 normal to z1 = e_z and z3.
+        R_O4 = R @ rot_z(math.pi)
+        z3 = R_O4 @ Rx90.T @ ez
+        z2 = unit(cs.cross(z3, ez))
+        R0 = rot_z(math.pi)
+        a1 = next_axis_angle(R0, z2)
+        R1 = R0 @ rot_z(a1)
+        a2 = next_axis_angle(R1 @ Rx90, z3)
+        R2 = R1 @ Rx90 @ rot_z(a2)
+        M = (R2 @ Rx90).T @ R_O4 @ Rx90.T
+        a3 = cs.atan2(M[1, 0], M[0, 0])
+        out += [a1 - HALF_PI, a2 - HALF_PI, a3 - HALF_PI]
+        for i in range(3):
+            c, s = math.cos(BETA[i]), math.sin(BETA[i])
+            A = origin + R @ cs.DM([g.a_mm * c, g.a_mm * s, 0])
+            dx, dy = A[0] - g.b_mm * c, A[1] - g.b_mm * s
+            C = cs.vertcat(g.b_mm * c, g.b_mm * s, A[2] - cs.sqrt(g.l_mm ** 2 - dx ** 2 - dy ** 2))
+            w = (A - C) / g.l_mm
+            R_O7 = R @ rot_z(BETA[i])
+            z6 = R_O7[:, 0]
+            z4 = unit(cs.cross(w, z6))
+            z3 = unit(cs.cross(ez, z4))
+            R1 = rot_z(BETA[i])
+            a2 = next_axis_angle(R1, z3)
+            R2 = R1 @ rot_z(a2)
+            a3 = next_axis_angle(R2 @ Rx90, z4)
+            R3 = R2 @ Rx90 @ rot_z(a3)
+            qv = (R3 @ Rx90).T @ w
+            t4 = cs.atan2(qv[1], qv[0])
+            R4 = R3 @ Rx90 @ rot_z(t4)
+            t5 = next_axis_angle(R4, z6)
+            R5 = R4 @ rot_z(t5)
+            F7 = rot_x(HALF_PI) @ rot_z(HALF_PI)
+            M = (R5 @ Rx90).T @ R_O7 @ F7.T
+            a6 = cs.atan2(M[1, 0], M[0, 0])
+            out += [a2 - HALF_PI, a3 + HALF_PI, t4, t5, a6 - HALF_PI]
+        return cs.vertcat(*out)
+
+    # ---- numeric API ----------------------------------------------------------------------
+
+    def _map(self, f: cs.Function, n: int) -> cs.Function:
+        key = (f.name(), n)
+        if key not in self._maps:
+            self._maps[key] = f.map(n, "serial")
+        return self._maps[key]
+
+    def nominal_joints(self, R: np.ndarray) -> np.ndarray:
+        """(N, 3, 3) platform rotations -> (N, 18) nominal passive joint values."""
+        R = np.asarray(R).reshape(-1, 9)
+        return np.asarray(self._map(self.seed, len(R))(R.T)).T
+
+    def pose(self, d_mm: np.ndarray, eps: np.ndarray, z0: np.ndarray | None = None,
+             labels: list[str] | None = None, check: bool = True):
+        """Exact platform pose for readings d (N, 3) and errors eps ((n,) or (N, n), internal units).
+
+        Returns (R (N, 3, 3), origin (N, 3) mm, z (N, 18)). Seeds from the nominal forward solution
+        unless ``z0`` is given. A solve whose closure residual stays above CLOSURE_TOL raises
+        :class:`InputError` naming the pose (``check=False`` returns NaN rows instead).
+        """
+        d = np.atleast_2d(np.asarray(d_mm, dtype=float))
+        n = len(d)
+        E = np.broadcast_to(np.asarray(eps, dtype=float), (n, self.n))
+        if z0 is None:
+            R0 = nominal_model(self.geometry).forward(d, labels) if self._workspace is None else \
+                nominal_model(self.geometry, self._workspace).forward(d, labels)
+            z0 = self.nominal_joints(R0)
+        R, p, z, res = (np.asarray(x) for x in self._map(self.solve, n)(z0.T, d.T, E.T))
+        R, p, z, res = R.T.reshape(n, 3, 3), p.T, z.T, res.ravel()
+        bad = ~(res < CLOSURE_TOL)
+        if bad.any():
+            if check:
+                k = int(np.flatnonzero(bad)[0])
+                name = labels[k] if labels is not None else f"pose {k}"
+                raise InputError(f"{name} (d = {d[k, 0]:.4f}, {d[k, 1]:.4f}, {d[k, 2]:.4f} mm): the exact "
+                                 f"chain did not close (residual {res[k]:.3g}); the errors are too large "
+                                 f"for this pose or the pose is near a singularity"
+                                 + (f"; {int(bad.sum()) - 1} more" if bad.sum() > 1 else ""))
+            R[bad], p[bad], z[bad] = np.nan, np.nan, np.nan
+        return R, p, z
+
+    _workspace = None
+
+
+@functools.lru_cache(maxsize=8)
+def _chain(geometry: Geometry, target_names: tuple, tolerances: tuple, workspace) -> ErrorChain:
+    ch = ErrorChain(geometry, Catalog(target_names, dict(tolerances)))
+    ch._workspace = workspace
+    return ch
+
+
+def error_chain(config: Config) -> ErrorChain:
+    """The cached exact chain of a config (geometry, targets, tolerances, workspace seeds)."""
+    return _chain(config.geometry, config.tracker.target_names, config.tolerances, config.workspace)
