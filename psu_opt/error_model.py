@@ -156,3 +156,33 @@ class LinearErrorModel:
 
 def linear_model(chain: ErrorChain) -> LinearErrorModel:
     return LinearErrorModel(chain)
+
+
+def rotation_vector_np(R: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations -> (N, 3) rotation vectors (exact log map; angles below pi)."""
+    R = np.asarray(R).reshape(-1, 3, 3)
+    v = 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
+    s = np.linalg.norm(v, axis=1)
+    c = 0.5 * (np.trace(R, axis1=1, axis2=2) - 1.0)
+    ang = np.arctan2(s, c)
+    factor = np.where(s > 1e-12, ang / np.maximum(s, 1e-300), 1.0 + s ** 2 / 6.0)
+    return v * factor[:, None]
+
+
+def pose_error_twist(R_nom: np.ndarray, p_nom: np.ndarray, R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(N, 6) finite pose error (dp; rotation vector of R R_nom^T), base axes, mm and rad."""
+    rv = rotation_vector_np(np.asarray(R) @ np.swapaxes(np.asarray(R_nom), 1, 2))
+    return np.concatenate([np.asarray(p) - np.asarray(p_nom), rv], axis=1)
+
+
+def inactive_errors(Jc: np.ndarray, names: list[str], rel_tol: float = 1e-9) -> list[str]:
+    """Names whose Jc column is zero at every sampled pose (relative to the largest column).
+
+    These are the paper's zero entries of E_ae,i / E_ce: errors that cannot move the platform
+    (rotations of a spherical or universal joint frame about its own centre, and the like).
+    Columns are compared per unit, mm-columns with mm-columns and rad-columns with rad-columns
+    scaled by 1 m, so a rotation error of 1 mrad weighs like 1 mm over a 1 m lever.
+    """
+    mag = np.abs(Jc).max(axis=(0, 1))
+    ref = mag.max()
+    return [n for n, m in zip(names, mag) if m <= rel_tol * ref]

@@ -233,9 +233,19 @@ class ErrorChain:
             R0 = nominal_model(self.geometry).forward(d, labels) if self._workspace is None else \
                 nominal_model(self.geometry, self._workspace).forward(d, labels)
             z0 = self.nominal_joints(R0)
-        R, p, z, res = (np.asarray(x) for x in self._map(self.solve, n)(z0.T, d.T, E.T))
-        R, p, z, res = R.T.reshape(n, 3, 3), p.T, z.T, res.ravel()
+        R, p, z, res = self._solve(z0, d, E)
         bad = ~(res < CLOSURE_TOL)
+        for steps in (4, 16):
+            # Continuation in the error size for the poses a direct Newton solve missed.
+            if not bad.any():
+                break
+            idx = np.flatnonzero(bad)
+            zk = z0[idx]
+            for s in np.linspace(1.0 / steps, 1.0, steps):
+                zk, resk = self._solve(zk, d[idx], s * E[idx])[2:]
+            Rk, pk, zk, resk = self._solve(zk, d[idx], E[idx])
+            R[idx], p[idx], z[idx], res[idx] = Rk, pk, zk, resk
+            bad = ~(res < CLOSURE_TOL)
         if bad.any():
             if check:
                 k = int(np.flatnonzero(bad)[0])
@@ -246,6 +256,11 @@ class ErrorChain:
                                  + (f"; {int(bad.sum()) - 1} more" if bad.sum() > 1 else ""))
             R[bad], p[bad], z[bad] = np.nan, np.nan, np.nan
         return R, p, z
+
+    def _solve(self, z0, d, E):
+        n = len(d)
+        R, p, z, res = (np.asarray(x) for x in self._map(self.solve, n)(z0.T, d.T, E.T))
+        return R.T.reshape(n, 3, 3), p.T, z.T, res.ravel()
 
     _workspace = None
 
