@@ -180,8 +180,8 @@ def inactive_errors(Jc: np.ndarray, names: list[str], rel_tol: float = 1e-9) -> 
 
     These are the paper's zero entries of E_ae,i / E_ce: errors that cannot move the platform
     (rotations of a spherical or universal joint frame about its own centre, and the like).
-    Columns are compared per unit, mm-columns with mm-columns and rad-columns with rad-columns
-    scaled by 1 m, so a rotation error of 1 mrad weighs like 1 mm over a 1 m lever.
+    Columns are in internal units (per mm or per rad); at the paper's geometry the largest is
+    about 1e2 and the inert ones are round-off, about 1e-12, so the default cut is unambiguous.
     """
     mag = np.abs(Jc).max(axis=(0, 1))
     ref = mag.max()

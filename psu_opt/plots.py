@@ -48,3 +48,36 @@ def histogram(path: Path, values: np.ndarray, xlabel: str, title: str, log: bool
     ax.set_ylabel("count" if overlay is None else "density")
     ax.set_title(title)
     _save(fig, path)
+
+
+def verification_bars(path: Path, table: dict, pose_names: list[str]) -> None:
+    """Fig. 5: exact against linear position and orientation error per error, per pose."""
+    names = list(table)
+    x = np.arange(len(names))
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    w = 0.8 / (2 * len(pose_names))
+    for k, pn in enumerate(pose_names):
+        for j, (key_e, key_l, ax, lab) in enumerate([("dr_exact_mm", "dr_linear_mm", axes[0], "‖δr‖ (mm)"),
+                                                      ("dalpha_exact_deg", "dalpha_linear_deg", axes[1], "‖δα‖ (deg)")]):
+            ex = [table[n][key_e][k] for n in names]
+            li = [table[n][key_l][k] for n in names]
+            off = (2 * k - len(pose_names)) * w
+            ax.bar(x + off, ex, w, label=f"exact, pose {pn}")
+            ax.bar(x + off + w, li, w, label=f"linear, pose {pn}", alpha=0.6)
+            ax.set_ylabel(lab)
+    axes[0].legend(fontsize=7, ncol=3)
+    axes[1].set_xticks(x, [table[n]["symbol"] for n in names], rotation=60, fontsize=8)
+    _save(fig, path)
+
+
+def convergence(path: Path, scales: np.ndarray, dev: np.ndarray, labels: list[str]) -> None:
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for k, lab in enumerate(labels):
+        ax.loglog(scales, dev[:, k], "o-", ms=3, lw=1, label=lab)
+    mid = len(scales) // 2
+    ref = np.nanmax(dev[mid]) * (scales / scales[mid]) ** 2
+    ax.loglog(scales, ref, "k--", label="slope 2")
+    ax.set_xlabel("error scale s")
+    ax.set_ylabel("‖exact − linear‖")
+    ax.legend(fontsize=6, ncol=3)
+    _save(fig, path)

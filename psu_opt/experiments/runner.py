@@ -36,10 +36,11 @@ class Context:
 
 
 def _kinds() -> dict[str, tuple[dict[str, Any], Callable]]:
-    from psu_opt.experiments import workspace
+    from psu_opt.experiments import verify, workspace
 
     return {
         "workspace": (workspace.DEFAULTS, workspace.run),
+        "verify_error_model": (verify.DEFAULTS, verify.run),
     }
 
 

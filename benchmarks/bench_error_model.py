@@ -1,0 +1,72 @@
+"""Exact erroneous forward solves and Jc evaluations per second; Jc against finite differences.
+
+Run: python benchmarks/bench_error_model.py [--n 10000]
+Baseline: the same Jacobian by central finite differences of the exact chain (2 solves per error
+entry and pose), on a subsample, in the same process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from psu_opt.config import load_config
+from psu_opt.error_model import linear_model, pose_error_twist
+from psu_opt.errors.chain import error_chain
+from psu_opt.kinematics import nominal_model
+
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "paper_3psu_s.yaml"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=10_000)
+    ap.add_argument("--fd-n", type=int, default=20)
+    args = ap.parse_args()
+    cfg = load_config(CONFIG)
+    kin = nominal_model(cfg.geometry, cfg.workspace)
+    chain = error_chain(cfg)
+    lin = linear_model(chain)
+    cat = chain.catalog
+    rng = np.random.default_rng(0)
+    lo, hi = cfg.workspace.bounds_rad().T
+    R = kin.rotations(rng.uniform(lo, hi, size=(args.n, 3)))
+    d = kin.inverse(R)
+    names = cat.subset("paper-18-types")
+    eps = np.zeros((args.n, chain.n))
+    eps[:, [cat.index[n] for n in names]] = rng.normal(0, 1, (args.n, len(names))) * cat.tolerances_internal(names) / 6 * 3
+    z0 = chain.nominal_joints(R)
+    chain.pose(d[:10], eps[:10], z0=z0[:10]); lin.jc(R[:10])
+
+    t = time.perf_counter(); chain.pose(d, eps, z0=z0); t_fk = time.perf_counter() - t
+    t = time.perf_counter(); chain.pose(d, eps); t_fk_seed = time.perf_counter() - t
+    t = time.perf_counter(); Jc = lin.jc(R); t_jc = time.perf_counter() - t
+
+    m = args.fd_n
+    h = 1e-6
+    p0 = cfg.geometry.h_mm * np.array([0, 0, 1.0]) + cfg.geometry.h0_mm * R[:m, :, 2]
+    active = [cat.index[n] for n in names]
+    t = time.perf_counter()
+    J_fd = np.zeros((m, 6, len(active)))
+    for j, k in enumerate(active):
+        e = np.zeros(chain.n); e[k] = h
+        Rp, pp, _ = chain.pose(d[:m], e, z0=z0[:m])
+        Rm, pm, _ = chain.pose(d[:m], -e, z0=z0[:m])
+        J_fd[:, :, j] = (pose_error_twist(R[:m], p0, Rp, pp) - pose_error_twist(R[:m], p0, Rm, pm)) / (2 * h)
+    t_fd = time.perf_counter() - t
+    err = np.abs(J_fd - Jc[:m][:, :, active]).max() / np.abs(Jc[:m][:, :, active]).max()
+
+    print(f"exact erroneous forward solves ({args.n} poses, 18 error types at 3 sigma scale), "
+          f"seeded with nominal joints: {args.n / t_fk:,.0f} poses/s")
+    print(f"  same, including the nominal forward solve for the seed: {args.n / t_fk_seed:,.0f} poses/s")
+    print(f"screw-theory Jc ({chain.n} columns): {args.n / t_jc:,.0f} poses/s")
+    print(f"finite-difference Jc of the exact chain ({len(active)} active columns, {m} poses): "
+          f"{m / t_fd:,.1f} poses/s; screw Jc is {(args.n / t_jc) / (m / t_fd):,.0f}x faster "
+          f"(max relative difference {err:.1e})")
+
+
+if __name__ == "__main__":
+    main()
