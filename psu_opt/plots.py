@@ -81,3 +81,11 @@ def convergence(path: Path, scales: np.ndarray, dev: np.ndarray, labels: list[st
     ax.set_ylabel("‖exact − linear‖")
     ax.legend(fontsize=6, ncol=3)
     _save(fig, path)
+
+
+def bars(path: Path, labels: list[str], values: np.ndarray, ylabel: str) -> None:
+    fig, ax = plt.subplots(figsize=(9, 3.8))
+    ax.bar(np.arange(len(labels)), values)
+    ax.set_xticks(np.arange(len(labels)), labels, rotation=60, fontsize=8)
+    ax.set_ylabel(ylabel)
+    _save(fig, path)

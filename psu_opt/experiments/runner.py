@@ -36,11 +36,12 @@ class Context:
 
 
 def _kinds() -> dict[str, tuple[dict[str, Any], Callable]]:
-    from psu_opt.experiments import verify, workspace
+    from psu_opt.experiments import sensitivity, verify, workspace
 
     return {
         "workspace": (workspace.DEFAULTS, workspace.run),
         "verify_error_model": (verify.DEFAULTS, verify.run),
+        "sensitivity": (sensitivity.DEFAULTS, sensitivity.run),
     }
 
 

@@ -1,0 +1,148 @@
+"""Sensitivity study (paper Sec. 4, Fig. 6) and the joint pre-calibration error analysis."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from psu_opt import plots
+from psu_opt.error_model import linear_model
+from psu_opt.errors.chain import error_chain
+from psu_opt.errors.catalog import PAPER_TYPES
+from psu_opt.exceptions import InputError
+from psu_opt.experiments.report import Report, markdown_table
+from psu_opt.kinematics import geodesic_angle_np, nominal_model
+from psu_opt.sensitivity import (SIGMA_PER_TOLERANCE, angle_errors_deg, cayley_np, paper_indices,
+                                 select, variance_shares)
+
+DEFAULTS = {
+    "workspace_sample": {"mode": "random", "count": 1000},
+    "draws": 1000,
+    "limbs": [1],
+    "threshold": 0.1,
+    "joint": {"poses": 4000, "exact_subsample": 300},
+}
+#: The paper's Sec. 4 conclusion: these types are negligible under Table 4 (PAPER_NOTES sec. 5).
+PAPER_NEGLIGIBLE = ("dx56", "dx23", "dx34", "dz34", "dx76", "dy76", "dx12_s", "dx23_s", "dz23_s", "da34_s")
+
+
+def _progress(ctx, total, desc):
+    if not ctx.progress:
+        return None, lambda: None
+    from tqdm import tqdm
+    bar = tqdm(total=total, desc=desc, leave=False)
+    return bar, lambda: bar.update(1)
+
+
+def sample_workspace(ctx, kin, rng):
+    opt = ctx.options["workspace_sample"]
+    ws = ctx.config.workspace
+    n = int(opt["count"])
+    if n < 1:
+        raise InputError(f"{ctx.source}: options.workspace_sample.count: expected a positive integer")
+    if opt["mode"] == "random":
+        lo, hi = ws.bounds_rad().T
+        ang = rng.uniform(lo, hi, size=(n, 3))
+    elif opt["mode"] == "grid":
+        k = max(2, round(n ** (1 / 3)))
+        axes = [np.linspace(*np.radians(r), k) for r in (ws.psi_deg, ws.theta_deg, ws.phi_deg)]
+        ang = np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=1)
+    else:
+        raise InputError(f"{ctx.source}: options.workspace_sample.mode: expected 'random' or 'grid', got {opt['mode']!r}")
+    return kin.rotations(ang)
+
+
+def run(ctx) -> Report:
+    cfg, opt = ctx.config, ctx.options
+    kin = nominal_model(cfg.geometry, cfg.workspace)
+    chain = error_chain(cfg)
+    cat = chain.catalog
+    lin = linear_model(chain)
+    rng = ctx.rng()
+    report = Report(title=ctx.name)
+    limbs = [int(x) for x in opt["limbs"]]
+    if not limbs or any(x not in (1, 2, 3) for x in limbs):
+        raise InputError(f"{ctx.source}: options.limbs: expected PSU limb numbers among 1, 2, 3")
+
+    R = sample_workspace(ctx, kin, rng)
+    Jc = lin.jc(R)
+    bar, tick = _progress(ctx, len(PAPER_TYPES), "sensitivity indices")
+    ind = paper_indices(cat, Jc, PAPER_TYPES, limbs, int(opt["draws"]), rng, tick)
+    if bar is not None:
+        bar.close()
+    retained, negligible = select(ind, float(opt["threshold"]))
+    sym = {t: cat.entry(ind.members[t][0]).symbol for t in ind.types}
+    rows = [[cat.entry(ind.members[t][0]).type_no, sym[t], cat.entry(ind.members[t][0]).tolerance,
+             ind.mu_r[k] * 1e3, np.degrees(ind.mu_alpha[k]) * 3600, "retained" if t in retained else "negligible",
+             "negligible" if t in PAPER_NEGLIGIBLE else "retained"]
+            for k, t in enumerate(ind.types)]
+    report.text("## Global sensitivity indices (Eq. 27-28, Fig. 6)\n\n"
+                f"{len(R)} workspace poses ({opt['workspace_sample']['mode']}), N = {opt['draws']} draws per "
+                f"type, σ = tolerance/6, PSU types in limb(s) {limbs}. μ_r is in µm, μ_α in arc seconds. "
+                f"Rule: a type is negligible when both its indices are below {opt['threshold']:g} × the "
+                "largest index of their kind.")
+    report.text(markdown_table(["no.", "error", "tol.", "μ_r (µm)", "μ_α (arcsec)", "this rule", "paper"],
+                               rows, fmt="{:.4g}"))
+    agree = [t for t in ind.types if (t in negligible) == (t in PAPER_NEGLIGIBLE)]
+    differ = [t for t in ind.types if t not in agree]
+    report.text("The paper's list of negligible errors (Sec. 4) and this rule " +
+                ("agree on every type." if not differ else
+                 "differ on: " + ", ".join(f"{sym[t]} (paper: {'negligible' if t in PAPER_NEGLIGIBLE else 'retained'}, "
+                                           f"here: {'negligible' if t in negligible else 'retained'}, "
+                                           f"μ_α = {np.degrees(ind.mu_alpha[ind.types.index(t)]) * 3600:.3g}″)"
+                                           for t in differ) +
+                 ". The paper's split is not a single threshold on its own indices: it also drops errors by "
+                 "kind (the axes of the S and U joints), so a type with a mid-sized index can fall either side."))
+    labels = [sym[t] for t in ind.types]
+    report.figure("fig6a_mu_r.png", "Position sensitivity μ_r per error type (Fig. 6a)",
+                  lambda p: plots.bars(p, labels, ind.mu_r * 1e3, "μ_r (µm)"))
+    report.figure("fig6b_mu_alpha.png", "Orientation sensitivity μ_α per error type (Fig. 6b)",
+                  lambda p: plots.bars(p, labels, np.degrees(ind.mu_alpha) * 3600, "μ_α (arcsec)"))
+
+    # Joint analysis: all errors with a tolerance, every limb, drawn together.
+    jopt = opt["joint"]
+    names = [n for n in cat.subset("paper-18-types")]
+    idx = [cat.index[n] for n in names]
+    sigma = cat.tolerances_internal(names) * SIGMA_PER_TOLERANCE
+    lo, hi = cfg.workspace.bounds_rad().T
+    Rj = kin.rotations(rng.uniform(lo, hi, size=(int(jopt["poses"]), 3)))
+    Jj = lin.jc(Rj)
+    eps = np.zeros((len(Rj), chain.n))
+    eps[:, idx] = rng.normal(size=(len(Rj), len(idx))) * sigma
+    omega = np.einsum("pij,pj->pi", Jj[:, 3:], eps)
+    R_lin = cayley_np(omega) @ Rj
+    geo_lin = np.degrees(geodesic_angle_np(Rj, R_lin))
+    ang_lin = angle_errors_deg(Rj, R_lin)
+    m = min(int(jopt["exact_subsample"]), len(Rj))
+    R_ex, _, _ = chain.pose(kin.inverse(Rj[:m]), eps[:m], z0=chain.nominal_joints(Rj[:m]))
+    geo_ex = np.degrees(geodesic_angle_np(Rj[:m], R_ex))
+    q = [50, 90, 99]
+    ql, qe, ql_sub = np.percentile(geo_lin, q), np.percentile(geo_ex, q), np.percentile(geo_lin[:m], q)
+    shares = variance_shares(cat, Jj, names)
+    report.text("## All errors together, before calibration\n\n"
+                f"Every error of the 18 types in all limbs drawn from N(0, (tol/6)²), one draw per pose at "
+                f"{len(Rj)} random workspace poses. Orientation error from the linear model, checked with the "
+                f"exact chain on the first {m} poses (same draws).")
+    report.text(markdown_table(["quantile", "geodesic, linear (deg)", "linear, same subsample", "exact chain (deg)"],
+                               [[f"{k}%", a, b, c] for k, a, b, c in zip(q, ql, ql_sub, qe)], fmt="{:.5f}"))
+    report.text(markdown_table(["component", "RMS (deg)", "99% |.| (deg)"],
+                               [[c, float(np.sqrt(np.mean(ang_lin[:, k] ** 2))), float(np.percentile(np.abs(ang_lin[:, k]), 99))]
+                                for k, c in enumerate(["Δψ", "Δθ", "Δφ"])], fmt="{:.5f}") +
+                "\n\nΔψ is inflated at small tilt, where ψ is ill-conditioned; the geodesic angle is the honest number.")
+    top = sorted(shares.items(), key=lambda kv: -kv[1])
+    report.text("Share of orientation-error variance by error type (first order; a PSU type sums its "
+                "three limbs):\n\n" +
+                markdown_table(["type", "error (limb 1)", "share"],
+                               [[k, cat.entry(next(n for n in names if cat.entry(n).type_key == k)).symbol, v]
+                                for k, v in top], fmt="{:.3f}"))
+    report.figure("joint_geodesic.png", "Orientation error before calibration, all errors together",
+                  lambda p: plots.histogram(p, geo_lin, "geodesic error (deg)", "linear model vs exact chain",
+                                            overlay=geo_ex, labels=("linear model", "exact chain subsample")))
+    report.results.update({
+        "types": list(ind.types), "mu_r_mm": dict(zip(ind.types, ind.mu_r)),
+        "mu_alpha_deg": dict(zip(ind.types, np.degrees(ind.mu_alpha))),
+        "retained": retained, "negligible": negligible, "paper_negligible": list(PAPER_NEGLIGIBLE),
+        "differs_from_paper": differ,
+        "joint": {"quantiles": q, "geodesic_linear_deg": ql, "geodesic_linear_subsample_deg": ql_sub,
+                  "geodesic_exact_deg": qe, "variance_share": shares},
+    })
+    return report
