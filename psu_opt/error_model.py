@@ -18,19 +18,17 @@ import math
 import casadi as cs
 import numpy as np
 
-from psu_opt.errors.chain import HALF_PI, ErrorChain, _h, _perturb, _rot, _rt, _trans, _inv
-from psu_opt.kinematics.model import BETA, screw_jacobians
+from psu_opt.errors.chain import HALF_PI, ErrorChain, _rot, _trans
+from psu_opt.kinematics.model import BETA, inverse_from_matrix, screw_jacobians
 from psu_opt.kinematics.rotation import matrix_from_r9
-
-_ZERO6 = [0] * 6
-
 
 def _limb_frames(chain: ErrorChain, R, z):
     """Nominal frames (rotation, origin) of every limb: {(limb, transform): (R_prev, o_frame)}."""
     g = chain.geometry
-    zeros = {k: _ZERO6 for k in ("01", "12", "23", "34", "45", "56", "76")}
     frames = {}
     origin = g.h_mm * cs.DM([0, 0, 1.0]) + g.h0_mm * R[:, 2]
+    # The slider positions are those of the nominal inverse at this pose.
+    d_all, _, _ = inverse_from_matrix(g, R)
     for i in range(3):
         q = z[3 + 5 * i: 8 + 5 * i]
         # Recompute the PSU chain step by step (nominal), recording frames.
@@ -38,15 +36,10 @@ def _limb_frames(chain: ErrorChain, R, z):
         steps = [("01", _trans("x", g.b_mm)), ("12", None), ("23", _rot("x", HALF_PI) @ _rot("z", -HALF_PI + q[1])),
                  ("34", _rot("x", HALF_PI) @ _rot("z", q[2])), ("45", _trans("x", g.l_mm) @ _rot("z", q[3])),
                  ("56", _rot("x", HALF_PI) @ _rot("z", HALF_PI + q[4]))]
-        d_i = None
         for tr, Tj in steps:
             if tr == "12":
-                # The slider position is that of the nominal inverse at this pose.
-                from psu_opt.kinematics.model import inverse_from_matrix
-                d_all, _, _ = inverse_from_matrix(g, R)
-                d_i = d_all[i]
                 frames[(i + 1, "d")] = (T[:3, :3], None)
-                Tj = _trans("z", d_i) @ _rot("z", HALF_PI + q[0])
+                Tj = _trans("z", d_all[i]) @ _rot("z", HALF_PI + q[0])
             R_prev = T[:3, :3]
             T = T @ Tj
             frames[(i + 1, tr)] = (R_prev, T[:3, 3])

@@ -19,8 +19,8 @@ import math
 import casadi as cs
 import numpy as np
 
-from psu_opt.config import Config, Geometry
-from psu_opt.errors.catalog import Catalog, build_catalog
+from psu_opt.config import Config, Geometry, Workspace
+from psu_opt.errors.catalog import Catalog
 from psu_opt.exceptions import InputError
 from psu_opt.kinematics.model import BETA, nominal_model
 from psu_opt.kinematics.rotation import r9_from_matrix, rot_x, rot_y, rot_z, vee_rotation_error
@@ -65,8 +65,10 @@ def _perturb(T, delta):
 class ErrorChain:
     """Symbolic exact chain for one geometry and catalog, with the closure rootfinder."""
 
-    def __init__(self, geometry: Geometry, catalog: Catalog):
+    def __init__(self, geometry: Geometry, catalog: Catalog, workspace: Workspace | None = None):
         self.geometry = geometry
+        #: Workspace whose forward-solve seeds fix the assembly branch (None: the paper's).
+        self.workspace = workspace
         self.catalog = catalog
         self.n = len(catalog)
         eps = cs.SX.sym("eps", self.n)
@@ -230,8 +232,7 @@ class ErrorChain:
         n = len(d)
         E = np.broadcast_to(np.asarray(eps, dtype=float), (n, self.n))
         if z0 is None:
-            R0 = nominal_model(self.geometry).forward(d, labels) if self._workspace is None else \
-                nominal_model(self.geometry, self._workspace).forward(d, labels)
+            R0 = nominal_model(self.geometry, self.workspace).forward(d, labels)
             z0 = self.nominal_joints(R0)
         R, p, z, res = self._solve(z0, d, E)
         bad = ~(res < CLOSURE_TOL)
@@ -262,14 +263,10 @@ class ErrorChain:
         R, p, z, res = (np.asarray(x) for x in self._map(self.solve, n)(z0.T, d.T, E.T))
         return R.T.reshape(n, 3, 3), p.T, z.T, res.ravel()
 
-    _workspace = None
-
 
 @functools.lru_cache(maxsize=8)
 def _chain(geometry: Geometry, target_names: tuple, tolerances: tuple, workspace) -> ErrorChain:
-    ch = ErrorChain(geometry, Catalog(target_names, dict(tolerances)))
-    ch._workspace = workspace
-    return ch
+    return ErrorChain(geometry, Catalog(target_names, dict(tolerances)), workspace)
 
 
 def error_chain(config: Config) -> ErrorChain:
