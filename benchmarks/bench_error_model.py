@@ -9,31 +9,22 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 import numpy as np
+from paper_case import paper_case
 
-from psu_opt.config import load_config
 from psu_opt.error_model import linear_model, pose_error_twist
 from psu_opt.errors.chain import error_chain
-from psu_opt.kinematics import nominal_model
-
-CONFIG = Path(__file__).resolve().parents[1] / "configs" / "paper_3psu_s.yaml"
-
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=10_000)
     ap.add_argument("--fd-n", type=int, default=20)
     args = ap.parse_args()
-    cfg = load_config(CONFIG)
-    kin = nominal_model(cfg.geometry, cfg.workspace)
+    cfg, kin, R, rng = paper_case(args.n)
     chain = error_chain(cfg)
     lin = linear_model(chain)
     cat = chain.catalog
-    rng = np.random.default_rng(0)
-    lo, hi = cfg.workspace.bounds_rad().T
-    R = kin.rotations(rng.uniform(lo, hi, size=(args.n, 3)))
     d = kin.inverse(R)
     names = cat.subset("paper-18-types")
     eps = np.zeros((args.n, chain.n))

@@ -8,15 +8,11 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 import numpy as np
+from paper_case import paper_case
 
-from psu_opt.config import load_config
-from psu_opt.kinematics import geodesic_angle_np, nominal_model
-
-CONFIG = Path(__file__).resolve().parents[1] / "configs" / "paper_3psu_s.yaml"
-
+from psu_opt.kinematics import geodesic_angle_np
 
 def best_of(f, repeats=3):
     best = np.inf
@@ -32,12 +28,7 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=10_000)
     ap.add_argument("--loop-n", type=int, default=1_000)
     args = ap.parse_args()
-    cfg = load_config(CONFIG)
-    kin = nominal_model(cfg.geometry, cfg.workspace)
-    rng = np.random.default_rng(0)
-    lo, hi = cfg.workspace.bounds_rad().T
-    ang = rng.uniform(lo, hi, size=(args.n, 3))
-    R = kin.rotations(ang)
+    cfg, kin, R, rng = paper_case(args.n)
     r9 = R.reshape(-1, 9)
     kin.inverse(R), kin.forward(kin.inverse(R[:10]))  # build the maps once
 

@@ -9,29 +9,20 @@ type, timed on a subsample and scaled.
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
+from paper_case import paper_case
 
-from psu_opt.config import load_config
 from psu_opt.error_model import linear_model
 from psu_opt.errors.catalog import PAPER_TYPES
 from psu_opt.errors.chain import error_chain
-from psu_opt.kinematics import nominal_model
 from psu_opt.sensitivity import SIGMA_PER_TOLERANCE, paper_indices, type_members
 
-CONFIG = Path(__file__).resolve().parents[1] / "configs" / "paper_3psu_s.yaml"
-
-
 def main() -> None:
-    cfg = load_config(CONFIG)
-    kin = nominal_model(cfg.geometry, cfg.workspace)
+    cfg, kin, R, rng = paper_case(1000)
     chain = error_chain(cfg)
     lin = linear_model(chain)
     cat = chain.catalog
-    rng = np.random.default_rng(0)
-    lo, hi = cfg.workspace.bounds_rad().T
-    R = kin.rotations(rng.uniform(lo, hi, size=(1000, 3)))
     lin.jc(R[:10])
     t = time.perf_counter()
     Jc = lin.jc(R)

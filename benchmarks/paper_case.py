@@ -1,0 +1,21 @@
+"""The shared benchmark case: the paper's config and seeded random poses over its workspace."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from psu_opt.config import load_config
+from psu_opt.kinematics import nominal_model
+
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "paper_3psu_s.yaml"
+
+
+def paper_case(n: int, seed: int = 0):
+    """(config, nominal model, (n, 3, 3) random workspace rotations, the generator used)."""
+    cfg = load_config(CONFIG)
+    kin = nominal_model(cfg.geometry, cfg.workspace)
+    rng = np.random.default_rng(seed)
+    lo, hi = cfg.workspace.bounds_rad().T
+    return cfg, kin, kin.rotations(rng.uniform(lo, hi, size=(n, 3))), rng
