@@ -278,12 +278,12 @@ class NominalModel:
     # ---- seeding ----------------------------------------------------------------------------
 
     def _seed(self, d: np.ndarray) -> np.ndarray:
-        tree, R_grid = self._seed_grid()
+        tree, R_grid = self._seed_grid
         _, idx = tree.query(d)
         return R_grid[idx].copy()
 
     @functools.cached_property
-    def _seed_grid_cache(self):
+    def _seed_grid(self):
         lo, hi = self.seed_bounds_rad[:, 0], self.seed_bounds_rad[:, 1]
         step = np.radians([5.0, 2.0, 3.0])
         psi, theta, phi = (np.arange(lo[k], hi[k] + 0.5 * step[k], step[k]) for k in range(3))
@@ -294,9 +294,6 @@ class NominalModel:
         R = R[ok]
         d, _, _ = self.batch(self.ik_matrix, R.reshape(-1, 9))
         return cKDTree(d), R
-
-    def _seed_grid(self):
-        return self._seed_grid_cache
 
 
 def nominal_model(geometry: Geometry, workspace: Workspace | None = None) -> NominalModel:
