@@ -73,6 +73,44 @@ class Tracker:
         return np.array(self.registration_translation_mm, dtype=float)
 
 
+#: Identification methods, best first (see :mod:`psu_opt.identification`).
+METHODS = ("nonlinear", "iterated", "linear")
+ROBUST_LOSSES = ("none", "huber", "cauchy")
+REGULARIZATION_RULES = ("gcv", "lcurve")
+
+
+@dataclass(frozen=True)
+class Identification:
+    """Options of the ``identification`` section; every field has a documented default.
+
+    - ``parameters``: the error set to identify, a named subset of the catalog (``full``,
+      ``paper-26``, ``paper-18-types``) or a list of catalog names. Entries the data cannot see
+      are found and fixed at zero, never estimated (see :mod:`psu_opt.identification.identifiability`).
+    - ``method``: ``nonlinear`` (IPOPT on the exact chain), ``iterated`` (Gauss-Newton) or
+      ``linear`` (one-shot Tikhonov, Eq. 37).
+    - ``bound_multiple``: nonlinear bounds are +/- this many tolerances on every parameter.
+    - ``robust_loss``/``robust_scale_sigma``: ``huber`` (pseudo-Huber) or ``cauchy`` on each
+      reading's residual norm, with the kink at this many sigma; ``none`` is plain least squares.
+    - ``flag_sigma``: readings whose residual norm exceeds this many sigma are flagged.
+    - ``rank_rtol``: singular values below this fraction of the largest count as zero.
+    - ``regularization``: rule for Tikhonov's alpha, ``gcv`` or ``lcurve`` (corner).
+    - ``orientation_noise_deg``: sigma of orientation-only readings; by default it follows from
+      the tracker noise and the target layout (a least-squares frame fit).
+    - ``max_iterations``: iteration limit of the iterated and nonlinear solves.
+    """
+
+    parameters: str | tuple[str, ...] = "full"
+    method: str = "nonlinear"
+    bound_multiple: float = 50.0
+    robust_loss: str = "none"
+    robust_scale_sigma: float = 3.0
+    flag_sigma: float = 5.0
+    rank_rtol: float = 1e-8
+    regularization: str = "gcv"
+    orientation_noise_deg: float | None = None
+    max_iterations: int = 100
+
+
 @dataclass(frozen=True)
 class Config:
     """A validated manipulator + measurement set-up."""
@@ -81,6 +119,7 @@ class Config:
     workspace: Workspace
     tracker: Tracker
     tolerances: tuple[tuple[str, float], ...] = ()
+    identification: Identification = field(default_factory=Identification)
     source: str = field(default="<memory>", compare=False)
 
     def tolerance_overrides(self) -> dict[str, float]:
@@ -203,10 +242,39 @@ def _parse_tolerances(r: _Reader, data: Any, target_names) -> tuple[tuple[str, f
     return tuple(sorted(out))
 
 
+def _parse_identification(r: _Reader, data: Any) -> Identification:
+    keys = {f for f in Identification.__dataclass_fields__}
+    d = r.mapping(data, "identification", set(), keys)
+    out: dict[str, Any] = {}
+    if "parameters" in d:
+        v = d["parameters"]
+        if isinstance(v, str):
+            out["parameters"] = v
+        elif isinstance(v, list) and v and all(isinstance(x, str) for x in v):
+            out["parameters"] = tuple(v)
+        else:
+            raise r.fail("identification.parameters", "expected a subset name or a non-empty list of error names")
+    for key, choices in (("method", METHODS), ("robust_loss", ROBUST_LOSSES),
+                         ("regularization", REGULARIZATION_RULES)):
+        if key in d:
+            if d[key] not in choices:
+                raise r.fail(f"identification.{key}", f"expected one of {', '.join(choices)}, got {d[key]!r}")
+            out[key] = d[key]
+    for key in ("bound_multiple", "robust_scale_sigma", "flag_sigma", "rank_rtol", "orientation_noise_deg"):
+        if key in d:
+            out[key] = r.number(d[key], f"identification.{key}", positive=True)
+    if "max_iterations" in d:
+        v = d["max_iterations"]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise r.fail("identification.max_iterations", f"expected a positive integer, got {v!r}")
+        out["max_iterations"] = v
+    return Identification(**out)
+
+
 def config_from_dict(data: Any, source: str = "<memory>") -> Config:
     """Validate a parsed YAML document and return a frozen :class:`Config`."""
     r = _Reader(source)
-    top = r.mapping(data, "", {"geometry", "workspace_deg", "tracker"}, {"tolerances"})
+    top = r.mapping(data, "", {"geometry", "workspace_deg", "tracker"}, {"tolerances", "identification"})
     tracker = _parse_tracker(r, top["tracker"])
     return Config(
         geometry=_parse_geometry(r, top["geometry"]),
@@ -214,6 +282,8 @@ def config_from_dict(data: Any, source: str = "<memory>") -> Config:
         tracker=tracker,
         tolerances=(_parse_tolerances(r, top["tolerances"], tracker.target_names)
                     if "tolerances" in top else ()),
+        identification=(_parse_identification(r, top["identification"])
+                        if top.get("identification") is not None else Identification()),
         source=source,
     )
 
@@ -260,4 +330,10 @@ def config_to_dict(cfg: Config) -> dict:
     }
     if cfg.tolerances:
         out["tolerances"] = dict(cfg.tolerances)
+    ident = {k: getattr(cfg.identification, k) for k in Identification.__dataclass_fields__
+             if getattr(cfg.identification, k) != getattr(Identification(), k)}
+    if ident:
+        if isinstance(ident.get("parameters"), tuple):
+            ident["parameters"] = list(ident["parameters"])
+        out["identification"] = ident
     return out

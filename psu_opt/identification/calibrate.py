@@ -1,0 +1,216 @@
+"""Identification from tracker data: linear (Eq. 37), iterated Gauss-Newton and nonlinear IPOPT.
+
+All three share the identifiability analysis at the nominal poses: only the base parameters are
+estimated, the dependent ones are fixed at zero and named with the combination they belong to.
+
+- ``linear``: one Tikhonov solve on the screw-theory H at the nominal poses, alpha by GCV or the
+  L-curve. Its linearisation bias is stated per parameter: the distance from the estimate to the
+  exact model's least-squares point for the same data.
+- ``iterated``: Gauss-Newton with the exact Jacobian (implicit through the closure), damped
+  Levenberg-Marquardt style, from the linear estimate until the step is negligible. Damping acts
+  on the step only, so the limit is the unregularised least-squares solution.
+- ``nonlinear``: IPOPT on the exact chain, bounded, optionally robust, warm-started from the
+  linear estimate (:mod:`psu_opt.identification.nonlinear`).
+
+Uncertainties are for the noise stated in the config (whitened residuals): the covariance is
+(A^T W A)^-1 at the solution for the iterated and nonlinear fits (W the robust weights), and
+sigma^2 (A^T A + alpha I)^-1 A^T A (A^T A + alpha I)^-1 for the regularised one.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from psu_opt.config import Config
+from psu_opt.exceptions import InputError
+from psu_opt.identification.identifiability import Identifiability, analyse
+from psu_opt.identification.linear import tikhonov
+from psu_opt.identification.nonlinear import robust_weight, solve_nonlinear
+from psu_opt.identification.problem import CalibrationProblem
+from psu_opt.measurement import Measurements
+
+log = logging.getLogger(__name__)
+
+#: The iterated solve stops when the largest scaled step falls below this.
+STEP_TOL = 1e-11
+
+
+@dataclass
+class CalibrationResult:
+    """An identification: named values and standard deviations in catalog units, plus diagnostics."""
+
+    config: Config
+    method: str
+    names: list[str]
+    identifiability: Identifiability
+    values: dict[str, float]
+    std: dict[str, float]
+    solver: dict
+    residuals: dict
+    flagged: list[dict] = field(default_factory=list)
+    linearisation_bias: dict[str, float] | None = None
+    covariance_scaled: np.ndarray | None = None
+
+    def lines(self) -> list[str]:
+        """A short human summary, as ``calibrate`` prints it."""
+        idf = self.identifiability
+        out = [f"method {self.method}: {self.solver.get('status', 'done')}, "
+               f"{self.solver.get('iterations', 1)} iteration(s), {self.solver['seconds']:.2f} s",
+               f"identifiable: {idf.rank} of {len(self.names)} parameters "
+               f"(condition number {idf.condition_number:.3g} of the tolerance-scaled H)"]
+        out += [f"  {s}" for s in idf.describe()]
+        r = self.residuals
+        out.append(f"residual RMS {r['rms']:.4g} {r['unit']} per reading, chi2/dof {r['chi2_per_dof']:.3g}")
+        for f in self.flagged[:10]:
+            out.append(f"  flagged: {f['where']}: {f['sigma']:.1f} sigma ({f['size']:.4g} {r['unit']})")
+        if len(self.flagged) > 10:
+            out.append(f"  ... {len(self.flagged) - 10} more flagged readings")
+        if self.solver.get("at_bound"):
+            out.append(f"  at a bound: {', '.join(self.solver['at_bound'])}")
+        return out
+
+
+def identify(config: Config, meas: Measurements, method: str | None = None,
+             names: list[str] | str | None = None) -> CalibrationResult:
+    """Identify the errors of ``config``'s parameter set (or ``names``) from ``meas``."""
+    opts = config.identification
+    method = method or opts.method
+    t0 = time.perf_counter()
+    pr = CalibrationProblem(config, meas, names)
+    n = len(pr.names)
+    if pr.m <= n:
+        per_pose = max(int(pr.rows_per_pose.max()), 1)
+        raise InputError(f"{meas.source}: too few poses for the chosen parameters: {pr.m} residual rows "
+                         f"({meas.n_poses} poses) for {n} parameters; measure at least {n // per_pose + 1} "
+                         f"poses or choose a smaller identification.parameters set")
+    zero = np.zeros(n)
+    ev0 = pr.evaluate(zero)
+    H = pr.linear_jacobian()
+    idf = analyse(H, pr.names, pr.tol, pr.user_scale, opts.rank_rtol)
+    base = np.array([pr.names.index(b) for b in idf.base], dtype=int)
+    tol_b = pr.tol[base]
+    A0 = H[:, base] * tol_b
+    lin = tikhonov(A0, -ev0.r, opts.regularization)
+    solver: dict = {"alpha": lin.alpha, "alpha_rule": lin.rule, "effective_parameters": lin.effective_parameters}
+    bias = None
+    x = lin.x
+    if method == "linear":
+        ev = pr.evaluate(_expand(x, base, pr), z0=ev0.z)
+        # The stated linearisation bias: the distance to the exact model's least-squares point
+        # from the same data (Gauss-Newton from here), i.e. what linearising and regularising cost.
+        x_exact, _, _ = _gauss_newton(pr, base, x, ev.z, opts.max_iterations)
+        bias = dict(zip(idf.base, (np.abs(x_exact - x) * tol_b / pr.user_scale[base]).tolist()))
+        cov = lin.covariance
+        solver.update(status="solved", success=True, iterations=1)
+    elif method == "iterated":
+        x, ev, info = _gauss_newton(pr, base, x, ev0.z, opts.max_iterations)
+        solver.update(info)
+    elif method == "nonlinear":
+        z_start = pr.evaluate(_expand(x, base, pr), z0=ev0.z).z
+        out = solve_nonlinear(pr, base, x, z_start, opts.bound_multiple)
+        x = out.x
+        solver.update(status=out.status, success=out.success, iterations=out.iterations,
+                      ipopt_seconds=out.seconds, at_bound=[idf.base[i] for i in out.at_bound],
+                      bound_multiple=opts.bound_multiple)
+        ev = pr.evaluate(_expand(x, base, pr), z0=z_start)
+        if not out.success:
+            log.warning("IPOPT did not converge: %s", out.status)
+    else:
+        raise InputError(f"unknown method {method!r} (known: nonlinear, iterated, linear)")
+    if method != "linear":
+        J = pr.jacobian(_expand(x, base, pr), ev)[:, base] * tol_b
+        w = _row_weights(pr, ev.r, opts) if method == "nonlinear" else np.ones(len(ev.r))
+        cov = np.linalg.pinv((J * w[:, None]).T @ J)
+    solver["seconds"] = time.perf_counter() - t0
+    values = {nm: 0.0 for nm in pr.names}
+    std = {}
+    to_user = tol_b / pr.user_scale[base]
+    for i, nm in enumerate(idf.base):
+        values[nm] = float(x[i] * to_user[i])
+        std[nm] = float(np.sqrt(max(cov[i, i], 0.0)) * to_user[i])
+    dof = pr.m - (lin.effective_parameters if method == "linear" else len(base))
+    residuals, flagged = _residual_report(pr, ev.r, dof)
+    return CalibrationResult(config=config, method=method, names=pr.names, identifiability=idf, values=values,
+                             std=std, solver=solver, residuals=residuals, flagged=flagged,
+                             linearisation_bias=bias, covariance_scaled=cov)
+
+
+def _expand(x_base: np.ndarray, base: np.ndarray, pr: CalibrationProblem) -> np.ndarray:
+    out = np.zeros(len(pr.names))
+    out[base] = x_base * pr.tol[base]
+    return out
+
+
+def _gauss_newton(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, z: np.ndarray, max_iter: int):
+    ev = pr.evaluate(_expand(x, base, pr), z0=z)
+    cost = float(ev.r @ ev.r)
+    lam = 0.0
+    status, k = "maximum iterations reached", 0
+    for k in range(1, max_iter + 1):
+        J = pr.jacobian(_expand(x, base, pr), ev)[:, base] * pr.tol[base]
+        JtJ, g = J.T @ J, J.T @ ev.r
+        while True:
+            step = -np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ)), g)
+            trial = pr.evaluate(_expand(x + step, base, pr), z0=ev.z, check=False)
+            new_cost = float(trial.r @ trial.r)
+            # A step to where some pose cannot close (NaN) is refused like an uphill one.
+            if np.isfinite(new_cost) and new_cost <= cost * (1 + 1e-12):
+                break
+            lam = max(10 * lam, 1e-6)
+            if lam > 1e8:
+                return x, ev, {"status": "no descent", "success": False, "iterations": k}
+        x, ev, cost = x + step, trial, new_cost
+        lam = lam / 10 if lam > 1e-9 else 0.0
+        if np.abs(step).max() < STEP_TOL * max(1.0, np.abs(x).max()):
+            status = "converged"
+            break
+    return x, ev, {"status": status, "success": status == "converged", "iterations": k}
+
+
+def _row_weights(pr: CalibrationProblem, r: np.ndarray, opts) -> np.ndarray:
+    s = (r.reshape(-1, 3) ** 2).sum(axis=1)
+    return np.repeat(robust_weight(s, opts.robust_loss, opts.robust_scale_sigma), 3)
+
+
+def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float):
+    """Residual statistics in user units (mm, or deg for orientation data) and flagged readings."""
+    meas = pr.meas
+    points = meas.kind == "points"
+    unit = "mm" if points else "deg"
+    to_unit = pr.sigma if points else np.degrees(pr.sigma)
+    per_reading = np.sqrt((r.reshape(-1, 3) ** 2).sum(axis=1))  # sigma units
+    if points:
+        P, T = pr.mask.shape
+        pose_of = np.repeat(np.arange(P)[:, None], T, axis=1)[pr.mask]
+        target_of = np.repeat(np.arange(T)[None, :], P, axis=0)[pr.mask]
+        names = pr.config.tracker.target_names
+        # reading lines in the order of the mask (pose-major, target-minor)
+        line = {(int(p), int(t)): int(ln) for p, t, ln in zip(meas.reading_pose, meas.reading_target, meas.reading_lines)}
+    else:
+        pose_of = np.arange(meas.n_poses)
+        target_of = None
+    per_pose = []
+    for k in range(meas.n_poses):
+        sel = per_reading[pose_of == k]
+        per_pose.append({"pose": meas.pose_ids[k], "rms": float(np.sqrt(np.mean(sel ** 2)) * to_unit)})
+    flagged = []
+    k_sigma = pr.config.identification.flag_sigma
+    for j in np.flatnonzero(per_reading > k_sigma):
+        p = int(pose_of[j])
+        if points:
+            t = int(target_of[j])
+            where = f"{meas.source}:{line[(p, t)]} (pose {meas.pose_ids[p]}, target {names[t]})"
+        else:
+            where = meas.pose_where(p)
+        flagged.append({"where": where, "pose": meas.pose_ids[p],
+                        "target": names[int(target_of[j])] if points else None,
+                        "sigma": float(per_reading[j]), "size": float(per_reading[j] * to_unit)})
+    chi2 = float(r @ r)
+    residuals = {"unit": unit, "rms": float(np.sqrt(np.mean(per_reading ** 2)) * to_unit),
+                 "max": float(per_reading.max() * to_unit), "chi2": chi2, "dof": float(dof),
+                 "chi2_per_dof": chi2 / max(dof, 1e-12), "sigma": float(to_unit), "per_pose": per_pose}
+    return residuals, flagged

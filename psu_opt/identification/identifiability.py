@@ -1,0 +1,110 @@
+"""What the data can and cannot determine: SVD, rank, base parameters and named null combinations.
+
+On the whitened, tolerance-scaled Jacobian H_s = H diag(tol):
+
+- the singular spectrum gives the rank (values below ``rank_rtol`` times the largest count as zero)
+  and the condition number of the identifiable part;
+- QR with column pivoting picks a base set of ``rank`` columns; the others are *dependent*;
+- each dependent column is written in the base columns, h_dep = sum_i c_i h_base,i. That is the
+  named combination: the dependent error acts only together with those, and identifying the base
+  set with the dependent one fixed at zero credits its effect to them: a base estimate means
+  eps_base + C eps_dep (``absorbed``), which is what a fit can recover and what tests compare to.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+
+#: Coefficients below this fraction of a combination's largest are left out of its name.
+NAME_CUT = 1e-3
+
+
+@dataclass
+class Identifiability:
+    """Result of :func:`analyse`; coefficients in user units (mm per mm, mm per deg, ...)."""
+
+    names: list[str]
+    singular_values: np.ndarray
+    rank: int
+    rank_rtol: float
+    base: list[str]
+    dependent: list[str]
+    #: (n_base, n_dep) user-unit map: a base estimate recovers eps_base + absorption @ eps_dep.
+    absorption: np.ndarray
+    combinations: dict[str, list[tuple[str, float]]] = field(default_factory=dict)
+
+    @property
+    def condition_number(self) -> float:
+        """Condition number of the scaled H restricted to the identifiable directions."""
+        s = self.singular_values[: self.rank]
+        return float(s[0] / s[-1]) if self.rank else float("inf")
+
+    def describe(self) -> list[str]:
+        """One line per dependent parameter, e.g. 'dh0 acts only together with dz76_1 (...), ...'."""
+        out = []
+        for dep in self.dependent:
+            combo = self.combinations[dep]
+            if not combo:
+                out.append(f"{dep}: no effect on these measurements; fixed at 0")
+            else:
+                terms = " ".join(f"{c:+.4g}·{n}" for n, c in combo)
+                out.append(f"{dep} acts only together with [{terms}]; fixed at 0, its effect is "
+                           f"credited to those")
+        return out
+
+    def to_dict(self) -> dict:
+        return {
+            "rank": self.rank, "n_parameters": len(self.names), "rank_rtol": self.rank_rtol,
+            "condition_number": self.condition_number,
+            "singular_values": [float(s) for s in self.singular_values],
+            "base": list(self.base), "dependent": list(self.dependent),
+            "combinations": {d: {n: float(c) for n, c in combo} for d, combo in self.combinations.items()},
+            "statements": self.describe(),
+        }
+
+    def absorbed_truth(self, truth: dict[str, float]) -> dict[str, float]:
+        """What an identification of the base set should return for true errors ``truth`` (user units)."""
+        tb = np.array([truth.get(n, 0.0) for n in self.base])
+        td = np.array([truth.get(n, 0.0) for n in self.dependent])
+        return dict(zip(self.base, (tb + self.absorption @ td).tolist())) if self.base else {}
+
+
+def analyse(H: np.ndarray, names: list[str], tol: np.ndarray, user_scale: np.ndarray,
+            rank_rtol: float) -> Identifiability:
+    """Identifiability of whitened H (m, n) in internal units; ``tol`` and ``user_scale`` per column.
+
+    ``user_scale`` converts user units to internal ones (deg -> rad), as in the catalog.
+    """
+    Hs = H * tol
+    if Hs.shape[0] < Hs.shape[1]:
+        sv = np.linalg.svd(Hs, compute_uv=False)
+        sv = np.concatenate([sv, np.zeros(Hs.shape[1] - len(sv))])
+    else:
+        sv = np.linalg.svd(Hs, compute_uv=False)
+    top = sv[0] if sv.size and sv[0] > 0 else 1.0
+    rank = int(np.sum(sv > rank_rtol * top))
+    _, _, piv = scipy.linalg.qr(Hs, mode="economic", pivoting=True)
+    base_idx = np.sort(piv[:rank])
+    dep_idx = np.sort(piv[rank:])
+    Hb, Hd = Hs[:, base_idx], Hs[:, dep_idx]
+    C_scaled = np.linalg.lstsq(Hb, Hd, rcond=None)[0] if rank and dep_idx.size else np.zeros((rank, dep_idx.size))
+    # Scaled x = eps / tol; user value = eps / user_scale. Hs_dep = Hb C  ->  eps_b += tol_b C eps_d / tol_d.
+    to_user_b = tol[base_idx] / user_scale[base_idx]
+    to_user_d = tol[dep_idx] / user_scale[dep_idx]
+    absorption = C_scaled * to_user_b[:, None] / to_user_d[None, :]
+    col_norm = np.linalg.norm(Hs, axis=0)
+    inert = col_norm <= rank_rtol * (col_norm.max() if col_norm.size else 1.0)
+    absorption[:, inert[dep_idx]] = 0.0
+    C_scaled[:, inert[dep_idx]] = 0.0
+    combos = {}
+    for j, d in enumerate(dep_idx):
+        col = absorption[:, j]
+        big = np.abs(C_scaled[:, j])
+        keep = big > NAME_CUT * big.max() if big.size and big.max() > 0 else np.zeros(len(col), bool)
+        combos[names[d]] = [(names[base_idx[i]], float(col[i])) for i in np.flatnonzero(keep)]
+    return Identifiability(names=list(names), singular_values=sv, rank=rank, rank_rtol=rank_rtol,
+                           base=[names[i] for i in base_idx], dependent=[names[i] for i in dep_idx],
+                           absorption=absorption, combinations=combos)

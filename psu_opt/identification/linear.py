@@ -1,0 +1,107 @@
+"""Regularised linear least squares (Eq. 37) with alpha chosen by GCV or the L-curve corner.
+
+Everything works on the SVD of the whitened, tolerance-scaled Jacobian A (m, n): the problem is
+min |A x - b|^2 + alpha |x|^2, x = (A^T A + alpha I)^-1 A^T b, with filter factors
+f_i = s_i^2 / (s_i^2 + alpha).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: alpha is searched over this many decades below the largest s^2, on this many points.
+ALPHA_DECADES = 16
+ALPHA_POINTS = 321
+
+
+@dataclass
+class TikhonovSolution:
+    x: np.ndarray
+    alpha: float
+    rule: str
+    #: Covariance of x for unit-variance (whitened) data: V F S^-2 F V^T.
+    covariance: np.ndarray
+    effective_parameters: float
+    residual_norm: float
+
+
+class SVDSystem:
+    """The SVD of A and the projections of b, for fast solves over many alpha."""
+
+    def __init__(self, A: np.ndarray, b: np.ndarray):
+        self.m, self.n = A.shape
+        U, s, Vt = np.linalg.svd(A, full_matrices=False)
+        self.s, self.Vt = s, Vt
+        self.beta = U.T @ b
+        # The part of b outside the range of A cannot be fitted by any alpha.
+        self.outside = max(float(b @ b - self.beta @ self.beta), 0.0)
+
+    def filters(self, alpha: float) -> np.ndarray:
+        return self.s ** 2 / (self.s ** 2 + alpha)
+
+    def solve(self, alpha: float) -> np.ndarray:
+        f = self.filters(alpha)
+        return self.Vt.T @ (f * self.beta / np.where(self.s > 0, self.s, np.inf))
+
+    def residual_sq(self, alpha: float) -> float:
+        f = self.filters(alpha)
+        return float(np.sum(((1 - f) * self.beta) ** 2) + self.outside)
+
+    def gcv(self, alpha: float) -> float:
+        """G(alpha) = m |r|^2 / (m - sum f_i)^2 (Golub, Heath and Wahba)."""
+        dof = self.m - float(np.sum(self.filters(alpha)))
+        return self.m * self.residual_sq(alpha) / max(dof, 1e-300) ** 2
+
+    def alpha_grid(self) -> np.ndarray:
+        top = float(self.s[0] ** 2) if self.s.size and self.s[0] > 0 else 1.0
+        return top * np.logspace(-ALPHA_DECADES, 0, ALPHA_POINTS)
+
+    def alpha_gcv(self) -> float:
+        grid = self.alpha_grid()
+        g = np.array([self.gcv(a) for a in grid])
+        k = int(np.argmin(g))
+        # Refine between the neighbours with a golden-section search in log alpha.
+        lo, hi = np.log(grid[max(k - 1, 0)]), np.log(grid[min(k + 1, len(grid) - 1)])
+        phi = (np.sqrt(5) - 1) / 2
+        a, b = lo, hi
+        for _ in range(40):
+            c, d = b - phi * (b - a), a + phi * (b - a)
+            if self.gcv(np.exp(c)) < self.gcv(np.exp(d)):
+                b = d
+            else:
+                a = c
+        return float(np.exp(0.5 * (a + b)))
+
+    def alpha_lcurve(self) -> float:
+        """Corner of the L-curve (log |r|, log |x|): the point of largest curvature."""
+        grid = self.alpha_grid()
+        t = np.log(grid)
+        rho = 0.5 * np.log(np.maximum([self.residual_sq(a) for a in grid], 1e-300))
+        eta = np.log(np.maximum([np.linalg.norm(self.solve(a)) for a in grid], 1e-300))
+        d1r, d1e = np.gradient(rho, t), np.gradient(eta, t)
+        d2r, d2e = np.gradient(d1r, t), np.gradient(d1e, t)
+        kappa = (d1r * d2e - d2r * d1e) / np.maximum((d1r ** 2 + d1e ** 2) ** 1.5, 1e-300)
+        # Ignore the flat ends, where both derivatives vanish and curvature is noise.
+        moving = np.hypot(d1r, d1e) > 1e-3 * np.hypot(d1r, d1e).max()
+        kappa = np.where(moving, kappa, -np.inf)
+        return float(grid[int(np.argmax(kappa))])
+
+    def covariance(self, alpha: float) -> np.ndarray:
+        """(A^T A + alpha I)^-1 A^T A (A^T A + alpha I)^-1, for unit-variance data."""
+        f = self.filters(alpha)
+        w = np.where(self.s > 0, f / np.where(self.s > 0, self.s, 1.0), 0.0)
+        return (self.Vt.T * w ** 2) @ self.Vt
+
+
+def tikhonov(A: np.ndarray, b: np.ndarray, rule: str | float = "gcv") -> TikhonovSolution:
+    """Solve min |A x - b|^2 + alpha |x|^2 with alpha from ``rule`` (``gcv``, ``lcurve`` or a number)."""
+    sys = SVDSystem(A, b)
+    if isinstance(rule, str):
+        alpha = sys.alpha_gcv() if rule == "gcv" else sys.alpha_lcurve()
+    else:
+        alpha = float(rule)
+    return TikhonovSolution(x=sys.solve(alpha), alpha=alpha, rule=str(rule), covariance=sys.covariance(alpha),
+                            effective_parameters=float(np.sum(sys.filters(alpha))),
+                            residual_norm=float(np.sqrt(sys.residual_sq(alpha))))

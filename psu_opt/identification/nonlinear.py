@@ -1,0 +1,149 @@
+"""Nonlinear identification on the exact chain with CasADi + IPOPT (simultaneous formulation).
+
+Unknowns are the tolerance-scaled base parameters x and, for every measured pose k, the 18
+passive joints z_k; the closure residual of every pose is an equality constraint:
+
+    min_x,z  1/2 sum_readings rho(|r_kt(z_k, x)|^2)   s.t.   closure(z_k, d_k, eps(x)) = 0,
+             -B <= x <= B
+
+Why simultaneous rather than nested (a rootfinder inside the objective): the problem stays
+sparse (each z_k couples only to x), IPOPT gets exact second derivatives cheaply, and no inner
+Newton solve can fail or jump branch half-way through an iteration. The price, 18 extra unknowns
+per pose, is small next to a nested solve's implicit second derivatives. The solution is then
+re-closed with the exact chain and checked.
+
+rho is the identity (least squares), a pseudo-Huber 2c^2 (sqrt(1 + s/c^2) - 1) or a Cauchy
+c^2 log(1 + s/c^2) on s = |r|^2 of one reading (sigma units), c the kink in sigma.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import time
+from dataclasses import dataclass
+
+import casadi as cs
+import numpy as np
+
+from psu_opt.config import Config
+from psu_opt.identification.problem import CalibrationProblem
+from psu_opt.measurement import measurement_model, orientation_std_rad
+from psu_opt.kinematics.rotation import matrix_from_r9
+
+log = logging.getLogger(__name__)
+
+IPOPT_TOL = 1e-10
+
+
+@dataclass
+class NonlinearOutcome:
+    x: np.ndarray
+    status: str
+    success: bool
+    iterations: int
+    seconds: float
+    at_bound: list[int]
+
+
+def robust_rho(s, loss: str, c: float):
+    """rho(s) for s = |r|^2 (works on numbers, numpy arrays and CasADi expressions)."""
+    if loss == "huber":
+        return 2 * c ** 2 * (np.sqrt(1 + s / c ** 2) - 1) if not isinstance(s, (cs.SX, cs.MX)) \
+            else 2 * c ** 2 * (cs.sqrt(1 + s / c ** 2) - 1)
+    if loss == "cauchy":
+        return c ** 2 * (np.log1p(s / c ** 2) if not isinstance(s, (cs.SX, cs.MX)) else cs.log(1 + s / c ** 2))
+    return s
+
+
+def robust_weight(s: np.ndarray, loss: str, c: float) -> np.ndarray:
+    """rho'(s): the weight a reading of squared residual s carries at the solution."""
+    if loss == "huber":
+        return 1.0 / np.sqrt(1 + s / c ** 2)
+    if loss == "cauchy":
+        return 1.0 / (1 + s / c ** 2)
+    return np.ones_like(s)
+
+
+def _pose_function(config: Config, kind: str, E: np.ndarray) -> cs.Function:
+    """(z, d, x, y, w) -> (closure 18, per-reading squared residuals (T or 1)) for one pose.
+
+    x are the scaled base parameters, eps = E x, so derivatives are taken in x alone.
+    """
+    model = measurement_model(config)
+    chain = model.chain
+    sigma = config.tracker.noise_std_mm if kind == "points" else orientation_std_rad(config)
+    z, d, x = cs.SX.sym("z", 18), cs.SX.sym("d", 3), cs.SX.sym("x", E.shape[1])
+    eps = cs.mtimes(cs.DM(E), x)
+    g = chain.residual(z, d, eps)
+    readings, r9 = model.readings(z, eps)
+    if kind == "points":
+        T = model.n_targets
+        y, w = cs.SX.sym("y", 3 * T), cs.SX.sym("w", T)
+        r = cs.reshape((readings - y) / sigma, 3, T)
+        s = cs.sum1(r ** 2).T * w
+    else:
+        y, w = cs.SX.sym("y", 9), cs.SX.sym("w", 1)
+        M = matrix_from_r9(y).T @ matrix_from_r9(r9)
+        r = 0.5 * cs.vertcat(M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]) / sigma
+        s = cs.sumsqr(r) * w
+    f = cs.Function("calibration_pose", [z, d, x, y, w], [g, s], ["z", "d_mm", "x", "y", "w"], ["closure", "s"])
+    assert not f.has_free()
+    return f
+
+
+@functools.lru_cache(maxsize=16)
+def _solver(config: Config, kind: str, index: tuple, tol: tuple, n_poses: int, loss: str, c: float,
+            max_iter: int):
+    """The NLP of one problem shape; data enter as parameters, so repeated fits reuse it."""
+    n_all = measurement_model(config).chain.n
+    nx = len(index)
+    E = np.zeros((n_all, nx))
+    E[list(index), np.arange(nx)] = tol
+    pose_f = _pose_function(config, kind, E)
+    x = cs.MX.sym("x", nx)
+    Z = cs.MX.sym("Z", 18, n_poses)
+    n_y = pose_f.size1_in(3)
+    n_w = pose_f.size1_in(4)
+    p = cs.MX.sym("p", 3 * n_poses + (n_y + n_w) * n_poses)
+    D = cs.reshape(p[: 3 * n_poses], 3, n_poses)
+    Y = cs.reshape(p[3 * n_poses: (3 + n_y) * n_poses], n_y, n_poses)
+    W = cs.reshape(p[(3 + n_y) * n_poses:], n_w, n_poses)
+    G, S = pose_f.map(n_poses, "serial")(Z, D, cs.repmat(x, 1, n_poses), Y, W)
+    f = 0.5 * cs.sum2(cs.sum1(robust_rho(S, loss, c)))
+    nlp = {"x": cs.vertcat(x, cs.vec(Z)), "p": p, "f": f, "g": cs.vec(G)}
+    opts = {"print_time": False, "expand": True, "ipopt": {"print_level": 0, "sb": "yes", "tol": IPOPT_TOL,
+                                          "max_iter": max_iter, "mu_strategy": "adaptive"}}
+    return cs.nlpsol("calibration_nlp", "ipopt", nlp, opts)
+
+
+def solve_nonlinear(problem: CalibrationProblem, base_idx: np.ndarray, x0: np.ndarray,
+                    z0: np.ndarray, bound: float) -> NonlinearOutcome:
+    """IPOPT from (x0 scaled base parameters, z0 (P, 18) joints); returns the scaled solution."""
+    opts = problem.config.identification
+    index = tuple(int(i) for i in problem.index[base_idx])
+    tol = tuple(float(t) for t in problem.tol[base_idx])
+    solver = _solver(problem.config, problem.meas.kind, index, tol, problem.meas.n_poses,
+                     opts.robust_loss, float(opts.robust_scale_sigma), int(opts.max_iterations))
+    P = problem.meas.n_poses
+    if problem.meas.kind == "points":
+        Y = problem.Y.reshape(P, -1)
+        W = problem.mask.astype(float)
+    else:
+        Y = problem.R_meas.reshape(P, 9)
+        W = np.ones((P, 1))
+    p = np.concatenate([problem.meas.d_mm.ravel(), Y.ravel(), W.ravel()])
+    nx = len(index)
+    lbx = np.concatenate([-bound * np.ones(nx), -np.inf * np.ones(18 * P)])
+    ubx = -lbx
+    x_init = np.concatenate([np.clip(x0, -bound, bound), z0.ravel()])
+    t0 = time.perf_counter()
+    sol = solver(x0=x_init, p=p, lbx=lbx, ubx=ubx, lbg=0, ubg=0)
+    seconds = time.perf_counter() - t0
+    stats = solver.stats()
+    x = np.asarray(sol["x"]).ravel()[:nx]
+    at_bound = [int(i) for i in np.flatnonzero(np.abs(x) >= bound * (1 - 1e-6))]
+    status = str(stats.get("return_status", "unknown"))
+    log.info("IPOPT: %s after %d iterations, %.3f s", status, stats.get("iter_count", -1), seconds)
+    return NonlinearOutcome(x=x, status=status, success=bool(stats.get("success", False)),
+                            iterations=int(stats.get("iter_count", -1)), seconds=seconds, at_bound=at_bound)

@@ -1,0 +1,164 @@
+"""One calibration problem: the data, the parameter set, the whitened residual and its Jacobians.
+
+Residuals are in units of sigma (whitened), so every row weighs by its noise:
+
+- target readings: r = (predicted - measured) / sigma_mm, three rows per reading (Eq. 29-30);
+- orientation-only readings: r = vee(skew(R_meas^T R_pred)) / sigma_rad, three rows per pose, body
+  axes (for small errors the rotation vector taking the measured frame to the predicted one).
+
+Parameters are the catalog entries of the set, in internal units (mm, rad). Solvers work on
+tolerance-scaled parameters x = eps / tolerance, so that the conditioning figures compare like
+with like.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from psu_opt.config import Config
+from psu_opt.error_model import linear_model
+from psu_opt.exceptions import InputError
+from psu_opt.kinematics import nominal_model
+from psu_opt.measurement import Measurements, measurement_model, orientation_std_rad
+
+
+#: Scale of entries without a Table 4 tolerance (home errors, target offsets, ...), unless the
+#: config's ``tolerances`` give one: mm entries, and deg entries (converted to rad).
+DEFAULT_SCALE_MM = 0.1
+DEFAULT_SCALE_DEG = 0.05
+
+
+def identification_scales(cat, names: list[str]) -> np.ndarray:
+    """Per-parameter scale in internal units: the tolerance, or the default of its unit."""
+    out = []
+    for n in names:
+        e = cat.entry(n)
+        tol = e.tolerance if e.tolerance is not None else (DEFAULT_SCALE_DEG if e.unit == "deg" else DEFAULT_SCALE_MM)
+        out.append(tol * e.to_internal)
+    return np.array(out)
+
+
+def skew_vee_np(M: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) -> (N, 3): vee of the skew part (exact rotation vector to first order)."""
+    return 0.5 * np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], axis=1)
+
+
+@dataclass
+class Evaluation:
+    """Residual (m,) in sigma units at one error vector, with the closed joints z (P, 18)."""
+
+    r: np.ndarray
+    z: np.ndarray
+    R: np.ndarray
+
+
+class CalibrationProblem:
+    """Measurements + config + parameter set; evaluates residuals and Jacobians on the exact chain."""
+
+    def __init__(self, config: Config, meas: Measurements, names: list[str] | None = None):
+        self.config = config
+        self.meas = meas
+        self.model = measurement_model(config)
+        self.chain = self.model.chain
+        cat = self.chain.catalog
+        spec = config.identification.parameters if names is None else names
+        names = cat.subset(spec, where="identification.parameters")
+        if meas.kind == "orientation":
+            offsets = [n for n in names if n.startswith("lc_")]
+            if offsets and not isinstance(spec, str):
+                raise InputError(f"identification.parameters: {offsets[0]}: target offsets cannot be seen in "
+                                 f"orientation-only data ({meas.source}); leave them out")
+            names = [n for n in names if not n.startswith("lc_")]
+        self.names = names
+        self.index = np.array([cat.index[n] for n in names], dtype=int)
+        self.tol = identification_scales(cat, names)
+        self.user_scale = cat.scales(names)
+        if meas.kind == "points":
+            self.sigma = config.tracker.noise_std_mm
+            Y, mask = meas.points_array(self.model.n_targets)
+            self.Y, self.mask = Y, mask
+            self.rows_per_pose = 3 * mask.sum(axis=1)
+        else:
+            self.sigma = orientation_std_rad(config)
+            self.R_meas = nominal_model(config.geometry).rotations(np.radians(meas.angles_deg))
+            self.rows_per_pose = np.full(meas.n_poses, 3)
+        self.m = int(self.rows_per_pose.sum())
+        self.labels = [meas.pose_where(k) for k in range(meas.n_poses)]
+        self._R_nominal = None
+
+    # ---- parameters ---------------------------------------------------------------------------
+
+    def full(self, eps_set: np.ndarray) -> np.ndarray:
+        """Full catalog vector (internal units) with the set's entries at ``eps_set``."""
+        out = np.zeros(self.chain.n)
+        out[self.index] = eps_set
+        return out
+
+    @property
+    def R_nominal(self) -> np.ndarray:
+        """(P, 3, 3) nominal forward solutions at the readings (seeds and the linear model)."""
+        if self._R_nominal is None:
+            kin = nominal_model(self.config.geometry, self.config.workspace)
+            self._R_nominal = kin.forward(self.meas.d_mm, self.labels)
+        return self._R_nominal
+
+    # ---- residuals ----------------------------------------------------------------------------
+
+    def evaluate(self, eps_set: np.ndarray, z0: np.ndarray | None = None, check: bool = True) -> Evaluation:
+        """Residual at ``eps_set``; with ``check=False`` a pose that does not close gives NaN rows."""
+        eps = self.full(eps_set)
+        if z0 is None:
+            z0 = self.chain.nominal_joints(self.R_nominal)
+        pts, R, z = self.model.predict(self.meas.d_mm, eps, z0=z0, labels=self.labels, check=check)
+        return Evaluation(self._residual(pts, R), z, R)
+
+    def _residual(self, pts: np.ndarray, R: np.ndarray) -> np.ndarray:
+        if self.meas.kind == "points":
+            return ((pts - self.Y)[self.mask] / self.sigma).ravel()
+        M = np.swapaxes(self.R_meas, 1, 2) @ R
+        return (skew_vee_np(M) / self.sigma).ravel()
+
+    def _stack(self, J_read: np.ndarray, J_rot: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """Whitened (m, n_set) rows from per-pose reading (P, 3T, n) and body-rotation (P, 3, n) derivatives."""
+        if self.meas.kind == "points":
+            P, T = self.mask.shape
+            J = J_read[:, :, self.index].reshape(P, T, 3, -1)
+            return J[self.mask].reshape(-1, len(self.index)) / self.sigma
+        # vee(skew(R_meas^T R exp(w))) changes by sym(R_meas^T R) w to first order; at the solution
+        # R_meas ~ R, so this is w itself up to the (tiny) residual rotation.
+        M = np.swapaxes(self.R_meas, 1, 2) @ R
+        A = 0.5 * (np.trace(M, axis1=1, axis2=2)[:, None, None] * np.eye(3) - np.swapaxes(M, 1, 2))
+        return (A @ J_rot[:, :, self.index]).reshape(-1, len(self.index)) / self.sigma
+
+    def jacobian(self, eps_set: np.ndarray, ev: Evaluation) -> np.ndarray:
+        """Exact whitened Jacobian (m, n_set) at ``eps_set`` (internal units), implicit through closure."""
+        J_read, J_rot = self.model.jacobians(ev.z, self.meas.d_mm, self.full(eps_set))
+        return self._stack(J_read, J_rot, ev.R)
+
+    def linear_jacobian(self) -> np.ndarray:
+        """Whitened H (m, n_set) of the linear screw model at the nominal poses (Eq. 31-35).
+
+        A target at R l_t moves by v + w x (R l_t) + R dl_t for the platform twist (v; w) = Jc eps.
+        """
+        R = self.R_nominal
+        Jc = linear_model(self.chain).jc(R)
+        P = len(R)
+        n = self.chain.n
+        cat = self.chain.catalog
+        J_read = np.zeros((P, 3 * self.model.n_targets, n))
+        Rt = self.model.R_tracker.T
+        for t, name in enumerate(self.config.tracker.target_names):
+            arm = R @ self.model.targets[t]
+            cross = np.cross(arm[:, :, None], Jc[:, 3:, :], axis=1)
+            dp = Jc[:, :3, :] - cross
+            off = [cat.index[f"lc_{name}_{ax}"] for ax in "xyz"]
+            dp[:, :, off] += R
+            J_read[:, 3 * t: 3 * t + 3, :] = Rt @ dp
+        J_rot = np.swapaxes(R, 1, 2) @ Jc[:, 3:, :]
+        return self._stack(J_read, J_rot, R)
+
+    def per_pose(self, values: np.ndarray) -> list[np.ndarray]:
+        """Split an (m,) residual into per-pose pieces."""
+        return np.split(values, np.cumsum(self.rows_per_pose)[:-1])
