@@ -51,6 +51,58 @@ def _cmd_predict(args) -> None:
     print(f"wrote {len(rows)} predicted poses to {args.out} ({manip.describe()})")
 
 
+def _cmd_calibrate(args) -> None:
+    from psu_opt.config import load_config
+    from psu_opt.identification import identify
+    from psu_opt.identification.model_file import save_model
+    from psu_opt.measurement import read_measurements
+
+    config = load_config(args.config)
+    meas = read_measurements(args.data, config)
+    result = identify(config, meas, method=args.method)
+    save_model(args.out, result, meas)
+    for line in result.lines():
+        print(line)
+    print(f"wrote calibrated model to {args.out}")
+
+
+def _cmd_simulate(args) -> None:
+    from psu_opt.config import load_config
+    from psu_opt.errors.catalog import build_catalog, load_errors
+    from psu_opt.kinematics import nominal_model
+    from psu_opt.measurement import simulate, write_measurements
+
+    config = load_config(args.config)
+    cat = build_catalog(config)
+    errors = load_errors(args.errors, cat)
+    table = _read_poses(args.poses)
+    labels = [table.where(k) for k in range(len(table))]
+    if "d1_mm" in table.columns:
+        d = table.matrix(JOINT_COLUMNS)
+    else:
+        d = nominal_model(config.geometry, config.workspace).inverse_angles(
+            np.radians(table.matrix(ANGLE_COLUMNS)), labels)
+    if args.noise_mm is not None and not (args.noise_mm >= 0 and np.isfinite(args.noise_mm)):
+        raise InputError(f"--noise-mm: expected a non-negative number, got {args.noise_mm}")
+    rng = np.random.default_rng(args.seed)
+    meas = simulate(config, d, cat.vector(errors), rng, kind=args.kind, noise_std_mm=args.noise_mm,
+                    source=str(args.poses), labels=labels)
+    write_measurements(args.out, meas, config.tracker.target_names)
+    print(f"wrote {meas.n_readings} {args.kind} readings at {meas.n_poses} poses to {args.out} "
+          f"(seed {args.seed}, {len(errors)} given errors)")
+
+
+def _read_poses(path):
+    """A poses CSV: actuator values (d1_mm..d3_mm, angles optional) or angles alone (psi_deg..)."""
+    from psu_opt.io import read_table
+    from psu_opt.measurement import _header
+
+    header = _header(path)
+    if "d1_mm" in header:
+        return read_table(path, numeric=JOINT_COLUMNS, optional=ANGLE_COLUMNS)
+    return read_table(path, numeric=ANGLE_COLUMNS)
+
+
 def _cmd_run(args) -> None:
     from psu_opt.experiments import run_experiment
 
@@ -75,6 +127,25 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("joints", help="CSV with d1_mm,d2_mm,d3_mm (a commands CSV works too)")
     r.add_argument("--out", required=True, help="poses CSV: d1_mm,d2_mm,d3_mm,psi_deg,theta_deg,phi_deg")
     r.set_defaults(func=_cmd_predict)
+
+    k = sub.add_parser("calibrate", help="identify the errors from measurements; write the calibrated model")
+    k.add_argument("config", help="config YAML (INTERFACES.md), optionally with an identification section")
+    k.add_argument("data", help="measurement CSV (target readings or orientation-only rows)")
+    k.add_argument("--out", required=True, help="calibrated model YAML")
+    k.add_argument("--method", choices=("nonlinear", "iterated", "linear"), default=None,
+                   help="identification method (default: the config's, else nonlinear)")
+    k.set_defaults(func=_cmd_calibrate)
+
+    s = sub.add_parser("simulate", help="synthetic measurements from the exact erroneous chain")
+    s.add_argument("config", help="config YAML")
+    s.add_argument("poses", help="poses CSV: d1_mm,d2_mm,d3_mm (angles optional) or psi_deg,theta_deg,phi_deg")
+    s.add_argument("--errors", required=True, help="errors YAML: errors: {catalog name: value}")
+    s.add_argument("--out", required=True, help="measurement CSV to write")
+    s.add_argument("--seed", type=int, default=0, help="seed of the noise generator (default 0)")
+    s.add_argument("--noise-mm", type=float, default=None, help="target noise sigma (default: the config's)")
+    s.add_argument("--kind", choices=("points", "orientation"), default="points",
+                   help="target readings, or orientation-only rows fitted to the noisy targets")
+    s.set_defaults(func=_cmd_simulate)
 
     e = sub.add_parser("run", help="run a YAML experiment and write its report, plots and results")
     e.add_argument("experiment", help="experiment YAML (paths inside resolve relative to it)")

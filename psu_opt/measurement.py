@@ -28,7 +28,7 @@ from psu_opt.errors.chain import ErrorChain, error_chain
 from psu_opt.exceptions import InputError
 from psu_opt.io import Table, format_rows, read_table, write_text_atomic
 from psu_opt.kinematics import nominal_model
-from psu_opt.kinematics.rotation import matrix_from_r9
+from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matrix_np, matrix_from_r9
 
 JOINT_COLUMNS = ("d1_mm", "d2_mm", "d3_mm")
 COMMAND_COLUMNS = ("psi_cmd_deg", "theta_cmd_deg", "phi_cmd_deg")
@@ -329,7 +329,8 @@ def measurement_model(config: Config) -> MeasurementModel:
 
 def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.Generator,
              kind: str = "points", noise_std_mm: float | None = None,
-             pose_ids: tuple[str, ...] | None = None, source: str = "<simulated>") -> Measurements:
+             pose_ids: tuple[str, ...] | None = None, source: str = "<simulated>",
+             labels: list[str] | None = None) -> Measurements:
     """Synthetic tracker data from the exact chain with errors ``eps`` (full vector, internal units).
 
     Every coordinate of every target reading gets Gaussian noise of ``noise_std_mm`` (the config's
@@ -339,14 +340,11 @@ def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.G
     d = np.atleast_2d(np.asarray(d_mm, dtype=float))
     ids = pose_ids or tuple(str(k) for k in range(len(d)))
     sigma = config.tracker.noise_std_mm if noise_std_mm is None else noise_std_mm
-    pts, _, _ = model.predict(d, eps, labels=[f"pose {p}" for p in ids])
+    pts, _, _ = model.predict(d, eps, labels=labels or [f"pose {p}" for p in ids])
     pts = pts + sigma * rng.standard_normal(pts.shape)
     lines = np.arange(len(d)) + 2
     base = dict(source=source, kind=kind, pose_ids=ids, pose_lines=lines, d_mm=d)
     if kind == "orientation":
-        from psu_opt.kinematics.rotation import angles_from_matrix_np
-        from psu_opt.compensation import angles_deg_for_output
-
         R = fit_rotation_np(model.targets, pts @ model.R_tracker.T + model.t_tracker)
         return Measurements(**base, angles_deg=angles_deg_for_output(angles_from_matrix_np(R)))
     T = model.n_targets

@@ -211,3 +211,20 @@ class Catalog:
 def build_catalog(config) -> Catalog:
     """The catalog of a :class:`~psu_opt.config.Config` (its targets and tolerance overrides)."""
     return Catalog(config.tracker.target_names, config.tolerance_overrides())
+
+
+def load_errors(path, catalog: Catalog) -> dict[str, float]:
+    """Read an errors YAML file: ``errors: {name: value in the entry's unit}`` (catalog names)."""
+    from psu_opt.config import load_yaml
+
+    data = load_yaml(path)
+    if not isinstance(data, dict) or "errors" not in data:
+        raise InputError(f"{path}: expected a mapping with an 'errors' section of catalog name: value")
+    unknown = sorted(set(data) - {"errors", "description"})
+    if unknown:
+        raise InputError(f"{path}: {unknown[0]}: unknown key (expected: errors, description)")
+    errs = data["errors"]
+    if not isinstance(errs, dict) or not errs:
+        raise InputError(f"{path}: errors: expected a non-empty mapping of catalog name to value")
+    catalog.vector(errs, where=f"{path}: errors")  # validates names and numbers
+    return {str(k): float(v) for k, v in errs.items()}

@@ -43,17 +43,25 @@ class Identifiability:
         return float(s[0] / s[-1]) if self.rank else float("inf")
 
     def describe(self) -> list[str]:
-        """One line per dependent parameter, e.g. 'dh0 acts only together with dz76_1 (...), ...'."""
+        """Statements on the dependent parameters: the inert ones in one line, then one per combination."""
+        inert = [d for d in self.dependent if not self.combinations[d]]
         out = []
+        if inert:
+            out.append(f"no effect on these measurements, fixed at 0: {', '.join(inert)}")
         for dep in self.dependent:
             combo = self.combinations[dep]
-            if not combo:
-                out.append(f"{dep}: no effect on these measurements; fixed at 0")
-            else:
+            if combo:
                 terms = " ".join(f"{c:+.4g}·{n}" for n, c in combo)
                 out.append(f"{dep} acts only together with [{terms}]; fixed at 0, its effect is "
                            f"credited to those")
         return out
+
+    def statement(self, name: str) -> str:
+        """The statement on one dependent parameter."""
+        combo = self.combinations[name]
+        if not combo:
+            return "no effect on these measurements; fixed at 0"
+        return "acts only together with [" + " ".join(f"{c:+.4g}·{n}" for n, c in combo) + "]; fixed at 0"
 
     def to_dict(self) -> dict:
         return {

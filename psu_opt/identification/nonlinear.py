@@ -33,7 +33,10 @@ from psu_opt.kinematics.rotation import matrix_from_r9
 
 log = logging.getLogger(__name__)
 
-IPOPT_TOL = 1e-10
+IPOPT_TOL = 1e-8
+#: Not expanded to SX: building the expanded NLP costs about 1.5 s at 54 poses, against about 0.4 s
+#: more solve time without it, and a ``calibrate`` call builds it once.
+MAP_MODE, MAP_WORKERS = "serial", 1
 
 
 @dataclass
@@ -109,10 +112,10 @@ def _solver(config: Config, kind: str, index: tuple, tol: tuple, n_poses: int, l
     D = cs.reshape(p[: 3 * n_poses], 3, n_poses)
     Y = cs.reshape(p[3 * n_poses: (3 + n_y) * n_poses], n_y, n_poses)
     W = cs.reshape(p[(3 + n_y) * n_poses:], n_w, n_poses)
-    G, S = pose_f.map(n_poses, "serial")(Z, D, cs.repmat(x, 1, n_poses), Y, W)
+    G, S = pose_f.map(n_poses, MAP_MODE, MAP_WORKERS)(Z, D, cs.repmat(x, 1, n_poses), Y, W)
     f = 0.5 * cs.sum2(cs.sum1(robust_rho(S, loss, c)))
     nlp = {"x": cs.vertcat(x, cs.vec(Z)), "p": p, "f": f, "g": cs.vec(G)}
-    opts = {"print_time": False, "expand": True, "ipopt": {"print_level": 0, "sb": "yes", "tol": IPOPT_TOL,
+    opts = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "tol": IPOPT_TOL,
                                           "max_iter": max_iter, "mu_strategy": "adaptive"}}
     return cs.nlpsol("calibration_nlp", "ipopt", nlp, opts)
 

@@ -122,3 +122,11 @@ def _ry(a):
     c, s = np.cos(a), np.sin(a)
     z, o = np.zeros_like(a), np.ones_like(a)
     return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
+
+
+def angles_deg_for_output(angles_rad: np.ndarray) -> np.ndarray:
+    """(N, 3) angles in rad -> degrees as written to files: psi in [0, 360), phi in [-180, 180)."""
+    out = np.degrees(angles_rad)
+    out[:, 0] = wrap_deg(out[:, 0], 0.0)
+    out[:, 2] = wrap_deg(out[:, 2], -180.0)
+    return out
