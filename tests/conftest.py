@@ -43,3 +43,26 @@ def write_config(tmp_path):
         p.write_text(yaml.safe_dump(data))
         return p
     return _write
+
+
+#: Table 5's given errors (paper units: mm, deg), by catalog name.
+TABLE5_GIVEN = dict(zip(
+    ["dd_1", "dx01_1", "dy01_1", "da01_1", "db01_1", "dl_1", "dz76_1",
+     "dd_2", "dx01_2", "dy01_2", "da01_2", "db01_2", "dl_2", "dz76_2",
+     "dd_3", "dx01_3", "dy01_3", "da01_3", "db01_3", "dl_3", "dz76_3",
+     "dh", "dh0", "lc_T1_x", "lc_T1_y", "lc_T1_z"],
+    [0.8, 0.4, 0.3, 0.05, 0.01, 1.0, 0.2, 0.7, 0.5, 0.2, 0.1, 0.01, 1.0, 0.3,
+     0.5, 0.1, 0.2, 0.06, 0.02, 1.0, 0.4, 0.8, 0.8, 0.5, 0.6, 0.8]))
+
+
+def workspace_poses(cfg, n: int, seed: int) -> np.ndarray:
+    """(n, 3) nominal actuator values at poses drawn uniformly over the workspace."""
+    rng = np.random.default_rng(seed)
+    return nominal_model(cfg.geometry, cfg.workspace).inverse_angles(random_angles(cfg, n, rng))
+
+
+def with_identification(cfg, **options):
+    """``cfg`` with identification options replaced."""
+    import dataclasses
+
+    return dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, **options))

@@ -70,3 +70,69 @@ def test_console_script_help_and_usage_error():
     assert r.returncode == 0 and "compensate" in r.stdout and "predict" in r.stdout
     r = subprocess.run([sys.executable, "-m", "psu_opt.cli", "frobnicate"], capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.count("\n") == 1
+
+
+ERRORS_YAML = "errors: {dd_1: 0.8, dl_2: 1.0, da01_3: 0.06, dh: 0.8, lc_T1_x: 0.5}\n"
+
+
+def _poses_csv(tmp_path, n=30, seed=21):
+    rng = np.random.default_rng(seed)
+    ang = np.column_stack([rng.uniform(0, 360, n), rng.uniform(0, 30, n), rng.uniform(-60, -15, n)])
+    return _write(tmp_path / "poses.csv", "psi_deg,theta_deg,phi_deg\n"
+                  + "\n".join(",".join(f"{x:.6f}" for x in r) for r in ang) + "\n")
+
+
+def test_simulate_calibrate_compensate_predict(tmp_path, capsys):
+    import yaml
+
+    poses = _poses_csv(tmp_path)
+    errors = _write(tmp_path / "errors.yaml", ERRORS_YAML)
+    data, model = tmp_path / "data.csv", tmp_path / "model.yaml"
+    assert main(["simulate", str(PAPER_CONFIG), str(poses), "--errors", str(errors), "--out", str(data),
+                 "--seed", "4", "--noise-mm", "0"]) == 0
+    assert main(["calibrate", str(PAPER_CONFIG), str(data), "--out", str(model), "--method", "iterated"]) == 0
+    out = capsys.readouterr().out
+    assert "identifiable: 49 of 90 parameters" in out, out
+    import re
+
+    # Which member of the w-shift group is dropped depends on the poses; the group does not.
+    assert re.search(r"lc_T\d_z acts only together with \[.*dz76_1.*dh0", out), out
+    doc = yaml.safe_load(model.read_text())
+    for name, value in yaml.safe_load(ERRORS_YAML)["errors"].items():
+        assert abs(doc["identified"][name]["value"] - value) < 1e-7
+    # The calibrated model's commands put the simulated manipulator where it was asked to go.
+    cmds, pred = tmp_path / "cmds.csv", tmp_path / "pred.csv"
+    assert main(["compensate", str(model), str(poses), "--out", str(cmds)]) == 0
+    assert main(["predict", str(model), str(cmds), "--out", str(pred)]) == 0
+    a = read_table(poses, numeric=["psi_deg", "theta_deg", "phi_deg"]).matrix(["psi_deg", "theta_deg", "phi_deg"])
+    p = read_table(pred, numeric=["d1_mm", "d2_mm", "d3_mm", "psi_deg", "theta_deg", "phi_deg"])
+    got = p.matrix(["psi_deg", "theta_deg", "phi_deg"])
+    dpsi = (got[:, 0] - a[:, 0] + 180) % 360 - 180
+    assert np.abs(dpsi * np.sin(np.radians(a[:, 1]))).max() < 1e-6 and np.abs(got[:, 1:] - a[:, 1:]).max() < 1e-6
+
+
+@pytest.mark.parametrize("body,match", [
+    ("pose,d1_mm,d2_mm,d3_mm,target,x_mm,y_mm,z_mm\n0,380,380,380,T1,1,2,3\n0,380,380,380,T1,1,2,3\n",
+     r"data\.csv:3: pose 0, target T1 was already read at line 2"),
+    ("pose,d1_mm,d2_mm,d3_mm,target,x_mm,y_mm,z_mm\n0,380,380,380,T1,1,2,3\n",
+     r"data\.csv: too few poses for the chosen parameters"),
+    ("pose,d1_mm,d2_mm,d3_mm,target,x_mm\n", r"data\.csv:1: missing column 'y_mm'"),
+])
+def test_calibrate_bad_data_gives_one_line_and_no_model(tmp_path, capsys, body, match):
+    import re
+
+    data = _write(tmp_path / "data.csv", body)
+    model = tmp_path / "model.yaml"
+    assert main(["calibrate", str(PAPER_CONFIG), str(data), "--out", str(model)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and re.search(match, err), err
+    assert not model.exists()
+
+
+def test_simulate_rejects_unknown_error_names(tmp_path, capsys):
+    poses = _poses_csv(tmp_path, n=3)
+    errors = _write(tmp_path / "errors.yaml", "errors: {dl_7: 1.0}\n")
+    out = tmp_path / "d.csv"
+    assert main(["simulate", str(PAPER_CONFIG), str(poses), "--errors", str(errors), "--out", str(out)]) == 2
+    assert "errors.yaml: errors: dl_7: unknown error name" in capsys.readouterr().err
+    assert not out.exists()

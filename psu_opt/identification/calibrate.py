@@ -133,7 +133,8 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
         values[nm] = float(x[i] * to_user[i])
         std[nm] = float(np.sqrt(max(cov[i, i], 0.0)) * to_user[i])
     dof = pr.m - (lin.effective_parameters if method == "linear" else len(base))
-    residuals, flagged = _residual_report(pr, ev.r, dof)
+    J_final = A0 if method == "linear" else J
+    residuals, flagged = _residual_report(pr, ev.r, dof, J_final)
     return CalibrationResult(config=config, method=method, names=pr.names, identifiability=idf, values=values,
                              std=std, solver=solver, residuals=residuals, flagged=flagged,
                              linearisation_bias=bias, covariance_scaled=cov)
@@ -176,7 +177,33 @@ def _row_weights(pr: CalibrationProblem, r: np.ndarray, opts) -> np.ndarray:
     return np.repeat(robust_weight(s, opts.robust_loss, opts.robust_scale_sigma), 3)
 
 
-def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float):
+def snoop_outliers(J: np.ndarray, r: np.ndarray, k_sigma: float, max_share: float = 0.1) -> dict[int, float]:
+    """Readings (3-row blocks) more than ``k_sigma`` off, found one at a time (data snooping).
+
+    A least-squares fit spreads one gross error over many readings, so a plain threshold flags
+    innocent neighbours. Instead the worst reading is flagged, the fit is updated without it (a
+    linear update about the solution), and the search repeats. Returns {reading: residual norm in
+    sigma, measured against the fit without the flagged readings}.
+    """
+    n_read = len(r) // 3
+    keep = np.ones(n_read, dtype=bool)
+    flagged: dict[int, float] = {}
+    res = r.copy()
+    for _ in range(max(1, int(max_share * n_read))):
+        norms = np.sqrt((res.reshape(-1, 3) ** 2).sum(axis=1))
+        norms_kept = np.where(keep, norms, -np.inf)
+        j = int(np.argmax(norms_kept))
+        if norms_kept[j] <= k_sigma:
+            break
+        keep[j] = False
+        rows = np.repeat(keep, 3)
+        delta = np.linalg.lstsq(J[rows], r[rows], rcond=None)[0]
+        res = r - J @ delta
+        flagged = {i: float(np.linalg.norm(res[3 * i: 3 * i + 3])) for i in np.flatnonzero(~keep)}
+    return flagged
+
+
+def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float, J: np.ndarray):
     """Residual statistics in user units (mm, or deg for orientation data) and flagged readings."""
     meas = pr.meas
     points = meas.kind == "points"
@@ -198,8 +225,8 @@ def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float):
         sel = per_reading[pose_of == k]
         per_pose.append({"pose": meas.pose_ids[k], "rms": float(np.sqrt(np.mean(sel ** 2)) * to_unit)})
     flagged = []
-    k_sigma = pr.config.identification.flag_sigma
-    for j in np.flatnonzero(per_reading > k_sigma):
+    snooped = snoop_outliers(J, r, pr.config.identification.flag_sigma)
+    for j, size_sigma in sorted(snooped.items(), key=lambda kv: -kv[1]):
         p = int(pose_of[j])
         if points:
             t = int(target_of[j])
@@ -208,7 +235,7 @@ def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float):
             where = meas.pose_where(p)
         flagged.append({"where": where, "pose": meas.pose_ids[p],
                         "target": names[int(target_of[j])] if points else None,
-                        "sigma": float(per_reading[j]), "size": float(per_reading[j] * to_unit)})
+                        "sigma": size_sigma, "size": size_sigma * to_unit})
     chi2 = float(r @ r)
     residuals = {"unit": unit, "rms": float(np.sqrt(np.mean(per_reading ** 2)) * to_unit),
                  "max": float(per_reading.max() * to_unit), "chi2": chi2, "dof": float(dof),
