@@ -77,6 +77,14 @@ class Measurements:
         mask[self.reading_pose, self.reading_target] = True
         return P, mask
 
+    def with_targets(self, targets: list[int]) -> "Measurements":
+        """Only the readings of the listed target indices (e.g. the paper's single point P)."""
+        keep = np.isin(self.reading_target, targets)
+        return Measurements(source=self.source, kind=self.kind, pose_ids=self.pose_ids, pose_lines=self.pose_lines,
+                            d_mm=self.d_mm, commanded_deg=self.commanded_deg, reading_pose=self.reading_pose[keep],
+                            reading_target=self.reading_target[keep], xyz_mm=self.xyz_mm[keep],
+                            reading_lines=self.reading_lines[keep])
+
     def subset(self, poses: np.ndarray) -> "Measurements":
         """The measurements of the listed pose indices (for held-out validation)."""
         poses = np.asarray(poses, dtype=int)

@@ -36,9 +36,10 @@ class Context:
 
 
 def _kinds() -> dict[str, tuple[dict[str, Any], Callable]]:
-    from psu_opt.experiments import sensitivity, verify, workspace
+    from psu_opt.experiments import calibration, sensitivity, verify, workspace
 
     return {
+        "simulate_calibration": (calibration.DEFAULTS, calibration.run),
         "workspace": (workspace.DEFAULTS, workspace.run),
         "verify_error_model": (verify.DEFAULTS, verify.run),
         "sensitivity": (sensitivity.DEFAULTS, sensitivity.run),

@@ -1,0 +1,59 @@
+"""Validation on held-out poses: how close the commanded platform gets, before and after calibration.
+
+Orientation errors are reported as the geodesic angle (the honest single number) and as
+(dpsi, dtheta, dphi) like the paper's Tables 6-7; dpsi is ill-conditioned at small tilt.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from psu_opt.kinematics import geodesic_angle_np, nominal_model
+from psu_opt.measurement import measurement_model
+from psu_opt.sensitivity import angle_errors_deg
+
+
+@dataclass
+class PoseErrors:
+    """Per-pose errors: geodesic (N,) and (dpsi, dtheta, dphi) (N, 3), degrees."""
+
+    geodesic_deg: np.ndarray
+    angles_deg: np.ndarray
+
+    def summary(self) -> dict:
+        a = np.abs(self.angles_deg)
+        return {"geodesic_max_deg": float(self.geodesic_deg.max()),
+                "geodesic_rms_deg": float(np.sqrt(np.mean(self.geodesic_deg ** 2))),
+                "max_abs_deg": dict(zip(("dpsi", "dtheta", "dphi"), a.max(axis=0).tolist())),
+                "rms_deg": dict(zip(("dpsi", "dtheta", "dphi"), np.sqrt(np.mean(self.angles_deg ** 2, axis=0)).tolist()))}
+
+
+def pose_errors(R_target: np.ndarray, R_reached: np.ndarray) -> PoseErrors:
+    return PoseErrors(np.degrees(geodesic_angle_np(R_target, R_reached)), angle_errors_deg(R_target, R_reached))
+
+
+def reached_rotations(config, eps_true: np.ndarray, d_mm: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) orientation (fitted target frame) of the true chain at actuator values d."""
+    return measurement_model(config).fitted_rotation(d_mm, eps_true)
+
+
+def compensation_errors(config, eps_true: np.ndarray, manipulator, angles_rad: np.ndarray,
+                        labels: list[str] | None = None) -> PoseErrors:
+    """Command each target with ``manipulator`` and measure where the true manipulator goes."""
+    d = manipulator.commands(angles_rad, labels)
+    R_target = nominal_model(config.geometry, config.workspace).rotations(angles_rad)
+    return pose_errors(R_target, reached_rotations(config, eps_true, d))
+
+
+def platform_errors(config, eps_true: np.ndarray, manipulator, angles_rad: np.ndarray) -> PoseErrors:
+    """Like :func:`compensation_errors`, for the platform frame itself: the true chain's R_P against
+    the platform orientation the model aimed for (target R_off^T, R_off its target-offset tilt)."""
+    from psu_opt.errors.chain import error_chain
+
+    d = manipulator.commands(angles_rad)
+    R_target = nominal_model(config.geometry, config.workspace).rotations(angles_rad)
+    offset = getattr(manipulator, "frame_offset", np.eye(3))
+    R_true, _, _ = error_chain(config).pose(d, eps_true)
+    return pose_errors(R_target @ offset.T, R_true)
