@@ -35,6 +35,9 @@ from psu_opt.measurement import Measurements
 
 log = logging.getLogger(__name__)
 
+#: A base parameter whose sigma exceeds this many tolerances (identification scales) is reported
+#: as poorly determined: the data do not pin it below its own design tolerance.
+POOR_FACTOR = 1.0
 #: The iterated solve stops when the largest scaled step falls below this.
 STEP_TOL = 1e-11
 
@@ -54,6 +57,8 @@ class CalibrationResult:
     flagged: list[dict] = field(default_factory=list)
     linearisation_bias: dict[str, float] | None = None
     covariance_scaled: np.ndarray | None = None
+    #: {name: sigma / tolerance} of the base parameters with sigma above POOR_FACTOR tolerances.
+    poorly_determined: dict[str, float] = field(default_factory=dict)
 
     def lines(self) -> list[str]:
         """A short human summary, as ``calibrate`` prints it."""
@@ -63,6 +68,10 @@ class CalibrationResult:
                f"identifiable: {idf.rank} of {len(self.names)} parameters "
                f"(condition number {idf.condition_number:.3g} of the tolerance-scaled H)"]
         out += [f"  {s}" for s in idf.describe()]
+        if self.poorly_determined:
+            worst = sorted(self.poorly_determined.items(), key=lambda kv: -kv[1])
+            out.append(f"poorly determined (sigma above {POOR_FACTOR:g} tolerance): "
+                       + ", ".join(f"{n} ({v:.3g}x)" for n, v in worst))
         r = self.residuals
         out.append(f"residual RMS {r['rms']:.4g} {r['unit']} per reading, chi2/dof {r['chi2_per_dof']:.3g}")
         for f in self.flagged[:10]:
@@ -132,12 +141,14 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
     for i, nm in enumerate(idf.base):
         values[nm] = float(x[i] * to_user[i])
         std[nm] = float(np.sqrt(max(cov[i, i], 0.0)) * to_user[i])
+    poor = {nm: float(np.sqrt(max(cov[i, i], 0.0))) for i, nm in enumerate(idf.base)
+            if np.sqrt(max(cov[i, i], 0.0)) > POOR_FACTOR}
     dof = pr.m - (lin.effective_parameters if method == "linear" else len(base))
     J_final = A0 if method == "linear" else J
     residuals, flagged = _residual_report(pr, ev.r, dof, J_final)
     return CalibrationResult(config=config, method=method, names=pr.names, identifiability=idf, values=values,
                              std=std, solver=solver, residuals=residuals, flagged=flagged,
-                             linearisation_bias=bias, covariance_scaled=cov)
+                             linearisation_bias=bias, covariance_scaled=cov, poorly_determined=poor)
 
 
 def _expand(x_base: np.ndarray, base: np.ndarray, pr: CalibrationProblem) -> np.ndarray:

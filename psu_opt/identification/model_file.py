@@ -68,6 +68,7 @@ def model_dict(result: CalibrationResult, meas: Measurements) -> dict:
         "identified": {n: {"value": result.values[n], "std": result.std[n], "unit": cat.entry(n).unit}
                        for n in idf.base},
         "fixed": statements,
+        "poorly_determined_sigma_in_tolerances": result.poorly_determined,
         "identifiability": idf.to_dict(),
         "residuals": {**result.residuals, "flagged": result.flagged},
         "solver": result.solver,

@@ -1,0 +1,106 @@
+"""Nonlinear identification end to end, against scipy.optimize.least_squares on the same residual.
+
+Run: python benchmarks/bench_identification.py [--poses 54] [--set full]
+
+Case: 54 workspace poses, 3 targets, tracker noise 0.015 mm, every base parameter of the set
+given an error of about three tolerances. Figures:
+- ``psu-opt calibrate`` wall time in a fresh process (imports, model build, identification, file);
+- in-process identification times and iterations per method;
+- the peer: scipy least_squares (Levenberg-Marquardt, finite-difference Jacobian) on the same
+  whitened residual and base set, from the same warm start, in the same process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+from paper_case import CONFIG, paper_case
+from scipy.optimize import least_squares
+
+from psu_opt.errors.catalog import build_catalog
+from psu_opt.identification import CalibrationProblem, identify
+from psu_opt.identification.linear import tikhonov
+from psu_opt.identification.problem import identification_scales
+from psu_opt.measurement import simulate, write_measurements
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--poses", type=int, default=54)
+    ap.add_argument("--set", default="full")
+    args = ap.parse_args()
+    cfg, kin, R, rng = paper_case(args.poses, seed=1)
+    cat = build_catalog(cfg)
+    d = kin.inverse(R)
+    zero = simulate(cfg, d, np.zeros(len(cat)), rng, noise_std_mm=0.0)
+    base = identify(cfg, zero, "iterated", args.set).identifiability.base
+    scales = identification_scales(cat, base) / cat.scales(base)
+    given = dict(zip(base, (3 * scales * rng.uniform(-1, 1, len(base))).tolist()))
+    meas = simulate(cfg, d, cat.vector(given), rng)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        data, model = Path(tmp) / "data.csv", Path(tmp) / "model.yaml"
+        write_measurements(data, meas, cfg.tracker.target_names)
+        cfg_file = Path(tmp) / "cfg.yaml"
+        doc = yaml.safe_load(CONFIG.read_text())
+        doc["identification"] = {"parameters": args.set}
+        cfg_file.write_text(yaml.safe_dump(doc))
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "psu_opt.cli", "calibrate", str(cfg_file), str(data), "--out",
+                        str(model)], check=True, capture_output=True)
+        t_cli = time.perf_counter() - t
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "import psu_opt.cli, psu_opt.identification"], check=True)
+        t_import = time.perf_counter() - t
+
+    fits = {}
+    for m in ("linear", "iterated", "nonlinear"):
+        t = time.perf_counter()
+        fits[m] = identify(cfg, meas, m, args.set)
+        fits[m].solver["wall"] = time.perf_counter() - t
+
+    # The peer: the same residual, base set and warm start, Levenberg-Marquardt with FD Jacobian.
+    pr = CalibrationProblem(cfg, meas, args.set)
+    bidx = np.array([pr.names.index(n) for n in base])
+    t = time.perf_counter()
+    ev0 = pr.evaluate(np.zeros(len(pr.names)))
+    A0 = pr.linear_jacobian()[:, bidx] * pr.tol[bidx]
+    x0 = tikhonov(A0, -ev0.r, "gcv").x
+    z_cache = {"z": ev0.z}
+
+    def residual(x):
+        full = np.zeros(len(pr.names))
+        full[bidx] = x * pr.tol[bidx]
+        ev = pr.evaluate(full, z0=z_cache["z"], check=False)
+        return np.nan_to_num(ev.r, nan=1e6)
+
+    sol = least_squares(residual, x0, method="lm", x_scale=1.0)
+    t_peer = time.perf_counter() - t
+
+    def err(values):
+        return max(abs(values[n] - given[n]) / fits["nonlinear"].std[n] for n in base)
+
+    peer_values = dict(zip(base, (sol.x * pr.tol[bidx] / pr.user_scale[bidx]).tolist()))
+    print(f"case: {args.poses} poses x 3 targets, set '{args.set}' ({len(pr.names)} entries, {len(base)} base), "
+          f"noise {cfg.tracker.noise_std_mm} mm")
+    print(f"psu-opt calibrate, fresh process: {t_cli:.2f} s (of which Python + imports {t_import:.2f} s)")
+    for m, f in fits.items():
+        print(f"{m:9s}: {f.solver['wall']:.3f} s in process, {f.solver.get('iterations')} iterations, "
+              f"{f.solver.get('status')}, worst |error|/sigma {err(f.values):.2f}, chi2 {f.residuals['chi2']:.6g}"
+              + (f", at bound: {', '.join(f.solver['at_bound'])}" if f.solver.get("at_bound") else ""))
+    print(f"poorly determined (sigma > 1 tolerance): {len(fits['nonlinear'].poorly_determined)} of {len(base)}")
+    print(f"scipy least_squares (lm, FD): {t_peer:.3f} s, {sol.nfev} residual evaluations, status {sol.status}, "
+          f"worst |error|/sigma {err(peer_values):.2f}, chi2 {2 * sol.cost:.6g} (unbounded)")
+    print(f"ratio peer / nonlinear: {t_peer / fits['nonlinear'].solver['wall']:.1f}x; "
+          f"peer / iterated: {t_peer / fits['iterated'].solver['wall']:.1f}x")
+
+
+if __name__ == "__main__":
+    main()
