@@ -24,8 +24,8 @@ from psu_opt.errors.catalog import build_catalog
 from psu_opt.errors.chain import CLOSURE_TOL, ErrorChain, error_chain
 from psu_opt.exceptions import InputError
 from psu_opt.kinematics import nominal_model
-from psu_opt.kinematics.rotation import (angles_deg_for_output, angles_from_matrix_np, matrix_from_r9,
-                                         vee_rotation_error)
+from psu_opt.kinematics.rotation import (angles_deg_for_output, angles_from_matrix_np, frame_rotation_np,
+                                         matrix_from_r9, vee_rotation_error)
 from psu_opt.measurement import fit_rotation_np, measurement_model
 
 #: Poses whose scaled Jx condition number exceeds this are refused as near-singular. Over the
@@ -80,13 +80,22 @@ class CalibratedManipulator:
         return build_catalog(self.config).vector(dict(self.errors), where=f"{self.source}: errors")
 
     @functools.cached_property
+    def measured_frame(self) -> np.ndarray:
+        """R_F of the frame_* entries: the measured frame is the fitted target frame times R_F."""
+        cat = measurement_model(self.config).chain.catalog
+        return frame_rotation_np(*(self.eps[cat.index[f"frame_{ax}"]] for ax in "abg"))
+
+    @functools.cached_property
     def frame_offset(self) -> np.ndarray:
-        """R_off: the fitted target frame is R_P R_off (identity without target offsets)."""
+        """R_off R_F: the measured orientation is R_P R_off R_F (identity without offsets).
+
+        R_off is the fixed tilt that identified target offsets give the fitted frame.
+        """
         model = measurement_model(self.config)
         cat = model.chain.catalog
         off = np.array([[self.eps[cat.index[f"lc_{t}_{ax}"]] for ax in "xyz"]
                         for t in self.config.tracker.target_names])
-        return fit_rotation_np(model.targets, (model.targets + off)[None])[0]
+        return fit_rotation_np(model.targets, (model.targets + off)[None])[0] @ self.measured_frame
 
     @property
     def kinematics(self):
@@ -114,7 +123,7 @@ class CalibratedManipulator:
 
     def predict_rotations(self, d_mm: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
         """(N, 3, 3) orientation of the fitted target frame for actuator readings."""
-        return measurement_model(self.config).fitted_rotation(d_mm, self.eps, labels=labels)
+        return measurement_model(self.config).fitted_rotation(d_mm, self.eps, labels=labels) @ self.measured_frame
 
     def predict_angles_deg(self, d_mm: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
         return angles_deg_for_output(angles_from_matrix_np(self.predict_rotations(d_mm, labels)))

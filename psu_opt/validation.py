@@ -57,3 +57,47 @@ def platform_errors(config, eps_true: np.ndarray, manipulator, angles_rad: np.nd
     offset = getattr(manipulator, "frame_offset", np.eye(3))
     R_true, _, _ = error_chain(config).pose(d, eps_true)
     return pose_errors(R_target @ offset.T, R_true)
+
+
+@dataclass
+class CrossValidation:
+    """Leave-one-pose-out: each pose predicted by a model fitted to the others, and in-sample."""
+
+    held_out: PoseErrors
+    in_sample: PoseErrors
+    predicted_deg: np.ndarray
+    fits: list
+
+
+def measured_rotations(config, meas) -> np.ndarray:
+    """(P, 3, 3) measured orientations of orientation-only data."""
+    return nominal_model(config.geometry, config.workspace).rotations(np.radians(meas.angles_deg))
+
+
+def leave_one_out(config, meas, names, method: str = "iterated") -> CrossValidation:
+    """Predict each pose's measured orientation from a model identified on the other poses.
+
+    ``meas`` are orientation-only data; ``names`` the parameter set (a subset name or list).
+    The in-sample errors use one model fitted to every pose, for comparison: held-out errors are
+    the honest figure of what compensation with such a model would leave.
+    """
+    from psu_opt.identification import identify
+    from psu_opt.identification.model_file import manipulator_from_result
+
+    if meas.kind != "orientation":
+        raise ValueError("leave_one_out works on orientation-only data")
+    R_meas = measured_rotations(config, meas)
+    P = meas.n_poses
+    predicted = np.zeros((P, 3, 3))
+    fits = []
+    for k in range(P):
+        train = meas.subset(np.array([j for j in range(P) if j != k]))
+        fit = identify(config, train, method, names)
+        fits.append(fit)
+        predicted[k] = manipulator_from_result(fit).predict_rotations(meas.d_mm[k:k + 1])[0]
+    full = identify(config, meas, method, names)
+    in_pred = manipulator_from_result(full).predict_rotations(meas.d_mm)
+    from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matrix_np
+
+    return CrossValidation(held_out=pose_errors(R_meas, predicted), in_sample=pose_errors(R_meas, in_pred),
+                           predicted_deg=angles_deg_for_output(angles_from_matrix_np(predicted)), fits=[full] + fits)

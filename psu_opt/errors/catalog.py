@@ -19,6 +19,10 @@ Conventions (the virtual prototype, :mod:`psu_opt.errors.chain`):
   frame 1. The separate 1delta x2,i is ``dx12_i`` in the full set; to first order it is the same
   column, which the identifiability analysis reports.
 - ``lc_<target>_<axis>`` is the offset of a datum target from its nominal position, O'-uvw.
+- ``frame_a``, ``frame_b``, ``frame_g`` rotate the *measured* frame relative to the frame fitted
+  to the targets, Rx(a) Ry(b) Rz(g) in body axes: how a Sec. 6 style measurement (platform plane
+  from three points, u from datum holes) may differ from the kinematic platform frame. They act
+  on orientation-only data only; target readings cannot see them.
 """
 
 from __future__ import annotations
@@ -115,7 +119,7 @@ def _s_entries() -> list[ErrorEntry]:
 def catalog_names(target_names: Sequence[str] = ()) -> list[str]:
     """All entry names for a tracker with ``target_names`` (geometric entries first)."""
     return [e.name for e in _psu_entries() + _s_entries()] + [
-        f"lc_{t}_{ax}" for t in target_names for ax in "xyz"]
+        f"lc_{t}_{ax}" for t in target_names for ax in "xyz"] + [f"frame_{ax}" for ax in "abg"]
 
 
 class Catalog:
@@ -127,6 +131,9 @@ class Catalog:
             for k, ax in enumerate("xyz"):
                 entries.append(ErrorEntry(f"lc_{t}_{ax}", f"Δl_c,{ax} ({t})", "mm", 0, f"target {t}",
                                           f"target:{t}", k, None, None, None, None))
+        for k, ax in enumerate("abg"):
+            entries.append(ErrorEntry(f"frame_{ax}", f"δ{'αβγ'[k]} (measured frame)", "deg", 0, "measured frame",
+                                      "frame", 3 + k, None, None, None, None))
         over = dict(tolerances or {})
         unknown = sorted(set(over) - {e.name for e in entries})
         if unknown:

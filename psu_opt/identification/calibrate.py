@@ -107,8 +107,15 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
     solver: dict = {"alpha": lin.alpha, "alpha_rule": lin.rule, "effective_parameters": lin.effective_parameters}
     bias = None
     x = lin.x
+    if method != "linear":
+        x = _closing_start(pr, base, x, ev0.z)
     if method == "linear":
-        ev = pr.evaluate(_expand(x, base, pr), z0=ev0.z)
+        ev = pr.evaluate(_expand(x, base, pr), z0=ev0.z, check=False)
+        if not np.all(np.isfinite(ev.r)):
+            bad = int(np.flatnonzero(~np.isfinite(ev.z).all(axis=1))[0])
+            raise InputError(f"{pr.labels[bad]}: the one-shot linear estimate is so far from nominal that the "
+                             "exact chain no longer assembles there; the errors are too large for a linearised "
+                             "identification, use --method iterated or nonlinear")
         # The stated linearisation bias: the distance to the exact model's least-squares point
         # from the same data (Gauss-Newton from here), i.e. what linearising and regularising cost.
         x_exact, _, _ = _gauss_newton(pr, base, x, ev.z, opts.max_iterations)
@@ -155,6 +162,19 @@ def _expand(x_base: np.ndarray, base: np.ndarray, pr: CalibrationProblem) -> np.
     out = np.zeros(len(pr.names))
     out[base] = x_base * pr.tol[base]
     return out
+
+
+def _closing_start(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """The linear estimate as a start, shrunk towards nominal until the exact chain closes at every pose.
+
+    A linear estimate can be far off when the errors are large; the exact solves need a start
+    where every pose still assembles.
+    """
+    for _ in range(30):
+        if np.all(np.isfinite(pr.evaluate(_expand(x, base, pr), z0=z, check=False).r)):
+            return x
+        x = 0.5 * x
+    return np.zeros_like(x)
 
 
 def _gauss_newton(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, z: np.ndarray, max_iter: int):

@@ -29,7 +29,7 @@ import numpy as np
 from psu_opt.config import Config
 from psu_opt.identification.problem import CalibrationProblem
 from psu_opt.measurement import measurement_model, orientation_std_rad
-from psu_opt.kinematics.rotation import matrix_from_r9
+from psu_opt.kinematics.rotation import matrix_from_r9, rot_x, rot_y, rot_z
 
 log = logging.getLogger(__name__)
 
@@ -87,7 +87,9 @@ def _pose_function(config: Config, kind: str, E: np.ndarray) -> cs.Function:
         s = cs.sum1(r ** 2).T * w
     else:
         y, w = cs.SX.sym("y", 9), cs.SX.sym("w", 1)
-        M = matrix_from_r9(y).T @ matrix_from_r9(r9)
+        cat = chain.catalog
+        a, b, gam = (eps[cat.index[f"frame_{ax}"]] for ax in "abg")
+        M = matrix_from_r9(y).T @ matrix_from_r9(r9) @ rot_x(a) @ rot_y(b) @ rot_z(gam)
         r = 0.5 * cs.vertcat(M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]) / sigma
         s = cs.sumsqr(r) * w
     f = cs.Function("calibration_pose", [z, d, x, y, w], [g, s], ["z", "d_mm", "x", "y", "w"], ["closure", "s"])

@@ -21,6 +21,7 @@ from psu_opt.config import Config
 from psu_opt.error_model import linear_model
 from psu_opt.exceptions import InputError
 from psu_opt.kinematics import nominal_model
+from psu_opt.kinematics.rotation import frame_rotation_np, rot_np
 from psu_opt.measurement import Measurements, measurement_model, orientation_std_rad
 
 
@@ -65,12 +66,13 @@ class CalibrationProblem:
         cat = self.chain.catalog
         spec = config.identification.parameters if names is None else names
         names = cat.subset(spec, where="identification.parameters")
-        if meas.kind == "orientation":
-            offsets = [n for n in names if n.startswith("lc_")]
-            if offsets and not isinstance(spec, str):
-                raise InputError(f"identification.parameters: {offsets[0]}: target offsets cannot be seen in "
-                                 f"orientation-only data ({meas.source}); leave them out")
-            names = [n for n in names if not n.startswith("lc_")]
+        hidden = "lc_" if meas.kind == "orientation" else "frame_"
+        unseen = [n for n in names if n.startswith(hidden)]
+        if unseen and not isinstance(spec, str):
+            what = ("target offsets cannot be seen in orientation-only data" if hidden == "lc_" else
+                    "the measured-frame rotation acts on orientation-only data only, not on target readings")
+            raise InputError(f"identification.parameters: {unseen[0]}: {what} ({meas.source}); leave it out")
+        names = [n for n in names if not n.startswith(hidden)]
         self.names = names
         self.index = np.array([cat.index[n] for n in names], dtype=int)
         self.tol = identification_scales(cat, names)
@@ -112,7 +114,23 @@ class CalibrationProblem:
         if z0 is None:
             z0 = self.chain.nominal_joints(self.R_nominal)
         pts, R, z = self.model.predict(self.meas.d_mm, eps, z0=z0, labels=self.labels, check=check)
-        return Evaluation(self._residual(pts, R), z, R)
+        # What orientation-only data see: the platform frame turned by the measured-frame rotation.
+        R_seen = R @ self._frame(eps_set)[0] if self.meas.kind == "orientation" else R
+        return Evaluation(self._residual(pts, R_seen), z, R_seen)
+
+    def _frame(self, eps_set: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Measured-frame rotation R_F (Eq. in the catalog) and its body Jacobian (3, n_set)."""
+        eps = self.full(eps_set)
+        cat = self.chain.catalog
+        a, b, g = (eps[cat.index[f"frame_{ax}"]] for ax in "abg")
+        RF = frame_rotation_np(a, b, g)
+        J = np.zeros((3, len(self.names)))
+        axes = {"frame_a": rot_np("z", g).T @ rot_np("y", b).T @ np.array([1.0, 0, 0]),
+                "frame_b": rot_np("z", g).T @ np.array([0, 1.0, 0]), "frame_g": np.array([0, 0, 1.0])}
+        for k, n in enumerate(self.names):
+            if n in axes:
+                J[:, k] = axes[n]
+        return RF, J
 
     def _residual(self, pts: np.ndarray, R: np.ndarray) -> np.ndarray:
         if self.meas.kind == "points":
@@ -135,6 +153,11 @@ class CalibrationProblem:
     def jacobian(self, eps_set: np.ndarray, ev: Evaluation) -> np.ndarray:
         """Exact whitened Jacobian (m, n_set) at ``eps_set`` (internal units), implicit through closure."""
         J_read, J_rot = self.model.jacobians(ev.z, self.meas.d_mm, self.full(eps_set))
+        if self.meas.kind == "orientation":
+            RF, JF = self._frame(eps_set)
+            # Body rate of R_P R_F: R_F^T w_P + w_F.
+            J_rot = RF.T @ J_rot
+            J_rot[:, :, self.index] += JF
         return self._stack(J_read, J_rot, ev.R)
 
     def linear_jacobian(self) -> np.ndarray:
@@ -157,6 +180,7 @@ class CalibrationProblem:
             dp[:, :, off] += R
             J_read[:, 3 * t: 3 * t + 3, :] = Rt @ dp
         J_rot = np.swapaxes(R, 1, 2) @ Jc[:, 3:, :]
+        J_rot[:, :, self.index] += self._frame(np.zeros(len(self.names)))[1]
         return self._stack(J_read, J_rot, R)
 
     def per_pose(self, values: np.ndarray) -> list[np.ndarray]:

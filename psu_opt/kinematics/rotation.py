@@ -6,6 +6,8 @@ the edges (CSV output, tests). Both follow the same formulas.
 
 from __future__ import annotations
 
+import math
+
 import casadi as cs
 import numpy as np
 
@@ -130,3 +132,16 @@ def angles_deg_for_output(angles_rad: np.ndarray) -> np.ndarray:
     out[:, 0] = wrap_deg(out[:, 0], 0.0)
     out[:, 2] = wrap_deg(out[:, 2], -180.0)
     return out
+
+
+def rot_np(axis: str, a: float) -> np.ndarray:
+    """3x3 elementary rotation about ``axis`` ('x', 'y' or 'z') by ``a`` rad."""
+    c, s = math.cos(a), math.sin(a)
+    return {"x": np.array([[1, 0, 0], [0, c, -s], [0, s, c]]),
+            "y": np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]),
+            "z": np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])}[axis]
+
+
+def frame_rotation_np(a: float, b: float, g: float) -> np.ndarray:
+    """Rx(a) Ry(b) Rz(g), the measured-frame rotation of the catalog's frame_* entries."""
+    return rot_np("x", a) @ rot_np("y", b) @ rot_np("z", g)
