@@ -103,3 +103,20 @@ def identified_bars(path: Path, labels: list[str], truth: list[float], series: d
     ax.set_ylabel("error (mm or deg)")
     ax.legend(fontsize=7, ncol=2)
     _save(fig, path)
+
+
+def error_curves(path: Path, labels: list[str], series: dict[str, np.ndarray], geodesic: dict[str, np.ndarray]) -> None:
+    """Fig. 13: per-pose angle errors (dpsi, dtheta, dphi) and the geodesic angle for each series."""
+    fig, axes = plt.subplots(4, 1, figsize=(9, 8), sharex=True)
+    x = np.arange(len(labels))
+    for name, err in series.items():
+        for k in range(3):
+            axes[k].plot(x, err[:, k], "o-", ms=3, lw=1, label=name)
+        axes[3].plot(x, geodesic[name], "o-", ms=3, lw=1, label=name)
+    for ax, lab in zip(axes, ["Δψ (deg)", "Δθ (deg)", "Δφ (deg)", "geodesic (deg)"]):
+        ax.set_ylabel(lab)
+        ax.axhline(0, color="0.7", lw=0.5)
+    axes[0].legend(fontsize=7, ncol=2)
+    axes[3].set_xticks(x, labels, fontsize=7, rotation=90 if len(labels) > 20 else 0)
+    axes[3].set_xlabel("pose")
+    _save(fig, path)

@@ -36,9 +36,11 @@ class Context:
 
 
 def _kinds() -> dict[str, tuple[dict[str, Any], Callable]]:
-    from psu_opt.experiments import calibration, sensitivity, verify, workspace
+    from psu_opt.experiments import calibration, compensation, sensitivity, verify, workspace
 
     return {
+        "compensation": (compensation.SIM_DEFAULTS, compensation.run_simulated),
+        "paper_data": (compensation.PAPER_DEFAULTS, compensation.run_paper),
         "simulate_calibration": (calibration.DEFAULTS, calibration.run),
         "workspace": (workspace.DEFAULTS, workspace.run),
         "verify_error_model": (verify.DEFAULTS, verify.run),

@@ -1,0 +1,114 @@
+"""Compensation with a calibrated model, held-out validation and leave-one-pose-out."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from psu_opt.cli import main
+from psu_opt.compensation import CalibratedManipulator, NominalManipulator
+from psu_opt.errors.catalog import build_catalog
+from psu_opt.identification import identify
+from psu_opt.identification.model_file import manipulator_from_result, save_model
+from psu_opt.identification.problem import identification_scales, skew_vee_np
+from psu_opt.kinematics import nominal_model
+from psu_opt.measurement import orientation_std_rad, simulate
+from psu_opt.validation import compensation_errors, leave_one_out, measured_rotations
+from tests.conftest import random_angles, workspace_poses
+
+
+def _errors(cfg, names, scale, seed):
+    cat = build_catalog(cfg)
+    rng = np.random.default_rng(seed)
+    s = scale * identification_scales(cat, names) / cat.scales(names)
+    return dict(zip(names, (s * rng.choice([-1.0, 1.0], len(names)) * rng.uniform(0.5, 1.0, len(names))).tolist()))
+
+
+def test_compensating_with_the_true_errors_is_exact(cfg):
+    cat = build_catalog(cfg)
+    names = cat.subset("paper-18-types") + ["dd_1", "dd_2", "dd_3", "lc_T2_x", "lc_T3_z"]
+    truth = _errors(cfg, names, 3.0, seed=1)
+    ang = random_angles(cfg, 100, np.random.default_rng(2))
+    exact = compensation_errors(cfg, cat.vector(truth), CalibratedManipulator(cfg, tuple(truth.items())), ang)
+    nominal = compensation_errors(cfg, cat.vector(truth), NominalManipulator(cfg), ang)
+    assert np.radians(exact.geodesic_deg.max()) < 1e-9
+    assert nominal.geodesic_deg.max() > 0.1
+
+
+def test_errors_identified_from_noise_free_data_compensate_to_1e6_rad(cfg):
+    names = build_catalog(cfg).subset("paper-18-types")
+    truth = _errors(cfg, names, 3.0, seed=3)
+    eps = build_catalog(cfg).vector(truth)
+    meas = simulate(cfg, workspace_poses(cfg, 54, seed=4), eps, np.random.default_rng(0), noise_std_mm=0.0)
+    fit = identify(cfg, meas, "nonlinear", "full")
+    held = compensation_errors(cfg, eps, manipulator_from_result(fit), random_angles(cfg, 100, np.random.default_rng(5)))
+    assert np.radians(held.geodesic_deg.max()) < 1e-6
+
+
+def test_realistic_noise_improves_the_held_out_maximum_50_fold(cfg):
+    names = build_catalog(cfg).subset("paper-18-types")
+    truth = _errors(cfg, names, 5.0, seed=0)
+    eps = build_catalog(cfg).vector(truth)
+    meas = simulate(cfg, workspace_poses(cfg, 54, seed=6), eps, np.random.default_rng(7), noise_std_mm=0.015)
+    fit = identify(cfg, meas, "nonlinear", "full")
+    ang = random_angles(cfg, 200, np.random.default_rng(8))
+    before = compensation_errors(cfg, eps, NominalManipulator(cfg), ang).geodesic_deg.max()
+    after = compensation_errors(cfg, eps, manipulator_from_result(fit), ang).geodesic_deg.max()
+    print(f"held-out max geodesic: before {before:.4f} deg, after {after:.5f} deg, {before / after:.0f}x")
+    assert before / after >= 50
+
+
+def test_unreachable_targets_name_the_row_and_write_nothing(cfg, tmp_path, capsys):
+    truth = _errors(cfg, ["dl_1", "dd_2", "dh"], 3.0, seed=9)
+    meas = simulate(cfg, workspace_poses(cfg, 20, seed=10), build_catalog(cfg).vector(truth), np.random.default_rng(0),
+                    noise_std_mm=0.0)
+    fit = identify(cfg, meas, "iterated", ["dl_1", "dd_2", "dh"])
+    model = tmp_path / "model.yaml"
+    save_model(model, fit, meas)
+    targets = tmp_path / "t.csv"
+    targets.write_text("psi_deg,theta_deg,phi_deg\n10,10,-30\n45,20,120\n")
+    out = tmp_path / "cmds.csv"
+    assert main(["compensate", str(model), str(targets), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "t.csv:3 (psi=45.0000, theta=20.0000, phi=120.0000 deg) is unreachable" in err
+    assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def orientation_case(cfg):
+    cfg = dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, method="iterated"))
+    names = ["frame_g", "dd_1", "dd_2", "dd_3", "dl_1", "dl_2", "dl_3"]
+    truth = {"frame_g": 0.8, "dd_1": 0.5, "dd_2": -0.3, "dd_3": 0.2, "dl_1": 0.6, "dl_2": -0.4, "dl_3": 0.3}
+    return cfg, names, build_catalog(cfg).vector(truth), workspace_poses(cfg, 12, seed=11)
+
+
+def test_leave_one_out_is_exact_when_the_model_is(orientation_case):
+    cfg, names, eps, d = orientation_case
+    meas = simulate(cfg, d, eps, np.random.default_rng(0), kind="orientation", noise_std_mm=0.0)
+    cv = leave_one_out(cfg, meas, names)
+    assert cv.held_out.geodesic_deg.max() < 1e-7 and cv.in_sample.geodesic_deg.max() < 1e-7
+
+
+def test_leave_one_out_matches_the_deletion_formula(orientation_case):
+    """Held-out residuals equal (I - H_kk)^-1 r_k from the full fit's hat matrix, to first order."""
+    cfg, names, eps, d = orientation_case
+    meas = simulate(cfg, d, eps, np.random.default_rng(1), kind="orientation", noise_std_mm=0.015)
+    cv = leave_one_out(cfg, meas, names)
+    full = cv.fits[0]
+    from psu_opt.identification import CalibrationProblem
+
+    pr = CalibrationProblem(cfg, meas, names)
+    x = np.array([full.values[n] for n in pr.names]) * pr.user_scale
+    ev = pr.evaluate(x)
+    J = pr.jacobian(x, ev)
+    H = J @ np.linalg.solve(J.T @ J, J.T)
+    R_meas = measured_rotations(cfg, meas)
+    R_pred = nominal_model(cfg.geometry, cfg.workspace).rotations(np.radians(cv.predicted_deg))
+    held = skew_vee_np(np.swapaxes(R_meas, 1, 2) @ R_pred) / orientation_std_rad(cfg)
+    r = ev.r.reshape(-1, 3)
+    for k in range(meas.n_poses):
+        Hkk = H[3 * k: 3 * k + 3, 3 * k: 3 * k + 3]
+        expected = np.linalg.solve(np.eye(3) - Hkk, r[k])
+        assert np.allclose(held[k], expected, rtol=2e-3, atol=2e-3 * np.abs(expected).max())
+    # Held-out errors exceed in-sample ones: the honest figure is the larger.
+    assert cv.held_out.summary()["geodesic_rms_deg"] > cv.in_sample.summary()["geodesic_rms_deg"]
