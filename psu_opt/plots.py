@@ -91,17 +91,19 @@ def bars(path: Path, labels: list[str], values: np.ndarray, ylabel: str) -> None
     _save(fig, path)
 
 
-def identified_bars(path: Path, labels: list[str], truth: list[float], series: dict[str, list[float]]) -> None:
-    """Fig. 10: recoverable (given) against identified values, per parameter."""
+def identified_bars(path: Path, labels: list[str], given: list[float], recoverable: list[float],
+                    series: dict[str, list[float]]) -> None:
+    """Fig. 10: given and recoverable against identified values, per parameter."""
     fig, ax = plt.subplots(figsize=(11, 4))
     x = np.arange(len(labels))
-    w = 0.8 / (1 + len(series))
-    ax.bar(x - 0.4 + w / 2, truth, w, label="given (recoverable)", color="0.4")
+    w = 0.8 / (2 + len(series))
+    ax.bar(x - 0.4 + w / 2, given, w, label="given", color="0.75")
+    ax.bar(x - 0.4 + 1.5 * w, recoverable, w, label="recoverable from these data", color="0.35")
     for k, (name, vals) in enumerate(series.items()):
-        ax.bar(x - 0.4 + w * (k + 1.5), vals, w, label=name, alpha=0.8)
+        ax.bar(x - 0.4 + w * (k + 2.5), vals, w, label=name, alpha=0.8)
     ax.set_xticks(x, labels, rotation=60, fontsize=8)
     ax.set_ylabel("error (mm or deg)")
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=7, ncol=3)
     _save(fig, path)
 
 

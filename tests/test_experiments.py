@@ -45,3 +45,40 @@ def test_bad_experiment_files(tmp_path, capsys, spec, match):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and re.search(match, err), err
     assert not out.exists()
+
+
+def test_paper_table6_experiment_reproduces_table7_before_and_validates_held_out(tmp_path):
+    out = tmp_path / "t6"
+    assert main(["run", str(ROOT / "experiments" / "paper_table6.yaml"), "--out", str(out), "-q"]) == 0
+    res = json.loads((out / "results.json").read_text())
+    s = res["summary"]
+    # The paper's Table 7 "before" maxima, recomputed from its Table 6 through Eq. (1) and (38).
+    before = s["before (measured)"]["max_abs_deg"]
+    assert abs(before["dpsi"] - 1.9749) < 1e-4 and abs(before["dtheta"] - 0.2351) < 1e-4
+    assert abs(before["dphi"] - 1.7481) < 1e-4
+    held = s["this model, held out (leave one pose out)"]
+    inside = s["this model, in-sample"]
+    assert held["geodesic_rms_deg"] > inside["geodesic_rms_deg"]
+    # Calibration from the before data predicts unseen poses far better than the nominal model.
+    assert held["geodesic_max_deg"] < 0.25 * s["before (measured)"]["geodesic_max_deg"]
+    assert "Table 7 is not the maximum of Table 6" in (out / "report.md").read_text()
+
+
+def test_study_runs_its_parts_into_one_report(tmp_path):
+    exp = tmp_path / "study.yaml"
+    exp.write_text(yaml.safe_dump({"kind": "study", "config": str(ROOT / "configs" / "paper_3psu_s.yaml"),
+                                   "options": {"parts": [str(ROOT / "experiments" / "verify_error_model.yaml"),
+                                                         str(ROOT / "experiments" / "paper_table6.yaml")]}}))
+    out = tmp_path / "out"
+    assert main(["run", str(exp), "--out", str(out), "-q"]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert list(res["parts"]) == ["1_verify_error_model", "2_paper_data"]
+    # Each part's figures are renamed and the report points at the renamed files.
+    text = (out / "report.md").read_text()
+    for f in ("part1_fig5_comparison.png", "part2_fig13_errors.png"):
+        assert (out / f).exists() and f"]({f})" in text
+    # A part's results are its own run's: the same as running the part alone.
+    alone = tmp_path / "alone"
+    assert main(["run", str(ROOT / "experiments" / "paper_table6.yaml"), "--out", str(alone), "-q"]) == 0
+    solo = json.loads((alone / "results.json").read_text())
+    assert res["parts"]["2_paper_data"]["identified"] == solo["identified"]

@@ -199,8 +199,9 @@ def run(ctx) -> Report:
             series = {f"{m}, no noise": [fits[(m, "clean")].values[n] for n in base] for m in methods}
             series.update({f"{m}, noise": [fits[(m, "noisy")].values[n] for n in base] for m in methods[-1:]})
             report.figure("fig10_identified.png", f"Given (recoverable) and identified errors, targets {', '.join(tnames)} (Fig. 10)",
-                          lambda p, base=base, series=series: plots.identified_bars(
-                              p, [cat.entry(n).symbol for n in base], [truth[n] for n in base], series))
+                          lambda p, base=base, series=series, rec=[truth[n] for n in base],
+                          giv=[given.get(n, 0.0) for n in base]: plots.identified_bars(
+                              p, [cat.entry(n).symbol for n in base], giv, rec, series))
         results["target_sets"].append({
             "targets": tnames, "identifiability": idf.to_dict(), "recoverable": truth,
             "fits": {f"{m}/{c}": {"values": f.values, "std": f.std, "solver": f.solver,

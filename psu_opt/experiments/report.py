@@ -59,6 +59,16 @@ class Report:
         self.figures.append((filename, caption, draw))
         self.sections.append(f"![{caption}]({filename})\n\n*{caption}*")
 
+    def include(self, other: "Report", prefix: str, heading: str) -> None:
+        """Append another report as one part: headings demoted, figures renamed with ``prefix``."""
+        renames = {f: f"{prefix}_{f}" for f, _, _ in other.figures}
+        self.sections.append(f"## {heading}")
+        for sec in other.sections:
+            for old, new in renames.items():
+                sec = sec.replace(f"]({old})", f"]({new})")
+            self.sections.append("\n".join("#" + line if line.startswith("#") else line for line in sec.split("\n")))
+        self.figures += [(renames[f], c, d) for f, c, d in other.figures]
+
     def write(self, out_dir: str | Path, provenance: dict[str, Any], config_text: str) -> Path:
         out = Path(out_dir)
         with atomic_directory(out) as tmp:
