@@ -28,7 +28,8 @@ from psu_opt.errors.chain import ErrorChain, error_chain
 from psu_opt.exceptions import InputError
 from psu_opt.io import Table, format_rows, read_table, write_text_atomic
 from psu_opt.kinematics import nominal_model
-from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matrix_np, matrix_from_r9
+from psu_opt.kinematics.rotation import (angles_deg_for_output, angles_from_matrix_np, frame_rotation_np,
+                                         matrix_from_r9)
 
 JOINT_COLUMNS = ("d1_mm", "d2_mm", "d3_mm")
 COMMAND_COLUMNS = ("psi_cmd_deg", "theta_cmd_deg", "phi_cmd_deg")
@@ -342,7 +343,8 @@ def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.G
     """Synthetic tracker data from the exact chain with errors ``eps`` (full vector, internal units).
 
     Every coordinate of every target reading gets Gaussian noise of ``noise_std_mm`` (the config's
-    by default). Orientation-only data are the frames fitted to those noisy targets, as in Sec. 6.
+    by default). Orientation-only data are the frames fitted to those noisy targets, as in Sec. 6,
+    turned by the measured-frame rotation (``frame_*`` entries).
     """
     model = measurement_model(config)
     d = np.atleast_2d(np.asarray(d_mm, dtype=float))
@@ -354,6 +356,9 @@ def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.G
     base = dict(source=source, kind=kind, pose_ids=ids, pose_lines=lines, d_mm=d)
     if kind == "orientation":
         R = fit_rotation_np(model.targets, pts @ model.R_tracker.T + model.t_tracker)
+        cat = model.chain.catalog
+        eps = np.asarray(eps, dtype=float)
+        R = R @ frame_rotation_np(*(eps[cat.index[f"frame_{ax}"]] for ax in "abg"))
         return Measurements(**base, angles_deg=angles_deg_for_output(angles_from_matrix_np(R)))
     T = model.n_targets
     return Measurements(**base, reading_pose=np.repeat(np.arange(len(d)), T),

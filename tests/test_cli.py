@@ -136,3 +136,31 @@ def test_simulate_rejects_unknown_error_names(tmp_path, capsys):
     assert main(["simulate", str(PAPER_CONFIG), str(poses), "--errors", str(errors), "--out", str(out)]) == 2
     assert "errors.yaml: errors: dl_7: unknown error name" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_orientation_data_with_a_frame_rotation_through_the_cli(tmp_path, capsys):
+    import yaml
+
+    poses = _poses_csv(tmp_path, n=20, seed=23)
+    errors = _write(tmp_path / "errors.yaml", "errors: {frame_g: 1.5, dd_1: 0.4, dl_3: -0.3}\n")
+    cfg = yaml.safe_load(PAPER_CONFIG.read_text())
+    cfg["identification"] = {"parameters": ["frame_g", "dd_1", "dl_3"]}
+    cfg_path = _write(tmp_path / "cfg.yaml", yaml.safe_dump(cfg))
+    data, model = tmp_path / "o.csv", tmp_path / "model.yaml"
+    assert main(["simulate", str(cfg_path), str(poses), "--errors", str(errors), "--out", str(data),
+                 "--kind", "orientation", "--noise-mm", "0"]) == 0
+    assert main(["calibrate", str(cfg_path), str(data), "--out", str(model)]) == 0
+    assert abs(yaml.safe_load(model.read_text())["identified"]["frame_g"]["value"] - 1.5) < 1e-8
+    # The model's commands make the measured frame (not the bare platform frame) reach the target.
+    cmds, pred = tmp_path / "c.csv", tmp_path / "p.csv"
+    assert main(["compensate", str(model), str(poses), "--out", str(cmds)]) == 0
+    assert main(["predict", str(model), str(cmds), "--out", str(pred)]) == 0
+    a = read_table(poses, numeric=["psi_deg", "theta_deg", "phi_deg"]).matrix(["psi_deg", "theta_deg", "phi_deg"])
+    got = read_table(pred, numeric=["d1_mm", "d2_mm", "d3_mm", "psi_deg", "theta_deg", "phi_deg"]).matrix(
+        ["psi_deg", "theta_deg", "phi_deg"])
+    assert np.abs(got[:, 1:] - a[:, 1:]).max() < 1e-6
+    nominal = tmp_path / "n.csv"
+    assert main(["predict", str(PAPER_CONFIG), str(cmds), "--out", str(nominal)]) == 0
+    phi_nominal = read_table(nominal, numeric=["d1_mm", "d2_mm", "d3_mm", "psi_deg", "theta_deg", "phi_deg"]).matrix(["phi_deg"])
+    # The nominal model believes these commands give a torsion about 1.5 deg short of the target.
+    assert np.abs(phi_nominal[:, 0] - a[:, 2] + 1.5).max() < 0.2

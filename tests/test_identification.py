@@ -210,3 +210,14 @@ def test_a_bound_that_binds_is_reported(cfg, poses54):
     res = identify(c, _sim(c, poses54, TABLE5_GIVEN, 0.0), "nonlinear", "paper-26")
     assert "dl_1" in res.solver["at_bound"]
     assert any("at a bound" in line for line in res.lines())
+
+
+def test_measured_frame_rotation_is_recovered_from_orientation_data(cfg, poses54):
+    truth = {"frame_a": -0.3, "frame_g": 1.7, "dd_1": 0.5, "dl_2": -0.4}
+    meas = _sim(cfg, poses54, truth, 0.0, kind="orientation")
+    res = identify(cfg, meas, "nonlinear", list(truth))
+    assert res.identifiability.rank == 4
+    assert max(abs(res.values[k] - v) for k, v in truth.items()) < 1e-8
+    # Target readings cannot see it: asking for it there is an error, not a silent zero.
+    with pytest.raises(InputError, match="frame_a: the measured-frame rotation acts on orientation-only data only"):
+        identify(cfg, _sim(cfg, poses54, {}, 0.0), "iterated", ["frame_a", "dd_1"])
