@@ -156,7 +156,13 @@ def run_paper(ctx) -> Report:
     report = Report(title=ctx.name)
     report.text(f"## Data and model\n\n`{opt['data']}`: {meas.n_poses} test poses of Table 6. The model is "
                 f"identified from the measured *before* orientations, joint values from Eq. (3) at the commanded "
-                f"angles; method `{method}`, parameters {', '.join(full.names)}.\n\n" + "\n".join(full.lines()))
+                f"angles; method `{method}`, parameters {', '.join(full.names)}.\n\n" + "\n".join(full.lines()) +
+                f"\n\nNo regularisation in the fits: the set has full rank, condition number "
+                f"{full.identifiability.condition_number:.3g} on the tolerance-scaled H, with "
+                f"{3 * meas.n_poses} residual rows for {len(full.names)} parameters (GCV on the one-shot "
+                f"solve picks α = {full.solver['alpha']:.3g}, a small fraction of the largest s² = "
+                f"{full.identifiability.singular_values[0] ** 2:.3g}). Larger sets reach rank deficiency or "
+                "fit noise; the comparison below shows it.")
     report.text("Identified values (all 12 poses). σ follows the stated tracker noise; χ²/dof above shows how much "
                 "larger the real misfit is, so scale σ by √(χ²/dof) for a realistic figure:\n\n" +
                 markdown_table(["parameter", "value", "σ (stated noise)", "σ × √(χ²/dof)"],

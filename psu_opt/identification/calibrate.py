@@ -67,6 +67,9 @@ class CalibrationResult:
                f"{self.solver.get('iterations', 1)} iteration(s), {self.solver['seconds']:.2f} s",
                f"identifiable: {idf.rank} of {len(self.names)} parameters "
                f"(condition number {idf.condition_number:.3g} of the tolerance-scaled H)"]
+        if not self.solver.get("success", True):
+            out.append(f"WARNING: the {self.method} solve did not converge ({self.solver.get('status')}); "
+                       "the values are its last iterate")
         out += [f"  {s}" for s in idf.describe()]
         if self.poorly_determined:
             worst = sorted(self.poorly_determined.items(), key=lambda kv: -kv[1])
