@@ -118,7 +118,11 @@ def _solver(config: Config, kind: str, index: tuple, tol: tuple, n_poses: int, l
     f = 0.5 * cs.sum2(cs.sum1(robust_rho(S, loss, c)))
     nlp = {"x": cs.vertcat(x, cs.vec(Z)), "p": p, "f": f, "g": cs.vec(G)}
     opts = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "tol": IPOPT_TOL,
-                                          "max_iter": max_iter, "mu_strategy": "adaptive"}}
+                                          "max_iter": max_iter, "mu_strategy": "adaptive",
+                                          # The start is the linear estimate, usually close: begin
+                                          # with a small barrier and keep the start where it is.
+                                          "mu_init": 1e-6, "warm_start_init_point": "yes",
+                                          "warm_start_bound_push": 1e-9, "warm_start_mult_bound_push": 1e-9}}
     return cs.nlpsol("calibration_nlp", "ipopt", nlp, opts)
 
 
