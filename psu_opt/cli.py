@@ -103,6 +103,26 @@ def _read_poses(path):
     return read_table(path, numeric=ANGLE_COLUMNS)
 
 
+def _cmd_plan(args) -> None:
+    from psu_opt.config import load_config
+    from psu_opt.design import plan_poses
+    from psu_opt.io import write_csv_atomic
+    from psu_opt.kinematics.rotation import angles_deg_for_output
+
+    if args.poses < 1:
+        raise InputError(f"--poses: expected a positive number of poses, got {args.poses}")
+    config = load_config(args.config)
+    plan = plan_poses(config, args.poses, args.criterion, np.random.default_rng(args.seed), args.candidates)
+    rows = [tuple(a) + tuple(x) for a, x in zip(angles_deg_for_output(plan.angles_rad), plan.d_mm)]
+    write_csv_atomic(args.out, ANGLE_COLUMNS + JOINT_COLUMNS, rows)
+    better = float(np.mean(plan.value > plan.random_values))
+    print(f"{args.criterion}-optimal plan of {args.poses} poses from {args.candidates} candidates "
+          f"({len(plan.base)} identifiable parameters): criterion {plan.value:.4g} against "
+          f"{np.median(plan.random_values):.4g} for the median of {len(plan.random_values)} random sets "
+          f"(better than {better:.0%} of them); cond(H) {plan.condition:.3g} against {np.median(plan.random_condition):.3g}")
+    print(f"wrote {len(rows)} planned poses to {args.out}")
+
+
 def _cmd_run(args) -> None:
     from psu_opt.experiments import run_experiment
 
@@ -146,6 +166,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--kind", choices=("points", "orientation"), default="points",
                    help="target readings, or orientation-only rows fitted to the noisy targets")
     s.set_defaults(func=_cmd_simulate)
+
+    q = sub.add_parser("plan", help="choose measurement poses by convex experiment design")
+    q.add_argument("config", help="config YAML; its identification.parameters set is planned for")
+    q.add_argument("--poses", type=int, required=True, help="number of poses to plan")
+    q.add_argument("--criterion", choices=("D", "A", "E"), default="D", help="optimality criterion (default D)")
+    q.add_argument("--out", required=True, help="planned poses CSV: psi_deg,theta_deg,phi_deg,d1_mm,d2_mm,d3_mm")
+    q.add_argument("--seed", type=int, default=0, help="seed of the candidate sample (default 0)")
+    q.add_argument("--candidates", type=int, default=300, help="random workspace candidates (default 300)")
+    q.set_defaults(func=_cmd_plan)
 
     e = sub.add_parser("run", help="run a YAML experiment and write its report, plots and results")
     e.add_argument("experiment", help="experiment YAML (paths inside resolve relative to it)")

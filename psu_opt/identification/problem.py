@@ -58,7 +58,8 @@ class Evaluation:
 class CalibrationProblem:
     """Measurements + config + parameter set; evaluates residuals and Jacobians on the exact chain."""
 
-    def __init__(self, config: Config, meas: Measurements, names: list[str] | None = None):
+    def __init__(self, config: Config, meas: Measurements, names: list[str] | None = None,
+                 R_nominal: np.ndarray | None = None):
         self.config = config
         self.meas = meas
         self.model = measurement_model(config)
@@ -88,7 +89,8 @@ class CalibrationProblem:
             self.rows_per_pose = np.full(meas.n_poses, 3)
         self.m = int(self.rows_per_pose.sum())
         self.labels = [meas.pose_where(k) for k in range(meas.n_poses)]
-        self._R_nominal = None
+        # Nominal rotations at the poses, when the caller knows them (else a forward solve).
+        self._R_nominal = R_nominal
 
     # ---- parameters ---------------------------------------------------------------------------
 
