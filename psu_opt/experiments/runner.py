@@ -36,9 +36,10 @@ class Context:
 
 
 def _kinds() -> dict[str, tuple[dict[str, Any], Callable]]:
-    from psu_opt.experiments import calibration, compensation, sensitivity, study, verify, workspace
+    from psu_opt.experiments import calibration, compensation, planning, sensitivity, study, verify, workspace
 
     return {
+        "pose_planning": (planning.DEFAULTS, planning.run),
         "study": (study.DEFAULTS, study.run),
         "compensation": (compensation.SIM_DEFAULTS, compensation.run_simulated),
         "paper_data": (compensation.PAPER_DEFAULTS, compensation.run_paper),
