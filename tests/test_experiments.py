@@ -82,3 +82,16 @@ def test_study_runs_its_parts_into_one_report(tmp_path):
     assert main(["run", str(ROOT / "experiments" / "paper_table6.yaml"), "--out", str(alone), "-q"]) == 0
     solo = json.loads((alone / "results.json").read_text())
     assert res["parts"]["2_paper_data"]["identified"] == solo["identified"]
+
+
+def test_pose_planning_study_ranks_planned_above_random(tmp_path):
+    exp = tmp_path / "plan.yaml"
+    exp.write_text(yaml.safe_dump({
+        "kind": "pose_planning", "config": str(ROOT / "configs" / "paper_3psu_s.yaml"), "seed": 3,
+        "options": {"errors": str(ROOT / "experiments" / "table5_errors.yaml"), "poses": 30, "candidates": 120,
+                    "criteria": ["D"], "random_designs": 3, "validation_poses": 50}}))
+    out = tmp_path / "out"
+    assert main(["run", str(exp), "--out", str(out), "-q"]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["D"]["criterion"] > max(res["D"]["random_criterion"])
+    assert res["D"]["mean_sigma_tol"] < res["random"]["median"]["mean_sigma_tol"]
