@@ -151,7 +151,8 @@ def test_identifiability_names_the_w_shift_combination(cfg, poses54):
     assert identify(cfg, _sim(cfg, poses54, {}, 0.0), "iterated", "paper-26").identifiability.rank == 26
 
 
-def test_outlier_is_flagged_and_the_robust_loss_resists_it(cfg, poses54):
+@pytest.mark.parametrize("loss", ["cauchy", "huber"])
+def test_outlier_is_flagged_and_the_robust_loss_resists_it(cfg, poses54, loss):
     meas = _sim(cfg, poses54, TABLE5_GIVEN, 0.015, seed=12)
     clean = identify(cfg, meas, "nonlinear", "paper-26")
     assert clean.flagged == []
@@ -164,7 +165,7 @@ def test_outlier_is_flagged_and_the_robust_loss_resists_it(cfg, poses54):
     plain = identify(cfg, bad, "nonlinear", "paper-26")
     assert [(f["pose"], f["target"]) for f in plain.flagged] == [("7", "T2")]
     assert "pose 7, target T2" in plain.flagged[0]["where"]
-    robust = identify(with_identification(cfg, robust_loss="cauchy"), bad, "nonlinear", "paper-26")
+    robust = identify(with_identification(cfg, robust_loss=loss), bad, "nonlinear", "paper-26")
     shift = max(abs(robust.values[n] - clean.values[n]) / clean.std[n] for n in clean.std)
     plain_shift = max(abs(plain.values[n] - clean.values[n]) / clean.std[n] for n in clean.std)
     print(f"outlier shift: plain {plain_shift:.2f} sigma, robust {shift:.2f} sigma")
