@@ -34,29 +34,25 @@ from psu_opt.measurement import fit_rotation_np, measurement_model
 MAX_CONDITION = 1e3
 
 
-@dataclass(frozen=True)
-class NominalManipulator:
-    """The nominal model of a config: Eq. (3) for commands, Newton forward position for poses."""
+class _Manipulator:
+    """What both manipulators share: the nominal model of the config, target checks, angle output.
+
+    Each subclass gives ``commands`` and ``predict_rotations``.
+    """
 
     config: Config
-
-    def describe(self) -> str:
-        return f"nominal model of {self.config.source}"
 
     @property
     def kinematics(self):
         return nominal_model(self.config.geometry, self.config.workspace)
 
-    def commands(self, angles_rad: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
-        """(N, 3) target angles in rad -> (N, 3) slider commands in mm; refuses bad targets."""
+    def _nominal_commands(self, angles_rad: np.ndarray, labels: list[str] | None) -> tuple[np.ndarray, np.ndarray]:
+        """(target rotations, Eq. 3 slider values); refuses unreachable and near-singular targets."""
         kin = self.kinematics
         R = kin.rotations(angles_rad)
         d = kin.inverse(R, labels)
         check_conditioning(kin, R, angles_rad, labels)
-        return d
-
-    def predict_rotations(self, d_mm: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
-        return self.kinematics.forward(d_mm, labels)
+        return R, d
 
     def predict_angles_deg(self, d_mm: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
         """(N, 3) slider readings -> (N, 3) angles in deg (psi in [0, 360), phi in [-180, 180))."""
@@ -64,7 +60,24 @@ class NominalManipulator:
 
 
 @dataclass(frozen=True)
-class CalibratedManipulator:
+class NominalManipulator(_Manipulator):
+    """The nominal model of a config: Eq. (3) for commands, Newton forward position for poses."""
+
+    config: Config
+
+    def describe(self) -> str:
+        return f"nominal model of {self.config.source}"
+
+    def commands(self, angles_rad: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
+        """(N, 3) target angles in rad -> (N, 3) slider commands in mm; refuses bad targets."""
+        return self._nominal_commands(angles_rad, labels)[1]
+
+    def predict_rotations(self, d_mm: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
+        return self.kinematics.forward(d_mm, labels)
+
+
+@dataclass(frozen=True)
+class CalibratedManipulator(_Manipulator):
     """The exact chain of ``config`` with identified ``errors`` ((name, value in catalog units))."""
 
     config: Config
@@ -97,16 +110,9 @@ class CalibratedManipulator:
                         for t in self.config.tracker.target_names])
         return fit_rotation_np(model.targets, (model.targets + off)[None])[0] @ self.measured_frame
 
-    @property
-    def kinematics(self):
-        return nominal_model(self.config.geometry, self.config.workspace)
-
     def commands(self, angles_rad: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
         """(N, 3) target angles in rad -> (N, 3) actuator commands (mm) of the calibrated chain."""
-        kin = self.kinematics
-        R_target = kin.rotations(angles_rad)
-        d0 = kin.inverse(R_target, labels)
-        check_conditioning(kin, R_target, angles_rad, labels)
+        R_target, d0 = self._nominal_commands(angles_rad, labels)
         R_platform = R_target @ self.frame_offset.T
         chain = error_chain(self.config)
         z0 = chain.nominal_joints(R_platform)
@@ -124,9 +130,6 @@ class CalibratedManipulator:
     def predict_rotations(self, d_mm: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
         """(N, 3, 3) orientation of the fitted target frame for actuator readings."""
         return measurement_model(self.config).fitted_rotation(d_mm, self.eps, labels=labels) @ self.measured_frame
-
-    def predict_angles_deg(self, d_mm: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
-        return angles_deg_for_output(angles_from_matrix_np(self.predict_rotations(d_mm, labels)))
 
 
 @functools.lru_cache(maxsize=8)
@@ -155,7 +158,7 @@ def compensation_solve(chain: ErrorChain, R_platform: np.ndarray, d0: np.ndarray
                        eps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Batched exact inverse: (N, 3, 3) platform rotations -> ((N, 3) d_mm, (N,) residual)."""
     n = len(d0)
-    f = _compensation_function(chain).map(n, "serial")
+    f = chain.mapped(_compensation_function(chain), n)
     E = np.broadcast_to(np.asarray(eps, dtype=float), (n, chain.n))
     d, res = f(np.asarray(R_platform).reshape(n, 9).T, np.asarray(d0).T, np.asarray(z0).T, E.T)
     return np.asarray(d).T, np.asarray(res).ravel()

@@ -108,15 +108,12 @@ class LinearErrorModel:
     def __init__(self, chain: ErrorChain):
         self.chain = chain
         self.f = _screw_jc_cached(chain)
-        self._maps: dict = {}
 
     def jc(self, R: np.ndarray) -> np.ndarray:
         """(N, 3, 3) nominal rotations -> (N, 6, n) Jc, internal units (mm and rad per mm or rad)."""
         R = np.asarray(R).reshape(-1, 9)
         n = len(R)
-        if n not in self._maps:
-            self._maps[n] = self.f.map(n, "serial")
-        Jc = np.asarray(self._maps[n](R.T)[0])
+        Jc = np.asarray(self.chain.mapped(self.f, n)(R.T)[0])
         return Jc.reshape(6, n, self.chain.n).transpose(1, 0, 2)
 
     @functools.cached_property

@@ -275,13 +275,6 @@ class MeasurementModel:
             ["z", "d_mm", "eps"], ["G_z", "G_eps", "P_z", "P_eps", "R_z", "R_eps", "R_rowmajor"])
         for f in (self.readings, self.sensitivities):
             assert not f.has_free()
-        self._maps: dict = {}
-
-    def _map(self, f: cs.Function, n: int) -> cs.Function:
-        key = (f.name(), n)
-        if key not in self._maps:
-            self._maps[key] = f.map(n, "serial")
-        return self._maps[key]
 
     def predict(self, d_mm: np.ndarray, eps: np.ndarray, z0: np.ndarray | None = None,
                 labels: list[str] | None = None, check: bool = True):
@@ -292,7 +285,7 @@ class MeasurementModel:
         R, _, z = self.chain.pose(d_mm, eps, z0=z0, labels=labels, check=check)
         n = len(z)
         E = np.broadcast_to(np.asarray(eps, dtype=float), (n, self.chain.n))
-        out = self._map(self.readings, n)(z.T, E.T)
+        out = self.chain.mapped(self.readings, n)(z.T, E.T)
         return np.asarray(out[0]).T.reshape(n, self.n_targets, 3), R, z
 
     def fitted_rotation(self, d_mm: np.ndarray, eps: np.ndarray, z0: np.ndarray | None = None,
@@ -306,7 +299,7 @@ class MeasurementModel:
         """Exact derivatives at closed poses: readings (N, 3T, n) and body rotation (N, 3, n) w.r.t. eps."""
         n = len(z)
         E = np.broadcast_to(np.asarray(eps, dtype=float), (n, self.chain.n))
-        outs = self._map(self.sensitivities, n)(z.T, np.asarray(d_mm).T, E.T)
+        outs = self.chain.mapped(self.sensitivities, n)(z.T, np.asarray(d_mm).T, E.T)
         m = self.chain.n
         Gz, Ge, Pz, Pe, Rz, Re, r9 = (np.asarray(o) for o in outs)
         Gz = Gz.reshape(18, n, 18).transpose(1, 0, 2)

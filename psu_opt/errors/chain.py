@@ -209,7 +209,8 @@ class ErrorChain:
 
     # ---- numeric API ----------------------------------------------------------------------
 
-    def _map(self, f: cs.Function, n: int) -> cs.Function:
+    def mapped(self, f: cs.Function, n: int) -> cs.Function:
+        """``f.map(n)``, built once per (function, n) for this chain."""
         key = (f.name(), n)
         if key not in self._maps:
             self._maps[key] = f.map(n, "serial")
@@ -218,7 +219,7 @@ class ErrorChain:
     def nominal_joints(self, R: np.ndarray) -> np.ndarray:
         """(N, 3, 3) platform rotations -> (N, 18) nominal passive joint values."""
         R = np.asarray(R).reshape(-1, 9)
-        return np.asarray(self._map(self.seed, len(R))(R.T)).T
+        return np.asarray(self.mapped(self.seed, len(R))(R.T)).T
 
     def pose(self, d_mm: np.ndarray, eps: np.ndarray, z0: np.ndarray | None = None,
              labels: list[str] | None = None, check: bool = True):
@@ -260,7 +261,7 @@ class ErrorChain:
 
     def _solve(self, z0, d, E):
         n = len(d)
-        R, p, z, res = (np.asarray(x) for x in self._map(self.solve, n)(z0.T, d.T, E.T))
+        R, p, z, res = (np.asarray(x) for x in self.mapped(self.solve, n)(z0.T, d.T, E.T))
         return R.T.reshape(n, 3, 3), p.T, z.T, res.ravel()
 
 
