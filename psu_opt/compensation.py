@@ -24,9 +24,8 @@ from psu_opt.errors.catalog import build_catalog
 from psu_opt.errors.chain import CLOSURE_TOL, ErrorChain, error_chain
 from psu_opt.exceptions import InputError
 from psu_opt.kinematics import nominal_model
-from psu_opt.kinematics.rotation import (angles_deg_for_output, angles_from_matrix_np, frame_rotation_np,
-                                         matrix_from_r9, vee_rotation_error)
-from psu_opt.measurement import fit_rotation_np, measurement_model
+from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matrix_np, matrix_from_r9, vee_rotation_error
+from psu_opt.measurement import measurement_model
 
 #: Poses whose scaled Jx condition number exceeds this are refused as near-singular. Over the
 #: paper's workspace it stays in 3..14 and reaches about 50 at phi = -5 deg; it passes 1e3 only
@@ -95,8 +94,7 @@ class CalibratedManipulator(_Manipulator):
     @functools.cached_property
     def measured_frame(self) -> np.ndarray:
         """R_F of the frame_* entries: the measured frame is the fitted target frame times R_F."""
-        cat = measurement_model(self.config).chain.catalog
-        return frame_rotation_np(*(self.eps[cat.index[f"frame_{ax}"]] for ax in "abg"))
+        return measurement_model(self.config).frame_rotation(self.eps)
 
     @functools.cached_property
     def frame_offset(self) -> np.ndarray:
@@ -104,11 +102,7 @@ class CalibratedManipulator(_Manipulator):
 
         R_off is the fixed tilt that identified target offsets give the fitted frame.
         """
-        model = measurement_model(self.config)
-        cat = model.chain.catalog
-        off = np.array([[self.eps[cat.index[f"lc_{t}_{ax}"]] for ax in "xyz"]
-                        for t in self.config.tracker.target_names])
-        return fit_rotation_np(model.targets, (model.targets + off)[None])[0] @ self.measured_frame
+        return measurement_model(self.config).offset_tilt(self.eps) @ self.measured_frame
 
     def commands(self, angles_rad: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
         """(N, 3) target angles in rad -> (N, 3) actuator commands (mm) of the calibrated chain."""

@@ -253,14 +253,16 @@ class MeasurementModel:
         self.n_targets = len(self.targets)
         self.R_tracker = tr.rotation_array()
         self.t_tracker = tr.translation_array()
+        #: Catalog indices of each target's offset (T, 3) and of the measured-frame rotation (3,).
+        self.offset_index = np.array([[cat.index[f"lc_{t}_{ax}"] for ax in "xyz"] for t in tr.target_names])
+        self.frame_index = np.array([cat.index[f"frame_{ax}"] for ax in "abg"])
         z = cs.SX.sym("z", 18)
         eps = cs.SX.sym("eps", chain.n)
         r9, origin = chain.platform(z, eps)
         R = matrix_from_r9(r9)
         pts = []
-        for t, name in enumerate(tr.target_names):
-            off = cs.vertcat(*[eps[cat.index[f"lc_{name}_{ax}"]] for ax in "xyz"])
-            p_base = origin + R @ (cs.DM(self.targets[t]) + off)
+        for t in range(self.n_targets):
+            p_base = origin + R @ (cs.DM(self.targets[t]) + eps[self.offset_index[t].tolist()])
             pts.append(cs.DM(self.R_tracker.T) @ (p_base - cs.DM(self.t_tracker)))
         readings = cs.vertcat(*pts)
         self.readings = cs.Function("target_readings", [z, eps], [readings, r9], ["z", "eps"],
@@ -275,6 +277,15 @@ class MeasurementModel:
             ["z", "d_mm", "eps"], ["G_z", "G_eps", "P_z", "P_eps", "R_z", "R_eps", "R_rowmajor"])
         for f in (self.readings, self.sensitivities):
             assert not f.has_free()
+
+    def frame_rotation(self, eps: np.ndarray) -> np.ndarray:
+        """R_F: the measured frame is the fitted target frame turned by Rx(a) Ry(b) Rz(g)."""
+        return frame_rotation_np(*np.asarray(eps, dtype=float)[self.frame_index])
+
+    def offset_tilt(self, eps: np.ndarray) -> np.ndarray:
+        """R_off: the fixed tilt that the target offsets give the fitted frame (R_fit = R_P R_off)."""
+        off = np.asarray(eps, dtype=float)[self.offset_index]
+        return fit_rotation_np(self.targets, (self.targets + off)[None])[0]
 
     def predict(self, d_mm: np.ndarray, eps: np.ndarray, z0: np.ndarray | None = None,
                 labels: list[str] | None = None, check: bool = True):
@@ -349,9 +360,7 @@ def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.G
     base = dict(source=source, kind=kind, pose_ids=ids, pose_lines=lines, d_mm=d)
     if kind == "orientation":
         R = fit_rotation_np(model.targets, pts @ model.R_tracker.T + model.t_tracker)
-        cat = model.chain.catalog
-        eps = np.asarray(eps, dtype=float)
-        R = R @ frame_rotation_np(*(eps[cat.index[f"frame_{ax}"]] for ax in "abg"))
+        R = R @ model.frame_rotation(eps)
         return Measurements(**base, angles_deg=angles_deg_for_output(angles_from_matrix_np(R)))
     T = model.n_targets
     return Measurements(**base, reading_pose=np.repeat(np.arange(len(d)), T),

@@ -87,8 +87,7 @@ def _pose_function(config: Config, kind: str, E: np.ndarray) -> cs.Function:
         s = cs.sum1(r ** 2).T * w
     else:
         y, w = cs.SX.sym("y", 9), cs.SX.sym("w", 1)
-        cat = chain.catalog
-        a, b, gam = (eps[cat.index[f"frame_{ax}"]] for ax in "abg")
+        a, b, gam = (eps[int(k)] for k in model.frame_index)
         M = matrix_from_r9(y).T @ matrix_from_r9(r9) @ rot_x(a) @ rot_y(b) @ rot_z(gam)
         r = 0.5 * cs.vertcat(M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]) / sigma
         s = cs.sumsqr(r) * w

@@ -21,7 +21,7 @@ from psu_opt.config import Config
 from psu_opt.error_model import linear_model
 from psu_opt.exceptions import InputError
 from psu_opt.kinematics import nominal_model
-from psu_opt.kinematics.rotation import frame_rotation_np, rot_np
+from psu_opt.kinematics.rotation import rot_np
 from psu_opt.measurement import Measurements, measurement_model, orientation_std_rad
 
 
@@ -123,9 +123,8 @@ class CalibrationProblem:
     def _frame(self, eps_set: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Measured-frame rotation R_F (Eq. in the catalog) and its body Jacobian (3, n_set)."""
         eps = self.full(eps_set)
-        cat = self.chain.catalog
-        a, b, g = (eps[cat.index[f"frame_{ax}"]] for ax in "abg")
-        RF = frame_rotation_np(a, b, g)
+        _, b, g = eps[self.model.frame_index]
+        RF = self.model.frame_rotation(eps)
         J = np.zeros((3, len(self.names)))
         axes = {"frame_a": rot_np("z", g).T @ rot_np("y", b).T @ np.array([1.0, 0, 0]),
                 "frame_b": rot_np("z", g).T @ np.array([0, 1.0, 0]), "frame_g": np.array([0, 0, 1.0])}
@@ -171,15 +170,13 @@ class CalibrationProblem:
         Jc = linear_model(self.chain).jc(R)
         P = len(R)
         n = self.chain.n
-        cat = self.chain.catalog
         J_read = np.zeros((P, 3 * self.model.n_targets, n))
         Rt = self.model.R_tracker.T
-        for t, name in enumerate(self.config.tracker.target_names):
+        for t in range(self.model.n_targets):
             arm = R @ self.model.targets[t]
             cross = np.cross(arm[:, :, None], Jc[:, 3:, :], axis=1)
             dp = Jc[:, :3, :] - cross
-            off = [cat.index[f"lc_{name}_{ax}"] for ax in "xyz"]
-            dp[:, :, off] += R
+            dp[:, :, self.model.offset_index[t]] += R
             J_read[:, 3 * t: 3 * t + 3, :] = Rt @ dp
         J_rot = np.swapaxes(R, 1, 2) @ Jc[:, 3:, :]
         J_rot[:, :, self.index] += self._frame(np.zeros(len(self.names)))[1]
