@@ -11,16 +11,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from psu_opt.kinematics import geodesic_angle_np, nominal_model
-from psu_opt.measurement import measurement_model
+from psu_opt.measurement import fit_rotation_np, measurement_model
 from psu_opt.sensitivity import angle_errors_deg
 
 
 @dataclass
 class PoseErrors:
-    """Per-pose errors: geodesic (N,) and (dpsi, dtheta, dphi) (N, 3), degrees."""
+    """Per-pose errors: geodesic (N,) and (dpsi, dtheta, dphi) (N, 3), degrees; and the reached
+    orientations (N, 3, 3) they were measured from."""
 
     geodesic_deg: np.ndarray
     angles_deg: np.ndarray
+    reached: np.ndarray
 
     def summary(self) -> dict:
         a = np.abs(self.angles_deg)
@@ -31,32 +33,31 @@ class PoseErrors:
 
 
 def pose_errors(R_target: np.ndarray, R_reached: np.ndarray) -> PoseErrors:
-    return PoseErrors(np.degrees(geodesic_angle_np(R_target, R_reached)), angle_errors_deg(R_target, R_reached))
+    return PoseErrors(np.degrees(geodesic_angle_np(R_target, R_reached)), angle_errors_deg(R_target, R_reached),
+                      np.asarray(R_reached))
 
 
-def reached_rotations(config, eps_true: np.ndarray, d_mm: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) orientation (fitted target frame) of the true chain at actuator values d."""
-    return measurement_model(config).fitted_rotation(d_mm, eps_true)
+def held_out_errors(config, eps_true: np.ndarray, manipulator, angles_rad: np.ndarray,
+                    labels: list[str] | None = None) -> tuple[PoseErrors, PoseErrors]:
+    """Command each target with ``manipulator``; measure where the true manipulator goes.
+
+    Returns the errors of the frame fitted to the targets (what the tracker reports) and of the
+    platform frame itself, against the platform orientation the model aimed for (the target turned
+    back by the model's frame offset R_off R_F). One command and one exact solve serve both.
+    """
+    d = manipulator.commands(angles_rad, labels)
+    R_target = nominal_model(config.geometry, config.workspace).rotations(angles_rad)
+    model = measurement_model(config)
+    pts, R_platform, _ = model.predict(d, eps_true)
+    R_fitted = fit_rotation_np(model.targets, pts @ model.R_tracker.T + model.t_tracker)
+    offset = getattr(manipulator, "frame_offset", np.eye(3))
+    return pose_errors(R_target, R_fitted), pose_errors(R_target @ offset.T, R_platform)
 
 
 def compensation_errors(config, eps_true: np.ndarray, manipulator, angles_rad: np.ndarray,
                         labels: list[str] | None = None) -> PoseErrors:
-    """Command each target with ``manipulator`` and measure where the true manipulator goes."""
-    d = manipulator.commands(angles_rad, labels)
-    R_target = nominal_model(config.geometry, config.workspace).rotations(angles_rad)
-    return pose_errors(R_target, reached_rotations(config, eps_true, d))
-
-
-def platform_errors(config, eps_true: np.ndarray, manipulator, angles_rad: np.ndarray) -> PoseErrors:
-    """Like :func:`compensation_errors`, for the platform frame itself: the true chain's R_P against
-    the platform orientation the model aimed for (target R_off^T, R_off its target-offset tilt)."""
-    from psu_opt.errors.chain import error_chain
-
-    d = manipulator.commands(angles_rad)
-    R_target = nominal_model(config.geometry, config.workspace).rotations(angles_rad)
-    offset = getattr(manipulator, "frame_offset", np.eye(3))
-    R_true, _, _ = error_chain(config).pose(d, eps_true)
-    return pose_errors(R_target @ offset.T, R_true)
+    """The fitted-frame errors of :func:`held_out_errors`."""
+    return held_out_errors(config, eps_true, manipulator, angles_rad, labels)[0]
 
 
 @dataclass

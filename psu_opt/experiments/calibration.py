@@ -21,7 +21,7 @@ from psu_opt.identification import identify
 from psu_opt.identification.model_file import manipulator_from_result
 from psu_opt.kinematics import nominal_model
 from psu_opt.measurement import simulate
-from psu_opt.validation import compensation_errors, platform_errors
+from psu_opt.validation import held_out_errors
 
 DEFAULTS = {
     "errors": "table5_errors.yaml",
@@ -176,12 +176,11 @@ def run(ctx) -> Report:
                            "5% claim is consistent with the noise for the identifiable combinations."))
         # Held-out validation: the manipulator commanded by each model.
         ang_v = workspace_angles(cfg, int(opt["validation_poses"]), rng)
-        before = compensation_errors(cfg, eps_true, NominalManipulator(cfg), ang_v)
-        models = {m: manipulator_from_result(fits[(m, "noisy")]) for m in methods}
-        after = {m: compensation_errors(cfg, eps_true, man, ang_v) for m, man in models.items()}
-        plat = {"nominal model": platform_errors(cfg, eps_true, NominalManipulator(cfg), ang_v)}
-        plat.update({f"calibrated, {m}": platform_errors(cfg, eps_true, man, ang_v) for m, man in models.items()})
-        fitted = {"nominal model": before, **{f"calibrated, {m}": a for m, a in after.items()}}
+        models = {"nominal model": NominalManipulator(cfg)}
+        models.update({f"calibrated, {m}": manipulator_from_result(fits[(m, "noisy")]) for m in methods})
+        both = {name: held_out_errors(cfg, eps_true, man, ang_v) for name, man in models.items()}
+        fitted = {name: e[0] for name, e in both.items()}
+        plat = {name: e[1] for name, e in both.items()}
         vrows = [[name, e.summary()["geodesic_max_deg"], e.summary()["geodesic_rms_deg"],
                   plat[name].summary()["geodesic_max_deg"], plat[name].summary()["geodesic_rms_deg"]]
                  for name, e in fitted.items()]

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from psu_opt import plots
-from psu_opt.compensation import NominalManipulator
+from psu_opt.compensation import CalibratedManipulator, NominalManipulator
 from psu_opt.errors.catalog import build_catalog
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.calibration import workspace_angles
@@ -25,7 +25,7 @@ from psu_opt.identification.model_file import manipulator_from_result
 from psu_opt.identification.problem import identification_scales
 from psu_opt.io import read_table
 from psu_opt.kinematics import nominal_model
-from psu_opt.kinematics.rotation import angles_deg_for_output
+from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matrix_np
 from psu_opt.measurement import Measurements, simulate
 from psu_opt.validation import PoseErrors, compensation_errors, leave_one_out, measured_rotations, pose_errors
 
@@ -76,8 +76,6 @@ def run_simulated(ctx) -> Report:
     ang = workspace_angles(cfg, int(opt["validation_poses"]), rng)
     before = compensation_errors(cfg, eps_true, NominalManipulator(cfg), ang)
     after = compensation_errors(cfg, eps_true, model, ang)
-    from psu_opt.compensation import CalibratedManipulator
-
     exact = compensation_errors(cfg, eps_true, CalibratedManipulator(cfg, tuple(truth.items()), "truth"), ang)
     report = Report(title=ctx.name)
     ratio = before.geodesic_deg.max() / after.geodesic_deg.max()
@@ -95,18 +93,12 @@ def run_simulated(ctx) -> Report:
                                                               "after (calibrated model)": after}), fmt="{:.4g}"))
     k = min(int(opt["table_poses"]), len(ang))
     ang_deg = angles_deg_for_output(ang[:k])
-    R_target = kin.rotations(ang[:k])
-    from psu_opt.kinematics.rotation import angles_from_matrix_np
-    from psu_opt.validation import reached_rotations
-
-    reach_b = angles_deg_for_output(angles_from_matrix_np(reached_rotations(cfg, eps_true, NominalManipulator(cfg).commands(ang[:k]))))
-    reach_a = angles_deg_for_output(angles_from_matrix_np(reached_rotations(cfg, eps_true, model.commands(ang[:k]))))
+    reach_b, reach_a = (angles_deg_for_output(angles_from_matrix_np(e.reached[:k])) for e in (before, after))
     rows = [[j + 1, *ang_deg[j], *reach_b[j], *reach_a[j]] for j in range(k)]
     report.text(f"Table 6 form, the first {k} held-out poses (deg): commanded, measured before (nominal commands), "
                 "measured after (calibrated commands):\n\n" +
                 markdown_table(["pose", "ψ cmd", "θ cmd", "φ cmd", "ψ before", "θ before", "φ before", "ψ after",
                                 "θ after", "φ after"], rows, fmt="{:.4f}"))
-    del R_target
     labels = [str(j + 1) for j in range(len(ang))]
     report.figure("fig13_errors.png", "Orientation errors at the held-out poses, before and after (Fig. 13)",
                   lambda p: plots.error_curves(p, labels, {"before": before.angles_deg, "after": after.angles_deg},

@@ -50,12 +50,11 @@ class NonlinearOutcome:
 
 
 def robust_rho(s, loss: str, c: float):
-    """rho(s) for s = |r|^2 (works on numbers, numpy arrays and CasADi expressions)."""
+    """rho(s) for s = |r|^2 of one reading, a CasADi expression (the NLP objective)."""
     if loss == "huber":
-        return 2 * c ** 2 * (np.sqrt(1 + s / c ** 2) - 1) if not isinstance(s, (cs.SX, cs.MX)) \
-            else 2 * c ** 2 * (cs.sqrt(1 + s / c ** 2) - 1)
+        return 2 * c ** 2 * (cs.sqrt(1 + s / c ** 2) - 1)
     if loss == "cauchy":
-        return c ** 2 * (np.log1p(s / c ** 2) if not isinstance(s, (cs.SX, cs.MX)) else cs.log(1 + s / c ** 2))
+        return c ** 2 * cs.log(1 + s / c ** 2)
     return s
 
 
