@@ -30,7 +30,7 @@ from psu_opt.exceptions import InputError
 from psu_opt.identification.identifiability import Identifiability, analyse
 from psu_opt.identification.linear import tikhonov
 from psu_opt.identification.nonlinear import robust_weight, solve_nonlinear
-from psu_opt.identification.problem import CalibrationProblem
+from psu_opt.identification.problem import CalibrationProblem, Evaluation
 from psu_opt.measurement import Measurements
 
 log = logging.getLogger(__name__)
@@ -111,7 +111,7 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
     bias = None
     x = lin.x
     if method != "linear":
-        x = _closing_start(pr, base, x, ev0.z)
+        x, ev = _closing_start(pr, base, x, ev0)
     if method == "linear":
         ev = pr.evaluate(_expand(x, base, pr), z0=ev0.z, check=False)
         if not np.all(np.isfinite(ev.r)):
@@ -121,15 +121,15 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
                              "identification, use --method iterated or nonlinear")
         # The stated linearisation bias: the distance to the exact model's least-squares point
         # from the same data (Gauss-Newton from here), i.e. what linearising and regularising cost.
-        x_exact, _, _ = _gauss_newton(pr, base, x, ev.z, opts.max_iterations)
+        x_exact, _, _ = _gauss_newton(pr, base, x, ev, opts.max_iterations)
         bias = dict(zip(idf.base, (np.abs(x_exact - x) * tol_b / pr.user_scale[base]).tolist()))
         cov = lin.covariance
         solver.update(status="solved", success=True, iterations=1)
     elif method == "iterated":
-        x, ev, info = _gauss_newton(pr, base, x, ev0.z, opts.max_iterations)
+        x, ev, info = _gauss_newton(pr, base, x, ev, opts.max_iterations)
         solver.update(info)
     elif method == "nonlinear":
-        z_start = pr.evaluate(_expand(x, base, pr), z0=ev0.z).z
+        z_start = ev.z
         out = solve_nonlinear(pr, base, x, z_start, opts.bound_multiple)
         x = out.x
         solver.update(status=out.status, success=out.success, iterations=out.iterations,
@@ -167,21 +167,23 @@ def _expand(x_base: np.ndarray, base: np.ndarray, pr: CalibrationProblem) -> np.
     return out
 
 
-def _closing_start(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """The linear estimate as a start, shrunk towards nominal until the exact chain closes at every pose.
+def _closing_start(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev0: Evaluation):
+    """The linear estimate as a start, shrunk towards nominal until the exact chain closes at every
+    pose; returns it with its evaluation (``ev0``, the nominal one, if nothing closer closes).
 
     A linear estimate can be far off when the errors are large; the exact solves need a start
     where every pose still assembles.
     """
     for _ in range(30):
-        if np.all(np.isfinite(pr.evaluate(_expand(x, base, pr), z0=z, check=False).r)):
-            return x
+        ev = pr.evaluate(_expand(x, base, pr), z0=ev0.z, check=False)
+        if np.all(np.isfinite(ev.r)):
+            return x, ev
         x = 0.5 * x
-    return np.zeros_like(x)
+    return np.zeros_like(x), ev0
 
 
-def _gauss_newton(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, z: np.ndarray, max_iter: int):
-    ev = pr.evaluate(_expand(x, base, pr), z0=z)
+def _gauss_newton(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev: Evaluation, max_iter: int):
+    """Damped Gauss-Newton from ``x`` (scaled base parameters) whose closed evaluation is ``ev``."""
     cost = float(ev.r @ ev.r)
     lam = 0.0
     status, k = "maximum iterations reached", 0
