@@ -47,15 +47,6 @@ PAPER_TABLE5 = dict(zip(
 PAPER_CLAIM = 0.05
 
 
-def _progress(ctx, total, desc):
-    if not ctx.progress:
-        return lambda: None, lambda: None
-    from tqdm import tqdm
-
-    bar = tqdm(total=total, desc=desc, leave=False)
-    return (lambda: bar.update(1)), bar.close
-
-
 def workspace_angles(cfg, n: int, rng) -> np.ndarray:
     """(n, 3) rad, uniform over the prescribed workspace."""
     lo, hi = cfg.workspace.bounds_rad().T
@@ -100,7 +91,7 @@ def run(ctx) -> Report:
                 "*recoverable* value: a base parameter's own value plus the first-order share of the dependent "
                 "parameters it absorbs (see the identifiability statements).")
     results: dict = {"given": given, "target_sets": []}
-    tick, close = _progress(ctx, len(sets) * (2 * len(methods) + int(opt["repetitions"])), "calibrations")
+    tick, close = ctx.progress_bar(len(sets) * (2 * len(methods) + int(opt["repetitions"])), "calibrations")
     for k, idx in enumerate(sets):
         tnames = [cfg.tracker.target_names[i] for i in idx]
         clean, noisy = clean_all.with_targets(idx), noisy_all.with_targets(idx)

@@ -29,6 +29,15 @@ class Context:
     def rng(self) -> np.random.Generator:
         return np.random.default_rng(self.seed)
 
+    def progress_bar(self, total: int, desc: str):
+        """(tick, close) of a tqdm bar, or no-ops when progress is off (``run -q``)."""
+        if not self.progress:
+            return (lambda: None), (lambda: None)
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, desc=desc, leave=False)
+        return (lambda: bar.update(1)), bar.close
+
     def path(self, relative: str) -> Path:
         """Resolve a path given in the experiment relative to the experiment file."""
         p = Path(relative)

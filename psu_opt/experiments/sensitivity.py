@@ -25,14 +25,6 @@ DEFAULTS = {
 PAPER_NEGLIGIBLE = ("dx56", "dx23", "dx34", "dz34", "dx76", "dy76", "dx12_s", "dx23_s", "dz23_s", "da34_s")
 
 
-def _progress(ctx, total, desc):
-    if not ctx.progress:
-        return None, lambda: None
-    from tqdm import tqdm
-    bar = tqdm(total=total, desc=desc, leave=False)
-    return bar, lambda: bar.update(1)
-
-
 def sample_workspace(ctx, kin, rng):
     opt = ctx.options["workspace_sample"]
     ws = ctx.config.workspace
@@ -65,10 +57,9 @@ def run(ctx) -> Report:
 
     R = sample_workspace(ctx, kin, rng)
     Jc = lin.jc(R)
-    bar, tick = _progress(ctx, len(PAPER_TYPES), "sensitivity indices")
+    tick, close = ctx.progress_bar(len(PAPER_TYPES), "sensitivity indices")
     ind = paper_indices(cat, Jc, PAPER_TYPES, limbs, int(opt["draws"]), rng, tick)
-    if bar is not None:
-        bar.close()
+    close()
     retained, negligible = select(ind, float(opt["threshold"]))
     sym = {t: cat.entry(ind.members[t][0]).symbol for t in ind.types}
     rows = [[cat.entry(ind.members[t][0]).type_no, sym[t], cat.entry(ind.members[t][0]).tolerance,
