@@ -94,10 +94,9 @@ def _cmd_simulate(args) -> None:
 
 def _read_poses(path):
     """A poses CSV: actuator values (d1_mm..d3_mm, angles optional) or angles alone (psi_deg..)."""
-    from psu_opt.io import read_table
-    from psu_opt.measurement import _header
+    from psu_opt.io import read_header, read_table
 
-    header = _header(path)
+    header = read_header(path)
     if "d1_mm" in header:
         return read_table(path, numeric=JOINT_COLUMNS, optional=ANGLE_COLUMNS)
     return read_table(path, numeric=ANGLE_COLUMNS)

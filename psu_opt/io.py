@@ -41,6 +41,20 @@ class Table:
         return f"{self.source}:{int(self.lines[k])}"
 
 
+def read_header(path: str | Path) -> list[str]:
+    """The column names of a CSV's first non-blank line, to choose among a contract's layouts
+    before :func:`read_table` validates the file."""
+    p = Path(path)
+    try:
+        with p.open() as fh:
+            for line in fh:
+                if line.strip():
+                    return [c.strip() for c in next(csv.reader([line]))]
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read file ({exc.strerror})") from None
+    raise InputError(f"{p}: empty file, expected a header")
+
+
 def read_table(path: str | Path, numeric: Sequence[str], text: Sequence[str] = (),
                optional: Sequence[str] = ()) -> Table:
     """Read a CSV with the given required numeric and text columns.

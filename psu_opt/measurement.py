@@ -26,7 +26,7 @@ import numpy as np
 from psu_opt.config import Config
 from psu_opt.errors.chain import ErrorChain, error_chain
 from psu_opt.exceptions import InputError
-from psu_opt.io import Table, format_rows, read_table, write_text_atomic
+from psu_opt.io import Table, format_rows, read_header, read_table, write_text_atomic
 from psu_opt.kinematics import nominal_model
 from psu_opt.kinematics.rotation import (angles_deg_for_output, angles_from_matrix_np, frame_rotation_np,
                                          matrix_from_r9)
@@ -102,19 +102,6 @@ class Measurements:
                             reading_lines=self.reading_lines[keep])
 
 
-def _header(path: str | Path) -> list[str]:
-    # read_table validates everything; this only decides which of the contract's layouts it is.
-    p = Path(path)
-    try:
-        with p.open() as fh:
-            for line in fh:
-                if line.strip():
-                    return [c.strip() for c in line.strip().split(",")]
-    except OSError as exc:
-        raise InputError(f"{p}: cannot read file ({exc.strerror})") from None
-    raise InputError(f"{p}: empty file, expected a measurement header (see INTERFACES.md)")
-
-
 def read_measurements(path: str | Path, config: Config) -> Measurements:
     """Read and validate a measurement CSV (INTERFACES.md) for ``config``.
 
@@ -122,7 +109,7 @@ def read_measurements(path: str | Path, config: Config) -> Measurements:
     (pose, target), a pose whose actuator values differ between rows, or an unreachable commanded
     pose.
     """
-    header = _header(path)
+    header = read_header(path)
     joints = JOINT_COLUMNS if "d1_mm" in header or "psi_cmd_deg" not in header else COMMAND_COLUMNS
     if joints == JOINT_COLUMNS and "psi_cmd_deg" in header:
         raise InputError(f"{path}:1: give either d1_mm..d3_mm or psi_cmd_deg..phi_cmd_deg, not both")

@@ -35,22 +35,23 @@ def test_compensating_with_the_true_errors_is_exact(cfg):
     assert nominal.geodesic_deg.max() > 0.1
 
 
-def test_errors_identified_from_noise_free_data_compensate_to_1e6_rad(cfg):
-    names = build_catalog(cfg).subset("paper-18-types")
-    truth = _errors(cfg, names, 3.0, seed=3)
+def _calibrated(cfg, scale, seeds, noise_mm):
+    """(true errors, the model identified from 54 simulated poses) for paper-18-type errors."""
+    truth = _errors(cfg, build_catalog(cfg).subset("paper-18-types"), scale, seed=seeds[0])
     eps = build_catalog(cfg).vector(truth)
-    meas = simulate(cfg, workspace_poses(cfg, 54, seed=4), eps, np.random.default_rng(0), noise_std_mm=0.0)
-    fit = identify(cfg, meas, "nonlinear", "full")
+    meas = simulate(cfg, workspace_poses(cfg, 54, seed=seeds[1]), eps, np.random.default_rng(seeds[2]),
+                    noise_std_mm=noise_mm)
+    return eps, identify(cfg, meas, "nonlinear", "full")
+
+
+def test_errors_identified_from_noise_free_data_compensate_to_1e6_rad(cfg):
+    eps, fit = _calibrated(cfg, 3.0, (3, 4, 0), 0.0)
     held = compensation_errors(cfg, eps, manipulator_from_result(fit), random_angles(cfg, 100, np.random.default_rng(5)))
     assert np.radians(held.geodesic_deg.max()) < 1e-6
 
 
 def test_realistic_noise_improves_the_held_out_maximum_50_fold(cfg):
-    names = build_catalog(cfg).subset("paper-18-types")
-    truth = _errors(cfg, names, 5.0, seed=0)
-    eps = build_catalog(cfg).vector(truth)
-    meas = simulate(cfg, workspace_poses(cfg, 54, seed=6), eps, np.random.default_rng(7), noise_std_mm=0.015)
-    fit = identify(cfg, meas, "nonlinear", "full")
+    eps, fit = _calibrated(cfg, 5.0, (0, 6, 7), 0.015)
     ang = random_angles(cfg, 200, np.random.default_rng(8))
     before = compensation_errors(cfg, eps, NominalManipulator(cfg), ang).geodesic_deg.max()
     after = compensation_errors(cfg, eps, manipulator_from_result(fit), ang).geodesic_deg.max()
