@@ -289,9 +289,11 @@ class MeasurementModel:
     def fitted_rotation(self, d_mm: np.ndarray, eps: np.ndarray, z0: np.ndarray | None = None,
                         labels: list[str] | None = None) -> np.ndarray:
         """(N, 3, 3) platform orientation as the tracker sees it: the frame fitted to the targets."""
-        pts, _, _ = self.predict(d_mm, eps, z0, labels)
-        base = pts @ self.R_tracker.T + self.t_tracker
-        return fit_rotation_np(self.targets, base)
+        return self.frame_of_readings(self.predict(d_mm, eps, z0, labels)[0])
+
+    def frame_of_readings(self, readings_mm: np.ndarray) -> np.ndarray:
+        """(N, 3, 3) rotation fitted to (N, T, 3) tracker-frame target readings, in the base frame."""
+        return fit_rotation_np(self.targets, readings_mm @ self.R_tracker.T + self.t_tracker)
 
     def jacobians(self, z: np.ndarray, d_mm: np.ndarray, eps: np.ndarray):
         """Exact derivatives at closed poses: readings (N, 3T, n) and body rotation (N, 3, n) w.r.t. eps."""
@@ -346,8 +348,7 @@ def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.G
     lines = np.arange(len(d)) + 2
     base = dict(source=source, kind=kind, pose_ids=ids, pose_lines=lines, d_mm=d)
     if kind == "orientation":
-        R = fit_rotation_np(model.targets, pts @ model.R_tracker.T + model.t_tracker)
-        R = R @ model.frame_rotation(eps)
+        R = model.frame_of_readings(pts) @ model.frame_rotation(eps)
         return Measurements(**base, angles_deg=angles_deg_for_output(angles_from_matrix_np(R)))
     T = model.n_targets
     return Measurements(**base, reading_pose=np.repeat(np.arange(len(d)), T),

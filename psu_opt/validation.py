@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from psu_opt.kinematics import geodesic_angle_np, nominal_model
-from psu_opt.measurement import fit_rotation_np, measurement_model
+from psu_opt.measurement import measurement_model
 from psu_opt.sensitivity import angle_errors_deg
 
 
@@ -49,7 +49,7 @@ def held_out_errors(config, eps_true: np.ndarray, manipulator, angles_rad: np.nd
     R_target = nominal_model(config.geometry, config.workspace).rotations(angles_rad)
     model = measurement_model(config)
     pts, R_platform, _ = model.predict(d, eps_true)
-    R_fitted = fit_rotation_np(model.targets, pts @ model.R_tracker.T + model.t_tracker)
+    R_fitted = model.frame_of_readings(pts)
     offset = getattr(manipulator, "frame_offset", np.eye(3))
     return pose_errors(R_target, R_fitted), pose_errors(R_target @ offset.T, R_platform)
 
