@@ -107,12 +107,3 @@ def manipulator_from_dict(data: dict, source: str) -> CalibratedManipulator:
             raise InputError(f"{source}: identified.{name}.unit: expected {cat.entry(name).unit}, got {unit!r}")
         errors.append((name, float(v)))
     return CalibratedManipulator(config, tuple(errors), source)
-
-
-def load_model(path: str | Path) -> CalibratedManipulator:
-    from psu_opt.config import load_yaml
-
-    data = load_yaml(path)
-    if not isinstance(data, dict):
-        raise InputError(f"{path}: not a calibrated model file")
-    return manipulator_from_dict(data, str(path))

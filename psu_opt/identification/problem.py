@@ -181,7 +181,3 @@ class CalibrationProblem:
         J_rot = np.swapaxes(R, 1, 2) @ Jc[:, 3:, :]
         J_rot[:, :, self.index] += self._frame(np.zeros(len(self.names)))[1]
         return self._stack(J_read, J_rot, R)
-
-    def per_pose(self, values: np.ndarray) -> list[np.ndarray]:
-        """Split an (m,) residual into per-pose pieces."""
-        return np.split(values, np.cumsum(self.rows_per_pose)[:-1])
