@@ -24,43 +24,44 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _cmd_compensate(args) -> None:
-    from psu_opt.compensation import load_manipulator
+    from psu_opt.compensation import commands
     from psu_opt.io import read_table, write_csv_atomic
+    from psu_opt.model import load_model
 
-    manip = load_manipulator(args.model)
+    model = load_model(args.model)
     table = read_table(args.targets, numeric=ANGLE_COLUMNS)
     angles_deg = table.matrix(ANGLE_COLUMNS)
     labels = [f"{table.where(k)}" for k in range(len(table))]
-    d = manip.commands(np.radians(angles_deg), labels)
+    d = commands(model, np.radians(angles_deg), labels)
     rows = [tuple(a) + tuple(x) for a, x in zip(angles_deg, d)]
     write_csv_atomic(args.out, ANGLE_COLUMNS + JOINT_COLUMNS, rows)
-    print(f"wrote {len(rows)} commands to {args.out} ({manip.describe()})")
+    print(f"wrote {len(rows)} commands to {args.out} ({model.describe()})")
 
 
 def _cmd_predict(args) -> None:
-    from psu_opt.compensation import load_manipulator
+    from psu_opt.compensation import predict_angles_deg
     from psu_opt.io import read_table, write_csv_atomic
+    from psu_opt.model import load_model
 
-    manip = load_manipulator(args.model)
+    model = load_model(args.model)
     table = read_table(args.joints, numeric=JOINT_COLUMNS, optional=ANGLE_COLUMNS)
     d = table.matrix(JOINT_COLUMNS)
     labels = [f"{table.where(k)}" for k in range(len(table))]
-    angles_deg = manip.predict_angles_deg(d, labels)
+    angles_deg = predict_angles_deg(model, d, labels)
     rows = [tuple(x) + tuple(a) for x, a in zip(d, angles_deg)]
     write_csv_atomic(args.out, JOINT_COLUMNS + ANGLE_COLUMNS, rows)
-    print(f"wrote {len(rows)} predicted poses to {args.out} ({manip.describe()})")
+    print(f"wrote {len(rows)} predicted poses to {args.out} ({model.describe()})")
 
 
 def _cmd_calibrate(args) -> None:
     from psu_opt.config import load_config
     from psu_opt.identification import identify
-    from psu_opt.identification.model_file import save_model
     from psu_opt.measurement import read_measurements
 
     config = load_config(args.config)
     meas = read_measurements(args.data, config)
     result = identify(config, meas, method=args.method)
-    save_model(args.out, result, meas)
+    result.model.save(args.out)
     for line in result.lines():
         print(line)
     print(f"wrote calibrated model to {args.out}")

@@ -12,9 +12,15 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-import yaml
 
+from psu_opt.errors.catalog import catalog_names
 from psu_opt.exceptions import InputError
+from psu_opt.io import load_yaml
+
+#: Poses whose scaled Jx condition number exceeds this are refused as near-singular. Over the
+#: paper's workspace it stays in 3..14 and reaches about 50 at phi = -5 deg; it passes 1e3 only
+#: close to the torsion singularity (phi = 0 at zero tilt, moving with the tilt).
+MAX_CONDITION = 1e3
 
 
 @dataclass(frozen=True)
@@ -49,6 +55,23 @@ class Workspace:
 
 
 @dataclass(frozen=True)
+class Registration:
+    """The tracker frame in the base frame: p_base = rotation @ p_tracker + translation_mm."""
+
+    rotation: tuple[tuple[float, float, float], ...]
+    translation_mm: tuple[float, float, float]
+
+    def rotation_array(self) -> np.ndarray:
+        return np.array(self.rotation, dtype=float)
+
+    def translation_array(self) -> np.ndarray:
+        return np.array(self.translation_mm, dtype=float)
+
+    def to_dict(self) -> dict:
+        return {"rotation": [list(row) for row in self.rotation], "translation_mm": list(self.translation_mm)}
+
+
+@dataclass(frozen=True)
 class Tracker:
     """Laser-tracker set-up: datum targets in O'-uvw, registration, noise.
 
@@ -66,11 +89,10 @@ class Tracker:
         """(K, 3) nominal target coordinates in O'-uvw, mm."""
         return np.array(self.targets_mm, dtype=float)
 
-    def rotation_array(self) -> np.ndarray:
-        return np.array(self.registration_rotation, dtype=float)
-
-    def translation_array(self) -> np.ndarray:
-        return np.array(self.registration_translation_mm, dtype=float)
+    @property
+    def registration(self) -> Registration:
+        """The registration as the config states it."""
+        return Registration(self.registration_rotation, self.registration_translation_mm)
 
 
 #: Identification methods, best first (see :mod:`psu_opt.identification`).
@@ -210,27 +232,34 @@ def _parse_tracker(r: _Reader, data: Any) -> Tracker:
     sv = np.linalg.svd(centred, compute_uv=False)
     if sv[1] <= 1e-6 * max(sv[0], 1.0):
         raise r.fail("tracker.targets_mm", "the targets are collinear; at least three non-collinear targets are needed")
-    reg = r.mapping(t["registration"], "tracker.registration", {"rotation", "translation_mm"})
-    rot = reg["rotation"]
-    if not isinstance(rot, (list, tuple)) or len(rot) != 3:
-        raise r.fail("tracker.registration.rotation", "expected a 3x3 list of lists")
-    rows = tuple(r.vector(row, f"tracker.registration.rotation[{i}]", 3) for i, row in enumerate(rot))
-    rmat = np.array(rows)
-    orth_err = float(np.abs(rmat.T @ rmat - np.eye(3)).max())
-    if orth_err > 1e-6:
-        raise r.fail("tracker.registration.rotation", f"not orthonormal (max |R^T R - I| = {orth_err:.3g})")
-    if np.linalg.det(rmat) < 0:
-        raise r.fail("tracker.registration.rotation", "a reflection (det = -1), expected a proper rotation")
-    trans = r.vector(reg["translation_mm"], "tracker.registration.translation_mm", 3)
+    reg = _parse_registration(r, t["registration"], "tracker.registration")
     noise = r.number(t["noise_std_mm"], "tracker.noise_std_mm", positive=True)
     return Tracker(target_names=tuple(names), targets_mm=tuple(coords),
-                   registration_rotation=rows, registration_translation_mm=trans,
+                   registration_rotation=reg.rotation, registration_translation_mm=reg.translation_mm,
                    noise_std_mm=noise)
 
 
-def _parse_tolerances(r: _Reader, data: Any, target_names) -> tuple[tuple[str, float], ...]:
-    from psu_opt.errors.catalog import catalog_names
+def _parse_registration(r: _Reader, data: Any, key: str) -> Registration:
+    reg = r.mapping(data, key, {"rotation", "translation_mm"})
+    rot = reg["rotation"]
+    if not isinstance(rot, (list, tuple)) or len(rot) != 3:
+        raise r.fail(f"{key}.rotation", "expected a 3x3 list of lists")
+    rows = tuple(r.vector(row, f"{key}.rotation[{i}]", 3) for i, row in enumerate(rot))
+    rmat = np.array(rows)
+    orth_err = float(np.abs(rmat.T @ rmat - np.eye(3)).max())
+    if orth_err > 1e-6:
+        raise r.fail(f"{key}.rotation", f"not orthonormal (max |R^T R - I| = {orth_err:.3g})")
+    if np.linalg.det(rmat) < 0:
+        raise r.fail(f"{key}.rotation", "a reflection (det = -1), expected a proper rotation")
+    return Registration(rows, r.vector(reg["translation_mm"], f"{key}.translation_mm", 3))
 
+
+def registration_from_dict(data: Any, source: str, key: str = "registration") -> Registration:
+    """Validate a registration mapping ``{rotation, translation_mm}`` found at ``key`` of ``source``."""
+    return _parse_registration(_Reader(source), data, key)
+
+
+def _parse_tolerances(r: _Reader, data: Any, target_names) -> tuple[tuple[str, float], ...]:
     if not isinstance(data, Mapping):
         raise r.fail("tolerances", "expected a mapping of error name to tolerance")
     known = set(catalog_names(target_names))
@@ -288,22 +317,6 @@ def config_from_dict(data: Any, source: str = "<memory>") -> Config:
     )
 
 
-def load_yaml(path: str | Path) -> Any:
-    """Read a YAML file with ``safe_load``; a missing or malformed file is an :class:`InputError`."""
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise InputError(f"{p}: cannot read file ({exc.strerror})") from None
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or "malformed YAML"
-        raise InputError(f"{p}: malformed YAML{where}: {problem}") from None
-
-
 def load_config(path: str | Path) -> Config:
     """Load and validate a config file (INTERFACES.md)."""
     return config_from_dict(load_yaml(path), source=str(path))
@@ -321,10 +334,7 @@ def config_to_dict(cfg: Config) -> dict:
         },
         "tracker": {
             "targets_mm": {n: list(c) for n, c in zip(cfg.tracker.target_names, cfg.tracker.targets_mm)},
-            "registration": {
-                "rotation": [list(row) for row in cfg.tracker.registration_rotation],
-                "translation_mm": list(cfg.tracker.registration_translation_mm),
-            },
+            "registration": cfg.tracker.registration.to_dict(),
             "noise_std_mm": cfg.tracker.noise_std_mm,
         },
     }

@@ -28,9 +28,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from psu_opt.config import Config
+from psu_opt.config import MAX_CONDITION, Config
 from psu_opt.exceptions import InputError
+from psu_opt.identification import CalibrationProblem, analyse
 from psu_opt.kinematics import nominal_model
+from psu_opt.measurement import PointMeasurements
 
 log = logging.getLogger(__name__)
 
@@ -141,16 +143,13 @@ class Plan:
 
 def candidate_blocks(config: Config, angles_rad: np.ndarray, names) -> tuple[np.ndarray, list[str], np.ndarray]:
     """Per-candidate information (K, r, r) of the base set, the base names, and d (K, 3)."""
-    from psu_opt.identification import CalibrationProblem, analyse
-    from psu_opt.measurement import Measurements
-
     kin = nominal_model(config.geometry, config.workspace)
     d = kin.inverse_angles(angles_rad)
     K, T = len(d), len(config.tracker.target_names)
-    meas = Measurements(source="<candidates>", kind="points", pose_ids=tuple(str(k) for k in range(K)),
-                        pose_lines=np.arange(K), d_mm=d, reading_pose=np.repeat(np.arange(K), T),
-                        reading_target=np.tile(np.arange(T), K), xyz_mm=np.zeros((K * T, 3)),
-                        reading_lines=np.arange(K * T))
+    meas = PointMeasurements(source="<candidates>", pose_ids=tuple(str(k) for k in range(K)),
+                             pose_lines=np.arange(K), d_mm=d, reading_pose=np.repeat(np.arange(K), T),
+                             reading_target=np.tile(np.arange(T), K), xyz_mm=np.zeros((K * T, 3)),
+                             reading_lines=np.arange(K * T))
     pr = CalibrationProblem(config, meas, names, R_nominal=kin.rotations(angles_rad))
     H = pr.linear_jacobian()
     idf = analyse(H, pr.names, pr.tol, pr.user_scale, config.identification.rank_rtol)
@@ -170,8 +169,6 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
     lo, hi = config.workspace.bounds_rad().T
     ang = rng.uniform(lo, hi, size=(4 * candidates, 3))
     # Candidates must be reachable and well away from singularities.
-    from psu_opt.compensation import MAX_CONDITION
-
     R = kin.rotations(ang)
     ok = kin.reachable(R)
     ok[ok] = kin.condition_number(R[ok]) < 0.1 * MAX_CONDITION

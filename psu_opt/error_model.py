@@ -18,41 +18,34 @@ import math
 import casadi as cs
 import numpy as np
 
-from psu_opt.errors.chain import HALF_PI, ErrorChain, _rot, _trans
+from psu_opt.errors.chain import S_BASE, ErrorChain, psu_base, psu_steps, s_steps
 from psu_opt.kinematics.model import BETA, inverse_from_matrix, screw_jacobians
-from psu_opt.kinematics.rotation import matrix_from_r9
+from psu_opt.kinematics.rotation import matrix_from_r9, rotation_vector_np, vee_np
 
 def _limb_frames(chain: ErrorChain, R, z):
-    """Nominal frames (rotation, origin) of every limb: {(limb, transform): (R_prev, o_frame)}."""
+    """Nominal frames (rotation, origin) of every limb: {(limb, transform): (R_prev, o_frame)}.
+
+    The frames are those of the exact chain (:func:`psu_opt.errors.chain.psu_steps` and
+    :func:`~psu_opt.errors.chain.s_steps`) at zero error, with the sliders at the nominal inverse.
+    """
     g = chain.geometry
     frames = {}
     origin = g.h_mm * cs.DM([0, 0, 1.0]) + g.h0_mm * R[:, 2]
-    # The slider positions are those of the nominal inverse at this pose.
     d_all, _, _ = inverse_from_matrix(g, R)
     for i in range(3):
-        q = z[3 + 5 * i: 8 + 5 * i]
-        # Recompute the PSU chain step by step (nominal), recording frames.
-        T = _rot("z", BETA[i])
-        steps = [("01", _trans("x", g.b_mm)), ("12", None), ("23", _rot("x", HALF_PI) @ _rot("z", -HALF_PI + q[1])),
-                 ("34", _rot("x", HALF_PI) @ _rot("z", q[2])), ("45", _trans("x", g.l_mm) @ _rot("z", q[3])),
-                 ("56", _rot("x", HALF_PI) @ _rot("z", HALF_PI + q[4]))]
-        for tr, Tj in steps:
-            if tr == "12":
-                frames[(i + 1, "d")] = (T[:3, :3], None)
-                Tj = _trans("z", d_all[i]) @ _rot("z", HALF_PI + q[0])
+        T = psu_base(i)
+        for tr, Tj in psu_steps(g, d_all[i], z[3 + 5 * i: 8 + 5 * i]):
             R_prev = T[:3, :3]
+            if tr == "12":
+                # The home offset moves the slider along the axis of the frame before the slider joint.
+                frames[(i + 1, "d")] = (R_prev, None)
             T = T @ Tj
             frames[(i + 1, tr)] = (R_prev, T[:3, 3])
         R_O7 = R @ cs.DM(np.array([[math.cos(BETA[i]), -math.sin(BETA[i]), 0],
                                    [math.sin(BETA[i]), math.cos(BETA[i]), 0], [0, 0, 1]]))
         frames[(i + 1, "76")] = (R_O7, T[:3, 3])  # frame 6 origin = A_i
-    T = _rot("z", math.pi)
-    qs = z[0:3]
-    steps = [("01", _trans("z", g.h_mm) @ _rot("z", HALF_PI + qs[0])),
-             ("12", _rot("x", HALF_PI) @ _rot("z", HALF_PI + qs[1])),
-             ("23", _rot("x", HALF_PI) @ _rot("z", HALF_PI + qs[2])),
-             ("34", _trans("y", -g.h0_mm) @ _rot("x", HALF_PI))]
-    for tr, Tj in steps:
+    T = S_BASE
+    for tr, Tj in s_steps(g, z[0:3]):
         R_prev = T[:3, :3]
         T = T @ Tj
         frames[(4, tr)] = (R_prev, T[:3, 3])
@@ -136,27 +129,15 @@ class LinearErrorModel:
             J, Rs, _ = self._ad(z0[k], d[k], np.zeros(self.chain.n))
             J = np.asarray(J)
             R0 = np.asarray(Rs).reshape(3, 3)
-            for m in range(self.chain.n):
-                dR = J[:9, m].reshape(3, 3)
-                W = dR @ R0.T
-                out[k, 3:, m] = 0.5 * np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]])
-                out[k, :3, m] = J[9:, m]
+            # dR R0^T per column: (n, 3, 3), skew; its vee is the angular rate.
+            W = J[:9].T.reshape(-1, 3, 3) @ R0.T
+            out[k, 3:, :] = vee_np(W).T
+            out[k, :3, :] = J[9:]
         return out
 
 
 def linear_model(chain: ErrorChain) -> LinearErrorModel:
     return LinearErrorModel(chain)
-
-
-def rotation_vector_np(R: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotations -> (N, 3) rotation vectors (exact log map; angles below pi)."""
-    R = np.asarray(R).reshape(-1, 3, 3)
-    v = 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
-    s = np.linalg.norm(v, axis=1)
-    c = 0.5 * (np.trace(R, axis1=1, axis2=2) - 1.0)
-    ang = np.arctan2(s, c)
-    factor = np.where(s > 1e-12, ang / np.maximum(s, 1e-300), 1.0 + s ** 2 / 6.0)
-    return v * factor[:, None]
 
 
 def pose_error_twist(R_nom: np.ndarray, p_nom: np.ndarray, R: np.ndarray, p: np.ndarray) -> np.ndarray:

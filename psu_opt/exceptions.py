@@ -1,4 +1,10 @@
-"""The one exception type a user is meant to read."""
+"""The one exception type a user is meant to read, and the one way to name a bad row in it."""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import numpy as np
 
 
 class InputError(Exception):
@@ -10,3 +16,17 @@ class InputError(Exception):
 
     def __init__(self, message: str):
         super().__init__(" ".join(str(message).split()))
+
+
+def raise_first_bad_row(bad: np.ndarray, labels: Sequence[str] | None, message: Callable[[int, str], str],
+                        more: str = "more") -> None:
+    """Raise :class:`InputError` for the first row flagged in ``bad`` ((N,) bool); nothing if none.
+
+    ``message(k, name)`` describes row k, named ``labels[k]`` (``pose k`` without labels); the
+    count of further bad rows is appended as ``; N more``.
+    """
+    rows = np.flatnonzero(bad)
+    if rows.size:
+        k = int(rows[0])
+        name = labels[k] if labels is not None else f"pose {k}"
+        raise InputError(message(k, name) + (f"; {rows.size - 1} {more}" if rows.size > 1 else ""))

@@ -14,9 +14,10 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Iterator, Sequence
+from typing import Any, Iterable, Iterator, Sequence
 
 import numpy as np
+import yaml
 
 from psu_opt.exceptions import InputError
 
@@ -39,6 +40,22 @@ class Table:
     def where(self, k: int) -> str:
         """``file:line`` of row ``k``, for error messages."""
         return f"{self.source}:{int(self.lines[k])}"
+
+
+def load_yaml(path: str | Path) -> Any:
+    """Read a YAML file with ``safe_load``; a missing or malformed file is an :class:`InputError`."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read file ({exc.strerror})") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "malformed YAML"
+        raise InputError(f"{p}: malformed YAML{where}: {problem}") from None
 
 
 def read_header(path: str | Path) -> list[str]:
@@ -109,6 +126,25 @@ def read_table(path: str | Path, numeric: Sequence[str], text: Sequence[str] = (
     columns = {n: np.array(cols[n], dtype=float) for n in numeric}
     columns.update({n: np.array(cols[n], dtype=object) for n in text})
     return Table(source=str(p), columns=columns, lines=np.array([ln for ln, _ in data]))
+
+
+def plain_data(x: Any, nonfinite_as_text: bool = False) -> Any:
+    """NumPy scalars and arrays (nested in dicts, lists, tuples) as plain Python, for YAML and JSON.
+
+    With ``nonfinite_as_text`` an infinite or NaN float becomes its text ('inf', 'nan'), since
+    JSON has no such numbers.
+    """
+    if isinstance(x, dict):
+        return {str(k): plain_data(v, nonfinite_as_text) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [plain_data(v, nonfinite_as_text) for v in x]
+    if isinstance(x, np.ndarray):
+        return plain_data(x.tolist(), nonfinite_as_text)
+    if isinstance(x, np.generic):
+        x = x.item()
+    if nonfinite_as_text and isinstance(x, float) and not math.isfinite(x):
+        return str(x)
+    return x
 
 
 def format_rows(header: Sequence[str], rows: Iterable[Sequence], digits: int = 9) -> str:

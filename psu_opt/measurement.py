@@ -15,21 +15,24 @@ errors are identified relative to the tracker set-up the config states.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import casadi as cs
 import numpy as np
 
-from psu_opt.config import Config
+from psu_opt.config import Config, Registration
 from psu_opt.errors.chain import ErrorChain, error_chain
 from psu_opt.exceptions import InputError
 from psu_opt.io import Table, format_rows, read_header, read_table, write_text_atomic
 from psu_opt.kinematics import nominal_model
+from psu_opt.kinematics.model import MapCache
 from psu_opt.kinematics.rotation import (angles_deg_for_output, angles_from_matrix_np, frame_rotation_np,
-                                         matrix_from_r9)
+                                         matrix_from_r9, vee_np)
 
 JOINT_COLUMNS = ("d1_mm", "d2_mm", "d3_mm")
 COMMAND_COLUMNS = ("psi_cmd_deg", "theta_cmd_deg", "phi_cmd_deg")
@@ -37,38 +40,50 @@ POINT_COLUMNS = ("x_mm", "y_mm", "z_mm")
 ANGLE_COLUMNS = ("psi_deg", "theta_deg", "phi_deg")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Measurements:
-    """Tracker readings grouped by pose.
+    """Tracker readings grouped by pose: what both kinds of data share.
 
-    ``kind`` is ``points`` (target readings, ``xyz_mm`` (M, 3) in the tracker frame with
-    ``reading_pose``/``reading_target`` indices) or ``orientation`` (``angles_deg`` (P, 3) measured
-    tilt-and-torsion angles). ``d_mm`` (P, 3) are the actuator values; ``commanded_deg`` (P, 3)
-    the commanded angles when the file gave those instead (then ``d_mm`` follows from Eq. 3).
+    ``d_mm`` (P, 3) are the actuator values; ``commanded_deg`` (P, 3) the commanded angles when the
+    file gave those instead (then ``d_mm`` follows from Eq. 3). The two kinds are
+    :class:`PointMeasurements` and :class:`OrientationMeasurements`; ``kind`` names them in files.
     """
 
+    kind: ClassVar[str]
     source: str
-    kind: str
     pose_ids: tuple[str, ...]
     pose_lines: np.ndarray
     d_mm: np.ndarray
     commanded_deg: np.ndarray | None = None
-    reading_pose: np.ndarray | None = None
-    reading_target: np.ndarray | None = None
-    xyz_mm: np.ndarray | None = None
-    reading_lines: np.ndarray | None = None
-    angles_deg: np.ndarray | None = None
 
     @property
     def n_poses(self) -> int:
         return len(self.pose_ids)
 
-    @property
-    def n_readings(self) -> int:
-        return len(self.xyz_mm) if self.kind == "points" else self.n_poses
-
     def pose_where(self, k: int) -> str:
         return f"{self.source}:{int(self.pose_lines[k])} (pose {self.pose_ids[k]})"
+
+    def _pose_fields(self, poses: np.ndarray) -> dict:
+        return dict(source=self.source, pose_ids=tuple(self.pose_ids[k] for k in poses),
+                    pose_lines=self.pose_lines[poses], d_mm=self.d_mm[poses],
+                    commanded_deg=None if self.commanded_deg is None else self.commanded_deg[poses])
+
+
+@dataclass(frozen=True, kw_only=True)
+class PointMeasurements(Measurements):
+    """Target readings: ``xyz_mm`` (M, 3) in the tracker frame, reading M taken at pose
+    ``reading_pose[M]`` of target ``reading_target[M]`` (an index into the config's targets), from
+    file line ``reading_lines[M]``."""
+
+    kind: ClassVar[str] = "points"
+    reading_pose: np.ndarray
+    reading_target: np.ndarray
+    xyz_mm: np.ndarray
+    reading_lines: np.ndarray
+
+    @property
+    def n_readings(self) -> int:
+        return len(self.xyz_mm)
 
     def points_array(self, n_targets: int) -> tuple[np.ndarray, np.ndarray]:
         """((P, T, 3) readings with zeros where missing, (P, T) bool mask of present readings)."""
@@ -78,28 +93,38 @@ class Measurements:
         mask[self.reading_pose, self.reading_target] = True
         return P, mask
 
-    def with_targets(self, targets: list[int]) -> "Measurements":
+    def with_targets(self, targets: list[int]) -> "PointMeasurements":
         """Only the readings of the listed target indices (e.g. the paper's single point P)."""
         keep = np.isin(self.reading_target, targets)
-        return Measurements(source=self.source, kind=self.kind, pose_ids=self.pose_ids, pose_lines=self.pose_lines,
-                            d_mm=self.d_mm, commanded_deg=self.commanded_deg, reading_pose=self.reading_pose[keep],
-                            reading_target=self.reading_target[keep], xyz_mm=self.xyz_mm[keep],
-                            reading_lines=self.reading_lines[keep])
+        return dataclasses.replace(self, reading_pose=self.reading_pose[keep], reading_target=self.reading_target[keep],
+                                   xyz_mm=self.xyz_mm[keep], reading_lines=self.reading_lines[keep])
 
-    def subset(self, poses: np.ndarray) -> "Measurements":
+    def subset(self, poses: np.ndarray) -> "PointMeasurements":
         """The measurements of the listed pose indices (for held-out validation)."""
         poses = np.asarray(poses, dtype=int)
-        base = dict(source=self.source, kind=self.kind, pose_ids=tuple(self.pose_ids[k] for k in poses),
-                    pose_lines=self.pose_lines[poses], d_mm=self.d_mm[poses],
-                    commanded_deg=None if self.commanded_deg is None else self.commanded_deg[poses])
-        if self.kind == "orientation":
-            return Measurements(**base, angles_deg=self.angles_deg[poses])
         new = -np.ones(self.n_poses, dtype=int)
         new[poses] = np.arange(len(poses))
         keep = new[self.reading_pose] >= 0
-        return Measurements(**base, reading_pose=new[self.reading_pose[keep]],
-                            reading_target=self.reading_target[keep], xyz_mm=self.xyz_mm[keep],
-                            reading_lines=self.reading_lines[keep])
+        return PointMeasurements(**self._pose_fields(poses), reading_pose=new[self.reading_pose[keep]],
+                                 reading_target=self.reading_target[keep], xyz_mm=self.xyz_mm[keep],
+                                 reading_lines=self.reading_lines[keep])
+
+
+@dataclass(frozen=True, kw_only=True)
+class OrientationMeasurements(Measurements):
+    """Orientation-only data, one row per pose: ``angles_deg`` (P, 3) measured tilt-and-torsion angles."""
+
+    kind: ClassVar[str] = "orientation"
+    angles_deg: np.ndarray
+
+    @property
+    def n_readings(self) -> int:
+        return self.n_poses
+
+    def subset(self, poses: np.ndarray) -> "OrientationMeasurements":
+        """The measurements of the listed pose indices (for held-out validation)."""
+        poses = np.asarray(poses, dtype=int)
+        return OrientationMeasurements(**self._pose_fields(poses), angles_deg=self.angles_deg[poses])
 
 
 def read_measurements(path: str | Path, config: Config) -> Measurements:
@@ -150,10 +175,9 @@ def _group(table: Table, config: Config, kind: str, joints: tuple[str, ...]) -> 
         d = kin.inverse_angles(np.radians(commanded), labels)
     else:
         d = pose_q
-    base = dict(source=table.source, kind=kind, pose_ids=pose_ids, pose_lines=lines, d_mm=d,
-                commanded_deg=commanded)
+    base = dict(source=table.source, pose_ids=pose_ids, pose_lines=lines, d_mm=d, commanded_deg=commanded)
     if kind == "orientation":
-        return Measurements(**base, angles_deg=table.matrix(ANGLE_COLUMNS))
+        return OrientationMeasurements(**base, angles_deg=table.matrix(ANGLE_COLUMNS))
     names = config.tracker.target_names
     tindex = {n: i for i, n in enumerate(names)}
     tgt = np.empty(len(table), dtype=int)
@@ -167,13 +191,13 @@ def _group(table: Table, config: Config, kind: str, joints: tuple[str, ...]) -> 
                              f"{int(table.lines[seen[key]])}")
         seen[key] = k
         tgt[k] = tindex[t]
-    return Measurements(**base, reading_pose=np.array([order[p] for p in pose_col]), reading_target=tgt,
-                        xyz_mm=table.matrix(POINT_COLUMNS), reading_lines=table.lines)
+    return PointMeasurements(**base, reading_pose=np.array([order[p] for p in pose_col]), reading_target=tgt,
+                             xyz_mm=table.matrix(POINT_COLUMNS), reading_lines=table.lines)
 
 
 def measurements_text(meas: Measurements, target_names: tuple[str, ...]) -> str:
     """The CSV text of ``meas`` (actuator columns; commanded angles are not repeated)."""
-    if meas.kind == "orientation":
+    if isinstance(meas, OrientationMeasurements):
         rows = [(pid, *meas.d_mm[k], *meas.angles_deg[k]) for k, pid in enumerate(meas.pose_ids)]
         return format_rows(("pose",) + JOINT_COLUMNS + ANGLE_COLUMNS, rows)
     rows = [(meas.pose_ids[p], *meas.d_mm[p], target_names[t], *x)
@@ -229,19 +253,23 @@ def orientation_std_rad(config: Config) -> float:
 # ---- the model ----------------------------------------------------------------------------------
 
 class MeasurementModel:
-    """Predicted tracker readings of a config's set-up, from the exact chain (Eq. 29)."""
+    """Predicted tracker readings of one set-up, from the exact chain (Eq. 29).
 
-    def __init__(self, config: Config, chain: ErrorChain):
-        self.config = config
+    The set-up is the chain, the datum targets (nominal coordinates in O'-uvw, in the order of the
+    chain's catalog) and the tracker registration.
+    """
+
+    def __init__(self, chain: ErrorChain, targets_mm: np.ndarray, registration: Registration):
         self.chain = chain
+        self.registration = registration
         cat = chain.catalog
-        tr = config.tracker
-        self.targets = tr.targets_array()
+        self.targets = np.asarray(targets_mm, dtype=float)
         self.n_targets = len(self.targets)
-        self.R_tracker = tr.rotation_array()
-        self.t_tracker = tr.translation_array()
+        self.R_tracker = registration.rotation_array()
+        self.t_tracker = registration.translation_array()
+        self.mapped = MapCache()
         #: Catalog indices of each target's offset (T, 3) and of the measured-frame rotation (3,).
-        self.offset_index = np.array([[cat.index[f"lc_{t}_{ax}"] for ax in "xyz"] for t in tr.target_names])
+        self.offset_index = np.array([[cat.index[f"lc_{t}_{ax}"] for ax in "xyz"] for t in cat.target_names])
         self.frame_index = np.array([cat.index[f"frame_{ax}"] for ax in "abg"])
         z = cs.SX.sym("z", 18)
         eps = cs.SX.sym("eps", chain.n)
@@ -283,7 +311,7 @@ class MeasurementModel:
         R, _, z = self.chain.pose(d_mm, eps, z0=z0, labels=labels, check=check)
         n = len(z)
         E = np.broadcast_to(np.asarray(eps, dtype=float), (n, self.chain.n))
-        out = self.chain.mapped(self.readings, n)(z.T, E.T)
+        out = self.mapped(self.readings, n)(z.T, E.T)
         return np.asarray(out[0]).T.reshape(n, self.n_targets, 3), R, z
 
     def fitted_rotation(self, d_mm: np.ndarray, eps: np.ndarray, z0: np.ndarray | None = None,
@@ -299,7 +327,7 @@ class MeasurementModel:
         """Exact derivatives at closed poses: readings (N, 3T, n) and body rotation (N, 3, n) w.r.t. eps."""
         n = len(z)
         E = np.broadcast_to(np.asarray(eps, dtype=float), (n, self.chain.n))
-        outs = self.chain.mapped(self.sensitivities, n)(z.T, np.asarray(d_mm).T, E.T)
+        outs = self.mapped(self.sensitivities, n)(z.T, np.asarray(d_mm).T, E.T)
         m = self.chain.n
         Gz, Ge, Pz, Pe, Rz, Re, r9 = (np.asarray(o) for o in outs)
         Gz = Gz.reshape(18, n, 18).transpose(1, 0, 2)
@@ -313,18 +341,22 @@ class MeasurementModel:
         dR = (Re + Rz @ dz).reshape(n, 3, 3, m)
         R = r9.T.reshape(n, 3, 3)
         W = np.einsum("nki,nkjm->nijm", R, dR)  # R^T dR, skew for each column
-        J_rot = 0.5 * np.stack([W[:, 2, 1] - W[:, 1, 2], W[:, 0, 2] - W[:, 2, 0], W[:, 1, 0] - W[:, 0, 1]], axis=1)
-        return J_read, J_rot
+        return J_read, vee_np(W)
 
 
 @functools.lru_cache(maxsize=8)
-def _model(config: Config) -> MeasurementModel:
-    return MeasurementModel(config, error_chain(config))
+def _model(chain: ErrorChain, targets_mm: tuple, registration: Registration) -> MeasurementModel:
+    return MeasurementModel(chain, np.array(targets_mm), registration)
 
 
-def measurement_model(config: Config) -> MeasurementModel:
-    """The cached measurement model of a config."""
-    return _model(config)
+def measurement_model(config: Config, registration: Registration | None = None) -> MeasurementModel:
+    """The measurement model of a config's set-up, with ``registration`` in place of the config's.
+
+    Cached on what it depends on: the chain (geometry, targets, workspace seeds), the target
+    coordinates and the registration; never on noise or identification options.
+    """
+    reg = config.tracker.registration if registration is None else registration
+    return _model(error_chain(config), config.tracker.targets_mm, reg)
 
 
 # ---- simulation ---------------------------------------------------------------------------------
@@ -339,6 +371,8 @@ def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.G
     by default). Orientation-only data are the frames fitted to those noisy targets, as in Sec. 6,
     turned by the measured-frame rotation (``frame_*`` entries).
     """
+    if kind not in ("points", "orientation"):
+        raise InputError(f"--kind: expected points or orientation, got {kind!r}")
     model = measurement_model(config)
     d = np.atleast_2d(np.asarray(d_mm, dtype=float))
     ids = pose_ids or tuple(str(k) for k in range(len(d)))
@@ -346,11 +380,11 @@ def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.G
     pts, _, _ = model.predict(d, eps, labels=labels or [f"pose {p}" for p in ids])
     pts = pts + sigma * rng.standard_normal(pts.shape)
     lines = np.arange(len(d)) + 2
-    base = dict(source=source, kind=kind, pose_ids=ids, pose_lines=lines, d_mm=d)
+    base = dict(source=source, pose_ids=ids, pose_lines=lines, d_mm=d)
     if kind == "orientation":
         R = model.frame_of_readings(pts) @ model.frame_rotation(eps)
-        return Measurements(**base, angles_deg=angles_deg_for_output(angles_from_matrix_np(R)))
+        return OrientationMeasurements(**base, angles_deg=angles_deg_for_output(angles_from_matrix_np(R)))
     T = model.n_targets
-    return Measurements(**base, reading_pose=np.repeat(np.arange(len(d)), T),
-                        reading_target=np.tile(np.arange(T), len(d)), xyz_mm=pts.reshape(-1, 3),
-                        reading_lines=np.arange(len(d) * T) + 2)
+    return PointMeasurements(**base, reading_pose=np.repeat(np.arange(len(d)), T),
+                             reading_target=np.tile(np.arange(T), len(d)), xyz_mm=pts.reshape(-1, 3),
+                             reading_lines=np.arange(len(d) * T) + 2)

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from psu_opt.errors.catalog import Catalog
-from psu_opt.kinematics.rotation import angles_from_matrix_np
 
 SIGMA_PER_TOLERANCE = 1.0 / 6.0
 
@@ -71,22 +70,6 @@ def select(indices: Indices, threshold: float) -> tuple[list[str], list[str]]:
     keep = (r >= threshold) | (a >= threshold)
     types = list(indices.types)
     return [t for t, k in zip(types, keep) if k], [t for t, k in zip(types, keep) if not k]
-
-
-def angle_errors_deg(R: np.ndarray, R_err: np.ndarray) -> np.ndarray:
-    """(P, 3) wrapped differences (dpsi, dtheta, dphi) in deg between actual and nominal."""
-    a0, a1 = angles_from_matrix_np(R), angles_from_matrix_np(R_err)
-    return np.degrees((a1 - a0 + np.pi) % (2 * np.pi) - np.pi)
-
-
-def cayley_np(w: np.ndarray) -> np.ndarray:
-    """(..., 3) rotation vectors -> (..., 3, 3) Cayley rotations (equal to Exp to first order)."""
-    w = np.asarray(w)
-    W = np.zeros(w.shape[:-1] + (3, 3))
-    W[..., 0, 1], W[..., 0, 2], W[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
-    W[..., 1, 0], W[..., 2, 0], W[..., 2, 1] = w[..., 2], -w[..., 1], w[..., 0]
-    f = 4.0 / (4.0 + np.einsum("...i,...i->...", w, w))
-    return np.eye(3) + f[..., None, None] * (W + W @ W / 2)
 
 
 def variance_shares(cat: Catalog, Jc: np.ndarray, names: list[str]) -> dict[str, float]:

@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from psu_opt.cli import main
-from psu_opt.compensation import CalibratedManipulator, NominalManipulator
 from psu_opt.errors.catalog import build_catalog
 from psu_opt.identification import identify
-from psu_opt.identification.model_file import manipulator_from_result, save_model
-from psu_opt.identification.problem import identification_scales, skew_vee_np
+from psu_opt.identification.problem import identification_scales
 from psu_opt.kinematics import nominal_model
+from psu_opt.kinematics.rotation import vee_np
 from psu_opt.measurement import orientation_std_rad, simulate
+from psu_opt.model import ManipulatorModel
 from psu_opt.validation import compensation_errors, leave_one_out, measured_rotations
 from tests.conftest import random_angles, workspace_poses
 
@@ -29,32 +29,33 @@ def test_compensating_with_the_true_errors_is_exact(cfg):
     names = cat.subset("paper-18-types") + ["dd_1", "dd_2", "dd_3", "lc_T2_x", "lc_T3_z"]
     truth = _errors(cfg, names, 3.0, seed=1)
     ang = random_angles(cfg, 100, np.random.default_rng(2))
-    exact = compensation_errors(cfg, cat.vector(truth), CalibratedManipulator(cfg, tuple(truth.items())), ang)
-    nominal = compensation_errors(cfg, cat.vector(truth), NominalManipulator(cfg), ang)
+    true_model = ManipulatorModel(cfg, tuple(truth.items()))
+    exact = compensation_errors(true_model, true_model, ang)
+    nominal = compensation_errors(true_model, ManipulatorModel.nominal(cfg), ang)
     assert np.radians(exact.geodesic_deg.max()) < 1e-9
     assert nominal.geodesic_deg.max() > 0.1
 
 
 def _calibrated(cfg, scale, seeds, noise_mm):
-    """(true errors, the model identified from 54 simulated poses) for paper-18-type errors."""
+    """(the true manipulator, the fit from 54 simulated poses) for paper-18-type errors."""
     truth = _errors(cfg, build_catalog(cfg).subset("paper-18-types"), scale, seed=seeds[0])
     eps = build_catalog(cfg).vector(truth)
     meas = simulate(cfg, workspace_poses(cfg, 54, seed=seeds[1]), eps, np.random.default_rng(seeds[2]),
                     noise_std_mm=noise_mm)
-    return eps, identify(cfg, meas, "nonlinear", "full")
+    return ManipulatorModel(cfg, tuple(truth.items())), identify(cfg, meas, "nonlinear", "full")
 
 
 def test_errors_identified_from_noise_free_data_compensate_to_1e6_rad(cfg):
-    eps, fit = _calibrated(cfg, 3.0, (3, 4, 0), 0.0)
-    held = compensation_errors(cfg, eps, manipulator_from_result(fit), random_angles(cfg, 100, np.random.default_rng(5)))
+    truth, fit = _calibrated(cfg, 3.0, (3, 4, 0), 0.0)
+    held = compensation_errors(truth, fit.model, random_angles(cfg, 100, np.random.default_rng(5)))
     assert np.radians(held.geodesic_deg.max()) < 1e-6
 
 
 def test_realistic_noise_improves_the_held_out_maximum_50_fold(cfg):
-    eps, fit = _calibrated(cfg, 5.0, (0, 6, 7), 0.015)
+    truth, fit = _calibrated(cfg, 5.0, (0, 6, 7), 0.015)
     ang = random_angles(cfg, 200, np.random.default_rng(8))
-    before = compensation_errors(cfg, eps, NominalManipulator(cfg), ang).geodesic_deg.max()
-    after = compensation_errors(cfg, eps, manipulator_from_result(fit), ang).geodesic_deg.max()
+    before = compensation_errors(truth, ManipulatorModel.nominal(cfg), ang).geodesic_deg.max()
+    after = compensation_errors(truth, fit.model, ang).geodesic_deg.max()
     print(f"held-out max geodesic: before {before:.4f} deg, after {after:.5f} deg, {before / after:.0f}x")
     assert before / after >= 50
 
@@ -65,7 +66,7 @@ def test_unreachable_targets_name_the_row_and_write_nothing(cfg, tmp_path, capsy
                     noise_std_mm=0.0)
     fit = identify(cfg, meas, "iterated", ["dl_1", "dd_2", "dh"])
     model = tmp_path / "model.yaml"
-    save_model(model, fit, meas)
+    fit.model.save(model)
     targets = tmp_path / "t.csv"
     targets.write_text("psi_deg,theta_deg,phi_deg\n10,10,-30\n45,20,120\n")
     out = tmp_path / "cmds.csv"
@@ -105,7 +106,7 @@ def test_leave_one_out_matches_the_deletion_formula(orientation_case):
     H = J @ np.linalg.solve(J.T @ J, J.T)
     R_meas = measured_rotations(cfg, meas)
     R_pred = nominal_model(cfg.geometry, cfg.workspace).rotations(np.radians(cv.predicted_deg))
-    held = skew_vee_np(np.swapaxes(R_meas, 1, 2) @ R_pred) / orientation_std_rad(cfg)
+    held = vee_np(np.swapaxes(R_meas, 1, 2) @ R_pred) / orientation_std_rad(cfg)
     r = ev.r.reshape(-1, 3)
     for k in range(meas.n_poses):
         Hkk = H[3 * k: 3 * k + 3, 3 * k: 3 * k + 3]

@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from psu_opt.compensation import load_manipulator
+from psu_opt.compensation import commands, predict_angles_deg
 from psu_opt.errors.catalog import build_catalog
 from psu_opt.exceptions import InputError
 from psu_opt.identification import identify
 from psu_opt.identification.linear import SVDSystem, tikhonov
-from psu_opt.identification.model_file import manipulator_from_result, save_model
 from psu_opt.identification.problem import identification_scales
 from psu_opt.measurement import simulate
+from psu_opt.model import load_model
 from tests.conftest import TABLE5_GIVEN, with_identification, workspace_poses
 
 
@@ -39,9 +39,9 @@ def test_noise_free_recovery(cfg, poses54, method, scale):
     given = {k: scale * v for k, v in TABLE5_GIVEN.items()}
     c = with_identification(cfg, bound_multiple=200.0)
     res = identify(c, _sim(c, poses54, given, 0.0), method, "paper-26")
-    assert res.identifiability.rank == 26 and res.solver["success"], res.solver
+    assert res.identifiability.rank == 26 and res.solver.success, res.solver
     assert _worst_error(res, given) < 1e-6
-    assert res.residuals["rms"] < 1e-8
+    assert res.residuals.rms < 1e-8
 
 
 @pytest.mark.parametrize("scale", [1.0, 10.0])
@@ -163,8 +163,8 @@ def test_outlier_is_flagged_and_the_robust_loss_resists_it(cfg, poses54, loss):
 
     bad = dataclasses.replace(meas, xyz_mm=xyz)
     plain = identify(cfg, bad, "nonlinear", "paper-26")
-    assert [(f["pose"], f["target"]) for f in plain.flagged] == [("7", "T2")]
-    assert "pose 7, target T2" in plain.flagged[0]["where"]
+    assert [(f.pose, f.target) for f in plain.flagged] == [("7", "T2")]
+    assert "pose 7, target T2" in plain.flagged[0].where
     robust = identify(with_identification(cfg, robust_loss=loss), bad, "nonlinear", "paper-26")
     shift = max(abs(robust.values[n] - clean.values[n]) / clean.std[n] for n in clean.std)
     plain_shift = max(abs(plain.values[n] - clean.values[n]) / clean.std[n] for n in clean.std)
@@ -176,12 +176,12 @@ def test_reload_predicts_exactly(cfg, poses54, tmp_path):
     meas = _sim(cfg, poses54, TABLE5_GIVEN, 0.015, seed=13)
     res = identify(cfg, meas, "nonlinear", "paper-26")
     path = tmp_path / "model.yaml"
-    save_model(path, res, meas)
-    mem, disk = manipulator_from_result(res), load_manipulator(path)
+    res.model.save(path)
+    mem, disk = res.model, load_model(path)
     d = workspace_poses(cfg, 10, seed=14)
-    assert np.array_equal(mem.predict_angles_deg(d), disk.predict_angles_deg(d))
+    assert np.array_equal(predict_angles_deg(mem, d), predict_angles_deg(disk, d))
     ang = np.radians([[30.0, 12.0, -30.0], [250.0, 25.0, -50.0]])
-    assert np.array_equal(mem.commands(ang), disk.commands(ang))
+    assert np.array_equal(commands(mem, ang), commands(disk, ang))
 
 
 def test_too_few_poses_is_a_clear_error(cfg, poses54):
@@ -209,7 +209,7 @@ def test_orientation_only_data_recover_their_identifiable_part(cfg, poses54):
 def test_a_bound_that_binds_is_reported(cfg, poses54):
     c = with_identification(cfg, bound_multiple=2.0)
     res = identify(c, _sim(c, poses54, TABLE5_GIVEN, 0.0), "nonlinear", "paper-26")
-    assert "dl_1" in res.solver["at_bound"]
+    assert "dl_1" in res.solver.at_bound
     assert any("at a bound" in line for line in res.lines())
 
 

@@ -21,8 +21,8 @@ def test_noise_free_nominal_readings_match_the_nominal_kinematics(cfg, kin):
     R = kin.forward(d)
     O = np.array([np.asarray(platform_origin(cfg.geometry, r)).ravel() for r in R])
     tr = cfg.tracker
-    expected = (O[:, None, :] + np.einsum("nij,tj->nti", R, tr.targets_array()) - tr.translation_array()) \
-        @ tr.rotation_array()
+    expected = (O[:, None, :] + np.einsum("nij,tj->nti", R, tr.targets_array()) - tr.registration.translation_array()) \
+        @ tr.registration.rotation_array()
     got, _ = meas.points_array(3)
     assert np.abs(got - expected).max() < 1e-9
 

@@ -10,7 +10,8 @@ from psu_opt.error_model import linear_model
 from psu_opt.errors.catalog import Catalog
 from psu_opt.errors.chain import ErrorChain, error_chain
 from psu_opt.kinematics import geodesic_angle_np
-from psu_opt.sensitivity import SIGMA_PER_TOLERANCE, angle_errors_deg, cayley_np, paper_indices
+from psu_opt.kinematics.rotation import angle_errors_deg, cayley_np
+from psu_opt.sensitivity import SIGMA_PER_TOLERANCE, paper_indices
 from tests.conftest import ROOT, random_angles
 
 

@@ -34,6 +34,7 @@ from typing import Sequence
 import numpy as np
 
 from psu_opt.exceptions import InputError
+from psu_opt.io import load_yaml
 
 # Per PSU limb: (key, transform, component, symbol, unit, type no., Table 1 value, Table 4 tol.).
 # transform: "01", "12", "23", "34", "45", "56" (frame j relative to j-1) or "76"; "d" for home.
@@ -222,8 +223,6 @@ def build_catalog(config) -> Catalog:
 
 def load_errors(path, catalog: Catalog) -> dict[str, float]:
     """Read an errors YAML file: ``errors: {name: value in the entry's unit}`` (catalog names)."""
-    from psu_opt.config import load_yaml
-
     data = load_yaml(path)
     if not isinstance(data, dict) or "errors" not in data:
         raise InputError(f"{path}: expected a mapping with an 'errors' section of catalog name: value")

@@ -21,8 +21,8 @@ import numpy as np
 
 from psu_opt.config import Config, Geometry, Workspace
 from psu_opt.errors.catalog import Catalog
-from psu_opt.exceptions import InputError
-from psu_opt.kinematics.model import BETA, nominal_model
+from psu_opt.exceptions import raise_first_bad_row
+from psu_opt.kinematics.model import BETA, MapCache, nominal_model
 from psu_opt.kinematics.rotation import r9_from_matrix, rot_x, rot_y, rot_z, vee_rotation_error
 
 log = logging.getLogger(__name__)
@@ -60,6 +60,44 @@ def _perturb(T, delta):
     R, r = _rt(T)
     Rerr = rot_x(delta[3]) @ rot_y(delta[4]) @ rot_z(delta[5])
     return _h(Rerr @ R, r + cs.vertcat(delta[0], delta[1], delta[2]))
+
+
+def psu_base(i: int):
+    """Frame 0 of PSU limb i (0-based): the base turned by beta_i about z."""
+    return _rot("z", BETA[i])
+
+
+def psu_steps(geometry: Geometry, d_mm, q) -> list[tuple[str, object]]:
+    """Nominal transforms of PSU limb frames 1..6, each relative to the one before, Eq. (12).
+
+    ``d_mm`` is the slider position, ``q`` = (theta2..theta6) the passive joints. Each transform
+    is named as the catalog names the errors acting on it ("01" .. "56").
+    """
+    g = geometry
+    return [("01", _trans("x", g.b_mm)),
+            ("12", _trans("z", d_mm) @ _rot("z", HALF_PI + q[0])),
+            ("23", _rot("x", HALF_PI) @ _rot("z", -HALF_PI + q[1])),
+            ("34", _rot("x", HALF_PI) @ _rot("z", q[2])),
+            ("45", _trans("x", g.l_mm) @ _rot("z", q[3])),
+            ("56", _rot("x", HALF_PI) @ _rot("z", HALF_PI + q[4]))]
+
+
+def platform_to_u_joint(geometry: Geometry):
+    """T6,7: the platform frame R7,i seen from the U-joint frame 6 of its limb (nominal)."""
+    return _trans("z", -geometry.a_mm) @ _rot("x", HALF_PI) @ _rot("z", HALF_PI)
+
+
+#: Frame 0 of the S limb: the base turned by pi about z.
+S_BASE = _rot("z", math.pi)
+
+
+def s_steps(geometry: Geometry, q) -> list[tuple[str, object]]:
+    """Nominal transforms of S-limb frames 1..4, each relative to the one before, Eq. (14)."""
+    g = geometry
+    return [("01", _trans("z", g.h_mm) @ _rot("z", HALF_PI + q[0])),
+            ("12", _rot("x", HALF_PI) @ _rot("z", HALF_PI + q[1])),
+            ("23", _rot("x", HALF_PI) @ _rot("z", HALF_PI + q[2])),
+            ("34", _trans("y", -g.h0_mm) @ _rot("x", HALF_PI))]
 
 
 class ErrorChain:
@@ -103,7 +141,7 @@ class ErrorChain:
                                 ["R_rowmajor"], ["z"])
         for f in (self.residual, self.platform, self.seed):
             assert not f.has_free()
-        self._maps: dict = {}
+        self.mapped = MapCache()
 
     # ---- the chain ------------------------------------------------------------------------
 
@@ -130,27 +168,18 @@ class ErrorChain:
 
     def psu_limb(self, i: int, d_actual, q, deltas):
         """T from O to R7,i for PSU limb i (0-based) with passive joints q = (theta2..theta6), Eq. (12)."""
-        g = self.geometry
         L = i + 1
-        T = _rot("z", BETA[i])
-        T = T @ _perturb(_trans("x", g.b_mm), deltas[(L, "01")])
-        T = T @ _perturb(_trans("z", d_actual) @ _rot("z", HALF_PI + q[0]), deltas[(L, "12")])
-        T = T @ _perturb(_rot("x", HALF_PI) @ _rot("z", -HALF_PI + q[1]), deltas[(L, "23")])
-        T = T @ _perturb(_rot("x", HALF_PI) @ _rot("z", q[2]), deltas[(L, "34")])
-        T = T @ _perturb(_trans("x", g.l_mm) @ _rot("z", q[3]), deltas[(L, "45")])
-        T = T @ _perturb(_rot("x", HALF_PI) @ _rot("z", HALF_PI + q[4]), deltas[(L, "56")])
-        T67 = _trans("z", -g.a_mm) @ _rot("x", HALF_PI) @ _rot("z", HALF_PI)
-        T76 = _perturb(_inv(T67), deltas[(L, "76")])
+        T = psu_base(i)
+        for tr, Tj in psu_steps(self.geometry, d_actual, q):
+            T = T @ _perturb(Tj, deltas[(L, tr)])
+        T76 = _perturb(_inv(platform_to_u_joint(self.geometry)), deltas[(L, "76")])
         return T @ _inv(T76)
 
     def s_limb(self, q, deltas):
         """Platform frame O'-uvw from the S limb with joints q = (theta1..theta3), Eq. (14)."""
-        g = self.geometry
-        T = _rot("z", math.pi)
-        T = T @ _perturb(_trans("z", g.h_mm) @ _rot("z", HALF_PI + q[0]), deltas[(4, "01")])
-        T = T @ _perturb(_rot("x", HALF_PI) @ _rot("z", HALF_PI + q[1]), deltas[(4, "12")])
-        T = T @ _perturb(_rot("x", HALF_PI) @ _rot("z", HALF_PI + q[2]), deltas[(4, "23")])
-        T = T @ _perturb(_trans("y", -g.h0_mm) @ _rot("x", HALF_PI), deltas[(4, "34")])
+        T = S_BASE
+        for tr, Tj in s_steps(self.geometry, q):
+            T = T @ _perturb(Tj, deltas[(4, tr)])
         return T @ _rot("z", -math.pi)
 
     def _nominal_joints(self, R):
@@ -209,13 +238,6 @@ class ErrorChain:
 
     # ---- numeric API ----------------------------------------------------------------------
 
-    def mapped(self, f: cs.Function, n: int) -> cs.Function:
-        """``f.map(n)``, built once per (function, n) for this chain."""
-        key = (f.name(), n)
-        if key not in self._maps:
-            self._maps[key] = f.map(n, "serial")
-        return self._maps[key]
-
     def nominal_joints(self, R: np.ndarray) -> np.ndarray:
         """(N, 3, 3) platform rotations -> (N, 18) nominal passive joint values."""
         R = np.asarray(R).reshape(-1, 9)
@@ -250,12 +272,10 @@ class ErrorChain:
             bad = ~(res < CLOSURE_TOL)
         if bad.any():
             if check:
-                k = int(np.flatnonzero(bad)[0])
-                name = labels[k] if labels is not None else f"pose {k}"
-                raise InputError(f"{name} (d = {d[k, 0]:.4f}, {d[k, 1]:.4f}, {d[k, 2]:.4f} mm): the exact "
-                                 f"chain did not close (residual {res[k]:.3g}); the errors are too large "
-                                 f"for this pose or the pose is near a singularity"
-                                 + (f"; {int(bad.sum()) - 1} more" if bad.sum() > 1 else ""))
+                raise_first_bad_row(bad, labels, lambda k, name: (
+                    f"{name} (d = {d[k, 0]:.4f}, {d[k, 1]:.4f}, {d[k, 2]:.4f} mm): the exact chain did not "
+                    f"close (residual {res[k]:.3g}); the errors are too large for this pose or the pose is "
+                    "near a singularity"))
             R[bad], p[bad], z[bad] = np.nan, np.nan, np.nan
         return R, p, z
 
@@ -266,10 +286,15 @@ class ErrorChain:
 
 
 @functools.lru_cache(maxsize=8)
-def _chain(geometry: Geometry, target_names: tuple, tolerances: tuple, workspace) -> ErrorChain:
-    return ErrorChain(geometry, Catalog(target_names, dict(tolerances)), workspace)
+def chain_for(geometry: Geometry, target_names: tuple[str, ...], workspace: Workspace | None) -> ErrorChain:
+    """The exact chain of one geometry and catalog layout, cached on exactly what it depends on.
+
+    Tolerances do not change the chain, so its catalog carries the Table 4 values; whoever scales
+    by tolerances takes the config's catalog (:func:`psu_opt.errors.catalog.build_catalog`).
+    """
+    return ErrorChain(geometry, Catalog(target_names), workspace)
 
 
 def error_chain(config: Config) -> ErrorChain:
-    """The cached exact chain of a config (geometry, targets, tolerances, workspace seeds)."""
-    return _chain(config.geometry, config.tracker.target_names, config.tolerances, config.workspace)
+    """The cached exact chain of a config (geometry, target names, workspace seeds)."""
+    return chain_for(config.geometry, config.tracker.target_names, config.workspace)

@@ -13,14 +13,13 @@ import dataclasses
 import numpy as np
 
 from psu_opt import plots
-from psu_opt.compensation import NominalManipulator
 from psu_opt.errors.catalog import build_catalog, load_errors
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.identification import identify
-from psu_opt.identification.model_file import manipulator_from_result
 from psu_opt.kinematics import nominal_model
 from psu_opt.measurement import simulate
+from psu_opt.model import ManipulatorModel
 from psu_opt.validation import held_out_errors
 
 DEFAULTS = {
@@ -132,9 +131,9 @@ def run(ctx) -> Report:
                         "order; the iterated and nonlinear fits recover noise-free data to round-off. The paper "
                         "reports Δh0 and Δl_c,z of a single point separately, which its data cannot separate "
                         "(above).".format(float(np.mean(dev)) if dev else 0.0))
-        timing = [[m, fits[(m, "noisy")].solver.get("status"), fits[(m, "noisy")].solver.get("iterations"),
-                   fits[(m, "noisy")].solver["seconds"], fits[(m, "noisy")].residuals["rms"],
-                   fits[(m, "noisy")].residuals["chi2_per_dof"],
+        timing = [[m, fits[(m, "noisy")].solver.status, fits[(m, "noisy")].solver.iterations,
+                   fits[(m, "noisy")].solver.seconds, fits[(m, "noisy")].residuals.rms,
+                   fits[(m, "noisy")].residuals.chi2_per_dof,
                    max((abs(fits[(m, "clean")].values[n] - truth[n]) for n in truth), default=0.0)]
                   for m in methods]
         report.text("Methods on this data set (noise case; the last column is the noise-free worst error):\n\n" +
@@ -167,13 +166,13 @@ def run(ctx) -> Report:
                            "5% claim is consistent with the noise for the identifiable combinations."))
         # Held-out validation: the manipulator commanded by each model.
         ang_v = workspace_angles(cfg, int(opt["validation_poses"]), rng)
-        models = {"nominal model": NominalManipulator(cfg)}
-        models.update({f"calibrated, {m}": manipulator_from_result(fits[(m, "noisy")]) for m in methods})
-        both = {name: held_out_errors(cfg, eps_true, man, ang_v) for name, man in models.items()}
+        models = {"nominal model": ManipulatorModel.nominal(cfg)}
+        models.update({f"calibrated, {m}": fits[(m, "noisy")].model for m in methods})
+        truth_model = ManipulatorModel(cfg, tuple(given.items()), source="truth")
+        both = {name: held_out_errors(truth_model, man, ang_v) for name, man in models.items()}
         fitted = {name: e[0] for name, e in both.items()}
         plat = {name: e[1] for name, e in both.items()}
-        vrows = [[name, e.summary()["geodesic_max_deg"], e.summary()["geodesic_rms_deg"],
-                  plat[name].summary()["geodesic_max_deg"], plat[name].summary()["geodesic_rms_deg"]]
+        vrows = [[name, e.geodesic_max_deg, e.geodesic_rms_deg, plat[name].geodesic_max_deg, plat[name].geodesic_rms_deg]
                  for name, e in fitted.items()]
         report.text(f"Held-out accuracy at {len(ang_v)} new workspace poses, commanding the true manipulator "
                     "with each model. Geodesic orientation error in degrees, of the frame fitted to all datum "
@@ -194,8 +193,8 @@ def run(ctx) -> Report:
                               p, [cat.entry(n).symbol for n in base], giv, rec, series))
         results["target_sets"].append({
             "targets": tnames, "identifiability": idf.to_dict(), "recoverable": truth,
-            "fits": {f"{m}/{c}": {"values": f.values, "std": f.std, "solver": f.solver,
-                                  "residuals": {k2: v for k2, v in f.residuals.items() if k2 != "per_pose"}}
+            "fits": {f"{m}/{c}": {"values": f.values, "std": f.std, "solver": f.solver.to_dict(),
+                                  "residuals": f.residuals.to_dict(per_pose=False)}
                      for (m, c), f in fits.items()},
             "repetitions": stats,
             "validation": {"fitted_frame": {n: e.summary() for n, e in fitted.items()},

@@ -15,18 +15,18 @@ from __future__ import annotations
 import numpy as np
 
 from psu_opt import plots
-from psu_opt.compensation import CalibratedManipulator, NominalManipulator
+from psu_opt.compensation import commands
 from psu_opt.errors.catalog import build_catalog
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.calibration import workspace_angles
 from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.identification import identify
-from psu_opt.identification.model_file import manipulator_from_result
 from psu_opt.identification.problem import identification_scales
 from psu_opt.io import read_table
 from psu_opt.kinematics import nominal_model
 from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matrix_np
-from psu_opt.measurement import Measurements, simulate
+from psu_opt.measurement import OrientationMeasurements, simulate
+from psu_opt.model import ManipulatorModel
 from psu_opt.validation import PoseErrors, compensation_errors, leave_one_out, measured_rotations, pose_errors
 
 SIM_DEFAULTS = {
@@ -47,10 +47,7 @@ PAPER_TABLE7_AFTER = {"dpsi": 0.5374, "dtheta": 0.1034, "dphi": 0.1928}
 def _summary_rows(named: dict[str, PoseErrors]) -> list[list]:
     rows = []
     for name, e in named.items():
-        s = e.summary()
-        rows.append([name, s["max_abs_deg"]["dpsi"], s["max_abs_deg"]["dtheta"], s["max_abs_deg"]["dphi"],
-                     s["rms_deg"]["dpsi"], s["rms_deg"]["dtheta"], s["rms_deg"]["dphi"],
-                     s["geodesic_max_deg"], s["geodesic_rms_deg"]])
+        rows.append([name, *e.max_abs_deg.tolist(), *e.rms_deg.tolist(), e.geodesic_max_deg, e.geodesic_rms_deg])
     return rows
 
 
@@ -72,11 +69,12 @@ def run_simulated(ctx) -> Report:
     d = kin.inverse_angles(workspace_angles(cfg, int(opt["poses"]), rng))
     meas = simulate(cfg, d, eps_true, rng, noise_std_mm=float(opt["noise_mm"]))
     fit = identify(cfg, meas, opt["method"], opt["parameters"])
-    model = manipulator_from_result(fit)
+    model = fit.model
+    truth_model = ManipulatorModel(cfg, tuple(truth.items()), source="truth")
     ang = workspace_angles(cfg, int(opt["validation_poses"]), rng)
-    before = compensation_errors(cfg, eps_true, NominalManipulator(cfg), ang)
-    after = compensation_errors(cfg, eps_true, model, ang)
-    exact = compensation_errors(cfg, eps_true, CalibratedManipulator(cfg, tuple(truth.items()), "truth"), ang)
+    before = compensation_errors(truth_model, ManipulatorModel.nominal(cfg), ang)
+    after = compensation_errors(truth_model, model, ang)
+    exact = compensation_errors(truth_model, truth_model, ang)
     report = Report(title=ctx.name)
     ratio = before.geodesic_deg.max() / after.geodesic_deg.max()
     report.text(f"## Set-up\n\nThe manipulator: the exact chain with every `{opt['error_set']}` error at "
@@ -103,7 +101,7 @@ def run_simulated(ctx) -> Report:
     report.figure("fig13_errors.png", "Orientation errors at the held-out poses, before and after (Fig. 13)",
                   lambda p: plots.error_curves(p, labels, {"before": before.angles_deg, "after": after.angles_deg},
                                                {"before": before.geodesic_deg, "after": after.geodesic_deg}))
-    report.results.update({"truth": truth, "identified": fit.values, "std": fit.std, "solver": fit.solver,
+    report.results.update({"truth": truth, "identified": fit.values, "std": fit.std, "solver": fit.solver.to_dict(),
                            "before": before.summary(), "after": after.summary(), "with_true_errors": exact.summary(),
                            "improvement_max_geodesic": ratio})
     return report
@@ -111,17 +109,17 @@ def run_simulated(ctx) -> Report:
 
 def _table7_check(paper_after: PoseErrors) -> str:
     """Compare Table 7's printed maxima with those recomputed from Table 6's after columns."""
-    got = paper_after.summary()["max_abs_deg"]
+    got = paper_after.max_abs_deg
     parts = []
-    for key, sym in (("dpsi", "Δψ"), ("dtheta", "Δθ"), ("dphi", "Δφ")):
-        printed, recomputed = PAPER_TABLE7_AFTER[key], got[key]
+    for k, (key, sym) in enumerate((("dpsi", "Δψ"), ("dtheta", "Δθ"), ("dphi", "Δφ"))):
+        printed, recomputed = PAPER_TABLE7_AFTER[key], got[k]
         parts.append(f"{sym} {printed}° printed, {recomputed:.4f}° from Table 6"
                      + ("" if abs(printed - recomputed) < 5e-4 else " (differs)"))
     return ("Paper Table 7, maximum after calibration: " + "; ".join(parts) + ". Where they differ, Table 7 "
             "is not the maximum of Table 6's own after columns; the rows above use Table 6.")
 
 
-def read_paper_table6(path, config) -> tuple[Measurements, np.ndarray, np.ndarray]:
+def read_paper_table6(path, config) -> tuple[OrientationMeasurements, np.ndarray, np.ndarray]:
     """The paper's Table 6 file: (orientation-only measurements of the *before* angles, commanded
     angles (P, 3) deg, measured *after* angles (P, 3) deg)."""
     cols = ["psi_cmd", "theta_cmd", "phi_cmd", "psi_before", "theta_before", "phi_before",
@@ -130,8 +128,8 @@ def read_paper_table6(path, config) -> tuple[Measurements, np.ndarray, np.ndarra
     cmd = t.matrix(cols[:3])
     labels = [t.where(k) for k in range(len(t))]
     d = nominal_model(config.geometry, config.workspace).inverse_angles(np.radians(cmd), labels)
-    meas = Measurements(source=str(path), kind="orientation", pose_ids=tuple(t.columns["point"]),
-                        pose_lines=t.lines, d_mm=d, commanded_deg=cmd, angles_deg=t.matrix(cols[3:6]))
+    meas = OrientationMeasurements(source=str(path), pose_ids=tuple(t.columns["point"]), pose_lines=t.lines,
+                                   d_mm=d, commanded_deg=cmd, angles_deg=t.matrix(cols[3:6]))
     return meas, cmd, t.matrix(cols[6:])
 
 
@@ -152,13 +150,13 @@ def run_paper(ctx) -> Report:
                 f"\n\nNo regularisation in the fits: the set has full rank, condition number "
                 f"{full.identifiability.condition_number:.3g} on the tolerance-scaled H, with "
                 f"{3 * meas.n_poses} residual rows for {len(full.names)} parameters (GCV on the one-shot "
-                f"solve picks α = {full.solver['alpha']:.3g}, a small fraction of the largest s² = "
+                f"solve picks α = {full.solver.alpha:.3g}, a small fraction of the largest s² = "
                 f"{full.identifiability.singular_values[0] ** 2:.3g}). Larger sets reach rank deficiency or "
                 "fit noise; the comparison below shows it.")
     report.text("Identified values (all 12 poses). σ follows the stated tracker noise; χ²/dof above shows how much "
                 "larger the real misfit is, so scale σ by √(χ²/dof) for a realistic figure:\n\n" +
                 markdown_table(["parameter", "value", "σ (stated noise)", "σ × √(χ²/dof)"],
-                               [[n, full.values[n], full.std[n], full.std[n] * np.sqrt(full.residuals["chi2_per_dof"])]
+                               [[n, full.values[n], full.std[n], full.std[n] * np.sqrt(full.residuals.chi2_per_dof)]
                                 for n in full.identifiability.base], fmt="{:.4g}") +
                 "\n\nThese are effective values: several millimetres, far beyond the Table 4 tolerances. Twelve "
                 "orientations at two tilts cannot separate the physical errors; the set is a compensation model "
@@ -178,8 +176,7 @@ def run_paper(ctx) -> Report:
                 markdown_table(["pose", "ψ cmd", "θ cmd", "φ cmd", "ψ before", "θ before", "φ before", "ψ paper after",
                                 "θ paper after", "φ paper after", "ψ predicted", "θ predicted", "φ predicted",
                                 "geo before", "geo paper after", "geo held out"], rows, fmt="{:.4f}"))
-    model = manipulator_from_result(full)
-    d_new = model.commands(np.radians(cmd), [meas.pose_where(j) for j in range(meas.n_poses)])
+    d_new = commands(full.model, np.radians(cmd), [meas.pose_where(j) for j in range(meas.n_poses)])
     report.text("Commands this model would send for the 12 test orientations (mm), next to the nominal ones, "
                 "for a test on the machine:\n\n" +
                 markdown_table(["pose", "d1 nominal", "d2 nominal", "d3 nominal", "d1", "d2", "d3"],
@@ -207,7 +204,7 @@ def run_paper(ctx) -> Report:
                                                {"before": before.geodesic_deg, "paper after": paper_after.geodesic_deg,
                                                 "this model, held out": cv.held_out.geodesic_deg}))
     report.results.update({"parameters": full.names, "identified": full.values, "std": full.std,
-                           "residuals": {k: v for k, v in full.residuals.items() if k != "per_pose"},
+                           "residuals": full.residuals.to_dict(per_pose=False),
                            "summary": {n: e.summary() for n, e in named.items()},
                            "commands_mm": d_new, "compare": compare})
     return report

@@ -14,10 +14,10 @@ from psu_opt.exceptions import InputError
 from psu_opt.experiments.calibration import workspace_angles
 from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.identification import identify
-from psu_opt.identification.model_file import manipulator_from_result
 from psu_opt.identification.problem import identification_scales
 from psu_opt.kinematics import nominal_model
 from psu_opt.measurement import simulate
+from psu_opt.model import ManipulatorModel
 from psu_opt.validation import compensation_errors
 
 DEFAULTS = {
@@ -39,6 +39,7 @@ def run(ctx) -> Report:
     cat = build_catalog(cfg)
     given = load_errors(ctx.path(opt["errors"]), cat)
     eps = cat.vector(given)
+    truth = ManipulatorModel(cfg, tuple(given.items()), source="truth")
     n = int(opt["poses"])
     if n < 1 or int(opt["random_designs"]) < 1:
         raise InputError(f"{ctx.source}: options.poses and options.random_designs must be positive")
@@ -50,7 +51,7 @@ def run(ctx) -> Report:
         fit = identify(cfg, simulate(cfg, d, eps, np.random.default_rng(seed)), "iterated")
         base = fit.identifiability.base
         rel = np.array([fit.std[b] for b in base]) / (identification_scales(cat, base) / cat.scales(base))
-        held = compensation_errors(cfg, eps, manipulator_from_result(fit), ang_v)
+        held = compensation_errors(truth, fit.model, ang_v)
         return {"mean_sigma_tol": float(rel.mean()), "max_sigma_tol": float(rel.max()),
                 "geodesic_max_deg": float(held.geodesic_deg.max()),
                 "geodesic_rms_deg": float(np.sqrt(np.mean(held.geodesic_deg ** 2)))}

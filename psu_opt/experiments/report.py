@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -11,24 +10,11 @@ from typing import Any, Callable
 import numpy as np
 import yaml
 
-from psu_opt.io import atomic_directory
+from psu_opt.io import atomic_directory, plain_data
 
 
 def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        v = float(x)
-        return v if math.isfinite(v) else str(v)
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (np.bool_,)):
-        return bool(x)
-    return x
+    return plain_data(x, nonfinite_as_text=True)
 
 
 def markdown_table(header: list[str], rows: list[list[Any]], fmt: str = "{:.4g}") -> str:

@@ -7,12 +7,12 @@ import numpy as np
 from psu_opt import plots
 from psu_opt.error_model import linear_model
 from psu_opt.errors.chain import error_chain
-from psu_opt.errors.catalog import PAPER_TYPES
+from psu_opt.errors.catalog import PAPER_TYPES, build_catalog
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.kinematics import geodesic_angle_np, nominal_model
-from psu_opt.sensitivity import (SIGMA_PER_TOLERANCE, angle_errors_deg, cayley_np, paper_indices,
-                                 select, variance_shares)
+from psu_opt.kinematics.rotation import angle_errors_deg, cayley_np
+from psu_opt.sensitivity import SIGMA_PER_TOLERANCE, paper_indices, select, variance_shares
 
 DEFAULTS = {
     "workspace_sample": {"mode": "random", "count": 1000},
@@ -47,7 +47,7 @@ def run(ctx) -> Report:
     cfg, opt = ctx.config, ctx.options
     kin = nominal_model(cfg.geometry, cfg.workspace)
     chain = error_chain(cfg)
-    cat = chain.catalog
+    cat = build_catalog(cfg)
     lin = linear_model(chain)
     rng = ctx.rng()
     report = Report(title=ctx.name)

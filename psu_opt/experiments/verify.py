@@ -12,6 +12,7 @@ import numpy as np
 
 from psu_opt import plots
 from psu_opt.error_model import inactive_errors, linear_model, pose_error_twist
+from psu_opt.errors.catalog import build_catalog
 from psu_opt.errors.chain import error_chain
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.report import Report, markdown_table
@@ -31,7 +32,7 @@ def run(ctx) -> Report:
     kin = nominal_model(cfg.geometry, cfg.workspace)
     chain = error_chain(cfg)
     lin = linear_model(chain)
-    cat = chain.catalog
+    cat = build_catalog(cfg)
     report = Report(title=ctx.name)
     poses = np.radians(np.array(opt["poses_deg"], dtype=float))
     names_p = list(opt["pose_names"])

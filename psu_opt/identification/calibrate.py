@@ -31,7 +31,9 @@ from psu_opt.identification.identifiability import Identifiability, analyse
 from psu_opt.identification.linear import tikhonov
 from psu_opt.identification.nonlinear import robust_weight, solve_nonlinear
 from psu_opt.identification.problem import CalibrationProblem, Evaluation
-from psu_opt.measurement import Measurements
+from psu_opt.identification.records import FlaggedReading, PoseRMS, ResidualSummary, SolverStatus
+from psu_opt.measurement import Measurements, PointMeasurements
+from psu_opt.model import ManipulatorModel
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +46,8 @@ STEP_TOL = 1e-11
 
 @dataclass
 class CalibrationResult:
-    """An identification: named values and standard deviations in catalog units, plus diagnostics."""
+    """An identification: the calibrated model, named values and standard deviations in catalog
+    units, and the diagnostics of the fit."""
 
     config: Config
     method: str
@@ -52,38 +55,52 @@ class CalibrationResult:
     identifiability: Identifiability
     values: dict[str, float]
     std: dict[str, float]
-    solver: dict
-    residuals: dict
-    flagged: list[dict] = field(default_factory=list)
+    solver: SolverStatus
+    residuals: ResidualSummary
+    flagged: list[FlaggedReading] = field(default_factory=list)
     linearisation_bias: dict[str, float] | None = None
     covariance_scaled: np.ndarray | None = None
     #: {name: sigma / tolerance} of the base parameters with sigma above POOR_FACTOR tolerances.
     poorly_determined: dict[str, float] = field(default_factory=dict)
+    #: The calibrated model: the base values; dependent parameters stay at 0.
+    model: ManipulatorModel | None = None
 
     def lines(self) -> list[str]:
         """A short human summary, as ``calibrate`` prints it."""
-        idf = self.identifiability
-        out = [f"method {self.method}: {self.solver.get('status', 'done')}, "
-               f"{self.solver.get('iterations', 1)} iteration(s), {self.solver['seconds']:.2f} s",
+        idf, sv, r = self.identifiability, self.solver, self.residuals
+        out = [f"method {self.method}: {sv.status}, {sv.iterations} iteration(s), {sv.seconds:.2f} s",
                f"identifiable: {idf.rank} of {len(self.names)} parameters "
                f"(condition number {idf.condition_number:.3g} of the tolerance-scaled H)"]
-        if not self.solver.get("success", True):
-            out.append(f"WARNING: the {self.method} solve did not converge ({self.solver.get('status')}); "
+        if not sv.success:
+            out.append(f"WARNING: the {self.method} solve did not converge ({sv.status}); "
                        "the values are its last iterate")
         out += [f"  {s}" for s in idf.describe()]
         if self.poorly_determined:
             worst = sorted(self.poorly_determined.items(), key=lambda kv: -kv[1])
             out.append(f"poorly determined (sigma above {POOR_FACTOR:g} tolerance): "
                        + ", ".join(f"{n} ({v:.3g}x)" for n, v in worst))
-        r = self.residuals
-        out.append(f"residual RMS {r['rms']:.4g} {r['unit']} per reading, chi2/dof {r['chi2_per_dof']:.3g}")
+        out.append(f"residual RMS {r.rms:.4g} {r.unit} per reading, chi2/dof {r.chi2_per_dof:.3g}")
         for f in self.flagged[:10]:
-            out.append(f"  flagged: {f['where']}: {f['sigma']:.1f} sigma ({f['size']:.4g} {r['unit']})")
+            out.append(f"  flagged: {f.where}: {f.sigma:.1f} sigma ({f.size:.4g} {r.unit})")
         if len(self.flagged) > 10:
             out.append(f"  ... {len(self.flagged) - 10} more flagged readings")
-        if self.solver.get("at_bound"):
-            out.append(f"  at a bound: {', '.join(self.solver['at_bound'])}")
+        if sv.at_bound:
+            out.append(f"  at a bound: {', '.join(sv.at_bound)}")
         return out
+
+    def record(self, meas: Measurements) -> dict:
+        """How the model was obtained, as the model file keeps it beside the values."""
+        idf = self.identifiability
+        return {"method": self.method,
+                "data": {"source": meas.source, "kind": meas.kind, "poses": meas.n_poses,
+                         "readings": meas.n_readings},
+                "parameters": list(self.names),
+                "fixed": {d: idf.statement(d) for d in idf.dependent},
+                "poorly_determined_sigma_in_tolerances": self.poorly_determined,
+                "identifiability": idf.to_dict(),
+                "residuals": {**self.residuals.to_dict(), "flagged": [f.to_dict() for f in self.flagged]},
+                "solver": self.solver.to_dict(),
+                **({"linearisation_bias": self.linearisation_bias} if self.linearisation_bias else {})}
 
 
 def identify(config: Config, meas: Measurements, method: str | None = None,
@@ -107,7 +124,8 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
     tol_b = pr.tol[base]
     A0 = H[:, base] * tol_b
     lin = tikhonov(A0, -ev0.r, opts.regularization)
-    solver: dict = {"alpha": lin.alpha, "alpha_rule": lin.rule, "effective_parameters": lin.effective_parameters}
+    solver = SolverStatus(status="solved", success=True, iterations=1, alpha=lin.alpha, alpha_rule=lin.rule,
+                          effective_parameters=lin.effective_parameters)
     bias = None
     x = lin.x
     if method != "linear":
@@ -124,17 +142,15 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
         x_exact, _, _ = _gauss_newton(pr, base, x, ev, opts.max_iterations)
         bias = dict(zip(idf.base, (np.abs(x_exact - x) * tol_b / pr.user_scale[base]).tolist()))
         cov = lin.covariance
-        solver.update(status="solved", success=True, iterations=1)
     elif method == "iterated":
-        x, ev, info = _gauss_newton(pr, base, x, ev, opts.max_iterations)
-        solver.update(info)
+        x, ev, (solver.status, solver.success, solver.iterations) = _gauss_newton(pr, base, x, ev, opts.max_iterations)
     elif method == "nonlinear":
         z_start = ev.z
         out = solve_nonlinear(pr, base, x, z_start, opts.bound_multiple)
         x = out.x
-        solver.update(status=out.status, success=out.success, iterations=out.iterations,
-                      ipopt_seconds=out.seconds, at_bound=[idf.base[i] for i in out.at_bound],
-                      bound_multiple=opts.bound_multiple)
+        solver.status, solver.success, solver.iterations = out.status, out.success, out.iterations
+        solver.ipopt_seconds, solver.bound_multiple = out.seconds, opts.bound_multiple
+        solver.at_bound = [idf.base[i] for i in out.at_bound]
         ev = pr.evaluate(_expand(x, base, pr), z0=z_start)
         if not out.success:
             log.warning("IPOPT did not converge: %s", out.status)
@@ -144,7 +160,7 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
         J = pr.jacobian(_expand(x, base, pr), ev)[:, base] * tol_b
         w = _row_weights(pr, ev.r, opts) if method == "nonlinear" else np.ones(len(ev.r))
         cov = np.linalg.pinv((J * w[:, None]).T @ J)
-    solver["seconds"] = time.perf_counter() - t0
+    solver.seconds = time.perf_counter() - t0
     values = {nm: 0.0 for nm in pr.names}
     std = {}
     to_user = tol_b / pr.user_scale[base]
@@ -156,9 +172,12 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
     dof = pr.m - (lin.effective_parameters if method == "linear" else len(base))
     J_final = A0 if method == "linear" else J
     residuals, flagged = _residual_report(pr, ev.r, dof, J_final)
-    return CalibrationResult(config=config, method=method, names=pr.names, identifiability=idf, values=values,
-                             std=std, solver=solver, residuals=residuals, flagged=flagged,
-                             linearisation_bias=bias, covariance_scaled=cov, poorly_determined=poor)
+    result = CalibrationResult(config=config, method=method, names=pr.names, identifiability=idf, values=values,
+                               std=std, solver=solver, residuals=residuals, flagged=flagged,
+                               linearisation_bias=bias, covariance_scaled=cov, poorly_determined=poor)
+    result.model = ManipulatorModel(config, tuple((n, values[n]) for n in idf.base),
+                                    tuple((n, std[n]) for n in idf.base), record=result.record(meas))
+    return result
 
 
 def _expand(x_base: np.ndarray, base: np.ndarray, pr: CalibrationProblem) -> np.ndarray:
@@ -199,13 +218,13 @@ def _gauss_newton(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev: E
                 break
             lam = max(10 * lam, 1e-6)
             if lam > 1e8:
-                return x, ev, {"status": "no descent", "success": False, "iterations": k}
+                return x, ev, ("no descent", False, k)
         x, ev, cost = x + step, trial, new_cost
         lam = lam / 10 if lam > 1e-9 else 0.0
         if np.abs(step).max() < STEP_TOL * max(1.0, np.abs(x).max()):
             status = "converged"
             break
-    return x, ev, {"status": status, "success": status == "converged", "iterations": k}
+    return x, ev, (status, status == "converged", k)
 
 
 def _row_weights(pr: CalibrationProblem, r: np.ndarray, opts) -> np.ndarray:
@@ -239,10 +258,11 @@ def snoop_outliers(J: np.ndarray, r: np.ndarray, k_sigma: float, max_share: floa
     return flagged
 
 
-def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float, J: np.ndarray):
+def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float,
+                     J: np.ndarray) -> tuple[ResidualSummary, list[FlaggedReading]]:
     """Residual statistics in user units (mm, or deg for orientation data) and flagged readings."""
     meas = pr.meas
-    points = meas.kind == "points"
+    points = isinstance(meas, PointMeasurements)
     unit = "mm" if points else "deg"
     to_unit = pr.sigma if points else np.degrees(pr.sigma)
     per_reading = np.sqrt((r.reshape(-1, 3) ** 2).sum(axis=1))  # sigma units
@@ -256,10 +276,8 @@ def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float, J: np.nd
     else:
         pose_of = np.arange(meas.n_poses)
         target_of = None
-    per_pose = []
-    for k in range(meas.n_poses):
-        sel = per_reading[pose_of == k]
-        per_pose.append({"pose": meas.pose_ids[k], "rms": float(np.sqrt(np.mean(sel ** 2)) * to_unit)})
+    per_pose = [PoseRMS(meas.pose_ids[k], float(np.sqrt(np.mean(per_reading[pose_of == k] ** 2)) * to_unit))
+                for k in range(meas.n_poses)]
     flagged = []
     snooped = snoop_outliers(J, r, pr.config.identification.flag_sigma)
     for j, size_sigma in sorted(snooped.items(), key=lambda kv: -kv[1]):
@@ -269,11 +287,11 @@ def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float, J: np.nd
             where = f"{meas.source}:{line[(p, t)]} (pose {meas.pose_ids[p]}, target {names[t]})"
         else:
             where = meas.pose_where(p)
-        flagged.append({"where": where, "pose": meas.pose_ids[p],
-                        "target": names[int(target_of[j])] if points else None,
-                        "sigma": size_sigma, "size": size_sigma * to_unit})
+        flagged.append(FlaggedReading(where=where, pose=meas.pose_ids[p],
+                                      target=names[int(target_of[j])] if points else None,
+                                      sigma=size_sigma, size=size_sigma * to_unit))
     chi2 = float(r @ r)
-    residuals = {"unit": unit, "rms": float(np.sqrt(np.mean(per_reading ** 2)) * to_unit),
-                 "max": float(per_reading.max() * to_unit), "chi2": chi2, "dof": float(dof),
-                 "chi2_per_dof": chi2 / max(dof, 1e-12), "sigma": float(to_unit), "per_pose": per_pose}
+    residuals = ResidualSummary(unit=unit, rms=float(np.sqrt(np.mean(per_reading ** 2)) * to_unit),
+                                max=float(per_reading.max() * to_unit), chi2=chi2, dof=float(dof),
+                                chi2_per_dof=chi2 / max(dof, 1e-12), sigma=float(to_unit), per_pose=per_pose)
     return residuals, flagged

@@ -26,10 +26,9 @@ from dataclasses import dataclass
 import casadi as cs
 import numpy as np
 
-from psu_opt.config import Config
 from psu_opt.identification.problem import CalibrationProblem
-from psu_opt.measurement import measurement_model, orientation_std_rad
-from psu_opt.kinematics.rotation import matrix_from_r9, rot_x, rot_y, rot_z
+from psu_opt.kinematics.rotation import matrix_from_r9, rot_x, rot_y, rot_z, vee
+from psu_opt.measurement import MeasurementModel
 
 log = logging.getLogger(__name__)
 
@@ -67,19 +66,17 @@ def robust_weight(s: np.ndarray, loss: str, c: float) -> np.ndarray:
     return np.ones_like(s)
 
 
-def _pose_function(config: Config, kind: str, E: np.ndarray) -> cs.Function:
+def _pose_function(model: MeasurementModel, sigma: float, orientation: bool, E: np.ndarray) -> cs.Function:
     """(z, d, x, y, w) -> (closure 18, per-reading squared residuals (T or 1)) for one pose.
 
     x are the scaled base parameters, eps = E x, so derivatives are taken in x alone.
     """
-    model = measurement_model(config)
     chain = model.chain
-    sigma = config.tracker.noise_std_mm if kind == "points" else orientation_std_rad(config)
     z, d, x = cs.SX.sym("z", 18), cs.SX.sym("d", 3), cs.SX.sym("x", E.shape[1])
     eps = cs.mtimes(cs.DM(E), x)
     g = chain.residual(z, d, eps)
     readings, r9 = model.readings(z, eps)
-    if kind == "points":
+    if not orientation:
         T = model.n_targets
         y, w = cs.SX.sym("y", 3 * T), cs.SX.sym("w", T)
         r = cs.reshape((readings - y) / sigma, 3, T)
@@ -88,7 +85,7 @@ def _pose_function(config: Config, kind: str, E: np.ndarray) -> cs.Function:
         y, w = cs.SX.sym("y", 9), cs.SX.sym("w", 1)
         a, b, gam = (eps[int(k)] for k in model.frame_index)
         M = matrix_from_r9(y).T @ matrix_from_r9(r9) @ rot_x(a) @ rot_y(b) @ rot_z(gam)
-        r = 0.5 * cs.vertcat(M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]) / sigma
+        r = vee(M) / sigma
         s = cs.sumsqr(r) * w
     f = cs.Function("calibration_pose", [z, d, x, y, w], [g, s], ["z", "d_mm", "x", "y", "w"], ["closure", "s"])
     assert not f.has_free()
@@ -96,14 +93,18 @@ def _pose_function(config: Config, kind: str, E: np.ndarray) -> cs.Function:
 
 
 @functools.lru_cache(maxsize=16)
-def _solver(config: Config, kind: str, index: tuple, tol: tuple, n_poses: int, loss: str, c: float,
-            max_iter: int):
-    """The NLP of one problem shape; data enter as parameters, so repeated fits reuse it."""
-    n_all = measurement_model(config).chain.n
+def _solver(model: MeasurementModel, sigma: float, orientation: bool, index: tuple, tol: tuple, n_poses: int,
+            loss: str, c: float, max_iter: int):
+    """The NLP of one problem shape; data enter as parameters, so repeated fits reuse it.
+
+    Cached on what the NLP depends on: the measurement model, the noise, the kind of data, the
+    parameter set and its scales, the number of poses and the solver options.
+    """
+    n_all = model.chain.n
     nx = len(index)
     E = np.zeros((n_all, nx))
     E[list(index), np.arange(nx)] = tol
-    pose_f = _pose_function(config, kind, E)
+    pose_f = _pose_function(model, sigma, orientation, E)
     x = cs.MX.sym("x", nx)
     Z = cs.MX.sym("Z", 18, n_poses)
     n_y = pose_f.size1_in(3)
@@ -130,15 +131,15 @@ def solve_nonlinear(problem: CalibrationProblem, base_idx: np.ndarray, x0: np.nd
     opts = problem.config.identification
     index = tuple(int(i) for i in problem.index[base_idx])
     tol = tuple(float(t) for t in problem.tol[base_idx])
-    solver = _solver(problem.config, problem.meas.kind, index, tol, problem.meas.n_poses,
+    solver = _solver(problem.model, float(problem.sigma), problem.orientation, index, tol, problem.meas.n_poses,
                      opts.robust_loss, float(opts.robust_scale_sigma), int(opts.max_iterations))
     P = problem.meas.n_poses
-    if problem.meas.kind == "points":
-        Y = problem.Y.reshape(P, -1)
-        W = problem.mask.astype(float)
-    else:
+    if problem.orientation:
         Y = problem.R_meas.reshape(P, 9)
         W = np.ones((P, 1))
+    else:
+        Y = problem.Y.reshape(P, -1)
+        W = problem.mask.astype(float)
     p = np.concatenate([problem.meas.d_mm.ravel(), Y.ravel(), W.ravel()])
     nx = len(index)
     lbx = np.concatenate([-bound * np.ones(nx), -np.inf * np.ones(18 * P)])

@@ -20,9 +20,9 @@ import numpy as np
 from psu_opt.config import Config
 from psu_opt.error_model import linear_model
 from psu_opt.exceptions import InputError
-from psu_opt.kinematics import nominal_model
-from psu_opt.kinematics.rotation import rot_np
-from psu_opt.measurement import Measurements, measurement_model, orientation_std_rad
+from psu_opt.kinematics.rotation import rot_np, vee_np
+from psu_opt.measurement import Measurements, OrientationMeasurements, orientation_std_rad
+from psu_opt.model import ManipulatorModel
 
 
 #: Scale of entries without a Table 4 tolerance (home errors, target offsets, ...), unless the
@@ -41,11 +41,6 @@ def identification_scales(cat, names: list[str]) -> np.ndarray:
     return np.array(out)
 
 
-def skew_vee_np(M: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) -> (N, 3): vee of the skew part (exact rotation vector to first order)."""
-    return 0.5 * np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], axis=1)
-
-
 @dataclass
 class Evaluation:
     """Residual (m,) in sigma units at one error vector, with the closed joints z (P, 18)."""
@@ -62,12 +57,15 @@ class CalibrationProblem:
                  R_nominal: np.ndarray | None = None):
         self.config = config
         self.meas = meas
-        self.model = measurement_model(config)
+        self.orientation = isinstance(meas, OrientationMeasurements)
+        #: The nominal model the errors are identified against (its registration defines the base).
+        self.start = ManipulatorModel.nominal(config)
+        self.model = self.start.measurement
         self.chain = self.model.chain
-        cat = self.chain.catalog
+        cat = self.start.catalog
         spec = config.identification.parameters if names is None else names
         names = cat.subset(spec, where="identification.parameters")
-        hidden = "lc_" if meas.kind == "orientation" else "frame_"
+        hidden = "lc_" if self.orientation else "frame_"
         unseen = [n for n in names if n.startswith(hidden)]
         if unseen and not isinstance(spec, str):
             what = ("target offsets cannot be seen in orientation-only data" if hidden == "lc_" else
@@ -78,14 +76,14 @@ class CalibrationProblem:
         self.index = np.array([cat.index[n] for n in names], dtype=int)
         self.tol = identification_scales(cat, names)
         self.user_scale = cat.scales(names)
-        if meas.kind == "points":
+        if not self.orientation:
             self.sigma = config.tracker.noise_std_mm
             Y, mask = meas.points_array(self.model.n_targets)
             self.Y, self.mask = Y, mask
             self.rows_per_pose = 3 * mask.sum(axis=1)
         else:
             self.sigma = orientation_std_rad(config)
-            self.R_meas = nominal_model(config.geometry).rotations(np.radians(meas.angles_deg))
+            self.R_meas = self.start.kinematics.rotations(np.radians(meas.angles_deg))
             self.rows_per_pose = np.full(meas.n_poses, 3)
         self.m = int(self.rows_per_pose.sum())
         self.labels = [meas.pose_where(k) for k in range(meas.n_poses)]
@@ -104,8 +102,7 @@ class CalibrationProblem:
     def R_nominal(self) -> np.ndarray:
         """(P, 3, 3) nominal forward solutions at the readings (seeds and the linear model)."""
         if self._R_nominal is None:
-            kin = nominal_model(self.config.geometry, self.config.workspace)
-            self._R_nominal = kin.forward(self.meas.d_mm, self.labels)
+            self._R_nominal = self.start.kinematics.forward(self.meas.d_mm, self.labels)
         return self._R_nominal
 
     # ---- residuals ----------------------------------------------------------------------------
@@ -117,7 +114,7 @@ class CalibrationProblem:
             z0 = self.chain.nominal_joints(self.R_nominal)
         pts, R, z = self.model.predict(self.meas.d_mm, eps, z0=z0, labels=self.labels, check=check)
         # What orientation-only data see: the platform frame turned by the measured-frame rotation.
-        R_seen = R @ self._frame(eps_set)[0] if self.meas.kind == "orientation" else R
+        R_seen = R @ self._frame(eps_set)[0] if self.orientation else R
         return Evaluation(self._residual(pts, R_seen), z, R_seen)
 
     def _frame(self, eps_set: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -134,14 +131,14 @@ class CalibrationProblem:
         return RF, J
 
     def _residual(self, pts: np.ndarray, R: np.ndarray) -> np.ndarray:
-        if self.meas.kind == "points":
+        if not self.orientation:
             return ((pts - self.Y)[self.mask] / self.sigma).ravel()
         M = np.swapaxes(self.R_meas, 1, 2) @ R
-        return (skew_vee_np(M) / self.sigma).ravel()
+        return (vee_np(M) / self.sigma).ravel()
 
     def _stack(self, J_read: np.ndarray, J_rot: np.ndarray, R: np.ndarray) -> np.ndarray:
         """Whitened (m, n_set) rows from per-pose reading (P, 3T, n) and body-rotation (P, 3, n) derivatives."""
-        if self.meas.kind == "points":
+        if not self.orientation:
             P, T = self.mask.shape
             J = J_read[:, :, self.index].reshape(P, T, 3, -1)
             return J[self.mask].reshape(-1, len(self.index)) / self.sigma
@@ -154,7 +151,7 @@ class CalibrationProblem:
     def jacobian(self, eps_set: np.ndarray, ev: Evaluation) -> np.ndarray:
         """Exact whitened Jacobian (m, n_set) at ``eps_set`` (internal units), implicit through closure."""
         J_read, J_rot = self.model.jacobians(ev.z, self.meas.d_mm, self.full(eps_set))
-        if self.meas.kind == "orientation":
+        if self.orientation:
             RF, JF = self._frame(eps_set)
             # Body rate of R_P R_F: R_F^T w_P + w_F.
             J_rot = RF.T @ J_rot

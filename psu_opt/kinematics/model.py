@@ -9,13 +9,14 @@ from __future__ import annotations
 import functools
 import logging
 import math
+from collections import OrderedDict
 
 import casadi as cs
 import numpy as np
 from scipy.spatial import cKDTree
 
 from psu_opt.config import Geometry, Workspace
-from psu_opt.exceptions import InputError
+from psu_opt.exceptions import raise_first_bad_row
 from psu_opt.kinematics.rotation import (
     angles_from_matrix,
     cayley,
@@ -38,6 +39,33 @@ DEFAULT_SEED_BOUNDS_RAD = np.radians([[-12.0, 372.0], [0.0, 42.0], [-72.0, -3.0]
 SEED_MARGIN_DEG = 12.0
 #: Largest rotation (rad) of one forward Newton step: damps steps near the torsion singularity.
 MAX_STEP_RAD = 0.1
+#: Mapped Functions kept per owner (one per function and batch size); the least recently used
+#: beyond this are dropped and rebuilt on demand.
+MAP_CACHE_SIZE = 32
+
+
+class MapCache:
+    """``f.map(n)`` built once per (function, n) and kept in a bounded least-recently-used cache.
+
+    Keyed on the Function object itself (it is held alongside, so its id stays unique), never on
+    its name: two measurement models may each have a ``target_readings`` of their own.
+    """
+
+    def __init__(self, size: int = MAP_CACHE_SIZE):
+        self.size = size
+        self._maps: OrderedDict[tuple[int, int], tuple[cs.Function, cs.Function]] = OrderedDict()
+
+    def __call__(self, f: cs.Function, n: int) -> cs.Function:
+        key = (id(f), n)
+        hit = self._maps.get(key)
+        if hit is not None:
+            self._maps.move_to_end(key)
+            return hit[1]
+        mapped = f.map(n, "serial")
+        self._maps[key] = (f, mapped)
+        if len(self._maps) > self.size:
+            self._maps.popitem(last=False)
+        return mapped
 
 
 def limb_points(geometry: Geometry) -> tuple[np.ndarray, np.ndarray]:
@@ -116,7 +144,7 @@ class NominalModel:
         #: (3, 2) [low, high] of (psi, theta, phi) in rad over which forward solves are seeded.
         self.seed_bounds_rad = (np.array(DEFAULT_SEED_BOUNDS_RAD) if seed_bounds_rad is None
                                 else np.asarray(seed_bounds_rad, dtype=float))
-        self._maps: dict[tuple[str, int], cs.Function] = {}
+        self.mapped = MapCache()
         r9 = cs.SX.sym("R", 9)
         R = matrix_from_r9(r9)
         ang = cs.SX.sym("angles", 3)
@@ -156,10 +184,7 @@ class NominalModel:
         """Evaluate ``f`` over N rows of each (N, k) argument with ``f.map(N)``; outputs (N, ...)."""
         arrays = [np.atleast_2d(np.asarray(a, dtype=float)) for a in args]
         n = arrays[0].shape[0]
-        key = (f.name(), n)
-        if key not in self._maps:
-            self._maps[key] = f.map(n, "serial")
-        out = self._maps[key](*[a.T for a in arrays])
+        out = self.mapped(f, n)(*[a.T for a in arrays])
         out = out if isinstance(out, (list, tuple)) else [out]
         res = []
         for k, o in enumerate(out):
@@ -193,16 +218,14 @@ class NominalModel:
         """
         R = np.asarray(R, dtype=float).reshape(-1, 3, 3)
         d, rad, wz = self.batch(self.ik_matrix, R.reshape(-1, 9))
-        bad = np.flatnonzero(~(np.all(rad > 0, axis=1) & np.all(wz > 1e-3, axis=1)))
-        if bad.size:
-            k = int(bad[0])
+        def unreachable(k: int, name: str) -> str:
             limb = int(np.argmin(rad[k])) + 1
             ang = np.degrees(self.angles_of(R[k:k + 1])[0])
-            name = labels[k] if labels is not None else f"pose {k}"
-            raise InputError(
-                f"{name} (psi={ang[0]:.4f}, theta={ang[1]:.4f}, phi={ang[2]:.4f} deg) is unreachable: "
-                f"leg {limb} cannot span the horizontal distance (l^2 - r^2 = {rad[k, limb - 1]:.1f} mm^2)"
-                + (f"; {bad.size - 1} more unreachable" if bad.size > 1 else ""))
+            return (f"{name} (psi={ang[0]:.4f}, theta={ang[1]:.4f}, phi={ang[2]:.4f} deg) is unreachable: "
+                    f"leg {limb} cannot span the horizontal distance (l^2 - r^2 = {rad[k, limb - 1]:.1f} mm^2)")
+
+        raise_first_bad_row(~(np.all(rad > 0, axis=1) & np.all(wz > 1e-3, axis=1)), labels, unreachable,
+                            "more unreachable")
         return d
 
     def inverse_angles(self, angles_rad: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
@@ -242,14 +265,9 @@ class NominalModel:
         _, res_final = self.batch(self.fk_step, R.reshape(-1, 9), d)
         res_final = np.abs(res_final).max(axis=1)
         fine = np.isfinite(res_final) & (res_final < max(10 * tol_mm, 1e-9)) & self.reachable(R)
-        bad = np.flatnonzero(~fine)
-        if bad.size:
-            k = int(bad[0])
-            name = labels[k] if labels is not None else f"pose {k}"
-            raise InputError(
-                f"{name} (d = {d[k, 0]:.4f}, {d[k, 1]:.4f}, {d[k, 2]:.4f} mm): forward position did not "
-                f"converge (slider residual {res_final[k]:.3g} mm); the readings are outside the reachable set"
-                + (f"; {bad.size - 1} more" if bad.size > 1 else ""))
+        raise_first_bad_row(~fine, labels, lambda k, name: (
+            f"{name} (d = {d[k, 0]:.4f}, {d[k, 1]:.4f}, {d[k, 2]:.4f} mm): forward position did not "
+            f"converge (slider residual {res_final[k]:.3g} mm); the readings are outside the reachable set"))
         return R
 
     def jacobians_at(self, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

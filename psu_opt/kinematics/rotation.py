@@ -60,13 +60,17 @@ def angles_from_matrix(R):
     return cs.vertcat(psi, theta, phi)
 
 
+def vee(M):
+    """vee of the skew part of a 3x3 SX matrix: (M32 - M23, M13 - M31, M21 - M12) / 2."""
+    return 0.5 * cs.vertcat(M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1])
+
+
 def vee_rotation_error(Ra, Rb):
     """Small-angle rotation vector of Rb relative to Ra, in base axes: vee(skew part of Rb Ra^T).
 
     Zero exactly when Ra == Rb; equal to the rotation vector to first order.
     """
-    M = Rb @ Ra.T
-    return 0.5 * cs.vertcat(M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1])
+    return vee(Rb @ Ra.T)
 
 
 def r9_from_matrix(R):
@@ -97,14 +101,50 @@ def angles_from_matrix_np(R: np.ndarray) -> np.ndarray:
     return np.stack([psi, theta, phi], axis=1)
 
 
+def vee_np(M: np.ndarray) -> np.ndarray:
+    """(N, 3, 3[, ...]) -> (N, 3[, ...]): vee of the skew part, the NumPy twin of :func:`vee`.
+
+    For a rotation it is sin(angle) times the axis, the rotation vector to first order. Trailing
+    axes after the two matrix axes are carried along (one vee per column of a derivative).
+    """
+    M = np.asarray(M)
+    return 0.5 * np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], axis=1)
+
+
+def rotation_vector_np(R: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations -> (N, 3) rotation vectors (exact log map; angles below pi)."""
+    R = np.asarray(R).reshape(-1, 3, 3)
+    v = vee_np(R)
+    s = np.linalg.norm(v, axis=1)
+    c = 0.5 * (np.trace(R, axis1=1, axis2=2) - 1.0)
+    ang = np.arctan2(s, c)
+    factor = np.where(s > 1e-12, ang / np.maximum(s, 1e-300), 1.0 + s ** 2 / 6.0)
+    return v * factor[:, None]
+
+
+def angle_errors_deg(R: np.ndarray, R_err: np.ndarray) -> np.ndarray:
+    """(P, 3) wrapped differences (dpsi, dtheta, dphi) in deg between actual and nominal."""
+    a0, a1 = angles_from_matrix_np(R), angles_from_matrix_np(R_err)
+    return np.degrees((a1 - a0 + np.pi) % (2 * np.pi) - np.pi)
+
+
+def cayley_np(w: np.ndarray) -> np.ndarray:
+    """(..., 3) rotation vectors -> (..., 3, 3) Cayley rotations (equal to Exp to first order)."""
+    w = np.asarray(w)
+    W = np.zeros(w.shape[:-1] + (3, 3))
+    W[..., 0, 1], W[..., 0, 2], W[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
+    W[..., 1, 0], W[..., 2, 0], W[..., 2, 1] = w[..., 2], -w[..., 1], w[..., 0]
+    f = 4.0 / (4.0 + np.einsum("...i,...i->...", w, w))
+    return np.eye(3) + f[..., None, None] * (W + W @ W / 2)
+
+
 def geodesic_angle_np(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     """Angle of Ra^T Rb in rad, (N,), computed with atan2 so it is exact near zero.
 
     This is acos((tr(Ra^T Rb) - 1) / 2) without the loss of precision acos has near 1.
     """
     M = np.swapaxes(np.asarray(Ra, dtype=float).reshape(-1, 3, 3), 1, 2) @ np.asarray(Rb, dtype=float).reshape(-1, 3, 3)
-    s = 0.5 * np.linalg.norm(np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0],
-                                       M[:, 1, 0] - M[:, 0, 1]], axis=1), axis=1)
+    s = np.linalg.norm(vee_np(M), axis=1)
     c = 0.5 * (np.trace(M, axis1=1, axis2=2) - 1.0)
     return np.arctan2(s, c)
 

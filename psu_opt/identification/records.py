@@ -1,0 +1,77 @@
+"""Typed records of a fit: the solver's status, the residual summary and the flagged readings.
+
+Every consumer reads these fields by name; ``to_dict`` is only for writing them to a file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+
+def _without_none(d: dict) -> dict:
+    return {k: v for k, v in d.items() if v is not None}
+
+
+@dataclass
+class SolverStatus:
+    """How the solve ended. ``success`` is False for a solve that stopped without converging; its
+    values are then the last iterate."""
+
+    status: str
+    success: bool
+    iterations: int
+    #: Tikhonov's alpha of the one-shot linear solve (the start of every method), its rule and the
+    #: effective number of parameters sum s^2 / (s^2 + alpha).
+    alpha: float
+    alpha_rule: str
+    effective_parameters: float
+    seconds: float = 0.0
+    #: IPOPT only: its own time, the base parameters at a bound, and the bounds in tolerances.
+    ipopt_seconds: float | None = None
+    at_bound: list[str] | None = None
+    bound_multiple: float | None = None
+
+    def to_dict(self) -> dict:
+        return _without_none(dataclasses.asdict(self))
+
+
+@dataclass
+class PoseRMS:
+    pose: str
+    rms: float
+
+
+@dataclass
+class ResidualSummary:
+    """Residual statistics in user units (``unit``: mm for target readings, deg for orientations)."""
+
+    unit: str
+    rms: float
+    max: float
+    chi2: float
+    dof: float
+    chi2_per_dof: float
+    #: The stated noise in ``unit`` (one sigma).
+    sigma: float
+    per_pose: list[PoseRMS] = field(default_factory=list)
+
+    def to_dict(self, per_pose: bool = True) -> dict:
+        out = dataclasses.asdict(self)
+        if not per_pose:
+            del out["per_pose"]
+        return out
+
+
+@dataclass
+class FlaggedReading:
+    """A reading more than ``flag_sigma`` off: where it is, and its residual in sigma and in units."""
+
+    where: str
+    pose: str
+    target: str | None
+    sigma: float
+    size: float
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)

@@ -1,0 +1,180 @@
+"""The manipulator model: one object for the nominal and the calibrated machine.
+
+A :class:`ManipulatorModel` is what identification returns and what compensation, prediction,
+validation, design and the command line consume. It owns:
+
+- the config's geometry, workspace and tracker set-up, and through them the exact chain
+  (:mod:`psu_opt.errors.chain`) and the nominal kinematics;
+- the identified errors by catalog name (catalog units), with their standard deviations; the
+  nominal machine is the same object with no errors;
+- the measured-frame rotation and the tilt that target offsets give the fitted frame;
+- the tracker registration, by default the config's;
+- the measurement model of that set-up (:mod:`psu_opt.measurement`);
+- the record of how it was obtained, written with it and never used for predictions;
+- save and load.
+
+Model file (YAML), schema 2::
+
+    psu_opt_model: 2
+    config: {...}                 # the nominal config it was identified for (reloads exactly)
+    registration: {rotation, translation_mm}
+    identified: {name: {value, std, unit}}   # base parameters (catalog units)
+    method, data, parameters, fixed, identifiability, residuals, solver, ...   # the record
+
+Only ``config``, ``registration`` and the values under ``identified`` determine predictions.
+Floats are written with ``repr`` precision, so a reloaded model gives bit-identical predictions.
+Schema 1 files (before the registration was part of the model) load with the config's
+registration, which is what they were identified with.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import yaml
+
+from psu_opt.config import Config, Registration, config_from_dict, config_to_dict, registration_from_dict
+from psu_opt.errors.catalog import Catalog, build_catalog
+from psu_opt.errors.chain import ErrorChain, error_chain
+from psu_opt.exceptions import InputError
+from psu_opt.io import load_yaml, plain_data, write_text_atomic
+from psu_opt.kinematics import NominalModel, nominal_model
+from psu_opt.measurement import MeasurementModel, measurement_model
+
+MODEL_SCHEMA = 2
+#: Schemas this version reads; older files are converted on load.
+READABLE_SCHEMAS = (1, 2)
+#: Top-level keys of a model file that determine predictions; everything else is the record.
+_MODEL_KEYS = ("psu_opt_model", "config", "registration", "identified")
+
+
+@dataclass(frozen=True, eq=False)
+class ManipulatorModel:
+    """A manipulator: the config's nominal set-up plus identified ``errors`` ((name, value) in
+    catalog units); no errors is the nominal machine."""
+
+    config: Config
+    errors: tuple[tuple[str, float], ...] = ()
+    std: tuple[tuple[str, float], ...] = ()
+    registration: Registration | None = None
+    source: str = "<memory>"
+    record: Mapping[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def nominal(cls, config: Config) -> "ManipulatorModel":
+        return cls(config, source=config.source)
+
+    @property
+    def is_nominal(self) -> bool:
+        return not self.errors
+
+    @property
+    def tracker_registration(self) -> Registration:
+        """The registration of this model's tracker readings (the config's unless set)."""
+        return self.config.tracker.registration if self.registration is None else self.registration
+
+    @functools.cached_property
+    def catalog(self) -> Catalog:
+        """The config's catalog, tolerance overrides included."""
+        return build_catalog(self.config)
+
+    @functools.cached_property
+    def eps(self) -> np.ndarray:
+        """Full catalog vector, internal units (the same arithmetic in memory and after reload)."""
+        return self.catalog.vector(dict(self.errors), where=f"{self.source}: errors")
+
+    @property
+    def chain(self) -> ErrorChain:
+        return error_chain(self.config)
+
+    @property
+    def kinematics(self) -> NominalModel:
+        """The nominal kinematics, seeding forward solves over the config's workspace."""
+        return nominal_model(self.config.geometry, self.config.workspace)
+
+    @property
+    def measurement(self) -> MeasurementModel:
+        return measurement_model(self.config, self.tracker_registration)
+
+    @functools.cached_property
+    def measured_frame(self) -> np.ndarray:
+        """R_F of the frame_* entries: the measured frame is the fitted target frame times R_F."""
+        return self.measurement.frame_rotation(self.eps)
+
+    @functools.cached_property
+    def frame_offset(self) -> np.ndarray:
+        """R_off R_F: the measured orientation is R_P R_off R_F (identity without offsets).
+
+        R_off is the fixed tilt that identified target offsets give the fitted frame.
+        """
+        return self.measurement.offset_tilt(self.eps) @ self.measured_frame
+
+    def describe(self) -> str:
+        if self.is_nominal:
+            return f"nominal model of {self.config.source}"
+        return f"calibrated model {self.source} ({len(self.errors)} identified errors)"
+
+    # ---- save and load ----------------------------------------------------------------------
+
+    def to_dict(self) -> dict:
+        cat = self.catalog
+        std = dict(self.std)
+        identified = {n: {"value": v, **({"std": std[n]} if n in std else {}), "unit": cat.entry(n).unit}
+                      for n, v in self.errors}
+        return plain_data({"psu_opt_model": MODEL_SCHEMA, "config": config_to_dict(self.config),
+                           "registration": self.tracker_registration.to_dict(), "identified": identified,
+                           **{k: v for k, v in self.record.items() if k not in _MODEL_KEYS}})
+
+    def save(self, path: str | Path) -> None:
+        """Write the model file whole or not at all."""
+        write_text_atomic(path, yaml.safe_dump(self.to_dict(), sort_keys=False))
+
+
+def load_model(path: str | Path) -> ManipulatorModel:
+    """A model file (``psu-opt calibrate``), or a plain config meaning the nominal model."""
+    data = load_yaml(path)
+    if isinstance(data, dict) and "psu_opt_model" in data:
+        return model_from_dict(data, str(path))
+    if isinstance(data, dict) and "geometry" in data:
+        return ManipulatorModel.nominal(config_from_dict(data, source=str(path)))
+    raise InputError(f"{path}: neither a calibrated model (no 'psu_opt_model' key) nor a config (no 'geometry' section)")
+
+
+def model_from_dict(data: dict, source: str) -> ManipulatorModel:
+    """Rebuild a model from a parsed model file, validating what predictions use."""
+    schema = data.get("psu_opt_model")
+    if isinstance(schema, bool) or schema not in READABLE_SCHEMAS:
+        raise InputError(f"{source}: psu_opt_model: unsupported model schema {schema!r} (this version reads "
+                         f"{', '.join(map(str, READABLE_SCHEMAS))}); recalibrate from the data with this version")
+    if "config" not in data:
+        raise InputError(f"{source}: config: missing (the nominal config the model was identified for)")
+    config = config_from_dict(data["config"], source=f"{source}: config")
+    registration = registration_from_dict(data["registration"], source) if "registration" in data else None
+    ident = data.get("identified")
+    if not isinstance(ident, dict):
+        raise InputError(f"{source}: identified: expected a mapping of error name to {{value, std, unit}}")
+    cat = build_catalog(config)
+    errors, std = [], []
+    for name, entry in ident.items():
+        if name not in cat.index:
+            raise InputError(f"{source}: identified.{name}: unknown error name")
+        if not isinstance(entry, dict) or "value" not in entry:
+            raise InputError(f"{source}: identified.{name}: expected a mapping with 'value'")
+        errors.append((name, _finite(entry["value"], f"{source}: identified.{name}.value")))
+        if "std" in entry:
+            std.append((name, _finite(entry["std"], f"{source}: identified.{name}.std", allow_inf=True)))
+        unit = entry.get("unit", cat.entry(name).unit)
+        if unit != cat.entry(name).unit:
+            raise InputError(f"{source}: identified.{name}.unit: expected {cat.entry(name).unit}, got {unit!r}")
+    record = {k: v for k, v in data.items() if k not in _MODEL_KEYS}
+    return ManipulatorModel(config, tuple(errors), tuple(std), registration, source, record)
+
+
+def _finite(v: Any, where: str, allow_inf: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or np.isnan(v) or (np.isinf(v) and not allow_inf):
+        raise InputError(f"{where}: expected a finite number, got {v!r}")
+    return float(v)
