@@ -25,6 +25,10 @@ class Context:
     options: dict[str, Any]
     seed: int
     progress: bool
+    #: Runs another experiment file with the same progress setting: (resolved spec, its report).
+    #: The runner provides it, so that a kind that composes experiments (the study) needs no
+    #: import of the runner.
+    run_part: Callable[[Path], tuple[dict[str, Any], Any]] | None = None
 
     def rng(self) -> np.random.Generator:
         return np.random.default_rng(self.seed)
@@ -128,14 +132,27 @@ def load_experiment(path: str | Path) -> tuple[dict[str, Any], Config]:
     return resolved, config
 
 
+def _run(path: str | Path, progress: bool, nested: bool = False):
+    """(resolved spec, config, report) of the experiment in ``path``."""
+    resolved, config = load_experiment(path)
+    if nested and resolved["kind"] == "study":
+        raise InputError("is itself a study; studies do not nest")
+    _, run = _kinds()[resolved["kind"]]
+    ctx = Context(name=resolved["title"], source=Path(path).resolve(), config=config,
+                  options=resolved["options"], seed=resolved["seed"], progress=progress,
+                  run_part=lambda part: _run_part(part, progress))
+    return resolved, config, run(ctx)
+
+
+def _run_part(path: Path, progress: bool):
+    resolved, _, report = _run(path, progress, nested=True)
+    return resolved, report
+
+
 def run_experiment(path: str | Path, out_dir: str | Path, progress: bool = True) -> Path:
     """Run the experiment in ``path`` and write report.md, results.json, figures and the resolved
     experiment and config into ``out_dir`` (all or nothing)."""
-    resolved, config = load_experiment(path)
-    _, run = _kinds()[resolved["kind"]]
-    ctx = Context(name=resolved["title"], source=Path(path).resolve(), config=config,
-                  options=resolved["options"], seed=resolved["seed"], progress=progress)
-    report = run(ctx)
+    resolved, config, report = _run(path, progress)
     provenance = {"experiment_file": str(path), "config_file": resolved["config"],
                   "version": __version__, "experiment": resolved}
     config_text = yaml.safe_dump(config_to_dict(config), sort_keys=False)

@@ -12,8 +12,6 @@ DEFAULTS = {"parts": ["verify_error_model.yaml", "sensitivity.yaml", "simulate_c
 
 
 def run(ctx) -> Report:
-    from psu_opt.experiments.runner import Context, _kinds, load_experiment
-
     parts = ctx.options["parts"]
     if not parts or not all(isinstance(p, str) for p in parts):
         raise InputError(f"{ctx.source}: options.parts: expected a non-empty list of experiment files")
@@ -21,14 +19,11 @@ def run(ctx) -> Report:
     rows, results = [], {}
     bodies = []
     for k, part in enumerate(parts, start=1):
-        path = ctx.path(part)
-        resolved, config = load_experiment(path)
-        if resolved["kind"] == "study":
-            raise InputError(f"{ctx.source}: options.parts: {part} is itself a study; studies do not nest")
-        _, run_part = _kinds()[resolved["kind"]]
         t0 = time.perf_counter()
-        sub = run_part(Context(name=resolved["title"], source=path, config=config, options=resolved["options"],
-                               seed=resolved["seed"], progress=ctx.progress))
+        try:
+            resolved, sub = ctx.run_part(ctx.path(part))
+        except InputError as exc:
+            raise InputError(f"{ctx.source}: options.parts: {part}: {exc}") from None
         seconds = time.perf_counter() - t0
         rows.append([k, resolved["title"], f"`{part}`", resolved["kind"], resolved["seed"], seconds])
         results[f"{k}_{resolved['kind']}"] = {"experiment": resolved, "seconds": seconds, **sub.results}
