@@ -15,11 +15,12 @@ import numpy as np
 from paper_case import paper_case
 from scipy.optimize import root
 
-from psu_opt.compensation import CalibratedManipulator, _compensation_function
+from psu_opt.compensation import _compensation_function, commands
 from psu_opt.errors.catalog import build_catalog
 from psu_opt.errors.chain import error_chain
 from psu_opt.identification.problem import identification_scales
 from psu_opt.kinematics.rotation import matrix_from_r9
+from psu_opt.model import ManipulatorModel
 from psu_opt.validation import compensation_errors
 
 
@@ -34,14 +35,14 @@ def main() -> None:
     names = cat.subset("paper-18-types")
     s = 3 * identification_scales(cat, names) / cat.scales(names)
     truth = dict(zip(names, (s * rng.uniform(-1, 1, len(names))).tolist()))
-    man = CalibratedManipulator(cfg, tuple(truth.items()))
+    man = ManipulatorModel(cfg, tuple(truth.items()))
     ang = kin.angles_of(R)
-    man.commands(ang[:10])
+    commands(man, ang[:10])
 
     t = time.perf_counter()
-    d = man.commands(ang)
+    d = commands(man, ang)
     t_batch = time.perf_counter() - t
-    err = compensation_errors(cfg, man.eps, man, ang[:500]).geodesic_deg.max()
+    err = compensation_errors(man, man, ang[:500]).geodesic_deg.max()
 
     chain = error_chain(cfg)
     f = _compensation_function(chain)

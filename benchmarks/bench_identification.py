@@ -60,11 +60,11 @@ def main() -> None:
         subprocess.run([sys.executable, "-c", "import psu_opt.cli, psu_opt.identification"], check=True)
         t_import = time.perf_counter() - t
 
-    fits = {}
+    fits, wall = {}, {}
     for m in ("linear", "iterated", "nonlinear"):
         t = time.perf_counter()
         fits[m] = identify(cfg, meas, m, args.set)
-        fits[m].solver["wall"] = time.perf_counter() - t
+        wall[m] = time.perf_counter() - t
 
     # The peer: the same residual, base set and warm start, Levenberg-Marquardt with FD Jacobian.
     pr = CalibrationProblem(cfg, meas, args.set)
@@ -92,14 +92,13 @@ def main() -> None:
           f"noise {cfg.tracker.noise_std_mm} mm")
     print(f"psu-opt calibrate, fresh process: {t_cli:.2f} s (of which Python + imports {t_import:.2f} s)")
     for m, f in fits.items():
-        print(f"{m:9s}: {f.solver['wall']:.3f} s in process, {f.solver.get('iterations')} iterations, "
-              f"{f.solver.get('status')}, worst |error|/sigma {err(f.values):.2f}, chi2 {f.residuals['chi2']:.6g}"
-              + (f", at bound: {', '.join(f.solver['at_bound'])}" if f.solver.get("at_bound") else ""))
+        print(f"{m:9s}: {wall[m]:.3f} s in process, {f.solver.iterations} iterations, "
+              f"{f.solver.status}, worst |error|/sigma {err(f.values):.2f}, chi2 {f.residuals.chi2:.6g}"
+              + (f", at bound: {', '.join(f.solver.at_bound)}" if f.solver.at_bound else ""))
     print(f"poorly determined (sigma > 1 tolerance): {len(fits['nonlinear'].poorly_determined)} of {len(base)}")
     print(f"scipy least_squares (lm, FD): {t_peer:.3f} s, {sol.nfev} residual evaluations, status {sol.status}, "
           f"worst |error|/sigma {err(peer_values):.2f}, chi2 {2 * sol.cost:.6g} (unbounded)")
-    print(f"ratio peer / nonlinear: {t_peer / fits['nonlinear'].solver['wall']:.1f}x; "
-          f"peer / iterated: {t_peer / fits['iterated'].solver['wall']:.1f}x")
+    print(f"ratio peer / nonlinear: {t_peer / wall['nonlinear']:.1f}x; peer / iterated: {t_peer / wall['iterated']:.1f}x")
 
 
 if __name__ == "__main__":
