@@ -113,4 +113,4 @@ def test_leave_one_out_matches_the_deletion_formula(orientation_case):
         expected = np.linalg.solve(np.eye(3) - Hkk, r[k])
         assert np.allclose(held[k], expected, rtol=2e-3, atol=2e-3 * np.abs(expected).max())
     # Held-out errors exceed in-sample ones: the honest figure is the larger.
-    assert cv.held_out.summary()["geodesic_rms_deg"] > cv.in_sample.summary()["geodesic_rms_deg"]
+    assert cv.held_out.geodesic_rms_deg > cv.in_sample.geodesic_rms_deg
