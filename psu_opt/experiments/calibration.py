@@ -13,14 +13,15 @@ import dataclasses
 import numpy as np
 
 from psu_opt import plots
-from psu_opt.errors.catalog import build_catalog, load_errors
+from psu_opt.config import Config
+from psu_opt.errors.catalog import Catalog, build_catalog, load_errors
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.report import Report, markdown_table
-from psu_opt.identification import identify
+from psu_opt.identification import CalibrationResult, identify
 from psu_opt.kinematics import nominal_model
-from psu_opt.measurement import simulate
+from psu_opt.measurement import Measurements, simulate
 from psu_opt.model import ManipulatorModel
-from psu_opt.validation import held_out_errors
+from psu_opt.validation import PoseErrors, held_out_errors
 
 DEFAULTS = {
     "errors": "table5_errors.yaml",
@@ -63,7 +64,39 @@ def _target_sets(ctx, cfg) -> list[list[int]]:
     return out
 
 
-def run(ctx) -> Report:
+#: Every fit of one target set, keyed (method, "clean" or "noisy").
+Fits = dict[tuple[str, str], CalibrationResult]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Setup:
+    """The validated options; ``cfg`` states the simulated tracker noise."""
+
+    cfg: Config
+    cat: Catalog
+    given: dict[str, float]
+    errors_file: str
+    parameters: str
+    methods: list[str]
+    n_poses: int
+    noise: float
+    sets: list[list[int]]
+    repetitions: int
+    validation_poses: int
+
+
+@dataclasses.dataclass(frozen=True)
+class _Data:
+    """The simulated campaign: joint values, the true error vector, readings without and with noise."""
+
+    d: np.ndarray
+    eps_true: np.ndarray
+    clean: Measurements
+    noisy: Measurements
+
+
+def _read_setup(ctx) -> _Setup:
+    """Validate the options and load the given errors."""
     cfg, opt = ctx.config, ctx.options
     cat = build_catalog(cfg)
     given = load_errors(ctx.path(opt["errors"]), cat)
@@ -77,129 +110,214 @@ def run(ctx) -> Report:
     if noise > 0:
         # The identification weighs readings by the stated tracker noise; state the simulated one.
         cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, noise_std_mm=noise))
+    return _Setup(cfg, cat, given, opt["errors"], opt["parameters"], methods, n_poses, noise, sets,
+                  int(opt["repetitions"]), int(opt["validation_poses"]))
+
+
+def _simulate(setup: _Setup, rng) -> _Data:
+    """Measure the virtual prototype at poses spread over the workspace, without and with noise."""
+    kin = nominal_model(setup.cfg.geometry, setup.cfg.workspace)
+    eps_true = setup.cat.vector(setup.given)
+    d = kin.inverse_angles(workspace_angles(setup.cfg, setup.n_poses, rng))
+    clean = simulate(setup.cfg, d, eps_true, rng, noise_std_mm=0.0)
+    noisy = simulate(setup.cfg, d, eps_true, rng, noise_std_mm=setup.noise)
+    return _Data(d, eps_true, clean, noisy)
+
+
+def _setup_text(setup: _Setup) -> str:
+    return (f"## Set-up\n\n{setup.n_poses} poses drawn uniformly over the workspace, the exact chain with the "
+            f"{len(setup.given)} given errors of `{setup.errors_file}` as the manipulator, tracker noise σ = "
+            f"{setup.noise} mm per coordinate. Parameter set `{setup.parameters}`. Relative errors are against the "
+            "*recoverable* value: a base parameter's own value plus the first-order share of the dependent "
+            "parameters it absorbs (see the identifiability statements).")
+
+
+def _fit_methods(setup: _Setup, clean: Measurements, noisy: Measurements, tick) -> Fits:
+    """Every method on the noise-free and on the noisy readings."""
+    fits = {}
+    for m in setup.methods:
+        fits[(m, "clean")] = identify(setup.cfg, clean, m, setup.parameters)
+        tick()
+        fits[(m, "noisy")] = identify(setup.cfg, noisy, m, setup.parameters)
+        tick()
+    return fits
+
+
+def _identifiability_text(tnames: list[str], ref: CalibrationResult) -> str:
+    idf = ref.identifiability
+    section = [f"## Targets {', '.join(tnames)}",
+               f"Identifiable: **{idf.rank} of {len(ref.names)}** parameters (condition number "
+               f"{idf.condition_number:.3g} of the tolerance-scaled H)."]
+    section += [f"- {s}" for s in idf.describe()] or ["- every parameter of the set is identifiable"]
+    return "\n".join(section)
+
+
+def _value_row(setup: _Setup, fits: Fits, name: str, truth: dict[str, float]) -> list:
+    """One parameter: given, recoverable and the paper's values, then each method's."""
+    paper = PAPER_TABLE5.get(name, ("—", "—"))
+    row = [setup.cat.entry(name).symbol, setup.given.get(name, 0.0), truth.get(name, "not identifiable"), *paper]
+    for m in setup.methods:
+        if name in truth:
+            a, b = fits[(m, "clean")].values[name], fits[(m, "noisy")].values[name]
+            rel = abs(b - truth[name]) / abs(truth[name]) if truth[name] else float("nan")
+            row += [a, b, rel, fits[(m, "noisy")].std[name]]
+        else:
+            row += ["fixed 0", "fixed 0", "—", "—"]
+    return row
+
+
+def _values_table(setup: _Setup, fits: Fits, ref: CalibrationResult, truth: dict[str, float]) -> str:
+    header = ["error", "given", "recoverable", "paper no noise", "paper noise"]
+    for m in setup.methods:
+        header += [f"{m} no noise", f"{m} noise", f"{m} rel. err.", f"{m} σ"]
+    rows = [_value_row(setup, fits, name, truth) for name in ref.names]
+    return markdown_table(header, rows, fmt="{:.4g}")
+
+
+def _paper_bias_text(ref: CalibrationResult, given: dict[str, float]) -> str:
+    """How far the paper's noise-free column is from the given values."""
+    dev = [abs(PAPER_TABLE5[n][0] - given[n]) / abs(given[n]) for n in ref.names if n in PAPER_TABLE5 and given.get(n)]
+    return (f"The paper's noise-free column deviates from the given values by up to {max(dev, default=0):.0%} "
+            "(mean {:.1%}): the signature of a one-shot linearised solve, whose bias here is of the same "
+            "order; the iterated and nonlinear fits recover noise-free data to round-off. The paper "
+            "reports Δh0 and Δl_c,z of a single point separately, which its data cannot separate "
+            "(above).".format(float(np.mean(dev)) if dev else 0.0))
+
+
+def _methods_text(methods: list[str], fits: Fits, truth: dict[str, float]) -> str:
+    """Solver and residual figures per method, noise case, and the noise-free worst error."""
+    rows = []
+    for m in methods:
+        f = fits[(m, "noisy")]
+        worst = max((abs(fits[(m, "clean")].values[n] - truth[n]) for n in truth), default=0.0)
+        rows.append([m, f.solver.status, f.solver.iterations, f.solver.seconds, f.residuals.rms,
+                     f.residuals.chi2_per_dof, worst])
+    return ("Methods on this data set (noise case; the last column is the noise-free worst error):\n\n" +
+            markdown_table(["method", "status", "iterations", "time (s)", "residual RMS (mm)", "χ²/dof",
+                            "worst |error| no noise"], rows, fmt="{:.3g}"))
+
+
+def _repeat_fits(setup: _Setup, data: _Data, idx: list[int], base: list[str], rng, tick) -> list[list[float]]:
+    """The iterated fit's base-parameter values over fresh noise draws at the same poses."""
+    reps = []
+    for _ in range(setup.repetitions):
+        m_r = simulate(setup.cfg, data.d, data.eps_true, rng, noise_std_mm=setup.noise).with_targets(idx)
+        fit = identify(setup.cfg, m_r, "iterated", setup.parameters)
+        reps.append([fit.values[n] for n in base])
+        tick()
+    return reps
+
+
+def _repetition_stats(setup: _Setup, reps: list[list[float]], ref: CalibrationResult,
+                      truth: dict[str, float]) -> tuple[dict, str | None]:
+    """The spread of the repeated fits against the stated σ, and the paper's 5% claim: (results, text)."""
+    if not reps:
+        return {}, None
+    base = ref.identifiability.base
+    reps_a = np.array(reps)
+    tv = np.array([truth[n] for n in base])
+    sd = np.array([ref.std[n] for n in base])
+    within = np.mean(np.abs(reps_a - tv) <= PAPER_CLAIM * np.abs(tv), axis=0)
+    emp = reps_a.std(axis=0, ddof=1)
+    stats = {"within_5pct_share": dict(zip(base, within.tolist())),
+             "empirical_std": dict(zip(base, emp.tolist())), "stated_std": dict(zip(base, sd.tolist()))}
+    hard = [setup.cat.entry(n).symbol for n, s, t in zip(base, sd, tv) if s > PAPER_CLAIM * abs(t) / 2]
+    text = (f"Over {len(reps)} noise repetitions (iterated method): empirical/stated σ ratio "
+            f"{np.min(emp / sd):.2f}–{np.max(emp / sd):.2f}; {np.sum(within == 1.0)} of {len(tv)} "
+            f"identifiable parameters were within {PAPER_CLAIM:.0%} in every repetition. "
+            + (f"For {', '.join(hard)} the stated σ exceeds 2.5% of the value, so no identification at "
+               f"σ = {setup.noise} mm can promise them within 5%; the paper's 'all within 5%' can only "
+               "refer to the identifiable combinations and to a lucky draw for these."
+               if hard else "Every identifiable parameter has σ below 2.5% of its value, so the "
+               "5% claim is consistent with the noise for the identifiable combinations."))
+    return stats, text
+
+
+def _validate(setup: _Setup, fits: Fits, ang_v: np.ndarray) -> tuple[dict[str, PoseErrors], dict[str, PoseErrors]]:
+    """The true manipulator commanded by each model at ``ang_v``: (fitted-frame, platform-frame) errors."""
+    models = {"nominal model": ManipulatorModel.nominal(setup.cfg)}
+    models.update({f"calibrated, {m}": fits[(m, "noisy")].model for m in setup.methods})
+    truth_model = ManipulatorModel(setup.cfg, tuple(setup.given.items()), source="truth")
+    both = {name: held_out_errors(truth_model, man, ang_v) for name, man in models.items()}
+    return {name: e[0] for name, e in both.items()}, {name: e[1] for name, e in both.items()}
+
+
+def _validation_text(fitted: dict[str, PoseErrors], plat: dict[str, PoseErrors], n_poses: int,
+                     one_target: bool) -> str:
+    rows = [[name, e.geodesic_max_deg, e.geodesic_rms_deg, plat[name].geodesic_max_deg, plat[name].geodesic_rms_deg]
+            for name, e in fitted.items()]
+    return (f"Held-out accuracy at {n_poses} new workspace poses, commanding the true manipulator "
+            "with each model. Geodesic orientation error in degrees, of the frame fitted to all datum "
+            "targets (what the tracker reports, INTERFACES.md) and of the platform frame itself "
+            "(the mechanism, against the platform orientation the model aimed for):\n\n" +
+            markdown_table(["commands from", "fitted frame max", "fitted frame RMS", "platform max",
+                            "platform RMS"], rows, fmt="{:.3g}") +
+            ("\n\nWith one measured point, that point's offset along w is not identifiable, and it tilts "
+             "the frame fitted to all targets; the platform itself is still calibrated."
+             if one_target else ""))
+
+
+def _identified_figure(report: Report, setup: _Setup, fits: Fits, ref: CalibrationResult,
+                       truth: dict[str, float], tnames: list[str]) -> None:
+    """Fig. 10: given, recoverable and identified values of the identifiable parameters."""
+    methods = setup.methods
+    base = [n for n in ref.names if n in truth]
+    series = {f"{m}, no noise": [fits[(m, "clean")].values[n] for n in base] for m in methods}
+    series.update({f"{m}, noise": [fits[(m, "noisy")].values[n] for n in base] for m in methods[-1:]})
+    symbols = [setup.cat.entry(n).symbol for n in base]
+    rec, giv = [truth[n] for n in base], [setup.given.get(n, 0.0) for n in base]
+    report.figure("fig10_identified.png", f"Given (recoverable) and identified errors, targets {', '.join(tnames)} (Fig. 10)",
+                  lambda p: plots.identified_bars(p, symbols, giv, rec, series))
+
+
+def _target_set_results(tnames: list[str], ref: CalibrationResult, truth: dict[str, float], fits: Fits,
+                        stats: dict, fitted: dict[str, PoseErrors], plat: dict[str, PoseErrors]) -> dict:
+    return {
+        "targets": tnames, "identifiability": ref.identifiability.to_dict(), "recoverable": truth,
+        "fits": {f"{m}/{c}": {"values": f.values, "std": f.std, "solver": f.solver.to_dict(),
+                              "residuals": f.residuals.to_dict(per_pose=False)}
+                 for (m, c), f in fits.items()},
+        "repetitions": stats,
+        "validation": {"fitted_frame": {n: e.summary() for n, e in fitted.items()},
+                       "platform_frame": {n: e.summary() for n, e in plat.items()}},
+    }
+
+
+def _calibrate_targets(report: Report, setup: _Setup, data: _Data, idx: list[int], first: bool, rng,
+                       tick) -> dict:
+    """Fit, repeat, validate, tabulate (and for the first set plot) one set of measured targets;
+    returns its results entry."""
+    tnames = [setup.cfg.tracker.target_names[i] for i in idx]
+    fits = _fit_methods(setup, data.clean.with_targets(idx), data.noisy.with_targets(idx), tick)
+    ref = fits[(setup.methods[-1], "noisy")]
+    truth = ref.identifiability.absorbed_truth(setup.given)
+    report.text(_identifiability_text(tnames, ref))
+    report.text(_values_table(setup, fits, ref, truth))
+    if first:
+        report.text(_paper_bias_text(ref, setup.given))
+    report.text(_methods_text(setup.methods, fits, truth))
+    # Repetitions: the spread of the identified values against the stated sigma, and the 5% claim.
+    reps = _repeat_fits(setup, data, idx, ref.identifiability.base, rng, tick)
+    stats, rep_text = _repetition_stats(setup, reps, ref, truth)
+    if rep_text is not None:
+        report.text(rep_text)
+    # Held-out validation: the manipulator commanded by each model.
+    ang_v = workspace_angles(setup.cfg, setup.validation_poses, rng)
+    fitted, plat = _validate(setup, fits, ang_v)
+    report.text(_validation_text(fitted, plat, len(ang_v), one_target=len(idx) == 1))
+    if first:
+        _identified_figure(report, setup, fits, ref, truth, tnames)
+    return _target_set_results(tnames, ref, truth, fits, stats, fitted, plat)
+
+
+def run(ctx) -> Report:
+    setup = _read_setup(ctx)
     rng = ctx.rng()
-    kin = nominal_model(cfg.geometry, cfg.workspace)
-    eps_true = cat.vector(given)
-    d = kin.inverse_angles(workspace_angles(cfg, n_poses, rng))
-    clean_all = simulate(cfg, d, eps_true, rng, noise_std_mm=0.0)
-    noisy_all = simulate(cfg, d, eps_true, rng, noise_std_mm=noise)
+    data = _simulate(setup, rng)
     report = Report(title=ctx.name)
-    report.text(f"## Set-up\n\n{n_poses} poses drawn uniformly over the workspace, the exact chain with the "
-                f"{len(given)} given errors of `{opt['errors']}` as the manipulator, tracker noise σ = {noise} mm "
-                f"per coordinate. Parameter set `{opt['parameters']}`. Relative errors are against the "
-                "*recoverable* value: a base parameter's own value plus the first-order share of the dependent "
-                "parameters it absorbs (see the identifiability statements).")
-    results: dict = {"given": given, "target_sets": []}
-    tick, close = ctx.progress_bar(len(sets) * (2 * len(methods) + int(opt["repetitions"])), "calibrations")
-    for k, idx in enumerate(sets):
-        tnames = [cfg.tracker.target_names[i] for i in idx]
-        clean, noisy = clean_all.with_targets(idx), noisy_all.with_targets(idx)
-        fits = {}
-        for m in methods:
-            fits[(m, "clean")] = identify(cfg, clean, m, opt["parameters"])
-            tick()
-            fits[(m, "noisy")] = identify(cfg, noisy, m, opt["parameters"])
-            tick()
-        ref = fits[(methods[-1], "noisy")]
-        idf = ref.identifiability
-        truth = idf.absorbed_truth(given)
-        section = [f"## Targets {', '.join(tnames)}",
-                   f"Identifiable: **{idf.rank} of {len(ref.names)}** parameters (condition number "
-                   f"{idf.condition_number:.3g} of the tolerance-scaled H)."]
-        section += [f"- {s}" for s in idf.describe()] or ["- every parameter of the set is identifiable"]
-        report.text("\n".join(section))
-        header = ["error", "given", "recoverable", "paper no noise", "paper noise"]
-        rows = []
-        for m in methods:
-            header += [f"{m} no noise", f"{m} noise", f"{m} rel. err.", f"{m} σ"]
-        for name in ref.names:
-            paper = PAPER_TABLE5.get(name, ("—", "—"))
-            row = [cat.entry(name).symbol, given.get(name, 0.0), truth.get(name, "not identifiable"), *paper]
-            for m in methods:
-                if name in truth:
-                    a, b = fits[(m, "clean")].values[name], fits[(m, "noisy")].values[name]
-                    rel = abs(b - truth[name]) / abs(truth[name]) if truth[name] else float("nan")
-                    row += [a, b, rel, fits[(m, "noisy")].std[name]]
-                else:
-                    row += ["fixed 0", "fixed 0", "—", "—"]
-            rows.append(row)
-        report.text(markdown_table(header, rows, fmt="{:.4g}"))
-        if k == 0:
-            dev = [abs(PAPER_TABLE5[n][0] - given[n]) / abs(given[n]) for n in ref.names if n in PAPER_TABLE5 and given.get(n)]
-            report.text(f"The paper's noise-free column deviates from the given values by up to {max(dev, default=0):.0%} "
-                        "(mean {:.1%}): the signature of a one-shot linearised solve, whose bias here is of the same "
-                        "order; the iterated and nonlinear fits recover noise-free data to round-off. The paper "
-                        "reports Δh0 and Δl_c,z of a single point separately, which its data cannot separate "
-                        "(above).".format(float(np.mean(dev)) if dev else 0.0))
-        timing = [[m, fits[(m, "noisy")].solver.status, fits[(m, "noisy")].solver.iterations,
-                   fits[(m, "noisy")].solver.seconds, fits[(m, "noisy")].residuals.rms,
-                   fits[(m, "noisy")].residuals.chi2_per_dof,
-                   max((abs(fits[(m, "clean")].values[n] - truth[n]) for n in truth), default=0.0)]
-                  for m in methods]
-        report.text("Methods on this data set (noise case; the last column is the noise-free worst error):\n\n" +
-                    markdown_table(["method", "status", "iterations", "time (s)", "residual RMS (mm)", "χ²/dof",
-                                    "worst |error| no noise"], timing, fmt="{:.3g}"))
-        # Repetitions: the spread of the identified values against the stated sigma, and the 5% claim.
-        reps = []
-        for r in range(int(opt["repetitions"])):
-            m_r = simulate(cfg, d, eps_true, rng, noise_std_mm=noise).with_targets(idx)
-            fit = identify(cfg, m_r, "iterated", opt["parameters"])
-            reps.append([fit.values[n] for n in idf.base])
-            tick()
-        stats = {}
-        if reps:
-            reps_a = np.array(reps)
-            tv = np.array([truth[n] for n in idf.base])
-            sd = np.array([ref.std[n] for n in idf.base])
-            within = np.mean(np.abs(reps_a - tv) <= PAPER_CLAIM * np.abs(tv), axis=0)
-            emp = reps_a.std(axis=0, ddof=1)
-            stats = {"within_5pct_share": dict(zip(idf.base, within.tolist())),
-                     "empirical_std": dict(zip(idf.base, emp.tolist())), "stated_std": dict(zip(idf.base, sd.tolist()))}
-            hard = [cat.entry(n).symbol for n, s, t in zip(idf.base, sd, tv) if s > PAPER_CLAIM * abs(t) / 2]
-            report.text(f"Over {len(reps)} noise repetitions (iterated method): empirical/stated σ ratio "
-                        f"{np.min(emp / sd):.2f}–{np.max(emp / sd):.2f}; {np.sum(within == 1.0)} of {len(tv)} "
-                        f"identifiable parameters were within {PAPER_CLAIM:.0%} in every repetition. "
-                        + (f"For {', '.join(hard)} the stated σ exceeds 2.5% of the value, so no identification at "
-                           f"σ = {noise} mm can promise them within 5%; the paper's 'all within 5%' can only "
-                           "refer to the identifiable combinations and to a lucky draw for these."
-                           if hard else "Every identifiable parameter has σ below 2.5% of its value, so the "
-                           "5% claim is consistent with the noise for the identifiable combinations."))
-        # Held-out validation: the manipulator commanded by each model.
-        ang_v = workspace_angles(cfg, int(opt["validation_poses"]), rng)
-        models = {"nominal model": ManipulatorModel.nominal(cfg)}
-        models.update({f"calibrated, {m}": fits[(m, "noisy")].model for m in methods})
-        truth_model = ManipulatorModel(cfg, tuple(given.items()), source="truth")
-        both = {name: held_out_errors(truth_model, man, ang_v) for name, man in models.items()}
-        fitted = {name: e[0] for name, e in both.items()}
-        plat = {name: e[1] for name, e in both.items()}
-        vrows = [[name, e.geodesic_max_deg, e.geodesic_rms_deg, plat[name].geodesic_max_deg, plat[name].geodesic_rms_deg]
-                 for name, e in fitted.items()]
-        report.text(f"Held-out accuracy at {len(ang_v)} new workspace poses, commanding the true manipulator "
-                    "with each model. Geodesic orientation error in degrees, of the frame fitted to all datum "
-                    "targets (what the tracker reports, INTERFACES.md) and of the platform frame itself "
-                    "(the mechanism, against the platform orientation the model aimed for):\n\n" +
-                    markdown_table(["commands from", "fitted frame max", "fitted frame RMS", "platform max",
-                                    "platform RMS"], vrows, fmt="{:.3g}") +
-                    ("\n\nWith one measured point, that point's offset along w is not identifiable, and it tilts "
-                     "the frame fitted to all targets; the platform itself is still calibrated."
-                     if len(idx) == 1 else ""))
-        if k == 0:
-            base = [n for n in ref.names if n in truth]
-            series = {f"{m}, no noise": [fits[(m, "clean")].values[n] for n in base] for m in methods}
-            series.update({f"{m}, noise": [fits[(m, "noisy")].values[n] for n in base] for m in methods[-1:]})
-            report.figure("fig10_identified.png", f"Given (recoverable) and identified errors, targets {', '.join(tnames)} (Fig. 10)",
-                          lambda p, base=base, series=series, rec=[truth[n] for n in base],
-                          giv=[given.get(n, 0.0) for n in base]: plots.identified_bars(
-                              p, [cat.entry(n).symbol for n in base], giv, rec, series))
-        results["target_sets"].append({
-            "targets": tnames, "identifiability": idf.to_dict(), "recoverable": truth,
-            "fits": {f"{m}/{c}": {"values": f.values, "std": f.std, "solver": f.solver.to_dict(),
-                                  "residuals": f.residuals.to_dict(per_pose=False)}
-                     for (m, c), f in fits.items()},
-            "repetitions": stats,
-            "validation": {"fitted_frame": {n: e.summary() for n, e in fitted.items()},
-                           "platform_frame": {n: e.summary() for n, e in plat.items()}},
-        })
+    report.text(_setup_text(setup))
+    tick, close = ctx.progress_bar(len(setup.sets) * (2 * len(setup.methods) + setup.repetitions), "calibrations")
+    target_sets = [_calibrate_targets(report, setup, data, idx, k == 0, rng, tick) for k, idx in enumerate(setup.sets)]
     close()
-    report.results.update(results)
+    report.results.update({"given": setup.given, "target_sets": target_sets})
     return report

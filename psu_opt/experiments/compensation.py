@@ -12,22 +12,26 @@ Two kinds:
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from psu_opt import plots
 from psu_opt.compensation import commands
-from psu_opt.errors.catalog import build_catalog
+from psu_opt.config import Config
+from psu_opt.errors.catalog import Catalog, build_catalog
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.calibration import workspace_angles
 from psu_opt.experiments.report import Report, markdown_table
-from psu_opt.identification import identify
+from psu_opt.identification import CalibrationResult, identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.io import read_table
 from psu_opt.kinematics import nominal_model
 from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matrix_np
-from psu_opt.measurement import OrientationMeasurements, simulate
+from psu_opt.measurement import Measurements, OrientationMeasurements, simulate
 from psu_opt.model import ManipulatorModel
-from psu_opt.validation import PoseErrors, compensation_errors, leave_one_out, measured_rotations, pose_errors
+from psu_opt.validation import (CrossValidation, PoseErrors, compensation_errors, leave_one_out, measured_rotations,
+                                pose_errors)
 
 SIM_DEFAULTS = {
     "poses": 54,
@@ -55,55 +59,105 @@ SUMMARY_HEADER = ["", "max |Δψ|", "max |Δθ|", "max |Δφ|", "RMS Δψ", "RMS
                   "RMS geodesic"]
 
 
-def run_simulated(ctx) -> Report:
-    cfg, opt = ctx.config, ctx.options
-    cat = build_catalog(cfg)
-    rng = ctx.rng()
+@dataclasses.dataclass(frozen=True)
+class _HeldOut:
+    """Errors at held-out poses ``angles`` of the true manipulator, commanded by the nominal model
+    (before), the calibrated one (after) and the true errors (an exactness check)."""
+
+    angles: np.ndarray
+    before: PoseErrors
+    after: PoseErrors
+    exact: PoseErrors
+
+    @property
+    def improvement(self) -> float:
+        """How many times smaller the maximum geodesic error is after calibration."""
+        return self.before.geodesic_max_deg / self.after.geodesic_max_deg
+
+
+def _draw_truth(ctx, cat: Catalog, rng) -> dict[str, float]:
+    """The simulated manipulator's errors: 50-100% of error_scale x each tolerance, random signs."""
+    opt = ctx.options
     names = cat.subset(opt["error_set"], where=f"{ctx.source}: options.error_set")
     scale = float(opt["error_scale"]) * identification_scales(cat, names) / cat.scales(names)
-    truth = dict(zip(names, (scale * rng.choice([-1.0, 1.0], len(names)) * rng.uniform(0.5, 1.0, len(names))).tolist()))
-    eps_true = cat.vector(truth)
+    return dict(zip(names, (scale * rng.choice([-1.0, 1.0], len(names)) * rng.uniform(0.5, 1.0, len(names))).tolist()))
+
+
+def _calibrate_simulated(ctx, cat: Catalog, truth: dict[str, float], rng) -> tuple[Measurements, CalibrationResult]:
+    """Measure the simulated manipulator at workspace poses and identify it: (readings, fit)."""
+    cfg, opt = ctx.config, ctx.options
     kin = nominal_model(cfg.geometry, cfg.workspace)
     if int(opt["poses"]) < 1 or int(opt["validation_poses"]) < 1:
         raise InputError(f"{ctx.source}: options.poses and options.validation_poses must be positive")
     d = kin.inverse_angles(workspace_angles(cfg, int(opt["poses"]), rng))
-    meas = simulate(cfg, d, eps_true, rng, noise_std_mm=float(opt["noise_mm"]))
-    fit = identify(cfg, meas, opt["method"], opt["parameters"])
-    model = fit.model
+    meas = simulate(cfg, d, cat.vector(truth), rng, noise_std_mm=float(opt["noise_mm"]))
+    return meas, identify(cfg, meas, opt["method"], opt["parameters"])
+
+
+def _validate_simulated(cfg: Config, truth: dict[str, float], model: ManipulatorModel,
+                        ang: np.ndarray) -> _HeldOut:
+    """Command the true manipulator at ``ang`` by each model."""
     truth_model = ManipulatorModel(cfg, tuple(truth.items()), source="truth")
-    ang = workspace_angles(cfg, int(opt["validation_poses"]), rng)
     before = compensation_errors(truth_model, ManipulatorModel.nominal(cfg), ang)
     after = compensation_errors(truth_model, model, ang)
     exact = compensation_errors(truth_model, truth_model, ang)
-    report = Report(title=ctx.name)
-    ratio = before.geodesic_deg.max() / after.geodesic_deg.max()
-    report.text(f"## Set-up\n\nThe manipulator: the exact chain with every `{opt['error_set']}` error at "
-                f"{opt['error_scale']:g}× its tolerance (random signs, 50–100% of that), {len(truth)} errors. "
-                f"Calibrated by `{opt['method']}` on the `{opt['parameters']}` set from {meas.n_poses} poses × "
-                f"{cfg.tracker.targets_array().shape[0]} targets, tracker noise {opt['noise_mm']} mm; validated at "
-                f"{len(ang)} held-out workspace poses by commanding the true manipulator.\n\n"
-                + "\n".join(fit.lines()[:2]) +
-                f"\n\nMaximum geodesic error: **{before.geodesic_deg.max():.4f}° before, "
-                f"{after.geodesic_deg.max():.5f}° after** ({ratio:.0f}× smaller). Commanding with the true errors "
-                f"(an exactness check of the compensation solve) leaves {exact.geodesic_deg.max():.2e}°.")
-    report.text("Table 7 form, over the held-out poses (deg):\n\n" +
-                markdown_table(SUMMARY_HEADER, _summary_rows({"before (nominal model)": before,
-                                                              "after (calibrated model)": after}), fmt="{:.4g}"))
-    k = min(int(opt["table_poses"]), len(ang))
-    ang_deg = angles_deg_for_output(ang[:k])
-    reach_b, reach_a = (angles_deg_for_output(angles_from_matrix_np(e.reached[:k])) for e in (before, after))
+    return _HeldOut(ang, before, after, exact)
+
+
+def _simulated_setup_text(ctx, truth: dict[str, float], meas: Measurements, fit: CalibrationResult,
+                          held: _HeldOut) -> str:
+    cfg, opt = ctx.config, ctx.options
+    return (f"## Set-up\n\nThe manipulator: the exact chain with every `{opt['error_set']}` error at "
+            f"{opt['error_scale']:g}× its tolerance (random signs, 50–100% of that), {len(truth)} errors. "
+            f"Calibrated by `{opt['method']}` on the `{opt['parameters']}` set from {meas.n_poses} poses × "
+            f"{cfg.tracker.targets_array().shape[0]} targets, tracker noise {opt['noise_mm']} mm; validated at "
+            f"{len(held.angles)} held-out workspace poses by commanding the true manipulator.\n\n"
+            + "\n".join(fit.lines()[:2]) +
+            f"\n\nMaximum geodesic error: **{held.before.geodesic_max_deg:.4f}° before, "
+            f"{held.after.geodesic_max_deg:.5f}° after** ({held.improvement:.0f}× smaller). Commanding with the "
+            f"true errors (an exactness check of the compensation solve) leaves {held.exact.geodesic_max_deg:.2e}°.")
+
+
+def _table7_form(held: _HeldOut) -> str:
+    return ("Table 7 form, over the held-out poses (deg):\n\n" +
+            markdown_table(SUMMARY_HEADER, _summary_rows({"before (nominal model)": held.before,
+                                                          "after (calibrated model)": held.after}), fmt="{:.4g}"))
+
+
+def _table6_form(held: _HeldOut, k: int) -> str:
+    """The first ``k`` held-out poses: commanded, and reached with nominal and calibrated commands."""
+    ang_deg = angles_deg_for_output(held.angles[:k])
+    reach_b, reach_a = (angles_deg_for_output(angles_from_matrix_np(e.reached[:k])) for e in (held.before, held.after))
     rows = [[j + 1, *ang_deg[j], *reach_b[j], *reach_a[j]] for j in range(k)]
-    report.text(f"Table 6 form, the first {k} held-out poses (deg): commanded, measured before (nominal commands), "
-                "measured after (calibrated commands):\n\n" +
-                markdown_table(["pose", "ψ cmd", "θ cmd", "φ cmd", "ψ before", "θ before", "φ before", "ψ after",
-                                "θ after", "φ after"], rows, fmt="{:.4f}"))
-    labels = [str(j + 1) for j in range(len(ang))]
+    return (f"Table 6 form, the first {k} held-out poses (deg): commanded, measured before (nominal commands), "
+            "measured after (calibrated commands):\n\n" +
+            markdown_table(["pose", "ψ cmd", "θ cmd", "φ cmd", "ψ before", "θ before", "φ before", "ψ after",
+                            "θ after", "φ after"], rows, fmt="{:.4f}"))
+
+
+def _simulated_figure(report: Report, held: _HeldOut) -> None:
+    before, after = held.before, held.after
+    labels = [str(j + 1) for j in range(len(held.angles))]
     report.figure("fig13_errors.png", "Orientation errors at the held-out poses, before and after (Fig. 13)",
                   lambda p: plots.error_curves(p, labels, {"before": before.angles_deg, "after": after.angles_deg},
                                                {"before": before.geodesic_deg, "after": after.geodesic_deg}))
+
+
+def run_simulated(ctx) -> Report:
+    cfg, opt = ctx.config, ctx.options
+    cat = build_catalog(cfg)
+    rng = ctx.rng()
+    truth = _draw_truth(ctx, cat, rng)
+    meas, fit = _calibrate_simulated(ctx, cat, truth, rng)
+    held = _validate_simulated(cfg, truth, fit.model, workspace_angles(cfg, int(opt["validation_poses"]), rng))
+    report = Report(title=ctx.name)
+    report.text(_simulated_setup_text(ctx, truth, meas, fit, held))
+    report.text(_table7_form(held))
+    report.text(_table6_form(held, min(int(opt["table_poses"]), len(held.angles))))
+    _simulated_figure(report, held)
     report.results.update({"truth": truth, "identified": fit.values, "std": fit.std, "solver": fit.solver.to_dict(),
-                           "before": before.summary(), "after": after.summary(), "with_true_errors": exact.summary(),
-                           "improvement_max_geodesic": ratio})
+                           "before": held.before.summary(), "after": held.after.summary(),
+                           "with_true_errors": held.exact.summary(), "improvement_max_geodesic": held.improvement})
     return report
 
 
@@ -133,69 +187,91 @@ def read_paper_table6(path, config) -> tuple[OrientationMeasurements, np.ndarray
     return meas, cmd, t.matrix(cols[6:])
 
 
-def run_paper(ctx) -> Report:
-    cfg, opt = ctx.config, ctx.options
-    meas, cmd, after_paper = read_paper_table6(ctx.path(opt["data"]), cfg)
+def _paper_errors(cfg: Config, meas: OrientationMeasurements, cmd: np.ndarray,
+                  after_paper: np.ndarray) -> tuple[PoseErrors, PoseErrors]:
+    """Errors against the commanded orientation: measured before, and after the paper's calibration."""
     kin = nominal_model(cfg.geometry, cfg.workspace)
     R_cmd = kin.rotations(np.radians(cmd))
     before = pose_errors(R_cmd, measured_rotations(cfg, meas))
     paper_after = pose_errors(R_cmd, kin.rotations(np.radians(after_paper)))
-    method = cfg.identification.method
-    cv = leave_one_out(cfg, meas, None, method)
-    full = cv.fits[0]
-    report = Report(title=ctx.name)
-    report.text(f"## Data and model\n\n`{opt['data']}`: {meas.n_poses} test poses of Table 6. The model is "
-                f"identified from the measured *before* orientations, joint values from Eq. (3) at the commanded "
-                f"angles; method `{method}`, parameters {', '.join(full.names)}.\n\n" + "\n".join(full.lines()) +
-                f"\n\nNo regularisation in the fits: the set has full rank, condition number "
-                f"{full.identifiability.condition_number:.3g} on the tolerance-scaled H, with "
-                f"{3 * meas.n_poses} residual rows for {len(full.names)} parameters (GCV on the one-shot "
-                f"solve picks α = {full.solver.alpha:.3g}, a small fraction of the largest s² = "
-                f"{full.identifiability.singular_values[0] ** 2:.3g}). Larger sets reach rank deficiency or "
-                "fit noise; the comparison below shows it.")
-    report.text("Identified values (all 12 poses). σ follows the stated tracker noise; χ²/dof above shows how much "
-                "larger the real misfit is, so scale σ by √(χ²/dof) for a realistic figure:\n\n" +
-                markdown_table(["parameter", "value", "σ (stated noise)", "σ × √(χ²/dof)"],
-                               [[n, full.values[n], full.std[n], full.std[n] * np.sqrt(full.residuals.chi2_per_dof)]
-                                for n in full.identifiability.base], fmt="{:.4g}") +
-                "\n\nThese are effective values: several millimetres, far beyond the Table 4 tolerances. Twelve "
-                "orientations at two tilts cannot separate the physical errors; the set is a compensation model "
-                "for this workspace patch, not a measurement of the machine's geometry.")
-    named = {"before (measured)": before, "paper after its calibration (measured)": paper_after,
-             "this model, in-sample": cv.in_sample, "this model, held out (leave one pose out)": cv.held_out}
-    report.text("## Tables 6–7\n\nErrors against the commanded orientation (deg). For this model they are "
-                "measured minus predicted orientation at the nominal commands: what compensating with the model "
-                "would leave, to first order. In-sample and held-out side by side; the held-out row is the "
-                "honest one.\n\n" + markdown_table(SUMMARY_HEADER, _summary_rows(named), fmt="{:.4g}") +
-                "\n\n" + _table7_check(paper_after))
+    return before, paper_after
+
+
+def _paper_model_text(data_file: str, meas: OrientationMeasurements, method: str, full: CalibrationResult) -> str:
+    idf = full.identifiability
+    return (f"## Data and model\n\n`{data_file}`: {meas.n_poses} test poses of Table 6. The model is "
+            f"identified from the measured *before* orientations, joint values from Eq. (3) at the commanded "
+            f"angles; method `{method}`, parameters {', '.join(full.names)}.\n\n" + "\n".join(full.lines()) +
+            f"\n\nNo regularisation in the fits: the set has full rank, condition number "
+            f"{idf.condition_number:.3g} on the tolerance-scaled H, with "
+            f"{3 * meas.n_poses} residual rows for {len(full.names)} parameters (GCV on the one-shot "
+            f"solve picks α = {full.solver.alpha:.3g}, a small fraction of the largest s² = "
+            f"{idf.singular_values[0] ** 2:.3g}). Larger sets reach rank deficiency or "
+            "fit noise; the comparison below shows it.")
+
+
+def _paper_values_text(full: CalibrationResult) -> str:
+    rows = [[n, full.values[n], full.std[n], full.std[n] * np.sqrt(full.residuals.chi2_per_dof)]
+            for n in full.identifiability.base]
+    return ("Identified values (all 12 poses). σ follows the stated tracker noise; χ²/dof above shows how much "
+            "larger the real misfit is, so scale σ by √(χ²/dof) for a realistic figure:\n\n" +
+            markdown_table(["parameter", "value", "σ (stated noise)", "σ × √(χ²/dof)"], rows, fmt="{:.4g}") +
+            "\n\nThese are effective values: several millimetres, far beyond the Table 4 tolerances. Twelve "
+            "orientations at two tilts cannot separate the physical errors; the set is a compensation model "
+            "for this workspace patch, not a measurement of the machine's geometry.")
+
+
+def _tables67_text(named: dict[str, PoseErrors], paper_after: PoseErrors) -> str:
+    return ("## Tables 6–7\n\nErrors against the commanded orientation (deg). For this model they are "
+            "measured minus predicted orientation at the nominal commands: what compensating with the model "
+            "would leave, to first order. In-sample and held-out side by side; the held-out row is the "
+            "honest one.\n\n" + markdown_table(SUMMARY_HEADER, _summary_rows(named), fmt="{:.4g}") +
+            "\n\n" + _table7_check(paper_after))
+
+
+def _per_pose_text(meas: OrientationMeasurements, cmd: np.ndarray, after_paper: np.ndarray, before: PoseErrors,
+                   paper_after: PoseErrors, cv: CrossValidation) -> str:
     rows = [[meas.pose_ids[j], *cmd[j], *meas.angles_deg[j], *after_paper[j], *cv.predicted_deg[j],
              before.geodesic_deg[j], paper_after.geodesic_deg[j], cv.held_out.geodesic_deg[j]]
             for j in range(meas.n_poses)]
-    report.text("Per pose (deg): commanded, measured before, measured after the paper's calibration, this model's "
-                "held-out prediction of the before measurement, and the geodesic errors:\n\n" +
-                markdown_table(["pose", "ψ cmd", "θ cmd", "φ cmd", "ψ before", "θ before", "φ before", "ψ paper after",
-                                "θ paper after", "φ paper after", "ψ predicted", "θ predicted", "φ predicted",
-                                "geo before", "geo paper after", "geo held out"], rows, fmt="{:.4f}"))
-    d_new = commands(full.model, np.radians(cmd), [meas.pose_where(j) for j in range(meas.n_poses)])
-    report.text("Commands this model would send for the 12 test orientations (mm), next to the nominal ones, "
-                "for a test on the machine:\n\n" +
-                markdown_table(["pose", "d1 nominal", "d2 nominal", "d3 nominal", "d1", "d2", "d3"],
-                               [[meas.pose_ids[j], *meas.d_mm[j], *d_new[j]] for j in range(meas.n_poses)],
-                               fmt="{:.4f}"))
+    return ("Per pose (deg): commanded, measured before, measured after the paper's calibration, this model's "
+            "held-out prediction of the before measurement, and the geodesic errors:\n\n" +
+            markdown_table(["pose", "ψ cmd", "θ cmd", "φ cmd", "ψ before", "θ before", "φ before", "ψ paper after",
+                            "θ paper after", "φ paper after", "ψ predicted", "θ predicted", "φ predicted",
+                            "geo before", "geo paper after", "geo held out"], rows, fmt="{:.4f}"))
+
+
+def _commands_text(meas: OrientationMeasurements, d_new: np.ndarray) -> str:
+    return ("Commands this model would send for the 12 test orientations (mm), next to the nominal ones, "
+            "for a test on the machine:\n\n" +
+            markdown_table(["pose", "d1 nominal", "d2 nominal", "d3 nominal", "d1", "d2", "d3"],
+                           [[meas.pose_ids[j], *meas.d_mm[j], *d_new[j]] for j in range(meas.n_poses)],
+                           fmt="{:.4f}"))
+
+
+def _compare_sets(ctx, meas: OrientationMeasurements, method: str) -> list[list]:
+    """Leave-one-pose-out figures of each parameter set in options.compare, one row each."""
     compare = []
-    for names in opt["compare"]:
+    for names in ctx.options["compare"]:
         if not isinstance(names, list) or not names:
             raise InputError(f"{ctx.source}: options.compare: each entry must be a list of catalog names")
-        c = leave_one_out(cfg, meas, names, method)
+        c = leave_one_out(ctx.config, meas, names, method)
         compare.append([", ".join(names), c.fits[0].identifiability.rank, len(names),
-                        c.in_sample.geodesic_deg.max(), float(np.sqrt(np.mean(c.in_sample.geodesic_deg ** 2))),
-                        c.held_out.geodesic_deg.max(), float(np.sqrt(np.mean(c.held_out.geodesic_deg ** 2)))])
-    if compare:
-        report.text("## Other parameter sets\n\nLeave-one-pose-out error for other sets on the same data (deg). "
-                    "They were compared on these 12 poses, so the best held-out figure among them is optimistic by "
-                    "selection. In-sample error falls with every parameter added; held-out error does not:\n\n" +
-                    markdown_table(["parameters", "rank", "n", "in-sample max", "in-sample RMS", "held-out max",
-                                    "held-out RMS"], compare, fmt="{:.4g}"))
+                        c.in_sample.geodesic_max_deg, c.in_sample.geodesic_rms_deg,
+                        c.held_out.geodesic_max_deg, c.held_out.geodesic_rms_deg])
+    return compare
+
+
+def _compare_text(compare: list[list]) -> str:
+    return ("## Other parameter sets\n\nLeave-one-pose-out error for other sets on the same data (deg). "
+            "They were compared on these 12 poses, so the best held-out figure among them is optimistic by "
+            "selection. In-sample error falls with every parameter added; held-out error does not:\n\n" +
+            markdown_table(["parameters", "rank", "n", "in-sample max", "in-sample RMS", "held-out max",
+                            "held-out RMS"], compare, fmt="{:.4g}"))
+
+
+def _paper_figure(report: Report, meas: OrientationMeasurements, before: PoseErrors, paper_after: PoseErrors,
+                  cv: CrossValidation) -> None:
     labels = list(meas.pose_ids)
     report.figure("fig13_errors.png", "Orientation errors per test pose (Fig. 13)",
                   lambda p: plots.error_curves(p, labels, {"before": before.angles_deg,
@@ -203,6 +279,28 @@ def run_paper(ctx) -> Report:
                                                            "this model, held out": cv.held_out.angles_deg},
                                                {"before": before.geodesic_deg, "paper after": paper_after.geodesic_deg,
                                                 "this model, held out": cv.held_out.geodesic_deg}))
+
+
+def run_paper(ctx) -> Report:
+    cfg, opt = ctx.config, ctx.options
+    meas, cmd, after_paper = read_paper_table6(ctx.path(opt["data"]), cfg)
+    before, paper_after = _paper_errors(cfg, meas, cmd, after_paper)
+    method = cfg.identification.method
+    cv = leave_one_out(cfg, meas, None, method)
+    full = cv.fits[0]
+    report = Report(title=ctx.name)
+    report.text(_paper_model_text(opt["data"], meas, method, full))
+    report.text(_paper_values_text(full))
+    named = {"before (measured)": before, "paper after its calibration (measured)": paper_after,
+             "this model, in-sample": cv.in_sample, "this model, held out (leave one pose out)": cv.held_out}
+    report.text(_tables67_text(named, paper_after))
+    report.text(_per_pose_text(meas, cmd, after_paper, before, paper_after, cv))
+    d_new = commands(full.model, np.radians(cmd), [meas.pose_where(j) for j in range(meas.n_poses)])
+    report.text(_commands_text(meas, d_new))
+    compare = _compare_sets(ctx, meas, method)
+    if compare:
+        report.text(_compare_text(compare))
+    _paper_figure(report, meas, before, paper_after, cv)
     report.results.update({"parameters": full.names, "identified": full.values, "std": full.std,
                            "residuals": full.residuals.to_dict(per_pose=False),
                            "summary": {n: e.summary() for n, e in named.items()},

@@ -8,8 +8,9 @@ import dataclasses
 import numpy as np
 
 from psu_opt import plots
+from psu_opt.config import Config
 from psu_opt.design import plan_poses
-from psu_opt.errors.catalog import build_catalog, load_errors
+from psu_opt.errors.catalog import Catalog, build_catalog, load_errors
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.calibration import workspace_angles
 from psu_opt.experiments.report import Report, markdown_table
@@ -32,49 +33,99 @@ DEFAULTS = {
 }
 
 
-def run(ctx) -> Report:
+@dataclasses.dataclass(frozen=True)
+class _Score:
+    """How well a design's data calibrate: parameter σ in tolerance units, held-out geodesic error."""
+
+    mean_sigma_tol: float
+    max_sigma_tol: float
+    geodesic_max_deg: float
+    geodesic_rms_deg: float
+
+    def cells(self) -> list[float]:
+        return list(dataclasses.astuple(self))
+
+    def to_dict(self) -> dict[str, float]:
+        return dataclasses.asdict(self)
+
+    @staticmethod
+    def median(scores: list["_Score"]) -> "_Score":
+        """Each figure's median over ``scores``, figure by figure."""
+        return _Score(*(float(np.median(col)) for col in zip(*(s.cells() for s in scores))))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Judge:
+    """Scores a design: one simulated campaign at its joint values, identified, then compensation
+    of the true manipulator at the held-out poses ``ang_v``."""
+
+    cfg: Config
+    cat: Catalog
+    eps: np.ndarray
+    truth: ManipulatorModel
+    ang_v: np.ndarray
+
+    def __call__(self, d: np.ndarray, seed: int) -> _Score:
+        # A generator of its own (fixed seed), so that judging draws nothing from the experiment's stream.
+        fit = identify(self.cfg, simulate(self.cfg, d, self.eps, np.random.default_rng(seed)), "iterated")
+        base = fit.identifiability.base
+        rel = np.array([fit.std[b] for b in base]) / (identification_scales(self.cat, base) / self.cat.scales(base))
+        held = compensation_errors(self.truth, fit.model, self.ang_v)
+        return _Score(float(rel.mean()), float(rel.max()), held.geodesic_max_deg, held.geodesic_rms_deg)
+
+
+def _planning_config(ctx) -> Config:
+    """The config with the experiment's parameter set and tracker noise."""
     cfg, opt = ctx.config, ctx.options
-    cfg = dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, parameters=opt["parameters"]),
-                              tracker=dataclasses.replace(cfg.tracker, noise_std_mm=float(opt["noise_mm"])))
+    return dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, parameters=opt["parameters"]),
+                               tracker=dataclasses.replace(cfg.tracker, noise_std_mm=float(opt["noise_mm"])))
+
+
+def _random_designs(cfg: Config, judge: _Judge, n: int, count: int, rng) -> tuple[list, dict]:
+    """Score ``count`` designs of ``n`` random workspace poses: (the median's table row, results)."""
+    kin = nominal_model(cfg.geometry, cfg.workspace)
+    rand = [judge(kin.inverse_angles(workspace_angles(cfg, n, rng)), 1000 + k) for k in range(count)]
+    med = _Score.median(rand)
+    row = [f"random (median of {len(rand)})", "—", *med.cells()]
+    return row, {"median": med.to_dict(), "designs": [r.to_dict() for r in rand]}
+
+
+def _planned_design(cfg: Config, judge: _Judge, n: int, criterion: str, candidates: int, rng) -> tuple[list, dict]:
+    """Plan ``n`` poses by ``criterion`` and score them: (table row, results)."""
+    plan = plan_poses(cfg, n, criterion, rng, candidates)
+    r = judge(plan.d_mm, 2000)
+    better = float(np.mean(plan.value > plan.random_values))
+    row = [f"{criterion}-optimal", f"{better:.0%}", *r.cells()]
+    return row, {**r.to_dict(), "criterion": plan.value, "random_criterion": plan.random_values.tolist(),
+                 "condition": plan.condition, "random_condition_median": float(np.median(plan.random_condition))}
+
+
+def _planning_text(opt: dict, n: int, n_validation: int) -> str:
+    return (f"## Set-up\n\n{n} poses per design, parameter set `{opt['parameters']}`, the errors of "
+            f"`{opt['errors']}`, tracker noise {opt['noise_mm']} mm, identification `iterated`. Planned designs "
+            f"choose from {opt['candidates']} random well-conditioned candidates (`psu-opt plan`). σ is in units "
+            f"of each parameter's tolerance; held-out accuracy is the geodesic error after compensation at "
+            f"{n_validation} new poses.")
+
+
+def run(ctx) -> Report:
+    opt = ctx.options
+    cfg = _planning_config(ctx)
     cat = build_catalog(cfg)
     given = load_errors(ctx.path(opt["errors"]), cat)
-    eps = cat.vector(given)
     truth = ManipulatorModel(cfg, tuple(given.items()), source="truth")
     n = int(opt["poses"])
     if n < 1 or int(opt["random_designs"]) < 1:
         raise InputError(f"{ctx.source}: options.poses and options.random_designs must be positive")
     rng = ctx.rng()
-    kin = nominal_model(cfg.geometry, cfg.workspace)
-    ang_v = workspace_angles(cfg, int(opt["validation_poses"]), rng)
-
-    def judge(d, seed):
-        fit = identify(cfg, simulate(cfg, d, eps, np.random.default_rng(seed)), "iterated")
-        base = fit.identifiability.base
-        rel = np.array([fit.std[b] for b in base]) / (identification_scales(cat, base) / cat.scales(base))
-        held = compensation_errors(truth, fit.model, ang_v)
-        return {"mean_sigma_tol": float(rel.mean()), "max_sigma_tol": float(rel.max()),
-                "geodesic_max_deg": float(held.geodesic_deg.max()),
-                "geodesic_rms_deg": float(np.sqrt(np.mean(held.geodesic_deg ** 2)))}
-
-    rows, results = [], {}
-    rand = [judge(kin.inverse_angles(workspace_angles(cfg, n, rng)), 1000 + k) for k in range(int(opt["random_designs"]))]
-    keys = ("mean_sigma_tol", "max_sigma_tol", "geodesic_max_deg", "geodesic_rms_deg")
-    med = {k: float(np.median([r[k] for r in rand])) for k in keys}
-    rows.append([f"random (median of {len(rand)})", "—", *[med[k] for k in keys]])
-    results["random"] = {"median": med, "designs": rand}
+    judge = _Judge(cfg, cat, cat.vector(given), truth, workspace_angles(cfg, int(opt["validation_poses"]), rng))
+    row, random_results = _random_designs(cfg, judge, n, int(opt["random_designs"]), rng)
+    rows, results = [row], {"random": random_results}
     for c in opt["criteria"]:
-        plan = plan_poses(cfg, n, c, rng, int(opt["candidates"]))
-        r = judge(plan.d_mm, 2000)
-        better = float(np.mean(plan.value > plan.random_values))
-        rows.append([f"{c}-optimal", f"{better:.0%}", *[r[k] for k in keys]])
-        results[c] = {**r, "criterion": plan.value, "random_criterion": plan.random_values.tolist(),
-                      "condition": plan.condition, "random_condition_median": float(np.median(plan.random_condition))}
+        row, results[c] = _planned_design(cfg, judge, n, c, int(opt["candidates"]), rng)
+        rows.append(row)
     report = Report(title=ctx.name)
-    report.text(f"## Set-up\n\n{n} poses per design, parameter set `{opt['parameters']}`, the errors of "
-                f"`{opt['errors']}`, tracker noise {opt['noise_mm']} mm, identification `iterated`. Planned designs "
-                f"choose from {opt['candidates']} random well-conditioned candidates (`psu-opt plan`). σ is in units "
-                f"of each parameter's tolerance; held-out accuracy is the geodesic error after compensation at "
-                f"{len(ang_v)} new poses.")
+    report.text(_planning_text(opt, n, len(judge.ang_v)))
     report.text(markdown_table(["design", "beats random sets (own criterion)", "mean σ/tol", "max σ/tol",
                                 "held-out max (deg)", "held-out RMS (deg)"], rows, fmt="{:.4g}"))
     labels = [r[0] for r in rows]

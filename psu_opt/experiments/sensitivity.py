@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from psu_opt import plots
@@ -43,55 +45,78 @@ def sample_workspace(ctx, kin, rng):
     return kin.rotations(ang)
 
 
-def run(ctx) -> Report:
-    cfg, opt = ctx.config, ctx.options
-    kin = nominal_model(cfg.geometry, cfg.workspace)
-    chain = error_chain(cfg)
-    cat = build_catalog(cfg)
-    lin = linear_model(chain)
-    rng = ctx.rng()
-    report = Report(title=ctx.name)
-    limbs = [int(x) for x in opt["limbs"]]
+@dataclasses.dataclass(frozen=True)
+class _Joint:
+    """All errors drawn together, one draw per pose: linear-model geodesic errors at every pose and
+    (dpsi, dtheta, dphi), the exact chain's on the first ``m`` poses, first-order variance shares."""
+
+    n_poses: int
+    m: int
+    geo_lin: np.ndarray
+    ang_lin: np.ndarray
+    geo_ex: np.ndarray
+    shares: dict[str, float]
+
+    def quantiles(self, q: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Geodesic quantiles: linear model, linear model on the exact chain's subsample, exact chain."""
+        return np.percentile(self.geo_lin, q), np.percentile(self.geo_lin[:self.m], q), np.percentile(self.geo_ex, q)
+
+
+def _limbs(ctx) -> list[int]:
+    limbs = [int(x) for x in ctx.options["limbs"]]
     if not limbs or any(x not in (1, 2, 3) for x in limbs):
         raise InputError(f"{ctx.source}: options.limbs: expected PSU limb numbers among 1, 2, 3")
+    return limbs
 
-    R = sample_workspace(ctx, kin, rng)
-    Jc = lin.jc(R)
-    tick, close = ctx.progress_bar(len(PAPER_TYPES), "sensitivity indices")
-    ind = paper_indices(cat, Jc, PAPER_TYPES, limbs, int(opt["draws"]), rng, tick)
-    close()
-    retained, negligible = select(ind, float(opt["threshold"]))
-    sym = {t: cat.entry(ind.members[t][0]).symbol for t in ind.types}
+
+def _symbols(cat, ind) -> dict[str, str]:
+    """Each error type's symbol, that of its first member."""
+    return {t: cat.entry(ind.members[t][0]).symbol for t in ind.types}
+
+
+def _indices_text(opt: dict, n_poses: int, limbs: list[int]) -> str:
+    return ("## Global sensitivity indices (Eq. 27-28, Fig. 6)\n\n"
+            f"{n_poses} workspace poses ({opt['workspace_sample']['mode']}), N = {opt['draws']} draws per "
+            f"type, σ = tolerance/6, PSU types in limb(s) {limbs}. μ_r is in µm, μ_α in arc seconds. "
+            f"Rule: a type is negligible when both its indices are below {opt['threshold']:g} × the "
+            "largest index of their kind.")
+
+
+def _indices_table(cat, ind, retained: list[str]) -> str:
+    sym = _symbols(cat, ind)
     rows = [[cat.entry(ind.members[t][0]).type_no, sym[t], cat.entry(ind.members[t][0]).tolerance,
              ind.mu_r[k] * 1e3, np.degrees(ind.mu_alpha[k]) * 3600, "retained" if t in retained else "negligible",
              "negligible" if t in PAPER_NEGLIGIBLE else "retained"]
             for k, t in enumerate(ind.types)]
-    report.text("## Global sensitivity indices (Eq. 27-28, Fig. 6)\n\n"
-                f"{len(R)} workspace poses ({opt['workspace_sample']['mode']}), N = {opt['draws']} draws per "
-                f"type, σ = tolerance/6, PSU types in limb(s) {limbs}. μ_r is in µm, μ_α in arc seconds. "
-                f"Rule: a type is negligible when both its indices are below {opt['threshold']:g} × the "
-                "largest index of their kind.")
-    report.text(markdown_table(["no.", "error", "tol.", "μ_r (µm)", "μ_α (arcsec)", "this rule", "paper"],
-                               rows, fmt="{:.4g}"))
-    agree = [t for t in ind.types if (t in negligible) == (t in PAPER_NEGLIGIBLE)]
-    differ = [t for t in ind.types if t not in agree]
-    report.text("The paper's list of negligible errors (Sec. 4) and this rule " +
-                ("agree on every type." if not differ else
-                 "differ on: " + ", ".join(f"{sym[t]} (paper: {'negligible' if t in PAPER_NEGLIGIBLE else 'retained'}, "
-                                           f"here: {'negligible' if t in negligible else 'retained'}, "
-                                           f"μ_α = {np.degrees(ind.mu_alpha[ind.types.index(t)]) * 3600:.3g}″)"
-                                           for t in differ) +
-                 ". The paper's split is not a single threshold on its own indices: it also drops errors by "
-                 "kind (the axes of the S and U joints), so a type with a mid-sized index can fall either side."))
+    return markdown_table(["no.", "error", "tol.", "μ_r (µm)", "μ_α (arcsec)", "this rule", "paper"],
+                          rows, fmt="{:.4g}")
+
+
+def _paper_agreement_text(cat, ind, negligible: list[str], differ: list[str]) -> str:
+    """Where this rule and the paper's list of negligible types part."""
+    sym = _symbols(cat, ind)
+    return ("The paper's list of negligible errors (Sec. 4) and this rule " +
+            ("agree on every type." if not differ else
+             "differ on: " + ", ".join(f"{sym[t]} (paper: {'negligible' if t in PAPER_NEGLIGIBLE else 'retained'}, "
+                                       f"here: {'negligible' if t in negligible else 'retained'}, "
+                                       f"μ_α = {np.degrees(ind.mu_alpha[ind.types.index(t)]) * 3600:.3g}″)"
+                                       for t in differ) +
+             ". The paper's split is not a single threshold on its own indices: it also drops errors by "
+             "kind (the axes of the S and U joints), so a type with a mid-sized index can fall either side."))
+
+
+def _indices_figures(report: Report, cat, ind) -> None:
+    sym = _symbols(cat, ind)
     labels = [sym[t] for t in ind.types]
     report.figure("fig6a_mu_r.png", "Position sensitivity μ_r per error type (Fig. 6a)",
                   lambda p: plots.bars(p, labels, ind.mu_r * 1e3, "μ_r (µm)"))
     report.figure("fig6b_mu_alpha.png", "Orientation sensitivity μ_α per error type (Fig. 6b)",
                   lambda p: plots.bars(p, labels, np.degrees(ind.mu_alpha) * 3600, "μ_α (arcsec)"))
 
-    # Joint analysis: all errors with a tolerance, every limb, drawn together.
-    jopt = opt["joint"]
-    names = [n for n in cat.subset("paper-18-types")]
+
+def _joint_draws(cfg, cat, kin, chain, lin, names: list[str], jopt: dict, rng) -> _Joint:
+    """Draw every error of ``names`` at random poses; propagate by the linear model and, on a
+    subsample, by the exact chain with the same draws."""
     idx = [cat.index[n] for n in names]
     sigma = cat.tolerances_internal(names) * SIGMA_PER_TOLERANCE
     lo, hi = cfg.workspace.bounds_rad().T
@@ -106,34 +131,71 @@ def run(ctx) -> Report:
     m = min(int(jopt["exact_subsample"]), len(Rj))
     R_ex, _, _ = chain.pose(kin.inverse(Rj[:m]), eps[:m], z0=chain.nominal_joints(Rj[:m]))
     geo_ex = np.degrees(geodesic_angle_np(Rj[:m], R_ex))
-    q = [50, 90, 99]
-    ql, qe, ql_sub = np.percentile(geo_lin, q), np.percentile(geo_ex, q), np.percentile(geo_lin[:m], q)
-    shares = variance_shares(cat, Jj, names)
+    return _Joint(len(Rj), m, geo_lin, ang_lin, geo_ex, variance_shares(cat, Jj, names))
+
+
+def _joint_text(report: Report, cat, names: list[str], joint: _Joint, q: list[int]) -> None:
+    """The joint analysis: geodesic quantiles, components, variance shares by type."""
+    ql, ql_sub, qe = joint.quantiles(q)
     report.text("## All errors together, before calibration\n\n"
                 f"Every error of the 18 types in all limbs drawn from N(0, (tol/6)²), one draw per pose at "
-                f"{len(Rj)} random workspace poses. Orientation error from the linear model, checked with the "
-                f"exact chain on the first {m} poses (same draws).")
+                f"{joint.n_poses} random workspace poses. Orientation error from the linear model, checked with the "
+                f"exact chain on the first {joint.m} poses (same draws).")
     report.text(markdown_table(["quantile", "geodesic, linear (deg)", "linear, same subsample", "exact chain (deg)"],
                                [[f"{k}%", a, b, c] for k, a, b, c in zip(q, ql, ql_sub, qe)], fmt="{:.5f}"))
+    ang_lin = joint.ang_lin
     report.text(markdown_table(["component", "RMS (deg)", "99% |.| (deg)"],
                                [[c, float(np.sqrt(np.mean(ang_lin[:, k] ** 2))), float(np.percentile(np.abs(ang_lin[:, k]), 99))]
                                 for k, c in enumerate(["Δψ", "Δθ", "Δφ"])], fmt="{:.5f}") +
                 "\n\nΔψ is inflated at small tilt, where ψ is ill-conditioned; the geodesic angle is the honest number.")
-    top = sorted(shares.items(), key=lambda kv: -kv[1])
+    top = sorted(joint.shares.items(), key=lambda kv: -kv[1])
     report.text("Share of orientation-error variance by error type (first order; a PSU type sums its "
                 "three limbs):\n\n" +
                 markdown_table(["type", "error (limb 1)", "share"],
                                [[k, cat.entry(next(n for n in names if cat.entry(n).type_key == k)).symbol, v]
                                 for k, v in top], fmt="{:.3f}"))
+
+
+def _joint_figure(report: Report, joint: _Joint) -> None:
     report.figure("joint_geodesic.png", "Orientation error before calibration, all errors together",
-                  lambda p: plots.histogram(p, geo_lin, "geodesic error (deg)", "linear model vs exact chain",
-                                            overlay=geo_ex, labels=("linear model", "exact chain subsample")))
+                  lambda p: plots.histogram(p, joint.geo_lin, "geodesic error (deg)", "linear model vs exact chain",
+                                            overlay=joint.geo_ex, labels=("linear model", "exact chain subsample")))
+
+
+def run(ctx) -> Report:
+    cfg, opt = ctx.config, ctx.options
+    kin = nominal_model(cfg.geometry, cfg.workspace)
+    chain = error_chain(cfg)
+    cat = build_catalog(cfg)
+    lin = linear_model(chain)
+    rng = ctx.rng()
+    report = Report(title=ctx.name)
+    limbs = _limbs(ctx)
+
+    R = sample_workspace(ctx, kin, rng)
+    tick, close = ctx.progress_bar(len(PAPER_TYPES), "sensitivity indices")
+    ind = paper_indices(cat, lin.jc(R), PAPER_TYPES, limbs, int(opt["draws"]), rng, tick)
+    close()
+    retained, negligible = select(ind, float(opt["threshold"]))
+    differ = [t for t in ind.types if (t in negligible) != (t in PAPER_NEGLIGIBLE)]
+    report.text(_indices_text(opt, len(R), limbs))
+    report.text(_indices_table(cat, ind, retained))
+    report.text(_paper_agreement_text(cat, ind, negligible, differ))
+    _indices_figures(report, cat, ind)
+
+    # Joint analysis: all errors with a tolerance, every limb, drawn together.
+    names = [n for n in cat.subset("paper-18-types")]
+    joint = _joint_draws(cfg, cat, kin, chain, lin, names, opt["joint"], rng)
+    q = [50, 90, 99]
+    ql, ql_sub, qe = joint.quantiles(q)
+    _joint_text(report, cat, names, joint, q)
+    _joint_figure(report, joint)
     report.results.update({
         "types": list(ind.types), "mu_r_mm": dict(zip(ind.types, ind.mu_r)),
         "mu_alpha_deg": dict(zip(ind.types, np.degrees(ind.mu_alpha))),
         "retained": retained, "negligible": negligible, "paper_negligible": list(PAPER_NEGLIGIBLE),
         "differs_from_paper": differ,
         "joint": {"quantiles": q, "geodesic_linear_deg": ql, "geodesic_linear_subsample_deg": ql_sub,
-                  "geodesic_exact_deg": qe, "variance_share": shares},
+                  "geodesic_exact_deg": qe, "variance_share": joint.shares},
     })
     return report

@@ -8,6 +8,8 @@ the error scaled by 1e-3 .. 10, where the deviation must fall as O(scale^2).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from psu_opt import plots
@@ -27,78 +29,127 @@ DEFAULTS = {
 }
 
 
-def run(ctx) -> Report:
-    cfg, opt = ctx.config, ctx.options
-    kin = nominal_model(cfg.geometry, cfg.workspace)
-    chain = error_chain(cfg)
-    lin = linear_model(chain)
-    cat = build_catalog(cfg)
-    report = Report(title=ctx.name)
+@dataclasses.dataclass(frozen=True)
+class _Poses:
+    """The verification poses and what each error's check needs there: orientations, joint values,
+    nominal closed joints, the nominal position of O' and the linear model's Jc."""
+
+    names: list[str]
+    R: np.ndarray
+    d: np.ndarray
+    z0: np.ndarray
+    p0: np.ndarray
+    Jc: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class _ErrorCheck:
+    """One error alone at each verification pose: exact and linear ‖δr‖ (mm) and ‖δα‖ (deg), and the
+    norms of the differences of the two error vectors."""
+
+    dr_exact_mm: np.ndarray
+    dr_linear_mm: np.ndarray
+    dalpha_exact_deg: np.ndarray
+    dalpha_linear_deg: np.ndarray
+    dev_r_mm: np.ndarray
+    dev_alpha_deg: np.ndarray
+
+    @property
+    def relative_orientation_deviation(self) -> float:
+        """Largest orientation deviation over the poses, relative to the largest orientation effect."""
+        return float(np.max(self.dev_alpha_deg) / np.max(self.dalpha_exact_deg))
+
+    def to_dict(self, e) -> dict:
+        """With the catalog entry ``e``'s symbol, type, value and unit; for results and the figure."""
+        return {"symbol": e.symbol, "type_no": e.type_no, "value": e.table1, "unit": e.unit,
+                **dataclasses.asdict(self)}
+
+
+def _read_poses(ctx) -> tuple[np.ndarray, list[str]]:
+    """The verification poses (P, 3) rad and their names."""
+    opt = ctx.options
     poses = np.radians(np.array(opt["poses_deg"], dtype=float))
     names_p = list(opt["pose_names"])
     if poses.ndim != 2 or poses.shape[1] != 3 or len(names_p) != len(poses):
         raise InputError(f"{ctx.source}: options.poses_deg: expected a list of [psi, theta, phi] matching pose_names")
+    return poses, names_p
 
-    # The paper's Table 2 poses, checked for reachability first.
-    paper = np.radians(np.array(opt["paper_poses_deg"], dtype=float))
+
+def _paper_poses(kin, paper_deg: list, poses: np.ndarray, names_p: list[str]) -> tuple[np.ndarray, str]:
+    """The paper's Table 2 poses, checked for reachability: (reachable flags, text)."""
+    paper = np.radians(np.array(paper_deg, dtype=float))
     reach = kin.reachable(kin.rotations(paper))
     lines = [f"- ({', '.join(f'{v:g}' for v in np.degrees(p))}) deg: {'reachable' if r else 'UNREACHABLE with the Table 3 geometry'}"
              for p, r in zip(paper, reach)]
-    report.text("## Verification poses\n\nThe paper's Table 2 poses:\n\n" + "\n".join(lines) +
-                "\n\nAt torsion 120 or 240 deg each U joint lies about 327 mm horizontally from its slider, "
-                "beyond the 280 mm legs, so those poses cannot be the ones the paper used with Table 3. "
-                "This study uses " + ", ".join(f"{n} = ({', '.join(f'{v:g}' for v in np.degrees(p))})"
-                                                  for n, p in zip(names_p, poses)) + " deg.")
+    text = ("## Verification poses\n\nThe paper's Table 2 poses:\n\n" + "\n".join(lines) +
+            "\n\nAt torsion 120 or 240 deg each U joint lies about 327 mm horizontally from its slider, "
+            "beyond the 280 mm legs, so those poses cannot be the ones the paper used with Table 3. "
+            "This study uses " + ", ".join(f"{n} = ({', '.join(f'{v:g}' for v in np.degrees(p))})"
+                                              for n, p in zip(names_p, poses)) + " deg.")
+    return reach, text
+
+
+def _at_poses(cfg, kin, chain, lin, poses: np.ndarray, names_p: list[str]) -> _Poses:
     R = kin.rotations(poses)
     d = kin.inverse(R, labels=[f"pose {n}" for n in names_p])
-    z0 = chain.nominal_joints(R)
     p0 = cfg.geometry.h_mm * np.array([0, 0, 1.0]) + cfg.geometry.h0_mm * R[:, :, 2]
-    Jc = lin.jc(R)
+    return _Poses(names_p, R, d, chain.nominal_joints(R), p0, lin.jc(R))
 
-    limb = int(opt["limb"])
-    errs = [n for n in cat.subset("paper-18-types") if cat.entry(n).limb in (limb, 4)]
-    rows, table = [], {}
-    for name in errs:
+
+def _check_error(cat, chain, at: _Poses, name: str) -> _ErrorCheck:
+    """The exact chain against the linear prediction Jc eps for error ``name`` at its Table 1 value."""
+    eps = cat.vector({name: cat.entry(name).table1})
+    Rs, p, _ = chain.pose(at.d, eps, z0=at.z0)
+    exact = pose_error_twist(at.R, at.p0, Rs, p)
+    pred = at.Jc @ eps
+    r_m, a_m = np.linalg.norm(exact[:, :3], axis=1), np.linalg.norm(exact[:, 3:], axis=1)
+    r_c, a_c = np.linalg.norm(pred[:, :3], axis=1), np.linalg.norm(pred[:, 3:], axis=1)
+    dev_r = np.linalg.norm(exact[:, :3] - pred[:, :3], axis=1)
+    dev_a = np.linalg.norm(exact[:, 3:] - pred[:, 3:], axis=1)
+    return _ErrorCheck(r_m, r_c, np.degrees(a_m), np.degrees(a_c), dev_r, np.degrees(dev_a))
+
+
+def _comparison_report(report: Report, cat, checks: dict[str, _ErrorCheck], names_p: list[str], limb: int) -> None:
+    """Fig. 5 as a table: every error at every pose."""
+    rows = []
+    for name, c in checks.items():
         e = cat.entry(name)
-        eps = cat.vector({name: e.table1})
-        Rs, p, _ = chain.pose(d, eps, z0=z0)
-        exact = pose_error_twist(R, p0, Rs, p)
-        pred = Jc @ eps
-        r_m, a_m = np.linalg.norm(exact[:, :3], axis=1), np.linalg.norm(exact[:, 3:], axis=1)
-        r_c, a_c = np.linalg.norm(pred[:, :3], axis=1), np.linalg.norm(pred[:, 3:], axis=1)
-        dev_r = np.linalg.norm(exact[:, :3] - pred[:, :3], axis=1)
-        dev_a = np.linalg.norm(exact[:, 3:] - pred[:, 3:], axis=1)
-        table[name] = {"symbol": e.symbol, "type_no": e.type_no, "value": e.table1, "unit": e.unit,
-                       "dr_exact_mm": r_m, "dr_linear_mm": r_c, "dalpha_exact_deg": np.degrees(a_m),
-                       "dalpha_linear_deg": np.degrees(a_c), "dev_r_mm": dev_r, "dev_alpha_deg": np.degrees(dev_a)}
         for k, pn in enumerate(names_p):
-            rows.append([e.type_no, e.symbol, f"{e.table1:g} {e.unit}", pn, r_m[k], r_c[k], dev_r[k],
-                         np.degrees(a_m[k]), np.degrees(a_c[k]), np.degrees(dev_a[k])])
+            rows.append([e.type_no, e.symbol, f"{e.table1:g} {e.unit}", pn, c.dr_exact_mm[k], c.dr_linear_mm[k],
+                         c.dev_r_mm[k], c.dalpha_exact_deg[k], c.dalpha_linear_deg[k], c.dev_alpha_deg[k]])
     report.text("## Exact chain versus linear model (Fig. 5)\n\nEach Table 1 error alone (PSU errors in limb "
                 f"{limb}). ‖δr‖ is the displacement of O′ (mm), ‖δα‖ the rotation angle (deg); 'dev' is the norm of "
                 "the difference of the two error vectors, not the difference of their norms.")
     report.text(markdown_table(["no.", "error", "value", "pose", "‖δr‖ exact", "‖δr‖ linear", "dev r",
                                 "‖δα‖ exact", "‖δα‖ linear", "dev α"], rows, fmt="{:.4g}"))
-    # Relative to each error's largest effect over the poses, so that a pose where an error
-    # happens to do almost nothing does not inflate the figure.
-    rel = max(float(np.max(v["dev_alpha_deg"]) / np.max(v["dalpha_exact_deg"])) for v in table.values())
-    report.text(f"Largest orientation deviation relative to the error's largest orientation effect: {rel:.2e}. "
-                "It is second order, of the size of the error over its lever arm (1 mm over h0 = 75 mm "
-                "is 1.3e-2 for Δh and Δh0), consistent with the paper's 'around 1e-3' at its poses.")
-    report.figure("fig5_comparison.png", "Exact chain against linear model per error and pose (Fig. 5)",
-                  lambda p: plots.verification_bars(p, table, names_p))
 
-    # Convergence: each error alone, scaled; deviation summed over the verification poses.
-    scales = np.array(opt["scales"], dtype=float)
+
+def _deviation_text(rel: float) -> str:
+    return (f"Largest orientation deviation relative to the error's largest orientation effect: {rel:.2e}. "
+            "It is second order, of the size of the error over its lever arm (1 mm over h0 = 75 mm "
+            "is 1.3e-2 for Δh and Δh0), consistent with the paper's 'around 1e-3' at its poses.")
+
+
+def _convergence(cat, chain, at: _Poses, errs: list[str], scales: np.ndarray) -> np.ndarray:
+    """(scales, errors) deviation, max over the poses of ‖exact − Jc·s·ε‖; NaN where the chain did not close."""
     dev = np.full((len(scales), len(errs)), np.nan)
     for j, name in enumerate(errs):
         base = cat.vector({name: cat.entry(name).table1})
         for k, s in enumerate(scales):
-            Rs, p, _ = chain.pose(d, s * base, z0=z0, check=False)
-            exact = pose_error_twist(R, p0, Rs, p)
-            dev[k, j] = np.linalg.norm(exact - Jc @ (s * base), axis=1).max()
+            Rs, p, _ = chain.pose(at.d, s * base, z0=at.z0, check=False)
+            exact = pose_error_twist(at.R, at.p0, Rs, p)
+            dev[k, j] = np.linalg.norm(exact - at.Jc @ (s * base), axis=1).max()
+    return dev
+
+
+def _slopes(scales: np.ndarray, dev: np.ndarray) -> np.ndarray:
+    """Each error's log-log slope of deviation against scale, over s <= 1 where every error closed."""
     fit = (scales <= 1) & np.isfinite(dev).all(axis=1)
-    slopes = np.array([np.polyfit(np.log10(scales[fit]), np.log10(dev[fit, j]), 1)[0] for j in range(len(errs))])
+    return np.array([np.polyfit(np.log10(scales[fit]), np.log10(dev[fit, j]), 1)[0] for j in range(dev.shape[1])])
+
+
+def _convergence_report(report: Report, cat, errs: list[str], scales: np.ndarray, dev: np.ndarray,
+                        slopes: np.ndarray) -> None:
     failed = [f"{cat.entry(n).symbol} at s = {scales[k]:g}" for j, n in enumerate(errs)
               for k in range(len(scales)) if not np.isfinite(dev[k, j])]
     report.text("## Convergence\n\nEach Table 1 error alone, scaled by s from "
@@ -112,12 +163,46 @@ def run(ctx) -> Report:
     report.figure("convergence.png", "Deviation of the linear model against error scale, per error",
                   lambda p: plots.convergence(p, scales, dev, [cat.entry(n).symbol for n in errs]))
 
-    zero = inactive_errors(Jc, cat.names)
-    geo_zero = [n for n in zero if cat.entry(n).limb != 0]
-    report.text("## Errors with no effect on the pose\n\nThese catalog entries have a zero column in Jc at "
-                "every verification pose (the zero entries the paper omits): " +
-                ", ".join(f"`{n}` ({cat.entry(n).symbol})" for n in geo_zero) +
-                ". Datum-target offsets do not move the platform; they act on the measurements only.")
+
+def _inactive_text(cat, geo_zero: list[str]) -> str:
+    return ("## Errors with no effect on the pose\n\nThese catalog entries have a zero column in Jc at "
+            "every verification pose (the zero entries the paper omits): " +
+            ", ".join(f"`{n}` ({cat.entry(n).symbol})" for n in geo_zero) +
+            ". Datum-target offsets do not move the platform; they act on the measurements only.")
+
+
+def run(ctx) -> Report:
+    cfg, opt = ctx.config, ctx.options
+    kin = nominal_model(cfg.geometry, cfg.workspace)
+    chain = error_chain(cfg)
+    lin = linear_model(chain)
+    cat = build_catalog(cfg)
+    report = Report(title=ctx.name)
+    poses, names_p = _read_poses(ctx)
+    reach, text = _paper_poses(kin, opt["paper_poses_deg"], poses, names_p)
+    report.text(text)
+    at = _at_poses(cfg, kin, chain, lin, poses, names_p)
+
+    limb = int(opt["limb"])
+    errs = [n for n in cat.subset("paper-18-types") if cat.entry(n).limb in (limb, 4)]
+    checks = {name: _check_error(cat, chain, at, name) for name in errs}
+    _comparison_report(report, cat, checks, names_p, limb)
+    # Relative to each error's largest effect over the poses, so that a pose where an error
+    # happens to do almost nothing does not inflate the figure.
+    rel = max(c.relative_orientation_deviation for c in checks.values())
+    report.text(_deviation_text(rel))
+    table = {name: c.to_dict(cat.entry(name)) for name, c in checks.items()}
+    report.figure("fig5_comparison.png", "Exact chain against linear model per error and pose (Fig. 5)",
+                  lambda p: plots.verification_bars(p, table, names_p))
+
+    # Convergence: each error alone, scaled; deviation summed over the verification poses.
+    scales = np.array(opt["scales"], dtype=float)
+    dev = _convergence(cat, chain, at, errs, scales)
+    slopes = _slopes(scales, dev)
+    _convergence_report(report, cat, errs, scales, dev, slopes)
+
+    geo_zero = [n for n in inactive_errors(at.Jc, cat.names) if cat.entry(n).limb != 0]
+    report.text(_inactive_text(cat, geo_zero))
     report.results.update({"poses_deg": np.degrees(poses), "pose_names": names_p,
                            "paper_poses_reachable": reach, "per_error": table,
                            "convergence": {"scales": scales, "errors": errs, "deviation": dev,

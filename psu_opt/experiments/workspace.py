@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from psu_opt import plots
@@ -22,13 +24,29 @@ def _grid(ws, n):
     return psi, theta, phi
 
 
-def run(ctx) -> Report:
-    cfg, opt = ctx.config, ctx.options
-    kin = nominal_model(cfg.geometry, cfg.workspace)
-    rng = ctx.rng()
-    report = Report(title=ctx.name)
+@dataclasses.dataclass(frozen=True)
+class _GridStudy:
+    """The workspace grid: its axes (deg), reachability, cond(Jx) and slider positions (NaN where
+    unreachable)."""
 
-    psi, theta, phi = _grid(cfg.workspace, opt["grid"])
+    axes: tuple[np.ndarray, np.ndarray, np.ndarray]
+    shape: tuple[int, int, int]
+    reachable: np.ndarray
+    cond: np.ndarray
+    d: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class _RoundTrip:
+    """Random poses (with a margin) through the inverse and back through the forward kinematics."""
+
+    n_poses: int
+    reachable: np.ndarray
+    err: np.ndarray
+
+
+def _grid_study(kin, ws, n) -> _GridStudy:
+    psi, theta, phi = _grid(ws, n)
     P, T, F = np.meshgrid(psi, theta, phi, indexing="ij")
     ang = np.radians(np.stack([P.ravel(), T.ravel(), F.ravel()], axis=1))
     R = kin.rotations(ang)
@@ -37,39 +55,63 @@ def run(ctx) -> Report:
     cond[ok] = kin.condition_number(R[ok])
     d = np.full((len(R), 3), np.nan)
     d[ok] = kin.inverse(R[ok])
+    return _GridStudy((psi, theta, phi), P.shape, ok, cond, d)
 
-    lo, hi = cfg.workspace.bounds_rad(opt["margin_deg"]).T
-    ang_r = rng.uniform(lo, hi, size=(opt["random_poses"], 3))
-    R_r = kin.rotations(ang_r)
+
+def _round_trip(kin, ws, opt: dict, rng) -> _RoundTrip:
+    lo, hi = ws.bounds_rad(opt["margin_deg"]).T
+    R_r = kin.rotations(rng.uniform(lo, hi, size=(opt["random_poses"], 3)))
     reach_r = kin.reachable(R_r)
-    d_r = kin.inverse(R_r[reach_r])
-    R_back = kin.forward(d_r)
-    err = geodesic_angle_np(R_r[reach_r], R_back)
+    R_back = kin.forward(kin.inverse(R_r[reach_r]))
+    return _RoundTrip(len(R_r), reach_r, geodesic_angle_np(R_r[reach_r], R_back))
 
-    report.text(
-        "## Nominal kinematics over the workspace\n\n"
-        f"Grid of {len(R)} poses over the prescribed workspace (psi {cfg.workspace.psi_deg}, theta "
-        f"{cfg.workspace.theta_deg}, phi {cfg.workspace.phi_deg} deg): {ok.sum()} reachable. "
-        f"Inverse position by Eq. (3); forward position by Newton's method on SO(3) with the "
-        f"screw-theory velocity map, seeded from an inverse-kinematics grid.")
-    rows = [["reachable grid poses", f"{ok.sum()} / {len(R)}"],
+
+def _workspace_tables(report: Report, ws, g: _GridStudy, rt: _RoundTrip, margin_deg: float) -> None:
+    ok, cond, d = g.reachable, g.cond, g.d
+    report.text("## Nominal kinematics over the workspace\n\n"
+                f"Grid of {len(ok)} poses over the prescribed workspace (psi {ws.psi_deg}, theta "
+                f"{ws.theta_deg}, phi {ws.phi_deg} deg): {ok.sum()} reachable. "
+                f"Inverse position by Eq. (3); forward position by Newton's method on SO(3) with the "
+                f"screw-theory velocity map, seeded from an inverse-kinematics grid.")
+    rows = [["reachable grid poses", f"{ok.sum()} / {len(ok)}"],
             ["cond(Jx) min / median / max", f"{np.nanmin(cond):.1f} / {np.nanmedian(cond):.1f} / {np.nanmax(cond):.1f}"],
             ["slider range d_i (mm)", f"{np.nanmin(d):.2f} .. {np.nanmax(d):.2f}"],
-            [f"random poses (workspace + {opt['margin_deg']} deg margin)", f"{reach_r.sum()} reachable of {len(R_r)}"],
-            ["inverse-forward round trip, max geodesic error (rad)", f"{err.max():.3g}"]]
+            [f"random poses (workspace + {margin_deg} deg margin)", f"{rt.reachable.sum()} reachable of {rt.n_poses}"],
+            ["inverse-forward round trip, max geodesic error (rad)", f"{rt.err.max():.3g}"]]
     report.text(markdown_table(["quantity", "value"], rows))
-    cgrid = cond.reshape(P.shape)
+
+
+def _workspace_figures(report: Report, g: _GridStudy, rt: _RoundTrip) -> None:
+    psi, theta, phi = g.axes
+    cgrid = g.cond.reshape(g.shape)
+    err = rt.err
     report.figure("condition_map.png", "Condition number of Jx over the workspace, one map per torsion",
                   lambda p: plots.condition_maps(p, psi, theta, phi, cgrid))
     report.figure("roundtrip_error.png", "Inverse-then-forward round-trip error (geodesic, rad)",
                   lambda p: plots.histogram(p, np.maximum(err, 1e-17), "geodesic error (rad)",
                                             "round-trip error", log=True))
-    report.results.update({
-        "grid_poses": int(len(R)), "grid_reachable": int(ok.sum()),
+
+
+def _workspace_results(g: _GridStudy, rt: _RoundTrip) -> dict:
+    cond, d = g.cond, g.d
+    return {
+        "grid_poses": int(len(g.reachable)), "grid_reachable": int(g.reachable.sum()),
         "cond_min": float(np.nanmin(cond)), "cond_median": float(np.nanmedian(cond)),
         "cond_max": float(np.nanmax(cond)),
         "d_min_mm": float(np.nanmin(d)), "d_max_mm": float(np.nanmax(d)),
-        "random_poses": int(len(R_r)), "random_reachable": int(reach_r.sum()),
-        "roundtrip_max_rad": float(err.max()),
-    })
+        "random_poses": int(rt.n_poses), "random_reachable": int(rt.reachable.sum()),
+        "roundtrip_max_rad": float(rt.err.max()),
+    }
+
+
+def run(ctx) -> Report:
+    cfg, opt = ctx.config, ctx.options
+    kin = nominal_model(cfg.geometry, cfg.workspace)
+    rng = ctx.rng()
+    report = Report(title=ctx.name)
+    grid = _grid_study(kin, cfg.workspace, opt["grid"])
+    trip = _round_trip(kin, cfg.workspace, opt, rng)
+    _workspace_tables(report, cfg.workspace, grid, trip, opt["margin_deg"])
+    _workspace_figures(report, grid, trip)
+    report.results.update(_workspace_results(grid, trip))
     return report
