@@ -13,7 +13,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from psu_opt.errors.catalog import catalog_names
+from psu_opt.errors.catalog import REGISTRATION_NAMES, catalog_names
 from psu_opt.exceptions import InputError
 from psu_opt.io import load_yaml
 
@@ -21,6 +21,10 @@ from psu_opt.io import load_yaml
 #: paper's workspace it stays in 3..14 and reaches about 50 at phi = -5 deg; it passes 1e3 only
 #: close to the torsion singularity (phi = 0 at zero tilt, moving with the tilt).
 MAX_CONDITION = 1e3
+#: What calibration estimates of the tracker registration (``tracker.registration.estimate``).
+REGISTRATION_ESTIMATES = ("fixed", "translation", "full")
+#: The registration parameters each choice estimates.
+ESTIMATED_REGISTRATION = {"fixed": (), "translation": REGISTRATION_NAMES[:3], "full": REGISTRATION_NAMES}
 
 
 @dataclass(frozen=True)
@@ -84,6 +88,10 @@ class Tracker:
     registration_rotation: tuple[tuple[float, float, float], ...]
     registration_translation_mm: tuple[float, float, float]
     noise_std_mm: float
+    #: What calibration estimates of the registration: fixed, translation or full.
+    registration_estimate: str = "translation"
+    #: Base reference points for ``psu-opt register``: (name, (x, y, z) mm in the base frame).
+    base_points_mm: tuple[tuple[str, tuple[float, float, float]], ...] = ()
 
     def targets_array(self) -> np.ndarray:
         """(K, 3) nominal target coordinates in O'-uvw, mm."""
@@ -215,7 +223,7 @@ def _parse_workspace(r: _Reader, data: Any) -> Workspace:
 
 
 def _parse_tracker(r: _Reader, data: Any) -> Tracker:
-    t = r.mapping(data, "tracker", {"targets_mm", "registration", "noise_std_mm"})
+    t = r.mapping(data, "tracker", {"targets_mm", "registration", "noise_std_mm"}, {"base_points_mm"})
     targets = t["targets_mm"]
     if not isinstance(targets, Mapping) or not targets:
         raise r.fail("tracker.targets_mm", "expected a mapping of target name to [u, v, w]")
@@ -232,15 +240,30 @@ def _parse_tracker(r: _Reader, data: Any) -> Tracker:
     sv = np.linalg.svd(centred, compute_uv=False)
     if sv[1] <= 1e-6 * max(sv[0], 1.0):
         raise r.fail("tracker.targets_mm", "the targets are collinear; at least three non-collinear targets are needed")
-    reg = _parse_registration(r, t["registration"], "tracker.registration")
+    reg, estimate = _parse_registration(r, t["registration"], "tracker.registration")
     noise = r.number(t["noise_std_mm"], "tracker.noise_std_mm", positive=True)
     return Tracker(target_names=tuple(names), targets_mm=tuple(coords),
                    registration_rotation=reg.rotation, registration_translation_mm=reg.translation_mm,
-                   noise_std_mm=noise)
+                   noise_std_mm=noise, registration_estimate=estimate,
+                   base_points_mm=_parse_base_points(r, t["base_points_mm"]) if "base_points_mm" in t else ())
 
 
-def _parse_registration(r: _Reader, data: Any, key: str) -> Registration:
-    reg = r.mapping(data, key, {"rotation", "translation_mm"})
+def _parse_base_points(r: _Reader, data: Any) -> tuple[tuple[str, tuple[float, float, float]], ...]:
+    if not isinstance(data, Mapping) or not data:
+        raise r.fail("tracker.base_points_mm", "expected a mapping of point name to [x, y, z]")
+    out = []
+    for name, xyz in data.items():
+        if not isinstance(name, str) or not name.strip() or "," in name:
+            raise r.fail("tracker.base_points_mm", f"point names must be non-empty text without commas, got {name!r}")
+        out.append((name, r.vector(xyz, f"tracker.base_points_mm.{name}", 3)))
+    return tuple(out)
+
+
+def _parse_registration(r: _Reader, data: Any, key: str) -> tuple[Registration, str]:
+    reg = r.mapping(data, key, {"rotation", "translation_mm"}, {"estimate"})
+    estimate = reg.get("estimate", "translation")
+    if estimate not in REGISTRATION_ESTIMATES:
+        raise r.fail(f"{key}.estimate", f"expected one of {', '.join(REGISTRATION_ESTIMATES)}, got {estimate!r}")
     rot = reg["rotation"]
     if not isinstance(rot, (list, tuple)) or len(rot) != 3:
         raise r.fail(f"{key}.rotation", "expected a 3x3 list of lists")
@@ -251,11 +274,12 @@ def _parse_registration(r: _Reader, data: Any, key: str) -> Registration:
         raise r.fail(f"{key}.rotation", f"not orthonormal (max |R^T R - I| = {orth_err:.3g})")
     if np.linalg.det(rmat) < 0:
         raise r.fail(f"{key}.rotation", "a reflection (det = -1), expected a proper rotation")
-    return Registration(rows, r.vector(reg["translation_mm"], f"{key}.translation_mm", 3))
+    return Registration(rows, r.vector(reg["translation_mm"], f"{key}.translation_mm", 3)), estimate
 
 
-def registration_from_dict(data: Any, source: str, key: str = "registration") -> Registration:
-    """Validate a registration mapping ``{rotation, translation_mm}`` found at ``key`` of ``source``."""
+def registration_from_dict(data: Any, source: str, key: str = "registration") -> tuple[Registration, str]:
+    """Validate a registration mapping ``{rotation, translation_mm[, estimate]}`` found at ``key``
+    of ``source``; returns the transform and the estimate choice."""
     return _parse_registration(_Reader(source), data, key)
 
 
@@ -334,8 +358,10 @@ def config_to_dict(cfg: Config) -> dict:
         },
         "tracker": {
             "targets_mm": {n: list(c) for n, c in zip(cfg.tracker.target_names, cfg.tracker.targets_mm)},
-            "registration": cfg.tracker.registration.to_dict(),
+            "registration": {**cfg.tracker.registration.to_dict(), "estimate": cfg.tracker.registration_estimate},
             "noise_std_mm": cfg.tracker.noise_std_mm,
+            **({"base_points_mm": {n: list(p) for n, p in cfg.tracker.base_points_mm}}
+               if cfg.tracker.base_points_mm else {}),
         },
     }
     if cfg.tolerances:

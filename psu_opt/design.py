@@ -152,7 +152,7 @@ def candidate_blocks(config: Config, angles_rad: np.ndarray, names) -> tuple[np.
                              reading_lines=np.arange(K * T))
     pr = CalibrationProblem(config, meas, names, R_nominal=kin.rotations(angles_rad))
     H = pr.linear_jacobian()
-    idf = analyse(H, pr.names, pr.tol, pr.user_scale, config.identification.rank_rtol)
+    idf = analyse(H, pr.names, pr.tol, pr.user_scale, config.identification.rank_rtol, pr.gauge_preference)
     base = np.array([pr.names.index(b) for b in idf.base], dtype=int)
     A = (H[:, base] * pr.tol[base]).reshape(K, 3 * T, len(base))
     return np.einsum("kmi,kmj->kij", A, A), idf.base, d

@@ -26,13 +26,14 @@ import casadi as cs
 import numpy as np
 
 from psu_opt.config import Config, Registration
+from psu_opt.errors.catalog import REGISTRATION_NAMES
 from psu_opt.errors.chain import ErrorChain, error_chain
 from psu_opt.exceptions import InputError
 from psu_opt.io import Table, format_rows, read_header, read_table, write_text_atomic
 from psu_opt.kinematics import nominal_model
 from psu_opt.kinematics.model import MapCache
 from psu_opt.kinematics.rotation import (angles_deg_for_output, angles_from_matrix_np, frame_rotation_np,
-                                         matrix_from_r9, vee_np)
+                                         matrix_from_r9, rot_x, rot_y, rot_z, vee_np)
 
 JOINT_COLUMNS = ("d1_mm", "d2_mm", "d3_mm")
 COMMAND_COLUMNS = ("psi_cmd_deg", "theta_cmd_deg", "phi_cmd_deg")
@@ -271,14 +272,20 @@ class MeasurementModel:
         #: Catalog indices of each target's offset (T, 3) and of the measured-frame rotation (3,).
         self.offset_index = np.array([[cat.index[f"lc_{t}_{ax}"] for ax in "xyz"] for t in cat.target_names])
         self.frame_index = np.array([cat.index[f"frame_{ax}"] for ax in "abg"])
+        #: Catalog indices of the registration correction (x, y, z, a, b, g).
+        self.registration_index = np.array([cat.index[n] for n in REGISTRATION_NAMES])
         z = cs.SX.sym("z", 18)
         eps = cs.SX.sym("eps", chain.n)
         r9, origin = chain.platform(z, eps)
         R = matrix_from_r9(r9)
+        rx, ry, rz, ra, rb, rg = (eps[int(k)] for k in self.registration_index)
+        R_reg, t_reg = rot_x(ra) @ rot_y(rb) @ rot_z(rg), cs.vertcat(rx, ry, rz)
         pts = []
         for t in range(self.n_targets):
             p_base = origin + R @ (cs.DM(self.targets[t]) + eps[self.offset_index[t].tolist()])
-            pts.append(cs.DM(self.R_tracker.T) @ (p_base - cs.DM(self.t_tracker)))
+            # The base frame the readings refer to: the stated one, corrected by the registration entries.
+            p_seen = R_reg @ p_base + t_reg
+            pts.append(cs.DM(self.R_tracker.T) @ (p_seen - cs.DM(self.t_tracker)))
         readings = cs.vertcat(*pts)
         self.readings = cs.Function("target_readings", [z, eps], [readings, r9], ["z", "eps"],
                                     ["readings_mm", "R_rowmajor"])
@@ -317,11 +324,23 @@ class MeasurementModel:
     def fitted_rotation(self, d_mm: np.ndarray, eps: np.ndarray, z0: np.ndarray | None = None,
                         labels: list[str] | None = None) -> np.ndarray:
         """(N, 3, 3) platform orientation as the tracker sees it: the frame fitted to the targets."""
-        return self.frame_of_readings(self.predict(d_mm, eps, z0, labels)[0])
+        return self.frame_of_readings(self.predict(d_mm, eps, z0, labels)[0], eps)
 
-    def frame_of_readings(self, readings_mm: np.ndarray) -> np.ndarray:
-        """(N, 3, 3) rotation fitted to (N, T, 3) tracker-frame target readings, in the base frame."""
-        return fit_rotation_np(self.targets, readings_mm @ self.R_tracker.T + self.t_tracker)
+    def base_from_readings(self, readings_mm: np.ndarray, eps: np.ndarray | None = None) -> np.ndarray:
+        """(..., 3) tracker-frame points in the base frame: the stated registration, then the
+        registration correction of ``eps`` undone (none without ``eps``)."""
+        p = readings_mm @ self.R_tracker.T + self.t_tracker
+        if eps is None:
+            return p
+        e = np.asarray(eps, dtype=float)[self.registration_index]
+        if not np.any(e):
+            return p
+        return (p - e[:3]) @ frame_rotation_np(*e[3:])
+
+    def frame_of_readings(self, readings_mm: np.ndarray, eps: np.ndarray | None = None) -> np.ndarray:
+        """(N, 3, 3) rotation fitted to (N, T, 3) tracker-frame target readings, in the base frame
+        (corrected by the registration entries of ``eps``, when given)."""
+        return fit_rotation_np(self.targets, self.base_from_readings(readings_mm, eps))
 
     def jacobians(self, z: np.ndarray, d_mm: np.ndarray, eps: np.ndarray):
         """Exact derivatives at closed poses: readings (N, 3T, n) and body rotation (N, 3, n) w.r.t. eps."""
@@ -382,7 +401,8 @@ def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.G
     lines = np.arange(len(d)) + 2
     base = dict(source=source, pose_ids=ids, pose_lines=lines, d_mm=d)
     if kind == "orientation":
-        R = model.frame_of_readings(pts) @ model.frame_rotation(eps)
+        # Orientation-only data are referred to the base frame itself (as Sec. 6 reports them).
+        R = model.frame_of_readings(pts, eps) @ model.frame_rotation(eps)
         return OrientationMeasurements(**base, angles_deg=angles_deg_for_output(angles_from_matrix_np(R)))
     T = model.n_targets
     return PointMeasurements(**base, reading_pose=np.repeat(np.arange(len(d)), T),

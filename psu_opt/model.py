@@ -126,7 +126,9 @@ class ManipulatorModel:
         identified = {n: {"value": v, **({"std": std[n]} if n in std else {}), "unit": cat.entry(n).unit}
                       for n, v in self.errors}
         return plain_data({"psu_opt_model": MODEL_SCHEMA, "config": config_to_dict(self.config),
-                           "registration": self.tracker_registration.to_dict(), "identified": identified,
+                           "registration": {**self.tracker_registration.to_dict(),
+                                            "estimate": self.config.tracker.registration_estimate},
+                           "identified": identified,
                            **{k: v for k, v in self.record.items() if k not in _MODEL_KEYS}})
 
     def save(self, path: str | Path) -> None:
@@ -153,7 +155,7 @@ def model_from_dict(data: dict, source: str) -> ManipulatorModel:
     if "config" not in data:
         raise InputError(f"{source}: config: missing (the nominal config the model was identified for)")
     config = config_from_dict(data["config"], source=f"{source}: config")
-    registration = registration_from_dict(data["registration"], source) if "registration" in data else None
+    registration = registration_from_dict(data["registration"], source)[0] if "registration" in data else None
     ident = data.get("identified")
     if not isinstance(ident, dict):
         raise InputError(f"{source}: identified: expected a mapping of error name to {{value, std, unit}}")

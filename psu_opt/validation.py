@@ -71,7 +71,7 @@ def held_out_errors(truth: ManipulatorModel, model: ManipulatorModel, angles_rad
     R_target = truth.kinematics.rotations(angles_rad)
     measurement = truth.measurement
     pts, R_platform, _ = measurement.predict(d, truth.eps)
-    R_fitted = measurement.frame_of_readings(pts)
+    R_fitted = measurement.frame_of_readings(pts, truth.eps)
     offset = np.eye(3) if model.is_nominal else model.frame_offset
     return pose_errors(R_target, R_fitted), pose_errors(R_target @ offset.T, R_platform)
 

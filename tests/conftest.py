@@ -61,6 +61,13 @@ def workspace_poses(cfg, n: int, seed: int) -> np.ndarray:
     return nominal_model(cfg.geometry, cfg.workspace).inverse_angles(random_angles(cfg, n, rng))
 
 
+def with_registration(cfg, estimate: str):
+    """``cfg`` with ``tracker.registration.estimate`` replaced (fixed, translation or full)."""
+    import dataclasses
+
+    return dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, registration_estimate=estimate))
+
+
 def with_identification(cfg, **options):
     """``cfg`` with identification options replaced."""
     import dataclasses

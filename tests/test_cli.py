@@ -92,14 +92,27 @@ def test_simulate_calibrate_compensate_predict(tmp_path, capsys):
                  "--seed", "4", "--noise-mm", "0"]) == 0
     assert main(["calibrate", str(PAPER_CONFIG), str(data), "--out", str(model), "--method", "iterated"]) == 0
     out = capsys.readouterr().out
-    assert "identifiable: 49 of 90 parameters" in out, out
+    # The full set plus the registration's translation (the default): the data see reg_x and
+    # reg_y, and reg_z takes up dh, which the gauge fixes.
+    assert "identifiable: 51 of 93 parameters" in out, out
+    assert "registration: translation estimated, rotation as given; gauge: dh = 0" in out, out
     import re
 
     # Which member of the w-shift group is dropped depends on the poses; the group does not.
     assert re.search(r"lc_T\d_z acts only together with \[.*dz76_1.*dh0", out), out
     doc = yaml.safe_load(model.read_text())
-    for name, value in yaml.safe_load(ERRORS_YAML)["errors"].items():
-        assert abs(doc["identified"][name]["value"] - value) < 1e-7
+    # The gauge credits dh to the registration's z and the sliders' home offsets: a base frame
+    # with C4 at its nominal height, in which the sliders sit dh lower and the tracker dh higher.
+    # Exactly so for vertical rails; rail 3 is tilted by 0.06 deg here, which moves a home offset
+    # sideways by 1e-3 of it, so the recovered values agree to second order (about 1e-6 mm).
+    given = yaml.safe_load(ERRORS_YAML)["errors"]
+    recoverable = {**given, "dh": 0.0, "reg_z": given["dh"]}
+    for k in (1, 2, 3):
+        recoverable[f"dd_{k}"] = given.get(f"dd_{k}", 0.0) - given["dh"]
+    assert "dh" in doc["fixed"] and "gauge" in doc["fixed"]["dh"]
+    for name, value in recoverable.items():
+        got = doc["identified"][name]["value"] if name in doc["identified"] else 0.0
+        assert abs(got - value) < 2e-6, (name, got, value)
     # The calibrated model's commands put the simulated manipulator where it was asked to go.
     cmds, pred = tmp_path / "cmds.csv", tmp_path / "pred.csv"
     assert main(["compensate", str(model), str(poses), "--out", str(cmds)]) == 0

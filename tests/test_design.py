@@ -56,5 +56,5 @@ def test_plan_command_writes_poses_and_refuses_too_few(tmp_path, capsys):
     out = tmp_path / "plan.csv"
     assert main(["plan", str(PAPER_CONFIG), "--poses", "2", "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "--poses: 2 poses give 18 readings for 49 identifiable parameters" in err
+    assert err.count("\n") == 1 and "--poses: 2 poses give 18 readings for 51 identifiable parameters" in err
     assert not out.exists()

@@ -163,7 +163,7 @@ def test_spherical_joint_height_errors(cfg, chain, poses, name, dh, dh0):
 def test_errors_with_no_effect_are_listed(chain, lin, poses):
     R, _ = poses
     zero = inactive_errors(lin.jc(R), chain.catalog.names)
-    geometric_zero = {n for n in zero if not n.startswith(("lc_", "frame_"))}
+    geometric_zero = {n for n in zero if not n.startswith(("lc_", "frame_", "reg_"))}
     expected = {f"{k}_{i}" for i in (1, 2, 3) for k in ("da12", "db12", "da23", "da34", "dz45", "da45",
                                                            "dz56", "da56", "db76", "dg76")}
     expected |= {"da12_s", "da23_s", "db34_s"}

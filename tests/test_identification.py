@@ -11,7 +11,13 @@ from psu_opt.identification.linear import SVDSystem, tikhonov
 from psu_opt.identification.problem import identification_scales
 from psu_opt.measurement import simulate
 from psu_opt.model import load_model
-from tests.conftest import TABLE5_GIVEN, with_identification, workspace_poses
+from tests.conftest import TABLE5_GIVEN, with_identification, with_registration, workspace_poses
+
+
+@pytest.fixture(scope="module")
+def cfg(cfg):
+    """The paper's setting: the registration is known (tests/test_registration.py estimates it)."""
+    return with_registration(cfg, "fixed")
 
 
 @pytest.fixture(scope="module")

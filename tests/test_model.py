@@ -48,7 +48,7 @@ def test_a_saved_model_reloads_bit_identically_with_its_record(fit, cfg, tmp_pat
     data = yaml.safe_load(path.read_text())
     assert data["psu_opt_model"] == MODEL_SCHEMA
     assert data["solver"]["status"] == fit.solver.status and data["residuals"]["rms"] == fit.residuals.rms
-    assert data["registration"] == cfg.tracker.registration.to_dict()
+    assert data["registration"] == {**cfg.tracker.registration.to_dict(), "estimate": "translation"}
     # Saving what was loaded writes the same file: nothing of the record is lost on the way.
     again = tmp_path / "again.yaml"
     disk.save(again)

@@ -23,6 +23,11 @@ Conventions (the virtual prototype, :mod:`psu_opt.errors.chain`):
   to the targets, Rx(a) Ry(b) Rz(g) in body axes: how a Sec. 6 style measurement (platform plane
   from three points, u from datum holes) may differ from the kinematic platform frame. They act
   on orientation-only data only; target readings cannot see them.
+- ``reg_x``, ``reg_y``, ``reg_z`` (mm) and ``reg_a``, ``reg_b``, ``reg_g`` (deg) correct the tracker
+  registration: the base frame that the readings are referred to is the stated one displaced by
+  Rx(a) Ry(b) Rz(g) about the base origin and then by (x, y, z), so a point p of the base frame reads
+  R_t^T (Rx Ry Rz p + (x, y, z) - r_t). Whether they are estimated is the config's
+  ``tracker.registration.estimate``; they act on target readings only.
 """
 
 from __future__ import annotations
@@ -77,6 +82,8 @@ _S = [
     ("da34_s", "34", 3, "³δα4,4", "deg", 18, 0.100, 0.020),
     ("db34_s", "34", 4, "³δβ4,4", "deg", None, None, None),
 ]
+#: The registration correction: translation (mm) then rotation (deg) of the base frame.
+REGISTRATION_NAMES = ("reg_x", "reg_y", "reg_z", "reg_a", "reg_b", "reg_g")
 #: The paper's 18 error types (Sec. 4): per-limb types 1-12 then S-limb types 13-18.
 PAPER_TYPES = tuple(k for k, *_, t, _, _ in _PSU if t is not None) + tuple(k for k, *_, t, _, _ in _S if t is not None)
 
@@ -120,7 +127,7 @@ def _s_entries() -> list[ErrorEntry]:
 def catalog_names(target_names: Sequence[str] = ()) -> list[str]:
     """All entry names for a tracker with ``target_names`` (geometric entries first)."""
     return [e.name for e in _psu_entries() + _s_entries()] + [
-        f"lc_{t}_{ax}" for t in target_names for ax in "xyz"] + [f"frame_{ax}" for ax in "abg"]
+        f"lc_{t}_{ax}" for t in target_names for ax in "xyz"] + [f"frame_{ax}" for ax in "abg"] + list(REGISTRATION_NAMES)
 
 
 class Catalog:
@@ -135,6 +142,9 @@ class Catalog:
         for k, ax in enumerate("abg"):
             entries.append(ErrorEntry(f"frame_{ax}", f"δ{'αβγ'[k]} (measured frame)", "deg", 0, "measured frame",
                                       "frame", 3 + k, None, None, None, None))
+        for k, name in enumerate(REGISTRATION_NAMES):
+            entries.append(ErrorEntry(name, f"δ{'xyzαβγ'[k]} (registration)", "mm" if k < 3 else "deg", 0,
+                                      "registration", "registration", k, None, None, None, None))
         over = dict(tolerances or {})
         unknown = sorted(set(over) - {e.name for e in entries})
         if unknown:
@@ -161,11 +171,12 @@ class Catalog:
         - ``paper-26``: Table 5's vector: per limb dd, dx01, dy01, da01, db01, dl, dz76, then dh, dh0,
           then the offset of the first datum target (the paper's single point P).
         - ``paper-18-types``: the 12 per-limb types of every PSU limb and the 6 S-limb types (Sec. 4).
-        - ``full``: every entry.
+        - ``full``: every entry but the registration correction ``reg_*``, which the config's
+          ``tracker.registration.estimate`` adds.
         """
         if isinstance(spec, str):
             if spec == "full":
-                return self.names
+                return [n for n in self.names if n not in REGISTRATION_NAMES]
             if spec == "paper-18-types":
                 return [e.name for e in self.entries if e.type_no is not None]
             if spec == "paper-26":

@@ -64,13 +64,16 @@ class CalibrationResult:
     poorly_determined: dict[str, float] = field(default_factory=dict)
     #: The calibrated model: the base values; dependent parameters stay at 0.
     model: ManipulatorModel | None = None
+    #: What was estimated of the tracker registration: fixed, translation or full.
+    registration_estimate: str = "fixed"
 
     def lines(self) -> list[str]:
         """A short human summary, as ``calibrate`` prints it."""
         idf, sv, r = self.identifiability, self.solver, self.residuals
         out = [f"method {self.method}: {sv.status}, {sv.iterations} iteration(s), {sv.seconds:.2f} s",
                f"identifiable: {idf.rank} of {len(self.names)} parameters "
-               f"(condition number {idf.condition_number:.3g} of the tolerance-scaled H)"]
+               f"(condition number {idf.condition_number:.3g} of the tolerance-scaled H)",
+               "registration: " + registration_statement(self.registration_estimate, idf.gauge)]
         if not sv.success:
             out.append(f"WARNING: the {self.method} solve did not converge ({sv.status}); "
                        "the values are its last iterate")
@@ -119,7 +122,7 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
     zero = np.zeros(n)
     ev0 = pr.evaluate(zero)
     H = pr.linear_jacobian()
-    idf = analyse(H, pr.names, pr.tol, pr.user_scale, opts.rank_rtol)
+    idf = analyse(H, pr.names, pr.tol, pr.user_scale, opts.rank_rtol, pr.gauge_preference)
     base = np.array([pr.names.index(b) for b in idf.base], dtype=int)
     tol_b = pr.tol[base]
     A0 = H[:, base] * tol_b
@@ -174,10 +177,20 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
     residuals, flagged = _residual_report(pr, ev.r, dof, J_final)
     result = CalibrationResult(config=config, method=method, names=pr.names, identifiability=idf, values=values,
                                std=std, solver=solver, residuals=residuals, flagged=flagged,
-                               linearisation_bias=bias, covariance_scaled=cov, poorly_determined=poor)
+                               linearisation_bias=bias, covariance_scaled=cov, poorly_determined=poor,
+                               registration_estimate=pr.registration_estimate)
     result.model = ManipulatorModel(config, tuple((n, values[n]) for n in idf.base),
                                     tuple((n, std[n]) for n in idf.base), record=result.record(meas))
     return result
+
+
+def registration_statement(estimate: str, gauge: list[str]) -> str:
+    """One line on what was estimated of the registration and what then defines the base frame."""
+    if estimate == "fixed":
+        return "fixed as the config gives it; it defines the base frame"
+    what = "translation estimated, rotation as given" if estimate == "translation" else "all six estimated"
+    return what + "; gauge: " + (", ".join(f"{g} = 0" for g in gauge) + " (defining the base frame)" if gauge else
+                                 "none needed, the data fix the base frame")
 
 
 def _expand(x_base: np.ndarray, base: np.ndarray, pr: CalibrationProblem) -> np.ndarray:

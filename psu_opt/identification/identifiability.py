@@ -35,6 +35,8 @@ class Identifiability:
     #: (n_base, n_dep) user-unit map: a base estimate recovers eps_base + absorption @ eps_dep.
     absorption: np.ndarray
     combinations: dict[str, list[tuple[str, float]]] = field(default_factory=dict)
+    #: Dependent parameters fixed by choice to define the base frame (see ``analyse``'s gauge).
+    gauge: list[str] = field(default_factory=list)
 
     @property
     def condition_number(self) -> float:
@@ -49,11 +51,8 @@ class Identifiability:
         if inert:
             out.append(f"no effect on these measurements, fixed at 0: {', '.join(inert)}")
         for dep in self.dependent:
-            combo = self.combinations[dep]
-            if combo:
-                terms = " ".join(f"{c:+.4g}·{n}" for n, c in combo)
-                out.append(f"{dep} acts only together with [{terms}]; fixed at 0, its effect is "
-                           f"credited to those")
+            if self.combinations[dep]:
+                out.append(f"{dep} {self.statement(dep)}, its effect is credited to those")
         return out
 
     def statement(self, name: str) -> str:
@@ -61,14 +60,15 @@ class Identifiability:
         combo = self.combinations[name]
         if not combo:
             return "no effect on these measurements; fixed at 0"
-        return "acts only together with [" + " ".join(f"{c:+.4g}·{n}" for n, c in combo) + "]; fixed at 0"
+        role = "the gauge: fixed at 0 to define the base frame" if name in self.gauge else "fixed at 0"
+        return "acts only together with [" + " ".join(f"{c:+.4g}·{n}" for n, c in combo) + f"]; {role}"
 
     def to_dict(self) -> dict:
         return {
             "rank": self.rank, "n_parameters": len(self.names), "rank_rtol": self.rank_rtol,
             "condition_number": self.condition_number,
             "singular_values": [float(s) for s in self.singular_values],
-            "base": list(self.base), "dependent": list(self.dependent),
+            "base": list(self.base), "dependent": list(self.dependent), "gauge": list(self.gauge),
             "combinations": {d: {n: float(c) for n, c in combo} for d, combo in self.combinations.items()},
             "statements": self.describe(),
         }
@@ -81,10 +81,12 @@ class Identifiability:
 
 
 def analyse(H: np.ndarray, names: list[str], tol: np.ndarray, user_scale: np.ndarray,
-            rank_rtol: float) -> Identifiability:
+            rank_rtol: float, gauge: tuple[str, ...] = ()) -> Identifiability:
     """Identifiability of whitened H (m, n) in internal units; ``tol`` and ``user_scale`` per column.
 
-    ``user_scale`` converts user units to internal ones (deg -> rad), as in the catalog.
+    ``user_scale`` converts user units to internal ones (deg -> rad), as in the catalog. ``gauge``
+    names parameters to fix first, in order, each only where the others can stand in for it (the
+    rank stays the same without it): that choice, not the pivoting, then defines the frame.
     """
     Hs = H * tol
     if Hs.shape[0] < Hs.shape[1]:
@@ -94,9 +96,22 @@ def analyse(H: np.ndarray, names: list[str], tol: np.ndarray, user_scale: np.nda
         sv = np.linalg.svd(Hs, compute_uv=False)
     top = sv[0] if sv.size and sv[0] > 0 else 1.0
     rank = int(np.sum(sv > rank_rtol * top))
-    _, _, piv = scipy.linalg.qr(Hs, mode="economic", pivoting=True)
-    base_idx = np.sort(piv[:rank])
-    dep_idx = np.sort(piv[rank:])
+    candidates = np.arange(len(names))
+    fixed = []
+    for g in gauge:
+        if g in names:
+            rest = candidates[candidates != names.index(g)]
+            s = np.linalg.svd(Hs[:, rest], compute_uv=False)
+            if int(np.sum(s > rank_rtol * top)) == rank:
+                candidates, fixed = rest, fixed + [g]
+    if fixed:
+        _, _, piv = scipy.linalg.qr(Hs[:, candidates], mode="economic", pivoting=True)
+        base_idx = np.sort(candidates[piv[:rank]])
+        dep_idx = np.setdiff1d(np.arange(len(names)), base_idx)
+    else:
+        _, _, piv = scipy.linalg.qr(Hs, mode="economic", pivoting=True)
+        base_idx = np.sort(piv[:rank])
+        dep_idx = np.sort(piv[rank:])
     Hb, Hd = Hs[:, base_idx], Hs[:, dep_idx]
     C_scaled = np.linalg.lstsq(Hb, Hd, rcond=None)[0] if rank and dep_idx.size else np.zeros((rank, dep_idx.size))
     # Scaled x = eps / tol; user value = eps / user_scale. Hs_dep = Hb C  ->  eps_b += tol_b C eps_d / tol_d.
@@ -115,4 +130,4 @@ def analyse(H: np.ndarray, names: list[str], tol: np.ndarray, user_scale: np.nda
         combos[names[d]] = [(names[base_idx[i]], float(col[i])) for i in np.flatnonzero(keep)]
     return Identifiability(names=list(names), singular_values=sv, rank=rank, rank_rtol=rank_rtol,
                            base=[names[i] for i in base_idx], dependent=[names[i] for i in dep_idx],
-                           absorption=absorption, combinations=combos)
+                           absorption=absorption, combinations=combos, gauge=fixed)

@@ -20,7 +20,9 @@ import numpy as np
 from psu_opt.config import Config
 from psu_opt.error_model import linear_model
 from psu_opt.exceptions import InputError
-from psu_opt.kinematics.rotation import rot_np, vee_np
+from psu_opt.config import ESTIMATED_REGISTRATION
+from psu_opt.errors.catalog import REGISTRATION_NAMES
+from psu_opt.kinematics.rotation import rot_np, skew_np, vee_np
 from psu_opt.measurement import Measurements, OrientationMeasurements, orientation_std_rad
 from psu_opt.model import ManipulatorModel
 
@@ -29,6 +31,15 @@ from psu_opt.model import ManipulatorModel
 #: config's ``tolerances`` give one: mm entries, and deg entries (converted to rad).
 DEFAULT_SCALE_MM = 0.1
 DEFAULT_SCALE_DEG = 0.05
+#: Scale of the registration correction: what a careful base-frame measurement leaves, about.
+REGISTRATION_SCALE_MM = 1.0
+REGISTRATION_SCALE_DEG = 0.05
+#: Gauge: the parameters fixed at 0, in this order and only where the data cannot tell them from
+#: the registration, so that the base frame is defined. With ``translation``: C4 at its nominal
+#: height (dh = 0), so the registration's z takes up the S joint's height; with ``full`` also the
+#: first limb's rail, tangential position (dy01_1) and direction (da01_1, db01_1), which fix the
+#: base frame's yaw and tilt.
+GAUGE = {"fixed": (), "translation": ("dh",), "full": ("dh", "dy01_1", "da01_1", "db01_1")}
 
 
 def identification_scales(cat, names: list[str]) -> np.ndarray:
@@ -36,7 +47,12 @@ def identification_scales(cat, names: list[str]) -> np.ndarray:
     out = []
     for n in names:
         e = cat.entry(n)
-        tol = e.tolerance if e.tolerance is not None else (DEFAULT_SCALE_DEG if e.unit == "deg" else DEFAULT_SCALE_MM)
+        if e.tolerance is not None:
+            tol = e.tolerance
+        elif n in REGISTRATION_NAMES:
+            tol = REGISTRATION_SCALE_DEG if e.unit == "deg" else REGISTRATION_SCALE_MM
+        else:
+            tol = DEFAULT_SCALE_DEG if e.unit == "deg" else DEFAULT_SCALE_MM
         out.append(tol * e.to_internal)
     return np.array(out)
 
@@ -72,6 +88,14 @@ class CalibrationProblem:
                     "the measured-frame rotation acts on orientation-only data only, not on target readings")
             raise InputError(f"identification.parameters: {unseen[0]}: {what} ({meas.source}); leave it out")
         names = [n for n in names if not n.startswith(hidden)]
+        listed = [n for n in names if n in REGISTRATION_NAMES]
+        if listed and not isinstance(spec, str):
+            raise InputError(f"identification.parameters: {listed[0]}: the registration is estimated as "
+                             "tracker.registration.estimate says (fixed, translation or full); leave it out")
+        #: What is estimated of the registration, and the gauge that then defines the base frame.
+        self.registration_estimate = "fixed" if self.orientation else config.tracker.registration_estimate
+        self.gauge_preference = GAUGE[self.registration_estimate]
+        names = [n for n in names if n not in REGISTRATION_NAMES] + list(ESTIMATED_REGISTRATION[self.registration_estimate])
         self.names = names
         self.index = np.array([cat.index[n] for n in names], dtype=int)
         self.tol = identification_scales(cat, names)
@@ -169,11 +193,17 @@ class CalibrationProblem:
         n = self.chain.n
         J_read = np.zeros((P, 3 * self.model.n_targets, n))
         Rt = self.model.R_tracker.T
+        origin = self.config.geometry.h_mm * np.array([0.0, 0.0, 1.0]) + self.config.geometry.h0_mm * R[:, :, 2]
+        reg_t, reg_r = self.model.registration_index[:3], self.model.registration_index[3:]
         for t in range(self.model.n_targets):
             arm = R @ self.model.targets[t]
             cross = np.cross(arm[:, :, None], Jc[:, 3:, :], axis=1)
             dp = Jc[:, :3, :] - cross
             dp[:, :, self.model.offset_index[t]] += R
+            # The registration moves the base frame: by (x, y, z), and by a small rotation w about
+            # its origin, which moves a base point p by w x p.
+            dp[:, :, reg_t] += np.eye(3)
+            dp[:, :, reg_r] += -skew_np(origin + arm)
             J_read[:, 3 * t: 3 * t + 3, :] = Rt @ dp
         J_rot = np.swapaxes(R, 1, 2) @ Jc[:, 3:, :]
         J_rot[:, :, self.index] += self._frame(np.zeros(len(self.names)))[1]

@@ -101,6 +101,15 @@ def angles_from_matrix_np(R: np.ndarray) -> np.ndarray:
     return np.stack([psi, theta, phi], axis=1)
 
 
+def skew_np(v: np.ndarray) -> np.ndarray:
+    """(..., 3) -> (..., 3, 3): [v x], so that skew_np(v) @ u = v x u."""
+    v = np.asarray(v, dtype=float)
+    S = np.zeros(v.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return S
+
+
 def vee_np(M: np.ndarray) -> np.ndarray:
     """(N, 3, 3[, ...]) -> (N, 3[, ...]): vee of the skew part, the NumPy twin of :func:`vee`.
 
@@ -131,9 +140,7 @@ def angle_errors_deg(R: np.ndarray, R_err: np.ndarray) -> np.ndarray:
 def cayley_np(w: np.ndarray) -> np.ndarray:
     """(..., 3) rotation vectors -> (..., 3, 3) Cayley rotations (equal to Exp to first order)."""
     w = np.asarray(w)
-    W = np.zeros(w.shape[:-1] + (3, 3))
-    W[..., 0, 1], W[..., 0, 2], W[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
-    W[..., 1, 0], W[..., 2, 0], W[..., 2, 1] = w[..., 2], -w[..., 1], w[..., 0]
+    W = skew_np(w)
     f = 4.0 / (4.0 + np.einsum("...i,...i->...", w, w))
     return np.eye(3) + f[..., None, None] * (W + W @ W / 2)
 
