@@ -93,6 +93,25 @@ def _cmd_simulate(args) -> None:
           f"(seed {args.seed}, {len(errors)} given errors)")
 
 
+def _cmd_register(args) -> None:
+    import yaml
+
+    from psu_opt.config import config_to_dict, load_config
+    from psu_opt.io import write_text_atomic
+    from psu_opt.registration import fit_lines, fit_registration, read_base_point_readings, registered_config
+
+    config = load_config(args.config)
+    names, base, readings = read_base_point_readings(args.readings, config)
+    fit = fit_registration(base, readings, config.tracker.noise_std_mm, names)
+    out = registered_config(config, fit)
+    write_text_atomic(args.out, f"# registration fitted by psu-opt register from {args.readings}\n"
+                      + yaml.safe_dump(config_to_dict(out), sort_keys=False))
+    for line in fit_lines(fit, config.tracker.noise_std_mm):
+        print(line)
+    print(f"wrote {args.out} (tracker.registration from {len(names)} base points; "
+          f"estimate: {out.tracker.registration_estimate})")
+
+
 def _read_poses(path):
     """A poses CSV: actuator values (d1_mm..d3_mm, angles optional) or angles alone (psi_deg..)."""
     from psu_opt.io import read_header, read_table
@@ -175,6 +194,12 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--seed", type=int, default=0, help="seed of the candidate sample (default 0)")
     q.add_argument("--candidates", type=int, default=300, help="random workspace candidates (default 300)")
     q.set_defaults(func=_cmd_plan)
+
+    g = sub.add_parser("register", help="best-fit tracker registration from readings of base reference points")
+    g.add_argument("config", help="config YAML with tracker.base_points_mm (base-frame coordinates)")
+    g.add_argument("readings", help="CSV point,x_mm,y_mm,z_mm of those points in the tracker frame")
+    g.add_argument("--out", required=True, help="config YAML to write, with the fitted registration")
+    g.set_defaults(func=_cmd_register)
 
     e = sub.add_parser("run", help="run a YAML experiment and write its report, plots and results")
     e.add_argument("experiment", help="experiment YAML (paths inside resolve relative to it)")

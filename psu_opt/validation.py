@@ -76,6 +76,21 @@ def held_out_errors(truth: ManipulatorModel, model: ManipulatorModel, angles_rad
     return pose_errors(R_target, R_fitted), pose_errors(R_target @ offset.T, R_platform)
 
 
+def measured_errors(truth: ManipulatorModel, model: ManipulatorModel, angles_rad: np.ndarray,
+                    labels: list[str] | None = None) -> PoseErrors:
+    """Command each target with ``model``; read the ``truth`` manipulator's targets with the tracker,
+    and refer the readings to the base frame with the *model's* registration.
+
+    This is what a lab can check from new measurements, and it scores the model in the base frame
+    that its own registration and gauge define (the true base frame is not observable when the
+    registration is estimated).
+    """
+    d = commands(model, angles_rad, labels)
+    pts, _, _ = truth.measurement.predict(d, truth.eps)
+    seen = model.measurement.frame_of_readings(pts, model.eps)
+    return pose_errors(model.kinematics.rotations(angles_rad), seen)
+
+
 def compensation_errors(truth: ManipulatorModel, model: ManipulatorModel, angles_rad: np.ndarray,
                         labels: list[str] | None = None) -> PoseErrors:
     """The fitted-frame errors of :func:`held_out_errors`."""

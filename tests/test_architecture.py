@@ -25,6 +25,7 @@ LAYERS = [
     ["errors.chain", "errors"],
     ["error_model", "sensitivity"],
     ["measurement"],
+    ["registration"],
     ["model"],
     ["compensation"],
     ["identification"],

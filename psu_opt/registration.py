@@ -1,0 +1,109 @@
+"""The tracker registration from readings of base reference points (``psu-opt register``).
+
+The lab's usual route: the tracker measures a few reference points fixed to the base (nests on
+the base plate, the rail feet), whose coordinates in the base frame are known
+(``tracker.base_points_mm``). The registration is the rigid transform
+
+    p_base = R p_tracker + t
+
+that best fits them in the least-squares sense (Kabsch on the centred points, then t from the
+centroids). With isotropic reading noise sigma (the config's ``tracker.noise_std_mm``), to first
+order the rotation error w (base axes) has covariance sigma^2 R (sum_k |c_k|^2 I - c_k c_k^T)^-1 R^T
+for the centred tracker points c_k, and t = mean(p_base) - R mean(p_tracker) has covariance
+sigma^2 / n I + [m]x Cov(w) [m]x^T with m = R mean(p_tracker).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from psu_opt.config import Config, Registration
+from psu_opt.exceptions import InputError
+from psu_opt.io import read_table
+from psu_opt.kinematics.rotation import skew_np
+from psu_opt.measurement import POINT_COLUMNS, fit_rotation_np, orientation_noise_cov
+
+
+@dataclass(frozen=True)
+class RegistrationFit:
+    """A fitted registration with its residuals and first-order uncertainty."""
+
+    registration: Registration
+    names: tuple[str, ...]
+    #: (n, 3) base-frame residuals p_base - (R p_tracker + t) per point, mm.
+    residuals_mm: np.ndarray
+    #: One sigma of the rotation (rad, base axes x, y, z) and of the translation (mm).
+    rotation_std_rad: np.ndarray
+    translation_std_mm: np.ndarray
+    #: Sum of squared residuals over sigma^2 per degree of freedom (3n - 6).
+    chi2_per_dof: float
+
+    @property
+    def rms_mm(self) -> float:
+        return float(np.sqrt(np.mean(np.sum(self.residuals_mm ** 2, axis=1))))
+
+
+def fit_registration(base_mm: np.ndarray, tracker_mm: np.ndarray, noise_std_mm: float,
+                     names: tuple[str, ...] = ()) -> RegistrationFit:
+    """Best-fit p_base = R p_tracker + t for (n, 3) matching points; n >= 3, not collinear."""
+    base, trk = np.asarray(base_mm, dtype=float), np.asarray(tracker_mm, dtype=float)
+    centred = trk - trk.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    if len(trk) < 3 or sv[1] <= 1e-6 * max(sv[0], 1.0):
+        raise InputError(f"register: {len(trk)} points{' that are collinear' if len(trk) >= 3 else ''}; "
+                         "at least three non-collinear base points are needed")
+    R = fit_rotation_np(trk, base[None])[0]
+    t = base.mean(axis=0) - R @ trk.mean(axis=0)
+    res = base - (trk @ R.T + t)
+    cov_w = R @ orientation_noise_cov(trk, noise_std_mm) @ R.T
+    S = skew_np(R @ trk.mean(axis=0))
+    cov_t = noise_std_mm ** 2 / len(trk) * np.eye(3) + S @ cov_w @ S.T
+    dof = 3 * len(trk) - 6
+    chi2 = float(np.sum(res ** 2)) / noise_std_mm ** 2
+    return RegistrationFit(Registration(tuple(map(tuple, R.tolist())), tuple(t.tolist())), tuple(names), res,
+                           np.sqrt(np.diag(cov_w)), np.sqrt(np.diag(cov_t)),
+                           chi2 / dof if dof > 0 else float("nan"))
+
+
+def read_base_point_readings(path: str | Path, config: Config) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
+    """(names, base coordinates (n, 3), tracker readings (n, 3)) from a ``point,x_mm,y_mm,z_mm`` CSV."""
+    known = dict(config.tracker.base_points_mm)
+    if not known:
+        raise InputError(f"{config.source}: tracker.base_points_mm: missing; register needs the base "
+                         "coordinates of the reference points")
+    table = read_table(path, numeric=POINT_COLUMNS, text=("point",))
+    names = tuple(str(n) for n in table.columns["point"])
+    seen: dict[str, int] = {}
+    for k, name in enumerate(names):
+        if name not in known:
+            raise InputError(f"{table.where(k)}: unknown base point {name!r} "
+                             f"(tracker.base_points_mm has: {', '.join(known)})")
+        if name in seen:
+            raise InputError(f"{table.where(k)}: base point {name} was already read at line "
+                             f"{int(table.lines[seen[name]])}")
+        seen[name] = k
+    return names, np.array([known[n] for n in names], dtype=float), table.matrix(POINT_COLUMNS)
+
+
+def registered_config(config: Config, fit: RegistrationFit) -> Config:
+    """``config`` with the fitted registration written in (what is estimated stays the config's)."""
+    reg = fit.registration
+    return dataclasses.replace(config, tracker=dataclasses.replace(
+        config.tracker, registration_rotation=reg.rotation, registration_translation_mm=reg.translation_mm))
+
+
+def fit_lines(fit: RegistrationFit, noise_std_mm: float) -> list[str]:
+    """The summary ``register`` prints: the transform's sigma, then the residual of every point."""
+    rot = np.degrees(fit.rotation_std_rad)
+    out = [f"registration from {len(fit.names)} base points: residual RMS {fit.rms_mm:.4g} mm against "
+           f"{noise_std_mm:g} mm noise per coordinate (chi2/dof {fit.chi2_per_dof:.3g})",
+           f"  sigma: rotation {rot[0]:.2g}, {rot[1]:.2g}, {rot[2]:.2g} deg about x, y, z; translation "
+           f"{fit.translation_std_mm[0]:.2g}, {fit.translation_std_mm[1]:.2g}, {fit.translation_std_mm[2]:.2g} mm"]
+    for name, r in zip(fit.names, fit.residuals_mm):
+        out.append(f"  {name}: residual ({r[0]:+.4f}, {r[1]:+.4f}, {r[2]:+.4f}) mm, |r| = {math.hypot(*r):.4f} mm")
+    return out
