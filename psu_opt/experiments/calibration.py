@@ -13,7 +13,7 @@ import dataclasses
 import numpy as np
 
 from psu_opt import plots
-from psu_opt.config import Config
+from psu_opt.config import REGISTRATION_ESTIMATES, Config
 from psu_opt.errors.catalog import Catalog, build_catalog, load_errors
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.report import Report, markdown_table
@@ -32,6 +32,8 @@ DEFAULTS = {
     "methods": ["linear", "iterated", "nonlinear"],
     "repetitions": 20,
     "validation_poses": 200,
+    # The paper's setting: the registration is known. ``translation`` or ``full`` estimate it.
+    "registration_estimate": "fixed",
 }
 #: Table 5's identified values (no noise, noise), by catalog name (PAPER_NOTES sec. 6).
 PAPER_TABLE5 = dict(zip(
@@ -51,6 +53,15 @@ def workspace_angles(cfg, n: int, rng) -> np.ndarray:
     """(n, 3) rad, uniform over the prescribed workspace."""
     lo, hi = cfg.workspace.bounds_rad().T
     return rng.uniform(lo, hi, size=(n, 3))
+
+
+def with_registration_estimate(ctx, cfg: Config) -> Config:
+    """``cfg`` with the experiment's ``registration_estimate`` option (fixed, translation or full)."""
+    est = ctx.options["registration_estimate"]
+    if est not in REGISTRATION_ESTIMATES:
+        raise InputError(f"{ctx.source}: options.registration_estimate: expected one of "
+                         f"{', '.join(REGISTRATION_ESTIMATES)}, got {est!r}")
+    return dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, registration_estimate=est))
 
 
 def _target_sets(ctx, cfg) -> list[list[int]]:
@@ -107,6 +118,7 @@ def _read_setup(ctx) -> _Setup:
     if n_poses < 1 or noise < 0:
         raise InputError(f"{ctx.source}: options.poses must be positive and options.noise_mm non-negative")
     sets = _target_sets(ctx, cfg)
+    cfg = with_registration_estimate(ctx, cfg)
     if noise > 0:
         # The identification weighs readings by the stated tracker noise; state the simulated one.
         cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, noise_std_mm=noise))
@@ -127,7 +139,8 @@ def _simulate(setup: _Setup, rng) -> _Data:
 def _setup_text(setup: _Setup) -> str:
     return (f"## Set-up\n\n{setup.n_poses} poses drawn uniformly over the workspace, the exact chain with the "
             f"{len(setup.given)} given errors of `{setup.errors_file}` as the manipulator, tracker noise σ = "
-            f"{setup.noise} mm per coordinate. Parameter set `{setup.parameters}`. Relative errors are against the "
+            f"{setup.noise} mm per coordinate. Parameter set `{setup.parameters}`, tracker registration "
+            f"`{setup.cfg.tracker.registration_estimate}`. Relative errors are against the "
             "*recoverable* value: a base parameter's own value plus the first-order share of the dependent "
             "parameters it absorbs (see the identifiability statements).")
 

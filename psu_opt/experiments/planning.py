@@ -12,7 +12,7 @@ from psu_opt.config import Config
 from psu_opt.design import plan_poses
 from psu_opt.errors.catalog import Catalog, build_catalog, load_errors
 from psu_opt.exceptions import InputError
-from psu_opt.experiments.calibration import workspace_angles
+from psu_opt.experiments.calibration import with_registration_estimate, workspace_angles
 from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
@@ -30,6 +30,8 @@ DEFAULTS = {
     "noise_mm": 0.015,
     "random_designs": 10,
     "validation_poses": 200,
+    # As in the paper, the registration is known; ``translation`` or ``full`` plan for estimating it.
+    "registration_estimate": "fixed",
 }
 
 
@@ -76,7 +78,7 @@ class _Judge:
 
 def _planning_config(ctx) -> Config:
     """The config with the experiment's parameter set and tracker noise."""
-    cfg, opt = ctx.config, ctx.options
+    cfg, opt = with_registration_estimate(ctx, ctx.config), ctx.options
     return dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, parameters=opt["parameters"]),
                                tracker=dataclasses.replace(cfg.tracker, noise_std_mm=float(opt["noise_mm"])))
 
@@ -102,7 +104,8 @@ def _planned_design(cfg: Config, judge: _Judge, n: int, criterion: str, candidat
 
 def _planning_text(opt: dict, n: int, n_validation: int) -> str:
     return (f"## Set-up\n\n{n} poses per design, parameter set `{opt['parameters']}`, the errors of "
-            f"`{opt['errors']}`, tracker noise {opt['noise_mm']} mm, identification `iterated`. Planned designs "
+            f"`{opt['errors']}`, tracker noise {opt['noise_mm']} mm, tracker registration "
+            f"`{opt['registration_estimate']}`, identification `iterated`. Planned designs "
             f"choose from {opt['candidates']} random well-conditioned candidates (`psu-opt plan`). σ is in units "
             f"of each parameter's tolerance; held-out accuracy is the geodesic error after compensation at "
             f"{n_validation} new poses.")
