@@ -246,3 +246,27 @@ def test_registration_keys_are_checked(config_dict, write_config, key, value, ma
         config_dict["tracker"][key] = value
     with pytest.raises(InputError, match=match):
         load(write_config(config_dict))
+
+
+def test_a_new_station_is_registered_from_its_own_readings_with_the_errors_held(cfg, lab):
+    """Calibrated at one station, measured again after the tracker moved by 0.1 deg and 5 mm: read
+    through the old registration the model looks wrong; with the station's registration fitted
+    from the new readings (errors held) it is at the noise floor again."""
+    from psu_opt.identification.calibrate import identify_registration
+
+    true_model, fit = _calibrate(cfg, cfg, lab, "translation")
+    names, truth, d, ang = lab
+    R_delta = rot_np("x", np.radians(0.1)) @ rot_np("z", np.radians(-0.1))
+    moved = ManipulatorModel(_moved(cfg, R_delta, np.array([5.0, -3.0, 2.0])), tuple(truth.items()))
+    new = simulate(moved.config, workspace_poses(cfg, 20, seed=31), moved.eps, np.random.default_rng(32))
+    station, solver, residuals = identify_registration(fit.model, new, "full")
+    assert solver.success and residuals.chi2_per_dof < 1.5
+    stale = measured_errors(moved, fit.model, ang).geodesic_max_deg
+    fresh = measured_errors(moved, station, ang).geodesic_max_deg
+    floor = measured_errors(true_model, fit.model, ang).geodesic_max_deg
+    print(f"held-out max as measured: old registration {stale:.4f}, station registration {fresh:.4f}, "
+          f"at the calibration's own station {floor:.4f} deg")
+    assert stale > 0.1 and fresh <= 1.3 * floor
+    # The errors themselves were held: only the registration entries changed.
+    assert {n: v for n, v in station.errors if not n.startswith("reg_")} == \
+        {n: v for n, v in fit.model.errors if not n.startswith("reg_")}

@@ -19,13 +19,15 @@ sigma^2 (A^T A + alpha I)^-1 A^T A (A^T A + alpha I)^-1 for the regularised one.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from psu_opt.config import Config
+from psu_opt.config import Config, Registration
+from psu_opt.errors.catalog import REGISTRATION_NAMES
 from psu_opt.exceptions import InputError
 from psu_opt.identification.identifiability import Identifiability, analyse
 from psu_opt.identification.linear import tikhonov
@@ -182,6 +184,44 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
     result.model = ManipulatorModel(config, tuple((n, values[n]) for n in idf.base),
                                     tuple((n, std[n]) for n in idf.base), record=result.record(meas))
     return result
+
+
+def identify_registration(model: ManipulatorModel, meas: Measurements, estimate: str = "full",
+                          registration: Registration | None = None) -> tuple[ManipulatorModel, SolverStatus,
+                                                                              ResidualSummary]:
+    """A new tracker station: the registration of ``meas`` estimated with ``model``'s errors held.
+
+    The start is ``registration`` (for example from ``psu-opt register``) or the model's own; the
+    correction (``translation`` or ``full``) is fitted by Gauss-Newton on the exact chain. No
+    gauge is needed: with the errors held, nothing else can stand in for the registration.
+    Returns the model as seen from this station, the solver status and the residual summary.
+    """
+    if estimate not in ("translation", "full"):
+        raise InputError(f"registration estimate: expected translation or full, got {estimate!r}")
+    if not isinstance(meas, PointMeasurements):
+        raise InputError(f"{meas.source}: orientation-only data do not see the tracker registration; "
+                         "a new station needs target readings")
+    t0 = time.perf_counter()
+    reg = model.tracker_registration if registration is None else registration
+    held = dataclasses.replace(model, errors=tuple(e for e in model.errors if e[0] not in REGISTRATION_NAMES),
+                               std=tuple(e for e in model.std if e[0] not in REGISTRATION_NAMES), registration=reg)
+    cfg = dataclasses.replace(model.config, tracker=dataclasses.replace(model.config.tracker, registration_estimate=estimate))
+    pr = CalibrationProblem(cfg, meas, [], held=held)
+    base = np.arange(len(pr.names))
+    x0 = np.zeros(len(base))
+    x, ev, (status, success, iterations) = _gauss_newton(pr, base, x0, pr.evaluate(pr.tol * x0),
+                                                         cfg.identification.max_iterations)
+    J = pr.jacobian(_expand(x, base, pr), ev) * pr.tol
+    residuals, _ = _residual_report(pr, ev.r, pr.m - len(base), J)
+    cov = np.linalg.pinv(J.T @ J)
+    to_user = pr.tol / pr.user_scale
+    values = tuple((n, float(v)) for n, v in zip(pr.names, x * to_user))
+    std = tuple((n, float(np.sqrt(max(cov[i, i], 0.0)) * to_user[i])) for i, n in enumerate(pr.names))
+    solver = SolverStatus(status=status, success=success, iterations=iterations, alpha=0.0, alpha_rule="none",
+                          effective_parameters=float(len(base)), seconds=time.perf_counter() - t0)
+    station = dataclasses.replace(held, errors=held.errors + values, std=held.std + std,
+                                  source=f"{model.source} at the station of {meas.source}")
+    return station, solver, residuals
 
 
 def registration_statement(estimate: str, gauge: list[str]) -> str:

@@ -70,12 +70,14 @@ class CalibrationProblem:
     """Measurements + config + parameter set; evaluates residuals and Jacobians on the exact chain."""
 
     def __init__(self, config: Config, meas: Measurements, names: list[str] | None = None,
-                 R_nominal: np.ndarray | None = None):
+                 R_nominal: np.ndarray | None = None, held: ManipulatorModel | None = None):
         self.config = config
         self.meas = meas
         self.orientation = isinstance(meas, OrientationMeasurements)
-        #: The nominal model the errors are identified against (its registration defines the base).
-        self.start = ManipulatorModel.nominal(config)
+        #: The model the set's entries are identified against: the nominal one, or ``held``, whose
+        #: errors stay as they are while the set is estimated on top (a new tracker station).
+        self.start = ManipulatorModel.nominal(config) if held is None else held
+        self._eps0 = None if held is None else held.eps
         self.model = self.start.measurement
         self.chain = self.model.chain
         cat = self.start.catalog
@@ -118,7 +120,7 @@ class CalibrationProblem:
 
     def full(self, eps_set: np.ndarray) -> np.ndarray:
         """Full catalog vector (internal units) with the set's entries at ``eps_set``."""
-        out = np.zeros(self.chain.n)
+        out = np.zeros(self.chain.n) if self._eps0 is None else self._eps0.copy()
         out[self.index] = eps_set
         return out
 
