@@ -100,6 +100,13 @@ class PointMeasurements(Measurements):
         return dataclasses.replace(self, reading_pose=self.reading_pose[keep], reading_target=self.reading_target[keep],
                                    xyz_mm=self.xyz_mm[keep], reading_lines=self.reading_lines[keep])
 
+    def without_lines(self, lines) -> "PointMeasurements":
+        """The readings whose file lines are not in ``lines``; poses left with none are dropped."""
+        keep = ~np.isin(self.reading_lines, list(lines))
+        kept = dataclasses.replace(self, reading_pose=self.reading_pose[keep], reading_target=self.reading_target[keep],
+                                   xyz_mm=self.xyz_mm[keep], reading_lines=self.reading_lines[keep])
+        return kept.subset(np.unique(kept.reading_pose))
+
     def subset(self, poses: np.ndarray) -> "PointMeasurements":
         """The measurements of the listed pose indices (for held-out validation)."""
         poses = np.asarray(poses, dtype=int)
@@ -121,6 +128,10 @@ class OrientationMeasurements(Measurements):
     @property
     def n_readings(self) -> int:
         return self.n_poses
+
+    def without_lines(self, lines) -> "OrientationMeasurements":
+        """The poses whose file lines are not in ``lines``."""
+        return self.subset(np.flatnonzero(~np.isin(self.pose_lines, list(lines))))
 
     def subset(self, poses: np.ndarray) -> "OrientationMeasurements":
         """The measurements of the listed pose indices (for held-out validation)."""

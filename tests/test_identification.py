@@ -168,10 +168,11 @@ def test_outlier_is_flagged_and_the_robust_loss_resists_it(cfg, poses54, loss):
     import dataclasses
 
     bad = dataclasses.replace(meas, xyz_mm=xyz)
-    plain = identify(cfg, bad, "nonlinear", "paper-26")
+    # With every reading kept (no rejection), the fit flags the outlier and the robust loss resists it.
+    plain = identify(cfg, bad, "nonlinear", "paper-26", reject=False)
     assert [(f.pose, f.target) for f in plain.flagged] == [("7", "T2")]
     assert "pose 7, target T2" in plain.flagged[0].where
-    robust = identify(with_identification(cfg, robust_loss=loss), bad, "nonlinear", "paper-26")
+    robust = identify(with_identification(cfg, robust_loss=loss), bad, "nonlinear", "paper-26", reject=False)
     shift = max(abs(robust.values[n] - clean.values[n]) / clean.std[n] for n in clean.std)
     plain_shift = max(abs(plain.values[n] - clean.values[n]) / clean.std[n] for n in clean.std)
     print(f"outlier shift: plain {plain_shift:.2f} sigma, robust {shift:.2f} sigma")

@@ -26,14 +26,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from psu_opt.config import Config, Registration
+from psu_opt.config import METHODS, Config, Registration
 from psu_opt.errors.catalog import REGISTRATION_NAMES
 from psu_opt.exceptions import InputError
 from psu_opt.identification.identifiability import Identifiability, analyse
 from psu_opt.identification.linear import tikhonov
 from psu_opt.identification.nonlinear import robust_weight, solve_nonlinear
 from psu_opt.identification.problem import CalibrationProblem, Evaluation
-from psu_opt.identification.records import FlaggedReading, PoseRMS, ResidualSummary, SolverStatus
+from psu_opt.identification.records import FlaggedReading, PoseRMS, ResidualSummary, SolverStatus, Verdict
+from psu_opt.identification.verdict import check_readings, judge
 from psu_opt.measurement import Measurements, PointMeasurements
 from psu_opt.model import ManipulatorModel
 
@@ -42,6 +43,11 @@ log = logging.getLogger(__name__)
 #: A base parameter whose sigma exceeds this many tolerances (identification scales) is reported
 #: as poorly determined: the data do not pin it below its own design tolerance.
 POOR_FACTOR = 1.0
+#: Median of a chi distribution with 3 degrees of freedom: the median norm of one reading's
+#: whitened residual (3 rows) when the stated noise is right.
+CHI3_MEDIAN = 1.5382
+#: Gross-reading rejection: at most this many rounds of snooping and refitting.
+MAX_REJECTION_ROUNDS = 3
 #: The iterated solve stops when the largest scaled step falls below this.
 STEP_TOL = 1e-11
 
@@ -68,29 +74,33 @@ class CalibrationResult:
     model: ManipulatorModel | None = None
     #: What was estimated of the tracker registration: fixed, translation or full.
     registration_estimate: str = "fixed"
+    #: Readings rejected as gross before the final fit, each as found (size against that fit).
+    rejected: list[FlaggedReading] = field(default_factory=list)
+    verdict: Verdict | None = None
 
-    def lines(self) -> list[str]:
-        """A short human summary, as ``calibrate`` prints it."""
+    def trusted(self) -> bool:
+        """Converged and without warnings."""
+        return self.verdict is not None and self.verdict.converged and not self.verdict.warnings
+
+    def lines(self, verbose: bool = False) -> list[str]:
+        """A short human summary, as ``calibrate`` prints it; ``verbose`` lists every rejected reading."""
         idf, sv, r = self.identifiability, self.solver, self.residuals
         out = [f"method {self.method}: {sv.status}, {sv.iterations} iteration(s), {sv.seconds:.2f} s",
                f"identifiable: {idf.rank} of {len(self.names)} parameters "
                f"(condition number {idf.condition_number:.3g} of the tolerance-scaled H)",
                "registration: " + registration_statement(self.registration_estimate, idf.gauge)]
-        if not sv.success:
-            out.append(f"WARNING: the {self.method} solve did not converge ({sv.status}); "
-                       "the values are its last iterate")
         out += [f"  {s}" for s in idf.describe()]
         if self.poorly_determined:
             worst = sorted(self.poorly_determined.items(), key=lambda kv: -kv[1])
             out.append(f"poorly determined (sigma above {POOR_FACTOR:g} tolerance): "
                        + ", ".join(f"{n} ({v:.3g}x)" for n, v in worst))
         out.append(f"residual RMS {r.rms:.4g} {r.unit} per reading, chi2/dof {r.chi2_per_dof:.3g}")
-        for f in self.flagged[:10]:
-            out.append(f"  flagged: {f.where}: {f.sigma:.1f} sigma ({f.size:.4g} {r.unit})")
-        if len(self.flagged) > 10:
-            out.append(f"  ... {len(self.flagged) - 10} more flagged readings")
+        out += _reading_lines("rejected as gross", self.rejected, r.unit, verbose)
+        out += _reading_lines("flagged", self.flagged, r.unit, verbose)
         if sv.at_bound:
             out.append(f"  at a bound: {', '.join(sv.at_bound)}")
+        if self.verdict is not None:
+            out += [f"WARNING: {w}" for w in self.verdict.warnings]
         return out
 
     def record(self, meas: Measurements) -> dict:
@@ -105,22 +115,54 @@ class CalibrationResult:
                 "identifiability": idf.to_dict(),
                 "residuals": {**self.residuals.to_dict(), "flagged": [f.to_dict() for f in self.flagged]},
                 "solver": self.solver.to_dict(),
+                "rejected": [f.to_dict() for f in self.rejected],
+                **({"verdict": self.verdict.to_dict()} if self.verdict is not None else {}),
                 **({"linearisation_bias": self.linearisation_bias} if self.linearisation_bias else {})}
 
 
 def identify(config: Config, meas: Measurements, method: str | None = None,
-             names: list[str] | str | None = None) -> CalibrationResult:
-    """Identify the errors of ``config``'s parameter set (or ``names``) from ``meas``."""
-    opts = config.identification
-    method = method or opts.method
-    t0 = time.perf_counter()
-    pr = CalibrationProblem(config, meas, names)
+             names: list[str] | str | None = None, reject: bool = True) -> CalibrationResult:
+    """Identify the errors of ``config``'s parameter set (or ``names``) from ``meas``.
+
+    Gross readings are rejected unless ``reject`` is False: the fit is searched for readings more
+    than ``flag_sigma`` off by data snooping (one at a time, each against the fit without the ones
+    found before), those are dropped, and the fit is repeated on the rest, for at most
+    MAX_REJECTION_ROUNDS rounds. The result lists them (``rejected``) and carries a verdict.
+    """
+    method = method or config.identification.method
+    if method not in METHODS:
+        raise InputError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
+    check_readings(_enough_rows(CalibrationProblem(config, meas, names)))
+    n_readings = meas.n_readings
+    result, rejected = _fit(config, meas, method, names), []
+    for _ in range(MAX_REJECTION_ROUNDS if reject else 0):
+        if not result.flagged:
+            break
+        rejected += result.flagged
+        meas = meas.without_lines({f.line for f in rejected})
+        result = _fit(config, meas, method, names)
+    result.rejected = rejected
+    result.verdict = judge(result, n_readings)
+    result.model = ManipulatorModel(config, result.model.errors, result.model.std, record=result.record(meas))
+    return result
+
+
+def _enough_rows(pr: CalibrationProblem) -> CalibrationProblem:
     n = len(pr.names)
     if pr.m <= n:
         per_pose = max(int(pr.rows_per_pose.max()), 1)
-        raise InputError(f"{meas.source}: too few poses for the chosen parameters: {pr.m} residual rows "
-                         f"({meas.n_poses} poses) for {n} parameters; measure at least {n // per_pose + 1} "
+        raise InputError(f"{pr.meas.source}: too few poses for the chosen parameters: {pr.m} residual rows "
+                         f"({pr.meas.n_poses} poses) for {n} parameters; measure at least {n // per_pose + 1} "
                          f"poses or choose a smaller identification.parameters set")
+    return pr
+
+
+def _fit(config: Config, meas: Measurements, method: str, names) -> CalibrationResult:
+    """One identification of the set from all of ``meas`` (see :func:`identify`)."""
+    opts = config.identification
+    t0 = time.perf_counter()
+    pr = _enough_rows(CalibrationProblem(config, meas, names))
+    n = len(pr.names)
     zero = np.zeros(n)
     ev0 = pr.evaluate(zero)
     H = pr.linear_jacobian()
@@ -144,8 +186,9 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
                              "identification, use --method iterated or nonlinear")
         # The stated linearisation bias: the distance to the exact model's least-squares point
         # from the same data (Gauss-Newton from here), i.e. what linearising and regularising cost.
-        x_exact, _, _ = _gauss_newton(pr, base, x, ev, opts.max_iterations)
+        x_exact, _, (bias_status, bias_converged, _) = _gauss_newton(pr, base, x, ev, opts.max_iterations)
         bias = dict(zip(idf.base, (np.abs(x_exact - x) * tol_b / pr.user_scale[base]).tolist()))
+        solver.bias_converged = bias_converged
         cov = lin.covariance
     elif method == "iterated":
         x, ev, (solver.status, solver.success, solver.iterations) = _gauss_newton(pr, base, x, ev, opts.max_iterations)
@@ -159,8 +202,6 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
         ev = pr.evaluate(_expand(x, base, pr), z0=z_start)
         if not out.success:
             log.warning("IPOPT did not converge: %s", out.status)
-    else:
-        raise InputError(f"unknown method {method!r} (known: nonlinear, iterated, linear)")
     if method != "linear":
         J = pr.jacobian(_expand(x, base, pr), ev)[:, base] * tol_b
         w = _row_weights(pr, ev.r, opts) if method == "nonlinear" else np.ones(len(ev.r))
@@ -182,7 +223,7 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
                                linearisation_bias=bias, covariance_scaled=cov, poorly_determined=poor,
                                registration_estimate=pr.registration_estimate)
     result.model = ManipulatorModel(config, tuple((n, values[n]) for n in idf.base),
-                                    tuple((n, std[n]) for n in idf.base), record=result.record(meas))
+                                    tuple((n, std[n]) for n in idf.base))
     return result
 
 
@@ -222,6 +263,18 @@ def identify_registration(model: ManipulatorModel, meas: Measurements, estimate:
     station = dataclasses.replace(held, errors=held.errors + values, std=held.std + std,
                                   source=f"{model.source} at the station of {meas.source}")
     return station, solver, residuals
+
+
+def _reading_lines(what: str, readings: list[FlaggedReading], unit: str, verbose: bool) -> list[str]:
+    """``what``: the count, then the first 10 readings (all with ``verbose``)."""
+    if not readings:
+        return []
+    shown = readings if verbose else readings[:10]
+    out = [f"{what}: {len(readings)} reading(s)"] + [f"  {f.where}: {f.sigma:.1f} sigma ({f.size:.4g} {unit})"
+                                                    for f in shown]
+    if len(shown) < len(readings):
+        out.append(f"  ... {len(readings) - len(shown)} more (-v lists them)")
+    return out
 
 
 def registration_statement(estimate: str, gauge: list[str]) -> str:
@@ -292,8 +345,14 @@ def snoop_outliers(J: np.ndarray, r: np.ndarray, k_sigma: float, max_share: floa
     innocent neighbours. Instead the worst reading is flagged, the fit is updated without it (a
     linear update about the solution), and the search repeats. Returns {reading: residual norm in
     sigma, measured against the fit without the flagged readings}.
+
+    Where the residuals as a whole are larger than the stated noise (the median reading beyond
+    what noise of that size gives), the threshold grows with them: a reading is judged against the
+    scatter of the others, not against a noise figure the data contradict.
     """
     n_read = len(r) // 3
+    scale = max(1.0, float(np.median(np.sqrt((r.reshape(-1, 3) ** 2).sum(axis=1)))) / CHI3_MEDIAN)
+    k_sigma = k_sigma * scale
     keep = np.ones(n_read, dtype=bool)
     flagged: dict[int, float] = {}
     res = r.copy()
@@ -342,7 +401,8 @@ def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float,
             where = meas.pose_where(p)
         flagged.append(FlaggedReading(where=where, pose=meas.pose_ids[p],
                                       target=names[int(target_of[j])] if points else None,
-                                      sigma=size_sigma, size=size_sigma * to_unit))
+                                      sigma=size_sigma, size=size_sigma * to_unit,
+                                      line=line[(p, t)] if points else int(meas.pose_lines[p])))
     chi2 = float(r @ r)
     residuals = ResidualSummary(unit=unit, rms=float(np.sqrt(np.mean(per_reading ** 2)) * to_unit),
                                 max=float(per_reading.max() * to_unit), chi2=chi2, dof=float(dof),

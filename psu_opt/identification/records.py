@@ -31,6 +31,8 @@ class SolverStatus:
     ipopt_seconds: float | None = None
     at_bound: list[str] | None = None
     bound_multiple: float | None = None
+    #: Linear method only: whether the Gauss-Newton run behind the stated linearisation bias converged.
+    bias_converged: bool | None = None
 
     def to_dict(self) -> dict:
         return _without_none(dataclasses.asdict(self))
@@ -65,13 +67,29 @@ class ResidualSummary:
 
 @dataclass
 class FlaggedReading:
-    """A reading more than ``flag_sigma`` off: where it is, and its residual in sigma and in units."""
+    """A reading more than ``flag_sigma`` off: where it is, and its residual in sigma and in units.
+
+    ``line`` is its line in the measurement file (a pose's line for orientation-only data), which
+    names it uniquely across subsets of the data.
+    """
 
     where: str
     pose: str
     target: str | None
     sigma: float
     size: float
+    line: int = 0
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class Verdict:
+    """Whether a fit can be trusted: did it converge, and what a careful user should look at."""
+
+    converged: bool
+    warnings: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -1,0 +1,96 @@
+"""Whether a fit can be trusted, and what is likely wrong with data that cannot be fitted.
+
+Before a fit, :func:`check_readings` compares the target readings with what the nominal model
+predicts at their actuator values. Real errors of a few tolerances move a reading by millimetres;
+two mistakes move it by far more and are named as such:
+
+- a file in metres: every reading is about 1/1000 of its predicted distance from the tracker;
+- swapped target labels: at a pose, each of two readings lies where the other's label predicts.
+
+After a fit, :func:`judge` gives the verdict: whether the solve converged, and one warning line
+for each of: chi^2/dof outside the range its degrees of freedom allow (99.98 % two-sided, the
+stated noise against the residuals), parameters on their bounds, many readings rejected as gross,
+and a linearisation bias from a Gauss-Newton run that did not converge.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+from scipy.stats import chi2
+
+from psu_opt.exceptions import InputError
+from psu_opt.identification.problem import CalibrationProblem
+from psu_opt.identification.records import Verdict
+
+#: Two-sided probability outside which chi^2/dof is reported.
+CHI2_TAIL = 1e-4
+#: More readings rejected than this share (and more than MANY_REJECTED_MIN) gets a warning.
+MANY_REJECTED_SHARE = 0.02
+MANY_REJECTED_MIN = 3
+#: A reading this far (mm) from its nominal prediction is no error of a few tolerances.
+FAR_MM = 50.0
+
+
+def check_readings(pr: CalibrationProblem) -> None:
+    """Raise :class:`InputError` naming the likely cause when readings are in metres or labels
+    are swapped (target readings only; see the module docstring)."""
+    if pr.orientation:
+        return
+    pts, _, _ = pr.model.predict(pr.meas.d_mm, pr.full(np.zeros(len(pr.names))), z0=None,
+                                 labels=pr.labels, check=False)
+    if not np.all(np.isfinite(pts)):
+        return
+    Y, mask = pr.Y, pr.mask
+    dist = np.linalg.norm(Y - pts, axis=2)[mask]
+    if np.median(dist) > FAR_MM:
+        ratio = np.median(np.linalg.norm(Y, axis=2)[mask] / np.linalg.norm(pts, axis=2)[mask])
+        if 5e-4 < ratio < 2e-3:
+            raise InputError(f"{pr.meas.source}: the readings look like metres, not millimetres: their distance from "
+                             f"the tracker is {ratio:.2g} of what the set-up predicts (median); give x_mm, y_mm, z_mm in mm")
+    for p in range(pr.meas.n_poses):
+        present = np.flatnonzero(mask[p])
+        if len(present) < 2:
+            continue
+        D = np.linalg.norm(Y[p, present][:, None, :] - pts[p, present][None, :, :], axis=2)
+        as_labelled = float(np.trace(D))
+        if as_labelled < FAR_MM:
+            continue
+        best = min(itertools.permutations(range(len(present))), key=lambda s: sum(D[i, s[i]] for i in range(len(s))))
+        if sum(D[i, best[i]] for i in range(len(best))) < 0.1 * as_labelled:
+            names = pr.config.tracker.target_names
+            moved = [names[present[i]] for i in range(len(best)) if best[i] != i]
+            raise InputError(f"{pr.labels[p]}: the readings of {' and '.join(moved)} look swapped: each lies where "
+                             f"another label predicts ({as_labelled:.0f} mm off as labelled, "
+                             f"{sum(D[i, best[i]] for i in range(len(best))):.2g} mm relabelled)")
+
+
+def judge(result, n_readings: int) -> Verdict:
+    """The verdict on a :class:`~psu_opt.identification.calibrate.CalibrationResult`."""
+    sv, r = result.solver, result.residuals
+    warnings = []
+    if not sv.success:
+        warnings.append(f"the {result.method} solve did not converge ({sv.status}, {sv.iterations} iterations); "
+                        "its values are the last iterate")
+    if r.dof >= 1:
+        lo, hi = chi2.ppf([CHI2_TAIL / 2, 1 - CHI2_TAIL / 2], r.dof) / r.dof
+        if not lo <= r.chi2_per_dof <= hi:
+            ratio = float(np.sqrt(r.chi2_per_dof))
+            cause = ("the stated noise is too small for these data, or the model misses an effect (an error "
+                     "outside the parameter set, a registration held fixed)" if r.chi2_per_dof > hi else
+                     "the stated noise is larger than the residuals show")
+            warnings.append(f"chi2/dof {r.chi2_per_dof:.3g} is outside its expected range {lo:.3g}-{hi:.3g} for "
+                            f"{r.dof:.0f} degrees of freedom: the residuals are {ratio:.3g} times the stated noise "
+                            f"({r.sigma:.3g} {r.unit}); {cause}")
+    if sv.at_bound:
+        warnings.append(f"{len(sv.at_bound)} parameter(s) at their bounds (+/-{sv.bound_multiple:g} tolerances): "
+                        f"{', '.join(sv.at_bound)}; the bounds, not the data, set them")
+    k = len(result.rejected)
+    if k > MANY_REJECTED_MIN and k > MANY_REJECTED_SHARE * n_readings:
+        warnings.append(f"{k} of {n_readings} readings were rejected as gross; more than a few point at the set-up "
+                        "(a loose nest, a moved tracker, a wrong noise figure)")
+    if sv.bias_converged is False:
+        warnings.append("the linearisation bias comes from a Gauss-Newton run that did not converge; it is a "
+                        "lower bound")
+    return Verdict(converged=bool(sv.success), warnings=warnings)
