@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from psu_opt.exceptions import InputError
+from psu_opt.exceptions import FitRefused, InputError
 
 ANGLE_COLUMNS = ("psi_deg", "theta_deg", "phi_deg")
 JOINT_COLUMNS = ("d1_mm", "d2_mm", "d3_mm")
@@ -60,11 +60,18 @@ def _cmd_calibrate(args) -> None:
 
     config = load_config(args.config)
     meas = read_measurements(args.data, config)
-    result = identify(config, meas, method=args.method)
-    result.model.save(args.out)
-    for line in result.lines():
+    result = identify(config, meas, method=args.method, reject=not args.keep_all_readings)
+    for line in result.lines(verbose=args.verbose):
         print(line)
-    print(f"wrote calibrated model to {args.out}")
+    verdict = result.verdict
+    if not verdict.converged and not args.accept_unconverged:
+        raise FitRefused(f"{args.data}: the fit did not converge ({result.solver.status}); no model written "
+                         "(--accept-unconverged writes it anyway, marked as not converged)", 3)
+    result.model.save(args.out)
+    print(f"wrote calibrated model to {args.out}" + ("" if verdict.converged else " (NOT CONVERGED)"))
+    if args.strict and verdict.warnings:
+        raise FitRefused(f"{args.data}: {len(verdict.warnings)} warning(s) under --strict (listed above); "
+                         "the model was written", 4)
 
 
 def _cmd_simulate(args) -> None:
@@ -173,6 +180,11 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--out", required=True, help="calibrated model YAML")
     k.add_argument("--method", choices=("nonlinear", "iterated", "linear"), default=None,
                    help="identification method (default: the config's, else nonlinear)")
+    k.add_argument("--accept-unconverged", action="store_true",
+                   help="write the model even if the solve did not converge (it is marked so); else exit 3")
+    k.add_argument("--strict", action="store_true", help="exit 4 when the fit has warnings")
+    k.add_argument("--keep-all-readings", action="store_true",
+                   help="do not reject gross readings (they are still flagged)")
     k.set_defaults(func=_cmd_calibrate)
 
     s = sub.add_parser("simulate", help="synthetic measurements from the exact erroneous chain")
@@ -218,6 +230,9 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"psu-opt: error: {exc}", file=sys.stderr)
         return 2
+    except FitRefused as exc:
+        print(f"psu-opt: error: {exc}", file=sys.stderr)
+        return exc.exit_status
     except KeyboardInterrupt:
         print("psu-opt: interrupted", file=sys.stderr)
         return 130

@@ -18,6 +18,15 @@ class InputError(Exception):
         super().__init__(" ".join(str(message).split()))
 
 
+class FitRefused(Exception):
+    """A fit that ran but cannot be handed over as it is: ``exit_status`` 3 (it did not converge)
+    or 4 (warnings under ``--strict``). The message is one line, like an :class:`InputError`'s."""
+
+    def __init__(self, message: str, exit_status: int):
+        super().__init__(" ".join(str(message).split()))
+        self.exit_status = exit_status
+
+
 def raise_first_bad_row(bad: np.ndarray, labels: Sequence[str] | None, message: Callable[[int, str], str],
                         more: str = "more") -> None:
     """Raise :class:`InputError` for the first row flagged in ``bad`` ((N,) bool); nothing if none.
