@@ -146,6 +146,8 @@ def _cmd_plan(args) -> None:
           f"({len(plan.base)} identifiable parameters): criterion {plan.value:.4g} against "
           f"{np.median(plan.random_values):.4g} for the median of {len(plan.random_values)} random sets "
           f"(better than {better:.0%} of them); cond(H) {plan.condition:.3g} against {np.median(plan.random_condition):.3g}")
+    print(f"approximate design: {plan.solver}, {plan.status}"
+          + (f"; WARNING: {plan.fallback}, so {plan.solver} was used" if plan.fallback else ""))
     print(f"wrote {len(rows)} planned poses to {args.out}")
 
 

@@ -60,8 +60,24 @@ def whiten(blocks: np.ndarray) -> np.ndarray:
     return np.einsum("ij,kjl,ml->kim", T, blocks, T)
 
 
+@dataclass(frozen=True)
+class DesignSolve:
+    """Weights of an approximate design and how the conic solve ended."""
+
+    weights: np.ndarray
+    solver: str
+    status: str
+    #: Why the first solver was not used, when it was not.
+    fallback: str | None = None
+
+
 def optimal_weights(blocks: np.ndarray, criterion: str) -> np.ndarray:
     """Approximate optimal design over candidate information matrices ``blocks`` (K, r, r)."""
+    return solve_design(blocks, criterion).weights
+
+
+def solve_design(blocks: np.ndarray, criterion: str) -> DesignSolve:
+    """:func:`optimal_weights` with the solver, its status and any fallback (logged at WARNING)."""
     import cvxpy as cp
 
     K, r, _ = blocks.shape
@@ -83,27 +99,29 @@ def optimal_weights(blocks: np.ndarray, criterion: str) -> np.ndarray:
         cons.append(M - t * np.eye(r) >> 0)
         objective = cp.Maximize(t)
     prob = cp.Problem(objective, cons)
+    solver, fallback = "CLARABEL", None
     with warnings.catch_warnings():
-        # An inaccurate solution is still a design; it is logged, and rounding checks it.
+        # An inaccurate solution is still a design; it is logged and recorded, and rounding checks it.
         warnings.simplefilter("ignore", UserWarning)
         try:
             prob.solve(solver=cp.CLARABEL)
-        except cp.error.SolverError:
+        except cp.error.SolverError as exc:
             # Clarabel stops with NumericalError where the optimum is degenerate (E-optimality
             # relative to the uniform design is often attained by nearly uniform weights); the
             # first-order SCS still returns a design there.
-            log.info("Clarabel failed on the %s-optimal design; retrying with SCS", criterion)
+            solver, fallback = "SCS", f"Clarabel failed ({' '.join(str(exc).split())[:120]})"
+            log.warning("the %s-optimal design: %s; solved with SCS instead", criterion, fallback)
             try:
                 prob.solve(solver=cp.SCS)
-            except cp.error.SolverError as exc:
+            except cp.error.SolverError as exc2:
                 raise InputError(f"pose planning: the {criterion}-optimal design problem failed in Clarabel "
-                                 f"and SCS ({exc})") from None
+                                 f"and SCS ({exc2})") from None
     if prob.status not in ("optimal", "optimal_inaccurate") or w.value is None:
         raise InputError(f"pose planning: the {criterion}-optimal design problem ended '{prob.status}'")
     if prob.status == "optimal_inaccurate":
-        log.info("the %s-optimal design solve is inaccurate", criterion)
+        log.warning("the %s-optimal design solve (%s) is inaccurate", criterion, solver)
     out = np.clip(np.asarray(w.value).ravel(), 0.0, None)
-    return out / out.sum()
+    return DesignSolve(out / out.sum(), solver, prob.status, fallback)
 
 
 def round_design(blocks: np.ndarray, weights: np.ndarray, n: int, criterion: str) -> np.ndarray:
@@ -139,6 +157,10 @@ class Plan:
     condition: float
     random_condition: np.ndarray
     base: list[str]
+    #: The conic solver of the approximate design, its status, and any fallback.
+    solver: str = "CLARABEL"
+    status: str = "optimal"
+    fallback: str | None = None
 
 
 def candidate_blocks(config: Config, angles_rad: np.ndarray, names) -> tuple[np.ndarray, list[str], np.ndarray]:
@@ -181,8 +203,8 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
     if n * T3 <= len(base):
         raise InputError(f"--poses: {n} poses give {n * T3} readings for {len(base)} identifiable parameters; "
                          f"plan at least {len(base) // T3 + 1} poses")
-    w = optimal_weights(blocks, criterion)
-    chosen = round_design(blocks, w, n, criterion)
+    sol = solve_design(blocks, criterion)
+    chosen = round_design(blocks, sol.weights, n, criterion)
     if not np.isfinite(criterion_value(blocks[chosen].sum(axis=0), "D")):
         raise InputError(f"--poses: no {n} of the candidate poses determine the {len(base)} identifiable "
                          f"parameters (singular information matrix); plan more poses")
@@ -194,4 +216,5 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
     return Plan(angles_rad=ang[chosen], d_mm=d[chosen], criterion=criterion,
                 value=criterion_value(blocks[chosen].sum(axis=0), criterion),
                 random_values=np.array([criterion_value(blocks[s].sum(axis=0), criterion) for s in rand]),
-                condition=cond(chosen), random_condition=np.array([cond(s) for s in rand]), base=base)
+                condition=cond(chosen), random_condition=np.array([cond(s) for s in rand]), base=base,
+                solver=sol.solver, status=sol.status, fallback=sol.fallback)

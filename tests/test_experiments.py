@@ -62,6 +62,8 @@ def test_paper_table6_experiment_reproduces_table7_before_and_validates_held_out
     # Calibration from the before data predicts unseen poses far better than the nominal model.
     assert held["geodesic_max_deg"] < 0.25 * s["before (measured)"]["geodesic_max_deg"]
     assert "Table 7 is not the maximum of Table 6" in (out / "report.md").read_text()
+    # Every leave-one-out fit was checked and recorded: 12 held out plus the one on all poses.
+    assert len(res["verdicts"]) == 13 and all(v["converged"] for v in res["verdicts"].values())
 
 
 def test_study_runs_its_parts_into_one_report(tmp_path):

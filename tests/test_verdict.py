@@ -150,3 +150,44 @@ def test_swapped_target_labels_are_named(cfg, tmp_path, capsys):
     assert main(["calibrate", config, data, "--out", str(tmp_path / "m.yaml")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "(pose 6): the readings of T1 and T2 look swapped" in err, err
+
+
+def test_a_planning_fallback_is_a_warning_and_recorded(monkeypatch, caplog):
+    import cvxpy as cp
+
+    from psu_opt.design import solve_design
+
+    x = np.linspace(-1, 1, 21)
+    blocks = np.array([np.outer(v, v) for v in np.stack([np.ones_like(x), x, x ** 2], axis=1)])
+    assert solve_design(blocks, "D").fallback is None
+    original = cp.Problem.solve
+
+    def clarabel_fails(self, *args, solver=None, **kwargs):
+        if solver == cp.CLARABEL:
+            raise cp.error.SolverError("NumericalError (simulated)")
+        return original(self, *args, solver=solver, **kwargs)
+
+    monkeypatch.setattr(cp.Problem, "solve", clarabel_fails)
+    with caplog.at_level("WARNING", logger="psu_opt.design"):
+        sol = solve_design(blocks, "D")
+    assert sol.solver == "SCS" and "Clarabel failed" in sol.fallback
+    assert any("solved with SCS instead" in r.getMessage() for r in caplog.records)
+    assert np.allclose(sol.weights[[0, 10, 20]], 1 / 3, atol=2e-2)
+
+
+def test_experiment_tables_mark_and_name_fits_that_did_not_converge():
+    from types import SimpleNamespace
+
+    from psu_opt.experiments.report import NOT_CONVERGED_MARK, fit_status, marked, unconverged_text
+    from psu_opt.identification.records import Verdict
+
+    def fit(ok):
+        return SimpleNamespace(verdict=Verdict(ok, [] if ok else ["did not converge"]), rejected=[],
+                               solver=SimpleNamespace(status="ok" if ok else "maximum iterations reached"))
+
+    fits = {"a": fit(True), "b": fit(False)}
+    assert marked("a", fits["a"]) == "a" and marked("b", fits["b"]) == f"b {NOT_CONVERGED_MARK}"
+    assert unconverged_text({"a": fits["a"]}) is None
+    assert "b (1 of 2 fits)" in unconverged_text(fits)
+    assert fit_status(fits["b"]) == {"status": "maximum iterations reached", "converged": False,
+                                     "warnings": ["did not converge"], "rejected_readings": 0}

@@ -16,7 +16,7 @@ from psu_opt import plots
 from psu_opt.config import REGISTRATION_ESTIMATES, Config
 from psu_opt.errors.catalog import Catalog, build_catalog, load_errors
 from psu_opt.exceptions import InputError
-from psu_opt.experiments.report import Report, markdown_table
+from psu_opt.experiments.report import Report, fit_status, markdown_table, marked, unconverged_text
 from psu_opt.identification import CalibrationResult, identify
 from psu_opt.kinematics import nominal_model
 from psu_opt.measurement import Measurements, simulate
@@ -203,11 +203,12 @@ def _methods_text(methods: list[str], fits: Fits, truth: dict[str, float]) -> st
     for m in methods:
         f = fits[(m, "noisy")]
         worst = max((abs(fits[(m, "clean")].values[n] - truth[n]) for n in truth), default=0.0)
-        rows.append([m, f.solver.status, f.solver.iterations, f.solver.seconds, f.residuals.rms,
+        rows.append([marked(m, f), f.solver.status, f.solver.iterations, f.solver.seconds, f.residuals.rms,
                      f.residuals.chi2_per_dof, worst])
+    note = unconverged_text({f"{m} ({c})": f for (m, c), f in fits.items()})
     return ("Methods on this data set (noise case; the last column is the noise-free worst error):\n\n" +
             markdown_table(["method", "status", "iterations", "time (s)", "residual RMS (mm)", "χ²/dof",
-                            "worst |error| no noise"], rows, fmt="{:.3g}"))
+                            "worst |error| no noise"], rows, fmt="{:.3g}") + (f"\n\n{note}" if note else ""))
 
 
 def _repeat_fits(setup: _Setup, data: _Data, idx: list[int], base: list[str], rng, tick) -> list[list[float]]:
@@ -216,6 +217,10 @@ def _repeat_fits(setup: _Setup, data: _Data, idx: list[int], base: list[str], rn
     for _ in range(setup.repetitions):
         m_r = simulate(setup.cfg, data.d, data.eps_true, rng, noise_std_mm=setup.noise).with_targets(idx)
         fit = identify(setup.cfg, m_r, "iterated", setup.parameters)
+        if not fit.verdict.converged:
+            # A repetition that did not converge says nothing about the spread of converged fits.
+            tick()
+            continue
         reps.append([fit.values[n] for n in base])
         tick()
     return reps
@@ -233,9 +238,12 @@ def _repetition_stats(setup: _Setup, reps: list[list[float]], ref: CalibrationRe
     within = np.mean(np.abs(reps_a - tv) <= PAPER_CLAIM * np.abs(tv), axis=0)
     emp = reps_a.std(axis=0, ddof=1)
     stats = {"within_5pct_share": dict(zip(base, within.tolist())),
-             "empirical_std": dict(zip(base, emp.tolist())), "stated_std": dict(zip(base, sd.tolist()))}
+             "empirical_std": dict(zip(base, emp.tolist())), "stated_std": dict(zip(base, sd.tolist())),
+             "converged_repetitions": len(reps), "repetitions": setup.repetitions}
+    left_out = setup.repetitions - len(reps)
     hard = [setup.cat.entry(n).symbol for n, s, t in zip(base, sd, tv) if s > PAPER_CLAIM * abs(t) / 2]
-    text = (f"Over {len(reps)} noise repetitions (iterated method): empirical/stated σ ratio "
+    text = (f"Over {len(reps)} noise repetitions (iterated method"
+            + (f"; {left_out} that did not converge left out" if left_out else "") + "): empirical/stated σ ratio "
             f"{np.min(emp / sd):.2f}–{np.max(emp / sd):.2f}; {np.sum(within == 1.0)} of {len(tv)} "
             f"identifiable parameters were within {PAPER_CLAIM:.0%} in every repetition. "
             + (f"For {', '.join(hard)} the stated σ exceeds 2.5% of the value, so no identification at "
@@ -288,7 +296,7 @@ def _target_set_results(tnames: list[str], ref: CalibrationResult, truth: dict[s
     return {
         "targets": tnames, "identifiability": ref.identifiability.to_dict(), "recoverable": truth,
         "fits": {f"{m}/{c}": {"values": f.values, "std": f.std, "solver": f.solver.to_dict(),
-                              "residuals": f.residuals.to_dict(per_pose=False)}
+                              "residuals": f.residuals.to_dict(per_pose=False), "verdict": fit_status(f)}
                  for (m, c), f in fits.items()},
         "repetitions": stats,
         "validation": {"fitted_frame": {n: e.summary() for n, e in fitted.items()},

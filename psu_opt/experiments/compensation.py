@@ -22,7 +22,7 @@ from psu_opt.config import Config
 from psu_opt.errors.catalog import Catalog, build_catalog
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.calibration import workspace_angles
-from psu_opt.experiments.report import Report, markdown_table
+from psu_opt.experiments.report import Report, fit_status, markdown_table, unconverged_text
 from psu_opt.identification import CalibrationResult, identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.io import read_table
@@ -112,7 +112,7 @@ def _simulated_setup_text(ctx, truth: dict[str, float], meas: Measurements, fit:
             f"Calibrated by `{opt['method']}` on the `{opt['parameters']}` set from {meas.n_poses} poses × "
             f"{cfg.tracker.targets_array().shape[0]} targets, tracker noise {opt['noise_mm']} mm; validated at "
             f"{len(held.angles)} held-out workspace poses by commanding the true manipulator.\n\n"
-            + "\n".join(fit.lines()[:2]) +
+            + "\n".join(fit.lines()[:2] + [f"WARNING: {w}" for w in fit.verdict.warnings]) +
             f"\n\nMaximum geodesic error: **{held.before.geodesic_max_deg:.4f}° before, "
             f"{held.after.geodesic_max_deg:.5f}° after** ({held.improvement:.0f}× smaller). Commanding with the "
             f"true errors (an exactness check of the compensation solve) leaves {held.exact.geodesic_max_deg:.2e}°.")
@@ -156,7 +156,7 @@ def run_simulated(ctx) -> Report:
     report.text(_table6_form(held, min(int(opt["table_poses"]), len(held.angles))))
     _simulated_figure(report, held)
     report.results.update({"truth": truth, "identified": fit.values, "std": fit.std, "solver": fit.solver.to_dict(),
-                           "before": held.before.summary(), "after": held.after.summary(),
+                           "verdict": fit_status(fit), "before": held.before.summary(), "after": held.after.summary(),
                            "with_true_errors": held.exact.summary(), "improvement_max_geodesic": held.improvement})
     return report
 
@@ -301,7 +301,13 @@ def run_paper(ctx) -> Report:
     if compare:
         report.text(_compare_text(compare))
     _paper_figure(report, meas, before, paper_after, cv)
-    report.results.update({"parameters": full.names, "identified": full.values, "std": full.std,
+    # Every leave-one-out fit is checked: one that did not converge is named, and recorded.
+    loo = {"all poses": full, **{f"without {meas.pose_ids[k]}": f for k, f in enumerate(cv.fits[1:])}}
+    note = unconverged_text(loo)
+    if note:
+        report.text(note)
+    report.results.update({"verdicts": {name: fit_status(f) for name, f in loo.items()},
+                           "parameters": full.names, "identified": full.values, "std": full.std,
                            "residuals": full.residuals.to_dict(per_pose=False),
                            "summary": {n: e.summary() for n, e in named.items()},
                            "commands_mm": d_new, "compare": compare})

@@ -13,7 +13,7 @@ from psu_opt.design import plan_poses
 from psu_opt.errors.catalog import Catalog, build_catalog, load_errors
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.calibration import with_registration_estimate, workspace_angles
-from psu_opt.experiments.report import Report, markdown_table
+from psu_opt.experiments.report import NOT_CONVERGED_MARK, Report, markdown_table
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.kinematics import nominal_model
@@ -43,9 +43,11 @@ class _Score:
     max_sigma_tol: float
     geodesic_max_deg: float
     geodesic_rms_deg: float
+    #: Whether the design's fit converged (a median keeps it only if all did).
+    converged: bool = True
 
     def cells(self) -> list[float]:
-        return list(dataclasses.astuple(self))
+        return [self.mean_sigma_tol, self.max_sigma_tol, self.geodesic_max_deg, self.geodesic_rms_deg]
 
     def to_dict(self) -> dict[str, float]:
         return dataclasses.asdict(self)
@@ -53,7 +55,8 @@ class _Score:
     @staticmethod
     def median(scores: list["_Score"]) -> "_Score":
         """Each figure's median over ``scores``, figure by figure."""
-        return _Score(*(float(np.median(col)) for col in zip(*(s.cells() for s in scores))))
+        return _Score(*(float(np.median(col)) for col in zip(*(s.cells() for s in scores))),
+                      converged=all(s.converged for s in scores))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,7 +76,8 @@ class _Judge:
         base = fit.identifiability.base
         rel = np.array([fit.std[b] for b in base]) / (identification_scales(self.cat, base) / self.cat.scales(base))
         held = compensation_errors(self.truth, fit.model, self.ang_v)
-        return _Score(float(rel.mean()), float(rel.max()), held.geodesic_max_deg, held.geodesic_rms_deg)
+        return _Score(float(rel.mean()), float(rel.max()), held.geodesic_max_deg, held.geodesic_rms_deg,
+                      converged=fit.verdict.converged)
 
 
 def _planning_config(ctx) -> Config:
@@ -88,7 +92,8 @@ def _random_designs(cfg: Config, judge: _Judge, n: int, count: int, rng) -> tupl
     kin = nominal_model(cfg.geometry, cfg.workspace)
     rand = [judge(kin.inverse_angles(workspace_angles(cfg, n, rng)), 1000 + k) for k in range(count)]
     med = _Score.median(rand)
-    row = [f"random (median of {len(rand)})", "—", *med.cells()]
+    label = f"random (median of {len(rand)})"
+    row = [label if med.converged else f"{label} {NOT_CONVERGED_MARK}", "—", *med.cells()]
     return row, {"median": med.to_dict(), "designs": [r.to_dict() for r in rand]}
 
 
@@ -97,8 +102,8 @@ def _planned_design(cfg: Config, judge: _Judge, n: int, criterion: str, candidat
     plan = plan_poses(cfg, n, criterion, rng, candidates)
     r = judge(plan.d_mm, 2000)
     better = float(np.mean(plan.value > plan.random_values))
-    row = [f"{criterion}-optimal", f"{better:.0%}", *r.cells()]
-    return row, {**r.to_dict(), "criterion": plan.value, "random_criterion": plan.random_values.tolist(),
+    row = [f"{criterion}-optimal" + ("" if r.converged else f" {NOT_CONVERGED_MARK}"), f"{better:.0%}", *r.cells()]
+    return row, {**r.to_dict(), "solver": plan.solver, "fallback": plan.fallback, "criterion": plan.value, "random_criterion": plan.random_values.tolist(),
                  "condition": plan.condition, "random_condition_median": float(np.median(plan.random_condition))}
 
 

@@ -17,6 +17,30 @@ def _jsonable(x: Any) -> Any:
     return plain_data(x, nonfinite_as_text=True)
 
 
+#: Marks a fit that did not converge, in tables and legends.
+NOT_CONVERGED_MARK = "†"
+
+
+def fit_status(fit) -> dict:
+    """What a results file records of a fit's verdict."""
+    return {"status": fit.solver.status, "converged": fit.verdict.converged, "warnings": list(fit.verdict.warnings),
+            "rejected_readings": len(fit.rejected)}
+
+
+def marked(label: str, fit) -> str:
+    """``label``, marked when ``fit`` did not converge."""
+    return label if fit.verdict.converged else f"{label} {NOT_CONVERGED_MARK}"
+
+
+def unconverged_text(fits: dict) -> str | None:
+    """A sentence naming the fits (``{name: fit}``) that did not converge, or None when all did."""
+    bad = [name for name, f in fits.items() if not f.verdict.converged]
+    if not bad:
+        return None
+    return (f"{NOT_CONVERGED_MARK} Did not converge, values are the last iterate: {', '.join(map(str, bad))} "
+            f"({len(bad)} of {len(fits)} fits).")
+
+
 def markdown_table(header: list[str], rows: list[list[Any]], fmt: str = "{:.4g}") -> str:
     def cell(v):
         if isinstance(v, (float, np.floating)):
