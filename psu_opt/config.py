@@ -107,6 +107,7 @@ class Tracker:
 METHODS = ("nonlinear", "iterated", "linear")
 ROBUST_LOSSES = ("none", "huber", "cauchy")
 REGULARIZATION_RULES = ("gcv", "lcurve")
+PRIORS = ("tolerance", "none")
 
 
 @dataclass(frozen=True)
@@ -127,6 +128,9 @@ class Identification:
     - ``orientation_noise_deg``: sigma of orientation-only readings; by default it follows from
       the tracker noise and the target layout (a least-squares frame fit).
     - ``max_iterations``: iteration limit of the iterated and nonlinear solves.
+    - ``prior``: ``tolerance`` (MAP: the design tolerances as a Gaussian prior on the base
+      parameters of the iterated and nonlinear solves, its weight chosen by the evidence) or
+      ``none`` (plain least squares).
     """
 
     parameters: str | tuple[str, ...] = "full"
@@ -139,6 +143,7 @@ class Identification:
     regularization: str = "gcv"
     orientation_noise_deg: float | None = None
     max_iterations: int = 100
+    prior: str = "tolerance"
 
 
 @dataclass(frozen=True)
@@ -308,7 +313,7 @@ def _parse_identification(r: _Reader, data: Any) -> Identification:
         else:
             raise r.fail("identification.parameters", "expected a subset name or a non-empty list of error names")
     for key, choices in (("method", METHODS), ("robust_loss", ROBUST_LOSSES),
-                         ("regularization", REGULARIZATION_RULES)):
+                         ("regularization", REGULARIZATION_RULES), ("prior", PRIORS)):
         if key in d:
             if d[key] not in choices:
                 raise r.fail(f"identification.{key}", f"expected one of {', '.join(choices)}, got {d[key]!r}")

@@ -88,9 +88,13 @@ def test_simulate_calibrate_compensate_predict(tmp_path, capsys):
     poses = _poses_csv(tmp_path)
     errors = _write(tmp_path / "errors.yaml", ERRORS_YAML)
     data, model = tmp_path / "data.csv", tmp_path / "model.yaml"
-    assert main(["simulate", str(PAPER_CONFIG), str(poses), "--errors", str(errors), "--out", str(data),
+    # Noise-free data recovered exactly: plain least squares, no tolerance prior.
+    doc = yaml.safe_load(PAPER_CONFIG.read_text())
+    doc["identification"] = {"prior": "none"}
+    config = _write(tmp_path / "cfg.yaml", yaml.safe_dump(doc))
+    assert main(["simulate", str(config), str(poses), "--errors", str(errors), "--out", str(data),
                  "--seed", "4", "--noise-mm", "0"]) == 0
-    assert main(["calibrate", str(PAPER_CONFIG), str(data), "--out", str(model), "--method", "iterated"]) == 0
+    assert main(["calibrate", str(config), str(data), "--out", str(model), "--method", "iterated"]) == 0
     out = capsys.readouterr().out
     # The full set plus the registration's translation (the default): the data see reg_x and
     # reg_y, and reg_z takes up dh, which the gauge fixes.
@@ -157,7 +161,8 @@ def test_orientation_data_with_a_frame_rotation_through_the_cli(tmp_path, capsys
     poses = _poses_csv(tmp_path, n=20, seed=23)
     errors = _write(tmp_path / "errors.yaml", "errors: {frame_g: 1.5, dd_1: 0.4, dl_3: -0.3}\n")
     cfg = yaml.safe_load(PAPER_CONFIG.read_text())
-    cfg["identification"] = {"parameters": ["frame_g", "dd_1", "dl_3"]}
+    # Noise-free data recovered exactly: plain least squares, no tolerance prior.
+    cfg["identification"] = {"parameters": ["frame_g", "dd_1", "dl_3"], "prior": "none"}
     cfg_path = _write(tmp_path / "cfg.yaml", yaml.safe_dump(cfg))
     data, model = tmp_path / "o.csv", tmp_path / "model.yaml"
     assert main(["simulate", str(cfg_path), str(poses), "--errors", str(errors), "--out", str(data),

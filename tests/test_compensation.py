@@ -36,8 +36,9 @@ def test_compensating_with_the_true_errors_is_exact(cfg):
     assert nominal.geodesic_deg.max() > 0.1
 
 
-def _calibrated(cfg, scale, seeds, noise_mm):
+def _calibrated(cfg, scale, seeds, noise_mm, prior="tolerance"):
     """(the true manipulator, the fit from 54 simulated poses) for paper-18-type errors."""
+    cfg = dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, prior=prior))
     truth = _errors(cfg, build_catalog(cfg).subset("paper-18-types"), scale, seed=seeds[0])
     eps = build_catalog(cfg).vector(truth)
     meas = simulate(cfg, workspace_poses(cfg, 54, seed=seeds[1]), eps, np.random.default_rng(seeds[2]),
@@ -46,7 +47,9 @@ def _calibrated(cfg, scale, seeds, noise_mm):
 
 
 def test_errors_identified_from_noise_free_data_compensate_to_1e6_rad(cfg):
-    truth, fit = _calibrated(cfg, 3.0, (3, 4, 0), 0.0)
+    # Noise-free data recovered exactly: plain least squares (a prior would shrink what the data
+    # barely see, and the test is about exactness).
+    truth, fit = _calibrated(cfg, 3.0, (3, 4, 0), 0.0, prior="none")
     held = compensation_errors(truth, fit.model, random_angles(cfg, 100, np.random.default_rng(5)))
     assert np.radians(held.geodesic_deg.max()) < 1e-6
 
@@ -78,7 +81,9 @@ def test_unreachable_targets_name_the_row_and_write_nothing(cfg, tmp_path, capsy
 
 @pytest.fixture(scope="module")
 def orientation_case(cfg):
-    cfg = dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, method="iterated"))
+    # Leave-one-out against the deletion formula of least squares: no prior.
+    cfg = dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, method="iterated",
+                                                                       prior="none"))
     names = ["frame_g", "dd_1", "dd_2", "dd_3", "dl_1", "dl_2", "dl_3"]
     truth = {"frame_g": 0.8, "dd_1": 0.5, "dd_2": -0.3, "dd_3": 0.2, "dl_1": 0.6, "dl_2": -0.4, "dl_3": 0.3}
     return cfg, names, build_catalog(cfg).vector(truth), workspace_poses(cfg, 12, seed=11)

@@ -16,8 +16,9 @@ from tests.conftest import TABLE5_GIVEN, with_identification, with_registration,
 
 @pytest.fixture(scope="module")
 def cfg(cfg):
-    """The paper's setting: the registration is known (tests/test_registration.py estimates it)."""
-    return with_registration(cfg, "fixed")
+    """The paper's setting: the registration is known (tests/test_registration.py estimates it),
+    and the fits are plain least squares (tests/test_prior.py adds the tolerance prior)."""
+    return with_identification(with_registration(cfg, "fixed"), prior="none")
 
 
 @pytest.fixture(scope="module")

@@ -18,13 +18,13 @@ from psu_opt.measurement import simulate
 from psu_opt.model import ManipulatorModel, load_model
 from psu_opt.registration import fit_registration
 from psu_opt.validation import held_out_errors, measured_errors
-from tests.conftest import PAPER_CONFIG, random_angles, with_registration, workspace_poses
+from tests.conftest import PAPER_CONFIG, random_angles, with_identification, with_registration, workspace_poses
 
 ROTATION_ERROR_DEG = 0.05
 
 
-def _with_parameters(cfg, names, estimate):
-    cfg = with_registration(cfg, estimate)
+def _with_parameters(cfg, names, estimate, prior="tolerance"):
+    cfg = with_identification(with_registration(cfg, estimate), prior=prior)
     return dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, parameters=tuple(names)))
 
 
@@ -49,11 +49,11 @@ def lab(cfg):
     return names, truth, workspace_poses(cfg, 54, seed=2), random_angles(cfg, 100, np.random.default_rng(3))
 
 
-def _calibrate(cfg, true_cfg, lab, estimate, seed=4):
+def _calibrate(cfg, true_cfg, lab, estimate, seed=4, prior="tolerance"):
     names, truth, d, ang = lab
     true_model = ManipulatorModel(true_cfg, tuple(truth.items()))
     meas = simulate(true_cfg, d, true_model.eps, np.random.default_rng(seed))
-    fit = identify(_with_parameters(cfg, names, estimate), meas)
+    fit = identify(_with_parameters(cfg, names, estimate, prior), meas)
     return true_model, fit
 
 
@@ -73,15 +73,23 @@ def test_translation_leaves_only_the_registration_rotation(cfg, lab):
 
 
 def test_full_is_at_the_noise_floor_in_the_frame_its_gauge_defines(cfg, lab):
-    """All six off; scored as the tracker sees the platform through the model's own registration."""
+    """All six off; scored as the tracker sees the platform through the model's own registration.
+
+    The floor is the same data taken with an exactly known registration, fitted with it fixed, by
+    the same estimator. The tolerance prior does better still in both cases, but less so with the
+    gauge: the gauge moves base-side errors (rail 1's, onto the others) away from the prior's
+    centre, so the comparison is made with plain least squares, and the prior must not hurt."""
     R_delta = rot_np("x", np.radians(0.03)) @ rot_np("y", np.radians(-0.04)) @ rot_np("z", np.radians(0.05))
-    true_model, fit = _calibrate(cfg, _moved(cfg, R_delta, np.array([0.3, -0.4, 0.2])), lab, "full")
-    full = measured_errors(true_model, fit.model, lab[3]).geodesic_max_deg
-    # The noise floor: the same data taken with an exactly known registration, fitted with it fixed.
-    clean_model, clean = _calibrate(cfg, cfg, lab, "fixed")
-    floor = measured_errors(clean_model, clean.model, lab[3]).geodesic_max_deg
-    print(f"held-out max as measured: full {full:.5f} deg, exact registration fixed {floor:.5f} deg")
-    assert full <= 1.25 * floor
+    moved = _moved(cfg, R_delta, np.array([0.3, -0.4, 0.2]))
+    seen = {}
+    for prior in ("none", "tolerance"):
+        true_model, fit = _calibrate(cfg, moved, lab, "full", prior=prior)
+        seen[("full", prior)] = measured_errors(true_model, fit.model, lab[3]).geodesic_max_deg
+        clean_model, clean = _calibrate(cfg, cfg, lab, "fixed", prior=prior)
+        seen[("fixed", prior)] = measured_errors(clean_model, clean.model, lab[3]).geodesic_max_deg
+    print(f"held-out max as measured: {seen}")
+    assert seen[("full", "none")] <= 1.25 * seen[("fixed", "none")]
+    assert seen[("full", "tolerance")] <= seen[("full", "none")]
     assert fit.identifiability.gauge == ["dh", "dy01_1", "da01_1", "db01_1"]
 
 
@@ -105,7 +113,8 @@ def test_the_registration_and_the_errors_are_recovered_in_the_gauge_frame(cfg):
     truth = dict(zip(names, (identification_scales(cat, names) / cat.scales(names) * rng.uniform(-1, 1, len(names))).tolist()))
     truth.update(reg_x=0.4, reg_y=-0.3, reg_z=0.5, reg_a=0.03, reg_b=-0.02, reg_g=0.04)
     meas = simulate(cfg, workspace_poses(cfg, 54, seed=5), cat.vector(truth), np.random.default_rng(5))
-    fit = identify(_with_parameters(cfg, names, "full"), meas)
+    # Plain least squares, so that the spread is the stated sigma's (a prior would add its bias).
+    fit = identify(_with_parameters(cfg, names, "full", prior="none"), meas)
     idf = fit.identifiability
     recoverable = idf.absorbed_truth(truth)
     z = {n: (fit.values[n] - recoverable[n]) / fit.std[n] for n in idf.base}
@@ -142,7 +151,7 @@ def test_a_model_keeps_its_estimated_registration_through_save_and_load(cfg, tmp
     truth = {"dl_1": 0.4, "reg_x": 1.5, "reg_y": -2.0}
     meas = simulate(cfg, workspace_poses(cfg, 20, seed=8), build_catalog(cfg).vector(truth), np.random.default_rng(0),
                     noise_std_mm=0.0)
-    fit = identify(cfg, meas, "iterated", ["dl_1", "dd_1"])
+    fit = identify(with_identification(cfg, prior="none"), meas, "iterated", ["dl_1", "dd_1"])
     assert abs(fit.values["reg_x"] - 1.5) < 1e-8 and abs(fit.values["reg_y"] + 2.0) < 1e-8
     path = tmp_path / "m.yaml"
     fit.model.save(path)

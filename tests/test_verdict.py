@@ -67,7 +67,8 @@ def test_a_clean_fit_has_a_clean_verdict(cfg):
 
 def test_a_parameter_the_data_cannot_pin_is_left_to_its_bound_and_said_so(case):
     cfg, _, meas = case
-    fit = identify(cfg, meas)
+    # Without the tolerance prior, which would keep it near its tolerance instead.
+    fit = identify(dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, prior="none")), meas)
     assert fit.verdict.converged and not fit.trusted()
     assert [w for w in fit.verdict.warnings if "at their bounds" in w] == [
         f"1 parameter(s) at their bounds (+/-50 tolerances): {', '.join(fit.solver.at_bound)}; the bounds, not the "

@@ -30,7 +30,7 @@ from psu_opt.config import METHODS, Config, Registration
 from psu_opt.errors.catalog import REGISTRATION_NAMES
 from psu_opt.exceptions import InputError
 from psu_opt.identification.identifiability import Identifiability, analyse
-from psu_opt.identification.linear import tikhonov
+from psu_opt.identification.linear import SVDSystem, tikhonov
 from psu_opt.identification.nonlinear import robust_weight, solve_nonlinear
 from psu_opt.identification.problem import CalibrationProblem, Evaluation
 from psu_opt.identification.records import FlaggedReading, PoseRMS, ResidualSummary, SolverStatus, Verdict
@@ -48,6 +48,10 @@ POOR_FACTOR = 1.0
 CHI3_MEDIAN = 1.5382
 #: Gross-reading rejection: at most this many rounds of snooping and refitting.
 MAX_REJECTION_ROUNDS = 3
+#: The tolerance prior's weight is chosen again at the solution; the solve is repeated while it
+#: moves by more than this factor, at most PRIOR_PASSES solves in all.
+PRIOR_REFIT = 1.25
+PRIOR_PASSES = 3
 #: The iterated solve stops when the largest scaled step falls below this.
 STEP_TOL = 1e-11
 
@@ -74,6 +78,8 @@ class CalibrationResult:
     model: ManipulatorModel | None = None
     #: What was estimated of the tracker registration: fixed, translation or full.
     registration_estimate: str = "fixed"
+    #: {name: sigma} from the data alone (without the tolerance prior), catalog units.
+    std_without_prior: dict[str, float] = field(default_factory=dict)
     #: Readings rejected as gross before the final fit, each as found (size against that fit).
     rejected: list[FlaggedReading] = field(default_factory=list)
     verdict: Verdict | None = None
@@ -94,6 +100,9 @@ class CalibrationResult:
             worst = sorted(self.poorly_determined.items(), key=lambda kv: -kv[1])
             out.append(f"poorly determined (sigma above {POOR_FACTOR:g} tolerance): "
                        + ", ".join(f"{n} ({v:.3g}x)" for n, v in worst))
+        if sv.prior_weight is not None:
+            out.append(f"tolerance prior: weight {sv.prior_weight:.3g} by the evidence (prior sigma "
+                       f"{sv.prior_weight ** -0.5:.3g} tolerances); sigma with and without it in the model file")
         out.append(f"residual RMS {r.rms:.4g} {r.unit} per reading, chi2/dof {r.chi2_per_dof:.3g}")
         out += _reading_lines("rejected as gross", self.rejected, r.unit, verbose)
         out += _reading_lines("flagged", self.flagged, r.unit, verbose)
@@ -112,6 +121,7 @@ class CalibrationResult:
                 "parameters": list(self.names),
                 "fixed": {d: idf.statement(d) for d in idf.dependent},
                 "poorly_determined_sigma_in_tolerances": self.poorly_determined,
+                "std_without_prior": self.std_without_prior,
                 "identifiability": idf.to_dict(),
                 "residuals": {**self.residuals.to_dict(), "flagged": [f.to_dict() for f in self.flagged]},
                 "solver": self.solver.to_dict(),
@@ -145,6 +155,23 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
     result.verdict = judge(result, n_readings)
     result.model = ManipulatorModel(config, result.model.errors, result.model.std, record=result.record(meas))
     return result
+
+
+def _solve(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev: Evaluation, method: str, prior: float,
+           solver: SolverStatus, idf: Identifiability) -> tuple[np.ndarray, Evaluation]:
+    """One iterated or nonlinear solve from ``x`` with prior weight ``prior``; fills ``solver``."""
+    opts = pr.config.identification
+    if method == "iterated":
+        x, ev, (solver.status, solver.success, solver.iterations) = _gauss_newton(pr, base, x, ev,
+                                                                                  opts.max_iterations, prior)
+        return x, ev
+    out = solve_nonlinear(pr, base, x, ev.z, opts.bound_multiple, prior)
+    solver.status, solver.success, solver.iterations = out.status, out.success, out.iterations
+    solver.ipopt_seconds, solver.bound_multiple = out.seconds, opts.bound_multiple
+    solver.at_bound = [idf.base[i] for i in out.at_bound]
+    if not out.success:
+        log.warning("IPOPT did not converge: %s", out.status)
+    return out.x, pr.evaluate(_expand(out.x, base, pr), z0=ev.z)
 
 
 def _enough_rows(pr: CalibrationProblem) -> CalibrationProblem:
@@ -190,22 +217,25 @@ def _fit(config: Config, meas: Measurements, method: str, names) -> CalibrationR
         bias = dict(zip(idf.base, (np.abs(x_exact - x) * tol_b / pr.user_scale[base]).tolist()))
         solver.bias_converged = bias_converged
         cov = lin.covariance
-    elif method == "iterated":
-        x, ev, (solver.status, solver.success, solver.iterations) = _gauss_newton(pr, base, x, ev, opts.max_iterations)
-    elif method == "nonlinear":
-        z_start = ev.z
-        out = solve_nonlinear(pr, base, x, z_start, opts.bound_multiple)
-        x = out.x
-        solver.status, solver.success, solver.iterations = out.status, out.success, out.iterations
-        solver.ipopt_seconds, solver.bound_multiple = out.seconds, opts.bound_multiple
-        solver.at_bound = [idf.base[i] for i in out.at_bound]
-        ev = pr.evaluate(_expand(x, base, pr), z0=z_start)
-        if not out.success:
-            log.warning("IPOPT did not converge: %s", out.status)
+    else:
+        prior = SVDSystem(A0, -ev0.r).alpha_evidence() if opts.prior == "tolerance" else 0.0
+        for _ in range(PRIOR_PASSES):
+            x, ev = _solve(pr, base, x, ev, method, prior, solver, idf)
+            if opts.prior != "tolerance":
+                break
+            # The weight again, from the model linearised at this solution: r(x') ~ J x' - b.
+            J = pr.jacobian(_expand(x, base, pr), ev)[:, base] * tol_b
+            again = SVDSystem(J, J @ x - ev.r).alpha_evidence()
+            if abs(np.log(again / prior)) < np.log(PRIOR_REFIT):
+                break
+            prior = again
+        solver.prior_weight = prior if opts.prior == "tolerance" else None
     if method != "linear":
         J = pr.jacobian(_expand(x, base, pr), ev)[:, base] * tol_b
         w = _row_weights(pr, ev.r, opts) if method == "nonlinear" else np.ones(len(ev.r))
-        cov = np.linalg.pinv((J * w[:, None]).T @ J)
+        JtWJ = (J * w[:, None]).T @ J
+        cov_data = np.linalg.pinv(JtWJ)
+        cov = np.linalg.inv(JtWJ + prior * np.eye(len(base))) if prior else cov_data
     solver.seconds = time.perf_counter() - t0
     values = {nm: 0.0 for nm in pr.names}
     std = {}
@@ -213,15 +243,22 @@ def _fit(config: Config, meas: Measurements, method: str, names) -> CalibrationR
     for i, nm in enumerate(idf.base):
         values[nm] = float(x[i] * to_user[i])
         std[nm] = float(np.sqrt(max(cov[i, i], 0.0)) * to_user[i])
-    poor = {nm: float(np.sqrt(max(cov[i, i], 0.0))) for i, nm in enumerate(idf.base)
-            if np.sqrt(max(cov[i, i], 0.0)) > POOR_FACTOR}
-    dof = pr.m - (lin.effective_parameters if method == "linear" else len(base))
+    # Poorly determined is what the data alone leave open, whatever the prior makes of it.
+    cov_alone = lin.covariance if method == "linear" else cov_data
+    std_alone = {nm: float(np.sqrt(max(cov_alone[i, i], 0.0)) * to_user[i]) for i, nm in enumerate(idf.base)}
+    poor = {nm: float(np.sqrt(max(cov_alone[i, i], 0.0))) for i, nm in enumerate(idf.base)
+            if np.sqrt(max(cov_alone[i, i], 0.0)) > POOR_FACTOR}
+    if method == "linear":
+        dof = pr.m - lin.effective_parameters
+    else:
+        s2 = np.linalg.eigvalsh(JtWJ)
+        dof = pr.m - (float(np.sum(s2 / (s2 + prior))) if prior else len(base))
     J_final = A0 if method == "linear" else J
     residuals, flagged = _residual_report(pr, ev.r, dof, J_final)
     result = CalibrationResult(config=config, method=method, names=pr.names, identifiability=idf, values=values,
                                std=std, solver=solver, residuals=residuals, flagged=flagged,
                                linearisation_bias=bias, covariance_scaled=cov, poorly_determined=poor,
-                               registration_estimate=pr.registration_estimate)
+                               registration_estimate=pr.registration_estimate, std_without_prior=std_alone)
     result.model = ManipulatorModel(config, tuple((n, values[n]) for n in idf.base),
                                     tuple((n, std[n]) for n in idf.base))
     return result
@@ -307,18 +344,20 @@ def _closing_start(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev0:
     return np.zeros_like(x), ev0
 
 
-def _gauss_newton(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev: Evaluation, max_iter: int):
-    """Damped Gauss-Newton from ``x`` (scaled base parameters) whose closed evaluation is ``ev``."""
-    cost = float(ev.r @ ev.r)
+def _gauss_newton(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev: Evaluation, max_iter: int,
+                  prior: float = 0.0):
+    """Damped Gauss-Newton from ``x`` (scaled base parameters) whose closed evaluation is ``ev``,
+    on |r|^2 + prior |x|^2 (the tolerance prior; 0: plain least squares)."""
+    cost = float(ev.r @ ev.r) + prior * float(x @ x)
     lam = 0.0
     status, k = "maximum iterations reached", 0
     for k in range(1, max_iter + 1):
         J = pr.jacobian(_expand(x, base, pr), ev)[:, base] * pr.tol[base]
-        JtJ, g = J.T @ J, J.T @ ev.r
+        JtJ, g = J.T @ J + prior * np.eye(len(x)), J.T @ ev.r + prior * x
         while True:
             step = -np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ)), g)
             trial = pr.evaluate(_expand(x + step, base, pr), z0=ev.z, check=False)
-            new_cost = float(trial.r @ trial.r)
+            new_cost = float(trial.r @ trial.r) + prior * float((x + step) @ (x + step))
             # A step to where some pose cannot close (NaN) is refused like an uphill one.
             if np.isfinite(new_cost) and new_cost <= cost * (1 + 1e-12):
                 break

@@ -88,6 +88,36 @@ class SVDSystem:
         kappa = np.where(moving, kappa, -np.inf)
         return float(grid[int(np.argmax(kappa))])
 
+    def log_evidence(self, alpha: float) -> float:
+        """log p(b | alpha) up to a constant, for b = A x + n, x ~ N(0, I / alpha), n ~ N(0, I).
+
+        With b's covariance C = I + A A^T / alpha: -(b^T C^-1 b + log det C) / 2, from the SVD.
+        """
+        s2 = self.s ** 2
+        fit = float(np.sum(self.beta ** 2 * alpha / (alpha + s2))) + self.outside
+        return -0.5 * (fit + float(np.sum(np.log1p(s2 / alpha))))
+
+    def alpha_evidence(self) -> float:
+        """The alpha of largest evidence (empirical Bayes), searched in log alpha and refined.
+
+        The search reaches six decades above the largest s^2: data that barely see the parameters
+        rightly give a prior stronger than all of them.
+        """
+        grid = self.alpha_grid()
+        grid = np.concatenate([grid, grid[-1] * np.logspace(0, 6, 121)[1:]])
+        e = np.array([self.log_evidence(a) for a in grid])
+        k = int(np.argmax(e))
+        lo, hi = np.log(grid[max(k - 1, 0)]), np.log(grid[min(k + 1, len(grid) - 1)])
+        phi = (np.sqrt(5) - 1) / 2
+        a, b = lo, hi
+        for _ in range(40):
+            c, d = b - phi * (b - a), a + phi * (b - a)
+            if self.log_evidence(np.exp(c)) > self.log_evidence(np.exp(d)):
+                b = d
+            else:
+                a = c
+        return float(np.exp(0.5 * (a + b)))
+
     def covariance(self, alpha: float) -> np.ndarray:
         """(A^T A + alpha I)^-1 A^T A (A^T A + alpha I)^-1, for unit-variance data."""
         f = self.filters(alpha)

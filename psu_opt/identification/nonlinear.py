@@ -109,12 +109,15 @@ def _solver(model: MeasurementModel, sigma: float, orientation: bool, index: tup
     Z = cs.MX.sym("Z", 18, n_poses)
     n_y = pose_f.size1_in(3)
     n_w = pose_f.size1_in(4)
-    p = cs.MX.sym("p", 3 * n_poses + (n_y + n_w) * n_poses)
+    # Data enter as parameters: actuator values, readings, reading weights, and the prior weight.
+    p = cs.MX.sym("p", 3 * n_poses + (n_y + n_w) * n_poses + 1)
     D = cs.reshape(p[: 3 * n_poses], 3, n_poses)
     Y = cs.reshape(p[3 * n_poses: (3 + n_y) * n_poses], n_y, n_poses)
-    W = cs.reshape(p[(3 + n_y) * n_poses:], n_w, n_poses)
+    W = cs.reshape(p[(3 + n_y) * n_poses: (3 + n_y + n_w) * n_poses], n_w, n_poses)
+    prior = p[-1]
     G, S = pose_f.map(n_poses, MAP_MODE, MAP_WORKERS)(Z, D, cs.repmat(x, 1, n_poses), Y, W)
-    f = 0.5 * cs.sum2(cs.sum1(robust_rho(S, loss, c)))
+    # The tolerance prior: x ~ N(0, I / prior) in tolerance units, i.e. + prior/2 |x|^2.
+    f = 0.5 * cs.sum2(cs.sum1(robust_rho(S, loss, c))) + 0.5 * prior * cs.sumsqr(x)
     nlp = {"x": cs.vertcat(x, cs.vec(Z)), "p": p, "f": f, "g": cs.vec(G)}
     opts = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "tol": IPOPT_TOL,
                                           "max_iter": max_iter, "mu_strategy": "adaptive",
@@ -126,8 +129,10 @@ def _solver(model: MeasurementModel, sigma: float, orientation: bool, index: tup
 
 
 def solve_nonlinear(problem: CalibrationProblem, base_idx: np.ndarray, x0: np.ndarray,
-                    z0: np.ndarray, bound: float) -> NonlinearOutcome:
-    """IPOPT from (x0 scaled base parameters, z0 (P, 18) joints); returns the scaled solution."""
+                    z0: np.ndarray, bound: float, prior_weight: float = 0.0) -> NonlinearOutcome:
+    """IPOPT from (x0 scaled base parameters, z0 (P, 18) joints); returns the scaled solution.
+
+    ``prior_weight`` lambda adds the tolerance prior lambda/2 |x|^2 (0: none)."""
     opts = problem.config.identification
     index = tuple(int(i) for i in problem.index[base_idx])
     tol = tuple(float(t) for t in problem.tol[base_idx])
@@ -140,7 +145,7 @@ def solve_nonlinear(problem: CalibrationProblem, base_idx: np.ndarray, x0: np.nd
     else:
         Y = problem.Y.reshape(P, -1)
         W = problem.mask.astype(float)
-    p = np.concatenate([problem.meas.d_mm.ravel(), Y.ravel(), W.ravel()])
+    p = np.concatenate([problem.meas.d_mm.ravel(), Y.ravel(), W.ravel(), [prior_weight]])
     nx = len(index)
     lbx = np.concatenate([-bound * np.ones(nx), -np.inf * np.ones(18 * P)])
     ubx = -lbx

@@ -33,6 +33,9 @@ class SolverStatus:
     bound_multiple: float | None = None
     #: Linear method only: whether the Gauss-Newton run behind the stated linearisation bias converged.
     bias_converged: bool | None = None
+    #: The tolerance prior (iterated and nonlinear): its weight lambda, x ~ N(0, I / lambda) in
+    #: tolerance units, chosen by the evidence; None without a prior.
+    prior_weight: float | None = None
 
     def to_dict(self) -> dict:
         return _without_none(dataclasses.asdict(self))
