@@ -48,9 +48,11 @@ POOR_FACTOR = 1.0
 CHI3_MEDIAN = 1.5382
 #: Gross-reading rejection: at most this many rounds of snooping and refitting.
 MAX_REJECTION_ROUNDS = 3
-#: The tolerance prior's weight is chosen again at the solution; the solve is repeated while it
-#: moves by more than this factor, at most PRIOR_PASSES solves in all.
-PRIOR_REFIT = 1.25
+#: The tolerance prior's weight is chosen again at the solution; the solve is repeated with the
+#: new weight only where the evidence prefers it to the one used by more than this (log units),
+#: at most PRIOR_PASSES solves in all. The evidence is flat near its peak, and weights it can
+#: hardly tell apart give estimates well within their sigma.
+PRIOR_EVIDENCE_NATS = 0.5
 PRIOR_PASSES = 3
 #: The iterated solve stops when the largest scaled step falls below this.
 STEP_TOL = 1e-11
@@ -157,6 +159,18 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
     return result
 
 
+def _evidence_weight(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev: Evaluation,
+                     current: float | None = None):
+    """The prior weight of largest evidence for the model linearised at ``x`` (r(x') ~ J x' - b);
+    with ``current``, also how much more evidence (log units) it has than ``current``."""
+    J = pr.jacobian(_expand(x, base, pr), ev)[:, base] * pr.tol[base]
+    system = SVDSystem(J, J @ x - ev.r)
+    best = system.alpha_evidence()
+    if current is None:
+        return best
+    return best, system.log_evidence(best) - system.log_evidence(current)
+
+
 def _solve(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev: Evaluation, method: str, prior: float,
            solver: SolverStatus, idf: Identifiability) -> tuple[np.ndarray, Evaluation]:
     """One iterated or nonlinear solve from ``x`` with prior weight ``prior``; fills ``solver``."""
@@ -218,15 +232,14 @@ def _fit(config: Config, meas: Measurements, method: str, names) -> CalibrationR
         solver.bias_converged = bias_converged
         cov = lin.covariance
     else:
-        prior = SVDSystem(A0, -ev0.r).alpha_evidence() if opts.prior == "tolerance" else 0.0
+        prior = _evidence_weight(pr, base, x, ev) if opts.prior == "tolerance" else 0.0
         for _ in range(PRIOR_PASSES):
             x, ev = _solve(pr, base, x, ev, method, prior, solver, idf)
             if opts.prior != "tolerance":
                 break
             # The weight again, from the model linearised at this solution: r(x') ~ J x' - b.
-            J = pr.jacobian(_expand(x, base, pr), ev)[:, base] * tol_b
-            again = SVDSystem(J, J @ x - ev.r).alpha_evidence()
-            if abs(np.log(again / prior)) < np.log(PRIOR_REFIT):
+            again, gain = _evidence_weight(pr, base, x, ev, prior)
+            if gain < PRIOR_EVIDENCE_NATS:
                 break
             prior = again
         solver.prior_weight = prior if opts.prior == "tolerance" else None
