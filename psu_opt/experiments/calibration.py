@@ -170,10 +170,12 @@ def _value_row(setup: _Setup, fits: Fits, name: str, truth: dict[str, float]) ->
     paper = PAPER_TABLE5.get(name, ("—", "—"))
     row = [setup.cat.entry(name).symbol, setup.given.get(name, 0.0), truth.get(name, "not identifiable"), *paper]
     for m in setup.methods:
-        if name in truth:
-            a, b = fits[(m, "clean")].values[name], fits[(m, "noisy")].values[name]
+        clean, noisy = fits[(m, "clean")], fits[(m, "noisy")]
+        # A fit that rejected readings may have fixed another member of a dependent group.
+        if name in truth and name in clean.std and name in noisy.std:
+            a, b = clean.values[name], noisy.values[name]
             rel = abs(b - truth[name]) / abs(truth[name]) if truth[name] else float("nan")
-            row += [a, b, rel, fits[(m, "noisy")].std[name]]
+            row += [a, b, rel, noisy.std[name]]
         else:
             row += ["fixed 0", "fixed 0", "—", "—"]
     return row

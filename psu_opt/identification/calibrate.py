@@ -136,7 +136,8 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
              names: list[str] | str | None = None, reject: bool = True) -> CalibrationResult:
     """Identify the errors of ``config``'s parameter set (or ``names``) from ``meas``.
 
-    Gross readings are rejected unless ``reject`` is False: the fit is searched for readings more
+    Gross readings are rejected unless ``reject`` is False (or the method is ``linear``): the fit
+    is searched for readings more
     than ``flag_sigma`` off by data snooping (one at a time, each against the fit without the ones
     found before), those are dropped, and the fit is repeated on the rest, for at most
     MAX_REJECTION_ROUNDS rounds. The result lists them (``rejected``) and carries a verdict.
@@ -147,7 +148,9 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
     check_readings(_enough_rows(CalibrationProblem(config, meas, names)))
     n_readings = meas.n_readings
     result, rejected = _fit(config, meas, method, names), []
-    for _ in range(MAX_REJECTION_ROUNDS if reject else 0):
+    # The one-shot linear estimate carries its linearisation bias in its residuals, which would
+    # read as gross readings; it rejects nothing.
+    for _ in range(MAX_REJECTION_ROUNDS if reject and method != "linear" else 0):
         if not result.flagged:
             break
         rejected += result.flagged
