@@ -100,6 +100,47 @@ def _cmd_simulate(args) -> None:
           f"(seed {args.seed}, {len(errors)} given errors)")
 
 
+def _cmd_validate(args) -> None:
+    from psu_opt.config import load_config
+    from psu_opt.measurement import read_measurements
+    from psu_opt.model import load_model
+    from psu_opt.validation import validate
+
+    model = load_model(args.model)
+    meas = read_measurements(args.data, model.config)
+    station = load_config(args.registration).tracker.registration if args.registration else None
+    val = validate(model, meas, args.estimate_registration or "model", station)
+    for line in validation_lines(val, model.describe(), verbose=args.verbose):
+        print(line)
+    if args.report:
+        from psu_opt.experiments.validation_report import write_validation_report
+
+        write_validation_report(args.report, val, model, args)
+        print(f"wrote report to {Path(args.report) / 'report.md'}")
+    if args.strict and val.warnings:
+        raise FitRefused(f"{args.data}: {len(val.warnings)} warning(s) under --strict (listed above)", 4)
+
+
+def validation_lines(val, what: str, verbose: bool = False) -> list[str]:
+    """What ``validate`` prints: the data, the before/after figures, the noise check, the verdict."""
+    a, b = val.after, val.before
+    out = [f"{val.source}: {len(val.pose_ids)} poses ({val.kind}), {what}; registration: {val.registration}",
+           f"orientation error, measured against predicted: max {b.geodesic_max_deg:.4g} deg with the nominal "
+           f"model, {a.geodesic_max_deg:.4g} deg with this one (RMS {b.geodesic_rms_deg:.4g} and {a.geodesic_rms_deg:.4g})",
+           f"  max |dpsi|, |dtheta|, |dphi|: before {', '.join(f'{v:.4g}' for v in b.max_abs_deg)}; "
+           f"after {', '.join(f'{v:.4g}' for v in a.max_abs_deg)} deg",
+           f"residual RMS {val.rms:.4g} {val.unit} per reading against sigma {val.sigma:.3g} {val.unit} per "
+           f"coordinate (chi2/dof {val.chi2_per_dof:.3g})"]
+    shown = val.rejected if verbose else val.rejected[:10]
+    if val.rejected:
+        out.append(f"gross, left out of the figures: {len(val.rejected)} reading(s)")
+        out += [f"  {w}: {s:.1f} sigma" for w, s in shown]
+        if len(shown) < len(val.rejected):
+            out.append(f"  ... {len(val.rejected) - len(shown)} more (-v lists them)")
+    out += [f"WARNING: {w}" for w in val.warnings]
+    return out
+
+
 def _cmd_register(args) -> None:
     import yaml
 
@@ -208,6 +249,17 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--seed", type=int, default=0, help="seed of the candidate sample (default 0)")
     q.add_argument("--candidates", type=int, default=300, help="random workspace candidates (default 300)")
     q.set_defaults(func=_cmd_plan)
+
+    v = sub.add_parser("validate", help="check a model against new measurements it was not fitted on")
+    v.add_argument("model", help="calibrated model (YAML) or a plain config for the nominal model")
+    v.add_argument("data", help="measurement CSV (target readings or orientation-only rows)")
+    v.add_argument("--report", default=None, help="directory for report.md, a PNG and results.json")
+    v.add_argument("--registration", default=None,
+                   help="config whose tracker registration these data were taken with (from psu-opt register)")
+    v.add_argument("--estimate-registration", choices=("translation", "full"), default=None,
+                   help="estimate this station's registration from the data, the model's errors held")
+    v.add_argument("--strict", action="store_true", help="exit 4 when the check has warnings")
+    v.set_defaults(func=_cmd_validate)
 
     g = sub.add_parser("register", help="best-fit tracker registration from readings of base reference points")
     g.add_argument("config", help="config YAML with tracker.base_points_mm (base-frame coordinates)")

@@ -6,15 +6,18 @@ Orientation errors are reported as the geodesic angle (the honest single number)
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.stats import chi2
 
 from psu_opt.compensation import commands, predict_rotations
 from psu_opt.identification import identify
+from psu_opt.identification.calibrate import CHI3_MEDIAN, identify_registration
 from psu_opt.kinematics import geodesic_angle_np, nominal_model
-from psu_opt.kinematics.rotation import angle_errors_deg, angles_deg_for_output, angles_from_matrix_np
-from psu_opt.measurement import OrientationMeasurements
+from psu_opt.kinematics.rotation import angle_errors_deg, angles_deg_for_output, angles_from_matrix_np, vee_np
+from psu_opt.measurement import OrientationMeasurements, orientation_std_rad
 from psu_opt.model import ManipulatorModel
 
 
@@ -134,3 +137,101 @@ def leave_one_out(config, meas: OrientationMeasurements, names, method: str = "i
     in_pred = predict_rotations(full.model, meas.d_mm)
     return CrossValidation(held_out=pose_errors(R_meas, predicted), in_sample=pose_errors(R_meas, in_pred),
                            predicted_deg=angles_deg_for_output(angles_from_matrix_np(predicted)), fits=[full] + fits)
+
+
+# ---- new measurements against a model (psu-opt validate) ----------------------------------------
+
+@dataclass
+class Validation:
+    """A model checked against readings it was not fitted on.
+
+    ``after`` and ``before`` are the orientation errors, measured against predicted, of the model
+    and of the nominal model; ``rms`` is the RMS per reading of the kept readings (mm for target
+    readings, deg for orientations) against the stated ``sigma``; ``rejected`` are the readings
+    left out as gross (file:line, size in sigma), ``warnings`` the verdict.
+    """
+
+    source: str
+    kind: str
+    pose_ids: tuple[str, ...]
+    predicted_deg: np.ndarray
+    measured_deg: np.ndarray
+    after: PoseErrors
+    before: PoseErrors
+    unit: str
+    rms: float
+    sigma: float
+    chi2_per_dof: float
+    dof: int
+    rejected: list[tuple[str, float]]
+    warnings: list[str]
+    registration: str
+
+
+def validate(model: ManipulatorModel, meas, registration: str = "model", station=None) -> Validation:
+    """Check ``model`` against new measurements ``meas`` (target readings or orientation-only).
+
+    ``registration``: ``model`` (the model's own), ``translation`` or ``full`` (estimated from
+    these readings with the model's errors held, for a tracker that was moved; the model is then
+    judged with six (or three) parameters fitted to the same data, a small optimism). ``station``
+    is a registration to start from (for example from ``psu-opt register``).
+    """
+    fitted = 0
+    if registration in ("translation", "full"):
+        model = identify_registration(model, meas, registration, station)[0]
+        fitted = 3 if registration == "translation" else 6
+    elif station is not None:
+        model = dataclasses.replace(model, registration=station)
+    nominal = dataclasses.replace(ManipulatorModel.nominal(model.config), registration=model.registration)
+    labels = [meas.pose_where(k) for k in range(meas.n_poses)]
+    R_pred = predict_rotations(model, meas.d_mm, labels)
+    R_nom = predict_rotations(nominal, meas.d_mm, labels)
+    if isinstance(meas, OrientationMeasurements):
+        R_meas = model.kinematics.rotations(np.radians(meas.angles_deg))
+        sigma = np.degrees(orientation_std_rad(model.config))
+        res = np.degrees(vee_np(np.swapaxes(R_meas, 1, 2) @ R_pred))
+        where = labels
+        unit = "deg"
+    else:
+        pts, _, _ = model.measurement.predict(meas.d_mm, model.eps, labels=labels)
+        Y, mask = meas.points_array(model.measurement.n_targets)
+        R_meas = model.measurement.frame_of_readings(np.where(mask[:, :, None], Y, pts), model.eps)
+        res = (Y - pts)[mask]
+        sigma = model.config.tracker.noise_std_mm
+        names = model.config.tracker.target_names
+        lines = {(int(p), int(t)): int(ln) for p, t, ln in zip(meas.reading_pose, meas.reading_target, meas.reading_lines)}
+        P, T = mask.shape
+        where = [f"{meas.source}:{lines[(p, t)]} (pose {meas.pose_ids[p]}, target {names[t]})"
+                 for p in range(P) for t in range(T) if mask[p, t]]
+        unit = "mm"
+    norms = np.linalg.norm(res, axis=1) / sigma
+    scale = max(1.0, float(np.median(norms)) / CHI3_MEDIAN)
+    flag = model.config.identification.flag_sigma * scale
+    gross = norms > flag
+    kept = norms[~gross]
+    dof = int(res.shape[1] * len(kept)) - fitted
+    chi2_dof = float(np.sum(kept ** 2) / max(dof, 1))
+    val = Validation(source=meas.source, kind=meas.kind, pose_ids=tuple(meas.pose_ids),
+                     predicted_deg=angles_deg_for_output(angles_from_matrix_np(R_pred)),
+                     measured_deg=angles_deg_for_output(angles_from_matrix_np(R_meas)),
+                     after=pose_errors(R_meas, R_pred), before=pose_errors(R_meas, R_nom), unit=unit,
+                     rms=float(np.sqrt(np.mean(kept ** 2))) * sigma, sigma=float(sigma), chi2_per_dof=chi2_dof,
+                     dof=dof, rejected=[(w, float(n)) for w, n, g in zip(where, norms, gross) if g], warnings=[],
+                     registration=registration)
+    val.warnings = _validation_warnings(val, len(norms))
+    return val
+
+
+def _validation_warnings(val: Validation, n: int) -> list[str]:
+    out = []
+    if val.dof >= 1:
+        lo, hi = chi2.ppf([5e-5, 1 - 5e-5], val.dof) / val.dof
+        if not lo <= val.chi2_per_dof <= hi:
+            out.append(f"the model does not predict these readings to the stated noise: chi2/dof "
+                       f"{val.chi2_per_dof:.3g} outside {lo:.3g}-{hi:.3g} (RMS {val.rms:.4g} {val.unit} per reading "
+                       f"against sigma {val.sigma:.3g} {val.unit} per coordinate)"
+                       + ("; if the tracker was moved, give its registration (--registration) or estimate it "
+                          "(--estimate-registration)" if val.registration == "model" and val.unit == "mm" else ""))
+    if len(val.rejected) > 3 and len(val.rejected) > 0.02 * n:
+        out.append(f"{len(val.rejected)} of {n} readings are gross (more than the snooping threshold off)")
+    return out

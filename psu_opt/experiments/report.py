@@ -84,12 +84,15 @@ class Report:
         with atomic_directory(out) as tmp:
             for filename, _, draw in self.figures:
                 draw(tmp / filename)
-            body = [f"# {self.title}", self._provenance_md(provenance)] + self.sections
+            # An experiment's report says which experiment file it ran; a command's, what it read.
+            intro = self._provenance_md(provenance) if "experiment" in provenance else provenance["summary"]
+            body = [f"# {self.title}", intro] + self.sections
             (tmp / "report.md").write_text("\n\n".join(body) + "\n")
             results = {"provenance": provenance, **self.results}
             (tmp / "results.json").write_text(json.dumps(_jsonable(results), indent=2) + "\n")
             (tmp / "config.yaml").write_text(config_text)
-            (tmp / "experiment.yaml").write_text(yaml.safe_dump(_jsonable(provenance["experiment"]), sort_keys=False))
+            if "experiment" in provenance:
+                (tmp / "experiment.yaml").write_text(yaml.safe_dump(_jsonable(provenance["experiment"]), sort_keys=False))
         return out
 
     @staticmethod

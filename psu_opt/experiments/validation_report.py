@@ -1,0 +1,58 @@
+"""The report of ``psu-opt validate --report DIR``: a model against new measurements.
+
+Every figure in the text is formatted from the same numbers that go to ``results.json``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import yaml
+
+from psu_opt import __version__, plots
+from psu_opt.config import config_to_dict
+from psu_opt.experiments.report import Report, markdown_table
+
+HEADER = ["", "max |Δψ|", "max |Δθ|", "max |Δφ|", "max geodesic", "RMS geodesic"]
+
+
+def _row(name: str, e) -> list:
+    return [name, *e.max_abs_deg.tolist(), e.geodesic_max_deg, e.geodesic_rms_deg]
+
+
+def write_validation_report(out_dir: str | Path, val, model, args) -> Path:
+    """report.md, errors.png and results.json for a :class:`~psu_opt.validation.Validation`."""
+    report = Report(title=f"Validation of {model.describe()}")
+    report.text(f"## Data\n\n`{val.source}`: {len(val.pose_ids)} poses, {val.kind} data; tracker registration: "
+                f"{val.registration}. Orientation errors are measured minus predicted, in degrees.")
+    report.text("Table 7 form:\n\n" + markdown_table(HEADER, [_row("before (nominal model)", val.before),
+                                                             _row("after (this model)", val.after)], fmt="{:.4g}"))
+    report.text(f"Residual RMS {val.rms:.4g} {val.unit} per reading against the stated σ {val.sigma:.3g} "
+                f"{val.unit} per coordinate: χ²/dof {val.chi2_per_dof:.3g} with {val.dof} degrees of freedom.")
+    if val.rejected:
+        report.text("Readings left out of the figures as gross:\n\n" +
+                    markdown_table(["reading", "size (σ)"], [[w, s] for w, s in val.rejected], fmt="{:.1f}"))
+    if val.warnings:
+        report.text("\n".join(f"- **Warning:** {w}" for w in val.warnings))
+    rows = [[p, *val.measured_deg[k], *val.predicted_deg[k], val.before.geodesic_deg[k], val.after.geodesic_deg[k]]
+            for k, p in enumerate(val.pose_ids)]
+    report.text("Per pose:\n\n" + markdown_table(["pose", "ψ measured", "θ measured", "φ measured", "ψ predicted",
+                                                  "θ predicted", "φ predicted", "geodesic before", "geodesic after"],
+                                                 rows, fmt="{:.4f}"))
+    labels = list(val.pose_ids)
+    report.figure("errors.png", "Orientation error per pose, nominal model against this one",
+                  lambda p: plots.error_curves(p, labels, {"before": val.before.angles_deg, "after": val.after.angles_deg},
+                                               {"before": val.before.geodesic_deg, "after": val.after.geodesic_deg}))
+    report.results.update({
+        "data": val.source, "kind": val.kind, "registration": val.registration, "poses": list(val.pose_ids),
+        "before": val.before.summary(), "after": val.after.summary(), "rms": val.rms, "unit": val.unit,
+        "sigma": val.sigma, "chi2_per_dof": val.chi2_per_dof, "dof": val.dof,
+        "rejected": [{"where": w, "sigma": s} for w, s in val.rejected], "warnings": val.warnings,
+        "measured_deg": val.measured_deg, "predicted_deg": val.predicted_deg,
+    })
+    provenance = {"command": "validate", "model": str(args.model), "data_file": str(args.data),
+                  "registration_from": args.registration, "estimate_registration": args.estimate_registration,
+                  "version": __version__,
+                  "summary": f"`psu-opt validate {args.model} {args.data}`, psu_opt {__version__}; the model's "
+                             "configuration is in `config.yaml`, the figures below also in `results.json`."}
+    return report.write(out_dir, provenance, yaml.safe_dump(config_to_dict(model.config), sort_keys=False))

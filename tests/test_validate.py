@@ -1,0 +1,102 @@
+"""psu-opt validate: a model against measurements it was not fitted on."""
+
+import dataclasses
+import json
+import re
+
+import numpy as np
+import pytest
+
+from psu_opt.cli import main
+from psu_opt.config import config_to_dict
+from psu_opt.errors.catalog import build_catalog
+from psu_opt.identification import identify
+from psu_opt.kinematics.rotation import rot_np
+from psu_opt.measurement import simulate, write_measurements
+from psu_opt.model import ManipulatorModel
+from psu_opt.validation import validate
+from tests.conftest import TABLE5_GIVEN, workspace_poses
+
+
+@pytest.fixture(scope="module")
+def fitted(cfg):
+    truth = ManipulatorModel(cfg, tuple(TABLE5_GIVEN.items()))
+    meas = simulate(cfg, workspace_poses(cfg, 40, seed=61), truth.eps, np.random.default_rng(62))
+    xyz = meas.xyz_mm.copy()
+    xyz[[10, 50]] += [1.5, 0.0, 0.0]
+    meas = dataclasses.replace(meas, xyz_mm=xyz)
+    return truth, meas, identify(cfg, meas, "nonlinear", "paper-26")
+
+
+def test_in_sample_it_reproduces_the_fit(fitted):
+    _, meas, fit = fitted
+    val = validate(fit.model, meas)
+    assert [w for w, _ in val.rejected] == [f.where for f in fit.rejected] and len(val.rejected) == 2
+    assert val.rms == pytest.approx(fit.residuals.rms, rel=1e-6)
+    assert val.warnings == []
+
+
+def test_fresh_data_from_the_same_machine_agree_with_the_noise(cfg, fitted):
+    truth, _, fit = fitted
+    fresh = simulate(cfg, workspace_poses(cfg, 30, seed=63), truth.eps, np.random.default_rng(64))
+    val = validate(fit.model, fresh)
+    assert val.warnings == [] and 0.7 < val.chi2_per_dof < 1.3
+    assert val.after.geodesic_max_deg < 0.1 * val.before.geodesic_max_deg
+
+
+def test_data_from_another_machine_do_not_and_the_verdict_says_so(cfg, fitted):
+    _, _, fit = fitted
+    other = ManipulatorModel(cfg, tuple({**TABLE5_GIVEN, "dl_2": 1.3, "dx01_3": 0.4}.items()))
+    val = validate(fit.model, simulate(cfg, workspace_poses(cfg, 30, seed=65), other.eps, np.random.default_rng(66)))
+    assert any("does not predict these readings to the stated noise" in w for w in val.warnings), val.warnings
+
+
+def test_a_moved_tracker_needs_its_station_registration(cfg, fitted):
+    truth, _, fit = fitted
+    tr = cfg.tracker
+    moved_cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(
+        tr, registration_rotation=tuple(map(tuple, (rot_np("z", np.radians(0.1)) @ np.array(tr.registration_rotation)).tolist())),
+        registration_translation_mm=tuple((np.array(tr.registration_translation_mm) + [4.0, -2.0, 1.0]).tolist())))
+    moved = ManipulatorModel(moved_cfg, truth.errors)
+    data = simulate(moved_cfg, workspace_poses(cfg, 30, seed=67), moved.eps, np.random.default_rng(68))
+    stale = validate(fit.model, data)
+    assert any("--estimate-registration" in w for w in stale.warnings)
+    station = validate(fit.model, data, "full")
+    assert station.warnings == [] and station.after.geodesic_max_deg < 0.2 * stale.after.geodesic_max_deg
+
+
+def test_orientation_data_are_validated_too(cfg):
+    truth = ManipulatorModel(cfg, (("frame_g", 0.8), ("dd_1", 0.5), ("dl_2", -0.4)))
+    names = ["frame_g", "dd_1", "dl_2"]
+    meas = simulate(cfg, workspace_poses(cfg, 20, seed=69), truth.eps, np.random.default_rng(70), kind="orientation")
+    fit = identify(cfg, meas, "iterated", names)
+    fresh = simulate(cfg, workspace_poses(cfg, 20, seed=71), truth.eps, np.random.default_rng(72), kind="orientation")
+    val = validate(fit.model, fresh)
+    assert val.unit == "deg" and val.warnings == [] and val.after.geodesic_max_deg < 0.02
+
+
+def test_the_command_prints_and_reports_the_same_numbers(cfg, fitted, tmp_path, capsys):
+    truth, _, fit = fitted
+    model, data, rep = tmp_path / "m.yaml", tmp_path / "fresh.csv", tmp_path / "rep"
+    fit.model.save(model)
+    fresh = simulate(cfg, workspace_poses(cfg, 12, seed=73), truth.eps, np.random.default_rng(74))
+    write_measurements(data, fresh, cfg.tracker.target_names)
+    assert main(["validate", str(model), str(data), "--report", str(rep)]) == 0
+    out = capsys.readouterr().out
+    res = json.loads((rep / "results.json").read_text())
+    text = (rep / "report.md").read_text()
+    assert f"residual RMS {res['rms']:.4g} mm per reading" in out and f"Residual RMS {res['rms']:.4g} mm" in text
+    assert f"{res['after']['geodesic_max_deg']:.4g} deg with this one" in out
+    assert (rep / "errors.png").stat().st_size > 1000 and "errors.png" in text
+    assert len(re.findall(r"^\| \d+ \|", text, flags=re.M)) == 12
+
+
+def test_strict_validation_exits_4_on_a_warning(cfg, fitted, tmp_path, capsys):
+    _, _, fit = fitted
+    model, data = tmp_path / "m.yaml", tmp_path / "other.csv"
+    fit.model.save(model)
+    other = ManipulatorModel(cfg, tuple({**TABLE5_GIVEN, "dl_2": 1.3}.items()))
+    write_measurements(data, simulate(cfg, workspace_poses(cfg, 12, seed=75), other.eps, np.random.default_rng(76)),
+                       cfg.tracker.target_names)
+    assert main(["validate", str(model), str(data), "--strict"]) == 4
+    assert "WARNING: the model does not predict" in capsys.readouterr().out
