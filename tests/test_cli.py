@@ -94,7 +94,7 @@ def test_simulate_calibrate_compensate_predict(tmp_path, capsys):
     config = _write(tmp_path / "cfg.yaml", yaml.safe_dump(doc))
     assert main(["simulate", str(config), str(poses), "--errors", str(errors), "--out", str(data),
                  "--seed", "4", "--noise-mm", "0"]) == 0
-    assert main(["calibrate", str(config), str(data), "--out", str(model), "--method", "iterated"]) == 0
+    assert main(["-v", "calibrate", str(config), str(data), "--out", str(model), "--method", "iterated"]) == 0
     out = capsys.readouterr().out
     # The full set plus the registration's translation (the default): the data see reg_x and
     # reg_y, and reg_z takes up dh, which the gauge fixes.

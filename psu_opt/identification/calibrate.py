@@ -54,6 +54,8 @@ MAX_REJECTION_ROUNDS = 3
 #: hardly tell apart give estimates well within their sigma.
 PRIOR_EVIDENCE_NATS = 0.5
 PRIOR_PASSES = 3
+#: Poorly determined parameters the default summary names (the worst first).
+POOR_SHOWN = 3
 #: The iterated solve stops when the largest scaled step falls below this.
 STEP_TOL = 1e-11
 
@@ -91,17 +93,24 @@ class CalibrationResult:
         return self.verdict is not None and self.verdict.converged and not self.verdict.warnings
 
     def lines(self, verbose: bool = False) -> list[str]:
-        """A short human summary, as ``calibrate`` prints it; ``verbose`` lists every rejected reading."""
+        """The summary ``calibrate`` prints: about a dozen lines, or with ``verbose`` every
+        dependent combination, poorly determined parameter and rejected reading."""
         idf, sv, r = self.identifiability, self.solver, self.residuals
         out = [f"method {self.method}: {sv.status}, {sv.iterations} iteration(s), {sv.seconds:.2f} s",
                f"identifiable: {idf.rank} of {len(self.names)} parameters "
                f"(condition number {idf.condition_number:.3g} of the tolerance-scaled H)",
                "registration: " + registration_statement(self.registration_estimate, idf.gauge)]
-        out += [f"  {s}" for s in idf.describe()]
+        if verbose:
+            out += [f"  {s}" for s in idf.describe()]
+        elif idf.dependent:
+            out.append(f"  {len(idf.dependent)} fixed at 0 (no effect, or acting only together with others); "
+                       "-v or the model file's 'fixed' says how")
         if self.poorly_determined:
             worst = sorted(self.poorly_determined.items(), key=lambda kv: -kv[1])
-            out.append(f"poorly determined (sigma above {POOR_FACTOR:g} tolerance): "
-                       + ", ".join(f"{n} ({v:.3g}x)" for n, v in worst))
+            shown = worst if verbose else worst[:POOR_SHOWN]
+            out.append(f"poorly determined (sigma above {POOR_FACTOR:g} tolerance, data alone): {len(worst)}"
+                       + (", the worst " if len(shown) < len(worst) else ": ")
+                       + ", ".join(f"{n} ({v:.3g}x)" for n, v in shown))
         if sv.prior_weight is not None:
             out.append(f"tolerance prior: weight {sv.prior_weight:.3g} by the evidence (prior sigma "
                        f"{sv.prior_weight ** -0.5:.3g} tolerances); sigma with and without it in the model file")
