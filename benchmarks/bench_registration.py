@@ -24,11 +24,9 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from paper_case import CONFIG, paper_case
+from paper_case import CONFIG, paper_case, physical_truth
 
 from psu_opt.config import config_to_dict
-from psu_opt.errors.catalog import build_catalog
-from psu_opt.identification.problem import identification_scales
 from psu_opt.kinematics.rotation import rot_np
 from psu_opt.measurement import simulate, write_measurements
 from psu_opt.model import ManipulatorModel, load_model
@@ -43,10 +41,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     cfg, kin, R, rng = paper_case(args.poses, seed=1)
-    cat = build_catalog(cfg)
-    names = cat.subset("paper-18-types") + ["dd_1", "dd_2", "dd_3"]
-    s = 3 * identification_scales(cat, names) / cat.scales(names)
-    truth = dict(zip(names, (s * rng.choice([-1, 1], len(names)) * rng.uniform(0.5, 1, len(names))).tolist()))
+    truth = physical_truth(cfg, rng)
     tr = cfg.tracker
     true_cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(
         tr, registration_rotation=tuple(map(tuple, (rot_np("z", np.radians(0.05)) @ np.array(tr.registration_rotation)).tolist())),

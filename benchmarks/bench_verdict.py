@@ -28,14 +28,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-from paper_case import paper_case
+from paper_case import paper_case, physical_truth
 
 import yaml
 
 from psu_opt.config import config_to_dict
-from psu_opt.errors.catalog import build_catalog
 from psu_opt.identification import identify
-from psu_opt.identification.problem import identification_scales
 from psu_opt.measurement import simulate, write_measurements
 from psu_opt.model import ManipulatorModel
 from psu_opt.validation import compensation_errors
@@ -47,11 +45,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     cfg, kin, R, rng = paper_case(args.poses, seed=1)
-    cat = build_catalog(cfg)
-    names = cat.subset("paper-18-types") + ["dd_1", "dd_2", "dd_3"]
-    s = 3 * identification_scales(cat, names) / cat.scales(names)
-    truth = ManipulatorModel(cfg, tuple(zip(names, (s * rng.choice([-1, 1], len(names)) *
-                                                   rng.uniform(0.5, 1, len(names))).tolist())))
+    truth = ManipulatorModel(cfg, tuple(physical_truth(cfg, rng).items()))
     clean = simulate(cfg, kin.inverse(R), truth.eps, rng)
     xyz = clean.xyz_mm.copy()
     for k in rng.choice(len(xyz), 4, replace=False):

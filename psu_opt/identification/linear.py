@@ -59,20 +59,7 @@ class SVDSystem:
         return top * np.logspace(-ALPHA_DECADES, 0, ALPHA_POINTS)
 
     def alpha_gcv(self) -> float:
-        grid = self.alpha_grid()
-        g = np.array([self.gcv(a) for a in grid])
-        k = int(np.argmin(g))
-        # Refine between the neighbours with a golden-section search in log alpha.
-        lo, hi = np.log(grid[max(k - 1, 0)]), np.log(grid[min(k + 1, len(grid) - 1)])
-        phi = (np.sqrt(5) - 1) / 2
-        a, b = lo, hi
-        for _ in range(40):
-            c, d = b - phi * (b - a), a + phi * (b - a)
-            if self.gcv(np.exp(c)) < self.gcv(np.exp(d)):
-                b = d
-            else:
-                a = c
-        return float(np.exp(0.5 * (a + b)))
+        return _grid_min(lambda a: self.gcv(a), self.alpha_grid())
 
     def alpha_lcurve(self) -> float:
         """Corner of the L-curve (log |r|, log |x|): the point of largest curvature."""
@@ -105,24 +92,28 @@ class SVDSystem:
         """
         grid = self.alpha_grid()
         grid = np.concatenate([grid, grid[-1] * np.logspace(0, 6, 121)[1:]])
-        e = np.array([self.log_evidence(a) for a in grid])
-        k = int(np.argmax(e))
-        lo, hi = np.log(grid[max(k - 1, 0)]), np.log(grid[min(k + 1, len(grid) - 1)])
-        phi = (np.sqrt(5) - 1) / 2
-        a, b = lo, hi
-        for _ in range(40):
-            c, d = b - phi * (b - a), a + phi * (b - a)
-            if self.log_evidence(np.exp(c)) > self.log_evidence(np.exp(d)):
-                b = d
-            else:
-                a = c
-        return float(np.exp(0.5 * (a + b)))
+        return _grid_min(lambda a: -self.log_evidence(a), grid)
 
     def covariance(self, alpha: float) -> np.ndarray:
         """(A^T A + alpha I)^-1 A^T A (A^T A + alpha I)^-1, for unit-variance data."""
         f = self.filters(alpha)
         w = np.where(self.s > 0, f / np.where(self.s > 0, self.s, 1.0), 0.0)
         return (self.Vt.T * w ** 2) @ self.Vt
+
+
+def _grid_min(f, grid: np.ndarray) -> float:
+    """The alpha minimising ``f`` over ``grid``, refined between the best point's neighbours by a
+    golden-section search in log alpha."""
+    k = int(np.argmin([f(a) for a in grid]))
+    a, b = np.log(grid[max(k - 1, 0)]), np.log(grid[min(k + 1, len(grid) - 1)])
+    phi = (np.sqrt(5) - 1) / 2
+    for _ in range(40):
+        c, d = b - phi * (b - a), a + phi * (b - a)
+        if f(np.exp(c)) < f(np.exp(d)):
+            b = d
+        else:
+            a = c
+    return float(np.exp(0.5 * (a + b)))
 
 
 def tikhonov(A: np.ndarray, b: np.ndarray, rule: str | float = "gcv") -> TikhonovSolution:
