@@ -69,6 +69,11 @@ def _cmd_calibrate(args) -> None:
                          "(--accept-unconverged writes it anyway, marked as not converged)", 3)
     result.model.save(args.out)
     print(f"wrote calibrated model to {args.out}" + ("" if verdict.converged else " (NOT CONVERGED)"))
+    if args.report:
+        from psu_opt.experiments.calibration_report import write_calibration_report
+
+        write_calibration_report(args.report, result, meas, args)
+        print(f"wrote report to {Path(args.report) / 'report.md'}")
     if args.strict and verdict.warnings:
         raise FitRefused(f"{args.data}: {len(verdict.warnings)} warning(s) under --strict (listed above); "
                          "the model was written", 4)
@@ -228,6 +233,8 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--strict", action="store_true", help="exit 4 when the fit has warnings")
     k.add_argument("--keep-all-readings", action="store_true",
                    help="do not reject gross readings (they are still flagged)")
+    k.add_argument("--report", default=None,
+                   help="directory for report.md, PNGs and results.json of this calibration")
     k.set_defaults(func=_cmd_calibrate)
 
     s = sub.add_parser("simulate", help="synthetic measurements from the exact erroneous chain")

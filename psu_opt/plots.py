@@ -107,6 +107,38 @@ def identified_bars(path: Path, labels: list[str], given: list[float], recoverab
     _save(fig, path)
 
 
+def workspace_poses(path: Path, poses_deg: dict[str, np.ndarray], theta_max_deg: float) -> None:
+    """Poses over the workspace, like the paper's Fig. 8: tilt direction psi (angle) and tilt
+    theta (radius), coloured by torsion phi; one marker per set of (N, 3) angles in deg."""
+    fig = plt.figure(figsize=(5.2, 4.6))
+    ax = fig.add_subplot(projection="polar")
+    markers = "os^D"
+    for k, (name, a) in enumerate(poses_deg.items()):
+        sc = ax.scatter(np.radians(a[:, 0]), a[:, 1], c=a[:, 2], marker=markers[k % len(markers)], s=22,
+                        cmap="viridis", label=name, edgecolors="k", linewidths=0.3)
+    ax.set_rmax(max(theta_max_deg, max(float(np.max(a[:, 1])) for a in poses_deg.values())))
+    fig.colorbar(sc, ax=ax, shrink=0.75, label="φ (deg)")
+    ax.set_title("poses: ψ around, θ (deg) outwards", fontsize=9)
+    if len(poses_deg) > 1:
+        ax.legend(fontsize=7, loc="lower left", bbox_to_anchor=(-0.15, -0.15))
+    _save(fig, path)
+
+
+def normal_qq(path: Path, values: np.ndarray, label: str) -> None:
+    """Normal QQ plot of normalised residuals (unit variance if the stated noise is right)."""
+    from scipy.stats import norm
+
+    v = np.sort(np.asarray(values, dtype=float).ravel())
+    q = norm.ppf((np.arange(1, len(v) + 1) - 0.5) / len(v))
+    fig, ax = plt.subplots(figsize=(4.6, 4.2))
+    ax.plot(q, v, ".", ms=3)
+    lim = max(abs(q).max(), abs(v).max())
+    ax.plot([-lim, lim], [-lim, lim], color="0.5", lw=0.8)
+    ax.set_xlabel("normal quantile")
+    ax.set_ylabel(label)
+    _save(fig, path)
+
+
 def error_curves(path: Path, labels: list[str], series: dict[str, np.ndarray], geodesic: dict[str, np.ndarray]) -> None:
     """Fig. 13: per-pose angle errors (dpsi, dtheta, dphi) and the geodesic angle for each series."""
     fig, axes = plt.subplots(4, 1, figsize=(9, 8), sharex=True)

@@ -166,6 +166,11 @@ class Validation:
     rejected: list[tuple[str, float]]
     warnings: list[str]
     registration: str
+    #: (n, 3) residuals of every reading in sigma units, and the group each belongs to (its target,
+    #: or "pose" for orientation-only data); the rejected ones included.
+    normalized: np.ndarray | None = None
+    groups: tuple[str, ...] = ()
+    gross: np.ndarray | None = None
 
 
 def validate(model: ManipulatorModel, meas, registration: str = "model", station=None) -> Validation:
@@ -190,7 +195,7 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
         R_meas = model.kinematics.rotations(np.radians(meas.angles_deg))
         sigma = np.degrees(orientation_std_rad(model.config))
         res = np.degrees(vee_np(np.swapaxes(R_meas, 1, 2) @ R_pred))
-        where = labels
+        where, groups = labels, ("pose",) * len(labels)
         unit = "deg"
     else:
         pts, _, _ = model.measurement.predict(meas.d_mm, model.eps, labels=labels)
@@ -203,6 +208,7 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
         P, T = mask.shape
         where = [f"{meas.source}:{lines[(p, t)]} (pose {meas.pose_ids[p]}, target {names[t]})"
                  for p in range(P) for t in range(T) if mask[p, t]]
+        groups = tuple(names[t] for p in range(P) for t in range(T) if mask[p, t])
         unit = "mm"
     norms = np.linalg.norm(res, axis=1) / sigma
     scale = max(1.0, float(np.median(norms)) / CHI3_MEDIAN)
@@ -217,7 +223,7 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
                      after=pose_errors(R_meas, R_pred), before=pose_errors(R_meas, R_nom), unit=unit,
                      rms=float(np.sqrt(np.mean(kept ** 2))) * sigma, sigma=float(sigma), chi2_per_dof=chi2_dof,
                      dof=dof, rejected=[(w, float(n)) for w, n, g in zip(where, norms, gross) if g], warnings=[],
-                     registration=registration)
+                     registration=registration, normalized=res / sigma, groups=groups, gross=gross)
     val.warnings = _validation_warnings(val, len(norms))
     return val
 

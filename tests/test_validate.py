@@ -100,3 +100,28 @@ def test_strict_validation_exits_4_on_a_warning(cfg, fitted, tmp_path, capsys):
                        cfg.tracker.target_names)
     assert main(["validate", str(model), str(data), "--strict"]) == 4
     assert "WARNING: the model does not predict" in capsys.readouterr().out
+
+
+def test_calibrate_report_on_the_readme_data_matches_its_results(tmp_path, capsys):
+    """The README's simulated data: report.md, results.json and every PNG it names, and the numbers
+    in the text are the ones in results.json."""
+    from tests.conftest import PAPER_CONFIG, ROOT
+
+    data, model, rep = tmp_path / "data.csv", tmp_path / "model.yaml", tmp_path / "report"
+    assert main(["simulate", str(PAPER_CONFIG), str(ROOT / "experiments" / "poses_54.csv"), "--errors",
+                 str(ROOT / "experiments" / "table5_errors.yaml"), "--out", str(data), "--seed", "1"]) == 0
+    assert main(["calibrate", str(PAPER_CONFIG), str(data), "--out", str(model), "--report", str(rep)]) == 0
+    out = capsys.readouterr().out
+    assert len(out.strip().splitlines()) <= 16  # the console summary stays short
+    text = (rep / "report.md").read_text()
+    res = json.loads((rep / "results.json").read_text())
+    for png in re.findall(r"\]\(([^)]+\.png)\)", text):
+        assert (rep / png).stat().st_size > 1000, png
+    assert len(re.findall(r"\]\(([^)]+\.png)\)", text)) == 2
+    r = res["residuals"]
+    assert f"RMS {r['rms']:.4g} mm per reading" in text and f"χ²/dof {r['chi2_per_dof']:.3g}" in text
+    for p in res["parameters"]:
+        assert f"| {p['name']} | {p['unit']} | {p['value']:.4g} | {p['std']:.4g} |" in text, p["name"]
+    for pose in r["per_pose"]:
+        assert f"| {pose['pose']} | {pose['rms']:.4g} |" in text
+    assert f"Rank {res['identifiability']['rank']} of" in text

@@ -1,0 +1,107 @@
+"""The report of ``psu-opt calibrate --report DIR`` for the user's own data.
+
+Every number in report.md is formatted from the value that goes to results.json next to it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from psu_opt import __version__, plots
+from psu_opt.compensation import predict_angles_deg
+from psu_opt.config import config_to_dict
+from psu_opt.experiments.report import Report, markdown_table
+from psu_opt.identification.calibrate import registration_statement
+from psu_opt.identification.problem import identification_scales
+from psu_opt.measurement import OrientationMeasurements
+from psu_opt.validation import validate
+
+
+def write_calibration_report(out_dir: str | Path, result, meas, args) -> Path:
+    """report.md, residuals_qq.png, poses.png and results.json for a calibration."""
+    val = validate(result.model, meas)
+    report = Report(title=f"Calibration from {meas.source}")
+    report.text(_summary_text(result, meas))
+    report.text(_residual_text(result, val))
+    report.figure("residuals_qq.png", "Normalised residuals of the kept readings against a normal distribution",
+                  lambda p: plots.normal_qq(p, val.normalized[~val.gross], "residual / σ"))
+    report.text(_parameter_text(result))
+    if result.rejected:
+        report.text("## Readings rejected as gross\n\n" + markdown_table(
+            ["reading", "size (σ)", f"size ({result.residuals.unit})"],
+            [[f.where, f.sigma, f.size] for f in result.rejected], fmt="{:.4g}"))
+    angles = (meas.angles_deg if isinstance(meas, OrientationMeasurements)
+              else predict_angles_deg(result.model, meas.d_mm))
+    report.figure("poses.png", "The measured poses over the workspace (Fig. 8 form)",
+                  lambda p: plots.workspace_poses(p, {"measured": angles}, result.config.workspace.theta_deg[1]))
+    report.text(_identifiability_appendix(result))
+    report.results.update(_results(result, val, angles))
+    provenance = {"command": "calibrate", "config_file": str(args.config), "data_file": str(args.data),
+                  "method": result.method, "version": __version__,
+                  "summary": f"`psu-opt calibrate {args.config} {args.data}`, psu_opt {__version__}; the "
+                             "configuration is in `config.yaml`, every figure below also in `results.json`."}
+    return report.write(out_dir, provenance, yaml.safe_dump(config_to_dict(result.config), sort_keys=False))
+
+
+def _summary_text(result, meas) -> str:
+    sv, idf = result.solver, result.identifiability
+    lines = [f"## Fit\n\n{meas.n_poses} poses, {meas.n_readings} {meas.kind} readings; method `{result.method}`: "
+             f"{sv.status}, {sv.iterations} iteration(s), {sv.seconds:.3g} s. Identifiable: {idf.rank} of "
+             f"{len(result.names)} parameters, condition number {idf.condition_number:.3g} of the tolerance-scaled H.",
+             f"Registration: {registration_statement(result.registration_estimate, idf.gauge)}."]
+    if sv.prior_weight is not None:
+        lines.append(f"Tolerance prior: weight {sv.prior_weight:.3g} by the evidence (prior σ "
+                     f"{sv.prior_weight ** -0.5:.3g} tolerances).")
+    lines += [f"- **Warning:** {w}" for w in result.verdict.warnings] or ["The verdict has no warning."]
+    return "\n\n".join(lines)
+
+
+def _residual_text(result, val) -> str:
+    r = result.residuals
+    rows = [[p.pose, p.rms] for p in r.per_pose]
+    kept = ~val.gross
+    groups = sorted(set(val.groups))
+    per_group = [[g, float(np.sqrt(np.mean(np.sum(val.normalized[kept & (np.array(val.groups) == g)] ** 2, axis=1))))
+                  * r.sigma] for g in groups]
+    return ("## Residuals\n\n"
+            f"RMS {r.rms:.4g} {r.unit} per reading against σ {r.sigma:.3g} {r.unit} per coordinate; χ²/dof "
+            f"{r.chi2_per_dof:.3g} with {r.dof:.4g} degrees of freedom.\n\n"
+            + markdown_table(["pose", f"RMS ({r.unit})"], rows, fmt="{:.4g}") + "\n\n"
+            + markdown_table(["target", f"RMS ({r.unit})"], per_group, fmt="{:.4g}"))
+
+
+def _parameter_rows(result) -> list[list]:
+    cat = result.model.catalog
+    base = result.identifiability.base
+    tol = identification_scales(cat, base) / cat.scales(base)
+    at_bound = set(result.solver.at_bound or [])
+    return [[n, cat.entry(n).unit, result.values[n], result.std[n], result.std_without_prior.get(n, result.std[n]),
+             t, "yes" if n in at_bound else ""] for n, t in zip(base, tol)]
+
+
+def _parameter_text(result) -> str:
+    return ("## Identified parameters\n\nValues and σ in each entry's unit; σ with the prior (if any) and from "
+            "the data alone; the tolerance is the identification scale.\n\n"
+            + markdown_table(["parameter", "unit", "value", "σ", "σ, data alone", "tolerance", "at a bound"],
+                             _parameter_rows(result), fmt="{:.4g}"))
+
+
+def _identifiability_appendix(result) -> str:
+    idf = result.identifiability
+    lines = "\n".join(f"- {s}" for s in idf.describe()) or "- every parameter of the set is identifiable"
+    return (f"## Appendix: identifiability\n\nRank {idf.rank} of {len(result.names)}, condition number "
+            f"{idf.condition_number:.3g}; gauge: {', '.join(idf.gauge) or 'none'}. The parameters fixed at 0:\n\n"
+            + lines)
+
+
+def _results(result, val, angles: np.ndarray) -> dict:
+    r = result.residuals
+    return {"method": result.method, "solver": result.solver.to_dict(), "verdict": result.verdict.to_dict(),
+            "identifiability": result.identifiability.to_dict(), "registration": result.registration_estimate,
+            "residuals": r.to_dict(), "parameters": [dict(zip(["name", "unit", "value", "std", "std_without_prior",
+                                                              "tolerance", "at_bound"], row))
+                                                     for row in _parameter_rows(result)],
+            "rejected": [f.to_dict() for f in result.rejected], "poses_deg": angles}
