@@ -271,7 +271,7 @@ def _compare_text(compare: list[list]) -> str:
 
 
 def _paper_figure(report: Report, meas: OrientationMeasurements, before: PoseErrors, paper_after: PoseErrors,
-                  cv: CrossValidation) -> None:
+                  cv: CrossValidation, theta_max_deg: float) -> None:
     labels = list(meas.pose_ids)
     report.figure("fig13_errors.png", "Orientation errors per test pose (Fig. 13)",
                   lambda p: plots.error_curves(p, labels, {"before": before.angles_deg,
@@ -279,6 +279,8 @@ def _paper_figure(report: Report, meas: OrientationMeasurements, before: PoseErr
                                                            "this model, held out": cv.held_out.angles_deg},
                                                {"before": before.geodesic_deg, "paper after": paper_after.geodesic_deg,
                                                 "this model, held out": cv.held_out.geodesic_deg}))
+    report.figure("poses.png", "The measured poses over the workspace (Fig. 8 form)",
+                  lambda p: plots.workspace_poses(p, {"measured (before)": meas.angles_deg}, theta_max_deg))
 
 
 def run_paper(ctx) -> Report:
@@ -300,7 +302,7 @@ def run_paper(ctx) -> Report:
     compare = _compare_sets(ctx, meas, method)
     if compare:
         report.text(_compare_text(compare))
-    _paper_figure(report, meas, before, paper_after, cv)
+    _paper_figure(report, meas, before, paper_after, cv, cfg.workspace.theta_deg[1])
     # Every leave-one-out fit is checked: one that did not converge is named, and recorded.
     loo = {"all poses": full, **{f"without {meas.pose_ids[k]}": f for k, f in enumerate(cv.fits[1:])}}
     note = unconverged_text(loo)

@@ -17,6 +17,7 @@ from psu_opt.experiments.report import NOT_CONVERGED_MARK, Report, markdown_tabl
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.kinematics import nominal_model
+from psu_opt.kinematics.rotation import angles_deg_for_output
 from psu_opt.measurement import simulate
 from psu_opt.model import ManipulatorModel
 from psu_opt.validation import compensation_errors
@@ -103,7 +104,7 @@ def _planned_design(cfg: Config, judge: _Judge, n: int, criterion: str, candidat
     r = judge(plan.d_mm, 2000)
     better = float(np.mean(plan.value > plan.random_values))
     row = [f"{criterion}-optimal" + ("" if r.converged else f" {NOT_CONVERGED_MARK}"), f"{better:.0%}", *r.cells()]
-    return row, {**r.to_dict(), "solver": plan.solver, "fallback": plan.fallback, "criterion": plan.value, "random_criterion": plan.random_values.tolist(),
+    return row, {**r.to_dict(), "poses_deg": angles_deg_for_output(plan.angles_rad), "solver": plan.solver, "fallback": plan.fallback, "criterion": plan.value, "random_criterion": plan.random_values.tolist(),
                  "condition": plan.condition, "random_condition_median": float(np.median(plan.random_condition))}
 
 
@@ -139,5 +140,8 @@ def run(ctx) -> Report:
     labels = [r[0] for r in rows]
     report.figure("planning_sigma.png", "Mean parameter σ (tolerance units) by design",
                   lambda p: plots.bars(p, labels, np.array([r[2] for r in rows]), "mean σ / tolerance"))
+    planned = {f"{c}-optimal": results[c]["poses_deg"] for c in opt["criteria"]}
+    report.figure("planning_poses.png", "The planned poses over the workspace (Fig. 8 form)",
+                  lambda p: plots.workspace_poses(p, planned, cfg.workspace.theta_deg[1]))
     report.results.update(results)
     return report
