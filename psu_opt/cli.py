@@ -6,6 +6,7 @@ Every user mistake ends as one line on stderr and a non-zero exit status, never 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import sys
 from pathlib import Path
@@ -35,6 +36,11 @@ def _cmd_compensate(args) -> None:
     d = commands(model, np.radians(angles_deg), labels)
     rows = [tuple(a) + tuple(x) for a, x in zip(angles_deg, d)]
     write_csv_atomic(args.out, ANGLE_COLUMNS + JOINT_COLUMNS, rows)
+    if not model.is_nominal:
+        delta = np.abs(d - model.kinematics.inverse_angles(np.radians(angles_deg), labels))
+        k = np.unravel_index(int(np.argmax(delta)), delta.shape)
+        print(f"corrections to the nominal commands (Eq. 3): up to {delta.max():.4g} mm (slider {k[1] + 1}, "
+              f"{labels[k[0]]}), {np.sqrt(np.mean(delta ** 2)):.4g} mm RMS")
     print(f"wrote {len(rows)} commands to {args.out} ({model.describe()})")
 
 
@@ -50,6 +56,15 @@ def _cmd_predict(args) -> None:
     angles_deg = predict_angles_deg(model, d, labels)
     rows = [tuple(x) + tuple(a) for x, a in zip(d, angles_deg)]
     write_csv_atomic(args.out, JOINT_COLUMNS + ANGLE_COLUMNS, rows)
+    if not model.is_nominal:
+        from psu_opt.compensation import predict_rotations
+        from psu_opt.kinematics import geodesic_angle_np
+        from psu_opt.model import ManipulatorModel
+
+        nominal = predict_rotations(ManipulatorModel.nominal(model.config), d, labels)
+        diff = np.degrees(geodesic_angle_np(nominal, predict_rotations(model, d, labels)))
+        print(f"against the nominal model's prediction: up to {diff.max():.4g} deg ({labels[int(np.argmax(diff))]}), "
+              f"{np.sqrt(np.mean(diff ** 2)):.4g} deg RMS")
     print(f"wrote {len(rows)} predicted poses to {args.out} ({model.describe()})")
 
 
@@ -177,14 +192,16 @@ def _read_poses(path):
 
 def _cmd_plan(args) -> None:
     from psu_opt.config import load_config
-    from psu_opt.design import plan_poses
+    from psu_opt.design import PLAN_STEPS, plan_poses
     from psu_opt.io import write_csv_atomic
     from psu_opt.kinematics.rotation import angles_deg_for_output
 
     if args.poses < 1:
         raise InputError(f"--poses: expected a positive number of poses, got {args.poses}")
     config = load_config(args.config)
-    plan = plan_poses(config, args.poses, args.criterion, np.random.default_rng(args.seed), args.candidates)
+    with _progress(len(PLAN_STEPS), "planning", args.quiet) as step:
+        plan = plan_poses(config, args.poses, args.criterion, np.random.default_rng(args.seed), args.candidates,
+                          progress=step)
     rows = [tuple(a) + tuple(x) for a, x in zip(angles_deg_for_output(plan.angles_rad), plan.d_mm)]
     write_csv_atomic(args.out, ANGLE_COLUMNS + JOINT_COLUMNS, rows)
     better = float(np.mean(plan.value > plan.random_values))
@@ -197,10 +214,29 @@ def _cmd_plan(args) -> None:
     print(f"wrote {len(rows)} planned poses to {args.out}")
 
 
+@contextlib.contextmanager
+def _progress(total: int, desc: str, quiet: bool):
+    """A tqdm bar on stderr whose ``step(name)`` advances it and names the step done (nothing if quiet)."""
+    if quiet:
+        yield lambda step: None
+        return
+    from tqdm import tqdm
+
+    with tqdm(total=total, desc=desc, leave=False) as bar:
+        def step(name: str) -> None:
+            bar.set_postfix_str(name)
+            bar.update(1)
+
+        yield step
+
+
 def _cmd_run(args) -> None:
     from psu_opt.experiments import run_experiment
 
-    out = run_experiment(args.experiment, args.out, progress=not args.quiet)
+    found: list[str] = []
+    out = run_experiment(args.experiment, args.out, progress=not args.quiet, headlines=found)
+    for line in found:
+        print(line)
     print(f"wrote report to {Path(out) / 'report.md'}")
 
 
@@ -255,6 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", required=True, help="planned poses CSV: psi_deg,theta_deg,phi_deg,d1_mm,d2_mm,d3_mm")
     q.add_argument("--seed", type=int, default=0, help="seed of the candidate sample (default 0)")
     q.add_argument("--candidates", type=int, default=300, help="random workspace candidates (default 300)")
+    q.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=_cmd_plan)
 
     v = sub.add_parser("validate", help="check a model against new measurements it was not fitted on")

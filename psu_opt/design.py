@@ -180,9 +180,16 @@ def candidate_blocks(config: Config, angles_rad: np.ndarray, names) -> tuple[np.
     return np.einsum("kmi,kmj->kij", A, A), idf.base, d
 
 
+#: The steps of :func:`plan_poses`, for a progress display.
+PLAN_STEPS = ("candidate information", "design solve", "rounding", "comparison with random sets")
+
+
 def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator, candidates: int = 300,
-               names=None, random_trials: int = 20) -> Plan:
-    """Choose ``n`` measurement poses from ``candidates`` random workspace poses."""
+               names=None, random_trials: int = 20, progress=None) -> Plan:
+    """Choose ``n`` measurement poses from ``candidates`` random workspace poses.
+
+    ``progress(step)``, when given, is called as each of PLAN_STEPS is done."""
+    done = progress or (lambda step: None)
     if criterion not in CRITERIA:
         raise InputError(f"--criterion: expected one of {', '.join(CRITERIA)}, got {criterion!r}")
     if candidates < n:
@@ -199,12 +206,15 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
         raise InputError(f"pose planning: only {len(ang)} well-conditioned candidates in the workspace")
     raw, base, d = candidate_blocks(config, ang, names)
     blocks = whiten(raw)
+    done(PLAN_STEPS[0])
     T3 = 3 * len(config.tracker.target_names)
     if n * T3 <= len(base):
         raise InputError(f"--poses: {n} poses give {n * T3} readings for {len(base)} identifiable parameters; "
                          f"plan at least {len(base) // T3 + 1} poses")
     sol = solve_design(blocks, criterion)
+    done(PLAN_STEPS[1])
     chosen = round_design(blocks, sol.weights, n, criterion)
+    done(PLAN_STEPS[2])
     if not np.isfinite(criterion_value(blocks[chosen].sum(axis=0), "D")):
         raise InputError(f"--poses: no {n} of the candidate poses determine the {len(base)} identifiable "
                          f"parameters (singular information matrix); plan more poses")
@@ -213,8 +223,10 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
     def cond(sel):  # of the tolerance-scaled H of the chosen poses
         return float(np.sqrt(np.linalg.cond(raw[sel].sum(axis=0))))
 
-    return Plan(angles_rad=ang[chosen], d_mm=d[chosen], criterion=criterion,
+    plan = Plan(angles_rad=ang[chosen], d_mm=d[chosen], criterion=criterion,
                 value=criterion_value(blocks[chosen].sum(axis=0), criterion),
                 random_values=np.array([criterion_value(blocks[s].sum(axis=0), criterion) for s in rand]),
                 condition=cond(chosen), random_condition=np.array([cond(s) for s in rand]), base=base,
                 solver=sol.solver, status=sol.status, fallback=sol.fallback)
+    done(PLAN_STEPS[3])
+    return plan

@@ -115,7 +115,8 @@ def measured_rotations(config, meas: OrientationMeasurements) -> np.ndarray:
     return nominal_model(config.geometry, config.workspace).rotations(np.radians(meas.angles_deg))
 
 
-def leave_one_out(config, meas: OrientationMeasurements, names, method: str = "iterated") -> CrossValidation:
+def leave_one_out(config, meas: OrientationMeasurements, names, method: str = "iterated",
+                  progress=None) -> CrossValidation:
     """Predict each pose's measured orientation from a model identified on the other poses.
 
     ``meas`` are orientation-only data; ``names`` the parameter set (a subset name or list).
@@ -132,6 +133,8 @@ def leave_one_out(config, meas: OrientationMeasurements, names, method: str = "i
         train = meas.subset(np.array([j for j in range(P) if j != k]))
         fit = identify(config, train, method, names)
         fits.append(fit)
+        if progress is not None:
+            progress()
         predicted[k] = predict_rotations(fit.model, meas.d_mm[k:k + 1])[0]
     full = identify(config, meas, method, names)
     in_pred = predict_rotations(full.model, meas.d_mm)

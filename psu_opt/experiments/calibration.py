@@ -343,4 +343,10 @@ def run(ctx) -> Report:
     target_sets = [_calibrate_targets(report, setup, data, idx, k == 0, rng, tick) for k, idx in enumerate(setup.sets)]
     close()
     report.results.update({"given": setup.given, "target_sets": target_sets})
+    for ts in target_sets:
+        v = ts["validation"]["fitted_frame"]
+        best = min((k for k in v if k != "nominal model"), key=lambda k: v[k]["geodesic_max_deg"])
+        report.headlines.append(f"targets {', '.join(ts['targets'])}: rank {ts['identifiability']['rank']}; held-out "
+                                f"max {v['nominal model']['geodesic_max_deg']:.3g} deg nominal, "
+                                f"{v[best]['geodesic_max_deg']:.3g} deg {best}")
     return report

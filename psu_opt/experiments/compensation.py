@@ -158,6 +158,8 @@ def run_simulated(ctx) -> Report:
     report.results.update({"truth": truth, "identified": fit.values, "std": fit.std, "solver": fit.solver.to_dict(),
                            "verdict": fit_status(fit), "before": held.before.summary(), "after": held.after.summary(),
                            "with_true_errors": held.exact.summary(), "improvement_max_geodesic": held.improvement})
+    report.headlines.append(f"held-out max geodesic {held.before.geodesic_max_deg:.3g} deg before, "
+                            f"{held.after.geodesic_max_deg:.3g} deg after ({held.improvement:.0f}x smaller)")
     return report
 
 
@@ -288,7 +290,9 @@ def run_paper(ctx) -> Report:
     meas, cmd, after_paper = read_paper_table6(ctx.path(opt["data"]), cfg)
     before, paper_after = _paper_errors(cfg, meas, cmd, after_paper)
     method = cfg.identification.method
-    cv = leave_one_out(cfg, meas, None, method)
+    tick, close = ctx.progress_bar(meas.n_poses, "leave one pose out")
+    cv = leave_one_out(cfg, meas, None, method, progress=tick)
+    close()
     full = cv.fits[0]
     report = Report(title=ctx.name)
     report.text(_paper_model_text(opt["data"], meas, method, full))
@@ -313,4 +317,7 @@ def run_paper(ctx) -> Report:
                            "residuals": full.residuals.to_dict(per_pose=False),
                            "summary": {n: e.summary() for n, e in named.items()},
                            "commands_mm": d_new, "compare": compare})
+    report.headlines.append(f"leave-one-pose-out max {cv.held_out.geodesic_max_deg:.3g} deg, RMS "
+                            f"{cv.held_out.geodesic_rms_deg:.3g} deg (before: {before.geodesic_max_deg:.3g} deg max"
+                            + (f"; the paper's after: {paper_after.geodesic_max_deg:.3g} deg)" if paper_after else ")"))
     return report

@@ -144,4 +144,8 @@ def run(ctx) -> Report:
     report.figure("planning_poses.png", "The planned poses over the workspace (Fig. 8 form)",
                   lambda p: plots.workspace_poses(p, planned, cfg.workspace.theta_deg[1]))
     report.results.update(results)
+    med = results["random"]["median"]
+    report.headlines.append(f"held-out max after calibration: random designs {med['geodesic_max_deg']:.3g} deg "
+                            "(median), " + ", ".join(f"{c}-optimal {results[c]['geodesic_max_deg']:.3g} deg"
+                                                     for c in opt["criteria"]))
     return report

@@ -60,6 +60,9 @@ class Report:
     sections: list[str] = field(default_factory=list)
     figures: list[tuple[str, str, Callable[[Path], None]]] = field(default_factory=list)
     results: dict[str, Any] = field(default_factory=dict)
+    #: One to three lines of what the experiment found, formatted from its results; ``run``
+    #: prints them (a study prints each part's).
+    headlines: list[str] = field(default_factory=list)
 
     def text(self, markdown: str) -> None:
         self.sections.append(markdown.strip())

@@ -149,10 +149,14 @@ def _run_part(path: Path, progress: bool):
     return resolved, report
 
 
-def run_experiment(path: str | Path, out_dir: str | Path, progress: bool = True) -> Path:
+def run_experiment(path: str | Path, out_dir: str | Path, progress: bool = True,
+                   headlines: list[str] | None = None) -> Path:
     """Run the experiment in ``path`` and write report.md, results.json, figures and the resolved
-    experiment and config into ``out_dir`` (all or nothing)."""
+    experiment and config into ``out_dir`` (all or nothing). ``headlines``, when given, receives
+    what the experiment found in a few lines."""
     resolved, config, report = _run(path, progress)
+    if headlines is not None:
+        headlines += report.headlines
     provenance = {"experiment_file": str(path), "config_file": resolved["config"],
                   "version": __version__, "experiment": resolved}
     config_text = yaml.safe_dump(config_to_dict(config), sort_keys=False)

@@ -198,4 +198,7 @@ def run(ctx) -> Report:
         "joint": {"quantiles": q, "geodesic_linear_deg": ql, "geodesic_linear_subsample_deg": ql_sub,
                   "geodesic_exact_deg": qe, "variance_share": joint.shares},
     })
+    report.headlines.append(f"{len(retained)} of {len(ind.types)} error types retained ({len(differ)} differ from the "
+                            f"paper); orientation error before calibration: median {qe[0]:.3g} deg, 99% {qe[2]:.3g} deg "
+                            "(exact chain)")
     return report

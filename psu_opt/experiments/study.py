@@ -18,6 +18,7 @@ def run(ctx) -> Report:
     report = Report(title=ctx.name)
     rows, results = [], {}
     bodies = []
+    tick, close = ctx.progress_bar(len(parts), "study parts")
     for k, part in enumerate(parts, start=1):
         t0 = time.perf_counter()
         try:
@@ -25,6 +26,8 @@ def run(ctx) -> Report:
         except InputError as exc:
             raise InputError(f"{ctx.source}: options.parts: {part}: {exc}") from None
         seconds = time.perf_counter() - t0
+        tick()
+        report.headlines += [f"part {k} ({resolved['kind']}): {line}" for line in sub.headlines]
         rows.append([k, resolved["title"], f"`{part}`", resolved["kind"], resolved["seed"], seconds])
         results[f"{k}_{resolved['kind']}"] = {"experiment": resolved, "seconds": seconds, **sub.results}
         bodies.append((sub, f"part{k}", f"Part {k}: {resolved['title']}"))
@@ -33,5 +36,6 @@ def run(ctx) -> Report:
                 markdown_table(["part", "title", "file", "kind", "seed", "time (s)"], rows, fmt="{:.1f}"))
     for sub, prefix, heading in bodies:
         report.include(sub, prefix, heading)
+    close()
     report.results["parts"] = results
     return report

@@ -208,4 +208,6 @@ def run(ctx) -> Report:
                            "convergence": {"scales": scales, "errors": errs, "deviation": dev,
                                            "slope": dict(zip(errs, slopes))},
                            "inactive_errors": geo_zero, "max_relative_orientation_deviation": rel})
+    report.headlines.append(f"linear model against the exact chain: largest relative orientation deviation {rel:.2e}; "
+                            f"convergence slopes {np.nanmin(slopes):.3f}-{np.nanmax(slopes):.3f}")
     return report

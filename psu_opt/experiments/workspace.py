@@ -113,5 +113,8 @@ def run(ctx) -> Report:
     trip = _round_trip(kin, cfg.workspace, opt, rng)
     _workspace_tables(report, cfg.workspace, grid, trip, opt["margin_deg"])
     _workspace_figures(report, grid, trip)
-    report.results.update(_workspace_results(grid, trip))
+    res = _workspace_results(grid, trip)
+    report.results.update(res)
+    report.headlines.append(f"{res['grid_reachable']} of {res['grid_poses']} grid poses reachable; cond(Jx) "
+                            f"{res['cond_min']:.3g}-{res['cond_max']:.3g}; round trip to {res['roundtrip_max_rad']:.2g} rad")
     return report
