@@ -204,12 +204,19 @@ def _paper_model_text(data_file: str, meas: OrientationMeasurements, method: str
     return (f"## Data and model\n\n`{data_file}`: {meas.n_poses} test poses of Table 6. The model is "
             f"identified from the measured *before* orientations, joint values from Eq. (3) at the commanded "
             f"angles; method `{method}`, parameters {', '.join(full.names)}.\n\n" + "\n".join(full.lines()) +
-            f"\n\nNo regularisation in the fits: the set has full rank, condition number "
-            f"{idf.condition_number:.3g} on the tolerance-scaled H, with "
-            f"{3 * meas.n_poses} residual rows for {len(full.names)} parameters (GCV on the one-shot "
-            f"solve picks α = {full.solver.alpha:.3g}, a small fraction of the largest s² = "
-            f"{idf.singular_values[0] ** 2:.3g}). Larger sets reach rank deficiency or "
-            "fit noise; the comparison below shows it.")
+            "\n\n" + _regularisation_text(full, 3 * meas.n_poses))
+
+
+def _regularisation_text(full: CalibrationResult, rows: int) -> str:
+    """What regularises the fit, from the numbers: the prior's weight, or none, beside the rank."""
+    idf, sv = full.identifiability, full.solver
+    setting = (f"The set has rank {idf.rank} of {len(full.names)}, condition number {idf.condition_number:.3g} on the "
+               f"tolerance-scaled H, with {rows} residual rows (GCV on the one-shot solve picks α = {sv.alpha:.3g}, "
+               f"against the largest s² = {idf.singular_values[0] ** 2:.3g}).")
+    if sv.prior_weight is None:
+        return "No regularisation in the fits. " + setting
+    return (f"The fits use the tolerance prior, its weight {sv.prior_weight:.3g} chosen by the evidence (prior σ "
+            f"{sv.prior_weight ** -0.5:.3g} tolerances). " + setting)
 
 
 def _paper_values_text(full: CalibrationResult) -> str:
