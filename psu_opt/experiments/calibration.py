@@ -13,7 +13,7 @@ import dataclasses
 import numpy as np
 
 from psu_opt import plots
-from psu_opt.config import REGISTRATION_ESTIMATES, Config
+from psu_opt.config import PRIORS, REGISTRATION_ESTIMATES, Config
 from psu_opt.errors.catalog import Catalog, build_catalog, load_errors
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.report import Report, fit_status, markdown_table, marked, unconverged_text
@@ -34,6 +34,8 @@ DEFAULTS = {
     "validation_poses": 200,
     # The paper's setting: the registration is known. ``translation`` or ``full`` estimate it.
     "registration_estimate": "fixed",
+    # The paper's setting: plain least squares; ``tolerance`` adds the tolerance prior.
+    "prior": "none",
 }
 #: Table 5's identified values (no noise, noise), by catalog name (PAPER_NOTES sec. 6).
 PAPER_TABLE5 = dict(zip(
@@ -119,6 +121,9 @@ def _read_setup(ctx) -> _Setup:
         raise InputError(f"{ctx.source}: options.poses must be positive and options.noise_mm non-negative")
     sets = _target_sets(ctx, cfg)
     cfg = with_registration_estimate(ctx, cfg)
+    if opt["prior"] not in PRIORS:
+        raise InputError(f"{ctx.source}: options.prior: expected one of {', '.join(PRIORS)}, got {opt['prior']!r}")
+    cfg = dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, prior=opt["prior"]))
     if noise > 0:
         # The identification weighs readings by the stated tracker noise; state the simulated one.
         cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, noise_std_mm=noise))
@@ -140,7 +145,8 @@ def _setup_text(setup: _Setup) -> str:
     return (f"## Set-up\n\n{setup.n_poses} poses drawn uniformly over the workspace, the exact chain with the "
             f"{len(setup.given)} given errors of `{setup.errors_file}` as the manipulator, tracker noise σ = "
             f"{setup.noise} mm per coordinate. Parameter set `{setup.parameters}`, tracker registration "
-            f"`{setup.cfg.tracker.registration_estimate}`. Relative errors are against the "
+            f"`{setup.cfg.tracker.registration_estimate}`, prior `{setup.cfg.identification.prior}`. Relative errors "
+            "are against the "
             "*recoverable* value: a base parameter's own value plus the first-order share of the dependent "
             "parameters it absorbs (see the identifiability statements).")
 
@@ -189,14 +195,16 @@ def _values_table(setup: _Setup, fits: Fits, ref: CalibrationResult, truth: dict
     return markdown_table(header, rows, fmt="{:.4g}")
 
 
-def _paper_bias_text(ref: CalibrationResult, given: dict[str, float]) -> str:
-    """How far the paper's noise-free column is from the given values."""
+def _paper_bias_text(ref: CalibrationResult, given: dict[str, float], fits: Fits, truth: dict[str, float]) -> str:
+    """How far the paper's noise-free column is from the given values, and ours from the recoverable ones."""
     dev = [abs(PAPER_TABLE5[n][0] - given[n]) / abs(given[n]) for n in ref.names if n in PAPER_TABLE5 and given.get(n)]
+    ours = {m: max((abs(f.values[n] - truth[n]) / abs(truth[n]) for n in truth if truth[n] and n in f.std), default=0.0)
+            for (m, c), f in fits.items() if c == "clean"}
     return (f"The paper's noise-free column deviates from the given values by up to {max(dev, default=0):.0%} "
-            "(mean {:.1%}): the signature of a one-shot linearised solve, whose bias here is of the same "
-            "order; the iterated and nonlinear fits recover noise-free data to round-off. The paper "
-            "reports Δh0 and Δl_c,z of a single point separately, which its data cannot separate "
-            "(above).".format(float(np.mean(dev)) if dev else 0.0))
+            f"(mean {float(np.mean(dev)) if dev else 0.0:.1%}). Here, on noise-free data, the largest relative "
+            "error against the recoverable values is " + ", ".join(f"{v:.2g} ({m})" for m, v in ours.items()) +
+            ". The paper reports Δh0 and Δl_c,z of a single point separately, which its data cannot separate "
+            "(above).")
 
 
 def _methods_text(methods: list[str], fits: Fits, truth: dict[str, float]) -> str:
@@ -317,7 +325,7 @@ def _calibrate_targets(report: Report, setup: _Setup, data: _Data, idx: list[int
     report.text(_identifiability_text(tnames, ref))
     report.text(_values_table(setup, fits, ref, truth))
     if first:
-        report.text(_paper_bias_text(ref, setup.given))
+        report.text(_paper_bias_text(ref, setup.given, fits, truth))
     report.text(_methods_text(setup.methods, fits, truth))
     # Repetitions: the spread of the identified values against the stated sigma, and the 5% claim.
     reps = _repeat_fits(setup, data, idx, ref.identifiability.base, rng, tick)
