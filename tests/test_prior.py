@@ -1,7 +1,6 @@
 """The tolerance prior (MAP): the design tolerances as a Gaussian prior on the base parameters,
 its weight chosen by the evidence."""
 
-import dataclasses
 
 import numpy as np
 import pytest

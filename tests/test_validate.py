@@ -8,8 +8,6 @@ import numpy as np
 import pytest
 
 from psu_opt.cli import main
-from psu_opt.config import config_to_dict
-from psu_opt.errors.catalog import build_catalog
 from psu_opt.identification import identify
 from psu_opt.kinematics.rotation import rot_np
 from psu_opt.measurement import simulate, write_measurements

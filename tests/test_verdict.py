@@ -14,7 +14,7 @@ from psu_opt.identification.problem import identification_scales
 from psu_opt.measurement import simulate, write_measurements
 from psu_opt.model import ManipulatorModel
 from psu_opt.validation import compensation_errors
-from tests.conftest import PAPER_CONFIG, TABLE5_GIVEN, random_angles, workspace_poses
+from tests.conftest import TABLE5_GIVEN, random_angles, workspace_poses
 
 
 @pytest.fixture(scope="module")

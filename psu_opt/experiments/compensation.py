@@ -200,7 +200,6 @@ def _paper_errors(cfg: Config, meas: OrientationMeasurements, cmd: np.ndarray,
 
 
 def _paper_model_text(data_file: str, meas: OrientationMeasurements, method: str, full: CalibrationResult) -> str:
-    idf = full.identifiability
     return (f"## Data and model\n\n`{data_file}`: {meas.n_poses} test poses of Table 6. The model is "
             f"identified from the measured *before* orientations, joint values from Eq. (3) at the commanded "
             f"angles; method `{method}`, parameters {', '.join(full.names)}.\n\n" + "\n".join(full.lines()) +
