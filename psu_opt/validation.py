@@ -17,7 +17,7 @@ from psu_opt.identification import identify
 from psu_opt.identification.calibrate import CHI3_MEDIAN, identify_registration
 from psu_opt.kinematics import geodesic_angle_np, nominal_model
 from psu_opt.kinematics.rotation import angle_errors_deg, angles_deg_for_output, angles_from_matrix_np, vee_np
-from psu_opt.measurement import OrientationMeasurements, orientation_std_rad
+from psu_opt.measurement import OrientationMeasurements, fit_rotation_np, orientation_std_rad
 from psu_opt.model import ManipulatorModel
 
 
@@ -110,24 +110,28 @@ class CrossValidation:
     fits: list
 
 
-def measured_rotations(config, meas: OrientationMeasurements) -> np.ndarray:
-    """(P, 3, 3) measured orientations of orientation-only data."""
-    return nominal_model(config.geometry, config.workspace).rotations(np.radians(meas.angles_deg))
+def measured_rotations(config, meas, model: ManipulatorModel | None = None) -> np.ndarray:
+    """(P, 3, 3) measured orientations: the angles of orientation-only data, or the frames fitted to
+    each pose's target readings, referred to the base through ``model``'s registration (the
+    config's without a model)."""
+    if isinstance(meas, OrientationMeasurements):
+        return nominal_model(config.geometry, config.workspace).rotations(np.radians(meas.angles_deg))
+    model = ManipulatorModel.nominal(config) if model is None else model
+    Y, mask = meas.points_array(model.measurement.n_targets)
+    return fit_rotation_np(model.measurement.targets, model.measurement.base_from_readings(Y, model.eps), mask)
 
 
-def leave_one_out(config, meas: OrientationMeasurements, names, method: str = "iterated",
-                  progress=None) -> CrossValidation:
+def leave_one_out(config, meas, names, method: str = "iterated", progress=None) -> CrossValidation:
     """Predict each pose's measured orientation from a model identified on the other poses.
 
-    ``meas`` are orientation-only data; ``names`` the parameter set (a subset name or list).
-    The in-sample errors use one model fitted to every pose, for comparison: held-out errors are
-    the honest figure of what compensation with such a model would leave.
+    ``meas`` are orientation-only data or target readings (then a pose's orientation is the frame
+    fitted to its targets, read through the registration of the fit that predicts it); ``names``
+    the parameter set (a subset name or list). The in-sample errors use one model fitted to every
+    pose, for comparison: held-out errors are the honest figure of what compensation with such a
+    model would leave.
     """
-    if not isinstance(meas, OrientationMeasurements):
-        raise ValueError("leave_one_out works on orientation-only data")
-    R_meas = measured_rotations(config, meas)
     P = meas.n_poses
-    predicted = np.zeros((P, 3, 3))
+    predicted, R_meas = np.zeros((P, 3, 3)), np.zeros((P, 3, 3))
     fits = []
     for k in range(P):
         train = meas.subset(np.array([j for j in range(P) if j != k]))
@@ -136,9 +140,11 @@ def leave_one_out(config, meas: OrientationMeasurements, names, method: str = "i
         if progress is not None:
             progress()
         predicted[k] = predict_rotations(fit.model, meas.d_mm[k:k + 1])[0]
+        R_meas[k] = measured_rotations(config, meas.subset(np.array([k])), fit.model)[0]
     full = identify(config, meas, method, names)
     in_pred = predict_rotations(full.model, meas.d_mm)
-    return CrossValidation(held_out=pose_errors(R_meas, predicted), in_sample=pose_errors(R_meas, in_pred),
+    R_in = measured_rotations(config, meas, full.model)
+    return CrossValidation(held_out=pose_errors(R_meas, predicted), in_sample=pose_errors(R_in, in_pred),
                            predicted_deg=angles_deg_for_output(angles_from_matrix_np(predicted)), fits=[full] + fits)
 
 

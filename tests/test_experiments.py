@@ -97,3 +97,25 @@ def test_pose_planning_study_ranks_planned_above_random(tmp_path):
     res = json.loads((out / "results.json").read_text())
     assert res["D"]["criterion"] > max(res["D"]["random_criterion"])
     assert res["D"]["mean_sigma_tol"] < res["random"]["median"]["mean_sigma_tol"]
+
+
+@pytest.mark.parametrize("kind", ["orientation", "points"])
+def test_paper_data_reads_any_measurement_file(tmp_path, kind):
+    """Not only the paper's Table 6 columns: the contract's measurement files, orientation-only or
+    target readings, go through the same leave-one-pose-out report, without the paper's columns."""
+    cfg_doc = yaml.safe_load((ROOT / "configs" / "paper_3psu_s.yaml").read_text())
+    cfg_doc["identification"] = {"parameters": ["dd_1", "dd_2", "dl_1", "dl_3"], "method": "iterated"}
+    (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg_doc))
+    (tmp_path / "errors.yaml").write_text("errors: {dd_1: 0.5, dl_3: -0.4, dl_1: 0.3}\n")
+    data = tmp_path / "data.csv"
+    assert main(["simulate", str(tmp_path / "cfg.yaml"), str(ROOT / "experiments" / "targets_12.csv"), "--errors",
+                 str(tmp_path / "errors.yaml"), "--out", str(data), "--kind", kind, "--seed", "3"]) == 0
+    exp = tmp_path / "exp.yaml"
+    exp.write_text(yaml.safe_dump({"kind": "paper_data", "config": "cfg.yaml", "options": {"data": "data.csv"}}))
+    assert main(["run", str(exp), "--out", str(tmp_path / "out"), "-q"]) == 0
+    res = json.loads((tmp_path / "out" / "results.json").read_text())
+    text = (tmp_path / "out" / "report.md").read_text()
+    held = res["summary"]["this model, held out (leave one pose out)"]
+    assert held["geodesic_max_deg"] < 0.1 * res["summary"]["before (measured)"]["geodesic_max_deg"]
+    assert "paper after" not in text and f"12 poses of {kind} data" in text
+    assert len(res["verdicts"]) == 13

@@ -25,10 +25,10 @@ from psu_opt.experiments.calibration import workspace_angles
 from psu_opt.experiments.report import Report, fit_status, markdown_table, unconverged_text
 from psu_opt.identification import CalibrationResult, identify
 from psu_opt.identification.problem import identification_scales
-from psu_opt.io import read_table
+from psu_opt.io import read_header, read_table
 from psu_opt.kinematics import nominal_model
 from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matrix_np
-from psu_opt.measurement import Measurements, OrientationMeasurements, simulate
+from psu_opt.measurement import Measurements, OrientationMeasurements, read_measurements, simulate
 from psu_opt.model import ManipulatorModel
 from psu_opt.validation import (CrossValidation, PoseErrors, compensation_errors, leave_one_out, measured_rotations,
                                 pose_errors)
@@ -44,6 +44,8 @@ SIM_DEFAULTS = {
     "table_poses": 12,
 }
 PAPER_DEFAULTS = {"data": "paper_table6.csv", "compare": []}
+#: Identified values beyond this many identification scales are called effective in the report.
+EFFECTIVE_FACTOR = 5.0
 #: Table 7 of the paper: maximum deviation after its calibration, deg (PAPER_NOTES sec. 7).
 PAPER_TABLE7_AFTER = {"dpsi": 0.5374, "dtheta": 0.1034, "dphi": 0.1928}
 
@@ -189,20 +191,41 @@ def read_paper_table6(path, config) -> tuple[OrientationMeasurements, np.ndarray
     return meas, cmd, t.matrix(cols[6:])
 
 
-def _paper_errors(cfg: Config, meas: OrientationMeasurements, cmd: np.ndarray,
-                  after_paper: np.ndarray) -> tuple[PoseErrors, PoseErrors]:
+def read_orientation_data(path, config) -> tuple[Measurements, np.ndarray, np.ndarray | None]:
+    """(measurements, commanded angles (P, 3) deg, the paper's measured *after* angles or None).
+
+    The paper's Table 6 layout, or any measurement file of the contract: orientation-only or
+    target readings. Without commanded angles in the file, the commanded orientation is what the
+    nominal model predicts for the actuator values.
+    """
+    if {"psi_cmd", "psi_before", "psi_after"} <= set(read_header(path)):
+        return read_paper_table6(path, config)
+    meas = read_measurements(path, config)
+    if meas.commanded_deg is not None:
+        return meas, meas.commanded_deg, None
+    kin = nominal_model(config.geometry, config.workspace)
+    labels = [meas.pose_where(k) for k in range(meas.n_poses)]
+    return meas, angles_deg_for_output(angles_from_matrix_np(kin.forward(meas.d_mm, labels))), None
+
+
+def _paper_errors(cfg: Config, meas: Measurements, cmd: np.ndarray,
+                  after_paper: np.ndarray | None) -> tuple[PoseErrors, PoseErrors | None]:
     """Errors against the commanded orientation: measured before, and after the paper's calibration."""
     kin = nominal_model(cfg.geometry, cfg.workspace)
     R_cmd = kin.rotations(np.radians(cmd))
     before = pose_errors(R_cmd, measured_rotations(cfg, meas))
-    paper_after = pose_errors(R_cmd, kin.rotations(np.radians(after_paper)))
-    return before, paper_after
+    if after_paper is None:
+        return before, None
+    return before, pose_errors(R_cmd, kin.rotations(np.radians(after_paper)))
 
 
-def _paper_model_text(data_file: str, meas: OrientationMeasurements, method: str, full: CalibrationResult) -> str:
-    return (f"## Data and model\n\n`{data_file}`: {meas.n_poses} test poses of Table 6. The model is "
-            f"identified from the measured *before* orientations, joint values from Eq. (3) at the commanded "
-            f"angles; method `{method}`, parameters {', '.join(full.names)}.\n\n" + "\n".join(full.lines()) +
+def _paper_model_text(data_file: str, meas: Measurements, method: str, full: CalibrationResult,
+                      paper: bool) -> str:
+    what = (f"{meas.n_poses} test poses of Table 6. The model is identified from the measured *before* orientations, "
+            "joint values from Eq. (3) at the commanded angles" if paper else
+            f"{meas.n_poses} poses of {meas.kind} data. The model is identified from them")
+    return (f"## Data and model\n\n`{data_file}`: {what}; method `{method}`, parameters "
+            f"{', '.join(full.names)}.\n\n" + "\n".join(full.lines()) +
             "\n\n" + _regularisation_text(full, 3 * meas.n_poses))
 
 
@@ -218,39 +241,46 @@ def _regularisation_text(full: CalibrationResult, rows: int) -> str:
             f"{sv.prior_weight ** -0.5:.3g} tolerances). " + setting)
 
 
-def _paper_values_text(full: CalibrationResult) -> str:
-    rows = [[n, full.values[n], full.std[n], full.std[n] * np.sqrt(full.residuals.chi2_per_dof)]
-            for n in full.identifiability.base]
-    return ("Identified values (all 12 poses). σ follows the stated tracker noise; χ²/dof above shows how much "
-            "larger the real misfit is, so scale σ by √(χ²/dof) for a realistic figure:\n\n" +
-            markdown_table(["parameter", "value", "σ (stated noise)", "σ × √(χ²/dof)"], rows, fmt="{:.4g}") +
-            "\n\nThese are effective values: several millimetres, far beyond the Table 4 tolerances. Twelve "
-            "orientations at two tilts cannot separate the physical errors; the set is a compensation model "
-            "for this workspace patch, not a measurement of the machine's geometry.")
+def _paper_values_text(full: CalibrationResult, n_poses: int) -> str:
+    base = full.identifiability.base
+    rows = [[n, full.values[n], full.std[n], full.std[n] * np.sqrt(full.residuals.chi2_per_dof)] for n in base]
+    cat = full.model.catalog
+    size = np.abs([full.values[n] for n in base]) / (identification_scales(cat, base) / cat.scales(base))
+    worst = base[int(np.argmax(size))]
+    effective = (f"\n\nThe largest value is {size.max():.3g} times its identification scale ({worst}); values that "
+                 "far beyond the design tolerances are effective, a compensation model for the measured workspace "
+                 "rather than a measurement of the machine's geometry." if size.max() > EFFECTIVE_FACTOR else "")
+    return (f"Identified values (all {n_poses} poses). σ follows the stated tracker noise; χ²/dof above shows how "
+            "much larger the real misfit is, so scale σ by √(χ²/dof) for a realistic figure:\n\n" +
+            markdown_table(["parameter", "value", "σ (stated noise)", "σ × √(χ²/dof)"], rows, fmt="{:.4g}") + effective)
 
 
-def _tables67_text(named: dict[str, PoseErrors], paper_after: PoseErrors) -> str:
+def _tables67_text(named: dict[str, PoseErrors], paper_after: PoseErrors | None) -> str:
     return ("## Tables 6–7\n\nErrors against the commanded orientation (deg). For this model they are "
             "measured minus predicted orientation at the nominal commands: what compensating with the model "
             "would leave, to first order. In-sample and held-out side by side; the held-out row is the "
             "honest one.\n\n" + markdown_table(SUMMARY_HEADER, _summary_rows(named), fmt="{:.4g}") +
-            "\n\n" + _table7_check(paper_after))
+            ("" if paper_after is None else "\n\n" + _table7_check(paper_after)))
 
 
-def _per_pose_text(meas: OrientationMeasurements, cmd: np.ndarray, after_paper: np.ndarray, before: PoseErrors,
-                   paper_after: PoseErrors, cv: CrossValidation) -> str:
-    rows = [[meas.pose_ids[j], *cmd[j], *meas.angles_deg[j], *after_paper[j], *cv.predicted_deg[j],
-             before.geodesic_deg[j], paper_after.geodesic_deg[j], cv.held_out.geodesic_deg[j]]
+def _per_pose_text(meas: Measurements, cmd: np.ndarray, after_paper: np.ndarray | None, before: PoseErrors,
+                   paper_after: PoseErrors | None, cv: CrossValidation) -> str:
+    measured = _measured_deg(meas, before)
+    paper = after_paper is not None
+    rows = [[meas.pose_ids[j], *cmd[j], *measured[j], *(after_paper[j] if paper else []), *cv.predicted_deg[j],
+             before.geodesic_deg[j], *([paper_after.geodesic_deg[j]] if paper else []), cv.held_out.geodesic_deg[j]]
             for j in range(meas.n_poses)]
-    return ("Per pose (deg): commanded, measured before, measured after the paper's calibration, this model's "
-            "held-out prediction of the before measurement, and the geodesic errors:\n\n" +
-            markdown_table(["pose", "ψ cmd", "θ cmd", "φ cmd", "ψ before", "θ before", "φ before", "ψ paper after",
-                            "θ paper after", "φ paper after", "ψ predicted", "θ predicted", "φ predicted",
-                            "geo before", "geo paper after", "geo held out"], rows, fmt="{:.4f}"))
+    header = (["pose", "ψ cmd", "θ cmd", "φ cmd", "ψ before", "θ before", "φ before"]
+              + (["ψ paper after", "θ paper after", "φ paper after"] if paper else [])
+              + ["ψ predicted", "θ predicted", "φ predicted", "geo before"] + (["geo paper after"] if paper else [])
+              + ["geo held out"])
+    return ("Per pose (deg): commanded, measured before" + (", measured after the paper's calibration" if paper else "")
+            + ", this model's held-out prediction of the before measurement, and the geodesic errors:\n\n"
+            + markdown_table(header, rows, fmt="{:.4f}"))
 
 
 def _commands_text(meas: OrientationMeasurements, d_new: np.ndarray) -> str:
-    return ("Commands this model would send for the 12 test orientations (mm), next to the nominal ones, "
+    return (f"Commands this model would send for the {meas.n_poses} test orientations (mm), next to the nominal ones, "
             "for a test on the machine:\n\n" +
             markdown_table(["pose", "d1 nominal", "d2 nominal", "d3 nominal", "d1", "d2", "d3"],
                            [[meas.pose_ids[j], *meas.d_mm[j], *d_new[j]] for j in range(meas.n_poses)],
@@ -270,30 +300,39 @@ def _compare_sets(ctx, meas: OrientationMeasurements, method: str) -> list[list]
     return compare
 
 
-def _compare_text(compare: list[list]) -> str:
+def _compare_text(compare: list[list], n_poses: int) -> str:
+    best = min(compare, key=lambda row: row[5])
     return ("## Other parameter sets\n\nLeave-one-pose-out error for other sets on the same data (deg). "
-            "They were compared on these 12 poses, so the best held-out figure among them is optimistic by "
-            "selection. In-sample error falls with every parameter added; held-out error does not:\n\n" +
+            f"They were compared on these {n_poses} poses, so the best held-out figure among them is optimistic by "
+            f"selection. The lowest held-out maximum here is {best[5]:.4g} deg, with the {best[2]} parameters "
+            f"{best[0]}:\n\n" +
             markdown_table(["parameters", "rank", "n", "in-sample max", "in-sample RMS", "held-out max",
                             "held-out RMS"], compare, fmt="{:.4g}"))
 
 
-def _paper_figure(report: Report, meas: OrientationMeasurements, before: PoseErrors, paper_after: PoseErrors,
+def _measured_deg(meas: Measurements, before: PoseErrors) -> np.ndarray:
+    """(P, 3) measured angles: as the file gives them, or those of the frames fitted to the targets."""
+    if isinstance(meas, OrientationMeasurements):
+        return meas.angles_deg
+    return angles_deg_for_output(angles_from_matrix_np(before.reached))
+
+
+def _paper_figure(report: Report, meas: Measurements, before: PoseErrors, paper_after: PoseErrors | None,
                   cv: CrossValidation, theta_max_deg: float) -> None:
     labels = list(meas.pose_ids)
+    series = {"before": before, **({"paper after": paper_after} if paper_after is not None else {}),
+              "this model, held out": cv.held_out}
     report.figure("fig13_errors.png", "Orientation errors per test pose (Fig. 13)",
-                  lambda p: plots.error_curves(p, labels, {"before": before.angles_deg,
-                                                           "paper after": paper_after.angles_deg,
-                                                           "this model, held out": cv.held_out.angles_deg},
-                                               {"before": before.geodesic_deg, "paper after": paper_after.geodesic_deg,
-                                                "this model, held out": cv.held_out.geodesic_deg}))
+                  lambda p: plots.error_curves(p, labels, {k: e.angles_deg for k, e in series.items()},
+                                               {k: e.geodesic_deg for k, e in series.items()}))
+    measured = _measured_deg(meas, before)
     report.figure("poses.png", "The measured poses over the workspace (Fig. 8 form)",
-                  lambda p: plots.workspace_poses(p, {"measured (before)": meas.angles_deg}, theta_max_deg))
+                  lambda p: plots.workspace_poses(p, {"measured (before)": measured}, theta_max_deg))
 
 
 def run_paper(ctx) -> Report:
     cfg, opt = ctx.config, ctx.options
-    meas, cmd, after_paper = read_paper_table6(ctx.path(opt["data"]), cfg)
+    meas, cmd, after_paper = read_orientation_data(ctx.path(opt["data"]), cfg)
     before, paper_after = _paper_errors(cfg, meas, cmd, after_paper)
     method = cfg.identification.method
     tick, close = ctx.progress_bar(meas.n_poses, "leave one pose out")
@@ -301,9 +340,10 @@ def run_paper(ctx) -> Report:
     close()
     full = cv.fits[0]
     report = Report(title=ctx.name)
-    report.text(_paper_model_text(opt["data"], meas, method, full))
-    report.text(_paper_values_text(full))
-    named = {"before (measured)": before, "paper after its calibration (measured)": paper_after,
+    report.text(_paper_model_text(opt["data"], meas, method, full, after_paper is not None))
+    report.text(_paper_values_text(full, meas.n_poses))
+    named = {"before (measured)": before,
+             **({"paper after its calibration (measured)": paper_after} if paper_after is not None else {}),
              "this model, in-sample": cv.in_sample, "this model, held out (leave one pose out)": cv.held_out}
     report.text(_tables67_text(named, paper_after))
     report.text(_per_pose_text(meas, cmd, after_paper, before, paper_after, cv))
@@ -311,7 +351,7 @@ def run_paper(ctx) -> Report:
     report.text(_commands_text(meas, d_new))
     compare = _compare_sets(ctx, meas, method)
     if compare:
-        report.text(_compare_text(compare))
+        report.text(_compare_text(compare, meas.n_poses))
     _paper_figure(report, meas, before, paper_after, cv, cfg.workspace.theta_deg[1])
     # Every leave-one-out fit is checked: one that did not converge is named, and recorded.
     loo = {"all poses": full, **{f"without {meas.pose_ids[k]}": f for k, f in enumerate(cv.fits[1:])}}
@@ -325,5 +365,6 @@ def run_paper(ctx) -> Report:
                            "commands_mm": d_new, "compare": compare})
     report.headlines.append(f"leave-one-pose-out max {cv.held_out.geodesic_max_deg:.3g} deg, RMS "
                             f"{cv.held_out.geodesic_rms_deg:.3g} deg (before: {before.geodesic_max_deg:.3g} deg max"
-                            + (f"; the paper's after: {paper_after.geodesic_max_deg:.3g} deg)" if paper_after else ")"))
+                            + (f"; the paper's after: {paper_after.geodesic_max_deg:.3g} deg)"
+                               if paper_after is not None else ")"))
     return report

@@ -88,10 +88,13 @@ def _planning_config(ctx) -> Config:
                                tracker=dataclasses.replace(cfg.tracker, noise_std_mm=float(opt["noise_mm"])))
 
 
-def _random_designs(cfg: Config, judge: _Judge, n: int, count: int, rng) -> tuple[list, dict]:
+def _random_designs(cfg: Config, judge: _Judge, n: int, count: int, rng, tick) -> tuple[list, dict]:
     """Score ``count`` designs of ``n`` random workspace poses: (the median's table row, results)."""
     kin = nominal_model(cfg.geometry, cfg.workspace)
-    rand = [judge(kin.inverse_angles(workspace_angles(cfg, n, rng)), 1000 + k) for k in range(count)]
+    rand = []
+    for k in range(count):
+        rand.append(judge(kin.inverse_angles(workspace_angles(cfg, n, rng)), 1000 + k))
+        tick()
     med = _Score.median(rand)
     label = f"random (median of {len(rand)})"
     row = [label if med.converged else f"{label} {NOT_CONVERGED_MARK}", "—", *med.cells()]
@@ -128,11 +131,14 @@ def run(ctx) -> Report:
         raise InputError(f"{ctx.source}: options.poses and options.random_designs must be positive")
     rng = ctx.rng()
     judge = _Judge(cfg, cat, cat.vector(given), truth, workspace_angles(cfg, int(opt["validation_poses"]), rng))
-    row, random_results = _random_designs(cfg, judge, n, int(opt["random_designs"]), rng)
+    tick, close = ctx.progress_bar(int(opt["random_designs"]) + len(opt["criteria"]), "designs")
+    row, random_results = _random_designs(cfg, judge, n, int(opt["random_designs"]), rng, tick)
     rows, results = [row], {"random": random_results}
     for c in opt["criteria"]:
         row, results[c] = _planned_design(cfg, judge, n, c, int(opt["candidates"]), rng)
         rows.append(row)
+        tick()
+    close()
     report = Report(title=ctx.name)
     report.text(_planning_text(opt, n, len(judge.ang_v)))
     report.text(markdown_table(["design", "beats random sets (own criterion)", "mean σ/tol", "max σ/tol",
