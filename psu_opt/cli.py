@@ -234,7 +234,7 @@ def _cmd_run(args) -> None:
     from psu_opt.experiments import run_experiment
 
     found: list[str] = []
-    out = run_experiment(args.experiment, args.out, progress=not args.quiet, headlines=found)
+    out = run_experiment(args.experiment, args.out, progress=not args.quiet, headlines=found, force=args.force)
     for line in found:
         print(line)
     print(f"wrote report to {Path(out) / 'report.md'}")
@@ -313,8 +313,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("run", help="run a YAML experiment and write its report, plots and results")
     e.add_argument("experiment", help="experiment YAML (paths inside resolve relative to it)")
-    e.add_argument("--out", required=True, help="output directory (replaced whole on success)")
+    e.add_argument("--out", required=True, help="output directory (replaced whole on success; a directory "
+                   "psu-opt did not write is refused without --force)")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    e.add_argument("--force", action="store_true",
+                   help="replace DIR even if it is a non-empty directory that psu-opt did not write")
     e.set_defaults(func=_cmd_run)
     return p
 

@@ -157,9 +157,24 @@ def format_rows(header: Sequence[str], rows: Iterable[Sequence], digits: int = 9
     return buf.getvalue()
 
 
-def write_text_atomic(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` whole or not at all (temporary file, then rename)."""
+def _output_path(path: str | Path, what: str = "--out") -> Path:
+    """``path`` checked as a file to write: a name, not a directory, a device or a FIFO."""
+    text = str(path)
+    if not text.strip() or text.strip() in (".", "..") or text.endswith(("/", "\\")):
+        raise InputError(f"{what}: expected a file name, got {text!r}")
     p = Path(path)
+    if p.exists() and not p.is_file():
+        kind = "a directory" if p.is_dir() else "not a regular file (a device or a FIFO?)"
+        raise InputError(f"{p}: {kind}; give a file name to write")
+    return p
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` whole or not at all (temporary file, then rename).
+
+    ``path`` must name a file: an empty name, ``.``, a directory, a device or a FIFO is refused.
+    """
+    p = _output_path(path)
     parent = p.parent if str(p.parent) else Path(".")
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -180,20 +195,87 @@ def write_csv_atomic(path: str | Path, header: Sequence[str], rows: Iterable[Seq
     write_text_atomic(path, format_rows(header, rows))
 
 
+#: The file psu-opt writes into every output directory it creates; a directory without it is
+#: the user's, and ``atomic_directory`` does not replace it unless forced.
+OUTPUT_MARKER = ".psu_opt_output"
+#: Suffix of the temporary directories of ``atomic_directory``, removed at the next run.
+TEMP_SUFFIX = ".psu_opt_tmp"
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one step (Linux renameat2 with RENAME_EXCHANGE); False where unsupported."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    ok = renameat2(at_fdcwd, os.fsencode(str(a)), at_fdcwd, os.fsencode(str(b)), rename_exchange) == 0
+    return ok
+
+
+#: Written into a temporary output directory once it is complete, just before it is moved into place.
+COMPLETE_MARKER = ".psu_opt_complete"
+
+
+def _remove_stale(target: Path) -> None:
+    """Clean up after a killed run: a complete new output that did not reach ``target`` (only
+    possible with the two-rename fallback) is moved there; other temporary folders are removed."""
+    stale = [p for p in target.parent.glob(f".{target.name}.*{TEMP_SUFFIX}")
+             if p.is_dir() and ((p / OUTPUT_MARKER).exists() or not any(p.iterdir()))]
+    if not target.exists():
+        for p in stale:
+            if (p / COMPLETE_MARKER).exists():
+                os.replace(p, target)
+                stale.remove(p)
+                break
+    for p in stale:
+        shutil.rmtree(p, ignore_errors=True)
+
+
 @contextlib.contextmanager
-def atomic_directory(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary directory that replaces ``path`` only if the block succeeds."""
+def atomic_directory(path: str | Path, force: bool = False, force_hint: str = "give --force to replace it, "
+                     "or another --out") -> Iterator[Path]:
+    """Yield a temporary directory that replaces ``path`` only if the block succeeds.
+
+    - A non-empty ``path`` that psu-opt did not write (no OUTPUT_MARKER in it) is refused unless
+      ``force``; ``path`` must not be a file, a device or a FIFO.
+    - The replacement is one atomic exchange where the system offers it (Linux), so ``path`` is
+      always either the old complete output or the new one. Elsewhere it is two renames: a kill
+      between them leaves the complete new output in a temporary folder beside ``path``
+      (``.NAME.*.psu_opt_tmp``) and nothing at ``path``; the next run moves it into place.
+    - Other temporary folders left by a killed run are removed at the next one.
+    """
+    text = str(path)
+    if not text.strip() or text.strip() in (".", ".."):
+        raise InputError(f"--out: expected a directory name other than {text!r}")
     target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    if target.exists() and not target.is_dir():
+        raise InputError(f"{target}: exists and is not a directory; give another --out")
+    if target.is_dir() and any(target.iterdir()) and not (target / OUTPUT_MARKER).exists() and not force:
+        raise InputError(f"{target}: a non-empty directory that psu-opt did not write; {force_hint}")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        _remove_stale(target)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=TEMP_SUFFIX, dir=target.parent))
+    except OSError as exc:
+        raise InputError(f"{target}: cannot write there ({exc.strerror})") from None
+    (tmp / OUTPUT_MARKER).write_text("written by psu-opt; psu-opt may replace this directory\n")
     try:
         yield tmp
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    (tmp / COMPLETE_MARKER).write_text("")
     if target.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", dir=target.parent))
-        os.replace(target, old / "x")
+        if _exchange(tmp, target):
+            shutil.rmtree(tmp, ignore_errors=True)  # now the old output
+            return
+        old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", suffix=TEMP_SUFFIX, dir=target.parent))
+        (old / OUTPUT_MARKER).write_text("")
+        os.replace(target, old / "previous")
         os.replace(tmp, target)
         shutil.rmtree(old, ignore_errors=True)
     else:

@@ -43,7 +43,8 @@ def write_calibration_report(out_dir: str | Path, result, meas, args) -> Path:
                   "method": result.method, "version": __version__,
                   "summary": f"`psu-opt calibrate {args.config} {args.data}`, psu_opt {__version__}; the "
                              "configuration is in `config.yaml`, every figure below also in `results.json`."}
-    return report.write(out_dir, provenance, yaml.safe_dump(config_to_dict(result.config), sort_keys=False))
+    return report.write(out_dir, provenance, yaml.safe_dump(config_to_dict(result.config), sort_keys=False),
+                        force_hint="give another --report directory")
 
 
 def _summary_text(result, meas) -> str:

@@ -82,9 +82,12 @@ class Report:
             self.sections.append("\n".join("#" + line if line.startswith("#") else line for line in sec.split("\n")))
         self.figures += [(renames[f], c, d) for f, c, d in other.figures]
 
-    def write(self, out_dir: str | Path, provenance: dict[str, Any], config_text: str) -> Path:
+    def write(self, out_dir: str | Path, provenance: dict[str, Any], config_text: str, force: bool = False,
+              force_hint: str = "give --force to replace it, or another --out") -> Path:
+        """Write report.md, the figures, results.json and the configuration into ``out_dir``, whole
+        or not at all; a non-empty directory psu-opt did not write is refused unless ``force``."""
         out = Path(out_dir)
-        with atomic_directory(out) as tmp:
+        with atomic_directory(out, force, force_hint) as tmp:
             for filename, _, draw in self.figures:
                 draw(tmp / filename)
             # An experiment's report says which experiment file it ran; a command's, what it read.

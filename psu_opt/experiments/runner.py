@@ -150,7 +150,7 @@ def _run_part(path: Path, progress: bool):
 
 
 def run_experiment(path: str | Path, out_dir: str | Path, progress: bool = True,
-                   headlines: list[str] | None = None) -> Path:
+                   headlines: list[str] | None = None, force: bool = False) -> Path:
     """Run the experiment in ``path`` and write report.md, results.json, figures and the resolved
     experiment and config into ``out_dir`` (all or nothing). ``headlines``, when given, receives
     what the experiment found in a few lines."""
@@ -160,4 +160,4 @@ def run_experiment(path: str | Path, out_dir: str | Path, progress: bool = True,
     provenance = {"experiment_file": str(path), "config_file": resolved["config"],
                   "version": __version__, "experiment": resolved}
     config_text = yaml.safe_dump(config_to_dict(config), sort_keys=False)
-    return report.write(out_dir, provenance, config_text)
+    return report.write(out_dir, provenance, config_text, force=force)

@@ -55,4 +55,5 @@ def write_validation_report(out_dir: str | Path, val, model, args) -> Path:
                   "version": __version__,
                   "summary": f"`psu-opt validate {args.model} {args.data}`, psu_opt {__version__}; the model's "
                              "configuration is in `config.yaml`, the figures below also in `results.json`."}
-    return report.write(out_dir, provenance, yaml.safe_dump(config_to_dict(model.config), sort_keys=False))
+    return report.write(out_dir, provenance, yaml.safe_dump(config_to_dict(model.config), sort_keys=False),
+                        force_hint="give another --report directory")

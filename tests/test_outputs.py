@@ -1,0 +1,120 @@
+"""Safe outputs: nothing a user had is deleted, outputs are whole or absent, and a killed run
+leaves the old or the new output and no stray folders after the next run."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from psu_opt.cli import main
+from psu_opt.exceptions import InputError
+from psu_opt.io import OUTPUT_MARKER, TEMP_SUFFIX, _exchange, _remove_stale, atomic_directory
+from tests.conftest import PAPER_CONFIG, ROOT
+
+
+def _tiny_experiment(tmp_path, seed=0):
+    exp = tmp_path / f"ws{seed}.yaml"
+    exp.write_text(yaml.safe_dump({"kind": "workspace", "config": str(PAPER_CONFIG), "seed": seed,
+                                   "options": {"grid": {"psi": 6, "theta": 4, "phi": 2}, "random_poses": 50}}))
+    return exp
+
+
+def test_run_refuses_a_users_directory_unless_forced(tmp_path, capsys):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "thesis.tex").write_text("years of work")
+    exp = _tiny_experiment(tmp_path)
+    assert main(["run", str(exp), "--out", str(out), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "psu-opt did not write; give --force" in err
+    assert (out / "thesis.tex").read_text() == "years of work"
+    assert main(["run", str(exp), "--out", str(out), "-q", "--force"]) == 0
+    assert (out / "report.md").exists() and (out / OUTPUT_MARKER).exists()
+
+
+def test_run_replaces_its_own_output_and_leaves_no_temporary_folders(tmp_path):
+    out = tmp_path / "res"
+    assert main(["run", str(_tiny_experiment(tmp_path, 0)), "--out", str(out), "-q"]) == 0
+    assert main(["run", str(_tiny_experiment(tmp_path, 1)), "--out", str(out), "-q"]) == 0
+    assert json.loads((out / "results.json").read_text())["provenance"]["experiment"]["seed"] == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["res", "ws0.yaml", "ws1.yaml"]
+
+
+@pytest.mark.parametrize("out", ["", ".", "DIR"])
+def test_a_file_output_that_is_not_a_file_name_is_one_line(tmp_path, capsys, out):
+    (tmp_path / "DIR").mkdir()
+    target = str(tmp_path / out) if out == "DIR" else out
+    assert main(["compensate", str(PAPER_CONFIG), str(ROOT / "experiments" / "targets_12.csv"), "--out", target]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and ("expected a file name" in err or "a directory" in err), err
+
+
+@pytest.mark.parametrize("out", ["", "."])
+def test_an_output_directory_that_is_not_a_name_is_one_line(tmp_path, capsys, out):
+    assert main(["run", str(_tiny_experiment(tmp_path)), "--out", out, "-q"]) == 2
+    assert "expected a directory name" in capsys.readouterr().err
+
+
+def test_the_exchange_swaps_two_directories_in_one_step(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir(), b.mkdir()
+    (a / "x").write_text("a"), (b / "x").write_text("b")
+    if not _exchange(a, b):
+        pytest.skip("no renameat2 here; the two-rename fallback is tested below")
+    assert (a / "x").read_text() == "b" and (b / "x").read_text() == "a"
+
+
+def test_after_a_kill_the_next_run_recovers_or_removes_the_temporary_folders(tmp_path):
+    target = tmp_path / "out"
+    # A complete output that a kill stopped between the fallback's two renames, and a half-written one.
+    done = tmp_path / f".out.abc{TEMP_SUFFIX}"
+    done.mkdir()
+    (done / OUTPUT_MARKER).write_text("")
+    (done / ".psu_opt_complete").write_text("")
+    (done / "report.md").write_text("new")
+    half = tmp_path / f".out.def{TEMP_SUFFIX}"
+    half.mkdir()
+    (half / OUTPUT_MARKER).write_text("")
+    _remove_stale(target)
+    assert (target / "report.md").read_text() == "new" and not done.exists() and not half.exists()
+
+
+def test_a_failed_block_leaves_the_old_output(tmp_path):
+    target = tmp_path / "out"
+    with atomic_directory(target) as tmp:
+        (tmp / "a.txt").write_text("old")
+    with pytest.raises(RuntimeError), atomic_directory(target) as tmp:
+        (tmp / "a.txt").write_text("new")
+        raise RuntimeError("killed")
+    assert (target / "a.txt").read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]
+    with pytest.raises(InputError, match="exists and is not a directory"):
+        (tmp_path / "file").write_text("")
+        with atomic_directory(tmp_path / "file"):
+            pass
+
+
+def test_a_killed_run_leaves_the_old_or_the_new_output(tmp_path):
+    """SIGKILL at spread moments: DIR is always absent (first run), the old complete output or the
+    new one; after the next run, no temporary folder is left."""
+    out = tmp_path / "res"
+    exp = _tiny_experiment(tmp_path, 5)
+    assert main(["run", str(_tiny_experiment(tmp_path, 4)), "--out", str(out), "-q"]) == 0
+    rng = np.random.default_rng(0)
+    for delay in rng.uniform(0.5, 4.0, size=4):
+        proc = subprocess.Popen([sys.executable, "-m", "psu_opt.cli", "run", str(exp), "--out", str(out), "-q"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        res = json.loads((out / "results.json").read_text())  # a complete output is there
+        assert res["provenance"]["experiment"]["seed"] in (4, 5)
+        assert {"report.md", "config.yaml", OUTPUT_MARKER} <= {p.name for p in out.iterdir()}
+    assert main(["run", str(exp), "--out", str(out), "-q"]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["res", "ws4.yaml", "ws5.yaml"]
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(TEMP_SUFFIX)]
