@@ -21,6 +21,13 @@ from psu_opt.io import load_yaml
 #: paper's workspace it stays in 3..14 and reaches about 50 at phi = -5 deg; it passes 1e3 only
 #: close to the torsion singularity (phi = 0 at zero tilt, moving with the tilt).
 MAX_CONDITION = 1e3
+#: Stated ranges: lengths (geometry, target and base-point coordinates, registration translation),
+#: the tracker noise, errors and tolerances (mm or deg), and the identification options.
+MAX_LENGTH_MM = 1e5
+NOISE_RANGE_MM = (1e-6, 100.0)
+MAX_ERROR = 1e3
+IDENTIFICATION_RANGES = {"bound_multiple": (1e-3, 1e4), "robust_scale_sigma": (1e-3, 1e3), "flag_sigma": (1.0, 1e3),
+                         "rank_rtol": (1e-16, 0.1), "orientation_noise_deg": (1e-9, 90.0)}
 #: What calibration estimates of the tracker registration (``tracker.registration.estimate``).
 REGISTRATION_ESTIMATES = ("fixed", "translation", "full")
 #: The registration parameters each choice estimates.
@@ -162,6 +169,11 @@ class Config:
         return dict(self.tolerances)
 
 
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:60] + "..."
+
+
 class _Reader:
     """Validation helpers that all report ``file: key.path: what was expected``."""
 
@@ -187,28 +199,37 @@ class _Reader:
             raise self.fail(f"{key}.{missing[0]}" if key else missing[0], "required key is missing")
         return value
 
-    def number(self, value: Any, key: str, positive: bool = False, nonneg: bool = False) -> float:
+    def number(self, value: Any, key: str, positive: bool = False, nonneg: bool = False,
+               limits: tuple[float, float] | None = None) -> float:
+        """A finite number; ``limits`` (low, high) is its stated range, both ends included."""
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.fail(key, f"expected a number, got {type(value).__name__} {value!r}")
-        x = float(value)
+            raise self.fail(key, f"expected a number, got {type(value).__name__} {_short(value)}")
+        try:
+            x = float(value)
+        except OverflowError:
+            raise self.fail(key, f"expected a finite number, got an integer of {len(str(value))} digits") from None
         if not math.isfinite(x):
             raise self.fail(key, f"expected a finite number, got {value!r}")
         if positive and x <= 0:
-            raise self.fail(key, f"expected a positive length, got {value!r}")
+            raise self.fail(key, f"expected a positive {'length' if key.endswith('_mm') else 'value'}, got {value!r}")
         if nonneg and x < 0:
             raise self.fail(key, f"expected a non-negative number, got {value!r}")
+        if limits is not None and not limits[0] <= x <= limits[1]:
+            raise self.fail(key, f"expected a value in [{limits[0]:g}, {limits[1]:g}], got {value!r}")
         return x
 
-    def vector(self, value: Any, key: str, n: int) -> tuple[float, ...]:
+    def vector(self, value: Any, key: str, n: int, limit: float = 10 * MAX_LENGTH_MM) -> tuple[float, ...]:
+        """``n`` finite numbers, each within +/- ``limit``."""
         if not isinstance(value, (list, tuple)) or len(value) != n:
-            raise self.fail(key, f"expected a list of {n} numbers, got {value!r}")
-        return tuple(self.number(v, f"{key}[{i}]") for i, v in enumerate(value))
+            raise self.fail(key, f"expected a list of {n} numbers, got {_short(value)}")
+        return tuple(self.number(v, f"{key}[{i}]", limits=(-limit, limit)) for i, v in enumerate(value))
 
 
 def _parse_geometry(r: _Reader, data: Any) -> Geometry:
     keys = {"a_mm", "b_mm", "l_mm", "h_mm", "h0_mm"}
     g = r.mapping(data, "geometry", keys)
-    return Geometry(**{k: r.number(g[k], f"geometry.{k}", positive=True) for k in sorted(keys)})
+    return Geometry(**{k: r.number(g[k], f"geometry.{k}", positive=True, limits=(0.0, MAX_LENGTH_MM))
+                       for k in sorted(keys)})
 
 
 def _parse_workspace(r: _Reader, data: Any) -> Workspace:
@@ -246,7 +267,7 @@ def _parse_tracker(r: _Reader, data: Any) -> Tracker:
     if sv[1] <= 1e-6 * max(sv[0], 1.0):
         raise r.fail("tracker.targets_mm", "the targets are collinear; at least three non-collinear targets are needed")
     reg, estimate = _parse_registration(r, t["registration"], "tracker.registration")
-    noise = r.number(t["noise_std_mm"], "tracker.noise_std_mm", positive=True)
+    noise = r.number(t["noise_std_mm"], "tracker.noise_std_mm", positive=True, limits=NOISE_RANGE_MM)
     return Tracker(target_names=tuple(names), targets_mm=tuple(coords),
                    registration_rotation=reg.rotation, registration_translation_mm=reg.translation_mm,
                    noise_std_mm=noise, registration_estimate=estimate,
@@ -296,7 +317,7 @@ def _parse_tolerances(r: _Reader, data: Any, target_names) -> tuple[tuple[str, f
     for name, value in data.items():
         if name not in known:
             raise r.fail(f"tolerances.{name}", "unknown error name (see `psu_opt.errors.catalog`)")
-        out.append((name, r.number(value, f"tolerances.{name}", positive=True)))
+        out.append((name, r.number(value, f"tolerances.{name}", positive=True, limits=(0.0, MAX_ERROR))))
     return tuple(sorted(out))
 
 
@@ -320,7 +341,7 @@ def _parse_identification(r: _Reader, data: Any) -> Identification:
             out[key] = d[key]
     for key in ("bound_multiple", "robust_scale_sigma", "flag_sigma", "rank_rtol", "orientation_noise_deg"):
         if key in d:
-            out[key] = r.number(d[key], f"identification.{key}", positive=True)
+            out[key] = r.number(d[key], f"identification.{key}", positive=True, limits=IDENTIFICATION_RANGES[key])
     if "max_iterations" in d:
         v = d["max_iterations"]
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:

@@ -10,6 +10,7 @@ import csv
 import io
 import math
 import os
+import re
 import shutil
 import tempfile
 from dataclasses import dataclass
@@ -42,33 +43,104 @@ class Table:
         return f"{self.source}:{int(self.lines[k])}"
 
 
-def load_yaml(path: str | Path) -> Any:
-    """Read a YAML file with ``safe_load``; a missing or malformed file is an :class:`InputError`."""
+class _Loader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses duplicate keys and reads 1.6e2 as a number (YAML 1.2)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if isinstance(key, (str, int, float, bool)) and key in seen:
+                raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
+            seen.add(key) if isinstance(key, (str, int, float, bool)) else None
+        return super().construct_mapping(node, deep=deep)
+
+
+# YAML 1.1 wants a dot in a float ("1.6e2" stays a string); YAML 1.2 and users do not.
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]?[0-9]+)?$"), list("-+0123456789."))
+#: Nesting deeper than this is no config a person wrote.
+MAX_YAML_DEPTH = 100
+
+
+def read_text(path: str | Path) -> str:
+    """The text of a file, UTF-8 (a byte-order mark is allowed); anything else is an InputError."""
     p = Path(path)
     try:
-        text = p.read_text()
+        return p.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{p}: not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
     except OSError as exc:
         raise InputError(f"{p}: cannot read file ({exc.strerror})") from None
+
+
+def load_yaml(path: str | Path) -> Any:
+    """Read a YAML file safely; a missing, malformed, duplicate-keyed or absurdly nested file is an
+    :class:`InputError`."""
+    p = Path(path)
+    text = read_text(p)
+    depth = max((len(m) for m in re.findall(r"[\[{]+", text)), default=0)
+    if depth > MAX_YAML_DEPTH:
+        raise InputError(f"{p}: nested more than {MAX_YAML_DEPTH} levels deep")
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(exc, "problem", None) or "malformed YAML"
         raise InputError(f"{p}: malformed YAML{where}: {problem}") from None
+    except RecursionError:
+        raise InputError(f"{p}: nested too deeply to be a psu-opt file") from None
+
+
+#: A number as a person writes it: ASCII digits, an optional sign, point and exponent. float()
+#: also takes "1_0", non-ASCII digits, "inf" and "nan", none of which a user means here.
+_NUMBER = re.compile(r"^[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?$")
+
+
+def parse_number(cell: str) -> float | None:
+    """The finite value of an ASCII decimal number, or None for anything else (including a
+    nonzero number so small that it reads as 0)."""
+    if not _NUMBER.match(cell):
+        return None
+    value = float(cell)
+    if not math.isfinite(value):
+        return None
+    if value == 0.0 and re.search(r"[1-9]", cell.split("e")[0].split("E")[0]):
+        return None
+    return value
+
+
+def number_problem(cell: str) -> str:
+    """Why ``cell`` is not a number :func:`parse_number` takes, for an error message."""
+    shown = cell if len(cell) <= 40 else cell[:40] + "..."
+    try:
+        value = float(cell)
+    except ValueError:
+        return f"'{shown}' is not a number"
+    if not math.isfinite(value):
+        return f"'{shown}' is not a finite number"
+    if not _NUMBER.match(cell):
+        return f"'{shown}' is not a plain decimal number (ASCII digits, no underscores)"
+    return f"'{shown}' is too small to be told from 0"
+
+
+def _csv_rows(p: Path, text: str) -> list[list[str]]:
+    reader = csv.reader(io.StringIO(text))
+    try:
+        return list(reader)
+    except csv.Error as exc:
+        raise InputError(f"{p}:{reader.line_num}: not a CSV line we can read ({exc})") from None
 
 
 def read_header(path: str | Path) -> list[str]:
     """The column names of a CSV's first non-blank line, to choose among a contract's layouts
     before :func:`read_table` validates the file."""
     p = Path(path)
-    try:
-        with p.open() as fh:
-            for line in fh:
-                if line.strip():
-                    return [c.strip() for c in next(csv.reader([line]))]
-    except OSError as exc:
-        raise InputError(f"{p}: cannot read file ({exc.strerror})") from None
+    for row in _csv_rows(p, read_text(p)):
+        if any(c.strip() for c in row):
+            return [c.strip() for c in row]
     raise InputError(f"{p}: empty file, expected a header")
 
 
@@ -80,11 +152,7 @@ def read_table(path: str | Path, numeric: Sequence[str], text: Sequence[str] = (
     missing column, an empty file, a cell that is not a finite number, or a short row.
     """
     p = Path(path)
-    try:
-        raw = p.read_text()
-    except OSError as exc:
-        raise InputError(f"{p}: cannot read file ({exc.strerror})") from None
-    rows = list(csv.reader(io.StringIO(raw)))
+    rows = _csv_rows(p, read_text(p))
     # Blank lines carry no data; keep their numbers right for the rest.
     numbered = [(i + 1, r) for i, r in enumerate(rows) if any(c.strip() for c in r)]
     if not numbered:
@@ -116,12 +184,9 @@ def read_table(path: str | Path, numeric: Sequence[str], text: Sequence[str] = (
             cols[name].append(cell)
         for name in numeric:
             cell = row[idx[name]].strip()
-            try:
-                value = float(cell)
-            except ValueError:
-                raise InputError(f"{p}:{line}: column '{name}': '{cell}' is not a number") from None
-            if not math.isfinite(value):
-                raise InputError(f"{p}:{line}: column '{name}': '{cell}' is not a finite number")
+            value = parse_number(cell)
+            if value is None:
+                raise InputError(f"{p}:{line}: column '{name}': {number_problem(cell)}")
             cols[name].append(value)
     columns = {n: np.array(cols[n], dtype=float) for n in numeric}
     columns.update({n: np.array(cols[n], dtype=object) for n in text})

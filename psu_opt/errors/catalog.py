@@ -82,6 +82,8 @@ _S = [
     ("da34_s", "34", 3, "³δα4,4", "deg", 18, 0.100, 0.020),
     ("db34_s", "34", 4, "³δβ4,4", "deg", None, None, None),
 ]
+#: No error value (mm or deg) is larger than this in magnitude.
+MAX_ERROR_VALUE = 1e3
 #: The registration correction: translation (mm) then rotation (deg) of the base frame.
 REGISTRATION_NAMES = ("reg_x", "reg_y", "reg_z", "reg_a", "reg_b", "reg_g")
 #: The paper's 18 error types (Sec. 4): per-limb types 1-12 then S-limb types 13-18.
@@ -201,8 +203,15 @@ class Catalog:
         for name, v in values.items():
             if name not in self.index:
                 raise InputError(f"{where}: {name}: unknown error name")
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise InputError(f"{where}: {name}: expected a finite number, got {v!r}")
+            try:
+                finite = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(float(v))
+            except OverflowError:
+                finite = False
+            if not finite:
+                raise InputError(f"{where}: {name}: expected a finite number, got {str(v)[:40]}")
+            if abs(float(v)) > MAX_ERROR_VALUE:
+                raise InputError(f"{where}: {name}: {float(v):g} {self.entry(name).unit} is beyond any geometric error "
+                                 f"(at most {MAX_ERROR_VALUE:g} in magnitude)")
             e = self.entry(name)
             out[self.index[name]] = float(v) * e.to_internal
         return out

@@ -16,7 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from psu_opt.config import Geometry, Workspace
-from psu_opt.exceptions import raise_first_bad_row
+from psu_opt.exceptions import InputError, raise_first_bad_row
 from psu_opt.kinematics.rotation import (
     angles_from_matrix,
     cayley,
@@ -293,6 +293,18 @@ class NominalModel:
         J = self.batch(self.scaled_jx, np.asarray(R).reshape(-1, 9))[0]
         return np.linalg.cond(J)
 
+    def check_assembles(self) -> None:
+        """Refuse a geometry that cannot assemble anywhere in the seed box (a leg that cannot span
+        its slider's distance at every pose), naming the geometry: no later step could say better."""
+        lo, hi = self.seed_bounds_rad[:, 0], self.seed_bounds_rad[:, 1]
+        axes = [np.linspace(lo[k], hi[k], 9) for k in range(3)]
+        ang = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
+        if not np.any(self.reachable(self.rotations(ang))):
+            g = self.geometry
+            raise InputError(f"geometry (a_mm {g.a_mm:g}, b_mm {g.b_mm:g}, l_mm {g.l_mm:g}, h_mm {g.h_mm:g}, h0_mm "
+                             f"{g.h0_mm:g}): the manipulator cannot assemble at any pose of the workspace: no leg "
+                             "spans the distance from its slider to its U joint")
+
     # ---- seeding ----------------------------------------------------------------------------
 
     def _seed(self, d: np.ndarray) -> np.ndarray:
@@ -326,4 +338,6 @@ def nominal_model(geometry: Geometry, workspace: Workspace | None = None) -> Nom
 
 @functools.lru_cache(maxsize=16)
 def _cached_model(geometry: Geometry, box: tuple | None) -> NominalModel:
-    return NominalModel(geometry, None if box is None else np.array(box))
+    model = NominalModel(geometry, None if box is None else np.array(box))
+    model.check_assembles()
+    return model
