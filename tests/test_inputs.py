@@ -1,0 +1,124 @@
+"""Every input gets a clear answer: one line on stderr, exit 2, nothing written (issue 14's list)."""
+
+import re
+
+import pytest
+import yaml
+
+from psu_opt.cli import main
+from tests.conftest import PAPER_CONFIG, ROOT
+
+TARGETS = ROOT / "experiments" / "targets_12.csv"
+POSES = ROOT / "experiments" / "poses_54.csv"
+ERRORS = ROOT / "experiments" / "table5_errors.yaml"
+
+
+def _one_line(capsys, code, match):
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and re.search(match, err), (code, err)
+
+
+def _config(tmp_path, mutate=None, text=None):
+    p = tmp_path / "cfg.yaml"
+    if text is not None:
+        p.write_bytes(text if isinstance(text, bytes) else text.encode())
+        return p
+    doc = yaml.safe_load(PAPER_CONFIG.read_text())
+    if mutate:
+        mutate(doc)
+    p.write_text(yaml.safe_dump(doc))
+    return p
+
+
+def test_item1_encoding_non_utf8_csv_and_yaml(tmp_path, capsys):
+    bad = tmp_path / "t.csv"
+    bad.write_bytes("psi_deg,theta_deg,phi_deg\n10,10,-30\n".encode("utf-16"))
+    _one_line(capsys, main(["compensate", str(PAPER_CONFIG), str(bad), "--out", str(tmp_path / "o.csv")]),
+              r"t\.csv: not UTF-8 text")
+    cfg = _config(tmp_path, text=b"geometry: {a_mm: 1\xff}\n")
+    _one_line(capsys, main(["compensate", str(cfg), str(TARGETS), "--out", str(tmp_path / "o.csv")]),
+              r"cfg\.yaml: not UTF-8 text")
+    assert not (tmp_path / "o.csv").exists()
+
+
+def test_item17_a_byte_order_mark_is_accepted(tmp_path, capsys):
+    bom = tmp_path / "t.csv"
+    bom.write_bytes(b"\xef\xbb\xbf" + TARGETS.read_bytes())
+    assert main(["compensate", str(PAPER_CONFIG), str(bom), "--out", str(tmp_path / "o.csv")]) == 0
+
+
+def test_item17_yaml_exponent_without_a_point_is_a_number(tmp_path):
+    cfg = _config(tmp_path, text=PAPER_CONFIG.read_text().replace("a_mm: 160.0", "a_mm: 1.6e2"))
+    assert main(["compensate", str(cfg), str(TARGETS), "--out", str(tmp_path / "o.csv")]) == 0
+
+
+def test_item2_a_huge_csv_cell(tmp_path, capsys):
+    bad = tmp_path / "t.csv"
+    bad.write_text("psi_deg,theta_deg,phi_deg\n10,10,\"" + "9" * 200_000 + "\"\n")
+    _one_line(capsys, main(["compensate", str(PAPER_CONFIG), str(bad), "--out", str(tmp_path / "o.csv")]),
+              r"t\.csv:\d+: ")
+
+
+@pytest.mark.parametrize("where,value,match", [
+    (("geometry", "a_mm"), 10 ** 400, r"geometry\.a_mm: expected a finite number, got an integer of 401 digits"),
+    (("geometry", "l_mm"), 1e300, r"geometry\.l_mm: expected a value in \[0, 100000\]"),
+    (("tracker", "noise_std_mm"), 1e-300, r"tracker\.noise_std_mm: expected a value in"),
+])
+def test_item3_and_5_huge_and_tiny_numbers(tmp_path, capsys, where, value, match):
+    def mutate(doc):
+        doc[where[0]][where[1]] = value
+    cfg = _config(tmp_path, mutate)
+    _one_line(capsys, main(["compensate", str(cfg), str(TARGETS), "--out", str(tmp_path / "o.csv")]), match)
+
+
+def test_item3_a_huge_error_value(tmp_path, capsys):
+    errs = tmp_path / "e.yaml"
+    errs.write_text("errors: {dl_1: " + "9" * 400 + "}\n")
+    _one_line(capsys, main(["simulate", str(PAPER_CONFIG), str(POSES), "--errors", str(errs), "--out",
+                            str(tmp_path / "d.csv")]), r"dl_1: expected a finite number")
+    errs.write_text("errors: {dl_1: 1.0e+6}\n")
+    _one_line(capsys, main(["simulate", str(PAPER_CONFIG), str(POSES), "--errors", str(errs), "--out",
+                            str(tmp_path / "d.csv")]), r"dl_1: 1e\+06 mm is beyond any geometric error")
+
+
+def test_item4_geometry_that_cannot_assemble_blames_the_geometry(tmp_path, capsys):
+    def mutate(doc):
+        doc["geometry"]["a_mm"] = 5000.0
+    cfg = _config(tmp_path, mutate)
+    for argv in (["simulate", str(cfg), str(POSES), "--errors", str(ERRORS), "--out", str(tmp_path / "d.csv")],
+                 ["compensate", str(cfg), str(TARGETS), "--out", str(tmp_path / "o.csv")]):
+        _one_line(capsys, main(argv), r"geometry \(a_mm 5000.*cannot assemble at any pose")
+
+
+def test_item6_deeply_nested_yaml(tmp_path, capsys):
+    cfg = _config(tmp_path, text="geometry: " + "[" * 20000 + "]" * 20000 + "\n")
+    _one_line(capsys, main(["compensate", str(cfg), str(TARGETS), "--out", str(tmp_path / "o.csv")]),
+              r"cfg\.yaml: nested more than 100 levels deep")
+
+
+def test_item8_a_negative_seed(tmp_path, capsys):
+    _one_line(capsys, main(["simulate", str(PAPER_CONFIG), str(POSES), "--errors", str(ERRORS), "--out",
+                            str(tmp_path / "d.csv"), "--seed", "-1"]), r"--seed: expected a non-negative integer")
+
+
+def test_item12_rank_rtol_out_of_range(tmp_path, capsys):
+    def mutate(doc):
+        doc["identification"] = {"rank_rtol": 2}
+    cfg = _config(tmp_path, mutate)
+    _one_line(capsys, main(["compensate", str(cfg), str(TARGETS), "--out", str(tmp_path / "o.csv")]),
+              r"identification\.rank_rtol: expected a value in \[1e-16, 0\.1\]")
+
+
+def test_item13_duplicate_yaml_keys(tmp_path, capsys):
+    cfg = _config(tmp_path, text=PAPER_CONFIG.read_text().replace("  a_mm: 160.0", "  a_mm: 160.0\n  a_mm: 170.0"))
+    _one_line(capsys, main(["compensate", str(cfg), str(TARGETS), "--out", str(tmp_path / "o.csv")]),
+              r"cfg\.yaml: malformed YAML at line \d+.*duplicate key 'a_mm'")
+
+
+@pytest.mark.parametrize("cell,match", [("1_0", "not a plain decimal number"), ("١٢", "not a plain decimal number"),
+                                        ("1e-400", "too small to be told from 0")])
+def test_item14_numbers_float_takes_but_a_user_never_meant(tmp_path, capsys, cell, match):
+    bad = tmp_path / "t.csv"
+    bad.write_text(f"psi_deg,theta_deg,phi_deg\n10,{cell},-30\n", encoding="utf-8")
+    _one_line(capsys, main(["compensate", str(PAPER_CONFIG), str(bad), "--out", str(tmp_path / "o.csv")]),
+              rf"t\.csv:2: column 'theta_deg': '{re.escape(cell)}' is {match}")
