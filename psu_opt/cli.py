@@ -33,7 +33,7 @@ def _cmd_compensate(args) -> None:
     table = read_table(args.targets, numeric=ANGLE_COLUMNS)
     angles_deg = table.matrix(ANGLE_COLUMNS)
     labels = [f"{table.where(k)}" for k in range(len(table))]
-    d = commands(model, np.radians(angles_deg), labels)
+    d = commands(model, np.radians(angles_deg), labels, allow_outside_workspace=args.allow_outside_workspace)
     rows = [tuple(a) + tuple(x) for a, x in zip(angles_deg, d)]
     write_csv_atomic(args.out, ANGLE_COLUMNS + JOINT_COLUMNS, rows)
     if not model.is_nominal:
@@ -56,6 +56,12 @@ def _cmd_predict(args) -> None:
     angles_deg = predict_angles_deg(model, d, labels)
     rows = [tuple(x) + tuple(a) for x, a in zip(d, angles_deg)]
     write_csv_atomic(args.out, JOINT_COLUMNS + ANGLE_COLUMNS, rows)
+    from psu_opt.compensation import outside_workspace
+
+    out = np.flatnonzero(outside_workspace(model.config.workspace, np.radians(angles_deg)))
+    if out.size:
+        print(f"NOTICE: {out.size} of {len(rows)} predicted poses lie outside the configured workspace, where the "
+              f"assembly branch is less certain (first: {labels[int(out[0])]})")
     if not model.is_nominal:
         from psu_opt.compensation import predict_rotations
         from psu_opt.kinematics import geodesic_angle_np
@@ -250,6 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("model", help="calibrated model (YAML) or a plain config for the nominal model")
     c.add_argument("targets", help="CSV with psi_deg,theta_deg,phi_deg")
     c.add_argument("--out", required=True, help="commands CSV: psi_deg,theta_deg,phi_deg,d1_mm,d2_mm,d3_mm")
+    c.add_argument("--allow-outside-workspace", action="store_true",
+                   help="accept targets outside the configured workspace (each command is still checked by a "
+                        "forward round trip, so no command of another assembly branch is written)")
     c.set_defaults(func=_cmd_compensate)
 
     r = sub.add_parser("predict", help="orientation the model predicts for actuator readings")

@@ -21,7 +21,7 @@ import numpy as np
 from psu_opt.config import MAX_CONDITION
 from psu_opt.errors.chain import CLOSURE_TOL, ErrorChain
 from psu_opt.exceptions import raise_first_bad_row
-from psu_opt.kinematics import NominalModel
+from psu_opt.kinematics import NominalModel, geodesic_angle_np
 from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matrix_np, matrix_from_r9, vee_rotation_error
 from psu_opt.model import ManipulatorModel
 
@@ -36,8 +36,55 @@ def nominal_commands(kin: NominalModel, angles_rad: np.ndarray,
     return R, d
 
 
-def commands(model: ManipulatorModel, angles_rad: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
-    """(N, 3) target angles in rad -> (N, 3) actuator commands in mm that make ``model`` reach them."""
+#: A command whose forward solution misses its target by more than this (deg) is on another branch.
+ROUND_TRIP_DEG = 1e-6
+
+
+def outside_workspace(workspace, angles_rad: np.ndarray) -> np.ndarray:
+    """(N,) bool: targets outside the configured workspace (psi and phi taken modulo 360 deg)."""
+    lo, hi = workspace.bounds_rad().T
+    a = np.atleast_2d(angles_rad)
+    out = (a[:, 1] < lo[1] - 1e-12) | (a[:, 1] > hi[1] + 1e-12)
+    for k in (0, 2):
+        if hi[k] - lo[k] < 2 * np.pi - 1e-12:
+            wrapped = lo[k] + np.mod(a[:, k] - lo[k], 2 * np.pi)
+            out |= wrapped > hi[k] + 1e-12
+    return out
+
+
+def commands(model: ManipulatorModel, angles_rad: np.ndarray, labels: list[str] | None = None,
+             allow_outside_workspace: bool = False) -> np.ndarray:
+    """(N, 3) target angles in rad -> (N, 3) actuator commands in mm that make ``model`` reach them.
+
+    Targets outside the configured workspace are refused unless ``allow_outside_workspace``; every
+    command is checked by a forward round trip, and one whose forward solution is another
+    assembly branch (predict(compensate(T)) != T) is an error, never an output.
+    """
+    angles_rad = np.atleast_2d(np.asarray(angles_rad, dtype=float))
+    if not allow_outside_workspace:
+        ws = model.config.workspace
+
+        def outside(k: int, name: str) -> str:
+            a = np.degrees(angles_rad[k])
+            return (f"{name} (psi={a[0]:.4f}, theta={a[1]:.4f}, phi={a[2]:.4f} deg) is outside the configured "
+                    f"workspace (psi {list(ws.psi_deg)}, theta {list(ws.theta_deg)}, phi {list(ws.phi_deg)} deg); "
+                    "--allow-outside-workspace lifts this")
+
+        raise_first_bad_row(outside_workspace(ws, angles_rad), labels, outside, "more outside")
+    d = _commands(model, angles_rad, labels)
+    reached = predict_rotations(model, d, labels)
+    miss = np.degrees(geodesic_angle_np(model.kinematics.rotations(angles_rad), reached))
+
+    def branch(k: int, name: str) -> str:
+        a = np.degrees(angles_rad[k])
+        return (f"{name} (psi={a[0]:.4f}, theta={a[1]:.4f}, phi={a[2]:.4f} deg): the command reaches another "
+                f"assembly branch ({miss[k]:.3g} deg away from the target); no command is written for it")
+
+    raise_first_bad_row(~(miss < ROUND_TRIP_DEG), labels, branch)
+    return d
+
+
+def _commands(model: ManipulatorModel, angles_rad: np.ndarray, labels: list[str] | None) -> np.ndarray:
     R_target, d0 = nominal_commands(model.kinematics, angles_rad, labels)
     if model.is_nominal:
         return d0

@@ -47,7 +47,8 @@ def test_compensate_predict_round_trip(tmp_path, capsys):
 def test_bad_targets_give_one_line_and_no_output(tmp_path, capsys, body, match):
     targets = _write(tmp_path / "targets.csv", body)
     out = tmp_path / "cmds.csv"
-    assert main(["compensate", str(PAPER_CONFIG), str(targets), "--out", str(out)]) == 2
+    # Past the workspace guard (tests/test_inputs.py), to reach the reachability and singularity checks.
+    assert main(["compensate", str(PAPER_CONFIG), str(targets), "--out", str(out), "--allow-outside-workspace"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("psu-opt: error: ")
     import re

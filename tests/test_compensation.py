@@ -73,7 +73,7 @@ def test_unreachable_targets_name_the_row_and_write_nothing(cfg, tmp_path, capsy
     targets = tmp_path / "t.csv"
     targets.write_text("psi_deg,theta_deg,phi_deg\n10,10,-30\n45,20,120\n")
     out = tmp_path / "cmds.csv"
-    assert main(["compensate", str(model), str(targets), "--out", str(out)]) == 2
+    assert main(["compensate", str(model), str(targets), "--out", str(out), "--allow-outside-workspace"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "t.csv:3 (psi=45.0000, theta=20.0000, phi=120.0000 deg) is unreachable" in err
     assert not out.exists()
