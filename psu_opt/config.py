@@ -181,7 +181,7 @@ class _Reader:
         self.source = source
 
     def fail(self, key: str, what: str) -> InputError:
-        return InputError(f"{self.source}: {key}: {what}")
+        return InputError(f"{self.source}: {key}: {what}" if key else f"{self.source}: {what}")
 
     def mapping(self, value: Any, key: str, required: set[str], optional: set[str] = frozenset()):
         if not isinstance(value, Mapping):

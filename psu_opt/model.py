@@ -50,6 +50,9 @@ MODEL_SCHEMA = 2
 READABLE_SCHEMAS = (1, 2)
 #: Top-level keys of a model file that determine predictions; everything else is the record.
 _MODEL_KEYS = ("psu_opt_model", "config", "registration", "identified")
+#: The record's keys, as calibrate writes them (schema 1 files have a subset).
+RECORD_KEYS = ("method", "data", "parameters", "fixed", "poorly_determined_sigma_in_tolerances", "std_without_prior",
+               "identifiability", "residuals", "solver", "rejected", "verdict", "linearisation_bias")
 
 
 @dataclass(frozen=True, eq=False)
@@ -154,6 +157,10 @@ def model_from_dict(data: dict, source: str) -> ManipulatorModel:
                          f"{', '.join(map(str, READABLE_SCHEMAS))}); recalibrate from the data with this version")
     if "config" not in data:
         raise InputError(f"{source}: config: missing (the nominal config the model was identified for)")
+    unknown = sorted(set(data) - set(_MODEL_KEYS) - set(RECORD_KEYS))
+    if unknown:
+        raise InputError(f"{source}: {unknown[0]}: unknown key in a model file (known: "
+                         f"{', '.join(_MODEL_KEYS + RECORD_KEYS)})")
     config = config_from_dict(data["config"], source=f"{source}: config")
     registration = registration_from_dict(data["registration"], source)[0] if "registration" in data else None
     ident = data.get("identified")
@@ -166,7 +173,13 @@ def model_from_dict(data: dict, source: str) -> ManipulatorModel:
             raise InputError(f"{source}: identified.{name}: unknown error name")
         if not isinstance(entry, dict) or "value" not in entry:
             raise InputError(f"{source}: identified.{name}: expected a mapping with 'value'")
-        errors.append((name, _finite(entry["value"], f"{source}: identified.{name}.value")))
+        value = _finite(entry["value"], f"{source}: identified.{name}.value")
+        bound = config.identification.bound_multiple * cat.identification_scale(name)
+        if abs(value) > bound * (1 + 1e-9):
+            raise InputError(f"{source}: identified.{name}.value: {value:g} {cat.entry(name).unit} is beyond the "
+                             f"model's bounds (+/-{bound:g} {cat.entry(name).unit}, {config.identification.bound_multiple:g} "
+                             "tolerances); a calibration cannot have given it")
+        errors.append((name, value))
         if "std" in entry:
             std.append((name, _finite(entry["std"], f"{source}: identified.{name}.std", allow_inf=True)))
         unit = entry.get("unit", cat.entry(name).unit)

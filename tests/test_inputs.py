@@ -154,3 +154,55 @@ def test_item11_outside_the_workspace_a_command_is_right_or_refused_never_anothe
     from psu_opt.kinematics import geodesic_angle_np, matrix_from_angles_np
 
     assert np.degrees(geodesic_angle_np(matrix_from_angles_np(want), matrix_from_angles_np(got))).max() < 1e-6
+
+
+def test_item7_absurd_actuator_values(tmp_path, capsys):
+    j = tmp_path / "j.csv"
+    j.write_text("d1_mm,d2_mm,d3_mm\n380,380,380\n1e308,380,380\n")
+    _one_line(capsys, main(["predict", str(PAPER_CONFIG), str(j), "--out", str(tmp_path / "p.csv")]),
+              r"j\.csv:3 \(d = 1e\+308, 380, 380 mm\): slider readings beyond any reachable position")
+
+
+def test_item10_one_gross_reading_is_named_at_once_not_a_hang(tmp_path, capsys):
+    import time
+
+    data = tmp_path / "d.csv"
+    assert main(["simulate", str(PAPER_CONFIG), str(POSES), "--errors", str(ERRORS), "--out", str(data)]) == 0
+    lines = data.read_text().splitlines()
+    cells = lines[5].split(",")
+    cells[5] = "1.0"
+    lines[5] = ",".join(cells)
+    data.write_text("\n".join(lines) + "\n")
+    capsys.readouterr()
+    t = time.perf_counter()
+    code = main(["calibrate", str(PAPER_CONFIG), str(data), "--out", str(tmp_path / "m.yaml"), "--method", "linear"])
+    assert time.perf_counter() - t < 30
+    _one_line(capsys, code, r"d\.csv:6 \(pose 1, target T2\): this reading is \d+ mm from where the set-up puts it")
+
+
+def test_item15_hand_edited_model_files(tmp_path, capsys):
+    model = tmp_path / "m.yaml"
+    doc = yaml.safe_load((ROOT / "tests" / "data" / "schema1" / "model_v1.yaml").read_text())
+    doc["identified"]["dl_1"]["value"] = 1000.0
+    model.write_text(yaml.safe_dump(doc))
+    _one_line(capsys, main(["compensate", str(model), str(TARGETS), "--out", str(tmp_path / "c.csv")]),
+              r"m\.yaml: identified\.dl_1\.value: 1000 mm is beyond the model's bounds")
+    doc = yaml.safe_load((ROOT / "tests" / "data" / "schema1" / "model_v1.yaml").read_text())
+    doc["notes_from_bob"] = "tweaked"
+    model.write_text(yaml.safe_dump(doc))
+    _one_line(capsys, main(["compensate", str(model), str(TARGETS), "--out", str(tmp_path / "c.csv")]),
+              r"m\.yaml: notes_from_bob: unknown key in a model file")
+
+
+def test_item16_errors_blame_the_right_file(tmp_path, capsys):
+    def mutate(doc):
+        doc["identification"] = {"parameters": ["dl_1", "no_such_error"]}
+    cfg = _config(tmp_path, mutate)
+    data = tmp_path / "d.csv"
+    assert main(["simulate", str(PAPER_CONFIG), str(POSES), "--errors", str(ERRORS), "--out", str(data)]) == 0
+    capsys.readouterr()
+    _one_line(capsys, main(["calibrate", str(cfg), str(data), "--out", str(tmp_path / "m.yaml")]),
+              r"cfg\.yaml: identification\.parameters: unknown error name 'no_such_error'")
+    listed = _config(tmp_path, text="- just\n- a list\n")
+    _one_line(capsys, main(["compensate", str(listed), str(TARGETS), "--out", str(tmp_path / "c.csv")]),
+              r"cfg\.yaml: neither a calibrated model|cfg\.yaml: expected a mapping")

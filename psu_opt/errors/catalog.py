@@ -82,6 +82,13 @@ _S = [
     ("da34_s", "34", 3, "³δα4,4", "deg", 18, 0.100, 0.020),
     ("db34_s", "34", 4, "³δβ4,4", "deg", None, None, None),
 ]
+#: Scale of entries without a Table 4 tolerance (home errors, target offsets, ...), unless the
+#: config's ``tolerances`` give one, in the entry's unit: mm entries, and deg entries.
+DEFAULT_SCALE_MM = 0.1
+DEFAULT_SCALE_DEG = 0.05
+#: Scale of the registration correction: what a careful base-frame measurement leaves, about.
+REGISTRATION_SCALE_MM = 1.0
+REGISTRATION_SCALE_DEG = 0.05
 #: No error value (mm or deg) is larger than this in magnitude.
 MAX_ERROR_VALUE = 1e3
 #: The registration correction: translation (mm) then rotation (deg) of the base frame.
@@ -224,6 +231,15 @@ class Catalog:
     def scales(self, names: Sequence[str]) -> np.ndarray:
         """Internal-unit factors of the named entries (deg -> rad, mm -> mm)."""
         return np.array([self.entry(n).to_internal for n in names])
+
+    def identification_scale(self, name: str) -> float:
+        """The entry's scale for identification, in its own unit: its tolerance, else the default."""
+        e = self.entry(name)
+        if e.tolerance is not None:
+            return float(e.tolerance)
+        if name in REGISTRATION_NAMES:
+            return REGISTRATION_SCALE_DEG if e.unit == "deg" else REGISTRATION_SCALE_MM
+        return DEFAULT_SCALE_DEG if e.unit == "deg" else DEFAULT_SCALE_MM
 
     def tolerances_internal(self, names: Sequence[str]) -> np.ndarray:
         """Tolerances in internal units; an entry without one raises :class:`InputError`."""

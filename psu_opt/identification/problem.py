@@ -27,13 +27,6 @@ from psu_opt.measurement import Measurements, OrientationMeasurements, orientati
 from psu_opt.model import ManipulatorModel
 
 
-#: Scale of entries without a Table 4 tolerance (home errors, target offsets, ...), unless the
-#: config's ``tolerances`` give one: mm entries, and deg entries (converted to rad).
-DEFAULT_SCALE_MM = 0.1
-DEFAULT_SCALE_DEG = 0.05
-#: Scale of the registration correction: what a careful base-frame measurement leaves, about.
-REGISTRATION_SCALE_MM = 1.0
-REGISTRATION_SCALE_DEG = 0.05
 #: Gauge: the parameters fixed at 0, in this order and only where the data cannot tell them from
 #: the registration, so that the base frame is defined. With ``translation``: C4 at its nominal
 #: height (dh = 0), so the registration's z takes up the S joint's height; with ``full`` also the
@@ -43,18 +36,9 @@ GAUGE = {"fixed": (), "translation": ("dh",), "full": ("dh", "dy01_1", "da01_1",
 
 
 def identification_scales(cat, names: list[str]) -> np.ndarray:
-    """Per-parameter scale in internal units: the tolerance, or the default of its unit."""
-    out = []
-    for n in names:
-        e = cat.entry(n)
-        if e.tolerance is not None:
-            tol = e.tolerance
-        elif n in REGISTRATION_NAMES:
-            tol = REGISTRATION_SCALE_DEG if e.unit == "deg" else REGISTRATION_SCALE_MM
-        else:
-            tol = DEFAULT_SCALE_DEG if e.unit == "deg" else DEFAULT_SCALE_MM
-        out.append(tol * e.to_internal)
-    return np.array(out)
+    """Per-parameter scale in internal units: the tolerance, or the default of its unit
+    (:meth:`psu_opt.errors.catalog.Catalog.identification_scale`)."""
+    return np.array([cat.identification_scale(n) * cat.entry(n).to_internal for n in names])
 
 
 @dataclass
@@ -82,17 +66,18 @@ class CalibrationProblem:
         self.chain = self.model.chain
         cat = self.start.catalog
         spec = config.identification.parameters if names is None else names
-        names = cat.subset(spec, where="identification.parameters")
+        where = f"{config.source}: identification.parameters"
+        names = cat.subset(spec, where=where)
         hidden = "lc_" if self.orientation else "frame_"
         unseen = [n for n in names if n.startswith(hidden)]
         if unseen and not isinstance(spec, str):
             what = ("target offsets cannot be seen in orientation-only data" if hidden == "lc_" else
                     "the measured-frame rotation acts on orientation-only data only, not on target readings")
-            raise InputError(f"identification.parameters: {unseen[0]}: {what} ({meas.source}); leave it out")
+            raise InputError(f"{where}: {unseen[0]}: {what} ({meas.source}); leave it out")
         names = [n for n in names if not n.startswith(hidden)]
         listed = [n for n in names if n in REGISTRATION_NAMES]
         if listed and not isinstance(spec, str):
-            raise InputError(f"identification.parameters: {listed[0]}: the registration is estimated as "
+            raise InputError(f"{where}: {listed[0]}: the registration is estimated as "
                              "tracker.registration.estimate says (fixed, translation or full); leave it out")
         #: What is estimated of the registration, and the gauge that then defines the base frame.
         self.registration_estimate = "fixed" if self.orientation else config.tracker.registration_estimate

@@ -31,6 +31,8 @@ MANY_REJECTED_SHARE = 0.02
 MANY_REJECTED_MIN = 3
 #: A reading this far (mm) from its nominal prediction is no error of a few tolerances.
 FAR_MM = 50.0
+#: ... and a single reading this many times further off than the median one is a gross one.
+GROSS_FACTOR = 20.0
 
 
 def check_readings(pr: CalibrationProblem) -> None:
@@ -49,6 +51,7 @@ def check_readings(pr: CalibrationProblem) -> None:
         if 5e-4 < ratio < 2e-3:
             raise InputError(f"{pr.meas.source}: the readings look like metres, not millimetres: their distance from "
                              f"the tracker is {ratio:.2g} of what the set-up predicts (median); give x_mm, y_mm, z_mm in mm")
+    _check_single_readings(pr, np.linalg.norm(Y - pts, axis=2), mask)
     for p in range(pr.meas.n_poses):
         present = np.flatnonzero(mask[p])
         if len(present) < 2:
@@ -64,6 +67,26 @@ def check_readings(pr: CalibrationProblem) -> None:
             raise InputError(f"{pr.labels[p]}: the readings of {' and '.join(moved)} look swapped: each lies where "
                              f"another label predicts ({as_labelled:.0f} mm off as labelled, "
                              f"{sum(D[i, best[i]] for i in range(len(best))):.2g} mm relabelled)")
+
+
+def _check_single_readings(pr: CalibrationProblem, dist: np.ndarray, mask: np.ndarray) -> None:
+    """A reading far beyond where the others put the set-up (more than FAR_MM and GROSS_FACTOR times
+    the median reading's distance from its prediction) is a typo or a wrong target, named by line,
+    unless a swap of labels explains it (checked after)."""
+    typical = float(np.median(dist[mask]))
+    far = mask & (dist > max(FAR_MM, GROSS_FACTOR * typical))
+    if not far.any() or far.sum() > 0.5 * mask.sum():
+        return
+    names = pr.config.tracker.target_names
+    for p, t in zip(*np.nonzero(far)):
+        others = [u for u in np.flatnonzero(mask[p]) if u != t]
+        if any(far[p, u] for u in others):
+            continue  # two far readings at one pose: perhaps swapped labels, judged below
+        line = {(int(a), int(b)): int(ln) for a, b, ln in zip(pr.meas.reading_pose, pr.meas.reading_target,
+                                                               pr.meas.reading_lines)}[(int(p), int(t))]
+        raise InputError(f"{pr.meas.source}:{line} (pose {pr.meas.pose_ids[p]}, target {names[t]}): this reading is "
+                         f"{dist[p, t]:.4g} mm from where the set-up puts it, while the median reading is {typical:.3g} "
+                         "mm off: a gross reading (a typing error, another target); correct or remove it")
 
 
 def judge(result, n_readings: int) -> Verdict:

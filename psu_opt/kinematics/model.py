@@ -243,6 +243,10 @@ class NominalModel:
         :class:`InputError` naming it.
         """
         d = np.atleast_2d(np.asarray(d_mm, dtype=float))
+        scale = 10 * max(self.geometry.h_mm + self.geometry.h0_mm, self.geometry.l_mm, self.geometry.b_mm)
+        raise_first_bad_row(~np.all(np.isfinite(d) & (np.abs(d) < scale), axis=1), labels, lambda k, name: (
+            f"{name} (d = {d[k, 0]:.6g}, {d[k, 1]:.6g}, {d[k, 2]:.6g} mm): slider readings beyond any reachable "
+            f"position (more than {scale:g} mm)"))
         if seed_R is None:
             R = self._seed(d)
         else:
