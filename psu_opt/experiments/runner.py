@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -63,6 +64,45 @@ def _kinds() -> dict[str, tuple[dict[str, Any], Callable]]:
     }
 
 
+#: Stated ranges of the experiments' numeric options, by kind and dotted option name; a list
+#: option's every element is held to its range (and the list must not be empty). Options not
+#: named here are checked for type only.
+LIMITS: dict[str, dict[str, tuple[float, float]]] = {
+    "verify_error_model": {"limb": (1, 3), "scales": (1e-6, 100.0), "poses_deg.theta": (0.0, 60.0)},
+    "sensitivity": {"draws": (1, 1e6), "threshold": (0.0, 1.0), "workspace_sample.count": (1, 1e6),
+                    "joint.poses": (1, 1e6), "joint.exact_subsample": (1, 1e5), "limbs": (1, 3)},
+    "workspace": {"grid.psi": (2, 400), "grid.theta": (2, 400), "grid.phi": (2, 400), "random_poses": (1, 1e6),
+                  "margin_deg": (0.0, 30.0)},
+    "simulate_calibration": {"poses": (1, 1e4), "noise_mm": (0.0, 10.0), "repetitions": (0, 1e4),
+                             "validation_poses": (1, 1e5)},
+    "compensation": {"poses": (1, 1e4), "noise_mm": (0.0, 10.0), "error_scale": (0.0, 100.0),
+                     "validation_poses": (1, 1e5), "table_poses": (0, 1e4)},
+    "pose_planning": {"poses": (1, 1e4), "candidates": (1, 1e5), "noise_mm": (1e-6, 10.0),
+                      "random_designs": (1, 1e4), "validation_poses": (1, 1e5)},
+}
+
+
+def _check_limits(source: str, kind: str, options: dict[str, Any]) -> None:
+    """Hold each limited option (or every element of a list option) to its stated range."""
+    for key, (lo, hi) in LIMITS.get(kind, {}).items():
+        head, _, field = key.partition(".")
+        value = options.get(head)
+        if isinstance(value, dict):
+            values, where = [value.get(field)], f"options.{key}"
+        elif isinstance(value, list):
+            if not value:
+                raise InputError(f"{source}: options.{head}: expected a non-empty list")
+            # poses_deg.theta: the second element of each [psi, theta, phi]
+            values = [row[1] if field and isinstance(row, list) and len(row) == 3 else row for row in value]
+            where = f"options.{head}" + (f" ({field})" if field else "")
+        else:
+            values, where = [value], f"options.{key}"
+        for v in values:
+            ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi
+            if not ok:
+                raise InputError(f"{source}: {where}: expected numbers in [{lo:g}, {hi:g}], got {str(v)[:40]}")
+
+
 def _merge_options(source: str, defaults: dict[str, Any], given: Any, key: str = "options") -> dict[str, Any]:
     if given is None:
         given = {}
@@ -87,13 +127,32 @@ def _merge_options(source: str, defaults: dict[str, Any], given: Any, key: str =
         elif isinstance(d, str):
             ok = isinstance(v, str)
         elif isinstance(d, list):
-            ok = isinstance(v, list)
+            ok = isinstance(v, list) and _list_like(v, d)
         else:
             ok = d is None or isinstance(v, type(d))
         if not ok:
             raise InputError(f"{source}: {key}.{k}: expected {type(d).__name__} like {d!r}, got {v!r}")
         out[k] = v
     return out
+
+
+def _list_like(value: list, default: list) -> bool:
+    """Whether ``value``'s elements are of the kind the default's are (numbers, text, or lists of
+    either): the checks a list option needs before any step uses it."""
+    if not default:
+        return True
+    proto = default[0]
+
+    def like(v, p) -> bool:
+        if isinstance(p, list):
+            return isinstance(v, list) and (not p or all(like(x, p[0]) for x in v))
+        if isinstance(p, str):
+            return isinstance(v, str)
+        if isinstance(p, (int, float)) and not isinstance(p, bool):
+            return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+        return True
+
+    return all(like(v, proto) for v in value)
 
 
 def load_experiment(path: str | Path) -> tuple[dict[str, Any], Config]:
@@ -110,7 +169,7 @@ def load_experiment(path: str | Path) -> tuple[dict[str, Any], Config]:
         if k not in spec:
             raise InputError(f"{src}: {k}: required key is missing")
     kinds = _kinds()
-    if spec["kind"] not in kinds:
+    if not isinstance(spec["kind"], str) or spec["kind"] not in kinds:
         raise InputError(f"{src}: kind: unknown experiment kind {spec['kind']!r} (known: {', '.join(sorted(kinds))})")
     seed = spec.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
@@ -129,6 +188,7 @@ def load_experiment(path: str | Path) -> tuple[dict[str, Any], Config]:
         "seed": seed,
         "options": _merge_options(str(src), defaults, spec.get("options")),
     }
+    _check_limits(str(src), spec["kind"], resolved["options"])
     return resolved, config
 
 
