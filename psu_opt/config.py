@@ -28,6 +28,10 @@ NOISE_RANGE_MM = (1e-6, 100.0)
 MAX_ERROR = 1e3
 IDENTIFICATION_RANGES = {"bound_multiple": (1e-3, 1e4), "robust_scale_sigma": (1e-3, 1e3), "flag_sigma": (1.0, 1e3),
                          "rank_rtol": (1e-16, 0.1), "orientation_noise_deg": (1e-9, 90.0)}
+#: A workspace's torsion range keeps at least this far from phi = 0 (mod 360), the torsion
+#: singularity at zero tilt; there the forward position's two branches meet. The paper's workspace
+#: ends 15 deg from it, its Table 6 poses 20 deg.
+TORSION_MARGIN_DEG = 10.0
 #: What calibration estimates of the tracker registration (``tracker.registration.estimate``).
 REGISTRATION_ESTIMATES = ("fixed", "translation", "full")
 #: The registration parameters each choice estimates.
@@ -245,6 +249,14 @@ def _parse_workspace(r: _Reader, data: Any) -> Workspace:
         raise r.fail("workspace_deg.theta", f"the tilt must lie in [0, 90) deg, got {[th_lo, th_hi]}")
     if ranges["psi"][1] - ranges["psi"][0] > 360 or ranges["phi"][1] - ranges["phi"][0] > 360:
         raise r.fail("workspace_deg", "a range of psi or phi wider than 360 deg")
+    lo, hi = ranges["phi"]
+    # The nearest multiple of 360 deg to the range: the torsion singularity (phi = 0 at zero tilt).
+    k = math.floor((lo + hi) / 720.0 + 0.5) * 360.0
+    gap = 0.0 if lo <= k <= hi else min(abs(lo - k), abs(hi - k))
+    if gap < TORSION_MARGIN_DEG:
+        raise r.fail("workspace_deg.phi", f"{[lo, hi]} comes within {gap:g} deg of the torsion singularity at phi = "
+                     f"{k:g} deg (at zero tilt; errors move it); keep phi at least {TORSION_MARGIN_DEG:g} deg from it, or "
+                     "split the workspace into one config on each side")
     return Workspace(psi_deg=ranges["psi"], theta_deg=ranges["theta"], phi_deg=ranges["phi"])
 
 

@@ -226,3 +226,16 @@ def test_item9_and_12_experiment_options_are_checked_for_type_and_range(tmp_path
     exp.write_text(yaml.safe_dump({"config": str(PAPER_CONFIG), **spec}))
     _one_line(capsys, main(["run", str(exp), "--out", str(tmp_path / "out"), "-q"]), rf"e\.yaml: {match}")
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("phi,ok", [([-60.0, -15.0], True), ([10.0, 50.0], True), ([-30.0, 30.0], False),
+                                    ([-60.0, -5.0], False), ([300.0, 345.0], True), ([300.0, 365.0], False)])
+def test_item11_a_workspace_at_the_torsion_singularity_is_refused(tmp_path, capsys, phi, ok):
+    def mutate(doc):
+        doc["workspace_deg"]["phi"] = phi
+    cfg = _config(tmp_path, mutate)
+    code = main(["compensate", str(cfg), str(TARGETS), "--out", str(tmp_path / "o.csv"), "--allow-outside-workspace"])
+    if ok:
+        assert code in (0, 2) and "torsion singularity" not in capsys.readouterr().err
+    else:
+        _one_line(capsys, code, r"workspace_deg\.phi: .* of the torsion singularity at phi = -?\d+ deg")

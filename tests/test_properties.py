@@ -1,0 +1,156 @@
+"""Property-based checks: mutated configs, CSVs, model files and experiment files, fed to the
+commands in-process. Every outcome is a correct result (exit 0 and a whole output) or one line on
+stderr with a non-zero exit and no output; never another exception, never a partial output.
+
+A bounded number of examples runs in the normal suite; the deep run is behind the ``slow``
+marker: ``python -m pytest -m slow tests/test_properties.py`` (see the README).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import tempfile
+from pathlib import Path
+
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from psu_opt.cli import main
+from tests.conftest import PAPER_CONFIG, ROOT
+
+TARGETS = (ROOT / "experiments" / "targets_12.csv").read_text()
+CONFIG = yaml.safe_load(PAPER_CONFIG.read_text())
+MODEL = (ROOT / "tests" / "data" / "schema1" / "model_v1.yaml").read_text()
+
+#: Cell contents a fuzzer finds: numbers of every shape, text, non-ASCII, huge and empty.
+CELLS = st.one_of(
+    st.sampled_from(["", " ", "nan", "inf", "-inf", "1e308", "1e-400", "1_0", "١٢", "0x10", "1,5", "ten", "—",
+                     "9" * 400, "\ufeff1", "-0", "+5", ".5", "5.", "1e5", "-1e6", "360", "720", "-90", "30.0000001"]),
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.integers(min_value=-10 ** 30, max_value=10 ** 30).map(str),
+    st.text(max_size=12),
+)
+#: YAML values a fuzzer puts where a config value was.
+VALUES = st.one_of(
+    st.none(), st.booleans(), st.integers(min_value=-10 ** 400, max_value=10 ** 400),
+    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8),
+    st.lists(st.floats(allow_nan=False, allow_infinity=False, width=32), max_size=4),
+    st.dictionaries(st.text(max_size=4), st.integers(), max_size=2),
+)
+QUICK = settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
+DEEP = settings(max_examples=1500, deadline=None, suppress_health_check=list(HealthCheck))
+
+
+def _run(argv: list[str], out: Path) -> None:
+    """The property: a correct result, or one line and no output; nothing else."""
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        code = main(argv)
+    if code == 0:
+        assert out.exists() and out.stat().st_size > 0, argv
+    else:
+        lines = err.getvalue().strip().splitlines()
+        assert code in (2, 3, 4) and len(lines) == 1 and lines[0].startswith("psu-opt"), (code, err.getvalue())
+        assert not out.exists() or code == 4, argv
+    leftovers = [p.name for p in out.parent.iterdir() if p.name.startswith(".")]
+    assert leftovers == [], leftovers
+
+
+def _mutated_csv(text: str, row: int, col: int, cell: str, drop: bool) -> str:
+    lines = text.splitlines()
+    row = row % len(lines)
+    if drop:
+        del lines[row]
+        return "\n".join(lines) + "\n"
+    cells = lines[row].split(",")
+    cells[col % len(cells)] = cell.replace("\n", " ").replace("\r", " ")
+    lines[row] = ",".join(cells)
+    return "\n".join(lines) + "\n"
+
+
+def _mutated_yaml(doc, path: list[int], value):
+    """``doc`` with the value found by following ``path`` (indices into keys) replaced."""
+    node = doc
+    for step in path[:-1]:
+        if isinstance(node, dict) and node:
+            node = node[sorted(node)[step % len(node)]]
+        elif isinstance(node, list) and node:
+            node = node[step % len(node)]
+        else:
+            break
+    if isinstance(node, dict) and node:
+        node[sorted(node)[path[-1] % len(node)]] = value
+    elif isinstance(node, list) and node:
+        node[path[-1] % len(node)] = value
+    return doc
+
+
+def _compensate_targets(row, col, cell, drop):
+    with tempfile.TemporaryDirectory() as tmp:
+        t, out = Path(tmp) / "t.csv", Path(tmp) / "out" / "c.csv"
+        out.parent.mkdir()
+        t.write_text(_mutated_csv(TARGETS, row, col, cell, drop), encoding="utf-8")
+        _run(["compensate", str(PAPER_CONFIG), str(t), "--out", str(out)], out)
+
+
+def _compensate_config(path, value):
+    import copy
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg, out = Path(tmp) / "cfg.yaml", Path(tmp) / "out" / "c.csv"
+        out.parent.mkdir()
+        cfg.write_text(yaml.safe_dump(_mutated_yaml(copy.deepcopy(CONFIG), path, value)))
+        _run(["compensate", str(cfg), str(ROOT / "experiments" / "targets_12.csv"), "--out", str(out)], out)
+
+
+def _predict_model(path, value):
+    with tempfile.TemporaryDirectory() as tmp:
+        model, out = Path(tmp) / "m.yaml", Path(tmp) / "out" / "p.csv"
+        out.parent.mkdir()
+        model.write_text(yaml.safe_dump(_mutated_yaml(yaml.safe_load(MODEL), path, value)))
+        _run(["predict", str(model), str(ROOT / "tests" / "data" / "schema1" / "poses.csv"), "--out", str(out)], out)
+
+
+PATHS = st.lists(st.integers(min_value=0, max_value=50), min_size=1, max_size=5)
+
+
+@QUICK
+@given(st.integers(0, 20), st.integers(0, 5), CELLS, st.booleans())
+def test_mutated_targets_csv(row, col, cell, drop):
+    _compensate_targets(row, col, cell, drop)
+
+
+@QUICK
+@given(PATHS, VALUES)
+def test_mutated_config(path, value):
+    _compensate_config(path, value)
+
+
+@QUICK
+@given(PATHS, VALUES)
+def test_mutated_model_file(path, value):
+    _predict_model(path, value)
+
+
+@pytest.mark.slow
+@DEEP
+@given(st.integers(0, 20), st.integers(0, 5), CELLS, st.booleans())
+def test_deep_mutated_targets_csv(row, col, cell, drop):
+    _compensate_targets(row, col, cell, drop)
+
+
+@pytest.mark.slow
+@DEEP
+@given(PATHS, VALUES)
+def test_deep_mutated_config(path, value):
+    _compensate_config(path, value)
+
+
+@pytest.mark.slow
+@DEEP
+@given(PATHS, VALUES)
+def test_deep_mutated_model_file(path, value):
+    _predict_model(path, value)
