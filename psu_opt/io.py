@@ -222,6 +222,15 @@ def format_rows(header: Sequence[str], rows: Iterable[Sequence], digits: int = 9
     return buf.getvalue()
 
 
+#: Suffix of write_text_atomic's temporary files (removed by the next write of the same output).
+FILE_TEMP_SUFFIX = ".psu_opt.tmp"
+
+
+def glob_escape(name: str) -> str:
+    """``name`` with glob's special characters taken literally."""
+    return re.sub(r"([*?\[])", r"[\1]", name)
+
+
 def _output_path(path: str | Path, what: str = "--out") -> Path:
     """``path`` checked as a file to write: a name, not a directory, a device or a FIFO."""
     text = str(path)
@@ -243,7 +252,11 @@ def write_text_atomic(path: str | Path, text: str) -> None:
     parent = p.parent if str(p.parent) else Path(".")
     try:
         parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=parent)
+        # Temporary files of an earlier write of this output that was killed.
+        for stale in parent.glob(f".{glob_escape(p.name)}.*{FILE_TEMP_SUFFIX}"):
+            with contextlib.suppress(OSError):
+                stale.unlink()
+        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=FILE_TEMP_SUFFIX, dir=parent)
     except OSError as exc:
         raise InputError(f"{p}: cannot write file ({exc.strerror})") from None
     try:
@@ -288,7 +301,7 @@ COMPLETE_MARKER = ".psu_opt_complete"
 def _remove_stale(target: Path) -> None:
     """Clean up after a killed run: a complete new output that did not reach ``target`` (only
     possible with the two-rename fallback) is moved there; other temporary folders are removed."""
-    stale = [p for p in target.parent.glob(f".{target.name}.*{TEMP_SUFFIX}")
+    stale = [p for p in target.parent.glob(f".{glob_escape(target.name)}.*{TEMP_SUFFIX}")
              if p.is_dir() and ((p / OUTPUT_MARKER).exists() or not any(p.iterdir()))]
     if not target.exists():
         for p in stale:

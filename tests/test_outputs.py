@@ -118,3 +118,23 @@ def test_a_killed_run_leaves_the_old_or_the_new_output(tmp_path):
     assert main(["run", str(exp), "--out", str(out), "-q"]) == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["res", "ws4.yaml", "ws5.yaml"]
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(TEMP_SUFFIX)]
+
+
+def test_a_killed_calibrate_leaves_the_old_model_or_the_new_and_no_stray_file(tmp_path):
+    data, model = tmp_path / "d.csv", tmp_path / "m.yaml"
+    assert main(["simulate", str(PAPER_CONFIG), str(ROOT / "experiments" / "poses_54.csv"), "--errors",
+                 str(ROOT / "experiments" / "table5_errors.yaml"), "--out", str(data)]) == 0
+    assert main(["calibrate", str(PAPER_CONFIG), str(data), "--out", str(model)]) == 0
+    first = yaml.safe_load(model.read_text())["identified"]
+    for delay in (0.8, 1.6, 2.4):
+        proc = subprocess.Popen([sys.executable, "-m", "psu_opt.cli", "calibrate", str(PAPER_CONFIG), str(data),
+                                 "--out", str(model)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        assert yaml.safe_load(model.read_text())["identified"]  # whole, old or new
+    # A temporary file a kill left is removed by the next write.
+    (tmp_path / ".m.yaml.abc.psu_opt.tmp").write_text("half")
+    assert main(["calibrate", str(PAPER_CONFIG), str(data), "--out", str(model)]) == 0
+    assert yaml.safe_load(model.read_text())["identified"] == first  # the same fit, timings aside
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.csv", "m.yaml"]
