@@ -30,6 +30,7 @@ registration, which is what they were identified with.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -190,6 +191,10 @@ def model_from_dict(data: dict, source: str) -> ManipulatorModel:
 
 
 def _finite(v: Any, where: str, allow_inf: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or np.isnan(v) or (np.isinf(v) and not allow_inf):
-        raise InputError(f"{where}: expected a finite number, got {v!r}")
-    return float(v)
+    try:
+        x = float(v) if not isinstance(v, bool) and isinstance(v, (int, float)) else math.nan
+    except OverflowError:
+        x = math.nan
+    if math.isnan(x) or (math.isinf(x) and not allow_inf):
+        raise InputError(f"{where}: expected a finite number, got {str(v)[:40]}")
+    return x

@@ -41,11 +41,12 @@ VALUES = st.one_of(
     st.dictionaries(st.text(max_size=4), st.integers(), max_size=2),
 )
 QUICK = settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
-DEEP = settings(max_examples=1500, deadline=None, suppress_health_check=list(HealthCheck))
+DEEP = settings(max_examples=2000, deadline=None, suppress_health_check=list(HealthCheck))
 
 
-def _run(argv: list[str], out: Path) -> None:
-    """The property: a correct result, or one line and no output; nothing else."""
+def _run(argv: list[str], out: Path, folder: Path | None = None) -> None:
+    """The property: a correct result, or one line and no output; nothing else. ``folder`` is
+    where the output lives (``out``'s folder by default), which must hold no temporary leftovers."""
     err = io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
         code = main(argv)
@@ -55,7 +56,8 @@ def _run(argv: list[str], out: Path) -> None:
         lines = err.getvalue().strip().splitlines()
         assert code in (2, 3, 4) and len(lines) == 1 and lines[0].startswith("psu-opt"), (code, err.getvalue())
         assert not out.exists() or code == 4, argv
-    leftovers = [p.name for p in out.parent.iterdir() if p.name.startswith(".")]
+    folder = out.parent if folder is None else folder
+    leftovers = [p.name for p in folder.iterdir() if p.name.startswith(".")]
     assert leftovers == [], leftovers
 
 
@@ -115,6 +117,29 @@ def _predict_model(path, value):
 
 
 PATHS = st.lists(st.integers(min_value=0, max_value=50), min_size=1, max_size=5)
+DATA = (ROOT / "tests" / "data" / "schema1" / "data.csv")
+SMALL = {**CONFIG, "identification": {"parameters": ["dd_1", "dl_1", "dh"], "method": "iterated"}}
+EXPERIMENT = {"kind": "workspace", "config": str(PAPER_CONFIG),
+              "options": {"grid": {"psi": 4, "theta": 3, "phi": 2}, "random_poses": 20, "margin_deg": 5.0}}
+
+
+def _calibrate_data(row, col, cell, drop):
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg, data, out = Path(tmp) / "cfg.yaml", Path(tmp) / "d.csv", Path(tmp) / "out" / "m.yaml"
+        out.parent.mkdir()
+        cfg.write_text(yaml.safe_dump(SMALL))
+        data.write_text(_mutated_csv(DATA.read_text(), row, col, cell, drop), encoding="utf-8")
+        _run(["calibrate", str(cfg), str(data), "--out", str(out)], out)
+
+
+def _run_experiment(path, value):
+    import copy
+
+    with tempfile.TemporaryDirectory() as tmp:
+        exp, out = Path(tmp) / "e.yaml", Path(tmp) / "out" / "res"
+        out.parent.mkdir()
+        exp.write_text(yaml.safe_dump(_mutated_yaml(copy.deepcopy(EXPERIMENT), path, value)))
+        _run(["run", str(exp), "--out", str(out), "-q"], out / "report.md", out.parent)
 
 
 @QUICK
@@ -133,6 +158,32 @@ def test_mutated_config(path, value):
 @given(PATHS, VALUES)
 def test_mutated_model_file(path, value):
     _predict_model(path, value)
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=list(HealthCheck))
+@given(st.integers(0, 40), st.integers(0, 8), CELLS, st.booleans())
+def test_mutated_measurement_csv(row, col, cell, drop):
+    _calibrate_data(row, col, cell, drop)
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=list(HealthCheck))
+@given(PATHS, VALUES)
+def test_mutated_experiment_file(path, value):
+    _run_experiment(path, value)
+
+
+@pytest.mark.slow
+@settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
+@given(st.integers(0, 40), st.integers(0, 8), CELLS, st.booleans())
+def test_deep_mutated_measurement_csv(row, col, cell, drop):
+    _calibrate_data(row, col, cell, drop)
+
+
+@pytest.mark.slow
+@settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
+@given(PATHS, VALUES)
+def test_deep_mutated_experiment_file(path, value):
+    _run_experiment(path, value)
 
 
 @pytest.mark.slow

@@ -120,7 +120,9 @@ def _merge_options(source: str, defaults: dict[str, Any], given: Any, key: str =
             ok = isinstance(v, bool)
         elif isinstance(d, (int, float)):
             ok = isinstance(v, (int, float)) and not isinstance(v, bool)
-            if ok and isinstance(d, int) and not isinstance(d, bool) and float(v) != int(v):
+            try:
+                ok = ok and math.isfinite(float(v)) and not (isinstance(d, int) and float(v) != int(v))
+            except OverflowError:
                 ok = False
             if ok:
                 v = type(d)(v)
@@ -131,7 +133,8 @@ def _merge_options(source: str, defaults: dict[str, Any], given: Any, key: str =
         else:
             ok = d is None or isinstance(v, type(d))
         if not ok:
-            raise InputError(f"{source}: {key}.{k}: expected {type(d).__name__} like {d!r}, got {v!r}")
+            shown = repr(v) if len(repr(v)) <= 60 else repr(v)[:60] + "..."
+            raise InputError(f"{source}: {key}.{k}: expected {type(d).__name__} like {d!r}, got {shown}")
         out[k] = v
     return out
 
