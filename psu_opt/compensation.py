@@ -22,7 +22,8 @@ from psu_opt.config import MAX_CONDITION
 from psu_opt.errors.chain import CLOSURE_TOL, ErrorChain
 from psu_opt.exceptions import raise_first_bad_row
 from psu_opt.kinematics import NominalModel, geodesic_angle_np
-from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matrix_np, matrix_from_r9, vee_rotation_error
+from psu_opt.kinematics.rotation import (angles_deg_for_output, angles_from_matrix_np, angles_text, matrix_from_r9,
+                                         vee_rotation_error)
 from psu_opt.model import ManipulatorModel
 
 
@@ -65,8 +66,7 @@ def commands(model: ManipulatorModel, angles_rad: np.ndarray, labels: list[str] 
         ws = model.config.workspace
 
         def outside(k: int, name: str) -> str:
-            a = np.degrees(angles_rad[k])
-            return (f"{name} (psi={a[0]:.4f}, theta={a[1]:.4f}, phi={a[2]:.4f} deg) is outside the configured "
+            return (f"{name} ({angles_text(angles_rad[k])}) is outside the configured "
                     f"workspace (psi {list(ws.psi_deg)}, theta {list(ws.theta_deg)}, phi {list(ws.phi_deg)} deg); "
                     "--allow-outside-workspace lifts this")
 
@@ -76,8 +76,7 @@ def commands(model: ManipulatorModel, angles_rad: np.ndarray, labels: list[str] 
     miss = np.degrees(geodesic_angle_np(model.kinematics.rotations(angles_rad), reached))
 
     def branch(k: int, name: str) -> str:
-        a = np.degrees(angles_rad[k])
-        return (f"{name} (psi={a[0]:.4f}, theta={a[1]:.4f}, phi={a[2]:.4f} deg): the command reaches another "
+        return (f"{name} ({angles_text(angles_rad[k])}): the command reaches another "
                 f"assembly branch ({miss[k]:.3g} deg away from the target); no command is written for it")
 
     raise_first_bad_row(~(miss < ROUND_TRIP_DEG), labels, branch)
@@ -94,8 +93,7 @@ def _commands(model: ManipulatorModel, angles_rad: np.ndarray, labels: list[str]
     d, res = compensation_solve(chain, R_platform, d0, z0, model.eps)
 
     def unreachable(k: int, name: str) -> str:
-        a = np.degrees(angles_rad[k])
-        return (f"{name} (psi={a[0]:.4f}, theta={a[1]:.4f}, phi={a[2]:.4f} deg): the calibrated model cannot "
+        return (f"{name} ({angles_text(angles_rad[k])}): the calibrated model cannot "
                 f"reach this orientation (residual {res[k]:.3g})")
 
     raise_first_bad_row(~(res < CLOSURE_TOL), labels, unreachable)
@@ -151,8 +149,7 @@ def check_conditioning(kin: NominalModel, R: np.ndarray, angles_rad: np.ndarray,
     cond = kin.condition_number(R)
 
     def singular(k: int, name: str) -> str:
-        a = np.degrees(angles_rad[k])
-        return (f"{name} (psi={a[0]:.4f}, theta={a[1]:.4f}, phi={a[2]:.4f} deg) is near a singular "
+        return (f"{name} ({angles_text(angles_rad[k])}) is near a singular "
                 f"configuration (cond(Jx) = {cond[k]:.3g} > {MAX_CONDITION:.0e})")
 
     raise_first_bad_row(~(cond < MAX_CONDITION), labels, singular)

@@ -144,12 +144,18 @@ def read_header(path: str | Path) -> list[str]:
     raise InputError(f"{p}: empty file, expected a header")
 
 
+#: No number in a psu-opt CSV (mm or deg) is larger than this in magnitude: 1000 km, or a
+#: million degrees; beyond it arithmetic overflows before any check could speak.
+MAX_CELL = 1e9
+
+
 def read_table(path: str | Path, numeric: Sequence[str], text: Sequence[str] = (),
                optional: Sequence[str] = ()) -> Table:
     """Read a CSV with the given required numeric and text columns.
 
     ``optional`` columns may appear and are ignored; any other column is an error, and so is a
-    missing column, an empty file, a cell that is not a finite number, or a short row.
+    missing column, an empty file, a cell that is not a finite number (or beyond MAX_CELL in
+    magnitude), or a short row.
     """
     p = Path(path)
     rows = _csv_rows(p, read_text(p))
@@ -187,6 +193,9 @@ def read_table(path: str | Path, numeric: Sequence[str], text: Sequence[str] = (
             value = parse_number(cell)
             if value is None:
                 raise InputError(f"{p}:{line}: column '{name}': {number_problem(cell)}")
+            if abs(value) > MAX_CELL:
+                raise InputError(f"{p}:{line}: column '{name}': {cell[:40]} is beyond any value psu-opt reads "
+                                 f"(at most {MAX_CELL:g} in magnitude)")
             cols[name].append(value)
     columns = {n: np.array(cols[n], dtype=float) for n in numeric}
     columns.update({n: np.array(cols[n], dtype=object) for n in text})

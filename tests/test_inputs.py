@@ -160,7 +160,10 @@ def test_item7_absurd_actuator_values(tmp_path, capsys):
     j = tmp_path / "j.csv"
     j.write_text("d1_mm,d2_mm,d3_mm\n380,380,380\n1e308,380,380\n")
     _one_line(capsys, main(["predict", str(PAPER_CONFIG), str(j), "--out", str(tmp_path / "p.csv")]),
-              r"j\.csv:3 \(d = 1e\+308, 380, 380 mm\): slider readings beyond any reachable position")
+              r"j\.csv:3: column 'd1_mm': 1e308 is beyond any value psu-opt reads")
+    j.write_text("d1_mm,d2_mm,d3_mm\n380,380,380\n1e7,380,380\n")
+    _one_line(capsys, main(["predict", str(PAPER_CONFIG), str(j), "--out", str(tmp_path / "p.csv")]),
+              r"j\.csv:3 \(d = 1e\+07, 380, 380 mm\): slider readings beyond any reachable position")
 
 
 def test_item10_one_gross_reading_is_named_at_once_not_a_hang(tmp_path, capsys):

@@ -19,6 +19,7 @@ from psu_opt.config import Geometry, Workspace
 from psu_opt.exceptions import InputError, raise_first_bad_row
 from psu_opt.kinematics.rotation import (
     angles_from_matrix,
+    angles_text,
     cayley,
     matrix_from_angles,
     matrix_from_r9,
@@ -220,8 +221,7 @@ class NominalModel:
         d, rad, wz = self.batch(self.ik_matrix, R.reshape(-1, 9))
         def unreachable(k: int, name: str) -> str:
             limb = int(np.argmin(rad[k])) + 1
-            ang = np.degrees(self.angles_of(R[k:k + 1])[0])
-            return (f"{name} (psi={ang[0]:.4f}, theta={ang[1]:.4f}, phi={ang[2]:.4f} deg) is unreachable: "
+            return (f"{name} ({angles_text(self.angles_of(R[k:k + 1])[0])}) is unreachable: "
                     f"leg {limb} cannot span the horizontal distance (l^2 - r^2 = {rad[k, limb - 1]:.1f} mm^2)")
 
         raise_first_bad_row(~(np.all(rad > 0, axis=1) & np.all(wz > 1e-3, axis=1)), labels, unreachable,

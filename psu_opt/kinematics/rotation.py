@@ -181,6 +181,12 @@ def angles_deg_for_output(angles_rad: np.ndarray) -> np.ndarray:
     return out
 
 
+def angles_text(angles_rad) -> str:
+    """'psi=…, theta=…, phi=… deg' of one pose's (psi, theta, phi) in rad, for messages."""
+    a = np.degrees(np.asarray(angles_rad, dtype=float))
+    return f"psi={a[0]:.4f}, theta={a[1]:.4f}, phi={a[2]:.4f} deg"
+
+
 def rot_np(axis: str, a: float) -> np.ndarray:
     """3x3 elementary rotation about ``axis`` ('x', 'y' or 'z') by ``a`` rad."""
     c, s = math.cos(a), math.sin(a)
