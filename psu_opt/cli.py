@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from psu_opt import __version__
 from psu_opt.exceptions import FitRefused, InputError
 
 ANGLE_COLUMNS = ("psi_deg", "theta_deg", "phi_deg")
@@ -248,8 +249,10 @@ def _cmd_run(args) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="psu-opt", description="Kinematic calibration of the 3-PSU&S manipulator "
-                "with a laser tracker. Lengths are in mm and user-facing angles in degrees.")
+                "with a laser tracker. Lengths are in mm and user-facing angles in degrees. The formats "
+                "and commands are documented in docs/interfaces.md.")
     p.add_argument("-v", "--verbose", action="store_true", help="log solver progress")
+    p.add_argument("--version", action="version", version=f"psu-opt {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     c = sub.add_parser("compensate", help="actuator commands that reach target orientations")

@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import logging
 import math
 import os
 import re
@@ -21,6 +22,8 @@ import numpy as np
 import yaml
 
 from psu_opt.exceptions import InputError
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -169,12 +172,14 @@ def read_table(path: str | Path, numeric: Sequence[str], text: Sequence[str] = (
     for name in wanted:
         if name not in header:
             raise InputError(f"{p}:{header_line}: missing column '{name}' (header has: {', '.join(header)})")
-    for name in header:
-        if name not in wanted and name not in optional:
-            raise InputError(f"{p}:{header_line}: unknown column '{name}' (expected: {', '.join(wanted)})")
     if len(set(header)) != len(header):
         dup = next(h for h in header if header.count(h) > 1)
         raise InputError(f"{p}:{header_line}: column '{dup}' appears twice")
+    extra = [h for h in header if h not in wanted and h not in optional]
+    if extra:
+        # A lab's files carry timestamps and notes; they are read past, and said so once.
+        log.warning("%s:%d: ignoring column(s) %s (this file needs: %s)", p, header_line,
+                    ", ".join(f"'{h}'" for h in extra), ", ".join(wanted))
     data = numbered[1:]
     if not data:
         raise InputError(f"{p}: no data rows after the header")
@@ -235,6 +240,12 @@ def format_rows(header: Sequence[str], rows: Iterable[Sequence], digits: int = 9
 FILE_TEMP_SUFFIX = ".psu_opt.tmp"
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def glob_escape(name: str) -> str:
     """``name`` with glob's special characters taken literally."""
     return re.sub(r"([*?\[])", r"[\1]", name)
@@ -266,6 +277,7 @@ def write_text_atomic(path: str | Path, text: str) -> None:
             with contextlib.suppress(OSError):
                 stale.unlink()
         fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=FILE_TEMP_SUFFIX, dir=parent)
+        os.chmod(tmp, 0o666 & ~_umask())  # as an ordinary file would be, not mkstemp's 0600
     except OSError as exc:
         raise InputError(f"{p}: cannot write file ({exc.strerror})") from None
     try:
@@ -347,6 +359,7 @@ def atomic_directory(path: str | Path, force: bool = False, force_hint: str = "g
         target.parent.mkdir(parents=True, exist_ok=True)
         _remove_stale(target)
         tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=TEMP_SUFFIX, dir=target.parent))
+        os.chmod(tmp, 0o777 & ~_umask())  # as an ordinary directory would be, not mkdtemp's 0700
     except OSError as exc:
         raise InputError(f"{target}: cannot write there ({exc.strerror})") from None
     (tmp / OUTPUT_MARKER).write_text("written by psu-opt; psu-opt may replace this directory\n")

@@ -151,6 +151,9 @@ def read_measurements(path: str | Path, config: Config) -> Measurements:
     if joints == JOINT_COLUMNS and "psi_cmd_deg" in header:
         raise InputError(f"{path}:1: give either d1_mm..d3_mm or psi_cmd_deg..phi_cmd_deg, not both")
     kind = "orientation" if "psi_deg" in header and "target" not in header else "points"
+    if kind == "points" and any(c in header for c in ANGLE_COLUMNS):
+        raise InputError(f"{path}:1: a mixed file (target readings and orientations on the same rows) is not "
+                         "read yet; give the target readings or the orientations in a file of their own")
     if kind == "points":
         table = read_table(path, numeric=joints + POINT_COLUMNS, text=("pose", "target"))
     else:

@@ -32,7 +32,7 @@ LAYERS = [
     ["validation", "design"],
     ["plots"],
     ["experiments"],
-    ["cli"],
+    ["cli", "__main__"],
 ]
 
 

@@ -40,7 +40,6 @@ def test_compensate_predict_round_trip(tmp_path, capsys):
     ("psi_deg,theta_deg,phi_deg\n10,ten,-30\n", r"targets\.csv:2: column 'theta_deg': 'ten' is not a number"),
     ("psi_deg,theta_deg,phi_deg\n10,10,-30\n45,20,120\n", r"targets\.csv:3 \(psi=45\.0000, theta=20\.0000, phi=120\.0000 deg\) is unreachable"),
     ("psi_deg,theta_deg,phi_deg\n0,0,0\n", r"targets\.csv:2 .* is near a singular configuration"),
-    ("psi_deg,theta_deg,phi_deg,extra\n1,2,3,4\n", r"targets\.csv:1: unknown column 'extra'"),
     ("psi_deg,theta_deg,phi_deg\n1,2\n", r"targets\.csv:2: expected 3 fields, got 2"),
     ("", r"targets\.csv: empty file"),
 ])
@@ -183,3 +182,23 @@ def test_orientation_data_with_a_frame_rotation_through_the_cli(tmp_path, capsys
     phi_nominal = read_table(nominal, numeric=["d1_mm", "d2_mm", "d3_mm", "psi_deg", "theta_deg", "phi_deg"]).matrix(["phi_deg"])
     # The nominal model believes these commands give a torsion about 1.5 deg short of the target.
     assert np.abs(phi_nominal[:, 0] - a[:, 2] + 1.5).max() < 0.2
+
+
+def test_extra_columns_are_read_past_with_a_notice(tmp_path, capsys, caplog):
+    targets = _write(tmp_path / "targets.csv", "psi_deg,theta_deg,phi_deg,timestamp\n10,10,-30,2026-12-14T10:00\n")
+    out = tmp_path / "cmds.csv"
+    with caplog.at_level("WARNING", logger="psu_opt.io"):
+        assert main(["compensate", str(PAPER_CONFIG), str(targets), "--out", str(out)]) == 0
+    assert out.exists()
+    notices = [r.getMessage() for r in caplog.records if "ignoring column" in r.getMessage()]
+    assert len(notices) == 1 and "'timestamp'" in notices[0] and "targets.csv:1" in notices[0]
+
+
+def test_version_and_python_dash_m(capsys):
+    from importlib.metadata import version
+
+    with pytest.raises(SystemExit) as stop:
+        main(["--version"])
+    assert stop.value.code == 0 and capsys.readouterr().out.strip() == f"psu-opt {version('psu_opt')}"
+    done = subprocess.run([sys.executable, "-m", "psu_opt", "--version"], capture_output=True, text=True)
+    assert done.returncode == 0 and done.stdout.strip() == f"psu-opt {version('psu_opt')}"

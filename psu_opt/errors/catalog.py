@@ -32,6 +32,7 @@ Conventions (the virtual prototype, :mod:`psu_opt.errors.chain`):
 
 from __future__ import annotations
 
+import difflib
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -167,6 +168,11 @@ class Catalog:
     def __len__(self) -> int:
         return len(self.entries)
 
+    def suggest(self, name: str) -> str:
+        """'; did you mean ...?' with the closest catalog names, or nothing."""
+        close = difflib.get_close_matches(name, self.names, n=3, cutoff=0.6)
+        return f" (did you mean {', '.join(close)}?)" if close else ""
+
     @property
     def names(self) -> list[str]:
         return [e.name for e in self.entries]
@@ -198,7 +204,7 @@ class Catalog:
         names = list(spec)
         for n in names:
             if n not in self.index:
-                raise InputError(f"{where}: unknown error name {n!r}")
+                raise InputError(f"{where}: unknown error name {n!r}{self.suggest(n)}")
         if len(set(names)) != len(names):
             dup = next(n for n in names if names.count(n) > 1)
             raise InputError(f"{where}: error name {dup!r} listed twice")
@@ -209,7 +215,7 @@ class Catalog:
         out = np.zeros(len(self.entries))
         for name, v in values.items():
             if name not in self.index:
-                raise InputError(f"{where}: {name}: unknown error name")
+                raise InputError(f"{where}: {name}: unknown error name{self.suggest(str(name))}")
             try:
                 finite = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(float(v))
             except OverflowError:
