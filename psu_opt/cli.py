@@ -168,6 +168,25 @@ def validation_lines(val, what: str, verbose: bool = False) -> list[str]:
     return out
 
 
+def _cmd_export(args) -> None:
+    from psu_opt.export import export_model, export_text
+    from psu_opt.io import write_text_atomic
+    from psu_opt.model import load_model
+
+    if not (args.max_deviation_deg > 0 and np.isfinite(args.max_deviation_deg)):
+        raise InputError(f"--max-deviation-deg: expected a positive number, got {args.max_deviation_deg}")
+    model = load_model(args.model)
+    export = export_model(model)
+    write_text_atomic(args.out, export_text(export, args.format))
+    dev = export["max_deviation_deg"]
+    print(f"effective geometry of {model.describe()}: largest deviation from the full model {dev:.3g} deg "
+          f"(sampled over {export['max_deviation_sample'].split(' seeded')[0].split('over ')[1]} workspace poses)")
+    if dev > args.max_deviation_deg:
+        print(f"WARNING: that exceeds --max-deviation-deg {args.max_deviation_deg:g}: the form of Eq. (3) cannot "
+              "represent some identified errors (offset joint axes); use compensate's commands where that matters")
+    print(f"wrote {args.out} ({export['schema']}, {args.format})")
+
+
 def _cmd_register(args) -> None:
     import yaml
 
@@ -316,6 +335,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="estimate this station's registration from the data, the model's errors held")
     v.add_argument("--strict", action="store_true", help="exit 4 when the check has warnings")
     v.set_defaults(func=_cmd_validate)
+
+    x = sub.add_parser("export", help="the calibrated effective geometry a controller runs (generalised Eq. 3)")
+    x.add_argument("model", help="calibrated model (YAML) or a plain config for the nominal model")
+    x.add_argument("--out", required=True, help="export file to write")
+    x.add_argument("--format", choices=("json", "yaml"), default="json", help="file format (default json)")
+    x.add_argument("--max-deviation-deg", type=float, default=2e-3,
+                   help="warn when the export deviates from the full model by more than this (default 2e-3)")
+    x.set_defaults(func=_cmd_export)
 
     g = sub.add_parser("register", help="best-fit tracker registration from readings of base reference points")
     g.add_argument("config", help="config YAML with tracker.base_points_mm (base-frame coordinates)")

@@ -29,7 +29,7 @@ LAYERS = [
     ["model"],
     ["compensation"],
     ["identification"],
-    ["validation", "design"],
+    ["validation", "design", "export"],
     ["plots"],
     ["experiments"],
     ["cli", "__main__"],

@@ -1,0 +1,137 @@
+"""The controller export: the calibrated effective geometry of a generalised Eq. (3).
+
+Per limb i, in the base frame: the rail line through ``rail_point_mm`` a_i (where it crosses the
+base plane z = 0) along the unit ``rail_direction`` u_i, the slider's ``home_offset_mm`` h_i and
+the ``leg_length_mm`` l_i; in the platform frame, ``platform_point_mm`` p_i, the U-joint centre
+relative to the spherical joint's centre c (``center_mm``, base frame). ``frame_rotation`` F turns
+the target (measured) frame into the kinematic platform frame. For a target orientation R:
+
+    q_i = c + R F p_i,  w_i = q_i - a_i,
+    d_i = u_i.w_i - h_i - sqrt((u_i.w_i)^2 - |w_i|^2 + l_i^2)      (the minus branch)
+
+The nominal machine is exactly Eq. (3). For a calibrated model the form is fitted, in the
+least-squares sense over the commands of the full model at seeded workspace poses, and errors it
+cannot represent (offset joint axes, for example) leave ``max_deviation_deg``: the largest
+orientation error, over a second seeded sample of the workspace, of the full model commanded by
+the export. It is a sampled maximum.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import yaml
+from scipy.optimize import least_squares
+
+from psu_opt.compensation import commands, predict_rotations
+from psu_opt.exceptions import InputError
+from psu_opt.kinematics import geodesic_angle_np
+from psu_opt.kinematics.model import BETA
+from psu_opt.model import ManipulatorModel
+
+SCHEMA = "psu_opt.export/1"
+#: Seeded workspace poses the form is fitted on, and those its deviation is measured on.
+FIT_POSES, CHECK_POSES = 1500, 4000
+FIT_SEED, CHECK_SEED = 20161, 20162
+
+
+def reference_commands(export: dict, R: np.ndarray) -> np.ndarray:
+    """Slider commands (N, 3) mm for target rotations R (N, 3, 3), from an export dict alone."""
+    c = np.asarray(export["center_mm"], dtype=float)
+    F = np.asarray(export["frame_rotation"], dtype=float)
+    d = np.zeros((len(R), 3))
+    for i, limb in enumerate(export["limbs"]):
+        a = np.asarray(limb["rail_point_mm"], dtype=float)
+        u = np.asarray(limb["rail_direction"], dtype=float)
+        p = np.asarray(limb["platform_point_mm"], dtype=float)
+        h, leg = float(limb["home_offset_mm"]), float(limb["leg_length_mm"])
+        q = c + (R @ F) @ p          # U-joint centres, base frame
+        w = q - a
+        uw = w @ u
+        d[:, i] = uw - h - np.sqrt(uw ** 2 - np.sum(w * w, axis=1) + leg ** 2)
+    return d
+
+
+def _center(model: ManipulatorModel) -> np.ndarray:
+    """C4, the spherical joint's centre, in the model's base frame: (0, 0, h + dh). It is held, not
+    fitted: moving c and every rail together, or c up and every home offset down, changes no
+    command, so c is where the model puts the joint."""
+    dh = dict(model.errors).get("dh", 0.0)
+    return np.array([0.0, 0.0, model.config.geometry.h_mm + dh])
+
+
+def _nominal_params(model: ManipulatorModel) -> np.ndarray:
+    """Parameters of the form: c (3), then per limb a_x, a_y, u_x, u_y, h, l, p (3)."""
+    g = model.config.geometry
+    out = list(_center(model))
+    for beta in BETA:
+        out += [g.b_mm * np.cos(beta), g.b_mm * np.sin(beta), 0.0, 0.0, 0.0, g.l_mm,
+                g.a_mm * np.cos(beta), g.a_mm * np.sin(beta), g.h0_mm]
+    return np.array(out)
+
+
+def _export_dict(x: np.ndarray, F: np.ndarray, base_frame: str, deviation: float) -> dict:
+    limbs = []
+    for i in range(3):
+        ax, ay, ux, uy, h, leg, px, py, pz = x[3 + 9 * i: 12 + 9 * i]
+        u = np.array([ux, uy, 1.0]) / np.sqrt(1.0 + ux ** 2 + uy ** 2)
+        limbs.append({"rail_point_mm": [float(ax), float(ay), 0.0], "rail_direction": u.tolist(),
+                      "home_offset_mm": float(h), "leg_length_mm": float(leg),
+                      "platform_point_mm": [float(px), float(py), float(pz)]})
+    return {"schema": SCHEMA, "base_frame": base_frame, "center_mm": [float(v) for v in x[:3]],
+            "frame_rotation": F.tolist(), "limbs": limbs, "max_deviation_deg": float(deviation),
+            "max_deviation_sample": f"the largest over {CHECK_POSES} seeded random poses of the configured workspace "
+                                    "(a sampled maximum)"}
+
+
+def _base_frame(model: ManipulatorModel) -> str:
+    est = model.config.tracker.registration_estimate
+    if model.is_nominal or est == "fixed":
+        return "the tracker registration as the config gives it"
+    if est == "translation":
+        return "the registration's rotation as given, its translation estimated; C4 at its nominal height (gauge dh = 0)"
+    return "the mechanism's own: C4 at (0, 0, h), rail 1 at its nominal place and along the base normal (gauge)"
+
+
+def export_model(model: ManipulatorModel) -> dict:
+    """The export of ``model`` (see the module docstring)."""
+    lo, hi = model.config.workspace.bounds_rad().T
+    F = np.eye(3) if model.is_nominal else model.frame_offset.T
+    x0 = _nominal_params(model)
+    if model.is_nominal:
+        x = x0
+    else:
+        ang = np.random.default_rng(FIT_SEED).uniform(lo, hi, size=(FIT_POSES, 3))
+        R = model.kinematics.rotations(ang)
+        ok = model.kinematics.reachable(R)
+        R, ang = R[ok], ang[ok]
+        target = commands(model, ang)
+        c = x0[:3]
+
+        def residual(limbs: np.ndarray) -> np.ndarray:
+            return (reference_commands(_export_dict(np.concatenate([c, limbs]), F, "", 0.0), R) - target).ravel()
+
+        fit = least_squares(residual, x0[3:], method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=4000)
+        if not fit.success:
+            raise InputError(f"{model.source}: export: the effective geometry fit did not converge ({fit.message})")
+        x = np.concatenate([c, fit.x])
+    deviation = max_deviation_deg(model, _export_dict(x, F, "", 0.0))
+    return _export_dict(x, F, _base_frame(model), deviation)
+
+
+def max_deviation_deg(model: ManipulatorModel, export: dict, n: int = CHECK_POSES, seed: int = CHECK_SEED) -> float:
+    """The largest orientation error of the full model commanded by ``export`` over ``n`` seeded
+    workspace poses (deg)."""
+    lo, hi = model.config.workspace.bounds_rad().T
+    ang = np.random.default_rng(seed).uniform(lo, hi, size=(n, 3))
+    R = model.kinematics.rotations(ang)
+    R = R[model.kinematics.reachable(R)]
+    reached = predict_rotations(model, reference_commands(export, R))
+    return float(np.degrees(geodesic_angle_np(R, reached)).max())
+
+
+def export_text(export: dict, fmt: str) -> str:
+    if fmt == "json":
+        return json.dumps(export, indent=2) + "\n"
+    return yaml.safe_dump(export, sort_keys=False)
