@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -187,6 +188,55 @@ def _cmd_export(args) -> None:
     print(f"wrote {args.out} ({export['schema']}, {args.format})")
 
 
+#: What ``psu-opt example DIR`` copies: the built-in config, poses, targets, errors and an experiment.
+EXAMPLE_FILES = ("paper_3psu_s.yaml", "poses_54.csv", "targets_12.csv", "table5_errors.yaml", "compensation.yaml")
+
+
+def _cmd_example(args) -> None:
+    from importlib.resources import files
+
+    from psu_opt.io import write_text_atomic
+
+    target = Path(args.dir)
+    clash = [n for n in EXAMPLE_FILES if (target / n).exists()]
+    if clash:
+        raise InputError(f"{target / clash[0]}: exists; psu-opt example writes into a directory without these "
+                         f"files ({', '.join(EXAMPLE_FILES)})")
+    data = files("psu_opt") / "data"
+    for name in EXAMPLE_FILES:
+        write_text_atomic(target / name, (data / name).read_text(encoding="utf-8"))
+    print(f"wrote {', '.join(EXAMPLE_FILES)} to {target}; try: cd {target} && psu-opt simulate paper_3psu_s.yaml "
+          "poses_54.csv --errors table5_errors.yaml --out data.csv && psu-opt calibrate paper_3psu_s.yaml data.csv "
+          "--out model.yaml")
+
+
+def _cmd_errors(args) -> None:
+    from importlib.resources import files
+
+    import numpy as np
+
+    from psu_opt.config import config_from_dict
+    from psu_opt.error_model import inactive_errors, linear_model
+    from psu_opt.io import load_yaml
+    from psu_opt.model import ManipulatorModel
+
+    path = args.config or (files("psu_opt") / "data" / "paper_3psu_s.yaml")
+    cfg = config_from_dict(load_yaml(path), source=str(args.config or "the built-in config"))
+    model = ManipulatorModel.nominal(cfg)
+    cat = model.catalog
+    names = cat.subset(args.subset, where="--subset")
+    lo, hi = cfg.workspace.bounds_rad().T
+    R = model.kinematics.rotations(np.random.default_rng(0).uniform(lo, hi, size=(60, 3)))
+    zero = set(inactive_errors(linear_model(model.chain).jc(R), cat.names))
+    print(f"{'name':12s} {'symbol':22s} {'unit':4s} {'tolerance':>9s}  effect on the platform pose")
+    for n in names:
+        e = cat.entry(n)
+        tol = "" if e.tolerance is None else f"{e.tolerance:g}"
+        effect = ("measurement side" if e.limb == 0 else "none (zero Jc column)" if n in zero else "acts")
+        print(f"{n:12s} {e.symbol:22s} {e.unit:4s} {tol:>9s}  {effect}")
+    print(f"{len(names)} entries ({args.subset}) for {cfg.source}")
+
+
 def _cmd_register(args) -> None:
     import yaml
 
@@ -344,6 +394,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="warn when the export deviates from the full model by more than this (default 2e-3)")
     x.set_defaults(func=_cmd_export)
 
+    z = sub.add_parser("errors", help="list the error catalog")
+    z.add_argument("--subset", default="full", help="full (default), paper-26, paper-18-types")
+    z.add_argument("--config", default=None, help="config whose targets and tolerances to use (default: built-in)")
+    z.set_defaults(func=_cmd_errors)
+
+    m = sub.add_parser("example", help="copy a config, poses, targets, errors and an experiment into DIR")
+    m.add_argument("dir", help="directory to write the example files into")
+    m.set_defaults(func=_cmd_example)
+
     g = sub.add_parser("register", help="best-fit tracker registration from readings of base reference points")
     g.add_argument("config", help="config YAML with tracker.base_points_mm (base-frame coordinates)")
     g.add_argument("readings", help="CSV point,x_mm,y_mm,z_mm of those points in the tracker frame")
@@ -379,6 +438,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("psu-opt: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader went away (`psu-opt errors | head`): stop quietly, as other tools do.
+        sys.stdout = open(os.devnull, "w")
+        return 0
     return 0
 
 

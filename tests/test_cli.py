@@ -202,3 +202,25 @@ def test_version_and_python_dash_m(capsys):
     assert stop.value.code == 0 and capsys.readouterr().out.strip() == f"psu-opt {version('psu_opt')}"
     done = subprocess.run([sys.executable, "-m", "psu_opt", "--version"], capture_output=True, text=True)
     assert done.returncode == 0 and done.stdout.strip() == f"psu-opt {version('psu_opt')}"
+
+
+def test_errors_lists_the_catalog_with_what_acts(capsys):
+    assert main(["errors"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    rows = {line.split()[0]: line for line in out[1:-1]}
+    assert "none (zero Jc column)" in rows["da12_1"] and rows["dl_1"].endswith("acts")
+    assert "measurement side" in rows["lc_T1_x"] and out[-1].startswith(f"{len(rows)} entries (full)")
+    assert main(["errors", "--subset", "paper-26"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1].startswith("26 entries (paper-26)")
+
+
+def test_example_then_the_readme_flow_inside_it(tmp_path, capsys, monkeypatch):
+    assert main(["example", str(tmp_path / "ex")]) == 0
+    monkeypatch.chdir(tmp_path / "ex")
+    assert main(["simulate", "paper_3psu_s.yaml", "poses_54.csv", "--errors", "table5_errors.yaml", "--out",
+                 "data.csv", "--seed", "1"]) == 0
+    assert main(["calibrate", "paper_3psu_s.yaml", "data.csv", "--out", "model.yaml"]) == 0
+    assert main(["compensate", "model.yaml", "targets_12.csv", "--out", "commands.csv"]) == 0
+    assert main(["predict", "model.yaml", "commands.csv", "--out", "poses.csv"]) == 0
+    assert main(["example", "."]) == 2  # nothing a user has is overwritten
+    assert "exists" in capsys.readouterr().err
