@@ -320,9 +320,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="psu-opt", description="Kinematic calibration of the 3-PSU&S manipulator "
                 "with a laser tracker. Lengths are in mm and user-facing angles in degrees. The formats "
                 "and commands are documented in docs/interfaces.md.")
-    p.add_argument("-v", "--verbose", action="store_true", help="log solver progress")
+    p.add_argument("-v", "--verbose", action="store_true", help="log solver progress, list everything")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     p.add_argument("--version", action="version", version=f"psu-opt {__version__}")
+    # -v and -q also after the command name; SUPPRESS keeps a flag given before it.
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
+                        help="log solver progress, list everything")
+    common.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS, help="no progress bars")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add = sub.add_parser
+    sub.add_parser = lambda *a, **k: _add(*a, parents=[common], **k)
 
     c = sub.add_parser("compensate", help="actuator commands that reach target orientations")
     c.add_argument("model", help="calibrated model (YAML) or a plain config for the nominal model")
@@ -372,7 +380,6 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", required=True, help="planned poses CSV: psi_deg,theta_deg,phi_deg,d1_mm,d2_mm,d3_mm")
     q.add_argument("--seed", type=int, default=0, help="seed of the candidate sample (default 0)")
     q.add_argument("--candidates", type=int, default=300, help="random workspace candidates (default 300)")
-    q.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=_cmd_plan)
 
     v = sub.add_parser("validate", help="check a model against new measurements it was not fitted on")
@@ -413,7 +420,6 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("experiment", help="experiment YAML (paths inside resolve relative to it)")
     e.add_argument("--out", required=True, help="output directory (replaced whole on success; a directory "
                    "psu-opt did not write is refused without --force)")
-    e.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     e.add_argument("--force", action="store_true",
                    help="replace DIR even if it is a non-empty directory that psu-opt did not write")
     e.set_defaults(func=_cmd_run)

@@ -15,14 +15,18 @@ def _documented() -> dict[str, set[str]]:
     for line in DOC.read_text().splitlines():
         m = re.match(r"\| `psu-opt (\w+) (.*?)` \|", line)
         if m:
-            out[m.group(1)] = set(re.findall(r"(?<![\w-])(--?[a-z][\w-]*)", m.group(2)))
+            out[m.group(1)] = set(re.findall(r"(?<![\w-])(--?[a-z][\w-]*)", m.group(2))) - set(COMMON)
     return out
+
+
+#: Flags every command takes, documented once beside the table.
+COMMON = ("-h", "--help", "-v", "--verbose", "-q", "--quiet")
 
 
 def _implemented() -> dict[str, set[str]]:
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
-    return {name: {o for act in p._actions for o in act.option_strings if o not in ("-h", "--help")}
-                   for name, p in sub.choices.items()}
+    return {name: {o for act in p._actions for o in act.option_strings if o not in COMMON}
+            for name, p in sub.choices.items()}
 
 
 def test_the_doc_lists_every_command_and_no_other():
