@@ -170,21 +170,24 @@ def validation_lines(val, what: str, verbose: bool = False) -> list[str]:
 
 
 def _cmd_export(args) -> None:
-    from psu_opt.export import export_model, export_text
+    from psu_opt.export import export_grid, export_model, export_text
     from psu_opt.io import write_text_atomic
     from psu_opt.model import load_model
 
     if not (args.max_deviation_deg > 0 and np.isfinite(args.max_deviation_deg)):
         raise InputError(f"--max-deviation-deg: expected a positive number, got {args.max_deviation_deg}")
     model = load_model(args.model)
-    export = export_model(model)
-    write_text_atomic(args.out, export_text(export, args.format))
+    export = export_grid(model) if args.format == "grid" else export_model(model)
+    write_text_atomic(args.out, export_text(export, "yaml" if args.format == "yaml" else "json"))
     dev = export["max_deviation_deg"]
-    print(f"effective geometry of {model.describe()}: largest deviation from the full model {dev:.3g} deg "
+    what = "grid of command corrections" if args.format == "grid" else "effective geometry"
+    print(f"{what} of {model.describe()}: largest deviation from the full model {dev:.3g} deg "
           f"(sampled over {export['max_deviation_sample'].split(' seeded')[0].split('over ')[1]} workspace poses)")
     if dev > args.max_deviation_deg:
-        print(f"WARNING: that exceeds --max-deviation-deg {args.max_deviation_deg:g}: the form of Eq. (3) cannot "
-              "represent some identified errors (offset joint axes); use compensate's commands where that matters")
+        print(f"WARNING: that exceeds --max-deviation-deg {args.max_deviation_deg:g}"
+              + (": the grid is too coarse for it; use compensate's commands where that matters" if args.format == "grid"
+                 else ": the form of Eq. (3) cannot represent some identified errors (offset joint axes); "
+                      "--format grid carries them, or use compensate's commands"))
     print(f"wrote {args.out} ({export['schema']}, {args.format})")
 
 
@@ -396,7 +399,8 @@ def build_parser() -> argparse.ArgumentParser:
     x = sub.add_parser("export", help="the calibrated effective geometry a controller runs (generalised Eq. 3)")
     x.add_argument("model", help="calibrated model (YAML) or a plain config for the nominal model")
     x.add_argument("--out", required=True, help="export file to write")
-    x.add_argument("--format", choices=("json", "yaml"), default="json", help="file format (default json)")
+    x.add_argument("--format", choices=("json", "yaml", "grid"), default="json",
+                   help="json or yaml: the effective geometry; grid: commands on a psi/theta/phi grid (JSON)")
     x.add_argument("--max-deviation-deg", type=float, default=2e-3,
                    help="warn when the export deviates from the full model by more than this (default 2e-3)")
     x.set_defaults(func=_cmd_export)

@@ -135,3 +135,69 @@ def export_text(export: dict, fmt: str) -> str:
     if fmt == "json":
         return json.dumps(export, indent=2) + "\n"
     return yaml.safe_dump(export, sort_keys=False)
+
+
+# ---- the grid form (psu-opt export --format grid) -----------------------------------------------
+
+GRID_SCHEMA = "psu_opt.grid/1"
+#: Node spacing of the grid in psi, theta and phi (deg).
+GRID_STEP_DEG = (10.0, 2.0, 5.0)
+
+
+def _axis(lo: float, hi: float, step: float) -> np.ndarray:
+    n = max(2, int(np.ceil((hi - lo) / step - 1e-9)) + 1)
+    return np.linspace(lo, hi, n)
+
+
+def grid_commands(grid: dict, angles_deg: np.ndarray, nominal_mm: np.ndarray) -> np.ndarray:
+    """Commands (N, 3) mm at (N, 3) target angles in deg: the nominal Eq. (3) commands
+    ``nominal_mm`` (N, 3) plus the grid's correction, trilinear between its nodes.
+
+    The correction (calibrated minus nominal command) is small and smooth, where the commands
+    themselves swing by hundreds of mm over psi. psi is taken modulo 360 onto the grid's axis when
+    the axis spans a full turn; at theta = 0 the nodes of every psi hold the same correction (the
+    rotation is Rz(phi) there), so the interpolation needs no special case.
+    """
+    axes = [np.asarray(grid[k], dtype=float) for k in ("psi_deg", "theta_deg", "phi_deg")]
+    d = np.asarray(grid["correction_mm"], dtype=float)
+    a = np.atleast_2d(np.asarray(angles_deg, dtype=float)).copy()
+    if grid["psi_periodic"]:
+        a[:, 0] = axes[0][0] + np.mod(a[:, 0] - axes[0][0], 360.0)
+    idx, frac = [], []
+    for k, ax in enumerate(axes):
+        i = np.clip(np.searchsorted(ax, a[:, k], side="right") - 1, 0, len(ax) - 2)
+        idx.append(i)
+        frac.append(np.clip((a[:, k] - ax[i]) / (ax[i + 1] - ax[i]), 0.0, 1.0))
+    out = np.zeros((len(a), 3))
+    for corner in range(8):
+        bits = [(corner >> k) & 1 for k in range(3)]
+        weight = np.prod([f if b else 1.0 - f for f, b in zip(frac, bits)], axis=0)
+        out += weight[:, None] * d[idx[0] + bits[0], idx[1] + bits[1], idx[2] + bits[2]]
+    return np.asarray(nominal_mm, dtype=float) + out
+
+
+def export_grid(model: ManipulatorModel) -> dict:
+    """Commands of the full model on a psi/theta/phi grid over the workspace, with the sampled
+    largest orientation error of the full model commanded by the interpolated grid."""
+    ws = model.config.workspace
+    axes = [_axis(*r, s) for r, s in zip((ws.psi_deg, ws.theta_deg, ws.phi_deg), GRID_STEP_DEG)]
+    P, T, Ph = np.meshgrid(*axes, indexing="ij")
+    nodes = np.stack([P.ravel(), T.ravel(), Ph.ravel()], axis=1)
+    labels = [f"grid node {k}" for k in range(len(nodes))]
+    d = commands(model, np.radians(nodes), labels) - model.kinematics.inverse_angles(np.radians(nodes), labels)
+    grid = {"schema": GRID_SCHEMA, "base_frame": _base_frame(model),
+            "psi_deg": axes[0].tolist(), "theta_deg": axes[1].tolist(), "phi_deg": axes[2].tolist(),
+            "psi_periodic": bool(ws.psi_deg[1] - ws.psi_deg[0] >= 360.0 - 1e-9),
+            "interpolation": "command = nominal Eq. (3) + the correction, trilinear in (psi, theta, phi) deg; psi "
+                             "modulo 360 where the axis is a full turn",
+            "correction_mm": d.reshape(len(axes[0]), len(axes[1]), len(axes[2]), 3).tolist()}
+    lo, hi = ws.bounds_rad().T
+    ang = np.random.default_rng(CHECK_SEED).uniform(lo, hi, size=(CHECK_POSES, 3))
+    R = model.kinematics.rotations(ang)
+    keep = model.kinematics.reachable(R)
+    nominal = model.kinematics.inverse(R[keep])
+    reached = predict_rotations(model, grid_commands(grid, np.degrees(ang[keep]), nominal))
+    grid["max_deviation_deg"] = float(np.degrees(geodesic_angle_np(R[keep], reached)).max())
+    grid["max_deviation_sample"] = (f"the largest over {CHECK_POSES} seeded random poses of the configured workspace "
+                                    "(a sampled maximum), interpolation included")
+    return grid

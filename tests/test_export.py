@@ -75,3 +75,27 @@ def test_reexporting_a_reloaded_model_is_byte_identical(calibrated, tmp_path, ca
     assert doc["schema"] == "psu_opt.export/1" and len(doc["limbs"]) == 3
     assert main(["export", str(PAPER_CONFIG), "--out", str(tmp_path / "n.yaml"), "--format", "yaml"]) == 0
     assert "largest deviation from the full model" in capsys.readouterr().out
+
+
+def test_the_grid_of_corrections_stays_within_its_stated_deviation(cfg, calibrated, tmp_path, capsys):
+    from psu_opt.export import export_grid, grid_commands
+
+    truth, model, export = calibrated
+    grid = export_grid(model)
+    ang = random_angles(cfg, 500, np.random.default_rng(7))
+    R = model.kinematics.rotations(ang)
+    d = grid_commands(grid, np.degrees(ang), model.kinematics.inverse(R))
+    from psu_opt.compensation import predict_rotations
+    from psu_opt.kinematics import geodesic_angle_np
+
+    err = float(np.degrees(geodesic_angle_np(R, predict_rotations(model, d))).max())
+    assert err <= 1.1 * grid["max_deviation_deg"]
+    # It carries what the geometric form cannot: the grid deviates less than the effective geometry.
+    assert grid["max_deviation_deg"] < export["max_deviation_deg"]
+    # The nominal machine's grid is all zeros: Eq. (3) itself.
+    nominal = export_grid(ManipulatorModel.nominal(cfg))
+    assert np.abs(np.array(nominal["correction_mm"])).max() < 1e-9
+    path = tmp_path / "m.yaml"
+    model.save(path)
+    assert main(["export", str(path), "--out", str(tmp_path / "g.json"), "--format", "grid"]) == 0
+    assert json.loads((tmp_path / "g.json").read_text())["schema"] == "psu_opt.grid/1"
