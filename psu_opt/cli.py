@@ -438,7 +438,11 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
-        args.func(args)
+        # Small SVDs and QRs stall with a multi-threaded BLAS on a loaded machine: one thread.
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1):
+            args.func(args)
     except InputError as exc:
         print(f"psu-opt: error: {exc}", file=sys.stderr)
         return 2
