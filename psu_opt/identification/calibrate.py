@@ -154,9 +154,10 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
     method = method or config.identification.method
     if method not in METHODS:
         raise InputError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
-    check_readings(_enough_rows(CalibrationProblem(config, meas, names)))
+    first = _enough_rows(CalibrationProblem(config, meas, names))
+    check_readings(first)
     n_readings = meas.n_readings
-    result, rejected = _fit(config, meas, method, names), []
+    result, rejected = _fit(first, method), []
     # The one-shot linear estimate carries its linearisation bias in its residuals, which would
     # read as gross readings; it rejects nothing.
     for _ in range(MAX_REJECTION_ROUNDS if reject and method != "linear" else 0):
@@ -164,7 +165,7 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
             break
         rejected += result.flagged
         meas = meas.without_lines({f.line for f in rejected})
-        result = _fit(config, meas, method, names)
+        result = _fit(_enough_rows(CalibrationProblem(config, meas, names)), method)
     result.rejected = rejected
     result.verdict = judge(result, n_readings)
     result.model = ManipulatorModel(config, result.model.errors, result.model.std, record=result.record(meas))
@@ -210,11 +211,11 @@ def _enough_rows(pr: CalibrationProblem) -> CalibrationProblem:
     return pr
 
 
-def _fit(config: Config, meas: Measurements, method: str, names) -> CalibrationResult:
-    """One identification of the set from all of ``meas`` (see :func:`identify`)."""
+def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
+    """One identification of the problem's set from all of its measurements (see :func:`identify`)."""
+    config = pr.config
     opts = config.identification
     t0 = time.perf_counter()
-    pr = _enough_rows(CalibrationProblem(config, meas, names))
     n = len(pr.names)
     zero = np.zeros(n)
     ev0 = pr.evaluate(zero)

@@ -40,8 +40,9 @@ def check_readings(pr: CalibrationProblem) -> None:
     are swapped (target readings only; see the module docstring)."""
     if pr.orientation:
         return
-    pts, _, _ = pr.model.predict(pr.meas.d_mm, pr.full(np.zeros(len(pr.names))), z0=None,
-                                 labels=pr.labels, check=False)
+    # The nominal forward solve is the problem's own (cached), which the fit then reuses.
+    pts, _, _ = pr.model.predict(pr.meas.d_mm, pr.full(np.zeros(len(pr.names))),
+                                 z0=pr.chain.nominal_joints(pr.R_nominal), labels=pr.labels, check=False)
     if not np.all(np.isfinite(pts)):
         return
     Y, mask = pr.Y, pr.mask
