@@ -98,22 +98,28 @@ def _compensate_targets(row, col, cell, drop):
         _run(["compensate", str(PAPER_CONFIG), str(t), "--out", str(out)], out)
 
 
-def _compensate_config(path, value):
+def _with_mutated_yaml(doc, path, value, argv, out_name: str, report: bool = False):
+    """Write ``doc`` mutated at ``path`` to in.yaml, run ``argv(in.yaml, out)``, check the property."""
     import copy
 
     with tempfile.TemporaryDirectory() as tmp:
-        cfg, out = Path(tmp) / "cfg.yaml", Path(tmp) / "out" / "c.csv"
+        src, out = Path(tmp) / "in.yaml", Path(tmp) / "out" / out_name
         out.parent.mkdir()
-        cfg.write_text(yaml.safe_dump(_mutated_yaml(copy.deepcopy(CONFIG), path, value)))
-        _run(["compensate", str(cfg), str(ROOT / "experiments" / "targets_12.csv"), "--out", str(out)], out)
+        src.write_text(yaml.safe_dump(_mutated_yaml(copy.deepcopy(doc), path, value)))
+        if report:
+            _run(argv(src, out), out / "report.md", out.parent)
+        else:
+            _run(argv(src, out), out)
+
+
+def _compensate_config(path, value):
+    _with_mutated_yaml(CONFIG, path, value, lambda src, out: [
+        "compensate", str(src), str(ROOT / "experiments" / "targets_12.csv"), "--out", str(out)], "c.csv")
 
 
 def _predict_model(path, value):
-    with tempfile.TemporaryDirectory() as tmp:
-        model, out = Path(tmp) / "m.yaml", Path(tmp) / "out" / "p.csv"
-        out.parent.mkdir()
-        model.write_text(yaml.safe_dump(_mutated_yaml(yaml.safe_load(MODEL), path, value)))
-        _run(["predict", str(model), str(ROOT / "tests" / "data" / "schema1" / "poses.csv"), "--out", str(out)], out)
+    _with_mutated_yaml(yaml.safe_load(MODEL), path, value, lambda src, out: [
+        "predict", str(src), str(ROOT / "tests" / "data" / "schema1" / "poses.csv"), "--out", str(out)], "p.csv")
 
 
 PATHS = st.lists(st.integers(min_value=0, max_value=50), min_size=1, max_size=5)
@@ -133,13 +139,8 @@ def _calibrate_data(row, col, cell, drop):
 
 
 def _run_experiment(path, value):
-    import copy
-
-    with tempfile.TemporaryDirectory() as tmp:
-        exp, out = Path(tmp) / "e.yaml", Path(tmp) / "out" / "res"
-        out.parent.mkdir()
-        exp.write_text(yaml.safe_dump(_mutated_yaml(copy.deepcopy(EXPERIMENT), path, value)))
-        _run(["run", str(exp), "--out", str(out), "-q"], out / "report.md", out.parent)
+    _with_mutated_yaml(EXPERIMENT, path, value, lambda src, out: ["run", str(src), "--out", str(out), "-q"], "res",
+                       report=True)
 
 
 @QUICK
