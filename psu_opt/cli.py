@@ -270,9 +270,11 @@ def _read_poses(path):
 
 
 def _cmd_plan(args) -> None:
+    import json
+
     from psu_opt.config import load_config
     from psu_opt.design import PLAN_STEPS, plan_poses
-    from psu_opt.io import write_csv_atomic
+    from psu_opt.io import plain_data, write_csv_atomic, write_text_atomic
     from psu_opt.kinematics.rotation import angles_deg_for_output
 
     if args.poses < 1:
@@ -282,15 +284,27 @@ def _cmd_plan(args) -> None:
         plan = plan_poses(config, args.poses, args.criterion, np.random.default_rng(args.seed), args.candidates,
                           progress=step)
     rows = [tuple(a) + tuple(x) for a, x in zip(angles_deg_for_output(plan.angles_rad), plan.d_mm)]
+    sidecar = plan_sidecar_path(args.out)
+    record = {**plan.sidecar(), "config": str(args.config), "seed": args.seed, "poses_file": str(args.out)}
     write_csv_atomic(args.out, ANGLE_COLUMNS + JOINT_COLUMNS, rows)
+    write_text_atomic(sidecar, json.dumps(plain_data(record, nonfinite_as_text=True), indent=2) + "\n")
     better = float(np.mean(plan.value > plan.random_values))
+    d = plan.design
     print(f"{args.criterion}-optimal plan of {args.poses} poses from {args.candidates} candidates "
-          f"({len(plan.base)} identifiable parameters): criterion {plan.value:.4g} against "
-          f"{np.median(plan.random_values):.4g} for the median of {len(plan.random_values)} random sets "
-          f"(better than {better:.0%} of them); cond(H) {plan.condition:.3g} against {np.median(plan.random_condition):.3g}")
-    print(f"approximate design: {plan.solver}, {plan.status}"
-          + (f"; WARNING: {plan.fallback}, so {plan.solver} was used" if plan.fallback else ""))
-    print(f"wrote {len(rows)} planned poses to {args.out}")
+          f"({len(plan.base)} identifiable parameters)")
+    print(f"approximate design: certified {d.efficiency:.3%} {args.criterion}-efficient ({d.solver}, {d.status}"
+          + (f"; WARNING: {d.fallback}" if d.fallback else "") + ")")
+    print(f"the {args.poses} poses: at least {plan.efficiency:.2%} {args.criterion}-efficient against any "
+          f"{args.poses}-pose design; the median of {len(plan.random_values)} random sets is at least "
+          f"{np.median(plan.random_efficiency):.2%}, and the plan's criterion beats {better:.0%} of them")
+    print(f"cond(H), tolerance-scaled: {plan.condition:.3g}, against {np.median(plan.random_condition):.3g} "
+          "for the median random set")
+    print(f"wrote {len(rows)} planned poses to {args.out} and the certificate to {sidecar}")
+
+
+def plan_sidecar_path(poses: str) -> str:
+    """The POSES.json sidecar of a poses file: its name with ``.json`` appended."""
+    return f"{poses}.json"
 
 
 @contextlib.contextmanager
@@ -379,8 +393,10 @@ def build_parser() -> argparse.ArgumentParser:
     q = sub.add_parser("plan", help="choose measurement poses by convex experiment design")
     q.add_argument("config", help="config YAML; its identification.parameters set is planned for")
     q.add_argument("--poses", type=int, required=True, help="number of poses to plan")
-    q.add_argument("--criterion", choices=("D", "A", "E"), default="D", help="optimality criterion (default D)")
-    q.add_argument("--out", required=True, help="planned poses CSV: psi_deg,theta_deg,phi_deg,d1_mm,d2_mm,d3_mm")
+    q.add_argument("--criterion", choices=("D", "A", "E", "K"), default="D",
+                   help="optimality criterion: D, A, E, or K (condition number); default D")
+    q.add_argument("--out", required=True, help="planned poses CSV: psi_deg,theta_deg,phi_deg,d1_mm,d2_mm,d3_mm; "
+                   "the certificate, solver and fallbacks go to OUT.json")
     q.add_argument("--seed", type=int, default=0, help="seed of the candidate sample (default 0)")
     q.add_argument("--candidates", type=int, default=300, help="random workspace candidates (default 300)")
     q.set_defaults(func=_cmd_plan)

@@ -10,6 +10,7 @@ import numpy as np
 from psu_opt import plots
 from psu_opt.config import Config
 from psu_opt.design import plan_poses
+from psu_opt.design.planner import design_condition
 from psu_opt.errors.catalog import Catalog, build_catalog, load_errors
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.calibration import with_registration_estimate, workspace_angles
@@ -27,7 +28,7 @@ DEFAULTS = {
     "parameters": "paper-26",
     "poses": 30,
     "candidates": 200,
-    "criteria": ["D", "A", "E"],
+    "criteria": ["D", "A", "E", "K"],
     "noise_mm": 0.015,
     "random_designs": 10,
     "validation_poses": 200,
@@ -91,14 +92,16 @@ def _planning_config(ctx) -> Config:
 def _random_designs(cfg: Config, judge: _Judge, n: int, count: int, rng, tick) -> tuple[list, dict]:
     """Score ``count`` designs of ``n`` random workspace poses: (the median's table row, results)."""
     kin = nominal_model(cfg.geometry, cfg.workspace)
-    rand = []
+    rand, conds = [], []
     for k in range(count):
-        rand.append(judge(kin.inverse_angles(workspace_angles(cfg, n, rng)), 1000 + k))
+        ang = workspace_angles(cfg, n, rng)
+        rand.append(judge(kin.inverse_angles(ang), 1000 + k))
+        conds.append(design_condition(cfg, ang))
         tick()
     med = _Score.median(rand)
     label = f"random (median of {len(rand)})"
-    row = [label if med.converged else f"{label} {NOT_CONVERGED_MARK}", "—", *med.cells()]
-    return row, {"median": med.to_dict(), "designs": [r.to_dict() for r in rand]}
+    row = [label if med.converged else f"{label} {NOT_CONVERGED_MARK}", "—", *med.cells(), "—", "—", float(np.median(conds))]
+    return row, {"median": med.to_dict(), "designs": [r.to_dict() for r in rand], "condition": conds}
 
 
 def _planned_design(cfg: Config, judge: _Judge, n: int, criterion: str, candidates: int, rng) -> tuple[list, dict]:
@@ -106,8 +109,10 @@ def _planned_design(cfg: Config, judge: _Judge, n: int, criterion: str, candidat
     plan = plan_poses(cfg, n, criterion, rng, candidates)
     r = judge(plan.d_mm, 2000)
     better = float(np.mean(plan.value > plan.random_values))
-    row = [f"{criterion}-optimal" + ("" if r.converged else f" {NOT_CONVERGED_MARK}"), f"{better:.0%}", *r.cells()]
-    return row, {**r.to_dict(), "poses_deg": angles_deg_for_output(plan.angles_rad), "solver": plan.solver, "fallback": plan.fallback, "criterion": plan.value, "random_criterion": plan.random_values.tolist(),
+    row = [f"{criterion}-optimal" + ("" if r.converged else f" {NOT_CONVERGED_MARK}"), f"{better:.0%}", *r.cells(),
+           f"{plan.design.efficiency:.3%}", f"{plan.efficiency:.1%}", plan.condition]
+    return row, {**r.to_dict(), "poses_deg": angles_deg_for_output(plan.angles_rad), "certificate": plan.sidecar(),
+                 "criterion": plan.value, "random_criterion": plan.random_values.tolist(),
                  "condition": plan.condition, "random_condition_median": float(np.median(plan.random_condition))}
 
 
@@ -142,7 +147,11 @@ def run(ctx) -> Report:
     report = Report(title=ctx.name)
     report.text(_planning_text(opt, n, len(judge.ang_v)))
     report.text(markdown_table(["design", "beats random sets (own criterion)", "mean σ/tol", "max σ/tol",
-                                "held-out max (deg)", "held-out RMS (deg)"], rows, fmt="{:.4g}"))
+                                "held-out max (deg)", "held-out RMS (deg)", "approximate design certified",
+                                "N poses: efficiency ≥", "cond(H)"], rows, fmt="{:.4g}"))
+    report.text("Certified: the approximate design's proven efficiency against the best design on the "
+                "candidates; N poses: a lower bound on the planned poses' efficiency against any design of the "
+                "same size, in the criterion's own sense. cond(H) is of the tolerance-scaled base Jacobian.")
     labels = [r[0] for r in rows]
     report.figure("planning_sigma.png", "Mean parameter σ (tolerance units) by design",
                   lambda p: plots.bars(p, labels, np.array([r[2] for r in rows]), "mean σ / tolerance"))

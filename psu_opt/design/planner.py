@@ -1,0 +1,262 @@
+"""``psu-opt plan``: candidate poses, the certified approximate design, rounding to N poses.
+
+Each candidate pose k contributes rows A_k (three per target) of the whitened, tolerance-scaled
+linear screw model at the nominal pose (design at a model's errors: issue of a second round),
+in the config's base parameters. D, A and E work in the coordinates where the uniform design
+over the candidates has M = I (criteria.whiten_rows; D does not depend on them). K works in the
+tolerance-scaled base parameters themselves, scaled by one number.
+
+The approximate design:
+
+- D by the fast path (fast.d_optimal), with Clarabel over all candidates as the recorded fallback
+  when the fast path does not reach the target certificate;
+- A, E and K by cvxpy (conic.solve_design) on a working set, all candidates when there are at most
+  DIRECT_LIMIT: the certificate is then checked over all candidates, and the candidates that
+  would improve the design most join the working set, until the certificate reaches the target
+  or ROUNDS are done.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from psu_opt.config import MAX_CONDITION, Config
+from psu_opt.design.conic import solve_design
+from psu_opt.design.criteria import MEANING, blocks_of, certify, criterion_value, information, scores, whiten_rows
+from psu_opt.design.fast import d_optimal, variances
+from psu_opt.design.rounding import round_design
+from psu_opt.exceptions import InputError
+from psu_opt.identification import CalibrationProblem, analyse
+from psu_opt.kinematics import nominal_model
+from psu_opt.measurement import PointMeasurements
+
+log = logging.getLogger("psu_opt.design")
+
+CRITERIA = tuple(MEANING)
+#: The approximate efficiency the design aims to certify.
+TARGET_EFFICIENCY = 0.999
+#: Conic solves over all candidates up to this many; above, on a working set.
+DIRECT_LIMIT = 300
+#: Working-set rounds of the conic criteria.
+ROUNDS = 5
+#: The steps of :func:`plan_poses`, for a progress display.
+PLAN_STEPS = ("candidate information", "design solve", "rounding", "comparison with random sets")
+
+
+@dataclass(frozen=True)
+class ApproximateDesign:
+    """Weights over all candidates, their certified efficiency, and how they were found."""
+
+    weights: np.ndarray
+    certificate: object
+    efficiency: float
+    solver: str
+    status: str
+    fallback: str | None
+    rounds: int
+    working_set: int
+
+
+def candidate_rows(config: Config, angles_rad: np.ndarray, names=None) -> tuple[np.ndarray, list[str], np.ndarray]:
+    """Per-candidate rows (K, 3T, r) of the tolerance-scaled base set, the base names, and d (K, 3)."""
+    kin = nominal_model(config.geometry, config.workspace)
+    d = kin.inverse_angles(angles_rad)
+    K, T = len(d), len(config.tracker.target_names)
+    meas = PointMeasurements(source="<candidates>", pose_ids=tuple(str(k) for k in range(K)),
+                             pose_lines=np.arange(K), d_mm=d, reading_pose=np.repeat(np.arange(K), T),
+                             reading_target=np.tile(np.arange(T), K), xyz_mm=np.zeros((K * T, 3)),
+                             reading_lines=np.arange(K * T))
+    pr = CalibrationProblem(config, meas, names, R_nominal=kin.rotations(angles_rad))
+    H = pr.linear_jacobian()
+    idf = analyse(H, pr.names, pr.tol, pr.user_scale, config.identification.rank_rtol, pr.gauge_preference)
+    base = np.array([pr.names.index(b) for b in idf.base], dtype=int)
+    return (H[:, base] * pr.tol[base]).reshape(K, 3 * T, len(base)), idf.base, d
+
+
+def candidate_blocks(config: Config, angles_rad: np.ndarray, names=None) -> tuple[np.ndarray, list[str], np.ndarray]:
+    """Per-candidate information (K, r, r) of the base set, the base names, and d (K, 3)."""
+    rows, base, d = candidate_rows(config, angles_rad, names)
+    return blocks_of(rows), base, d
+
+
+def design_condition(config: Config, angles_rad: np.ndarray, names=None) -> float:
+    """cond(H) of the tolerance-scaled base Jacobian of these poses, as Plan.condition reports it."""
+    rows = candidate_rows(config, angles_rad, names)[0]
+    return float(np.sqrt(np.linalg.cond(information(rows, np.ones(len(rows))))))
+
+
+def criterion_rows(raw: np.ndarray, criterion: str) -> np.ndarray:
+    """The rows a criterion works on: whitened for D, A and E; for K the tolerance-scaled rows
+    divided by one number (sqrt of the uniform design's largest eigenvalue)."""
+    if criterion != "K":
+        return whiten_rows(raw)
+    Mu = information(raw, np.full(len(raw), 1.0 / len(raw)))
+    return raw / np.sqrt(np.linalg.eigvalsh(Mu)[-1])
+
+
+def _pricing(rows, w, criterion, duals):
+    """How much each candidate would improve the design: the criterion's gradient direction."""
+    M = information(rows, w)
+    lam, V = np.linalg.eigh(M)
+    if criterion == "A":
+        return scores(rows, (V / lam ** 2) @ V.T)
+    if criterion == "E":
+        return scores(rows, duals if duals is not None else np.outer(V[:, 0], V[:, 0]))
+    Y, Z = duals if duals is not None else (np.outer(V[:, 0], V[:, 0]), np.outer(V[:, -1], V[:, -1]))
+    return scores(rows, Y) / np.maximum(scores(rows, Z), 1e-300)
+
+
+def _fast_d(rows: np.ndarray, target: float) -> ApproximateDesign:
+    fast = d_optimal(rows, target)
+    if fast.efficiency >= target:
+        w = fast.weights
+        return ApproximateDesign(w, certify(rows, w, "D"), fast.efficiency, "fast-D", "certified", None,
+                                 fast.rounds, fast.working_set)
+    fallback = (f"the fast D path reached {fast.efficiency:.4%} of the target {target:.1%} in {fast.rounds} "
+                "rounds; solved by cvxpy over all candidates")
+    log.warning("the D-optimal design: %s", fallback)
+    sol = solve_design(blocks_of(rows), "D")
+    cert = certify(rows, sol.weights, "D")
+    return ApproximateDesign(sol.weights, cert, cert.efficiency(information(rows, sol.weights)), sol.solver,
+                             sol.status, "; ".join(filter(None, [fallback, sol.fallback])), 1, len(rows))
+
+
+def approximate_design(rows: np.ndarray, criterion: str, target: float = TARGET_EFFICIENCY) -> ApproximateDesign:
+    """The certified approximate ``criterion``-optimal design over all candidate ``rows``."""
+    if criterion == "D":
+        return _fast_d(rows, target)
+    K, m, r = rows.shape
+    if K <= DIRECT_LIMIT:
+        work = np.arange(K)
+    else:  # start from the D-optimal design's neighbourhood: the largest variances there
+        wd = d_optimal(rows, 0.99).weights
+        work = np.sort(np.argsort(-variances(rows, wd))[: 3 * r])
+    best = None
+    for rnd in range(1, ROUNDS + 1):
+        sol = solve_design(blocks_of(rows[work]), criterion)
+        w = np.zeros(K)
+        w[work] = sol.weights
+        cert = certify(rows, w, criterion, sol.duals)
+        eff = cert.efficiency(information(rows, w))
+        if best is None or eff > best.efficiency:
+            best = ApproximateDesign(w, cert, eff, sol.solver, sol.status, sol.fallback, rnd, len(work))
+        if eff >= target or len(work) == K:
+            break
+        price = _pricing(rows, w, criterion, sol.duals)
+        price[work] = -np.inf
+        work = np.union1d(work, np.argsort(-price)[:r])
+    if best.efficiency < target:
+        log.warning("the %s-optimal design is certified at %.2f%% only (target %.1f%%; solver %s, %s)",
+                    criterion, 100 * best.efficiency, 100 * target, best.solver, best.status)
+    return best
+
+
+@dataclass
+class Plan:
+    """Planned poses, their certificates, and how they compare with random ones."""
+
+    angles_rad: np.ndarray
+    d_mm: np.ndarray
+    criterion: str
+    value: float
+    random_values: np.ndarray
+    #: sqrt(cond M) of the tolerance-scaled base information: cond(H) of the planned poses.
+    condition: float
+    random_condition: np.ndarray
+    base: list[str]
+    design: ApproximateDesign
+    #: Lower bound on the N-pose design's efficiency against any N-pose design.
+    efficiency: float
+    candidates: int
+    random_efficiency: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def solver(self) -> str:
+        return self.design.solver
+
+    @property
+    def status(self) -> str:
+        return self.design.status
+
+    @property
+    def fallback(self) -> str | None:
+        return self.design.fallback
+
+    def sidecar(self) -> dict:
+        """What POSES.json records: the criterion, the certificates, the solver and any fallback."""
+        n = len(self.d_mm)
+        return {
+            "schema": "psu_opt.plan/1", "criterion": self.criterion, "meaning": MEANING[self.criterion],
+            "poses": n, "candidates": self.candidates, "base_parameters": list(self.base),
+            "approximate_design": {
+                "certified_efficiency": self.design.efficiency, "target_efficiency": TARGET_EFFICIENCY,
+                "solver": self.design.solver, "status": self.design.status, "fallback": self.design.fallback,
+                "working_set": self.design.working_set, "rounds": self.design.rounds,
+                "bound": {"criterion": self.criterion, "value": self.design.certificate.bound},
+            },
+            "planned_design": {"efficiency_at_least": self.efficiency, "criterion": self.value,
+                               "cond_H": self.condition},
+            "random_designs": {"count": len(self.random_values),
+                               "criterion_median": float(np.median(self.random_values)),
+                               "efficiency_at_least_median": float(np.median(self.random_efficiency)),
+                               "cond_H_median": float(np.median(self.random_condition))},
+        }
+
+
+def workspace_candidates(config: Config, count: int, rng: np.random.Generator) -> np.ndarray:
+    """``count`` random workspace poses (rad), reachable and well away from singularities."""
+    kin = nominal_model(config.geometry, config.workspace)
+    lo, hi = config.workspace.bounds_rad().T
+    ang = rng.uniform(lo, hi, size=(4 * count, 3))
+    R = kin.rotations(ang)
+    ok = kin.reachable(R)
+    ok[ok] = kin.condition_number(R[ok]) < 0.1 * MAX_CONDITION
+    ang = ang[ok][:count]
+    if len(ang) < count:
+        raise InputError(f"pose planning: only {len(ang)} well-conditioned candidates in the workspace")
+    return ang
+
+
+def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator, candidates: int = 300,
+               names=None, random_trials: int = 20, progress=None) -> Plan:
+    """Choose ``n`` measurement poses from ``candidates`` random workspace poses.
+
+    ``progress(step)``, when given, is called as each of PLAN_STEPS is done."""
+    done = progress or (lambda step: None)
+    if criterion not in CRITERIA:
+        raise InputError(f"--criterion: expected one of {', '.join(CRITERIA)}, got {criterion!r}")
+    if candidates < n:
+        raise InputError(f"--candidates: {candidates} candidates cannot give {n} distinct poses")
+    ang = workspace_candidates(config, candidates, rng)
+    raw, base, d = candidate_rows(config, ang, names)
+    m = raw.shape[1]
+    if n * m <= len(base):
+        raise InputError(f"--poses: {n} poses give {n * m} readings for {len(base)} identifiable parameters; "
+                         f"plan at least {len(base) // m + 1} poses")
+    rows = criterion_rows(raw, criterion)
+    done(PLAN_STEPS[0])
+    design = approximate_design(rows, criterion)
+    done(PLAN_STEPS[1])
+    chosen = round_design(rows, design.weights, n, criterion, shortlist=max(3 * n, 3 * len(base)))
+    done(PLAN_STEPS[2])
+    pick = lambda sel: np.isin(np.arange(len(rows)), sel) / len(sel)  # the N-pose design's weights
+    M = information(rows, pick(chosen))
+    if not np.isfinite(criterion_value(M, criterion)):
+        raise InputError(f"--poses: no {n} of the candidate poses determine the {len(base)} identifiable "
+                         f"parameters (singular information matrix); plan more poses")
+    rand = [rng.choice(len(rows), n, replace=False) for _ in range(random_trials)]
+
+    def cond(sel):  # of the tolerance-scaled H of the chosen poses
+        return float(np.sqrt(np.linalg.cond(information(raw, pick(sel)))))
+
+    rand_M = [information(rows, pick(s)) for s in rand]
+    plan = Plan(angles_rad=ang[chosen], d_mm=d[chosen], criterion=criterion, value=criterion_value(M, criterion),
+                random_values=np.array([criterion_value(R, criterion) for R in rand_M]), condition=cond(chosen),
+                random_condition=np.array([cond(s) for s in rand]), base=base, design=design,
+                efficiency=design.certificate.efficiency(M), candidates=candidates,
+                random_efficiency=np.array([design.certificate.efficiency(R) for R in rand_M]))
+    done(PLAN_STEPS[3])
+    return plan
