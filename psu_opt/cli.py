@@ -274,6 +274,7 @@ def _cmd_plan(args) -> None:
 
     from psu_opt.config import load_config
     from psu_opt.design import PLAN_STEPS, plan_poses
+    from psu_opt.design.criteria import percent_at_least
     from psu_opt.io import plain_data, write_csv_atomic, write_text_atomic
     from psu_opt.kinematics.rotation import angles_deg_for_output
 
@@ -292,11 +293,11 @@ def _cmd_plan(args) -> None:
     d = plan.design
     print(f"{args.criterion}-optimal plan of {args.poses} poses from {args.candidates} candidates "
           f"({len(plan.base)} identifiable parameters)")
-    print(f"approximate design: certified {d.efficiency:.3%} {args.criterion}-efficient ({d.solver}, {d.status}"
+    print(f"approximate design: certified {percent_at_least(d.efficiency)} {args.criterion}-efficient ({d.solver}, {d.status}"
           + (f"; WARNING: {d.fallback}" if d.fallback else "") + ")")
-    print(f"the {args.poses} poses: at least {plan.efficiency:.2%} {args.criterion}-efficient against any "
+    print(f"the {args.poses} poses: at least {percent_at_least(plan.efficiency, 2)} {args.criterion}-efficient against any "
           f"{args.poses}-pose design; the median of {len(plan.random_values)} random sets is at least "
-          f"{np.median(plan.random_efficiency):.2%}, and the plan's criterion beats {better:.0%} of them")
+          f"{percent_at_least(float(np.median(plan.random_efficiency)), 2)}, and the plan's criterion beats {better:.0%} of them")
     print(f"cond(H), tolerance-scaled: {plan.condition:.3g}, against {np.median(plan.random_condition):.3g} "
           "for the median random set")
     print(f"wrote {len(rows)} planned poses to {args.out} and the certificate to {sidecar}")

@@ -173,5 +173,5 @@ def test_plan_writes_the_certificate_beside_the_poses(tmp_path, capsys):
     assert side["seed"] == 3 and side["criterion"] == "D" and side["poses"] == 16
     eff = side["planned_design"]["efficiency_at_least"]
     assert 0 < eff <= 1 and side["approximate_design"]["certified_efficiency"] >= 0.999
-    assert f"at least {eff:.2%} D-efficient against any 16-pose design" in text
+    assert f"at least {np.floor(eff * 1e4) / 1e4:.2%} D-efficient against any 16-pose design" in text
     assert side["random_designs"]["efficiency_at_least_median"] < eff

@@ -41,6 +41,12 @@ MEANING = {
 }
 
 
+def percent_at_least(x: float, digits: int = 3) -> str:
+    """A lower bound as a percentage, rounded *down*, so that a bound is never shown above itself."""
+    scale = 10.0 ** (digits + 2)
+    return f"{np.floor(x * scale) / scale:.{digits}%}"
+
+
 def information(rows: np.ndarray, w: np.ndarray) -> np.ndarray:
     """M(w) = sum_k w_k A_k^T A_k for rows (K, m, r), as one matrix product."""
     K, m, r = rows.shape

@@ -10,6 +10,7 @@ import numpy as np
 from psu_opt import plots
 from psu_opt.config import Config
 from psu_opt.design import plan_poses
+from psu_opt.design.criteria import percent_at_least
 from psu_opt.design.planner import design_condition
 from psu_opt.errors.catalog import Catalog, build_catalog, load_errors
 from psu_opt.exceptions import InputError
@@ -110,7 +111,7 @@ def _planned_design(cfg: Config, judge: _Judge, n: int, criterion: str, candidat
     r = judge(plan.d_mm, 2000)
     better = float(np.mean(plan.value > plan.random_values))
     row = [f"{criterion}-optimal" + ("" if r.converged else f" {NOT_CONVERGED_MARK}"), f"{better:.0%}", *r.cells(),
-           f"{plan.design.efficiency:.3%}", f"{plan.efficiency:.1%}", plan.condition]
+           percent_at_least(plan.design.efficiency), percent_at_least(plan.efficiency, 1), plan.condition]
     return row, {**r.to_dict(), "poses_deg": angles_deg_for_output(plan.angles_rad), "certificate": plan.sidecar(),
                  "criterion": plan.value, "random_criterion": plan.random_values.tolist(),
                  "condition": plan.condition, "random_condition_median": float(np.median(plan.random_condition))}
