@@ -158,6 +158,30 @@ class Identification:
 
 
 @dataclass(frozen=True)
+class SetupLimits:
+    """What the set-up can measure (all optional; ``None`` is no limit). Pose planning drops the
+    candidates that break one, and a target out of the tracker's sight from its candidate."""
+
+    #: Slider stroke per limb, [low, high] mm.
+    stroke_mm: tuple[tuple[float, float], ...] | None = None
+    #: Half-angle of the central spherical joint's cone: the platform axis w from the base z axis.
+    spherical_cone_deg: float | None = None
+    #: U-joint ranges: the leg's angle from the platform normal, in the radial and in the
+    #: tangential plane of its limb (platform axes), [low, high] deg.
+    u_radial_deg: tuple[float, float] | None = None
+    u_tangential_deg: tuple[float, float] | None = None
+    #: Line of sight: a target counts where the beam to the tracker meets its nest within this
+    #: angle of the nest's normal (platform axes, one per target).
+    acceptance_deg: float | None = None
+    target_normals: tuple[tuple[float, float, float], ...] = ()
+    #: The least angle (geodesic) between two planned poses.
+    min_spacing_deg: float | None = None
+
+    def any(self) -> bool:
+        return self != SetupLimits()
+
+
+@dataclass(frozen=True)
 class Config:
     """A validated manipulator + measurement set-up."""
 
@@ -166,6 +190,7 @@ class Config:
     tracker: Tracker
     tolerances: tuple[tuple[str, float], ...] = ()
     identification: Identification = field(default_factory=Identification)
+    limits: SetupLimits = field(default_factory=SetupLimits)
     source: str = field(default="<memory>", compare=False)
 
     def tolerance_overrides(self) -> dict[str, float]:
@@ -362,10 +387,71 @@ def _parse_identification(r: _Reader, data: Any) -> Identification:
     return Identification(**out)
 
 
+def _range(r: _Reader, value: Any, key: str, limit: float) -> tuple[float, float]:
+    lo, hi = r.vector(value, key, 2, limit=limit)
+    if not lo < hi:
+        raise r.fail(key, f"expected [low, high] with low < high, got {[lo, hi]}")
+    return lo, hi
+
+
+def _parse_limits(r: _Reader, data: Any, target_names) -> SetupLimits:
+    d = r.mapping(data, "limits", set(), {"stroke_mm", "spherical_cone_deg", "u_joint_deg", "line_of_sight",
+                                          "min_spacing_deg"})
+    out: dict[str, Any] = {}
+    if "stroke_mm" in d:
+        v = d["stroke_mm"]
+        if isinstance(v, list) and len(v) == 3 and all(isinstance(x, list) for x in v):
+            out["stroke_mm"] = tuple(_range(r, x, f"limits.stroke_mm[{i}]", MAX_LENGTH_MM) for i, x in enumerate(v))
+        else:
+            out["stroke_mm"] = (_range(r, v, "limits.stroke_mm", MAX_LENGTH_MM),) * 3
+    if "spherical_cone_deg" in d:
+        out["spherical_cone_deg"] = r.number(d["spherical_cone_deg"], "limits.spherical_cone_deg", positive=True,
+                                             limits=(0.0, 180.0))
+    if "u_joint_deg" in d:
+        u = r.mapping(d["u_joint_deg"], "limits.u_joint_deg", set(), {"radial", "tangential"})
+        for k in ("radial", "tangential"):
+            if k in u:
+                out[f"u_{k}_deg"] = _range(r, u[k], f"limits.u_joint_deg.{k}", 180.0)
+    if "line_of_sight" in d:
+        los = r.mapping(d["line_of_sight"], "limits.line_of_sight", {"acceptance_deg", "normals"})
+        out["acceptance_deg"] = r.number(los["acceptance_deg"], "limits.line_of_sight.acceptance_deg", positive=True,
+                                         limits=(0.0, 90.0))
+        normals = r.mapping(los["normals"], "limits.line_of_sight.normals", set(target_names))
+        vecs = []
+        for name in target_names:
+            v = np.array(r.vector(normals[name], f"limits.line_of_sight.normals.{name}", 3))
+            if np.linalg.norm(v) < 1e-9:
+                raise r.fail(f"limits.line_of_sight.normals.{name}", "expected a non-zero direction")
+            vecs.append(tuple(float(x) for x in v / np.linalg.norm(v)))
+        out["target_normals"] = tuple(vecs)
+    if "min_spacing_deg" in d:
+        out["min_spacing_deg"] = r.number(d["min_spacing_deg"], "limits.min_spacing_deg", positive=True,
+                                          limits=(0.0, 180.0))
+    return SetupLimits(**out)
+
+
+def limits_to_dict(lim: SetupLimits, target_names) -> dict:
+    """The ``limits`` section that reloads to ``lim`` (empty when there are none)."""
+    out: dict[str, Any] = {}
+    if lim.stroke_mm is not None:
+        out["stroke_mm"] = [list(x) for x in lim.stroke_mm]
+    if lim.spherical_cone_deg is not None:
+        out["spherical_cone_deg"] = lim.spherical_cone_deg
+    u = {k: list(v) for k, v in (("radial", lim.u_radial_deg), ("tangential", lim.u_tangential_deg)) if v is not None}
+    if u:
+        out["u_joint_deg"] = u
+    if lim.acceptance_deg is not None:
+        out["line_of_sight"] = {"acceptance_deg": lim.acceptance_deg,
+                                "normals": {n: list(v) for n, v in zip(target_names, lim.target_normals)}}
+    if lim.min_spacing_deg is not None:
+        out["min_spacing_deg"] = lim.min_spacing_deg
+    return out
+
+
 def config_from_dict(data: Any, source: str = "<memory>") -> Config:
     """Validate a parsed YAML document and return a frozen :class:`Config`."""
     r = _Reader(source)
-    top = r.mapping(data, "", {"geometry", "workspace_deg", "tracker"}, {"tolerances", "identification"})
+    top = r.mapping(data, "", {"geometry", "workspace_deg", "tracker"}, {"tolerances", "identification", "limits"})
     tracker = _parse_tracker(r, top["tracker"])
     return Config(
         geometry=_parse_geometry(r, top["geometry"]),
@@ -375,6 +461,7 @@ def config_from_dict(data: Any, source: str = "<memory>") -> Config:
                     if "tolerances" in top else ()),
         identification=(_parse_identification(r, top["identification"])
                         if top.get("identification") is not None else Identification()),
+        limits=_parse_limits(r, top["limits"], tracker.target_names) if top.get("limits") is not None else SetupLimits(),
         source=source,
     )
 
@@ -410,4 +497,6 @@ def config_to_dict(cfg: Config) -> dict:
         if isinstance(ident.get("parameters"), tuple):
             ident["parameters"] = list(ident["parameters"])
         out["identification"] = ident
+    if cfg.limits.any():
+        out["limits"] = limits_to_dict(cfg.limits, cfg.tracker.target_names)
     return out
