@@ -280,13 +280,29 @@ def _cmd_plan(args) -> None:
 
     if args.poses < 1:
         raise InputError(f"--poses: expected a positive number of poses, got {args.poses}")
-    config = load_config(args.config)
+    model = None
+    if args.from_model is not None:
+        from psu_opt.model import load_model
+
+        model = load_model(args.from_model)
+        config = model.config
+        if args.config is not None and load_config(args.config) != config:
+            raise InputError(f"{args.config}: the config differs from the one {args.from_model} was calibrated "
+                             "with; give the model alone (--from-model) or recalibrate")
+    elif args.config is None:
+        raise InputError("plan: give a CONFIG, or a calibrated model with --from-model")
+    else:
+        config = load_config(args.config)
+    fixed = None if args.fixed is None else _fixed_poses(args.fixed, config, model)
     with _progress(len(PLAN_STEPS), "planning", args.quiet) as step:
         plan = plan_poses(config, args.poses, args.criterion, np.random.default_rng(args.seed), args.candidates,
-                          progress=step)
-    rows = [tuple(a) + tuple(x) for a, x in zip(angles_deg_for_output(plan.angles_rad), plan.d_mm)]
+                          progress=step, model=model, fixed=fixed)
+    rows = [tuple(a) + tuple(x) for a, x in zip(angles_deg_for_output(np.concatenate([plan.fixed_angles_rad,
+                                                                                        plan.angles_rad])),
+                                                 np.concatenate([plan.fixed_d_mm, plan.d_mm]))]
     sidecar = plan_sidecar_path(args.out)
-    record = {**plan.sidecar(), "config": str(args.config), "seed": args.seed, "poses_file": str(args.out)}
+    record = {**plan.sidecar(), "config": str(args.config or args.from_model), "seed": args.seed,
+              "poses_file": str(args.out), "fixed_file": args.fixed}
     write_csv_atomic(args.out, ANGLE_COLUMNS + JOINT_COLUMNS, rows)
     write_text_atomic(sidecar, json.dumps(plain_data(record, nonfinite_as_text=True), indent=2) + "\n")
     better = float(np.mean(plan.value > plan.random_values))
@@ -295,12 +311,47 @@ def _cmd_plan(args) -> None:
           f"({len(plan.base)} identifiable parameters)")
     print(f"approximate design: certified {percent_at_least(d.efficiency)} {args.criterion}-efficient ({d.solver}, {d.status}"
           + (f"; WARNING: {d.fallback}" if d.fallback else "") + ")")
-    print(f"the {args.poses} poses: at least {percent_at_least(plan.efficiency, 2)} {args.criterion}-efficient against any "
-          f"{args.poses}-pose design; the median of {len(plan.random_values)} random sets is at least "
-          f"{percent_at_least(float(np.median(plan.random_efficiency)), 2)}, and the plan's criterion beats {better:.0%} of them")
+    nf = len(plan.fixed_d_mm)
+    against = f"any {args.poses} poses added to the {nf} kept ones" if nf else f"any {args.poses}-pose design"
+    if plan.efficiency is None:
+        print(f"the {args.poses} poses: no efficiency bound for {args.criterion} against {against}; the plan's "
+              f"criterion beats {better:.0%} of {len(plan.random_values)} random sets")
+    else:
+        print(f"the {args.poses} poses: at least {percent_at_least(plan.efficiency, 2)} {args.criterion}-efficient "
+              f"against {against}; the median of {len(plan.random_values)} random sets is at least "
+              f"{percent_at_least(float(np.median(plan.random_efficiency)), 2)}, and the plan's criterion beats "
+              f"{better:.0%} of them")
     print(f"cond(H), tolerance-scaled: {plan.condition:.3g}, against {np.median(plan.random_condition):.3g} "
           "for the median random set")
-    print(f"wrote {len(rows)} planned poses to {args.out} and the certificate to {sidecar}")
+    print(f"wrote {len(rows)} poses to {args.out}" + (f" ({nf} kept, then {args.poses} new)" if nf else "")
+          + f" and the certificate to {sidecar}")
+
+
+def _fixed_poses(path, config, model):
+    """(angles rad, d mm) of an already measured poses CSV, for ``plan --fixed``."""
+    from psu_opt.kinematics import nominal_model
+
+    table = _read_poses(path)
+    labels = [table.where(k) for k in range(len(table))]
+    kin = nominal_model(config.geometry, config.workspace)
+    has_angles = all(c in table.columns for c in ANGLE_COLUMNS)
+    if "d1_mm" in table.columns:
+        d = table.matrix(JOINT_COLUMNS)
+        if has_angles:
+            ang = np.radians(table.matrix(ANGLE_COLUMNS))
+        else:
+            from psu_opt.compensation import predict_rotations
+
+            ang = kin.angles_of(kin.forward(d, labels) if model is None else predict_rotations(model, d, labels))
+    else:
+        from psu_opt.compensation import commands
+
+        ang = np.radians(table.matrix(ANGLE_COLUMNS))
+        d = kin.inverse_angles(ang, labels) if model is None else commands(model, ang, labels,
+                                                                           allow_outside_workspace=True)
+    if not len(d):
+        raise InputError(f"{path}: no poses to keep")
+    return ang, d
 
 
 def plan_sidecar_path(poses: str) -> str:
@@ -392,7 +443,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_simulate)
 
     q = sub.add_parser("plan", help="choose measurement poses by convex experiment design")
-    q.add_argument("config", help="config YAML; its identification.parameters set is planned for")
+    q.add_argument("config", nargs="?", default=None,
+                   help="config YAML; its identification.parameters set is planned for (optional with --from-model)")
     q.add_argument("--poses", type=int, required=True, help="number of poses to plan")
     q.add_argument("--criterion", choices=("D", "A", "E", "K"), default="D",
                    help="optimality criterion: D, A, E, or K (condition number); default D")
@@ -400,6 +452,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "the certificate, solver and fallbacks go to OUT.json")
     q.add_argument("--seed", type=int, default=0, help="seed of the candidate sample (default 0)")
     q.add_argument("--candidates", type=int, default=300, help="random workspace candidates (default 300)")
+    q.add_argument("--from-model", default=None, metavar="MODEL",
+                   help="design at a calibrated model's estimate (a second round); its config is used")
+    q.add_argument("--fixed", default=None, metavar="POSES",
+                   help="poses already measured (CSV): kept, listed first, and N new ones added where they help most")
     q.set_defaults(func=_cmd_plan)
 
     v = sub.add_parser("validate", help="check a model against new measurements it was not fitted on")

@@ -162,3 +162,27 @@ def certify(rows: np.ndarray, w: np.ndarray, criterion: str, duals: tuple | None
             continue
         best = max(best, float(np.trace(Y) / np.trace(Z) * np.min(sz[seen] / sy[seen])))
     return Certificate("K", best)
+
+
+def augmentation_efficiency(rows: np.ndarray, fixed: np.ndarray, chosen: np.ndarray, free: np.ndarray,
+                            criterion: str) -> float | None:
+    """A lower bound on the efficiency of adding ``chosen`` to the ``fixed`` poses, against any
+    N = len(chosen) poses added from ``free`` (D and A; None for E and K).
+
+    With B the fixed information and V the added one, concavity of log det (convexity of tr inv)
+    bounds every other addition V* = sum v_k M_k, sum v = N, by Z = (B + V)^-1 (resp. ^-2):
+    log det(B + V*) <= log det(B + V) + N max_k tr(Z M_k) - tr(Z V), and likewise for tr inv."""
+    if criterion not in ("D", "A"):
+        return None
+    K = len(rows)
+    M = information(rows, np.isin(np.arange(K), np.concatenate([fixed, chosen])).astype(float))
+    lam, V = np.linalg.eigh(0.5 * (M + M.T))
+    if lam[0] <= 0:
+        return 0.0
+    Z = (V / lam) @ V.T if criterion == "D" else (V / lam ** 2) @ V.T
+    s = scores(rows, Z)
+    gap = max(0.0, len(chosen) * float(np.max(s[free])) - float(np.sum(s[chosen])))
+    if criterion == "D":
+        return float(np.exp(-gap / len(lam)))
+    f = float(np.sum(1.0 / lam))
+    return max(0.0, f - gap) / f

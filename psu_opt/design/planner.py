@@ -23,10 +23,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from psu_opt.compensation import commands
 from psu_opt.config import MAX_CONDITION, Config
 from psu_opt.design.conic import solve_design
-from psu_opt.design.criteria import MEANING, blocks_of, certify, criterion_value, information, scores, whiten_rows
+from psu_opt.design.criteria import MEANING, augmentation_efficiency, blocks_of, certify, criterion_value, information, scores, whiten_rows
 from psu_opt.design.fast import d_optimal, variances
+from psu_opt.design.limits import spacing_conflicts, visible_targets, within_limits
 from psu_opt.design.rounding import round_design
 from psu_opt.exceptions import InputError
 from psu_opt.identification import CalibrationProblem, analyse
@@ -60,20 +62,36 @@ class ApproximateDesign:
     working_set: int
 
 
-def candidate_rows(config: Config, angles_rad: np.ndarray, names=None) -> tuple[np.ndarray, list[str], np.ndarray]:
-    """Per-candidate rows (K, 3T, r) of the tolerance-scaled base set, the base names, and d (K, 3)."""
+def candidate_rows(config: Config, angles_rad: np.ndarray, names=None, model=None, d_mm=None,
+                   visible: np.ndarray | None = None) -> tuple[np.ndarray, list[str], np.ndarray]:
+    """Per-candidate rows (K, 3T, r) of the tolerance-scaled base set, the base names, and d (K, 3).
+
+    At the nominal machine the rows are the linear screw model's; at a calibrated ``model`` (a
+    second round) they are the exact chain's Jacobian at its estimate, at the commands that make
+    the model reach each pose (or ``d_mm`` where given). A target not ``visible`` (K, T) at a
+    pose gives no rows there (zeros)."""
     kin = nominal_model(config.geometry, config.workspace)
-    d = kin.inverse_angles(angles_rad)
-    K, T = len(d), len(config.tracker.target_names)
+    if d_mm is None:
+        d_mm = kin.inverse_angles(angles_rad) if model is None else commands(model, angles_rad,
+                                                                              allow_outside_workspace=True)
+    K, T = len(d_mm), len(config.tracker.target_names)
     meas = PointMeasurements(source="<candidates>", pose_ids=tuple(str(k) for k in range(K)),
-                             pose_lines=np.arange(K), d_mm=d, reading_pose=np.repeat(np.arange(K), T),
+                             pose_lines=np.arange(K), d_mm=d_mm, reading_pose=np.repeat(np.arange(K), T),
                              reading_target=np.tile(np.arange(T), K), xyz_mm=np.zeros((K * T, 3)),
                              reading_lines=np.arange(K * T))
-    pr = CalibrationProblem(config, meas, names, R_nominal=kin.rotations(angles_rad))
-    H = pr.linear_jacobian()
+    R = kin.rotations(angles_rad)
+    if model is None:
+        pr = CalibrationProblem(config, meas, names, R_nominal=R)
+        H = pr.linear_jacobian()
+    else:
+        pr = CalibrationProblem(config, meas, names, R_nominal=R, held=model)
+        eps = model.eps[pr.index]
+        H = pr.jacobian(eps, pr.evaluate(eps))
+    if visible is not None:
+        H = H * np.repeat(visible.reshape(-1), 3)[:, None]
     idf = analyse(H, pr.names, pr.tol, pr.user_scale, config.identification.rank_rtol, pr.gauge_preference)
     base = np.array([pr.names.index(b) for b in idf.base], dtype=int)
-    return (H[:, base] * pr.tol[base]).reshape(K, 3 * T, len(base)), idf.base, d
+    return (H[:, base] * pr.tol[base]).reshape(K, 3 * T, len(base)), idf.base, d_mm
 
 
 def candidate_blocks(config: Config, angles_rad: np.ndarray, names=None) -> tuple[np.ndarray, list[str], np.ndarray]:
@@ -172,6 +190,14 @@ class Plan:
     efficiency: float
     candidates: int
     random_efficiency: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: Poses kept from an earlier campaign (``--fixed``), listed first in the output.
+    fixed_angles_rad: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    fixed_d_mm: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    #: (N, T) which targets the tracker sees at each planned pose.
+    visible: np.ndarray | None = None
+    target_names: tuple[str, ...] = ()
+    from_model: str | None = None
+    limits: object = None
 
     @property
     def solver(self) -> str:
@@ -188,75 +214,111 @@ class Plan:
     def sidecar(self) -> dict:
         """What POSES.json records: the criterion, the certificates, the solver and any fallback."""
         n = len(self.d_mm)
+        seen = None if self.visible is None else [[t for t, v in zip(self.target_names, row) if v]
+                                                  for row in self.visible]
         return {
             "schema": "psu_opt.plan/1", "criterion": self.criterion, "meaning": MEANING[self.criterion],
-            "poses": n, "candidates": self.candidates, "base_parameters": list(self.base),
+            "poses": n, "kept_poses": len(self.fixed_d_mm), "candidates": self.candidates,
+            "designed_at": self.from_model or "the nominal machine", "base_parameters": list(self.base),
+            "limits": None if self.limits is None or not self.limits.any() else self.limits.__dict__,
+            "targets_seen": seen,
             "approximate_design": {
                 "certified_efficiency": self.design.efficiency, "target_efficiency": TARGET_EFFICIENCY,
                 "solver": self.design.solver, "status": self.design.status, "fallback": self.design.fallback,
                 "working_set": self.design.working_set, "rounds": self.design.rounds,
                 "bound": {"criterion": self.criterion, "value": self.design.certificate.bound},
             },
-            "planned_design": {"efficiency_at_least": self.efficiency, "criterion": self.value,
+            "planned_design": {"efficiency_at_least": self.efficiency,
+                               "against": (f"any {n} poses added to the {len(self.fixed_d_mm)} kept ones"
+                                           if len(self.fixed_d_mm) else f"any {n}-pose design"),
+                               "criterion": self.value,
                                "cond_H": self.condition},
             "random_designs": {"count": len(self.random_values),
                                "criterion_median": float(np.median(self.random_values)),
-                               "efficiency_at_least_median": float(np.median(self.random_efficiency)),
+                               "efficiency_at_least_median": (None if np.isnan(self.random_efficiency).any()
+                                                              else float(np.median(self.random_efficiency))),
                                "cond_H_median": float(np.median(self.random_condition))},
         }
 
 
 def workspace_candidates(config: Config, count: int, rng: np.random.Generator) -> np.ndarray:
-    """``count`` random workspace poses (rad), reachable and well away from singularities."""
+    """``count`` random workspace poses (rad): reachable, well away from singularities, and within
+    the set-up's stroke and joint limits (config.limits)."""
     kin = nominal_model(config.geometry, config.workspace)
     lo, hi = config.workspace.bounds_rad().T
     ang = rng.uniform(lo, hi, size=(4 * count, 3))
     R = kin.rotations(ang)
     ok = kin.reachable(R)
     ok[ok] = kin.condition_number(R[ok]) < 0.1 * MAX_CONDITION
+    if config.limits.any():
+        ok[ok] = within_limits(config, R[ok], kin.inverse(R[ok]))
     ang = ang[ok][:count]
     if len(ang) < count:
-        raise InputError(f"pose planning: only {len(ang)} well-conditioned candidates in the workspace")
+        raise InputError(f"pose planning: only {len(ang)} of {4 * count} random workspace poses are reachable, "
+                         f"well-conditioned and within the set-up's limits; {count} candidates were asked for")
     return ang
 
 
 def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator, candidates: int = 300,
-               names=None, random_trials: int = 20, progress=None) -> Plan:
+               names=None, random_trials: int = 20, progress=None, model=None,
+               fixed: tuple[np.ndarray, np.ndarray] | None = None) -> Plan:
     """Choose ``n`` measurement poses from ``candidates`` random workspace poses.
 
+    ``model``: design at a calibrated model's estimate (a second round); ``fixed``: (angles rad,
+    d mm) of poses already measured, which stay and count, the ``n`` new ones added to them.
     ``progress(step)``, when given, is called as each of PLAN_STEPS is done."""
     done = progress or (lambda step: None)
     if criterion not in CRITERIA:
         raise InputError(f"--criterion: expected one of {', '.join(CRITERIA)}, got {criterion!r}")
     if candidates < n:
         raise InputError(f"--candidates: {candidates} candidates cannot give {n} distinct poses")
-    ang = workspace_candidates(config, candidates, rng)
-    raw, base, d = candidate_rows(config, ang, names)
+    new = workspace_candidates(config, candidates, rng)
+    f_ang, f_d = (np.zeros((0, 3)), np.zeros((0, 3))) if fixed is None else fixed
+    kin = nominal_model(config.geometry, config.workspace)
+    new_d = kin.inverse_angles(new) if model is None else commands(model, new, allow_outside_workspace=True)
+    ang, d_all = np.concatenate([f_ang, new]), np.concatenate([f_d, new_d])
+    R = kin.rotations(ang)
+    visible = visible_targets(config, R)
+    raw, base, d = candidate_rows(config, ang, names, model=model, d_mm=d_all, visible=visible)
+    nf = len(f_ang)
+    fixed_idx, free = np.arange(nf), np.arange(nf, len(ang))
     m = raw.shape[1]
-    if n * m <= len(base):
-        raise InputError(f"--poses: {n} poses give {n * m} readings for {len(base)} identifiable parameters; "
-                         f"plan at least {len(base) // m + 1} poses")
+    if (n + nf) * m <= len(base):
+        raise InputError(f"--poses: {n + nf} poses give {(n + nf) * m} readings for {len(base)} identifiable "
+                         f"parameters; plan at least {len(base) // m + 1 - nf} poses")
     rows = criterion_rows(raw, criterion)
     done(PLAN_STEPS[0])
-    design = approximate_design(rows, criterion)
+    design = approximate_design(rows[free], criterion)
     done(PLAN_STEPS[1])
-    chosen = round_design(rows, design.weights, n, criterion, shortlist=max(3 * n, 3 * len(base)))
+    weights = np.concatenate([np.zeros(nf), design.weights])
+    conflicts = spacing_conflicts(R, config.limits.min_spacing_deg)
+    chosen = round_design(rows, weights, n, criterion, shortlist=max(3 * n, 3 * len(base)), fixed=fixed_idx,
+                          conflicts=conflicts)
     done(PLAN_STEPS[2])
-    pick = lambda sel: np.isin(np.arange(len(rows)), sel) / len(sel)  # the N-pose design's weights
+    K = len(rows)
+    pick = lambda sel: np.isin(np.arange(K), np.concatenate([fixed_idx, sel])) / (len(sel) + nf)  # noqa: E731
     M = information(rows, pick(chosen))
     if not np.isfinite(criterion_value(M, criterion)):
         raise InputError(f"--poses: no {n} of the candidate poses determine the {len(base)} identifiable "
                          f"parameters (singular information matrix); plan more poses")
-    rand = [rng.choice(len(rows), n, replace=False) for _ in range(random_trials)]
+    rand = [rng.choice(free, n, replace=False) for _ in range(random_trials)]
 
-    def cond(sel):  # of the tolerance-scaled H of the chosen poses
+    def cond(sel):  # of the tolerance-scaled H of the chosen poses (and the kept ones)
         return float(np.sqrt(np.linalg.cond(information(raw, pick(sel)))))
+
+    def efficiency(sel):
+        if nf:
+            return augmentation_efficiency(rows, fixed_idx, sel, free, criterion)
+        return design.certificate.efficiency(information(rows, pick(sel)))
 
     rand_M = [information(rows, pick(s)) for s in rand]
     plan = Plan(angles_rad=ang[chosen], d_mm=d[chosen], criterion=criterion, value=criterion_value(M, criterion),
-                random_values=np.array([criterion_value(R, criterion) for R in rand_M]), condition=cond(chosen),
+                random_values=np.array([criterion_value(Mr, criterion) for Mr in rand_M]), condition=cond(chosen),
                 random_condition=np.array([cond(s) for s in rand]), base=base, design=design,
-                efficiency=design.certificate.efficiency(M), candidates=candidates,
-                random_efficiency=np.array([design.certificate.efficiency(R) for R in rand_M]))
+                efficiency=efficiency(chosen), candidates=candidates,
+                random_efficiency=np.array([np.nan if efficiency(s) is None else efficiency(s) for s in rand]),
+                fixed_angles_rad=f_ang, fixed_d_mm=f_d, visible=visible[chosen],
+                target_names=config.tracker.target_names, from_model=None if model is None else model.source,
+                limits=config.limits)
     done(PLAN_STEPS[3])
     return plan

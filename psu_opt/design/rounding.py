@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from psu_opt.design.criteria import criterion_value, information
+from psu_opt.exceptions import InputError
 
 #: Exchange passes of the rounding step.
 EXCHANGE_PASSES = 3
@@ -66,26 +67,43 @@ def _low_rank_trials(rows, G, diag, chosen_j, cand, criterion):
     return np.where(np.isfinite(drop), drop, -np.inf)  # the decrease of tr M^-1
 
 
+def _start(order, n, fixed, conflicts) -> list:
+    """The first ``n`` of ``order`` that keep the spacing (with ``fixed`` and with each other)."""
+    chosen: list = []
+    for k in order:
+        if conflicts is not None and (conflicts[k, fixed].any() or conflicts[k, chosen].any()):
+            continue
+        chosen.append(int(k))
+        if len(chosen) == n:
+            return chosen
+    raise InputError(f"--poses: only {len(chosen)} candidate poses keep limits.min_spacing_deg from each other "
+                     f"and from the kept poses; plan fewer poses, more candidates, or a smaller spacing")
+
+
 def round_design(rows: np.ndarray, weights: np.ndarray, n: int, criterion: str, shortlist: int | None = None,
-                 fixed: np.ndarray | None = None) -> np.ndarray:
-    """N distinct candidates (``fixed`` ones kept and not counted in N): the N largest weights,
-    then exchanges while the criterion improves."""
+                 fixed: np.ndarray | None = None, conflicts: np.ndarray | None = None) -> np.ndarray:
+    """N distinct candidates: the N largest weights, then exchanges while the criterion improves.
+
+    ``fixed`` candidates stay in the design (their information counts) and are not among the N;
+    ``conflicts`` (K, K) marks pairs of poses too close to be chosen together."""
     K = len(rows)
     fixed = np.array([], dtype=int) if fixed is None else np.asarray(fixed, dtype=int)
     free = np.setdiff1d(np.arange(K), fixed)
     order = free[np.argsort(-weights[free], kind="stable")]
-    chosen = list(order[:n])
+    chosen = _start(order, n, fixed, conflicts)
     pool = order if shortlist is None or criterion in ("D", "A") else order[: max(shortlist, n + 1)]
-    all_in = lambda: np.concatenate([fixed, chosen]).astype(int)
-    M = information(rows, np.isin(np.arange(K), all_in()).astype(float))
+    M = information(rows, np.isin(np.arange(K), np.concatenate([fixed, chosen])).astype(float))
     best = criterion_value(M, criterion)
     G = None  # rows @ M^-1, refreshed when a swap is made
     for _ in range(EXCHANGE_PASSES):
         improved = False
         for pos in range(n):
             rest = np.setdiff1d(pool, chosen)
+            if conflicts is not None and len(rest):
+                others = np.concatenate([fixed, chosen[:pos], chosen[pos + 1:]]).astype(int)
+                rest = rest[~conflicts[np.ix_(rest, others)].any(axis=1)]
             if not len(rest):
-                break
+                continue
             if criterion in ("D", "A") and np.isfinite(best):
                 if G is None:
                     G = rows @ np.linalg.inv(M)
