@@ -293,13 +293,12 @@ def _cmd_plan(args) -> None:
         raise InputError("plan: give a CONFIG, or a calibrated model with --from-model")
     else:
         config = load_config(args.config)
-    fixed = None if args.fixed is None else _fixed_poses(args.fixed, config, model)
+    fixed, kept = (None, []) if args.fixed is None else _fixed_poses(args.fixed, config, model)
     with _progress(len(PLAN_STEPS), "planning", args.quiet) as step:
         plan = plan_poses(config, args.poses, args.criterion, np.random.default_rng(args.seed), args.candidates,
                           progress=step, model=model, fixed=fixed)
-    rows = [tuple(a) + tuple(x) for a, x in zip(angles_deg_for_output(np.concatenate([plan.fixed_angles_rad,
-                                                                                        plan.angles_rad])),
-                                                 np.concatenate([plan.fixed_d_mm, plan.d_mm]))]
+    # The kept poses exactly as read, then the new ones.
+    rows = kept + [tuple(a) + tuple(x) for a, x in zip(angles_deg_for_output(plan.angles_rad), plan.d_mm)]
     sidecar = plan_sidecar_path(args.out)
     record = {**plan.sidecar(), "config": str(args.config or args.from_model), "seed": args.seed,
               "poses_file": str(args.out), "fixed_file": args.fixed}
@@ -328,13 +327,18 @@ def _cmd_plan(args) -> None:
 
 
 def _fixed_poses(path, config, model):
-    """(angles rad, d mm) of an already measured poses CSV, for ``plan --fixed``."""
+    """((angles rad, d mm), output rows as read) of an already measured poses CSV, for ``plan --fixed``."""
     from psu_opt.kinematics import nominal_model
+    from psu_opt.kinematics.rotation import angles_deg_for_output
 
-    table = _read_poses(path)
+    from psu_opt.io import read_header, read_table
+
+    header = read_header(path)
+    has_angles = all(c in header for c in ANGLE_COLUMNS)
+    table = (read_table(path, numeric=JOINT_COLUMNS + ANGLE_COLUMNS) if has_angles and "d1_mm" in header
+             else _read_poses(path))
     labels = [table.where(k) for k in range(len(table))]
     kin = nominal_model(config.geometry, config.workspace)
-    has_angles = all(c in table.columns for c in ANGLE_COLUMNS)
     if "d1_mm" in table.columns:
         d = table.matrix(JOINT_COLUMNS)
         if has_angles:
@@ -351,7 +355,8 @@ def _fixed_poses(path, config, model):
                                                                            allow_outside_workspace=True)
     if not len(d):
         raise InputError(f"{path}: no poses to keep")
-    return ang, d
+    deg = table.matrix(ANGLE_COLUMNS) if has_angles else angles_deg_for_output(ang)
+    return (ang, d), [tuple(a) + tuple(x) for a, x in zip(deg, d)]
 
 
 def plan_sidecar_path(poses: str) -> str:
