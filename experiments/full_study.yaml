@@ -8,4 +8,4 @@ config: ../configs/paper_3psu_s.yaml
 seed: 0
 options:
   parts: [verify_error_model.yaml, sensitivity.yaml, simulate_calibration.yaml, compensation.yaml, paper_table6.yaml,
-          pose_planning.yaml]
+          pose_planning_main.yaml]

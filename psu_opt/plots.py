@@ -154,3 +154,23 @@ def error_curves(path: Path, labels: list[str], series: dict[str, np.ndarray], g
     axes[3].set_xticks(x, labels, fontsize=7, rotation=90 if len(labels) > 20 else 0)
     axes[3].set_xlabel("pose")
     _save(fig, path)
+
+
+def design_curves(path: Path, ns: np.ndarray, series: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+                  ylabel: str, reference: float | None = None, reference_label: str = "") -> None:
+    """A figure against the number of poses, one line per design; a series given as (median, low,
+    high) with low < high is drawn with its band (random designs: the interquartile range)."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    markers = "os^Dvx*"
+    for k, (name, (mid, lo, hi)) in enumerate(series.items()):
+        ok = np.isfinite(mid)
+        line, = ax.plot(ns[ok], mid[ok], marker=markers[k % len(markers)], ms=4, lw=1.2, label=name)
+        if np.any(hi[ok] > lo[ok]):
+            ax.fill_between(ns[ok], lo[ok], hi[ok], color=line.get_color(), alpha=0.2)
+    if reference is not None:
+        ax.axhline(reference, color="0.4", lw=0.8, ls="--", label=reference_label)
+    ax.set_yscale("log")
+    ax.set_xlabel("poses N")
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=7, ncol=2)
+    _save(fig, path)

@@ -86,17 +86,40 @@ def test_study_runs_its_parts_into_one_report(tmp_path):
     assert res["parts"]["2_paper_data"]["identified"] == solo["identified"]
 
 
-def test_pose_planning_study_ranks_planned_above_random(tmp_path):
+def test_pose_planning_study_ranks_planned_above_random_and_says_what_it_found(tmp_path):
     exp = tmp_path / "plan.yaml"
     exp.write_text(yaml.safe_dump({
         "kind": "pose_planning", "config": str(ROOT / "configs" / "paper_3psu_s.yaml"), "seed": 3,
-        "options": {"errors": str(ROOT / "experiments" / "table5_errors.yaml"), "poses": 30, "candidates": 120,
-                    "criteria": ["D"], "random_designs": 3, "validation_poses": 50}}))
+        "options": {"errors": str(ROOT / "experiments" / "table5_errors.yaml"), "poses": [16, 30],
+                    "reference_poses": 30, "candidates": 120, "criteria": ["D"], "random_designs": 3,
+                    "validation_poses": 50}}))
     out = tmp_path / "out"
     assert main(["run", str(exp), "--out", str(out), "-q"]) == 0
     res = json.loads((out / "results.json").read_text())
-    assert res["D"]["criterion"] > max(res["D"]["random_criterion"])
-    assert res["D"]["mean_sigma_tol"] < res["random"]["median"]["mean_sigma_tol"]
+    for n in ("16", "30"):
+        d, rand = res["sweep"][n]["D"], res["sweep"][n]["random"]
+        side = d["certificate"]
+        assert side["planned_design"]["criterion"] > side["random_designs"]["criterion_median"]
+        assert d["mean_sigma_tol"] < rand["mean_sigma_tol"]["median"]
+        assert d["condition"] < rand["condition"]["median"]
+        assert "grid" in res["sweep"][n] and res["sweep"][n]["grid"]["poses"] > 0
+    # The headline is the computed one: the smallest N whose D design reaches the reference.
+    ref = res["reference"]["geodesic_max_deg"]["median"]
+    hits = [int(n) for n in ("16", "30") if res["sweep"][n]["D"]["geodesic_max_deg"] <= ref]
+    text = (out / "report.md").read_text()
+    expected = (f"reaches it is {min(hits)}" if hits else "no D- or K-optimal design of the sweep's sizes")
+    assert expected in text and f"{ref:.3g} deg" in text
+    assert (out / "planning_error.png").stat().st_size > 1000
+
+
+def test_the_planning_headline_follows_the_numbers():
+    """The same code path says a different thing when the numbers say so."""
+    from psu_opt.experiments.planning import _headline
+
+    sweep = {10: {"D": {"geodesic_max_deg": 0.02}, "K": {"failed": "x"}}, 20: {"D": {"geodesic_max_deg": 0.008}}}
+    assert "reaches it is 20" in _headline(sweep, 0.01, 54, ["D", "K"])
+    assert "reaches it is 10" in _headline(sweep, 0.03, 54, ["D", "K"])
+    assert "no D- or K-optimal design" in _headline(sweep, 0.001, 54, ["D", "K"])
 
 
 @pytest.mark.parametrize("kind", ["orientation", "points"])

@@ -1,5 +1,12 @@
-"""Pose-planning study: planned (D, A, E) against random measurement poses, judged by the
-uncertainty of the identified parameters and by held-out compensation accuracy."""
+"""Pose-planning study: how few poses are enough, and which ones.
+
+For each N of the sweep, planned designs (D, A, E, K by ``psu-opt plan``), random designs (median
+and interquartile range over repetitions) and a regular grid of about N poses, each judged by one
+simulated campaign on the exact chain with tracker noise: the identified parameters' σ in
+tolerance units, the held-out geodesic error after compensating the true manipulator, and cond(H)
+of the tolerance-scaled base Jacobian. The headline is the smallest N whose D- or K-optimal design
+reaches the median held-out error of ``reference_poses`` random poses.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +18,7 @@ from psu_opt import plots
 from psu_opt.config import Config
 from psu_opt.design import plan_poses
 from psu_opt.design.criteria import percent_at_least
-from psu_opt.design.planner import design_condition
+from psu_opt.design.planner import candidate_rows, design_condition, workspace_candidates
 from psu_opt.errors.catalog import Catalog, build_catalog, load_errors
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.calibration import with_registration_estimate, workspace_angles
@@ -27,45 +34,42 @@ from psu_opt.validation import compensation_errors
 DEFAULTS = {
     "errors": "table5_errors.yaml",
     "parameters": "paper-26",
-    "poses": 30,
+    # The sweep of N; "auto": six sizes from the smallest full-rank design to reference_poses.
+    "poses": "auto",
+    "reference_poses": 54,
     "candidates": 200,
     "criteria": ["D", "A", "E", "K"],
+    "grid": True,
     "noise_mm": 0.015,
     "random_designs": 10,
     "validation_poses": 200,
     # As in the paper, the registration is known; ``translation`` or ``full`` plan for estimating it.
     "registration_estimate": "fixed",
 }
+FIGURES = ("mean_sigma_tol", "max_sigma_tol", "geodesic_max_deg", "geodesic_rms_deg", "condition")
 
 
 @dataclasses.dataclass(frozen=True)
 class _Score:
-    """How well a design's data calibrate: parameter σ in tolerance units, held-out geodesic error."""
+    """How well a design's data calibrate: parameter σ in tolerance units, held-out geodesic
+    error, and cond(H) of its poses."""
 
     mean_sigma_tol: float
     max_sigma_tol: float
     geodesic_max_deg: float
     geodesic_rms_deg: float
-    #: Whether the design's fit converged (a median keeps it only if all did).
+    condition: float
+    #: Whether the design's fit converged.
     converged: bool = True
-
-    def cells(self) -> list[float]:
-        return [self.mean_sigma_tol, self.max_sigma_tol, self.geodesic_max_deg, self.geodesic_rms_deg]
 
     def to_dict(self) -> dict[str, float]:
         return dataclasses.asdict(self)
 
-    @staticmethod
-    def median(scores: list["_Score"]) -> "_Score":
-        """Each figure's median over ``scores``, figure by figure."""
-        return _Score(*(float(np.median(col)) for col in zip(*(s.cells() for s in scores))),
-                      converged=all(s.converged for s in scores))
-
 
 @dataclasses.dataclass(frozen=True)
 class _Judge:
-    """Scores a design: one simulated campaign at its joint values, identified, then compensation
-    of the true manipulator at the held-out poses ``ang_v``."""
+    """Scores a design: one simulated campaign at its poses, identified, then compensation of the
+    true manipulator at the held-out poses ``ang_v``."""
 
     cfg: Config
     cat: Catalog
@@ -73,14 +77,26 @@ class _Judge:
     truth: ManipulatorModel
     ang_v: np.ndarray
 
-    def __call__(self, d: np.ndarray, seed: int) -> _Score:
+    def __call__(self, angles: np.ndarray, seed: int) -> _Score:
         # A generator of its own (fixed seed), so that judging draws nothing from the experiment's stream.
+        d = nominal_model(self.cfg.geometry, self.cfg.workspace).inverse_angles(angles)
         fit = identify(self.cfg, simulate(self.cfg, d, self.eps, np.random.default_rng(seed)), "iterated")
         base = fit.identifiability.base
         rel = np.array([fit.std[b] for b in base]) / (identification_scales(self.cat, base) / self.cat.scales(base))
         held = compensation_errors(self.truth, fit.model, self.ang_v)
         return _Score(float(rel.mean()), float(rel.max()), held.geodesic_max_deg, held.geodesic_rms_deg,
-                      converged=fit.verdict.converged)
+                      design_condition(self.cfg, angles), converged=fit.verdict.converged)
+
+
+def _summary(scores: list[_Score]) -> dict:
+    """Median and interquartile range of each figure over ``scores``."""
+    out = {}
+    for f in FIGURES:
+        v = np.array([getattr(s, f) for s in scores])
+        out[f] = {"median": float(np.median(v)), "p25": float(np.percentile(v, 25)),
+                  "p75": float(np.percentile(v, 75))}
+    out["converged"] = all(s.converged for s in scores)
+    return out
 
 
 def _planning_config(ctx) -> Config:
@@ -90,40 +106,131 @@ def _planning_config(ctx) -> Config:
                                tracker=dataclasses.replace(cfg.tracker, noise_std_mm=float(opt["noise_mm"])))
 
 
-def _random_designs(cfg: Config, judge: _Judge, n: int, count: int, rng, tick) -> tuple[list, dict]:
-    """Score ``count`` designs of ``n`` random workspace poses: (the median's table row, results)."""
+def smallest_full_rank(cfg: Config) -> int:
+    """The fewest poses whose readings can determine the base set: r / rows per pose, plus one."""
+    rows = candidate_rows(cfg, workspace_candidates(cfg, 60, np.random.default_rng(0)))[0]
+    return int(rows.shape[2] // rows.shape[1] + 1)
+
+
+def _sizes(ctx, cfg: Config) -> list[int]:
+    opt = ctx.options
+    ref = int(opt["reference_poses"])
+    if opt["poses"] == "auto":
+        return sorted({int(round(x)) for x in np.geomspace(smallest_full_rank(cfg), ref, 6)})
+    sizes = opt["poses"] if isinstance(opt["poses"], list) else [opt["poses"]]
+    if not sizes or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in sizes):
+        raise InputError(f"{ctx.source}: options.poses: expected \"auto\", a positive integer or a list of them, "
+                         f"got {opt['poses']!r}")
+    return sorted(set(sizes))
+
+
+def grid_angles(cfg: Config, n: int) -> np.ndarray:
+    """About ``n`` poses on a regular grid over the workspace (cell centres, reachable and well
+    conditioned), psi with four times the points of theta and phi."""
+    k = max(1, int(round((n / 4.0) ** (1.0 / 3.0))))
+    counts = (max(1, int(round(n / k ** 2))), k, k)
+    axes = [lo + (np.arange(c) + 0.5) * (hi - lo) / c for (lo, hi), c in zip(cfg.workspace.bounds_rad(), counts)]
+    ang = np.array(np.meshgrid(*axes, indexing="ij")).reshape(3, -1).T
     kin = nominal_model(cfg.geometry, cfg.workspace)
-    rand, conds = [], []
-    for k in range(count):
-        ang = workspace_angles(cfg, n, rng)
-        rand.append(judge(kin.inverse_angles(ang), 1000 + k))
-        conds.append(design_condition(cfg, ang))
+    return ang[kin.reachable(kin.rotations(ang))]
+
+
+def _designs_at(ctx, cfg: Config, judge: _Judge, n: int, rng, tick) -> dict:
+    """Every design of ``n`` poses, scored: random (summary), grid, and each criterion."""
+    opt = ctx.options
+    rand = []
+    for k in range(int(opt["random_designs"])):
+        rand.append(judge(workspace_angles(cfg, n, rng), 1000 * n + k))
         tick()
-    med = _Score.median(rand)
-    label = f"random (median of {len(rand)})"
-    row = [label if med.converged else f"{label} {NOT_CONVERGED_MARK}", "—", *med.cells(), "—", "—", float(np.median(conds))]
-    return row, {"median": med.to_dict(), "designs": [r.to_dict() for r in rand], "condition": conds}
+    out = {"random": {**_summary(rand), "designs": [r.to_dict() for r in rand]}}
+    if opt["grid"]:
+        g = grid_angles(cfg, n)
+        out["grid"] = {**judge(g, 500 * n).to_dict(), "poses": len(g)}
+    for c in opt["criteria"]:
+        try:
+            plan = plan_poses(cfg, n, c, rng, int(opt["candidates"]))
+        except InputError as exc:  # no full-rank design of n poses among the candidates
+            out[c] = {"failed": str(exc)}
+            continue
+        out[c] = {**judge(plan.angles_rad, 2000 * n).to_dict(), "certificate": plan.sidecar(),
+                  "poses_deg": angles_deg_for_output(plan.angles_rad)}
+        tick()
+    return out
 
 
-def _planned_design(cfg: Config, judge: _Judge, n: int, criterion: str, candidates: int, rng) -> tuple[list, dict]:
-    """Plan ``n`` poses by ``criterion`` and score them: (table row, results)."""
-    plan = plan_poses(cfg, n, criterion, rng, candidates)
-    r = judge(plan.d_mm, 2000)
-    better = float(np.mean(plan.value > plan.random_values))
-    row = [f"{criterion}-optimal" + ("" if r.converged else f" {NOT_CONVERGED_MARK}"), f"{better:.0%}", *r.cells(),
-           percent_at_least(plan.design.efficiency), percent_at_least(plan.efficiency, 1), plan.condition]
-    return row, {**r.to_dict(), "poses_deg": angles_deg_for_output(plan.angles_rad), "certificate": plan.sidecar(),
-                 "criterion": plan.value, "random_criterion": plan.random_values.tolist(),
-                 "condition": plan.condition, "random_condition_median": float(np.median(plan.random_condition))}
+def _figure(entry: dict, f: str) -> tuple[float, float, float]:
+    """(median, low, high) of a figure for one design entry (a single design: all three equal)."""
+    if "failed" in entry:
+        return (np.nan,) * 3
+    if isinstance(entry.get(f), dict):
+        return entry[f]["median"], entry[f]["p25"], entry[f]["p75"]
+    return (entry[f],) * 3
 
 
-def _planning_text(opt: dict, n: int, n_validation: int) -> str:
-    return (f"## Set-up\n\n{n} poses per design, parameter set `{opt['parameters']}`, the errors of "
-            f"`{opt['errors']}`, tracker noise {opt['noise_mm']} mm, tracker registration "
-            f"`{opt['registration_estimate']}`, identification `iterated`. Planned designs "
-            f"choose from {opt['candidates']} random well-conditioned candidates (`psu-opt plan`). σ is in units "
-            f"of each parameter's tolerance; held-out accuracy is the geodesic error after compensation at "
-            f"{n_validation} new poses.")
+def _rows(sweep: dict, labels: list[str]) -> list[list]:
+    rows = []
+    for n, designs in sweep.items():
+        for key in labels:
+            e = designs.get(key)
+            if e is None:
+                continue
+            if "failed" in e:
+                rows.append([n, _label(key, e), "no full-rank design", "", "", "", "", ""])
+                continue
+            med = [_figure(e, f)[0] for f in FIGURES]
+            cert = e.get("certificate", {}).get("planned_design", {}).get("efficiency_at_least")
+            rows.append([n, _label(key, e), *med, "—" if cert is None else percent_at_least(cert, 1)])
+    return rows
+
+
+def _label(key: str, e: dict) -> str:
+    base = {"random": "random (median)", "grid": f"grid ({e.get('poses', '?')} poses)"}.get(key, f"{key}-optimal")
+    return base if e.get("converged", True) or "failed" in e else f"{base} {NOT_CONVERGED_MARK}"
+
+
+def _headline(sweep: dict, reference: float, ref_n: int, criteria) -> str:
+    hits = [n for n, d in sweep.items() for c in ("D", "K") if c in criteria and "failed" not in d.get(c, {"failed": 1})
+            and d[c]["geodesic_max_deg"] <= reference]
+    where = (f"the smallest N whose D- or K-optimal design reaches it is {min(hits)}" if hits else
+             f"no D- or K-optimal design of the sweep's sizes ({', '.join(map(str, sweep))}) reaches it")
+    return (f"median held-out max error of {ref_n} random poses: {reference:.3g} deg; " + where)
+
+
+def _report(ctx, cfg: Config, sizes: list[int], sweep: dict, reference: float, ref_n: int, n_validation: int) -> Report:
+    opt = ctx.options
+    labels = ["random", "grid", *opt["criteria"]]
+    report = Report(title=ctx.name)
+    report.text(f"## Set-up\n\nN = {', '.join(map(str, sizes))} poses; parameter set `{opt['parameters']}`, the "
+                f"errors of `{opt['errors']}`, tracker noise {opt['noise_mm']} mm, registration "
+                f"`{opt['registration_estimate']}`, identification `iterated`. Planned designs choose from "
+                f"{opt['candidates']} random candidates; random designs: {opt['random_designs']} per N. σ is in units "
+                f"of each parameter's tolerance; held-out: the geodesic error after compensation at {n_validation} "
+                "new poses; cond(H) of the tolerance-scaled base Jacobian; the last column the planned poses' proven "
+                "efficiency against any design of that size, in the criterion's own sense.")
+    report.text(markdown_table(["N", "design", "mean σ/tol", "max σ/tol", "held-out max (deg)", "held-out RMS (deg)",
+                                "cond(H)", "efficiency ≥"], _rows(sweep, labels), fmt="{:.4g}"))
+    ns = np.array(sizes, dtype=float)
+
+    def series(f):  # {design: (median, low, high) against N}
+        names = {"random": "random (median, interquartile band)", "grid": "grid (about N poses)"}
+        return {names.get(k, f"{k}-optimal"): tuple(np.array([_figure(sweep[n].get(k, {"failed": 1}), f)[i] for n in sizes])
+                                     for i in range(3))
+                for k in labels if any(k in sweep[n] for n in sizes)}
+
+    report.figure("planning_error.png", "Held-out max error after calibration against N (random: median and "
+                  "interquartile band)", lambda p: plots.design_curves(
+                      p, ns, series("geodesic_max_deg"), "held-out max error (deg)", reference,
+                      f"median of {ref_n} random poses"))
+    report.figure("planning_sigma.png", "Mean parameter σ (tolerance units) against N",
+                  lambda p: plots.design_curves(p, ns, series("mean_sigma_tol"), "mean σ / tolerance"))
+    n_show = sizes[-1]
+    planned = {f"{c}-optimal": sweep[n_show][c]["poses_deg"] for c in opt["criteria"] if "poses_deg" in sweep[n_show][c]}
+    if planned:
+        report.figure("planning_poses.png", f"The planned poses of N = {n_show} over the workspace (Fig. 8 form)",
+                      lambda p: plots.workspace_poses(p, planned, cfg.workspace.theta_deg[1]))
+    report.headlines.append(_headline(sweep, reference, ref_n, opt["criteria"]))
+    report.text(f"**Headline.** {report.headlines[-1]}.")
+    return report
 
 
 def run(ctx) -> Report:
@@ -132,36 +239,18 @@ def run(ctx) -> Report:
     cat = build_catalog(cfg)
     given = load_errors(ctx.path(opt["errors"]), cat)
     truth = ManipulatorModel(cfg, tuple(given.items()), source="truth")
-    n = int(opt["poses"])
-    if n < 1 or int(opt["random_designs"]) < 1:
-        raise InputError(f"{ctx.source}: options.poses and options.random_designs must be positive")
-    rng = ctx.rng()
+    if int(opt["random_designs"]) < 1 or int(opt["reference_poses"]) < 1:
+        raise InputError(f"{ctx.source}: options.random_designs and options.reference_poses must be positive")
+    sizes, rng = _sizes(ctx, cfg), ctx.rng()
     judge = _Judge(cfg, cat, cat.vector(given), truth, workspace_angles(cfg, int(opt["validation_poses"]), rng))
-    tick, close = ctx.progress_bar(int(opt["random_designs"]) + len(opt["criteria"]), "designs")
-    row, random_results = _random_designs(cfg, judge, n, int(opt["random_designs"]), rng, tick)
-    rows, results = [row], {"random": random_results}
-    for c in opt["criteria"]:
-        row, results[c] = _planned_design(cfg, judge, n, c, int(opt["candidates"]), rng)
-        rows.append(row)
-        tick()
+    per_n = int(opt["random_designs"]) + len(opt["criteria"])
+    tick, close = ctx.progress_bar(per_n * len(sizes) + int(opt["random_designs"]), "designs")
+    sweep = {n: _designs_at(ctx, cfg, judge, n, rng, tick) for n in sizes}
+    ref_n = int(opt["reference_poses"])
+    ref = sweep[ref_n]["random"] if ref_n in sweep else _summary(
+        [judge(workspace_angles(cfg, ref_n, rng), 7000 + k) for k in range(int(opt["random_designs"]))])
     close()
-    report = Report(title=ctx.name)
-    report.text(_planning_text(opt, n, len(judge.ang_v)))
-    report.text(markdown_table(["design", "beats random sets (own criterion)", "mean σ/tol", "max σ/tol",
-                                "held-out max (deg)", "held-out RMS (deg)", "approximate design certified",
-                                "N poses: efficiency ≥", "cond(H)"], rows, fmt="{:.4g}"))
-    report.text("Certified: the approximate design's proven efficiency against the best design on the "
-                "candidates; N poses: a lower bound on the planned poses' efficiency against any design of the "
-                "same size, in the criterion's own sense. cond(H) is of the tolerance-scaled base Jacobian.")
-    labels = [r[0] for r in rows]
-    report.figure("planning_sigma.png", "Mean parameter σ (tolerance units) by design",
-                  lambda p: plots.bars(p, labels, np.array([r[2] for r in rows]), "mean σ / tolerance"))
-    planned = {f"{c}-optimal": results[c]["poses_deg"] for c in opt["criteria"]}
-    report.figure("planning_poses.png", "The planned poses over the workspace (Fig. 8 form)",
-                  lambda p: plots.workspace_poses(p, planned, cfg.workspace.theta_deg[1]))
-    report.results.update(results)
-    med = results["random"]["median"]
-    report.headlines.append(f"held-out max after calibration: random designs {med['geodesic_max_deg']:.3g} deg "
-                            "(median), " + ", ".join(f"{c}-optimal {results[c]['geodesic_max_deg']:.3g} deg"
-                                                     for c in opt["criteria"]))
+    reference = ref["geodesic_max_deg"]["median"]
+    report = _report(ctx, cfg, sizes, sweep, reference, ref_n, len(judge.ang_v))
+    report.results.update({"sizes": sizes, "reference": {"poses": ref_n, **ref}, "sweep": {str(n): v for n, v in sweep.items()}})
     return report

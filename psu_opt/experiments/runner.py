@@ -77,7 +77,7 @@ LIMITS: dict[str, dict[str, tuple[float, float]]] = {
                              "validation_poses": (1, 1e5)},
     "compensation": {"poses": (1, 1e4), "noise_mm": (0.0, 10.0), "error_scale": (0.0, 100.0),
                      "validation_poses": (1, 1e5), "table_poses": (0, 1e4)},
-    "pose_planning": {"poses": (1, 1e4), "candidates": (1, 1e5), "noise_mm": (1e-6, 10.0),
+    "pose_planning": {"poses": (1, 1e4), "reference_poses": (1, 1e4), "candidates": (1, 1e5), "noise_mm": (1e-6, 10.0),
                       "random_designs": (1, 1e4), "validation_poses": (1, 1e5)},
 }
 
@@ -87,6 +87,8 @@ def _check_limits(source: str, kind: str, options: dict[str, Any]) -> None:
     for key, (lo, hi) in LIMITS.get(kind, {}).items():
         head, _, field = key.partition(".")
         value = options.get(head)
+        if value == "auto":  # a size the experiment works out itself
+            continue
         if isinstance(value, dict):
             values, where = [value.get(field)], f"options.{key}"
         elif isinstance(value, list):
@@ -126,6 +128,8 @@ def _merge_options(source: str, defaults: dict[str, Any], given: Any, key: str =
                 ok = False
             if ok:
                 v = type(d)(v)
+        elif d == "auto":  # worked out by the experiment unless given: any value, the experiment checks it
+            ok = True
         elif isinstance(d, str):
             ok = isinstance(v, str)
         elif isinstance(d, list):

@@ -8,7 +8,7 @@ from psu_opt.exceptions import InputError
 from psu_opt.experiments.report import Report, markdown_table
 
 DEFAULTS = {"parts": ["verify_error_model.yaml", "sensitivity.yaml", "simulate_calibration.yaml",
-                      "compensation.yaml", "paper_table6.yaml", "pose_planning.yaml"]}
+                      "compensation.yaml", "paper_table6.yaml", "pose_planning_main.yaml"]}
 
 
 def run(ctx) -> Report:
