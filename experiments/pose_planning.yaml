@@ -4,7 +4,7 @@
 # parameter σ, held-out orientation error after compensation, and cond(H). The main job runs a
 # reduced version (pose_planning_main.yaml).
 kind: pose_planning
-title: How few poses are enough: planned, random and grid designs against N
+title: "How few poses are enough: planned, random and grid designs against N"
 config: ../configs/paper_3psu_s.yaml
 seed: 0
 options:

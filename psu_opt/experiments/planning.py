@@ -59,6 +59,8 @@ class _Score:
     geodesic_max_deg: float
     geodesic_rms_deg: float
     condition: float
+    #: How many base parameters the design's data determine (the set's full rank: every one).
+    rank: int = 0
     #: Whether the design's fit converged.
     converged: bool = True
 
@@ -85,7 +87,7 @@ class _Judge:
         rel = np.array([fit.std[b] for b in base]) / (identification_scales(self.cat, base) / self.cat.scales(base))
         held = compensation_errors(self.truth, fit.model, self.ang_v)
         return _Score(float(rel.mean()), float(rel.max()), held.geodesic_max_deg, held.geodesic_rms_deg,
-                      design_condition(self.cfg, angles), converged=fit.verdict.converged)
+                      design_condition(self.cfg, angles), rank=len(base), converged=fit.verdict.converged)
 
 
 def _summary(scores: list[_Score]) -> dict:
@@ -96,6 +98,7 @@ def _summary(scores: list[_Score]) -> dict:
         out[f] = {"median": float(np.median(v)), "p25": float(np.percentile(v, 25)),
                   "p75": float(np.percentile(v, 75))}
     out["converged"] = all(s.converged for s in scores)
+    out["rank_min"] = min(s.rank for s in scores)
     return out
 
 
@@ -106,17 +109,26 @@ def _planning_config(ctx) -> Config:
                                tracker=dataclasses.replace(cfg.tracker, noise_std_mm=float(opt["noise_mm"])))
 
 
-def smallest_full_rank(cfg: Config) -> int:
-    """The fewest poses whose readings can determine the base set: r / rows per pose, plus one."""
-    rows = candidate_rows(cfg, workspace_candidates(cfg, 60, np.random.default_rng(0)))[0]
-    return int(rows.shape[2] // rows.shape[1] + 1)
+def full_rank(cfg: Config, candidates: int) -> tuple[int, int]:
+    """(r, N): the base set's size over the candidates, and the fewest poses of which a D-optimal
+    design determines all of it (from the counting bound r / rows per pose upwards)."""
+    rng = np.random.default_rng(0)  # its own stream: the experiment's draws do not depend on it
+    rows = candidate_rows(cfg, workspace_candidates(cfg, candidates, rng))[0]
+    r = rows.shape[2]
+    for n in range(r // rows.shape[1] + 1, candidates + 1):
+        try:
+            plan_poses(cfg, n, "D", np.random.default_rng(0), candidates, random_trials=1)
+            return r, n
+        except InputError:
+            continue
+    raise InputError(f"pose planning: no design of up to {candidates} poses determines the {r} base parameters")
 
 
-def _sizes(ctx, cfg: Config) -> list[int]:
+def _sizes(ctx, n_min: int) -> list[int]:
     opt = ctx.options
     ref = int(opt["reference_poses"])
     if opt["poses"] == "auto":
-        return sorted({int(round(x)) for x in np.geomspace(smallest_full_rank(cfg), ref, 6)})
+        return sorted({int(round(x)) for x in np.geomspace(n_min, max(ref, n_min), 6)})
     sizes = opt["poses"] if isinstance(opt["poses"], list) else [opt["poses"]]
     if not sizes or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in sizes):
         raise InputError(f"{ctx.source}: options.poses: expected \"auto\", a positive integer or a list of them, "
@@ -167,7 +179,7 @@ def _figure(entry: dict, f: str) -> tuple[float, float, float]:
     return (entry[f],) * 3
 
 
-def _rows(sweep: dict, labels: list[str]) -> list[list]:
+def _rows(sweep: dict, labels: list[str], r: int) -> list[list]:
     rows = []
     for n, designs in sweep.items():
         for key in labels:
@@ -179,7 +191,9 @@ def _rows(sweep: dict, labels: list[str]) -> list[list]:
                 continue
             med = [_figure(e, f)[0] for f in FIGURES]
             cert = e.get("certificate", {}).get("planned_design", {}).get("efficiency_at_least")
-            rows.append([n, _label(key, e), *med, "—" if cert is None else percent_at_least(cert, 1)])
+            rank = e.get("rank_min", e.get("rank", r))
+            label = _label(key, e) + ("" if rank >= r else f" (rank {rank} of {r})")
+            rows.append([n, label, *med, "—" if cert is None else percent_at_least(cert, 1)])
     return rows
 
 
@@ -196,7 +210,8 @@ def _headline(sweep: dict, reference: float, ref_n: int, criteria) -> str:
     return (f"median held-out max error of {ref_n} random poses: {reference:.3g} deg; " + where)
 
 
-def _report(ctx, cfg: Config, sizes: list[int], sweep: dict, reference: float, ref_n: int, n_validation: int) -> Report:
+def _report(ctx, cfg: Config, sizes: list[int], sweep: dict, reference: float, ref_n: int, n_validation: int,
+            rank: tuple[int, int]) -> Report:
     opt = ctx.options
     labels = ["random", "grid", *opt["criteria"]]
     report = Report(title=ctx.name)
@@ -206,9 +221,12 @@ def _report(ctx, cfg: Config, sizes: list[int], sweep: dict, reference: float, r
                 f"{opt['candidates']} random candidates; random designs: {opt['random_designs']} per N. σ is in units "
                 f"of each parameter's tolerance; held-out: the geodesic error after compensation at {n_validation} "
                 "new poses; cond(H) of the tolerance-scaled base Jacobian; the last column the planned poses' proven "
-                "efficiency against any design of that size, in the criterion's own sense.")
+                "efficiency against any design of that size, in the criterion's own sense. The set has "
+                f"{rank[0]} base parameters over the candidates; the fewest poses of a D-optimal design that determines "
+                f"them all is {rank[1]}. A design marked (rank k of {rank[0]}) determines only k: its σ is of those "
+                "k, not comparable with the others'.")
     report.text(markdown_table(["N", "design", "mean σ/tol", "max σ/tol", "held-out max (deg)", "held-out RMS (deg)",
-                                "cond(H)", "efficiency ≥"], _rows(sweep, labels), fmt="{:.4g}"))
+                                "cond(H)", "efficiency ≥"], _rows(sweep, labels, rank[0]), fmt="{:.4g}"))
     ns = np.array(sizes, dtype=float)
 
     def series(f):  # {design: (median, low, high) against N}
@@ -241,7 +259,8 @@ def run(ctx) -> Report:
     truth = ManipulatorModel(cfg, tuple(given.items()), source="truth")
     if int(opt["random_designs"]) < 1 or int(opt["reference_poses"]) < 1:
         raise InputError(f"{ctx.source}: options.random_designs and options.reference_poses must be positive")
-    sizes, rng = _sizes(ctx, cfg), ctx.rng()
+    rank = full_rank(cfg, int(opt["candidates"]))
+    sizes, rng = _sizes(ctx, rank[1]), ctx.rng()
     judge = _Judge(cfg, cat, cat.vector(given), truth, workspace_angles(cfg, int(opt["validation_poses"]), rng))
     per_n = int(opt["random_designs"]) + len(opt["criteria"])
     tick, close = ctx.progress_bar(per_n * len(sizes) + int(opt["random_designs"]), "designs")
@@ -251,6 +270,6 @@ def run(ctx) -> Report:
         [judge(workspace_angles(cfg, ref_n, rng), 7000 + k) for k in range(int(opt["random_designs"]))])
     close()
     reference = ref["geodesic_max_deg"]["median"]
-    report = _report(ctx, cfg, sizes, sweep, reference, ref_n, len(judge.ang_v))
-    report.results.update({"sizes": sizes, "reference": {"poses": ref_n, **ref}, "sweep": {str(n): v for n, v in sweep.items()}})
+    report = _report(ctx, cfg, sizes, sweep, reference, ref_n, len(judge.ang_v), rank)
+    report.results.update({"base_parameters": rank[0], "smallest_full_rank_design": rank[1], "sizes": sizes, "reference": {"poses": ref_n, **ref}, "sweep": {str(n): v for n, v in sweep.items()}})
     return report
