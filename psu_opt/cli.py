@@ -384,7 +384,8 @@ def _cmd_run(args) -> None:
     from psu_opt.experiments import run_experiment
 
     found: list[str] = []
-    out = run_experiment(args.experiment, args.out, progress=not args.quiet, headlines=found, force=args.force)
+    out = run_experiment(args.experiment, args.out, progress=not args.quiet, headlines=found, force=args.force,
+                         workers=args.workers, scheduler=args.scheduler)
     for line in found:
         print(line)
     print(f"wrote report to {Path(out) / 'report.md'}")
@@ -504,6 +505,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "psu-opt did not write is refused without --force)")
     e.add_argument("--force", action="store_true",
                    help="replace DIR even if it is a non-empty directory that psu-opt did not write")
+    where = e.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=1,
+                       help="run independent trials on N local processes (default 1: in this process)")
+    where.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                       help="run independent trials on a Dask distributed scheduler (e.g. tcp://host:8786)")
     e.set_defaults(func=_cmd_run)
     return p
 

@@ -157,7 +157,8 @@ def error_curves(path: Path, labels: list[str], series: dict[str, np.ndarray], g
 
 
 def design_curves(path: Path, ns: np.ndarray, series: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
-                  ylabel: str, reference: float | None = None, reference_label: str = "") -> None:
+                  ylabel: str, reference: float | None = None, reference_label: str = "", xlabel: str = "poses N",
+                  logx: bool = False) -> None:
     """A figure against the number of poses, one line per design; a series given as (median, low,
     high) with low < high is drawn with its band (random designs: the interquartile range)."""
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
@@ -170,7 +171,29 @@ def design_curves(path: Path, ns: np.ndarray, series: dict[str, tuple[np.ndarray
     if reference is not None:
         ax.axhline(reference, color="0.4", lw=0.8, ls="--", label=reference_label)
     ax.set_yscale("log")
-    ax.set_xlabel("poses N")
+    if logx:
+        ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.legend(fontsize=7, ncol=2)
+    _save(fig, path)
+
+
+def ratio_map(path: Path, x: np.ndarray, y: np.ndarray, ratio: np.ndarray, level: float, xlabel: str,
+              ylabel: str) -> None:
+    """A map of ``ratio`` (len(y), len(x)) on log axes, with its ``level`` contour and each cell's value."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    r = np.where(np.isfinite(ratio), ratio, np.nan)
+    mesh = ax.pcolormesh(np.arange(len(x) + 1), np.arange(len(y) + 1), np.log10(r), cmap="coolwarm", shading="flat")
+    fig.colorbar(mesh, ax=ax, label="log10 of the ratio")
+    if np.nanmin(r) < level < np.nanmax(r):
+        ax.contour(np.arange(len(x)) + 0.5, np.arange(len(y)) + 0.5, r, levels=[level], colors="k", linewidths=1.2)
+    for i in range(len(y)):
+        for j in range(len(x)):
+            if np.isfinite(r[i, j]):
+                ax.text(j + 0.5, i + 0.5, f"{r[i, j]:.2g}", ha="center", va="center", fontsize=8)
+    ax.set_xticks(np.arange(len(x)) + 0.5, [f"{v:g}" for v in x])
+    ax.set_yticks(np.arange(len(y)) + 0.5, [f"{v:g}" for v in y])
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
     _save(fig, path)

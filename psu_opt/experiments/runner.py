@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import copy
+import hashlib
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,6 +16,11 @@ import yaml
 from psu_opt import __version__
 from psu_opt.config import Config, config_from_dict, config_to_dict, load_yaml
 from psu_opt.exceptions import InputError
+from psu_opt.experiments.sweep import Engine, run_trials
+
+#: Beside an output DIR, the folder where a run's finished trials stream, so that a run stopped
+#: part-way resumes; removed once the output is written.
+TRIALS_SUFFIX = ".psu_opt_trials"
 
 
 @dataclass(frozen=True)
@@ -30,6 +37,12 @@ class Context:
     #: The runner provides it, so that a kind that composes experiments (the study) needs no
     #: import of the runner.
     run_part: Callable[[Path], tuple[dict[str, Any], Any]] | None = None
+    #: Where independent trials run (workers, scheduler) and where they stream (resume).
+    engine: Engine = Engine()
+
+    def trials(self, fn: Callable, trials: list, desc: str = "trials") -> dict[str, dict]:
+        """Run independent trials on the engine: {key text: record}, resumable (sweep.run_trials)."""
+        return run_trials(self.engine, fn, trials, desc)
 
     def rng(self) -> np.random.Generator:
         return np.random.default_rng(self.seed)
@@ -50,10 +63,12 @@ class Context:
 
 
 def _kinds() -> dict[str, tuple[dict[str, Any], Callable]]:
-    from psu_opt.experiments import calibration, compensation, planning, sensitivity, study, verify, workspace
+    from psu_opt.experiments import (calibration, compensation, linear_nonlinear, planning, sensitivity, study, verify,
+                                     workspace)
 
     return {
         "pose_planning": (planning.DEFAULTS, planning.run),
+        "linear_vs_nonlinear": (linear_nonlinear.DEFAULTS, linear_nonlinear.run),
         "study": (study.DEFAULTS, study.run),
         "compensation": (compensation.SIM_DEFAULTS, compensation.run_simulated),
         "paper_data": (compensation.PAPER_DEFAULTS, compensation.run_paper),
@@ -77,6 +92,9 @@ LIMITS: dict[str, dict[str, tuple[float, float]]] = {
                              "validation_poses": (1, 1e5)},
     "compensation": {"poses": (1, 1e4), "noise_mm": (0.0, 10.0), "error_scale": (0.0, 100.0),
                      "validation_poses": (1, 1e5), "table_poses": (0, 1e4)},
+    "linear_vs_nonlinear": {"error_scale": (0.0, 100.0), "home_offset_mm": (0.0, 50.0), "noise_mm": (1e-6, 10.0),
+                            "poses": (1, 1e4), "repetitions": (1, 1e4), "validation_poses": (1, 1e5),
+                            "linear_factor": (1.0, 1e3), "headline_poses": (1, 1e4)},
     "pose_planning": {"poses": (1, 1e4), "reference_poses": (1, 1e4), "candidates": (1, 1e5), "noise_mm": (1e-6, 10.0),
                       "random_designs": (1, 1e4), "validation_poses": (1, 1e5)},
 }
@@ -199,32 +217,52 @@ def load_experiment(path: str | Path) -> tuple[dict[str, Any], Config]:
     return resolved, config
 
 
-def _run(path: str | Path, progress: bool, nested: bool = False):
+def _run(path: str | Path, progress: bool, nested: bool = False, engine: Engine = Engine(),
+         trials_dir: Path | None = None):
     """(resolved spec, config, report) of the experiment in ``path``."""
     resolved, config = load_experiment(path)
     if nested and resolved["kind"] == "study":
         raise InputError("is itself a study; studies do not nest")
     _, run = _kinds()[resolved["kind"]]
+    stream = None
+    if trials_dir is not None:
+        # One stream per resolved experiment (and version): a changed experiment never reuses trials.
+        digest = hashlib.sha256(json.dumps([__version__, resolved], sort_keys=True, default=str).encode()).hexdigest()
+        stream = trials_dir / f"{resolved['kind']}-{digest[:16]}.jsonl"
     ctx = Context(name=resolved["title"], source=Path(path).resolve(), config=config,
                   options=resolved["options"], seed=resolved["seed"], progress=progress,
-                  run_part=lambda part: _run_part(part, progress))
+                  run_part=lambda part: _run_part(part, progress, engine, trials_dir),
+                  engine=engine.with_stream(stream))
     return resolved, config, run(ctx)
 
 
-def _run_part(path: Path, progress: bool):
-    resolved, _, report = _run(path, progress, nested=True)
+def _run_part(path: Path, progress: bool, engine: Engine = Engine(), trials_dir: Path | None = None):
+    resolved, _, report = _run(path, progress, nested=True, engine=engine, trials_dir=trials_dir)
     return resolved, report
 
 
 def run_experiment(path: str | Path, out_dir: str | Path, progress: bool = True,
-                   headlines: list[str] | None = None, force: bool = False) -> Path:
+                   headlines: list[str] | None = None, force: bool = False, workers: int = 1,
+                   scheduler: Any = None) -> Path:
     """Run the experiment in ``path`` and write report.md, results.json, figures and the resolved
     experiment and config into ``out_dir`` (all or nothing). ``headlines``, when given, receives
-    what the experiment found in a few lines."""
-    resolved, config, report = _run(path, progress)
+    what the experiment found in a few lines. Independent trials run on ``workers`` processes or
+    the Dask ``scheduler``, and stream beside ``out_dir`` until the output is written."""
+    out = Path(out_dir)
+    trials_dir = out.parent / f".{out.name}{TRIALS_SUFFIX}"
+    engine = Engine(workers, scheduler, None, progress)
+    resolved, config, report = _run(path, progress, engine=engine, trials_dir=trials_dir)
     if headlines is not None:
         headlines += report.headlines
     provenance = {"experiment_file": str(path), "config_file": resolved["config"],
                   "version": __version__, "experiment": resolved}
     config_text = yaml.safe_dump(config_to_dict(config), sort_keys=False)
-    return report.write(out_dir, provenance, config_text, force=force)
+    written = report.write(out_dir, provenance, config_text, force=force)
+    if trials_dir.is_dir():
+        for f in trials_dir.glob("*.jsonl"):
+            f.unlink()
+        try:
+            trials_dir.rmdir()
+        except OSError:  # something else in it: not ours to remove
+            pass
+    return written

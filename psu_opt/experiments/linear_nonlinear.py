@@ -1,0 +1,269 @@
+"""Linear against nonlinear identification at scale: where one-shot linear stops being enough.
+
+A sweep over the error magnitude (multiples of the Table 4 tolerances, with or without mm-scale
+home offsets), the tracker noise and the pose count, with seeded repetitions. Each trial draws one
+manipulator (every error of the drawn set uniform in +/- scale x its tolerance, home offsets
+uniform in +/- ``home_offset_mm``), simulates one campaign on the exact chain, and identifies it by
+every method on the same data:
+
+- ``linear``: one-shot Tikhonov with GCV (Eq. 37);
+- ``iterated``: Gauss-Newton on the exact chain, no prior;
+- ``nonlinear``: IPOPT with bounds, no prior;
+- ``map``: IPOPT with bounds and the tolerance prior (MAP).
+
+Each records the parameter error in σ units on the identifiable set (RMS of (estimate -
+recoverable value) / σ), the held-out geodesic error after compensating the true manipulator, the
+solve time and its status. A trial whose poses do not all assemble is recorded as a failure. The
+trials run on the sweep engine (``run --workers`` / ``--scheduler``), stream, and resume.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+
+import numpy as np
+
+from psu_opt import plots
+from psu_opt.config import Config
+from psu_opt.errors.catalog import build_catalog
+from psu_opt.exceptions import InputError
+from psu_opt.experiments.calibration import workspace_angles
+from psu_opt.experiments.report import Report, markdown_table
+from psu_opt.experiments.sweep import trial_seed
+from psu_opt.identification import identify
+from psu_opt.identification.problem import identification_scales
+from psu_opt.kinematics import nominal_model
+from psu_opt.measurement import simulate
+from psu_opt.model import ManipulatorModel
+from psu_opt.validation import compensation_errors
+
+#: method label: (identification method, prior)
+METHODS = {"linear": ("linear", "tolerance"), "iterated": ("iterated", "none"),
+           "nonlinear": ("nonlinear", "none"), "map": ("nonlinear", "tolerance")}
+DEFAULTS = {
+    "errors_drawn": "paper-26",
+    "parameters": "paper-26",
+    "error_scale": [0.1, 1.0, 5.0, 20.0],
+    "home_offset_mm": [0.0, 3.0],
+    "noise_mm": [0.002, 0.015, 0.05],
+    "poses": [20, 54, 200],
+    "repetitions": 2,
+    "methods": ["linear", "iterated", "nonlinear", "map"],
+    "validation_poses": 100,
+    # Linear costs "more than" this factor in held-out error: the headline's threshold.
+    "linear_factor": 1.5,
+    "headline_poses": 54,
+}
+AXES = ("error_scale", "home_offset_mm", "noise_mm", "poses")
+
+
+@dataclasses.dataclass(frozen=True)
+class Spec:
+    """What every trial shares (picklable: sent once per trial to the workers)."""
+
+    config: Config
+    drawn: tuple[str, ...]
+    methods: tuple[str, ...]
+    ang_v: np.ndarray
+
+
+def _truth(cfg: Config, drawn, scale: float, home_mm: float, rng) -> dict[str, float]:
+    cat = build_catalog(cfg)
+    s = scale * identification_scales(cat, list(drawn)) / cat.scales(list(drawn))
+    truth = dict(zip(drawn, (s * rng.uniform(-1, 1, len(drawn))).tolist()))
+    for i in (1, 2, 3):
+        truth[f"dd_{i}"] = truth.get(f"dd_{i}", 0.0) + float(rng.uniform(-1, 1) * home_mm)
+    return truth
+
+
+def _method_record(cfg: Config, meas, label: str, truth: dict, truth_model, ang_v) -> dict:
+    method, prior = METHODS[label]
+    cfg_m = dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, prior=prior))
+    t0 = time.perf_counter()
+    try:
+        fit = identify(cfg_m, meas, method)
+    except InputError as exc:
+        return {"status": "failed", "detail": str(exc)[:200], "seconds": time.perf_counter() - t0}
+    seconds = time.perf_counter() - t0
+    base = fit.identifiability.base
+    rec = fit.identifiability.absorbed_truth(truth)
+    z = np.array([(fit.values[b] - rec[b]) / fit.std[b] for b in base if fit.std[b] > 0])
+    held = compensation_errors(truth_model, fit.model, ang_v)
+    return {"status": "converged" if fit.verdict.converged else "not converged", "solver": fit.solver.status,
+            "param_error_sigma_rms": float(np.sqrt(np.mean(z ** 2))) if len(z) else float("nan"),
+            "held_out_max_deg": held.geodesic_max_deg, "held_out_rms_deg": held.geodesic_rms_deg,
+            "seconds": seconds, "rank": len(base)}
+
+
+def trial(item) -> dict:
+    """One manipulator, one campaign, every method: the record of trial ``item`` = (spec, coords, seed)."""
+    spec, coords, seed = item
+    c = dict(coords)
+    rng = np.random.default_rng(seed)
+    cfg = dataclasses.replace(spec.config, tracker=dataclasses.replace(spec.config.tracker,
+                                                                       noise_std_mm=float(c["noise_mm"])))
+    truth = _truth(cfg, spec.drawn, c["error_scale"], c["home_offset_mm"], rng)
+    truth_model = ManipulatorModel(cfg, tuple(truth.items()), source="truth")
+    ang = workspace_angles(cfg, int(c["poses"]), rng)
+    try:
+        meas = simulate(cfg, nominal_model(cfg.geometry, cfg.workspace).inverse_angles(ang),
+                        build_catalog(cfg).vector(truth), rng)
+    except InputError as exc:  # a pose of this manipulator does not assemble
+        return {"status": "failed", "detail": str(exc)[:200], "seed": seed}
+    return {"status": "ok", "seed": seed,
+            "methods": {m: _method_record(cfg, meas, m, truth, truth_model, spec.ang_v) for m in spec.methods}}
+
+
+def _trials(ctx, spec: Spec) -> list:
+    opt = ctx.options
+    grid = [[(a, v) for v in opt[a]] for a in AXES]
+    out = []
+    for point in _product(grid):
+        for rep in range(int(opt["repetitions"])):
+            key = (*point, ("rep", rep))
+            out.append((key, (spec, key, trial_seed(ctx.seed, key))))
+    return out
+
+
+def _product(grid):
+    if not grid:
+        yield ()
+        return
+    for head in grid[0]:
+        for rest in _product(grid[1:]):
+            yield (head, *rest)
+
+
+def _cell(records: list[dict], method: str, figure: str) -> tuple[float, float, float, int]:
+    """(median, p25, p75, failures) of a figure over the trials of one sweep point."""
+    vals = [r["methods"][method][figure] for r in records
+            if r["status"] == "ok" and r["methods"][method]["status"] != "failed"]
+    fails = len(records) - len(vals)
+    if not vals:
+        return (np.nan, np.nan, np.nan, fails)
+    v = np.array(vals, dtype=float)
+    return (float(np.median(v)), float(np.percentile(v, 25)), float(np.percentile(v, 75)), fails)
+
+
+def _grouped(records: dict) -> dict:
+    """{(scale, home, noise, poses): [records of its repetitions]}."""
+    out: dict = {}
+    for key, rec in records.items():
+        c = dict((k, v) for k, v in json.loads(key))
+        out.setdefault(tuple(c[a] for a in AXES), []).append(rec)
+    return out
+
+
+def _crossover(ctx, groups: dict) -> dict:
+    """Per noise level at N = headline_poses: the smallest error size (per home offset) at which
+    linear costs more than linear_factor x the best other method's held-out max (medians)."""
+    opt = ctx.options
+    others = [m for m in opt["methods"] if m != "linear"]
+    out = {}
+    for noise in opt["noise_mm"]:
+        for home in opt["home_offset_mm"]:
+            worse = []
+            for scale in sorted(opt["error_scale"]):
+                recs = groups.get((scale, home, noise, opt["headline_poses"]), [])
+                lin = _cell(recs, "linear", "held_out_max_deg")[0]
+                best = min((_cell(recs, m, "held_out_max_deg")[0] for m in others), default=np.nan)
+                if np.isfinite(lin) and np.isfinite(best) and lin > opt["linear_factor"] * best:
+                    worse.append(scale)
+            out[f"{noise}|{home}"] = min(worse) if worse else None
+    return out
+
+
+def _headline(ctx, cross: dict) -> str:
+    opt = ctx.options
+    parts = []
+    for noise in opt["noise_mm"]:
+        for home in opt["home_offset_mm"]:
+            s = cross[f"{noise}|{home}"]
+            what = (f"from {s:g}x tolerance" if s is not None else
+                    f"at none of {', '.join(f'{x:g}' for x in sorted(opt['error_scale']))}x tolerance")
+            parts.append(f"noise {noise:g} mm, home offsets ±{home:g} mm: {what}")
+    return (f"at N = {opt['headline_poses']}, linear identification costs more than {opt['linear_factor']:g}x "
+            "the best nonlinear method's held-out max error " + "; ".join(parts))
+
+
+def _table(ctx, groups: dict) -> str:
+    opt = ctx.options
+    rows = []
+    for point in sorted(groups):
+        recs = groups[point]
+        for m in opt["methods"]:
+            med, lo, hi, fails = _cell(recs, m, "held_out_max_deg")
+            z = _cell(recs, m, "param_error_sigma_rms")[0]
+            t = _cell(recs, m, "seconds")[0]
+            rows.append([*point, m, med, f"{lo:.3g}–{hi:.3g}", z, t, f"{fails} of {len(recs)}"])
+    return markdown_table(["error scale (× tol)", "home offsets (mm)", "noise (mm)", "N", "method",
+                           "held-out max (deg, median)", "interquartile", "param. error (σ, RMS)", "time (s)",
+                           "failed"], rows, fmt="{:.4g}")
+
+
+def _figures(ctx, report: Report, groups: dict) -> None:
+    opt = ctx.options
+    scales = np.array(sorted(opt["error_scale"]), dtype=float)
+    n, home = opt["headline_poses"], max(opt["home_offset_mm"])
+    for noise in opt["noise_mm"]:
+        def series(figure, noise=noise):
+            return {m: tuple(np.array([_cell(groups.get((s, home, noise, n), []), m, figure)[i] for s in scales])
+                             for i in range(3)) for m in opt["methods"]}
+        report.figure(f"lvn_error_noise{noise:g}.png",
+                      f"Held-out max error against error size, noise {noise:g} mm, N = {n}, home offsets ±{home:g} mm "
+                      "(median and interquartile band)",
+                      lambda p, s=series: plots.design_curves(p, scales, s("held_out_max_deg"), "held-out max (deg)",
+                                                              xlabel="error size (× tolerance)", logx=True))
+    ratio = np.array([[_cell(groups.get((s, home, noise, n), []), "linear", "held_out_max_deg")[0]
+                       / min(_cell(groups.get((s, home, noise, n), []), m, "held_out_max_deg")[0]
+                             for m in opt["methods"] if m != "linear") for s in scales] for noise in opt["noise_mm"]])
+    report.figure("lvn_crossover.png", f"Linear's held-out max over the best nonlinear method's (N = {n}, home "
+                  f"offsets ±{home:g} mm); the contour is {opt['linear_factor']:g}x",
+                  lambda p: plots.ratio_map(p, scales, np.array(opt["noise_mm"], dtype=float), ratio,
+                                            opt["linear_factor"], "error size (× tolerance)", "noise (mm)"))
+    times = {m: np.array([r["methods"][m]["seconds"] for recs in groups.values() for r in recs
+                          if r["status"] == "ok"]) for m in opt["methods"]}
+    report.figure("lvn_time.png", "Solve time per method (all trials)",
+                  lambda p: plots.bars(p, list(times), np.array([np.median(t) if len(t) else np.nan
+                                                                 for t in times.values()]), "median time (s)"))
+
+
+def _check(ctx) -> None:
+    opt = ctx.options
+    unknown = [m for m in opt["methods"] if m not in METHODS]
+    if unknown:
+        raise InputError(f"{ctx.source}: options.methods: {unknown[0]!r} is not one of {', '.join(METHODS)}")
+    if "linear" not in opt["methods"] or len(opt["methods"]) < 2:
+        raise InputError(f"{ctx.source}: options.methods: the comparison needs linear and at least one other method")
+    if opt["headline_poses"] not in opt["poses"]:
+        raise InputError(f"{ctx.source}: options.headline_poses: {opt['headline_poses']} is not among options.poses")
+
+
+def run(ctx) -> Report:
+    _check(ctx)
+    opt = ctx.options
+    cfg = ctx.config
+    cfg = dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, parameters=opt["parameters"]),
+                              tracker=dataclasses.replace(cfg.tracker, registration_estimate="fixed"))
+    drawn = tuple(build_catalog(cfg).subset(opt["errors_drawn"], where=f"{ctx.source}: options.errors_drawn"))
+    spec = Spec(cfg, drawn, tuple(opt["methods"]), workspace_angles(cfg, int(opt["validation_poses"]), ctx.rng()))
+    trials = _trials(ctx, spec)
+    records = ctx.trials(trial, trials, "linear vs nonlinear trials")
+    groups = _grouped(records)
+    report = Report(title=ctx.name)
+    failed = sum(r["status"] != "ok" for r in records.values())
+    report.text(f"## Set-up\n\n{len(trials)} trials: error sizes {opt['error_scale']} × the Table 4 tolerances of "
+                f"`{opt['errors_drawn']}`, home offsets ±{opt['home_offset_mm']} mm, noise {opt['noise_mm']} mm, "
+                f"N = {opt['poses']} poses, {opt['repetitions']} repetitions each; identified set `{opt['parameters']}`, "
+                f"the registration known; held-out: {opt['validation_poses']} poses after compensation. {failed} trials "
+                "had a pose that does not assemble and are counted as failures. Each trial's seed comes from the study "
+                "seed and its coordinates.")
+    cross = _crossover(ctx, groups)
+    report.headlines.append(_headline(ctx, cross))
+    report.text(f"**Headline.** {report.headlines[-1]}.")
+    report.text(_table(ctx, groups))
+    _figures(ctx, report, groups)
+    report.results.update({"crossover": cross, "trials": [{"key": key, **rec} for key, rec in records.items()]})
+    return report
