@@ -186,7 +186,7 @@ def ratio_map(path: Path, x: np.ndarray, y: np.ndarray, ratio: np.ndarray, level
     r = np.where(np.isfinite(ratio), ratio, np.nan)
     mesh = ax.pcolormesh(np.arange(len(x) + 1), np.arange(len(y) + 1), np.log10(r), cmap="coolwarm", shading="flat")
     fig.colorbar(mesh, ax=ax, label="log10 of the ratio")
-    if np.nanmin(r) < level < np.nanmax(r):
+    if min(r.shape) >= 2 and np.nanmin(r) < level < np.nanmax(r):
         ax.contour(np.arange(len(x)) + 0.5, np.arange(len(y)) + 0.5, r, levels=[level], colors="k", linewidths=1.2)
     for i in range(len(y)):
         for j in range(len(x)):

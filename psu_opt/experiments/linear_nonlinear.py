@@ -265,5 +265,5 @@ def run(ctx) -> Report:
     report.text(f"**Headline.** {report.headlines[-1]}.")
     report.text(_table(ctx, groups))
     _figures(ctx, report, groups)
-    report.results.update({"crossover": cross, "trials": [{"key": key, **rec} for key, rec in records.items()]})
+    report.results.update({"crossover": cross, "trials": [{"key": json.loads(key), **rec} for key, rec in records.items()]})
     return report

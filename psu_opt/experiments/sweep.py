@@ -129,8 +129,9 @@ def _dask(scheduler, fn: Callable, todo):
     if own:
         try:
             client = Client(scheduler, timeout="20s")
-        except (OSError, TimeoutError) as exc:
-            raise InputError(f"--scheduler: cannot reach the Dask scheduler at {scheduler} ({exc})") from None
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise InputError(f"--scheduler: cannot reach the Dask scheduler at {scheduler} "
+                             f"({' '.join(str(exc).split())[:160]})") from None
     try:
         futures = {client.submit(_call, fn, payload, pure=False): key for key, payload in todo}
         for f in dask_completed(list(futures)):

@@ -1,0 +1,167 @@
+"""The sweep engine: the same records on every backend, resume after a kill, and the
+linear-versus-nonlinear ordering it exists to measure."""
+
+import dataclasses
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from psu_opt.config import load_config
+from psu_opt.errors.catalog import build_catalog
+from psu_opt.experiments.calibration import workspace_angles
+from psu_opt.experiments.linear_nonlinear import Spec, trial
+from psu_opt.experiments.sweep import Engine, read_stream, run_trials, trial_seed
+from tests.conftest import PAPER_CONFIG, ROOT
+
+
+def _spec(methods=("linear", "nonlinear")):
+    cfg = load_config(PAPER_CONFIG)
+    cfg = dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, parameters="paper-26"),
+                              tracker=dataclasses.replace(cfg.tracker, registration_estimate="fixed"))
+    drawn = tuple(build_catalog(cfg).subset("paper-26"))
+    return Spec(cfg, drawn, tuple(methods), workspace_angles(cfg, 30, np.random.default_rng(0)))
+
+
+def _trials(spec, scales=(0.5, 5.0), reps=2):
+    out = []
+    for s in scales:
+        for rep in range(reps):
+            key = (("error_scale", s), ("home_offset_mm", 0.0), ("noise_mm", 0.015), ("poses", 30), ("rep", rep))
+            out.append((key, (spec, key, trial_seed(7, key))))
+    return out
+
+
+def _without_times(records):
+    """Records with the solve times removed (they differ run to run)."""
+    def strip(x):
+        if isinstance(x, dict):
+            return {k: strip(v) for k, v in x.items() if k != "seconds"}
+        return x
+    return {k: strip(v) for k, v in records.items()}
+
+
+def test_trial_seeds_depend_on_the_coordinates_only():
+    a = (("error_scale", 1.0), ("rep", 0))
+    assert trial_seed(3, a) == trial_seed(3, tuple(a)) and trial_seed(3, a) != trial_seed(4, a)
+    assert trial_seed(3, a) != trial_seed(3, (("error_scale", 1.0), ("rep", 1)))
+    assert 0 <= trial_seed(3, a) < 2 ** 63
+
+
+def test_the_same_records_with_one_worker_two_workers_and_a_dask_cluster():
+    distributed = pytest.importorskip("distributed")
+    spec = _spec()
+    trials = _trials(spec)
+    one = run_trials(Engine(progress=False), trial, trials)
+    two = run_trials(Engine(workers=2, progress=False), trial, list(reversed(trials)))
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        with distributed.Client(cluster) as client:
+            dask = run_trials(Engine(scheduler=client, progress=False), trial, trials)
+    assert sorted(one) == sorted(two) == sorted(dask) and len(one) == len(trials)
+    assert _without_times(one) == _without_times(two) == _without_times(dask)
+    assert all(r["status"] == "ok" for r in one.values())
+
+
+_CALLS = []
+
+
+def _counted(payload):
+    _CALLS.append(payload)
+    if payload == "boom":
+        raise KeyboardInterrupt  # the run is stopped here
+    return {"value": payload * 2}
+
+
+def test_a_stopped_sweep_resumes_without_redoing_finished_trials(tmp_path):
+    stream = tmp_path / "trials.jsonl"
+    items = [((("k", i),), i) for i in range(6)]
+    stopped = items[:3] + [((("k", 99),), "boom")] + items[3:]
+    with pytest.raises(KeyboardInterrupt):
+        run_trials(Engine(stream=stream, progress=False), _counted, stopped)
+    assert len(read_stream(stream)) == 3
+    # A kill mid-write leaves a torn last line; it is ignored.
+    with open(stream, "a") as f:
+        f.write('{"key": [["k", 4]], "rec')
+    _CALLS.clear()
+    resumed = run_trials(Engine(stream=stream, progress=False), _counted, items)
+    assert _CALLS == [3, 4, 5]
+    assert resumed == run_trials(Engine(progress=False), _counted, items)
+
+
+def test_a_killed_run_resumes_to_the_records_of_an_uninterrupted_one(tmp_path):
+    exp = tmp_path / "lvn.yaml"
+    exp.write_text(yaml.safe_dump({
+        "kind": "linear_vs_nonlinear", "config": str(PAPER_CONFIG), "seed": 2,
+        "options": {"error_scale": [0.5, 5.0], "home_offset_mm": [0.0], "noise_mm": [0.015], "poses": [30],
+                    "repetitions": 2, "methods": ["linear", "iterated"], "validation_poses": 30,
+                    "headline_poses": 30}}))
+    out = tmp_path / "out"
+    trials_dir = tmp_path / ".out.psu_opt_trials"
+    cmd = [sys.executable, "-m", "psu_opt", "run", str(exp), "--out", str(out), "-q"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        files = list(trials_dir.glob("*.jsonl")) if trials_dir.exists() else []
+        if files and len(read_stream(files[0])) >= 1:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not out.exists()
+    finished = read_stream(files[0])
+    assert 1 <= len(finished) < 4, len(finished)
+    assert subprocess.run(cmd, cwd=ROOT, capture_output=True).returncode == 0
+    assert not trials_dir.exists()  # removed once the output is written
+    resumed = {json.dumps(t["key"], sort_keys=True): t for t in json.loads((out / "results.json").read_text())["trials"]}
+    for key, rec in finished.items():  # the finished trials were kept, not redone: same times too
+        assert resumed[key]["methods"] == rec["methods"]
+    whole = tmp_path / "whole"
+    assert subprocess.run(cmd[:-3] + ["--out", str(whole), "-q"], cwd=ROOT, capture_output=True).returncode == 0
+    again = {json.dumps(t["key"], sort_keys=True): t for t in json.loads((whole / "results.json").read_text())["trials"]}
+    assert _without_times(resumed) == _without_times(again)
+
+
+def test_nonlinear_beats_one_shot_linear_at_mm_errors_and_they_agree_at_small_ones():
+    spec = dataclasses.replace(_spec(("linear", "nonlinear")))
+    spec = dataclasses.replace(spec, config=dataclasses.replace(spec.config))
+    big = trial((spec, (("error_scale", 1.0), ("home_offset_mm", 3.0), ("noise_mm", 0.002), ("poses", 54)), 11))
+    small = trial((spec, (("error_scale", 0.1), ("home_offset_mm", 0.0), ("noise_mm", 0.002), ("poses", 54)), 12))
+    b, s = big["methods"], small["methods"]
+    factor = b["linear"]["held_out_max_deg"] / b["nonlinear"]["held_out_max_deg"]
+    print(f"mm-scale errors, 0.002 mm noise: linear {b['linear']['held_out_max_deg']:.3g} deg, nonlinear "
+          f"{b['nonlinear']['held_out_max_deg']:.3g} deg: nonlinear better by {factor:.3g}x; at 0.1x tolerance: "
+          f"{s['linear']['held_out_max_deg']:.3g} against {s['nonlinear']['held_out_max_deg']:.3g} deg")
+    assert factor > 5
+    assert b["nonlinear"]["param_error_sigma_rms"] < 3
+    # At small errors the two agree within the noise: each within 2x of the other, both at the floor the
+    # nonlinear fit reaches at mm-scale errors (the noise's own share).
+    ratio = s["linear"]["held_out_max_deg"] / s["nonlinear"]["held_out_max_deg"]
+    assert 0.5 < ratio < 2
+    assert max(s["linear"]["held_out_max_deg"], s["nonlinear"]["held_out_max_deg"]) < 2 * b["nonlinear"]["held_out_max_deg"]
+    assert s["linear"]["param_error_sigma_rms"] < 3 and s["nonlinear"]["param_error_sigma_rms"] < 3
+
+
+def test_run_takes_workers_or_a_scheduler_and_refuses_a_bad_one(tmp_path, capsys):
+    from psu_opt.cli import main
+
+    exp = tmp_path / "lvn.yaml"
+    exp.write_text(yaml.safe_dump({
+        "kind": "linear_vs_nonlinear", "config": str(PAPER_CONFIG),
+        "options": {"error_scale": [1.0], "home_offset_mm": [0.0], "noise_mm": [0.015], "poses": [30],
+                    "repetitions": 2, "methods": ["linear", "iterated"], "validation_poses": 20,
+                    "headline_poses": 30}}))
+    assert main(["run", str(exp), "--out", str(tmp_path / "a"), "--workers", "2", "-q"]) == 0
+    assert main(["run", str(exp), "--out", str(tmp_path / "b"), "-q"]) == 0
+    a, b = (json.loads((tmp_path / d / "results.json").read_text())["trials"] for d in "ab")
+    assert _without_times({json.dumps(t["key"]): t for t in a}) == _without_times({json.dumps(t["key"]): t for t in b})
+    capsys.readouterr()
+    assert main(["run", str(exp), "--out", str(tmp_path / "c"), "--scheduler", "bogus://nowhere", "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--scheduler: cannot reach the Dask scheduler at bogus://nowhere" in err
+    assert main(["run", str(exp), "--out", str(tmp_path / "d"), "--workers", "0", "-q"]) == 2
+    assert "--workers: expected a positive integer" in capsys.readouterr().err
