@@ -192,13 +192,40 @@ def _solve(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev: Evaluati
         x, ev, (solver.status, solver.success, solver.iterations) = _gauss_newton(pr, base, x, ev,
                                                                                   opts.max_iterations, prior)
         return x, ev
+    fast = _fast_path(pr, base, x, ev, prior, solver)
+    if fast is not None:
+        return fast
     out = solve_nonlinear(pr, base, x, ev.z, opts.bound_multiple, prior)
+    solver.route = "ipopt"
     solver.status, solver.success, solver.iterations = out.status, out.success, out.iterations
     solver.ipopt_seconds, solver.bound_multiple = out.seconds, opts.bound_multiple
     solver.at_bound = [idf.base[i] for i in out.at_bound]
     if not out.success:
         log.warning("IPOPT did not converge: %s", out.status)
     return out.x, pr.evaluate(_expand(out.x, base, pr), z0=ev.z)
+
+
+def _fast_path(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev: Evaluation, prior: float,
+               solver: SolverStatus):
+    """The nonlinear fit by Gauss-Newton/LM with the exact Jacobian, kept where no bound and no robust
+    weight is active at its solution (there it is also the bounded problem's optimum); else None,
+    with the reason in ``solver.ipopt_because``, and IPOPT solves it."""
+    opts = pr.config.identification
+    if opts.robust_loss != "none":
+        solver.ipopt_because = f"robust loss {opts.robust_loss}"
+        return None
+    xg, evg, (status, ok, k) = _gauss_newton(pr, base, x, ev, opts.max_iterations, prior)
+    if not ok:
+        solver.ipopt_because = f"Gauss-Newton: {status}"
+        return None
+    outside = np.flatnonzero(np.abs(xg) >= opts.bound_multiple * (1 - 1e-6))
+    if len(outside):
+        solver.ipopt_because = f"a bound is active ({len(outside)} parameter(s) at +/-{opts.bound_multiple:g} tolerances)"
+        return None
+    solver.route, solver.ipopt_because = "gauss-newton", None
+    solver.status, solver.success, solver.iterations = "converged (Gauss-Newton, no bound active)", True, k
+    solver.bound_multiple, solver.at_bound = opts.bound_multiple, []
+    return xg, evg
 
 
 def _enough_rows(pr: CalibrationProblem) -> CalibrationProblem:

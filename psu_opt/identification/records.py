@@ -36,6 +36,10 @@ class SolverStatus:
     #: The tolerance prior (iterated and nonlinear): its weight lambda, x ~ N(0, I / lambda) in
     #: tolerance units, chosen by the evidence; None without a prior.
     prior_weight: float | None = None
+    #: Nonlinear only: the route that gave the solution: "gauss-newton" (the fast path: no bound
+    #: and no robust weight active at its solution) or "ipopt"; and why IPOPT was needed.
+    route: str | None = None
+    ipopt_because: str | None = None
 
     def to_dict(self) -> dict:
         return _without_none(dataclasses.asdict(self))
