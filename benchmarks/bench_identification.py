@@ -6,8 +6,12 @@ Case: 54 workspace poses, 3 targets, tracker noise 0.015 mm, every base paramete
 given an error of about three tolerances. Figures:
 - ``psu-opt calibrate`` wall time in a fresh process (imports, model build, identification, file);
 - in-process identification times and iterations per method;
-- the peer: scipy least_squares (Levenberg-Marquardt, finite-difference Jacobian) on the same
-  whitened residual and base set, from the same warm start, in the same process.
+- the peers, on the same whitened residual and base set, from the same warm start, in the same
+  process: scipy least_squares (Levenberg-Marquardt) with a finite-difference Jacobian, and --
+  the strongest fair one -- with the project's own exact Jacobian callable, the same tolerance on
+  the step (1e-11), against the fit's own Gauss-Newton/LM core on plain least squares.
+
+``figures()`` returns the rows of ``python -m benchmarks``.
 """
 
 from __future__ import annotations
@@ -31,11 +35,9 @@ from psu_opt.identification.problem import identification_scales
 from psu_opt.measurement import simulate, write_measurements
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--poses", type=int, default=54)
-    ap.add_argument("--set", default="full")
-    args = ap.parse_args()
+def figures(poses: int = 54, set_name: str = "full", verbose: bool = False) -> list[tuple[str, float, dict]]:
+    """[(figure, ours in s, {peer: s})] for the benchmark table."""
+    args = argparse.Namespace(poses=poses, set=set_name)
     cfg, kin, R, rng = paper_case(args.poses, seed=1)
     cat = build_catalog(cfg)
     d = kin.inverse(R)
@@ -84,6 +86,28 @@ def main() -> None:
     sol = least_squares(residual, x0, method="lm", x_scale=1.0)
     t_peer = time.perf_counter() - t
 
+    # The strongest fair peer: the same residual and exact Jacobian callables, the same closing
+    # start, the same step tolerance, plain least squares, against the fit's own core.
+    from psu_opt.identification.calibrate import STEP_TOL, _closing_start, _expand, _gauss_newton
+
+    xs, evs = _closing_start(pr, bidx, x0, ev0)
+    t = time.perf_counter()
+    x_ours, ev_ours, (st, ok, k_ours) = _gauss_newton(pr, bidx, xs, evs, 200)
+    t_core = time.perf_counter() - t
+    last = {"x": None, "ev": evs}
+
+    def ev_at(x):
+        if last["x"] is None or not np.array_equal(last["x"], x):
+            last["x"], last["ev"] = x.copy(), pr.evaluate(_expand(x, bidx, pr), z0=last["ev"].z, check=False)
+        return last["ev"]
+
+    t = time.perf_counter()
+    exact = least_squares(lambda x: np.nan_to_num(ev_at(x).r, nan=1e6),
+                          xs, jac=lambda x: pr.jacobian(_expand(x, bidx, pr), ev_at(x))[:, bidx] * pr.tol[bidx],
+                          method="lm", xtol=STEP_TOL, ftol=1e-15, gtol=1e-15)
+    t_exact = time.perf_counter() - t
+    agree = float(np.linalg.norm(exact.x - x_ours) / np.linalg.norm(x_ours))
+
     def err(values):
         return max(abs(values[n] - given[n]) / fits["nonlinear"].std[n] for n in base)
 
@@ -99,6 +123,23 @@ def main() -> None:
     print(f"scipy least_squares (lm, FD): {t_peer:.3f} s, {sol.nfev} residual evaluations, status {sol.status}, "
           f"worst |error|/sigma {err(peer_values):.2f}, chi2 {2 * sol.cost:.6g} (unbounded)")
     print(f"ratio peer / nonlinear: {t_peer / wall['nonlinear']:.1f}x; peer / iterated: {t_peer / wall['iterated']:.1f}x")
+    print(f"core, plain least squares from the same start: ours (Gauss-Newton/LM, exact Jacobian) {t_core:.3f} s, "
+          f"{k_ours} iterations, {st}; scipy lm with the same exact Jacobian {t_exact:.3f} s, {exact.nfev} residual and "
+          f"{exact.njev} Jacobian evaluations; optima differ by {agree:.1e} relative; peer / ours {t_exact / t_core:.2f}x")
+    out = [(f"identify, default nonlinear fit ({args.poses} poses, set {args.set}), in process", wall["nonlinear"],
+            {"scipy lm, FD Jacobian": t_peer, "scipy lm, exact Jacobian (core only)": t_exact}),
+           (f"least-squares core, exact Jacobian, same start ({args.poses} poses)", t_core,
+            {"scipy lm, exact Jacobian": t_exact}),
+           ("psu-opt calibrate, fresh process (imports included)", t_cli, {})]
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--poses", type=int, default=54)
+    ap.add_argument("--set", default="full")
+    args = ap.parse_args()
+    figures(args.poses, args.set)
 
 
 if __name__ == "__main__":

@@ -85,12 +85,15 @@ def _method_record(cfg: Config, meas, label: str, truth: dict, truth_model, ang_
     try:
         fit = identify(cfg_m, meas, method)
     except InputError as exc:
-        return {"status": "failed", "detail": str(exc)[:200], "seconds": time.perf_counter() - t0}
+        return {"status": "failed", "detail": f"identification: {str(exc)[:200]}", "seconds": time.perf_counter() - t0}
     seconds = time.perf_counter() - t0
     base = fit.identifiability.base
     rec = fit.identifiability.absorbed_truth(truth)
     z = np.array([(fit.values[b] - rec[b]) / fit.std[b] for b in base if fit.std[b] > 0])
-    held = compensation_errors(truth_model, fit.model, ang_v)
+    try:
+        held = compensation_errors(truth_model, fit.model, ang_v)
+    except InputError as exc:  # the model's commands take the true machine where it does not assemble
+        return {"status": "failed", "detail": f"compensation: {str(exc)[:200]}", "seconds": seconds}
     return {"status": "converged" if fit.verdict.converged else "not converged", "solver": fit.solver.status,
             "param_error_sigma_rms": float(np.sqrt(np.mean(z ** 2))) if len(z) else float("nan"),
             "held_out_max_deg": held.geodesic_max_deg, "held_out_rms_deg": held.geodesic_rms_deg,
@@ -185,7 +188,7 @@ def _headline(ctx, cross: dict) -> str:
                     f"at none of {', '.join(f'{x:g}' for x in sorted(opt['error_scale']))}x tolerance")
             parts.append(f"noise {noise:g} mm, home offsets ±{home:g} mm: {what}")
     return (f"at N = {opt['headline_poses']}, linear identification costs more than {opt['linear_factor']:g}x "
-            "the best nonlinear method's held-out max error " + "; ".join(parts))
+            "the best nonlinear method's held-out max error: " + "; ".join(parts))
 
 
 def _table(ctx, groups: dict) -> str:
