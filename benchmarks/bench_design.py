@@ -64,6 +64,18 @@ def case(cfg, K: int, n: int, use_cvxpy: bool) -> dict:
     return out
 
 
+def figures() -> list[tuple[str, float, dict]]:
+    """[(figure, ours in s, {peer: s})] for the benchmark table: the full set at 2,000 candidates."""
+    base = load_config(CONFIG)
+    cfg = dataclasses.replace(base, identification=dataclasses.replace(base.identification, parameters="full"))
+    with threadpool_limits(1):
+        c = case(cfg, 2000, 54, False)
+    total = c["candidates_s"] + c["whiten_s"] + c["ours_s"] + c["round_s"]
+    return [(f"D-optimal design, full set (r = {c['r']}), 2,000 candidates, to a {TARGET_EFFICIENCY:.1%} certificate",
+             c["ours_s"], {"multiplicative weights, same certificate": c["peer_s"]}),
+            ("plan: candidates to 54 certified poses (D, full set, 2,000 candidates)", total, {})]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--candidates", type=int, nargs="+", default=[100, 300, 1000, 2000])

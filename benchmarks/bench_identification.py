@@ -8,8 +8,8 @@ given an error of about three tolerances. Figures:
 - in-process identification times and iterations per method;
 - the peers, on the same whitened residual and base set, from the same warm start, in the same
   process: scipy least_squares (Levenberg-Marquardt) with a finite-difference Jacobian, and --
-  the strongest fair one -- with the project's own exact Jacobian callable, the same tolerance on
-  the step (1e-11), against the fit's own Gauss-Newton/LM core on plain least squares.
+  the strongest fair one -- with the project's own exact Jacobian callable, the same tolerances
+  (step 1e-11, relative decrease 1e-15), against the fit's own Gauss-Newton/LM core on plain least squares.
 
 ``figures()`` returns the rows of ``python -m benchmarks``.
 """
@@ -88,7 +88,7 @@ def figures(poses: int = 54, set_name: str = "full", verbose: bool = False) -> l
 
     # The strongest fair peer: the same residual and exact Jacobian callables, the same closing
     # start, the same step tolerance, plain least squares, against the fit's own core.
-    from psu_opt.identification.calibrate import STEP_TOL, _closing_start, _expand, _gauss_newton
+    from psu_opt.identification.calibrate import DECREMENT_TOL, STEP_TOL, _closing_start, _expand, _gauss_newton
 
     xs, evs = _closing_start(pr, bidx, x0, ev0)
     t = time.perf_counter()
@@ -104,9 +104,10 @@ def figures(poses: int = 54, set_name: str = "full", verbose: bool = False) -> l
     t = time.perf_counter()
     exact = least_squares(lambda x: np.nan_to_num(ev_at(x).r, nan=1e6),
                           xs, jac=lambda x: pr.jacobian(_expand(x, bidx, pr), ev_at(x))[:, bidx] * pr.tol[bidx],
-                          method="lm", xtol=STEP_TOL, ftol=1e-15, gtol=1e-15)
+                          method="lm", xtol=STEP_TOL, ftol=DECREMENT_TOL, gtol=1e-15)
     t_exact = time.perf_counter() - t
     agree = float(np.linalg.norm(exact.x - x_ours) / np.linalg.norm(x_ours))
+    cost_ours, cost_peer = float(ev_ours.r @ ev_ours.r), float(2 * exact.cost)
 
     def err(values):
         return max(abs(values[n] - given[n]) / fits["nonlinear"].std[n] for n in base)
@@ -125,7 +126,9 @@ def figures(poses: int = 54, set_name: str = "full", verbose: bool = False) -> l
     print(f"ratio peer / nonlinear: {t_peer / wall['nonlinear']:.1f}x; peer / iterated: {t_peer / wall['iterated']:.1f}x")
     print(f"core, plain least squares from the same start: ours (Gauss-Newton/LM, exact Jacobian) {t_core:.3f} s, "
           f"{k_ours} iterations, {st}; scipy lm with the same exact Jacobian {t_exact:.3f} s, {exact.nfev} residual and "
-          f"{exact.njev} Jacobian evaluations; optima differ by {agree:.1e} relative; peer / ours {t_exact / t_core:.2f}x")
+          f"{exact.njev} Jacobian evaluations; the optima's costs differ by {abs(cost_ours - cost_peer) / cost_peer:.1e} "
+          f"relative (ours {cost_ours:.12g}, peer {cost_peer:.12g}) and their parameters by {agree:.1e} (the poorly "
+          f"determined directions at round-off); peer / ours {t_exact / t_core:.2f}x")
     out = [(f"identify, default nonlinear fit ({args.poses} poses, set {args.set}), in process", wall["nonlinear"],
             {"scipy lm, FD Jacobian": t_peer, "scipy lm, exact Jacobian (core only)": t_exact}),
            (f"least-squares core, exact Jacobian, same start ({args.poses} poses)", t_core,

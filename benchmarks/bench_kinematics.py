@@ -23,11 +23,9 @@ def best_of(f, repeats=3):
     return best, out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--n", type=int, default=10_000)
-    ap.add_argument("--loop-n", type=int, default=1_000)
-    args = ap.parse_args()
+def figures(n: int = 10_000, loop_n: int = 1_000, verbose: bool = True) -> list[tuple[str, float, dict]]:
+    """[(figure, ours in s, {peer: s})] for the benchmark table (per 10,000 poses)."""
+    args = argparse.Namespace(n=n, loop_n=loop_n)
     cfg, kin, R, rng = paper_case(args.n)
     r9 = R.reshape(-1, 9)
     kin.inverse(R), kin.forward(kin.inverse(R[:10]))  # build the maps once
@@ -56,6 +54,19 @@ def main() -> None:
           f"(max round-trip error {err:.2e} rad)")
     print(f"forward kinematics, Python loop over fk_step: {fk_loop_rate:,.0f} poses/s "
           f"(batched is {fk_rate / fk_loop_rate:.0f}x faster)")
+    per = 10_000
+    return [("inverse kinematics, 10,000 poses (CasADi map)", per / ik_rate,
+             {"Python loop over the same Function": per / ik_loop_rate}),
+            ("forward kinematics, 10,000 poses (batched Newton)", per / fk_rate,
+             {"Python loop over the same Newton step": per / fk_loop_rate})]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=10_000)
+    ap.add_argument("--loop-n", type=int, default=1_000)
+    args = ap.parse_args()
+    figures(args.n, args.loop_n)
 
 
 if __name__ == "__main__":

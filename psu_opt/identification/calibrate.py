@@ -58,6 +58,10 @@ PRIOR_PASSES = 3
 POOR_SHOWN = 3
 #: The iterated solve stops when the largest scaled step falls below this.
 STEP_TOL = 1e-11
+#: Gauss-Newton also stops when its predicted decrease of the cost, -g.step, is below this
+#: fraction of the cost: the cost is then at round-off, and further steps only move the parameters
+#: the data barely see by round-off (scipy's ftol, at the same value in the benchmark's peer).
+DECREMENT_TOL = 1e-15
 
 
 @dataclass
@@ -417,9 +421,10 @@ def _gauss_newton(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev: E
             lam = max(10 * lam, 1e-6)
             if lam > 1e8:
                 return x, ev, ("no descent", False, k)
+        decrement = -float(g @ step)
         x, ev, cost = x + step, trial, new_cost
         lam = lam / 10 if lam > 1e-9 else 0.0
-        if np.abs(step).max() < STEP_TOL * max(1.0, np.abs(x).max()):
+        if np.abs(step).max() < STEP_TOL * max(1.0, np.abs(x).max()) or decrement <= DECREMENT_TOL * cost:
             status = "converged"
             break
     return x, ev, (status, status == "converged", k)
