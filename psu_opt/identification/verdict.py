@@ -18,7 +18,7 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import chdtri  # scipy.stats' chi2.ppf, without its 0.6 s import
 
 from psu_opt.exceptions import InputError
 from psu_opt.identification.problem import CalibrationProblem
@@ -98,7 +98,7 @@ def judge(result, n_readings: int) -> Verdict:
         warnings.append(f"the {result.method} solve did not converge ({sv.status}, {sv.iterations} iterations); "
                         "its values are the last iterate")
     if r.dof >= 1:
-        lo, hi = chi2.ppf([CHI2_TAIL / 2, 1 - CHI2_TAIL / 2], r.dof) / r.dof
+        lo, hi = chdtri(r.dof, np.array([1 - CHI2_TAIL / 2, CHI2_TAIL / 2])) / r.dof
         if not lo <= r.chi2_per_dof <= hi:
             ratio = float(np.sqrt(r.chi2_per_dof))
             cause = ("the stated noise is too small for these data, or the model misses an effect (an error "
