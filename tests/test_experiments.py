@@ -142,3 +142,13 @@ def test_paper_data_reads_any_measurement_file(tmp_path, kind):
     assert held["geodesic_max_deg"] < 0.1 * res["summary"]["before (measured)"]["geodesic_max_deg"]
     assert "paper after" not in text and f"12 poses of {kind} data" in text
     assert len(res["verdicts"]) == 13
+
+
+def test_the_verification_sentence_follows_the_computed_deviation():
+    """The comparison with the paper's 'around 1e-3' is computed, not fixed prose."""
+    from psu_opt.experiments.verify import _deviation_text
+
+    assert "close to the paper's 'around 1e-3'" in _deviation_text(1.2e-3, 75.0)
+    far = _deviation_text(1.54e-2, 75.0)
+    assert "15 times the paper's 'around 1e-3'" in far and "not consistent" in far
+    assert "0.013 for Δh" in far

@@ -75,17 +75,30 @@ def _read_poses(ctx) -> tuple[np.ndarray, list[str]]:
     return poses, names_p
 
 
+def _horizontal_reach_mm(kin, angles_rad: np.ndarray) -> np.ndarray:
+    """Per pose, the largest horizontal distance from a slider's rail to its U joint (mm)."""
+    from psu_opt.kinematics.model import limb_points
+
+    g = kin.geometry
+    b, a0 = limb_points(g)
+    R = kin.rotations(angles_rad)
+    A = (g.h_mm * np.array([0, 0, 1.0]) + g.h0_mm * R[:, :, 2])[:, None, :] + np.einsum("kij,lj->kli", R, a0)
+    return np.max(np.hypot(A[:, :, 0] - b[:, 0], A[:, :, 1] - b[:, 1]), axis=1)
+
+
 def _paper_poses(kin, paper_deg: list, poses: np.ndarray, names_p: list[str]) -> tuple[np.ndarray, str]:
     """The paper's Table 2 poses, checked for reachability: (reachable flags, text)."""
     paper = np.radians(np.array(paper_deg, dtype=float))
     reach = kin.reachable(kin.rotations(paper))
-    lines = [f"- ({', '.join(f'{v:g}' for v in np.degrees(p))}) deg: {'reachable' if r else 'UNREACHABLE with the Table 3 geometry'}"
-             for p, r in zip(paper, reach)]
-    text = ("## Verification poses\n\nThe paper's Table 2 poses:\n\n" + "\n".join(lines) +
-            "\n\nAt torsion 120 or 240 deg each U joint lies about 327 mm horizontally from its slider, "
-            "beyond the 280 mm legs, so those poses cannot be the ones the paper used with Table 3. "
-            "This study uses " + ", ".join(f"{n} = ({', '.join(f'{v:g}' for v in np.degrees(p))})"
-                                              for n, p in zip(names_p, poses)) + " deg.")
+    far = _horizontal_reach_mm(kin, paper)
+    lines = [f"- ({', '.join(f'{v:g}' for v in np.degrees(p))}) deg: "
+             + ("reachable" if r else f"UNREACHABLE with the Table 3 geometry: a U joint lies {h:.0f} mm "
+                f"horizontally from its slider's rail, beyond the {kin.geometry.l_mm:g} mm legs")
+             for p, r, h in zip(paper, reach, far)]
+    why = ("" if reach.all() else " The unreachable ones cannot be the poses the paper used with Table 3.")
+    text = ("## Verification poses\n\nThe paper's Table 2 poses:\n\n" + "\n".join(lines) + "\n\n" + why.strip() +
+            " This study uses " + ", ".join(f"{n} = ({', '.join(f'{v:g}' for v in np.degrees(p))})"
+                                               for n, p in zip(names_p, poses)) + " deg.")
     return reach, text
 
 
@@ -124,10 +137,20 @@ def _comparison_report(report: Report, cat, checks: dict[str, _ErrorCheck], name
                                 "‖δα‖ exact", "‖δα‖ linear", "dev α"], rows, fmt="{:.4g}"))
 
 
-def _deviation_text(rel: float) -> str:
+#: The paper's statement of the relative deviation of the linear model at its poses.
+PAPER_RELATIVE_DEVIATION = 1e-3
+
+
+def _deviation_text(rel: float, h0_mm: float) -> str:
+    ratio = rel / PAPER_RELATIVE_DEVIATION
+    if 1 / 3 <= ratio <= 3:
+        against = f"close to the paper's 'around 1e-3' at its poses ({ratio:.2g} times it)"
+    else:
+        against = (f"{ratio:.2g} times the paper's 'around 1e-3' at its poses, so not consistent with it "
+                   "(measured at this study's poses, listed above, not necessarily the paper's)")
     return (f"Largest orientation deviation relative to the error's largest orientation effect: {rel:.2e}. "
-            "It is second order, of the size of the error over its lever arm (1 mm over h0 = 75 mm "
-            "is 1.3e-2 for Δh and Δh0), consistent with the paper's 'around 1e-3' at its poses.")
+            f"It is second order, of the size of the error over its lever arm (1 mm over h0 = {h0_mm:g} mm "
+            f"is {1 / h0_mm:.2g} for Δh and Δh0); it is {against}.")
 
 
 def _convergence(cat, chain, at: _Poses, errs: list[str], scales: np.ndarray) -> np.ndarray:
@@ -190,7 +213,7 @@ def run(ctx) -> Report:
     # Relative to each error's largest effect over the poses, so that a pose where an error
     # happens to do almost nothing does not inflate the figure.
     rel = max(c.relative_orientation_deviation for c in checks.values())
-    report.text(_deviation_text(rel))
+    report.text(_deviation_text(rel, cfg.geometry.h0_mm))
     table = {name: c.to_dict(cat.entry(name)) for name, c in checks.items()}
     report.figure("fig5_comparison.png", "Exact chain against linear model per error and pose (Fig. 5)",
                   lambda p: plots.verification_bars(p, table, names_p))
