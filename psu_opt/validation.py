@@ -148,6 +148,52 @@ def leave_one_out(config, meas, names, method: str = "iterated", progress=None) 
                            predicted_deg=angles_deg_for_output(angles_from_matrix_np(predicted)), fits=[full] + fits)
 
 
+@dataclass
+class NestedValidation:
+    """Nested leave-one-pose-out: for each held-out pose, the parameter set an inner leave-one-out
+    on the other poses chose, and that set's prediction of the held-out pose."""
+
+    held_out: PoseErrors
+    #: Per outer fold, the index of the chosen candidate set, and the inner scores of every set.
+    chosen: list[int]
+    inner_scores: np.ndarray
+
+
+def nested_leave_one_out(config, meas, candidates: list, method: str = "iterated", progress=None) -> NestedValidation:
+    """Choose among ``candidates`` (parameter sets) by leave-one-pose-out *inside* each outer fold,
+    and score the choice on the pose that fold holds out: the selection never sees that pose.
+
+    The inner criterion is the held-out maximum geodesic error. A fit on the poses without {k, j}
+    serves outer fold k's inner fold j and outer fold j's inner fold k alike, so each is done once."""
+    P = meas.n_poses
+    cache: dict = {}
+
+    def model(si: int, out: frozenset):
+        if (si, out) not in cache:
+            keep = np.array([j for j in range(P) if j not in out])
+            cache[si, out] = identify(config, meas.subset(keep), method, candidates[si]).model
+        return cache[si, out]
+
+    def error(si: int, out: frozenset, j: int) -> float:
+        m = model(si, out)
+        R = measured_rotations(config, meas.subset(np.array([j])), m)
+        return float(pose_errors(R, predict_rotations(m, meas.d_mm[j:j + 1])).geodesic_deg[0])
+
+    scores = np.zeros((P, len(candidates)))
+    predicted, R_meas, chosen = np.zeros((P, 3, 3)), np.zeros((P, 3, 3)), []
+    for k in range(P):
+        for si in range(len(candidates)):
+            scores[k, si] = max(error(si, frozenset((k, j)), j) for j in range(P) if j != k)
+        best = int(np.argmin(scores[k]))
+        chosen.append(best)
+        m = model(best, frozenset((k,)))
+        predicted[k] = predict_rotations(m, meas.d_mm[k:k + 1])[0]
+        R_meas[k] = measured_rotations(config, meas.subset(np.array([k])), m)[0]
+        if progress is not None:
+            progress()
+    return NestedValidation(pose_errors(R_meas, predicted), chosen, scores)
+
+
 # ---- new measurements against a model (psu-opt validate) ----------------------------------------
 
 @dataclass

@@ -152,3 +152,35 @@ def test_the_verification_sentence_follows_the_computed_deviation():
     far = _deviation_text(1.54e-2, 75.0)
     assert "15 times the paper's 'around 1e-3'" in far and "not consistent" in far
     assert "0.013 for Δh" in far
+
+
+def test_nested_leave_one_out_with_one_candidate_is_plain_leave_one_out():
+    """With nothing to choose, the nested procedure must reduce to leave-one-pose-out itself."""
+    from psu_opt.config import load_config
+    from psu_opt.experiments.compensation import read_orientation_data
+    from psu_opt.validation import leave_one_out, nested_leave_one_out
+
+    cfg = load_config(ROOT / "configs" / "paper_3psu_s_table6.yaml")
+    meas, _, _ = read_orientation_data(ROOT / "experiments" / "paper_table6.csv", cfg)
+    names = ["frame_a", "frame_b", "frame_g", "dd_1", "dd_2", "dd_3"]
+    nested = nested_leave_one_out(cfg, meas, [names], "iterated")
+    plain = leave_one_out(cfg, meas, names, "iterated")
+    assert nested.chosen == [0] * meas.n_poses
+    assert np.allclose(nested.held_out.geodesic_deg, plain.held_out.geodesic_deg, atol=1e-9)
+
+
+def test_the_nested_sentences_follow_the_numbers():
+    from types import SimpleNamespace
+
+    from psu_opt.experiments.compensation import _nested_text
+
+    ctx = SimpleNamespace(options={"compare": [["a"], ["b"]]})
+    held = SimpleNamespace(geodesic_max_deg=0.3, geodesic_rms_deg=0.2)
+    compare = [["a", 1, 1, 0, 0, 0.25, 0.1], ["b", 1, 1, 0, 0, 0.4, 0.2]]
+    paper = SimpleNamespace(geodesic_max_deg=0.25, geodesic_rms_deg=0.18)
+    text = _nested_text(ctx, SimpleNamespace(held_out=held, chosen=[0, 0, 1]), compare, paper, 3)
+    assert "the nested figure is above it" in text and "the nested maximum is above the paper's" in text
+    assert "a in 2 of 3 folds; b in 1 of 3 folds" in text
+    held.geodesic_max_deg = 0.2
+    text = _nested_text(ctx, SimpleNamespace(held_out=held, chosen=[0, 0, 1]), compare, paper, 3)
+    assert "the nested figure is below it" in text and "below the paper's" in text

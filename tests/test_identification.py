@@ -230,3 +230,15 @@ def test_measured_frame_rotation_is_recovered_from_orientation_data(cfg, poses54
     # Target readings cannot see it: asking for it there is an error, not a silent zero.
     with pytest.raises(InputError, match="frame_a: the measured-frame rotation acts on orientation-only data only"):
         identify(cfg, _sim(cfg, poses54, {}, 0.0), "iterated", ["frame_a", "dd_1"])
+
+
+def test_the_vectorised_alpha_searches_equal_the_scalar_formulas():
+    """GCV and the evidence over the whole alpha grid in one array operation, as each alpha alone."""
+    rng = np.random.default_rng(0)
+    A = rng.standard_normal((60, 20)) * np.logspace(0, -4, 20)
+    system = SVDSystem(A, rng.standard_normal(60))
+    grid = system.alpha_grid()
+    assert np.allclose(system.gcv_grid(grid), [system.gcv(a) for a in grid], rtol=1e-12, atol=0)
+    assert np.allclose(system.log_evidence_grid(grid), [system.log_evidence(a) for a in grid], rtol=1e-12, atol=0)
+    k = int(np.argmin([system.gcv(a) for a in grid]))
+    assert grid[max(k - 1, 0)] <= system.alpha_gcv() <= grid[min(k + 1, len(grid) - 1)]

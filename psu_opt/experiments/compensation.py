@@ -31,7 +31,7 @@ from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matri
 from psu_opt.measurement import Measurements, OrientationMeasurements, read_measurements, simulate
 from psu_opt.model import ManipulatorModel
 from psu_opt.validation import (CrossValidation, PoseErrors, compensation_errors, leave_one_out, measured_rotations,
-                                pose_errors)
+                                nested_leave_one_out, pose_errors)
 
 SIM_DEFAULTS = {
     "poses": 54,
@@ -43,7 +43,9 @@ SIM_DEFAULTS = {
     "validation_poses": 200,
     "table_poses": 12,
 }
-PAPER_DEFAULTS = {"data": "paper_table6.csv", "compare": []}
+PAPER_DEFAULTS = {"data": "paper_table6.csv", "compare": [],
+                  # Choose among the compare sets by nested leave-one-pose-out (inner selects, outer scores).
+                  "nested": False}
 #: Identified values beyond this many identification scales are called effective in the report.
 EFFECTIVE_FACTOR = 5.0
 #: Table 7 of the paper: maximum deviation after its calibration, deg (PAPER_NOTES sec. 7).
@@ -310,6 +312,30 @@ def _compare_text(compare: list[list], n_poses: int) -> str:
                             "held-out RMS"], compare, fmt="{:.4g}"))
 
 
+def _nested_text(ctx, nested, compare: list[list], paper_after: PoseErrors | None, n_poses: int) -> str:
+    """The nested result against the best set's own (optimistic) figure and the paper's."""
+    sets = [", ".join(names) for names in ctx.options["compare"]]
+    counts = {i: nested.chosen.count(i) for i in sorted(set(nested.chosen))}
+    picks = "; ".join(f"{sets[i]} in {c} of {n_poses} folds" for i, c in counts.items())
+    best = min(compare, key=lambda row: row[5])
+    h = nested.held_out
+    lower = "below" if h.geodesic_max_deg < best[5] else ("equal to" if h.geodesic_max_deg == best[5] else "above")
+    text = (f"## Model selection by nested leave-one-pose-out\n\nFor each pose, an inner leave-one-pose-out on the "
+            f"other {n_poses - 1} poses chose among the {len(sets)} sets above (lowest held-out maximum), and the chosen "
+            f"set, fitted to those {n_poses - 1} poses, predicted the pose left out: the selection never saw it. The "
+            f"inner loop chose {picks}. **Nested held-out error: max {h.geodesic_max_deg:.4g} deg, RMS "
+            f"{h.geodesic_rms_deg:.4g} deg.** This is the result; the best set's own leave-one-pose-out maximum, "
+            f"{best[5]:.4g} deg, is optimistic by selection, and the nested figure is {lower} it.")
+    if paper_after is not None:
+        cmp = "below" if h.geodesic_max_deg < paper_after.geodesic_max_deg else "above"
+        text += (f" The paper's own figures after its calibration are max {paper_after.geodesic_max_deg:.4g} deg and "
+                 f"RMS {paper_after.geodesic_rms_deg:.4g} deg; the nested maximum is {cmp} the paper's. The two "
+                 "differ in kind: the paper's are measured at the same 12 poses its model was calibrated on, after "
+                 "commanding the compensated machine; the nested figures predict each pose from a model that neither "
+                 "chose its parameters nor fitted them with that pose, from the *before* readings alone.")
+    return text
+
+
 def _measured_deg(meas: Measurements, before: PoseErrors) -> np.ndarray:
     """(P, 3) measured angles: as the file gives them, or those of the frames fitted to the targets."""
     if isinstance(meas, OrientationMeasurements):
@@ -350,8 +376,16 @@ def run_paper(ctx) -> Report:
     d_new = commands(full.model, np.radians(cmd), [meas.pose_where(j) for j in range(meas.n_poses)])
     report.text(_commands_text(meas, d_new))
     compare = _compare_sets(ctx, meas, method)
+    nested = None
     if compare:
         report.text(_compare_text(compare, meas.n_poses))
+    if compare and opt["nested"]:
+        tick, close = ctx.progress_bar(meas.n_poses, "nested leave one pose out")
+        nested = nested_leave_one_out(cfg, meas, opt["compare"], method, progress=tick)
+        close()
+        report.text(_nested_text(ctx, nested, compare, paper_after, meas.n_poses))
+    elif opt["nested"]:
+        raise InputError(f"{ctx.source}: options.nested: needs the parameter sets to choose from in options.compare")
     _paper_figure(report, meas, before, paper_after, cv, cfg.workspace.theta_deg[1])
     # Every leave-one-out fit is checked: one that did not converge is named, and recorded.
     loo = {"all poses": full, **{f"without {meas.pose_ids[k]}": f for k, f in enumerate(cv.fits[1:])}}
@@ -362,7 +396,12 @@ def run_paper(ctx) -> Report:
                            "parameters": full.names, "identified": full.values, "std": full.std,
                            "residuals": full.residuals.to_dict(per_pose=False),
                            "summary": {n: e.summary() for n, e in named.items()},
-                           "commands_mm": d_new, "compare": compare})
+                           "commands_mm": d_new, "compare": compare,
+                           **({"nested": {**nested.held_out.summary(), "chosen": [opt["compare"][i] for i in nested.chosen],
+                                          "inner_scores": nested.inner_scores}} if nested is not None else {})})
+    if nested is not None:
+        report.headlines.append(f"nested leave-one-pose-out (the set chosen inside each fold): max "
+                                f"{nested.held_out.geodesic_max_deg:.3g} deg, RMS {nested.held_out.geodesic_rms_deg:.3g} deg")
     report.headlines.append(f"leave-one-pose-out max {cv.held_out.geodesic_max_deg:.3g} deg, RMS "
                             f"{cv.held_out.geodesic_rms_deg:.3g} deg (before: {before.geodesic_max_deg:.3g} deg max"
                             + (f"; the paper's after: {paper_after.geodesic_max_deg:.3g} deg)"

@@ -58,8 +58,15 @@ class SVDSystem:
         top = float(self.s[0] ** 2) if self.s.size and self.s[0] > 0 else 1.0
         return top * np.logspace(-ALPHA_DECADES, 0, ALPHA_POINTS)
 
+    def gcv_grid(self, alphas: np.ndarray) -> np.ndarray:
+        """:meth:`gcv` at every alpha of ``alphas`` in one array operation."""
+        f = self.s ** 2 / (self.s ** 2 + alphas[:, None])
+        res = np.sum(((1 - f) * self.beta) ** 2, axis=1) + self.outside
+        dof = np.maximum(self.m - np.sum(f, axis=1), 1e-300)
+        return self.m * res / dof ** 2
+
     def alpha_gcv(self) -> float:
-        return _grid_min(lambda a: self.gcv(a), self.alpha_grid())
+        return _grid_min(lambda a: self.gcv(a), self.alpha_grid(), self.gcv_grid)
 
     def alpha_lcurve(self) -> float:
         """Corner of the L-curve (log |r|, log |x|): the point of largest curvature."""
@@ -92,7 +99,13 @@ class SVDSystem:
         """
         grid = self.alpha_grid()
         grid = np.concatenate([grid, grid[-1] * np.logspace(0, 6, 121)[1:]])
-        return _grid_min(lambda a: -self.log_evidence(a), grid)
+        return _grid_min(lambda a: -self.log_evidence(a), grid, lambda g: -self.log_evidence_grid(g))
+
+    def log_evidence_grid(self, alphas: np.ndarray) -> np.ndarray:
+        """:meth:`log_evidence` at every alpha of ``alphas`` in one array operation."""
+        s2, a = self.s ** 2, alphas[:, None]
+        fit = np.sum(self.beta ** 2 * a / (a + s2), axis=1) + self.outside
+        return -0.5 * (fit + np.sum(np.log1p(s2 / a), axis=1))
 
     def covariance(self, alpha: float) -> np.ndarray:
         """(A^T A + alpha I)^-1 A^T A (A^T A + alpha I)^-1, for unit-variance data."""
@@ -101,10 +114,10 @@ class SVDSystem:
         return (self.Vt.T * w ** 2) @ self.Vt
 
 
-def _grid_min(f, grid: np.ndarray) -> float:
-    """The alpha minimising ``f`` over ``grid``, refined between the best point's neighbours by a
-    golden-section search in log alpha."""
-    k = int(np.argmin([f(a) for a in grid]))
+def _grid_min(f, grid: np.ndarray, f_grid=None) -> float:
+    """The alpha minimising ``f`` over ``grid`` (``f_grid``: f at every point in one call),
+    refined between the best point's neighbours by a golden-section search in log alpha."""
+    k = int(np.argmin(f_grid(grid) if f_grid is not None else [f(a) for a in grid]))
     a, b = np.log(grid[max(k - 1, 0)]), np.log(grid[min(k + 1, len(grid) - 1)])
     phi = (np.sqrt(5) - 1) / 2
     for _ in range(40):
