@@ -73,3 +73,17 @@ def with_identification(cfg, **options):
     import dataclasses
 
     return dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, **options))
+
+
+def clarabel_fails(monkeypatch):
+    """Make every cvxpy solve with Clarabel raise a SolverError (a forced failure), others run."""
+    import cvxpy as cp
+
+    original = cp.Problem.solve
+
+    def solve(self, *args, solver=None, **kwargs):
+        if solver == cp.CLARABEL:
+            raise cp.error.SolverError("NumericalError (simulated)")
+        return original(self, *args, solver=solver, **kwargs)
+
+    monkeypatch.setattr(cp.Problem, "solve", solve)

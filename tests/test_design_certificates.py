@@ -12,7 +12,7 @@ from psu_opt.design import approximate_design, certify, criterion_value, informa
 from psu_opt.design.criteria import blocks_of, whiten_rows
 from psu_opt.design.fast import d_optimal, multiplicative
 from psu_opt.design.planner import candidate_rows, criterion_rows, workspace_candidates
-from tests.conftest import PAPER_CONFIG, with_identification
+from tests.conftest import PAPER_CONFIG, clarabel_fails, with_identification
 
 
 def _true_efficiency(M, M_best, criterion):
@@ -123,21 +123,8 @@ def test_the_fast_d_path_and_the_cvxpy_solve_agree_on_200_candidates():
     assert peer.efficiency >= 0.999 and peer.iterations > fast.rounds
 
 
-def _clarabel_fails(monkeypatch):
-    import cvxpy as cp
-
-    original = cp.Problem.solve
-
-    def solve(self, *args, solver=None, **kwargs):
-        if solver == cp.CLARABEL:
-            raise cp.error.SolverError("NumericalError (simulated)")
-        return original(self, *args, solver=solver, **kwargs)
-
-    monkeypatch.setattr(cp.Problem, "solve", solve)
-
-
 def test_a_forced_clarabel_failure_is_recorded_in_the_sidecar_and_logged(tmp_path, monkeypatch, capsys, caplog):
-    _clarabel_fails(monkeypatch)
+    clarabel_fails(monkeypatch)
     out = tmp_path / "plan.csv"
     with caplog.at_level("WARNING", logger="psu_opt.design"):
         assert main(["plan", str(PAPER_CONFIG), "--poses", "16", "--criterion", "A", "--candidates", "40",

@@ -154,21 +154,13 @@ def test_swapped_target_labels_are_named(cfg, tmp_path, capsys):
 
 
 def test_a_planning_fallback_is_a_warning_and_recorded(monkeypatch, caplog):
-    import cvxpy as cp
-
     from psu_opt.design import solve_design
+    from tests.conftest import clarabel_fails
 
     x = np.linspace(-1, 1, 21)
     blocks = np.array([np.outer(v, v) for v in np.stack([np.ones_like(x), x, x ** 2], axis=1)])
     assert solve_design(blocks, "D").fallback is None
-    original = cp.Problem.solve
-
-    def clarabel_fails(self, *args, solver=None, **kwargs):
-        if solver == cp.CLARABEL:
-            raise cp.error.SolverError("NumericalError (simulated)")
-        return original(self, *args, solver=solver, **kwargs)
-
-    monkeypatch.setattr(cp.Problem, "solve", clarabel_fails)
+    clarabel_fails(monkeypatch)
     with caplog.at_level("WARNING", logger="psu_opt.design"):
         sol = solve_design(blocks, "D")
     assert sol.solver == "SCS" and "Clarabel failed" in sol.fallback
