@@ -139,20 +139,36 @@ def normal_qq(path: Path, values: np.ndarray, label: str) -> None:
     _save(fig, path)
 
 
-def error_curves(path: Path, labels: list[str], series: dict[str, np.ndarray], geodesic: dict[str, np.ndarray]) -> None:
-    """Fig. 13: per-pose angle errors (dpsi, dtheta, dphi) and the geodesic angle for each series."""
-    fig, axes = plt.subplots(4, 1, figsize=(9, 8), sharex=True)
+def error_curves(path: Path, labels: list[str], series: dict[str, np.ndarray], geodesic: dict[str, np.ndarray],
+                 theta_deg: np.ndarray | None = None, psi_min_tilt_deg: float = 5.0) -> None:
+    """Fig. 13: the geodesic angle per pose (the primary panel, log axis), then dpsi, dtheta, dphi
+    (symmetric log axes, so that a small "after" is not flat at zero); dpsi only where the tilt
+    ``theta_deg`` is at least ``psi_min_tilt_deg`` (below it psi is ill-defined)."""
+    fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True, gridspec_kw={"height_ratios": [2, 1, 1, 1]})
     x = np.arange(len(labels))
-    for name, err in series.items():
-        for k in range(3):
-            axes[k].plot(x, err[:, k], "o-", ms=3, lw=1, label=name)
-        axes[3].plot(x, geodesic[name], "o-", ms=3, lw=1, label=name)
-    for ax, lab in zip(axes, ["Δψ (deg)", "Δθ (deg)", "Δφ (deg)", "geodesic (deg)"]):
-        ax.set_ylabel(lab)
+    markers = "os^Dvx"
+    floor = min(float(np.min(g[g > 0])) if np.any(g > 0) else 1e-6 for g in geodesic.values())
+    for k, (name, err) in enumerate(series.items()):
+        # Many poses: markers only, since lines between unrelated poses only zig-zag.
+        style = dict(marker=markers[k % len(markers)], ms=3, lw=0.8 if len(labels) <= 30 else 0, label=name)
+        axes[0].plot(x, np.maximum(geodesic[name], floor / 10), **style)
+        psi = err[:, 0] if theta_deg is None else np.where(theta_deg >= psi_min_tilt_deg, err[:, 0], np.nan)
+        for j, values in enumerate((psi, err[:, 1], err[:, 2]), start=1):
+            axes[j].plot(x, values, **style)
+    axes[0].set_yscale("log")
+    axes[0].set_ylabel("geodesic error (deg)")
+    axes[0].legend(fontsize=7, ncol=3)
+    small = max(floor, 1e-6)
+    psi_label = "Δψ (deg)" if theta_deg is None else f"Δψ (deg), θ ≥ {psi_min_tilt_deg:g}°"
+    for ax, lab in zip(axes[1:], [psi_label, "Δθ (deg)", "Δφ (deg)"]):
+        ax.set_yscale("symlog", linthresh=small)
+        ax.set_ylabel(lab, fontsize=8)
         ax.axhline(0, color="0.7", lw=0.5)
-    axes[0].legend(fontsize=7, ncol=2)
-    axes[3].set_xticks(x, labels, fontsize=7, rotation=90 if len(labels) > 20 else 0)
-    axes[3].set_xlabel("pose")
+    if len(labels) <= 30:
+        axes[3].set_xticks(x, labels, fontsize=7)
+        axes[3].set_xlabel("pose")
+    else:
+        axes[3].set_xlabel(f"pose (index, {len(labels)} poses)")
     _save(fig, path)
 
 

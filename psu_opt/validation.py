@@ -57,6 +57,11 @@ class PoseErrors:
                 "rms_deg": dict(zip(("dpsi", "dtheta", "dphi"), np.sqrt(np.mean(self.angles_deg ** 2, axis=0)).tolist()))}
 
 
+#: Below this tilt, psi and phi are nearly the same rotation (only psi + phi is well defined), so
+#: a psi error says nothing there; reports and plots show dpsi only at tilts of at least this.
+PSI_MIN_TILT_DEG = 5.0
+
+
 def pose_errors(R_target: np.ndarray, R_reached: np.ndarray) -> PoseErrors:
     return PoseErrors(np.degrees(geodesic_angle_np(R_target, R_reached)), angle_errors_deg(R_target, R_reached),
                       np.asarray(R_reached))

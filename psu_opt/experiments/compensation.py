@@ -31,7 +31,7 @@ from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matri
 from psu_opt.measurement import Measurements, OrientationMeasurements, read_measurements, simulate
 from psu_opt.model import ManipulatorModel
 from psu_opt.validation import (CrossValidation, PoseErrors, compensation_errors, leave_one_out, measured_rotations,
-                                nested_leave_one_out, pose_errors)
+                                PSI_MIN_TILT_DEG, nested_leave_one_out, pose_errors)
 
 SIM_DEFAULTS = {
     "poses": 54,
@@ -52,10 +52,15 @@ EFFECTIVE_FACTOR = 5.0
 PAPER_TABLE7_AFTER = {"dpsi": 0.5374, "dtheta": 0.1034, "dphi": 0.1928}
 
 
-def _summary_rows(named: dict[str, PoseErrors]) -> list[list]:
+def _summary_rows(named: dict[str, PoseErrors], psi_seen: np.ndarray | None = None) -> list[list]:
+    """Table 7 rows; with ``psi_seen`` (poses with a tilt of at least PSI_MIN_TILT_DEG), Δψ over those only."""
     rows = []
     for name, e in named.items():
-        rows.append([name, *e.max_abs_deg.tolist(), *e.rms_deg.tolist(), e.geodesic_max_deg, e.geodesic_rms_deg])
+        mx, rms = e.max_abs_deg.copy(), e.rms_deg.copy()
+        if psi_seen is not None:
+            psi = e.angles_deg[psi_seen, 0]
+            mx[0], rms[0] = (np.abs(psi).max(), np.sqrt(np.mean(psi ** 2))) if len(psi) else (np.nan, np.nan)
+        rows.append([name, *mx.tolist(), *rms.tolist(), e.geodesic_max_deg, e.geodesic_rms_deg])
     return rows
 
 
@@ -123,9 +128,13 @@ def _simulated_setup_text(ctx, truth: dict[str, float], meas: Measurements, fit:
 
 
 def _table7_form(held: _HeldOut) -> str:
-    return ("Table 7 form, over the held-out poses (deg):\n\n" +
-            markdown_table(SUMMARY_HEADER, _summary_rows({"before (nominal model)": held.before,
-                                                          "after (calibrated model)": held.after}), fmt="{:.4g}"))
+    seen = np.degrees(held.angles[:, 1]) >= PSI_MIN_TILT_DEG
+    header = [h.replace("Δψ", f"Δψ (θ ≥ {PSI_MIN_TILT_DEG:g}°)") for h in SUMMARY_HEADER]
+    return (f"Table 7 form, over the held-out poses (deg). Δψ is over the {int(seen.sum())} of {len(seen)} poses with "
+            f"a tilt θ of at least {PSI_MIN_TILT_DEG:g}°: below it ψ and φ turn about nearly the same axis and only "
+            "their sum is well defined, so a Δψ there says nothing about the error (the geodesic does).\n\n" +
+            markdown_table(header, _summary_rows({"before (nominal model)": held.before,
+                                                  "after (calibrated model)": held.after}, seen), fmt="{:.4g}"))
 
 
 def _table6_form(held: _HeldOut, k: int) -> str:
@@ -144,7 +153,8 @@ def _simulated_figure(report: Report, held: _HeldOut) -> None:
     labels = [str(j + 1) for j in range(len(held.angles))]
     report.figure("fig13_errors.png", "Orientation errors at the held-out poses, before and after (Fig. 13)",
                   lambda p: plots.error_curves(p, labels, {"before": before.angles_deg, "after": after.angles_deg},
-                                               {"before": before.geodesic_deg, "after": after.geodesic_deg}))
+                                               {"before": before.geodesic_deg, "after": after.geodesic_deg},
+                                               np.degrees(held.angles[:, 1]), PSI_MIN_TILT_DEG))
 
 
 def run_simulated(ctx) -> Report:
@@ -350,7 +360,8 @@ def _paper_figure(report: Report, meas: Measurements, before: PoseErrors, paper_
               "this model, held out": cv.held_out}
     report.figure("fig13_errors.png", "Orientation errors per test pose (Fig. 13)",
                   lambda p: plots.error_curves(p, labels, {k: e.angles_deg for k, e in series.items()},
-                                               {k: e.geodesic_deg for k, e in series.items()}))
+                                               {k: e.geodesic_deg for k, e in series.items()},
+                                               _measured_deg(meas, before)[:, 1], PSI_MIN_TILT_DEG))
     measured = _measured_deg(meas, before)
     report.figure("poses.png", "The measured poses over the workspace (Fig. 8 form)",
                   lambda p: plots.workspace_poses(p, {"measured (before)": measured}, theta_max_deg))
