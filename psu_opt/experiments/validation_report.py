@@ -12,6 +12,8 @@ import yaml
 from psu_opt import __version__, plots
 from psu_opt.config import config_to_dict
 from psu_opt.experiments.report import Report, markdown_table
+from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matrix_np
+from psu_opt.validation import PSI_MIN_TILT_DEG
 
 HEADER = ["", "max |Δψ|", "max |Δθ|", "max |Δφ|", "max geodesic", "RMS geodesic"]
 
@@ -42,7 +44,9 @@ def write_validation_report(out_dir: str | Path, val, model, args) -> Path:
     labels = list(val.pose_ids)
     report.figure("errors.png", "Orientation error per pose, nominal model against this one",
                   lambda p: plots.error_curves(p, labels, {"before": val.before.angles_deg, "after": val.after.angles_deg},
-                                               {"before": val.before.geodesic_deg, "after": val.after.geodesic_deg}))
+                                               {"before": val.before.geodesic_deg, "after": val.after.geodesic_deg},
+                                               angles_deg_for_output(angles_from_matrix_np(val.after.reached))[:, 1],
+                                               PSI_MIN_TILT_DEG))
     report.results.update({
         "data": val.source, "kind": val.kind, "registration": val.registration, "poses": list(val.pose_ids),
         "before": val.before.summary(), "after": val.after.summary(), "rms": val.rms, "unit": val.unit,
