@@ -91,6 +91,29 @@ def bars(path: Path, labels: list[str], values: np.ndarray, ylabel: str) -> None
     _save(fig, path)
 
 
+def sensitivity_bars(path: Path, labels: list[str], values: np.ndarray, ylabel: str, threshold: float,
+                     retained: np.ndarray, paper_negligible: np.ndarray) -> None:
+    """Fig. 6: an index per error type, coloured retained / negligible by this project's rule, the
+    paper's negligible types hatched, and the threshold as a line."""
+    fig, ax = plt.subplots(figsize=(9, 4.0))
+    x = np.arange(len(labels))
+    colours = np.where(retained, "tab:blue", "0.7")
+    bars_ = ax.bar(x, values, color=colours, edgecolor="k", linewidth=0.4)
+    for b, hatched in zip(bars_, paper_negligible):
+        if hatched:
+            b.set_hatch("///")
+    ax.axhline(threshold, color="tab:red", lw=1, ls="--")
+    from matplotlib.patches import Patch
+
+    ax.legend(handles=[Patch(color="tab:blue", label="retained (this rule)"), Patch(color="0.7", label="negligible (this rule)"),
+                       Patch(facecolor="white", edgecolor="k", hatch="///", label="negligible (the paper)"),
+                       plt.Line2D([], [], color="tab:red", ls="--", label="threshold")], fontsize=7)
+    ax.set_xticks(x, labels, rotation=60, fontsize=8)
+    ax.set_xlabel("error type")
+    ax.set_ylabel(ylabel)
+    _save(fig, path)
+
+
 def identified_bars(path: Path, labels: list[str], given: list[float], recoverable: list[float],
                     series: dict[str, list[float]]) -> None:
     """Fig. 10: given and recoverable against identified values, per parameter."""

@@ -72,6 +72,17 @@ def select(indices: Indices, threshold: float) -> tuple[list[str], list[str]]:
     return [t for t, k in zip(types, keep) if k], [t for t, k in zip(types, keep) if not k]
 
 
+def reproducing_thresholds(indices: Indices, negligible: list[str]) -> tuple[float, float] | None:
+    """The interval [low, high) of thresholds on the orientation index alone (relative to the largest)
+    under which exactly the types ``negligible`` fall, or None when no single threshold does."""
+    a = indices.mu_alpha / indices.mu_alpha.max()
+    low_side = [a[k] for k, t in enumerate(indices.types) if t in negligible]
+    high_side = [a[k] for k, t in enumerate(indices.types) if t not in negligible]
+    low = max(low_side) if low_side else 0.0
+    high = min(high_side) if high_side else np.inf
+    return (float(low), float(high)) if low < high else None
+
+
 def variance_shares(cat: Catalog, Jc: np.ndarray, names: list[str]) -> dict[str, float]:
     """First-order share of the orientation-error variance due to each error type.
 

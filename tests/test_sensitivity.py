@@ -100,3 +100,15 @@ def test_joint_analysis_linear_agrees_with_exact(tmp_path):
     assert np.all(np.abs(lin_q - ex_q) <= 0.02 * ex_q)
     shares = j["variance_share"]
     assert abs(sum(shares.values()) - 1) < 1e-9 and max(shares, key=shares.get) in ("dl", "dz76")
+
+
+def test_the_orientation_threshold_interval_is_computed_from_the_indices():
+    """The paper's split is reproduced by a threshold on mu_alpha exactly when its negligible types
+    are the smallest; the interval is between the largest of them and the smallest of the rest."""
+    from types import SimpleNamespace
+
+    from psu_opt.sensitivity import reproducing_thresholds
+
+    ind = SimpleNamespace(types=["a", "b", "c", "d"], mu_alpha=np.array([1.0, 0.2, 0.5, 0.1]))
+    assert reproducing_thresholds(ind, ["b", "d"]) == (0.2, 0.5)
+    assert reproducing_thresholds(ind, ["c", "d"]) is None  # b is kept but smaller than c

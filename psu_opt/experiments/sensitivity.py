@@ -14,7 +14,7 @@ from psu_opt.exceptions import InputError
 from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.kinematics import geodesic_angle_np, nominal_model
 from psu_opt.kinematics.rotation import angle_errors_deg, cayley_np
-from psu_opt.sensitivity import SIGMA_PER_TOLERANCE, paper_indices, select, variance_shares
+from psu_opt.sensitivity import SIGMA_PER_TOLERANCE, paper_indices, reproducing_thresholds, select, variance_shares
 
 DEFAULTS = {
     "workspace_sample": {"mode": "random", "count": 1000},
@@ -101,17 +101,34 @@ def _paper_agreement_text(cat, ind, negligible: list[str], differ: list[str]) ->
                                        f"here: {'negligible' if t in negligible else 'retained'}, "
                                        f"μ_α = {np.degrees(ind.mu_alpha[ind.types.index(t)]) * 3600:.3g}″)"
                                        for t in differ) +
-             ". The paper's split is not a single threshold on its own indices: it also drops errors by "
-             "kind (the axes of the S and U joints), so a type with a mid-sized index can fall either side."))
+             "."))
 
 
-def _indices_figures(report: Report, cat, ind) -> None:
+def _paper_rule_text(ind) -> str:
+    """Whether a threshold on the orientation index alone reproduces the paper's list, from the indices."""
+    span = reproducing_thresholds(ind, list(PAPER_NEGLIGIBLE))
+    if span is None:
+        return ("No single threshold on the orientation index μ_α alone (relative to the largest) reproduces the "
+                "paper's list of negligible types here: some type the paper keeps has a smaller μ_α than one it drops.")
+    return (f"Ranked by the orientation index μ_α alone, the paper's {len(PAPER_NEGLIGIBLE)} negligible types are the "
+            f"{len(PAPER_NEGLIGIBLE)} smallest here: any threshold from {span[0]:.3g} (the largest of them) up to "
+            f"{span[1]:.3g} (the smallest retained type) times the largest μ_α reproduces the paper's split of the "
+            f"{len(ind.types)} types exactly ({len(ind.types) - len(PAPER_NEGLIGIBLE)} retained, {len(PAPER_NEGLIGIBLE)} "
+            "negligible). The rule above, on both indices at the "
+            "stated threshold, is this project's; the paper's list reads as this orientation-index rule.")
+
+
+def _indices_figures(report: Report, cat, ind, retained: list[str], threshold: float) -> None:
     sym = _symbols(cat, ind)
     labels = [sym[t] for t in ind.types]
-    report.figure("fig6a_mu_r.png", "Position sensitivity μ_r per error type (Fig. 6a)",
-                  lambda p: plots.bars(p, labels, ind.mu_r * 1e3, "μ_r (µm)"))
-    report.figure("fig6b_mu_alpha.png", "Orientation sensitivity μ_α per error type (Fig. 6b)",
-                  lambda p: plots.bars(p, labels, np.degrees(ind.mu_alpha) * 3600, "μ_α (arcsec)"))
+    kept = np.array([t in retained for t in ind.types])
+    paper = np.array([t in PAPER_NEGLIGIBLE for t in ind.types])
+    for name, title, values, unit in (("fig6a_mu_r.png", "Position sensitivity μ_r per error type (Fig. 6a)",
+                                       ind.mu_r * 1e3, "μ_r (µm)"),
+                                      ("fig6b_mu_alpha.png", "Orientation sensitivity μ_α per error type (Fig. 6b)",
+                                       np.degrees(ind.mu_alpha) * 3600, "μ_α (arcsec)")):
+        report.figure(name, title + f"; the line is {threshold:g} × the largest, hatched: the paper's negligible types",
+                      lambda p, v=values, u=unit: plots.sensitivity_bars(p, labels, v, u, threshold * v.max(), kept, paper))
 
 
 def _joint_draws(cfg, cat, kin, chain, lin, names: list[str], jopt: dict, rng) -> _Joint:
@@ -181,7 +198,8 @@ def run(ctx) -> Report:
     report.text(_indices_text(opt, len(R), limbs))
     report.text(_indices_table(cat, ind, retained))
     report.text(_paper_agreement_text(cat, ind, negligible, differ))
-    _indices_figures(report, cat, ind)
+    report.text(_paper_rule_text(ind))
+    _indices_figures(report, cat, ind, retained, float(opt["threshold"]))
 
     # Joint analysis: all errors with a tolerance, every limb, drawn together.
     names = [n for n in cat.subset("paper-18-types")]
