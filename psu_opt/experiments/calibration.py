@@ -200,8 +200,15 @@ def _paper_bias_text(ref: CalibrationResult, given: dict[str, float], fits: Fits
     dev = [abs(PAPER_TABLE5[n][0] - given[n]) / abs(given[n]) for n in ref.names if n in PAPER_TABLE5 and given.get(n)]
     ours = {m: max((abs(f.values[n] - truth[n]) / abs(truth[n]) for n in truth if truth[n] and n in f.std), default=0.0)
             for (m, c), f in fits.items() if c == "clean"}
+    noisy = [(n, (PAPER_TABLE5[n][1] - given[n]) / given[n]) for n in ref.names if n in PAPER_TABLE5 and given.get(n)]
+    flips = [n for n, v in noisy if v < -1]  # identified with the opposite sign
+    beyond = [v for n, v in noisy if abs(v) > 0.05 and n not in flips]
+    noise_text = (f" Its noise column has {len(beyond)} of {len(noisy)} values more than 5% from the given ones (up to "
+                  f"{max((abs(v) for v in beyond), default=0):.0%})" + (f", besides {len(flips)} with the sign flipped"
+                                                                          if flips else "") +
+                  (", so its own 'within 5%' does not hold for it." if beyond or flips else "."))
     return (f"The paper's noise-free column deviates from the given values by up to {max(dev, default=0):.0%} "
-            f"(mean {float(np.mean(dev)) if dev else 0.0:.1%}). Here, on noise-free data, the largest relative "
+            f"(mean {float(np.mean(dev)) if dev else 0.0:.1%}).{noise_text} Here, on noise-free data, the largest relative "
             "error against the recoverable values is " + ", ".join(f"{v:.2g} ({m})" for m, v in ours.items()) +
             ". The paper reports Δh0 and Δl_c,z of a single point separately, which its data cannot separate "
             "(above).")

@@ -50,6 +50,9 @@ PAPER_DEFAULTS = {"data": "paper_table6.csv", "compare": [],
 EFFECTIVE_FACTOR = 5.0
 #: Table 7 of the paper: maximum deviation after its calibration, deg (PAPER_NOTES sec. 7).
 PAPER_TABLE7_AFTER = {"dpsi": 0.5374, "dtheta": 0.1034, "dphi": 0.1928}
+PAPER_TABLE7_BEFORE = {"dpsi": 1.9749, "dtheta": 0.2351, "dphi": 1.7481}
+#: The paper's claim: "the orientation accuracy is improved by at least 53.4%".
+PAPER_IMPROVEMENT_CLAIM = 0.534
 
 
 def _summary_rows(named: dict[str, PoseErrors], psi_seen: np.ndarray | None = None) -> list[list]:
@@ -177,6 +180,19 @@ def run_simulated(ctx) -> Report:
     return report
 
 
+def _improvement_text(before: PoseErrors, paper_after: PoseErrors) -> str:
+    """The paper's 'improved by at least 53.4%' against its Table 7 and against Table 6 recomputed."""
+    keys = ("dpsi", "dtheta", "dphi")
+    printed = [1 - PAPER_TABLE7_AFTER[k] / PAPER_TABLE7_BEFORE[k] for k in keys]
+    recomputed = 1 - paper_after.max_abs_deg / before.max_abs_deg
+    agree = [abs(min(v) - PAPER_IMPROVEMENT_CLAIM) < 5e-4 for v in (printed, recomputed)]
+    verdict = ("Both reproduce it." if all(agree) else "Table 7 reproduces it; Table 6 does not." if agree[0] else
+               "Table 6 reproduces it; Table 7 does not." if agree[1] else "Neither reproduces it.")
+    return (f"The paper says the orientation accuracy improved by at least {PAPER_IMPROVEMENT_CLAIM:.1%}. The smallest "
+            f"improvement of the maxima is {min(printed):.1%} from Table 7 as printed and {min(recomputed):.1%} from "
+            f"the maxima of Table 6's own columns. {verdict}")
+
+
 def _table7_check(paper_after: PoseErrors) -> str:
     """Compare Table 7's printed maxima with those recomputed from Table 6's after columns."""
     got = paper_after.max_abs_deg
@@ -272,7 +288,8 @@ def _tables67_text(named: dict[str, PoseErrors], paper_after: PoseErrors | None)
             "measured minus predicted orientation at the nominal commands: what compensating with the model "
             "would leave, to first order. In-sample and held-out side by side; the held-out row is the "
             "honest one.\n\n" + markdown_table(SUMMARY_HEADER, _summary_rows(named), fmt="{:.4g}") +
-            ("" if paper_after is None else "\n\n" + _table7_check(paper_after)))
+            ("" if paper_after is None else "\n\n" + _table7_check(paper_after) + " "
+             + _improvement_text(named["before (measured)"], paper_after)))
 
 
 def _per_pose_text(meas: Measurements, cmd: np.ndarray, after_paper: np.ndarray | None, before: PoseErrors,

@@ -188,10 +188,15 @@ def _convergence_report(report: Report, cat, errs: list[str], scales: np.ndarray
 
 
 def _inactive_text(cat, geo_zero: list[str]) -> str:
+    kinds = sorted({n.rsplit("_", 1)[0] + ("_s" if n.endswith("_s") else "") for n in geo_zero})
+    typo = [n for n in geo_zero if n.startswith("dz56_")]
+    note = (f" ⁵δz6,i is among them ({', '.join(f'`{n}`' for n in typo)}: exactly no effect), so the paper's label "
+            "⁵δz6,i in Eq. (32) and the Table 5 headers cannot be the error it identifies; its sensitivity list and "
+            "this chain both have ⁷δz6,i (`dz76_i`), read here as what was meant." if typo else "")
     return ("## Errors with no effect on the pose\n\nThese catalog entries have a zero column in Jc at "
-            "every verification pose (the zero entries the paper omits): " +
-            ", ".join(f"`{n}` ({cat.entry(n).symbol})" for n in geo_zero) +
-            ". Datum-target offsets do not move the platform; they act on the measurements only.")
+            f"every verification pose (the zero entries the paper omits), {len(geo_zero)} entries of {len(kinds)} "
+            "kinds: " + ", ".join(f"`{n}` ({cat.entry(n).symbol})" for n in geo_zero) +
+            ". Datum-target offsets do not move the platform; they act on the measurements only." + note)
 
 
 def run(ctx) -> Report:
