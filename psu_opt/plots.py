@@ -51,34 +51,51 @@ def histogram(path: Path, values: np.ndarray, xlabel: str, title: str, log: bool
 
 
 def verification_bars(path: Path, table: dict, pose_names: list[str]) -> None:
-    """Fig. 5: exact against linear position and orientation error per error, per pose."""
+    """Fig. 5: exact against linear position and orientation error per error and pose (exact solid,
+    linear hatched in the same colour), and below, their deviation relative to the exact error on a
+    log axis: the 1e-4 to 1e-2 that equal bars cannot show."""
     names = list(table)
     x = np.arange(len(names))
-    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8.5), sharex=True)
     w = 0.8 / (2 * len(pose_names))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for k, pn in enumerate(pose_names):
-        for j, (key_e, key_l, ax, lab) in enumerate([("dr_exact_mm", "dr_linear_mm", axes[0], "‖δr‖ (mm)"),
-                                                      ("dalpha_exact_deg", "dalpha_linear_deg", axes[1], "‖δα‖ (deg)")]):
-            ex = [table[n][key_e][k] for n in names]
-            li = [table[n][key_l][k] for n in names]
-            off = (2 * k - len(pose_names)) * w
-            ax.bar(x + off, ex, w, label=f"exact, pose {pn}")
-            ax.bar(x + off + w, li, w, label=f"linear, pose {pn}", alpha=0.6)
-            ax.set_ylabel(lab)
+        c = colours[k % len(colours)]
+        off = (2 * k - len(pose_names)) * w
+        for key_e, key_l, ax in (("dr_exact_mm", "dr_linear_mm", axes[0]), ("dalpha_exact_deg", "dalpha_linear_deg", axes[1])):
+            ex = np.array([table[n][key_e][k] for n in names])
+            li = np.array([table[n][key_l][k] for n in names])
+            ax.bar(x + off, ex, w, color=c, label=f"exact, pose {pn}")
+            ax.bar(x + off + w, li, w, color="white", edgecolor=c, hatch="///", label=f"linear, pose {pn}")
+        ex = np.array([table[n]["dalpha_exact_deg"][k] for n in names])
+        dev = np.array([table[n]["dev_alpha_deg"][k] for n in names])
+        rel = np.where(ex > 0, dev / np.where(ex > 0, ex, 1.0), np.nan)
+        axes[2].plot(x + off + w / 2, rel, "o", color=c, ms=4, label=f"pose {pn}")
+    axes[0].set_ylabel("‖δr‖ (mm)")
+    axes[1].set_ylabel("‖δα‖ (deg)")
+    axes[2].set_yscale("log")
+    axes[2].set_ylabel("dev α / ‖δα‖ exact")
     axes[0].legend(fontsize=7, ncol=3)
-    axes[1].set_xticks(x, [table[n]["symbol"] for n in names], rotation=60, fontsize=8)
+    axes[2].legend(fontsize=7, ncol=3)
+    axes[2].set_xticks(x, [table[n]["symbol"] for n in names], rotation=60, fontsize=8)
+    axes[2].set_xlabel("error (each at its Table 1 value, alone)")
     _save(fig, path)
 
 
 def convergence(path: Path, scales: np.ndarray, dev: np.ndarray, labels: list[str]) -> None:
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    """Deviation of the linear model against the error scale, one series per error (colour, marker
+    and line style cycle together so that 18 series stay apart), with a slope-2 guide offset above."""
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    markers, styles = "os^Dvx*P", ["-", "--", ":"]
     for k, lab in enumerate(labels):
-        ax.loglog(scales, dev[:, k], "o-", ms=3, lw=1, label=lab)
+        ax.loglog(scales, dev[:, k], marker=markers[k % len(markers)], ls=styles[(k // len(colours)) % len(styles)],
+                  color=colours[k % len(colours)], ms=3, lw=1, label=lab)
     mid = len(scales) // 2
-    ref = np.nanmax(dev[mid]) * (scales / scales[mid]) ** 2
-    ax.loglog(scales, ref, "k--", label="slope 2")
-    ax.set_xlabel("error scale s")
-    ax.set_ylabel("‖exact − linear‖")
+    ref = 4 * np.nanmax(dev[mid]) * (scales / scales[mid]) ** 2
+    ax.loglog(scales, ref, color="0.5", lw=2, alpha=0.5, label="slope 2 (offset)")
+    ax.set_xlabel("error scale s (× the Table 1 value)")
+    ax.set_ylabel("max over poses ‖exact − linear‖ (mm and rad)")
     ax.legend(fontsize=6, ncol=3)
     _save(fig, path)
 
@@ -111,6 +128,30 @@ def sensitivity_bars(path: Path, labels: list[str], values: np.ndarray, ylabel: 
     ax.set_xticks(x, labels, rotation=60, fontsize=8)
     ax.set_xlabel("error type")
     ax.set_ylabel(ylabel)
+    _save(fig, path)
+
+
+def identified_deviations(path: Path, cases: dict[str, dict], unit_of: dict[str, str]) -> None:
+    """Fig. 10 as deviations: identified minus recoverable, per parameter, one panel per unit and a
+    row per case ({case: {"labels", "series": {name: (deviation, sigma)}}}), with ±σ bars."""
+    units = sorted({u for c in cases.values() for u in (unit_of[lab] for lab in c["labels"])})
+    fig, axes = plt.subplots(len(cases), len(units), figsize=(5.2 * len(units), 3.6 * len(cases)), squeeze=False)
+    markers = "osD^"
+    for i, (case, c) in enumerate(cases.items()):
+        for j, unit in enumerate(units):
+            ax = axes[i, j]
+            idx = [k for k, lab in enumerate(c["labels"]) if unit_of[lab] == unit]
+            x = np.arange(len(idx))
+            for m, (name, (dev, sig)) in enumerate(c["series"].items()):
+                off = (m - (len(c["series"]) - 1) / 2) * 0.25
+                ax.errorbar(x + off, np.asarray(dev)[idx], yerr=None if sig is None else np.asarray(sig)[idx],
+                            fmt=markers[m % len(markers)], ms=4, capsize=2, lw=0.8, label=name)
+            ax.axhline(0, color="0.6", lw=0.6)
+            ax.set_xticks(x, [c["labels"][k] for k in idx], rotation=70, fontsize=7)
+            ax.set_ylabel(f"identified − recoverable ({unit})")
+            ax.set_title(f"{case}: {unit} errors", fontsize=9)
+            if i == 0 and j == 0:
+                ax.legend(fontsize=7)
     _save(fig, path)
 
 

@@ -295,17 +295,24 @@ def _validation_text(fitted: dict[str, PoseErrors], plat: dict[str, PoseErrors],
              if one_target else ""))
 
 
-def _identified_figure(report: Report, setup: _Setup, fits: Fits, ref: CalibrationResult,
-                       truth: dict[str, float], tnames: list[str]) -> None:
-    """Fig. 10: given, recoverable and identified values of the identifiable parameters."""
-    methods = setup.methods
+def _deviations(setup: _Setup, fits: Fits, ref: CalibrationResult, truth: dict[str, float]) -> dict:
+    """One case of Fig. 10: identified minus recoverable per base parameter, with the fit's σ."""
     base = [n for n in ref.names if n in truth]
-    series = {f"{m}, no noise": [fits[(m, "clean")].values[n] for n in base] for m in methods}
-    series.update({f"{m}, noise": [fits[(m, "noisy")].values[n] for n in base] for m in methods[-1:]})
-    symbols = [setup.cat.entry(n).symbol for n in base]
-    rec, giv = [truth[n] for n in base], [setup.given.get(n, 0.0) for n in base]
-    report.figure("fig10_identified.png", f"Given (recoverable) and identified errors, targets {', '.join(tnames)} (Fig. 10)",
-                  lambda p: plots.identified_bars(p, symbols, giv, rec, series))
+    series = {f"{m}, no noise": ([fits[(m, "clean")].values[n] - truth[n] for n in base], None)
+              for m in setup.methods}
+    m = setup.methods[-1]
+    series[f"{m}, noise (±σ)"] = ([fits[(m, "noisy")].values[n] - truth[n] for n in base],
+                                 [fits[(m, "noisy")].std[n] for n in base])
+    return {"labels": [setup.cat.entry(n).symbol for n in base], "series": series,
+            "units": {setup.cat.entry(n).symbol: setup.cat.entry(n).unit for n in base}}
+
+
+def _identified_figure(report: Report, cases: dict[str, dict]) -> None:
+    """Fig. 10: the deviations of every target set, per unit, with σ bars."""
+    unit_of = {lab: u for c in cases.values() for lab, u in c["units"].items()}
+    report.figure("fig10_identified.png", "Identified minus recoverable errors, per unit, with ±σ of the noisy fit "
+                  "(Fig. 10 as deviations; " + "; ".join(cases) + ")",
+                  lambda p: plots.identified_deviations(p, cases, unit_of))
 
 
 def _target_set_results(tnames: list[str], ref: CalibrationResult, truth: dict[str, float], fits: Fits,
@@ -323,8 +330,8 @@ def _target_set_results(tnames: list[str], ref: CalibrationResult, truth: dict[s
 
 def _calibrate_targets(report: Report, setup: _Setup, data: _Data, idx: list[int], first: bool, rng,
                        tick) -> dict:
-    """Fit, repeat, validate, tabulate (and for the first set plot) one set of measured targets;
-    returns its results entry."""
+    """Fit, repeat, validate and tabulate one set of measured targets; returns its results entry
+    (with its Fig. 10 deviations under ``_deviations``, taken out for the figure)."""
     tnames = [setup.cfg.tracker.target_names[i] for i in idx]
     fits = _fit_methods(setup, data.clean.with_targets(idx), data.noisy.with_targets(idx), tick)
     ref = fits[(setup.methods[-1], "noisy")]
@@ -343,9 +350,9 @@ def _calibrate_targets(report: Report, setup: _Setup, data: _Data, idx: list[int
     ang_v = workspace_angles(setup.cfg, setup.validation_poses, rng)
     fitted, plat = _validate(setup, fits, ang_v)
     report.text(_validation_text(fitted, plat, len(ang_v), one_target=len(idx) == 1))
-    if first:
-        _identified_figure(report, setup, fits, ref, truth, tnames)
-    return _target_set_results(tnames, ref, truth, fits, stats, fitted, plat)
+    out = _target_set_results(tnames, ref, truth, fits, stats, fitted, plat)
+    out["_deviations"] = _deviations(setup, fits, ref, truth)
+    return out
 
 
 def run(ctx) -> Report:
@@ -357,6 +364,7 @@ def run(ctx) -> Report:
     tick, close = ctx.progress_bar(len(setup.sets) * (2 * len(setup.methods) + setup.repetitions), "calibrations")
     target_sets = [_calibrate_targets(report, setup, data, idx, k == 0, rng, tick) for k, idx in enumerate(setup.sets)]
     close()
+    _identified_figure(report, {f"targets {', '.join(ts['targets'])}": ts.pop("_deviations") for ts in target_sets})
     report.results.update({"given": setup.given, "target_sets": target_sets})
     for ts in target_sets:
         v = ts["validation"]["fitted_frame"]
