@@ -339,6 +339,19 @@ def _compare_text(compare: list[list], n_poses: int) -> str:
                             "held-out RMS"], compare, fmt="{:.4g}"))
 
 
+def _nested(ctx, report: Report, meas, method: str, compare: list[list], paper_after: PoseErrors | None):
+    """The nested leave-one-pose-out selection among options.compare, when options.nested; its text."""
+    if not ctx.options["nested"]:
+        return None
+    if not compare:
+        raise InputError(f"{ctx.source}: options.nested: needs the parameter sets to choose from in options.compare")
+    tick, close = ctx.progress_bar(meas.n_poses, "nested leave one pose out")
+    nested = nested_leave_one_out(ctx.config, meas, ctx.options["compare"], method, progress=tick)
+    close()
+    report.text(_nested_text(ctx, nested, compare, paper_after, meas.n_poses))
+    return nested
+
+
 def _nested_text(ctx, nested, compare: list[list], paper_after: PoseErrors | None, n_poses: int) -> str:
     """The nested result against the best set's own (optimistic) figure and the paper's."""
     sets = [", ".join(names) for names in ctx.options["compare"]]
@@ -404,16 +417,9 @@ def run_paper(ctx) -> Report:
     d_new = commands(full.model, np.radians(cmd), [meas.pose_where(j) for j in range(meas.n_poses)])
     report.text(_commands_text(meas, d_new))
     compare = _compare_sets(ctx, meas, method)
-    nested = None
     if compare:
         report.text(_compare_text(compare, meas.n_poses))
-    if compare and opt["nested"]:
-        tick, close = ctx.progress_bar(meas.n_poses, "nested leave one pose out")
-        nested = nested_leave_one_out(cfg, meas, opt["compare"], method, progress=tick)
-        close()
-        report.text(_nested_text(ctx, nested, compare, paper_after, meas.n_poses))
-    elif opt["nested"]:
-        raise InputError(f"{ctx.source}: options.nested: needs the parameter sets to choose from in options.compare")
+    nested = _nested(ctx, report, meas, method, compare, paper_after)
     _paper_figure(report, meas, before, paper_after, cv, cfg.workspace.theta_deg[1])
     # Every leave-one-out fit is checked: one that did not converge is named, and recorded.
     loo = {"all poses": full, **{f"without {meas.pose_ids[k]}": f for k, f in enumerate(cv.fits[1:])}}
