@@ -17,6 +17,7 @@ from psu_opt.config import PRIORS, REGISTRATION_ESTIMATES, Config
 from psu_opt.errors.catalog import Catalog, build_catalog, load_errors
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.report import Report, fit_status, markdown_table, marked, unconverged_text
+from psu_opt.experiments.sweep import trial_seed
 from psu_opt.identification import CalibrationResult, identify
 from psu_opt.kinematics import nominal_model
 from psu_opt.measurement import Measurements, simulate
@@ -96,6 +97,10 @@ class _Setup:
     sets: list[list[int]]
     repetitions: int
     validation_poses: int
+    #: The experiment's seed (each repetition's own seed derives from it and its coordinates), and
+    #: the sweep engine's runner of independent trials (``Context.trials``).
+    seed: int = 0
+    trials: object = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,7 +133,7 @@ def _read_setup(ctx) -> _Setup:
         # The identification weighs readings by the stated tracker noise; state the simulated one.
         cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, noise_std_mm=noise))
     return _Setup(cfg, cat, given, opt["errors"], opt["parameters"], methods, n_poses, noise, sets,
-                  int(opt["repetitions"]), int(opt["validation_poses"]))
+                  int(opt["repetitions"]), int(opt["validation_poses"]), ctx.seed, ctx.trials)
 
 
 def _simulate(setup: _Setup, rng) -> _Data:
@@ -228,19 +233,30 @@ def _methods_text(methods: list[str], fits: Fits, truth: dict[str, float]) -> st
                             "worst |error| no noise"], rows, fmt="{:.3g}") + (f"\n\n{note}" if note else ""))
 
 
+def repetition(item) -> dict:
+    """One noise repetition (a sweep-engine trial): fresh noise at the same poses, the iterated fit."""
+    cfg, d, eps_true, noise, idx, parameters, base, seed = item
+    m_r = simulate(cfg, d, eps_true, np.random.default_rng(seed), noise_std_mm=noise).with_targets(idx)
+    fit = identify(cfg, m_r, "iterated", parameters)
+    return {"converged": bool(fit.verdict.converged), "values": [fit.values[n] for n in base]}
+
+
 def _repeat_fits(setup: _Setup, data: _Data, idx: list[int], base: list[str], rng, tick) -> list[list[float]]:
-    """The iterated fit's base-parameter values over fresh noise draws at the same poses."""
-    reps = []
-    for _ in range(setup.repetitions):
-        m_r = simulate(setup.cfg, data.d, data.eps_true, rng, noise_std_mm=setup.noise).with_targets(idx)
-        fit = identify(setup.cfg, m_r, "iterated", setup.parameters)
-        if not fit.verdict.converged:
-            # A repetition that did not converge says nothing about the spread of converged fits.
-            tick()
-            continue
-        reps.append([fit.values[n] for n in base])
+    """The iterated fit's base-parameter values over fresh noise draws at the same poses, on the
+    sweep engine; each repetition's seed comes from the experiment's seed, the target set and its
+    number (not from the experiment's stream)."""
+    targets = ",".join(setup.cfg.tracker.target_names[i] for i in idx)
+    trials = []
+    for r in range(setup.repetitions):
+        key = (("targets", targets), ("repetition", r))
+        trials.append((key, (setup.cfg, data.d, data.eps_true, setup.noise, idx, setup.parameters, base,
+                             trial_seed(setup.seed, key))))
+    runner = setup.trials or (lambda fn, items, desc: {k: fn(p) for k, p in items})
+    out = runner(repetition, trials, "noise repetitions")
+    for _ in trials:
         tick()
-    return reps
+    # A repetition that did not converge says nothing about the spread of converged fits.
+    return [rec["values"] for rec in out.values() if rec["converged"]]
 
 
 def _repetition_stats(setup: _Setup, reps: list[list[float]], ref: CalibrationResult,
@@ -259,7 +275,8 @@ def _repetition_stats(setup: _Setup, reps: list[list[float]], ref: CalibrationRe
              "converged_repetitions": len(reps), "repetitions": setup.repetitions}
     left_out = setup.repetitions - len(reps)
     hard = [setup.cat.entry(n).symbol for n, s, t in zip(base, sd, tv) if s > PAPER_CLAIM * abs(t) / 2]
-    text = (f"Over {len(reps)} noise repetitions (iterated method"
+    text = (f"Over {len(reps)} noise repetitions (iterated method; each repetition's noise seeded from the "
+            "experiment's seed, the target set and the repetition's number, so that `run --workers` gives the same"
             + (f"; {left_out} that did not converge left out" if left_out else "") + "): empirical/stated σ ratio "
             f"{np.min(emp / sd):.2f}–{np.max(emp / sd):.2f}; {np.sum(within == 1.0)} of {len(tv)} "
             f"identifiable parameters were within {PAPER_CLAIM:.0%} in every repetition. "
