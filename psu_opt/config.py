@@ -400,7 +400,10 @@ def _parse_limits(r: _Reader, data: Any, target_names) -> SetupLimits:
     out: dict[str, Any] = {}
     if "stroke_mm" in d:
         v = d["stroke_mm"]
-        if isinstance(v, list) and len(v) == 3 and all(isinstance(x, list) for x in v):
+        if isinstance(v, list) and v and all(isinstance(x, list) for x in v):
+            if len(v) != 3:
+                raise r.fail("limits.stroke_mm", f"expected one [low, high] for every slider or three of them, one per "
+                             f"slider; got {len(v)}")
             out["stroke_mm"] = tuple(_range(r, x, f"limits.stroke_mm[{i}]", MAX_LENGTH_MM) for i, x in enumerate(v))
         else:
             out["stroke_mm"] = (_range(r, v, "limits.stroke_mm", MAX_LENGTH_MM),) * 3

@@ -254,8 +254,10 @@ def workspace_candidates(config: Config, count: int, rng: np.random.Generator) -
         ok[ok] = within_limits(config, R[ok], kin.inverse(R[ok]))
     ang = ang[ok][:count]
     if len(ang) < count:
-        raise InputError(f"pose planning: only {len(ang)} of {4 * count} random workspace poses are reachable, "
-                         f"well-conditioned and within the set-up's limits; {count} candidates were asked for")
+        where = f"{config.source}: limits: " if config.limits.any() else "pose planning: "
+        raise InputError(f"{where}only {len(ang)} of {4 * count} random workspace poses are reachable, "
+                         f"well-conditioned" + (" and within these limits" if config.limits.any() else "")
+                         + f"; {count} candidates were asked for")
     return ang
 
 
