@@ -162,3 +162,38 @@ def test_plan_writes_the_certificate_beside_the_poses(tmp_path, capsys):
     assert 0 < eff <= 1 and side["approximate_design"]["certified_efficiency"] >= 0.999
     assert f"at least {np.floor(eff * 1e4) / 1e4:.2%} D-efficient against any 16-pose design" in text
     assert side["random_designs"]["efficiency_at_least_median"] < eff
+
+
+def test_swap_trials_equal_direct_recomputation_even_where_a_removal_leaves_a_singular_design():
+    """The rank-2m trial values against log det / tr inv of each swapped design, computed directly;
+    three poses of two rows for five parameters: removing one leaves a singular remainder."""
+    from psu_opt.design.rounding import _low_rank_trials
+
+    rng = np.random.default_rng(3)
+    checked = 0
+    for _ in range(40):
+        rows = rng.standard_normal((12, 2, 5))
+        chosen = list(rng.choice(12, 3, replace=False))
+        M = information(rows, np.isin(np.arange(12), chosen).astype(float))
+        G = rows @ np.linalg.inv(M)
+        diag = np.einsum("kir,kjr->kij", G, rows)
+        rest = np.setdiff1d(np.arange(12), chosen)
+        for criterion in ("D", "A"):
+            gain = _low_rank_trials(rows, G, diag, chosen[0], rest, criterion)
+            for g, k in zip(gain, rest):
+                swapped = M - rows[chosen[0]].T @ rows[chosen[0]] + rows[k].T @ rows[k]
+                direct = criterion_value(swapped, criterion) - criterion_value(M, criterion)
+                if np.isfinite(direct) and np.linalg.cond(swapped) < 1e6:
+                    assert g == pytest.approx(direct, rel=1e-5, abs=1e-7)
+                    checked += 1
+    assert checked > 500
+
+
+def test_a_fast_path_out_of_rounds_returns_the_weights_it_certifies(monkeypatch):
+    import psu_opt.design.fast as fast
+
+    rows = whiten_rows(np.random.default_rng(4).standard_normal((400, 2, 8)))
+    monkeypatch.setattr(fast, "ROUNDS", 1)
+    out = fast.d_optimal(rows, 0.9999999)
+    assert out.weights.sum() == pytest.approx(1.0)
+    assert out.efficiency == pytest.approx(certify(rows, out.weights, "D").efficiency(information(rows, out.weights)))

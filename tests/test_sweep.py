@@ -91,6 +91,8 @@ def test_a_stopped_sweep_resumes_without_redoing_finished_trials(tmp_path):
     resumed = run_trials(Engine(stream=stream, progress=False), _counted, items)
     assert _CALLS == [3, 4, 5]
     assert resumed == run_trials(Engine(progress=False), _counted, items)
+    # The torn line was cut, not glued to the next record: every finished trial is in the stream.
+    assert len(read_stream(stream)) == 6
 
 
 def test_a_killed_run_resumes_to_the_records_of_an_uninterrupted_one(tmp_path):

@@ -114,7 +114,8 @@ def d_optimal(rows: np.ndarray, target: float = 0.999) -> FastSolve:
     for _ in range(MULTIPLICATIVE_START):
         w = w * variances(rows, w) / r
     work = np.sort(np.argsort(-w)[: min(K, max(WORKING_SET * r, 2))])
-    total = eff = 0
+    total = 0
+    best = FastSolve(w / w.sum(), float(r / variances(rows, w / w.sum()).max()), 0, 0, len(work))
     for rnd in range(1, ROUNDS + 1):
         ws, its = barrier_newton(rows[work], w[work] / w[work].sum(), BARRIER_END * r / len(work))
         total += its
@@ -122,10 +123,13 @@ def d_optimal(rows: np.ndarray, target: float = 0.999) -> FastSolve:
         w[work] = ws
         d = variances(rows, w)
         eff = float(r / d.max())
+        if eff > best.efficiency:
+            best = FastSolve(w.copy(), eff, total, rnd, len(work))
         if eff >= target or len(work) == K:
-            return FastSolve(w, eff, total, rnd, len(work))
+            break
         worst = np.flatnonzero(d > r)
         worst = worst[np.argsort(-d[worst])][:r]
         work = np.union1d(work[ws > 1e-7], worst)
-        w[worst] = 0.01 / len(work)
-    return FastSolve(w, eff, total, ROUNDS, len(work))
+        w = w.copy()
+        w[worst] = 0.01 / len(work)  # a start for the next round only; the returned weights are ``best``
+    return FastSolve(best.weights, best.efficiency, total, rnd if ROUNDS else 0, len(work))

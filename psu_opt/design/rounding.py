@@ -22,6 +22,8 @@ from psu_opt.exceptions import InputError
 
 #: Exchange passes of the rounding step.
 EXCHANGE_PASSES = 3
+#: The Schur-complement shortcut for D needs I - A_j M^-1 A_j^T at least this far from singular.
+SCHUR_MIN_EIGENVALUE = 1e-8
 
 
 def _low_rank_trials(rows, G, diag, chosen_j, cand, criterion):
@@ -37,8 +39,10 @@ def _low_rank_trials(rows, G, diag, chosen_j, cand, criterion):
     eye = np.eye(m)
     if criterion == "D":
         # det(I + S W) through its Schur complement on the removed pose's block (I - W_jj).
+        # Only where removing pose j leaves a well-conditioned remainder: with (I - W_jj) near
+        # singular, its log det and inverse each carry round-off that does not cancel.
         sign0, ld0 = np.linalg.slogdet(eye - Wjj)
-        if sign0 > 0:
+        if sign0 > 0 and np.linalg.eigvalsh(0.5 * (eye - Wjj + (eye - Wjj).T))[0] > SCHUR_MIN_EIGENVALUE:
             Einv = np.linalg.inv(eye - Wjj)
             inner = eye + Wkk + (Wkj.reshape(c * m, m) @ Einv).reshape(c, m, m) @ np.transpose(Wkj, (0, 2, 1))
             sign, logdet = np.linalg.slogdet(inner)

@@ -227,7 +227,9 @@ def _run(path: str | Path, progress: bool, nested: bool = False, engine: Engine 
     stream = None
     if trials_dir is not None:
         # One stream per resolved experiment (and version): a changed experiment never reuses trials.
-        digest = hashlib.sha256(json.dumps([__version__, resolved], sort_keys=True, default=str).encode()).hexdigest()
+        # The config's contents too: an edited config file never reuses trials of the old one.
+        digest = hashlib.sha256(json.dumps([__version__, resolved, config_to_dict(config)], sort_keys=True,
+                                           default=str).encode()).hexdigest()
         stream = trials_dir / f"{resolved['kind']}-{digest[:16]}.jsonl"
     ctx = Context(name=resolved["title"], source=Path(path).resolve(), config=config,
                   options=resolved["options"], seed=resolved["seed"], progress=progress,

@@ -84,11 +84,22 @@ def read_stream(path: Path | None) -> dict[str, dict]:
     return done
 
 
+def _drop_torn_tail(path: Path) -> None:
+    """Cut a last line that a kill left without its newline, so that the next record starts a line."""
+    if not path.exists():
+        return
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        with open(path, "r+b") as f:
+            f.truncate(data.rfind(b"\n") + 1)
+
+
 class _Stream:
     def __init__(self, path: Path | None):
         self.file = None
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
+            _drop_torn_tail(path)
             self.file = open(path, "a")
 
     def add(self, key: tuple, record: dict) -> None:
