@@ -5,17 +5,24 @@ Every user mistake ends as one line on stderr and a non-zero exit status, never 
 
 from __future__ import annotations
 
-import argparse
-import contextlib
-import logging
 import os
-import sys
-from pathlib import Path
 
-import numpy as np
+# One BLAS thread, set before NumPy loads (psu_opt itself does not load it): small SVDs and QRs
+# stall with several threads on a loaded machine, and starting the thread pool costs CPU. A value
+# the user set is kept; threadpoolctl holds the limit at one thread around every command as well.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from psu_opt import __version__
-from psu_opt.exceptions import FitRefused, InputError
+import argparse  # noqa: E402
+import contextlib  # noqa: E402
+import logging  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from psu_opt import __version__  # noqa: E402
+from psu_opt.exceptions import FitRefused, InputError  # noqa: E402
 
 ANGLE_COLUMNS = ("psi_deg", "theta_deg", "phi_deg")
 JOINT_COLUMNS = ("d1_mm", "d2_mm", "d3_mm")

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
-import numpy as np
+if TYPE_CHECKING:  # NumPy is imported where it is used, so that importing psu_opt does not load it
+    import numpy as np
 
 
 class InputError(Exception):
@@ -34,6 +35,8 @@ def raise_first_bad_row(bad: np.ndarray, labels: Sequence[str] | None, message: 
     ``message(k, name)`` describes row k, named ``labels[k]`` (``pose k`` without labels); the
     count of further bad rows is appended as ``; N more``.
     """
+    import numpy as np
+
     rows = np.flatnonzero(bad)
     if rows.size:
         k = int(rows[0])

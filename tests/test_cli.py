@@ -224,3 +224,20 @@ def test_example_then_the_readme_flow_inside_it(tmp_path, capsys, monkeypatch):
     assert main(["predict", "model.yaml", "commands.csv", "--out", "poses.csv"]) == 0
     assert main(["example", "."]) == 2  # nothing a user has is overwritten
     assert "exists" in capsys.readouterr().err
+
+
+def test_importing_psu_opt_loads_no_numpy_and_the_cli_sets_one_blas_thread_first():
+    """The CLI's one-thread BLAS setting only works if it comes before NumPy loads."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import os, sys; import psu_opt; assert 'numpy' not in sys.modules; "
+            "os.environ.pop('OPENBLAS_NUM_THREADS', None); import psu_opt.cli; "
+            "print(os.environ['OPENBLAS_NUM_THREADS'], 'numpy' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["1", "True"]
+    kept = subprocess.run([sys.executable, "-c", "import os, psu_opt.cli; print(os.environ['OPENBLAS_NUM_THREADS'])"],
+                          capture_output=True, text=True, check=True,
+                          env={**os.environ, "OPENBLAS_NUM_THREADS": "2"}).stdout.strip()
+    assert kept == "2"
