@@ -167,3 +167,15 @@ def test_run_takes_workers_or_a_scheduler_and_refuses_a_bad_one(tmp_path, capsys
     assert err.count("\n") == 1 and "--scheduler: cannot reach the Dask scheduler at bogus://nowhere" in err
     assert main(["run", str(exp), "--out", str(tmp_path / "d"), "--workers", "0", "-q"]) == 2
     assert "--workers: expected a positive integer" in capsys.readouterr().err
+
+
+def test_an_edited_config_or_experiment_never_reuses_the_old_trials(tmp_path):
+    from psu_opt.experiments.runner import trials_stream
+
+    cfg = load_config(PAPER_CONFIG)
+    resolved = {"kind": "linear_vs_nonlinear", "config": str(PAPER_CONFIG), "seed": 0, "options": {"repetitions": 2}}
+    same = trials_stream(tmp_path, resolved, cfg)
+    assert same == trials_stream(tmp_path, dict(resolved), cfg)
+    edited = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, noise_std_mm=0.02))
+    assert trials_stream(tmp_path, resolved, edited) != same
+    assert trials_stream(tmp_path, {**resolved, "seed": 1}, cfg) != same

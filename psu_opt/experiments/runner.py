@@ -217,6 +217,14 @@ def load_experiment(path: str | Path) -> tuple[dict[str, Any], Config]:
     return resolved, config
 
 
+def trials_stream(trials_dir: Path, resolved: dict[str, Any], config: Config) -> Path:
+    """The stream file of an experiment's trials: one per resolved experiment, config contents and
+    version, so that a changed experiment or an edited config file never reuses trials."""
+    digest = hashlib.sha256(json.dumps([__version__, resolved, config_to_dict(config)], sort_keys=True,
+                                       default=str).encode()).hexdigest()
+    return trials_dir / f"{resolved['kind']}-{digest[:16]}.jsonl"
+
+
 def _run(path: str | Path, progress: bool, nested: bool = False, engine: Engine = Engine(),
          trials_dir: Path | None = None):
     """(resolved spec, config, report) of the experiment in ``path``."""
@@ -224,13 +232,7 @@ def _run(path: str | Path, progress: bool, nested: bool = False, engine: Engine 
     if nested and resolved["kind"] == "study":
         raise InputError("is itself a study; studies do not nest")
     _, run = _kinds()[resolved["kind"]]
-    stream = None
-    if trials_dir is not None:
-        # One stream per resolved experiment (and version): a changed experiment never reuses trials.
-        # The config's contents too: an edited config file never reuses trials of the old one.
-        digest = hashlib.sha256(json.dumps([__version__, resolved, config_to_dict(config)], sort_keys=True,
-                                           default=str).encode()).hexdigest()
-        stream = trials_dir / f"{resolved['kind']}-{digest[:16]}.jsonl"
+    stream = None if trials_dir is None else trials_stream(trials_dir, resolved, config)
     ctx = Context(name=resolved["title"], source=Path(path).resolve(), config=config,
                   options=resolved["options"], seed=resolved["seed"], progress=progress,
                   run_part=lambda part: _run_part(part, progress, engine, trials_dir),
