@@ -457,8 +457,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="measurement CSV to write")
     s.add_argument("--seed", type=int, default=0, help="seed of the noise generator (default 0)")
     s.add_argument("--noise-mm", type=float, default=None, help="target noise sigma (default: the config's)")
-    s.add_argument("--kind", choices=("points", "orientation"), default="points",
-                   help="target readings, or orientation-only rows fitted to the noisy targets")
+    s.add_argument("--kind", choices=("points", "orientation", "mixed"), default="points",
+                   help="target readings, orientation-only rows fitted to the noisy targets, or both on the same "
+                        "rows (mixed, Eq. 35)")
     s.set_defaults(func=_cmd_simulate)
 
     q = sub.add_parser("plan", help="choose measurement poses by convex experiment design")

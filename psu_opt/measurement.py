@@ -139,6 +139,21 @@ class OrientationMeasurements(Measurements):
         return OrientationMeasurements(**self._pose_fields(poses), angles_deg=self.angles_deg[poses])
 
 
+@dataclass(frozen=True, kw_only=True)
+class MixedMeasurements(PointMeasurements):
+    """The paper's Eq. (35): target readings and, on the same rows, the pose's measured orientation
+    ``angles_deg`` (P, 3), the same on every row of a pose."""
+
+    kind: ClassVar[str] = "mixed"
+    angles_deg: np.ndarray
+
+    def subset(self, poses: np.ndarray) -> "MixedMeasurements":
+        poses = np.asarray(poses, dtype=int)
+        points = PointMeasurements.subset(self, poses)
+        return MixedMeasurements(**{f.name: getattr(points, f.name) for f in dataclasses.fields(points)},
+                                 angles_deg=self.angles_deg[poses])
+
+
 def read_measurements(path: str | Path, config: Config) -> Measurements:
     """Read and validate a measurement CSV (INTERFACES.md) for ``config``.
 
@@ -152,10 +167,15 @@ def read_measurements(path: str | Path, config: Config) -> Measurements:
         raise InputError(f"{path}:1: give either d1_mm..d3_mm or psi_cmd_deg..phi_cmd_deg, not both")
     kind = "orientation" if "psi_deg" in header and "target" not in header else "points"
     if kind == "points" and any(c in header for c in ANGLE_COLUMNS):
-        raise InputError(f"{path}:1: a mixed file (target readings and orientations on the same rows) is not "
-                         "read yet; give the target readings or the orientations in a file of their own")
+        missing = [c for c in ANGLE_COLUMNS if c not in header]
+        if missing:
+            raise InputError(f"{path}:1: a mixed file (target readings and the pose's orientation, Eq. 35) needs all "
+                             f"of {', '.join(ANGLE_COLUMNS)}; {missing[0]} is missing")
+        kind = "mixed"
     if kind == "points":
         table = read_table(path, numeric=joints + POINT_COLUMNS, text=("pose", "target"))
+    elif kind == "mixed":
+        table = read_table(path, numeric=joints + POINT_COLUMNS + ANGLE_COLUMNS, text=("pose", "target"))
     else:
         table = read_table(path, numeric=joints + ANGLE_COLUMNS, text=("pose",))
     return _group(table, config, kind, joints)
@@ -206,8 +226,18 @@ def _group(table: Table, config: Config, kind: str, joints: tuple[str, ...]) -> 
                              f"{int(table.lines[seen[key]])}")
         seen[key] = k
         tgt[k] = tindex[t]
-    return PointMeasurements(**base, reading_pose=np.array([order[p] for p in pose_col]), reading_target=tgt,
-                             xyz_mm=table.matrix(POINT_COLUMNS), reading_lines=table.lines)
+    points = dict(base, reading_pose=np.array([order[p] for p in pose_col]), reading_target=tgt,
+                  xyz_mm=table.matrix(POINT_COLUMNS), reading_lines=table.lines)
+    if kind != "mixed":
+        return PointMeasurements(**points)
+    ang = table.matrix(ANGLE_COLUMNS)
+    for k, pid in enumerate(pose_col):
+        j = first[order[pid]]
+        if not np.array_equal(ang[k], ang[j]):
+            raise InputError(f"{table.where(k)}: pose {pid} has {', '.join(ANGLE_COLUMNS)} = "
+                             f"{', '.join(f'{v:g}' for v in ang[k])}, but line {int(table.lines[j])} gave "
+                             f"{', '.join(f'{v:g}' for v in ang[j])}; a pose has one measured orientation")
+    return MixedMeasurements(**points, angles_deg=ang[first_rows])
 
 
 def measurements_text(meas: Measurements, target_names: tuple[str, ...]) -> str:
@@ -217,6 +247,9 @@ def measurements_text(meas: Measurements, target_names: tuple[str, ...]) -> str:
         return format_rows(("pose",) + JOINT_COLUMNS + ANGLE_COLUMNS, rows)
     rows = [(meas.pose_ids[p], *meas.d_mm[p], target_names[t], *x)
             for p, t, x in zip(meas.reading_pose, meas.reading_target, meas.xyz_mm)]
+    if isinstance(meas, MixedMeasurements):
+        rows = [row + tuple(meas.angles_deg[p]) for row, p in zip(rows, meas.reading_pose)]
+        return format_rows(("pose",) + JOINT_COLUMNS + ("target",) + POINT_COLUMNS + ANGLE_COLUMNS, rows)
     return format_rows(("pose",) + JOINT_COLUMNS + ("target",) + POINT_COLUMNS, rows)
 
 
@@ -402,16 +435,18 @@ def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.G
 
     Every coordinate of every target reading gets Gaussian noise of ``noise_std_mm`` (the config's
     by default). Orientation-only data are the frames fitted to those noisy targets, as in Sec. 6,
-    turned by the measured-frame rotation (``frame_*`` entries).
+    turned by the measured-frame rotation (``frame_*`` entries). Mixed data (Eq. 35) are the target
+    readings and, as each pose's measured orientation, the frame fitted to an independent noisy
+    reading of the targets, turned the same way.
     """
-    if kind not in ("points", "orientation"):
-        raise InputError(f"--kind: expected points or orientation, got {kind!r}")
+    if kind not in ("points", "orientation", "mixed"):
+        raise InputError(f"--kind: expected points, orientation or mixed, got {kind!r}")
     model = measurement_model(config)
     d = np.atleast_2d(np.asarray(d_mm, dtype=float))
     ids = pose_ids or tuple(str(k) for k in range(len(d)))
     sigma = config.tracker.noise_std_mm if noise_std_mm is None else noise_std_mm
-    pts, _, _ = model.predict(d, eps, labels=labels or [f"pose {p}" for p in ids])
-    pts = pts + sigma * rng.standard_normal(pts.shape)
+    clean, _, _ = model.predict(d, eps, labels=labels or [f"pose {p}" for p in ids])
+    pts = clean + sigma * rng.standard_normal(clean.shape)
     lines = np.arange(len(d)) + 2
     base = dict(source=source, pose_ids=ids, pose_lines=lines, d_mm=d)
     if kind == "orientation":
@@ -419,6 +454,10 @@ def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.G
         R = model.frame_of_readings(pts, eps) @ model.frame_rotation(eps)
         return OrientationMeasurements(**base, angles_deg=angles_deg_for_output(angles_from_matrix_np(R)))
     T = model.n_targets
-    return PointMeasurements(**base, reading_pose=np.repeat(np.arange(len(d)), T),
-                             reading_target=np.tile(np.arange(T), len(d)), xyz_mm=pts.reshape(-1, 3),
-                             reading_lines=np.arange(len(d) * T) + 2)
+    points = dict(base, reading_pose=np.repeat(np.arange(len(d)), T), reading_target=np.tile(np.arange(T), len(d)),
+                  xyz_mm=pts.reshape(-1, 3), reading_lines=np.arange(len(d) * T) + 2)
+    if kind == "mixed":
+        other = clean + sigma * rng.standard_normal(clean.shape)
+        R = model.frame_of_readings(other, eps) @ model.frame_rotation(eps)
+        return MixedMeasurements(**points, angles_deg=angles_deg_for_output(angles_from_matrix_np(R)))
+    return PointMeasurements(**points)

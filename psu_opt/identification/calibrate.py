@@ -474,6 +474,14 @@ def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float,
     points = isinstance(meas, PointMeasurements)
     unit = "mm" if points else "deg"
     to_unit = pr.sigma if points else np.degrees(pr.sigma)
+    orientation_rms = None
+    if pr.mixed:
+        # Eq. (35): the statistics and flags are the target readings'; the orientation rows, one
+        # triple per pose after them, are summarised apart and never rejected on their own.
+        n = 3 * int(pr.mask.sum())
+        r_o = r[n:].reshape(-1, 3)
+        orientation_rms = float(np.sqrt(np.mean((r_o ** 2).sum(axis=1))) * np.degrees(pr.sigma_orientation))
+        r_all, r, J = r, r[:n], J[:n]
     per_reading = np.sqrt((r.reshape(-1, 3) ** 2).sum(axis=1))  # sigma units
     if points:
         P, T = pr.mask.shape
@@ -500,8 +508,9 @@ def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float,
                                       target=names[int(target_of[j])] if points else None,
                                       sigma=size_sigma, size=size_sigma * to_unit,
                                       line=line[(p, t)] if points else int(meas.pose_lines[p])))
-    chi2 = float(r @ r)
+    chi2 = float(r_all @ r_all) if pr.mixed else float(r @ r)
     residuals = ResidualSummary(unit=unit, rms=float(np.sqrt(np.mean(per_reading ** 2)) * to_unit),
                                 max=float(per_reading.max() * to_unit), chi2=chi2, dof=float(dof),
-                                chi2_per_dof=chi2 / max(dof, 1e-12), sigma=float(to_unit), per_pose=per_pose)
+                                chi2_per_dof=chi2 / max(dof, 1e-12), sigma=float(to_unit), per_pose=per_pose,
+                                orientation_rms_deg=orientation_rms)
     return residuals, flagged

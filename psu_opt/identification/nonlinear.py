@@ -66,27 +66,37 @@ def robust_weight(s: np.ndarray, loss: str, c: float) -> np.ndarray:
     return np.ones_like(s)
 
 
-def _pose_function(model: MeasurementModel, sigma: float, orientation: bool, E: np.ndarray) -> cs.Function:
-    """(z, d, x, y, w) -> (closure 18, per-reading squared residuals (T or 1)) for one pose.
+def _pose_function(model: MeasurementModel, sigma: float, orientation: bool, E: np.ndarray,
+                   sigma_orientation: float | None = None) -> cs.Function:
+    """(z, d, x, y, w) -> (closure 18, per-reading squared residuals (T, 1, or T + 1)) for one pose.
 
-    x are the scaled base parameters, eps = E x, so derivatives are taken in x alone.
+    x are the scaled base parameters, eps = E x, so derivatives are taken in x alone. With
+    ``sigma_orientation`` (mixed data, Eq. 35) a pose has its T readings and, last, its measured
+    orientation (y: 3T reading coordinates, then the 9 entries of the measured rotation).
     """
     chain = model.chain
     z, d, x = cs.SX.sym("z", 18), cs.SX.sym("d", 3), cs.SX.sym("x", E.shape[1])
     eps = cs.mtimes(cs.DM(E), x)
     g = chain.residual(z, d, eps)
     readings, r9 = model.readings(z, eps)
+    a, b, gam = (eps[int(k)] for k in model.frame_index)
+
+    def turned(y9, s_):  # the squared orientation residual against a measured rotation
+        M = matrix_from_r9(y9).T @ matrix_from_r9(r9) @ rot_x(a) @ rot_y(b) @ rot_z(gam)
+        return cs.sumsqr(vee(M) / s_)
+
     if not orientation:
         T = model.n_targets
-        y, w = cs.SX.sym("y", 3 * T), cs.SX.sym("w", T)
-        r = cs.reshape((readings - y) / sigma, 3, T)
-        s = cs.sum1(r ** 2).T * w
+        mixed = sigma_orientation is not None
+        y, w = cs.SX.sym("y", 3 * T + (9 if mixed else 0)), cs.SX.sym("w", T + (1 if mixed else 0))
+        r = cs.reshape((readings - y[: 3 * T]) / sigma, 3, T)
+        s = cs.sum1(r ** 2).T
+        if mixed:
+            s = cs.vertcat(s, turned(y[3 * T:], sigma_orientation))
+        s = s * w
     else:
         y, w = cs.SX.sym("y", 9), cs.SX.sym("w", 1)
-        a, b, gam = (eps[int(k)] for k in model.frame_index)
-        M = matrix_from_r9(y).T @ matrix_from_r9(r9) @ rot_x(a) @ rot_y(b) @ rot_z(gam)
-        r = vee(M) / sigma
-        s = cs.sumsqr(r) * w
+        s = turned(y, sigma) * w
     f = cs.Function("calibration_pose", [z, d, x, y, w], [g, s], ["z", "d_mm", "x", "y", "w"], ["closure", "s"])
     assert not f.has_free()
     return f
@@ -94,7 +104,7 @@ def _pose_function(model: MeasurementModel, sigma: float, orientation: bool, E: 
 
 @functools.lru_cache(maxsize=16)
 def _solver(model: MeasurementModel, sigma: float, orientation: bool, index: tuple, tol: tuple, n_poses: int,
-            loss: str, c: float, max_iter: int):
+            loss: str, c: float, max_iter: int, sigma_orientation: float | None = None):
     """The NLP of one problem shape; data enter as parameters, so repeated fits reuse it.
 
     Cached on what the NLP depends on: the measurement model, the noise, the kind of data, the
@@ -104,7 +114,7 @@ def _solver(model: MeasurementModel, sigma: float, orientation: bool, index: tup
     nx = len(index)
     E = np.zeros((n_all, nx))
     E[list(index), np.arange(nx)] = tol
-    pose_f = _pose_function(model, sigma, orientation, E)
+    pose_f = _pose_function(model, sigma, orientation, E, sigma_orientation)
     x = cs.MX.sym("x", nx)
     Z = cs.MX.sym("Z", 18, n_poses)
     n_y = pose_f.size1_in(3)
@@ -136,8 +146,9 @@ def solve_nonlinear(problem: CalibrationProblem, base_idx: np.ndarray, x0: np.nd
     opts = problem.config.identification
     index = tuple(int(i) for i in problem.index[base_idx])
     tol = tuple(float(t) for t in problem.tol[base_idx])
+    s_o = float(problem.sigma_orientation) if problem.mixed else None
     solver = _solver(problem.model, float(problem.sigma), problem.orientation, index, tol, problem.meas.n_poses,
-                     opts.robust_loss, float(opts.robust_scale_sigma), int(opts.max_iterations))
+                     opts.robust_loss, float(opts.robust_scale_sigma), int(opts.max_iterations), s_o)
     P = problem.meas.n_poses
     if problem.orientation:
         Y = problem.R_meas.reshape(P, 9)
@@ -145,6 +156,9 @@ def solve_nonlinear(problem: CalibrationProblem, base_idx: np.ndarray, x0: np.nd
     else:
         Y = problem.Y.reshape(P, -1)
         W = problem.mask.astype(float)
+        if problem.mixed:
+            Y = np.hstack([Y, problem.R_meas.reshape(P, 9)])
+            W = np.hstack([W, np.ones((P, 1))])
     p = np.concatenate([problem.meas.d_mm.ravel(), Y.ravel(), W.ravel(), [prior_weight]])
     nx = len(index)
     lbx = np.concatenate([-bound * np.ones(nx), -np.inf * np.ones(18 * P)])

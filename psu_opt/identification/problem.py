@@ -4,7 +4,8 @@ Residuals are in units of sigma (whitened), so every row weighs by its noise:
 
 - target readings: r = (predicted - measured) / sigma_mm, three rows per reading (Eq. 29-30);
 - orientation-only readings: r = vee(skew(R_meas^T R_pred)) / sigma_rad, three rows per pose, body
-  axes (for small errors the rotation vector taking the measured frame to the predicted one).
+  axes (for small errors the rotation vector taking the measured frame to the predicted one);
+- mixed data (Eq. 35): the target readings' rows, then the orientation rows of every pose.
 
 Parameters are the catalog entries of the set, in internal units (mm, rad). Solvers work on
 tolerance-scaled parameters x = eps / tolerance, so that the conditioning figures compare like
@@ -23,7 +24,7 @@ from psu_opt.exceptions import InputError
 from psu_opt.config import ESTIMATED_REGISTRATION
 from psu_opt.errors.catalog import REGISTRATION_NAMES
 from psu_opt.kinematics.rotation import rot_np, skew_np, vee_np
-from psu_opt.measurement import Measurements, OrientationMeasurements, orientation_std_rad
+from psu_opt.measurement import MixedMeasurements, Measurements, OrientationMeasurements, orientation_std_rad
 from psu_opt.model import ManipulatorModel
 
 
@@ -58,6 +59,8 @@ class CalibrationProblem:
         self.config = config
         self.meas = meas
         self.orientation = isinstance(meas, OrientationMeasurements)
+        #: Eq. (35): target readings and each pose's measured orientation; both parts are seen.
+        self.mixed = isinstance(meas, MixedMeasurements)
         #: The model the set's entries are identified against: the nominal one, or ``held``, whose
         #: errors stay as they are while the set is estimated on top (a new tracker station).
         self.start = ManipulatorModel.nominal(config) if held is None else held
@@ -68,7 +71,7 @@ class CalibrationProblem:
         spec = config.identification.parameters if names is None else names
         where = f"{config.source}: identification.parameters"
         names = cat.subset(spec, where=where)
-        hidden = "lc_" if self.orientation else "frame_"
+        hidden = "lc_" if self.orientation else ("<none>" if self.mixed else "frame_")
         unseen = [n for n in names if n.startswith(hidden)]
         if unseen and not isinstance(spec, str):
             what = ("target offsets cannot be seen in orientation-only data" if hidden == "lc_" else
@@ -96,6 +99,10 @@ class CalibrationProblem:
             self.sigma = orientation_std_rad(config)
             self.R_meas = self.start.kinematics.rotations(np.radians(meas.angles_deg))
             self.rows_per_pose = np.full(meas.n_poses, 3)
+        if self.mixed:
+            self.sigma_orientation = orientation_std_rad(config)
+            self.R_meas = self.start.kinematics.rotations(np.radians(meas.angles_deg))
+            self.rows_per_pose = self.rows_per_pose + 3
         self.m = int(self.rows_per_pose.sum())
         self.labels = [meas.pose_where(k) for k in range(meas.n_poses)]
         # Nominal rotations at the poses, when the caller knows them (else a forward solve).
@@ -125,7 +132,7 @@ class CalibrationProblem:
             z0 = self.chain.nominal_joints(self.R_nominal)
         pts, R, z = self.model.predict(self.meas.d_mm, eps, z0=z0, labels=self.labels, check=check)
         # What orientation-only data see: the platform frame turned by the measured-frame rotation.
-        R_seen = R @ self._frame(eps_set)[0] if self.orientation else R
+        R_seen = R @ self._frame(eps_set)[0] if self.orientation or self.mixed else R
         return Evaluation(self._residual(pts, R_seen), z, R_seen)
 
     def _frame(self, eps_set: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -143,26 +150,35 @@ class CalibrationProblem:
 
     def _residual(self, pts: np.ndarray, R: np.ndarray) -> np.ndarray:
         if not self.orientation:
-            return ((pts - self.Y)[self.mask] / self.sigma).ravel()
+            r = ((pts - self.Y)[self.mask] / self.sigma).ravel()
+            if not self.mixed:
+                return r
+            return np.concatenate([r, (vee_np(np.swapaxes(self.R_meas, 1, 2) @ R) / self.sigma_orientation).ravel()])
         M = np.swapaxes(self.R_meas, 1, 2) @ R
         return (vee_np(M) / self.sigma).ravel()
+
+    def _orientation_rows(self, J_rot: np.ndarray, R: np.ndarray, sigma: float) -> np.ndarray:
+        # vee(skew(R_meas^T R exp(w))) changes by sym(R_meas^T R) w to first order; at the solution
+        # R_meas ~ R, so this is w itself up to the (tiny) residual rotation.
+        M = np.swapaxes(self.R_meas, 1, 2) @ R
+        A = 0.5 * (np.trace(M, axis1=1, axis2=2)[:, None, None] * np.eye(3) - np.swapaxes(M, 1, 2))
+        return (A @ J_rot[:, :, self.index]).reshape(-1, len(self.index)) / sigma
 
     def _stack(self, J_read: np.ndarray, J_rot: np.ndarray, R: np.ndarray) -> np.ndarray:
         """Whitened (m, n_set) rows from per-pose reading (P, 3T, n) and body-rotation (P, 3, n) derivatives."""
         if not self.orientation:
             P, T = self.mask.shape
             J = J_read[:, :, self.index].reshape(P, T, 3, -1)
-            return J[self.mask].reshape(-1, len(self.index)) / self.sigma
-        # vee(skew(R_meas^T R exp(w))) changes by sym(R_meas^T R) w to first order; at the solution
-        # R_meas ~ R, so this is w itself up to the (tiny) residual rotation.
-        M = np.swapaxes(self.R_meas, 1, 2) @ R
-        A = 0.5 * (np.trace(M, axis1=1, axis2=2)[:, None, None] * np.eye(3) - np.swapaxes(M, 1, 2))
-        return (A @ J_rot[:, :, self.index]).reshape(-1, len(self.index)) / self.sigma
+            rows = J[self.mask].reshape(-1, len(self.index)) / self.sigma
+            if not self.mixed:
+                return rows
+            return np.vstack([rows, self._orientation_rows(J_rot, R, self.sigma_orientation)])
+        return self._orientation_rows(J_rot, R, self.sigma)
 
     def jacobian(self, eps_set: np.ndarray, ev: Evaluation) -> np.ndarray:
         """Exact whitened Jacobian (m, n_set) at ``eps_set`` (internal units), implicit through closure."""
         J_read, J_rot = self.model.jacobians(ev.z, self.meas.d_mm, self.full(eps_set))
-        if self.orientation:
+        if self.orientation or self.mixed:
             RF, JF = self._frame(eps_set)
             # Body rate of R_P R_F: R_F^T w_P + w_F.
             J_rot = RF.T @ J_rot

@@ -64,11 +64,15 @@ class ResidualSummary:
     #: The stated noise in ``unit`` (one sigma).
     sigma: float
     per_pose: list[PoseRMS] = field(default_factory=list)
+    #: Mixed data (Eq. 35) only: the RMS of the orientation rows, deg (the rest is the readings').
+    orientation_rms_deg: float | None = None
 
     def to_dict(self, per_pose: bool = True) -> dict:
         out = dataclasses.asdict(self)
         if not per_pose:
             del out["per_pose"]
+        if out["orientation_rms_deg"] is None:  # only mixed data (Eq. 35) have it
+            del out["orientation_rms_deg"]
         return out
 
 
