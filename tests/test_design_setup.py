@@ -170,3 +170,25 @@ def test_limits_are_checked_once_with_a_clear_error(config_dict, write_config, c
     data = dict(config_dict, limits={"line_of_sight": {"acceptance_deg": 30, "normals": {"T1": [0, 0, 1]}}})
     assert main(["plan", str(write_config(data)), "--poses", "16", "--out", "x.csv"]) == 2
     assert "limits.line_of_sight.normals.T2: required key is missing" in capsys.readouterr().err
+
+
+def test_candidates_a_calibrated_model_cannot_reach_are_dropped_with_a_warning(monkeypatch, caplog):
+    from types import SimpleNamespace
+
+    import psu_opt.design.planner as planner
+    from psu_opt.exceptions import InputError
+
+    angles = np.arange(30.0).reshape(10, 3)
+
+    def commands(model, ang, allow_outside_workspace=False):
+        if len(ang) > 1 or ang[0, 0] in (6.0, 15.0):  # the batch fails on two of them
+            raise InputError("unreachable")
+        return ang + 100.0
+
+    monkeypatch.setattr(planner, "commands", commands)
+    with caplog.at_level("WARNING", logger="psu_opt.design"):
+        kept, d = planner._reachable_by(SimpleNamespace(source="m.yaml"), angles, 5)
+    assert len(kept) == 8 and not np.isin(kept[:, 0], [6.0, 15.0]).any() and np.allclose(d, kept + 100.0)
+    assert any("2 of 10 candidate poses cannot be reached by m.yaml" in r.getMessage() for r in caplog.records)
+    with pytest.raises(InputError, match="only 8 of the candidate poses can be reached"):
+        planner._reachable_by(SimpleNamespace(source="m.yaml"), angles, 9)

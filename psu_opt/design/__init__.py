@@ -9,9 +9,9 @@
 
 from psu_opt.design.conic import DesignSolve, optimal_weights, solve_design
 from psu_opt.design.criteria import CRITERIA, Certificate, certify, criterion_value, information, whiten, whiten_rows
-from psu_opt.design.planner import PLAN_STEPS, Plan, approximate_design, candidate_blocks, candidate_rows, plan_poses
+from psu_opt.design.planner import PLAN_STEPS, Plan, approximate_design, candidate_rows, plan_poses
 from psu_opt.design.rounding import round_design
 
-__all__ = ["CRITERIA", "PLAN_STEPS", "Certificate", "DesignSolve", "Plan", "approximate_design", "candidate_blocks",
-           "candidate_rows", "certify", "criterion_value", "information", "optimal_weights", "plan_poses",
-           "round_design", "solve_design", "whiten", "whiten_rows"]
+__all__ = ["CRITERIA", "PLAN_STEPS", "Certificate", "DesignSolve", "Plan", "approximate_design", "candidate_rows",
+           "certify", "criterion_value", "information", "optimal_weights", "plan_poses", "round_design",
+           "solve_design", "whiten", "whiten_rows"]

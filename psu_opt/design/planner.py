@@ -94,12 +94,6 @@ def candidate_rows(config: Config, angles_rad: np.ndarray, names=None, model=Non
     return (H[:, base] * pr.tol[base]).reshape(K, 3 * T, len(base)), idf.base, d_mm
 
 
-def candidate_blocks(config: Config, angles_rad: np.ndarray, names=None) -> tuple[np.ndarray, list[str], np.ndarray]:
-    """Per-candidate information (K, r, r) of the base set, the base names, and d (K, 3)."""
-    rows, base, d = candidate_rows(config, angles_rad, names)
-    return blocks_of(rows), base, d
-
-
 def design_condition(config: Config, angles_rad: np.ndarray, names=None) -> float:
     """cond(H) of the tolerance-scaled base Jacobian of these poses, as Plan.condition reports it."""
     rows = candidate_rows(config, angles_rad, names)[0]
@@ -241,6 +235,27 @@ class Plan:
         }
 
 
+def _reachable_by(model, angles: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The candidates a calibrated model can be commanded to, and its commands there; the others
+    (the model's workspace edge differs from the nominal one) are dropped with a warning."""
+    try:
+        return angles, commands(model, angles, allow_outside_workspace=True)
+    except InputError:
+        keep, d = [], []
+        for k in range(len(angles)):
+            try:
+                d.append(commands(model, angles[k:k + 1], allow_outside_workspace=True)[0])
+                keep.append(k)
+            except InputError:
+                continue
+    log.warning("%d of %d candidate poses cannot be reached by %s and were dropped", len(angles) - len(keep),
+                len(angles), model.source)
+    if len(keep) < n:
+        raise InputError(f"{model.source}: only {len(keep)} of the candidate poses can be reached by this model; "
+                         f"{n} poses were asked for")
+    return angles[keep], np.array(d)
+
+
 def workspace_candidates(config: Config, count: int, rng: np.random.Generator) -> np.ndarray:
     """``count`` random workspace poses (rad): reachable, well away from singularities, and within
     the set-up's stroke and joint limits (config.limits)."""
@@ -277,7 +292,10 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
     new = workspace_candidates(config, candidates, rng)
     f_ang, f_d = (np.zeros((0, 3)), np.zeros((0, 3))) if fixed is None else fixed
     kin = nominal_model(config.geometry, config.workspace)
-    new_d = kin.inverse_angles(new) if model is None else commands(model, new, allow_outside_workspace=True)
+    if model is None:
+        new_d = kin.inverse_angles(new)
+    else:
+        new, new_d = _reachable_by(model, new, n)
     ang, d_all = np.concatenate([f_ang, new]), np.concatenate([f_d, new_d])
     R = kin.rotations(ang)
     visible = visible_targets(config, R)
