@@ -138,6 +138,47 @@ def _calibrate_data(row, col, cell, drop):
         _run(["calibrate", str(cfg), str(data), "--out", str(out)], out)
 
 
+#: A config with every set-up limit, for ``plan``.
+LIMITED = {**CONFIG, "identification": {"parameters": "paper-26"},
+           "limits": {"stroke_mm": [250.0, 600.0], "spherical_cone_deg": 28.0,
+                      "u_joint_deg": {"radial": [-60.0, 60.0], "tangential": [-80.0, 40.0]},
+                      "line_of_sight": {"acceptance_deg": 85.0, "normals": {"T1": [-0.9, 0.3, -0.3],
+                                                                              "T2": [-0.9, 0.3, -0.3],
+                                                                              "T3": [-0.9, 0.3, -0.3]}},
+                      "min_spacing_deg": 1.0}}
+
+
+def _plan_limits(path, value):
+    _with_mutated_yaml(LIMITED, path, value, lambda src, out: [
+        "plan", str(src), "--poses", "12", "--candidates", "40", "--out", str(out), "-q"], "p.csv")
+
+
+_MIXED: list[str] = []
+
+
+def _mixed_text() -> str:
+    """Mixed data (Eq. 35) of the small config, simulated once."""
+    if not _MIXED:
+        with tempfile.TemporaryDirectory() as tmp:
+            errors, out = Path(tmp) / "e.yaml", Path(tmp) / "m.csv"
+            errors.write_text("errors: {dd_1: 0.3, dl_1: -0.2, frame_g: 0.05}\n")
+            with contextlib.redirect_stdout(io.StringIO()):
+                assert main(["simulate", str(PAPER_CONFIG), str(ROOT / "tests" / "data" / "schema1" / "poses.csv"),
+                             "--errors", str(errors), "--out", str(out), "--kind", "mixed"]) == 0
+            _MIXED.append(out.read_text())
+    return _MIXED[0]
+
+
+def _calibrate_mixed(row, col, cell, drop):
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg, data, out = Path(tmp) / "cfg.yaml", Path(tmp) / "d.csv", Path(tmp) / "out" / "m.yaml"
+        out.parent.mkdir()
+        cfg.write_text(yaml.safe_dump({**SMALL, "identification": {"parameters": ["dd_1", "dl_1", "frame_g"],
+                                                                     "method": "iterated"}}))
+        data.write_text(_mutated_csv(_mixed_text(), row, col, cell, drop), encoding="utf-8")
+        _run(["calibrate", str(cfg), str(data), "--out", str(out)], out)
+
+
 def _run_experiment(path, value):
     _with_mutated_yaml(EXPERIMENT, path, value, lambda src, out: ["run", str(src), "--out", str(out), "-q"], "res",
                        report=True)
@@ -171,6 +212,32 @@ def test_mutated_measurement_csv(row, col, cell, drop):
 @given(PATHS, VALUES)
 def test_mutated_experiment_file(path, value):
     _run_experiment(path, value)
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=list(HealthCheck))
+@given(PATHS, VALUES)
+def test_mutated_limits_for_plan(path, value):
+    _plan_limits(path, value)
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=list(HealthCheck))
+@given(st.integers(0, 40), st.integers(0, 11), CELLS, st.booleans())
+def test_mutated_mixed_csv(row, col, cell, drop):
+    _calibrate_mixed(row, col, cell, drop)
+
+
+@pytest.mark.slow
+@settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
+@given(PATHS, VALUES)
+def test_deep_mutated_limits_for_plan(path, value):
+    _plan_limits(path, value)
+
+
+@pytest.mark.slow
+@settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
+@given(st.integers(0, 40), st.integers(0, 11), CELLS, st.booleans())
+def test_deep_mutated_mixed_csv(row, col, cell, drop):
+    _calibrate_mixed(row, col, cell, drop)
 
 
 @pytest.mark.slow

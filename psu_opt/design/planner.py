@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from psu_opt.compensation import commands
-from psu_opt.config import MAX_CONDITION, Config
+from psu_opt.config import MAX_CONDITION, Config, limits_to_dict
 from psu_opt.design.conic import solve_design
 from psu_opt.design.criteria import MEANING, augmentation_efficiency, blocks_of, certify, criterion_value, information, scores, whiten_rows
 from psu_opt.design.fast import d_optimal, variances
@@ -214,7 +214,8 @@ class Plan:
             "schema": "psu_opt.plan/1", "criterion": self.criterion, "meaning": MEANING[self.criterion],
             "poses": n, "kept_poses": len(self.fixed_d_mm), "candidates": self.candidates,
             "designed_at": self.from_model or "the nominal machine", "base_parameters": list(self.base),
-            "limits": None if self.limits is None or not self.limits.any() else self.limits.__dict__,
+            "limits": None if self.limits is None or not self.limits.any() else limits_to_dict(self.limits,
+                                                                                            self.target_names),
             "targets_seen": seen,
             "approximate_design": {
                 "certified_efficiency": self.design.efficiency, "target_efficiency": TARGET_EFFICIENCY,
