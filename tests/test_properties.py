@@ -9,6 +9,7 @@ marker: ``python -m pytest -m slow tests/test_properties.py`` (see the README).
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import tempfile
 from pathlib import Path
@@ -40,8 +41,6 @@ VALUES = st.one_of(
     st.lists(st.floats(allow_nan=False, allow_infinity=False, width=32), max_size=4),
     st.dictionaries(st.text(max_size=4), st.integers(), max_size=2),
 )
-QUICK = settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
-DEEP = settings(max_examples=2000, deadline=None, suppress_health_check=list(HealthCheck))
 
 
 def _run(argv: list[str], out: Path, folder: Path | None = None) -> None:
@@ -184,92 +183,27 @@ def _run_experiment(path, value):
                        report=True)
 
 
-@QUICK
-@given(st.integers(0, 20), st.integers(0, 5), CELLS, st.booleans())
-def test_mutated_targets_csv(row, col, cell, drop):
-    _compensate_targets(row, col, cell, drop)
+def _csv(rows: int, cols: int) -> tuple:
+    """Strategies of a CSV mutation: the row, the column, the new cell, or dropping the row."""
+    return st.integers(0, rows), st.integers(0, cols), CELLS, st.booleans()
 
 
-@QUICK
-@given(PATHS, VALUES)
-def test_mutated_config(path, value):
-    _compensate_config(path, value)
+def _quick_and_deep(check, strategies: tuple, quick: int, deep: int = 2000):
+    """Two tests of one property: ``quick`` examples in the normal suite, ``deep`` behind ``slow``."""
+    def make(n):
+        @functools.wraps(check)
+        def test(*args, **kwargs):
+            check(*args, **kwargs)
+        return settings(max_examples=n, deadline=None, suppress_health_check=list(HealthCheck))(given(*strategies)(test))
+    return make(quick), pytest.mark.slow(make(deep))
 
 
-@QUICK
-@given(PATHS, VALUES)
-def test_mutated_model_file(path, value):
-    _predict_model(path, value)
-
-
-@settings(max_examples=10, deadline=None, suppress_health_check=list(HealthCheck))
-@given(st.integers(0, 40), st.integers(0, 8), CELLS, st.booleans())
-def test_mutated_measurement_csv(row, col, cell, drop):
-    _calibrate_data(row, col, cell, drop)
-
-
-@settings(max_examples=10, deadline=None, suppress_health_check=list(HealthCheck))
-@given(PATHS, VALUES)
-def test_mutated_experiment_file(path, value):
-    _run_experiment(path, value)
-
-
-@settings(max_examples=8, deadline=None, suppress_health_check=list(HealthCheck))
-@given(PATHS, VALUES)
-def test_mutated_limits_for_plan(path, value):
-    _plan_limits(path, value)
-
-
-@settings(max_examples=8, deadline=None, suppress_health_check=list(HealthCheck))
-@given(st.integers(0, 40), st.integers(0, 11), CELLS, st.booleans())
-def test_mutated_mixed_csv(row, col, cell, drop):
-    _calibrate_mixed(row, col, cell, drop)
-
-
-@pytest.mark.slow
-@settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
-@given(PATHS, VALUES)
-def test_deep_mutated_limits_for_plan(path, value):
-    _plan_limits(path, value)
-
-
-@pytest.mark.slow
-@settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
-@given(st.integers(0, 40), st.integers(0, 11), CELLS, st.booleans())
-def test_deep_mutated_mixed_csv(row, col, cell, drop):
-    _calibrate_mixed(row, col, cell, drop)
-
-
-@pytest.mark.slow
-@settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
-@given(st.integers(0, 40), st.integers(0, 8), CELLS, st.booleans())
-def test_deep_mutated_measurement_csv(row, col, cell, drop):
-    _calibrate_data(row, col, cell, drop)
-
-
-@pytest.mark.slow
-@settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
-@given(PATHS, VALUES)
-def test_deep_mutated_experiment_file(path, value):
-    _run_experiment(path, value)
-
-
-@pytest.mark.slow
-@DEEP
-@given(st.integers(0, 20), st.integers(0, 5), CELLS, st.booleans())
-def test_deep_mutated_targets_csv(row, col, cell, drop):
-    _compensate_targets(row, col, cell, drop)
-
-
-@pytest.mark.slow
-@DEEP
-@given(PATHS, VALUES)
-def test_deep_mutated_config(path, value):
-    _compensate_config(path, value)
-
-
-@pytest.mark.slow
-@DEEP
-@given(PATHS, VALUES)
-def test_deep_mutated_model_file(path, value):
-    _predict_model(path, value)
+test_mutated_targets_csv, test_deep_mutated_targets_csv = _quick_and_deep(_compensate_targets, _csv(20, 5), 25)
+test_mutated_config, test_deep_mutated_config = _quick_and_deep(_compensate_config, (PATHS, VALUES), 25)
+test_mutated_model_file, test_deep_mutated_model_file = _quick_and_deep(_predict_model, (PATHS, VALUES), 25)
+test_mutated_measurement_csv, test_deep_mutated_measurement_csv = _quick_and_deep(_calibrate_data, _csv(40, 8), 10,
+                                                                                  300)
+test_mutated_experiment_file, test_deep_mutated_experiment_file = _quick_and_deep(_run_experiment, (PATHS, VALUES),
+                                                                                  10, 300)
+test_mutated_limits_for_plan, test_deep_mutated_limits_for_plan = _quick_and_deep(_plan_limits, (PATHS, VALUES), 8, 300)
+test_mutated_mixed_csv, test_deep_mutated_mixed_csv = _quick_and_deep(_calibrate_mixed, _csv(40, 11), 8, 300)

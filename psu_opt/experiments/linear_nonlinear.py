@@ -20,6 +20,7 @@ trials run on the sweep engine (``run --workers`` / ``--scheduler``), stream, an
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import time
 
@@ -123,20 +124,11 @@ def _trials(ctx, spec: Spec) -> list:
     opt = ctx.options
     grid = [[(a, v) for v in opt[a]] for a in AXES]
     out = []
-    for point in _product(grid):
+    for point in itertools.product(*grid):
         for rep in range(int(opt["repetitions"])):
             key = (*point, ("rep", rep))
             out.append((key, (spec, key, trial_seed(ctx.seed, key))))
     return out
-
-
-def _product(grid):
-    if not grid:
-        yield ()
-        return
-    for head in grid[0]:
-        for rest in _product(grid[1:]):
-            yield (head, *rest)
 
 
 def _cell(records: list[dict], method: str, figure: str) -> tuple[float, float, float, int]:
