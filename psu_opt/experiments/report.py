@@ -1,4 +1,5 @@
-"""A report: Markdown text, PNG figures and a JSON results file, written atomically together."""
+"""A report: Markdown text, the same as an HTML page, PNG figures and a JSON results file, written
+atomically together."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from typing import Any, Callable
 import numpy as np
 import yaml
 
+from psu_opt.experiments.html_report import report_html
 from psu_opt.io import atomic_directory, plain_data
 
 
@@ -41,15 +43,27 @@ def unconverged_text(fits: dict) -> str | None:
             f"({len(bad)} of {len(fits)} fits).")
 
 
-def markdown_table(header: list[str], rows: list[list[Any]], fmt: str = "{:.4g}") -> str:
-    def cell(v):
-        if isinstance(v, (float, np.floating)):
-            return fmt.format(v)
-        return str(v)
+def table_cell(v: Any, fmt: str = "{:.4g}") -> str:
+    """One cell of a Markdown table: floats by ``fmt``; ``|`` escaped as ``\\|`` (a cell such as
+    ``max |Δψ|`` would otherwise split in two) and line breaks made spaces (one would end the table)."""
+    text = fmt.format(v) if isinstance(v, (float, np.floating)) else str(v)
+    return " ".join(text.replace("|", "\\|").splitlines())
 
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in rows]
+
+def markdown_table(header: list[str], rows: list[list[Any]], fmt: str = "{:.4g}") -> str:
+    """A Markdown (GFM) table; every cell, header and body, through :func:`table_cell`."""
+    lines = ["| " + " | ".join(table_cell(h, fmt) for h in header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(table_cell(v, fmt) for v in row) + " |" for row in rows]
     return "\n".join(lines)
+
+
+def write_report_text(folder: Path, text: str, title: str) -> None:
+    """report.md and report.html, both from the Markdown ``text``, into ``folder``, which holds the
+    figures the text shows (report.html embeds them). Both are made before either is written;
+    ``folder`` is the temporary directory :func:`~psu_opt.io.atomic_directory` puts in place whole."""
+    page = report_html(text, folder, title)
+    (folder / "report.md").write_text(text, encoding="utf-8")
+    (folder / "report.html").write_text(page, encoding="utf-8")
 
 
 @dataclass
@@ -84,8 +98,8 @@ class Report:
 
     def write(self, out_dir: str | Path, provenance: dict[str, Any], config_text: str, force: bool = False,
               force_hint: str = "give --force to replace it, or another --out") -> Path:
-        """Write report.md, the figures, results.json and the configuration into ``out_dir``, whole
-        or not at all; a non-empty directory psu-opt did not write is refused unless ``force``."""
+        """Write report.md, report.html, the figures, results.json and the configuration into
+        ``out_dir``, whole or not at all; a non-empty directory psu-opt did not write is refused unless ``force``."""
         out = Path(out_dir)
         with atomic_directory(out, force, force_hint) as tmp:
             for filename, _, draw in self.figures:
@@ -93,7 +107,7 @@ class Report:
             # An experiment's report says which experiment file it ran; a command's, what it read.
             intro = self._provenance_md(provenance) if "experiment" in provenance else provenance["summary"]
             body = [f"# {self.title}", intro] + self.sections
-            (tmp / "report.md").write_text("\n\n".join(body) + "\n")
+            write_report_text(tmp, "\n\n".join(body) + "\n", self.title)
             results = {"provenance": provenance, **self.results}
             (tmp / "results.json").write_text(json.dumps(_jsonable(results), indent=2) + "\n")
             (tmp / "config.yaml").write_text(config_text)
