@@ -1,7 +1,6 @@
 # Calibration from the paper's own measurements (Sec. 6, Tables 6-7, Fig. 13).
 #
-# Data: experiments/paper_table6.csv, copied from Table 6 of Sun et al. (2016) via
-# shared/data/paper_table6.csv: 12 test poses, the commanded angles and the angles the tracker
+# Data: experiments/paper_table6.csv, copied unchanged from Table 6 of Sun et al. (2016): 12 test poses, the commanded angles and the angles the tracker
 # measured before and after the paper's calibration. Joint values follow from the nominal inverse
 # (Eq. 3) at the commanded angles, since that is what the uncalibrated controller sent.
 #

@@ -1,4 +1,4 @@
-"""The ``psu-opt`` command line (contract in INTERFACES.md).
+"""The ``psu-opt`` command line (contract in psu_opt/data/interfaces.md, the same as docs/interfaces.md).
 
 Every user mistake ends as one line on stderr and a non-zero exit status, never a traceback.
 """
@@ -404,10 +404,27 @@ def _cmd_run(args) -> None:
     print(f"wrote report to {Path(out) / 'report.md'}")
 
 
+class _KeepPaths(argparse.HelpFormatter):
+    """Wraps the description at spaces only, so that the contract's path is never cut in two."""
+
+    def _fill_text(self, text, width, indent):
+        import textwrap
+
+        return textwrap.fill(" ".join(text.split()), width, initial_indent=indent, subsequent_indent=indent,
+                             break_long_words=False, break_on_hyphens=False)
+
+
+def contract_path() -> str:
+    """Where the installed contract (formats and commands) is: psu_opt/data/interfaces.md."""
+    from importlib.resources import files
+
+    return str(files("psu_opt") / "data" / "interfaces.md")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="psu-opt", description="Kinematic calibration of the 3-PSU&S manipulator "
-                "with a laser tracker. Lengths are in mm and user-facing angles in degrees. The formats "
-                "and commands are documented in docs/interfaces.md.")
+    p = _Parser(prog="psu-opt", formatter_class=_KeepPaths, description="Kinematic calibration of the 3-PSU&S "
+                "manipulator with a laser tracker. Lengths are in mm and user-facing angles in degrees. The formats "
+                f"and commands are documented in {contract_path()} (installed with psu_opt).")
     p.add_argument("-v", "--verbose", action="store_true", help="log solver progress, list everything")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     p.add_argument("--version", action="version", version=f"psu-opt {__version__}")
@@ -436,7 +453,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=_cmd_predict)
 
     k = sub.add_parser("calibrate", help="identify the errors from measurements; write the calibrated model")
-    k.add_argument("config", help="config YAML (INTERFACES.md), optionally with an identification section")
+    k.add_argument("config", help="config YAML (the contract's config format), optionally with an identification "
+                   "section")
     k.add_argument("data", help="measurement CSV (target readings or orientation-only rows)")
     k.add_argument("--out", required=True, help="calibrated model YAML")
     k.add_argument("--method", choices=("nonlinear", "iterated", "linear"), default=None,
@@ -447,7 +465,7 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--keep-all-readings", action="store_true",
                    help="do not reject gross readings (they are still flagged)")
     k.add_argument("--report", default=None,
-                   help="directory for report.md, PNGs and results.json of this calibration")
+                   help="directory for report.md, report.html, PNGs and results.json of this calibration")
     k.set_defaults(func=_cmd_calibrate)
 
     s = sub.add_parser("simulate", help="synthetic measurements from the exact erroneous chain")
@@ -481,7 +499,7 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("validate", help="check a model against new measurements it was not fitted on")
     v.add_argument("model", help="calibrated model (YAML) or a plain config for the nominal model")
     v.add_argument("data", help="measurement CSV (target readings or orientation-only rows)")
-    v.add_argument("--report", default=None, help="directory for report.md, a PNG and results.json")
+    v.add_argument("--report", default=None, help="directory for report.md, report.html, a PNG and results.json")
     v.add_argument("--registration", default=None,
                    help="config whose tracker registration these data were taken with (from psu-opt register)")
     v.add_argument("--estimate-registration", choices=("translation", "full"), default=None,

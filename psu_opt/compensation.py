@@ -7,7 +7,7 @@ Both act on a :class:`~psu_opt.model.ManipulatorModel`:
 - a calibrated model: the exact erroneous chain with the identified errors. Its commands come from
   an exact solve: the actuator values d and passive joints z with closure(z, d, eps) = 0 and the
   platform at the target, a Newton solve seeded by the nominal inverse. Orientation means the
-  frame fitted to the datum targets (INTERFACES.md), so identified target offsets, which tilt that
+  frame fitted to the datum targets (docs/interfaces.md), so identified target offsets, which tilt that
   frame by a fixed rotation, are compensated too.
 """
 

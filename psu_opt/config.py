@@ -1,6 +1,6 @@
 """Typed, frozen configuration loaded once from YAML and validated at the edge.
 
-The contract is in INTERFACES.md: ``geometry``, ``workspace_deg`` and ``tracker`` are required.
+The contract is in docs/interfaces.md: ``geometry``, ``workspace_deg`` and ``tracker`` are required.
 Every error names the file, the key path and what was expected.
 """
 
@@ -470,7 +470,7 @@ def config_from_dict(data: Any, source: str = "<memory>") -> Config:
 
 
 def load_config(path: str | Path) -> Config:
-    """Load and validate a config file (INTERFACES.md)."""
+    """Load and validate a config file (docs/interfaces.md)."""
     return config_from_dict(load_yaml(path), source=str(path))
 
 

@@ -1,4 +1,4 @@
-"""The laser-tracker measurement model and the measurement CSV (Eq. 29-30, INTERFACES.md).
+"""The laser-tracker measurement model and the measurement CSV (Eq. 29-30, docs/interfaces.md).
 
 A reading of datum target t at a pose is, in the tracker frame,
 
@@ -155,7 +155,7 @@ class MixedMeasurements(PointMeasurements):
 
 
 def read_measurements(path: str | Path, config: Config) -> Measurements:
-    """Read and validate a measurement CSV (INTERFACES.md) for ``config``.
+    """Read and validate a measurement CSV (docs/interfaces.md) for ``config``.
 
     Errors name the file and line: a missing column, a NaN, an unknown target, a duplicate
     (pose, target), a pose whose actuator values differ between rows, or an unreachable commanded

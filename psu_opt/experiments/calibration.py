@@ -38,7 +38,7 @@ DEFAULTS = {
     # The paper's setting: plain least squares; ``tolerance`` adds the tolerance prior.
     "prior": "none",
 }
-#: Table 5's identified values (no noise, noise), by catalog name (PAPER_NOTES sec. 6).
+#: Table 5's identified values (no noise, noise), by catalog name.
 PAPER_TABLE5 = dict(zip(
     ["dd_1", "dx01_1", "dy01_1", "da01_1", "db01_1", "dl_1", "dz76_1", "dd_2", "dx01_2", "dy01_2", "da01_2",
      "db01_2", "dl_2", "dz76_2", "dd_3", "dx01_3", "dy01_3", "da01_3", "db01_3", "dl_3", "dz76_3", "dh", "dh0",
@@ -303,7 +303,7 @@ def _validation_text(fitted: dict[str, PoseErrors], plat: dict[str, PoseErrors],
             for name, e in fitted.items()]
     return (f"Held-out accuracy at {n_poses} new workspace poses, commanding the true manipulator "
             "with each model. Geodesic orientation error in degrees, of the frame fitted to all datum "
-            "targets (what the tracker reports, INTERFACES.md) and of the platform frame itself "
+            "targets (what the tracker reports) and of the platform frame itself "
             "(the mechanism, against the platform orientation the model aimed for):\n\n" +
             markdown_table(["commands from", "fitted frame max", "fitted frame RMS", "platform max",
                             "platform RMS"], rows, fmt="{:.3g}") +

@@ -48,7 +48,7 @@ PAPER_DEFAULTS = {"data": "paper_table6.csv", "compare": [],
                   "nested": False}
 #: Identified values beyond this many identification scales are called effective in the report.
 EFFECTIVE_FACTOR = 5.0
-#: Table 7 of the paper: maximum deviation after its calibration, deg (PAPER_NOTES sec. 7).
+#: Table 7 of the paper: maximum deviation after its calibration, deg.
 PAPER_TABLE7_AFTER = {"dpsi": 0.5374, "dtheta": 0.1034, "dphi": 0.1928}
 PAPER_TABLE7_BEFORE = {"dpsi": 1.9749, "dtheta": 0.2351, "dphi": 1.7481}
 #: The paper's claim: "the orientation accuracy is improved by at least 53.4%".

@@ -23,7 +23,7 @@ DEFAULTS = {
     "threshold": 0.1,
     "joint": {"poses": 4000, "exact_subsample": 300},
 }
-#: The paper's Sec. 4 conclusion: these types are negligible under Table 4 (PAPER_NOTES sec. 5).
+#: The paper's Sec. 4 conclusion: these types are negligible under Table 4.
 PAPER_NEGLIGIBLE = ("dx56", "dx23", "dx34", "dz34", "dx76", "dy76", "dx12_s", "dx23_s", "dz23_s", "da34_s")
 
 
