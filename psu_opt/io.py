@@ -336,47 +336,205 @@ def _remove_stale(target: Path) -> None:
 
 @contextlib.contextmanager
 def atomic_directory(path: str | Path, force: bool = False, force_hint: str = "give --force to replace it, "
-                     "or another --out") -> Iterator[Path]:
+                     "or another --out", inputs: Iterable[str | Path] = ()) -> Iterator[Path]:
     """Yield a temporary directory that replaces ``path`` only if the block succeeds.
 
-    - A non-empty ``path`` that psu-opt did not write (no OUTPUT_MARKER in it) is refused unless
-      ``force``; ``path`` must not be a file, a device or a FIFO.
+    - ``path`` is checked first (:func:`check_output_directory`): a non-empty directory that
+      psu-opt did not write (no OUTPUT_MARKER in it) is refused unless ``force``, and so is one
+      that holds any of ``inputs``, a file, a symbolic link, a name too long or a read-only place.
+    - ``path`` is locked for the block (:func:`directory_lock`): a second psu-opt writing it is
+      refused, and never touches this one's temporary folder.
     - The replacement is one atomic exchange where the system offers it (Linux), so ``path`` is
       always either the old complete output or the new one. Elsewhere it is two renames: a kill
       between them leaves the complete new output in a temporary folder beside ``path``
       (``.NAME.*.psu_opt_tmp``) and nothing at ``path``; the next run moves it into place.
     - Other temporary folders left by a killed run are removed at the next one.
     """
+    target = check_output_directory(path, force, force_hint, inputs)
+    with directory_lock(target):
+        check_output_directory(target, force, force_hint, inputs)  # as it is now that it is ours
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            _remove_stale(target)
+            tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=TEMP_SUFFIX, dir=target.parent))
+            os.chmod(tmp, 0o777 & ~_umask())  # as an ordinary directory would be, not mkdtemp's 0700
+            (tmp / OUTPUT_MARKER).write_text("written by psu-opt; psu-opt may replace this directory\n")
+        except OSError as exc:
+            raise InputError(f"{target}: cannot write there ({exc.strerror})") from None
+        try:
+            yield tmp
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        (tmp / COMPLETE_MARKER).write_text("")
+        if target.exists():
+            if _exchange(tmp, target):
+                shutil.rmtree(tmp, ignore_errors=True)  # now the old output
+                return
+            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", suffix=TEMP_SUFFIX, dir=target.parent))
+            (old / OUTPUT_MARKER).write_text("")
+            os.replace(target, old / "previous")
+            os.replace(tmp, target)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, target)
+
+
+#: Beside an output directory NAME, the lock file of the psu-opt process writing it (its pid inside).
+LOCK_SUFFIX = ".psu_opt_lock"
+#: Bytes psu-opt adds to an output directory's name for the folders and files beside it
+#: (``.NAME.XXXXXXXX.psu_opt_tmp``, ``.NAME.psu_opt_trials``), with room to spare.
+_NAME_DECORATION = 32
+
+
+def _name_max(folder: Path) -> int:
+    try:
+        return os.pathconf(folder, "PC_NAME_MAX")
+    except (OSError, ValueError, AttributeError):
+        return 255
+
+
+def _existing_ancestor(p: Path) -> Path:
+    p = Path(os.path.abspath(p))
+    while not os.path.lexists(p) and p != p.parent:
+        p = p.parent
+    return p
+
+
+def _inside(child: Path, folder: Path) -> bool:
+    return child == folder or folder in child.parents
+
+
+def check_output_directory(path: str | Path, force: bool = False, force_hint: str = "give --force to replace it, "
+                           "or another --out", inputs: Iterable[str | Path] = ()) -> Path:
+    """``path`` checked as an output directory to replace whole, before any work; the Path.
+
+    Refused, each in one line: an empty name, ``.`` or ``..``; a name (or a folder on the way)
+    longer than the system takes with psu-opt's temporary names beside it; a file where a
+    directory is wanted, at ``path`` or on the way to it; a symbolic link; a folder where nothing
+    can be written; a non-empty directory psu-opt did not write, unless ``force``; and, forced
+    or not, a directory that is, or holds, any of ``inputs`` (literally or through symbolic links),
+    since replacing it would delete what the run reads. Nothing is created.
+    """
     text = str(path)
     if not text.strip() or text.strip() in (".", ".."):
         raise InputError(f"--out: expected a directory name other than {text!r}")
     target = Path(path)
-    if target.exists() and not target.is_dir():
+    if target.name in ("", ".", ".."):
+        raise InputError(f"--out: expected a directory name, got {text!r} (it ends in {target.name or '/'!r})")
+    anchor = _existing_ancestor(target)
+    limit = _name_max(anchor if anchor.is_dir() else anchor.parent)
+    for part in Path(os.path.abspath(target)).parts:
+        size = len(os.fsencode(part))
+        if size > limit:
+            raise InputError(f"{target}: the name {part[:40]!r}... is {size} bytes long; the system takes at most {limit}")
+    if len(os.fsencode(target.name)) > limit - _NAME_DECORATION:
+        raise InputError(f"{target}: the name is {len(os.fsencode(target.name))} bytes long; psu-opt needs it at "
+                         f"most {limit - _NAME_DECORATION} bytes, to keep its temporary folders beside it")
+    if target.is_symlink():
+        raise InputError(f"{target}: is a symbolic link; give the directory it points to, or another --out")
+    if os.path.lexists(target) and not target.is_dir():
         raise InputError(f"{target}: exists and is not a directory; give another --out")
-    if target.is_dir() and any(target.iterdir()) and not (target / OUTPUT_MARKER).exists() and not force:
-        raise InputError(f"{target}: a non-empty directory that psu-opt did not write; {force_hint}")
+    absolute = Path(os.path.abspath(target))
+    # The folder psu-opt writes in: DIR's own, or the nearest one that exists on the way to it.
+    where = absolute.parent if anchor == absolute else anchor
+    if not where.is_dir():
+        raise InputError(f"{where}: is not a folder, where {target} needs one; give another --out")
+    if not os.access(where, os.W_OK | os.X_OK):
+        raise InputError(f"{where}: cannot write there (permission denied); give another --out")
+    if target.is_dir():
+        real = Path(os.path.realpath(target))
+        for given in inputs:
+            for form in (Path(os.path.abspath(given)), Path(os.path.realpath(given))):
+                if _inside(form, absolute) or _inside(form, real):
+                    raise InputError(f"{target}: holds {given}, which this run reads; psu-opt replaces the "
+                                     "directory whole, so give another --out")
+        try:
+            empty = not any(target.iterdir())
+        except OSError as exc:
+            raise InputError(f"{target}: cannot read the directory ({exc.strerror}); give another --out") from None
+        if not empty and not (target / OUTPUT_MARKER).exists() and not force:
+            raise InputError(f"{target}: a non-empty directory that psu-opt did not write; {force_hint}")
+    return target
+
+
+def check_private_folder(folder: Path, pattern: str = "*") -> None:
+    """``folder``, a folder psu-opt keeps for itself beside an output, checked before any work:
+    it may be absent; if present it must be a real folder (not a symbolic link, not a file) that
+    psu-opt can read and write, and every entry matching ``pattern`` a regular file it can read
+    and write. Each problem is one line."""
+    if folder.is_symlink():
+        raise InputError(f"{folder}: is a symbolic link; psu-opt keeps its own files there, so it must be a "
+                         "folder of psu-opt's (remove the link, or give another --out)")
+    if not os.path.lexists(folder):
+        return
+    if not folder.is_dir():
+        raise InputError(f"{folder}: exists and is not a folder; psu-opt keeps its own files there (remove it, "
+                         "or give another --out)")
+    if not os.access(folder, os.R_OK | os.W_OK | os.X_OK):
+        raise InputError(f"{folder}: cannot read and write there (permission denied); psu-opt keeps its own "
+                         "files there")
+    for entry in folder.glob(pattern):
+        if entry.is_symlink() or not entry.is_file():
+            raise InputError(f"{entry}: is not a regular file; psu-opt keeps its own files there (remove it, "
+                             "or give another --out)")
+        if not os.access(entry, os.R_OK | os.W_OK):
+            raise InputError(f"{entry}: cannot read and write it (permission denied)")
+
+
+def _lock_holder(fd: int) -> int | None:
     try:
-        target.parent.mkdir(parents=True, exist_ok=True)
-        _remove_stale(target)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=TEMP_SUFFIX, dir=target.parent))
-        os.chmod(tmp, 0o777 & ~_umask())  # as an ordinary directory would be, not mkdtemp's 0700
-    except OSError as exc:
-        raise InputError(f"{target}: cannot write there ({exc.strerror})") from None
-    (tmp / OUTPUT_MARKER).write_text("written by psu-opt; psu-opt may replace this directory\n")
+        text = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+    except OSError:
+        return None
+    return int(text) if text.isdigit() else None
+
+
+@contextlib.contextmanager
+def directory_lock(target: Path) -> Iterator[None]:
+    """Hold ``.NAME.psu_opt_lock`` beside ``target`` (flock) for the block: a second psu-opt
+    process that writes ``target`` meanwhile is refused in one line naming this one's pid. The
+    same process may take it again inside the block. The lock file is removed at the end.
+    Where the system has no flock (not POSIX) the block runs unlocked."""
     try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    (tmp / COMPLETE_MARKER).write_text("")
-    if target.exists():
-        if _exchange(tmp, target):
-            shutil.rmtree(tmp, ignore_errors=True)  # now the old output
-            return
-        old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", suffix=TEMP_SUFFIX, dir=target.parent))
-        (old / OUTPUT_MARKER).write_text("")
-        os.replace(target, old / "previous")
-        os.replace(tmp, target)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, target)
+        import fcntl
+    except ImportError:  # pragma: no cover - Windows
+        yield
+        return
+    lock = target.parent / f".{target.name}{LOCK_SUFFIX}"
+    fd = None
+    while fd is None:
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o666 & ~_umask())
+        except OSError as exc:
+            raise InputError(f"{target}: cannot write beside it ({exc.strerror})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = _lock_holder(fd)
+            os.close(fd)
+            if holder != os.getpid():
+                who = f"pid {holder}" if holder is not None else "its pid not yet written"
+                raise InputError(f"{target}: is being written by another psu-opt run ({who}); wait for it to "
+                                 "finish, or give another --out") from None
+            fd = -1  # this process holds it further up
+            break
+        # A holder that finished removed the file between our open and our lock: take a fresh one.
+        try:
+            same = os.path.samestat(os.fstat(fd), os.stat(lock, follow_symlinks=False))
+        except OSError:
+            same = False
+        if not same:
+            os.close(fd)
+            fd = None
+    if fd == -1:
+        yield
+        return
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(lock)
+        os.close(fd)

@@ -4,6 +4,7 @@ linear-versus-nonlinear ordering it exists to measure."""
 import dataclasses
 import json
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -162,9 +163,18 @@ def test_run_takes_workers_or_a_scheduler_and_refuses_a_bad_one(tmp_path, capsys
     a, b = (json.loads((tmp_path / d / "results.json").read_text())["trials"] for d in "ab")
     assert _without_times({json.dumps(t["key"]): t for t in a}) == _without_times({json.dumps(t["key"]): t for t in b})
     capsys.readouterr()
-    assert main(["run", str(exp), "--out", str(tmp_path / "c"), "--scheduler", "bogus://nowhere", "-q"]) == 2
+    for address in ("bogus://nowhere", "ucx://127.0.0.1:8786", "tls://127.0.0.1:8786", "inproc://x/1/2",
+                    "tcp://127.0.0.1:99999", "tcp://no port", ""):
+        assert main(["run", str(exp), "--out", str(tmp_path / "c"), "--scheduler", address, "-q"]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "--scheduler: " in err and ("tcp:// only" in err or "expected" in err), err
+    with socket.socket() as s:  # a port where nothing listens
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    assert main(["run", str(exp), "--out", str(tmp_path / "c"), "--scheduler", f"127.0.0.1:{port}", "-q"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "--scheduler: cannot reach the Dask scheduler at bogus://nowhere" in err
+    assert err.count("\n") == 1 and f"cannot reach the Dask scheduler at tcp://127.0.0.1:{port}" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b", "lvn.yaml"]  # refused before any work
     assert main(["run", str(exp), "--out", str(tmp_path / "d"), "--workers", "0", "-q"]) == 2
     assert "--workers: expected a positive integer" in capsys.readouterr().err
 

@@ -16,10 +16,12 @@ import yaml
 from psu_opt import __version__
 from psu_opt.config import Config, config_from_dict, config_to_dict, load_yaml
 from psu_opt.exceptions import InputError
-from psu_opt.experiments.sweep import Engine, run_trials
+from psu_opt.experiments.sweep import Engine, connect_scheduler, run_trials, stream_temporary
+from psu_opt.io import check_output_directory, check_private_folder, directory_lock
 
 #: Beside an output DIR, the folder where a run's finished trials stream, so that a run stopped
-#: part-way resumes; removed once the output is written.
+#: part-way resumes; the run's own stream files are removed once the output is written (and the
+#: folder, when nothing else is in it).
 TRIALS_SUFFIX = ".psu_opt_trials"
 
 
@@ -226,23 +228,80 @@ def trials_stream(trials_dir: Path, resolved: dict[str, Any], config: Config) ->
 
 
 def _run(path: str | Path, progress: bool, nested: bool = False, engine: Engine = Engine(),
-         trials_dir: Path | None = None):
-    """(resolved spec, config, report) of the experiment in ``path``."""
+         trials_dir: Path | None = None, streams: list[Path] | None = None):
+    """(resolved spec, config, report) of the experiment in ``path``; ``streams`` receives the
+    stream files it uses."""
     resolved, config = load_experiment(path)
     if nested and resolved["kind"] == "study":
         raise InputError("is itself a study; studies do not nest")
     _, run = _kinds()[resolved["kind"]]
     stream = None if trials_dir is None else trials_stream(trials_dir, resolved, config)
+    if stream is not None and streams is not None:
+        streams += [stream, stream_temporary(stream)]
     ctx = Context(name=resolved["title"], source=Path(path).resolve(), config=config,
                   options=resolved["options"], seed=resolved["seed"], progress=progress,
-                  run_part=lambda part: _run_part(part, progress, engine, trials_dir),
+                  run_part=lambda part: _run_part(part, progress, engine, trials_dir, streams),
                   engine=engine.with_stream(stream))
     return resolved, config, run(ctx)
 
 
-def _run_part(path: Path, progress: bool, engine: Engine = Engine(), trials_dir: Path | None = None):
-    resolved, _, report = _run(path, progress, nested=True, engine=engine, trials_dir=trials_dir)
+def _run_part(path: Path, progress: bool, engine: Engine = Engine(), trials_dir: Path | None = None,
+              streams: list[Path] | None = None):
+    resolved, _, report = _run(path, progress, nested=True, engine=engine, trials_dir=trials_dir, streams=streams)
     return resolved, report
+
+
+def experiment_inputs(path: str | Path, depth: int = 0) -> list[Path]:
+    """The files a run of the experiment in ``path`` reads: the experiment file, its config, every
+    option that names an existing file (relative to the experiment), and a study's parts with
+    theirs. A part that does not load adds only itself; the run reports it."""
+    src = Path(path)
+    found = [src]
+    try:
+        resolved, _ = load_experiment(src)
+    except InputError:
+        return found
+    found.append(Path(resolved["config"]))
+
+    def walk(value):
+        if isinstance(value, dict):
+            for v in value.values():
+                yield from walk(v)
+        elif isinstance(value, list):
+            for v in value:
+                yield from walk(v)
+        elif isinstance(value, str) and value.strip() and len(value) < 4096:
+            p = Path(value) if Path(value).is_absolute() else src.parent / value
+            try:
+                if p.is_file():
+                    yield p
+            except OSError:  # a name the system cannot take is no input
+                pass
+
+    for p in walk(resolved["options"]):
+        found.append(p)
+        if resolved["kind"] == "study" and depth == 0 and p.suffix in (".yaml", ".yml"):
+            found += experiment_inputs(p, depth + 1)[1:]
+    return found
+
+
+def _remove_own(trials_dir: Path, streams: list[Path], keep_records: bool) -> None:
+    """Remove the stream files this run used (all of them, or only those that hold no record)
+    and the trials folder if nothing else is in it; nothing else in it is touched."""
+    if trials_dir.is_symlink() or not trials_dir.is_dir():
+        return
+    for f in streams:
+        try:
+            if f.is_symlink() or not f.is_file():
+                continue
+            if not keep_records or f.stat().st_size == 0 or f.name.endswith(".tmp"):
+                f.unlink()
+        except OSError:
+            pass
+    try:
+        trials_dir.rmdir()
+    except OSError:  # something else in it: not ours to remove
+        pass
 
 
 def run_experiment(path: str | Path, out_dir: str | Path, progress: bool = True,
@@ -251,22 +310,38 @@ def run_experiment(path: str | Path, out_dir: str | Path, progress: bool = True,
     """Run the experiment in ``path`` and write report.md, results.json, figures and the resolved
     experiment and config into ``out_dir`` (all or nothing). ``headlines``, when given, receives
     what the experiment found in a few lines. Independent trials run on ``workers`` processes or
-    the Dask ``scheduler``, and stream beside ``out_dir`` until the output is written."""
+    the Dask ``scheduler``, and stream beside ``out_dir`` until the output is written.
+
+    Before any work: the experiment is validated, ``out_dir`` is checked as an output (see
+    :func:`psu_opt.io.check_output_directory`; it must not hold any input of the run, even with
+    ``force``), the trials folder beside it must be a real folder of psu-opt's, the scheduler is
+    reached, and ``out_dir`` is locked against a second psu-opt run. A refusal creates nothing."""
     out = Path(out_dir)
-    trials_dir = out.parent / f".{out.name}{TRIALS_SUFFIX}"
     engine = Engine(workers, scheduler, None, progress)
-    resolved, config, report = _run(path, progress, engine=engine, trials_dir=trials_dir)
-    if headlines is not None:
-        headlines += report.headlines
-    provenance = {"experiment_file": str(path), "config_file": resolved["config"],
-                  "version": __version__, "experiment": resolved}
-    config_text = yaml.safe_dump(config_to_dict(config), sort_keys=False)
-    written = report.write(out_dir, provenance, config_text, force=force)
-    if trials_dir.is_dir():
-        for f in trials_dir.glob("*.jsonl"):
-            f.unlink()
+    load_experiment(path)
+    inputs = experiment_inputs(path)
+    check_output_directory(out, force, inputs=inputs)
+    trials_dir = out.parent / f".{out.name}{TRIALS_SUFFIX}"
+    check_private_folder(trials_dir, "*.jsonl*")
+    with directory_lock(out):
+        check_output_directory(out, force, inputs=inputs)  # as it is now that it is ours
+        check_private_folder(trials_dir, "*.jsonl*")
+        client = connect_scheduler(scheduler) if isinstance(scheduler, str) else None
+        streams: list[Path] = []
+        done = False
         try:
-            trials_dir.rmdir()
-        except OSError:  # something else in it: not ours to remove
-            pass
+            if client is not None:
+                engine = Engine(1, client, None, progress)
+            resolved, config, report = _run(path, progress, engine=engine, trials_dir=trials_dir, streams=streams)
+            if headlines is not None:
+                headlines += report.headlines
+            provenance = {"experiment_file": str(path), "config_file": resolved["config"],
+                          "version": __version__, "experiment": resolved}
+            config_text = yaml.safe_dump(config_to_dict(config), sort_keys=False)
+            written = report.write(out_dir, provenance, config_text, force=force)
+            done = True
+        finally:
+            if client is not None:
+                client.close()
+            _remove_own(trials_dir, streams, keep_records=not done)
     return written

@@ -4,9 +4,14 @@
   seed comes from the study seed and the key alone (:func:`trial_seed`), so results do not depend
   on the worker count, the backend or the order trials finish in.
 - **Streaming and resume.** Each finished trial is appended to a JSON-lines file as it arrives
-  (flushed and synced). A sweep run again with the same stream file skips every trial whose key is
-  already there, so a study stopped part-way resumes without redoing what it finished; a torn last
-  line (a kill mid-write) is ignored.
+  (flushed and synced), with a SHA-256 checksum of its key and record. A sweep run again with the
+  same stream file skips every trial whose key is there with a record that passes its checksum,
+  so a study stopped part-way resumes without redoing what it finished. A torn last line (a kill
+  mid-write) is dropped; any other line that is not such a record (garbage, another shape, an
+  edit, a record from before checksums) is dropped with a warning and its trial is redone.
+- **Dask.** A scheduler address is ``tcp://host:port`` (or ``host:port``); it is probed with
+  bounded waits and bounded reads before distributed's client connects, so a port that never
+  answers, or answers with something else than Dask, is one line within seconds.
 - **Threads.** Every trial runs with BLAS limited to one thread (threadpoolctl), in every backend.
 - **Progress.** A tqdm bar with the time to finish, unless progress is off.
 
@@ -18,13 +23,22 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
+import re
+import socket
+import struct
+import threading
+import time
+from collections import Counter
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
 from psu_opt.exceptions import InputError
+
+log = logging.getLogger(__name__)
 
 
 def trial_seed(seed: int, key: tuple) -> int:
@@ -57,6 +71,8 @@ class Engine:
             raise InputError(f"--workers: expected a positive integer, got {self.workers!r}")
         if self.scheduler is not None and self.workers != 1:
             raise InputError("--workers and --scheduler: give one of them")
+        if isinstance(self.scheduler, str) or (self.scheduler is not None and not hasattr(self.scheduler, "submit")):
+            scheduler_address(self.scheduler)  # a bad address is refused before any work
 
     def with_stream(self, stream: Path | None) -> "Engine":
         return Engine(self.workers, self.scheduler, stream, self.progress)
@@ -69,49 +85,125 @@ def _call(fn: Callable, payload) -> dict:
         return fn(payload)
 
 
-def read_stream(path: Path | None) -> dict[str, dict]:
-    """{key text: record} of the trials a stream file holds (a torn last line is skipped)."""
-    if path is None or not path.exists():
-        return {}
-    done = {}
-    for line in path.read_text().splitlines():
-        try:
-            item = json.loads(line)
-        except json.JSONDecodeError:
+def _checksum(plain_key: list, record: dict) -> str:
+    """SHA-256 of a trial's key and record, over their canonical JSON."""
+    text = json.dumps([plain_key, record], sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _canonical(record: dict) -> dict:
+    """``record`` as it reads back from JSON (tuples as lists, keys as text), so that a fresh
+    record and a resumed one are the same data and checksum the same."""
+    return json.loads(json.dumps(record))
+
+
+#: Why a stream line was not trusted, as the warning says it.
+_UNTRUSTED = {
+    "garbage": "are not readable JSON records (garbage bytes or a damaged file)",
+    "shape": "are not of the shape psu-opt writes ({key, record, sha256})",
+    "checksum": "fail their checksum (edited or corrupted)",
+    "unverified": "carry no checksum (written by a psu-opt from before checksums), so cannot be verified",
+}
+
+
+def _verified(raw: bytes) -> tuple[str, dict] | str:
+    """(key text, record) of a stream line that passes its checksum, or why it does not."""
+    try:
+        item = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        return "garbage"
+    if not isinstance(item, dict):
+        return "shape"
+    if set(item) == {"key", "record"}:
+        return "unverified"
+    if set(item) != {"key", "record", "sha256"} or not isinstance(item["record"], dict) \
+            or not isinstance(item["key"], list) or not isinstance(item["sha256"], str):
+        return "shape"
+    try:
+        ok = _checksum(item["key"], item["record"]) == item["sha256"]
+    except (TypeError, ValueError, RecursionError):
+        return "shape"
+    if not ok:
+        return "checksum"
+    return json.dumps(item["key"], sort_keys=True), item["record"]
+
+
+def _scan_stream(path: Path) -> tuple[dict[str, dict], list[bytes], Counter, bool]:
+    """(verified records by key text, their lines, untrusted lines by reason, whether a torn
+    last line was there) of a stream file."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return {}, [], Counter(), False
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the trials stream ({exc.strerror})") from None
+    lines = data.split(b"\n")
+    torn = bool(lines[-1].strip())  # no newline after it: a kill mid-write
+    done, kept, bad = {}, [], Counter()
+    for raw in lines[:-1]:
+        if not raw.strip():
             continue
-        if isinstance(item, dict) and "key" in item and "record" in item:
-            done[json.dumps(item["key"], sort_keys=True)] = item["record"]
-    return done
+        found = _verified(raw)
+        if isinstance(found, str):
+            bad[found] += 1
+        else:
+            done[found[0]] = found[1]
+            kept.append(raw)
+    return done, kept, bad, torn
 
 
-def _drop_torn_tail(path: Path) -> None:
-    """Cut a last line that a kill left without its newline, so that the next record starts a line."""
-    if not path.exists():
-        return
-    data = path.read_bytes()
-    if data and not data.endswith(b"\n"):
-        with open(path, "r+b") as f:
-            f.truncate(data.rfind(b"\n") + 1)
+def read_stream(path: Path | None) -> dict[str, dict]:
+    """{key text: record} of the trials a stream file holds that pass their checksum (a torn last
+    line, garbage and records that fail the checksum are left out)."""
+    if path is None:
+        return {}
+    return _scan_stream(path)[0]
+
+
+def _warn_untrusted(path: Path, bad: Counter) -> None:
+    for reason, n in bad.items():
+        log.warning("%s: %d line(s) %s; their trials are redone", path, n, _UNTRUSTED[reason])
 
 
 class _Stream:
-    def __init__(self, path: Path | None):
+    """The stream file, opened for appending; lines that are not verified records (and a torn
+    last line) are dropped first, by an atomic rewrite, so that the next read is clean."""
+
+    def __init__(self, path: Path | None, kept: list[bytes] | None = None):
         self.file = None
-        if path is not None:
+        if path is None:
+            return
+        try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            _drop_torn_tail(path)
-            self.file = open(path, "a")
+            if kept is not None:
+                tmp = stream_temporary(path)
+                tmp.write_bytes(b"".join(line + b"\n" for line in kept))
+                os.replace(tmp, path)
+            self.file = open(path, "a", encoding="utf-8")
+        except OSError as exc:
+            raise InputError(f"{path}: cannot write the trials stream ({exc.strerror})") from None
+        self.path = path
 
     def add(self, key: tuple, record: dict) -> None:
         if self.file is None:
             return
-        self.file.write(json.dumps({"key": _plain_key(key), "record": record}) + "\n")
-        self.file.flush()
-        os.fsync(self.file.fileno())
+        plain = _plain_key(key)
+        line = json.dumps({"key": plain, "record": record, "sha256": _checksum(plain, record)})
+        try:
+            self.file.write(line + "\n")
+            self.file.flush()
+            os.fsync(self.file.fileno())
+        except OSError as exc:
+            raise InputError(f"{self.path}: cannot write the trials stream ({exc.strerror})") from None
 
     def close(self) -> None:
         if self.file is not None:
             self.file.close()
+
+
+def stream_temporary(path: Path) -> Path:
+    """The temporary file a stream is rewritten through (one of the stream's own files)."""
+    return path.with_name(path.name + ".tmp")
 
 
 def _completed(engine: Engine, fn: Callable, todo: list[tuple[tuple, Any]]) -> Iterable[tuple[tuple, dict]]:
@@ -130,19 +222,125 @@ def _completed(engine: Engine, fn: Callable, todo: list[tuple[tuple, Any]]) -> I
                 yield futures[f], f.result()
 
 
-def _dask(scheduler, fn: Callable, todo):
+#: Seconds each step of reaching a Dask scheduler may take: the probe's connect and its read of
+#: the scheduler's handshake, then distributed's own connect (guarded from outside as well).
+SCHEDULER_TIMEOUT_S = 10.0
+#: No Dask handshake is larger than this; a length beyond it is not Dask talking.
+_MAX_HANDSHAKE_BYTES = 1 << 20
+_HOST_PORT = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):([0-9]{1,5})/?$")
+
+
+def scheduler_address(text: str) -> tuple[str, str, int]:
+    """(tcp:// address, host, port) of a ``--scheduler`` value; anything else is one line."""
+    if not isinstance(text, str) or not text.strip():
+        raise InputError(f"--scheduler: expected an address tcp://host:port, got {text!r}")
+    scheme, sep, rest = text.strip().partition("://")
+    if not sep:
+        scheme, rest = "tcp", text.strip()
+    if scheme.lower() != "tcp":
+        raise InputError(f"--scheduler: {text[:80]!r}: psu-opt run reaches a Dask scheduler over tcp:// only "
+                         f"(tcp://host:port or host:port), not {scheme[:20]}://")
+    m = _HOST_PORT.match(rest)
+    if not m or not 1 <= int(m.group(2)) <= 65535:
+        raise InputError(f"--scheduler: {text[:80]!r}: expected tcp://host:port with a port from 1 to 65535")
+    host = m.group(1).strip("[]")
+    return f"tcp://{m.group(1)}:{int(m.group(2))}", host, int(m.group(2))
+
+
+def _recv(sock: socket.socket, n: int, deadline: float, address: str) -> bytes:
+    buf = b""
+    while len(buf) < n:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise socket.timeout
+        sock.settimeout(left)
+        chunk = sock.recv(min(n - len(buf), 65536))
+        if not chunk:
+            raise InputError(f"--scheduler: {address} closed the connection without a Dask handshake; "
+                             "is it a Dask scheduler?")
+        buf += chunk
+    return buf
+
+
+def probe_scheduler(address: str, timeout: float | None = None) -> None:
+    """Connect to a Dask scheduler and read its handshake, every wait bounded by ``timeout``
+    seconds and every length checked before anything is allocated; one line if it is not there,
+    does not answer, or answers with anything but Dask's handshake.
+
+    (distributed itself waits for the handshake without a timeout, and allocates whatever length
+    the first eight bytes it reads claim.)"""
+    timeout = SCHEDULER_TIMEOUT_S if timeout is None else timeout
+    address, host, port = scheduler_address(address)
+    deadline = time.monotonic() + timeout
+    not_dask = f"--scheduler: {address} answers, but not as a Dask scheduler does"
     try:
-        from distributed import Client, as_completed as dask_completed
+        with socket.create_connection((host, port), timeout=timeout) as sock:
+            (total,) = struct.unpack("=Q", _recv(sock, 8, deadline, address))
+            if not 16 <= total <= _MAX_HANDSHAKE_BYTES:
+                raise InputError(f"{not_dask} (a first message of {total} bytes)")
+            body = _recv(sock, total, deadline, address)
+    except socket.timeout:
+        raise InputError(f"--scheduler: {address} accepts connections but sent no Dask handshake within "
+                         f"{timeout:g} s; is it a Dask scheduler?") from None
+    except OSError as exc:
+        raise InputError(f"--scheduler: cannot reach the Dask scheduler at {address} "
+                         f"({exc.strerror or exc.__class__.__name__})") from None
+    (n_frames,) = struct.unpack_from("=Q", body)
+    if not 1 <= n_frames <= 64 or 8 * (1 + n_frames) > total:
+        raise InputError(f"{not_dask} ({n_frames} frames in its first message)")
+    lengths = struct.unpack_from(f"={n_frames}Q", body, 8)
+    if 8 * (1 + n_frames) + sum(lengths) != total:
+        raise InputError(f"{not_dask} (frame lengths that do not add up)")
+    try:
+        from distributed.protocol import loads
+
+        frames, at = [], 8 * (1 + n_frames)
+        for length in lengths:
+            frames.append(body[at:at + length])
+            at += length
+        message = loads(frames, deserialize=False)
+    except Exception:  # noqa: BLE001 - whatever the decoder makes of garbage
+        raise InputError(f"{not_dask} (a first message that does not decode)") from None
+    if not isinstance(message, dict) or "python" not in message:
+        raise InputError(f"{not_dask} (its first message is not a handshake)")
+
+
+def connect_scheduler(address: str, timeout: float | None = None):
+    """A ``distributed.Client`` of the scheduler at ``address``, after :func:`probe_scheduler`;
+    distributed's own connect is bounded from outside too. Each failure is one line."""
+    try:
+        from distributed import Client
     except ImportError:
         raise InputError("--scheduler: Dask distributed is not installed (pip install 'psu_opt[dask]')") from None
-    client = scheduler if isinstance(scheduler, Client) else None
-    own = client is None
-    if own:
+    timeout = SCHEDULER_TIMEOUT_S if timeout is None else timeout
+    address = scheduler_address(address)[0]
+    probe_scheduler(address, timeout)
+    box: dict[str, Any] = {}
+
+    def connect():
         try:
-            client = Client(scheduler, timeout="20s")
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise InputError(f"--scheduler: cannot reach the Dask scheduler at {scheduler} "
-                             f"({' '.join(str(exc).split())[:160]})") from None
+            box["client"] = Client(address, timeout=f"{timeout}s")
+        except Exception as exc:  # noqa: BLE001 - reported below, in one line
+            box["error"] = exc
+
+    worker = threading.Thread(target=connect, name="psu-opt dask connect", daemon=True)
+    worker.start()
+    worker.join(2 * timeout)
+    if worker.is_alive():
+        raise InputError(f"--scheduler: the Dask scheduler at {address} did not finish connecting within "
+                         f"{2 * timeout:g} s")
+    if "error" in box:
+        exc = box["error"]
+        raise InputError(f"--scheduler: cannot reach the Dask scheduler at {address} "
+                         f"({' '.join(str(exc).split())[:160] or exc.__class__.__name__})")
+    return box["client"]
+
+
+def _dask(scheduler, fn: Callable, todo):
+    from distributed import as_completed as dask_completed
+
+    own = isinstance(scheduler, str)
+    client = connect_scheduler(scheduler) if own else scheduler
     try:
         futures = {client.submit(_call, fn, payload, pure=False): key for key, payload in todo}
         for f in dask_completed(list(futures)):
@@ -157,16 +355,19 @@ def run_trials(engine: Engine, fn: Callable, trials: list[tuple[tuple, Any]], de
     keys = [key_text(k) for k, _ in trials]
     if len(set(keys)) != len(keys):
         raise ValueError("run_trials: two trials share a key")
-    done = {k: v for k, v in read_stream(engine.stream).items() if k in set(keys)}
+    done, kept, bad, torn = ({}, [], Counter(), False) if engine.stream is None else _scan_stream(engine.stream)
+    _warn_untrusted(engine.stream, bad)
+    done = {k: v for k, v in done.items() if k in set(keys)}
     todo = [(k, p) for (k, p), text in zip(trials, keys) if text not in done]
     bar = None
     if engine.progress and todo:
         from tqdm import tqdm
 
         bar = tqdm(total=len(trials), initial=len(trials) - len(todo), desc=desc, leave=False)
-    stream = _Stream(engine.stream)
+    stream = _Stream(engine.stream, kept if bad or torn else None)
     try:
         for key, record in _completed(engine, fn, todo):
+            record = _canonical(record)
             done[key_text(key)] = record
             stream.add(key, record)
             if bar is not None:
