@@ -505,6 +505,7 @@ def directory_lock(target: Path) -> Iterator[None]:
     fd = None
     while fd is None:
         try:
+            target.parent.mkdir(parents=True, exist_ok=True)
             fd = os.open(lock, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o666 & ~_umask())
         except OSError as exc:
             raise InputError(f"{target}: cannot write beside it ({exc.strerror})") from None

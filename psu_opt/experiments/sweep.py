@@ -224,7 +224,9 @@ def _completed(engine: Engine, fn: Callable, todo: list[tuple[tuple, Any]]) -> I
 
 #: Seconds each step of reaching a Dask scheduler may take: the probe's connect and its read of
 #: the scheduler's handshake, then distributed's own connect (guarded from outside as well).
-SCHEDULER_TIMEOUT_S = 10.0
+SCHEDULER_TIMEOUT_S = 8.0
+#: How much longer than its own timeout distributed's connect is given before it is abandoned.
+_GUARD_MARGIN_S = 2.0
 #: No Dask handshake is larger than this; a length beyond it is not Dask talking.
 _MAX_HANDSHAKE_BYTES = 1 << 20
 _HOST_PORT = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):([0-9]{1,5})/?$")
@@ -325,10 +327,10 @@ def connect_scheduler(address: str, timeout: float | None = None):
 
     worker = threading.Thread(target=connect, name="psu-opt dask connect", daemon=True)
     worker.start()
-    worker.join(2 * timeout)
+    worker.join(timeout + _GUARD_MARGIN_S)
     if worker.is_alive():
-        raise InputError(f"--scheduler: the Dask scheduler at {address} did not finish connecting within "
-                         f"{2 * timeout:g} s")
+        raise InputError(f"--scheduler: the Dask scheduler at {address} answered its handshake but did not "
+                         f"finish connecting within {timeout + _GUARD_MARGIN_S:g} s")
     if "error" in box:
         exc = box["error"]
         raise InputError(f"--scheduler: cannot reach the Dask scheduler at {address} "
