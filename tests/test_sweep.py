@@ -2,6 +2,7 @@
 linear-versus-nonlinear ordering it exists to measure."""
 
 import dataclasses
+import hashlib
 import json
 import signal
 import socket
@@ -189,3 +190,56 @@ def test_an_edited_config_or_experiment_never_reuses_the_old_trials(tmp_path):
     edited = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, noise_std_mm=0.02))
     assert trials_stream(tmp_path, resolved, edited) != same
     assert trials_stream(tmp_path, {**resolved, "seed": 1}, cfg) != same
+
+
+def _stream_lines(stream):
+    return stream.read_bytes().split(b"\n")[:-1]
+
+
+@pytest.mark.parametrize("attack,reason", [
+    (lambda line: b"\xff\xfe\x00 not utf-8 " + line[:20], "are not readable JSON records"),
+    (lambda line: line.replace(b'"value": 4', b'"value": 5'), "fail their checksum"),
+    (lambda line: line.replace(b'[["k", 2]]', b'[["k", 3]]'), "fail their checksum"),  # moved to another key
+    (lambda line: json.dumps({k: v for k, v in json.loads(line).items() if k != "sha256"}).encode(),
+     "carry no checksum"),
+    (lambda line: json.dumps({**json.loads(line), "record": [1]}).encode(), "are not of the shape"),
+    (lambda line: json.dumps({**json.loads(line), "sha256": None}).encode(), "are not of the shape"),
+    (lambda line: b"[" * 100000, "are not readable JSON records"),
+])
+def test_a_damaged_edited_or_unverified_stream_record_is_redone_with_a_warning(tmp_path, caplog, attack, reason):
+    stream = tmp_path / "trials.jsonl"
+    items = [((("k", i),), i) for i in range(4)]
+    clean = run_trials(Engine(stream=stream, progress=False), _counted, items)
+    lines = _stream_lines(stream)
+    lines[2] = attack(lines[2])
+    stream.write_bytes(b"\n".join(lines) + b"\n")
+    _CALLS.clear()
+    caplog.clear()
+    assert run_trials(Engine(stream=stream, progress=False), _counted, items) == clean
+    assert _CALLS == [2] and f"1 line(s) {reason}" in caplog.text and "redone" in caplog.text
+    # The bad line was dropped from the stream: the next resume is clean and redoes nothing.
+    _CALLS.clear()
+    caplog.clear()
+    assert run_trials(Engine(stream=stream, progress=False), _counted, items) == clean
+    assert _CALLS == [] and caplog.text == "" and len(read_stream(stream)) == 4
+
+
+def test_every_stream_record_carries_a_checksum_of_itself_and_its_key(tmp_path):
+    stream = tmp_path / "trials.jsonl"
+    run_trials(Engine(stream=stream, progress=False), _counted, [((("k", 1), ("name", "x")), 1)])
+    (item,) = [json.loads(line) for line in _stream_lines(stream)]
+    assert set(item) == {"key", "record", "sha256"}
+    text = json.dumps([item["key"], item["record"]], sort_keys=True, separators=(",", ":"))
+    assert item["sha256"] == hashlib.sha256(text.encode()).hexdigest()
+
+
+def test_a_stream_that_cannot_be_read_or_written_is_one_line(tmp_path):
+    from psu_opt.exceptions import InputError
+
+    items = [((("k", 1),), 1)]
+    (tmp_path / "folder.jsonl").mkdir()
+    with pytest.raises(InputError, match="folder.jsonl: cannot read the trials stream"):
+        run_trials(Engine(stream=tmp_path / "folder.jsonl", progress=False), _counted, items)
+    (tmp_path / "file").write_text("")
+    with pytest.raises(InputError, match="trials.jsonl: cannot (read|write) the trials stream"):
+        run_trials(Engine(stream=tmp_path / "file" / "trials.jsonl", progress=False), _counted, items)
