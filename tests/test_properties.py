@@ -1,5 +1,5 @@
-"""Property-based checks: mutated configs, CSVs, model files and experiment files, fed to the
-commands in-process. Every outcome is a correct result (exit 0 and a whole output) or one line on
+"""Property-based checks: mutated configs, CSVs, model files, experiment files and trials
+streams, fed to the commands in-process. Every outcome is a correct result (exit 0 and a whole output) or one line on
 stderr with a non-zero exit and no output; never another exception, never a partial output.
 
 A bounded number of examples runs in the normal suite; the deep run is behind the ``slow``
@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import io
+import json
 import tempfile
 from pathlib import Path
 
@@ -183,6 +184,122 @@ def _run_experiment(path, value):
                        report=True)
 
 
+def _stream_trial(payload: int) -> dict:
+    """A cheap deterministic trial, for the stream attacks."""
+    return {"value": payload * 2.5, "text": f"t{payload}", "nested": {"list": [payload, 1e-300, -0.0]}}
+
+
+STREAM_ITEMS = [((("k", i), ("name", "x")), i) for i in range(5)]
+#: What an attacker does to a stream: flip a byte, insert bytes, delete a span, cut the file, or
+#: put a YAML-ish value somewhere in one record (with its checksum kept or dropped).
+STREAM_ATTACKS = st.lists(st.one_of(
+    st.tuples(st.just("flip"), st.integers(0, 10 ** 6), st.integers(0, 255)),
+    st.tuples(st.just("insert"), st.integers(0, 10 ** 6), st.binary(min_size=1, max_size=40)),
+    st.tuples(st.just("delete"), st.integers(0, 10 ** 6), st.integers(1, 200)),
+    st.tuples(st.just("cut"), st.integers(0, 10 ** 6), st.just(0)),
+    st.tuples(st.just("edit"), PATHS, VALUES, st.booleans()),
+), min_size=1, max_size=4)
+
+
+def _attacked(data: bytes, attack) -> bytes:
+    kind = attack[0]
+    if kind == "edit":
+        _, path, value, keep_sum = attack
+        lines = data.split(b"\n")
+        i = path[0] % max(len(lines) - 1, 1)
+        try:
+            item = json.loads(lines[i])
+        except ValueError:
+            return data
+        if not isinstance(item, dict):
+            return data
+        _mutated_yaml(item, path[1:] or [0], value)
+        if not keep_sum:
+            item.pop("sha256", None)
+        try:
+            lines[i] = json.dumps(item).encode()
+        except (TypeError, ValueError, OverflowError):
+            return data
+        return b"\n".join(lines)
+    at = attack[1] % (len(data) + 1)
+    if kind == "flip":
+        return data[:at] + bytes([attack[2]]) + data[at + 1:]
+    if kind == "insert":
+        return data[:at] + attack[2] + data[at:]
+    if kind == "delete":
+        return data[:at] + data[at + attack[2]:]
+    return data[:at]
+
+
+def _attack_stream(attacks):
+    """Resume from an attacked stream: every trial is as a clean run makes it (an edited record is
+    redone, never trusted), and nothing but warnings is said; the stream is clean afterwards."""
+    from psu_opt.experiments.sweep import Engine, read_stream, run_trials
+
+    with tempfile.TemporaryDirectory() as tmp:
+        stream = Path(tmp) / "trials.jsonl"
+        clean = run_trials(Engine(stream=stream, progress=False), _stream_trial, STREAM_ITEMS)
+        data = stream.read_bytes()
+        for attack in attacks:
+            data = _attacked(data, attack)
+        stream.write_bytes(data)
+        assert run_trials(Engine(stream=stream, progress=False), _stream_trial, STREAM_ITEMS) == clean
+        assert read_stream(stream) == clean
+
+
+_SWEEP = {"kind": "linear_vs_nonlinear", "config": str(PAPER_CONFIG), "seed": 5,
+          "options": {"error_scale": [1.0], "home_offset_mm": [0.0], "noise_mm": [0.015], "poses": [30],
+                      "repetitions": 2, "methods": ["linear", "iterated"], "validation_poses": 10,
+                      "headline_poses": 30}}
+_SWEEP_STREAM: list = []
+
+
+def _sweep_stream() -> tuple[str, bytes, dict]:
+    """(stream file name, its bytes, the clean results' trials) of the small sweep, made once: a
+    run stopped just before its report is written leaves its stream."""
+    from unittest import mock
+
+    from psu_opt.experiments import report
+
+    if not _SWEEP_STREAM:
+        with tempfile.TemporaryDirectory() as tmp:
+            exp, out = Path(tmp) / "lvn.yaml", Path(tmp) / "res"
+            exp.write_text(yaml.safe_dump(_SWEEP))
+            with mock.patch.object(report.Report, "write", side_effect=KeyboardInterrupt), \
+                    contextlib.redirect_stderr(io.StringIO()):
+                assert main(["run", str(exp), "--out", str(out), "-q"]) == 130
+            (stream,) = (Path(tmp) / ".res.psu_opt_trials").iterdir()
+            data = stream.read_bytes()
+            assert main(["run", str(exp), "--out", str(out), "-q"]) == 0
+            trials = json.loads((out / "results.json").read_text())["trials"]
+            _SWEEP_STREAM.append((stream.name, data, trials))
+    return _SWEEP_STREAM[0]
+
+
+def _without_seconds(x):
+    if isinstance(x, dict):
+        return {k: _without_seconds(v) for k, v in x.items() if k != "seconds"}
+    if isinstance(x, list):
+        return [_without_seconds(v) for v in x]
+    return x
+
+
+def _run_attacked_stream(attacks):
+    """``run`` resuming from an attacked stream: exit 0 with the clean run's trials, or one line."""
+    name, data, trials = _sweep_stream()
+    with tempfile.TemporaryDirectory() as tmp:
+        exp, out = Path(tmp) / "lvn.yaml", Path(tmp) / "res"
+        exp.write_text(yaml.safe_dump(_SWEEP))
+        (Path(tmp) / ".res.psu_opt_trials").mkdir()
+        for attack in attacks:
+            data = _attacked(data, attack)
+        (Path(tmp) / ".res.psu_opt_trials" / name).write_bytes(data)
+        _run(["run", str(exp), "--out", str(out), "-q"], out / "report.md", Path(tmp))
+        if out.exists():
+            got = json.loads((out / "results.json").read_text())["trials"]
+            assert _without_seconds(got) == _without_seconds(trials)
+
+
 def _csv(rows: int, cols: int) -> tuple:
     """Strategies of a CSV mutation: the row, the column, the new cell, or dropping the row."""
     return st.integers(0, rows), st.integers(0, cols), CELLS, st.booleans()
@@ -207,3 +324,6 @@ test_mutated_experiment_file, test_deep_mutated_experiment_file = _quick_and_dee
                                                                                   10, 300)
 test_mutated_limits_for_plan, test_deep_mutated_limits_for_plan = _quick_and_deep(_plan_limits, (PATHS, VALUES), 8, 300)
 test_mutated_mixed_csv, test_deep_mutated_mixed_csv = _quick_and_deep(_calibrate_mixed, _csv(40, 11), 8, 300)
+test_stream_attacks, test_deep_stream_attacks = _quick_and_deep(_attack_stream, (STREAM_ATTACKS,), 40)
+test_run_stream_attacks, test_deep_run_stream_attacks = _quick_and_deep(_run_attacked_stream, (STREAM_ATTACKS,), 2,
+                                                                        100)
