@@ -2,6 +2,7 @@
 leaves the old or the new output and no stray folders after the next run."""
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -138,3 +139,24 @@ def test_a_killed_calibrate_leaves_the_old_model_or_the_new_and_no_stray_file(tm
     assert main(["calibrate", str(PAPER_CONFIG), str(data), "--out", str(model)]) == 0
     assert yaml.safe_load(model.read_text())["identified"] == first  # the same fit, timings aside
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.csv", "m.yaml"]
+
+
+def test_atomic_directory_checks_and_locks_its_output_for_every_command(tmp_path):
+    from psu_opt.io import LOCK_SUFFIX, directory_lock
+
+    (tmp_path / "real").mkdir()
+    (tmp_path / "link").symlink_to(tmp_path / "real")
+    with pytest.raises(InputError, match="is a symbolic link"), atomic_directory(tmp_path / "link"):
+        pass
+    (tmp_path / "in").mkdir()
+    (tmp_path / "in" / "cfg.yaml").write_text("x")
+    with pytest.raises(InputError, match="which this run reads"), \
+            atomic_directory(tmp_path / "in", force=True, inputs=[tmp_path / "in" / "cfg.yaml"]):
+        pass
+    # The process that holds the lock may write the directory; the lock file is gone afterwards.
+    with directory_lock(tmp_path / "out"):
+        assert (tmp_path / f".out{LOCK_SUFFIX}").read_text().strip() == str(os.getpid())
+        with atomic_directory(tmp_path / "out") as tmp:
+            (tmp / "a.txt").write_text("a")
+    assert (tmp_path / "out" / "a.txt").read_text() == "a"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in", "link", "out", "real"]
