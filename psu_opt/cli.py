@@ -111,13 +111,14 @@ def _cmd_calibrate(args) -> None:
 
 def _cmd_simulate(args) -> None:
     from psu_opt.config import load_config
-    from psu_opt.errors.catalog import build_catalog, load_errors
+    from psu_opt.errors.catalog import build_catalog, check_simulated, load_errors
     from psu_opt.kinematics import nominal_model
     from psu_opt.measurement import simulate, write_measurements
 
     config = load_config(args.config)
     cat = build_catalog(config)
     errors = load_errors(args.errors, cat)
+    check_simulated(errors, args.kind, f"{args.errors}: errors")
     table = _read_poses(args.poses)
     labels = [table.where(k) for k in range(len(table))]
     if "d1_mm" in table.columns:
@@ -227,6 +228,8 @@ def _cmd_errors(args) -> None:
 
     from psu_opt.config import config_from_dict
     from psu_opt.error_model import inactive_errors, linear_model
+    from psu_opt.errors.catalog import (DEFAULT_SCALE_DEG, DEFAULT_SCALE_MM, REGISTRATION_NAMES,
+                                        REGISTRATION_SCALE_DEG, REGISTRATION_SCALE_MM)
     from psu_opt.io import load_yaml
     from psu_opt.model import ManipulatorModel
 
@@ -235,16 +238,24 @@ def _cmd_errors(args) -> None:
     model = ManipulatorModel.nominal(cfg)
     cat = model.catalog
     names = cat.subset(args.subset, where="--subset")
+    if args.subset == "full":  # the listing is the whole catalog; "full" as a fit's set leaves reg_* to the config
+        names += [n for n in REGISTRATION_NAMES if n not in names]
     lo, hi = cfg.workspace.bounds_rad().T
     R = model.kinematics.rotations(np.random.default_rng(0).uniform(lo, hi, size=(60, 3)))
     zero = set(inactive_errors(linear_model(model.chain).jc(R), cat.names))
-    print(f"{'name':12s} {'symbol':22s} {'unit':4s} {'tolerance':>9s}  effect on the platform pose")
+    print(f"{'name':12s} {'symbol':22s} {'unit':4s} {'tolerance':>9s} {'from':7s}  effect on the platform pose")
     for n in names:
         e = cat.entry(n)
-        tol = "" if e.tolerance is None else f"{e.tolerance:g}"
-        effect = ("measurement side" if e.limb == 0 else "none (zero Jc column)" if n in zero else "acts")
-        print(f"{n:12s} {e.symbol:22s} {e.unit:4s} {tol:>9s}  {effect}")
-    print(f"{len(names)} entries ({args.subset}) for {cfg.source}")
+        effect = ("measurement side (target readings only)" if n in REGISTRATION_NAMES
+                  else "measurement side (orientation data only)" if n.startswith("frame_")
+                  else "measurement side" if e.limb == 0 else "none (zero Jc column)" if n in zero else "acts")
+        tol = cat.identification_scale(n)
+        print(f"{n:12s} {e.symbol:22s} {e.unit:4s} {tol:>9g} {cat.scale_source(n):7s}  {effect}")
+    print(f"{len(names)} entries ({args.subset}) for {cfg.source}"
+          f"{' (the registration reg_* included)' if args.subset == 'full' else ''}; tolerance from Table 4, "
+          "the config's tolerances, or, where neither gives one, the default scale the prior uses "
+          f"({DEFAULT_SCALE_MM:g} mm, {DEFAULT_SCALE_DEG:g} deg; registration {REGISTRATION_SCALE_MM:g} mm, "
+          f"{REGISTRATION_SCALE_DEG:g} deg)")
 
 
 def _cmd_register(args) -> None:

@@ -15,7 +15,7 @@ import numpy as np
 
 from psu_opt.errors.catalog import REGISTRATION_NAMES, catalog_names
 from psu_opt.exceptions import InputError
-from psu_opt.io import load_yaml
+from psu_opt.io import load_yaml, short_repr
 
 #: Poses whose scaled Jx condition number exceeds this are refused as near-singular. Over the
 #: paper's workspace it stays in 3..14 and reaches about 50 at phi = -5 deg; it passes 1e3 only
@@ -199,8 +199,16 @@ class Config:
 
 
 def _short(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:60] + "..."
+    """A user's value for a message, cut without walking more of it than is shown."""
+    return short_repr(value, 60)
+
+
+def _digits(value: int) -> str:
+    """How many decimal digits an integer has (str() refuses past 4300 digits: then about how many)."""
+    try:
+        return str(len(str(abs(value))))
+    except ValueError:
+        return f"about {int(value.bit_length() * math.log10(2)) + 1}"
 
 
 class _Reader:
@@ -217,7 +225,7 @@ class _Reader:
             raise self.fail(key, f"expected a mapping, got {type(value).__name__}")
         for k in value:
             if not isinstance(k, str):
-                raise self.fail(key, f"keys must be strings, got {k!r}")
+                raise self.fail(key, f"keys must be strings, got {_short(k)}")
         unknown = sorted(set(value) - required - set(optional))
         if unknown:
             allowed = ", ".join(sorted(required | set(optional)))
@@ -236,15 +244,16 @@ class _Reader:
         try:
             x = float(value)
         except OverflowError:
-            raise self.fail(key, f"expected a finite number, got an integer of {len(str(value))} digits") from None
+            raise self.fail(key, f"expected a finite number, got an integer of {_digits(value)} digits") from None
         if not math.isfinite(x):
-            raise self.fail(key, f"expected a finite number, got {value!r}")
+            raise self.fail(key, f"expected a finite number, got {_short(value)}")
         if positive and x <= 0:
-            raise self.fail(key, f"expected a positive {'length' if key.endswith('_mm') else 'value'}, got {value!r}")
+            what = "length" if key.endswith("_mm") else "value"
+            raise self.fail(key, f"expected a positive {what}, got {_short(value)}")
         if nonneg and x < 0:
-            raise self.fail(key, f"expected a non-negative number, got {value!r}")
+            raise self.fail(key, f"expected a non-negative number, got {_short(value)}")
         if limits is not None and not limits[0] <= x <= limits[1]:
-            raise self.fail(key, f"expected a value in [{limits[0]:g}, {limits[1]:g}], got {value!r}")
+            raise self.fail(key, f"expected a value in [{limits[0]:g}, {limits[1]:g}], got {_short(value)}")
         return x
 
     def vector(self, value: Any, key: str, n: int, limit: float = 10 * MAX_LENGTH_MM) -> tuple[float, ...]:
@@ -293,7 +302,8 @@ def _parse_tracker(r: _Reader, data: Any) -> Tracker:
     names, coords = [], []
     for name, xyz in targets.items():
         if not isinstance(name, str) or not name.strip() or "," in name:
-            raise r.fail("tracker.targets_mm", f"target names must be non-empty text without commas, got {name!r}")
+            raise r.fail("tracker.targets_mm",
+                         f"target names must be non-empty text without commas, got {_short(name)}")
         names.append(name)
         coords.append(r.vector(xyz, f"tracker.targets_mm.{name}", 3))
     pts = np.array(coords, dtype=float)
@@ -317,7 +327,8 @@ def _parse_base_points(r: _Reader, data: Any) -> tuple[tuple[str, tuple[float, f
     out = []
     for name, xyz in data.items():
         if not isinstance(name, str) or not name.strip() or "," in name:
-            raise r.fail("tracker.base_points_mm", f"point names must be non-empty text without commas, got {name!r}")
+            raise r.fail("tracker.base_points_mm",
+                         f"point names must be non-empty text without commas, got {_short(name)}")
         out.append((name, r.vector(xyz, f"tracker.base_points_mm.{name}", 3)))
     return tuple(out)
 
@@ -326,7 +337,7 @@ def _parse_registration(r: _Reader, data: Any, key: str) -> tuple[Registration, 
     reg = r.mapping(data, key, {"rotation", "translation_mm"}, {"estimate"})
     estimate = reg.get("estimate", "translation")
     if estimate not in REGISTRATION_ESTIMATES:
-        raise r.fail(f"{key}.estimate", f"expected one of {', '.join(REGISTRATION_ESTIMATES)}, got {estimate!r}")
+        raise r.fail(f"{key}.estimate", f"expected one of {', '.join(REGISTRATION_ESTIMATES)}, got {_short(estimate)}")
     rot = reg["rotation"]
     if not isinstance(rot, (list, tuple)) or len(rot) != 3:
         raise r.fail(f"{key}.rotation", "expected a 3x3 list of lists")
@@ -374,7 +385,7 @@ def _parse_identification(r: _Reader, data: Any) -> Identification:
                          ("regularization", REGULARIZATION_RULES), ("prior", PRIORS)):
         if key in d:
             if d[key] not in choices:
-                raise r.fail(f"identification.{key}", f"expected one of {', '.join(choices)}, got {d[key]!r}")
+                raise r.fail(f"identification.{key}", f"expected one of {', '.join(choices)}, got {_short(d[key])}")
             out[key] = d[key]
     for key in ("bound_multiple", "robust_scale_sigma", "flag_sigma", "rank_rtol", "orientation_noise_deg"):
         if key in d:
@@ -382,7 +393,7 @@ def _parse_identification(r: _Reader, data: Any) -> Identification:
     if "max_iterations" in d:
         v = d["max_iterations"]
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            raise r.fail("identification.max_iterations", f"expected a positive integer, got {v!r}")
+            raise r.fail("identification.max_iterations", f"expected a positive integer, got {_short(v)}")
         out["max_iterations"] = v
     return Identification(**out)
 

@@ -46,23 +46,152 @@ class Table:
         return f"{self.source}:{int(self.lines[k])}"
 
 
+#: An alias may add at most this many nodes to a document, all aliases together. A config a person
+#: writes adds a few dozen; a "billion laughs" file adds 10**9 (and every repr or walk of the value
+#: would then never return).
+MAX_YAML_ALIAS_NODES = 100_000
+#: The YAML 1.2 booleans; YAML 1.1 also reads yes/no/on/off (in three cases) as booleans.
+_YAML_BOOLEANS = ("true", "True", "TRUE", "false", "False", "FALSE")
+
+
+class _Refusal(yaml.YAMLError):
+    """A well-formed YAML document that psu-opt refuses: the problem and where (``problem_mark``)."""
+
+    def __init__(self, problem: str, mark):
+        super().__init__(problem)
+        self.problem, self.problem_mark = problem, mark
+
+
 class _Loader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that refuses duplicate keys and reads 1.6e2 as a number (YAML 1.2)."""
+    """``yaml.SafeLoader`` that refuses duplicate keys, aliases that expand past
+    :data:`MAX_YAML_ALIAS_NODES` nodes or into themselves, and the YAML 1.1 forms that YAML 1.2 reads
+    otherwise (octal ``0240``, base-60 ``2:40``, ``1_60``, ``0x1F``, ``0b101``, booleans ``yes``/``no``/
+    ``on``/``off``); it reads 1.6e2 as a number (YAML 1.2)."""
+
+    def compose_document(self):
+        self._expanded_size: dict[int, int] = {}  # id(node) -> nodes once every alias is expanded
+        self._open_anchors: set[str] = set()  # anchors of the collections being composed
+        self._alias_nodes = 0
+        return super().compose_document()
+
+    def compose_node(self, parent, index):
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent):
+            target = self.anchors.get(event.anchor)
+            if target is not None:  # an undefined alias is the composer's own error
+                if event.anchor in self._open_anchors:
+                    raise _Refusal(f"alias *{event.anchor} refers to the node that contains it (a recursive "
+                                   "YAML structure, which no psu-opt file has)", event.start_mark)
+                self._alias_nodes += self._expanded_size[id(target)]
+                if self._alias_nodes > MAX_YAML_ALIAS_NODES:
+                    raise _Refusal(f"alias *{event.anchor} expands the document past {MAX_YAML_ALIAS_NODES:,} "
+                                   "nodes (a YAML alias bomb?); write the values out instead", event.start_mark)
+            return super().compose_node(parent, index)
+        anchor = getattr(event, "anchor", None)
+        if anchor is not None:
+            self._open_anchors.add(anchor)
+        node = super().compose_node(parent, index)
+        self._open_anchors.discard(anchor)
+        if isinstance(node, yaml.MappingNode):
+            size = 1 + sum(self._expanded_size[id(k)] + self._expanded_size[id(v)] for k, v in node.value)
+        elif isinstance(node, yaml.SequenceNode):
+            size = 1 + sum(self._expanded_size[id(v)] for v in node.value)
+        else:
+            size = 1
+        self._expanded_size[id(node)] = size
+        return node
 
     def construct_mapping(self, node, deep=False):
         seen = set()
         for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                raise _Refusal("'<<' merge keys are YAML 1.1 only and psu-opt does not read them; write the keys out",
+                               key_node.start_mark)
             key = self.construct_object(key_node, deep=deep)
             if isinstance(key, (str, int, float, bool)) and key in seen:
                 raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
             seen.add(key) if isinstance(key, (str, int, float, bool)) else None
         return super().construct_mapping(node, deep=deep)
 
+    def construct_yaml_bool(self, node):
+        text = node.value
+        if text in _YAML_BOOLEANS:
+            return text.lower() == "true"
+        meaning = str(text.lower() in ("yes", "on")).lower()
+        raise _Refusal(f"'{text}' is read as the boolean {meaning} by YAML 1.1 and as text by YAML 1.2; "
+                       f"write {meaning} for the boolean, or quote it ('{text}') for text", node.start_mark)
 
+    def construct_yaml_int(self, node):
+        text = node.value
+        if re.fullmatch(r"[-+]?(?:0|[1-9][0-9]*)", text):
+            digits = len(text.lstrip("+-"))
+            if digits > 4000:  # int() refuses past 4300 digits; the readers say why a long one is wrong
+                raise _Refusal(f"an integer of {digits} digits is beyond any value psu-opt reads", node.start_mark)
+            return int(text)
+        raise _Refusal(_yaml11_number(text), node.start_mark)
+
+    def construct_yaml_float(self, node):
+        text = node.value
+        if "_" in text or ":" in text or re.match(r"[-+]?0[0-9]+(?:[eE]|$)", text):
+            raise _Refusal(_yaml11_number(text), node.start_mark)
+        return super().construct_yaml_float(node)
+
+
+_Loader.add_constructor("tag:yaml.org,2002:bool", _Loader.construct_yaml_bool)
+_Loader.add_constructor("tag:yaml.org,2002:int", _Loader.construct_yaml_int)
+_Loader.add_constructor("tag:yaml.org,2002:float", _Loader.construct_yaml_float)
 # YAML 1.1 wants a dot in a float ("1.6e2" stays a string); YAML 1.2 and users do not.
 _Loader.add_implicit_resolver(
     "tag:yaml.org,2002:float",
     re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]?[0-9]+)?$"), list("-+0123456789."))
+
+
+def _yaml11_value(text: str) -> int | float | None:
+    """What YAML 1.1 makes of a plain number ``text`` (as PyYAML reads it), or None."""
+    body = text.lstrip("+-").replace("_", "")
+    sign = -1 if text.startswith("-") else 1
+    try:
+        if ":" in body:
+            value = 0.0 if "." in body else 0
+            for part in body.split(":"):
+                value = 60 * value + (float(part) if "." in part else int(part))
+            return sign * value
+        if body[:2] in ("0x", "0X", "0b", "0B"):
+            return sign * int(body[2:], 16 if body[1] in "xX" else 2)
+        if body[:1] == "0" and len(body) > 1 and body.isdigit():
+            return sign * int(body, 8)
+        return sign * (float(body) if "." in body or "e" in body.lower() else int(body))
+    except ValueError:
+        return None
+
+
+def _yaml11_number(text: str) -> str:
+    """Why a plain scalar that YAML 1.1 reads as a number is refused: what YAML 1.1 and YAML 1.2 make
+    of it, and what to write instead."""
+    shown = text if len(text) <= 40 else text[:40] + "..."
+    body = text.lstrip("+-")
+    value = _yaml11_value(text)
+    as_11 = "" if value is None else f", {value:g}" if isinstance(value, float) else f", {value}"
+    write = "" if value is None else f"write {value:g}, or " if isinstance(value, float) else f"write {value}, or "
+    if body[:2] in ("0x", "0X"):
+        return f"'{shown}' is a hexadecimal integer{as_11}; {write}quote it for text (psu-opt reads decimal numbers)"
+    if "_" in body:
+        return (f"'{shown}' is read as {text.replace('_', '')} by YAML 1.1, which drops underscores, and as text "
+                f"by YAML 1.2; {write}quote it for text")
+    if ":" in body:
+        return (f"'{shown}' is a YAML 1.1 base-60 number{as_11}, and text in YAML 1.2; {write}quote it ('{shown}') "
+                "for text")
+    if body[:2] in ("0b", "0B"):
+        return f"'{shown}' is a YAML 1.1 binary integer{as_11}, and text in YAML 1.2; {write}quote it for text"
+    if body[:1] == "0" and body.isdigit() and set(body) <= set("01234567"):
+        decimal = int(text, 10)
+        return (f"'{shown}' is a YAML 1.1 octal integer{as_11}, and YAML 1.2 reads it as {decimal}; write {decimal} "
+                f"(or {value}) without the leading zero, or quote it for text")
+    decimal = f"as {int(text, 10)}; write {int(text, 10)}" if body.isdigit() else "as a number; write the number"
+    return (f"'{shown}' has a leading zero: YAML 1.1 reads it as text and YAML 1.2 {decimal} without the "
+            "leading zero, or quote it for text")
+
+
 #: Nesting deeper than this is no config a person wrote.
 MAX_YAML_DEPTH = 100
 
@@ -88,6 +217,8 @@ def load_yaml(path: str | Path) -> Any:
         raise InputError(f"{p}: nested more than {MAX_YAML_DEPTH} levels deep")
     try:
         return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
+    except _Refusal as exc:
+        raise InputError(f"{p}:{exc.problem_mark.line + 1}: {exc.problem}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
@@ -95,6 +226,70 @@ def load_yaml(path: str | Path) -> Any:
         raise InputError(f"{p}: malformed YAML{where}: {problem}") from None
     except RecursionError:
         raise InputError(f"{p}: nested too deeply to be a psu-opt file") from None
+
+
+def short_repr(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` cut to about ``limit`` characters, for error messages: it never walks more of
+    a nested value than the characters it shows, so no value (however large, or aliased into itself)
+    can make a message slow."""
+    out, size = [], 0
+    for piece in _repr_pieces(value, limit):
+        out.append(piece)
+        size += len(piece)
+        if size > limit:
+            return "".join(out)[:limit] + "..."
+    return "".join(out)
+
+
+def short_key(key: Any, limit: int = 60) -> str:
+    """A mapping key as a message's ``file: key: ...`` shows it: text as it is (cut), else its repr."""
+    if isinstance(key, str):
+        return key if len(key) <= limit else key[:limit] + "..."
+    return short_repr(key, limit)
+
+
+def _repr_pieces(value: Any, limit: int) -> Iterator[str]:
+    if isinstance(value, dict):
+        yield "{"
+        for k, (key, item) in enumerate(value.items()):
+            yield ", " if k else ""
+            yield from _repr_pieces(key, limit)
+            yield ": "
+            yield from _repr_pieces(item, limit)
+        yield "}"
+    elif isinstance(value, (list, tuple, set, frozenset)):
+        brackets = "[]" if isinstance(value, list) else "()" if isinstance(value, tuple) else "{}"
+        yield brackets[0] if value or brackets != "{}" else "set("
+        for k, item in enumerate(value):
+            yield ", " if k else ""
+            yield from _repr_pieces(item, limit)
+        if isinstance(value, tuple) and len(value) == 1:
+            yield ",)"
+        else:
+            yield brackets[1] if value or brackets != "{}" else ")"
+    elif isinstance(value, (str, bytes)):
+        yield repr(value[:limit + 1])
+    elif isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 4 * limit:
+        yield f"<an integer of about {int(value.bit_length() * 0.30103) + 1} digits>"
+    elif isinstance(value, np.ndarray):
+        yield f"<array of shape {value.shape}>" if value.size > limit else repr(value)
+    else:
+        yield repr(value)[:limit + 1]
+
+
+class _Dumper(yaml.SafeDumper):
+    """``yaml.SafeDumper`` that quotes every text :func:`load_yaml` would read as something else
+    ("1.6e2", "08"), so that what psu-opt writes it reads back the same."""
+
+
+_Dumper.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]?[0-9]+)?$"), list("-+0123456789."))
+
+
+def dump_yaml(data: Any) -> str:
+    """YAML text of plain data (keys in their order) that :func:`load_yaml` reads back the same."""
+    return yaml.dump(data, Dumper=_Dumper, sort_keys=False, allow_unicode=False)
 
 
 #: A number as a person writes it: ASCII digits, an optional sign, point and exponent. float()

@@ -36,13 +36,12 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-import yaml
 
 from psu_opt.config import Config, Registration, config_from_dict, config_to_dict, registration_from_dict
 from psu_opt.errors.catalog import Catalog, build_catalog
 from psu_opt.errors.chain import ErrorChain, error_chain
 from psu_opt.exceptions import InputError
-from psu_opt.io import load_yaml, plain_data, write_text_atomic
+from psu_opt.io import dump_yaml, load_yaml, plain_data, short_key, short_repr, write_text_atomic
 from psu_opt.kinematics import NominalModel, nominal_model
 from psu_opt.measurement import MeasurementModel, measurement_model
 
@@ -137,7 +136,7 @@ class ManipulatorModel:
 
     def save(self, path: str | Path) -> None:
         """Write the model file whole or not at all."""
-        write_text_atomic(path, yaml.safe_dump(self.to_dict(), sort_keys=False))
+        write_text_atomic(path, dump_yaml(self.to_dict()))
 
 
 def load_model(path: str | Path) -> ManipulatorModel:
@@ -154,13 +153,13 @@ def model_from_dict(data: dict, source: str) -> ManipulatorModel:
     """Rebuild a model from a parsed model file, validating what predictions use."""
     schema = data.get("psu_opt_model")
     if isinstance(schema, bool) or schema not in READABLE_SCHEMAS:
-        raise InputError(f"{source}: psu_opt_model: unsupported model schema {schema!r} (this version reads "
+        raise InputError(f"{source}: psu_opt_model: unsupported model schema {short_repr(schema)} (this version reads "
                          f"{', '.join(map(str, READABLE_SCHEMAS))}); recalibrate from the data with this version")
     if "config" not in data:
         raise InputError(f"{source}: config: missing (the nominal config the model was identified for)")
-    unknown = sorted(set(data) - set(_MODEL_KEYS) - set(RECORD_KEYS))
+    unknown = sorted(set(data) - set(_MODEL_KEYS) - set(RECORD_KEYS), key=str)
     if unknown:
-        raise InputError(f"{source}: {unknown[0]}: unknown key in a model file (known: "
+        raise InputError(f"{source}: {short_key(unknown[0])}: unknown key in a model file (known: "
                          f"{', '.join(_MODEL_KEYS + RECORD_KEYS)})")
     config = config_from_dict(data["config"], source=f"{source}: config")
     registration = registration_from_dict(data["registration"], source)[0] if "registration" in data else None
@@ -171,7 +170,7 @@ def model_from_dict(data: dict, source: str) -> ManipulatorModel:
     errors, std = [], []
     for name, entry in ident.items():
         if name not in cat.index:
-            raise InputError(f"{source}: identified.{name}: unknown error name")
+            raise InputError(f"{source}: identified.{short_key(name)}: unknown error name")
         if not isinstance(entry, dict) or "value" not in entry:
             raise InputError(f"{source}: identified.{name}: expected a mapping with 'value'")
         value = _finite(entry["value"], f"{source}: identified.{name}.value")
@@ -185,7 +184,8 @@ def model_from_dict(data: dict, source: str) -> ManipulatorModel:
             std.append((name, _finite(entry["std"], f"{source}: identified.{name}.std", allow_inf=True)))
         unit = entry.get("unit", cat.entry(name).unit)
         if unit != cat.entry(name).unit:
-            raise InputError(f"{source}: identified.{name}.unit: expected {cat.entry(name).unit}, got {unit!r}")
+            raise InputError(f"{source}: identified.{name}.unit: expected {cat.entry(name).unit}, "
+                             f"got {short_repr(unit)}")
     record = {k: v for k, v in data.items() if k not in _MODEL_KEYS}
     return ManipulatorModel(config, tuple(errors), tuple(std), registration, source, record)
 
@@ -196,5 +196,5 @@ def _finite(v: Any, where: str, allow_inf: bool = False) -> float:
     except OverflowError:
         x = math.nan
     if math.isnan(x) or (math.isinf(x) and not allow_inf):
-        raise InputError(f"{where}: expected a finite number, got {str(v)[:40]}")
+        raise InputError(f"{where}: expected a finite number, got {short_repr(v, 40)}")
     return x

@@ -170,3 +170,109 @@ def test_errors_with_no_effect_are_listed(chain, lin, poses):
     assert geometric_zero == expected
     # The paper's 18 types all act on the pose.
     assert not set(chain.catalog.subset("paper-18-types")) & set(zero)
+
+
+# The catalog listing and simulate (issue 24): every entry listed with the scale the prior uses, and
+# no given error that the simulated data cannot show is dropped in silence.
+
+def _listing(capsys, argv):
+    """``errors``'s rows by name: (unit, tolerance, where the tolerance is from, effect)."""
+    from psu_opt.cli import main
+
+    assert main(argv) == 0
+    out = capsys.readouterr().out.splitlines()
+    return {line[:12].strip(): (line[36:40].strip(), line[41:50].strip(), line[51:58].strip(), line[60:])
+            for line in out[1:-1]}, out[-1]
+
+
+def test_the_listing_has_every_entry_and_a_tolerance_for_each(capsys, cfg, tmp_path):
+    import yaml
+
+    from psu_opt.errors.catalog import REGISTRATION_NAMES, build_catalog
+    from tests.conftest import PAPER_CONFIG
+
+    rows, last = _listing(capsys, ["errors"])
+    cat = build_catalog(cfg)
+    assert list(rows) == cat.names and set(REGISTRATION_NAMES) <= set(rows)
+    assert last.startswith(f"{len(cat.names)} entries (full)") and "reg_* included" in last
+    for name, (unit, tol, source, _) in rows.items():  # no blank: the scale the prior uses, and its source
+        assert float(tol) == cat.identification_scale(name) > 0 and source in ("Table 4", "default"), name
+        assert unit == cat.entry(name).unit
+    assert rows["dd_1"][1:3] == ("0.1", "default") and rows["dd_3"][1:3] == ("0.1", "default")
+    assert rows["dx01_1"][1:3] == ("0.2", "Table 4") and rows["dl_2"][3] == "acts"
+    assert rows["reg_x"][1:3] == ("1", "default") and rows["reg_g"][1:3] == ("0.05", "default")
+    assert "target readings only" in rows["reg_y"][3] and "orientation data only" in rows["frame_a"][3]
+    doc = yaml.safe_load(PAPER_CONFIG.read_text())
+    doc["tolerances"] = {"dd_2": 0.25, "reg_z": 2.0, "dx01_1": 0.3}
+    path = tmp_path / "cfg.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    rows, _ = _listing(capsys, ["errors", "--config", str(path)])
+    assert rows["dd_2"][1:3] == ("0.25", "config") and rows["reg_z"][1:3] == ("2", "config")
+    assert rows["dx01_1"][1:3] == ("0.3", "config") and rows["dd_1"][1:3] == ("0.1", "default")
+    rows, last = _listing(capsys, ["errors", "--subset", "paper-26"])
+    assert len(rows) == 26 and not set(REGISTRATION_NAMES) & set(rows) and last.startswith("26 entries (paper-26)")
+
+
+def _simulate(tmp_path, capsys, errors: str, kind: str, name: str):
+    from psu_opt.cli import main
+    from tests.conftest import PAPER_CONFIG, ROOT
+
+    e, out = tmp_path / f"{name}.yaml", tmp_path / f"{name}.csv"
+    e.write_text(errors)
+    code = main(["simulate", str(PAPER_CONFIG), str(ROOT / "tests" / "data" / "schema1" / "poses.csv"), "--errors",
+                 str(e), "--out", str(out), "--kind", kind, "--noise-mm", "0"])
+    return code, capsys.readouterr().err, out
+
+
+@pytest.mark.parametrize("kind", ["points", "mixed"])
+def test_simulate_applies_a_registration_error_to_the_target_readings(tmp_path, capsys, cfg, kind):
+    import csv
+
+    def read_table(path):
+        rows = list(csv.DictReader(path.open()))
+        return type("T", (), {"matrix": lambda self, c: np.array([[float(r[k]) for k in c] for r in rows])})()
+
+    base = _simulate(tmp_path, capsys, "errors: {dd_1: 0.4}\n", kind, "base")
+    moved = _simulate(tmp_path, capsys, "errors: {dd_1: 0.4, reg_x: 5.0, reg_z: -2.0}\n", kind, "moved")
+    assert base[0] == moved[0] == 0
+    cols = ["x_mm", "y_mm", "z_mm"]
+    shift = read_table(moved[2]).matrix(cols) - read_table(base[2]).matrix(cols)
+    # The base frame the readings refer to is displaced by (5, 0, -2) mm: in tracker axes, R_t^T of that.
+    expected = np.asarray(cfg.tracker.registration.rotation_array()).T @ np.array([5.0, 0.0, -2.0])
+    assert np.abs(shift - expected).max() < 1e-6
+    rotated = _simulate(tmp_path, capsys, "errors: {dd_1: 0.4, reg_g: 0.1}\n", kind, "rotated")
+    assert np.abs(read_table(rotated[2]).matrix(cols) - read_table(base[2]).matrix(cols)).max() > 0.1
+
+
+@pytest.mark.parametrize("errors, kind, match", [
+    ("errors: {dd_1: 0.4, reg_x: 5.0}\n", "orientation", r"reg_x: a registration error acts on target readings only"),
+    ("errors: {reg_b: 0.02}\n", "orientation", r"reg_b: a registration error acts on target readings only"),
+    ("errors: {dd_1: 0.4, frame_g: 0.1}\n", "points", r"frame_g: the measured-frame rotation acts on orientation"),
+])
+def test_simulate_refuses_an_error_its_kind_of_data_cannot_show(tmp_path, capsys, errors, kind, match):
+    import re
+
+    code, err, out = _simulate(tmp_path, capsys, errors, kind, "e")
+    assert code == 2 and err.count("\n") == 1 and re.search(r"e\.yaml: errors: " + match, err), err
+    assert not out.exists()
+    # A zero entry shows nothing either way, and is no reason to refuse.
+    assert _simulate(tmp_path, capsys, errors.replace("5.0", "0").replace("0.02", "0").replace("0.1", "0"),
+                     kind, "zero")[0] == 0
+
+
+@pytest.mark.parametrize("text, match", [
+    ("errors: {dd_1: 0.4}\n1: 2\nfoo: 3\n", r"e\.yaml: 1: unknown key \(expected: errors, description\)"),
+    ("errors: {dd_1: 0.4, 7: 1.0}\n", r"e\.yaml: errors: 7: unknown error name"),
+    ("errors: {dd_1: [" + ", ".join(["1"] * 5000) + "]}\n", r"dd_1: expected a finite number, got \[1, 1, 1"),
+    ("errors: {" + "x" * 1000 + ": 1}\n", r"errors: x{60}\.\.\.: unknown error name$"),
+], ids=["mixed-top-keys", "number-key", "long-list", "long-key"])
+def test_errors_file_keys_and_values_of_any_kind_are_one_short_line(tmp_path, text, match, cfg):
+    import re
+
+    from psu_opt.errors.catalog import build_catalog, load_errors
+
+    path = tmp_path / "e.yaml"
+    path.write_text(text)
+    with pytest.raises(InputError) as err:
+        load_errors(path, build_catalog(cfg))
+    assert re.search(match, str(err.value)) and len(str(err.value)) < 200, str(err.value)

@@ -12,6 +12,7 @@ import contextlib
 import functools
 import io
 import json
+import re
 import tempfile
 from pathlib import Path
 
@@ -44,9 +45,10 @@ VALUES = st.one_of(
 )
 
 
-def _run(argv: list[str], out: Path, folder: Path | None = None) -> None:
+def _run(argv: list[str], out: Path, folder: Path | None = None) -> str:
     """The property: a correct result, or one line and no output; nothing else. ``folder`` is
-    where the output lives (``out``'s folder by default), which must hold no temporary leftovers."""
+    where the output lives (``out``'s folder by default), which must hold no temporary leftovers.
+    Returns the line on stderr (empty on success)."""
     err = io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
         code = main(argv)
@@ -59,6 +61,7 @@ def _run(argv: list[str], out: Path, folder: Path | None = None) -> None:
     folder = out.parent if folder is None else folder
     leftovers = [p.name for p in folder.iterdir() if p.name.startswith(".")]
     assert leftovers == [], leftovers
+    return "" if code == 0 else err.getvalue().strip()
 
 
 def _mutated_csv(text: str, row: int, col: int, cell: str, drop: bool) -> str:
@@ -298,6 +301,63 @@ def _run_attacked_stream(attacks):
         if out.exists():
             got = json.loads((out / "results.json").read_text())["trials"]
             assert _without_seconds(got) == _without_seconds(trials)
+#: Every kind of YAML file a command reads, as a document and the command that reads it from ``src``.
+ALIAS_TARGETS = {
+    "config": (CONFIG, lambda src, out: ["compensate", str(src), str(ROOT / "experiments" / "targets_12.csv"),
+                                         "--out", str(out)]),
+    "errors": ({"errors": {"dd_1": 0.3, "dl_1": -0.2}}, lambda src, out: [
+        "simulate", str(PAPER_CONFIG), str(ROOT / "tests" / "data" / "schema1" / "poses.csv"), "--errors", str(src),
+        "--out", str(out)]),
+    "experiment": (EXPERIMENT, lambda src, out: ["run", str(src), "--out", str(out), "-q"]),
+    "model": (yaml.safe_load(MODEL), lambda src, out: [
+        "predict", str(src), str(ROOT / "tests" / "data" / "schema1" / "poses.csv"), "--out", str(out)]),
+}
+
+
+def _placed(doc, path: list[int], value):
+    """``doc`` with ``value`` put at the place ``path`` leads to (indices into keys), always somewhere:
+    it goes down while there are steps left and the node there holds more."""
+    node = doc
+    for k, step in enumerate(path):
+        keys = sorted(node) if isinstance(node, dict) else list(range(len(node)))
+        key = keys[step % len(keys)]
+        if k + 1 < len(path) and isinstance(node[key], (dict, list)) and node[key]:
+            node = node[key]
+            continue
+        node[key] = value
+        return doc
+    return doc
+
+
+def _alias_bomb(kind, path, width, depth, recursive):
+    """A "billion laughs" value (``width`` shared lists of the level below, ``depth`` levels; or a
+    list that holds itself) put anywhere in any YAML file a command reads: one prompt line that
+    names the alias when the aliases would add more than the loader's bound, and the usual property
+    (a whole result or one line) when they add less."""
+    import copy
+
+    from psu_opt.io import MAX_YAML_ALIAS_NODES
+
+    value: list = ["lol"] * width
+    size, added = 1 + width, 0  # nodes of one level once expanded; nodes the aliases add
+    for _ in range(depth):
+        value, size, added = [value] * width, 1 + width * size, added + (width - 1) * size
+    if recursive:
+        value = [value, 1]
+        value.append(value)
+    doc, argv = ALIAS_TARGETS[kind]
+    with tempfile.TemporaryDirectory() as tmp:
+        src, out = Path(tmp) / "in.yaml", Path(tmp) / "out" / ("res" if kind == "experiment" else "o.csv")
+        out.parent.mkdir()
+        src.write_text(yaml.safe_dump(_placed(copy.deepcopy(doc), path, value)))
+        line = _run(argv(src, out), out / "report.md" if kind == "experiment" else out, out.parent)
+    if added > MAX_YAML_ALIAS_NODES:  # the bomb comes before the list's alias to itself
+        assert re.search(rf"in\.yaml:\d+: alias \*id\d+ expands the document past {MAX_YAML_ALIAS_NODES:,} nodes",
+                         line), line
+    elif recursive:
+        assert re.search(r"in\.yaml:\d+: alias \*id\d+ refers to the node that contains it", line), line
+    else:
+        assert "alias" not in line, line
 
 
 def _csv(rows: int, cols: int) -> tuple:
@@ -327,3 +387,6 @@ test_mutated_mixed_csv, test_deep_mutated_mixed_csv = _quick_and_deep(_calibrate
 test_stream_attacks, test_deep_stream_attacks = _quick_and_deep(_attack_stream, (STREAM_ATTACKS,), 40)
 test_run_stream_attacks, test_deep_run_stream_attacks = _quick_and_deep(_run_attacked_stream, (STREAM_ATTACKS,), 2,
                                                                         100)
+test_alias_bomb, test_deep_alias_bomb = _quick_and_deep(
+    _alias_bomb, (st.sampled_from(sorted(ALIAS_TARGETS)), PATHS, st.integers(1, 12), st.integers(0, 12), st.booleans()),
+    12, 300)

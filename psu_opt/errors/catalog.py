@@ -40,7 +40,7 @@ from typing import Sequence
 import numpy as np
 
 from psu_opt.exceptions import InputError
-from psu_opt.io import load_yaml
+from psu_opt.io import load_yaml, short_key, short_repr
 
 # Per PSU limb: (key, transform, component, symbol, unit, type no., Table 1 value, Table 4 tol.).
 # transform: "01", "12", "23", "34", "45", "56" (frame j relative to j-1) or "76"; "d" for home.
@@ -164,12 +164,16 @@ class Catalog:
             ErrorEntry(**{**e.__dict__, "tolerance": over.get(e.name, e.tolerance)}) for e in entries)
         self.target_names = tuple(target_names)
         self.index = {e.name: k for k, e in enumerate(self.entries)}
+        #: The names whose tolerance the config gives (the rest are Table 4's, or have none).
+        self.overridden = frozenset(over)
 
     def __len__(self) -> int:
         return len(self.entries)
 
     def suggest(self, name: str) -> str:
         """'; did you mean ...?' with the closest catalog names, or nothing."""
+        if len(name) > 100:  # no catalog name is near it, and comparing costs its length squared
+            return ""
         close = difflib.get_close_matches(name, self.names, n=3, cutoff=0.6)
         return f" (did you mean {', '.join(close)}?)" if close else ""
 
@@ -200,14 +204,17 @@ class Catalog:
                 if not self.target_names:
                     raise InputError(f"{where}: paper-26 needs at least one datum target")
                 return names + [f"lc_{self.target_names[0]}_{ax}" for ax in "xyz"]
-            raise InputError(f"{where}: unknown error set {spec!r} (known: paper-26, paper-18-types, full, or a list of names)")
+            raise InputError(f"{where}: unknown error set {short_repr(spec)} (known: paper-26, paper-18-types, full, "
+                             "or a list of names)")
         names = list(spec)
         for n in names:
+            if not isinstance(n, str):
+                raise InputError(f"{where}: expected error names (text), got {short_repr(n)}")
             if n not in self.index:
-                raise InputError(f"{where}: unknown error name {n!r}{self.suggest(n)}")
+                raise InputError(f"{where}: unknown error name {short_repr(n)}{self.suggest(n)}")
         if len(set(names)) != len(names):
             dup = next(n for n in names if names.count(n) > 1)
-            raise InputError(f"{where}: error name {dup!r} listed twice")
+            raise InputError(f"{where}: error name {short_repr(dup)} listed twice")
         return names
 
     def vector(self, values: dict[str, float], where: str = "errors") -> np.ndarray:
@@ -215,13 +222,13 @@ class Catalog:
         out = np.zeros(len(self.entries))
         for name, v in values.items():
             if name not in self.index:
-                raise InputError(f"{where}: {name}: unknown error name{self.suggest(str(name))}")
+                raise InputError(f"{where}: {short_key(name)}: unknown error name{self.suggest(str(name))}")
             try:
                 finite = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(float(v))
             except OverflowError:
                 finite = False
             if not finite:
-                raise InputError(f"{where}: {name}: expected a finite number, got {str(v)[:40]}")
+                raise InputError(f"{where}: {name}: expected a finite number, got {short_repr(v, 40)}")
             if abs(float(v)) > MAX_ERROR_VALUE:
                 raise InputError(f"{where}: {name}: {float(v):g} {self.entry(name).unit} is beyond any geometric error "
                                  f"(at most {MAX_ERROR_VALUE:g} in magnitude)")
@@ -247,6 +254,13 @@ class Catalog:
             return REGISTRATION_SCALE_DEG if e.unit == "deg" else REGISTRATION_SCALE_MM
         return DEFAULT_SCALE_DEG if e.unit == "deg" else DEFAULT_SCALE_MM
 
+    def scale_source(self, name: str) -> str:
+        """Where :meth:`identification_scale` takes the entry's scale from: ``config`` (the config's
+        ``tolerances``), ``Table 4``, or ``default`` (no tolerance known: the prior's default scale)."""
+        if name in self.overridden:
+            return "config"
+        return "default" if self.entry(name).tolerance is None else "Table 4"
+
     def tolerances_internal(self, names: Sequence[str]) -> np.ndarray:
         """Tolerances in internal units; an entry without one raises :class:`InputError`."""
         out = []
@@ -268,11 +282,27 @@ def load_errors(path, catalog: Catalog) -> dict[str, float]:
     data = load_yaml(path)
     if not isinstance(data, dict) or "errors" not in data:
         raise InputError(f"{path}: expected a mapping with an 'errors' section of catalog name: value")
-    unknown = sorted(set(data) - {"errors", "description"})
+    unknown = sorted(set(data) - {"errors", "description"}, key=str)
     if unknown:
-        raise InputError(f"{path}: {unknown[0]}: unknown key (expected: errors, description)")
+        raise InputError(f"{path}: {short_key(unknown[0])}: unknown key (expected: errors, description)")
     errs = data["errors"]
     if not isinstance(errs, dict) or not errs:
         raise InputError(f"{path}: errors: expected a non-empty mapping of catalog name to value")
     catalog.vector(errs, where=f"{path}: errors")  # validates names and numbers
     return {str(k): float(v) for k, v in errs.items()}
+
+
+def check_simulated(errors: dict[str, float], kind: str, where: str) -> None:
+    """Refuse a given error that the ``kind`` of data simulated cannot show, rather than drop it
+    silently: the registration ``reg_*`` acts on target readings only (orientation-only data are
+    referred to the base frame itself), the measured frame ``frame_*`` on orientations only."""
+    for name, value in errors.items():
+        if not value:
+            continue
+        if kind == "orientation" and name in REGISTRATION_NAMES:
+            raise InputError(f"{where}: {name}: a registration error acts on target readings only, and orientation-"
+                             "only data are referred to the base frame, so --kind orientation cannot show it; "
+                             "simulate --kind points or mixed, or leave it out")
+        if kind == "points" and name.startswith("frame_"):
+            raise InputError(f"{where}: {name}: the measured-frame rotation acts on orientation data only, which "
+                             "--kind points does not give; simulate --kind orientation or mixed, or leave it out")

@@ -17,7 +17,7 @@ from psu_opt import __version__
 from psu_opt.config import Config, config_from_dict, config_to_dict, load_yaml
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.sweep import Engine, connect_scheduler, run_trials, stream_temporary
-from psu_opt.io import check_output_directory, check_private_folder, directory_lock
+from psu_opt.io import check_output_directory, check_private_folder, directory_lock, short_key, short_repr
 
 #: Beside an output DIR, the folder where a run's finished trials stream, so that a run stopped
 #: part-way resumes; the run's own stream files are removed once the output is written (and the
@@ -133,7 +133,7 @@ def _merge_options(source: str, defaults: dict[str, Any], given: Any, key: str =
     out = copy.deepcopy(defaults)
     for k, v in given.items():
         if k not in defaults:
-            raise InputError(f"{source}: {key}.{k}: unknown option (allowed: {', '.join(sorted(defaults))})")
+            raise InputError(f"{source}: {key}.{short_key(k)}: unknown option (allowed: {', '.join(sorted(defaults))})")
         d = defaults[k]
         if isinstance(d, dict):
             out[k] = _merge_options(source, d, v, f"{key}.{k}")
@@ -157,8 +157,8 @@ def _merge_options(source: str, defaults: dict[str, Any], given: Any, key: str =
         else:
             ok = d is None or isinstance(v, type(d))
         if not ok:
-            shown = repr(v) if len(repr(v)) <= 60 else repr(v)[:60] + "..."
-            raise InputError(f"{source}: {key}.{k}: expected {type(d).__name__} like {d!r}, got {shown}")
+            raise InputError(f"{source}: {key}.{k}: expected {type(d).__name__} like {short_repr(d)}, "
+                             f"got {short_repr(v)}")
         out[k] = v
     return out
 
