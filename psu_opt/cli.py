@@ -144,7 +144,7 @@ def _cmd_validate(args) -> None:
     model = load_model(args.model)
     meas = read_measurements(args.data, model.config)
     station = load_config(args.registration).tracker.registration if args.registration else None
-    val = validate(model, meas, args.estimate_registration or "model", station)
+    val = validate(model, meas, args.estimate_registration or "model", station, station_source=args.registration)
     for line in validation_lines(val, model.describe(), verbose=args.verbose):
         print(line)
     if args.report:
@@ -158,12 +158,19 @@ def _cmd_validate(args) -> None:
 
 def validation_lines(val, what: str, verbose: bool = False) -> list[str]:
     """What ``validate`` prints: the data, the before/after figures, the noise check, the verdict."""
+    from psu_opt.validation import PSI_MIN_TILT_DEG
+
     a, b = val.after, val.before
-    out = [f"{val.source}: {len(val.pose_ids)} poses ({val.kind}), {what}; registration: {val.registration}",
+    seen = val.psi_seen
+    (b_max, _), (a_max, _) = b.table7(seen), a.table7(seen)
+    over = (f"dpsi over the {int(seen.sum())} of {len(seen)} poses with a tilt theta of at least {PSI_MIN_TILT_DEG:g} deg "
+            "(below it psi is ill-defined)")
+    out = [f"{val.source}: {len(val.pose_ids)} poses ({val.kind}), {what}",
+           f"tracker registration: {val.registration_text or val.registration}",
            f"orientation error, measured against predicted: max {b.geodesic_max_deg:.4g} deg with the nominal "
            f"model, {a.geodesic_max_deg:.4g} deg with this one (RMS {b.geodesic_rms_deg:.4g} and {a.geodesic_rms_deg:.4g})",
-           f"  max |dpsi|, |dtheta|, |dphi|: before {', '.join(f'{v:.4g}' for v in b.max_abs_deg)}; "
-           f"after {', '.join(f'{v:.4g}' for v in a.max_abs_deg)} deg",
+           f"  max |dpsi|, |dtheta|, |dphi|: before {', '.join(f'{v:.4g}' for v in b_max)}; "
+           f"after {', '.join(f'{v:.4g}' for v in a_max)} deg; {over}",
            f"residual RMS {val.rms:.4g} {val.unit} per reading against sigma {val.sigma:.3g} {val.unit} per "
            f"coordinate (chi2/dof {val.chi2_per_dof:.3g})"]
     shown = val.rejected if verbose else val.rejected[:10]

@@ -13,6 +13,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from psu_opt.compensation import commands, predict_rotations
+from psu_opt.exceptions import InputError
 from psu_opt.identification import identify
 from psu_opt.identification.calibrate import CHI3_MEDIAN, identify_registration
 from psu_opt.kinematics import geodesic_angle_np, nominal_model
@@ -40,26 +41,52 @@ class PoseErrors:
 
     @property
     def max_abs_deg(self) -> np.ndarray:
-        """(3,) max |dpsi|, |dtheta|, |dphi|."""
+        """(3,) max |dpsi|, |dtheta|, |dphi| over every pose (dpsi included where it is ill-defined;
+        :meth:`table7` applies the tilt rule)."""
         return np.abs(self.angles_deg).max(axis=0)
 
     @property
     def rms_deg(self) -> np.ndarray:
-        """(3,) RMS of dpsi, dtheta, dphi."""
+        """(3,) RMS of dpsi, dtheta, dphi over every pose."""
         return np.sqrt(np.mean(self.angles_deg ** 2, axis=0))
 
-    def summary(self) -> dict:
-        """The figures above, for a results file."""
-        a = np.abs(self.angles_deg)
-        return {"geodesic_max_deg": float(self.geodesic_deg.max()),
-                "geodesic_rms_deg": float(np.sqrt(np.mean(self.geodesic_deg ** 2))),
-                "max_abs_deg": dict(zip(("dpsi", "dtheta", "dphi"), a.max(axis=0).tolist())),
-                "rms_deg": dict(zip(("dpsi", "dtheta", "dphi"), np.sqrt(np.mean(self.angles_deg ** 2, axis=0)).tolist()))}
+    def table7(self, psi_seen: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(3,) max |dpsi|, |dtheta|, |dphi| and (3,) their RMS, as Table 7 gives them: with
+        ``psi_seen`` (see :func:`psi_defined`), dpsi over those poses only (NaN if there are none)."""
+        mx, rms = self.max_abs_deg.copy(), self.rms_deg.copy()
+        if psi_seen is not None:
+            psi = self.angles_deg[np.asarray(psi_seen, dtype=bool), 0]
+            mx[0], rms[0] = (np.abs(psi).max(), np.sqrt(np.mean(psi ** 2))) if len(psi) else (np.nan, np.nan)
+        return mx, rms
+
+    def summary(self, psi_seen: np.ndarray | None = None) -> dict:
+        """The figures above, for a results file; with ``psi_seen``, dpsi by the tilt rule."""
+        mx, rms = self.table7(psi_seen)
+        out = {"geodesic_max_deg": float(self.geodesic_deg.max()),
+               "geodesic_rms_deg": float(np.sqrt(np.mean(self.geodesic_deg ** 2))),
+               "max_abs_deg": dict(zip(("dpsi", "dtheta", "dphi"), mx.tolist())),
+               "rms_deg": dict(zip(("dpsi", "dtheta", "dphi"), rms.tolist()))}
+        if psi_seen is not None:
+            out["dpsi_poses"] = int(np.count_nonzero(psi_seen))
+            out["dpsi_rule"] = f"dpsi over the poses with a tilt theta of at least {PSI_MIN_TILT_DEG:g} deg"
+        return out
 
 
 #: Below this tilt, psi and phi are nearly the same rotation (only psi + phi is well defined), so
 #: a psi error says nothing there; reports and plots show dpsi only at tilts of at least this.
 PSI_MIN_TILT_DEG = 5.0
+
+
+def psi_defined(theta_deg) -> np.ndarray:
+    """Where a dpsi means something: the poses with a tilt theta (deg) of at least PSI_MIN_TILT_DEG.
+    The one rule of every dpsi figure, table and plot."""
+    return np.asarray(theta_deg, dtype=float) >= PSI_MIN_TILT_DEG
+
+
+def psi_rule_text(seen: np.ndarray) -> str:
+    """Over which poses a max |dpsi| is taken, for the text beside it."""
+    return (f"Δψ over the {int(np.count_nonzero(seen))} of {len(seen)} poses with a tilt θ of at least "
+            f"{PSI_MIN_TILT_DEG:g}°")
 
 
 def pose_errors(R_target: np.ndarray, R_reached: np.ndarray) -> PoseErrors:
@@ -231,22 +258,54 @@ class Validation:
     normalized: np.ndarray | None = None
     groups: tuple[str, ...] = ()
     gross: np.ndarray | None = None
+    #: The registration used, in words (see :func:`registration_text`).
+    registration_text: str = ""
+    #: Far-off target readings only: the RMS per reading, mm, with the registration estimated
+    #: from them (a diagnosis of a registration that is grossly wrong); None where not checked.
+    registration_rms: float | None = None
+
+    @property
+    def psi_seen(self) -> np.ndarray:
+        """The poses whose measured tilt makes a Δψ meaningful (:func:`psi_defined`)."""
+        return psi_defined(self.measured_deg[:, 1])
 
 
-def validate(model: ManipulatorModel, meas, registration: str = "model", station=None) -> Validation:
+#: A residual RMS per reading more than this many sigma is checked against a registration estimated
+#: from the same readings: if that fit explains it (REGISTRATION_EXPLAINS times smaller), the
+#: registration is grossly wrong, which no calibration error can stand in for.
+GROSS_RMS_SIGMA = 100.0
+REGISTRATION_EXPLAINS = 10.0
+
+
+def registration_text(registration: str, station_source: str | None = None) -> str:
+    """What ``validate`` used as the tracker registration, in words."""
+    start = f"the registration of {station_source}" if station_source else "the model's registration"
+    if registration in ("translation", "full"):
+        what = "translation" if registration == "translation" else "rotation and translation"
+        return f"estimated from these readings ({what}, the model's errors held), starting from {start}"
+    if registration == "given":
+        return f"as given by {station_source} (--registration)" if station_source else "as given (--registration)"
+    return "the model's (that of the station it was calibrated at)"
+
+
+def validate(model: ManipulatorModel, meas, registration: str = "model", station=None,
+             station_source: str | None = None) -> Validation:
     """Check ``model`` against new measurements ``meas`` (target readings or orientation-only).
 
     ``registration``: ``model`` (the model's own), ``translation`` or ``full`` (estimated from
     these readings with the model's errors held, for a tracker that was moved; the model is then
     judged with six (or three) parameters fitted to the same data, a small optimism). ``station``
-    is a registration to start from (for example from ``psu-opt register``).
+    is a registration to start from or, with ``model``, to use (for example from ``psu-opt
+    register``); ``station_source`` names the file it came from, for the output.
     """
     fitted = 0
+    given_model = model
     if registration in ("translation", "full"):
         model = identify_registration(model, meas, registration, station)[0]
         fitted = 3 if registration == "translation" else 6
     elif station is not None:
         model = dataclasses.replace(model, registration=station)
+        registration = "given"
     nominal = dataclasses.replace(ManipulatorModel.nominal(model.config), registration=model.registration)
     labels = [meas.pose_where(k) for k in range(meas.n_poses)]
     R_pred = predict_rotations(model, meas.d_mm, labels)
@@ -283,21 +342,57 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
                      after=pose_errors(R_meas, R_pred), before=pose_errors(R_meas, R_nom), unit=unit,
                      rms=float(np.sqrt(np.mean(kept ** 2))) * sigma, sigma=float(sigma), chi2_per_dof=chi2_dof,
                      dof=dof, rejected=[(w, float(n)) for w, n, g in zip(where, norms, gross) if g], warnings=[],
-                     registration=registration, normalized=res / sigma, groups=groups, gross=gross)
-    val.warnings = _validation_warnings(val, len(norms))
+                     registration=registration, normalized=res / sigma, groups=groups, gross=gross,
+                     registration_text=registration_text(registration, station_source))
+    val.registration_rms = _registration_check(val, given_model, meas, station)
+    val.warnings = _validation_warnings(val, len(norms), station_source)
     return val
 
 
-def _validation_warnings(val: Validation, n: int) -> list[str]:
+def _registration_check(val: Validation, model: ManipulatorModel, meas, station) -> float | None:
+    """For target readings far off (RMS above GROSS_RMS_SIGMA sigma) with a registration that was not
+    estimated: the RMS per reading with this station's registration estimated from the readings
+    (rotation and translation, the model's errors held); None where not checked."""
+    if val.unit != "mm" or val.registration in ("translation", "full") or not val.rms > GROSS_RMS_SIGMA * val.sigma:
+        return None
+    try:
+        return float(identify_registration(model, meas, "full", station)[2].rms)
+    except InputError:
+        return None
+
+
+def _validation_warnings(val: Validation, n: int, station_source: str | None = None) -> list[str]:
     out = []
+    wrong = val.registration_rms is not None and val.registration_rms * REGISTRATION_EXPLAINS < val.rms
+    if wrong:
+        used = (f"the registration of {station_source}" if val.registration == "given" and station_source
+                else "the registration given" if val.registration == "given" else "the model's registration")
+        fix = ("give this station's registration (--registration CONFIG, from psu-opt register) or estimate it "
+               "(--estimate-registration full)" if val.registration == "model" else
+               "check that it is this station's, or estimate it (--estimate-registration full)")
+        out.append(f"the tracker registration is grossly wrong for these readings: RMS {val.rms:.4g} mm per reading, "
+                   f"{val.rms / val.sigma:.3g} times the stated sigma {val.sigma:.3g} mm, far more than any calibration "
+                   f"error explains; with the registration estimated from these readings the RMS is "
+                   f"{val.registration_rms:.4g} mm. The figures above were computed with {used}: {fix}")
+    elif val.registration_rms is not None:
+        out.append(f"the readings are far from what the model predicts: RMS {val.rms:.4g} mm per reading, "
+                   f"{val.rms / val.sigma:.3g} times the stated sigma {val.sigma:.3g} mm, and estimating the "
+                   f"registration does not explain it (RMS {val.registration_rms:.4g} mm): check that the readings "
+                   "are of this manipulator and its targets, in mm")
     if val.dof >= 1:
         lo, hi = chi2.ppf([5e-5, 1 - 5e-5], val.dof) / val.dof
         if not lo <= val.chi2_per_dof <= hi:
+            advice = ""
+            if val.unit == "mm" and val.registration_rms is None:
+                if val.registration == "model":
+                    advice = ("; if the tracker was moved, give its registration (--registration) or estimate it "
+                              "(--estimate-registration)")
+                elif val.registration == "given":
+                    advice = ("; if the registration given is not this station's, estimate it "
+                              "(--estimate-registration)")
             out.append(f"the model does not predict these readings to the stated noise: chi2/dof "
                        f"{val.chi2_per_dof:.3g} outside {lo:.3g}-{hi:.3g} (RMS {val.rms:.4g} {val.unit} per reading "
-                       f"against sigma {val.sigma:.3g} {val.unit} per coordinate)"
-                       + ("; if the tracker was moved, give its registration (--registration) or estimate it "
-                          "(--estimate-registration)" if val.registration == "model" and val.unit == "mm" else ""))
+                       f"against sigma {val.sigma:.3g} {val.unit} per coordinate)" + advice)
     if len(val.rejected) > 3 and len(val.rejected) > 0.02 * n:
         out.append(f"{len(val.rejected)} of {n} readings are gross (more than the snooping threshold off)")
     return out

@@ -123,3 +123,100 @@ def test_calibrate_report_on_the_readme_data_matches_its_results(tmp_path, capsy
     for pose in r["per_pose"]:
         assert f"| {pose['pose']} | {pose['rms']:.4g} |" in text
     assert f"Rank {res['identifiability']['rank']} of" in text
+
+
+def _low_tilt_data(cfg, truth, seed):
+    """Readings at 10 workspace poses and 3 of a tilt below PSI_MIN_TILT_DEG (psi ill-defined)."""
+    from psu_opt.kinematics import nominal_model
+
+    rng = np.random.default_rng(seed)
+    lo, hi = cfg.workspace.bounds_rad().T
+    ang = rng.uniform(lo, hi, size=(13, 3))
+    ang[:10, 1] = np.radians(rng.uniform(8.0, 25.0, 10))
+    ang[10:, 1] = np.radians([0.3, 1.0, 2.5])
+    d = nominal_model(cfg.geometry, cfg.workspace).inverse_angles(ang)
+    return simulate(cfg, d, truth.eps, np.random.default_rng(seed + 1))
+
+
+def test_dpsi_figures_follow_the_tilt_rule_of_the_plot_and_table7(cfg, fitted, tmp_path, capsys):
+    """Δψ is taken over the poses of a tilt of at least PSI_MIN_TILT_DEG only, in validate's printed
+    figures, its report's Table 7 and results.json alike; the output says over which poses."""
+    from psu_opt.cli import validation_lines
+    from psu_opt.validation import PSI_MIN_TILT_DEG, psi_defined
+
+    truth, _, fit = fitted
+    fresh = _low_tilt_data(cfg, truth, 80)
+    val = validate(fit.model, fresh)
+    seen = val.psi_seen
+    assert seen.tolist() == psi_defined(val.measured_deg[:, 1]).tolist() and seen.sum() == 10
+    before = val.before.table7(seen)[0]
+    assert before[0] == pytest.approx(np.abs(val.before.angles_deg[seen, 0]).max())
+    # the ill-defined poses carry a psi error that the rule leaves out (the old figure)
+    assert val.before.max_abs_deg[0] > 5 * before[0]
+    lines = "\n".join(validation_lines(val, "m"))
+    assert f"before {before[0]:.4g}, " in lines
+    assert f"dpsi over the 10 of 13 poses with a tilt theta of at least {PSI_MIN_TILT_DEG:g} deg" in lines
+    model, data, rep = tmp_path / "m.yaml", tmp_path / "fresh.csv", tmp_path / "rep"
+    fit.model.save(model)
+    write_measurements(data, fresh, cfg.tracker.target_names)
+    assert main(["validate", str(model), str(data), "--report", str(rep)]) == 0
+    res = json.loads((rep / "results.json").read_text())
+    text = (rep / "report.md").read_text()
+    assert res["before"]["max_abs_deg"]["dpsi"] == pytest.approx(before[0]) and res["before"]["dpsi_poses"] == 10
+    assert "Δψ over the 10 of 13 poses with a tilt θ of at least 5°" in text
+    assert f"{before[0]:.4g}" in text
+
+
+def _station_file(tmp_path, name, shift_mm):
+    """The paper config with its registration translated by ``shift_mm``, written to ``name``."""
+    import yaml
+
+    from tests.conftest import PAPER_CONFIG
+
+    data = yaml.safe_load(PAPER_CONFIG.read_text())
+    t = data["tracker"]["registration"]["translation_mm"]
+    data["tracker"]["registration"]["translation_mm"] = [float(a + b) for a, b in zip(t, shift_mm)]
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def test_a_second_station_says_which_registration_it_used_and_a_gross_one_is_a_warning(cfg, fitted, tmp_path, capsys):
+    """At a moved tracker: with the station's --registration it says so and passes; with the model's
+    or a wrong --registration the RMS of metres is a warning that names the registration as the
+    cause (exit 0, exit 4 under --strict), and the advice fits what was given."""
+    from psu_opt.config import load_config
+
+    truth, _, fit = fitted
+    station = _station_file(tmp_path, "station.yaml", [4200.0, -3700.0, 0.0])
+    wrong = _station_file(tmp_path, "wrong.yaml", [4000.0, -3700.0, 50.0])
+    scfg = load_config(station)
+    moved = ManipulatorModel(scfg, truth.errors)
+    model, data = tmp_path / "m.yaml", tmp_path / "station.csv"
+    fit.model.save(model)
+    write_measurements(data, simulate(scfg, workspace_poses(cfg, 15, seed=81), moved.eps, np.random.default_rng(82)),
+                       cfg.tracker.target_names)
+
+    assert main(["validate", str(model), str(data), "--registration", str(station), "--strict"]) == 0
+    out = capsys.readouterr().out
+    assert f"tracker registration: as given by {station} (--registration)" in out and "WARNING" not in out
+
+    assert main(["validate", str(model), str(data)]) == 0
+    out = capsys.readouterr().out
+    assert "tracker registration: the model's" in out
+    assert re.search(r"WARNING: the tracker registration is grossly wrong for these readings: RMS [\d.]+e?\+?\d* mm", out)
+    assert "give this station's registration (--registration CONFIG" in out
+    assert main(["validate", str(model), str(data), "--strict"]) == 4
+
+    assert main(["validate", str(model), str(data), "--registration", str(wrong), "--report", str(tmp_path / "r")]) == 0
+    out = capsys.readouterr().out
+    assert f"tracker registration: as given by {wrong}" in out and "grossly wrong" in out
+    assert "give its registration (--registration)" not in out and "--estimate-registration full" in out
+    res = json.loads((tmp_path / "r" / "results.json").read_text())
+    assert res["registration"] == "given" and res["registration_estimated_rms"] < 0.1
+    assert any("grossly wrong" in w for w in res["warnings"])
+    assert main(["validate", str(model), str(data), "--registration", str(wrong), "--estimate-registration",
+                 "full", "--strict"]) == 0
+    out = capsys.readouterr().out
+    assert f"estimated from these readings (rotation and translation, the model's errors held), starting from the " \
+           f"registration of {wrong}" in out

@@ -31,7 +31,8 @@ from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matri
 from psu_opt.measurement import Measurements, OrientationMeasurements, read_measurements, simulate
 from psu_opt.model import ManipulatorModel
 from psu_opt.validation import (CrossValidation, PoseErrors, compensation_errors, leave_one_out, measured_rotations,
-                                PSI_MIN_TILT_DEG, nested_leave_one_out, pose_errors)
+                                PSI_MIN_TILT_DEG, nested_leave_one_out, pose_errors,
+                                psi_defined)
 
 SIM_DEFAULTS = {
     "poses": 54,
@@ -59,10 +60,7 @@ def _summary_rows(named: dict[str, PoseErrors], psi_seen: np.ndarray | None = No
     """Table 7 rows; with ``psi_seen`` (poses with a tilt of at least PSI_MIN_TILT_DEG), Δψ over those only."""
     rows = []
     for name, e in named.items():
-        mx, rms = e.max_abs_deg.copy(), e.rms_deg.copy()
-        if psi_seen is not None:
-            psi = e.angles_deg[psi_seen, 0]
-            mx[0], rms[0] = (np.abs(psi).max(), np.sqrt(np.mean(psi ** 2))) if len(psi) else (np.nan, np.nan)
+        mx, rms = e.table7(psi_seen)
         rows.append([name, *mx.tolist(), *rms.tolist(), e.geodesic_max_deg, e.geodesic_rms_deg])
     return rows
 
@@ -80,6 +78,11 @@ class _HeldOut:
     before: PoseErrors
     after: PoseErrors
     exact: PoseErrors
+
+    @property
+    def psi_seen(self) -> np.ndarray:
+        """The poses where a Δψ means something (the tilt rule of :func:`psi_defined`)."""
+        return psi_defined(np.degrees(self.angles[:, 1]))
 
     @property
     def improvement(self) -> float:
@@ -131,7 +134,7 @@ def _simulated_setup_text(ctx, truth: dict[str, float], meas: Measurements, fit:
 
 
 def _table7_form(held: _HeldOut) -> str:
-    seen = np.degrees(held.angles[:, 1]) >= PSI_MIN_TILT_DEG
+    seen = held.psi_seen
     header = [h.replace("Δψ", f"Δψ (θ ≥ {PSI_MIN_TILT_DEG:g}°)") for h in SUMMARY_HEADER]
     return (f"Table 7 form, over the held-out poses (deg). Δψ is over the {int(seen.sum())} of {len(seen)} poses with "
             f"a tilt θ of at least {PSI_MIN_TILT_DEG:g}°: below it ψ and φ turn about nearly the same axis and only "
@@ -173,8 +176,8 @@ def run_simulated(ctx) -> Report:
     report.text(_table6_form(held, min(int(opt["table_poses"]), len(held.angles))))
     _simulated_figure(report, held)
     report.results.update({"truth": truth, "identified": fit.values, "std": fit.std, "solver": fit.solver.to_dict(),
-                           "verdict": fit_status(fit), "before": held.before.summary(), "after": held.after.summary(),
-                           "with_true_errors": held.exact.summary(), "improvement_max_geodesic": held.improvement})
+                           "verdict": fit_status(fit), "before": held.before.summary(held.psi_seen),
+                           "after": held.after.summary(held.psi_seen), "with_true_errors": held.exact.summary(held.psi_seen), "improvement_max_geodesic": held.improvement})
     report.headlines.append(f"held-out max geodesic {held.before.geodesic_max_deg:.3g} deg before, "
                             f"{held.after.geodesic_max_deg:.3g} deg after ({held.improvement:.0f}x smaller)")
     return report

@@ -12,23 +12,27 @@ import yaml
 from psu_opt import __version__, plots
 from psu_opt.config import config_to_dict
 from psu_opt.experiments.report import Report, markdown_table
-from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matrix_np
-from psu_opt.validation import PSI_MIN_TILT_DEG
+from psu_opt.validation import PSI_MIN_TILT_DEG, psi_rule_text
 
 HEADER = ["", "max |Δψ|", "max |Δθ|", "max |Δφ|", "max geodesic", "RMS geodesic"]
 
 
-def _row(name: str, e) -> list:
-    return [name, *e.max_abs_deg.tolist(), e.geodesic_max_deg, e.geodesic_rms_deg]
+def _row(name: str, e, seen) -> list:
+    return [name, *e.table7(seen)[0].tolist(), e.geodesic_max_deg, e.geodesic_rms_deg]
 
 
 def write_validation_report(out_dir: str | Path, val, model, args) -> Path:
     """report.md, errors.png and results.json for a :class:`~psu_opt.validation.Validation`."""
     report = Report(title=f"Validation of {model.describe()}")
+    seen = val.psi_seen
     report.text(f"## Data\n\n`{val.source}`: {len(val.pose_ids)} poses, {val.kind} data; tracker registration: "
-                f"{val.registration}. Orientation errors are measured minus predicted, in degrees.")
-    report.text("Table 7 form:\n\n" + markdown_table(HEADER, [_row("before (nominal model)", val.before),
-                                                             _row("after (this model)", val.after)], fmt="{:.4g}"))
+                f"{val.registration_text or val.registration}. Orientation errors are measured minus predicted, in "
+                "degrees.")
+    header = [h.replace("Δψ", f"Δψ (θ ≥ {PSI_MIN_TILT_DEG:g}°)") for h in HEADER]
+    report.text(f"Table 7 form. {psi_rule_text(seen)} (measured tilt): below it ψ and φ turn about nearly the same "
+                "axis, and a Δψ there says nothing about the error (the geodesic does).\n\n"
+                + markdown_table(header, [_row("before (nominal model)", val.before, seen),
+                                          _row("after (this model)", val.after, seen)], fmt="{:.4g}"))
     report.text(f"Residual RMS {val.rms:.4g} {val.unit} per reading against the stated σ {val.sigma:.3g} "
                 f"{val.unit} per coordinate: χ²/dof {val.chi2_per_dof:.3g} with {val.dof} degrees of freedom.")
     if val.rejected:
@@ -45,11 +49,11 @@ def write_validation_report(out_dir: str | Path, val, model, args) -> Path:
     report.figure("errors.png", "Orientation error per pose, nominal model against this one",
                   lambda p: plots.error_curves(p, labels, {"before": val.before.angles_deg, "after": val.after.angles_deg},
                                                {"before": val.before.geodesic_deg, "after": val.after.geodesic_deg},
-                                               angles_deg_for_output(angles_from_matrix_np(val.after.reached))[:, 1],
-                                               PSI_MIN_TILT_DEG))
+                                               val.measured_deg[:, 1], PSI_MIN_TILT_DEG))
     report.results.update({
-        "data": val.source, "kind": val.kind, "registration": val.registration, "poses": list(val.pose_ids),
-        "before": val.before.summary(), "after": val.after.summary(), "rms": val.rms, "unit": val.unit,
+        "data": val.source, "kind": val.kind, "registration": val.registration,
+        "registration_text": val.registration_text, "registration_estimated_rms": val.registration_rms,
+        "poses": list(val.pose_ids), "before": val.before.summary(seen), "after": val.after.summary(seen), "rms": val.rms, "unit": val.unit,
         "sigma": val.sigma, "chi2_per_dof": val.chi2_per_dof, "dof": val.dof,
         "rejected": [{"where": w, "sigma": s} for w, s in val.rejected], "warnings": val.warnings,
         "measured_deg": val.measured_deg, "predicted_deg": val.predicted_deg,
