@@ -320,8 +320,9 @@ def _cmd_plan(args) -> None:
     write_text_atomic(sidecar, json.dumps(plain_data(record, nonfinite_as_text=True), indent=2) + "\n")
     better = float(np.mean(plan.value > plan.random_values))
     d = plan.design
+    at = "; the Jacobian at the model's estimate" if model is not None else ""
     print(f"{args.criterion}-optimal plan of {args.poses} poses from {args.candidates} candidates "
-          f"({len(plan.base)} identifiable parameters)")
+          f"({len(plan.base)} identifiable parameters, as calibrate counts them{at})")
     print(f"approximate design: certified {percent_at_least(d.efficiency)} {args.criterion}-efficient ({d.solver}, {d.status}"
           + (f"; WARNING: {d.fallback}" if d.fallback else "") + ")")
     nf = len(plan.fixed_d_mm)

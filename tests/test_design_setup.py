@@ -192,3 +192,29 @@ def test_candidates_a_calibrated_model_cannot_reach_are_dropped_with_a_warning(m
     assert any("2 of 10 candidate poses cannot be reached by m.yaml" in r.getMessage() for r in caplog.records)
     with pytest.raises(InputError, match="only 8 of the candidate poses can be reached"):
         planner._reachable_by(SimpleNamespace(source="m.yaml"), angles, 9)
+
+
+def test_plan_from_model_counts_the_identifiable_parameters_as_calibrate_does(tmp_path, capsys):
+    """A second round's design is for the base set that calibrate identifies (the linear model at the
+    nominal machine), not the larger one the Jacobian at the estimate would give by second-order
+    effects (80 of 93 against calibrate's 51): the same count, printed with what it counts."""
+    from psu_opt.design.planner import workspace_candidates
+    from psu_opt.identification import identify
+    from psu_opt.measurement import simulate
+    from tests.conftest import workspace_poses
+
+    c = load_config(PAPER_CONFIG)  # the full set
+    truth = ManipulatorModel(c, tuple(TABLE5_GIVEN.items()))
+    fit = identify(c, simulate(c, workspace_poses(c, 30, seed=91), truth.eps, np.random.default_rng(92)), "iterated")
+    ang = workspace_candidates(c, 60, np.random.default_rng(0))
+    nominal_base = candidate_rows(c, ang)[1]
+    second_base = candidate_rows(c, ang, model=fit.model)[1]
+    # the same set at the same poses; the fit's own poses may pick another member of a combination
+    assert second_base == nominal_base and len(nominal_base) == fit.identifiability.rank
+    path = tmp_path / "model.yaml"
+    fit.model.save(path)
+    assert main(["plan", "--from-model", str(path), "--poses", "16", "--candidates", "60", "--out",
+                 str(tmp_path / "p.csv"), "-q"]) == 0
+    out = capsys.readouterr().out
+    assert (f"({fit.identifiability.rank} identifiable parameters, as calibrate counts them; the Jacobian at the "
+            "model's estimate)") in out

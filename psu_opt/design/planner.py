@@ -82,14 +82,18 @@ def candidate_rows(config: Config, angles_rad: np.ndarray, names=None, model=Non
     R = kin.rotations(angles_rad)
     if model is None:
         pr = CalibrationProblem(config, meas, names, R_nominal=R)
-        H = pr.linear_jacobian()
+        H = H_base = pr.linear_jacobian()
     else:
         pr = CalibrationProblem(config, meas, names, R_nominal=R, held=model)
         eps = model.eps[pr.index]
         H = pr.jacobian(eps, pr.evaluate(eps))
+        # The base set as calibrate finds it (the linear model at the nominal machine): at the
+        # estimate, errors that act only at second order would count as identifiable as well.
+        H_base = CalibrationProblem(config, meas, names, R_nominal=R).linear_jacobian()
     if visible is not None:
         H = H * np.repeat(visible.reshape(-1), 3)[:, None]
-    idf = analyse(H, pr.names, pr.tol, pr.user_scale, config.identification.rank_rtol, pr.gauge_preference)
+        H_base = H_base * np.repeat(visible.reshape(-1), 3)[:, None]
+    idf = analyse(H_base, pr.names, pr.tol, pr.user_scale, config.identification.rank_rtol, pr.gauge_preference)
     base = np.array([pr.names.index(b) for b in idf.base], dtype=int)
     return (H[:, base] * pr.tol[base]).reshape(K, 3 * T, len(base)), idf.base, d_mm
 
