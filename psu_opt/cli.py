@@ -131,7 +131,9 @@ def _cmd_simulate(args) -> None:
     meas = simulate(config, d, cat.vector(errors), rng, kind=args.kind, noise_std_mm=args.noise_mm,
                     source=str(args.poses), labels=labels)
     write_measurements(args.out, meas, config.tracker.target_names)
-    print(f"wrote {meas.n_readings} {args.kind} readings at {meas.n_poses} poses to {args.out} "
+    from psu_opt.identification.records import readings_of
+
+    print(f"wrote {meas.n_readings} {readings_of(args.kind)} at {meas.n_poses} poses to {args.out} "
           f"(seed {args.seed}, {len(errors)} given errors)")
 
 
@@ -158,6 +160,7 @@ def _cmd_validate(args) -> None:
 
 def validation_lines(val, what: str, verbose: bool = False) -> list[str]:
     """What ``validate`` prints: the data, the before/after figures, the noise check, the verdict."""
+    from psu_opt.identification.records import readings_of
     from psu_opt.validation import PSI_MIN_TILT_DEG
 
     a, b = val.after, val.before
@@ -165,7 +168,7 @@ def validation_lines(val, what: str, verbose: bool = False) -> list[str]:
     (b_max, _), (a_max, _) = b.table7(seen), a.table7(seen)
     over = (f"dpsi over the {int(seen.sum())} of {len(seen)} poses with a tilt theta of at least {PSI_MIN_TILT_DEG:g} deg "
             "(below it psi is ill-defined)")
-    out = [f"{val.source}: {len(val.pose_ids)} poses ({val.kind}), {what}",
+    out = [f"{val.source}: {len(val.pose_ids)} poses of {readings_of(val.kind)}, {what}",
            f"tracker registration: {val.registration_text or val.registration}",
            f"orientation error, measured against predicted: max {b.geodesic_max_deg:.4g} deg with the nominal "
            f"model, {a.geodesic_max_deg:.4g} deg with this one (RMS {b.geodesic_rms_deg:.4g} and {a.geodesic_rms_deg:.4g})",

@@ -194,9 +194,13 @@ def test_reload_predicts_exactly(cfg, poses54, tmp_path):
 
 def test_too_few_poses_is_a_clear_error(cfg, poses54):
     meas = _sim(cfg, poses54[:4], {}, 0.0)
+    # The minimum follows from the set's identifiable rank (49 of 90 over the workspace), not its size.
     with pytest.raises(InputError, match=r"too few poses for the chosen parameters: 36 residual rows \(4 poses\) "
-                                         r"for 90 parameters; measure at least 11 poses"):
+                                         r"for 90 parameters, of which 49 are identifiable; measure at least 6 poses"):
         identify(cfg, meas, "iterated", "full")
+    # and 6 poses (54 rows, fewer than 90 but more than 49) are fitted, with the rank those poses give
+    fit = identify(cfg, _sim(cfg, poses54[:6], {}, 0.0), "iterated", "full")
+    assert 0 < fit.identifiability.rank <= 49
 
 
 def test_orientation_only_data_recover_their_identifiable_part(cfg, poses54):

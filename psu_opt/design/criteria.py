@@ -42,9 +42,19 @@ MEANING = {
 
 
 def percent_at_least(x: float, digits: int = 3) -> str:
-    """A lower bound as a percentage, rounded *down*, so that a bound is never shown above itself."""
+    """A lower bound as a percentage, rounded *down*, so that a bound is never shown above itself.
+
+    A positive bound that would round down to zero at ``digits`` decimals is given to two
+    significant digits instead (still rounded down), so that it never reads as "at least 0.00%"."""
     scale = 10.0 ** (digits + 2)
-    return f"{np.floor(x * scale) / scale:.{digits}%}"
+    shown = np.floor(x * scale) / scale
+    if not (np.isfinite(x) and x > 0 and shown == 0):
+        return f"{shown:.{digits}%}"
+    pct = 100.0 * x
+    step = 10.0 ** (int(np.floor(np.log10(pct))) - 1)  # the second significant digit
+    low = np.floor(pct / step * (1 + 1e-12)) * step
+    decimals = -int(np.floor(np.log10(step)))
+    return f"{low:.{decimals}f}%" if decimals <= 8 else f"{low:.2g}%"
 
 
 def information(rows: np.ndarray, w: np.ndarray) -> np.ndarray:

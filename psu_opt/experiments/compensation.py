@@ -25,6 +25,7 @@ from psu_opt.experiments.calibration import workspace_angles
 from psu_opt.experiments.report import Report, fit_status, markdown_table, unconverged_text
 from psu_opt.identification import CalibrationResult, identify
 from psu_opt.identification.problem import identification_scales
+from psu_opt.identification.records import readings_of
 from psu_opt.io import read_header, read_table
 from psu_opt.kinematics import nominal_model
 from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matrix_np
@@ -254,7 +255,7 @@ def _paper_model_text(data_file: str, meas: Measurements, method: str, full: Cal
                       paper: bool) -> str:
     what = (f"{meas.n_poses} test poses of Table 6. The model is identified from the measured *before* orientations, "
             "joint values from Eq. (3) at the commanded angles" if paper else
-            f"{meas.n_poses} poses of {meas.kind} data. The model is identified from them")
+            f"{meas.n_poses} poses of {readings_of(meas.kind)}. The model is identified from them")
     return (f"## Data and model\n\n`{data_file}`: {what}; method `{method}`, parameters "
             f"{', '.join(full.names)}.\n\n" + "\n".join(full.lines()) +
             "\n\n" + _regularisation_text(full, 3 * meas.n_poses))

@@ -12,6 +12,7 @@ import yaml
 from psu_opt import __version__, plots
 from psu_opt.config import config_to_dict
 from psu_opt.experiments.report import Report, markdown_table
+from psu_opt.identification.records import readings_of
 from psu_opt.validation import PSI_MIN_TILT_DEG, psi_rule_text
 
 HEADER = ["", "max |Δψ|", "max |Δθ|", "max |Δφ|", "max geodesic", "RMS geodesic"]
@@ -25,7 +26,7 @@ def write_validation_report(out_dir: str | Path, val, model, args) -> Path:
     """report.md, errors.png and results.json for a :class:`~psu_opt.validation.Validation`."""
     report = Report(title=f"Validation of {model.describe()}")
     seen = val.psi_seen
-    report.text(f"## Data\n\n`{val.source}`: {len(val.pose_ids)} poses, {val.kind} data; tracker registration: "
+    report.text(f"## Data\n\n`{val.source}`: {len(val.pose_ids)} poses of {readings_of(val.kind)}; tracker registration: "
                 f"{val.registration_text or val.registration}. Orientation errors are measured minus predicted, in "
                 "degrees.")
     header = [h.replace("Δψ", f"Δψ (θ ≥ {PSI_MIN_TILT_DEG:g}°)") for h in HEADER]

@@ -232,13 +232,40 @@ def _fast_path(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev: Eval
     return xg, evg
 
 
+#: Workspace poses (seeded) over which the rank of a parameter set is counted for the advice on
+#: too few poses.
+RANK_SAMPLE_POSES = 60
+
+
+def _set_rank(pr: CalibrationProblem) -> int:
+    """How many of the set's parameters are identifiable over the workspace (the rank calibrate
+    reports with enough poses): the linear model at RANK_SAMPLE_POSES seeded workspace poses."""
+    from psu_opt.kinematics import nominal_model
+    from psu_opt.measurement import simulate
+
+    config = pr.config
+    lo, hi = config.workspace.bounds_rad().T
+    ang = np.random.default_rng(0).uniform(lo, hi, size=(RANK_SAMPLE_POSES, 3))
+    kin = nominal_model(config.geometry, config.workspace)
+    ang = ang[kin.reachable(kin.rotations(ang))]
+    sample = simulate(config, kin.inverse_angles(ang), np.zeros(pr.chain.n), np.random.default_rng(0),
+                      kind=pr.meas.kind, noise_std_mm=0.0)
+    sampled = CalibrationProblem(config, sample, [n for n in pr.names if n not in REGISTRATION_NAMES])
+    assert sampled.names == pr.names
+    H = sampled.linear_jacobian()
+    return analyse(H, pr.names, pr.tol, pr.user_scale, config.identification.rank_rtol, pr.gauge_preference).rank
+
+
 def _enough_rows(pr: CalibrationProblem) -> CalibrationProblem:
     n = len(pr.names)
     if pr.m <= n:
-        per_pose = max(int(pr.rows_per_pose.max()), 1)
-        raise InputError(f"{pr.meas.source}: too few poses for the chosen parameters: {pr.m} residual rows "
-                         f"({pr.meas.n_poses} poses) for {n} parameters; measure at least {n // per_pose + 1} "
-                         f"poses or choose a smaller identification.parameters set")
+        rank = _set_rank(pr)
+        if pr.m <= rank:
+            per_pose = max(int(pr.rows_per_pose.max()), 1)
+            of = f"{n} parameters" if rank == n else f"{n} parameters, of which {rank} are identifiable"
+            raise InputError(f"{pr.meas.source}: too few poses for the chosen parameters: {pr.m} residual rows "
+                             f"({pr.meas.n_poses} poses) for {of}; measure at least {rank // per_pose + 1} "
+                             f"poses or choose a smaller identification.parameters set")
     return pr
 
 

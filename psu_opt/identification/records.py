@@ -9,6 +9,17 @@ import dataclasses
 from dataclasses import dataclass, field
 
 
+#: What a measurement file of each kind holds, for the sentences that count it ("162 target
+#: readings"): the kind's own name ("points") is a file format, not a word for readings.
+KIND_READINGS = {"points": "target readings", "orientation": "orientation readings",
+                 "mixed": "target readings with their poses' orientations (mixed)"}
+
+
+def readings_of(kind: str) -> str:
+    """The words for readings of a measurement ``kind`` (the kind itself where it has none)."""
+    return KIND_READINGS.get(kind, f"{kind} readings")
+
+
 def _without_none(d: dict) -> dict:
     return {k: v for k, v in d.items() if v is not None}
 
