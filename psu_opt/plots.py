@@ -11,6 +11,17 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+def _plain_log_ticks(ax, axis: str = "y") -> None:
+    """Plain numbers (0.01, 1e-05) on a log axis instead of rotated-looking superscript powers."""
+    from matplotlib.ticker import FuncFormatter, LogLocator
+
+    fmt = FuncFormatter(lambda v, _: f"{v:g}")
+    target = ax.yaxis if axis == "y" else ax.xaxis
+    target.set_major_locator(LogLocator(base=10, numticks=6))
+    target.set_major_formatter(fmt)
+    target.set_minor_formatter(FuncFormatter(lambda v, _: ""))
+
+
 def _save(fig, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -52,8 +63,9 @@ def histogram(path: Path, values: np.ndarray, xlabel: str, title: str, log: bool
 
 def verification_bars(path: Path, table: dict, pose_names: list[str]) -> None:
     """Fig. 5: exact against linear position and orientation error per error and pose (exact solid,
-    linear hatched in the same colour), and below, their deviation relative to the exact error on a
-    log axis: the 1e-4 to 1e-2 that equal bars cannot show."""
+    linear hatched in the same colour), and below, their orientation deviation relative to the
+    error's largest exact orientation effect over the poses (the normalisation of the report's
+    "largest relative orientation deviation", so that its maximum is that figure) on a log axis."""
     names = list(table)
     x = np.arange(len(names))
     fig, axes = plt.subplots(3, 1, figsize=(10, 8.5), sharex=True)
@@ -67,17 +79,18 @@ def verification_bars(path: Path, table: dict, pose_names: list[str]) -> None:
             li = np.array([table[n][key_l][k] for n in names])
             ax.bar(x + off, ex, w, color=c, label=f"exact, pose {pn}")
             ax.bar(x + off + w, li, w, color="white", edgecolor=c, hatch="///", label=f"linear, pose {pn}")
-        ex = np.array([table[n]["dalpha_exact_deg"][k] for n in names])
+        ex = np.array([np.max(table[n]["dalpha_exact_deg"]) for n in names])
         dev = np.array([table[n]["dev_alpha_deg"][k] for n in names])
         rel = np.where(ex > 0, dev / np.where(ex > 0, ex, 1.0), np.nan)
         axes[2].plot(x + off + w / 2, rel, "o", color=c, ms=4, label=f"pose {pn}")
     axes[0].set_ylabel("‖δr‖ (mm)")
     axes[1].set_ylabel("‖δα‖ (deg)")
     axes[2].set_yscale("log")
-    axes[2].set_ylabel("dev α / ‖δα‖ exact")
+    axes[2].set_ylabel("dev α / max over poses\n‖δα‖ exact", fontsize=8)
+    _plain_log_ticks(axes[2])
     axes[0].legend(fontsize=7, ncol=3)
     axes[2].legend(fontsize=7, ncol=3)
-    axes[2].set_xticks(x, [table[n]["symbol"] for n in names], rotation=60, fontsize=8)
+    axes[2].set_xticks(x, [table[n]["symbol"] for n in names], fontsize=7)
     axes[2].set_xlabel("error (each at its Table 1 value, alone)")
     _save(fig, path)
 
@@ -101,10 +114,12 @@ def convergence(path: Path, scales: np.ndarray, dev: np.ndarray, labels: list[st
 
 
 def bars(path: Path, labels: list[str], values: np.ndarray, ylabel: str) -> None:
-    fig, ax = plt.subplots(figsize=(9, 3.8))
-    ax.bar(np.arange(len(labels)), values)
-    ax.set_xticks(np.arange(len(labels)), labels, rotation=60, fontsize=8)
-    ax.set_ylabel(ylabel)
+    """One horizontal bar per label, the labels written level beside them."""
+    fig, ax = plt.subplots(figsize=(8, 1.2 + 0.35 * len(labels)))
+    y = np.arange(len(labels))[::-1]
+    ax.barh(y, values)
+    ax.set_yticks(y, labels, fontsize=8)
+    ax.set_xlabel(ylabel)
     _save(fig, path)
 
 
@@ -112,22 +127,22 @@ def sensitivity_bars(path: Path, labels: list[str], values: np.ndarray, ylabel: 
                      retained: np.ndarray, paper_negligible: np.ndarray) -> None:
     """Fig. 6: an index per error type, coloured retained / negligible by this project's rule, the
     paper's negligible types hatched, and the threshold as a line."""
-    fig, ax = plt.subplots(figsize=(9, 4.0))
-    x = np.arange(len(labels))
+    fig, ax = plt.subplots(figsize=(7.5, 1.5 + 0.28 * len(labels)))
+    x = np.arange(len(labels))[::-1]  # the first type on top, every label written level
     colours = np.where(retained, "tab:blue", "0.7")
-    bars_ = ax.bar(x, values, color=colours, edgecolor="k", linewidth=0.4)
+    bars_ = ax.barh(x, values, color=colours, edgecolor="k", linewidth=0.4)
     for b, hatched in zip(bars_, paper_negligible):
         if hatched:
             b.set_hatch("///")
-    ax.axhline(threshold, color="tab:red", lw=1, ls="--")
+    ax.axvline(threshold, color="tab:red", lw=1, ls="--")
     from matplotlib.patches import Patch
 
     ax.legend(handles=[Patch(color="tab:blue", label="retained (this rule)"), Patch(color="0.7", label="negligible (this rule)"),
                        Patch(facecolor="white", edgecolor="k", hatch="///", label="negligible (the paper)"),
-                       plt.Line2D([], [], color="tab:red", ls="--", label="threshold")], fontsize=7)
-    ax.set_xticks(x, labels, rotation=60, fontsize=8)
-    ax.set_xlabel("error type")
-    ax.set_ylabel(ylabel)
+                       plt.Line2D([], [], color="tab:red", ls="--", label="threshold")], fontsize=7, loc="lower right")
+    ax.set_yticks(x, labels, fontsize=9)
+    ax.set_ylabel("error type")
+    ax.set_xlabel(ylabel)
     _save(fig, path)
 
 
@@ -204,28 +219,58 @@ def normal_qq(path: Path, values: np.ndarray, label: str) -> None:
 
 
 def error_curves(path: Path, labels: list[str], series: dict[str, np.ndarray], geodesic: dict[str, np.ndarray],
-                 theta_deg: np.ndarray | None = None, psi_min_tilt_deg: float = 5.0) -> None:
+                 theta_deg: np.ndarray | None = None, psi_min_tilt_deg: float | None = None) -> None:
     """Fig. 13: the geodesic angle per pose (the primary panel, log axis), then dpsi, dtheta, dphi
     (symmetric log axes, so that a small "after" is not flat at zero); dpsi only where the tilt
-    ``theta_deg`` is at least ``psi_min_tilt_deg`` (below it psi is ill-defined)."""
-    fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True, gridspec_kw={"height_ratios": [2, 1, 1, 1]})
+    ``theta_deg`` makes it meaningful (:func:`psu_opt.validation.psi_defined`, the rule of every
+    dpsi figure; ``psi_min_tilt_deg`` is only checked against it)."""
+    from matplotlib.ticker import FuncFormatter
+
+    from psu_opt.validation import PSI_MIN_TILT_DEG, psi_defined
+
+    if psi_min_tilt_deg is not None and psi_min_tilt_deg != PSI_MIN_TILT_DEG:
+        raise ValueError(f"error_curves: the dpsi rule is theta >= {PSI_MIN_TILT_DEG:g} deg, got {psi_min_tilt_deg:g}")
+    fig, axes = plt.subplots(4, 1, figsize=(9, 9.5), sharex=True, gridspec_kw={"height_ratios": [2, 1.2, 1.2, 1.2]})
     x = np.arange(len(labels))
-    markers = "os^Dvx"
+    markers, styles = "os^Dvx", ["-", "--", ":", "-."]
     floor = min(float(np.min(g[g > 0])) if np.any(g > 0) else 1e-6 for g in geodesic.values())
+    seen = None if theta_deg is None else psi_defined(theta_deg)
+    columns = {}
     for k, (name, err) in enumerate(series.items()):
         # Many poses: markers only, since lines between unrelated poses only zig-zag.
-        style = dict(marker=markers[k % len(markers)], ms=3, lw=0.8 if len(labels) <= 30 else 0, label=name)
+        style = dict(marker=markers[k % len(markers)], ms=3.5, ls=styles[k % len(styles)],
+                     lw=0.8 if len(labels) <= 30 else 0, label=name, clip_on=False, zorder=3 + k)
         axes[0].plot(x, np.maximum(geodesic[name], floor / 10), **style)
-        psi = err[:, 0] if theta_deg is None else np.where(theta_deg >= psi_min_tilt_deg, err[:, 0], np.nan)
+        psi = err[:, 0] if seen is None else np.where(seen, err[:, 0], np.nan)
         for j, values in enumerate((psi, err[:, 1], err[:, 2]), start=1):
             axes[j].plot(x, values, **style)
+            columns.setdefault(j, []).append(values)
     axes[0].set_yscale("log")
+    g_all = np.concatenate([np.maximum(g, floor / 10) for g in geodesic.values()])
+    axes[0].set_ylim(float(g_all.min()) / 2, float(g_all.max()) * 2)  # no point on the frame
+    _plain_log_ticks(axes[0])
     axes[0].set_ylabel("geodesic error (deg)")
     axes[0].legend(fontsize=7, ncol=3)
-    small = max(floor, 1e-6)
-    psi_label = "Δψ (deg)" if theta_deg is None else f"Δψ (deg), θ ≥ {psi_min_tilt_deg:g}°"
-    for ax, lab in zip(axes[1:], [psi_label, "Δθ (deg)", "Δφ (deg)"]):
-        ax.set_yscale("symlog", linthresh=small)
+    psi_label = "Δψ (deg)" if theta_deg is None else f"Δψ (deg),\nθ ≥ {PSI_MIN_TILT_DEG:g}°"
+    for j, (ax, lab) in enumerate(zip(axes[1:], [psi_label, "Δθ (deg)", "Δφ (deg)"]), start=1):
+        v = np.abs(np.concatenate(columns[j]))
+        v = v[np.isfinite(v) & (v > 0)]
+        top = float(v.max()) if len(v) else 1.0
+        # The linear part spans the smallest errors shown; ticks only at whole decades beyond it.
+        lin = max(float(np.min(v)) if len(v) else 1e-6, top * 1e-4, 1e-9)
+        lin = 10.0 ** np.floor(np.log10(lin))
+        ax.set_yscale("symlog", linthresh=lin, linscale=0.5)
+        # The frame a decade above the largest error, so that no "before" point sits on it; ticks
+        # at 0 and at whole decades from 10x the linear part (none crowding 0), at most three a side.
+        edge = 10.0 ** np.ceil(np.log10(top * 1.5))
+        decades = 10.0 ** np.arange(np.floor(np.log10(lin)) + 1, np.log10(edge) + 0.5)
+        step = max(1, int(np.ceil(len(decades) / 3)))
+        kept = decades[::-1][::step][::-1]
+        ax.set_yticks(np.concatenate([-kept[::-1], [0.0], kept]))
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda t, _: "0" if t == 0 else f"{t:g}"))
+        ax.yaxis.set_minor_formatter(FuncFormatter(lambda t, _: ""))
+        ax.set_ylim(-edge, edge)
+        ax.tick_params(axis="y", labelsize=7)
         ax.set_ylabel(lab, fontsize=8)
         ax.axhline(0, color="0.7", lw=0.5)
     if len(labels) <= 30:
@@ -240,34 +285,60 @@ def design_curves(path: Path, ns: np.ndarray, series: dict[str, tuple[np.ndarray
                   ylabel: str, reference: float | None = None, reference_label: str = "", xlabel: str = "poses N",
                   logx: bool = False) -> None:
     """A figure against the number of poses, one line per design; a series given as (median, low,
-    high) with low < high is drawn with its band (random designs: the interquartile range)."""
+    high) with low < high is drawn with its band (as the caption says: interquartile, or a range)."""
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    markers = "os^Dvx*"
+    markers, styles = "os^Dvx*", ["-", "--", ":", "-."]
+    n = len(series)
     for k, (name, (mid, lo, hi)) in enumerate(series.items()):
         ok = np.isfinite(mid)
-        line, = ax.plot(ns[ok], mid[ok], marker=markers[k % len(markers)], ms=4, lw=1.2, label=name)
+        # Series that coincide stay visible: each its own marker and line style, the earlier ones
+        # larger and open beneath the later ones, and a slight sideways offset (2% of a step).
+        shift = 0.02 * (k - (n - 1) / 2)
+        xs = ns[ok] * (1 + shift) if logx else ns[ok] + shift * (np.ptp(ns) / max(len(ns) - 1, 1))
+        line, = ax.plot(xs, mid[ok], marker=markers[k % len(markers)], ms=4 + 2.5 * (n - 1 - k) / max(n - 1, 1),
+                        ls=styles[k % len(styles)], lw=1.2, label=name, mfc="none" if k % 2 == 0 else None,
+                        zorder=2 + k)
         if np.any(hi[ok] > lo[ok]):
-            ax.fill_between(ns[ok], lo[ok], hi[ok], color=line.get_color(), alpha=0.2)
+            ax.fill_between(xs, lo[ok], hi[ok], color=line.get_color(), alpha=0.15)
     if reference is not None:
         ax.axhline(reference, color="0.4", lw=0.8, ls="--", label=reference_label)
     ax.set_yscale("log")
+    _plain_log_ticks(ax)
     if logx:
         ax.set_xscale("log")
+        ax.set_xticks(ns, [f"{v:g}" for v in ns])
+        ax.xaxis.set_minor_formatter(plt.NullFormatter())
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.legend(fontsize=7, ncol=2)
+    # Below the axes, so that no label covers a line; one column when the labels are long.
+    long = max((len(t) for t in ax.get_legend_handles_labels()[1]), default=0) > 30
+    ax.legend(fontsize=7, ncol=1 if long else 2, loc="upper center", bbox_to_anchor=(0.5, -0.16), frameon=False)
+    fig.set_size_inches(6.4, 4.2 + 0.18 * (n + 1) * (1 if long else 0.5))
     _save(fig, path)
+
+
+def contour_drawable(ratio: np.ndarray, level: float) -> bool:
+    """Whether :func:`ratio_map` can draw the ``level`` contour: a grid of at least 2 x 2 whose
+    values lie on both sides of it."""
+    r = np.where(np.isfinite(ratio), ratio, np.nan)
+    return bool(min(r.shape) >= 2 and np.any(np.isfinite(r)) and np.nanmin(r) < level < np.nanmax(r))
 
 
 def ratio_map(path: Path, x: np.ndarray, y: np.ndarray, ratio: np.ndarray, level: float, xlabel: str,
               ylabel: str) -> None:
-    """A map of ``ratio`` (len(y), len(x)) on log axes, with its ``level`` contour and each cell's value."""
+    """A map of ``ratio`` (len(y), len(x)), colour on a log scale, each cell's value written in it,
+    the cells above ``level`` outlined, and the ``level`` contour where :func:`contour_drawable`."""
+    from matplotlib.patches import Rectangle
+
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     r = np.where(np.isfinite(ratio), ratio, np.nan)
     mesh = ax.pcolormesh(np.arange(len(x) + 1), np.arange(len(y) + 1), np.log10(r), cmap="coolwarm", shading="flat")
     fig.colorbar(mesh, ax=ax, label="log10 of the ratio")
-    if min(r.shape) >= 2 and np.nanmin(r) < level < np.nanmax(r):
-        ax.contour(np.arange(len(x)) + 0.5, np.arange(len(y)) + 0.5, r, levels=[level], colors="k", linewidths=1.2)
+    for i, j in zip(*np.nonzero(np.nan_to_num(r, nan=-np.inf) > level)):
+        ax.add_patch(Rectangle((j + 0.04, i + 0.04), 0.92, 0.92, fill=False, edgecolor="k", lw=2))
+    if contour_drawable(r, level):
+        ax.contour(np.arange(len(x)) + 0.5, np.arange(len(y)) + 0.5, r, levels=[level], colors="k", linewidths=1.2,
+                   linestyles="--")
     for i in range(len(y)):
         for j in range(len(x)):
             if np.isfinite(r[i, j]):

@@ -52,6 +52,26 @@ PAPER_TABLE5 = dict(zip(
 PAPER_CLAIM = 0.05
 
 
+#: The fewest values whose band is called interquartile; from fewer, the band is their range.
+QUARTILE_MIN = 4
+
+
+def band(values) -> tuple[float, float]:
+    """(low, high) of the band drawn and tabled around a median: the 25th and 75th percentiles of
+    QUARTILE_MIN values or more, else the range of the values."""
+    v = np.asarray(values, dtype=float)
+    if len(v) >= QUARTILE_MIN:
+        return float(np.percentile(v, 25)), float(np.percentile(v, 75))
+    return float(v.min()), float(v.max())
+
+
+def band_name(n: int, of: str = "repetitions") -> str:
+    """What :func:`band` is for ``n`` values of ``of`` (plural), in words."""
+    if n >= QUARTILE_MIN:
+        return "interquartile band"
+    return f"range of {n} {of}" if n >= 2 else f"no band ({n} of {of})"
+
+
 def workspace_angles(cfg, n: int, rng) -> np.ndarray:
     """(n, 3) rad, uniform over the prescribed workspace."""
     lo, hi = cfg.workspace.bounds_rad().T

@@ -16,7 +16,7 @@ from psu_opt.config import config_to_dict
 from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.identification.calibrate import registration_statement
 from psu_opt.identification.problem import identification_scales
-from psu_opt.identification.records import readings_of
+from psu_opt.identification.records import method_name, readings_of
 from psu_opt.measurement import OrientationMeasurements
 from psu_opt.validation import validate
 
@@ -50,7 +50,7 @@ def write_calibration_report(out_dir: str | Path, result, meas, args) -> Path:
 
 def _summary_text(result, meas) -> str:
     sv, idf = result.solver, result.identifiability
-    lines = [f"## Fit\n\n{meas.n_poses} poses, {meas.n_readings} {readings_of(meas.kind)}; method `{result.method}`: "
+    lines = [f"## Fit\n\n{meas.n_poses} poses, {meas.n_readings} {readings_of(meas.kind)}; method `{result.method}`, {method_name(result.method, sv.prior_weight is not None)}: "
              f"{sv.status}, {sv.iterations} iteration(s), {sv.seconds:.3g} s. Identifiable: {idf.rank} of "
              f"{len(result.names)} parameters, condition number {idf.condition_number:.3g} of the tolerance-scaled H.",
              f"Registration: {registration_statement(result.registration_estimate, idf.gauge)}."]

@@ -8,8 +8,11 @@ every method on the same data:
 
 - ``linear``: one-shot Tikhonov with GCV (Eq. 37);
 - ``iterated``: Gauss-Newton on the exact chain, no prior;
-- ``nonlinear``: IPOPT with bounds, no prior;
-- ``map``: IPOPT with bounds and the tolerance prior (MAP).
+- ``nonlinear``: the bounded nonlinear fit, no prior;
+- ``map``: the bounded nonlinear fit with the tolerance prior (MAP): what ``calibrate --method
+  nonlinear`` does with the default ``identification.prior``.
+
+Reports name them by :func:`~psu_opt.identification.records.method_name`, as ``calibrate`` does.
 
 Each records the parameter error in σ units on the identifiable set (RMS of (estimate -
 recoverable value) / σ), the held-out geodesic error after compensating the true manipulator, the
@@ -30,11 +33,12 @@ from psu_opt import plots
 from psu_opt.config import Config
 from psu_opt.errors.catalog import build_catalog
 from psu_opt.exceptions import InputError
-from psu_opt.experiments.calibration import workspace_angles
+from psu_opt.experiments.calibration import band, band_name, workspace_angles
 from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.experiments.sweep import trial_seed
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
+from psu_opt.identification.records import method_name
 from psu_opt.kinematics import nominal_model
 from psu_opt.measurement import simulate
 from psu_opt.model import ManipulatorModel
@@ -43,6 +47,13 @@ from psu_opt.validation import compensation_errors
 #: method label: (identification method, prior)
 METHODS = {"linear": ("linear", "tolerance"), "iterated": ("iterated", "none"),
            "nonlinear": ("nonlinear", "none"), "map": ("nonlinear", "tolerance")}
+#: What each label is, as calibrate names its methods ("map" is calibrate's default nonlinear).
+LABELS = {m: method_name(method, method != "linear" and prior == "tolerance") for m, (method, prior) in METHODS.items()}
+#: The sentence that says so in the report.
+NAMES_TEXT = ("Methods: `linear` is the one-shot Tikhonov solve (Eq. 37); `iterated` Gauss-Newton on the exact chain "
+              "without a prior; `nonlinear` the bounded nonlinear fit without a prior; `map` the same fit with the "
+              "tolerance prior, a MAP estimate: `map` is what `psu-opt calibrate --method nonlinear` does with the "
+              "default `identification.prior: tolerance`, and `nonlinear` is that command with `prior: none`.")
 DEFAULTS = {
     "errors_drawn": "paper-26",
     "parameters": "paper-26",
@@ -132,14 +143,15 @@ def _trials(ctx, spec: Spec) -> list:
 
 
 def _cell(records: list[dict], method: str, figure: str) -> tuple[float, float, float, int]:
-    """(median, p25, p75, failures) of a figure over the trials of one sweep point."""
+    """(median, low, high, failures) of a figure over the trials of one sweep point: the band is
+    interquartile from QUARTILE_MIN values on, else their range (see :func:`band`)."""
     vals = [r["methods"][method][figure] for r in records
             if r["status"] == "ok" and r["methods"][method]["status"] != "failed"]
     fails = len(records) - len(vals)
     if not vals:
         return (np.nan, np.nan, np.nan, fails)
     v = np.array(vals, dtype=float)
-    return (float(np.median(v)), float(np.percentile(v, 25)), float(np.percentile(v, 75)), fails)
+    return (float(np.median(v)), *band(v), fails)
 
 
 def _grouped(records: dict) -> dict:
@@ -176,11 +188,12 @@ def _headline(ctx, cross: dict) -> str:
     for noise in opt["noise_mm"]:
         for home in opt["home_offset_mm"]:
             s = cross[f"{noise}|{home}"]
-            what = (f"from {s:g}x tolerance" if s is not None else
+            what = (f"at or below {s:g}x tolerance, the smallest size tried" if s is not None and s == min(opt["error_scale"])
+                    else f"from {s:g}x tolerance" if s is not None else
                     f"at none of {', '.join(f'{x:g}' for x in sorted(opt['error_scale']))}x tolerance")
             parts.append(f"noise {noise:g} mm, home offsets ±{home:g} mm: {what}")
     return (f"at N = {opt['headline_poses']}, linear identification costs more than {opt['linear_factor']:g}x "
-            "the best nonlinear method's held-out max error: " + "; ".join(parts))
+            f"the best of the other methods' ({', '.join(m for m in opt['methods'] if m != 'linear')}) held-out max error: " + "; ".join(parts))
 
 
 def _table(ctx, groups: dict) -> str:
@@ -192,9 +205,9 @@ def _table(ctx, groups: dict) -> str:
             med, lo, hi, fails = _cell(recs, m, "held_out_max_deg")
             z = _cell(recs, m, "param_error_sigma_rms")[0]
             t = _cell(recs, m, "seconds")[0]
-            rows.append([*point, m, med, f"{lo:.3g}–{hi:.3g}", z, t, f"{fails} of {len(recs)}"])
+            rows.append([*point, f"`{m}`: {LABELS[m]}", med, f"{lo:.3g}–{hi:.3g}", z, t, f"{fails} of {len(recs)}"])
     return markdown_table(["error scale (× tol)", "home offsets (mm)", "noise (mm)", "N", "method",
-                           "held-out max (deg, median)", "interquartile", "param. error (σ, RMS)", "time (s)",
+                           "held-out max (deg, median)", band_name(int(opt["repetitions"])), "param. error (σ, RMS)", "time (s)",
                            "failed"], rows, fmt="{:.4g}")
 
 
@@ -204,24 +217,29 @@ def _figures(ctx, report: Report, groups: dict) -> None:
     n, home = opt["headline_poses"], max(opt["home_offset_mm"])
     for noise in opt["noise_mm"]:
         def series(figure, noise=noise):
-            return {m: tuple(np.array([_cell(groups.get((s, home, noise, n), []), m, figure)[i] for s in scales])
+            return {f"{m}: {LABELS[m]}": tuple(np.array([_cell(groups.get((s, home, noise, n), []), m, figure)[i]
+                                                          for s in scales])
                              for i in range(3)) for m in opt["methods"]}
         report.figure(f"lvn_error_noise{noise:g}.png",
                       f"Held-out max error against error size, noise {noise:g} mm, N = {n}, home offsets ±{home:g} mm "
-                      "(median and interquartile band)",
+                      f"(median and {band_name(int(opt['repetitions']))})",
                       lambda p, s=series: plots.design_curves(p, scales, s("held_out_max_deg"), "held-out max (deg)",
                                                               xlabel="error size (× tolerance)", logx=True))
     ratio = np.array([[_cell(groups.get((s, home, noise, n), []), "linear", "held_out_max_deg")[0]
                        / min(_cell(groups.get((s, home, noise, n), []), m, "held_out_max_deg")[0]
                              for m in opt["methods"] if m != "linear") for s in scales] for noise in opt["noise_mm"]])
-    report.figure("lvn_crossover.png", f"Linear's held-out max over the best nonlinear method's (N = {n}, home "
-                  f"offsets ±{home:g} mm); the contour is {opt['linear_factor']:g}x",
+    level = opt["linear_factor"]
+    contour = (f", the dashed line is the {level:g}x contour" if plots.contour_drawable(ratio, level) else
+               f" (no {level:g}x contour: the grid is smaller than 2 × 2)" if min(ratio.shape) < 2 else
+               f" (no {level:g}x contour: the ratio lies on one side of it everywhere)")
+    report.figure("lvn_crossover.png", f"Linear's held-out max over the best other method's (N = {n}, home "
+                  f"offsets ±{home:g} mm); the cells outlined are above {level:g}x{contour}",
                   lambda p: plots.ratio_map(p, scales, np.array(opt["noise_mm"], dtype=float), ratio,
                                             opt["linear_factor"], "error size (× tolerance)", "noise (mm)"))
     times = {m: np.array([r["methods"][m]["seconds"] for recs in groups.values() for r in recs
                           if r["status"] == "ok"]) for m in opt["methods"]}
     report.figure("lvn_time.png", "Solve time per method (all trials)",
-                  lambda p: plots.bars(p, list(times), np.array([np.median(t) if len(t) else np.nan
+                  lambda p: plots.bars(p, [f"{m}: {LABELS[m]}" for m in times], np.array([np.median(t) if len(t) else np.nan
                                                                  for t in times.values()]), "median time (s)"))
 
 
@@ -255,6 +273,7 @@ def run(ctx) -> Report:
                 f"the registration known; held-out: {opt['validation_poses']} poses after compensation. {failed} trials "
                 "had a pose that does not assemble and are counted as failures. Each trial's seed comes from the study "
                 "seed and its coordinates.")
+    report.text(NAMES_TEXT)
     cross = _crossover(ctx, groups)
     report.headlines.append(_headline(ctx, cross))
     report.text(f"**Headline.** {report.headlines[-1]}.")

@@ -1,7 +1,7 @@
 """Pose-planning study: how few poses are enough, and which ones.
 
 For each N of the sweep, planned designs (D, A, E, K by ``psu-opt plan``), random designs (median
-and interquartile range over repetitions) and a regular grid of about N poses, each judged by one
+and the interquartile band over repetitions, or their range when there are fewer than four) and a regular grid of about N poses, each judged by one
 simulated campaign on the exact chain with tracker noise: the identified parameters' σ in
 tolerance units, the held-out geodesic error after compensating the true manipulator, and cond(H)
 of the tolerance-scaled base Jacobian. The headline is the smallest N whose D- or K-optimal design
@@ -21,7 +21,7 @@ from psu_opt.design.criteria import percent_at_least
 from psu_opt.design.planner import candidate_rows, design_condition, workspace_candidates
 from psu_opt.errors.catalog import Catalog, build_catalog, load_errors
 from psu_opt.exceptions import InputError
-from psu_opt.experiments.calibration import with_registration_estimate, workspace_angles
+from psu_opt.experiments.calibration import band, band_name, with_registration_estimate, workspace_angles
 from psu_opt.experiments.report import NOT_CONVERGED_MARK, Report, markdown_table
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
@@ -91,12 +91,13 @@ class _Judge:
 
 
 def _summary(scores: list[_Score]) -> dict:
-    """Median and interquartile range of each figure over ``scores``."""
+    """Median and band (interquartile, or the range of fewer than QUARTILE_MIN) of each figure over
+    ``scores``; ``low`` and ``high`` are the band's ends."""
     out = {}
     for f in FIGURES:
         v = np.array([getattr(s, f) for s in scores])
-        out[f] = {"median": float(np.median(v)), "p25": float(np.percentile(v, 25)),
-                  "p75": float(np.percentile(v, 75))}
+        lo, hi = band(v)
+        out[f] = {"median": float(np.median(v)), "low": lo, "high": hi, "band": band_name(len(v), "random designs")}
     out["converged"] = all(s.converged for s in scores)
     out["rank_min"] = min(s.rank for s in scores)
     return out
@@ -175,7 +176,7 @@ def _figure(entry: dict, f: str) -> tuple[float, float, float]:
     if "failed" in entry:
         return (np.nan,) * 3
     if isinstance(entry.get(f), dict):
-        return entry[f]["median"], entry[f]["p25"], entry[f]["p75"]
+        return entry[f]["median"], entry[f]["low"], entry[f]["high"]
     return (entry[f],) * 3
 
 
@@ -205,7 +206,10 @@ def _label(key: str, e: dict) -> str:
 def _headline(sweep: dict, reference: float, ref_n: int, criteria) -> str:
     hits = [n for n, d in sweep.items() for c in ("D", "K") if c in criteria and "failed" not in d.get(c, {"failed": 1})
             and d[c]["geodesic_max_deg"] <= reference]
-    where = (f"the smallest N whose D- or K-optimal design reaches it is {min(hits)}" if hits else
+    first = min(sweep)
+    where = (f"the smallest N whose D- or K-optimal design reaches it is {min(hits)}" if hits and min(hits) > first else
+             f"a D- or K-optimal design reaches it already at N = {first}, the smallest N tried: the smallest such N "
+             f"is at or below {first}" if hits else
              f"no D- or K-optimal design of the sweep's sizes ({', '.join(map(str, sweep))}) reaches it")
     return (f"median held-out max error of {ref_n} random poses: {reference:.3g} deg; " + where)
 
@@ -228,15 +232,16 @@ def _report(ctx, cfg: Config, sizes: list[int], sweep: dict, reference: float, r
     report.text(markdown_table(["N", "design", "mean σ/tol", "max σ/tol", "held-out max (deg)", "held-out RMS (deg)",
                                 "cond(H)", "efficiency ≥"], _rows(sweep, labels, rank[0]), fmt="{:.4g}"))
     ns = np.array(sizes, dtype=float)
+    bname = band_name(int(opt["random_designs"]), "random designs")
 
     def series(f):  # {design: (median, low, high) against N}
-        names = {"random": "random (median, interquartile band)", "grid": "grid (about N poses)"}
+        names = {"random": f"random (median, {bname})", "grid": "grid (about N poses)"}
         return {names.get(k, f"{k}-optimal"): tuple(np.array([_figure(sweep[n].get(k, {"failed": 1}), f)[i] for n in sizes])
                                      for i in range(3))
                 for k in labels if any(k in sweep[n] for n in sizes)}
 
     report.figure("planning_error.png", "Held-out max error after calibration against N (random: median and "
-                  "interquartile band)", lambda p: plots.design_curves(
+                  f"{bname})", lambda p: plots.design_curves(
                       p, ns, series("geodesic_max_deg"), "held-out max error (deg)", reference,
                       f"median of {ref_n} random poses"))
     report.figure("planning_sigma.png", "Mean parameter σ (tolerance units) against N",

@@ -33,6 +33,7 @@ from psu_opt.identification.identifiability import Identifiability, analyse
 from psu_opt.identification.linear import SVDSystem, tikhonov
 from psu_opt.identification.nonlinear import robust_weight, solve_nonlinear
 from psu_opt.identification.problem import CalibrationProblem, Evaluation
+from psu_opt.identification.records import method_name
 from psu_opt.identification.records import FlaggedReading, PoseRMS, ResidualSummary, SolverStatus, Verdict
 from psu_opt.identification.verdict import check_readings, judge
 from psu_opt.measurement import Measurements, PointMeasurements
@@ -100,7 +101,7 @@ class CalibrationResult:
         """The summary ``calibrate`` prints: about a dozen lines, or with ``verbose`` every
         dependent combination, poorly determined parameter and rejected reading."""
         idf, sv, r = self.identifiability, self.solver, self.residuals
-        out = [f"method {self.method}: {sv.status}, {sv.iterations} iteration(s), {sv.seconds:.2f} s",
+        out = [f"method {method_name(self.method, sv.prior_weight is not None)}: {sv.status}, {sv.iterations} iteration(s), {sv.seconds:.2f} s",
                f"identifiable: {idf.rank} of {len(self.names)} parameters "
                f"(condition number {idf.condition_number:.3g} of the tolerance-scaled H)",
                "registration: " + registration_statement(self.registration_estimate, idf.gauge)]

@@ -20,6 +20,19 @@ def readings_of(kind: str) -> str:
     return KIND_READINGS.get(kind, f"{kind} readings")
 
 
+def method_name(method: str, prior: bool) -> str:
+    """A method as every output names it: ``nonlinear`` with the tolerance prior is a MAP estimate,
+    without it plain least squares (the linear-vs-nonlinear study runs both)."""
+    if method == "linear":
+        return "linear (one-shot Tikhonov, Eq. 37)"
+    what = "MAP with the tolerance prior" if prior else "no prior"
+    if method == "iterated":
+        return f"iterated (Gauss-Newton on the exact chain, {what})"
+    if method == "nonlinear":
+        return f"nonlinear (bounded, {what})"
+    return method
+
+
 def _without_none(d: dict) -> dict:
     return {k: v for k, v in d.items() if v is not None}
 
