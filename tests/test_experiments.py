@@ -107,7 +107,9 @@ def test_pose_planning_study_ranks_planned_above_random_and_says_what_it_found(t
     ref = res["reference"]["geodesic_max_deg"]["median"]
     hits = [int(n) for n in ("16", "30") if res["sweep"][n]["D"]["geodesic_max_deg"] <= ref]
     text = (out / "report.md").read_text()
-    expected = (f"reaches it is {min(hits)}" if hits else "no D- or K-optimal design of the sweep's sizes")
+    expected = (f"reaches it is {min(hits)}" if hits and min(hits) > 16 else
+                "already at N = 16, the smallest N tried: the smallest such N is at or below 16" if hits else
+                "no D- or K-optimal design of the sweep's sizes")
     assert expected in text and f"{ref:.3g} deg" in text
     assert (out / "planning_error.png").stat().st_size > 1000
 
@@ -118,7 +120,10 @@ def test_the_planning_headline_follows_the_numbers():
 
     sweep = {10: {"D": {"geodesic_max_deg": 0.02}, "K": {"failed": "x"}}, 20: {"D": {"geodesic_max_deg": 0.008}}}
     assert "reaches it is 20" in _headline(sweep, 0.01, 54, ["D", "K"])
-    assert "reaches it is 10" in _headline(sweep, 0.03, 54, ["D", "K"])
+    # at the sweep's edge: not "the smallest N is 10", which is only the smallest tried
+    edge = _headline(sweep, 0.03, 54, ["D", "K"])
+    assert "already at N = 10, the smallest N tried: the smallest such N is at or below 10" in edge
+    assert "reaches it is 10" not in edge
     assert "no D- or K-optimal design" in _headline(sweep, 0.001, 54, ["D", "K"])
 
 
