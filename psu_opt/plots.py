@@ -15,11 +15,22 @@ def _plain_log_ticks(ax, axis: str = "y") -> None:
     """Plain numbers (0.01, 1e-05) on a log axis instead of rotated-looking superscript powers."""
     from matplotlib.ticker import FuncFormatter, LogLocator
 
-    fmt = FuncFormatter(lambda v, _: f"{v:g}")
     target = ax.yaxis if axis == "y" else ax.xaxis
+    limits = ax.get_ylim if axis == "y" else ax.get_xlim
+
+    def minor(v, _):  # 2 and 5 times a decade labelled too where the axis spans under two decades,
+        lo, hi = sorted(limits())  # every minor tick under one (there the locator falls back to linear steps)
+        if lo <= 0 or np.log10(hi / lo) >= 2:
+            return ""
+        if np.log10(hi / lo) < 1:
+            return f"{v:.3g}"
+        mantissa = v / 10.0 ** np.floor(np.log10(v) + 1e-9)
+        return f"{v:g}" if any(abs(mantissa - m) < 1e-6 for m in (2.0, 5.0)) else ""
+
     target.set_major_locator(LogLocator(base=10, numticks=6))
-    target.set_major_formatter(fmt)
-    target.set_minor_formatter(FuncFormatter(lambda v, _: ""))
+    target.set_minor_locator(LogLocator(base=10, subs=(2.0, 5.0), numticks=12))
+    target.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    target.set_minor_formatter(FuncFormatter(minor))
 
 
 def _save(fig, path: Path) -> None:
