@@ -145,7 +145,8 @@ def test_paper_data_reads_any_measurement_file(tmp_path, kind):
     text = (tmp_path / "out" / "report.md").read_text()
     held = res["summary"]["this model, held out (leave one pose out)"]
     assert held["geodesic_max_deg"] < 0.1 * res["summary"]["before (measured)"]["geodesic_max_deg"]
-    assert "paper after" not in text and f"12 poses of {kind} data" in text
+    words = {"orientation": "orientation readings", "points": "target readings"}[kind]  # not "points data"
+    assert "paper after" not in text and f"12 poses of {words}" in text
     assert len(res["verdicts"]) == 13
 
 
