@@ -171,7 +171,7 @@ def test_every_table_row_has_as_many_cells_as_its_header(reports, name):
         assert t["columns"] == len(t["header"]), where
         assert all(len(r) == len(t["header"]) for r in t["rows"]), where
     if name in ("validate", "study"):  # the Table 7 form heads its columns max |Δψ| ...
-        assert any(c.startswith("max \\|Δψ\\|") for t in tables for c in t["header"]), name
+        assert any(c.startswith("max \\|Δψ") and c.endswith("\\|") for t in tables for c in t["header"]), name
 
 
 # ---- report.html -------------------------------------------------------------------------------
