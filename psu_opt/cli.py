@@ -35,9 +35,10 @@ class _Parser(argparse.ArgumentParser):
 
 def _cmd_compensate(args) -> None:
     from psu_opt.compensation import commands
-    from psu_opt.io import read_table, write_csv_atomic
+    from psu_opt.io import check_outputs, read_table, write_csv_atomic
     from psu_opt.model import load_model
 
+    check_outputs({"MODEL": args.model, "TARGETS": args.targets}, {"--out": args.out})
     model = load_model(args.model)
     table = read_table(args.targets, numeric=ANGLE_COLUMNS)
     angles_deg = table.matrix(ANGLE_COLUMNS)
@@ -55,9 +56,10 @@ def _cmd_compensate(args) -> None:
 
 def _cmd_predict(args) -> None:
     from psu_opt.compensation import predict_angles_deg
-    from psu_opt.io import read_table, write_csv_atomic
+    from psu_opt.io import check_outputs, read_table, write_csv_atomic
     from psu_opt.model import load_model
 
+    check_outputs({"MODEL": args.model, "JOINTS": args.joints}, {"--out": args.out})
     model = load_model(args.model)
     table = read_table(args.joints, numeric=JOINT_COLUMNS, optional=ANGLE_COLUMNS)
     d = table.matrix(JOINT_COLUMNS)
@@ -86,8 +88,10 @@ def _cmd_predict(args) -> None:
 def _cmd_calibrate(args) -> None:
     from psu_opt.config import load_config
     from psu_opt.identification import identify
+    from psu_opt.io import check_outputs
     from psu_opt.measurement import read_measurements
 
+    check_outputs({"CONFIG": args.config, "DATA": args.data}, {"--out": args.out}, {"--report": args.report})
     config = load_config(args.config)
     meas = read_measurements(args.data, config)
     result = identify(config, meas, method=args.method, reject=not args.keep_all_readings)
@@ -110,11 +114,16 @@ def _cmd_calibrate(args) -> None:
 
 
 def _cmd_simulate(args) -> None:
-    from psu_opt.config import load_config
+    from psu_opt.config import checked_noise_std_mm, load_config
     from psu_opt.errors.catalog import build_catalog, load_errors
     from psu_opt.kinematics import nominal_model
+    from psu_opt.io import check_outputs
     from psu_opt.measurement import simulate, write_measurements
 
+    check_outputs({"CONFIG": args.config, "POSES": args.poses, "--errors": args.errors}, {"--out": args.out})
+    if args.noise_mm is not None and args.noise_mm != 0:
+        # 0 is noise-free data; any other sigma is held to the config's own range.
+        checked_noise_std_mm(args.noise_mm, "simulate", "--noise-mm")
     config = load_config(args.config)
     cat = build_catalog(config)
     errors = load_errors(args.errors, cat)
@@ -125,8 +134,6 @@ def _cmd_simulate(args) -> None:
     else:
         d = nominal_model(config.geometry, config.workspace).inverse_angles(
             np.radians(table.matrix(ANGLE_COLUMNS)), labels)
-    if args.noise_mm is not None and not (args.noise_mm >= 0 and np.isfinite(args.noise_mm)):
-        raise InputError(f"--noise-mm: expected a non-negative number, got {args.noise_mm}")
     rng = np.random.default_rng(args.seed)
     meas = simulate(config, d, cat.vector(errors), rng, kind=args.kind, noise_std_mm=args.noise_mm,
                     source=str(args.poses), labels=labels)
@@ -137,10 +144,13 @@ def _cmd_simulate(args) -> None:
 
 def _cmd_validate(args) -> None:
     from psu_opt.config import load_config
+    from psu_opt.io import check_outputs
     from psu_opt.measurement import read_measurements
     from psu_opt.model import load_model
     from psu_opt.validation import validate
 
+    check_outputs({"MODEL": args.model, "DATA": args.data, "--registration": args.registration}, {},
+                  {"--report": args.report})
     model = load_model(args.model)
     meas = read_measurements(args.data, model.config)
     station = load_config(args.registration).tracker.registration if args.registration else None
@@ -178,9 +188,10 @@ def validation_lines(val, what: str, verbose: bool = False) -> list[str]:
 
 def _cmd_export(args) -> None:
     from psu_opt.export import export_grid, export_model, export_text
-    from psu_opt.io import write_text_atomic
+    from psu_opt.io import check_outputs, write_text_atomic
     from psu_opt.model import load_model
 
+    check_outputs({"MODEL": args.model}, {"--out": args.out})
     if not (args.max_deviation_deg > 0 and np.isfinite(args.max_deviation_deg)):
         raise InputError(f"--max-deviation-deg: expected a positive number, got {args.max_deviation_deg}")
     model = load_model(args.model)
@@ -205,13 +216,15 @@ EXAMPLE_FILES = ("paper_3psu_s.yaml", "poses_54.csv", "targets_12.csv", "table5_
 def _cmd_example(args) -> None:
     from importlib.resources import files
 
-    from psu_opt.io import write_text_atomic
+    from psu_opt.io import check_outputs, write_text_atomic
 
     target = Path(args.dir)
-    clash = [n for n in EXAMPLE_FILES if (target / n).exists()]
+    # Any entry at all, a dangling symbolic link too: it is the user's, and is not replaced.
+    clash = [n for n in EXAMPLE_FILES if os.path.lexists(target / n)]
     if clash:
         raise InputError(f"{target / clash[0]}: exists; psu-opt example writes into a directory without these "
                          f"files ({', '.join(EXAMPLE_FILES)})")
+    check_outputs({}, {f"DIR/{n}": target / n for n in EXAMPLE_FILES})
     data = files("psu_opt") / "data"
     for name in EXAMPLE_FILES:
         write_text_atomic(target / name, (data / name).read_text(encoding="utf-8"))
@@ -251,9 +264,10 @@ def _cmd_register(args) -> None:
     import yaml
 
     from psu_opt.config import config_to_dict, load_config
-    from psu_opt.io import write_text_atomic
+    from psu_opt.io import check_outputs, write_text_atomic
     from psu_opt.registration import fit_lines, fit_registration, read_base_point_readings, registered_config
 
+    check_outputs({"CONFIG": args.config, "READINGS": args.readings}, {"--out": args.out})
     config = load_config(args.config)
     names, base, readings = read_base_point_readings(args.readings, config)
     fit = fit_registration(base, readings, config.tracker.noise_std_mm, names)
@@ -282,11 +296,14 @@ def _cmd_plan(args) -> None:
     from psu_opt.config import load_config
     from psu_opt.design import PLAN_STEPS, plan_poses
     from psu_opt.design.criteria import percent_at_least
-    from psu_opt.io import plain_data, write_csv_atomic, write_text_atomic
+    from psu_opt.io import check_outputs, plain_data, write_csv_atomic, write_text_atomic
     from psu_opt.kinematics.rotation import angles_deg_for_output
 
     if args.poses < 1:
         raise InputError(f"--poses: expected a positive number of poses, got {args.poses}")
+    sidecar = plan_sidecar_path(args.out)
+    check_outputs({"CONFIG": args.config, "--from-model": args.from_model, "--fixed": args.fixed},
+                  {"--out": args.out, "the certificate OUT.json": sidecar})
     model = None
     if args.from_model is not None:
         from psu_opt.model import load_model
@@ -306,7 +323,6 @@ def _cmd_plan(args) -> None:
                           progress=step, model=model, fixed=fixed)
     # The kept poses exactly as read, then the new ones.
     rows = kept + [tuple(a) + tuple(x) for a, x in zip(angles_deg_for_output(plan.angles_rad), plan.d_mm)]
-    sidecar = plan_sidecar_path(args.out)
     record = {**plan.sidecar(), "config": str(args.config or args.from_model), "seed": args.seed,
               "poses_file": str(args.out), "fixed_file": args.fixed}
     write_csv_atomic(args.out, ANGLE_COLUMNS + JOINT_COLUMNS, rows)

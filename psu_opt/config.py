@@ -254,6 +254,12 @@ class _Reader:
         return tuple(self.number(v, f"{key}[{i}]", limits=(-limit, limit)) for i, v in enumerate(value))
 
 
+def checked_noise_std_mm(value: Any, source: str, key: str = "tracker.noise_std_mm") -> float:
+    """A target noise sigma (mm) held to NOISE_RANGE_MM: the config's, or one given elsewhere
+    (``simulate --noise-mm``); an error reads ``source: key: what was expected``."""
+    return _Reader(source).number(value, key, positive=True, limits=NOISE_RANGE_MM)
+
+
 def _parse_geometry(r: _Reader, data: Any) -> Geometry:
     keys = {"a_mm", "b_mm", "l_mm", "h_mm", "h0_mm"}
     g = r.mapping(data, "geometry", keys)
@@ -304,7 +310,7 @@ def _parse_tracker(r: _Reader, data: Any) -> Tracker:
     if sv[1] <= 1e-6 * max(sv[0], 1.0):
         raise r.fail("tracker.targets_mm", "the targets are collinear; at least three non-collinear targets are needed")
     reg, estimate = _parse_registration(r, t["registration"], "tracker.registration")
-    noise = r.number(t["noise_std_mm"], "tracker.noise_std_mm", positive=True, limits=NOISE_RANGE_MM)
+    noise = checked_noise_std_mm(t["noise_std_mm"], r.source)
     return Tracker(target_names=tuple(names), targets_mm=tuple(coords),
                    registration_rotation=reg.rotation, registration_translation_mm=reg.translation_mm,
                    noise_std_mm=noise, registration_estimate=estimate,

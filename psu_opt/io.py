@@ -252,7 +252,8 @@ def glob_escape(name: str) -> str:
 
 
 def _output_path(path: str | Path, what: str = "--out") -> Path:
-    """``path`` checked as a file to write: a name, not a directory, a device or a FIFO."""
+    """``path`` checked as a file to write: a name, not a directory, a device or a FIFO, and
+    short enough for the file system together with the temporary name it is written under."""
     text = str(path)
     if not text.strip() or text.strip() in (".", "..") or text.endswith(("/", "\\")):
         raise InputError(f"{what}: expected a file name, got {text!r}")
@@ -260,7 +261,121 @@ def _output_path(path: str | Path, what: str = "--out") -> Path:
     if p.exists() and not p.is_file():
         kind = "a directory" if p.is_dir() else "not a regular file (a device or a FIFO?)"
         raise InputError(f"{p}: {kind}; give a file name to write")
+    _check_name_lengths(p, what)
     return p
+
+
+#: The longest name of one path component (bytes) on common file systems, and of a whole path.
+NAME_MAX, PATH_MAX = 255, 4096
+#: What a temporary name adds to an output's name: ".NAME.<8 random>.psu_opt.tmp" for a file,
+#: ".NAME.old.<8 random>.psu_opt_tmp" for a directory (atomic_directory), with room to spare.
+TEMP_NAME_EXTRA = 30
+
+
+def _check_name_lengths(p: Path, what: str) -> None:
+    """Refuse, before any work, a name the file system would refuse after it: the output's own name
+    (with its temporary's additions), a folder still to be created, or the whole path."""
+    full = Path(os.path.abspath(p))
+    if len(os.fsencode(str(full))) + TEMP_NAME_EXTRA > PATH_MAX:
+        raise InputError(f"{what}: the path is {len(os.fsencode(str(full)))} bytes long; at most "
+                         f"{PATH_MAX - TEMP_NAME_EXTRA} can be written")
+    name = len(os.fsencode(full.name))
+    if name + TEMP_NAME_EXTRA > NAME_MAX:
+        raise InputError(f"{what}: the name {_shown(full.name)} is {name} bytes long; at most "
+                         f"{NAME_MAX - TEMP_NAME_EXTRA} bytes can be written (the file system takes {NAME_MAX}, and "
+                         "psu-opt writes under a temporary name first)")
+    for part in full.parents:
+        if os.path.lexists(part):
+            break
+        if len(os.fsencode(part.name)) > NAME_MAX:
+            raise InputError(f"{what}: the folder name {_shown(part.name)} is {len(os.fsencode(part.name))} bytes "
+                             f"long; the file system takes at most {NAME_MAX}")
+
+
+def _shown(name: str) -> str:
+    return repr(name if len(name) <= 40 else name[:40] + "...")
+
+
+def same_file(a: str | Path, b: str | Path) -> bool:
+    """Whether two paths name one file: the same inode (a symlink or a hard link), or the same
+    path once links and ``..`` are resolved (for a path not yet there, or a dangling link)."""
+    with contextlib.suppress(OSError, ValueError):
+        if os.path.samefile(a, b):
+            return True
+    return os.path.realpath(a) == os.path.realpath(b)
+
+
+def _inside(path: str | Path, folder: str | Path) -> bool:
+    """Whether ``path`` is ``folder`` or lies somewhere below it (through links too)."""
+    real = Path(os.path.realpath(path))
+    return any(same_file(p, folder) for p in (real, *real.parents))
+
+
+def _writable_folder(p: Path, what: str) -> None:
+    """The folder ``p`` goes into, or the nearest existing folder above it, must be one that can
+    be written (the missing ones are created when it is written)."""
+    folder = Path(os.path.abspath(p)).parent
+    while not os.path.lexists(folder):
+        folder = folder.parent
+    if not folder.is_dir():
+        raise InputError(f"{p}: {folder} is not a directory, so {what} cannot be written there")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"{p}: cannot write there ({folder} is not writable); give another {what}")
+
+
+def _check_output_directory(d: Path, what: str) -> None:
+    """What :func:`atomic_directory` would refuse, refused before any work: the name, a file, a
+    symbolic link (replacing it would replace the link, not the folder it names), or a non-empty
+    directory psu-opt did not write."""
+    text = str(d)
+    if not text.strip() or text.strip().rstrip("/") in (".", "..", ""):
+        raise InputError(f"{what}: expected a directory name other than {text!r}")
+    if os.path.islink(d):
+        raise InputError(f"{d}: a symbolic link; {what} is replaced whole, so give the directory itself "
+                         f"({os.path.realpath(d)}) or another {what}")
+    if d.exists() and not d.is_dir():
+        raise InputError(f"{d}: exists and is not a directory; give another {what}")
+    if d.is_dir() and any(d.iterdir()) and not (d / OUTPUT_MARKER).exists():
+        raise InputError(f"{d}: a non-empty directory that psu-opt did not write; give another {what}")
+    _check_name_lengths(d, what)
+
+
+def check_outputs(inputs: dict[str, str | Path | None], files: dict[str, str | Path | None] | None = None,
+                  directories: dict[str, str | Path | None] | None = None) -> None:
+    """Refuse, before any work and writing nothing, outputs that could not be written whole or would
+    destroy an input.
+
+    ``inputs``, ``files`` and ``directories`` map what the user gave (``CONFIG``, ``--out``,
+    ``--report``) to the path (None: not given). A file output must be a writable file name; a
+    directory output is replaced whole (:func:`atomic_directory`). No output may be the same file
+    as an input (through a symbolic or hard link as well) or as another output, and no directory
+    output may equal or hold an input or a file output.
+    """
+    given = {k: Path(v) for k, v in inputs.items() if v is not None}
+    outs = {k: Path(v) for k, v in (files or {}).items() if v is not None}
+    dirs = {k: Path(v) for k, v in (directories or {}).items() if v is not None}
+    for what, p in outs.items():
+        _output_path(p, what)
+        _writable_folder(p, what)
+    for what, d in dirs.items():
+        _check_output_directory(d, what)
+        _writable_folder(d, what)
+    seen: dict[str, Path] = {}
+    for what, p in {**outs, **dirs}.items():
+        for role, q in given.items():
+            if same_file(p, q):
+                raise InputError(f"{p}: {what} is the same file as the {role} input ({q}); writing it would "
+                                 f"replace the input, so nothing was written; give another {what}")
+        for other, q in seen.items():
+            if same_file(p, q):
+                raise InputError(f"{p}: {what} and {other} name the same path; give another {what}")
+        seen[what] = p
+    for what, d in dirs.items():
+        for role, q in {**{f"the {r} input": v for r, v in given.items()},
+                        **{f"the {w} output": v for w, v in outs.items()}}.items():
+            if _inside(q, d):
+                raise InputError(f"{d}: {what} holds {role} ({q}), which replacing the directory would delete; "
+                                 f"give another {what}")
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:

@@ -33,11 +33,18 @@ MANY_REJECTED_MIN = 3
 FAR_MM = 50.0
 #: ... and a single reading this many times further off than the median one is a gross one.
 GROSS_FACTOR = 20.0
+#: Measured orientations this far (deg, median) from the nominal prediction are not of this set-up.
+FAR_DEG = 5.0
+#: Readings whose spread over the poses is below this share of the predicted one do not move.
+STILL_SHARE = 0.1
 
 
 def check_readings(pr: CalibrationProblem) -> None:
     """Raise :class:`InputError` naming the likely cause when readings are in metres or labels
-    are swapped (target readings only; see the module docstring)."""
+    are swapped, when readings or measured orientations are as a whole far from what the set-up
+    predicts, or when the readings do not move with the poses (see the module docstring)."""
+    if pr.orientation or pr.mixed:
+        _check_orientations(pr)
     if pr.orientation:
         return
     # The nominal forward solve is the problem's own (cached), which the fit then reuses.
@@ -68,6 +75,46 @@ def check_readings(pr: CalibrationProblem) -> None:
             raise InputError(f"{pr.labels[p]}: the readings of {' and '.join(moved)} look swapped: each lies where "
                              f"another label predicts ({as_labelled:.0f} mm off as labelled, "
                              f"{sum(D[i, best[i]] for i in range(len(best))):.2g} mm relabelled)")
+    if np.median(dist) > FAR_MM:
+        raise InputError(f"{pr.meas.source}: the readings lie {np.median(dist):.4g} mm (median) from where the set-up "
+                         "puts them at their actuator values, where errors of a few tolerances move a reading by "
+                         "millimetres: these are not readings of this set-up (check the tracker registration, "
+                         "psu-opt register, the targets and the columns)")
+    _check_motion(pr, pts)
+
+
+def _check_motion(pr: CalibrationProblem, pts: np.ndarray) -> None:
+    """The readings of a target must move between poses as the set-up moves it: a file whose readings
+    stay put (one reading repeated) while the predictions move by far more is no measurement."""
+    Y, mask = pr.Y, pr.mask
+    seen, moved = [], []
+    for t in range(mask.shape[1]):
+        rows = mask[:, t]
+        if rows.sum() < 3:
+            continue
+        seen.append(np.sqrt(np.mean(np.sum((Y[rows, t] - Y[rows, t].mean(axis=0)) ** 2, axis=1))))
+        moved.append(np.sqrt(np.mean(np.sum((pts[rows, t] - pts[rows, t].mean(axis=0)) ** 2, axis=1))))
+    if moved and max(moved) > FAR_MM and max(s / m for s, m in zip(seen, moved) if m > 0) < STILL_SHARE:
+        raise InputError(f"{pr.meas.source}: the readings hardly move between poses ({max(seen):.3g} mm RMS about "
+                         f"their mean at most), while the set-up moves the targets by {max(moved):.4g} mm RMS: one "
+                         "reading repeated is no measurement of these poses")
+
+
+def _check_orientations(pr: CalibrationProblem) -> None:
+    """Measured orientations as a whole far from the nominal model's at their actuator values (theta
+    of the other sign, another angle convention, one psi for every pose) cannot be errors of a few
+    tolerances, which turn the platform by a fraction of a degree."""
+    from psu_opt.kinematics import geodesic_angle_np
+
+    angle = np.degrees(geodesic_angle_np(pr.R_meas, pr.R_nominal))
+    if not np.all(np.isfinite(angle)):
+        return
+    if np.median(angle) > FAR_DEG:
+        worst = int(np.argmax(angle))
+        raise InputError(f"{pr.meas.source}: the measured orientations are {np.median(angle):.3g} deg (median) from what "
+                         f"the set-up predicts at their actuator values (up to {angle[worst]:.3g} deg, {pr.labels[worst]}), "
+                         "where errors of a few tolerances turn the platform by a fraction of a degree: check psi_deg, "
+                         "theta_deg, phi_deg (their convention and sign) against the actuator columns")
 
 
 def _check_single_readings(pr: CalibrationProblem, dist: np.ndarray, mask: np.ndarray) -> None:
