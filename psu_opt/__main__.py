@@ -2,6 +2,10 @@
 
 import sys
 
-from psu_opt.cli import main
+try:
+    from psu_opt.cli import main
+except KeyboardInterrupt:  # before psu_opt.cli could take it (it handles Ctrl-C from its first import on)
+    print("psu-opt: interrupted", file=sys.stderr)
+    sys.exit(130)
 
 sys.exit(main())

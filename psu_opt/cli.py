@@ -13,16 +13,27 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import argparse  # noqa: E402
-import contextlib  # noqa: E402
-import logging  # noqa: E402
 import sys  # noqa: E402
-from pathlib import Path  # noqa: E402
 
-import numpy as np  # noqa: E402
+#: What an interrupted command prints, and its exit status (128 + SIGINT).
+INTERRUPTED, INTERRUPTED_STATUS = "psu-opt: interrupted", 130
 
-from psu_opt import __version__  # noqa: E402
-from psu_opt.exceptions import FitRefused, InputError  # noqa: E402
+# Ctrl-C while these load (NumPy takes a while) is an interrupt like any other: one line, 130.
+try:
+    import argparse  # noqa: E402
+    import contextlib  # noqa: E402
+    import logging  # noqa: E402
+    import signal  # noqa: E402
+    import threading  # noqa: E402
+    from pathlib import Path  # noqa: E402
+
+    import numpy as np  # noqa: E402
+
+    from psu_opt import __version__  # noqa: E402
+    from psu_opt.exceptions import FitRefused, InputError  # noqa: E402
+except KeyboardInterrupt:
+    print(INTERRUPTED, file=sys.stderr)
+    raise SystemExit(INTERRUPTED_STATUS) from None
 
 ANGLE_COLUMNS = ("psi_deg", "theta_deg", "phi_deg")
 JOINT_COLUMNS = ("d1_mm", "d2_mm", "d3_mm")
@@ -317,6 +328,7 @@ def _cmd_plan(args) -> None:
         raise InputError("plan: give a CONFIG, or a calibrated model with --from-model")
     else:
         config = load_config(args.config)
+    _check_plan_size(config, args.candidates)
     fixed, kept = (None, []) if args.fixed is None else _fixed_poses(args.fixed, config, model)
     with _progress(len(PLAN_STEPS), "planning", args.quiet) as step:
         plan = plan_poses(config, args.poses, args.criterion, np.random.default_rng(args.seed), args.candidates,
@@ -347,6 +359,35 @@ def _cmd_plan(args) -> None:
           "for the median random set")
     print(f"wrote {len(rows)} poses to {args.out}" + (f" ({nf} kept, then {args.poses} new)" if nf else "")
           + f" and the certificate to {sidecar}")
+
+
+#: Share of this machine's memory that one plan may ask for.
+PLAN_MEMORY_SHARE = 0.5
+
+
+def _check_plan_size(config, candidates: int) -> None:
+    """Refuse, before any work, more candidates than memory holds: the design keeps an r x r
+    information block per candidate (r parameters of the set) and its Jacobian rows, several times
+    over, and draws four times as many poses as it keeps."""
+    from psu_opt.errors.catalog import build_catalog
+
+    if candidates < 1:
+        raise InputError(f"--candidates: expected a positive number of candidates, got {candidates}")
+    r = len(build_catalog(config).subset(config.identification.parameters)) + 6  # and the registration
+    per_candidate = 8 * 2 * (r * r + 3 * len(config.tracker.target_names) * r + 4 * 3 * 3)
+    memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    most = int(PLAN_MEMORY_SHARE * memory // per_candidate)
+    if candidates > most:
+        raise InputError(f"--candidates: {candidates} candidates need about {_size(candidates * per_candidate)} for "
+                         f"the design ({_size(per_candidate)} each for {r} parameters), more than "
+                         f"{PLAN_MEMORY_SHARE:.0%} of this machine's {_size(memory)}: at most {most} here")
+
+
+def _size(n_bytes: float) -> str:
+    for unit in ("bytes", "KB", "MB", "GB", "TB", "PB"):
+        if n_bytes < 1000 or unit == "PB":
+            return f"{n_bytes:.3g} {unit}"
+        n_bytes /= 1000
 
 
 def _fixed_poses(path, config, model):
@@ -545,6 +586,66 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; its exit status. Ctrl-C anywhere, inside CasADi and IPOPT too, is one line
+    and status 130."""
+    interrupted: list[int] = []
+    try:
+        with _sigint_recorded(interrupted), contextlib.redirect_stderr(_WithoutCasadiInterrupt(sys.stderr)):
+            status = _main(argv, interrupted)
+    except KeyboardInterrupt:
+        status = INTERRUPTED_STATUS
+    except (RuntimeError, SystemError):
+        # CasADi turns a KeyboardInterrupt raised inside its callbacks into one of these.
+        if not interrupted:
+            raise
+        status = INTERRUPTED_STATUS
+    if interrupted or status == INTERRUPTED_STATUS:
+        print(INTERRUPTED, file=sys.stderr)
+        return INTERRUPTED_STATUS
+    return status
+
+
+@contextlib.contextmanager
+def _sigint_recorded(seen: list[int]):
+    """Ctrl-C raises KeyboardInterrupt as usual, and is also recorded in ``seen``: CasADi catches
+    the exception inside a solve and raises another, or stops IPOPT as if the user asked."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        seen.append(signum)
+        signal.default_int_handler(signum, frame)
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+class _WithoutCasadiInterrupt:
+    """``sys.stderr`` less CasADi's own warning about a Ctrl-C it caught (the command says it once)."""
+
+    def __init__(self, stream):
+        self._stream = stream
+        self._held = ""  # CasADi writes its warnings in pieces: a line of its is held until it ends
+
+    def write(self, text: str) -> int:
+        if not self._held and not text.startswith("CasADi - "):
+            return self._stream.write(text)
+        self._held += text
+        while "\n" in self._held:
+            line, _, self._held = self._held.partition("\n")
+            if "KeyboardInterruptException" not in line:
+                self._stream.write(line + "\n")
+        return len(text)
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+def _main(argv: list[str] | None, interrupted: list[int]) -> int:
     args = build_parser().parse_args(argv)
     if getattr(args, "seed", 0) < 0:
         print(f"psu-opt {args.command}: error: --seed: expected a non-negative integer, got {args.seed}", file=sys.stderr)
@@ -557,15 +658,11 @@ def main(argv: list[str] | None = None) -> int:
 
         with threadpool_limits(limits=1):
             args.func(args)
-    except InputError as exc:
+    except (InputError, FitRefused) as exc:
+        if interrupted:  # a solve cut short by Ctrl-C, reported as a failure
+            return INTERRUPTED_STATUS
         print(f"psu-opt: error: {exc}", file=sys.stderr)
-        return 2
-    except FitRefused as exc:
-        print(f"psu-opt: error: {exc}", file=sys.stderr)
-        return exc.exit_status
-    except KeyboardInterrupt:
-        print("psu-opt: interrupted", file=sys.stderr)
-        return 130
+        return exc.exit_status if isinstance(exc, FitRefused) else 2
     except BrokenPipeError:
         # The reader went away (`psu-opt errors | head`): stop quietly, as other tools do.
         sys.stdout = open(os.devnull, "w")

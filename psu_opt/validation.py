@@ -241,6 +241,14 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
     judged with six (or three) parameters fitted to the same data, a small optimism). ``station``
     is a registration to start from (for example from ``psu-opt register``).
     """
+    if not isinstance(meas, OrientationMeasurements):
+        # Readings in metres are refused as calibrate refuses them, before a registration is fitted to them.
+        from psu_opt.identification.verdict import check_millimetres
+
+        start = model if station is None else dataclasses.replace(model, registration=station)
+        Y, mask = meas.points_array(start.measurement.n_targets)
+        check_millimetres(meas.source, Y, start.measurement.predict(
+            meas.d_mm, start.eps, labels=[meas.pose_where(k) for k in range(meas.n_poses)], check=False)[0], mask)
     fitted = 0
     if registration in ("translation", "full"):
         model = identify_registration(model, meas, registration, station)[0]

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import casadi as cs
 import numpy as np
 
+from psu_opt.exceptions import FitRefused
 from psu_opt.identification.problem import CalibrationProblem
 from psu_opt.kinematics.rotation import matrix_from_r9, rot_x, rot_y, rot_z, vee
 from psu_opt.measurement import MeasurementModel
@@ -33,6 +34,8 @@ from psu_opt.measurement import MeasurementModel
 log = logging.getLogger(__name__)
 
 IPOPT_TOL = 1e-8
+#: IPOPT's statuses for a solve ended by an exception in CasADi's callbacks (Ctrl-C among them).
+STOPPED = ("NonIpopt_Exception_Thrown", "User_Requested_Stop")
 #: Not expanded to SX: building the expanded NLP costs about 1.5 s at 54 poses, against about 0.4 s
 #: more solve time without it, and a ``calibrate`` call builds it once.
 MAP_MODE, MAP_WORKERS = "serial", 1
@@ -171,6 +174,11 @@ def solve_nonlinear(problem: CalibrationProblem, base_idx: np.ndarray, x0: np.nd
     x = np.asarray(sol["x"]).ravel()[:nx]
     at_bound = [int(i) for i in np.flatnonzero(np.abs(x) >= bound * (1 - 1e-6))]
     status = str(stats.get("return_status", "unknown"))
+    if status in STOPPED:
+        # No iterate to hand over: Ctrl-C inside CasADi's callbacks ends IPOPT so (the CLI then
+        # reports the interrupt), as does any other exception inside them.
+        raise FitRefused(f"{problem.meas.source}: the nonlinear solve was stopped inside CasADi ({status}); "
+                         "no model written", 3)
     log.info("IPOPT: %s after %d iterations, %.3f s", status, stats.get("iter_count", -1), seconds)
     return NonlinearOutcome(x=x, status=status, success=bool(stats.get("success", False)),
                             iterations=int(stats.get("iter_count", -1)), seconds=seconds, at_bound=at_bound)

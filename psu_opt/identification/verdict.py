@@ -54,11 +54,7 @@ def check_readings(pr: CalibrationProblem) -> None:
         return
     Y, mask = pr.Y, pr.mask
     dist = np.linalg.norm(Y - pts, axis=2)[mask]
-    if np.median(dist) > FAR_MM:
-        ratio = np.median(np.linalg.norm(Y, axis=2)[mask] / np.linalg.norm(pts, axis=2)[mask])
-        if 5e-4 < ratio < 2e-3:
-            raise InputError(f"{pr.meas.source}: the readings look like metres, not millimetres: their distance from "
-                             f"the tracker is {ratio:.2g} of what the set-up predicts (median); give x_mm, y_mm, z_mm in mm")
+    check_millimetres(pr.meas.source, Y, pts, mask)
     _check_single_readings(pr, np.linalg.norm(Y - pts, axis=2), mask)
     for p in range(pr.meas.n_poses):
         present = np.flatnonzero(mask[p])
@@ -81,6 +77,19 @@ def check_readings(pr: CalibrationProblem) -> None:
                          "millimetres: these are not readings of this set-up (check the tracker registration, "
                          "psu-opt register, the targets and the columns)")
     _check_motion(pr, pts)
+
+
+def check_millimetres(source: str, Y: np.ndarray, pts: np.ndarray, mask: np.ndarray) -> None:
+    """Raise :class:`InputError` when (P, T, 3) readings ``Y`` look like metres: about 1/1000 of the
+    distance from the tracker that the predictions ``pts`` have (``mask`` (P, T): present readings).
+    ``calibrate`` and ``validate`` both ask it."""
+    dist = np.linalg.norm(Y - pts, axis=2)[mask]
+    if not np.all(np.isfinite(pts[mask])) or not np.median(dist) > FAR_MM:
+        return
+    ratio = np.median(np.linalg.norm(Y, axis=2)[mask] / np.linalg.norm(pts, axis=2)[mask])
+    if 5e-4 < ratio < 2e-3:
+        raise InputError(f"{source}: the readings look like metres, not millimetres: their distance from "
+                         f"the tracker is {ratio:.2g} of what the set-up predicts (median); give x_mm, y_mm, z_mm in mm")
 
 
 def _check_motion(pr: CalibrationProblem, pts: np.ndarray) -> None:
