@@ -56,6 +56,7 @@ def _cmd_compensate(args) -> None:
     labels = [f"{table.where(k)}" for k in range(len(table))]
     d = commands(model, np.radians(angles_deg), labels, allow_outside_workspace=args.allow_outside_workspace)
     rows = [tuple(a) + tuple(x) for a, x in zip(angles_deg, d)]
+    _unless_interrupted(args)
     write_csv_atomic(args.out, ANGLE_COLUMNS + JOINT_COLUMNS, rows)
     if not model.is_nominal:
         delta = np.abs(d - model.kinematics.inverse_angles(np.radians(angles_deg), labels))
@@ -77,6 +78,7 @@ def _cmd_predict(args) -> None:
     labels = [f"{table.where(k)}" for k in range(len(table))]
     angles_deg = predict_angles_deg(model, d, labels)
     rows = [tuple(x) + tuple(a) for x, a in zip(d, angles_deg)]
+    _unless_interrupted(args)
     write_csv_atomic(args.out, JOINT_COLUMNS + ANGLE_COLUMNS, rows)
     from psu_opt.compensation import outside_workspace
 
@@ -112,11 +114,13 @@ def _cmd_calibrate(args) -> None:
     if not verdict.converged and not args.accept_unconverged:
         raise FitRefused(f"{args.data}: the fit did not converge ({result.solver.status}); no model written "
                          "(--accept-unconverged writes it anyway, marked as not converged)", 3)
+    _unless_interrupted(args)
     result.model.save(args.out)
     print(f"wrote calibrated model to {args.out}" + ("" if verdict.converged else " (NOT CONVERGED)"))
     if args.report:
         from psu_opt.experiments.calibration_report import write_calibration_report
 
+        _unless_interrupted(args)
         write_calibration_report(args.report, result, meas, args)
         print(f"wrote report to {Path(args.report) / 'report.md'}")
     if args.strict and verdict.warnings:
@@ -148,6 +152,7 @@ def _cmd_simulate(args) -> None:
     rng = np.random.default_rng(args.seed)
     meas = simulate(config, d, cat.vector(errors), rng, kind=args.kind, noise_std_mm=args.noise_mm,
                     source=str(args.poses), labels=labels)
+    _unless_interrupted(args)
     write_measurements(args.out, meas, config.tracker.target_names)
     print(f"wrote {meas.n_readings} {args.kind} readings at {meas.n_poses} poses to {args.out} "
           f"(seed {args.seed}, {len(errors)} given errors)")
@@ -171,6 +176,7 @@ def _cmd_validate(args) -> None:
     if args.report:
         from psu_opt.experiments.validation_report import write_validation_report
 
+        _unless_interrupted(args)
         write_validation_report(args.report, val, model, args)
         print(f"wrote report to {Path(args.report) / 'report.md'}")
     if args.strict and val.warnings:
@@ -207,6 +213,7 @@ def _cmd_export(args) -> None:
         raise InputError(f"--max-deviation-deg: expected a positive number, got {args.max_deviation_deg}")
     model = load_model(args.model)
     export = export_grid(model) if args.format == "grid" else export_model(model)
+    _unless_interrupted(args)
     write_text_atomic(args.out, export_text(export, "yaml" if args.format == "yaml" else "json"))
     dev = export["max_deviation_deg"]
     what = "grid of command corrections" if args.format == "grid" else "effective geometry"
@@ -237,6 +244,7 @@ def _cmd_example(args) -> None:
                          f"files ({', '.join(EXAMPLE_FILES)})")
     check_outputs({}, {f"DIR/{n}": target / n for n in EXAMPLE_FILES})
     data = files("psu_opt") / "data"
+    _unless_interrupted(args)
     for name in EXAMPLE_FILES:
         write_text_atomic(target / name, (data / name).read_text(encoding="utf-8"))
     print(f"wrote {', '.join(EXAMPLE_FILES)} to {target}; try: cd {target} && psu-opt simulate paper_3psu_s.yaml "
@@ -283,6 +291,7 @@ def _cmd_register(args) -> None:
     names, base, readings = read_base_point_readings(args.readings, config)
     fit = fit_registration(base, readings, config.tracker.noise_std_mm, names)
     out = registered_config(config, fit)
+    _unless_interrupted(args)
     write_text_atomic(args.out, f"# registration fitted by psu-opt register from {args.readings}\n"
                       + yaml.safe_dump(config_to_dict(out), sort_keys=False))
     for line in fit_lines(fit, config.tracker.noise_std_mm):
@@ -337,6 +346,7 @@ def _cmd_plan(args) -> None:
     rows = kept + [tuple(a) + tuple(x) for a, x in zip(angles_deg_for_output(plan.angles_rad), plan.d_mm)]
     record = {**plan.sidecar(), "config": str(args.config or args.from_model), "seed": args.seed,
               "poses_file": str(args.out), "fixed_file": args.fixed}
+    _unless_interrupted(args)
     write_csv_atomic(args.out, ANGLE_COLUMNS + JOINT_COLUMNS, rows)
     write_text_atomic(sidecar, json.dumps(plain_data(record, nonfinite_as_text=True), indent=2) + "\n")
     better = float(np.mean(plan.value > plan.random_values))
@@ -609,8 +619,9 @@ def main(argv: list[str] | None = None) -> int:
 def _sigint_recorded(seen: list[int]):
     """Ctrl-C raises KeyboardInterrupt as usual, and is also recorded in ``seen``: CasADi catches
     the exception inside a solve and raises another, or stops IPOPT as if the user asked."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        yield  # not the process's own Ctrl-C (a host program's, or ignored as in a background job)
         return
 
     def handler(signum, frame):
@@ -645,8 +656,16 @@ class _WithoutCasadiInterrupt:
         return getattr(self._stream, name)
 
 
+def _unless_interrupted(args) -> None:
+    """Before an output is written: a Ctrl-C that CasADi caught and turned into a failed solve or
+    pose, which the command then went past, still stops it."""
+    if getattr(args, "interrupted", None):
+        raise KeyboardInterrupt
+
+
 def _main(argv: list[str] | None, interrupted: list[int]) -> int:
     args = build_parser().parse_args(argv)
+    args.interrupted = interrupted
     if getattr(args, "seed", 0) < 0:
         print(f"psu-opt {args.command}: error: --seed: expected a non-negative integer, got {args.seed}", file=sys.stderr)
         return 2

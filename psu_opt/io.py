@@ -258,10 +258,10 @@ def _output_path(path: str | Path, what: str = "--out") -> Path:
     if not text.strip() or text.strip() in (".", "..") or text.endswith(("/", "\\")):
         raise InputError(f"{what}: expected a file name, got {text!r}")
     p = Path(path)
+    _check_name_lengths(p, what)  # first: asking about a name too long is an OSError
     if p.exists() and not p.is_file():
         kind = "a directory" if p.is_dir() else "not a regular file (a device or a FIFO?)"
         raise InputError(f"{p}: {kind}; give a file name to write")
-    _check_name_lengths(p, what)
     return p
 
 
@@ -330,6 +330,7 @@ def _check_output_directory(d: Path, what: str) -> None:
     text = str(d)
     if not text.strip() or text.strip().rstrip("/") in (".", "..", ""):
         raise InputError(f"{what}: expected a directory name other than {text!r}")
+    _check_name_lengths(d, what)
     if os.path.islink(d):
         raise InputError(f"{d}: a symbolic link; {what} is replaced whole, so give the directory itself "
                          f"({os.path.realpath(d)}) or another {what}")
@@ -337,7 +338,6 @@ def _check_output_directory(d: Path, what: str) -> None:
         raise InputError(f"{d}: exists and is not a directory; give another {what}")
     if d.is_dir() and any(d.iterdir()) and not (d / OUTPUT_MARKER).exists():
         raise InputError(f"{d}: a non-empty directory that psu-opt did not write; give another {what}")
-    _check_name_lengths(d, what)
 
 
 def check_outputs(inputs: dict[str, str | Path | None], files: dict[str, str | Path | None] | None = None,

@@ -21,6 +21,7 @@ from hypothesis import strategies as st
 
 from psu_opt.cli import main
 from tests.conftest import PAPER_CONFIG, ROOT
+from tests.test_cli_safety import LINKS, ROLES, output_over_input
 
 TARGETS = (ROOT / "experiments" / "targets_12.csv").read_text()
 CONFIG = yaml.safe_load(PAPER_CONFIG.read_text())
@@ -183,6 +184,15 @@ def _run_experiment(path, value):
                        report=True)
 
 
+def _output_over_input(command_role, kind):
+    """Any writing command with its output naming any of its inputs (as given, or through a
+    symbolic or hard link): refused in one line, every input unchanged, nothing written."""
+    with tempfile.TemporaryDirectory() as tmp:
+        code, err = output_over_input(Path(tmp), *command_role, kind)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "is the same file as the" in lines[0], (command_role, kind, err)
+
+
 def _csv(rows: int, cols: int) -> tuple:
     """Strategies of a CSV mutation: the row, the column, the new cell, or dropping the row."""
     return st.integers(0, rows), st.integers(0, cols), CELLS, st.booleans()
@@ -207,3 +217,5 @@ test_mutated_experiment_file, test_deep_mutated_experiment_file = _quick_and_dee
                                                                                   10, 300)
 test_mutated_limits_for_plan, test_deep_mutated_limits_for_plan = _quick_and_deep(_plan_limits, (PATHS, VALUES), 8, 300)
 test_mutated_mixed_csv, test_deep_mutated_mixed_csv = _quick_and_deep(_calibrate_mixed, _csv(40, 11), 8, 300)
+test_output_over_input, test_deep_output_over_input = _quick_and_deep(
+    _output_over_input, (st.sampled_from(ROLES), st.sampled_from(LINKS)), 10, 300)

@@ -56,6 +56,8 @@ PRIOR_EVIDENCE_NATS = 0.5
 PRIOR_PASSES = 3
 #: Poorly determined parameters the default summary names (the worst first).
 POOR_SHOWN = 3
+#: A linear estimate beyond this many times the bounds is refused before any exact solve.
+LINEAR_FAR = 10.0
 #: The iterated solve stops when the largest scaled step falls below this.
 STEP_TOL = 1e-11
 #: Gauss-Newton also stops when its predicted decrease of the cost, -g.step, is below this
@@ -260,6 +262,13 @@ def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
                           effective_parameters=lin.effective_parameters)
     bias = None
     x = lin.x
+    far = int(np.argmax(np.abs(x))) if len(x) else 0
+    if len(x) and not abs(x[far]) <= LINEAR_FAR * opts.bound_multiple:
+        # Fail fast: from so far out, every exact solve is a slow non-closing one, for nothing.
+        raise InputError(f"{pr.meas.source}: the linear estimate puts {idf.base[far]} at {abs(x[far]):.3g} tolerances, "
+                         f"more than {LINEAR_FAR:g} times the bounds (+/-{opts.bound_multiple:g} tolerances): these "
+                         "readings are no errors of this set-up (another set-up, a wrong registration, or data "
+                         "that do not follow the poses); no model written")
     if method != "linear":
         x, ev = _closing_start(pr, base, x, ev0)
     if method == "linear":

@@ -37,6 +37,8 @@ GROSS_FACTOR = 20.0
 FAR_DEG = 5.0
 #: Readings whose spread over the poses is below this share of the predicted one do not move.
 STILL_SHARE = 0.1
+#: ... where the predicted spread is at least this many noise sigmas.
+STILL_NOISE = 100.0
 
 
 def check_readings(pr: CalibrationProblem) -> None:
@@ -103,7 +105,7 @@ def _check_motion(pr: CalibrationProblem, pts: np.ndarray) -> None:
             continue
         seen.append(np.sqrt(np.mean(np.sum((Y[rows, t] - Y[rows, t].mean(axis=0)) ** 2, axis=1))))
         moved.append(np.sqrt(np.mean(np.sum((pts[rows, t] - pts[rows, t].mean(axis=0)) ** 2, axis=1))))
-    if moved and max(moved) > FAR_MM and max(s / m for s, m in zip(seen, moved) if m > 0) < STILL_SHARE:
+    if moved and min(moved) > STILL_NOISE * pr.sigma and max(s / m for s, m in zip(seen, moved)) < STILL_SHARE:
         raise InputError(f"{pr.meas.source}: the readings hardly move between poses ({max(seen):.3g} mm RMS about "
                          f"their mean at most), while the set-up moves the targets by {max(moved):.4g} mm RMS: one "
                          "reading repeated is no measurement of these poses")
