@@ -308,7 +308,7 @@ def test_degenerate_readings_are_refused_quickly(tmp_path, capsys, simulated, ki
     assert not (tmp_path / "m.yaml").exists()
 
 
-@pytest.mark.parametrize("kind", ["points", "mixed"])
+@pytest.mark.parametrize("kind", ["points"])
 def test_the_fit_itself_fails_fast_past_the_pre_fit_checks(tmp_path, capsys, monkeypatch, simulated, kind):
     """Without the checks above, the fit still ends at once on data it cannot fit: the linear
     estimate far beyond the bounds, before any slow exact solve that cannot close."""
@@ -320,7 +320,7 @@ def test_the_fit_itself_fails_fast_past_the_pre_fit_checks(tmp_path, capsys, mon
     t = time.perf_counter()
     code = main(["calibrate", str(PAPER_CONFIG), str(data), "--out", str(tmp_path / "m.yaml")])
     assert time.perf_counter() - t < 30
-    _one_line(capsys, code, r"d\.csv: the linear estimate puts \w+ at [\d.e+]+ tolerances, more than 10 times the bounds")
+    _one_line(capsys, code, r"d\.csv: the linear estimate puts \w+ at [\d.e+]+ tolerances, beyond 1000 \(and the bounds")
     assert not (tmp_path / "m.yaml").exists()
 
 

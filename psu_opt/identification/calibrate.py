@@ -56,8 +56,9 @@ PRIOR_EVIDENCE_NATS = 0.5
 PRIOR_PASSES = 3
 #: Poorly determined parameters the default summary names (the worst first).
 POOR_SHOWN = 3
-#: A linear estimate beyond this many times the bounds is refused before any exact solve.
-LINEAR_FAR = 10.0
+#: A linear estimate beyond this many tolerances (or 10 times the bounds, if more) is refused
+#: before any exact solve: errors of a set-up are a few tolerances, data that fit no set-up thousands.
+LINEAR_FAR = 1000.0
 #: The iterated solve stops when the largest scaled step falls below this.
 STEP_TOL = 1e-11
 #: Gauss-Newton also stops when its predicted decrease of the cost, -g.step, is below this
@@ -263,12 +264,13 @@ def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
     bias = None
     x = lin.x
     far = int(np.argmax(np.abs(x))) if len(x) else 0
-    if len(x) and not abs(x[far]) <= LINEAR_FAR * opts.bound_multiple:
+    limit = max(LINEAR_FAR, 10 * opts.bound_multiple)
+    if len(x) and not abs(x[far]) <= limit:
         # Fail fast: from so far out, every exact solve is a slow non-closing one, for nothing.
         raise InputError(f"{pr.meas.source}: the linear estimate puts {idf.base[far]} at {abs(x[far]):.3g} tolerances, "
-                         f"more than {LINEAR_FAR:g} times the bounds (+/-{opts.bound_multiple:g} tolerances): these "
-                         "readings are no errors of this set-up (another set-up, a wrong registration, or data "
-                         "that do not follow the poses); no model written")
+                         f"beyond {limit:g} (and the bounds, +/-{opts.bound_multiple:g}): these readings are no errors "
+                         "of this set-up (another set-up, a wrong registration, or data that do not follow the "
+                         "poses); no model written")
     if method != "linear":
         x, ev = _closing_start(pr, base, x, ev0)
     if method == "linear":
