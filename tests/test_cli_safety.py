@@ -386,9 +386,13 @@ def _robust_config(tmp_path) -> Path:
     return cfg
 
 
-def _interrupted(done: subprocess.CompletedProcess | tuple[int, str]) -> None:
+def _interrupted(done: subprocess.CompletedProcess | tuple[int, str], by_signal: bool = False) -> None:
+    """Exit 130 and one line. ``by_signal``: or ended by SIGINT after that line, which a shell shows
+    as 130 too; Python ends a process so once a KeyboardInterrupt passed through C code during an
+    import (casadi's), however it was then handled."""
     code, err = (done.returncode, done.stderr) if isinstance(done, subprocess.CompletedProcess) else done
-    assert code == 130 and err.splitlines() == ["psu-opt: interrupted"], (code, err)
+    assert code in ((130, -signal.SIGINT) if by_signal else (130,)), (code, err)
+    assert err.splitlines() == ["psu-opt: interrupted"], (code, err)
 
 
 def _env():
@@ -436,5 +440,5 @@ def test_ctrl_c_at_any_moment_of_a_calibrate_is_one_line_and_130(tmp_path, simul
         pytest.skip(f"the calibration was done within {delay} s")
     child.send_signal(signal.SIGINT)
     _, err = child.communicate(timeout=120)
-    _interrupted((child.returncode, err))
+    _interrupted((child.returncode, err), by_signal=True)
     assert not out.exists()
