@@ -13,16 +13,27 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import argparse  # noqa: E402
-import contextlib  # noqa: E402
-import logging  # noqa: E402
 import sys  # noqa: E402
-from pathlib import Path  # noqa: E402
 
-import numpy as np  # noqa: E402
+#: What an interrupted command prints, and its exit status (128 + SIGINT).
+INTERRUPTED, INTERRUPTED_STATUS = "psu-opt: interrupted", 130
 
-from psu_opt import __version__  # noqa: E402
-from psu_opt.exceptions import FitRefused, InputError  # noqa: E402
+# Ctrl-C while these load (NumPy takes a while) is an interrupt like any other: one line, 130.
+try:
+    import argparse  # noqa: E402
+    import contextlib  # noqa: E402
+    import logging  # noqa: E402
+    import signal  # noqa: E402
+    import threading  # noqa: E402
+    from pathlib import Path  # noqa: E402
+
+    import numpy as np  # noqa: E402
+
+    from psu_opt import __version__  # noqa: E402
+    from psu_opt.exceptions import FitRefused, InputError  # noqa: E402
+except KeyboardInterrupt:
+    print(INTERRUPTED, file=sys.stderr)
+    raise SystemExit(INTERRUPTED_STATUS) from None
 
 ANGLE_COLUMNS = ("psi_deg", "theta_deg", "phi_deg")
 JOINT_COLUMNS = ("d1_mm", "d2_mm", "d3_mm")
@@ -35,15 +46,17 @@ class _Parser(argparse.ArgumentParser):
 
 def _cmd_compensate(args) -> None:
     from psu_opt.compensation import commands
-    from psu_opt.io import read_table, write_csv_atomic
+    from psu_opt.io import check_outputs, read_table, write_csv_atomic
     from psu_opt.model import load_model
 
+    check_outputs({"MODEL": args.model, "TARGETS": args.targets}, {"--out": args.out})
     model = load_model(args.model)
     table = read_table(args.targets, numeric=ANGLE_COLUMNS)
     angles_deg = table.matrix(ANGLE_COLUMNS)
     labels = [f"{table.where(k)}" for k in range(len(table))]
     d = commands(model, np.radians(angles_deg), labels, allow_outside_workspace=args.allow_outside_workspace)
     rows = [tuple(a) + tuple(x) for a, x in zip(angles_deg, d)]
+    _unless_interrupted(args)
     write_csv_atomic(args.out, ANGLE_COLUMNS + JOINT_COLUMNS, rows)
     if not model.is_nominal:
         delta = np.abs(d - model.kinematics.inverse_angles(np.radians(angles_deg), labels))
@@ -55,15 +68,17 @@ def _cmd_compensate(args) -> None:
 
 def _cmd_predict(args) -> None:
     from psu_opt.compensation import predict_angles_deg
-    from psu_opt.io import read_table, write_csv_atomic
+    from psu_opt.io import check_outputs, read_table, write_csv_atomic
     from psu_opt.model import load_model
 
+    check_outputs({"MODEL": args.model, "JOINTS": args.joints}, {"--out": args.out})
     model = load_model(args.model)
     table = read_table(args.joints, numeric=JOINT_COLUMNS, optional=ANGLE_COLUMNS)
     d = table.matrix(JOINT_COLUMNS)
     labels = [f"{table.where(k)}" for k in range(len(table))]
     angles_deg = predict_angles_deg(model, d, labels)
     rows = [tuple(x) + tuple(a) for x, a in zip(d, angles_deg)]
+    _unless_interrupted(args)
     write_csv_atomic(args.out, JOINT_COLUMNS + ANGLE_COLUMNS, rows)
     from psu_opt.compensation import outside_workspace
 
@@ -86,8 +101,10 @@ def _cmd_predict(args) -> None:
 def _cmd_calibrate(args) -> None:
     from psu_opt.config import load_config
     from psu_opt.identification import identify
+    from psu_opt.io import check_outputs
     from psu_opt.measurement import read_measurements
 
+    check_outputs({"CONFIG": args.config, "DATA": args.data}, {"--out": args.out}, {"--report": args.report})
     config = load_config(args.config)
     meas = read_measurements(args.data, config)
     result = identify(config, meas, method=args.method, reject=not args.keep_all_readings)
@@ -97,11 +114,13 @@ def _cmd_calibrate(args) -> None:
     if not verdict.converged and not args.accept_unconverged:
         raise FitRefused(f"{args.data}: the fit did not converge ({result.solver.status}); no model written "
                          "(--accept-unconverged writes it anyway, marked as not converged)", 3)
+    _unless_interrupted(args)
     result.model.save(args.out)
     print(f"wrote calibrated model to {args.out}" + ("" if verdict.converged else " (NOT CONVERGED)"))
     if args.report:
         from psu_opt.experiments.calibration_report import write_calibration_report
 
+        _unless_interrupted(args)
         write_calibration_report(args.report, result, meas, args)
         print(f"wrote report to {Path(args.report) / 'report.md'}")
     if args.strict and verdict.warnings:
@@ -110,11 +129,16 @@ def _cmd_calibrate(args) -> None:
 
 
 def _cmd_simulate(args) -> None:
-    from psu_opt.config import load_config
+    from psu_opt.config import checked_noise_std_mm, load_config
     from psu_opt.errors.catalog import build_catalog, check_simulated, load_errors
     from psu_opt.kinematics import nominal_model
+    from psu_opt.io import check_outputs
     from psu_opt.measurement import simulate, write_measurements
 
+    check_outputs({"CONFIG": args.config, "POSES": args.poses, "--errors": args.errors}, {"--out": args.out})
+    if args.noise_mm is not None and args.noise_mm != 0:
+        # 0 is noise-free data; any other sigma is held to the config's own range.
+        checked_noise_std_mm(args.noise_mm, "simulate", "--noise-mm")
     config = load_config(args.config)
     cat = build_catalog(config)
     errors = load_errors(args.errors, cat)
@@ -126,11 +150,10 @@ def _cmd_simulate(args) -> None:
     else:
         d = nominal_model(config.geometry, config.workspace).inverse_angles(
             np.radians(table.matrix(ANGLE_COLUMNS)), labels)
-    if args.noise_mm is not None and not (args.noise_mm >= 0 and np.isfinite(args.noise_mm)):
-        raise InputError(f"--noise-mm: expected a non-negative number, got {args.noise_mm}")
     rng = np.random.default_rng(args.seed)
     meas = simulate(config, d, cat.vector(errors), rng, kind=args.kind, noise_std_mm=args.noise_mm,
                     source=str(args.poses), labels=labels)
+    _unless_interrupted(args)
     write_measurements(args.out, meas, config.tracker.target_names)
     from psu_opt.identification.records import readings_of
 
@@ -140,10 +163,13 @@ def _cmd_simulate(args) -> None:
 
 def _cmd_validate(args) -> None:
     from psu_opt.config import load_config
+    from psu_opt.io import check_outputs
     from psu_opt.measurement import read_measurements
     from psu_opt.model import load_model
     from psu_opt.validation import validate
 
+    check_outputs({"MODEL": args.model, "DATA": args.data, "--registration": args.registration}, {},
+                  {"--report": args.report})
     model = load_model(args.model)
     meas = read_measurements(args.data, model.config)
     station = load_config(args.registration).tracker.registration if args.registration else None
@@ -153,6 +179,7 @@ def _cmd_validate(args) -> None:
     if args.report:
         from psu_opt.experiments.validation_report import write_validation_report
 
+        _unless_interrupted(args)
         write_validation_report(args.report, val, model, args)
         print(f"wrote report to {Path(args.report) / 'report.md'}")
     if args.strict and val.warnings:
@@ -189,13 +216,15 @@ def validation_lines(val, what: str, verbose: bool = False) -> list[str]:
 
 def _cmd_export(args) -> None:
     from psu_opt.export import export_grid, export_model, export_text
-    from psu_opt.io import write_text_atomic
+    from psu_opt.io import check_outputs, write_text_atomic
     from psu_opt.model import load_model
 
+    check_outputs({"MODEL": args.model}, {"--out": args.out})
     if not (args.max_deviation_deg > 0 and np.isfinite(args.max_deviation_deg)):
         raise InputError(f"--max-deviation-deg: expected a positive number, got {args.max_deviation_deg}")
     model = load_model(args.model)
     export = export_grid(model) if args.format == "grid" else export_model(model)
+    _unless_interrupted(args)
     write_text_atomic(args.out, export_text(export, "yaml" if args.format == "yaml" else "json"))
     dev = export["max_deviation_deg"]
     what = "grid of command corrections" if args.format == "grid" else "effective geometry"
@@ -216,14 +245,17 @@ EXAMPLE_FILES = ("paper_3psu_s.yaml", "poses_54.csv", "targets_12.csv", "table5_
 def _cmd_example(args) -> None:
     from importlib.resources import files
 
-    from psu_opt.io import write_text_atomic
+    from psu_opt.io import check_outputs, write_text_atomic
 
     target = Path(args.dir)
-    clash = [n for n in EXAMPLE_FILES if (target / n).exists()]
+    # Any entry at all, a dangling symbolic link too: it is the user's, and is not replaced.
+    clash = [n for n in EXAMPLE_FILES if os.path.lexists(target / n)]
     if clash:
         raise InputError(f"{target / clash[0]}: exists; psu-opt example writes into a directory without these "
                          f"files ({', '.join(EXAMPLE_FILES)})")
+    check_outputs({}, {f"DIR/{n}": target / n for n in EXAMPLE_FILES})
     data = files("psu_opt") / "data"
+    _unless_interrupted(args)
     for name in EXAMPLE_FILES:
         write_text_atomic(target / name, (data / name).read_text(encoding="utf-8"))
     print(f"wrote {', '.join(EXAMPLE_FILES)} to {target}; try: cd {target} && psu-opt simulate paper_3psu_s.yaml "
@@ -272,13 +304,15 @@ def _cmd_register(args) -> None:
     import yaml
 
     from psu_opt.config import config_to_dict, load_config
-    from psu_opt.io import write_text_atomic
+    from psu_opt.io import check_outputs, write_text_atomic
     from psu_opt.registration import fit_lines, fit_registration, read_base_point_readings, registered_config
 
+    check_outputs({"CONFIG": args.config, "READINGS": args.readings}, {"--out": args.out})
     config = load_config(args.config)
     names, base, readings = read_base_point_readings(args.readings, config)
     fit = fit_registration(base, readings, config.tracker.noise_std_mm, names)
     out = registered_config(config, fit)
+    _unless_interrupted(args)
     write_text_atomic(args.out, f"# registration fitted by psu-opt register from {args.readings}\n"
                       + yaml.safe_dump(config_to_dict(out), sort_keys=False))
     for line in fit_lines(fit, config.tracker.noise_std_mm):
@@ -303,11 +337,14 @@ def _cmd_plan(args) -> None:
     from psu_opt.config import load_config
     from psu_opt.design import PLAN_STEPS, plan_poses
     from psu_opt.design.criteria import percent_at_least
-    from psu_opt.io import plain_data, write_csv_atomic, write_text_atomic
+    from psu_opt.io import check_outputs, plain_data, write_csv_atomic, write_text_atomic
     from psu_opt.kinematics.rotation import angles_deg_for_output
 
     if args.poses < 1:
         raise InputError(f"--poses: expected a positive number of poses, got {args.poses}")
+    sidecar = plan_sidecar_path(args.out)
+    check_outputs({"CONFIG": args.config, "--from-model": args.from_model, "--fixed": args.fixed},
+                  {"--out": args.out, "the certificate OUT.json": sidecar})
     model = None
     if args.from_model is not None:
         from psu_opt.model import load_model
@@ -321,15 +358,16 @@ def _cmd_plan(args) -> None:
         raise InputError("plan: give a CONFIG, or a calibrated model with --from-model")
     else:
         config = load_config(args.config)
+    _check_plan_size(config, args.candidates)
     fixed, kept = (None, []) if args.fixed is None else _fixed_poses(args.fixed, config, model)
     with _progress(len(PLAN_STEPS), "planning", args.quiet) as step:
         plan = plan_poses(config, args.poses, args.criterion, np.random.default_rng(args.seed), args.candidates,
                           progress=step, model=model, fixed=fixed)
     # The kept poses exactly as read, then the new ones.
     rows = kept + [tuple(a) + tuple(x) for a, x in zip(angles_deg_for_output(plan.angles_rad), plan.d_mm)]
-    sidecar = plan_sidecar_path(args.out)
     record = {**plan.sidecar(), "config": str(args.config or args.from_model), "seed": args.seed,
               "poses_file": str(args.out), "fixed_file": args.fixed}
+    _unless_interrupted(args)
     write_csv_atomic(args.out, ANGLE_COLUMNS + JOINT_COLUMNS, rows)
     write_text_atomic(sidecar, json.dumps(plain_data(record, nonfinite_as_text=True), indent=2) + "\n")
     better = float(np.mean(plan.value > plan.random_values))
@@ -353,6 +391,35 @@ def _cmd_plan(args) -> None:
           "for the median random set")
     print(f"wrote {len(rows)} poses to {args.out}" + (f" ({nf} kept, then {args.poses} new)" if nf else "")
           + f" and the certificate to {sidecar}")
+
+
+#: Share of this machine's memory that one plan may ask for.
+PLAN_MEMORY_SHARE = 0.5
+
+
+def _check_plan_size(config, candidates: int) -> None:
+    """Refuse, before any work, more candidates than memory holds: the design keeps an r x r
+    information block per candidate (r parameters of the set) and its Jacobian rows, several times
+    over, and draws four times as many poses as it keeps."""
+    from psu_opt.errors.catalog import build_catalog
+
+    if candidates < 1:
+        raise InputError(f"--candidates: expected a positive number of candidates, got {candidates}")
+    r = len(build_catalog(config).subset(config.identification.parameters)) + 6  # and the registration
+    per_candidate = 8 * 2 * (r * r + 3 * len(config.tracker.target_names) * r + 4 * 3 * 3)
+    memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    most = int(PLAN_MEMORY_SHARE * memory // per_candidate)
+    if candidates > most:
+        raise InputError(f"--candidates: {candidates} candidates need about {_size(candidates * per_candidate)} for "
+                         f"the design ({_size(per_candidate)} each for {r} parameters), more than "
+                         f"{PLAN_MEMORY_SHARE:.0%} of this machine's {_size(memory)}: at most {most} here")
+
+
+def _size(n_bytes: float) -> str:
+    for unit in ("bytes", "KB", "MB", "GB", "TB", "PB"):
+        if n_bytes < 1000 or unit == "PB":
+            return f"{n_bytes:.3g} {unit}"
+        n_bytes /= 1000
 
 
 def _fixed_poses(path, config, model):
@@ -572,7 +639,76 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; its exit status. Ctrl-C anywhere, inside CasADi and IPOPT too, is one line
+    and status 130."""
+    interrupted: list[int] = []
+    try:
+        with _sigint_recorded(interrupted), contextlib.redirect_stderr(_WithoutCasadiInterrupt(sys.stderr)):
+            status = _main(argv, interrupted)
+    except KeyboardInterrupt:
+        status = INTERRUPTED_STATUS
+    except (RuntimeError, SystemError):
+        # CasADi turns a KeyboardInterrupt raised inside its callbacks into one of these.
+        if not interrupted:
+            raise
+        status = INTERRUPTED_STATUS
+    if interrupted or status == INTERRUPTED_STATUS:
+        print(INTERRUPTED, file=sys.stderr)
+        return INTERRUPTED_STATUS
+    return status
+
+
+@contextlib.contextmanager
+def _sigint_recorded(seen: list[int]):
+    """Ctrl-C raises KeyboardInterrupt as usual, and is also recorded in ``seen``: CasADi catches
+    the exception inside a solve and raises another, or stops IPOPT as if the user asked."""
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        yield  # not the process's own Ctrl-C (a host program's, or ignored as in a background job)
+        return
+
+    def handler(signum, frame):
+        seen.append(signum)
+        signal.default_int_handler(signum, frame)
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+class _WithoutCasadiInterrupt:
+    """``sys.stderr`` less CasADi's own warning about a Ctrl-C it caught (the command says it once)."""
+
+    def __init__(self, stream):
+        self._stream = stream
+        self._held = ""  # CasADi writes its warnings in pieces: a line of its is held until it ends
+
+    def write(self, text: str) -> int:
+        if not self._held and not text.startswith("CasADi - "):
+            return self._stream.write(text)
+        self._held += text
+        while "\n" in self._held:
+            line, _, self._held = self._held.partition("\n")
+            if "KeyboardInterruptException" not in line:
+                self._stream.write(line + "\n")
+        return len(text)
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+def _unless_interrupted(args) -> None:
+    """Before an output is written: a Ctrl-C that CasADi caught and turned into a failed solve or
+    pose, which the command then went past, still stops it."""
+    if getattr(args, "interrupted", None):
+        raise KeyboardInterrupt
+
+
+def _main(argv: list[str] | None, interrupted: list[int]) -> int:
     args = build_parser().parse_args(argv)
+    args.interrupted = interrupted
     if getattr(args, "seed", 0) < 0:
         print(f"psu-opt {args.command}: error: --seed: expected a non-negative integer, got {args.seed}", file=sys.stderr)
         return 2
@@ -584,15 +720,11 @@ def main(argv: list[str] | None = None) -> int:
 
         with threadpool_limits(limits=1):
             args.func(args)
-    except InputError as exc:
+    except (InputError, FitRefused) as exc:
+        if interrupted:  # a solve cut short by Ctrl-C, reported as a failure
+            return INTERRUPTED_STATUS
         print(f"psu-opt: error: {exc}", file=sys.stderr)
-        return 2
-    except FitRefused as exc:
-        print(f"psu-opt: error: {exc}", file=sys.stderr)
-        return exc.exit_status
-    except KeyboardInterrupt:
-        print("psu-opt: interrupted", file=sys.stderr)
-        return 130
+        return exc.exit_status if isinstance(exc, FitRefused) else 2
     except BrokenPipeError:
         # The reader went away (`psu-opt errors | head`): stop quietly, as other tools do.
         sys.stdout = open(os.devnull, "w")

@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 
 from psu_opt.cli import main
 from tests.conftest import PAPER_CONFIG, ROOT
+from tests.test_cli_safety import LINKS, ROLES, output_over_input
 
 TARGETS = (ROOT / "experiments" / "targets_12.csv").read_text()
 CONFIG = yaml.safe_load(PAPER_CONFIG.read_text())
@@ -360,6 +361,15 @@ def _alias_bomb(kind, path, width, depth, recursive):
         assert "alias" not in line, line
 
 
+def _output_over_input(command_role, kind):
+    """Any writing command with its output naming any of its inputs (as given, or through a
+    symbolic or hard link): refused in one line, every input unchanged, nothing written."""
+    with tempfile.TemporaryDirectory() as tmp:
+        code, err = output_over_input(Path(tmp), *command_role, kind)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "is the same file as the" in lines[0], (command_role, kind, err)
+
+
 def _csv(rows: int, cols: int) -> tuple:
     """Strategies of a CSV mutation: the row, the column, the new cell, or dropping the row."""
     return st.integers(0, rows), st.integers(0, cols), CELLS, st.booleans()
@@ -390,3 +400,5 @@ test_run_stream_attacks, test_deep_run_stream_attacks = _quick_and_deep(_run_att
 test_alias_bomb, test_deep_alias_bomb = _quick_and_deep(
     _alias_bomb, (st.sampled_from(sorted(ALIAS_TARGETS)), PATHS, st.integers(1, 12), st.integers(0, 12), st.booleans()),
     12, 300)
+test_output_over_input, test_deep_output_over_input = _quick_and_deep(
+    _output_over_input, (st.sampled_from(ROLES), st.sampled_from(LINKS)), 10, 300)
