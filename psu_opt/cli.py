@@ -122,7 +122,7 @@ def _cmd_calibrate(args) -> None:
 
         _unless_interrupted(args)
         write_calibration_report(args.report, result, meas, args)
-        print(f"wrote report to {Path(args.report) / 'report.md'}")
+        print(_wrote_report(args.report))
     if args.strict and verdict.warnings:
         raise FitRefused(f"{args.data}: {len(verdict.warnings)} warning(s) under --strict (listed above); "
                          "the model was written", 4)
@@ -181,7 +181,7 @@ def _cmd_validate(args) -> None:
 
         _unless_interrupted(args)
         write_validation_report(args.report, val, model, args)
-        print(f"wrote report to {Path(args.report) / 'report.md'}")
+        print(_wrote_report(args.report))
     if args.strict and val.warnings:
         raise FitRefused(f"{args.data}: {len(val.warnings)} warning(s) under --strict (listed above)", 4)
 
@@ -301,10 +301,8 @@ def _cmd_errors(args) -> None:
 
 
 def _cmd_register(args) -> None:
-    import yaml
-
     from psu_opt.config import config_to_dict, load_config
-    from psu_opt.io import check_outputs, write_text_atomic
+    from psu_opt.io import check_outputs, dump_yaml, write_text_atomic
     from psu_opt.registration import fit_lines, fit_registration, read_base_point_readings, registered_config
 
     check_outputs({"CONFIG": args.config, "READINGS": args.readings}, {"--out": args.out})
@@ -314,7 +312,7 @@ def _cmd_register(args) -> None:
     out = registered_config(config, fit)
     _unless_interrupted(args)
     write_text_atomic(args.out, f"# registration fitted by psu-opt register from {args.readings}\n"
-                      + yaml.safe_dump(config_to_dict(out), sort_keys=False))
+                      + dump_yaml(config_to_dict(out)))
     for line in fit_lines(fit, config.tracker.noise_std_mm):
         print(line)
     print(f"wrote {args.out} (tracker.registration from {len(names)} base points; "
@@ -482,6 +480,11 @@ def _progress(total: int, desc: str, quiet: bool):
         yield step
 
 
+def _wrote_report(folder) -> str:
+    """The line that says where a report went: report.md, and the same as a page for a browser."""
+    return f"wrote report to {Path(folder) / 'report.md'} (open {Path(folder) / 'report.html'} in a browser)"
+
+
 def _cmd_run(args) -> None:
     from psu_opt.experiments import run_experiment
 
@@ -490,7 +493,7 @@ def _cmd_run(args) -> None:
                          workers=args.workers, scheduler=args.scheduler)
     for line in found:
         print(line)
-    print(f"wrote report to {Path(out) / 'report.md'}")
+    print(_wrote_report(out))
 
 
 class _KeepPaths(argparse.HelpFormatter):

@@ -21,11 +21,11 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import yaml
 from scipy.optimize import least_squares
 
 from psu_opt.compensation import commands, predict_rotations
 from psu_opt.exceptions import InputError
+from psu_opt.io import dump_yaml
 from psu_opt.kinematics import geodesic_angle_np
 from psu_opt.kinematics.model import BETA
 from psu_opt.model import ManipulatorModel
@@ -134,7 +134,7 @@ def max_deviation_deg(model: ManipulatorModel, export: dict, n: int = CHECK_POSE
 def export_text(export: dict, fmt: str) -> str:
     if fmt == "json":
         return json.dumps(export, indent=2) + "\n"
-    return yaml.safe_dump(export, sort_keys=False)
+    return dump_yaml(export)
 
 
 # ---- the grid form (psu-opt export --format grid) -----------------------------------------------

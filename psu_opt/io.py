@@ -518,23 +518,6 @@ def _writable_folder(p: Path, what: str) -> None:
         raise InputError(f"{p}: cannot write there ({folder} is not writable); give another {what}")
 
 
-def _check_output_directory(d: Path, what: str) -> None:
-    """What :func:`atomic_directory` would refuse, refused before any work: the name, a file, a
-    symbolic link (replacing it would replace the link, not the folder it names), or a non-empty
-    directory psu-opt did not write."""
-    text = str(d)
-    if not text.strip() or text.strip().rstrip("/") in (".", "..", ""):
-        raise InputError(f"{what}: expected a directory name other than {text!r}")
-    _check_name_lengths(d, what)
-    if os.path.islink(d):
-        raise InputError(f"{d}: a symbolic link; {what} is replaced whole, so give the directory itself "
-                         f"({os.path.realpath(d)}) or another {what}")
-    if d.exists() and not d.is_dir():
-        raise InputError(f"{d}: exists and is not a directory; give another {what}")
-    if d.is_dir() and any(d.iterdir()) and not (d / OUTPUT_MARKER).exists():
-        raise InputError(f"{d}: a non-empty directory that psu-opt did not write; give another {what}")
-
-
 def check_outputs(inputs: dict[str, str | Path | None], files: dict[str, str | Path | None] | None = None,
                   directories: dict[str, str | Path | None] | None = None) -> None:
     """Refuse, before any work and writing nothing, outputs that could not be written whole or would
@@ -553,8 +536,7 @@ def check_outputs(inputs: dict[str, str | Path | None], files: dict[str, str | P
         _output_path(p, what)
         _writable_folder(p, what)
     for what, d in dirs.items():
-        _check_output_directory(d, what)
-        _writable_folder(d, what)
+        check_output_directory(d, force_hint=f"give another {what}", what=what)
     seen: dict[str, Path] = {}
     for what, p in {**outs, **dirs}.items():
         for role, q in given.items():
@@ -711,12 +693,13 @@ def _existing_ancestor(p: Path) -> Path:
     return p
 
 
-def _inside(child: Path, folder: Path) -> bool:
+def _path_within(child: Path, folder: Path) -> bool:
+    """Whether ``child`` is ``folder`` or below it, as paths (no link is followed)."""
     return child == folder or folder in child.parents
 
 
 def check_output_directory(path: str | Path, force: bool = False, force_hint: str = "give --force to replace it, "
-                           "or another --out", inputs: Iterable[str | Path] = ()) -> Path:
+                           "or another --out", inputs: Iterable[str | Path] = (), what: str = "--out") -> Path:
     """``path`` checked as an output directory to replace whole, before any work; the Path.
 
     Refused, each in one line: an empty name, ``.`` or ``..``; a name (or a folder on the way)
@@ -724,14 +707,15 @@ def check_output_directory(path: str | Path, force: bool = False, force_hint: st
     directory is wanted, at ``path`` or on the way to it; a symbolic link; a folder where nothing
     can be written; a non-empty directory psu-opt did not write, unless ``force``; and, forced
     or not, a directory that is, or holds, any of ``inputs`` (literally or through symbolic links),
-    since replacing it would delete what the run reads. Nothing is created.
+    since replacing it would delete what the run reads. Nothing is created. ``what`` names the
+    option in the messages.
     """
     text = str(path)
     if not text.strip() or text.strip() in (".", ".."):
-        raise InputError(f"--out: expected a directory name other than {text!r}")
+        raise InputError(f"{what}: expected a directory name other than {text!r}")
     target = Path(path)
     if target.name in ("", ".", ".."):
-        raise InputError(f"--out: expected a directory name, got {text!r} (it ends in {target.name or '/'!r})")
+        raise InputError(f"{what}: expected a directory name, got {text!r} (it ends in {target.name or '/'!r})")
     anchor = _existing_ancestor(target)
     limit = _name_max(anchor if anchor.is_dir() else anchor.parent)
     for part in Path(os.path.abspath(target)).parts:
@@ -742,27 +726,27 @@ def check_output_directory(path: str | Path, force: bool = False, force_hint: st
         raise InputError(f"{target}: the name is {len(os.fsencode(target.name))} bytes long; psu-opt needs it at "
                          f"most {limit - _NAME_DECORATION} bytes, to keep its temporary folders beside it")
     if target.is_symlink():
-        raise InputError(f"{target}: is a symbolic link; give the directory it points to, or another --out")
+        raise InputError(f"{target}: is a symbolic link; give the directory it points to, or another {what}")
     if os.path.lexists(target) and not target.is_dir():
-        raise InputError(f"{target}: exists and is not a directory; give another --out")
+        raise InputError(f"{target}: exists and is not a directory; give another {what}")
     absolute = Path(os.path.abspath(target))
     # The folder psu-opt writes in: DIR's own, or the nearest one that exists on the way to it.
     where = absolute.parent if anchor == absolute else anchor
     if not where.is_dir():
-        raise InputError(f"{where}: is not a folder, where {target} needs one; give another --out")
+        raise InputError(f"{where}: is not a folder, where {target} needs one; give another {what}")
     if not os.access(where, os.W_OK | os.X_OK):
-        raise InputError(f"{where}: cannot write there (permission denied); give another --out")
+        raise InputError(f"{where}: cannot write there (permission denied); give another {what}")
     if target.is_dir():
         real = Path(os.path.realpath(target))
         for given in inputs:
             for form in (Path(os.path.abspath(given)), Path(os.path.realpath(given))):
-                if _inside(form, absolute) or _inside(form, real):
+                if _path_within(form, absolute) or _path_within(form, real):
                     raise InputError(f"{target}: holds {given}, which this run reads; psu-opt replaces the "
-                                     "directory whole, so give another --out")
+                                     f"directory whole, so give another {what}")
         try:
             empty = not any(target.iterdir())
         except OSError as exc:
-            raise InputError(f"{target}: cannot read the directory ({exc.strerror}); give another --out") from None
+            raise InputError(f"{target}: cannot read the directory ({exc.strerror}); give another {what}") from None
         if not empty and not (target / OUTPUT_MARKER).exists() and not force:
             raise InputError(f"{target}: a non-empty directory that psu-opt did not write; {force_hint}")
     return target

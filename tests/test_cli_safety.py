@@ -131,13 +131,13 @@ def _calibrate(tmp_path, model, report):
 @pytest.mark.parametrize("case,match", [
     ("file", r"exists and is not a directory"),
     ("dot", r"--report: expected a directory name other than"),
-    ("symlinked folder", r"a symbolic link; --report is replaced whole"),
+    ("symlinked folder", r"is a symbolic link; give the directory it points to, or another --report"),
     ("the model itself", r"--report and --out name the same path"),
     ("holds the data", r"--report holds the DATA input"),
     ("holds the model", r"--report holds the --out output"),
     ("user folder", r"a non-empty directory that psu-opt did not write"),
-    ("long name", r"--report: the name '.*' is 300 bytes long; at most 225"),
-    ("under a file", r"is not a directory, so --report cannot be written there"),
+    ("long name", r"the name '.*'\.\.\. is 300 bytes long; the system takes at most 255"),
+    ("under a file", r"is not a folder, where .* needs one; give another --report"),
 ])
 def test_calibrate_report_refused_before_any_work_and_nothing_written(tmp_path, capsys, monkeypatch, case, match):
     monkeypatch.chdir(tmp_path)

@@ -8,7 +8,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from psu_opt import __version__, plots
 from psu_opt.compensation import predict_angles_deg
@@ -17,6 +16,7 @@ from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.identification.calibrate import registration_statement
 from psu_opt.identification.problem import identification_scales
 from psu_opt.identification.records import method_name, readings_of
+from psu_opt.io import dump_yaml
 from psu_opt.measurement import OrientationMeasurements
 from psu_opt.validation import validate
 
@@ -44,7 +44,7 @@ def write_calibration_report(out_dir: str | Path, result, meas, args) -> Path:
                   "method": result.method, "version": __version__,
                   "summary": f"`psu-opt calibrate {args.config} {args.data}`, psu_opt {__version__}; the "
                              "configuration is in `config.yaml`, every figure below also in `results.json`."}
-    return report.write(out_dir, provenance, yaml.safe_dump(config_to_dict(result.config), sort_keys=False),
+    return report.write(out_dir, provenance, dump_yaml(config_to_dict(result.config)),
                         force_hint="give another --report directory")
 
 

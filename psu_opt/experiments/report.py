@@ -9,10 +9,9 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-import yaml
 
 from psu_opt.experiments.html_report import report_html
-from psu_opt.io import atomic_directory, plain_data
+from psu_opt.io import atomic_directory, dump_yaml, plain_data
 
 
 def _jsonable(x: Any) -> Any:
@@ -112,7 +111,7 @@ class Report:
             (tmp / "results.json").write_text(json.dumps(_jsonable(results), indent=2) + "\n")
             (tmp / "config.yaml").write_text(config_text)
             if "experiment" in provenance:
-                (tmp / "experiment.yaml").write_text(yaml.safe_dump(_jsonable(provenance["experiment"]), sort_keys=False))
+                (tmp / "experiment.yaml").write_text(dump_yaml(_jsonable(provenance["experiment"])))
         return out
 
     @staticmethod

@@ -11,13 +11,13 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-import yaml
 
 from psu_opt import __version__
 from psu_opt.config import Config, config_from_dict, config_to_dict, load_yaml
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.sweep import Engine, connect_scheduler, run_trials, stream_temporary
-from psu_opt.io import check_output_directory, check_private_folder, directory_lock, short_key, short_repr
+from psu_opt.io import (check_output_directory, check_private_folder, directory_lock, dump_yaml, short_key,
+                        short_repr)
 
 #: Beside an output DIR, the folder where a run's finished trials stream, so that a run stopped
 #: part-way resumes; the run's own stream files are removed once the output is written (and the
@@ -337,7 +337,7 @@ def run_experiment(path: str | Path, out_dir: str | Path, progress: bool = True,
                 headlines += report.headlines
             provenance = {"experiment_file": str(path), "config_file": resolved["config"],
                           "version": __version__, "experiment": resolved}
-            config_text = yaml.safe_dump(config_to_dict(config), sort_keys=False)
+            config_text = dump_yaml(config_to_dict(config))
             written = report.write(out_dir, provenance, config_text, force=force)
             done = True
         finally:

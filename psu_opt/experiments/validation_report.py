@@ -7,12 +7,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import yaml
 
 from psu_opt import __version__, plots
 from psu_opt.config import config_to_dict
 from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.identification.records import readings_of
+from psu_opt.io import dump_yaml
 from psu_opt.validation import PSI_MIN_TILT_DEG, psi_rule_text
 
 HEADER = ["", "max |Δψ|", "max |Δθ|", "max |Δφ|", "max geodesic", "RMS geodesic"]
@@ -64,5 +64,5 @@ def write_validation_report(out_dir: str | Path, val, model, args) -> Path:
                   "version": __version__,
                   "summary": f"`psu-opt validate {args.model} {args.data}`, psu_opt {__version__}; the model's "
                              "configuration is in `config.yaml`, the figures below also in `results.json`."}
-    return report.write(out_dir, provenance, yaml.safe_dump(config_to_dict(model.config), sort_keys=False),
+    return report.write(out_dir, provenance, dump_yaml(config_to_dict(model.config)),
                         force_hint="give another --report directory")
