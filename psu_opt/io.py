@@ -500,8 +500,9 @@ def same_file(a: str | Path, b: str | Path) -> bool:
     return os.path.realpath(a) == os.path.realpath(b)
 
 
-def _inside(path: str | Path, folder: str | Path) -> bool:
-    """Whether ``path`` is ``folder`` or lies somewhere below it (through links too)."""
+def _inside_resolved(path: str | Path, folder: str | Path) -> bool:
+    """Whether ``path`` is ``folder`` or lies somewhere below it (through links, ``..`` and an
+    absolute or relative spelling too). Not :func:`_inside`, which compares paths as written."""
     real = Path(os.path.realpath(path))
     return any(same_file(p, folder) for p in (real, *real.parents))
 
@@ -568,7 +569,7 @@ def check_outputs(inputs: dict[str, str | Path | None], files: dict[str, str | P
     for what, d in dirs.items():
         for role, q in {**{f"the {r} input": v for r, v in given.items()},
                         **{f"the {w} output": v for w, v in outs.items()}}.items():
-            if _inside(q, d):
+            if _inside_resolved(q, d):
                 raise InputError(f"{d}: {what} holds {role} ({q}), which replacing the directory would delete; "
                                  f"give another {what}")
 
