@@ -196,22 +196,58 @@ def _yaml11_number(text: str) -> str:
 MAX_YAML_DEPTH = 100
 
 
-def read_text(path: str | Path) -> str:
-    """The text of a file, UTF-8 (a byte-order mark is allowed); anything else is an InputError."""
+#: The most bytes psu-opt reads of one input: a CSV of millions of readings is far below it, and
+#: a file past it (or /dev/zero, a 2 GB line) would only fill memory. A YAML file (config, model,
+#: errors, experiment) is a few KB; PyYAML reads about 1 MB in 5-10 s, so past MAX_YAML_BYTES it
+#: would seem to hang.
+MAX_INPUT_BYTES = 256 * 2**20
+MAX_YAML_BYTES = 2 * 2**20
+#: The longest line of a CSV psu-opt reads (characters); a line of a psu-opt CSV is under 200.
+MAX_LINE_CHARS = 2**20
+
+
+def _size_text(n_bytes: int) -> str:
+    return f"{n_bytes / 2**20:g} MiB" if n_bytes >= 2**20 else f"{n_bytes} bytes"
+
+
+def read_text(path: str | Path, limit: int = MAX_INPUT_BYTES) -> str:
+    """The text of a file, UTF-8 (a byte-order mark is allowed); anything else is an InputError:
+    a directory, something that is not a regular file (a FIFO, which would wait for a writer, or a
+    device such as /dev/zero, which never ends), or more than ``limit`` bytes (only that much is read)."""
+    import stat
+
     p = Path(path)
     try:
-        return p.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{p}: not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
+        # O_NONBLOCK: opening a FIFO does not wait for a writer; it is refused below.
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except OSError as exc:
         raise InputError(f"{p}: cannot read file ({exc.strerror})") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if stat.S_ISDIR(mode) or not stat.S_ISREG(mode):
+            os.close(fd)
+            raise InputError(f"{p}: is a directory; give a file" if stat.S_ISDIR(mode) else
+                             f"{p}: not a regular file (a FIFO, a device or a socket); psu-opt reads files: save the "
+                             "data to a file and give that")
+        with os.fdopen(fd, "rb") as fh:
+            data = fh.read(limit + 1)
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read file ({exc.strerror})") from None
+    if len(data) > limit:
+        raise InputError(f"{p}: larger than {_size_text(limit)}, more than any input psu-opt reads of this kind "
+                         "(only that much was read)")
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{p}: not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
+    return text.replace("\r\n", "\n").replace("\r", "\n")  # universal newlines, as text mode reads
 
 
 def load_yaml(path: str | Path) -> Any:
     """Read a YAML file safely; a missing, malformed, duplicate-keyed or absurdly nested file is an
     :class:`InputError`."""
     p = Path(path)
-    text = read_text(p)
+    text = read_text(p, MAX_YAML_BYTES)
     depth = max((len(m) for m in re.findall(r"[\[{]+", text)), default=0)
     if depth > MAX_YAML_DEPTH:
         raise InputError(f"{p}: nested more than {MAX_YAML_DEPTH} levels deep")
@@ -325,7 +361,14 @@ def number_problem(cell: str) -> str:
 
 
 def _csv_rows(p: Path, text: str) -> list[list[str]]:
-    reader = csv.reader(io.StringIO(text))
+    def lines():
+        for number, line in enumerate(io.StringIO(text), 1):
+            if len(line) > MAX_LINE_CHARS:
+                raise InputError(f"{p}:{number}: a line of {len(line):,} characters; psu-opt reads lines of at most "
+                                 f"{MAX_LINE_CHARS:,} (a CSV of its has a few dozen columns)")
+            yield line
+
+    reader = csv.reader(lines())
     try:
         return list(reader)
     except csv.Error as exc:
