@@ -545,7 +545,7 @@ def same_file(a: str | Path, b: str | Path) -> bool:
 
 def _inside_resolved(path: str | Path, folder: str | Path) -> bool:
     """Whether ``path`` is ``folder`` or lies somewhere below it (through links, ``..`` and an
-    absolute or relative spelling too). Not :func:`_inside`, which compares paths as written."""
+    absolute or relative spelling too). Not :func:`_path_within`, which compares paths as written."""
     real = Path(os.path.realpath(path))
     return any(same_file(p, folder) for p in (real, *real.parents))
 
