@@ -1,7 +1,10 @@
-"""The package's layers: every module imports only its own layer or the ones below, never in a cycle.
+"""The package's import graph has no cycles, between modules nor between packages.
 
 Imports are read from the source with ``ast``, at module level and inside functions alike, so a
-lazy import that hides a cycle is caught too.
+lazy import that hides a cycle is caught too. The module graph is then collapsed to psu_opt's
+top-level packages and modules (``psu_opt.kinematics.model`` counts as ``psu_opt.kinematics``), and
+that graph must be acyclic as well: no package may import one that imports it back, whichever
+modules the two imports run through. No layer table is drawn; the order is whatever the graph is.
 """
 
 from __future__ import annotations
@@ -12,29 +15,6 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "psu_opt"
-
-#: Bottom to top. A name is a module or package relative to psu_opt ("" is psu_opt itself); a
-#: module belongs to the longest name that is it or a package above it.
-LAYERS = [
-    ["exceptions"],
-    ["", "io"],
-    ["kinematics.rotation"],
-    ["errors.catalog"],
-    ["config"],
-    ["kinematics.model", "kinematics"],
-    ["errors.chain", "errors"],
-    ["error_model", "sensitivity"],
-    ["measurement"],
-    ["registration"],
-    ["model"],
-    ["compensation"],
-    ["identification"],
-    ["validation", "design", "export"],
-    ["plots"],
-    ["experiments"],
-    ["cli", "__main__"],
-]
-
 
 def import_graph(root: Path) -> dict[str, set[str]]:
     """{module: modules of the package it imports}, dotted names; imports of a package that
@@ -92,17 +72,31 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
-def layer_of(module: str) -> int:
-    rel = module[len("psu_opt."):] if module.startswith("psu_opt.") else ("" if module == "psu_opt" else module)
-    best, layer = -1, None
-    for k, names in enumerate(LAYERS):
-        for name in names:
-            if rel == name or (name and rel.startswith(name + ".")):
-                if len(name) > best:
-                    best, layer = len(name), k
-    if layer is None:
-        raise AssertionError(f"{module} is in no layer; add it to LAYERS")
-    return layer
+def package_of(module: str) -> str:
+    """The top-level package or module of psu_opt that ``module`` belongs to (psu_opt itself: "psu_opt")."""
+    return ".".join(module.split(".")[:2])
+
+
+def package_graph(graph: dict[str, set[str]]) -> dict[str, set[str]]:
+    """``graph`` collapsed to top-level packages; imports within one package are left out."""
+    out: dict[str, set[str]] = {}
+    for m, targets in graph.items():
+        p = package_of(m)
+        out.setdefault(p, set()).update(package_of(t) for t in targets if package_of(t) != p)
+    return out
+
+
+def reaches(graph: dict[str, set[str]], start: str, goal: str) -> bool:
+    """Whether ``start`` imports ``goal``, directly or through other modules."""
+    seen, todo = set(), [start]
+    while todo:
+        v = todo.pop()
+        if v == goal:
+            return True
+        if v not in seen:
+            seen.add(v)
+            todo.extend(graph.get(v, ()))
+    return False
 
 
 def test_the_cycle_finder_finds_cycles_and_only_them():
@@ -123,14 +117,33 @@ def test_no_module_imports_another_that_imports_it_back():
     assert cycles(import_graph(PACKAGE)) == []
 
 
-def test_every_module_imports_only_its_layer_or_lower():
+def test_a_cycle_between_packages_counts_though_no_module_imports_back(tmp_path):
+    pkg = tmp_path / "pkg"
+    for sub in ("a", "b"):
+        (pkg / sub).mkdir(parents=True)
+        (pkg / sub / "__init__.py").write_text("")
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a" / "low.py").write_text("")
+    (pkg / "a" / "high.py").write_text("from pkg.b import mid\n")
+    (pkg / "b" / "mid.py").write_text("from pkg.a import low\n")
+    graph = import_graph(pkg)
+    assert cycles(graph) == []
+    assert cycles(package_graph(graph)) == [["pkg.a", "pkg.b"]]
+
+
+def test_no_package_imports_another_that_imports_it_back():
+    assert cycles(package_graph(import_graph(PACKAGE))) == []
+
+
+def test_the_setup_records_import_nothing_of_the_package():
+    assert import_graph(PACKAGE)["psu_opt.setup_records"] == set()
+
+
+@pytest.mark.parametrize("consumer, below", [("psu_opt.identification.calibrate", "psu_opt.model"),
+                                             ("psu_opt.validation", "psu_opt.compensation"),
+                                             ("psu_opt.config", "psu_opt.errors.catalog"),
+                                             ("psu_opt.errors.chain", "psu_opt.kinematics.model")])
+def test_a_consumer_sits_above_what_it_uses(consumer, below):
     graph = import_graph(PACKAGE)
-    upward = [f"{m} (layer {layer_of(m)}) imports {t} (layer {layer_of(t)})"
-              for m, targets in sorted(graph.items()) for t in sorted(targets) if layer_of(t) > layer_of(m)]
-    assert upward == []
-
-
-@pytest.mark.parametrize("module, below", [("psu_opt.identification.calibrate", "psu_opt.model"),
-                                           ("psu_opt.validation", "psu_opt.compensation")])
-def test_the_model_layer_sits_below_its_consumers(module, below):
-    assert layer_of(module) > layer_of(below)
+    assert reaches(graph, consumer, below)
+    assert not reaches(graph, below, consumer)

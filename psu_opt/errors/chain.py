@@ -19,11 +19,11 @@ import math
 import casadi as cs
 import numpy as np
 
-from psu_opt.config import Config, Geometry, Workspace
 from psu_opt.errors.catalog import Catalog
 from psu_opt.exceptions import raise_first_bad_row
 from psu_opt.kinematics.model import BETA, MapCache, nominal_model
 from psu_opt.kinematics.rotation import r9_from_matrix, rot_x, rot_y, rot_z, vee_rotation_error
+from psu_opt.setup_records import Config, Geometry, Workspace
 
 log = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """Nominal inverse and forward position, screw-theory Jacobians and singularity measure.
 
-Everything is built once per :class:`~psu_opt.config.Geometry` as named CasADi SX Functions and
+Everything is built once per :class:`~psu_opt.setup_records.Geometry` as named CasADi SX Functions and
 evaluated in batches through ``Function.map``.
 """
 
@@ -15,8 +15,8 @@ import casadi as cs
 import numpy as np
 from scipy.spatial import cKDTree
 
-from psu_opt.config import Geometry, Workspace
 from psu_opt.exceptions import InputError, raise_first_bad_row
+from psu_opt.setup_records import Geometry, Workspace
 from psu_opt.kinematics.rotation import (
     angles_from_matrix,
     angles_text,

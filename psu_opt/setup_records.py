@@ -1,0 +1,172 @@
+"""The set-up records: a manipulator's geometry, workspace, tracker and options, as frozen dataclasses.
+
+This module imports nothing from psu_opt, so every layer may use the records. They are read and
+checked from YAML by :mod:`psu_opt.config`, which re-exports them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Nominal dimensions of the 3-PSU&S manipulator (paper Table 3), mm."""
+
+    a_mm: float
+    b_mm: float
+    l_mm: float
+    h_mm: float
+    h0_mm: float
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """Prescribed workspace as closed ranges of the tilt-and-torsion angles, degrees."""
+
+    psi_deg: tuple[float, float]
+    theta_deg: tuple[float, float]
+    phi_deg: tuple[float, float]
+
+    def bounds_rad(self, margin_deg: float = 0.0) -> np.ndarray:
+        """(3, 2) array of [low, high] in rad for (psi, theta, phi), widened by ``margin_deg``.
+
+        theta is never widened below 0, since the tilt is non-negative by definition.
+        """
+        out = np.radians(np.array([self.psi_deg, self.theta_deg, self.phi_deg], dtype=float))
+        out[:, 0] -= math.radians(margin_deg)
+        out[:, 1] += math.radians(margin_deg)
+        out[1, 0] = max(out[1, 0], 0.0)
+        return out
+
+
+@dataclass(frozen=True)
+class Registration:
+    """The tracker frame in the base frame: p_base = rotation @ p_tracker + translation_mm."""
+
+    rotation: tuple[tuple[float, float, float], ...]
+    translation_mm: tuple[float, float, float]
+
+    def rotation_array(self) -> np.ndarray:
+        return np.array(self.rotation, dtype=float)
+
+    def translation_array(self) -> np.ndarray:
+        return np.array(self.translation_mm, dtype=float)
+
+    def to_dict(self) -> dict:
+        return {"rotation": [list(row) for row in self.rotation], "translation_mm": list(self.translation_mm)}
+
+
+@dataclass(frozen=True)
+class Tracker:
+    """Laser-tracker set-up: datum targets in O'-uvw, registration, noise.
+
+    ``registration_rotation`` and ``registration_translation_mm`` give the tracker frame in the
+    base frame: p_base = rotation @ p_tracker + translation.
+    """
+
+    target_names: tuple[str, ...]
+    targets_mm: tuple[tuple[float, float, float], ...]
+    registration_rotation: tuple[tuple[float, float, float], ...]
+    registration_translation_mm: tuple[float, float, float]
+    noise_std_mm: float
+    #: What calibration estimates of the registration: fixed, translation or full.
+    registration_estimate: str = "translation"
+    #: Base reference points for ``psu-opt register``: (name, (x, y, z) mm in the base frame).
+    base_points_mm: tuple[tuple[str, tuple[float, float, float]], ...] = ()
+
+    def targets_array(self) -> np.ndarray:
+        """(K, 3) nominal target coordinates in O'-uvw, mm."""
+        return np.array(self.targets_mm, dtype=float)
+
+    @property
+    def registration(self) -> Registration:
+        """The registration as the config states it."""
+        return Registration(self.registration_rotation, self.registration_translation_mm)
+
+
+#: Identification methods, best first (see :mod:`psu_opt.identification`).
+METHODS = ("nonlinear", "iterated", "linear")
+ROBUST_LOSSES = ("none", "huber", "cauchy")
+REGULARIZATION_RULES = ("gcv", "lcurve")
+PRIORS = ("tolerance", "none")
+
+
+@dataclass(frozen=True)
+class Identification:
+    """Options of the ``identification`` section; every field has a documented default.
+
+    - ``parameters``: the error set to identify, a named subset of the catalog (``full``,
+      ``paper-26``, ``paper-18-types``) or a list of catalog names. Entries the data cannot see
+      are found and fixed at zero, never estimated (see :mod:`psu_opt.identification.identifiability`).
+    - ``method``: ``nonlinear`` (IPOPT on the exact chain), ``iterated`` (Gauss-Newton) or
+      ``linear`` (one-shot Tikhonov, Eq. 37).
+    - ``bound_multiple``: nonlinear bounds are +/- this many tolerances on every parameter.
+    - ``robust_loss``/``robust_scale_sigma``: ``huber`` (pseudo-Huber) or ``cauchy`` on each
+      reading's residual norm, with the kink at this many sigma; ``none`` is plain least squares.
+    - ``flag_sigma``: readings whose residual norm exceeds this many sigma are flagged.
+    - ``rank_rtol``: singular values below this fraction of the largest count as zero.
+    - ``regularization``: rule for Tikhonov's alpha, ``gcv`` or ``lcurve`` (corner).
+    - ``orientation_noise_deg``: sigma of orientation-only readings; by default it follows from
+      the tracker noise and the target layout (a least-squares frame fit).
+    - ``max_iterations``: iteration limit of the iterated and nonlinear solves.
+    - ``prior``: ``tolerance`` (MAP: the design tolerances as a Gaussian prior on the base
+      parameters of the iterated and nonlinear solves, its weight chosen by the evidence) or
+      ``none`` (plain least squares).
+    """
+
+    parameters: str | tuple[str, ...] = "full"
+    method: str = "nonlinear"
+    bound_multiple: float = 50.0
+    robust_loss: str = "none"
+    robust_scale_sigma: float = 3.0
+    flag_sigma: float = 5.0
+    rank_rtol: float = 1e-8
+    regularization: str = "gcv"
+    orientation_noise_deg: float | None = None
+    max_iterations: int = 100
+    prior: str = "tolerance"
+
+
+@dataclass(frozen=True)
+class SetupLimits:
+    """What the set-up can measure (all optional; ``None`` is no limit). Pose planning drops the
+    candidates that break one, and a target out of the tracker's sight from its candidate."""
+
+    #: Slider stroke per limb, [low, high] mm.
+    stroke_mm: tuple[tuple[float, float], ...] | None = None
+    #: Half-angle of the central spherical joint's cone: the platform axis w from the base z axis.
+    spherical_cone_deg: float | None = None
+    #: U-joint ranges: the leg's angle from the platform normal, in the radial and in the
+    #: tangential plane of its limb (platform axes), [low, high] deg.
+    u_radial_deg: tuple[float, float] | None = None
+    u_tangential_deg: tuple[float, float] | None = None
+    #: Line of sight: a target counts where the beam to the tracker meets its nest within this
+    #: angle of the nest's normal (platform axes, one per target).
+    acceptance_deg: float | None = None
+    target_normals: tuple[tuple[float, float, float], ...] = ()
+    #: The least angle (geodesic) between two planned poses.
+    min_spacing_deg: float | None = None
+
+    def any(self) -> bool:
+        return self != SetupLimits()
+
+
+@dataclass(frozen=True)
+class Config:
+    """A validated manipulator + measurement set-up."""
+
+    geometry: Geometry
+    workspace: Workspace
+    tracker: Tracker
+    tolerances: tuple[tuple[str, float], ...] = ()
+    identification: Identification = field(default_factory=Identification)
+    limits: SetupLimits = field(default_factory=SetupLimits)
+    source: str = field(default="<memory>", compare=False)
+
+    def tolerance_overrides(self) -> dict[str, float]:
+        """Tolerances given in the config, by catalog name, in catalog units."""
+        return dict(self.tolerances)
