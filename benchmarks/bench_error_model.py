@@ -15,6 +15,7 @@ from paper_case import paper_case
 
 from psu_opt.error_model import linear_model, pose_error_twist
 from psu_opt.errors.chain import error_chain
+from psu_opt.kinematics.model import platform_origin
 
 def main() -> None:
     ap = argparse.ArgumentParser()
@@ -38,7 +39,7 @@ def main() -> None:
 
     m = args.fd_n
     h = 1e-6
-    p0 = cfg.geometry.h_mm * np.array([0, 0, 1.0]) + cfg.geometry.h0_mm * R[:m, :, 2]
+    p0 = platform_origin(cfg.geometry, R[:m])
     active = [cat.index[n] for n in names]
     t = time.perf_counter()
     J_fd = np.zeros((m, 6, len(active)))

@@ -28,6 +28,7 @@ from paper_case import CONFIG, paper_case, physical_truth
 
 from psu_opt.config import config_to_dict
 from psu_opt.kinematics.rotation import rot_np
+from psu_opt.kinematics.workspace import uniform_workspace_angles
 from psu_opt.measurement import simulate, write_measurements
 from psu_opt.model import ManipulatorModel, load_model
 from psu_opt.validation import held_out_errors, measured_errors
@@ -53,8 +54,7 @@ def main() -> None:
 def _case(cfg, true_cfg, truth, d, rng, args, label) -> None:
     true_model = ManipulatorModel(true_cfg, tuple(truth.items()))
     meas = simulate(true_cfg, d, true_model.eps, rng)
-    lo, hi = cfg.workspace.bounds_rad().T
-    ang = rng.uniform(lo, hi, size=(100, 3))
+    ang = uniform_workspace_angles(cfg.workspace, 100, rng)
     times: dict[str, list[float]] = {m: [] for m in MODES}
     accuracy, seen = {}, {}
     with tempfile.TemporaryDirectory() as tmp:

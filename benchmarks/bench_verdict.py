@@ -34,6 +34,7 @@ import yaml
 
 from psu_opt.config import config_to_dict
 from psu_opt.identification import identify
+from psu_opt.kinematics.workspace import uniform_workspace_angles
 from psu_opt.measurement import simulate, write_measurements
 from psu_opt.model import ManipulatorModel
 from psu_opt.validation import compensation_errors
@@ -54,7 +55,7 @@ def main() -> None:
     gross = dataclasses.replace(clean, xyz_mm=xyz)
     plain_cfg = dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, prior="none"))
     routes = {"plain": (plain_cfg, False), "default": (cfg, True)}
-    ang = rng.uniform(*cfg.workspace.bounds_rad().T, size=(100, 3))
+    ang = uniform_workspace_angles(cfg.workspace, 100, rng)
     for label, meas in (("clean data", clean), ("4 gross readings of 1.5 mm", gross)):
         times = {r: [] for r in routes}
         fits = {}

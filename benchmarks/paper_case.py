@@ -8,6 +8,7 @@ import numpy as np
 
 from psu_opt.config import load_config
 from psu_opt.kinematics import nominal_model
+from psu_opt.kinematics.workspace import uniform_workspace_angles
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "paper_3psu_s.yaml"
 
@@ -28,5 +29,4 @@ def paper_case(n: int, seed: int = 0):
     cfg = load_config(CONFIG)
     kin = nominal_model(cfg.geometry, cfg.workspace)
     rng = np.random.default_rng(seed)
-    lo, hi = cfg.workspace.bounds_rad().T
-    return cfg, kin, kin.rotations(rng.uniform(lo, hi, size=(n, 3))), rng
+    return cfg, kin, kin.rotations(uniform_workspace_angles(cfg.workspace, n, rng)), rng

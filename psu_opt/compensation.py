@@ -19,7 +19,7 @@ import casadi as cs
 import numpy as np
 
 from psu_opt.config import MAX_CONDITION
-from psu_opt.errors.chain import CLOSURE_TOL, ErrorChain
+from psu_opt.errors.chain import CLOSURE_TOL, ErrorChain, newton_rootfinder
 from psu_opt.exceptions import raise_first_bad_row
 from psu_opt.kinematics import NominalModel, geodesic_angle_np
 from psu_opt.kinematics.rotation import (angles_deg_for_output, angles_from_matrix_np, angles_text, matrix_from_r9,
@@ -122,8 +122,7 @@ def _compensation_function(chain: ErrorChain) -> cs.Function:
     R_P, _ = chain.platform(z, eps)
     g = cs.vertcat(chain.residual(z, d, eps), vee_rotation_error(matrix_from_r9(r9), matrix_from_r9(R_P)))
     G = cs.Function("compensation_residual", [w, cs.vertcat(r9, eps)], [g])
-    solver = cs.rootfinder("compensation_newton", "newton", G,
-                           {"abstol": 1e-13, "abstolStep": 1e-15, "max_iter": 40, "error_on_fail": False})
+    solver = newton_rootfinder("compensation_newton", G)
     d0, z0 = cs.MX.sym("d0", 3), cs.MX.sym("z0", 18)
     R_m, eps_m = cs.MX.sym("R", 9), cs.MX.sym("eps", chain.n)
     sol = solver(cs.vertcat(z0, d0), cs.vertcat(R_m, eps_m))

@@ -19,7 +19,7 @@ import casadi as cs
 import numpy as np
 
 from psu_opt.errors.chain import S_BASE, ErrorChain, psu_base, psu_steps, s_steps
-from psu_opt.kinematics.model import BETA, inverse_from_matrix, screw_jacobians
+from psu_opt.kinematics.model import BETA, inverse_from_matrix, platform_origin, screw_jacobians
 from psu_opt.kinematics.rotation import matrix_from_r9, rotation_vector_np, vee_np
 
 def _limb_frames(chain: ErrorChain, R, z):
@@ -30,7 +30,7 @@ def _limb_frames(chain: ErrorChain, R, z):
     """
     g = chain.geometry
     frames = {}
-    origin = g.h_mm * cs.DM([0, 0, 1.0]) + g.h0_mm * R[:, 2]
+    origin = platform_origin(g, R)
     d_all, _, _ = inverse_from_matrix(g, R)
     for i in range(3):
         T = psu_base(i)
@@ -70,7 +70,7 @@ def screw_jc(chain: ErrorChain):
         else:
             R_prev, o = frames[(e.limb, e.transform)]
             unit = [0.0] * 6
-            unit[e.component] = -1.0 if e.name == "dh0" else 1.0
+            unit[e.component] = e.sign
             dp = R_prev @ cs.DM(unit[:3])
             dth = R_prev @ cs.DM(unit[3:])
             twist = cs.vertcat(dp + cs.cross(dth, origin - o), dth)

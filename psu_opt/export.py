@@ -27,6 +27,7 @@ from psu_opt.compensation import commands, predict_rotations
 from psu_opt.exceptions import InputError
 from psu_opt.io import dump_yaml
 from psu_opt.kinematics import geodesic_angle_np
+from psu_opt.kinematics.workspace import uniform_workspace_angles
 from psu_opt.kinematics.model import BETA
 from psu_opt.model import ManipulatorModel
 
@@ -96,13 +97,12 @@ def _base_frame(model: ManipulatorModel) -> str:
 
 def export_model(model: ManipulatorModel) -> dict:
     """The export of ``model`` (see the module docstring)."""
-    lo, hi = model.config.workspace.bounds_rad().T
     F = np.eye(3) if model.is_nominal else model.frame_offset.T
     x0 = _nominal_params(model)
     if model.is_nominal:
         x = x0
     else:
-        ang = np.random.default_rng(FIT_SEED).uniform(lo, hi, size=(FIT_POSES, 3))
+        ang = uniform_workspace_angles(model.config.workspace, FIT_POSES, np.random.default_rng(FIT_SEED))
         R = model.kinematics.rotations(ang)
         ok = model.kinematics.reachable(R)
         R, ang = R[ok], ang[ok]
@@ -123,8 +123,7 @@ def export_model(model: ManipulatorModel) -> dict:
 def max_deviation_deg(model: ManipulatorModel, export: dict, n: int = CHECK_POSES, seed: int = CHECK_SEED) -> float:
     """The largest orientation error of the full model commanded by ``export`` over ``n`` seeded
     workspace poses (deg)."""
-    lo, hi = model.config.workspace.bounds_rad().T
-    ang = np.random.default_rng(seed).uniform(lo, hi, size=(n, 3))
+    ang = uniform_workspace_angles(model.config.workspace, n, np.random.default_rng(seed))
     R = model.kinematics.rotations(ang)
     R = R[model.kinematics.reachable(R)]
     reached = predict_rotations(model, reference_commands(export, R))
@@ -191,8 +190,7 @@ def export_grid(model: ManipulatorModel) -> dict:
             "interpolation": "command = nominal Eq. (3) + the correction, trilinear in (psi, theta, phi) deg; psi "
                              "modulo 360 where the axis is a full turn",
             "correction_mm": d.reshape(len(axes[0]), len(axes[1]), len(axes[2]), 3).tolist()}
-    lo, hi = ws.bounds_rad().T
-    ang = np.random.default_rng(CHECK_SEED).uniform(lo, hi, size=(CHECK_POSES, 3))
+    ang = uniform_workspace_angles(ws, CHECK_POSES, np.random.default_rng(CHECK_SEED))
     R = model.kinematics.rotations(ang)
     keep = model.kinematics.reachable(R)
     nominal = model.kinematics.inverse(R[keep])

@@ -18,15 +18,14 @@ from __future__ import annotations
 import numpy as np
 
 from psu_opt.config import Config
-from psu_opt.kinematics.model import limb_points
+from psu_opt.kinematics.model import limb_points, platform_origin
 
 
 def joint_angles_deg(config: Config, R: np.ndarray, d_mm: np.ndarray) -> dict[str, np.ndarray]:
     """Per-pose joint angles (deg): 'cone' (K,), 'u_radial' and 'u_tangential' (K, 3)."""
     g = config.geometry
     b, a0 = limb_points(g)
-    origin = g.h_mm * np.array([0.0, 0.0, 1.0]) + g.h0_mm * R[:, :, 2]
-    A = origin[:, None, :] + np.einsum("kij,lj->kli", R, a0)  # (K, 3 limbs, 3)
+    A = platform_origin(g, R)[:, None, :] + np.einsum("kij,lj->kli", R, a0)  # (K, 3 limbs, 3)
     C = np.concatenate([np.broadcast_to(b[None, :, :2], (len(R), 3, 2)), d_mm[:, :, None]], axis=2)
     w = (A - C) / g.l_mm
     u = np.einsum("kji,klj->kli", R, w)  # legs in platform axes
@@ -61,10 +60,9 @@ def visible_targets(config: Config, R: np.ndarray) -> np.ndarray:
     lim, T = config.limits, len(config.tracker.target_names)
     if lim.acceptance_deg is None:
         return np.ones((len(R), T), dtype=bool)
-    origin = config.geometry.h_mm * np.array([0.0, 0.0, 1.0])  # C4; O' = C4 + h0 w
     tracker = np.array(config.tracker.registration_translation_mm)
     targets = np.array(config.tracker.targets_mm)
-    pos = origin[None, None, :] + config.geometry.h0_mm * R[:, None, :, 2] + np.einsum("kij,tj->kti", R, targets)
+    pos = platform_origin(config.geometry, R)[:, None, :] + np.einsum("kij,tj->kti", R, targets)
     normal = np.einsum("kij,tj->kti", R, np.array(lim.target_normals))
     beam = tracker - pos
     cos = np.einsum("kti,kti->kt", normal, beam) / np.linalg.norm(beam, axis=2)

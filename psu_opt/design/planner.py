@@ -33,6 +33,7 @@ from psu_opt.design.rounding import round_design
 from psu_opt.exceptions import InputError
 from psu_opt.identification import CalibrationProblem, analyse
 from psu_opt.kinematics import nominal_model
+from psu_opt.kinematics.workspace import uniform_workspace_angles
 from psu_opt.measurement import PointMeasurements
 
 log = logging.getLogger("psu_opt.design")
@@ -265,8 +266,7 @@ def workspace_candidates(config: Config, count: int, rng: np.random.Generator) -
     """``count`` random workspace poses (rad): reachable, well away from singularities, and within
     the set-up's stroke and joint limits (config.limits)."""
     kin = nominal_model(config.geometry, config.workspace)
-    lo, hi = config.workspace.bounds_rad().T
-    ang = rng.uniform(lo, hi, size=(4 * count, 3))
+    ang = uniform_workspace_angles(config.workspace, 4 * count, rng)
     R = kin.rotations(ang)
     ok = kin.reachable(R)
     ok[ok] = kin.condition_number(R[ok]) < 0.1 * MAX_CONDITION

@@ -83,6 +83,9 @@ _S = [
     ("da34_s", "34", 3, "³δα4,4", "deg", 18, 0.100, 0.020),
     ("db34_s", "34", 4, "³δβ4,4", "deg", None, None, None),
 ]
+#: Entries whose value is the opposite of the displacement component they act on: frame 4,4 sits
+#: at -h0 along y3, so dh0 enters as 3delta y4,4 = -dh0 (a positive dh0 lengthens C4 O').
+_NEGATED = frozenset({"dh0"})
 #: Scale of entries without a Table 4 tolerance (home errors, target offsets, ...), unless the
 #: config's ``tolerances`` give one, in the entry's unit: mm entries, and deg entries.
 DEFAULT_SCALE_MM = 0.1
@@ -113,6 +116,8 @@ class ErrorEntry:
     type_no: int | None
     table1: float | None
     tolerance: float | None  # Table 4, in the entry's unit
+    #: The displacement component (``component`` of ``transform``) is ``sign`` times the value.
+    sign: float = 1.0
 
     @property
     def to_internal(self) -> float:
@@ -130,7 +135,8 @@ def _psu_entries() -> list[ErrorEntry]:
 
 
 def _s_entries() -> list[ErrorEntry]:
-    return [ErrorEntry(key, sym, unit, 4, f"{tr[0]}->{tr[1]}", tr, comp, key, no, t1, tol)
+    return [ErrorEntry(key, sym, unit, 4, f"{tr[0]}->{tr[1]}", tr, comp, key, no, t1, tol,
+                       -1.0 if key in _NEGATED else 1.0)
             for key, tr, comp, sym, unit, no, t1, tol in _S]
 
 

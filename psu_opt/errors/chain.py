@@ -21,7 +21,7 @@ import numpy as np
 
 from psu_opt.errors.catalog import Catalog
 from psu_opt.exceptions import raise_first_bad_row
-from psu_opt.kinematics.model import BETA, MapCache, nominal_model
+from psu_opt.kinematics.model import BETA, MapCache, nominal_model, platform_origin
 from psu_opt.kinematics.rotation import r9_from_matrix, rot_x, rot_y, rot_z, vee_rotation_error
 from psu_opt.setup_records import Config, Geometry, Workspace
 
@@ -30,6 +30,15 @@ log = logging.getLogger(__name__)
 HALF_PI = math.pi / 2
 #: Closure residual (mm, or rad for the orientation rows) below which a solve counts as converged.
 CLOSURE_TOL = 1e-9
+#: Options of every Newton rootfinder on a closure (the exact pose here, the compensated inverse in
+#: :mod:`psu_opt.compensation`): tight enough to reach CLOSURE_TOL, and a failed solve returns its
+#: iterate so that the caller's residual check names the pose.
+NEWTON_OPTIONS = {"abstol": 1e-13, "abstolStep": 1e-15, "max_iter": 40, "error_on_fail": False}
+
+
+def newton_rootfinder(name: str, residual: cs.Function) -> cs.Function:
+    """CasADi ``rootfinder`` (Newton) of ``residual(x, p) = 0`` for x, with :data:`NEWTON_OPTIONS`."""
+    return cs.rootfinder(name, "newton", residual, dict(NEWTON_OPTIONS))
 
 
 def _h(R, p):
@@ -128,9 +137,7 @@ class ErrorChain:
         self.platform = cs.Function("platform_from_joints", [z, eps], [r9_from_matrix(R_P), p_P],
                                     ["z", "eps"], ["R_rowmajor", "origin_mm"])
         g = cs.Function("closure", [z, cs.vertcat(d, eps)], [residual])
-        self.solver = cs.rootfinder("closure_solve", "newton", g,
-                                    {"abstol": 1e-13, "abstolStep": 1e-15, "max_iter": 40,
-                                     "error_on_fail": False})
+        self.solver = newton_rootfinder("closure_solve", g)
         z0 = cs.SX.sym("z0", 18)
         zs = self.solver(z0, cs.vertcat(d, eps))
         Rs, ps = self.platform(zs, eps)
@@ -155,8 +162,7 @@ class ErrorChain:
                 out[(e.limb, "d")] = eps[k]
                 continue
             vec = out.setdefault((e.limb, e.transform), [cs.SX(0)] * 6)
-            # dh0 lengthens |C4 O'|: frame 4,4 sits at -h0 along y3, so it enters as -dy.
-            vec[e.component] = -eps[k] if e.name == "dh0" else eps[k]
+            vec[e.component] = e.sign * eps[k]
         zero = [cs.SX(0)] * 6
         for limb in (1, 2, 3):
             out.setdefault((limb, "d"), cs.SX(0))
@@ -196,7 +202,7 @@ class ErrorChain:
         def unit(v):
             return v / cs.norm_2(v)
 
-        origin = g.h_mm * ez + g.h0_mm * R[:, 2]
+        origin = platform_origin(g, R)
         out = []
         # S limb: z3 = -v of the platform, z2 normal to z1 = e_z and z3.
         R_O4 = R @ rot_z(math.pi)

@@ -20,6 +20,7 @@ from psu_opt.experiments.report import Report, fit_status, markdown_table, marke
 from psu_opt.experiments.sweep import trial_seed
 from psu_opt.identification import CalibrationResult, identify
 from psu_opt.kinematics import nominal_model
+from psu_opt.kinematics.workspace import uniform_workspace_angles
 from psu_opt.measurement import Measurements, simulate
 from psu_opt.model import ManipulatorModel
 from psu_opt.validation import PoseErrors, held_out_errors
@@ -74,8 +75,7 @@ def band_name(n: int, of: str = "repetitions") -> str:
 
 def workspace_angles(cfg, n: int, rng) -> np.ndarray:
     """(n, 3) rad, uniform over the prescribed workspace."""
-    lo, hi = cfg.workspace.bounds_rad().T
-    return rng.uniform(lo, hi, size=(n, 3))
+    return uniform_workspace_angles(cfg.workspace, n, rng)
 
 
 def with_registration_estimate(ctx, cfg: Config) -> Config:

@@ -14,6 +14,7 @@ from psu_opt.exceptions import InputError
 from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.kinematics import geodesic_angle_np, nominal_model
 from psu_opt.kinematics.rotation import angle_errors_deg, cayley_np
+from psu_opt.kinematics.workspace import uniform_workspace_angles
 from psu_opt.sensitivity import SIGMA_PER_TOLERANCE, paper_indices, reproducing_thresholds, select, variance_shares
 
 DEFAULTS = {
@@ -34,8 +35,7 @@ def sample_workspace(ctx, kin, rng):
     if n < 1:
         raise InputError(f"{ctx.source}: options.workspace_sample.count: expected a positive integer")
     if opt["mode"] == "random":
-        lo, hi = ws.bounds_rad().T
-        ang = rng.uniform(lo, hi, size=(n, 3))
+        ang = uniform_workspace_angles(ws, n, rng)
     elif opt["mode"] == "grid":
         k = max(2, round(n ** (1 / 3)))
         axes = [np.linspace(*np.radians(r), k) for r in (ws.psi_deg, ws.theta_deg, ws.phi_deg)]
@@ -136,8 +136,7 @@ def _joint_draws(cfg, cat, kin, chain, lin, names: list[str], jopt: dict, rng) -
     subsample, by the exact chain with the same draws."""
     idx = [cat.index[n] for n in names]
     sigma = cat.tolerances_internal(names) * SIGMA_PER_TOLERANCE
-    lo, hi = cfg.workspace.bounds_rad().T
-    Rj = kin.rotations(rng.uniform(lo, hi, size=(int(jopt["poses"]), 3)))
+    Rj = kin.rotations(uniform_workspace_angles(cfg.workspace, int(jopt["poses"]), rng))
     Jj = lin.jc(Rj)
     eps = np.zeros((len(Rj), chain.n))
     eps[:, idx] = rng.normal(size=(len(Rj), len(idx))) * sigma

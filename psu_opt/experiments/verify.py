@@ -19,6 +19,7 @@ from psu_opt.errors.chain import error_chain
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.kinematics import nominal_model
+from psu_opt.kinematics.model import platform_origin
 
 DEFAULTS = {
     "poses_deg": [[35.0, 15.0, 60.0], [45.0, 20.0, -30.0], [55.0, 20.0, -45.0]],
@@ -82,7 +83,7 @@ def _horizontal_reach_mm(kin, angles_rad: np.ndarray) -> np.ndarray:
     g = kin.geometry
     b, a0 = limb_points(g)
     R = kin.rotations(angles_rad)
-    A = (g.h_mm * np.array([0, 0, 1.0]) + g.h0_mm * R[:, :, 2])[:, None, :] + np.einsum("kij,lj->kli", R, a0)
+    A = platform_origin(g, R)[:, None, :] + np.einsum("kij,lj->kli", R, a0)
     return np.max(np.hypot(A[:, :, 0] - b[:, 0], A[:, :, 1] - b[:, 1]), axis=1)
 
 
@@ -105,7 +106,7 @@ def _paper_poses(kin, paper_deg: list, poses: np.ndarray, names_p: list[str]) ->
 def _at_poses(cfg, kin, chain, lin, poses: np.ndarray, names_p: list[str]) -> _Poses:
     R = kin.rotations(poses)
     d = kin.inverse(R, labels=[f"pose {n}" for n in names_p])
-    p0 = cfg.geometry.h_mm * np.array([0, 0, 1.0]) + cfg.geometry.h0_mm * R[:, :, 2]
+    p0 = platform_origin(cfg.geometry, R)
     return _Poses(names_p, R, d, chain.nominal_joints(R), p0, lin.jc(R))
 
 

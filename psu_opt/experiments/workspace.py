@@ -9,6 +9,7 @@ import numpy as np
 from psu_opt import plots
 from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.kinematics import geodesic_angle_np, nominal_model
+from psu_opt.kinematics.workspace import uniform_workspace_angles
 
 DEFAULTS = {
     "grid": {"psi": 36, "theta": 16, "phi": 4},
@@ -59,8 +60,7 @@ def _grid_study(kin, ws, n) -> _GridStudy:
 
 
 def _round_trip(kin, ws, opt: dict, rng) -> _RoundTrip:
-    lo, hi = ws.bounds_rad(opt["margin_deg"]).T
-    R_r = kin.rotations(rng.uniform(lo, hi, size=(opt["random_poses"], 3)))
+    R_r = kin.rotations(uniform_workspace_angles(ws, opt["random_poses"], rng, opt["margin_deg"]))
     reach_r = kin.reachable(R_r)
     R_back = kin.forward(kin.inverse(R_r[reach_r]))
     return _RoundTrip(len(R_r), reach_r, geodesic_angle_np(R_r[reach_r], R_back))

@@ -245,11 +245,11 @@ def _set_rank(pr: CalibrationProblem) -> int:
     """How many of the set's parameters are identifiable over the workspace (the rank calibrate
     reports with enough poses): the linear model at RANK_SAMPLE_POSES seeded workspace poses."""
     from psu_opt.kinematics import nominal_model
+    from psu_opt.kinematics.workspace import uniform_workspace_angles
     from psu_opt.measurement import simulate
 
     config = pr.config
-    lo, hi = config.workspace.bounds_rad().T
-    ang = np.random.default_rng(0).uniform(lo, hi, size=(RANK_SAMPLE_POSES, 3))
+    ang = uniform_workspace_angles(config.workspace, RANK_SAMPLE_POSES, np.random.default_rng(0))
     kin = nominal_model(config.geometry, config.workspace)
     ang = ang[kin.reachable(kin.rotations(ang))]
     sample = simulate(config, kin.inverse_angles(ang), np.zeros(pr.chain.n), np.random.default_rng(0),

@@ -23,6 +23,7 @@ from psu_opt.error_model import linear_model
 from psu_opt.exceptions import InputError
 from psu_opt.config import ESTIMATED_REGISTRATION
 from psu_opt.errors.catalog import REGISTRATION_NAMES
+from psu_opt.kinematics.model import platform_origin
 from psu_opt.kinematics.rotation import rot_np, skew_np, vee_np
 from psu_opt.measurement import MixedMeasurements, Measurements, OrientationMeasurements, orientation_std_rad
 from psu_opt.model import ManipulatorModel
@@ -196,7 +197,7 @@ class CalibrationProblem:
         n = self.chain.n
         J_read = np.zeros((P, 3 * self.model.n_targets, n))
         Rt = self.model.R_tracker.T
-        origin = self.config.geometry.h_mm * np.array([0.0, 0.0, 1.0]) + self.config.geometry.h0_mm * R[:, :, 2]
+        origin = platform_origin(self.config.geometry, R)
         reg_t, reg_r = self.model.registration_index[:3], self.model.registration_index[3:]
         for t in range(self.model.n_targets):
             arm = R @ self.model.targets[t]

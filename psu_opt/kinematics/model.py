@@ -38,6 +38,9 @@ DEFAULT_SEED_BOUNDS_RAD = np.radians([[-12.0, 372.0], [0.0, 42.0], [-72.0, -3.0]
 #: short of 15 deg because the paper's workspace ends 15 deg from the torsion singularity phi = 0,
 #: where the mirror branch (phi -> -phi) meets this one.
 SEED_MARGIN_DEG = 12.0
+#: Least vertical component of a leg's unit vector at a reachable pose: a horizontal leg cannot
+#: move its slider (w_iz is the slider's share of Jrho_a).
+MIN_LEG_WZ = 1e-3
 #: Largest rotation (rad) of one forward Newton step: damps steps near the torsion singularity.
 MAX_STEP_RAD = 0.1
 #: Mapped Functions kept per owner (one per function and batch size); the least recently used
@@ -77,8 +80,16 @@ def limb_points(geometry: Geometry) -> tuple[np.ndarray, np.ndarray]:
 
 
 def platform_origin(geometry: Geometry, R):
-    """O' = C4 + h0 w with C4 = h e: the platform origin for orientation R (SX), mm."""
-    return geometry.h_mm * E_Z + geometry.h0_mm * R[:, 2]
+    """O' = C4 + h0 w with C4 = h e: the platform origin for orientation R, mm.
+
+    ``R`` is a 3x3 SX (returns a 3x1 SX) or a NumPy array of rotations (..., 3, 3) (returns
+    (..., 3)); one formula serves both, so the symbolic chain and the NumPy edges agree exactly.
+    """
+    if isinstance(R, np.ndarray):
+        e_z, w = np.array([0.0, 0.0, 1.0]), R[..., :, 2]
+    else:
+        e_z, w = E_Z, R[:, 2]
+    return geometry.h_mm * e_z + geometry.h0_mm * w
 
 
 def inverse_from_matrix(geometry: Geometry, R):
@@ -207,10 +218,10 @@ class NominalModel:
         """(N, 3, 3) rotations -> (N, 3) tilt-and-torsion angles in rad, Eq. (38)."""
         return self.batch(self.angles, np.asarray(R).reshape(-1, 9))[0]
 
-    def reachable(self, R: np.ndarray, min_leg_wz: float = 1e-3) -> np.ndarray:
+    def reachable(self, R: np.ndarray, min_leg_wz: float = MIN_LEG_WZ) -> np.ndarray:
         """(N,) bool: every leg reaches (radicand > 0) and is not horizontal."""
         _, rad, wz = self.batch(self.ik_matrix, np.asarray(R).reshape(-1, 9))
-        return np.all(rad > 0, axis=1) & np.all(wz > min_leg_wz, axis=1)
+        return _reaches(rad, wz, min_leg_wz)
 
     def inverse(self, R: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
         """Closed-form inverse position, Eq. (3): (N, 3, 3) rotations -> (N, 3) slider positions, mm.
@@ -224,8 +235,7 @@ class NominalModel:
             return (f"{name} ({angles_text(self.angles_of(R[k:k + 1])[0])}) is unreachable: "
                     f"leg {limb} cannot span the horizontal distance (l^2 - r^2 = {rad[k, limb - 1]:.1f} mm^2)")
 
-        raise_first_bad_row(~(np.all(rad > 0, axis=1) & np.all(wz > 1e-3, axis=1)), labels, unreachable,
-                            "more unreachable")
+        raise_first_bad_row(~_reaches(rad, wz), labels, unreachable, "more unreachable")
         return d
 
     def inverse_angles(self, angles_rad: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
@@ -328,6 +338,12 @@ class NominalModel:
         R = R[ok]
         d, _, _ = self.batch(self.ik_matrix, R.reshape(-1, 9))
         return cKDTree(d), R
+
+
+def _reaches(radicand_mm2: np.ndarray, leg_wz: np.ndarray, min_leg_wz: float = MIN_LEG_WZ) -> np.ndarray:
+    """(N,) bool from the (N, 3) radicands and leg z components of ``ik_matrix``: the test of
+    :meth:`NominalModel.reachable`, shared with :meth:`NominalModel.inverse`."""
+    return np.all(radicand_mm2 > 0, axis=1) & np.all(leg_wz > min_leg_wz, axis=1)
 
 
 def nominal_model(geometry: Geometry, workspace: Workspace | None = None) -> NominalModel:
