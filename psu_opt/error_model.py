@@ -13,14 +13,13 @@ closure rootfinder, of the exact chain of :mod:`psu_opt.errors.chain` at eps = 0
 from __future__ import annotations
 
 import functools
-import math
 
 import casadi as cs
 import numpy as np
 
 from psu_opt.errors.chain import S_BASE, ErrorChain, psu_base, psu_steps, s_steps
 from psu_opt.kinematics.model import BETA, inverse_from_matrix, platform_origin, screw_jacobians
-from psu_opt.kinematics.rotation import matrix_from_r9, rotation_vector_np, vee_np
+from psu_opt.kinematics.rotation import matrix_from_angle, matrix_from_r9, rotation_vector_np, vee_np
 
 def _limb_frames(chain: ErrorChain, R, z):
     """Nominal frames (rotation, origin) of every limb: {(limb, transform): (R_prev, o_frame)}.
@@ -41,8 +40,7 @@ def _limb_frames(chain: ErrorChain, R, z):
                 frames[(i + 1, "d")] = (R_prev, None)
             T = T @ Tj
             frames[(i + 1, tr)] = (R_prev, T[:3, 3])
-        R_O7 = R @ cs.DM(np.array([[math.cos(BETA[i]), -math.sin(BETA[i]), 0],
-                                   [math.sin(BETA[i]), math.cos(BETA[i]), 0], [0, 0, 1]]))
+        R_O7 = R @ matrix_from_angle("z", BETA[i])
         frames[(i + 1, "76")] = (R_O7, T[:3, 3])  # frame 6 origin = A_i
     T = S_BASE
     for tr, Tj in s_steps(g, z[0:3]):

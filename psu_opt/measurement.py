@@ -33,7 +33,7 @@ from psu_opt.io import Table, format_rows, read_header, read_table, write_text_a
 from psu_opt.kinematics import nominal_model
 from psu_opt.kinematics.model import MapCache
 from psu_opt.kinematics.rotation import (angles_deg_for_output, angles_from_matrix_np, frame_rotation_np,
-                                         matrix_from_r9, rot_x, rot_y, rot_z, vee_np)
+                                         matrix_from_euler_xyz, matrix_from_r9, vee_np)
 
 JOINT_COLUMNS = ("d1_mm", "d2_mm", "d3_mm")
 COMMAND_COLUMNS = ("psi_cmd_deg", "theta_cmd_deg", "phi_cmd_deg")
@@ -326,7 +326,7 @@ class MeasurementModel:
         r9, origin = chain.platform(z, eps)
         R = matrix_from_r9(r9)
         rx, ry, rz, ra, rb, rg = (eps[int(k)] for k in self.registration_index)
-        R_reg, t_reg = rot_x(ra) @ rot_y(rb) @ rot_z(rg), cs.vertcat(rx, ry, rz)
+        R_reg, t_reg = matrix_from_euler_xyz(ra, rb, rg), cs.vertcat(rx, ry, rz)
         pts = []
         for t in range(self.n_targets):
             p_base = origin + R @ (cs.DM(self.targets[t]) + eps[self.offset_index[t].tolist()])

@@ -22,7 +22,8 @@ import numpy as np
 from psu_opt.errors.catalog import Catalog
 from psu_opt.exceptions import raise_first_bad_row
 from psu_opt.kinematics.model import BETA, MapCache, nominal_model, platform_origin
-from psu_opt.kinematics.rotation import r9_from_matrix, rot_x, rot_y, rot_z, vee_rotation_error
+from psu_opt.kinematics.rotation.symbolic import (matrix_from_angle, matrix_from_euler_xyz, r9_from_matrix,
+                                                  vee_rotation_error)
 from psu_opt.setup_records import Config, Geometry, Workspace
 
 log = logging.getLogger(__name__)
@@ -61,13 +62,13 @@ def _trans(axis: str, v):
 
 
 def _rot(axis: str, a):
-    return _h({"x": rot_x, "y": rot_y, "z": rot_z}[axis](a), cs.SX.zeros(3, 1))
+    return _h(matrix_from_angle(axis, a), cs.SX.zeros(3, 1))
 
 
 def _perturb(T, delta):
     """Actual transform: rotation Rx(da) Ry(db) Rz(dg) R, origin r + dp (frame j-1 axes)."""
     R, r = _rt(T)
-    Rerr = rot_x(delta[3]) @ rot_y(delta[4]) @ rot_z(delta[5])
+    Rerr = matrix_from_euler_xyz(delta[3], delta[4], delta[5])
     return _h(Rerr @ R, r + cs.vertcat(delta[0], delta[1], delta[2]))
 
 
@@ -192,7 +193,7 @@ class ErrorChain:
         """Nominal passive joint values for platform orientation R (closed form, SX)."""
         g = self.geometry
         ez = cs.DM([0, 0, 1.0])
-        Rx90 = rot_x(HALF_PI)
+        Rx90 = matrix_from_angle("x", HALF_PI)
 
         def next_axis_angle(Rprev, z_next):
             # Rprev Rz(alpha) Rx(pi/2) e_z = z_next  ->  alpha
@@ -205,14 +206,14 @@ class ErrorChain:
         origin = platform_origin(g, R)
         out = []
         # S limb: z3 = -v of the platform, z2 normal to z1 = e_z and z3.
-        R_O4 = R @ rot_z(math.pi)
+        R_O4 = R @ matrix_from_angle("z", math.pi)
         z3 = R_O4 @ Rx90.T @ ez
         z2 = unit(cs.cross(z3, ez))
-        R0 = rot_z(math.pi)
+        R0 = matrix_from_angle("z", math.pi)
         a1 = next_axis_angle(R0, z2)
-        R1 = R0 @ rot_z(a1)
+        R1 = R0 @ matrix_from_angle("z", a1)
         a2 = next_axis_angle(R1 @ Rx90, z3)
-        R2 = R1 @ Rx90 @ rot_z(a2)
+        R2 = R1 @ Rx90 @ matrix_from_angle("z", a2)
         M = (R2 @ Rx90).T @ R_O4 @ Rx90.T
         a3 = cs.atan2(M[1, 0], M[0, 0])
         out += [a1 - HALF_PI, a2 - HALF_PI, a3 - HALF_PI]
@@ -222,21 +223,21 @@ class ErrorChain:
             dx, dy = A[0] - g.b_mm * c, A[1] - g.b_mm * s
             C = cs.vertcat(g.b_mm * c, g.b_mm * s, A[2] - cs.sqrt(g.l_mm ** 2 - dx ** 2 - dy ** 2))
             w = (A - C) / g.l_mm
-            R_O7 = R @ rot_z(BETA[i])
+            R_O7 = R @ matrix_from_angle("z", BETA[i])
             z6 = R_O7[:, 0]
             z4 = unit(cs.cross(w, z6))
             z3 = unit(cs.cross(ez, z4))
-            R1 = rot_z(BETA[i])
+            R1 = matrix_from_angle("z", BETA[i])
             a2 = next_axis_angle(R1, z3)
-            R2 = R1 @ rot_z(a2)
+            R2 = R1 @ matrix_from_angle("z", a2)
             a3 = next_axis_angle(R2 @ Rx90, z4)
-            R3 = R2 @ Rx90 @ rot_z(a3)
+            R3 = R2 @ Rx90 @ matrix_from_angle("z", a3)
             qv = (R3 @ Rx90).T @ w
             t4 = cs.atan2(qv[1], qv[0])
-            R4 = R3 @ Rx90 @ rot_z(t4)
+            R4 = R3 @ Rx90 @ matrix_from_angle("z", t4)
             t5 = next_axis_angle(R4, z6)
-            R5 = R4 @ rot_z(t5)
-            F7 = rot_x(HALF_PI) @ rot_z(HALF_PI)
+            R5 = R4 @ matrix_from_angle("z", t5)
+            F7 = matrix_from_angle("x", HALF_PI) @ matrix_from_angle("z", HALF_PI)
             M = (R5 @ Rx90).T @ R_O7 @ F7.T
             a6 = cs.atan2(M[1, 0], M[0, 0])
             out += [a2 - HALF_PI, a3 + HALF_PI, t4, t5, a6 - HALF_PI]

@@ -28,7 +28,7 @@ import numpy as np
 
 from psu_opt.exceptions import FitRefused
 from psu_opt.identification.problem import CalibrationProblem
-from psu_opt.kinematics.rotation import matrix_from_r9, rot_x, rot_y, rot_z, vee
+from psu_opt.kinematics.rotation.symbolic import matrix_from_euler_xyz, matrix_from_r9, vee
 from psu_opt.measurement import MeasurementModel
 
 log = logging.getLogger(__name__)
@@ -85,7 +85,7 @@ def _pose_function(model: MeasurementModel, sigma: float, orientation: bool, E: 
     a, b, gam = (eps[int(k)] for k in model.frame_index)
 
     def turned(y9, s_):  # the squared orientation residual against a measured rotation
-        M = matrix_from_r9(y9).T @ matrix_from_r9(r9) @ rot_x(a) @ rot_y(b) @ rot_z(gam)
+        M = matrix_from_r9(y9).T @ matrix_from_r9(r9) @ matrix_from_euler_xyz(a, b, gam)
         return cs.sumsqr(vee(M) / s_)
 
     if not orientation:

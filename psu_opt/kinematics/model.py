@@ -16,7 +16,6 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from psu_opt.exceptions import InputError, raise_first_bad_row
-from psu_opt.setup_records import Geometry, Workspace
 from psu_opt.kinematics.rotation import (
     angles_from_matrix,
     angles_text,
@@ -26,6 +25,7 @@ from psu_opt.kinematics.rotation import (
     r9_from_matrix,
     skew,
 )
+from psu_opt.setup_records import Geometry, Workspace
 
 log = logging.getLogger(__name__)
 
@@ -170,7 +170,7 @@ class NominalModel:
 
         self.ik_matrix = cs.Function("ik_matrix", [r9], [d, rad, W[2, :].T],
                                      ["R_rowmajor"], ["d_mm", "radicand_mm2", "leg_wz"])
-        Ra = matrix_from_angles(ang[0], ang[1], ang[2])
+        Ra = matrix_from_angles(ang)
         self.rotation = cs.Function("rotation", [ang], [r9_from_matrix(Ra)], ["angles_rad"], ["R_rowmajor"])
         self.angles = cs.Function("angles", [r9], [angles_from_matrix(R)], ["R_rowmajor"], ["angles_rad"])
         d_a, rad_a, _ = inverse_from_matrix(geometry, Ra)
