@@ -276,3 +276,11 @@ def test_errors_file_keys_and_values_of_any_kind_are_one_short_line(tmp_path, te
     with pytest.raises(InputError) as err:
         load_errors(path, build_catalog(cfg))
     assert re.search(match, str(err.value)) and len(str(err.value)) < 200, str(err.value)
+
+
+def test_only_dh0_enters_its_displacement_with_the_opposite_sign(cfg):
+    from psu_opt.errors.catalog import build_catalog
+    cat = build_catalog(cfg)
+    signs = {e.name: e.sign for e in cat.entries}
+    assert signs["dh0"] == -1.0
+    assert {n for n, s in signs.items() if s != 1.0} == {"dh0"}

@@ -158,3 +158,112 @@ def test_condition_number_flags_torsion_singularity(kin):
     R = matrix_from_angles_np(np.radians([[30, 15, -40], [0, 0, 0.0]]))
     c = kin.condition_number(R)
     assert c[0] < 20 and c[1] > 1e8
+
+
+# ---- each formula once: the symbolic and numeric twins, the origin, the sampler, reachability ----
+
+def _sx_value(expr, *args):
+    """Evaluate an SX expression of the symbols ``args`` (pairs of (symbol, value))."""
+    import casadi as cs
+    f = cs.Function("f", [s for s, _ in args], [expr])
+    return np.asarray(f(*[v for _, v in args]))
+
+
+@pytest.mark.parametrize("axis", ["x", "y", "z"])
+def test_an_elementary_rotation_is_one_formula_in_both_representations(axis):
+    import casadi as cs
+    from psu_opt.kinematics.rotation import numeric, symbolic
+    rng = np.random.default_rng(11)
+    angles = rng.uniform(-np.pi, np.pi, 20)
+    a = cs.SX.sym("a")
+    batch = numeric.matrix_from_angle(axis, angles)
+    assert batch.shape == (20, 3, 3)
+    for k, x in enumerate(angles):
+        one = numeric.matrix_from_angle(axis, float(x))
+        assert one.shape == (3, 3)
+        assert np.array_equal(one, batch[k])
+        assert np.abs(_sx_value(symbolic.matrix_from_angle(axis, a), (a, x)) - one).max() < 1e-15
+    # A rotation about the axis leaves the axis fixed and is proper.
+    e = np.eye(3)["xyz".index(axis)]
+    assert np.abs(batch @ e - e).max() < 1e-15
+    assert np.abs(np.linalg.det(batch) - 1).max() < 1e-14
+    with pytest.raises(ValueError, match="axis must be 'x', 'y' or 'z'"):
+        numeric.matrix_from_angle("w", 0.1)
+    with pytest.raises(ValueError, match="axis must be 'x', 'y' or 'z'"):
+        symbolic.matrix_from_angle("w", a)
+
+
+def test_the_symbolic_and_numeric_rotation_modules_carry_the_same_names_and_agree():
+    import casadi as cs
+    from psu_opt.kinematics.rotation import numeric, symbolic
+    shared = {n for n in dir(symbolic) if not n.startswith("_") and callable(getattr(symbolic, n))
+              and getattr(getattr(symbolic, n), "__module__", "") == symbolic.__name__}
+    numeric_names = {n for n in dir(numeric) if not n.startswith("_")}
+    # Every symbolic form has its numeric twin, except the SX-only layout helpers and the error vector.
+    assert shared - numeric_names == {"r9_from_matrix", "matrix_from_r9", "vee_rotation_error"}
+    rng = np.random.default_rng(12)
+    ang = rng.uniform([-np.pi, 0, -np.pi], [np.pi, 1.5, np.pi], size=(30, 3))
+    s = cs.SX.sym("s", 3)
+    for k in range(len(ang)):
+        R = numeric.matrix_from_angles(ang[k:k + 1])[0]
+        assert np.abs(_sx_value(symbolic.matrix_from_angles(s), (s, ang[k])) - R).max() < 1e-14
+        assert np.abs(_sx_value(symbolic.matrix_from_euler_xyz(s[0], s[1], s[2]), (s, ang[k]))
+                      - numeric.matrix_from_euler_xyz(*ang[k])).max() < 1e-14
+        assert np.abs(_sx_value(symbolic.skew(s), (s, ang[k])) - numeric.skew(ang[k])).max() == 0
+        assert np.abs(_sx_value(symbolic.cayley(s), (s, ang[k])) - numeric.cayley(ang[k])).max() < 1e-14
+        M = cs.SX.sym("M", 3, 3)
+        assert np.abs(_sx_value(symbolic.vee(M), (M, R)).ravel() - numeric.vee(R[None])[0]).max() < 1e-15
+        assert np.abs(_sx_value(symbolic.angles_from_matrix(M), (M, R)).ravel()
+                      - numeric.angles_from_matrix(R)[0]).max() < 1e-14
+
+
+def test_the_old_rotation_names_are_the_new_functions():
+    from psu_opt.kinematics import rotation
+    from psu_opt.kinematics.rotation import numeric
+    assert rotation.rot_np is numeric.matrix_from_angle
+    assert rotation.frame_rotation_np is numeric.matrix_from_euler_xyz
+    assert rotation.matrix_from_angles_np is numeric.matrix_from_angles
+    assert rotation.rotation_vector_np is numeric.rotation_vector_from_matrix
+    assert rotation.geodesic_angle_np is numeric.geodesic_angle
+
+
+def test_platform_origin_is_one_formula_for_sx_and_numpy(cfg, kin):
+    import casadi as cs
+    from psu_opt.kinematics.model import platform_origin
+    rng = np.random.default_rng(13)
+    R = kin.rotations(random_angles(cfg, 25, rng))
+    g = cfg.geometry
+    p = platform_origin(g, R)
+    assert p.shape == (25, 3)
+    assert np.abs(p - (np.array([0, 0, g.h_mm]) + g.h0_mm * R[:, :, 2])).max() < 1e-12
+    assert np.array_equal(platform_origin(g, R[3]), p[3])
+    M = cs.SX.sym("M", 3, 3)
+    assert np.array_equal(_sx_value(platform_origin(g, M), (M, R[3])).ravel(), p[3])
+
+
+@pytest.mark.parametrize("margin", [0.0, 12.0])
+def test_the_workspace_sampler_draws_through_the_given_generator(cfg, margin):
+    from psu_opt.kinematics import uniform_workspace_angles
+    lo, hi = cfg.workspace.bounds_rad(margin).T
+    ang = uniform_workspace_angles(cfg.workspace, 500, np.random.default_rng(7), margin)
+    assert ang.shape == (500, 3)
+    assert np.array_equal(ang, np.random.default_rng(7).uniform(lo, hi, size=(500, 3)))
+    assert np.all(ang >= lo) and np.all(ang <= hi) and np.all(ang[:, 1] >= 0)
+    rng = np.random.default_rng(7)
+    first = uniform_workspace_angles(cfg.workspace, 5, rng, margin)
+    assert not np.array_equal(first, uniform_workspace_angles(cfg.workspace, 5, rng, margin))
+
+
+def test_inverse_refuses_exactly_the_poses_reachable_rejects(cfg, kin):
+    from psu_opt.kinematics.model import MIN_LEG_WZ
+    rng = np.random.default_rng(14)
+    ang = rng.uniform([0, 0, -np.pi], [2 * np.pi, 1.2, np.pi], size=(400, 3))
+    R = kin.rotations(ang)
+    ok = kin.reachable(R)
+    assert 0 < ok.sum() < len(R)
+    kin.inverse(R[ok])
+    for k in np.flatnonzero(~ok)[:5]:
+        with pytest.raises(InputError, match="is unreachable"):
+            kin.inverse(R[k:k + 1])
+    # A stricter leg test rejects more, never fewer.
+    assert not np.any(kin.reachable(R, min_leg_wz=10 * MIN_LEG_WZ) & ~ok)
