@@ -13,14 +13,13 @@ closure rootfinder, of the exact chain of :mod:`psu_opt.errors.chain` at eps = 0
 from __future__ import annotations
 
 import functools
-import math
 
 import casadi as cs
 import numpy as np
 
 from psu_opt.errors.chain import S_BASE, ErrorChain, psu_base, psu_steps, s_steps
-from psu_opt.kinematics.model import BETA, inverse_from_matrix, screw_jacobians
-from psu_opt.kinematics.rotation import matrix_from_r9, rotation_vector_np, vee_np
+from psu_opt.kinematics.model import BETA, inverse_from_matrix, platform_origin, screw_jacobians
+from psu_opt.kinematics.rotation import matrix_from_angle, matrix_from_r9, rotation_vector_np, vee_np
 
 def _limb_frames(chain: ErrorChain, R, z):
     """Nominal frames (rotation, origin) of every limb: {(limb, transform): (R_prev, o_frame)}.
@@ -30,7 +29,7 @@ def _limb_frames(chain: ErrorChain, R, z):
     """
     g = chain.geometry
     frames = {}
-    origin = g.h_mm * cs.DM([0, 0, 1.0]) + g.h0_mm * R[:, 2]
+    origin = platform_origin(g, R)
     d_all, _, _ = inverse_from_matrix(g, R)
     for i in range(3):
         T = psu_base(i)
@@ -41,8 +40,7 @@ def _limb_frames(chain: ErrorChain, R, z):
                 frames[(i + 1, "d")] = (R_prev, None)
             T = T @ Tj
             frames[(i + 1, tr)] = (R_prev, T[:3, 3])
-        R_O7 = R @ cs.DM(np.array([[math.cos(BETA[i]), -math.sin(BETA[i]), 0],
-                                   [math.sin(BETA[i]), math.cos(BETA[i]), 0], [0, 0, 1]]))
+        R_O7 = R @ matrix_from_angle("z", BETA[i])
         frames[(i + 1, "76")] = (R_O7, T[:3, 3])  # frame 6 origin = A_i
     T = S_BASE
     for tr, Tj in s_steps(g, z[0:3]):
@@ -70,7 +68,7 @@ def screw_jc(chain: ErrorChain):
         else:
             R_prev, o = frames[(e.limb, e.transform)]
             unit = [0.0] * 6
-            unit[e.component] = -1.0 if e.name == "dh0" else 1.0
+            unit[e.component] = e.sign
             dp = R_prev @ cs.DM(unit[:3])
             dth = R_prev @ cs.DM(unit[3:])
             twist = cs.vertcat(dp + cs.cross(dth, origin - o), dth)

@@ -19,17 +19,27 @@ import math
 import casadi as cs
 import numpy as np
 
-from psu_opt.config import Config, Geometry, Workspace
 from psu_opt.errors.catalog import Catalog
 from psu_opt.exceptions import raise_first_bad_row
-from psu_opt.kinematics.model import BETA, MapCache, nominal_model
-from psu_opt.kinematics.rotation import r9_from_matrix, rot_x, rot_y, rot_z, vee_rotation_error
+from psu_opt.kinematics.model import BETA, MapCache, nominal_model, platform_origin
+from psu_opt.kinematics.rotation.symbolic import (matrix_from_angle, matrix_from_euler_xyz, r9_from_matrix,
+                                                  vee_rotation_error)
+from psu_opt.setup_records import Config, Geometry, Workspace
 
 log = logging.getLogger(__name__)
 
 HALF_PI = math.pi / 2
 #: Closure residual (mm, or rad for the orientation rows) below which a solve counts as converged.
 CLOSURE_TOL = 1e-9
+#: Options of every Newton rootfinder on a closure (the exact pose here, the compensated inverse in
+#: :mod:`psu_opt.compensation`): tight enough to reach CLOSURE_TOL, and a failed solve returns its
+#: iterate so that the caller's residual check names the pose.
+NEWTON_OPTIONS = {"abstol": 1e-13, "abstolStep": 1e-15, "max_iter": 40, "error_on_fail": False}
+
+
+def newton_rootfinder(name: str, residual: cs.Function) -> cs.Function:
+    """CasADi ``rootfinder`` (Newton) of ``residual(x, p) = 0`` for x, with :data:`NEWTON_OPTIONS`."""
+    return cs.rootfinder(name, "newton", residual, dict(NEWTON_OPTIONS))
 
 
 def _h(R, p):
@@ -52,13 +62,13 @@ def _trans(axis: str, v):
 
 
 def _rot(axis: str, a):
-    return _h({"x": rot_x, "y": rot_y, "z": rot_z}[axis](a), cs.SX.zeros(3, 1))
+    return _h(matrix_from_angle(axis, a), cs.SX.zeros(3, 1))
 
 
 def _perturb(T, delta):
     """Actual transform: rotation Rx(da) Ry(db) Rz(dg) R, origin r + dp (frame j-1 axes)."""
     R, r = _rt(T)
-    Rerr = rot_x(delta[3]) @ rot_y(delta[4]) @ rot_z(delta[5])
+    Rerr = matrix_from_euler_xyz(delta[3], delta[4], delta[5])
     return _h(Rerr @ R, r + cs.vertcat(delta[0], delta[1], delta[2]))
 
 
@@ -128,9 +138,7 @@ class ErrorChain:
         self.platform = cs.Function("platform_from_joints", [z, eps], [r9_from_matrix(R_P), p_P],
                                     ["z", "eps"], ["R_rowmajor", "origin_mm"])
         g = cs.Function("closure", [z, cs.vertcat(d, eps)], [residual])
-        self.solver = cs.rootfinder("closure_solve", "newton", g,
-                                    {"abstol": 1e-13, "abstolStep": 1e-15, "max_iter": 40,
-                                     "error_on_fail": False})
+        self.solver = newton_rootfinder("closure_solve", g)
         z0 = cs.SX.sym("z0", 18)
         zs = self.solver(z0, cs.vertcat(d, eps))
         Rs, ps = self.platform(zs, eps)
@@ -155,8 +163,7 @@ class ErrorChain:
                 out[(e.limb, "d")] = eps[k]
                 continue
             vec = out.setdefault((e.limb, e.transform), [cs.SX(0)] * 6)
-            # dh0 lengthens |C4 O'|: frame 4,4 sits at -h0 along y3, so it enters as -dy.
-            vec[e.component] = -eps[k] if e.name == "dh0" else eps[k]
+            vec[e.component] = e.sign * eps[k]
         zero = [cs.SX(0)] * 6
         for limb in (1, 2, 3):
             out.setdefault((limb, "d"), cs.SX(0))
@@ -186,7 +193,7 @@ class ErrorChain:
         """Nominal passive joint values for platform orientation R (closed form, SX)."""
         g = self.geometry
         ez = cs.DM([0, 0, 1.0])
-        Rx90 = rot_x(HALF_PI)
+        Rx90 = matrix_from_angle("x", HALF_PI)
 
         def next_axis_angle(Rprev, z_next):
             # Rprev Rz(alpha) Rx(pi/2) e_z = z_next  ->  alpha
@@ -196,17 +203,17 @@ class ErrorChain:
         def unit(v):
             return v / cs.norm_2(v)
 
-        origin = g.h_mm * ez + g.h0_mm * R[:, 2]
+        origin = platform_origin(g, R)
         out = []
         # S limb: z3 = -v of the platform, z2 normal to z1 = e_z and z3.
-        R_O4 = R @ rot_z(math.pi)
+        R_O4 = R @ matrix_from_angle("z", math.pi)
         z3 = R_O4 @ Rx90.T @ ez
         z2 = unit(cs.cross(z3, ez))
-        R0 = rot_z(math.pi)
+        R0 = matrix_from_angle("z", math.pi)
         a1 = next_axis_angle(R0, z2)
-        R1 = R0 @ rot_z(a1)
+        R1 = R0 @ matrix_from_angle("z", a1)
         a2 = next_axis_angle(R1 @ Rx90, z3)
-        R2 = R1 @ Rx90 @ rot_z(a2)
+        R2 = R1 @ Rx90 @ matrix_from_angle("z", a2)
         M = (R2 @ Rx90).T @ R_O4 @ Rx90.T
         a3 = cs.atan2(M[1, 0], M[0, 0])
         out += [a1 - HALF_PI, a2 - HALF_PI, a3 - HALF_PI]
@@ -216,21 +223,21 @@ class ErrorChain:
             dx, dy = A[0] - g.b_mm * c, A[1] - g.b_mm * s
             C = cs.vertcat(g.b_mm * c, g.b_mm * s, A[2] - cs.sqrt(g.l_mm ** 2 - dx ** 2 - dy ** 2))
             w = (A - C) / g.l_mm
-            R_O7 = R @ rot_z(BETA[i])
+            R_O7 = R @ matrix_from_angle("z", BETA[i])
             z6 = R_O7[:, 0]
             z4 = unit(cs.cross(w, z6))
             z3 = unit(cs.cross(ez, z4))
-            R1 = rot_z(BETA[i])
+            R1 = matrix_from_angle("z", BETA[i])
             a2 = next_axis_angle(R1, z3)
-            R2 = R1 @ rot_z(a2)
+            R2 = R1 @ matrix_from_angle("z", a2)
             a3 = next_axis_angle(R2 @ Rx90, z4)
-            R3 = R2 @ Rx90 @ rot_z(a3)
+            R3 = R2 @ Rx90 @ matrix_from_angle("z", a3)
             qv = (R3 @ Rx90).T @ w
             t4 = cs.atan2(qv[1], qv[0])
-            R4 = R3 @ Rx90 @ rot_z(t4)
+            R4 = R3 @ Rx90 @ matrix_from_angle("z", t4)
             t5 = next_axis_angle(R4, z6)
-            R5 = R4 @ rot_z(t5)
-            F7 = rot_x(HALF_PI) @ rot_z(HALF_PI)
+            R5 = R4 @ matrix_from_angle("z", t5)
+            F7 = matrix_from_angle("x", HALF_PI) @ matrix_from_angle("z", HALF_PI)
             M = (R5 @ Rx90).T @ R_O7 @ F7.T
             a6 = cs.atan2(M[1, 0], M[0, 0])
             out += [a2 - HALF_PI, a3 + HALF_PI, t4, t5, a6 - HALF_PI]
