@@ -270,6 +270,7 @@ def _cmd_errors(args) -> None:
 
     from psu_opt.config import config_from_dict
     from psu_opt.error_model import inactive_errors, linear_model
+    from psu_opt.kinematics import uniform_workspace_angles
     from psu_opt.errors.catalog import (DEFAULT_SCALE_DEG, DEFAULT_SCALE_MM, REGISTRATION_NAMES,
                                         REGISTRATION_SCALE_DEG, REGISTRATION_SCALE_MM)
     from psu_opt.io import load_yaml
@@ -282,8 +283,7 @@ def _cmd_errors(args) -> None:
     names = cat.subset(args.subset, where="--subset")
     if args.subset == "full":  # the listing is the whole catalog; "full" as a fit's set leaves reg_* to the config
         names += [n for n in REGISTRATION_NAMES if n not in names]
-    lo, hi = cfg.workspace.bounds_rad().T
-    R = model.kinematics.rotations(np.random.default_rng(0).uniform(lo, hi, size=(60, 3)))
+    R = model.kinematics.rotations(uniform_workspace_angles(cfg.workspace, 60, np.random.default_rng(0)))
     zero = set(inactive_errors(linear_model(model.chain).jc(R), cat.names))
     print(f"{'name':12s} {'symbol':22s} {'unit':4s} {'tolerance':>9s} {'from':7s}  effect on the platform pose")
     for n in names:
