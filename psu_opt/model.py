@@ -181,7 +181,11 @@ def model_from_dict(data: dict, source: str) -> ManipulatorModel:
                              "tolerances); a calibration cannot have given it")
         errors.append((name, value))
         if "std" in entry:
-            std.append((name, _finite(entry["std"], f"{source}: identified.{name}.std", allow_inf=True)))
+            sd = _finite(entry["std"], f"{source}: identified.{name}.std", allow_inf=True)
+            if sd < 0:  # inf is an unidentified error's; a negative one is no standard deviation
+                raise InputError(f"{source}: identified.{name}.std: expected a standard deviation (0 or more, or "
+                                 f".inf), got {short_repr(entry['std'], 40)}")
+            std.append((name, sd))
         unit = entry.get("unit", cat.entry(name).unit)
         if unit != cat.entry(name).unit:
             raise InputError(f"{source}: identified.{name}.unit: expected {cat.entry(name).unit}, "

@@ -128,3 +128,20 @@ def test_a_csv_line_longer_than_any_psu_opt_line_is_refused_by_number(tmp_path, 
     _refused(capsys, _argv(command, role, "wide.csv"), rf"wide.csv:{line}: a line of 6,0\d\d characters; psu-opt "
                                                        "reads lines of at most 5,000")
     assert sorted(os.listdir(tmp_path)) == ["wide.csv"]
+
+
+@pytest.mark.parametrize("value", ["-0.5", "-.inf", "-1e308"])
+@pytest.mark.parametrize("command", ["compensate", "export", "validate"])
+def test_a_model_whose_standard_deviation_is_negative_is_refused(tmp_path, capsys, monkeypatch, command, value):
+    """identified.NAME.std took any number, -inf too, where a standard deviation is 0 or more (inf:
+    not identified)."""
+    import yaml
+
+    monkeypatch.chdir(tmp_path)
+    data = yaml.safe_load((SCHEMA1 / "model_v1.yaml").read_text())
+    name = next(n for n, e in data["identified"].items() if "std" in e)
+    data["identified"][name]["std"] = "SENTINEL"
+    Path("m.yaml").write_text(yaml.safe_dump(data, sort_keys=False).replace("SENTINEL", value))
+    _refused(capsys, _argv(command, "MODEL", "m.yaml"), rf"m.yaml: identified.{name}.std: expected a standard "
+                                                         r"deviation \(0 or more, or .inf\), got -(0.5|inf|1e\+308)$")
+    assert sorted(os.listdir(tmp_path)) == ["m.yaml"]
