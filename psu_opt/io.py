@@ -255,6 +255,11 @@ def load_yaml(path: str | Path) -> Any:
         return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
     except _Refusal as exc:
         raise InputError(f"{p}:{exc.problem_mark.line + 1}: {exc.problem}") from None
+    except yaml.reader.ReaderError as exc:  # a NUL or other control character: it has no mark, only a position
+        line = text.count("\n", 0, exc.position) + 1
+        char = exc.character
+        code = ord(char) if isinstance(char, str) else char
+        raise InputError(f"{p}:{line}: a character YAML does not allow ({char!r}, code {code}); remove it") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""

@@ -145,3 +145,18 @@ def test_a_model_whose_standard_deviation_is_negative_is_refused(tmp_path, capsy
     _refused(capsys, _argv(command, "MODEL", "m.yaml"), rf"m.yaml: identified.{name}.std: expected a standard "
                                                          r"deviation \(0 or more, or .inf\), got -(0.5|inf|1e\+308)$")
     assert sorted(os.listdir(tmp_path)) == ["m.yaml"]
+
+
+@pytest.mark.parametrize("char,code", [("\x00", 0), ("\x07", 7), ("\ufffe", 65534)])
+@pytest.mark.parametrize("command,role", [("simulate", "CONFIG"), ("simulate", "--errors"), ("export", "MODEL"),
+                                          ("run", "EXPERIMENT")])
+def test_a_yaml_file_with_a_control_character_names_its_line(tmp_path, capsys, monkeypatch, command, role, char, code):
+    """A NUL byte in a YAML file said only 'malformed YAML: malformed YAML'."""
+    monkeypatch.chdir(tmp_path)
+    src = {"CONFIG": PAPER_CONFIG, "--errors": ROOT / "experiments" / "table5_errors.yaml",
+           "MODEL": SCHEMA1 / "model_v1.yaml", "EXPERIMENT": ROOT / "experiments" / "compensation.yaml"}[role]
+    lines = src.read_text().splitlines(keepends=True)
+    lines[2] = lines[2][:1] + char + lines[2][1:]
+    Path("in.yaml").write_text("".join(lines))
+    _refused(capsys, _argv(command, role, "in.yaml"), rf"in.yaml:3: a character YAML does not allow \(.*, code {code}\); "
+                                                      "remove it$")
