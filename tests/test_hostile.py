@@ -128,3 +128,35 @@ def test_a_csv_line_longer_than_any_psu_opt_line_is_refused_by_number(tmp_path, 
     _refused(capsys, _argv(command, role, "wide.csv"), rf"wide.csv:{line}: a line of 6,0\d\d characters; psu-opt "
                                                        "reads lines of at most 5,000")
     assert sorted(os.listdir(tmp_path)) == ["wide.csv"]
+
+
+@pytest.mark.parametrize("value", ["-0.5", "-.inf", "-1e308"])
+@pytest.mark.parametrize("command", ["compensate", "export", "validate"])
+def test_a_model_whose_standard_deviation_is_negative_is_refused(tmp_path, capsys, monkeypatch, command, value):
+    """identified.NAME.std took any number, -inf too, where a standard deviation is 0 or more (inf:
+    not identified)."""
+    import yaml
+
+    monkeypatch.chdir(tmp_path)
+    data = yaml.safe_load((SCHEMA1 / "model_v1.yaml").read_text())
+    name = next(n for n, e in data["identified"].items() if "std" in e)
+    data["identified"][name]["std"] = "SENTINEL"
+    Path("m.yaml").write_text(yaml.safe_dump(data, sort_keys=False).replace("SENTINEL", value))
+    _refused(capsys, _argv(command, "MODEL", "m.yaml"), rf"m.yaml: identified.{name}.std: expected a standard "
+                                                         r"deviation \(0 or more, or .inf\), got -(0.5|inf|1e\+308)$")
+    assert sorted(os.listdir(tmp_path)) == ["m.yaml"]
+
+
+@pytest.mark.parametrize("char,code", [("\x00", 0), ("\x07", 7), ("\ufffe", 65534)])
+@pytest.mark.parametrize("command,role", [("simulate", "CONFIG"), ("simulate", "--errors"), ("export", "MODEL"),
+                                          ("run", "EXPERIMENT")])
+def test_a_yaml_file_with_a_control_character_names_its_line(tmp_path, capsys, monkeypatch, command, role, char, code):
+    """A NUL byte in a YAML file said only 'malformed YAML: malformed YAML'."""
+    monkeypatch.chdir(tmp_path)
+    src = {"CONFIG": PAPER_CONFIG, "--errors": ROOT / "experiments" / "table5_errors.yaml",
+           "MODEL": SCHEMA1 / "model_v1.yaml", "EXPERIMENT": ROOT / "experiments" / "compensation.yaml"}[role]
+    lines = src.read_text().splitlines(keepends=True)
+    lines[2] = lines[2][:1] + char + lines[2][1:]
+    Path("in.yaml").write_text("".join(lines))
+    _refused(capsys, _argv(command, role, "in.yaml"), rf"in.yaml:3: a character YAML does not allow \(.*, code {code}\); "
+                                                      "remove it$")
