@@ -4,7 +4,8 @@ Internally every length is in millimetres and every angle in radians; degrees ap
 edges (config files, CSV files, reports), and every such name carries its unit.
 """
 
-from psu_opt.exceptions import InputError
+from psu_opt.exceptions import (ChainNotClosed, InputError, NoConvergence, NumericalFailure, SingularDesign,
+                                UnreachablePose)
 
-__all__ = ["InputError"]
+__all__ = ["ChainNotClosed", "InputError", "NoConvergence", "NumericalFailure", "SingularDesign", "UnreachablePose"]
 __version__ = "0.1.0"

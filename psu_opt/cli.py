@@ -30,7 +30,7 @@ try:
     import numpy as np  # noqa: E402
 
     from psu_opt import __version__  # noqa: E402
-    from psu_opt.exceptions import FitRefused, InputError  # noqa: E402
+    from psu_opt.exceptions import FitRefused, InputError, NumericalFailure  # noqa: E402
 except KeyboardInterrupt:
     print(INTERRUPTED, file=sys.stderr)
     raise SystemExit(INTERRUPTED_STATUS) from None
@@ -723,7 +723,7 @@ def _main(argv: list[str] | None, interrupted: list[int]) -> int:
 
         with threadpool_limits(limits=1):
             args.func(args)
-    except (InputError, FitRefused) as exc:
+    except (InputError, NumericalFailure, FitRefused) as exc:
         if interrupted:  # a solve cut short by Ctrl-C, reported as a failure
             return INTERRUPTED_STATUS
         print(f"psu-opt: error: {exc}", file=sys.stderr)

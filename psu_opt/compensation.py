@@ -20,7 +20,7 @@ import numpy as np
 
 from psu_opt.config import MAX_CONDITION
 from psu_opt.errors.chain import CLOSURE_TOL, ErrorChain, newton_rootfinder
-from psu_opt.exceptions import raise_first_bad_row
+from psu_opt.exceptions import UnreachablePose, raise_first_bad_row
 from psu_opt.kinematics import NominalModel, geodesic_angle_np
 from psu_opt.kinematics.rotation import (angles_deg_for_output, angles_from_matrix_np, angles_text, matrix_from_r9,
                                          vee_rotation_error)
@@ -79,7 +79,7 @@ def commands(model: ManipulatorModel, angles_rad: np.ndarray, labels: list[str] 
         return (f"{name} ({angles_text(angles_rad[k])}): the command reaches another "
                 f"assembly branch ({miss[k]:.3g} deg away from the target); no command is written for it")
 
-    raise_first_bad_row(~(miss < ROUND_TRIP_DEG), labels, branch)
+    raise_first_bad_row(~(miss < ROUND_TRIP_DEG), labels, branch, error=_unreachable(angles_rad))
     return d
 
 
@@ -96,8 +96,13 @@ def _commands(model: ManipulatorModel, angles_rad: np.ndarray, labels: list[str]
         return (f"{name} ({angles_text(angles_rad[k])}): the calibrated model cannot "
                 f"reach this orientation (residual {res[k]:.3g})")
 
-    raise_first_bad_row(~(res < CLOSURE_TOL), labels, unreachable)
+    raise_first_bad_row(~(res < CLOSURE_TOL), labels, unreachable, error=_unreachable(angles_rad))
     return d
+
+
+def _unreachable(angles_rad: np.ndarray):
+    """The :class:`UnreachablePose` of row k of ``angles_rad``, for :func:`raise_first_bad_row`."""
+    return lambda text, k, name: UnreachablePose(text, name, k, angles_rad[k])
 
 
 def predict_rotations(model: ManipulatorModel, d_mm: np.ndarray, labels: list[str] | None = None) -> np.ndarray:

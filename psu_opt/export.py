@@ -24,7 +24,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from psu_opt.compensation import commands, predict_rotations
-from psu_opt.exceptions import InputError
+from psu_opt.exceptions import NoConvergence
 from psu_opt.io import dump_yaml
 from psu_opt.kinematics import geodesic_angle_np
 from psu_opt.kinematics.workspace import uniform_workspace_angles
@@ -114,7 +114,8 @@ def export_model(model: ManipulatorModel) -> dict:
 
         fit = least_squares(residual, x0[3:], method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=4000)
         if not fit.success:
-            raise InputError(f"{model.source}: export: the effective geometry fit did not converge ({fit.message})")
+            raise NoConvergence(f"{model.source}: export: the effective geometry fit did not converge ({fit.message})",
+                                status=str(fit.message))
         x = np.concatenate([c, fit.x])
     deviation = max_deviation_deg(model, _export_dict(x, F, "", 0.0))
     return _export_dict(x, F, _base_frame(model), deviation)

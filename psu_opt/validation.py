@@ -13,7 +13,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from psu_opt.compensation import commands, predict_rotations
-from psu_opt.exceptions import InputError
+from psu_opt.exceptions import NumericalFailure
 from psu_opt.identification import identify
 from psu_opt.identification.calibrate import CHI3_MEDIAN, identify_registration
 from psu_opt.kinematics import geodesic_angle_np, nominal_model
@@ -365,7 +365,7 @@ def _registration_check(val: Validation, model: ManipulatorModel, meas, station)
         return None
     try:
         return float(identify_registration(model, meas, "full", station)[2].rms)
-    except InputError:
+    except NumericalFailure:  # the chain does not close with the registration estimated: not checked
         return None
 
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from psu_opt.exceptions import InputError
+from psu_opt.exceptions import NoConvergence
 
 log = logging.getLogger("psu_opt.design")
 
@@ -101,15 +101,17 @@ def solve_design(blocks: np.ndarray, criterion: str) -> DesignSolve:
             try:
                 prob.solve(solver=cp.SCS)
             except cp.error.SolverError as exc2:
-                raise InputError(f"pose planning: the {criterion}-optimal design problem failed in Clarabel "
-                                 f"and SCS ({exc2})") from None
+                raise NoConvergence(f"pose planning: the {criterion}-optimal design problem failed in Clarabel "
+                                    f"and SCS ({exc2})", status="solver_error") from None
     if prob.status not in ("optimal", "optimal_inaccurate") or w.value is None:
-        raise InputError(f"pose planning: the {criterion}-optimal design problem ended '{prob.status}' in {solver}")
+        raise NoConvergence(f"pose planning: the {criterion}-optimal design problem ended '{prob.status}' in {solver}",
+                            status=prob.status)
     if prob.status == "optimal_inaccurate":
         log.warning("the %s-optimal design solve (%s) is inaccurate", criterion, solver)
     out = np.clip(np.asarray(w.value).ravel(), 0.0, None)
     if out.sum() <= 0:
-        raise InputError(f"pose planning: the {criterion}-optimal design solve ({solver}) returned no weights")
+        raise NoConvergence(f"pose planning: the {criterion}-optimal design solve ({solver}) returned no weights",
+                            status=prob.status)
     return DesignSolve(out / out.sum(), solver, prob.status, fallback, _duals(cons, criterion))
 
 

@@ -30,7 +30,7 @@ from psu_opt.design.criteria import MEANING, augmentation_efficiency, blocks_of,
 from psu_opt.design.fast import d_optimal, variances
 from psu_opt.design.limits import spacing_conflicts, visible_targets, within_limits
 from psu_opt.design.rounding import round_design
-from psu_opt.exceptions import InputError
+from psu_opt.exceptions import InputError, SingularDesign, UnreachablePose
 from psu_opt.identification import CalibrationProblem, analyse
 from psu_opt.kinematics import nominal_model
 from psu_opt.kinematics.workspace import uniform_workspace_angles
@@ -246,13 +246,13 @@ def _reachable_by(model, angles: np.ndarray, n: int) -> tuple[np.ndarray, np.nda
     (the model's workspace edge differs from the nominal one) are dropped with a warning."""
     try:
         return angles, commands(model, angles, allow_outside_workspace=True)
-    except InputError:
+    except UnreachablePose:
         keep, d = [], []
         for k in range(len(angles)):
             try:
                 d.append(commands(model, angles[k:k + 1], allow_outside_workspace=True)[0])
                 keep.append(k)
-            except InputError:
+            except UnreachablePose:
                 continue
     log.warning("%d of %d candidate poses cannot be reached by %s and were dropped", len(angles) - len(keep),
                 len(angles), model.source)
@@ -309,8 +309,8 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
     fixed_idx, free = np.arange(nf), np.arange(nf, len(ang))
     m = raw.shape[1]
     if (n + nf) * m <= len(base):
-        raise InputError(f"--poses: {n + nf} poses give {(n + nf) * m} readings for {len(base)} identifiable "
-                         f"parameters; plan at least {len(base) // m + 1 - nf} poses")
+        raise SingularDesign(f"--poses: {n + nf} poses give {(n + nf) * m} readings for {len(base)} identifiable "
+                             f"parameters; plan at least {len(base) // m + 1 - nf} poses", needed=len(base))
     rows = criterion_rows(raw, criterion)
     done(PLAN_STEPS[0])
     design = approximate_design(rows[free], criterion)
@@ -324,8 +324,9 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
     pick = lambda sel: np.isin(np.arange(K), np.concatenate([fixed_idx, sel])) / (len(sel) + nf)  # noqa: E731
     M = information(rows, pick(chosen))
     if not np.isfinite(criterion_value(M, criterion)):
-        raise InputError(f"--poses: no {n} of the candidate poses determine the {len(base)} identifiable "
-                         f"parameters (singular information matrix); plan more poses")
+        raise SingularDesign(f"--poses: no {n} of the candidate poses determine the {len(base)} identifiable "
+                             f"parameters (singular information matrix); plan more poses",
+                             rank=int(np.linalg.matrix_rank(M)), needed=len(base))
     rand = [rng.choice(free, n, replace=False) for _ in range(random_trials)]
 
     def cond(sel):  # of the tolerance-scaled H of the chosen poses (and the kept ones)

@@ -20,7 +20,7 @@ import casadi as cs
 import numpy as np
 
 from psu_opt.errors.catalog import Catalog
-from psu_opt.exceptions import raise_first_bad_row
+from psu_opt.exceptions import ChainNotClosed, raise_first_bad_row
 from psu_opt.kinematics.model import BETA, MapCache, nominal_model, platform_origin
 from psu_opt.kinematics.rotation.symbolic import (matrix_from_angle, matrix_from_euler_xyz, r9_from_matrix,
                                                   vee_rotation_error)
@@ -256,7 +256,7 @@ class ErrorChain:
 
         Returns (R (N, 3, 3), origin (N, 3) mm, z (N, 18)). Seeds from the nominal forward solution
         unless ``z0`` is given. A solve whose closure residual stays above CLOSURE_TOL raises
-        :class:`InputError` naming the pose (``check=False`` returns NaN rows instead).
+        :class:`ChainNotClosed` naming the pose (``check=False`` returns NaN rows instead).
         """
         d = np.atleast_2d(np.asarray(d_mm, dtype=float))
         n = len(d)
@@ -282,7 +282,7 @@ class ErrorChain:
                 raise_first_bad_row(bad, labels, lambda k, name: (
                     f"{name} (d = {d[k, 0]:.4f}, {d[k, 1]:.4f}, {d[k, 2]:.4f} mm): the exact chain did not "
                     f"close (residual {res[k]:.3g}); the errors are too large for this pose or the pose is "
-                    "near a singularity"))
+                    "near a singularity"), error=lambda text, k, name: ChainNotClosed(text, name, k, d[k], res[k]))
             R[bad], p[bad], z[bad] = np.nan, np.nan, np.nan
         return R, p, z
 

@@ -32,7 +32,7 @@ import numpy as np
 from psu_opt import plots
 from psu_opt.config import Config
 from psu_opt.errors.catalog import build_catalog
-from psu_opt.exceptions import InputError
+from psu_opt.exceptions import ChainNotClosed, InputError, NumericalFailure
 from psu_opt.experiments.calibration import band, band_name, workspace_angles
 from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.experiments.sweep import trial_seed
@@ -96,7 +96,7 @@ def _method_record(cfg: Config, meas, label: str, truth: dict, truth_model, ang_
     t0 = time.perf_counter()
     try:
         fit = identify(cfg_m, meas, method)
-    except InputError as exc:
+    except NumericalFailure as exc:
         return {"status": "failed", "detail": f"identification: {str(exc)[:200]}", "seconds": time.perf_counter() - t0}
     seconds = time.perf_counter() - t0
     base = fit.identifiability.base
@@ -104,7 +104,7 @@ def _method_record(cfg: Config, meas, label: str, truth: dict, truth_model, ang_
     z = np.array([(fit.values[b] - rec[b]) / fit.std[b] for b in base if fit.std[b] > 0])
     try:
         held = compensation_errors(truth_model, fit.model, ang_v)
-    except InputError as exc:  # the model's commands take the true machine where it does not assemble
+    except NumericalFailure as exc:  # the model's commands take the true machine where it does not assemble
         return {"status": "failed", "detail": f"compensation: {str(exc)[:200]}", "seconds": seconds}
     return {"status": "converged" if fit.verdict.converged else "not converged", "solver": fit.solver.status,
             "param_error_sigma_rms": float(np.sqrt(np.mean(z ** 2))) if len(z) else float("nan"),
@@ -125,7 +125,7 @@ def trial(item) -> dict:
     try:
         meas = simulate(cfg, nominal_model(cfg.geometry, cfg.workspace).inverse_angles(ang),
                         build_catalog(cfg).vector(truth), rng)
-    except InputError as exc:  # a pose of this manipulator does not assemble
+    except ChainNotClosed as exc:  # a pose of this manipulator does not assemble
         return {"status": "failed", "detail": str(exc)[:200], "seed": seed}
     return {"status": "ok", "seed": seed,
             "methods": {m: _method_record(cfg, meas, m, truth, truth_model, spec.ang_v) for m in spec.methods}}

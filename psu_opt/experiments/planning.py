@@ -20,7 +20,7 @@ from psu_opt.design import plan_poses
 from psu_opt.design.criteria import percent_at_least
 from psu_opt.design.planner import candidate_rows, design_condition, workspace_candidates
 from psu_opt.errors.catalog import Catalog, build_catalog, load_errors
-from psu_opt.exceptions import InputError
+from psu_opt.exceptions import InputError, NoConvergence, SingularDesign
 from psu_opt.experiments.calibration import band, band_name, with_registration_estimate, workspace_angles
 from psu_opt.experiments.report import NOT_CONVERGED_MARK, Report, markdown_table
 from psu_opt.identification import identify
@@ -120,9 +120,10 @@ def full_rank(cfg: Config, candidates: int) -> tuple[int, int]:
         try:
             plan_poses(cfg, n, "D", np.random.default_rng(0), candidates, random_trials=1)
             return r, n
-        except InputError:
+        except (SingularDesign, NoConvergence):  # no determining design of n poses: try one more
             continue
-    raise InputError(f"pose planning: no design of up to {candidates} poses determines the {r} base parameters")
+    raise SingularDesign(f"pose planning: no design of up to {candidates} poses determines the {r} base parameters",
+                         needed=r)
 
 
 def _sizes(ctx, n_min: int) -> list[int]:
@@ -162,7 +163,7 @@ def _designs_at(ctx, cfg: Config, judge: _Judge, n: int, rng, tick) -> dict:
     for c in opt["criteria"]:
         try:
             plan = plan_poses(cfg, n, c, rng, int(opt["candidates"]))
-        except InputError as exc:  # no full-rank design of n poses among the candidates
+        except (SingularDesign, NoConvergence) as exc:  # no full-rank design of n poses among the candidates
             out[c] = {"failed": str(exc)}
             continue
         out[c] = {**judge(plan.angles_rad, 2000 * n).to_dict(), "certificate": plan.sidecar(),

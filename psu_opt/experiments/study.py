@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-from psu_opt.exceptions import InputError
+from psu_opt.exceptions import InputError, NumericalFailure
 from psu_opt.experiments.report import Report, markdown_table
 
 DEFAULTS = {"parts": ["verify_error_model.yaml", "sensitivity.yaml", "simulate_calibration.yaml",
@@ -25,6 +25,8 @@ def run(ctx) -> Report:
             resolved, sub = ctx.run_part(ctx.path(part))
         except InputError as exc:
             raise InputError(f"{ctx.source}: options.parts: {part}: {exc}") from None
+        except NumericalFailure as exc:
+            raise exc.with_prefix(f"{ctx.source}: options.parts: {part}: ") from None
         seconds = time.perf_counter() - t0
         tick()
         report.headlines += [f"part {k} ({resolved['kind']}): {line}" for line in sub.headlines]

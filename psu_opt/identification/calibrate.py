@@ -28,7 +28,7 @@ import numpy as np
 
 from psu_opt.config import METHODS, Config, Registration
 from psu_opt.errors.catalog import REGISTRATION_NAMES
-from psu_opt.exceptions import InputError
+from psu_opt.exceptions import ChainNotClosed, InputError
 from psu_opt.identification.identifiability import Identifiability, analyse
 from psu_opt.identification.linear import SVDSystem, tikhonov
 from psu_opt.identification.nonlinear import robust_weight, solve_nonlinear
@@ -305,9 +305,9 @@ def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
         ev = pr.evaluate(_expand(x, base, pr), z0=ev0.z, check=False)
         if not np.all(np.isfinite(ev.r)):
             bad = int(np.flatnonzero(~np.isfinite(ev.z).all(axis=1))[0])
-            raise InputError(f"{pr.labels[bad]}: the one-shot linear estimate is so far from nominal that the "
-                             "exact chain no longer assembles there; the errors are too large for a linearised "
-                             "identification, use --method iterated or nonlinear")
+            raise ChainNotClosed(f"{pr.labels[bad]}: the one-shot linear estimate is so far from nominal that the "
+                                 "exact chain no longer assembles there; the errors are too large for a linearised "
+                                 "identification, use --method iterated or nonlinear", pr.labels[bad], bad)
         # The stated linearisation bias: the distance to the exact model's least-squares point
         # from the same data (Gauss-Newton from here), i.e. what linearising and regularising cost.
         x_exact, _, (bias_status, bias_converged, _) = _gauss_newton(pr, base, x, ev, opts.max_iterations)

@@ -15,7 +15,7 @@ import casadi as cs
 import numpy as np
 from scipy.spatial import cKDTree
 
-from psu_opt.exceptions import InputError, raise_first_bad_row
+from psu_opt.exceptions import ChainNotClosed, InputError, UnreachablePose, raise_first_bad_row
 from psu_opt.kinematics.rotation import (
     angles_from_matrix,
     angles_text,
@@ -226,7 +226,7 @@ class NominalModel:
     def inverse(self, R: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
         """Closed-form inverse position, Eq. (3): (N, 3, 3) rotations -> (N, 3) slider positions, mm.
 
-        An unreachable pose raises :class:`InputError` naming the pose (``labels[k]`` or its index).
+        An unreachable pose raises :class:`UnreachablePose` naming the pose (``labels[k]`` or its index).
         """
         R = np.asarray(R, dtype=float).reshape(-1, 3, 3)
         d, rad, wz = self.batch(self.ik_matrix, R.reshape(-1, 9))
@@ -235,7 +235,8 @@ class NominalModel:
             return (f"{name} ({angles_text(self.angles_of(R[k:k + 1])[0])}) is unreachable: "
                     f"leg {limb} cannot span the horizontal distance (l^2 - r^2 = {rad[k, limb - 1]:.1f} mm^2)")
 
-        raise_first_bad_row(~_reaches(rad, wz), labels, unreachable, "more unreachable")
+        raise_first_bad_row(~_reaches(rad, wz), labels, unreachable, "more unreachable",
+                            lambda text, k, name: UnreachablePose(text, name, k, self.angles_of(R[k:k + 1])[0]))
         return d
 
     def inverse_angles(self, angles_rad: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
@@ -250,7 +251,7 @@ class NominalModel:
         convergence), seeded from the nearest node of a precomputed inverse-kinematics grid, so the
         solution is the assembly branch that the inverse uses. A pose that does not converge to
         ``tol_mm`` in slider units, or that converges to an unreachable pose, raises
-        :class:`InputError` naming it.
+        :class:`ChainNotClosed` naming it (readings beyond any reachable position: :class:`InputError`).
         """
         d = np.atleast_2d(np.asarray(d_mm, dtype=float))
         scale = 10 * max(self.geometry.h_mm + self.geometry.h0_mm, self.geometry.l_mm, self.geometry.b_mm)
@@ -281,7 +282,8 @@ class NominalModel:
         fine = np.isfinite(res_final) & (res_final < max(10 * tol_mm, 1e-9)) & self.reachable(R)
         raise_first_bad_row(~fine, labels, lambda k, name: (
             f"{name} (d = {d[k, 0]:.4f}, {d[k, 1]:.4f}, {d[k, 2]:.4f} mm): forward position did not "
-            f"converge (slider residual {res_final[k]:.3g} mm); the readings are outside the reachable set"))
+            f"converge (slider residual {res_final[k]:.3g} mm); the readings are outside the reachable set"),
+            error=lambda text, k, name: ChainNotClosed(text, name, k, d[k], res_final[k]))
         return R
 
     def jacobians_at(self, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
