@@ -176,13 +176,13 @@ def test_candidates_a_calibrated_model_cannot_reach_are_dropped_with_a_warning(m
     from types import SimpleNamespace
 
     import psu_opt.design.planner as planner
-    from psu_opt.exceptions import InputError
+    from psu_opt.exceptions import InputError, UnreachablePose
 
     angles = np.arange(30.0).reshape(10, 3)
 
     def commands(model, ang, allow_outside_workspace=False):
         if len(ang) > 1 or ang[0, 0] in (6.0, 15.0):  # the batch fails on two of them
-            raise InputError("unreachable")
+            raise UnreachablePose("unreachable")
         return ang + 100.0
 
     monkeypatch.setattr(planner, "commands", commands)

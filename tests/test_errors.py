@@ -5,7 +5,7 @@ import pytest
 
 from psu_opt.error_model import inactive_errors, linear_model, pose_error_twist
 from psu_opt.errors.chain import error_chain
-from psu_opt.exceptions import InputError
+from psu_opt.exceptions import ChainNotClosed, InputError
 from tests.conftest import random_angles
 
 E_Z = np.array([0.0, 0.0, 1.0])
@@ -97,7 +97,7 @@ def test_large_errors_converge(cfg, chain, kin):
     assert failed.mean() <= 0.02
     phi_deg = np.degrees(kin.angles_of(R))[:, 2]
     assert np.all(phi_deg[failed] > -20.0)
-    with pytest.raises(InputError, match="the exact chain did not close") if failed.any() else _nothing():
+    with pytest.raises(ChainNotClosed, match="the exact chain did not close") if failed.any() else _nothing():
         chain.pose(d, eps)
 
 
@@ -113,8 +113,10 @@ def test_failed_closure_is_reported(chain, kin):
     R = kin.rotations(np.radians([[30, 15, -40]]))
     d = kin.inverse(R)
     eps = chain.catalog.vector({"dl_1": -150.0})
-    with pytest.raises(InputError, match=r"pose 0 \(d = .*\): the exact chain did not close"):
+    with pytest.raises(ChainNotClosed, match=r"pose 0 \(d = .*\): the exact chain did not close") as err:
         chain.pose(d, eps)
+    assert (err.value.pose, err.value.index) == ("pose 0", 0) and np.allclose(err.value.values, d[0])
+    assert err.value.residual > 0
 
 
 def _exact(chain, d, name, value, R):

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from psu_opt.exceptions import InputError
+from psu_opt.exceptions import ChainNotClosed, InputError, UnreachablePose
 from psu_opt.kinematics import angles_from_matrix_np, geodesic_angle_np, matrix_from_angles_np
 from psu_opt.kinematics.rotation import wrap_deg
 from tests.conftest import random_angles
@@ -85,14 +85,20 @@ def test_inverse_matches_paper_closed_form(cfg, kin):
 
 def test_unreachable_pose_is_named(kin):
     # Table 2 pose II (phi = 120 deg) puts A_i 327 mm from B_i horizontally: legs of 280 mm cannot reach.
-    with pytest.raises(InputError, match=r"row 7 \(psi=45\.0000, theta=20\.0000, phi=120\.0000 deg\) is unreachable: leg"):
+    with pytest.raises(UnreachablePose, match=r"row 7 \(psi=45\.0000, theta=20\.0000, phi=120\.0000 deg\) is unreachable: leg") as err:
         kin.inverse_angles(np.radians([[45, 20, 120]]), labels=["row 7"])
+    assert (err.value.pose, err.value.index) == ("row 7", 0) and not isinstance(err.value, InputError)
+    assert np.allclose(np.degrees(err.value.values), [45, 20, 120])
     assert not kin.reachable(matrix_from_angles_np(np.radians([[45, 20, 120]])))[0]
 
 
 def test_forward_reports_non_convergence(kin):
-    with pytest.raises(InputError, match=r"pose 1 \(d = 100\.0000, 900\.0000, 400\.0000 mm\): forward position did not converge"):
+    with pytest.raises(ChainNotClosed, match=r"pose 1 \(d = 100\.0000, 900\.0000, 400\.0000 mm\): forward position did not converge") as err:
         kin.forward(np.array([[380.0, 380.0, 380.0], [100.0, 900.0, 400.0]]))
+    assert (err.value.pose, err.value.index, err.value.values) == ("pose 1", 1, (100.0, 900.0, 400.0))
+    # Readings no slider can take are bad input, not a failed solve.
+    with pytest.raises(InputError, match="slider readings beyond any reachable position"):
+        kin.forward(np.array([[380.0, np.nan, 380.0]]))
 
 
 def test_omega_map_matches_automatic_differentiation(cfg, kin):
@@ -263,7 +269,7 @@ def test_inverse_refuses_exactly_the_poses_reachable_rejects(cfg, kin):
     assert 0 < ok.sum() < len(R)
     kin.inverse(R[ok])
     for k in np.flatnonzero(~ok)[:5]:
-        with pytest.raises(InputError, match="is unreachable"):
+        with pytest.raises(UnreachablePose, match="is unreachable"):
             kin.inverse(R[k:k + 1])
     # A stricter leg test rejects more, never fewer.
     assert not np.any(kin.reachable(R, min_leg_wz=10 * MIN_LEG_WZ) & ~ok)
