@@ -28,7 +28,7 @@ import numpy as np
 from psu_opt.config import Config, Registration
 from psu_opt.errors.catalog import REGISTRATION_NAMES
 from psu_opt.errors.chain import ErrorChain, error_chain
-from psu_opt.exceptions import InputError
+from psu_opt.exceptions import InputError, UnreachablePose
 from psu_opt.io import Table, format_rows, read_header, read_table, write_text_atomic
 from psu_opt.kinematics import nominal_model
 from psu_opt.kinematics.model import MapCache
@@ -207,7 +207,10 @@ def _group(table: Table, config: Config, kind: str, joints: tuple[str, ...]) -> 
         commanded = pose_q
         kin = nominal_model(config.geometry, config.workspace)
         labels = [f"{table.source}:{int(ln)} (pose {p})" for ln, p in zip(lines, pose_ids)]
-        d = kin.inverse_angles(np.radians(commanded), labels)
+        try:
+            d = kin.inverse_angles(np.radians(commanded), labels)
+        except UnreachablePose as exc:  # a row commands a pose no slider setting reaches: the file is wrong
+            raise InputError(str(exc)) from None
     else:
         d = pose_q
     base = dict(source=table.source, pose_ids=pose_ids, pose_lines=lines, d_mm=d, commanded_deg=commanded)
