@@ -1,0 +1,118 @@
+"""What the commands share: the parser class, the column names, progress bars, the report line, and
+the Ctrl-C handling."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import signal
+import threading
+from pathlib import Path
+
+
+ANGLE_COLUMNS = ("psi_deg", "theta_deg", "phi_deg")
+
+
+JOINT_COLUMNS = ("d1_mm", "d2_mm", "d3_mm")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, as for every other user mistake
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+class _KeepPaths(argparse.HelpFormatter):
+    """Wraps the description at spaces only, so that the contract's path is never cut in two."""
+
+    def _fill_text(self, text, width, indent):
+        import textwrap
+
+        return textwrap.fill(" ".join(text.split()), width, initial_indent=indent, subsequent_indent=indent,
+                             break_long_words=False, break_on_hyphens=False)
+
+
+def contract_path() -> str:
+    """Where the installed contract (formats and commands) is: psu_opt/data/interfaces.md."""
+    from importlib.resources import files
+
+    return str(files("psu_opt") / "data" / "interfaces.md")
+
+
+@contextlib.contextmanager
+def _progress(total: int, desc: str, quiet: bool):
+    """A tqdm bar on stderr whose ``step(name)`` advances it and names the step done (nothing if quiet)."""
+    if quiet:
+        yield lambda step: None
+        return
+    from tqdm import tqdm
+
+    with tqdm(total=total, desc=desc, leave=False) as bar:
+        def step(name: str) -> None:
+            bar.set_postfix_str(name)
+            bar.update(1)
+
+        yield step
+
+
+def _wrote_report(folder) -> str:
+    """The line that says where a report went: report.md, and the same as a page for a browser."""
+    return f"wrote report to {Path(folder) / 'report.md'} (open {Path(folder) / 'report.html'} in a browser)"
+
+
+def _read_poses(path):
+    """A poses CSV: actuator values (d1_mm..d3_mm, angles optional) or angles alone (psi_deg..)."""
+    from psu_opt.io import read_header, read_table
+
+    header = read_header(path)
+    if "d1_mm" in header:
+        return read_table(path, numeric=JOINT_COLUMNS, optional=ANGLE_COLUMNS)
+    return read_table(path, numeric=ANGLE_COLUMNS)
+
+
+@contextlib.contextmanager
+def _sigint_recorded(seen: list[int]):
+    """Ctrl-C raises KeyboardInterrupt as usual, and is also recorded in ``seen``: CasADi catches
+    the exception inside a solve and raises another, or stops IPOPT as if the user asked."""
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        yield  # not the process's own Ctrl-C (a host program's, or ignored as in a background job)
+        return
+
+    def handler(signum, frame):
+        seen.append(signum)
+        signal.default_int_handler(signum, frame)
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+class _WithoutCasadiInterrupt:
+    """``sys.stderr`` less CasADi's own warning about a Ctrl-C it caught (the command says it once)."""
+
+    def __init__(self, stream):
+        self._stream = stream
+        self._held = ""  # CasADi writes its warnings in pieces: a line of its is held until it ends
+
+    def write(self, text: str) -> int:
+        if not self._held and not text.startswith("CasADi - "):
+            return self._stream.write(text)
+        self._held += text
+        while "\n" in self._held:
+            line, _, self._held = self._held.partition("\n")
+            if "KeyboardInterruptException" not in line:
+                self._stream.write(line + "\n")
+        return len(text)
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+def _unless_interrupted(args) -> None:
+    """Before an output is written: a Ctrl-C that CasADi caught and turned into a failed solve or
+    pose, which the command then went past, still stops it."""
+    if getattr(args, "interrupted", None):
+        raise KeyboardInterrupt
+

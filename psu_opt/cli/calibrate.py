@@ -1,0 +1,57 @@
+"""``psu-opt calibrate``: identify the errors from measurements; write the calibrated model."""
+
+from __future__ import annotations
+
+from psu_opt.cli._common import _unless_interrupted, _wrote_report
+from psu_opt.exceptions import FitRefused
+from psu_opt.setup_records import METHODS
+
+
+def _cmd_calibrate(args) -> None:
+    from psu_opt.config import load_config
+    from psu_opt.identification import identify
+    from psu_opt.io import check_outputs
+    from psu_opt.measurement import read_measurements
+
+    check_outputs({"CONFIG": args.config, "DATA": args.data}, {"--out": args.out}, {"--report": args.report})
+    config = load_config(args.config)
+    meas = read_measurements(args.data, config)
+    result = identify(config, meas, method=args.method, reject=not args.keep_all_readings)
+    for line in result.lines(verbose=args.verbose):
+        print(line)
+    verdict = result.verdict
+    if not verdict.converged and not args.accept_unconverged:
+        raise FitRefused(f"{args.data}: the fit did not converge ({result.solver.status}); no model written "
+                         "(--accept-unconverged writes it anyway, marked as not converged)", 3)
+    _unless_interrupted(args)
+    result.model.save(args.out)
+    print(f"wrote calibrated model to {args.out}" + ("" if verdict.converged else " (NOT CONVERGED)"))
+    if args.report:
+        from psu_opt.experiments.calibration_report import write_calibration_report
+
+        _unless_interrupted(args)
+        write_calibration_report(args.report, result, meas, args)
+        print(_wrote_report(args.report))
+    if args.strict and verdict.warnings:
+        raise FitRefused(f"{args.data}: {len(verdict.warnings)} warning(s) under --strict (listed above); "
+                         "the model was written", 4)
+
+
+
+def add_parser(sub) -> None:
+    k = sub.add_parser("calibrate", help="identify the errors from measurements; write the calibrated model")
+    k.add_argument("config", help="config YAML (the contract's config format), optionally with an identification "
+                   "section")
+    k.add_argument("data", help="measurement CSV (target readings or orientation-only rows)")
+    k.add_argument("--out", required=True, help="calibrated model YAML")
+    k.add_argument("--method", choices=METHODS, default=None,
+                   help="identification method (default: the config's, else nonlinear)")
+    k.add_argument("--accept-unconverged", action="store_true",
+                   help="write the model even if the solve did not converge (it is marked so); else exit 3")
+    k.add_argument("--strict", action="store_true", help="exit 4 when the fit has warnings")
+    k.add_argument("--keep-all-readings", action="store_true",
+                   help="do not reject gross readings (they are still flagged)")
+    k.add_argument("--report", default=None,
+                   help="directory for report.md, report.html, PNGs and results.json of this calibration")
+    k.set_defaults(func=_cmd_calibrate)
+

@@ -1,0 +1,42 @@
+"""``psu-opt compensate``: actuator commands that reach target orientations."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from psu_opt.cli._common import ANGLE_COLUMNS, JOINT_COLUMNS, _unless_interrupted
+
+
+def _cmd_compensate(args) -> None:
+    from psu_opt.compensation import commands
+    from psu_opt.io import check_outputs, read_table, write_csv_atomic
+    from psu_opt.model import load_model
+
+    check_outputs({"MODEL": args.model, "TARGETS": args.targets}, {"--out": args.out})
+    model = load_model(args.model)
+    table = read_table(args.targets, numeric=ANGLE_COLUMNS)
+    angles_deg = table.matrix(ANGLE_COLUMNS)
+    labels = [f"{table.where(k)}" for k in range(len(table))]
+    d = commands(model, np.radians(angles_deg), labels, allow_outside_workspace=args.allow_outside_workspace)
+    rows = [tuple(a) + tuple(x) for a, x in zip(angles_deg, d)]
+    _unless_interrupted(args)
+    write_csv_atomic(args.out, ANGLE_COLUMNS + JOINT_COLUMNS, rows)
+    if not model.is_nominal:
+        delta = np.abs(d - model.kinematics.inverse_angles(np.radians(angles_deg), labels))
+        k = np.unravel_index(int(np.argmax(delta)), delta.shape)
+        print(f"corrections to the nominal commands (Eq. 3): up to {delta.max():.4g} mm (slider {k[1] + 1}, "
+              f"{labels[k[0]]}), {np.sqrt(np.mean(delta ** 2)):.4g} mm RMS")
+    print(f"wrote {len(rows)} commands to {args.out} ({model.describe()})")
+
+
+
+def add_parser(sub) -> None:
+    c = sub.add_parser("compensate", help="actuator commands that reach target orientations")
+    c.add_argument("model", help="calibrated model (YAML) or a plain config for the nominal model")
+    c.add_argument("targets", help="CSV with psi_deg,theta_deg,phi_deg")
+    c.add_argument("--out", required=True, help="commands CSV: psi_deg,theta_deg,phi_deg,d1_mm,d2_mm,d3_mm")
+    c.add_argument("--allow-outside-workspace", action="store_true",
+                   help="accept targets outside the configured workspace (each command is still checked by a "
+                        "forward round trip, so no command of another assembly branch is written)")
+    c.set_defaults(func=_cmd_compensate)
+

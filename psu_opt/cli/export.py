@@ -1,0 +1,45 @@
+"""``psu-opt export``: the calibrated effective geometry a controller runs."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from psu_opt.cli._common import _unless_interrupted
+from psu_opt.exceptions import InputError
+
+
+def _cmd_export(args) -> None:
+    from psu_opt.export import export_grid, export_model, export_text
+    from psu_opt.io import check_outputs, write_text_atomic
+    from psu_opt.model import load_model
+
+    check_outputs({"MODEL": args.model}, {"--out": args.out})
+    if not (args.max_deviation_deg > 0 and np.isfinite(args.max_deviation_deg)):
+        raise InputError(f"--max-deviation-deg: expected a positive number, got {args.max_deviation_deg}")
+    model = load_model(args.model)
+    export = export_grid(model) if args.format == "grid" else export_model(model)
+    _unless_interrupted(args)
+    write_text_atomic(args.out, export_text(export, "yaml" if args.format == "yaml" else "json"))
+    dev = export["max_deviation_deg"]
+    what = "grid of command corrections" if args.format == "grid" else "effective geometry"
+    print(f"{what} of {model.describe()}: largest deviation from the full model {dev:.3g} deg "
+          f"(sampled over {export['max_deviation_sample'].split(' seeded')[0].split('over ')[1]} workspace poses)")
+    if dev > args.max_deviation_deg:
+        print(f"WARNING: that exceeds --max-deviation-deg {args.max_deviation_deg:g}"
+              + (": the grid is too coarse for it; use compensate's commands where that matters" if args.format == "grid"
+                 else ": the form of Eq. (3) cannot represent some identified errors (offset joint axes); "
+                      "--format grid carries them, or use compensate's commands"))
+    print(f"wrote {args.out} ({export['schema']}, {args.format})")
+
+
+
+def add_parser(sub) -> None:
+    x = sub.add_parser("export", help="the calibrated effective geometry a controller runs (generalised Eq. 3)")
+    x.add_argument("model", help="calibrated model (YAML) or a plain config for the nominal model")
+    x.add_argument("--out", required=True, help="export file to write")
+    x.add_argument("--format", choices=("json", "yaml", "grid"), default="json",
+                   help="json or yaml: the effective geometry; grid: commands on a psi/theta/phi grid (JSON)")
+    x.add_argument("--max-deviation-deg", type=float, default=2e-3,
+                   help="warn when the export deviates from the full model by more than this (default 2e-3)")
+    x.set_defaults(func=_cmd_export)
+

@@ -1,0 +1,166 @@
+"""``psu-opt plan``: choose measurement poses by convex experiment design."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+
+from psu_opt.cli._common import ANGLE_COLUMNS, JOINT_COLUMNS, _progress, _read_poses, _unless_interrupted
+from psu_opt.exceptions import InputError
+
+
+def _cmd_plan(args) -> None:
+    import json
+
+    from psu_opt.config import load_config
+    from psu_opt.design import PLAN_STEPS, plan_poses
+    from psu_opt.design.criteria import percent_at_least
+    from psu_opt.io import check_outputs, plain_data, write_csv_atomic, write_text_atomic
+    from psu_opt.kinematics.rotation import angles_deg_for_output
+
+    if args.poses < 1:
+        raise InputError(f"--poses: expected a positive number of poses, got {args.poses}")
+    sidecar = plan_sidecar_path(args.out)
+    check_outputs({"CONFIG": args.config, "--from-model": args.from_model, "--fixed": args.fixed},
+                  {"--out": args.out, "the certificate OUT.json": sidecar})
+    model = None
+    if args.from_model is not None:
+        from psu_opt.model import load_model
+
+        model = load_model(args.from_model)
+        config = model.config
+        if args.config is not None and load_config(args.config) != config:
+            raise InputError(f"{args.config}: the config differs from the one {args.from_model} was calibrated "
+                             "with; give the model alone (--from-model) or recalibrate")
+    elif args.config is None:
+        raise InputError("plan: give a CONFIG, or a calibrated model with --from-model")
+    else:
+        config = load_config(args.config)
+    _check_plan_size(config, args.candidates)
+    fixed, kept = (None, []) if args.fixed is None else _fixed_poses(args.fixed, config, model)
+    with _progress(len(PLAN_STEPS), "planning", args.quiet) as step:
+        plan = plan_poses(config, args.poses, args.criterion, np.random.default_rng(args.seed), args.candidates,
+                          progress=step, model=model, fixed=fixed)
+    # The kept poses exactly as read, then the new ones.
+    rows = kept + [tuple(a) + tuple(x) for a, x in zip(angles_deg_for_output(plan.angles_rad), plan.d_mm)]
+    record = {**plan.sidecar(), "config": str(args.config or args.from_model), "seed": args.seed,
+              "poses_file": str(args.out), "fixed_file": args.fixed}
+    _unless_interrupted(args)
+    write_csv_atomic(args.out, ANGLE_COLUMNS + JOINT_COLUMNS, rows)
+    write_text_atomic(sidecar, json.dumps(plain_data(record, nonfinite_as_text=True), indent=2) + "\n")
+    better = float(np.mean(plan.value > plan.random_values))
+    d = plan.design
+    at = "; the Jacobian at the model's estimate" if model is not None else ""
+    print(f"{args.criterion}-optimal plan of {args.poses} poses from {args.candidates} candidates "
+          f"({len(plan.base)} identifiable parameters, as calibrate counts them{at})")
+    print(f"approximate design: certified {percent_at_least(d.efficiency)} {args.criterion}-efficient ({d.solver}, {d.status}"
+          + (f"; WARNING: {d.fallback}" if d.fallback else "") + ")")
+    nf = len(plan.fixed_d_mm)
+    against = f"any {args.poses} poses added to the {nf} kept ones" if nf else f"any {args.poses}-pose design"
+    if plan.efficiency is None:
+        print(f"the {args.poses} poses: no efficiency bound for {args.criterion} against {against}; the plan's "
+              f"criterion beats {better:.0%} of {len(plan.random_values)} random sets")
+    else:
+        print(f"the {args.poses} poses: at least {percent_at_least(plan.efficiency, 2)} {args.criterion}-efficient "
+              f"against {against}; the median of {len(plan.random_values)} random sets is at least "
+              f"{percent_at_least(float(np.median(plan.random_efficiency)), 2)}, and the plan's criterion beats "
+              f"{better:.0%} of them")
+    print(f"cond(H), tolerance-scaled: {plan.condition:.3g}, against {np.median(plan.random_condition):.3g} "
+          "for the median random set")
+    print(f"wrote {len(rows)} poses to {args.out}" + (f" ({nf} kept, then {args.poses} new)" if nf else "")
+          + f" and the certificate to {sidecar}")
+
+
+#: Share of this machine's memory that one plan may ask for.
+PLAN_MEMORY_SHARE = 0.5
+
+
+def _check_plan_size(config, candidates: int) -> None:
+    """Refuse, before any work, more candidates than memory holds: the design keeps an r x r
+    information block per candidate (r parameters of the set) and its Jacobian rows, several times
+    over, and draws four times as many poses as it keeps."""
+    from psu_opt.errors.catalog import build_catalog
+
+    if candidates < 1:
+        raise InputError(f"--candidates: expected a positive number of candidates, got {candidates}")
+    r = len(build_catalog(config).subset(config.identification.parameters)) + 6  # and the registration
+    per_candidate = 8 * 2 * (r * r + 3 * len(config.tracker.target_names) * r + 4 * 3 * 3)
+    memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    most = int(PLAN_MEMORY_SHARE * memory // per_candidate)
+    if candidates > most:
+        raise InputError(f"--candidates: {candidates} candidates need about {_size(candidates * per_candidate)} for "
+                         f"the design ({_size(per_candidate)} each for {r} parameters), more than "
+                         f"{PLAN_MEMORY_SHARE:.0%} of this machine's {_size(memory)}: at most {most} here")
+
+
+def _size(n_bytes: float) -> str:
+    for unit in ("bytes", "KB", "MB", "GB", "TB", "PB"):
+        if n_bytes < 1000 or unit == "PB":
+            return f"{n_bytes:.3g} {unit}"
+        n_bytes /= 1000
+
+
+def _fixed_poses(path, config, model):
+    """((angles rad, d mm), output rows as read) of an already measured poses CSV, for ``plan --fixed``."""
+    from psu_opt.kinematics import nominal_model
+    from psu_opt.kinematics.rotation import angles_deg_for_output
+
+    from psu_opt.io import read_header, read_table
+
+    header = read_header(path)
+    has_angles = all(c in header for c in ANGLE_COLUMNS)
+    table = (read_table(path, numeric=JOINT_COLUMNS + ANGLE_COLUMNS) if has_angles and "d1_mm" in header
+             else _read_poses(path))
+    labels = [table.where(k) for k in range(len(table))]
+    kin = nominal_model(config.geometry, config.workspace)
+    if "d1_mm" in table.columns:
+        d = table.matrix(JOINT_COLUMNS)
+        if has_angles:
+            ang = np.radians(table.matrix(ANGLE_COLUMNS))
+        else:
+            from psu_opt.compensation import predict_rotations
+
+            ang = kin.angles_of(kin.forward(d, labels) if model is None else predict_rotations(model, d, labels))
+    else:
+        from psu_opt.compensation import commands
+
+        ang = np.radians(table.matrix(ANGLE_COLUMNS))
+        d = kin.inverse_angles(ang, labels) if model is None else commands(model, ang, labels,
+                                                                           allow_outside_workspace=True)
+    if not len(d):
+        raise InputError(f"{path}: no poses to keep")
+    deg = table.matrix(ANGLE_COLUMNS) if has_angles else angles_deg_for_output(ang)
+    from psu_opt.compensation import outside_workspace
+
+    outside = np.flatnonzero(outside_workspace(config.workspace, ang))
+    if len(outside):
+        print(f"notice: {len(outside)} of the {len(d)} kept poses of {path} lie outside the configured workspace "
+              f"(first: {labels[int(outside[0])]}); they are kept as measured", file=sys.stderr)
+    return (ang, d), [tuple(a) + tuple(x) for a, x in zip(deg, d)]
+
+
+def plan_sidecar_path(poses: str) -> str:
+    """The POSES.json sidecar of a poses file: its name with ``.json`` appended."""
+    return f"{poses}.json"
+
+
+
+def add_parser(sub) -> None:
+    q = sub.add_parser("plan", help="choose measurement poses by convex experiment design")
+    q.add_argument("config", nargs="?", default=None,
+                   help="config YAML; its identification.parameters set is planned for (optional with --from-model)")
+    q.add_argument("--poses", type=int, required=True, help="number of poses to plan")
+    q.add_argument("--criterion", choices=("D", "A", "E", "K"), default="D",
+                   help="optimality criterion: D, A, E, or K (condition number); default D")
+    q.add_argument("--out", required=True, help="planned poses CSV: psi_deg,theta_deg,phi_deg,d1_mm,d2_mm,d3_mm; "
+                   "the certificate, solver and fallbacks go to OUT.json")
+    q.add_argument("--seed", type=int, default=0, help="seed of the candidate sample (default 0)")
+    q.add_argument("--candidates", type=int, default=300, help="random workspace candidates (default 300)")
+    q.add_argument("--from-model", default=None, metavar="MODEL",
+                   help="design at a calibrated model's estimate (a second round); its config is used")
+    q.add_argument("--fixed", default=None, metavar="POSES",
+                   help="poses already measured (CSV): kept, listed first, and N new ones added where they help most")
+    q.set_defaults(func=_cmd_plan)
+

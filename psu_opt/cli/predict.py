@@ -1,0 +1,49 @@
+"""``psu-opt predict``: orientation the model predicts for actuator readings."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from psu_opt.cli._common import ANGLE_COLUMNS, JOINT_COLUMNS, _unless_interrupted
+
+
+def _cmd_predict(args) -> None:
+    from psu_opt.compensation import predict_angles_deg
+    from psu_opt.io import check_outputs, read_table, write_csv_atomic
+    from psu_opt.model import load_model
+
+    check_outputs({"MODEL": args.model, "JOINTS": args.joints}, {"--out": args.out})
+    model = load_model(args.model)
+    table = read_table(args.joints, numeric=JOINT_COLUMNS, optional=ANGLE_COLUMNS)
+    d = table.matrix(JOINT_COLUMNS)
+    labels = [f"{table.where(k)}" for k in range(len(table))]
+    angles_deg = predict_angles_deg(model, d, labels)
+    rows = [tuple(x) + tuple(a) for x, a in zip(d, angles_deg)]
+    _unless_interrupted(args)
+    write_csv_atomic(args.out, JOINT_COLUMNS + ANGLE_COLUMNS, rows)
+    from psu_opt.compensation import outside_workspace
+
+    out = np.flatnonzero(outside_workspace(model.config.workspace, np.radians(angles_deg)))
+    if out.size:
+        print(f"NOTICE: {out.size} of {len(rows)} predicted poses lie outside the configured workspace, where the "
+              f"assembly branch is less certain (first: {labels[int(out[0])]})")
+    if not model.is_nominal:
+        from psu_opt.compensation import predict_rotations
+        from psu_opt.kinematics import geodesic_angle_np
+        from psu_opt.model import ManipulatorModel
+
+        nominal = predict_rotations(ManipulatorModel.nominal(model.config), d, labels)
+        diff = np.degrees(geodesic_angle_np(nominal, predict_rotations(model, d, labels)))
+        print(f"against the nominal model's prediction: up to {diff.max():.4g} deg ({labels[int(np.argmax(diff))]}), "
+              f"{np.sqrt(np.mean(diff ** 2)):.4g} deg RMS")
+    print(f"wrote {len(rows)} predicted poses to {args.out} ({model.describe()})")
+
+
+
+def add_parser(sub) -> None:
+    r = sub.add_parser("predict", help="orientation the model predicts for actuator readings")
+    r.add_argument("model", help="calibrated model (YAML) or a plain config for the nominal model")
+    r.add_argument("joints", help="CSV with d1_mm,d2_mm,d3_mm (a commands CSV works too)")
+    r.add_argument("--out", required=True, help="poses CSV: d1_mm,d2_mm,d3_mm,psi_deg,theta_deg,phi_deg")
+    r.set_defaults(func=_cmd_predict)
+

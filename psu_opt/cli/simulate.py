@@ -1,0 +1,56 @@
+"""``psu-opt simulate``: synthetic measurements from the exact erroneous chain."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from psu_opt.cli._common import ANGLE_COLUMNS, JOINT_COLUMNS, _read_poses, _unless_interrupted
+
+
+def _cmd_simulate(args) -> None:
+    from psu_opt.config import checked_noise_std_mm, load_config
+    from psu_opt.errors.catalog import build_catalog, check_simulated, load_errors
+    from psu_opt.kinematics import nominal_model
+    from psu_opt.io import check_outputs
+    from psu_opt.measurement import simulate, write_measurements
+
+    check_outputs({"CONFIG": args.config, "POSES": args.poses, "--errors": args.errors}, {"--out": args.out})
+    if args.noise_mm is not None and args.noise_mm != 0:
+        # 0 is noise-free data; any other sigma is held to the config's own range.
+        checked_noise_std_mm(args.noise_mm, "simulate", "--noise-mm")
+    config = load_config(args.config)
+    cat = build_catalog(config)
+    errors = load_errors(args.errors, cat)
+    check_simulated(errors, args.kind, f"{args.errors}: errors")
+    table = _read_poses(args.poses)
+    labels = [table.where(k) for k in range(len(table))]
+    if "d1_mm" in table.columns:
+        d = table.matrix(JOINT_COLUMNS)
+    else:
+        d = nominal_model(config.geometry, config.workspace).inverse_angles(
+            np.radians(table.matrix(ANGLE_COLUMNS)), labels)
+    rng = np.random.default_rng(args.seed)
+    meas = simulate(config, d, cat.vector(errors), rng, kind=args.kind, noise_std_mm=args.noise_mm,
+                    source=str(args.poses), labels=labels)
+    _unless_interrupted(args)
+    write_measurements(args.out, meas, config.tracker.target_names)
+    from psu_opt.identification.records import readings_of
+
+    print(f"wrote {meas.n_readings} {readings_of(args.kind)} at {meas.n_poses} poses to {args.out} "
+          f"(seed {args.seed}, {len(errors)} given errors)")
+
+
+
+def add_parser(sub) -> None:
+    s = sub.add_parser("simulate", help="synthetic measurements from the exact erroneous chain")
+    s.add_argument("config", help="config YAML")
+    s.add_argument("poses", help="poses CSV: d1_mm,d2_mm,d3_mm (angles optional) or psi_deg,theta_deg,phi_deg")
+    s.add_argument("--errors", required=True, help="errors YAML: errors: {catalog name: value}")
+    s.add_argument("--out", required=True, help="measurement CSV to write")
+    s.add_argument("--seed", type=int, default=0, help="seed of the noise generator (default 0)")
+    s.add_argument("--noise-mm", type=float, default=None, help="target noise sigma (default: the config's)")
+    s.add_argument("--kind", choices=("points", "orientation", "mixed"), default="points",
+                   help="target readings, orientation-only rows fitted to the noisy targets, or both on the same "
+                        "rows (mixed, Eq. 35)")
+    s.set_defaults(func=_cmd_simulate)
+

@@ -1,0 +1,74 @@
+"""``psu-opt validate``: check a model against new measurements it was not fitted on."""
+
+from __future__ import annotations
+
+from psu_opt.cli._common import _unless_interrupted, _wrote_report
+from psu_opt.exceptions import FitRefused
+
+
+def _cmd_validate(args) -> None:
+    from psu_opt.config import load_config
+    from psu_opt.io import check_outputs
+    from psu_opt.measurement import read_measurements
+    from psu_opt.model import load_model
+    from psu_opt.validation import validate
+
+    check_outputs({"MODEL": args.model, "DATA": args.data, "--registration": args.registration}, {},
+                  {"--report": args.report})
+    model = load_model(args.model)
+    meas = read_measurements(args.data, model.config)
+    station = load_config(args.registration).tracker.registration if args.registration else None
+    val = validate(model, meas, args.estimate_registration or "model", station, station_source=args.registration)
+    for line in validation_lines(val, model.describe(), verbose=args.verbose):
+        print(line)
+    if args.report:
+        from psu_opt.experiments.validation_report import write_validation_report
+
+        _unless_interrupted(args)
+        write_validation_report(args.report, val, model, args)
+        print(_wrote_report(args.report))
+    if args.strict and val.warnings:
+        raise FitRefused(f"{args.data}: {len(val.warnings)} warning(s) under --strict (listed above)", 4)
+
+
+def validation_lines(val, what: str, verbose: bool = False) -> list[str]:
+    """What ``validate`` prints: the data, the before/after figures, the noise check, the verdict."""
+    from psu_opt.identification.records import readings_of
+    from psu_opt.validation import PSI_MIN_TILT_DEG
+
+    a, b = val.after, val.before
+    seen = val.psi_seen
+    (b_max, _), (a_max, _) = b.table7(seen), a.table7(seen)
+    over = (f"dpsi over the {int(seen.sum())} of {len(seen)} poses with a tilt theta of at least {PSI_MIN_TILT_DEG:g} deg "
+            "(below it psi is ill-defined)")
+    out = [f"{val.source}: {len(val.pose_ids)} poses of {readings_of(val.kind)}, {what}",
+           f"tracker registration: {val.registration_text or val.registration}",
+           f"orientation error, measured against predicted: max {b.geodesic_max_deg:.4g} deg with the nominal "
+           f"model, {a.geodesic_max_deg:.4g} deg with this one (RMS {b.geodesic_rms_deg:.4g} and {a.geodesic_rms_deg:.4g})",
+           f"  max |dpsi|, |dtheta|, |dphi|: before {', '.join(f'{v:.4g}' for v in b_max)}; "
+           f"after {', '.join(f'{v:.4g}' for v in a_max)} deg; {over}",
+           f"residual RMS {val.rms:.4g} {val.unit} per reading against sigma {val.sigma:.3g} {val.unit} per "
+           f"coordinate (chi2/dof {val.chi2_per_dof:.3g})"]
+    shown = val.rejected if verbose else val.rejected[:10]
+    if val.rejected:
+        out.append(f"gross, left out of the figures: {len(val.rejected)} reading(s)")
+        out += [f"  {w}: {s:.1f} sigma" for w, s in shown]
+        if len(shown) < len(val.rejected):
+            out.append(f"  ... {len(val.rejected) - len(shown)} more (-v lists them)")
+    out += [f"WARNING: {w}" for w in val.warnings]
+    return out
+
+
+
+def add_parser(sub) -> None:
+    v = sub.add_parser("validate", help="check a model against new measurements it was not fitted on")
+    v.add_argument("model", help="calibrated model (YAML) or a plain config for the nominal model")
+    v.add_argument("data", help="measurement CSV (target readings or orientation-only rows)")
+    v.add_argument("--report", default=None, help="directory for report.md, report.html, a PNG and results.json")
+    v.add_argument("--registration", default=None,
+                   help="config whose tracker registration these data were taken with (from psu-opt register)")
+    v.add_argument("--estimate-registration", choices=("translation", "full"), default=None,
+                   help="estimate this station's registration from the data, the model's errors held")
+    v.add_argument("--strict", action="store_true", help="exit 4 when the check has warnings")
+    v.set_defaults(func=_cmd_validate)
+
