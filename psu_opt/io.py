@@ -45,6 +45,10 @@ class Table:
         """``file:line`` of row ``k``, for error messages."""
         return f"{self.source}:{int(self.lines[k])}"
 
+    def row_labels(self) -> list[str]:
+        """``file:line`` of every row, in order: how a row is named in messages."""
+        return [self.where(k) for k in range(len(self))]
+
 
 #: An alias may add at most this many nodes to a document, all aliases together. A config a person
 #: writes adds a few dozen; a "billion laughs" file adds 10**9 (and every repr or walk of the value
@@ -510,9 +514,10 @@ def _output_path(path: str | Path, what: str = "--out") -> Path:
 
 #: The longest name of one path component (bytes) on common file systems, and of a whole path.
 NAME_MAX, PATH_MAX = 255, 4096
-#: What a temporary name adds to an output's name: ".NAME.<8 random>.psu_opt.tmp" for a file,
-#: ".NAME.old.<8 random>.psu_opt_tmp" for a directory (atomic_directory), with room to spare.
-TEMP_NAME_EXTRA = 30
+#: What a temporary name adds to an output file's name (".NAME.<8 random>.psu_opt.tmp"), with room
+#: to spare; and what psu-opt adds to an output directory's name for the folders and files beside
+#: it (".NAME.old.<8 random>.psu_opt_tmp", ".NAME.psu_opt_trials", ".NAME.psu_opt_lock").
+TEMP_NAME_EXTRA, _NAME_DECORATION = 30, 32
 
 
 def _check_name_lengths(p: Path, what: str) -> None:
@@ -723,11 +728,6 @@ def atomic_directory(path: str | Path, force: bool = False, force_hint: str = "g
 
 #: Beside an output directory NAME, the lock file of the psu-opt process writing it (its pid inside).
 LOCK_SUFFIX = ".psu_opt_lock"
-#: Bytes psu-opt adds to an output directory's name for the folders and files beside it
-#: (``.NAME.XXXXXXXX.psu_opt_tmp``, ``.NAME.psu_opt_trials``), with room to spare.
-_NAME_DECORATION = 32
-
-
 def _name_max(folder: Path) -> int:
     try:
         return os.pathconf(folder, "PC_NAME_MAX")

@@ -298,6 +298,7 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
     is a registration to start from or, with ``model``, to use (for example from ``psu-opt
     register``); ``station_source`` names the file it came from, for the output.
     """
+    labels = [meas.pose_where(k) for k in range(meas.n_poses)]
     if not isinstance(meas, OrientationMeasurements):
         # Readings in metres are refused as calibrate refuses them, before a registration is fitted to them.
         from psu_opt.identification.verdict import check_millimetres
@@ -305,7 +306,7 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
         start = model if station is None else dataclasses.replace(model, registration=station)
         Y, mask = meas.points_array(start.measurement.n_targets)
         check_millimetres(meas.source, Y, start.measurement.predict(
-            meas.d_mm, start.eps, labels=[meas.pose_where(k) for k in range(meas.n_poses)], check=False)[0], mask)
+            meas.d_mm, start.eps, labels=labels, check=False)[0], mask)
     fitted = 0
     given_model = model
     if registration in ("translation", "full"):
@@ -315,7 +316,6 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
         model = dataclasses.replace(model, registration=station)
         registration = "given"
     nominal = dataclasses.replace(ManipulatorModel.nominal(model.config), registration=model.registration)
-    labels = [meas.pose_where(k) for k in range(meas.n_poses)]
     R_pred = predict_rotations(model, meas.d_mm, labels)
     R_nom = predict_rotations(nominal, meas.d_mm, labels)
     if isinstance(meas, OrientationMeasurements):

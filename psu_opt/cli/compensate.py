@@ -16,7 +16,7 @@ def _cmd_compensate(args) -> None:
     model = load_model(args.model)
     table = read_table(args.targets, numeric=ANGLE_COLUMNS)
     angles_deg = table.matrix(ANGLE_COLUMNS)
-    labels = [f"{table.where(k)}" for k in range(len(table))]
+    labels = table.row_labels()
     d = commands(model, np.radians(angles_deg), labels, allow_outside_workspace=args.allow_outside_workspace)
     rows = [tuple(a) + tuple(x) for a, x in zip(angles_deg, d)]
     _unless_interrupted(args)

@@ -113,7 +113,7 @@ def _fixed_poses(path, config, model):
     has_angles = all(c in header for c in ANGLE_COLUMNS)
     table = (read_table(path, numeric=JOINT_COLUMNS + ANGLE_COLUMNS) if has_angles and "d1_mm" in header
              else _read_poses(path))
-    labels = [table.where(k) for k in range(len(table))]
+    labels = table.row_labels()
     kin = nominal_model(config.geometry, config.workspace)
     if "d1_mm" in table.columns:
         d = table.matrix(JOINT_COLUMNS)

@@ -16,7 +16,7 @@ def _cmd_predict(args) -> None:
     model = load_model(args.model)
     table = read_table(args.joints, numeric=JOINT_COLUMNS, optional=ANGLE_COLUMNS)
     d = table.matrix(JOINT_COLUMNS)
-    labels = [f"{table.where(k)}" for k in range(len(table))]
+    labels = table.row_labels()
     angles_deg = predict_angles_deg(model, d, labels)
     rows = [tuple(x) + tuple(a) for x, a in zip(d, angles_deg)]
     _unless_interrupted(args)

@@ -23,7 +23,7 @@ def _cmd_simulate(args) -> None:
     errors = load_errors(args.errors, cat)
     check_simulated(errors, args.kind, f"{args.errors}: errors")
     table = _read_poses(args.poses)
-    labels = [table.where(k) for k in range(len(table))]
+    labels = table.row_labels()
     if "d1_mm" in table.columns:
         d = table.matrix(JOINT_COLUMNS)
     else:

@@ -216,7 +216,7 @@ def read_paper_table6(path, config) -> tuple[OrientationMeasurements, np.ndarray
             "psi_after", "theta_after", "phi_after"]
     t = read_table(path, numeric=cols, text=["point"])
     cmd = t.matrix(cols[:3])
-    labels = [t.where(k) for k in range(len(t))]
+    labels = t.row_labels()
     d = nominal_model(config.geometry, config.workspace).inverse_angles(np.radians(cmd), labels)
     meas = OrientationMeasurements(source=str(path), pose_ids=tuple(t.columns["point"]), pose_lines=t.lines,
                                    d_mm=d, commanded_deg=cmd, angles_deg=t.matrix(cols[3:6]))

@@ -251,16 +251,18 @@ def _run_part(path: Path, progress: bool, engine: Engine = Engine(), trials_dir:
     return resolved, report
 
 
-def experiment_inputs(path: str | Path, depth: int = 0) -> list[Path]:
+def experiment_inputs(path: str | Path, depth: int = 0, resolved: dict[str, Any] | None = None) -> list[Path]:
     """The files a run of the experiment in ``path`` reads: the experiment file, its config, every
     option that names an existing file (relative to the experiment), and a study's parts with
-    theirs. A part that does not load adds only itself; the run reports it."""
+    theirs. ``resolved``: the experiment, when it is already loaded. A part that does not load adds
+    only itself; the run reports it."""
     src = Path(path)
     found = [src]
-    try:
-        resolved, _ = load_experiment(src)
-    except InputError:
-        return found
+    if resolved is None:
+        try:
+            resolved, _ = load_experiment(src)
+        except InputError:
+            return found
     found.append(Path(resolved["config"]))
 
     def walk(value):
@@ -318,8 +320,7 @@ def run_experiment(path: str | Path, out_dir: str | Path, progress: bool = True,
     reached, and ``out_dir`` is locked against a second psu-opt run. A refusal creates nothing."""
     out = Path(out_dir)
     engine = Engine(workers, scheduler, None, progress)
-    load_experiment(path)
-    inputs = experiment_inputs(path)
+    inputs = experiment_inputs(path, resolved=load_experiment(path)[0])
     check_output_directory(out, force, inputs=inputs)
     trials_dir = out.parent / f".{out.name}{TRIALS_SUFFIX}"
     check_private_folder(trials_dir, "*.jsonl*")
