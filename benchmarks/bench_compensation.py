@@ -16,10 +16,10 @@ from paper_case import paper_case
 from scipy.optimize import root
 
 from psu_opt.compensation import _compensation_function, commands
-from psu_opt.errors.catalog import build_catalog
-from psu_opt.errors.chain import error_chain
+from psu_opt.mechanisms import build_catalog
+from psu_opt.mechanisms.psu_s.chain import error_chain
 from psu_opt.identification.problem import identification_scales
-from psu_opt.kinematics.rotation import matrix_from_r9
+from psu_opt.rotation import matrix_from_r9
 from psu_opt.model import ManipulatorModel
 from psu_opt.validation import compensation_errors
 
@@ -59,7 +59,7 @@ def main() -> None:
     r9 = cs.SX.sym("r", 9)
     zs, ds = w[:18], w[18:]
     RP, _ = chain.platform(zs, man.eps)
-    from psu_opt.kinematics.rotation import vee_rotation_error
+    from psu_opt.rotation import vee_rotation_error
 
     g = cs.Function("g", [w, r9], [cs.vertcat(chain.residual(zs, ds, man.eps),
                                                vee_rotation_error(matrix_from_r9(r9), matrix_from_r9(RP)))])

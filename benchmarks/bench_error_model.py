@@ -13,9 +13,10 @@ import time
 import numpy as np
 from paper_case import paper_case
 
-from psu_opt.error_model import linear_model, pose_error_twist
-from psu_opt.errors.chain import error_chain
-from psu_opt.kinematics.model import platform_origin
+from psu_opt.mechanisms.psu_s.screw_model import linear_model
+from psu_opt.numerics import pose_error_twist
+from psu_opt.mechanisms.psu_s.chain import error_chain
+from psu_opt.mechanisms.psu_s.kinematics import platform_origin
 
 def main() -> None:
     ap = argparse.ArgumentParser()

@@ -28,7 +28,7 @@ import yaml
 from paper_case import CONFIG, paper_case
 from scipy.optimize import least_squares
 
-from psu_opt.errors.catalog import build_catalog
+from psu_opt.mechanisms import build_catalog
 from psu_opt.identification import CalibrationProblem, identify
 from psu_opt.identification.linear import tikhonov
 from psu_opt.identification.problem import identification_scales

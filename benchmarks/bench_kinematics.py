@@ -12,7 +12,7 @@ import time
 import numpy as np
 from paper_case import paper_case
 
-from psu_opt.kinematics import geodesic_angle_np
+from psu_opt.rotation import geodesic_angle_np
 
 def best_of(f, repeats=3):
     best = np.inf

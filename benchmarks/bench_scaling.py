@@ -24,7 +24,7 @@ import numpy as np
 import yaml
 from paper_case import CONFIG, paper_case
 
-from psu_opt.errors.catalog import build_catalog
+from psu_opt.mechanisms import build_catalog
 from psu_opt.identification.problem import identification_scales
 from psu_opt.measurement import simulate, write_measurements
 

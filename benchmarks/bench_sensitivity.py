@@ -13,9 +13,9 @@ import time
 import numpy as np
 from paper_case import paper_case
 
-from psu_opt.error_model import linear_model
-from psu_opt.errors.catalog import PAPER_TYPES
-from psu_opt.errors.chain import error_chain
+from psu_opt.mechanisms.psu_s.screw_model import linear_model
+from psu_opt.mechanisms.psu_s.catalog import PAPER_TYPES
+from psu_opt.mechanisms.psu_s.chain import error_chain
 from psu_opt.sensitivity import SIGMA_PER_TOLERANCE, paper_indices, type_members
 
 def main() -> None:

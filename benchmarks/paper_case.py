@@ -7,15 +7,15 @@ from pathlib import Path
 import numpy as np
 
 from psu_opt.config import load_config
-from psu_opt.kinematics import nominal_model
-from psu_opt.kinematics.workspace import uniform_workspace_angles
+from psu_opt.mechanisms.psu_s.kinematics import nominal_model
+from psu_opt.mechanisms.psu_s.workspace import uniform_workspace_angles
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "paper_3psu_s.yaml"
 
 
 def physical_truth(cfg, rng: np.random.Generator, scale: float = 3.0) -> dict[str, float]:
     """Every paper-18-type error and home offset at 50-100 % of ``scale`` tolerances, random signs."""
-    from psu_opt.errors.catalog import build_catalog
+    from psu_opt.mechanisms import build_catalog
     from psu_opt.identification.problem import identification_scales
 
     cat = build_catalog(cfg)

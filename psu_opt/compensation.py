@@ -18,16 +18,15 @@ import functools
 import casadi as cs
 import numpy as np
 
-from psu_opt.config import MAX_CONDITION
-from psu_opt.errors.chain import CLOSURE_TOL, ErrorChain, newton_rootfinder
+from psu_opt.numerics import CLOSURE_TOL, newton_rootfinder
 from psu_opt.exceptions import UnreachablePose, raise_first_bad_row
-from psu_opt.kinematics import NominalModel, geodesic_angle_np
-from psu_opt.kinematics.rotation import (angles_deg_for_output, angles_from_matrix_np, angles_text, matrix_from_r9,
-                                         vee_rotation_error)
+from psu_opt.mechanisms.interface import ExactChain, NominalKinematics
+from psu_opt.rotation import geodesic_angle_np
+from psu_opt.rotation import (angles_deg_for_output, angles_from_matrix_np, angles_text, matrix_from_r9, vee_rotation_error)
 from psu_opt.model import ManipulatorModel
 
 
-def nominal_commands(kin: NominalModel, angles_rad: np.ndarray,
+def nominal_commands(kin: NominalKinematics, angles_rad: np.ndarray,
                      labels: list[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(target rotations (N, 3, 3), Eq. 3 slider values (N, 3)); refuses unreachable and
     near-singular targets."""
@@ -118,7 +117,7 @@ def predict_angles_deg(model: ManipulatorModel, d_mm: np.ndarray, labels: list[s
 
 
 @functools.lru_cache(maxsize=8)
-def _compensation_function(chain: ErrorChain) -> cs.Function:
+def _compensation_function(chain: ExactChain) -> cs.Function:
     """Newton solve of closure(z, d, eps) = 0 with the platform at R: (R, d0, z0, eps) -> (d, res)."""
     w = cs.SX.sym("w", 21)
     r9 = cs.SX.sym("R", 9)
@@ -138,7 +137,7 @@ def _compensation_function(chain: ErrorChain) -> cs.Function:
     return f
 
 
-def compensation_solve(chain: ErrorChain, R_platform: np.ndarray, d0: np.ndarray, z0: np.ndarray,
+def compensation_solve(chain: ExactChain, R_platform: np.ndarray, d0: np.ndarray, z0: np.ndarray,
                        eps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Batched exact inverse: (N, 3, 3) platform rotations -> ((N, 3) d_mm, (N,) residual)."""
     n = len(d0)
@@ -148,12 +147,14 @@ def compensation_solve(chain: ErrorChain, R_platform: np.ndarray, d0: np.ndarray
     return np.asarray(d).T, np.asarray(res).ravel()
 
 
-def check_conditioning(kin: NominalModel, R: np.ndarray, angles_rad: np.ndarray, labels: list[str] | None) -> None:
-    """Raise :class:`InputError` naming the first pose whose Jx condition exceeds MAX_CONDITION."""
+def check_conditioning(kin: NominalKinematics, R: np.ndarray, angles_rad: np.ndarray, labels: list[str] | None) -> None:
+    """Raise :class:`InputError` naming the first pose whose Jx condition exceeds the mechanism's
+    ``max_condition``."""
     cond = kin.condition_number(R)
+    max_condition = kin.max_condition
 
     def singular(k: int, name: str) -> str:
         return (f"{name} ({angles_text(angles_rad[k])}) is near a singular "
-                f"configuration (cond(Jx) = {cond[k]:.3g} > {MAX_CONDITION:.0e})")
+                f"configuration (cond(Jx) = {cond[k]:.3g} > {max_condition:.0e})")
 
-    raise_first_bad_row(~(cond < MAX_CONDITION), labels, singular)
+    raise_first_bad_row(~(cond < max_condition), labels, singular)

@@ -26,9 +26,9 @@ from scipy.optimize import least_squares
 from psu_opt.compensation import commands, predict_rotations
 from psu_opt.exceptions import NoConvergence
 from psu_opt.io import dump_yaml
-from psu_opt.kinematics import geodesic_angle_np
-from psu_opt.kinematics.workspace import uniform_workspace_angles
-from psu_opt.kinematics.model import BETA
+from psu_opt.rotation import geodesic_angle_np
+from psu_opt.mechanisms import sample_poses
+from psu_opt.mechanisms.psu_s.kinematics import BETA
 from psu_opt.model import ManipulatorModel
 
 SCHEMA = "psu_opt.export/1"
@@ -102,7 +102,7 @@ def export_model(model: ManipulatorModel) -> dict:
     if model.is_nominal:
         x = x0
     else:
-        ang = uniform_workspace_angles(model.config.workspace, FIT_POSES, np.random.default_rng(FIT_SEED))
+        ang = sample_poses(model.config, FIT_POSES, np.random.default_rng(FIT_SEED))
         R = model.kinematics.rotations(ang)
         ok = model.kinematics.reachable(R)
         R, ang = R[ok], ang[ok]
@@ -124,7 +124,7 @@ def export_model(model: ManipulatorModel) -> dict:
 def max_deviation_deg(model: ManipulatorModel, export: dict, n: int = CHECK_POSES, seed: int = CHECK_SEED) -> float:
     """The largest orientation error of the full model commanded by ``export`` over ``n`` seeded
     workspace poses (deg)."""
-    ang = uniform_workspace_angles(model.config.workspace, n, np.random.default_rng(seed))
+    ang = sample_poses(model.config, n, np.random.default_rng(seed))
     R = model.kinematics.rotations(ang)
     R = R[model.kinematics.reachable(R)]
     reached = predict_rotations(model, reference_commands(export, R))
@@ -191,7 +191,7 @@ def export_grid(model: ManipulatorModel) -> dict:
             "interpolation": "command = nominal Eq. (3) + the correction, trilinear in (psi, theta, phi) deg; psi "
                              "modulo 360 where the axis is a full turn",
             "correction_mm": d.reshape(len(axes[0]), len(axes[1]), len(axes[2]), 3).tolist()}
-    ang = uniform_workspace_angles(ws, CHECK_POSES, np.random.default_rng(CHECK_SEED))
+    ang = sample_poses(model.config, CHECK_POSES, np.random.default_rng(CHECK_SEED))
     R = model.kinematics.rotations(ang)
     keep = model.kinematics.reachable(R)
     nominal = model.kinematics.inverse(R[keep])

@@ -4,7 +4,7 @@ A reading of datum target t at a pose is, in the tracker frame,
 
     r_m = R_t^T (O' + R_P (l_t + dl_t) - r_M)                                   (Eq. 29)
 
-where O' and R_P come from the exact chain (:mod:`psu_opt.errors.chain`) for the actuator readings
+where O' and R_P come from the exact chain (the mechanism's, :mod:`psu_opt.mechanisms`) for the actuator readings
 and the error vector, l_t is the nominal target position in O'-uvw, dl_t its catalog offset
 (``lc_<t>_<x|y|z>``) and (R_t, r_M) the registration of the config. Orientation-only data (the
 paper's Table 6) report the rotation fitted to the targets; without target offsets that is R_P.
@@ -26,14 +26,13 @@ import casadi as cs
 import numpy as np
 
 from psu_opt.config import Config, Registration
-from psu_opt.errors.catalog import REGISTRATION_NAMES
-from psu_opt.errors.chain import ErrorChain, error_chain
+from psu_opt.catalog import REGISTRATION_NAMES
+from psu_opt.mechanisms import exact_chain, nominal_kinematics
+from psu_opt.mechanisms.interface import ExactChain
 from psu_opt.exceptions import InputError, UnreachablePose
 from psu_opt.io import Table, format_rows, read_header, read_table, write_text_atomic
-from psu_opt.kinematics import nominal_model
-from psu_opt.kinematics.model import MapCache
-from psu_opt.kinematics.rotation import (angles_deg_for_output, angles_from_matrix_np, frame_rotation_np,
-                                         matrix_from_euler_xyz, matrix_from_r9, vee_np)
+from psu_opt.numerics import MapCache
+from psu_opt.rotation import (angles_deg_for_output, angles_from_matrix_np, frame_rotation_np, matrix_from_euler_xyz, matrix_from_r9, vee_np)
 
 JOINT_COLUMNS = ("d1_mm", "d2_mm", "d3_mm")
 COMMAND_COLUMNS = ("psi_cmd_deg", "theta_cmd_deg", "phi_cmd_deg")
@@ -205,7 +204,7 @@ def _group(table: Table, config: Config, kind: str, joints: tuple[str, ...]) -> 
     commanded = None
     if joints == COMMAND_COLUMNS:
         commanded = pose_q
-        kin = nominal_model(config.geometry, config.workspace)
+        kin = nominal_kinematics(config)
         labels = [f"{table.source}:{int(ln)} (pose {p})" for ln, p in zip(lines, pose_ids)]
         try:
             d = kin.inverse_angles(np.radians(commanded), labels)
@@ -310,7 +309,7 @@ class MeasurementModel:
     chain's catalog) and the tracker registration.
     """
 
-    def __init__(self, chain: ErrorChain, targets_mm: np.ndarray, registration: Registration):
+    def __init__(self, chain: ExactChain, targets_mm: np.ndarray, registration: Registration):
         self.chain = chain
         self.registration = registration
         cat = chain.catalog
@@ -414,7 +413,7 @@ class MeasurementModel:
 
 
 @functools.lru_cache(maxsize=8)
-def _model(chain: ErrorChain, targets_mm: tuple, registration: Registration) -> MeasurementModel:
+def _model(chain: ExactChain, targets_mm: tuple, registration: Registration) -> MeasurementModel:
     return MeasurementModel(chain, np.array(targets_mm), registration)
 
 
@@ -425,7 +424,7 @@ def measurement_model(config: Config, registration: Registration | None = None) 
     coordinates and the registration; never on noise or identification options.
     """
     reg = config.tracker.registration if registration is None else registration
-    return _model(error_chain(config), config.tracker.targets_mm, reg)
+    return _model(exact_chain(config), config.tracker.targets_mm, reg)
 
 
 # ---- simulation ---------------------------------------------------------------------------------

@@ -4,7 +4,7 @@ A :class:`ManipulatorModel` is what identification returns and what compensation
 validation, design and the command line consume. It owns:
 
 - the config's geometry, workspace and tracker set-up, and through them the exact chain
-  (:mod:`psu_opt.errors.chain`) and the nominal kinematics;
+  (its mechanism's, :mod:`psu_opt.mechanisms`) and the nominal kinematics;
 - the identified errors by catalog name (catalog units), with their standard deviations; the
   nominal machine is the same object with no errors;
 - the measured-frame rotation and the tilt that target offsets give the fitted frame;
@@ -38,11 +38,11 @@ from typing import Any, Mapping
 import numpy as np
 
 from psu_opt.config import Config, Registration, config_from_dict, config_to_dict, registration_from_dict
-from psu_opt.errors.catalog import Catalog, build_catalog
-from psu_opt.errors.chain import ErrorChain, error_chain
+from psu_opt.catalog import Catalog
+from psu_opt.mechanisms import build_catalog, exact_chain, nominal_kinematics
 from psu_opt.exceptions import InputError
 from psu_opt.io import dump_yaml, load_yaml, plain_data, short_key, short_repr, write_text_atomic
-from psu_opt.kinematics import NominalModel, nominal_model
+from psu_opt.mechanisms.interface import ExactChain, NominalKinematics
 from psu_opt.measurement import MeasurementModel, measurement_model
 
 MODEL_SCHEMA = 2
@@ -91,13 +91,13 @@ class ManipulatorModel:
         return self.catalog.vector(dict(self.errors), where=f"{self.source}: errors")
 
     @property
-    def chain(self) -> ErrorChain:
-        return error_chain(self.config)
+    def chain(self) -> ExactChain:
+        return exact_chain(self.config)
 
     @property
-    def kinematics(self) -> NominalModel:
+    def kinematics(self) -> NominalKinematics:
         """The nominal kinematics, seeding forward solves over the config's workspace."""
-        return nominal_model(self.config.geometry, self.config.workspace)
+        return nominal_kinematics(self.config)
 
     @property
     def measurement(self) -> MeasurementModel:

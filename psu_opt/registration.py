@@ -25,7 +25,7 @@ import numpy as np
 from psu_opt.config import Config, Registration
 from psu_opt.exceptions import InputError
 from psu_opt.io import read_table
-from psu_opt.kinematics.rotation import skew_np
+from psu_opt.rotation import skew_np
 from psu_opt.measurement import POINT_COLUMNS, fit_rotation_np, orientation_noise_cov
 
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from psu_opt.errors.catalog import Catalog
+from psu_opt.catalog import Catalog
 
 SIGMA_PER_TOLERANCE = 1.0 / 6.0
 

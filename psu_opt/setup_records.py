@@ -1,46 +1,16 @@
-"""The set-up records: a manipulator's geometry, workspace, tracker and options, as frozen dataclasses.
+"""The set-up records every mechanism shares: the tracker, the identification options and the config.
 
-This module imports nothing from psu_opt, so every layer may use the records. They are read and
+This module imports nothing from psu_opt, so every layer may use the records. A mechanism's own
+records (geometry, workspace, limits) live in its package. They are read and
 checked from YAML by :mod:`psu_opt.config`, which re-exports them.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
-
-
-@dataclass(frozen=True)
-class Geometry:
-    """Nominal dimensions of the 3-PSU&S manipulator (paper Table 3), mm."""
-
-    a_mm: float
-    b_mm: float
-    l_mm: float
-    h_mm: float
-    h0_mm: float
-
-
-@dataclass(frozen=True)
-class Workspace:
-    """Prescribed workspace as closed ranges of the tilt-and-torsion angles, degrees."""
-
-    psi_deg: tuple[float, float]
-    theta_deg: tuple[float, float]
-    phi_deg: tuple[float, float]
-
-    def bounds_rad(self, margin_deg: float = 0.0) -> np.ndarray:
-        """(3, 2) array of [low, high] in rad for (psi, theta, phi), widened by ``margin_deg``.
-
-        theta is never widened below 0, since the tilt is non-negative by definition.
-        """
-        out = np.radians(np.array([self.psi_deg, self.theta_deg, self.phi_deg], dtype=float))
-        out[:, 0] -= math.radians(margin_deg)
-        out[:, 1] += math.radians(margin_deg)
-        out[1, 0] = max(out[1, 0], 0.0)
-        return out
 
 
 @dataclass(frozen=True)
@@ -132,40 +102,20 @@ class Identification:
 
 
 @dataclass(frozen=True)
-class SetupLimits:
-    """What the set-up can measure (all optional; ``None`` is no limit). Pose planning drops the
-    candidates that break one, and a target out of the tracker's sight from its candidate."""
-
-    #: Slider stroke per limb, [low, high] mm.
-    stroke_mm: tuple[tuple[float, float], ...] | None = None
-    #: Half-angle of the central spherical joint's cone: the platform axis w from the base z axis.
-    spherical_cone_deg: float | None = None
-    #: U-joint ranges: the leg's angle from the platform normal, in the radial and in the
-    #: tangential plane of its limb (platform axes), [low, high] deg.
-    u_radial_deg: tuple[float, float] | None = None
-    u_tangential_deg: tuple[float, float] | None = None
-    #: Line of sight: a target counts where the beam to the tracker meets its nest within this
-    #: angle of the nest's normal (platform axes, one per target).
-    acceptance_deg: float | None = None
-    target_normals: tuple[tuple[float, float, float], ...] = ()
-    #: The least angle (geodesic) between two planned poses.
-    min_spacing_deg: float | None = None
-
-    def any(self) -> bool:
-        return self != SetupLimits()
-
-
-@dataclass(frozen=True)
 class Config:
     """A validated manipulator + measurement set-up."""
 
-    geometry: Geometry
-    workspace: Workspace
+    #: The mechanism's own records (for the 3-PSU&S :mod:`psu_opt.mechanisms.psu_s.setup`): its
+    #: nominal dimensions, its prescribed workspace and what the set-up can measure.
+    geometry: Any
+    workspace: Any
     tracker: Tracker
     tolerances: tuple[tuple[str, float], ...] = ()
     identification: Identification = field(default_factory=Identification)
-    limits: SetupLimits = field(default_factory=SetupLimits)
+    limits: Any = None
     source: str = field(default="<memory>", compare=False)
+    #: The config's ``mechanism:`` key (:mod:`psu_opt.mechanisms`); the 3-PSU&S when absent.
+    mechanism: str = "psu_s"
 
     def tolerance_overrides(self) -> dict[str, float]:
         """Tolerances given in the config, by catalog name, in catalog units."""

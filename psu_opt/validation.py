@@ -16,8 +16,9 @@ from psu_opt.compensation import commands, predict_rotations
 from psu_opt.exceptions import NumericalFailure
 from psu_opt.identification import identify
 from psu_opt.identification.calibrate import CHI3_MEDIAN, identify_registration
-from psu_opt.kinematics import geodesic_angle_np, nominal_model
-from psu_opt.kinematics.rotation import angle_errors_deg, angles_deg_for_output, angles_from_matrix_np, vee_np
+from psu_opt.rotation import geodesic_angle_np
+from psu_opt.mechanisms import nominal_kinematics
+from psu_opt.rotation import angle_errors_deg, angles_deg_for_output, angles_from_matrix_np, vee_np
 from psu_opt.measurement import OrientationMeasurements, fit_rotation_np, orientation_std_rad
 from psu_opt.model import ManipulatorModel
 
@@ -147,7 +148,7 @@ def measured_rotations(config, meas, model: ManipulatorModel | None = None) -> n
     each pose's target readings, referred to the base through ``model``'s registration (the
     config's without a model)."""
     if isinstance(meas, OrientationMeasurements):
-        return nominal_model(config.geometry, config.workspace).rotations(np.radians(meas.angles_deg))
+        return nominal_kinematics(config).rotations(np.radians(meas.angles_deg))
     model = ManipulatorModel.nominal(config) if model is None else model
     Y, mask = meas.points_array(model.measurement.n_targets)
     return fit_rotation_np(model.measurement.targets, model.measurement.base_from_readings(Y, model.eps), mask)

@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from psu_opt.config import config_to_dict, load_config
-from psu_opt.kinematics import nominal_model
+from psu_opt.mechanisms.psu_s.kinematics import nominal_model
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_CONFIG = ROOT / "configs" / "paper_3psu_s.yaml"

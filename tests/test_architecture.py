@@ -2,7 +2,7 @@
 
 Imports are read from the source with ``ast``, at module level and inside functions alike, so a
 lazy import that hides a cycle is caught too. The module graph is then collapsed to psu_opt's
-top-level packages and modules (``psu_opt.kinematics.model`` counts as ``psu_opt.kinematics``), and
+top-level packages and modules (``psu_opt.mechanisms.psu_s.chain`` counts as ``psu_opt.mechanisms``), and
 that graph must be acyclic as well: no package may import one that imports it back, whichever
 modules the two imports run through. No layer table is drawn; the order is whatever the graph is.
 """
@@ -141,8 +141,9 @@ def test_the_setup_records_import_nothing_of_the_package():
 
 @pytest.mark.parametrize("consumer, below", [("psu_opt.identification.calibrate", "psu_opt.model"),
                                              ("psu_opt.validation", "psu_opt.compensation"),
-                                             ("psu_opt.config", "psu_opt.errors.catalog"),
-                                             ("psu_opt.errors.chain", "psu_opt.kinematics.model")])
+                                             ("psu_opt.config", "psu_opt.catalog"),
+                                             ("psu_opt.config", "psu_opt.mechanisms"),
+                                             ("psu_opt.mechanisms.psu_s.chain", "psu_opt.mechanisms.psu_s.kinematics")])
 def test_a_consumer_sits_above_what_it_uses(consumer, below):
     graph = import_graph(PACKAGE)
     assert reaches(graph, consumer, below)

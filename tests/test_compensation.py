@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from psu_opt.cli import main
-from psu_opt.errors.catalog import build_catalog
+from psu_opt.mechanisms import build_catalog
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
-from psu_opt.kinematics import nominal_model
-from psu_opt.kinematics.rotation import vee_np
+from psu_opt.mechanisms.psu_s.kinematics import nominal_model
+from psu_opt.rotation import vee_np
 from psu_opt.measurement import orientation_std_rad, simulate
 from psu_opt.model import ManipulatorModel
 from psu_opt.validation import compensation_errors, leave_one_out, measured_rotations

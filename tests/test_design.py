@@ -5,7 +5,7 @@ import pytest
 
 from psu_opt.cli import main
 from psu_opt.design import optimal_weights, plan_poses, whiten
-from psu_opt.errors.catalog import build_catalog
+from psu_opt.mechanisms import build_catalog
 from psu_opt.identification import identify
 from psu_opt.measurement import simulate
 from tests.conftest import PAPER_CONFIG, TABLE5_GIVEN, random_angles, with_identification
@@ -42,7 +42,7 @@ def test_planned_poses_identify_better_than_random_ones(cfg):
     assert plan.condition < np.median(plan.random_condition)
     # The consequence a user cares about: smaller uncertainties from the same number of poses.
     eps = build_catalog(c).vector(TABLE5_GIVEN)
-    from psu_opt.kinematics import nominal_model
+    from psu_opt.mechanisms.psu_s.kinematics import nominal_model
 
     d_random = nominal_model(c.geometry, c.workspace).inverse_angles(random_angles(c, 30, np.random.default_rng(2)))
     sig = {}

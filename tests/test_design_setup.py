@@ -8,12 +8,13 @@ import pytest
 
 from psu_opt.cli import main
 from psu_opt.compensation import commands
-from psu_opt.config import SetupLimits, config_from_dict, config_to_dict, load_config
+from psu_opt.mechanisms.psu_s.setup import SetupLimits
+from psu_opt.config import config_from_dict, config_to_dict, load_config
 from psu_opt.design import information, plan_poses
-from psu_opt.design.limits import joint_angles_deg, visible_targets
+from psu_opt.mechanisms.psu_s.limits import joint_angles_deg, visible_targets
 from psu_opt.design.planner import candidate_rows
 from psu_opt.io import read_table
-from psu_opt.kinematics import nominal_model
+from psu_opt.mechanisms.psu_s.kinematics import nominal_model
 from psu_opt.model import ManipulatorModel
 from tests.conftest import PAPER_CONFIG, TABLE5_GIVEN, random_angles, with_identification
 

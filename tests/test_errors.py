@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from psu_opt.error_model import inactive_errors, linear_model, pose_error_twist
-from psu_opt.errors.chain import error_chain
+from psu_opt.mechanisms.psu_s.screw_model import linear_model
+from psu_opt.numerics import inactive_errors, pose_error_twist
+from psu_opt.mechanisms.psu_s.chain import error_chain
 from psu_opt.exceptions import ChainNotClosed, InputError
 from tests.conftest import random_angles
 
@@ -190,7 +191,8 @@ def _listing(capsys, argv):
 def test_the_listing_has_every_entry_and_a_tolerance_for_each(capsys, cfg, tmp_path):
     import yaml
 
-    from psu_opt.errors.catalog import REGISTRATION_NAMES, build_catalog
+    from psu_opt.catalog import REGISTRATION_NAMES
+    from psu_opt.mechanisms import build_catalog
     from tests.conftest import PAPER_CONFIG
 
     rows, last = _listing(capsys, ["errors"])
@@ -271,7 +273,8 @@ def test_simulate_refuses_an_error_its_kind_of_data_cannot_show(tmp_path, capsys
 def test_errors_file_keys_and_values_of_any_kind_are_one_short_line(tmp_path, text, match, cfg):
     import re
 
-    from psu_opt.errors.catalog import build_catalog, load_errors
+    from psu_opt.mechanisms import build_catalog
+    from psu_opt.catalog import load_errors
 
     path = tmp_path / "e.yaml"
     path.write_text(text)
@@ -281,7 +284,7 @@ def test_errors_file_keys_and_values_of_any_kind_are_one_short_line(tmp_path, te
 
 
 def test_only_dh0_enters_its_displacement_with_the_opposite_sign(cfg):
-    from psu_opt.errors.catalog import build_catalog
+    from psu_opt.mechanisms import build_catalog
     cat = build_catalog(cfg)
     signs = {e.name: e.sign for e in cat.entries}
     assert signs["dh0"] == -1.0

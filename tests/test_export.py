@@ -8,7 +8,7 @@ import pytest
 
 from psu_opt.cli import main
 from psu_opt.compensation import commands
-from psu_opt.errors.catalog import build_catalog
+from psu_opt.mechanisms import build_catalog
 from psu_opt.export import export_model, max_deviation_deg, reference_commands
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
@@ -53,7 +53,7 @@ def test_the_export_is_the_machine(cfg, calibrated):
     by_compensate = compensation_errors(truth, model, ang).geodesic_max_deg
     d = reference_commands(export, model.kinematics.rotations(ang))
     pts, _, _ = truth.measurement.predict(d, truth.eps)
-    from psu_opt.kinematics import geodesic_angle_np
+    from psu_opt.rotation import geodesic_angle_np
 
     reached = truth.measurement.frame_of_readings(pts, truth.eps)
     by_export = float(np.degrees(geodesic_angle_np(model.kinematics.rotations(ang), reached)).max())
@@ -86,7 +86,7 @@ def test_the_grid_of_corrections_stays_within_its_stated_deviation(cfg, calibrat
     R = model.kinematics.rotations(ang)
     d = grid_commands(grid, np.degrees(ang), model.kinematics.inverse(R))
     from psu_opt.compensation import predict_rotations
-    from psu_opt.kinematics import geodesic_angle_np
+    from psu_opt.rotation import geodesic_angle_np
 
     err = float(np.degrees(geodesic_angle_np(R, predict_rotations(model, d))).max())
     assert err <= 1.1 * grid["max_deviation_deg"]

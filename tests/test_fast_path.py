@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import psu_opt.identification.calibrate as calibrate
-from psu_opt.errors.catalog import build_catalog
+from psu_opt.mechanisms import build_catalog
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.measurement import simulate

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from psu_opt.compensation import commands, predict_angles_deg
-from psu_opt.errors.catalog import build_catalog
+from psu_opt.mechanisms import build_catalog
 from psu_opt.exceptions import InputError
 from psu_opt.identification import identify
 from psu_opt.identification.linear import SVDSystem, tikhonov

@@ -151,7 +151,7 @@ def test_item11_outside_the_workspace_a_command_is_right_or_refused_never_anothe
     want = np.radians(read_table(t, numeric=["psi_deg", "theta_deg", "phi_deg"]).matrix(["psi_deg", "theta_deg", "phi_deg"]))
     got = np.radians(read_table(back, numeric=["d1_mm", "d2_mm", "d3_mm", "psi_deg", "theta_deg", "phi_deg"]).matrix(
         ["psi_deg", "theta_deg", "phi_deg"]))
-    from psu_opt.kinematics import geodesic_angle_np, matrix_from_angles_np
+    from psu_opt.rotation import geodesic_angle_np, matrix_from_angles_np
 
     assert np.degrees(geodesic_angle_np(matrix_from_angles_np(want), matrix_from_angles_np(got))).max() < 1e-6
 

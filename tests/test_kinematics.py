@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from psu_opt.exceptions import ChainNotClosed, InputError, UnreachablePose
-from psu_opt.kinematics import angles_from_matrix_np, geodesic_angle_np, matrix_from_angles_np
-from psu_opt.kinematics.rotation import wrap_deg
+from psu_opt.rotation import angles_from_matrix_np, geodesic_angle_np, matrix_from_angles_np
+from psu_opt.rotation import wrap_deg
 from tests.conftest import random_angles
 
 
@@ -178,7 +178,7 @@ def _sx_value(expr, *args):
 @pytest.mark.parametrize("axis", ["x", "y", "z"])
 def test_an_elementary_rotation_is_one_formula_in_both_representations(axis):
     import casadi as cs
-    from psu_opt.kinematics.rotation import numeric, symbolic
+    from psu_opt.rotation import numeric, symbolic
     rng = np.random.default_rng(11)
     angles = rng.uniform(-np.pi, np.pi, 20)
     a = cs.SX.sym("a")
@@ -201,7 +201,7 @@ def test_an_elementary_rotation_is_one_formula_in_both_representations(axis):
 
 def test_the_symbolic_and_numeric_rotation_modules_carry_the_same_names_and_agree():
     import casadi as cs
-    from psu_opt.kinematics.rotation import numeric, symbolic
+    from psu_opt.rotation import numeric, symbolic
     shared = {n for n in dir(symbolic) if not n.startswith("_") and callable(getattr(symbolic, n))
               and getattr(getattr(symbolic, n), "__module__", "") == symbolic.__name__}
     numeric_names = {n for n in dir(numeric) if not n.startswith("_")}
@@ -224,8 +224,8 @@ def test_the_symbolic_and_numeric_rotation_modules_carry_the_same_names_and_agre
 
 
 def test_the_old_rotation_names_are_the_new_functions():
-    from psu_opt.kinematics import rotation
-    from psu_opt.kinematics.rotation import numeric
+    from psu_opt import rotation
+    from psu_opt.rotation import numeric
     assert rotation.rot_np is numeric.matrix_from_angle
     assert rotation.frame_rotation_np is numeric.matrix_from_euler_xyz
     assert rotation.matrix_from_angles_np is numeric.matrix_from_angles
@@ -235,7 +235,7 @@ def test_the_old_rotation_names_are_the_new_functions():
 
 def test_platform_origin_is_one_formula_for_sx_and_numpy(cfg, kin):
     import casadi as cs
-    from psu_opt.kinematics.model import platform_origin
+    from psu_opt.mechanisms.psu_s.kinematics import platform_origin
     rng = np.random.default_rng(13)
     R = kin.rotations(random_angles(cfg, 25, rng))
     g = cfg.geometry
@@ -249,7 +249,7 @@ def test_platform_origin_is_one_formula_for_sx_and_numpy(cfg, kin):
 
 @pytest.mark.parametrize("margin", [0.0, 12.0])
 def test_the_workspace_sampler_draws_through_the_given_generator(cfg, margin):
-    from psu_opt.kinematics import uniform_workspace_angles
+    from psu_opt.mechanisms.psu_s.workspace import uniform_workspace_angles
     lo, hi = cfg.workspace.bounds_rad(margin).T
     ang = uniform_workspace_angles(cfg.workspace, 500, np.random.default_rng(7), margin)
     assert ang.shape == (500, 3)
@@ -261,7 +261,7 @@ def test_the_workspace_sampler_draws_through_the_given_generator(cfg, margin):
 
 
 def test_inverse_refuses_exactly_the_poses_reachable_rejects(cfg, kin):
-    from psu_opt.kinematics.model import MIN_LEG_WZ
+    from psu_opt.mechanisms.psu_s.kinematics import MIN_LEG_WZ
     rng = np.random.default_rng(14)
     ang = rng.uniform([0, 0, -np.pi], [2 * np.pi, 1.2, np.pi], size=(400, 3))
     R = kin.rotations(ang)

@@ -5,11 +5,11 @@ import re
 import numpy as np
 import pytest
 
-from psu_opt.errors.catalog import build_catalog
+from psu_opt.mechanisms import build_catalog
 from psu_opt.exceptions import InputError
 from psu_opt.identification import CalibrationProblem
-from psu_opt.kinematics import matrix_from_angles_np
-from psu_opt.kinematics.model import platform_origin
+from psu_opt.rotation import matrix_from_angles_np
+from psu_opt.mechanisms.psu_s.kinematics import platform_origin
 from psu_opt.measurement import (fit_rotation_np, measurement_model, measurements_text, orientation_noise_cov,
                                  read_measurements, simulate, write_measurements)
 from tests.conftest import TABLE5_GIVEN, workspace_poses

@@ -7,10 +7,10 @@ import pytest
 
 import psu_opt.identification.calibrate as calibrate
 from psu_opt.cli import main
-from psu_opt.errors.catalog import build_catalog
+from psu_opt.mechanisms import build_catalog
 from psu_opt.exceptions import InputError
 from psu_opt.identification import identify
-from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matrix_np, rot_np
+from psu_opt.rotation import angles_deg_for_output, angles_from_matrix_np, rot_np
 from psu_opt.measurement import (MixedMeasurements, PointMeasurements, measurement_model, orientation_std_rad,
                                  read_measurements, simulate, write_measurements)
 from tests.conftest import workspace_poses

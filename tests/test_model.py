@@ -11,7 +11,7 @@ import yaml
 from psu_opt.cli import main
 from psu_opt.compensation import commands, predict_rotations
 from psu_opt.config import Registration
-from psu_opt.errors.catalog import build_catalog
+from psu_opt.mechanisms import build_catalog
 from psu_opt.exceptions import InputError
 from psu_opt.identification import identify
 from psu_opt.identification.records import FlaggedReading, ResidualSummary, SolverStatus

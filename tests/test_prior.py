@@ -5,7 +5,7 @@ its weight chosen by the evidence."""
 import numpy as np
 import pytest
 
-from psu_opt.errors.catalog import build_catalog
+from psu_opt.mechanisms import build_catalog
 from psu_opt.identification import CalibrationProblem, identify
 from psu_opt.identification.linear import SVDSystem
 from psu_opt.identification.problem import identification_scales

@@ -9,11 +9,11 @@ import yaml
 
 from psu_opt.cli import main
 from psu_opt.config import config_to_dict, load_config
-from psu_opt.errors.catalog import build_catalog
+from psu_opt.mechanisms import build_catalog
 from psu_opt.exceptions import InputError
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
-from psu_opt.kinematics.rotation import frame_rotation_np, rot_np, rotation_vector_np
+from psu_opt.rotation import frame_rotation_np, rot_np, rotation_vector_np
 from psu_opt.measurement import simulate
 from psu_opt.model import ManipulatorModel, load_model
 from psu_opt.registration import fit_registration

@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from psu_opt.cli import main
-from psu_opt.error_model import linear_model
-from psu_opt.errors.catalog import Catalog
-from psu_opt.errors.chain import ErrorChain, error_chain
-from psu_opt.kinematics import geodesic_angle_np
-from psu_opt.kinematics.rotation import angle_errors_deg, cayley_np
+from psu_opt.mechanisms.psu_s.screw_model import linear_model
+from psu_opt.catalog import Catalog
+from psu_opt.mechanisms.psu_s.catalog import SPEC
+from psu_opt.mechanisms.psu_s.chain import ErrorChain, error_chain
+from psu_opt.rotation import geodesic_angle_np
+from psu_opt.rotation import angle_errors_deg, cayley_np
 from psu_opt.sensitivity import SIGMA_PER_TOLERANCE, paper_indices
 from tests.conftest import ROOT, random_angles
 
@@ -54,7 +55,7 @@ def test_doubling_a_tolerance_doubles_its_indices(cfg, setup):
     Jc = lin.jc(R)
     types = ("dl", "dh", "dx23")
     base = paper_indices(chain.catalog, Jc, types, [1], 200, np.random.default_rng(3))
-    cat2 = Catalog(cfg.tracker.target_names, {"dl_1": 0.4})  # Table 4 says 0.2
+    cat2 = Catalog(SPEC, cfg.tracker.target_names, {"dl_1": 0.4})  # Table 4 says 0.2
     twice = paper_indices(cat2, Jc, types, [1], 200, np.random.default_rng(3))
     assert twice.mu_r[0] == pytest.approx(2 * base.mu_r[0], rel=1e-12)
     assert twice.mu_alpha[0] == pytest.approx(2 * base.mu_alpha[0], rel=1e-12)
@@ -65,7 +66,7 @@ def test_error_that_cannot_move_the_platform_has_zero_index(cfg, kin, setup):
     _, _, R = setup
     # Give the S-joint frame rotation 1delta alpha2,1 a tolerance: it turns a spherical-joint frame
     # about its own centre, which the passive joints absorb.
-    cat = Catalog(cfg.tracker.target_names, {"da12_1": 0.1})
+    cat = Catalog(SPEC, cfg.tracker.target_names, {"da12_1": 0.1})
     chain = ErrorChain(cfg.geometry, cat)
     Jc = linear_model(chain).jc(R)
     ind = paper_indices(cat, Jc, ("da12", "dl"), [1], 100, np.random.default_rng(1))

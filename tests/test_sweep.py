@@ -15,7 +15,7 @@ import pytest
 import yaml
 
 from psu_opt.config import load_config
-from psu_opt.errors.catalog import build_catalog
+from psu_opt.mechanisms import build_catalog
 from psu_opt.experiments.calibration import workspace_angles
 from psu_opt.experiments.linear_nonlinear import Spec, trial
 from psu_opt.experiments.sweep import Engine, read_stream, run_trials, trial_seed

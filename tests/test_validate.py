@@ -9,7 +9,7 @@ import pytest
 
 from psu_opt.cli import main
 from psu_opt.identification import identify
-from psu_opt.kinematics.rotation import rot_np
+from psu_opt.rotation import rot_np
 from psu_opt.measurement import simulate, write_measurements
 from psu_opt.model import ManipulatorModel
 from psu_opt.validation import validate
@@ -127,7 +127,7 @@ def test_calibrate_report_on_the_readme_data_matches_its_results(tmp_path, capsy
 
 def _low_tilt_data(cfg, truth, seed):
     """Readings at 10 workspace poses and 3 of a tilt below PSI_MIN_TILT_DEG (psi ill-defined)."""
-    from psu_opt.kinematics import nominal_model
+    from psu_opt.mechanisms.psu_s.kinematics import nominal_model
 
     rng = np.random.default_rng(seed)
     lo, hi = cfg.workspace.bounds_rad().T

@@ -8,7 +8,7 @@ import yaml
 
 from psu_opt.cli import main
 from psu_opt.config import config_to_dict
-from psu_opt.errors.catalog import build_catalog
+from psu_opt.mechanisms import build_catalog
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.measurement import simulate, write_measurements

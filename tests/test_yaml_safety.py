@@ -247,7 +247,7 @@ def test_short_repr_walks_no_more_than_it_shows(counted):
 def test_every_message_bounds_the_value_it_shows(counted, cfg):
     """Config, errors, experiment options and model files: a huge value, one short line."""
     from psu_opt.config import config_from_dict, config_to_dict
-    from psu_opt.errors.catalog import build_catalog
+    from psu_opt.mechanisms import build_catalog
     from psu_opt.experiments.runner import _merge_options
     from psu_opt.model import model_from_dict
 

@@ -9,10 +9,10 @@ def _cmd_errors(args) -> None:
     import numpy as np
 
     from psu_opt.config import config_from_dict
-    from psu_opt.error_model import inactive_errors, linear_model
-    from psu_opt.kinematics import uniform_workspace_angles
-    from psu_opt.errors.catalog import (DEFAULT_SCALE_DEG, DEFAULT_SCALE_MM, REGISTRATION_NAMES,
-                                        REGISTRATION_SCALE_DEG, REGISTRATION_SCALE_MM)
+    from psu_opt.mechanisms import mechanism_of
+    from psu_opt.numerics import inactive_errors
+    from psu_opt.mechanisms import sample_poses
+    from psu_opt.catalog import (DEFAULT_SCALE_DEG, DEFAULT_SCALE_MM, REGISTRATION_NAMES, REGISTRATION_SCALE_DEG, REGISTRATION_SCALE_MM)
     from psu_opt.io import load_yaml
     from psu_opt.model import ManipulatorModel
 
@@ -23,8 +23,8 @@ def _cmd_errors(args) -> None:
     names = cat.subset(args.subset, where="--subset")
     if args.subset == "full":  # the listing is the whole catalog; "full" as a fit's set leaves reg_* to the config
         names += [n for n in REGISTRATION_NAMES if n not in names]
-    R = model.kinematics.rotations(uniform_workspace_angles(cfg.workspace, 60, np.random.default_rng(0)))
-    zero = set(inactive_errors(linear_model(model.chain).jc(R), cat.names))
+    R = model.kinematics.rotations(sample_poses(cfg, 60, np.random.default_rng(0)))
+    zero = set(inactive_errors(mechanism_of(cfg).linear_model(model.chain).jc(R), cat.names))
     print(f"{'name':12s} {'symbol':22s} {'unit':4s} {'tolerance':>9s} {'from':7s}  effect on the platform pose")
     for n in names:
         e = cat.entry(n)

@@ -18,7 +18,7 @@ def _cmd_plan(args) -> None:
     from psu_opt.design import PLAN_STEPS, plan_poses
     from psu_opt.design.criteria import percent_at_least
     from psu_opt.io import check_outputs, plain_data, write_csv_atomic, write_text_atomic
-    from psu_opt.kinematics.rotation import angles_deg_for_output
+    from psu_opt.rotation import angles_deg_for_output
 
     if args.poses < 1:
         raise InputError(f"--poses: expected a positive number of poses, got {args.poses}")
@@ -81,7 +81,7 @@ def _check_plan_size(config, candidates: int) -> None:
     """Refuse, before any work, more candidates than memory holds: the design keeps an r x r
     information block per candidate (r parameters of the set) and its Jacobian rows, several times
     over, and draws four times as many poses as it keeps."""
-    from psu_opt.errors.catalog import build_catalog
+    from psu_opt.mechanisms import build_catalog
 
     if candidates < 1:
         raise InputError(f"--candidates: expected a positive number of candidates, got {candidates}")
@@ -104,8 +104,8 @@ def _size(n_bytes: float) -> str:
 
 def _fixed_poses(path, config, model):
     """((angles rad, d mm), output rows as read) of an already measured poses CSV, for ``plan --fixed``."""
-    from psu_opt.kinematics import nominal_model
-    from psu_opt.kinematics.rotation import angles_deg_for_output
+    from psu_opt.mechanisms import nominal_kinematics
+    from psu_opt.rotation import angles_deg_for_output
 
     from psu_opt.io import read_header, read_table
 
@@ -114,7 +114,7 @@ def _fixed_poses(path, config, model):
     table = (read_table(path, numeric=JOINT_COLUMNS + ANGLE_COLUMNS) if has_angles and "d1_mm" in header
              else _read_poses(path))
     labels = table.row_labels()
-    kin = nominal_model(config.geometry, config.workspace)
+    kin = nominal_kinematics(config)
     if "d1_mm" in table.columns:
         d = table.matrix(JOINT_COLUMNS)
         if has_angles:

@@ -29,7 +29,7 @@ def _cmd_predict(args) -> None:
               f"assembly branch is less certain (first: {labels[int(out[0])]})")
     if not model.is_nominal:
         from psu_opt.compensation import predict_rotations
-        from psu_opt.kinematics import geodesic_angle_np
+        from psu_opt.rotation import geodesic_angle_np
         from psu_opt.model import ManipulatorModel
 
         nominal = predict_rotations(ManipulatorModel.nominal(model.config), d, labels)

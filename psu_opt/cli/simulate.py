@@ -9,8 +9,9 @@ from psu_opt.cli._common import ANGLE_COLUMNS, JOINT_COLUMNS, _read_poses, _unle
 
 def _cmd_simulate(args) -> None:
     from psu_opt.config import checked_noise_std_mm, load_config
-    from psu_opt.errors.catalog import build_catalog, check_simulated, load_errors
-    from psu_opt.kinematics import nominal_model
+    from psu_opt.mechanisms import build_catalog
+    from psu_opt.catalog import check_simulated, load_errors
+    from psu_opt.mechanisms import nominal_kinematics
     from psu_opt.io import check_outputs
     from psu_opt.measurement import simulate, write_measurements
 
@@ -27,7 +28,7 @@ def _cmd_simulate(args) -> None:
     if "d1_mm" in table.columns:
         d = table.matrix(JOINT_COLUMNS)
     else:
-        d = nominal_model(config.geometry, config.workspace).inverse_angles(
+        d = nominal_kinematics(config).inverse_angles(
             np.radians(table.matrix(ANGLE_COLUMNS)), labels)
     rng = np.random.default_rng(args.seed)
     meas = simulate(config, d, cat.vector(errors), rng, kind=args.kind, noise_std_mm=args.noise_mm,

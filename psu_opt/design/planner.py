@@ -24,16 +24,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from psu_opt.compensation import commands
-from psu_opt.config import MAX_CONDITION, Config, limits_to_dict
+from psu_opt.config import Config
 from psu_opt.design.conic import solve_design
 from psu_opt.design.criteria import MEANING, augmentation_efficiency, blocks_of, certify, criterion_value, information, scores, whiten_rows
 from psu_opt.design.fast import d_optimal, variances
-from psu_opt.design.limits import spacing_conflicts, visible_targets, within_limits
 from psu_opt.design.rounding import round_design
 from psu_opt.exceptions import InputError, SingularDesign, UnreachablePose
 from psu_opt.identification import CalibrationProblem, analyse
-from psu_opt.kinematics import nominal_model
-from psu_opt.kinematics.workspace import uniform_workspace_angles
+from psu_opt.mechanisms import mechanism_of, nominal_kinematics, sample_poses
 from psu_opt.measurement import PointMeasurements
 
 log = logging.getLogger("psu_opt.design")
@@ -47,6 +45,17 @@ DIRECT_LIMIT = 300
 ROUNDS = 5
 #: The steps of :func:`plan_poses`, for a progress display.
 PLAN_STEPS = ("candidate information", "design solve", "rounding", "comparison with random sets")
+
+
+def spacing_conflicts(R: np.ndarray, min_deg: float | None) -> np.ndarray | None:
+    """(K, K) whether two poses are closer (geodesic) than ``min_deg``; None without a limit."""
+    if min_deg is None:
+        return None
+    tr = np.einsum("aij,bij->ab", R, R)
+    ang = np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
+    out = ang < min_deg
+    np.fill_diagonal(out, False)
+    return out
 
 
 @dataclass(frozen=True)
@@ -71,7 +80,7 @@ def candidate_rows(config: Config, angles_rad: np.ndarray, names=None, model=Non
     second round) they are the exact chain's Jacobian at its estimate, at the commands that make
     the model reach each pose (or ``d_mm`` where given). A target not ``visible`` (K, T) at a
     pose gives no rows there (zeros)."""
-    kin = nominal_model(config.geometry, config.workspace)
+    kin = nominal_kinematics(config)
     if d_mm is None:
         d_mm = kin.inverse_angles(angles_rad) if model is None else commands(model, angles_rad,
                                                                               allow_outside_workspace=True)
@@ -196,7 +205,8 @@ class Plan:
     visible: np.ndarray | None = None
     target_names: tuple[str, ...] = ()
     from_model: str | None = None
-    limits: object = None
+    #: The config's ``limits`` section (as it reloads), or None without limits.
+    limits: dict | None = None
 
     @property
     def solver(self) -> str:
@@ -219,8 +229,7 @@ class Plan:
             "schema": "psu_opt.plan/1", "criterion": self.criterion, "meaning": MEANING[self.criterion],
             "poses": n, "kept_poses": len(self.fixed_d_mm), "candidates": self.candidates,
             "designed_at": self.from_model or "the nominal machine", "base_parameters": list(self.base),
-            "limits": None if self.limits is None or not self.limits.any() else limits_to_dict(self.limits,
-                                                                                            self.target_names),
+            "limits": self.limits or None,
             "targets_seen": seen,
             "approximate_design": {
                 "certified_efficiency": self.design.efficiency, "target_efficiency": TARGET_EFFICIENCY,
@@ -265,13 +274,13 @@ def _reachable_by(model, angles: np.ndarray, n: int) -> tuple[np.ndarray, np.nda
 def workspace_candidates(config: Config, count: int, rng: np.random.Generator) -> np.ndarray:
     """``count`` random workspace poses (rad): reachable, well away from singularities, and within
     the set-up's stroke and joint limits (config.limits)."""
-    kin = nominal_model(config.geometry, config.workspace)
-    ang = uniform_workspace_angles(config.workspace, 4 * count, rng)
+    kin = nominal_kinematics(config)
+    ang = sample_poses(config, 4 * count, rng)
     R = kin.rotations(ang)
     ok = kin.reachable(R)
-    ok[ok] = kin.condition_number(R[ok]) < 0.1 * MAX_CONDITION
+    ok[ok] = kin.condition_number(R[ok]) < 0.1 * kin.max_condition
     if config.limits.any():
-        ok[ok] = within_limits(config, R[ok], kin.inverse(R[ok]))
+        ok[ok] = mechanism_of(config).within_limits(config, R[ok], kin.inverse(R[ok]))
     ang = ang[ok][:count]
     if len(ang) < count:
         where = f"{config.source}: limits: " if config.limits.any() else "pose planning: "
@@ -296,14 +305,14 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
         raise InputError(f"--candidates: {candidates} candidates cannot give {n} distinct poses")
     new = workspace_candidates(config, candidates, rng)
     f_ang, f_d = (np.zeros((0, 3)), np.zeros((0, 3))) if fixed is None else fixed
-    kin = nominal_model(config.geometry, config.workspace)
+    kin = nominal_kinematics(config)
     if model is None:
         new_d = kin.inverse_angles(new)
     else:
         new, new_d = _reachable_by(model, new, n)
     ang, d_all = np.concatenate([f_ang, new]), np.concatenate([f_d, new_d])
     R = kin.rotations(ang)
-    visible = visible_targets(config, R)
+    visible = mechanism_of(config).visible_targets(config, R)
     raw, base, d = candidate_rows(config, ang, names, model=model, d_mm=d_all, visible=visible)
     nf = len(f_ang)
     fixed_idx, free = np.arange(nf), np.arange(nf, len(ang))
@@ -345,6 +354,6 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
                 random_efficiency=np.array([np.nan if efficiency(s) is None else efficiency(s) for s in rand]),
                 fixed_angles_rad=f_ang, fixed_d_mm=f_d, visible=visible[chosen],
                 target_names=config.tracker.target_names, from_model=None if model is None else model.source,
-                limits=config.limits)
+                limits=mechanism_of(config).limits_to_dict(config) if config.limits.any() else None)
     done(PLAN_STEPS[3])
     return plan

@@ -14,13 +14,12 @@ import numpy as np
 
 from psu_opt import plots
 from psu_opt.config import PRIORS, REGISTRATION_ESTIMATES, Config
-from psu_opt.errors.catalog import Catalog, build_catalog, load_errors
+from psu_opt.catalog import Catalog, load_errors
+from psu_opt.mechanisms import build_catalog, nominal_kinematics, sample_poses
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.report import Report, fit_status, markdown_table, marked, unconverged_text
 from psu_opt.experiments.sweep import trial_seed
 from psu_opt.identification import CalibrationResult, identify
-from psu_opt.kinematics import nominal_model
-from psu_opt.kinematics.workspace import uniform_workspace_angles
 from psu_opt.measurement import Measurements, simulate
 from psu_opt.model import ManipulatorModel
 from psu_opt.validation import PoseErrors, held_out_errors
@@ -75,7 +74,7 @@ def band_name(n: int, of: str = "repetitions") -> str:
 
 def workspace_angles(cfg, n: int, rng) -> np.ndarray:
     """(n, 3) rad, uniform over the prescribed workspace."""
-    return uniform_workspace_angles(cfg.workspace, n, rng)
+    return sample_poses(cfg, n, rng)
 
 
 def with_registration_estimate(ctx, cfg: Config) -> Config:
@@ -158,7 +157,7 @@ def _read_setup(ctx) -> _Setup:
 
 def _simulate(setup: _Setup, rng) -> _Data:
     """Measure the virtual prototype at poses spread over the workspace, without and with noise."""
-    kin = nominal_model(setup.cfg.geometry, setup.cfg.workspace)
+    kin = nominal_kinematics(setup.cfg)
     eps_true = setup.cat.vector(setup.given)
     d = kin.inverse_angles(workspace_angles(setup.cfg, setup.n_poses, rng))
     clean = simulate(setup.cfg, d, eps_true, rng, noise_std_mm=0.0)

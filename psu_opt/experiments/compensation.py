@@ -19,7 +19,8 @@ import numpy as np
 from psu_opt import plots
 from psu_opt.compensation import commands
 from psu_opt.config import Config
-from psu_opt.errors.catalog import Catalog, build_catalog
+from psu_opt.catalog import Catalog
+from psu_opt.mechanisms import build_catalog, nominal_kinematics
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.calibration import workspace_angles
 from psu_opt.experiments.report import Report, fit_status, markdown_table, unconverged_text
@@ -27,8 +28,7 @@ from psu_opt.identification import CalibrationResult, identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.identification.records import readings_of
 from psu_opt.io import read_header, read_table
-from psu_opt.kinematics import nominal_model
-from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matrix_np
+from psu_opt.rotation import angles_deg_for_output, angles_from_matrix_np
 from psu_opt.measurement import Measurements, OrientationMeasurements, read_measurements, simulate
 from psu_opt.model import ManipulatorModel
 from psu_opt.validation import (CrossValidation, PoseErrors, compensation_errors, leave_one_out, measured_rotations,
@@ -102,7 +102,7 @@ def _draw_truth(ctx, cat: Catalog, rng) -> dict[str, float]:
 def _calibrate_simulated(ctx, cat: Catalog, truth: dict[str, float], rng) -> tuple[Measurements, CalibrationResult]:
     """Measure the simulated manipulator at workspace poses and identify it: (readings, fit)."""
     cfg, opt = ctx.config, ctx.options
-    kin = nominal_model(cfg.geometry, cfg.workspace)
+    kin = nominal_kinematics(cfg)
     if int(opt["poses"]) < 1 or int(opt["validation_poses"]) < 1:
         raise InputError(f"{ctx.source}: options.poses and options.validation_poses must be positive")
     d = kin.inverse_angles(workspace_angles(cfg, int(opt["poses"]), rng))
@@ -217,7 +217,7 @@ def read_paper_table6(path, config) -> tuple[OrientationMeasurements, np.ndarray
     t = read_table(path, numeric=cols, text=["point"])
     cmd = t.matrix(cols[:3])
     labels = t.row_labels()
-    d = nominal_model(config.geometry, config.workspace).inverse_angles(np.radians(cmd), labels)
+    d = nominal_kinematics(config).inverse_angles(np.radians(cmd), labels)
     meas = OrientationMeasurements(source=str(path), pose_ids=tuple(t.columns["point"]), pose_lines=t.lines,
                                    d_mm=d, commanded_deg=cmd, angles_deg=t.matrix(cols[3:6]))
     return meas, cmd, t.matrix(cols[6:])
@@ -235,7 +235,7 @@ def read_orientation_data(path, config) -> tuple[Measurements, np.ndarray, np.nd
     meas = read_measurements(path, config)
     if meas.commanded_deg is not None:
         return meas, meas.commanded_deg, None
-    kin = nominal_model(config.geometry, config.workspace)
+    kin = nominal_kinematics(config)
     labels = [meas.pose_where(k) for k in range(meas.n_poses)]
     return meas, angles_deg_for_output(angles_from_matrix_np(kin.forward(meas.d_mm, labels))), None
 
@@ -243,7 +243,7 @@ def read_orientation_data(path, config) -> tuple[Measurements, np.ndarray, np.nd
 def _paper_errors(cfg: Config, meas: Measurements, cmd: np.ndarray,
                   after_paper: np.ndarray | None) -> tuple[PoseErrors, PoseErrors | None]:
     """Errors against the commanded orientation: measured before, and after the paper's calibration."""
-    kin = nominal_model(cfg.geometry, cfg.workspace)
+    kin = nominal_kinematics(cfg)
     R_cmd = kin.rotations(np.radians(cmd))
     before = pose_errors(R_cmd, measured_rotations(cfg, meas))
     if after_paper is None:

@@ -31,7 +31,7 @@ import numpy as np
 
 from psu_opt import plots
 from psu_opt.config import Config
-from psu_opt.errors.catalog import build_catalog
+from psu_opt.mechanisms import build_catalog, nominal_kinematics
 from psu_opt.exceptions import ChainNotClosed, InputError, NumericalFailure
 from psu_opt.experiments.calibration import band, band_name, workspace_angles
 from psu_opt.experiments.report import Report, markdown_table
@@ -39,7 +39,6 @@ from psu_opt.experiments.sweep import trial_seed
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.identification.records import method_name
-from psu_opt.kinematics import nominal_model
 from psu_opt.measurement import simulate
 from psu_opt.model import ManipulatorModel
 from psu_opt.validation import compensation_errors
@@ -123,7 +122,7 @@ def trial(item) -> dict:
     truth_model = ManipulatorModel(cfg, tuple(truth.items()), source="truth")
     ang = workspace_angles(cfg, int(c["poses"]), rng)
     try:
-        meas = simulate(cfg, nominal_model(cfg.geometry, cfg.workspace).inverse_angles(ang),
+        meas = simulate(cfg, nominal_kinematics(cfg).inverse_angles(ang),
                         build_catalog(cfg).vector(truth), rng)
     except ChainNotClosed as exc:  # a pose of this manipulator does not assemble
         return {"status": "failed", "detail": str(exc)[:200], "seed": seed}

@@ -19,14 +19,14 @@ from psu_opt.config import Config
 from psu_opt.design import plan_poses
 from psu_opt.design.criteria import percent_at_least
 from psu_opt.design.planner import candidate_rows, design_condition, workspace_candidates
-from psu_opt.errors.catalog import Catalog, build_catalog, load_errors
+from psu_opt.catalog import Catalog, load_errors
+from psu_opt.mechanisms import build_catalog, nominal_kinematics
 from psu_opt.exceptions import InputError, NoConvergence, SingularDesign
 from psu_opt.experiments.calibration import band, band_name, with_registration_estimate, workspace_angles
 from psu_opt.experiments.report import NOT_CONVERGED_MARK, Report, markdown_table
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
-from psu_opt.kinematics import nominal_model
-from psu_opt.kinematics.rotation import angles_deg_for_output
+from psu_opt.rotation import angles_deg_for_output
 from psu_opt.measurement import simulate
 from psu_opt.model import ManipulatorModel
 from psu_opt.validation import compensation_errors
@@ -81,7 +81,7 @@ class _Judge:
 
     def __call__(self, angles: np.ndarray, seed: int) -> _Score:
         # A generator of its own (fixed seed), so that judging draws nothing from the experiment's stream.
-        d = nominal_model(self.cfg.geometry, self.cfg.workspace).inverse_angles(angles)
+        d = nominal_kinematics(self.cfg).inverse_angles(angles)
         fit = identify(self.cfg, simulate(self.cfg, d, self.eps, np.random.default_rng(seed)), "iterated")
         base = fit.identifiability.base
         rel = np.array([fit.std[b] for b in base]) / (identification_scales(self.cat, base) / self.cat.scales(base))
@@ -145,7 +145,7 @@ def grid_angles(cfg: Config, n: int) -> np.ndarray:
     counts = (max(1, int(round(n / k ** 2))), k, k)
     axes = [lo + (np.arange(c) + 0.5) * (hi - lo) / c for (lo, hi), c in zip(cfg.workspace.bounds_rad(), counts)]
     ang = np.array(np.meshgrid(*axes, indexing="ij")).reshape(3, -1).T
-    kin = nominal_model(cfg.geometry, cfg.workspace)
+    kin = nominal_kinematics(cfg)
     return ang[kin.reachable(kin.rotations(ang))]
 
 

@@ -7,14 +7,11 @@ import dataclasses
 import numpy as np
 
 from psu_opt import plots
-from psu_opt.error_model import linear_model
-from psu_opt.errors.chain import error_chain
-from psu_opt.errors.catalog import PAPER_TYPES, build_catalog
+from psu_opt.mechanisms import build_catalog, exact_chain, mechanism_of, nominal_kinematics, sample_poses
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.report import Report, markdown_table
-from psu_opt.kinematics import geodesic_angle_np, nominal_model
-from psu_opt.kinematics.rotation import angle_errors_deg, cayley_np
-from psu_opt.kinematics.workspace import uniform_workspace_angles
+from psu_opt.rotation import geodesic_angle_np
+from psu_opt.rotation import angle_errors_deg, cayley_np
 from psu_opt.sensitivity import SIGMA_PER_TOLERANCE, paper_indices, reproducing_thresholds, select, variance_shares
 
 DEFAULTS = {
@@ -35,7 +32,7 @@ def sample_workspace(ctx, kin, rng):
     if n < 1:
         raise InputError(f"{ctx.source}: options.workspace_sample.count: expected a positive integer")
     if opt["mode"] == "random":
-        ang = uniform_workspace_angles(ws, n, rng)
+        ang = sample_poses(ctx.config, n, rng)
     elif opt["mode"] == "grid":
         k = max(2, round(n ** (1 / 3)))
         axes = [np.linspace(*np.radians(r), k) for r in (ws.psi_deg, ws.theta_deg, ws.phi_deg)]
@@ -136,7 +133,7 @@ def _joint_draws(cfg, cat, kin, chain, lin, names: list[str], jopt: dict, rng) -
     subsample, by the exact chain with the same draws."""
     idx = [cat.index[n] for n in names]
     sigma = cat.tolerances_internal(names) * SIGMA_PER_TOLERANCE
-    Rj = kin.rotations(uniform_workspace_angles(cfg.workspace, int(jopt["poses"]), rng))
+    Rj = kin.rotations(sample_poses(cfg, int(jopt["poses"]), rng))
     Jj = lin.jc(Rj)
     eps = np.zeros((len(Rj), chain.n))
     eps[:, idx] = rng.normal(size=(len(Rj), len(idx))) * sigma
@@ -180,17 +177,17 @@ def _joint_figure(report: Report, joint: _Joint) -> None:
 
 def run(ctx) -> Report:
     cfg, opt = ctx.config, ctx.options
-    kin = nominal_model(cfg.geometry, cfg.workspace)
-    chain = error_chain(cfg)
+    kin = nominal_kinematics(cfg)
+    chain = exact_chain(cfg)
     cat = build_catalog(cfg)
-    lin = linear_model(chain)
+    lin = mechanism_of(cfg).linear_model(chain)
     rng = ctx.rng()
     report = Report(title=ctx.name)
     limbs = _limbs(ctx)
 
     R = sample_workspace(ctx, kin, rng)
-    tick, close = ctx.progress_bar(len(PAPER_TYPES), "sensitivity indices")
-    ind = paper_indices(cat, lin.jc(R), PAPER_TYPES, limbs, int(opt["draws"]), rng, tick)
+    tick, close = ctx.progress_bar(len(cat.spec.types), "sensitivity indices")
+    ind = paper_indices(cat, lin.jc(R), cat.spec.types, limbs, int(opt["draws"]), rng, tick)
     close()
     retained, negligible = select(ind, float(opt["threshold"]))
     differ = [t for t in ind.types if (t in negligible) != (t in PAPER_NEGLIGIBLE)]

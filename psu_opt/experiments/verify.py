@@ -13,13 +13,10 @@ import dataclasses
 import numpy as np
 
 from psu_opt import plots
-from psu_opt.error_model import inactive_errors, linear_model, pose_error_twist
-from psu_opt.errors.catalog import build_catalog
-from psu_opt.errors.chain import error_chain
+from psu_opt.numerics import inactive_errors, pose_error_twist
+from psu_opt.mechanisms import build_catalog, exact_chain, mechanism_of, nominal_kinematics
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.report import Report, markdown_table
-from psu_opt.kinematics import nominal_model
-from psu_opt.kinematics.model import platform_origin
 
 DEFAULTS = {
     "poses_deg": [[35.0, 15.0, 60.0], [45.0, 20.0, -30.0], [55.0, 20.0, -45.0]],
@@ -76,22 +73,11 @@ def _read_poses(ctx) -> tuple[np.ndarray, list[str]]:
     return poses, names_p
 
 
-def _horizontal_reach_mm(kin, angles_rad: np.ndarray) -> np.ndarray:
-    """Per pose, the largest horizontal distance from a slider's rail to its U joint (mm)."""
-    from psu_opt.kinematics.model import limb_points
-
-    g = kin.geometry
-    b, a0 = limb_points(g)
-    R = kin.rotations(angles_rad)
-    A = platform_origin(g, R)[:, None, :] + np.einsum("kij,lj->kli", R, a0)
-    return np.max(np.hypot(A[:, :, 0] - b[:, 0], A[:, :, 1] - b[:, 1]), axis=1)
-
-
 def _paper_poses(kin, paper_deg: list, poses: np.ndarray, names_p: list[str]) -> tuple[np.ndarray, str]:
     """The paper's Table 2 poses, checked for reachability: (reachable flags, text)."""
     paper = np.radians(np.array(paper_deg, dtype=float))
     reach = kin.reachable(kin.rotations(paper))
-    far = _horizontal_reach_mm(kin, paper)
+    far = kin.horizontal_reach_mm(kin.rotations(paper))
     lines = [f"- ({', '.join(f'{v:g}' for v in np.degrees(p))}) deg: "
              + ("reachable" if r else f"UNREACHABLE with the Table 3 geometry: a U joint lies {h:.0f} mm "
                 f"horizontally from its slider's rail, beyond the {kin.geometry.l_mm:g} mm legs")
@@ -106,7 +92,7 @@ def _paper_poses(kin, paper_deg: list, poses: np.ndarray, names_p: list[str]) ->
 def _at_poses(cfg, kin, chain, lin, poses: np.ndarray, names_p: list[str]) -> _Poses:
     R = kin.rotations(poses)
     d = kin.inverse(R, labels=[f"pose {n}" for n in names_p])
-    p0 = platform_origin(cfg.geometry, R)
+    p0 = mechanism_of(cfg).platform_origin(cfg.geometry, R)
     return _Poses(names_p, R, d, chain.nominal_joints(R), p0, lin.jc(R))
 
 
@@ -202,9 +188,9 @@ def _inactive_text(cat, geo_zero: list[str]) -> str:
 
 def run(ctx) -> Report:
     cfg, opt = ctx.config, ctx.options
-    kin = nominal_model(cfg.geometry, cfg.workspace)
-    chain = error_chain(cfg)
-    lin = linear_model(chain)
+    kin = nominal_kinematics(cfg)
+    chain = exact_chain(cfg)
+    lin = mechanism_of(cfg).linear_model(chain)
     cat = build_catalog(cfg)
     report = Report(title=ctx.name)
     poses, names_p = _read_poses(ctx)

@@ -8,8 +8,8 @@ import numpy as np
 
 from psu_opt import plots
 from psu_opt.experiments.report import Report, markdown_table
-from psu_opt.kinematics import geodesic_angle_np, nominal_model
-from psu_opt.kinematics.workspace import uniform_workspace_angles
+from psu_opt.rotation import geodesic_angle_np
+from psu_opt.mechanisms import nominal_kinematics, sample_poses
 
 DEFAULTS = {
     "grid": {"psi": 36, "theta": 16, "phi": 4},
@@ -59,8 +59,8 @@ def _grid_study(kin, ws, n) -> _GridStudy:
     return _GridStudy((psi, theta, phi), P.shape, ok, cond, d)
 
 
-def _round_trip(kin, ws, opt: dict, rng) -> _RoundTrip:
-    R_r = kin.rotations(uniform_workspace_angles(ws, opt["random_poses"], rng, opt["margin_deg"]))
+def _round_trip(kin, cfg, opt: dict, rng) -> _RoundTrip:
+    R_r = kin.rotations(sample_poses(cfg, opt["random_poses"], rng, opt["margin_deg"]))
     reach_r = kin.reachable(R_r)
     R_back = kin.forward(kin.inverse(R_r[reach_r]))
     return _RoundTrip(len(R_r), reach_r, geodesic_angle_np(R_r[reach_r], R_back))
@@ -106,11 +106,11 @@ def _workspace_results(g: _GridStudy, rt: _RoundTrip) -> dict:
 
 def run(ctx) -> Report:
     cfg, opt = ctx.config, ctx.options
-    kin = nominal_model(cfg.geometry, cfg.workspace)
+    kin = nominal_kinematics(cfg)
     rng = ctx.rng()
     report = Report(title=ctx.name)
     grid = _grid_study(kin, cfg.workspace, opt["grid"])
-    trip = _round_trip(kin, cfg.workspace, opt, rng)
+    trip = _round_trip(kin, cfg, opt, rng)
     _workspace_tables(report, cfg.workspace, grid, trip, opt["margin_deg"])
     _workspace_figures(report, grid, trip)
     res = _workspace_results(grid, trip)

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from psu_opt.config import METHODS, Config, Registration
-from psu_opt.errors.catalog import REGISTRATION_NAMES
+from psu_opt.catalog import REGISTRATION_NAMES
 from psu_opt.exceptions import ChainNotClosed, InputError
 from psu_opt.identification.identifiability import Identifiability, analyse
 from psu_opt.identification.linear import SVDSystem, tikhonov
@@ -244,13 +244,13 @@ RANK_SAMPLE_POSES = 60
 def _set_rank(pr: CalibrationProblem) -> int:
     """How many of the set's parameters are identifiable over the workspace (the rank calibrate
     reports with enough poses): the linear model at RANK_SAMPLE_POSES seeded workspace poses."""
-    from psu_opt.kinematics import nominal_model
-    from psu_opt.kinematics.workspace import uniform_workspace_angles
+    from psu_opt.mechanisms import nominal_kinematics
+    from psu_opt.mechanisms import sample_poses
     from psu_opt.measurement import simulate
 
     config = pr.config
-    ang = uniform_workspace_angles(config.workspace, RANK_SAMPLE_POSES, np.random.default_rng(0))
-    kin = nominal_model(config.geometry, config.workspace)
+    ang = sample_poses(config, RANK_SAMPLE_POSES, np.random.default_rng(0))
+    kin = nominal_kinematics(config)
     ang = ang[kin.reachable(kin.rotations(ang))]
     sample = simulate(config, kin.inverse_angles(ang), np.zeros(pr.chain.n), np.random.default_rng(0),
                       kind=pr.meas.kind, noise_std_mm=0.0)

@@ -28,7 +28,7 @@ import numpy as np
 
 from psu_opt.exceptions import FitRefused
 from psu_opt.identification.problem import CalibrationProblem
-from psu_opt.kinematics.rotation.symbolic import matrix_from_euler_xyz, matrix_from_r9, vee
+from psu_opt.rotation.symbolic import matrix_from_euler_xyz, matrix_from_r9, vee
 from psu_opt.measurement import MeasurementModel
 
 log = logging.getLogger(__name__)

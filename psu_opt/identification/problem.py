@@ -19,12 +19,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from psu_opt.config import Config
-from psu_opt.error_model import linear_model
 from psu_opt.exceptions import InputError
 from psu_opt.config import ESTIMATED_REGISTRATION
-from psu_opt.errors.catalog import REGISTRATION_NAMES
-from psu_opt.kinematics.model import platform_origin
-from psu_opt.kinematics.rotation import rot_np, skew_np, vee_np
+from psu_opt.catalog import REGISTRATION_NAMES
+from psu_opt.mechanisms import mechanism_of
+from psu_opt.rotation import rot_np, skew_np, vee_np
 from psu_opt.measurement import MixedMeasurements, Measurements, OrientationMeasurements, orientation_std_rad
 from psu_opt.model import ManipulatorModel
 
@@ -39,7 +38,7 @@ GAUGE = {"fixed": (), "translation": ("dh",), "full": ("dh", "dy01_1", "da01_1",
 
 def identification_scales(cat, names: list[str]) -> np.ndarray:
     """Per-parameter scale in internal units: the tolerance, or the default of its unit
-    (:meth:`psu_opt.errors.catalog.Catalog.identification_scale`)."""
+    (:meth:`psu_opt.catalog.Catalog.identification_scale`)."""
     return np.array([cat.identification_scale(n) * cat.entry(n).to_internal for n in names])
 
 
@@ -192,12 +191,13 @@ class CalibrationProblem:
         A target at R l_t moves by v + w x (R l_t) + R dl_t for the platform twist (v; w) = Jc eps.
         """
         R = self.R_nominal
-        Jc = linear_model(self.chain).jc(R)
+        mech = mechanism_of(self.config)
+        Jc = mech.linear_model(self.chain).jc(R)
         P = len(R)
         n = self.chain.n
         J_read = np.zeros((P, 3 * self.model.n_targets, n))
         Rt = self.model.R_tracker.T
-        origin = platform_origin(self.config.geometry, R)
+        origin = mech.platform_origin(self.config.geometry, R)
         reg_t, reg_r = self.model.registration_index[:3], self.model.registration_index[3:]
         for t in range(self.model.n_targets):
             arm = R @ self.model.targets[t]

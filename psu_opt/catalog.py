@@ -1,28 +1,16 @@
-"""The single source of truth for every geometric source error (Eq. 13, 17) and target offset.
+"""The error catalog: every geometric source error, target offset and registration correction, by name.
 
 Errors are addressed by stable machine names everywhere (config, CSV, YAML, reports), never by
 bare index. Values at the edges are in the entry's unit (mm or deg); inside, mm and rad.
 
-Conventions (the virtual prototype, :mod:`psu_opt.errors.chain`):
+A catalog is a mechanism's geometric entries (its :class:`CatalogSpec`, e.g.
+:mod:`psu_opt.mechanisms.psu_s.catalog`) followed by what every laser-tracker set-up adds:
 
-- An error of frame j relative to frame j-1 is a small rigid displacement in frame j-1's axes,
-  about frame j's origin: the actual frame j has rotation Rx(da) Ry(db) Rz(dg) R and origin
-  r + (dx, dy, dz), where (R, r) is the nominal transform. To first order this is Eq. (11).
-- ``*76_i`` entries are the paper's 7Delta6,i: frame 6 (the U joint) relative to the platform
-  frame R7,i, i.e. the U-joint centre A_i offset in platform axes turned by beta_i (x radial,
-  y tangential, z along the platform normal).
-- ``dd_i`` is the slider's home offset: the actual slider position is the reading plus dd_i.
-- ``dl_i`` is the leg length error (4delta x5,i), ``dh`` the height error of the S-joint centre
-  (0delta z1,4), and ``dh0`` the error of |C4 O'|; since frame 4,4 sits at -h0 along y3, dh0
-  enters as 3delta y4,4 = -dh0, so that positive dh0 lengthens C4 O'.
-- ``dx01_i`` is the paper's 0delta x2,i = 0delta x1,i + 1delta x2,i, applied as the x offset of
-  frame 1. The separate 1delta x2,i is ``dx12_i`` in the full set; to first order it is the same
-  column, which the identifiability analysis reports.
-- ``lc_<target>_<axis>`` is the offset of a datum target from its nominal position, O'-uvw.
-- ``frame_a``, ``frame_b``, ``frame_g`` rotate the *measured* frame relative to the frame fitted
-  to the targets, Rx(a) Ry(b) Rz(g) in body axes: how a Sec. 6 style measurement (platform plane
-  from three points, u from datum holes) may differ from the kinematic platform frame. They act
-  on orientation-only data only; target readings cannot see them.
+- ``lc_<target>_<axis>`` is the offset of a datum target from its nominal position, platform axes.
+- ``frame_a``, ``frame_b``, ``frame_g`` (mechanisms that take orientation data) rotate the *measured*
+  frame relative to the frame fitted to the targets, Rx(a) Ry(b) Rz(g) in body axes: how a Sec. 6
+  style measurement (platform plane from three points, u from datum holes) may differ from the
+  kinematic platform frame. They act on orientation-only data only; target readings cannot see them.
 - ``reg_x``, ``reg_y``, ``reg_z`` (mm) and ``reg_a``, ``reg_b``, ``reg_g`` (deg) correct the tracker
   registration: the base frame that the readings are referred to is the stated one displaced by
   Rx(a) Ry(b) Rz(g) about the base origin and then by (x, y, z), so a point p of the base frame reads
@@ -35,57 +23,13 @@ from __future__ import annotations
 import difflib
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
 from psu_opt.exceptions import InputError
 from psu_opt.io import load_yaml, short_key, short_repr
 
-# Per PSU limb: (key, transform, component, symbol, unit, type no., Table 1 value, Table 4 tol.).
-# transform: "01", "12", "23", "34", "45", "56" (frame j relative to j-1) or "76"; "d" for home.
-# component: 0..5 = dx, dy, dz, dalpha, dbeta, dgamma.
-_PSU = [
-    ("dd", "d", -1, "Δd{i}", "mm", None, None, None),
-    ("dx01", "01", 0, "⁰δx2,{i}", "mm", 1, 0.700, 0.200),
-    ("dy01", "01", 1, "⁰δy1,{i}", "mm", 2, 0.500, 0.400),
-    ("da01", "01", 3, "⁰δα1,{i}", "deg", 3, 0.100, 0.050),
-    ("db01", "01", 4, "⁰δβ1,{i}", "deg", 4, 0.100, 0.050),
-    ("dx12", "12", 0, "¹δx2,{i}", "mm", None, None, None),
-    ("da12", "12", 3, "¹δα2,{i}", "deg", None, None, None),
-    ("db12", "12", 4, "¹δβ2,{i}", "deg", None, None, None),
-    ("dx23", "23", 0, "²δx3,{i}", "mm", 5, 0.400, 0.022),
-    ("da23", "23", 3, "²δα3,{i}", "deg", None, None, None),
-    ("dx34", "34", 0, "³δx4,{i}", "mm", 6, 0.300, 0.022),
-    ("dz34", "34", 2, "³δz4,{i}", "mm", 7, 0.600, 0.100),
-    ("da34", "34", 3, "³δα4,{i}", "deg", None, None, None),
-    ("dl", "45", 0, "Δl{i}", "mm", 8, 0.800, 0.200),
-    ("dz45", "45", 2, "⁴δz5,{i}", "mm", None, None, None),
-    ("da45", "45", 3, "⁴δα5,{i}", "deg", None, None, None),
-    ("dx56", "56", 0, "⁵δx6,{i}", "mm", 9, 0.500, 0.022),
-    ("dz56", "56", 2, "⁵δz6,{i}", "mm", None, None, None),
-    ("da56", "56", 3, "⁵δα6,{i}", "deg", None, None, None),
-    ("dx76", "76", 0, "⁷δx6,{i}", "mm", 10, 0.500, 0.100),
-    ("dy76", "76", 1, "⁷δy6,{i}", "mm", 11, 0.400, 0.039),
-    ("dz76", "76", 2, "⁷δz6,{i}", "mm", 12, 0.600, 0.200),
-    ("db76", "76", 4, "⁷δβ6,{i}", "deg", None, None, None),
-    ("dg76", "76", 5, "⁷δγ6,{i}", "deg", None, None, None),
-]
-# S limb (limb 4): transform "01", "12", "23", "34".
-_S = [
-    ("dh", "01", 2, "Δh", "mm", 13, 1.000, 0.100),
-    ("dx12_s", "12", 0, "¹δx2,4", "mm", 14, 0.600, 0.022),
-    ("da12_s", "12", 3, "¹δα2,4", "deg", None, None, None),
-    ("dx23_s", "23", 0, "²δx3,4", "mm", 15, 0.400, 0.022),
-    ("dz23_s", "23", 2, "²δz3,4", "mm", 16, 0.700, 0.100),
-    ("da23_s", "23", 3, "²δα3,4", "deg", None, None, None),
-    ("dh0", "34", 1, "Δh0", "mm", 17, 0.800, 0.100),
-    ("da34_s", "34", 3, "³δα4,4", "deg", 18, 0.100, 0.020),
-    ("db34_s", "34", 4, "³δβ4,4", "deg", None, None, None),
-]
-#: Entries whose value is the opposite of the displacement component they act on: frame 4,4 sits
-#: at -h0 along y3, so dh0 enters as 3delta y4,4 = -dh0 (a positive dh0 lengthens C4 O').
-_NEGATED = frozenset({"dh0"})
 #: Scale of entries without a Table 4 tolerance (home errors, target offsets, ...), unless the
 #: config's ``tolerances`` give one, in the entry's unit: mm entries, and deg entries.
 DEFAULT_SCALE_MM = 0.1
@@ -97,8 +41,6 @@ REGISTRATION_SCALE_DEG = 0.05
 MAX_ERROR_VALUE = 1e3
 #: The registration correction: translation (mm) then rotation (deg) of the base frame.
 REGISTRATION_NAMES = ("reg_x", "reg_y", "reg_z", "reg_a", "reg_b", "reg_g")
-#: The paper's 18 error types (Sec. 4): per-limb types 1-12 then S-limb types 13-18.
-PAPER_TYPES = tuple(k for k, *_, t, _, _ in _PSU if t is not None) + tuple(k for k, *_, t, _, _ in _S if t is not None)
 
 
 @dataclass(frozen=True)
@@ -125,42 +67,47 @@ class ErrorEntry:
         return math.pi / 180.0 if self.unit == "deg" else 1.0
 
 
-def _psu_entries() -> list[ErrorEntry]:
+@dataclass(frozen=True)
+class CatalogSpec:
+    """A mechanism's part of the catalog: its geometric entries, in order, and its named subsets
+    (``{name: function(catalog) -> entry names}``; ``full`` is every catalog's). ``measured_frame``
+    adds the ``frame_*`` entries, for mechanisms that take orientation data."""
+
+    entries: tuple[ErrorEntry, ...]
+    subsets: Mapping[str, Callable[["Catalog"], list[str]]]
+    measured_frame: bool = True
+    #: The error types (``ErrorEntry.type_key``) that sensitivity studies rank, in order.
+    types: tuple[str, ...] = ()
+
+
+def tracker_entries(target_names: Sequence[str], measured_frame: bool = True) -> list[ErrorEntry]:
+    """The entries every tracker set-up adds: target offsets, the measured frame, the registration."""
     out = []
-    for i in (1, 2, 3):
-        for key, tr, comp, sym, unit, no, t1, tol in _PSU:
-            frame = "home" if tr == "d" else f"{tr[0]}->{tr[1]}"
-            out.append(ErrorEntry(f"{key}_{i}", sym.format(i=i), unit, i, frame, tr, comp, key, no, t1, tol))
+    for t in target_names:
+        for k, ax in enumerate("xyz"):
+            out.append(ErrorEntry(f"lc_{t}_{ax}", f"Δl_c,{ax} ({t})", "mm", 0, f"target {t}",
+                                  f"target:{t}", k, None, None, None, None))
+    if measured_frame:
+        for k, ax in enumerate("abg"):
+            out.append(ErrorEntry(f"frame_{ax}", f"δ{'αβγ'[k]} (measured frame)", "deg", 0, "measured frame",
+                                  "frame", 3 + k, None, None, None, None))
+    for k, name in enumerate(REGISTRATION_NAMES):
+        out.append(ErrorEntry(name, f"δ{'xyzαβγ'[k]} (registration)", "mm" if k < 3 else "deg", 0,
+                              "registration", "registration", k, None, None, None, None))
     return out
 
 
-def _s_entries() -> list[ErrorEntry]:
-    return [ErrorEntry(key, sym, unit, 4, f"{tr[0]}->{tr[1]}", tr, comp, key, no, t1, tol,
-                       -1.0 if key in _NEGATED else 1.0)
-            for key, tr, comp, sym, unit, no, t1, tol in _S]
-
-
-def catalog_names(target_names: Sequence[str] = ()) -> list[str]:
-    """All entry names for a tracker with ``target_names`` (geometric entries first)."""
-    return [e.name for e in _psu_entries() + _s_entries()] + [
-        f"lc_{t}_{ax}" for t in target_names for ax in "xyz"] + [f"frame_{ax}" for ax in "abg"] + list(REGISTRATION_NAMES)
+def catalog_names(spec: CatalogSpec, target_names: Sequence[str] = ()) -> list[str]:
+    """All entry names of a mechanism's catalog for a tracker with ``target_names`` (geometric first)."""
+    return [e.name for e in spec.entries] + [e.name for e in tracker_entries(target_names, spec.measured_frame)]
 
 
 class Catalog:
-    """The full catalog for one tracker set-up, with named subsets and tolerance overrides."""
+    """The full catalog of one mechanism and tracker set-up, with named subsets and tolerance overrides."""
 
-    def __init__(self, target_names: Sequence[str], tolerances: dict[str, float] | None = None):
-        entries = _psu_entries() + _s_entries()
-        for t in target_names:
-            for k, ax in enumerate("xyz"):
-                entries.append(ErrorEntry(f"lc_{t}_{ax}", f"Δl_c,{ax} ({t})", "mm", 0, f"target {t}",
-                                          f"target:{t}", k, None, None, None, None))
-        for k, ax in enumerate("abg"):
-            entries.append(ErrorEntry(f"frame_{ax}", f"δ{'αβγ'[k]} (measured frame)", "deg", 0, "measured frame",
-                                      "frame", 3 + k, None, None, None, None))
-        for k, name in enumerate(REGISTRATION_NAMES):
-            entries.append(ErrorEntry(name, f"δ{'xyzαβγ'[k]} (registration)", "mm" if k < 3 else "deg", 0,
-                                      "registration", "registration", k, None, None, None, None))
+    def __init__(self, spec: CatalogSpec, target_names: Sequence[str], tolerances: dict[str, float] | None = None):
+        entries = list(spec.entries) + tracker_entries(target_names, spec.measured_frame)
+        self.spec = spec
         over = dict(tolerances or {})
         unknown = sorted(set(over) - {e.name for e in entries})
         if unknown:
@@ -191,27 +138,19 @@ class Catalog:
         return self.entries[self.index[name]]
 
     def subset(self, spec: str | Sequence[str], where: str = "error set") -> list[str]:
-        """Names of a named subset or a user list. Named subsets:
-
-        - ``paper-26``: Table 5's vector: per limb dd, dx01, dy01, da01, db01, dl, dz76, then dh, dh0,
-          then the offset of the first datum target (the paper's single point P).
-        - ``paper-18-types``: the 12 per-limb types of every PSU limb and the 6 S-limb types (Sec. 4).
-        - ``full``: every entry but the registration correction ``reg_*``, which the config's
-          ``tracker.registration.estimate`` adds.
-        """
+        """Names of a named subset or a user list. ``full`` is every entry but the registration
+        correction ``reg_*``, which the config's ``tracker.registration.estimate`` adds; the
+        mechanism names its own subsets (for the 3-PSU&S ``paper-26`` and ``paper-18-types``)."""
         if isinstance(spec, str):
             if spec == "full":
                 return [n for n in self.names if n not in REGISTRATION_NAMES]
-            if spec == "paper-18-types":
-                return [e.name for e in self.entries if e.type_no is not None]
-            if spec == "paper-26":
-                per = ("dd", "dx01", "dy01", "da01", "db01", "dl", "dz76")
-                names = [f"{k}_{i}" for i in (1, 2, 3) for k in per] + ["dh", "dh0"]
-                if not self.target_names:
-                    raise InputError(f"{where}: paper-26 needs at least one datum target")
-                return names + [f"lc_{self.target_names[0]}_{ax}" for ax in "xyz"]
-            raise InputError(f"{where}: unknown error set {short_repr(spec)} (known: paper-26, paper-18-types, full, "
-                             "or a list of names)")
+            if spec in self.spec.subsets:
+                try:
+                    return self.spec.subsets[spec](self)
+                except InputError as exc:
+                    raise InputError(f"{where}: {exc}") from None
+            known = ", ".join([*self.spec.subsets, "full"])
+            raise InputError(f"{where}: unknown error set {short_repr(spec)} (known: {known}, or a list of names)")
         names = list(spec)
         for n in names:
             if not isinstance(n, str):
@@ -276,11 +215,6 @@ class Catalog:
                 raise InputError(f"tolerances.{n}: no tolerance known for {e.symbol}; give one in the config")
             out.append(e.tolerance * e.to_internal)
         return np.array(out)
-
-
-def build_catalog(config) -> Catalog:
-    """The catalog of a :class:`~psu_opt.config.Config` (its targets and tolerance overrides)."""
-    return Catalog(config.tracker.target_names, config.tolerance_overrides())
 
 
 def load_errors(path, catalog: Catalog) -> dict[str, float]:

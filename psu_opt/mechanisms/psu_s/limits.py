@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from psu_opt.config import Config
-from psu_opt.kinematics.model import limb_points, platform_origin
+from psu_opt.setup_records import Config
+from psu_opt.mechanisms.psu_s.kinematics import limb_points, platform_origin
 
 
 def joint_angles_deg(config: Config, R: np.ndarray, d_mm: np.ndarray) -> dict[str, np.ndarray]:
@@ -67,14 +67,3 @@ def visible_targets(config: Config, R: np.ndarray) -> np.ndarray:
     beam = tracker - pos
     cos = np.einsum("kti,kti->kt", normal, beam) / np.linalg.norm(beam, axis=2)
     return cos >= np.cos(np.radians(lim.acceptance_deg))
-
-
-def spacing_conflicts(R: np.ndarray, min_deg: float | None) -> np.ndarray | None:
-    """(K, K) whether two poses are closer (geodesic) than ``min_deg``; None without a limit."""
-    if min_deg is None:
-        return None
-    tr = np.einsum("aij,bij->ab", R, R)
-    ang = np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
-    out = ang < min_deg
-    np.fill_diagonal(out, False)
-    return out

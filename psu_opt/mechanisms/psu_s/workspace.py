@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from psu_opt.setup_records import Workspace
+from psu_opt.mechanisms.psu_s.setup import Workspace
 
 
 def uniform_workspace_angles(workspace: Workspace, n: int, rng: np.random.Generator,

@@ -1,5 +1,5 @@
 """Rotations as NumPy arrays, batched over a leading axis: the numeric twins of
-:mod:`psu_opt.kinematics.rotation.symbolic` (same names, same formulas), plus rotation distances
+:mod:`psu_opt.rotation.symbolic` (same names, same formulas), plus rotation distances
 and the degree conventions of the files.
 """
 

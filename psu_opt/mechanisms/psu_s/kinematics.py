@@ -9,23 +9,15 @@ from __future__ import annotations
 import functools
 import logging
 import math
-from collections import OrderedDict
 
 import casadi as cs
 import numpy as np
 from scipy.spatial import cKDTree
 
 from psu_opt.exceptions import ChainNotClosed, InputError, UnreachablePose, raise_first_bad_row
-from psu_opt.kinematics.rotation import (
-    angles_from_matrix,
-    angles_text,
-    cayley,
-    matrix_from_angles,
-    matrix_from_r9,
-    r9_from_matrix,
-    skew,
-)
-from psu_opt.setup_records import Geometry, Workspace
+from psu_opt.numerics import MapCache
+from psu_opt.rotation import (angles_from_matrix, angles_text, cayley, matrix_from_angles, matrix_from_r9, r9_from_matrix, skew)
+from psu_opt.mechanisms.psu_s.setup import MAX_CONDITION, Geometry, Workspace
 
 log = logging.getLogger(__name__)
 
@@ -43,35 +35,6 @@ SEED_MARGIN_DEG = 12.0
 MIN_LEG_WZ = 1e-3
 #: Largest rotation (rad) of one forward Newton step: damps steps near the torsion singularity.
 MAX_STEP_RAD = 0.1
-#: Mapped Functions kept per owner (one per function and batch size); the least recently used
-#: beyond this are dropped and rebuilt on demand.
-MAP_CACHE_SIZE = 32
-
-
-class MapCache:
-    """``f.map(n)`` built once per (function, n) and kept in a bounded least-recently-used cache.
-
-    Keyed on the Function object itself (it is held alongside, so its id stays unique), never on
-    its name: two measurement models may each have a ``target_readings`` of their own.
-    """
-
-    def __init__(self, size: int = MAP_CACHE_SIZE):
-        self.size = size
-        self._maps: OrderedDict[tuple[int, int], tuple[cs.Function, cs.Function]] = OrderedDict()
-
-    def __call__(self, f: cs.Function, n: int) -> cs.Function:
-        key = (id(f), n)
-        hit = self._maps.get(key)
-        if hit is not None:
-            self._maps.move_to_end(key)
-            return hit[1]
-        mapped = f.map(n, "serial")
-        self._maps[key] = (f, mapped)
-        if len(self._maps) > self.size:
-            self._maps.popitem(last=False)
-        return mapped
-
-
 def limb_points(geometry: Geometry) -> tuple[np.ndarray, np.ndarray]:
     """(b_i, a_i0): (3, 3) base points B_i in O-xyz and platform points A_i in O'-uvw, mm (Eq. 2)."""
     ang = np.array(BETA)
@@ -150,6 +113,9 @@ def omega_map(geometry: Geometry, R):
 
 class NominalModel:
     """Nominal kinematics for one geometry: CasADi Functions plus batched NumPy wrappers."""
+
+    #: Poses whose scaled Jx condition number exceeds this are refused as near-singular.
+    max_condition = MAX_CONDITION
 
     def __init__(self, geometry: Geometry, seed_bounds_rad: np.ndarray | None = None):
         self.geometry = geometry
@@ -308,6 +274,13 @@ class NominalModel:
         """
         J = self.batch(self.scaled_jx, np.asarray(R).reshape(-1, 9))[0]
         return np.linalg.cond(J)
+
+    def horizontal_reach_mm(self, R: np.ndarray) -> np.ndarray:
+        """(N,) per pose, the largest horizontal distance from a slider's rail to its U joint, mm:
+        a pose is unreachable where it passes the leg length l."""
+        b, a0 = limb_points(self.geometry)
+        A = platform_origin(self.geometry, R)[:, None, :] + np.einsum("kij,lj->kli", R, a0)
+        return np.max(np.hypot(A[:, :, 0] - b[:, 0], A[:, :, 1] - b[:, 1]), axis=1)
 
     def check_assembles(self) -> None:
         """Refuse a geometry that cannot assemble anywhere in the seed box (a leg that cannot span

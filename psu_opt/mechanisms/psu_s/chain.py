@@ -1,7 +1,7 @@
 """The exact erroneous kinematic chain: the virtual prototype (Eq. 10, 12, 14 with Eq. 13, 17).
 
 Every limb is a serial chain of homogeneous transforms from the base to the platform frame, and
-every catalog error is applied as an exact rigid displacement (see :mod:`psu_opt.errors.catalog`
+every catalog error is applied as an exact rigid displacement (see :mod:`psu_opt.catalog`
 for the convention). For actuator readings d and an error vector eps, the closure solve finds the
 18 passive joint values (3 in the S limb, 5 in each PSU limb) that close all four limbs on one
 platform, by Newton's method (CasADi ``rootfinder``), seeded from the nominal joint values.
@@ -19,29 +19,18 @@ import math
 import casadi as cs
 import numpy as np
 
-from psu_opt.errors.catalog import Catalog
+from psu_opt.catalog import Catalog
+from psu_opt.mechanisms.psu_s.catalog import SPEC
 from psu_opt.exceptions import ChainNotClosed, raise_first_bad_row
-from psu_opt.kinematics.model import BETA, MapCache, nominal_model, platform_origin
-from psu_opt.kinematics.rotation.symbolic import (matrix_from_angle, matrix_from_euler_xyz, r9_from_matrix,
-                                                  vee_rotation_error)
-from psu_opt.setup_records import Config, Geometry, Workspace
+from psu_opt.mechanisms.psu_s.kinematics import BETA, nominal_model, platform_origin
+from psu_opt.numerics import CLOSURE_TOL, MapCache, newton_rootfinder
+from psu_opt.rotation.symbolic import matrix_from_angle, matrix_from_euler_xyz, r9_from_matrix, vee_rotation_error
+from psu_opt.setup_records import Config
+from psu_opt.mechanisms.psu_s.setup import Geometry, Workspace
 
 log = logging.getLogger(__name__)
 
 HALF_PI = math.pi / 2
-#: Closure residual (mm, or rad for the orientation rows) below which a solve counts as converged.
-CLOSURE_TOL = 1e-9
-#: Options of every Newton rootfinder on a closure (the exact pose here, the compensated inverse in
-#: :mod:`psu_opt.compensation`): tight enough to reach CLOSURE_TOL, and a failed solve returns its
-#: iterate so that the caller's residual check names the pose.
-NEWTON_OPTIONS = {"abstol": 1e-13, "abstolStep": 1e-15, "max_iter": 40, "error_on_fail": False}
-
-
-def newton_rootfinder(name: str, residual: cs.Function) -> cs.Function:
-    """CasADi ``rootfinder`` (Newton) of ``residual(x, p) = 0`` for x, with :data:`NEWTON_OPTIONS`."""
-    return cs.rootfinder(name, "newton", residual, dict(NEWTON_OPTIONS))
-
-
 def _h(R, p):
     return cs.vertcat(cs.horzcat(R, p), cs.horzcat(cs.SX.zeros(1, 3), cs.SX.ones(1, 1)))
 
@@ -112,6 +101,9 @@ def s_steps(geometry: Geometry, q) -> list[tuple[str, object]]:
 
 class ErrorChain:
     """Symbolic exact chain for one geometry and catalog, with the closure rootfinder."""
+
+    #: Passive joints of the closure: 3 in the S limb, then 5 in each PSU limb.
+    n_joints = 18
 
     def __init__(self, geometry: Geometry, catalog: Catalog, workspace: Workspace | None = None):
         self.geometry = geometry
@@ -297,9 +289,9 @@ def chain_for(geometry: Geometry, target_names: tuple[str, ...], workspace: Work
     """The exact chain of one geometry and catalog layout, cached on exactly what it depends on.
 
     Tolerances do not change the chain, so its catalog carries the Table 4 values; whoever scales
-    by tolerances takes the config's catalog (:func:`psu_opt.errors.catalog.build_catalog`).
+    by tolerances takes the config's catalog (:func:`psu_opt.mechanisms.build_catalog`).
     """
-    return ErrorChain(geometry, Catalog(target_names), workspace)
+    return ErrorChain(geometry, Catalog(SPEC, target_names), workspace)
 
 
 def error_chain(config: Config) -> ErrorChain:

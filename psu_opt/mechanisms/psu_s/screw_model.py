@@ -7,7 +7,7 @@ wrenches reciprocal to its passive joints (the leg force (w_i; a_i x w_i), and t
 through C4) gives Ee eps = Jx $t (Eq. 22), so Jc = Jx^-1 Ee (Eq. 23-24).
 
 :func:`exact_jacobian` is the independent check: automatic differentiation, through the
-closure rootfinder, of the exact chain of :mod:`psu_opt.errors.chain` at eps = 0.
+closure rootfinder, of the exact chain of :mod:`psu_opt.mechanisms.psu_s.chain` at eps = 0.
 """
 
 from __future__ import annotations
@@ -17,15 +17,15 @@ import functools
 import casadi as cs
 import numpy as np
 
-from psu_opt.errors.chain import S_BASE, ErrorChain, psu_base, psu_steps, s_steps
-from psu_opt.kinematics.model import BETA, inverse_from_matrix, platform_origin, screw_jacobians
-from psu_opt.kinematics.rotation import matrix_from_angle, matrix_from_r9, rotation_vector_np, vee_np
+from psu_opt.mechanisms.psu_s.chain import S_BASE, ErrorChain, psu_base, psu_steps, s_steps
+from psu_opt.mechanisms.psu_s.kinematics import BETA, inverse_from_matrix, platform_origin, screw_jacobians
+from psu_opt.rotation import matrix_from_angle, matrix_from_r9, vee_np
 
 def _limb_frames(chain: ErrorChain, R, z):
     """Nominal frames (rotation, origin) of every limb: {(limb, transform): (R_prev, o_frame)}.
 
-    The frames are those of the exact chain (:func:`psu_opt.errors.chain.psu_steps` and
-    :func:`~psu_opt.errors.chain.s_steps`) at zero error, with the sliders at the nominal inverse.
+    The frames are those of the exact chain (:func:`psu_opt.mechanisms.psu_s.chain.psu_steps` and
+    :func:`~psu_opt.mechanisms.psu_s.chain.s_steps`) at zero error, with the sliders at the nominal inverse.
     """
     g = chain.geometry
     frames = {}
@@ -136,22 +136,3 @@ class LinearErrorModel:
 
 def linear_model(chain: ErrorChain) -> LinearErrorModel:
     return LinearErrorModel(chain)
-
-
-def pose_error_twist(R_nom: np.ndarray, p_nom: np.ndarray, R: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """(N, 6) finite pose error (dp; rotation vector of R R_nom^T), base axes, mm and rad."""
-    rv = rotation_vector_np(np.asarray(R) @ np.swapaxes(np.asarray(R_nom), 1, 2))
-    return np.concatenate([np.asarray(p) - np.asarray(p_nom), rv], axis=1)
-
-
-def inactive_errors(Jc: np.ndarray, names: list[str], rel_tol: float = 1e-9) -> list[str]:
-    """Names whose Jc column is zero at every sampled pose (relative to the largest column).
-
-    These are the paper's zero entries of E_ae,i / E_ce: errors that cannot move the platform
-    (rotations of a spherical or universal joint frame about its own centre, and the like).
-    Columns are in internal units (per mm or per rad); at the paper's geometry the largest is
-    about 1e2 and the inert ones are round-off, about 1e-12, so the default cut is unambiguous.
-    """
-    mag = np.abs(Jc).max(axis=(0, 1))
-    ref = mag.max()
-    return [n for n, m in zip(names, mag) if m <= rel_tol * ref]

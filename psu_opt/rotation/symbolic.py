@@ -1,4 +1,4 @@
-"""Rotations as CasADi SX expressions: the symbolic twins of :mod:`psu_opt.kinematics.rotation.numeric`.
+"""Rotations as CasADi SX expressions: the symbolic twins of :mod:`psu_opt.rotation.numeric`.
 
 A function here and its NumPy twin carry the same name and follow the same formula; the NumPy
 ones are batched over a leading axis.

@@ -1,0 +1,57 @@
+"""The mechanisms psu_opt calibrates, by the config's ``mechanism:`` key, and the config-level
+entry points that reach a machine through its :class:`~psu_opt.mechanisms.interface.Mechanism`.
+
+Nothing outside a mechanism's own package imports that package: the rest of psu_opt asks this
+registry (the architecture test checks it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from psu_opt.catalog import Catalog
+from psu_opt.exceptions import InputError
+from psu_opt.mechanisms.interface import Mechanism
+from psu_opt.mechanisms.psu_s import PSU_S
+
+#: Every mechanism, by its config key.
+MECHANISMS: dict[str, Mechanism] = {m.name: m for m in (PSU_S,)}
+#: The mechanism of a config without a ``mechanism:`` key: the paper's 3-PSU&S.
+DEFAULT_MECHANISM = PSU_S.name
+
+
+def mechanism(name: str, where: str = "mechanism") -> Mechanism:
+    """The registered mechanism called ``name``; an unknown name is an :class:`InputError` at ``where``."""
+    try:
+        return MECHANISMS[name]
+    except (KeyError, TypeError):
+        raise InputError(f"{where}: unknown mechanism {name!r} (known: {', '.join(MECHANISMS)})") from None
+
+
+def mechanism_of(config) -> Mechanism:
+    """The mechanism of a :class:`~psu_opt.setup_records.Config`."""
+    return MECHANISMS[config.mechanism]
+
+
+def build_catalog(config) -> Catalog:
+    """The catalog of a config: its mechanism's entries, its targets and its tolerance overrides."""
+    return Catalog(mechanism_of(config).catalog, config.tracker.target_names, config.tolerance_overrides())
+
+
+def nominal_kinematics(config):
+    """The config's nominal kinematics, forward solves seeded over its workspace (cached)."""
+    return mechanism_of(config).kinematics(config.geometry, config.workspace)
+
+
+def exact_chain(config):
+    """The config's exact erroneous chain (cached)."""
+    return mechanism_of(config).chain(config)
+
+
+def sample_poses(config, n: int, rng: np.random.Generator, margin_deg: float = 0.0, workspace=None) -> np.ndarray:
+    """(n, k) poses uniform over the config's workspace (or ``workspace``), internal units, from ``rng``."""
+    return mechanism_of(config).sample_poses(config.workspace if workspace is None else workspace, n, rng, margin_deg)
+
+
+__all__ = ["DEFAULT_MECHANISM", "MECHANISMS", "Mechanism", "build_catalog", "exact_chain", "mechanism",
+           "mechanism_of", "nominal_kinematics", "sample_poses"]

@@ -1,0 +1,126 @@
+"""What a mechanism tells the framework about itself: the one seam between a machine and the rest.
+
+Measurement, identification, design, compensation, validation, export, the reports and the CLI
+reach a machine only through a :class:`Mechanism` (found by the config's ``mechanism:`` key in
+:mod:`psu_opt.mechanisms`). A mechanism is a package (``psu_opt/mechanisms/<name>/``) that owns:
+
+- its set-up records and their config sections (``geometry``, the workspace, ``limits``);
+- its pose parameterisation: the pose columns, their conversion to and from a rotation (and, for a
+  6-DOF machine, a position) and a seeded uniform sample of its workspace;
+- its actuator names (the measurement CSV's actuator and commanded-pose columns);
+- its nominal kinematics (inverse, forward, reachability, Jacobians) and its exact erroneous chain;
+- its part of the error catalog and its named subsets, and the gauge that defines the base frame
+  when the registration is estimated;
+- its set-up limits (stroke, joints, line of sight).
+
+How to add one: docs/mechanisms.md.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any, Protocol
+
+import numpy as np
+
+from psu_opt.catalog import CatalogSpec
+from psu_opt.reader import Reader
+
+
+class NominalKinematics(Protocol):
+    """A mechanism's nominal kinematics, batched over poses (for the 3-PSU&S
+    :class:`psu_opt.mechanisms.psu_s.kinematics.NominalModel`)."""
+
+    geometry: Any
+    #: Poses whose scaled Jacobian condition number exceeds this are refused as near-singular.
+    max_condition: float
+
+    def rotations(self, poses: np.ndarray) -> np.ndarray: ...
+    def inverse(self, R: np.ndarray, labels: list[str] | None = None) -> np.ndarray: ...
+    def forward(self, d_mm: np.ndarray, labels: list[str] | None = None) -> np.ndarray: ...
+    def reachable(self, R: np.ndarray) -> np.ndarray: ...
+    def condition_number(self, R: np.ndarray) -> np.ndarray: ...
+
+
+class ExactChain(Protocol):
+    """A mechanism's exact erroneous chain: the closure over its passive joints z for actuator
+    values d and the full error vector eps (for the 3-PSU&S :class:`psu_opt.mechanisms.psu_s.chain.ErrorChain`)."""
+
+    #: Catalog length, and the number of passive joints the closure solves for.
+    n: int
+    n_joints: int
+    catalog: Any
+
+    def pose(self, d_mm: np.ndarray, eps: np.ndarray, z0: np.ndarray | None = None,
+             labels: list[str] | None = None, check: bool = True): ...
+    def nominal_joints(self, R: np.ndarray) -> np.ndarray: ...
+
+
+class Mechanism(abc.ABC):
+    """The interface; one instance per mechanism, registered in :mod:`psu_opt.mechanisms`."""
+
+    #: The config's ``mechanism:`` value, and a name for messages and reports.
+    name: str
+    title: str
+    #: Pose columns of targets and commands files, in order, and the measurement CSV's columns: the
+    #: actuator values, or instead the commanded pose.
+    pose_columns: tuple[str, ...]
+    actuator_columns: tuple[str, ...]
+    command_columns: tuple[str, ...]
+    #: The measurement kinds (:mod:`psu_opt.measurement`) this mechanism's data may be.
+    measurement_kinds: tuple[str, ...]
+    #: Its part of the error catalog (:class:`psu_opt.catalog.CatalogSpec`).
+    catalog: CatalogSpec
+    #: Per ``tracker.registration.estimate``: the catalog entries fixed at 0, in order and only where
+    #: the data cannot tell them from the registration, so that the base frame is defined.
+    gauge: dict[str, tuple[str, ...]]
+    #: Config sections of its own: (required, optional) top-level keys.
+    setup_keys: tuple[frozenset[str], frozenset[str]]
+
+    # ---- set-up ---------------------------------------------------------------------------
+
+    @abc.abstractmethod
+    def read_setup(self, reader: Reader, top: dict, target_names: tuple[str, ...]) -> dict[str, Any]:
+        """The config's own sections as records: ``{"geometry": ..., "workspace": ..., "limits": ...}``."""
+
+    @abc.abstractmethod
+    def setup_to_dict(self, config) -> dict:
+        """The inverse of :meth:`read_setup`: the config sections that reload to the same records."""
+
+    # ---- poses ----------------------------------------------------------------------------
+
+    @abc.abstractmethod
+    def sample_poses(self, workspace, n: int, rng: np.random.Generator, margin_deg: float = 0.0) -> np.ndarray:
+        """(n, k) pose coordinates in internal units, uniform over the workspace box, from ``rng``."""
+
+    # ---- kinematics -----------------------------------------------------------------------
+
+    @abc.abstractmethod
+    def kinematics(self, geometry, workspace=None):
+        """The cached nominal kinematics of ``geometry``, forward solves seeded over ``workspace``."""
+
+    @abc.abstractmethod
+    def chain(self, config):
+        """The cached exact erroneous chain of a config (geometry, targets, workspace seeds)."""
+
+    @abc.abstractmethod
+    def linear_model(self, chain):
+        """The first-order error model of ``chain``: pose twist per unit error at nominal poses."""
+
+    @abc.abstractmethod
+    def platform_origin(self, geometry, R):
+        """The platform's reference point for orientations R (NumPy (..., 3, 3) or a CasADi 3x3)."""
+
+    # ---- limits ---------------------------------------------------------------------------
+
+    @abc.abstractmethod
+    def limits_to_dict(self, config) -> dict:
+        """The config's ``limits`` section that reloads to its limits record."""
+
+    @abc.abstractmethod
+    def within_limits(self, config, R: np.ndarray, d_mm: np.ndarray) -> np.ndarray:
+        """(K,) whether each pose keeps the set-up's stroke and joint limits."""
+
+    @abc.abstractmethod
+    def visible_targets(self, config, R: np.ndarray) -> np.ndarray:
+        """(K, T) whether the tracker sees each target."""

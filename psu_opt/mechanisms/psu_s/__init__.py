@@ -1,0 +1,81 @@
+"""The paper's 3-PSU&S rotational parallel manipulator: three PSU limbs and a central S limb.
+
+The package holds everything the framework knows about this machine (docs/mechanisms.md walks
+through it as the worked example of a mechanism):
+
+- :mod:`.setup`: the geometry (Table 3), the tilt-and-torsion workspace and the set-up limits, as
+  records and as config sections;
+- :mod:`.kinematics`: the nominal inverse (Eq. 3) and forward position, the screw-theory
+  Jacobians (Eq. 8-9) and the singularity measure;
+- :mod:`.chain`: the exact erroneous chain, the virtual prototype (Eq. 10-17);
+- :mod:`.catalog`: the geometric error entries and the paper's subsets;
+- :mod:`.screw_model`: the linear screw-theory error model (Eq. 18-24);
+- :mod:`.limits`: stroke, joint-angle and line-of-sight limits;
+- :mod:`.workspace`: the seeded uniform sample of the workspace.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from psu_opt.mechanisms.interface import Mechanism
+from psu_opt.mechanisms.psu_s import catalog, chain, kinematics, limits, screw_model, setup, workspace
+
+
+class PsuS(Mechanism):
+    """The 3-PSU&S through the mechanism interface."""
+
+    name = "psu_s"
+    title = "3-PSU&S"
+    pose_columns = ("psi_deg", "theta_deg", "phi_deg")
+    actuator_columns = ("d1_mm", "d2_mm", "d3_mm")
+    command_columns = ("psi_cmd_deg", "theta_cmd_deg", "phi_cmd_deg")
+    measurement_kinds = ("points", "orientation", "mixed")
+    catalog = catalog.SPEC
+    #: With ``translation``: C4 at its nominal height (dh = 0), so the registration's z takes up the
+    #: S joint's height; with ``full`` also the first limb's rail, tangential position (dy01_1) and
+    #: direction (da01_1, db01_1), which fix the base frame's yaw and tilt.
+    gauge = {"fixed": (), "translation": ("dh",), "full": ("dh", "dy01_1", "da01_1", "db01_1")}
+    setup_keys = (frozenset({"geometry", "workspace_deg"}), frozenset({"limits"}))
+
+    def read_setup(self, reader, top, target_names):
+        return {"geometry": setup.read_geometry(reader, top["geometry"]),
+                "workspace": setup.read_workspace(reader, top["workspace_deg"]),
+                "limits": (setup.read_limits(reader, top["limits"], target_names)
+                           if top.get("limits") is not None else setup.SetupLimits())}
+
+    def setup_to_dict(self, config):
+        out = setup.setup_to_dict(config.geometry, config.workspace)
+        if config.limits.any():
+            out["limits"] = setup.limits_to_dict(config.limits, config.tracker.target_names)
+        return out
+
+    def sample_poses(self, workspace, n, rng, margin_deg=0.0) -> np.ndarray:
+        return workspace_sample(workspace, n, rng, margin_deg)
+
+    def kinematics(self, geometry, workspace=None):
+        return kinematics.nominal_model(geometry, workspace)
+
+    def chain(self, config):
+        return chain.error_chain(config)
+
+    def linear_model(self, chain_):
+        return screw_model.linear_model(chain_)
+
+    def platform_origin(self, geometry, R):
+        return kinematics.platform_origin(geometry, R)
+
+    def limits_to_dict(self, config):
+        return setup.limits_to_dict(config.limits, config.tracker.target_names)
+
+    def within_limits(self, config, R, d_mm):
+        return limits.within_limits(config, R, d_mm)
+
+    def visible_targets(self, config, R):
+        return limits.visible_targets(config, R)
+
+
+workspace_sample = workspace.uniform_workspace_angles
+
+#: The one instance, registered in :mod:`psu_opt.mechanisms`.
+PSU_S = PsuS()

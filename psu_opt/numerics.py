@@ -1,0 +1,70 @@
+"""Numerical building blocks shared by every mechanism: batched CasADi maps and Newton closures."""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import casadi as cs
+import numpy as np
+
+from psu_opt.rotation import rotation_vector_np
+
+#: Mapped Functions kept per owner (one per function and batch size); the least recently used
+#: beyond this are dropped and rebuilt on demand.
+MAP_CACHE_SIZE = 32
+
+
+class MapCache:
+    """``f.map(n)`` built once per (function, n) and kept in a bounded least-recently-used cache.
+
+    Keyed on the Function object itself (it is held alongside, so its id stays unique), never on
+    its name: two measurement models may each have a ``target_readings`` of their own.
+    """
+
+    def __init__(self, size: int = MAP_CACHE_SIZE):
+        self.size = size
+        self._maps: OrderedDict[tuple[int, int], tuple[cs.Function, cs.Function]] = OrderedDict()
+
+    def __call__(self, f: cs.Function, n: int) -> cs.Function:
+        key = (id(f), n)
+        hit = self._maps.get(key)
+        if hit is not None:
+            self._maps.move_to_end(key)
+            return hit[1]
+        mapped = f.map(n, "serial")
+        self._maps[key] = (f, mapped)
+        if len(self._maps) > self.size:
+            self._maps.popitem(last=False)
+        return mapped
+
+
+#: Closure residual (mm, or rad for the orientation rows) below which a solve counts as converged.
+CLOSURE_TOL = 1e-9
+#: Options of every Newton rootfinder on a closure (the exact pose here, the compensated inverse in
+#: :mod:`psu_opt.compensation`): tight enough to reach CLOSURE_TOL, and a failed solve returns its
+#: iterate so that the caller's residual check names the pose.
+NEWTON_OPTIONS = {"abstol": 1e-13, "abstolStep": 1e-15, "max_iter": 40, "error_on_fail": False}
+
+
+def newton_rootfinder(name: str, residual: cs.Function) -> cs.Function:
+    """CasADi ``rootfinder`` (Newton) of ``residual(x, p) = 0`` for x, with :data:`NEWTON_OPTIONS`."""
+    return cs.rootfinder(name, "newton", residual, dict(NEWTON_OPTIONS))
+
+
+def pose_error_twist(R_nom: np.ndarray, p_nom: np.ndarray, R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(N, 6) finite pose error (dp; rotation vector of R R_nom^T), base axes, mm and rad."""
+    rv = rotation_vector_np(np.asarray(R) @ np.swapaxes(np.asarray(R_nom), 1, 2))
+    return np.concatenate([np.asarray(p) - np.asarray(p_nom), rv], axis=1)
+
+
+def inactive_errors(Jc: np.ndarray, names: list[str], rel_tol: float = 1e-9) -> list[str]:
+    """Names whose Jc column is zero at every sampled pose (relative to the largest column).
+
+    These are the paper's zero entries of E_ae,i / E_ce: errors that cannot move the platform
+    (rotations of a spherical or universal joint frame about its own centre, and the like).
+    Columns are in internal units (per mm or per rad); at the paper's geometry the largest is
+    about 1e2 and the inert ones are round-off, about 1e-12, so the default cut is unambiguous.
+    """
+    mag = np.abs(Jc).max(axis=(0, 1))
+    ref = mag.max()
+    return [n for n, m in zip(names, mag) if m <= rel_tol * ref]
