@@ -89,6 +89,40 @@ class Mechanism(abc.ABC):
 
     # ---- poses ----------------------------------------------------------------------------
 
+    #: Whether a pose has a position of its own (a 6-DOF machine) besides its orientation; held-out
+    #: accuracy then reports a position error too. The 3-PSU&S's position follows from its orientation.
+    has_position: bool
+    #: The per-coordinate pose errors, in the order of :attr:`pose_columns` (e.g. ``dpsi``), with their
+    #: output unit: ``deg`` or ``mm``.
+    error_names: tuple[str, ...]
+    error_units: tuple[str, ...]
+
+    @abc.abstractmethod
+    def poses_to_output(self, poses: np.ndarray) -> np.ndarray:
+        """(N, k) poses in internal units (rad, mm) -> the pose columns' units (deg, mm)."""
+
+    @abc.abstractmethod
+    def poses_from_output(self, values: np.ndarray) -> np.ndarray:
+        """The inverse of :meth:`poses_to_output`."""
+
+    @abc.abstractmethod
+    def frames_of(self, geometry, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, k) poses (internal units) -> (R (N, 3, 3), position of the platform's reference point (N, 3) mm)."""
+
+    @abc.abstractmethod
+    def poses_of(self, R: np.ndarray, p_mm: np.ndarray) -> np.ndarray:
+        """The inverse of :meth:`frames_of`: (N, k) poses of frames (R, p), internal units."""
+
+    @abc.abstractmethod
+    def coordinate_errors(self, R_target: np.ndarray, p_target: np.ndarray, R_reached: np.ndarray,
+                          p_reached: np.ndarray) -> np.ndarray:
+        """(N, k) reached minus target, per pose coordinate, in :attr:`error_units`."""
+
+    @abc.abstractmethod
+    def coordinate_defined(self, poses: np.ndarray) -> np.ndarray:
+        """(N, k) bool: where a coordinate's error means something at the target poses (internal
+        units); the 3-PSU&S's dpsi only at a tilt of 5 deg or more."""
+
     @abc.abstractmethod
     def sample_poses(self, workspace, n: int, rng: np.random.Generator, margin_deg: float = 0.0) -> np.ndarray:
         """(n, k) pose coordinates in internal units, uniform over the workspace box, from ``rng``."""

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from psu_opt.mechanisms.interface import Mechanism
+from psu_opt.rotation import angle_errors_deg, angles_deg_for_output, angles_from_matrix_np
 from psu_opt.mechanisms.psu_s import catalog, chain, kinematics, limits, screw_model, setup, workspace
 
 
@@ -50,6 +51,32 @@ class PsuS(Mechanism):
             out["limits"] = setup.limits_to_dict(config.limits, config.tracker.target_names)
         return out
 
+    has_position = False
+    error_names = ("dpsi", "dtheta", "dphi")
+    error_units = ("deg", "deg", "deg")
+
+    def poses_to_output(self, poses):
+        return angles_deg_for_output(np.asarray(poses, dtype=float))
+
+    def poses_from_output(self, values):
+        return np.radians(np.asarray(values, dtype=float))
+
+    def frames_of(self, geometry, poses):
+        R = kinematics.nominal_model(geometry).rotations(poses)
+        return R, kinematics.platform_origin(geometry, R)
+
+    def poses_of(self, R, p_mm):
+        return angles_from_matrix_np(np.asarray(R, dtype=float))
+
+    def coordinate_errors(self, R_target, p_target, R_reached, p_reached):
+        return angle_errors_deg(R_target, R_reached)
+
+    def coordinate_defined(self, poses):
+        poses = np.atleast_2d(np.asarray(poses, dtype=float))
+        out = np.ones(poses.shape, dtype=bool)
+        out[:, 0] = np.degrees(poses[:, 1]) >= PSI_MIN_TILT_DEG
+        return out
+
     def sample_poses(self, workspace, n, rng, margin_deg=0.0) -> np.ndarray:
         return workspace_sample(workspace, n, rng, margin_deg)
 
@@ -76,6 +103,9 @@ class PsuS(Mechanism):
 
 
 workspace_sample = workspace.uniform_workspace_angles
+#: Below this tilt, psi and phi are nearly the same rotation (only psi + phi is well defined), so
+#: a psi error says nothing there; reports and plots show dpsi only at tilts of at least this.
+PSI_MIN_TILT_DEG = 5.0
 
 #: The one instance, registered in :mod:`psu_opt.mechanisms`.
 PSU_S = PsuS()
