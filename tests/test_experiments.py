@@ -178,9 +178,9 @@ def test_nested_leave_one_out_with_one_candidate_is_plain_leave_one_out():
 def test_the_nested_sentences_follow_the_numbers():
     from types import SimpleNamespace
 
-    from psu_opt.experiments.compensation import _nested_text
+    from psu_opt.experiments.compensation import PaperDataOptions, _nested_text
 
-    ctx = SimpleNamespace(options={"compare": [["a"], ["b"]]})
+    ctx = SimpleNamespace(options=PaperDataOptions(compare=(("a",), ("b",))))
     held = SimpleNamespace(geodesic_max_deg=0.3, geodesic_rms_deg=0.2)
     compare = [["a", 1, 1, 0, 0, 0.25, 0.1], ["b", 1, 1, 0, 0, 0.4, 0.2]]
     paper = SimpleNamespace(geodesic_max_deg=0.25, geodesic_rms_deg=0.18)

@@ -44,10 +44,10 @@ def test_a_band_is_interquartile_only_from_four_values_else_the_range_of_n():
 def test_the_crossover_headline_at_the_sweeps_edge_says_at_or_below_the_smallest_tried():
     from types import SimpleNamespace
 
-    from psu_opt.experiments.linear_nonlinear import DEFAULTS, _headline
+    from psu_opt.experiments.linear_nonlinear import LinearNonlinearOptions, _headline
 
-    ctx = SimpleNamespace(options={**DEFAULTS, "noise_mm": [0.015], "home_offset_mm": [0.0, 3.0],
-                                   "error_scale": [0.1, 1.0, 5.0]})
+    ctx = SimpleNamespace(options=LinearNonlinearOptions(noise_mm=(0.015,), home_offset_mm=(0.0, 3.0),
+                                                         error_scale=(0.1, 1.0, 5.0)))
     text = _headline(ctx, {"0.015|0.0": 1.0, "0.015|3.0": 0.1})
     assert "home offsets ±0 mm: from 1x tolerance" in text
     assert "home offsets ±3 mm: at or below 0.1x tolerance, the smallest size tried" in text

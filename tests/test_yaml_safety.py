@@ -248,7 +248,10 @@ def test_every_message_bounds_the_value_it_shows(counted, cfg):
     """Config, errors, experiment options and model files: a huge value, one short line."""
     from psu_opt.config import config_from_dict, config_to_dict
     from psu_opt.errors.catalog import build_catalog
-    from psu_opt.experiments.runner import _merge_options
+    from psu_opt.experiments.options import read_options
+    from psu_opt.experiments.planning import PlanningOptions
+    from psu_opt.experiments.verify import VerifyOptions
+    from psu_opt.experiments.workspace import WorkspaceOptions
     from psu_opt.model import model_from_dict
 
     doc = config_to_dict(cfg)
@@ -257,7 +260,9 @@ def test_every_message_bounds_the_value_it_shows(counted, cfg):
         lambda: config_from_dict({**doc, "identification": {"method": counted}}, source="c.yaml"),
         lambda: build_catalog(cfg).vector({"dd_1": counted}, where="e.yaml: errors"),
         lambda: build_catalog(cfg).subset([counted], where="identification.parameters"),
-        lambda: _merge_options("x.yaml", {"grid": 3}, {"grid": counted}),
+        lambda: read_options("x.yaml", WorkspaceOptions, {"random_poses": counted}),
+        lambda: read_options("x.yaml", VerifyOptions, {"scales": counted}),
+        lambda: read_options("x.yaml", PlanningOptions, {"poses": counted}),
         lambda: model_from_dict({**_model_doc(), "psu_opt_model": counted}, "m.yaml"),
     ]
     for case in cases:

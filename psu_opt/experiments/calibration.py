@@ -16,6 +16,7 @@ from psu_opt import plots
 from psu_opt.config import PRIORS, REGISTRATION_ESTIMATES, Config
 from psu_opt.errors.catalog import Catalog, build_catalog, load_errors
 from psu_opt.exceptions import InputError
+from psu_opt.experiments.options import Fail, option
 from psu_opt.experiments.report import Report, fit_status, markdown_table, marked, unconverged_text
 from psu_opt.experiments.sweep import trial_seed
 from psu_opt.identification import CalibrationResult, identify
@@ -25,20 +26,40 @@ from psu_opt.measurement import Measurements, simulate
 from psu_opt.model import ManipulatorModel
 from psu_opt.validation import PoseErrors, held_out_errors
 
-DEFAULTS = {
-    "errors": "table5_errors.yaml",
-    "parameters": "paper-26",
-    "poses": 54,
-    "noise_mm": 0.002,
-    "target_sets": [["T1"], ["T1", "T2", "T3"]],
-    "methods": ["linear", "iterated", "nonlinear"],
-    "repetitions": 20,
-    "validation_poses": 200,
-    # The paper's setting: the registration is known. ``translation`` or ``full`` estimate it.
-    "registration_estimate": "fixed",
-    # The paper's setting: plain least squares; ``tolerance`` adds the tolerance prior.
-    "prior": "none",
-}
+#: The identification methods the simulated calibration compares.
+CALIBRATION_METHODS = ("linear", "iterated", "nonlinear")
+
+
+def check_registration_estimate(value: str, fail: Fail) -> None:
+    """``registration_estimate`` is one of the config's (fixed, translation or full)."""
+    if value not in REGISTRATION_ESTIMATES:
+        raise fail("registration_estimate", f"expected one of {', '.join(REGISTRATION_ESTIMATES)}, got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class CalibrationOptions:
+    """Options of the ``simulate_calibration`` experiment."""
+
+    errors: str = option("table5_errors.yaml", doc="the given errors (YAML), relative to the experiment")
+    parameters: str = option("paper-26", doc="the identified parameter set")
+    poses: int = option(54, 1, 1e4, "poses drawn uniformly over the workspace")
+    noise_mm: float = option(0.002, 0.0, 10.0, "tracker noise σ per coordinate (mm)")
+    target_sets: tuple[tuple[str, ...], ...] = option((("T1",), ("T1", "T2", "T3")),
+                                                      doc="the sets of measured targets, each calibrated")
+    methods: tuple[str, ...] = option(CALIBRATION_METHODS, doc="identification methods, among " +
+                                      ", ".join(CALIBRATION_METHODS))
+    repetitions: int = option(20, 0, 1e4, "noise repetitions of the iterated fit")
+    validation_poses: int = option(200, 1, 1e5, "held-out poses")
+    registration_estimate: str = option("fixed", doc="the paper's setting: the registration is known; "
+                                        "translation or full estimate it")
+    prior: str = option("none", doc="the paper's setting: plain least squares; tolerance adds the tolerance prior")
+
+    def check(self, fail: Fail) -> None:
+        if not self.methods or any(m not in CALIBRATION_METHODS for m in self.methods):
+            raise fail("methods", "expected a list among linear, iterated, nonlinear")
+        check_registration_estimate(self.registration_estimate, fail)
+        if self.prior not in PRIORS:
+            raise fail("prior", f"expected one of {', '.join(PRIORS)}, got {self.prior!r}")
 #: Table 5's identified values (no noise, noise), by catalog name.
 PAPER_TABLE5 = dict(zip(
     ["dd_1", "dx01_1", "dy01_1", "da01_1", "db01_1", "dl_1", "dz76_1", "dd_2", "dx01_2", "dy01_2", "da01_2",
@@ -80,20 +101,17 @@ def workspace_angles(cfg, n: int, rng) -> np.ndarray:
 
 def with_registration_estimate(ctx, cfg: Config) -> Config:
     """``cfg`` with the experiment's ``registration_estimate`` option (fixed, translation or full)."""
-    est = ctx.options["registration_estimate"]
-    if est not in REGISTRATION_ESTIMATES:
-        raise InputError(f"{ctx.source}: options.registration_estimate: expected one of "
-                         f"{', '.join(REGISTRATION_ESTIMATES)}, got {est!r}")
+    est = ctx.options.registration_estimate
     return dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, registration_estimate=est))
 
 
 def _target_sets(ctx, cfg) -> list[list[int]]:
     names = cfg.tracker.target_names
     out = []
-    for ts in ctx.options["target_sets"]:
-        if not isinstance(ts, list) or not ts or any(t not in names for t in ts):
+    for ts in ctx.options.target_sets:
+        if not ts or any(t not in names for t in ts):
             raise InputError(f"{ctx.source}: options.target_sets: each entry must be a non-empty list of "
-                             f"targets among {', '.join(names)}, got {ts!r}")
+                             f"targets among {', '.join(names)}, got {list(ts)!r}")
         out.append([names.index(t) for t in ts])
     return out
 
@@ -137,23 +155,15 @@ def _read_setup(ctx) -> _Setup:
     """Validate the options and load the given errors."""
     cfg, opt = ctx.config, ctx.options
     cat = build_catalog(cfg)
-    given = load_errors(ctx.path(opt["errors"]), cat)
-    methods = list(opt["methods"])
-    if not methods or any(m not in ("linear", "iterated", "nonlinear") for m in methods):
-        raise InputError(f"{ctx.source}: options.methods: expected a list among linear, iterated, nonlinear")
-    n_poses, noise = int(opt["poses"]), float(opt["noise_mm"])
-    if n_poses < 1 or noise < 0:
-        raise InputError(f"{ctx.source}: options.poses must be positive and options.noise_mm non-negative")
+    given = load_errors(ctx.path(opt.errors), cat)
     sets = _target_sets(ctx, cfg)
     cfg = with_registration_estimate(ctx, cfg)
-    if opt["prior"] not in PRIORS:
-        raise InputError(f"{ctx.source}: options.prior: expected one of {', '.join(PRIORS)}, got {opt['prior']!r}")
-    cfg = dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, prior=opt["prior"]))
-    if noise > 0:
+    cfg = dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, prior=opt.prior))
+    if opt.noise_mm > 0:
         # The identification weighs readings by the stated tracker noise; state the simulated one.
-        cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, noise_std_mm=noise))
-    return _Setup(cfg, cat, given, opt["errors"], opt["parameters"], methods, n_poses, noise, sets,
-                  int(opt["repetitions"]), int(opt["validation_poses"]), ctx.seed, ctx.trials)
+        cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, noise_std_mm=opt.noise_mm))
+    return _Setup(cfg, cat, given, opt.errors, opt.parameters, list(opt.methods), opt.poses, opt.noise_mm, sets,
+                  opt.repetitions, opt.validation_poses, ctx.seed, ctx.trials)
 
 
 def _simulate(setup: _Setup, rng) -> _Data:

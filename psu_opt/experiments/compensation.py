@@ -20,8 +20,8 @@ from psu_opt import plots
 from psu_opt.compensation import commands
 from psu_opt.config import Config
 from psu_opt.errors.catalog import Catalog, build_catalog
-from psu_opt.exceptions import InputError
 from psu_opt.experiments.calibration import workspace_angles
+from psu_opt.experiments.options import Fail, option
 from psu_opt.experiments.report import Report, fit_status, markdown_table, unconverged_text
 from psu_opt.identification import CalibrationResult, identify
 from psu_opt.identification.problem import identification_scales
@@ -35,19 +35,36 @@ from psu_opt.validation import (CrossValidation, PoseErrors, compensation_errors
                                 PSI_MIN_TILT_DEG, nested_leave_one_out, pose_errors,
                                 psi_defined)
 
-SIM_DEFAULTS = {
-    "poses": 54,
-    "noise_mm": 0.015,
-    "error_set": "paper-18-types",
-    "error_scale": 3.0,
-    "parameters": "full",
-    "method": "nonlinear",
-    "validation_poses": 200,
-    "table_poses": 12,
-}
-PAPER_DEFAULTS = {"data": "paper_table6.csv", "compare": [],
-                  # Choose among the compare sets by nested leave-one-pose-out (inner selects, outer scores).
-                  "nested": False}
+
+@dataclasses.dataclass(frozen=True)
+class CompensationOptions:
+    """Options of the ``compensation`` experiment (a simulated manipulator)."""
+
+    poses: int = option(54, 1, 1e4, "calibration poses drawn over the workspace")
+    noise_mm: float = option(0.015, 0.0, 10.0, "tracker noise σ per coordinate (mm)")
+    error_set: str = option("paper-18-types", doc="the errors the simulated manipulator has")
+    error_scale: float = option(3.0, 0.0, 100.0, "each error 50-100% of this many tolerances, random signs")
+    parameters: str = option("full", doc="the identified parameter set")
+    method: str = option("nonlinear", doc="the identification method")
+    validation_poses: int = option(200, 1, 1e5, "held-out poses")
+    table_poses: int = option(12, 0, 1e4, "held-out poses shown in the Table 6 form")
+
+
+@dataclasses.dataclass(frozen=True)
+class PaperDataOptions:
+    """Options of the ``paper_data`` experiment (measured orientations, e.g. the paper's Table 6)."""
+
+    data: str = option("paper_table6.csv", doc="the measurement file, relative to the experiment")
+    compare: tuple[tuple[str, ...], ...] = option((), doc="other parameter sets, judged by leave-one-pose-out",
+                                                  expected="each entry must be a list of catalog names")
+    nested: bool = option(False, doc="choose among the compare sets by nested leave-one-pose-out "
+                          "(inner selects, outer scores)")
+
+    def check(self, fail: Fail) -> None:
+        if any(not names for names in self.compare):
+            raise fail("compare", "each entry must be a list of catalog names")
+        if self.nested and not self.compare:
+            raise fail("nested", "needs the parameter sets to choose from in options.compare")
 #: Identified values beyond this many identification scales are called effective in the report.
 EFFECTIVE_FACTOR = 5.0
 #: Table 7 of the paper: maximum deviation after its calibration, deg.
@@ -94,8 +111,8 @@ class _HeldOut:
 def _draw_truth(ctx, cat: Catalog, rng) -> dict[str, float]:
     """The simulated manipulator's errors: 50-100% of error_scale x each tolerance, random signs."""
     opt = ctx.options
-    names = cat.subset(opt["error_set"], where=f"{ctx.source}: options.error_set")
-    scale = float(opt["error_scale"]) * identification_scales(cat, names) / cat.scales(names)
+    names = cat.subset(opt.error_set, where=f"{ctx.source}: options.error_set")
+    scale = opt.error_scale * identification_scales(cat, names) / cat.scales(names)
     return dict(zip(names, (scale * rng.choice([-1.0, 1.0], len(names)) * rng.uniform(0.5, 1.0, len(names))).tolist()))
 
 
@@ -103,11 +120,9 @@ def _calibrate_simulated(ctx, cat: Catalog, truth: dict[str, float], rng) -> tup
     """Measure the simulated manipulator at workspace poses and identify it: (readings, fit)."""
     cfg, opt = ctx.config, ctx.options
     kin = nominal_model(cfg.geometry, cfg.workspace)
-    if int(opt["poses"]) < 1 or int(opt["validation_poses"]) < 1:
-        raise InputError(f"{ctx.source}: options.poses and options.validation_poses must be positive")
-    d = kin.inverse_angles(workspace_angles(cfg, int(opt["poses"]), rng))
-    meas = simulate(cfg, d, cat.vector(truth), rng, noise_std_mm=float(opt["noise_mm"]))
-    return meas, identify(cfg, meas, opt["method"], opt["parameters"])
+    d = kin.inverse_angles(workspace_angles(cfg, opt.poses, rng))
+    meas = simulate(cfg, d, cat.vector(truth), rng, noise_std_mm=opt.noise_mm)
+    return meas, identify(cfg, meas, opt.method, opt.parameters)
 
 
 def _validate_simulated(cfg: Config, truth: dict[str, float], model: ManipulatorModel,
@@ -123,10 +138,10 @@ def _validate_simulated(cfg: Config, truth: dict[str, float], model: Manipulator
 def _simulated_setup_text(ctx, truth: dict[str, float], meas: Measurements, fit: CalibrationResult,
                           held: _HeldOut) -> str:
     cfg, opt = ctx.config, ctx.options
-    return (f"## Set-up\n\nThe manipulator: the exact chain with every `{opt['error_set']}` error at "
-            f"{opt['error_scale']:g}× its tolerance (random signs, 50–100% of that), {len(truth)} errors. "
-            f"Calibrated by `{opt['method']}` on the `{opt['parameters']}` set from {meas.n_poses} poses × "
-            f"{cfg.tracker.targets_array().shape[0]} targets, tracker noise {opt['noise_mm']} mm; validated at "
+    return (f"## Set-up\n\nThe manipulator: the exact chain with every `{opt.error_set}` error at "
+            f"{opt.error_scale:g}× its tolerance (random signs, 50–100% of that), {len(truth)} errors. "
+            f"Calibrated by `{opt.method}` on the `{opt.parameters}` set from {meas.n_poses} poses × "
+            f"{cfg.tracker.targets_array().shape[0]} targets, tracker noise {opt.noise_mm} mm; validated at "
             f"{len(held.angles)} held-out workspace poses by commanding the true manipulator.\n\n"
             + "\n".join(fit.lines()[:2] + [f"WARNING: {w}" for w in fit.verdict.warnings]) +
             f"\n\nMaximum geodesic error: **{held.before.geodesic_max_deg:.4f}° before, "
@@ -170,11 +185,11 @@ def run_simulated(ctx) -> Report:
     rng = ctx.rng()
     truth = _draw_truth(ctx, cat, rng)
     meas, fit = _calibrate_simulated(ctx, cat, truth, rng)
-    held = _validate_simulated(cfg, truth, fit.model, workspace_angles(cfg, int(opt["validation_poses"]), rng))
+    held = _validate_simulated(cfg, truth, fit.model, workspace_angles(cfg, opt.validation_poses, rng))
     report = Report(title=ctx.name)
     report.text(_simulated_setup_text(ctx, truth, meas, fit, held))
     report.text(_table7_form(held))
-    report.text(_table6_form(held, min(int(opt["table_poses"]), len(held.angles))))
+    report.text(_table6_form(held, min(opt.table_poses, len(held.angles))))
     _simulated_figure(report, held)
     report.results.update({"truth": truth, "identified": fit.values, "std": fit.std, "solver": fit.solver.to_dict(),
                            "verdict": fit_status(fit), "before": held.before.summary(held.psi_seen),
@@ -323,9 +338,7 @@ def _commands_text(meas: OrientationMeasurements, d_new: np.ndarray) -> str:
 def _compare_sets(ctx, meas: OrientationMeasurements, method: str) -> list[list]:
     """Leave-one-pose-out figures of each parameter set in options.compare, one row each."""
     compare = []
-    for names in ctx.options["compare"]:
-        if not isinstance(names, list) or not names:
-            raise InputError(f"{ctx.source}: options.compare: each entry must be a list of catalog names")
+    for names in map(list, ctx.options.compare):
         c = leave_one_out(ctx.config, meas, names, method)
         compare.append([", ".join(names), c.fits[0].identifiability.rank, len(names),
                         c.in_sample.geodesic_max_deg, c.in_sample.geodesic_rms_deg,
@@ -345,12 +358,11 @@ def _compare_text(compare: list[list], n_poses: int) -> str:
 
 def _nested(ctx, report: Report, meas, method: str, compare: list[list], paper_after: PoseErrors | None):
     """The nested leave-one-pose-out selection among options.compare, when options.nested; its text."""
-    if not ctx.options["nested"]:
+    if not ctx.options.nested:
         return None
-    if not compare:
-        raise InputError(f"{ctx.source}: options.nested: needs the parameter sets to choose from in options.compare")
     tick, close = ctx.progress_bar(meas.n_poses, "nested leave one pose out")
-    nested = nested_leave_one_out(ctx.config, meas, ctx.options["compare"], method, progress=tick)
+    nested = nested_leave_one_out(ctx.config, meas, [list(names) for names in ctx.options.compare], method,
+                                  progress=tick)
     close()
     report.text(_nested_text(ctx, nested, compare, paper_after, meas.n_poses))
     return nested
@@ -358,7 +370,7 @@ def _nested(ctx, report: Report, meas, method: str, compare: list[list], paper_a
 
 def _nested_text(ctx, nested, compare: list[list], paper_after: PoseErrors | None, n_poses: int) -> str:
     """The nested result against the best set's own (optimistic) figure and the paper's."""
-    sets = [", ".join(names) for names in ctx.options["compare"]]
+    sets = [", ".join(names) for names in ctx.options.compare]
     counts = {i: nested.chosen.count(i) for i in sorted(set(nested.chosen))}
     picks = "; ".join(f"{sets[i]} in {c} of {n_poses} folds" for i, c in counts.items())
     best = min(compare, key=lambda row: row[5])
@@ -403,7 +415,7 @@ def _paper_figure(report: Report, meas: Measurements, before: PoseErrors, paper_
 
 def run_paper(ctx) -> Report:
     cfg, opt = ctx.config, ctx.options
-    meas, cmd, after_paper = read_orientation_data(ctx.path(opt["data"]), cfg)
+    meas, cmd, after_paper = read_orientation_data(ctx.path(opt.data), cfg)
     before, paper_after = _paper_errors(cfg, meas, cmd, after_paper)
     method = cfg.identification.method
     tick, close = ctx.progress_bar(meas.n_poses, "leave one pose out")
@@ -411,7 +423,7 @@ def run_paper(ctx) -> Report:
     close()
     full = cv.fits[0]
     report = Report(title=ctx.name)
-    report.text(_paper_model_text(opt["data"], meas, method, full, after_paper is not None))
+    report.text(_paper_model_text(opt.data, meas, method, full, after_paper is not None))
     report.text(_paper_values_text(full, meas.n_poses))
     named = {"before (measured)": before,
              **({"paper after its calibration (measured)": paper_after} if paper_after is not None else {}),
@@ -435,7 +447,7 @@ def run_paper(ctx) -> Report:
                            "residuals": full.residuals.to_dict(per_pose=False),
                            "summary": {n: e.summary() for n, e in named.items()},
                            "commands_mm": d_new, "compare": compare,
-                           **({"nested": {**nested.held_out.summary(), "chosen": [opt["compare"][i] for i in nested.chosen],
+                           **({"nested": {**nested.held_out.summary(), "chosen": [list(opt.compare[i]) for i in nested.chosen],
                                           "inner_scores": nested.inner_scores}} if nested is not None else {})})
     if nested is not None:
         report.headlines.append(f"nested leave-one-pose-out (the set chosen inside each fold): max "

@@ -32,8 +32,9 @@ import numpy as np
 from psu_opt import plots
 from psu_opt.config import Config
 from psu_opt.errors.catalog import build_catalog
-from psu_opt.exceptions import ChainNotClosed, InputError, NumericalFailure
+from psu_opt.exceptions import ChainNotClosed, NumericalFailure
 from psu_opt.experiments.calibration import band, band_name, workspace_angles
+from psu_opt.experiments.options import Fail, option
 from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.experiments.sweep import trial_seed
 from psu_opt.identification import identify
@@ -54,20 +55,37 @@ NAMES_TEXT = ("Methods: `linear` is the one-shot Tikhonov solve (Eq. 37); `itera
               "without a prior; `nonlinear` the bounded nonlinear fit without a prior; `map` the same fit with the "
               "tolerance prior, a MAP estimate: `map` is what `psu-opt calibrate --method nonlinear` does with the "
               "default `identification.prior: tolerance`, and `nonlinear` is that command with `prior: none`.")
-DEFAULTS = {
-    "errors_drawn": "paper-26",
-    "parameters": "paper-26",
-    "error_scale": [0.1, 1.0, 5.0, 20.0],
-    "home_offset_mm": [0.0, 3.0],
-    "noise_mm": [0.002, 0.015, 0.05],
-    "poses": [20, 54, 200],
-    "repetitions": 2,
-    "methods": ["linear", "iterated", "nonlinear", "map"],
-    "validation_poses": 100,
-    # Linear costs "more than" this factor in held-out error: the headline's threshold.
-    "linear_factor": 1.5,
-    "headline_poses": 54,
-}
+
+
+@dataclasses.dataclass(frozen=True)
+class LinearNonlinearOptions:
+    """Options of the ``linear_vs_nonlinear`` experiment; the four lists span the sweep (AXES)."""
+
+    errors_drawn: str = option("paper-26", doc="the errors each trial's manipulator has")
+    parameters: str = option("paper-26", doc="the identified parameter set")
+    error_scale: tuple[float, ...] = option((0.1, 1.0, 5.0, 20.0), 0.0, 100.0,
+                                            "error sizes, in tolerances (uniform in +/- size x tolerance)")
+    home_offset_mm: tuple[float, ...] = option((0.0, 3.0), 0.0, 50.0, "home offsets, uniform in +/- this (mm)")
+    noise_mm: tuple[float, ...] = option((0.002, 0.015, 0.05), 1e-6, 10.0, "tracker noise σ (mm)")
+    poses: tuple[int, ...] = option((20, 54, 200), 1, 1e4, "pose counts")
+    repetitions: int = option(2, 1, 1e4, "seeded repetitions per sweep point")
+    methods: tuple[str, ...] = option(tuple(METHODS), doc="the methods compared, among " + ", ".join(METHODS))
+    validation_poses: int = option(100, 1, 1e5, "held-out poses after compensation")
+    linear_factor: float = option(1.5, 1.0, 1e3, "the headline's threshold: linear costs more than this factor "
+                                  "in held-out error")
+    headline_poses: int = option(54, 1, 1e4, "the pose count of the headline, one of poses")
+
+    def check(self, fail: Fail) -> None:
+        unknown = [m for m in self.methods if m not in METHODS]
+        if unknown:
+            raise fail("methods", f"{unknown[0]!r} is not one of {', '.join(METHODS)}")
+        if "linear" not in self.methods or len(self.methods) < 2:
+            raise fail("methods", "the comparison needs linear and at least one other method")
+        if self.headline_poses not in self.poses:
+            raise fail("headline_poses", f"{self.headline_poses} is not among options.poses")
+
+
+#: The sweep's axes: options of LinearNonlinearOptions, and the coordinates of each trial's key.
 AXES = ("error_scale", "home_offset_mm", "noise_mm", "poses")
 
 
@@ -133,10 +151,10 @@ def trial(item) -> dict:
 
 def _trials(ctx, spec: Spec) -> list:
     opt = ctx.options
-    grid = [[(a, v) for v in opt[a]] for a in AXES]
+    grid = [[(a, v) for v in getattr(opt, a)] for a in AXES]
     out = []
     for point in itertools.product(*grid):
-        for rep in range(int(opt["repetitions"])):
+        for rep in range(opt.repetitions):
             key = (*point, ("rep", rep))
             out.append((key, (spec, key, trial_seed(ctx.seed, key))))
     return out
@@ -167,16 +185,16 @@ def _crossover(ctx, groups: dict) -> dict:
     """Per noise level at N = headline_poses: the smallest error size (per home offset) at which
     linear costs more than linear_factor x the best other method's held-out max (medians)."""
     opt = ctx.options
-    others = [m for m in opt["methods"] if m != "linear"]
+    others = [m for m in opt.methods if m != "linear"]
     out = {}
-    for noise in opt["noise_mm"]:
-        for home in opt["home_offset_mm"]:
+    for noise in opt.noise_mm:
+        for home in opt.home_offset_mm:
             worse = []
-            for scale in sorted(opt["error_scale"]):
-                recs = groups.get((scale, home, noise, opt["headline_poses"]), [])
+            for scale in sorted(opt.error_scale):
+                recs = groups.get((scale, home, noise, opt.headline_poses), [])
                 lin = _cell(recs, "linear", "held_out_max_deg")[0]
                 best = min((_cell(recs, m, "held_out_max_deg")[0] for m in others), default=np.nan)
-                if np.isfinite(lin) and np.isfinite(best) and lin > opt["linear_factor"] * best:
+                if np.isfinite(lin) and np.isfinite(best) and lin > opt.linear_factor * best:
                     worse.append(scale)
             out[f"{noise}|{home}"] = min(worse) if worse else None
     return out
@@ -185,15 +203,15 @@ def _crossover(ctx, groups: dict) -> dict:
 def _headline(ctx, cross: dict) -> str:
     opt = ctx.options
     parts = []
-    for noise in opt["noise_mm"]:
-        for home in opt["home_offset_mm"]:
+    for noise in opt.noise_mm:
+        for home in opt.home_offset_mm:
             s = cross[f"{noise}|{home}"]
-            what = (f"at or below {s:g}x tolerance, the smallest size tried" if s is not None and s == min(opt["error_scale"])
+            what = (f"at or below {s:g}x tolerance, the smallest size tried" if s is not None and s == min(opt.error_scale)
                     else f"from {s:g}x tolerance" if s is not None else
-                    f"at none of {', '.join(f'{x:g}' for x in sorted(opt['error_scale']))}x tolerance")
+                    f"at none of {', '.join(f'{x:g}' for x in sorted(opt.error_scale))}x tolerance")
             parts.append(f"noise {noise:g} mm, home offsets ±{home:g} mm: {what}")
-    return (f"at N = {opt['headline_poses']}, linear identification costs more than {opt['linear_factor']:g}x "
-            f"the best of the other methods' ({', '.join(m for m in opt['methods'] if m != 'linear')}) held-out max error: " + "; ".join(parts))
+    return (f"at N = {opt.headline_poses}, linear identification costs more than {opt.linear_factor:g}x "
+            f"the best of the other methods' ({', '.join(m for m in opt.methods if m != 'linear')}) held-out max error: " + "; ".join(parts))
 
 
 def _table(ctx, groups: dict) -> str:
@@ -201,76 +219,64 @@ def _table(ctx, groups: dict) -> str:
     rows = []
     for point in sorted(groups):
         recs = groups[point]
-        for m in opt["methods"]:
+        for m in opt.methods:
             med, lo, hi, fails = _cell(recs, m, "held_out_max_deg")
             z = _cell(recs, m, "param_error_sigma_rms")[0]
             t = _cell(recs, m, "seconds")[0]
             rows.append([*point, f"`{m}`: {LABELS[m]}", med, f"{lo:.3g}–{hi:.3g}", z, t, f"{fails} of {len(recs)}"])
     return markdown_table(["error scale (× tol)", "home offsets (mm)", "noise (mm)", "N", "method",
-                           "held-out max (deg, median)", band_name(int(opt["repetitions"])), "param. error (σ, RMS)", "time (s)",
+                           "held-out max (deg, median)", band_name(opt.repetitions), "param. error (σ, RMS)", "time (s)",
                            "failed"], rows, fmt="{:.4g}")
 
 
 def _figures(ctx, report: Report, groups: dict) -> None:
     opt = ctx.options
-    scales = np.array(sorted(opt["error_scale"]), dtype=float)
-    n, home = opt["headline_poses"], max(opt["home_offset_mm"])
-    for noise in opt["noise_mm"]:
+    scales = np.array(sorted(opt.error_scale), dtype=float)
+    n, home = opt.headline_poses, max(opt.home_offset_mm)
+    for noise in opt.noise_mm:
         def series(figure, noise=noise):
             return {f"{m}: {LABELS[m]}": tuple(np.array([_cell(groups.get((s, home, noise, n), []), m, figure)[i]
                                                           for s in scales])
-                             for i in range(3)) for m in opt["methods"]}
+                             for i in range(3)) for m in opt.methods}
         report.figure(f"lvn_error_noise{noise:g}.png",
                       f"Held-out max error against error size, noise {noise:g} mm, N = {n}, home offsets ±{home:g} mm "
-                      f"(median and {band_name(int(opt['repetitions']))})",
+                      f"(median and {band_name(opt.repetitions)})",
                       lambda p, s=series: plots.design_curves(p, scales, s("held_out_max_deg"), "held-out max (deg)",
                                                               xlabel="error size (× tolerance)", logx=True))
     ratio = np.array([[_cell(groups.get((s, home, noise, n), []), "linear", "held_out_max_deg")[0]
                        / min(_cell(groups.get((s, home, noise, n), []), m, "held_out_max_deg")[0]
-                             for m in opt["methods"] if m != "linear") for s in scales] for noise in opt["noise_mm"]])
-    level = opt["linear_factor"]
+                             for m in opt.methods if m != "linear") for s in scales] for noise in opt.noise_mm])
+    level = opt.linear_factor
     contour = (f", the dashed line is the {level:g}x contour" if plots.contour_drawable(ratio, level) else
                f" (no {level:g}x contour: the grid is smaller than 2 × 2)" if min(ratio.shape) < 2 else
                f" (no {level:g}x contour: the ratio lies on one side of it everywhere)")
     report.figure("lvn_crossover.png", f"Linear's held-out max over the best other method's (N = {n}, home "
                   f"offsets ±{home:g} mm); the cells outlined are above {level:g}x{contour}",
-                  lambda p: plots.ratio_map(p, scales, np.array(opt["noise_mm"], dtype=float), ratio,
-                                            opt["linear_factor"], "error size (× tolerance)", "noise (mm)"))
+                  lambda p: plots.ratio_map(p, scales, np.array(opt.noise_mm, dtype=float), ratio,
+                                            opt.linear_factor, "error size (× tolerance)", "noise (mm)"))
     times = {m: np.array([r["methods"][m]["seconds"] for recs in groups.values() for r in recs
-                          if r["status"] == "ok"]) for m in opt["methods"]}
+                          if r["status"] == "ok"]) for m in opt.methods}
     report.figure("lvn_time.png", "Solve time per method (all trials)",
                   lambda p: plots.bars(p, [f"{m}: {LABELS[m]}" for m in times], np.array([np.median(t) if len(t) else np.nan
                                                                  for t in times.values()]), "median time (s)"))
 
 
-def _check(ctx) -> None:
-    opt = ctx.options
-    unknown = [m for m in opt["methods"] if m not in METHODS]
-    if unknown:
-        raise InputError(f"{ctx.source}: options.methods: {unknown[0]!r} is not one of {', '.join(METHODS)}")
-    if "linear" not in opt["methods"] or len(opt["methods"]) < 2:
-        raise InputError(f"{ctx.source}: options.methods: the comparison needs linear and at least one other method")
-    if opt["headline_poses"] not in opt["poses"]:
-        raise InputError(f"{ctx.source}: options.headline_poses: {opt['headline_poses']} is not among options.poses")
-
-
 def run(ctx) -> Report:
-    _check(ctx)
     opt = ctx.options
     cfg = ctx.config
-    cfg = dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, parameters=opt["parameters"]),
+    cfg = dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, parameters=opt.parameters),
                               tracker=dataclasses.replace(cfg.tracker, registration_estimate="fixed"))
-    drawn = tuple(build_catalog(cfg).subset(opt["errors_drawn"], where=f"{ctx.source}: options.errors_drawn"))
-    spec = Spec(cfg, drawn, tuple(opt["methods"]), workspace_angles(cfg, int(opt["validation_poses"]), ctx.rng()))
+    drawn = tuple(build_catalog(cfg).subset(opt.errors_drawn, where=f"{ctx.source}: options.errors_drawn"))
+    spec = Spec(cfg, drawn, tuple(opt.methods), workspace_angles(cfg, opt.validation_poses, ctx.rng()))
     trials = _trials(ctx, spec)
     records = ctx.trials(trial, trials, "linear vs nonlinear trials")
     groups = _grouped(records)
     report = Report(title=ctx.name)
     failed = sum(r["status"] != "ok" for r in records.values())
-    report.text(f"## Set-up\n\n{len(trials)} trials: error sizes {opt['error_scale']} × the Table 4 tolerances of "
-                f"`{opt['errors_drawn']}`, home offsets ±{opt['home_offset_mm']} mm, noise {opt['noise_mm']} mm, "
-                f"N = {opt['poses']} poses, {opt['repetitions']} repetitions each; identified set `{opt['parameters']}`, "
-                f"the registration known; held-out: {opt['validation_poses']} poses after compensation. {failed} trials "
+    report.text(f"## Set-up\n\n{len(trials)} trials: error sizes {list(opt.error_scale)} × the Table 4 tolerances of "
+                f"`{opt.errors_drawn}`, home offsets ±{list(opt.home_offset_mm)} mm, noise {list(opt.noise_mm)} mm, "
+                f"N = {list(opt.poses)} poses, {opt.repetitions} repetitions each; identified set `{opt.parameters}`, "
+                f"the registration known; held-out: {opt.validation_poses} poses after compensation. {failed} trials "
                 "had a pose that does not assemble and are counted as failures. Each trial's seed comes from the study "
                 "seed and its coordinates.")
     report.text(NAMES_TEXT)

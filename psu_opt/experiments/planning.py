@@ -20,8 +20,10 @@ from psu_opt.design import plan_poses
 from psu_opt.design.criteria import percent_at_least
 from psu_opt.design.planner import candidate_rows, design_condition, workspace_candidates
 from psu_opt.errors.catalog import Catalog, build_catalog, load_errors
-from psu_opt.exceptions import InputError, NoConvergence, SingularDesign
-from psu_opt.experiments.calibration import band, band_name, with_registration_estimate, workspace_angles
+from psu_opt.exceptions import NoConvergence, SingularDesign
+from psu_opt.experiments.calibration import (band, band_name, check_registration_estimate, with_registration_estimate,
+                                             workspace_angles)
+from psu_opt.experiments.options import AUTO, Fail, option
 from psu_opt.experiments.report import NOT_CONVERGED_MARK, Report, markdown_table
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
@@ -31,21 +33,32 @@ from psu_opt.measurement import simulate
 from psu_opt.model import ManipulatorModel
 from psu_opt.validation import compensation_errors
 
-DEFAULTS = {
-    "errors": "table5_errors.yaml",
-    "parameters": "paper-26",
-    # The sweep of N; "auto": six sizes from the smallest full-rank design to reference_poses.
-    "poses": "auto",
-    "reference_poses": 54,
-    "candidates": 200,
-    "criteria": ["D", "A", "E", "K"],
-    "grid": True,
-    "noise_mm": 0.015,
-    "random_designs": 10,
-    "validation_poses": 200,
-    # As in the paper, the registration is known; ``translation`` or ``full`` plan for estimating it.
-    "registration_estimate": "fixed",
-}
+
+@dataclasses.dataclass(frozen=True)
+class PlanningOptions:
+    """Options of the ``pose_planning`` experiment."""
+
+    errors: str = option("table5_errors.yaml", doc="the given errors (YAML), relative to the experiment")
+    parameters: str = option("paper-26", doc="the identified parameter set")
+    poses: str | int | tuple[int, ...] = option(AUTO, 1, 1e4, "the sweep of N: a size, a list of sizes, or "
+                                                "auto: six sizes from the smallest full-rank design to "
+                                                "reference_poses")
+    reference_poses: int = option(54, 1, 1e4, "the random designs' size whose median error is the reference")
+    candidates: int = option(200, 1, 1e5, "random candidate poses the planner chooses from")
+    criteria: tuple[str, ...] = option(("D", "A", "E", "K"), doc="the planning criteria")
+    grid: bool = option(True, doc="also judge a regular grid of about N poses")
+    noise_mm: float = option(0.015, 1e-6, 10.0, "tracker noise σ (mm)")
+    random_designs: int = option(10, 1, 1e4, "random designs per N")
+    validation_poses: int = option(200, 1, 1e5, "held-out poses")
+    registration_estimate: str = option("fixed", doc="as in the paper, the registration is known; "
+                                        "translation or full plan for estimating it")
+
+    def check(self, fail: Fail) -> None:
+        sizes = list(self.poses) if isinstance(self.poses, tuple) else [self.poses]
+        if self.poses != AUTO and not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in sizes):
+            shown = sizes if isinstance(self.poses, tuple) else self.poses
+            raise fail("poses", f"expected \"auto\", a positive integer or a list of them, got {shown!r}")
+        check_registration_estimate(self.registration_estimate, fail)
 FIGURES = ("mean_sigma_tol", "max_sigma_tol", "geodesic_max_deg", "geodesic_rms_deg", "condition")
 
 
@@ -106,8 +119,8 @@ def _summary(scores: list[_Score]) -> dict:
 def _planning_config(ctx) -> Config:
     """The config with the experiment's parameter set and tracker noise."""
     cfg, opt = with_registration_estimate(ctx, ctx.config), ctx.options
-    return dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, parameters=opt["parameters"]),
-                               tracker=dataclasses.replace(cfg.tracker, noise_std_mm=float(opt["noise_mm"])))
+    return dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, parameters=opt.parameters),
+                               tracker=dataclasses.replace(cfg.tracker, noise_std_mm=opt.noise_mm))
 
 
 def full_rank(cfg: Config, candidates: int) -> tuple[int, int]:
@@ -126,16 +139,11 @@ def full_rank(cfg: Config, candidates: int) -> tuple[int, int]:
                          needed=r)
 
 
-def _sizes(ctx, n_min: int) -> list[int]:
-    opt = ctx.options
-    ref = int(opt["reference_poses"])
-    if opt["poses"] == "auto":
-        return sorted({int(round(x)) for x in np.geomspace(n_min, max(ref, n_min), 6)})
-    sizes = opt["poses"] if isinstance(opt["poses"], list) else [opt["poses"]]
-    if not sizes or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in sizes):
-        raise InputError(f"{ctx.source}: options.poses: expected \"auto\", a positive integer or a list of them, "
-                         f"got {opt['poses']!r}")
-    return sorted(set(sizes))
+def _sizes(opt: PlanningOptions, n_min: int) -> list[int]:
+    """The sweep of N (PlanningOptions.check has checked the sizes given)."""
+    if opt.poses == AUTO:
+        return sorted({int(round(x)) for x in np.geomspace(n_min, max(opt.reference_poses, n_min), 6)})
+    return sorted(set(opt.poses if isinstance(opt.poses, tuple) else [opt.poses]))
 
 
 def grid_angles(cfg: Config, n: int) -> np.ndarray:
@@ -153,16 +161,16 @@ def _designs_at(ctx, cfg: Config, judge: _Judge, n: int, rng, tick) -> dict:
     """Every design of ``n`` poses, scored: random (summary), grid, and each criterion."""
     opt = ctx.options
     rand = []
-    for k in range(int(opt["random_designs"])):
+    for k in range(opt.random_designs):
         rand.append(judge(workspace_angles(cfg, n, rng), 1000 * n + k))
         tick()
     out = {"random": {**_summary(rand), "designs": [r.to_dict() for r in rand]}}
-    if opt["grid"]:
+    if opt.grid:
         g = grid_angles(cfg, n)
         out["grid"] = {**judge(g, 500 * n).to_dict(), "poses": len(g)}
-    for c in opt["criteria"]:
+    for c in opt.criteria:
         try:
-            plan = plan_poses(cfg, n, c, rng, int(opt["candidates"]))
+            plan = plan_poses(cfg, n, c, rng, opt.candidates)
         except (SingularDesign, NoConvergence) as exc:  # no full-rank design of n poses among the candidates
             out[c] = {"failed": str(exc)}
             continue
@@ -218,12 +226,12 @@ def _headline(sweep: dict, reference: float, ref_n: int, criteria) -> str:
 def _report(ctx, cfg: Config, sizes: list[int], sweep: dict, reference: float, ref_n: int, n_validation: int,
             rank: tuple[int, int]) -> Report:
     opt = ctx.options
-    labels = ["random", "grid", *opt["criteria"]]
+    labels = ["random", "grid", *opt.criteria]
     report = Report(title=ctx.name)
-    report.text(f"## Set-up\n\nN = {', '.join(map(str, sizes))} poses; parameter set `{opt['parameters']}`, the "
-                f"errors of `{opt['errors']}`, tracker noise {opt['noise_mm']} mm, registration "
-                f"`{opt['registration_estimate']}`, identification `iterated`. Planned designs choose from "
-                f"{opt['candidates']} random candidates; random designs: {opt['random_designs']} per N. σ is in units "
+    report.text(f"## Set-up\n\nN = {', '.join(map(str, sizes))} poses; parameter set `{opt.parameters}`, the "
+                f"errors of `{opt.errors}`, tracker noise {opt.noise_mm} mm, registration "
+                f"`{opt.registration_estimate}`, identification `iterated`. Planned designs choose from "
+                f"{opt.candidates} random candidates; random designs: {opt.random_designs} per N. σ is in units "
                 f"of each parameter's tolerance; held-out: the geodesic error after compensation at {n_validation} "
                 "new poses; cond(H) of the tolerance-scaled base Jacobian; the last column the planned poses' proven "
                 "efficiency against any design of that size, in the criterion's own sense. The set has "
@@ -233,7 +241,7 @@ def _report(ctx, cfg: Config, sizes: list[int], sweep: dict, reference: float, r
     report.text(markdown_table(["N", "design", "mean σ/tol", "max σ/tol", "held-out max (deg)", "held-out RMS (deg)",
                                 "cond(H)", "efficiency ≥"], _rows(sweep, labels, rank[0]), fmt="{:.4g}"))
     ns = np.array(sizes, dtype=float)
-    bname = band_name(int(opt["random_designs"]), "random designs")
+    bname = band_name(opt.random_designs, "random designs")
 
     def series(f):  # {design: (median, low, high) against N}
         names = {"random": f"random (median, {bname})", "grid": "grid (about N poses)"}
@@ -248,11 +256,11 @@ def _report(ctx, cfg: Config, sizes: list[int], sweep: dict, reference: float, r
     report.figure("planning_sigma.png", "Mean parameter σ (tolerance units) against N",
                   lambda p: plots.design_curves(p, ns, series("mean_sigma_tol"), "mean σ / tolerance"))
     n_show = sizes[-1]
-    planned = {f"{c}-optimal": sweep[n_show][c]["poses_deg"] for c in opt["criteria"] if "poses_deg" in sweep[n_show][c]}
+    planned = {f"{c}-optimal": sweep[n_show][c]["poses_deg"] for c in opt.criteria if "poses_deg" in sweep[n_show][c]}
     if planned:
         report.figure("planning_poses.png", f"The planned poses of N = {n_show} over the workspace (Fig. 8 form)",
                       lambda p: plots.workspace_poses(p, planned, cfg.workspace.theta_deg[1]))
-    report.headlines.append(_headline(sweep, reference, ref_n, opt["criteria"]))
+    report.headlines.append(_headline(sweep, reference, ref_n, opt.criteria))
     report.text(f"**Headline.** {report.headlines[-1]}.")
     return report
 
@@ -261,19 +269,17 @@ def run(ctx) -> Report:
     opt = ctx.options
     cfg = _planning_config(ctx)
     cat = build_catalog(cfg)
-    given = load_errors(ctx.path(opt["errors"]), cat)
+    given = load_errors(ctx.path(opt.errors), cat)
     truth = ManipulatorModel(cfg, tuple(given.items()), source="truth")
-    if int(opt["random_designs"]) < 1 or int(opt["reference_poses"]) < 1:
-        raise InputError(f"{ctx.source}: options.random_designs and options.reference_poses must be positive")
-    rank = full_rank(cfg, int(opt["candidates"]))
-    sizes, rng = _sizes(ctx, rank[1]), ctx.rng()
-    judge = _Judge(cfg, cat, cat.vector(given), truth, workspace_angles(cfg, int(opt["validation_poses"]), rng))
-    per_n = int(opt["random_designs"]) + len(opt["criteria"])
-    tick, close = ctx.progress_bar(per_n * len(sizes) + int(opt["random_designs"]), "designs")
+    rank = full_rank(cfg, opt.candidates)
+    sizes, rng = _sizes(opt, rank[1]), ctx.rng()
+    judge = _Judge(cfg, cat, cat.vector(given), truth, workspace_angles(cfg, opt.validation_poses, rng))
+    per_n = opt.random_designs + len(opt.criteria)
+    tick, close = ctx.progress_bar(per_n * len(sizes) + opt.random_designs, "designs")
     sweep = {n: _designs_at(ctx, cfg, judge, n, rng, tick) for n in sizes}
-    ref_n = int(opt["reference_poses"])
+    ref_n = opt.reference_poses
     ref = sweep[ref_n]["random"] if ref_n in sweep else _summary(
-        [judge(workspace_angles(cfg, ref_n, rng), 7000 + k) for k in range(int(opt["random_designs"]))])
+        [judge(workspace_angles(cfg, ref_n, rng), 7000 + k) for k in range(opt.random_designs)])
     close()
     reference = ref["geodesic_max_deg"]["median"]
     report = _report(ctx, cfg, sizes, sweep, reference, ref_n, len(judge.ang_v), rank)

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -15,9 +13,9 @@ import numpy as np
 from psu_opt import __version__
 from psu_opt.config import Config, config_from_dict, config_to_dict, load_yaml
 from psu_opt.exceptions import InputError
+from psu_opt.experiments.options import options_dict, read_options
 from psu_opt.experiments.sweep import Engine, connect_scheduler, run_trials, stream_temporary
-from psu_opt.io import (check_output_directory, check_private_folder, directory_lock, dump_yaml, short_key,
-                        short_repr)
+from psu_opt.io import check_output_directory, check_private_folder, directory_lock, dump_yaml
 
 #: Beside an output DIR, the folder where a run's finished trials stream, so that a run stopped
 #: part-way resumes; the run's own stream files are removed once the output is written (and the
@@ -27,12 +25,13 @@ TRIALS_SUFFIX = ".psu_opt_trials"
 
 @dataclass(frozen=True)
 class Context:
-    """What an experiment kind gets: its validated options, the config, a seeded generator."""
+    """What an experiment kind gets: its options record, the config, a seeded generator."""
 
     name: str
     source: Path
     config: Config
-    options: dict[str, Any]
+    #: The kind's frozen options record (e.g. ``CalibrationOptions``), checked when the file was read.
+    options: Any
     seed: int
     progress: bool
     #: Runs another experiment file with the same progress setting: (resolved spec, its report).
@@ -64,126 +63,26 @@ class Context:
         return p if p.is_absolute() else (self.source.parent / p).resolve()
 
 
-def _kinds() -> dict[str, tuple[dict[str, Any], Callable]]:
+def _kinds() -> dict[str, tuple[type, Callable]]:
+    """Each experiment kind: (its options record, its run function)."""
     from psu_opt.experiments import (calibration, compensation, linear_nonlinear, planning, sensitivity, study, verify,
                                      workspace)
 
     return {
-        "pose_planning": (planning.DEFAULTS, planning.run),
-        "linear_vs_nonlinear": (linear_nonlinear.DEFAULTS, linear_nonlinear.run),
-        "study": (study.DEFAULTS, study.run),
-        "compensation": (compensation.SIM_DEFAULTS, compensation.run_simulated),
-        "paper_data": (compensation.PAPER_DEFAULTS, compensation.run_paper),
-        "simulate_calibration": (calibration.DEFAULTS, calibration.run),
-        "workspace": (workspace.DEFAULTS, workspace.run),
-        "verify_error_model": (verify.DEFAULTS, verify.run),
-        "sensitivity": (sensitivity.DEFAULTS, sensitivity.run),
+        "pose_planning": (planning.PlanningOptions, planning.run),
+        "linear_vs_nonlinear": (linear_nonlinear.LinearNonlinearOptions, linear_nonlinear.run),
+        "study": (study.StudyOptions, study.run),
+        "compensation": (compensation.CompensationOptions, compensation.run_simulated),
+        "paper_data": (compensation.PaperDataOptions, compensation.run_paper),
+        "simulate_calibration": (calibration.CalibrationOptions, calibration.run),
+        "workspace": (workspace.WorkspaceOptions, workspace.run),
+        "verify_error_model": (verify.VerifyOptions, verify.run),
+        "sensitivity": (sensitivity.SensitivityOptions, sensitivity.run),
     }
 
 
-#: Stated ranges of the experiments' numeric options, by kind and dotted option name; a list
-#: option's every element is held to its range (and the list must not be empty). Options not
-#: named here are checked for type only.
-LIMITS: dict[str, dict[str, tuple[float, float]]] = {
-    "verify_error_model": {"limb": (1, 3), "scales": (1e-6, 100.0), "poses_deg.theta": (0.0, 60.0)},
-    "sensitivity": {"draws": (1, 1e6), "threshold": (0.0, 1.0), "workspace_sample.count": (1, 1e6),
-                    "joint.poses": (1, 1e6), "joint.exact_subsample": (1, 1e5), "limbs": (1, 3)},
-    "workspace": {"grid.psi": (2, 400), "grid.theta": (2, 400), "grid.phi": (2, 400), "random_poses": (1, 1e6),
-                  "margin_deg": (0.0, 30.0)},
-    "simulate_calibration": {"poses": (1, 1e4), "noise_mm": (0.0, 10.0), "repetitions": (0, 1e4),
-                             "validation_poses": (1, 1e5)},
-    "compensation": {"poses": (1, 1e4), "noise_mm": (0.0, 10.0), "error_scale": (0.0, 100.0),
-                     "validation_poses": (1, 1e5), "table_poses": (0, 1e4)},
-    "linear_vs_nonlinear": {"error_scale": (0.0, 100.0), "home_offset_mm": (0.0, 50.0), "noise_mm": (1e-6, 10.0),
-                            "poses": (1, 1e4), "repetitions": (1, 1e4), "validation_poses": (1, 1e5),
-                            "linear_factor": (1.0, 1e3), "headline_poses": (1, 1e4)},
-    "pose_planning": {"poses": (1, 1e4), "reference_poses": (1, 1e4), "candidates": (1, 1e5), "noise_mm": (1e-6, 10.0),
-                      "random_designs": (1, 1e4), "validation_poses": (1, 1e5)},
-}
-
-
-def _check_limits(source: str, kind: str, options: dict[str, Any]) -> None:
-    """Hold each limited option (or every element of a list option) to its stated range."""
-    for key, (lo, hi) in LIMITS.get(kind, {}).items():
-        head, _, field = key.partition(".")
-        value = options.get(head)
-        if value == "auto":  # a size the experiment works out itself
-            continue
-        if isinstance(value, dict):
-            values, where = [value.get(field)], f"options.{key}"
-        elif isinstance(value, list):
-            if not value:
-                raise InputError(f"{source}: options.{head}: expected a non-empty list")
-            # poses_deg.theta: the second element of each [psi, theta, phi]
-            values = [row[1] if field and isinstance(row, list) and len(row) == 3 else row for row in value]
-            where = f"options.{head}" + (f" ({field})" if field else "")
-        else:
-            values, where = [value], f"options.{key}"
-        for v in values:
-            ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi
-            if not ok:
-                raise InputError(f"{source}: {where}: expected numbers in [{lo:g}, {hi:g}], got {str(v)[:40]}")
-
-
-def _merge_options(source: str, defaults: dict[str, Any], given: Any, key: str = "options") -> dict[str, Any]:
-    if given is None:
-        given = {}
-    if not isinstance(given, dict):
-        raise InputError(f"{source}: {key}: expected a mapping, got {type(given).__name__}")
-    out = copy.deepcopy(defaults)
-    for k, v in given.items():
-        if k not in defaults:
-            raise InputError(f"{source}: {key}.{short_key(k)}: unknown option (allowed: {', '.join(sorted(defaults))})")
-        d = defaults[k]
-        if isinstance(d, dict):
-            out[k] = _merge_options(source, d, v, f"{key}.{k}")
-            continue
-        if isinstance(d, bool):
-            ok = isinstance(v, bool)
-        elif isinstance(d, (int, float)):
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool)
-            try:
-                ok = ok and math.isfinite(float(v)) and not (isinstance(d, int) and float(v) != int(v))
-            except OverflowError:
-                ok = False
-            if ok:
-                v = type(d)(v)
-        elif d == "auto":  # worked out by the experiment unless given: any value, the experiment checks it
-            ok = True
-        elif isinstance(d, str):
-            ok = isinstance(v, str)
-        elif isinstance(d, list):
-            ok = isinstance(v, list) and _list_like(v, d)
-        else:
-            ok = d is None or isinstance(v, type(d))
-        if not ok:
-            raise InputError(f"{source}: {key}.{k}: expected {type(d).__name__} like {short_repr(d)}, "
-                             f"got {short_repr(v)}")
-        out[k] = v
-    return out
-
-
-def _list_like(value: list, default: list) -> bool:
-    """Whether ``value``'s elements are of the kind the default's are (numbers, text, or lists of
-    either): the checks a list option needs before any step uses it."""
-    if not default:
-        return True
-    proto = default[0]
-
-    def like(v, p) -> bool:
-        if isinstance(p, list):
-            return isinstance(v, list) and (not p or all(like(x, p[0]) for x in v))
-        if isinstance(p, str):
-            return isinstance(v, str)
-        if isinstance(p, (int, float)) and not isinstance(p, bool):
-            return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
-        return True
-
-    return all(like(v, proto) for v in value)
-
-
-def load_experiment(path: str | Path) -> tuple[dict[str, Any], Config]:
-    """Validate an experiment file; returns the resolved spec and the loaded config."""
+def _read(path: str | Path) -> tuple[dict[str, Any], Any, Config]:
+    """Validate an experiment file: (resolved spec, options record, config)."""
     src = Path(path)
     spec = load_yaml(src)
     if not isinstance(spec, dict):
@@ -207,15 +106,22 @@ def load_experiment(path: str | Path) -> tuple[dict[str, Any], Config]:
     if not cfg_path.is_absolute():
         cfg_path = (src.parent / cfg_path).resolve()
     config = config_from_dict(load_yaml(cfg_path), source=str(cfg_path))
-    defaults, _ = kinds[spec["kind"]]
+    record_type, _ = kinds[spec["kind"]]
+    options = read_options(str(src), record_type, spec.get("options"))
     resolved = {
         "kind": spec["kind"],
         "title": str(spec.get("title", spec["kind"])),
         "config": str(cfg_path),
         "seed": seed,
-        "options": _merge_options(str(src), defaults, spec.get("options")),
+        "options": options_dict(options),
     }
-    _check_limits(str(src), spec["kind"], resolved["options"])
+    return resolved, options, config
+
+
+def load_experiment(path: str | Path) -> tuple[dict[str, Any], Config]:
+    """Validate an experiment file; returns the resolved spec (its options as plain data) and the
+    loaded config."""
+    resolved, _, config = _read(path)
     return resolved, config
 
 
@@ -231,7 +137,7 @@ def _run(path: str | Path, progress: bool, nested: bool = False, engine: Engine 
          trials_dir: Path | None = None, streams: list[Path] | None = None):
     """(resolved spec, config, report) of the experiment in ``path``; ``streams`` receives the
     stream files it uses."""
-    resolved, config = load_experiment(path)
+    resolved, options, config = _read(path)
     if nested and resolved["kind"] == "study":
         raise InputError("is itself a study; studies do not nest")
     _, run = _kinds()[resolved["kind"]]
@@ -239,7 +145,7 @@ def _run(path: str | Path, progress: bool, nested: bool = False, engine: Engine 
     if stream is not None and streams is not None:
         streams += [stream, stream_temporary(stream)]
     ctx = Context(name=resolved["title"], source=Path(path).resolve(), config=config,
-                  options=resolved["options"], seed=resolved["seed"], progress=progress,
+                  options=options, seed=resolved["seed"], progress=progress,
                   run_part=lambda part: _run_part(part, progress, engine, trials_dir, streams),
                   engine=engine.with_stream(stream))
     return resolved, config, run(ctx)

@@ -10,38 +10,60 @@ from psu_opt import plots
 from psu_opt.error_model import linear_model
 from psu_opt.errors.chain import error_chain
 from psu_opt.errors.catalog import PAPER_TYPES, build_catalog
-from psu_opt.exceptions import InputError
+from psu_opt.experiments.options import Fail, option
 from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.kinematics import geodesic_angle_np, nominal_model
 from psu_opt.kinematics.rotation import angle_errors_deg, cayley_np
 from psu_opt.kinematics.workspace import uniform_workspace_angles
 from psu_opt.sensitivity import SIGMA_PER_TOLERANCE, paper_indices, reproducing_thresholds, select, variance_shares
 
-DEFAULTS = {
-    "workspace_sample": {"mode": "random", "count": 1000},
-    "draws": 1000,
-    "limbs": [1],
-    "threshold": 0.1,
-    "joint": {"poses": 4000, "exact_subsample": 300},
-}
+@dataclasses.dataclass(frozen=True)
+class WorkspaceSample:
+    """The workspace poses of the sensitivity indices."""
+
+    mode: str = option("random", doc="'random' (uniform) or 'grid' (about count poses)")
+    count: int = option(1000, 1, 1e6, "how many poses")
+
+    def check(self, fail: Fail) -> None:
+        if self.mode not in ("random", "grid"):
+            raise fail("mode", f"expected 'random' or 'grid', got {self.mode!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class JointDraws:
+    """The joint pre-calibration analysis: all errors drawn together, one draw per pose."""
+
+    poses: int = option(4000, 1, 1e6, "random workspace poses (linear model)")
+    exact_subsample: int = option(300, 1, 1e5, "of them, how many also through the exact chain")
+
+
+@dataclasses.dataclass(frozen=True)
+class SensitivityOptions:
+    """Options of the ``sensitivity`` experiment."""
+
+    workspace_sample: WorkspaceSample = option(WorkspaceSample(), doc="the poses of the indices")
+    draws: int = option(1000, 1, 1e6, "Monte-Carlo draws per error type")
+    limbs: tuple[int, ...] = option((1,), 1, 3, "the PSU limbs whose error types are drawn")
+    threshold: float = option(0.1, 0.0, 1.0, "negligible below this fraction of the largest index")
+    joint: JointDraws = option(JointDraws(), doc="the joint analysis")
+
+    def check(self, fail: Fail) -> None:
+        if any(int(x) not in (1, 2, 3) for x in self.limbs):
+            raise fail("limbs", "expected PSU limb numbers among 1, 2, 3")
 #: The paper's Sec. 4 conclusion: these types are negligible under Table 4.
 PAPER_NEGLIGIBLE = ("dx56", "dx23", "dx34", "dz34", "dx76", "dy76", "dx12_s", "dx23_s", "dz23_s", "da34_s")
 
 
 def sample_workspace(ctx, kin, rng):
-    opt = ctx.options["workspace_sample"]
+    opt = ctx.options.workspace_sample
     ws = ctx.config.workspace
-    n = int(opt["count"])
-    if n < 1:
-        raise InputError(f"{ctx.source}: options.workspace_sample.count: expected a positive integer")
-    if opt["mode"] == "random":
+    n = opt.count
+    if opt.mode == "random":
         ang = uniform_workspace_angles(ws, n, rng)
-    elif opt["mode"] == "grid":
+    else:  # "grid"; WorkspaceSample.check allows no other
         k = max(2, round(n ** (1 / 3)))
         axes = [np.linspace(*np.radians(r), k) for r in (ws.psi_deg, ws.theta_deg, ws.phi_deg)]
         ang = np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=1)
-    else:
-        raise InputError(f"{ctx.source}: options.workspace_sample.mode: expected 'random' or 'grid', got {opt['mode']!r}")
     return kin.rotations(ang)
 
 
@@ -62,23 +84,16 @@ class _Joint:
         return np.percentile(self.geo_lin, q), np.percentile(self.geo_lin[:self.m], q), np.percentile(self.geo_ex, q)
 
 
-def _limbs(ctx) -> list[int]:
-    limbs = [int(x) for x in ctx.options["limbs"]]
-    if not limbs or any(x not in (1, 2, 3) for x in limbs):
-        raise InputError(f"{ctx.source}: options.limbs: expected PSU limb numbers among 1, 2, 3")
-    return limbs
-
-
 def _symbols(cat, ind) -> dict[str, str]:
     """Each error type's symbol, that of its first member."""
     return {t: cat.entry(ind.members[t][0]).symbol for t in ind.types}
 
 
-def _indices_text(opt: dict, n_poses: int, limbs: list[int]) -> str:
+def _indices_text(opt: SensitivityOptions, n_poses: int, limbs: list[int]) -> str:
     return ("## Global sensitivity indices (Eq. 27-28, Fig. 6)\n\n"
-            f"{n_poses} workspace poses ({opt['workspace_sample']['mode']}), N = {opt['draws']} draws per "
+            f"{n_poses} workspace poses ({opt.workspace_sample.mode}), N = {opt.draws} draws per "
             f"type, σ = tolerance/6, PSU types in limb(s) {limbs}. μ_r is in µm, μ_α in arc seconds. "
-            f"Rule: a type is negligible when both its indices are below {opt['threshold']:g} × the "
+            f"Rule: a type is negligible when both its indices are below {opt.threshold:g} × the "
             "largest index of their kind.")
 
 
@@ -131,12 +146,12 @@ def _indices_figures(report: Report, cat, ind, retained: list[str], threshold: f
                       lambda p, v=values, u=unit: plots.sensitivity_bars(p, labels, v, u, threshold * v.max(), kept, paper))
 
 
-def _joint_draws(cfg, cat, kin, chain, lin, names: list[str], jopt: dict, rng) -> _Joint:
+def _joint_draws(cfg, cat, kin, chain, lin, names: list[str], jopt: JointDraws, rng) -> _Joint:
     """Draw every error of ``names`` at random poses; propagate by the linear model and, on a
     subsample, by the exact chain with the same draws."""
     idx = [cat.index[n] for n in names]
     sigma = cat.tolerances_internal(names) * SIGMA_PER_TOLERANCE
-    Rj = kin.rotations(uniform_workspace_angles(cfg.workspace, int(jopt["poses"]), rng))
+    Rj = kin.rotations(uniform_workspace_angles(cfg.workspace, jopt.poses, rng))
     Jj = lin.jc(Rj)
     eps = np.zeros((len(Rj), chain.n))
     eps[:, idx] = rng.normal(size=(len(Rj), len(idx))) * sigma
@@ -144,7 +159,7 @@ def _joint_draws(cfg, cat, kin, chain, lin, names: list[str], jopt: dict, rng) -
     R_lin = cayley_np(omega) @ Rj
     geo_lin = np.degrees(geodesic_angle_np(Rj, R_lin))
     ang_lin = angle_errors_deg(Rj, R_lin)
-    m = min(int(jopt["exact_subsample"]), len(Rj))
+    m = min(jopt.exact_subsample, len(Rj))
     R_ex, _, _ = chain.pose(kin.inverse(Rj[:m]), eps[:m], z0=chain.nominal_joints(Rj[:m]))
     geo_ex = np.degrees(geodesic_angle_np(Rj[:m], R_ex))
     return _Joint(len(Rj), m, geo_lin, ang_lin, geo_ex, variance_shares(cat, Jj, names))
@@ -186,23 +201,23 @@ def run(ctx) -> Report:
     lin = linear_model(chain)
     rng = ctx.rng()
     report = Report(title=ctx.name)
-    limbs = _limbs(ctx)
+    limbs = [int(x) for x in opt.limbs]
 
     R = sample_workspace(ctx, kin, rng)
     tick, close = ctx.progress_bar(len(PAPER_TYPES), "sensitivity indices")
-    ind = paper_indices(cat, lin.jc(R), PAPER_TYPES, limbs, int(opt["draws"]), rng, tick)
+    ind = paper_indices(cat, lin.jc(R), PAPER_TYPES, limbs, opt.draws, rng, tick)
     close()
-    retained, negligible = select(ind, float(opt["threshold"]))
+    retained, negligible = select(ind, opt.threshold)
     differ = [t for t in ind.types if (t in negligible) != (t in PAPER_NEGLIGIBLE)]
     report.text(_indices_text(opt, len(R), limbs))
     report.text(_indices_table(cat, ind, retained))
     report.text(_paper_agreement_text(cat, ind, negligible, differ))
     report.text(_paper_rule_text(ind))
-    _indices_figures(report, cat, ind, retained, float(opt["threshold"]))
+    _indices_figures(report, cat, ind, retained, opt.threshold)
 
     # Joint analysis: all errors with a tolerance, every limb, drawn together.
     names = [n for n in cat.subset("paper-18-types")]
-    joint = _joint_draws(cfg, cat, kin, chain, lin, names, opt["joint"], rng)
+    joint = _joint_draws(cfg, cat, kin, chain, lin, names, opt.joint, rng)
     q = [50, 90, 99]
     ql, ql_sub, qe = joint.quantiles(q)
     _joint_text(report, cat, names, joint, q)

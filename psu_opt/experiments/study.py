@@ -2,19 +2,29 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 from psu_opt.exceptions import InputError, NumericalFailure
+from psu_opt.experiments.options import Fail, option
 from psu_opt.experiments.report import Report, markdown_table
 
-DEFAULTS = {"parts": ["verify_error_model.yaml", "sensitivity.yaml", "simulate_calibration.yaml",
-                      "compensation.yaml", "paper_table6.yaml", "pose_planning_main.yaml"]}
+
+@dataclasses.dataclass(frozen=True)
+class StudyOptions:
+    """Options of the ``study`` experiment."""
+
+    parts: tuple[str, ...] = option(("verify_error_model.yaml", "sensitivity.yaml", "simulate_calibration.yaml",
+                                     "compensation.yaml", "paper_table6.yaml", "pose_planning_main.yaml"),
+                                    doc="the experiment files run as parts, relative to the study's file")
+
+    def check(self, fail: Fail) -> None:
+        if not self.parts:
+            raise fail("parts", "expected a non-empty list of experiment files")
 
 
 def run(ctx) -> Report:
-    parts = ctx.options["parts"]
-    if not parts or not all(isinstance(p, str) for p in parts):
-        raise InputError(f"{ctx.source}: options.parts: expected a non-empty list of experiment files")
+    parts = ctx.options.parts
     report = Report(title=ctx.name)
     rows, results = [], {}
     bodies = []

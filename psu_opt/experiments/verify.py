@@ -16,18 +16,29 @@ from psu_opt import plots
 from psu_opt.error_model import inactive_errors, linear_model, pose_error_twist
 from psu_opt.errors.catalog import build_catalog
 from psu_opt.errors.chain import error_chain
-from psu_opt.exceptions import InputError
+from psu_opt.experiments.options import Fail, option
 from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.kinematics import nominal_model
 from psu_opt.kinematics.model import platform_origin
 
-DEFAULTS = {
-    "poses_deg": [[35.0, 15.0, 60.0], [45.0, 20.0, -30.0], [55.0, 20.0, -45.0]],
-    "pose_names": ["I", "II'", "III'"],
-    "paper_poses_deg": [[35.0, 15.0, 60.0], [45.0, 20.0, 120.0], [55.0, 20.0, 240.0]],
-    "limb": 1,
-    "scales": [1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0, 3.0, 10.0],
-}
+@dataclasses.dataclass(frozen=True)
+class VerifyOptions:
+    """Options of the ``verify_error_model`` experiment."""
+
+    poses_deg: tuple[tuple[float, ...], ...] = option(
+        ((35.0, 15.0, 60.0), (45.0, 20.0, -30.0), (55.0, 20.0, -45.0)), 0.0, 60.0,
+        "the verification poses [psi, theta, phi] (deg); the tilt theta within [0, 60]", column=(1, "theta", 3))
+    pose_names: tuple[str, ...] = option(("I", "II'", "III'"), doc="a name per verification pose")
+    paper_poses_deg: tuple[tuple[float, ...], ...] = option(
+        ((35.0, 15.0, 60.0), (45.0, 20.0, 120.0), (55.0, 20.0, 240.0)),
+        doc="the paper's Table 2 poses (deg), checked for reachability")
+    limb: int = option(1, 1, 3, "the PSU limb whose errors are checked")
+    scales: tuple[float, ...] = option((1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0, 3.0, 10.0), 1e-6, 100.0,
+                                       "the convergence study's error scales")
+
+    def check(self, fail: Fail) -> None:
+        if any(len(p) != 3 for p in self.poses_deg) or len(self.pose_names) != len(self.poses_deg):
+            raise fail("poses_deg", "expected a list of [psi, theta, phi] matching pose_names")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,14 +77,9 @@ class _ErrorCheck:
                 **dataclasses.asdict(self)}
 
 
-def _read_poses(ctx) -> tuple[np.ndarray, list[str]]:
+def _read_poses(opt: VerifyOptions) -> tuple[np.ndarray, list[str]]:
     """The verification poses (P, 3) rad and their names."""
-    opt = ctx.options
-    poses = np.radians(np.array(opt["poses_deg"], dtype=float))
-    names_p = list(opt["pose_names"])
-    if poses.ndim != 2 or poses.shape[1] != 3 or len(names_p) != len(poses):
-        raise InputError(f"{ctx.source}: options.poses_deg: expected a list of [psi, theta, phi] matching pose_names")
-    return poses, names_p
+    return np.radians(np.array(opt.poses_deg, dtype=float)), list(opt.pose_names)
 
 
 def _horizontal_reach_mm(kin, angles_rad: np.ndarray) -> np.ndarray:
@@ -207,12 +213,12 @@ def run(ctx) -> Report:
     lin = linear_model(chain)
     cat = build_catalog(cfg)
     report = Report(title=ctx.name)
-    poses, names_p = _read_poses(ctx)
-    reach, text = _paper_poses(kin, opt["paper_poses_deg"], poses, names_p)
+    poses, names_p = _read_poses(opt)
+    reach, text = _paper_poses(kin, opt.paper_poses_deg, poses, names_p)
     report.text(text)
     at = _at_poses(cfg, kin, chain, lin, poses, names_p)
 
-    limb = int(opt["limb"])
+    limb = opt.limb
     errs = [n for n in cat.subset("paper-18-types") if cat.entry(n).limb in (limb, 4)]
     checks = {name: _check_error(cat, chain, at, name) for name in errs}
     _comparison_report(report, cat, checks, names_p, limb)
@@ -225,7 +231,7 @@ def run(ctx) -> Report:
                   lambda p: plots.verification_bars(p, table, names_p))
 
     # Convergence: each error alone, scaled; deviation summed over the verification poses.
-    scales = np.array(opt["scales"], dtype=float)
+    scales = np.array(opt.scales, dtype=float)
     dev = _convergence(cat, chain, at, errs, scales)
     slopes = _slopes(scales, dev)
     _convergence_report(report, cat, errs, scales, dev, slopes)

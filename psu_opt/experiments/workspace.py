@@ -7,21 +7,33 @@ import dataclasses
 import numpy as np
 
 from psu_opt import plots
+from psu_opt.experiments.options import option
 from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.kinematics import geodesic_angle_np, nominal_model
 from psu_opt.kinematics.workspace import uniform_workspace_angles
 
-DEFAULTS = {
-    "grid": {"psi": 36, "theta": 16, "phi": 4},
-    "random_poses": 5000,
-    "margin_deg": 10.0,
-}
+@dataclasses.dataclass(frozen=True)
+class GridCounts:
+    """Grid points per angle over the prescribed workspace."""
+
+    psi: int = option(36, 2, 400, "points of psi")
+    theta: int = option(16, 2, 400, "points of theta")
+    phi: int = option(4, 2, 400, "points of phi")
 
 
-def _grid(ws, n):
-    psi = np.linspace(ws.psi_deg[0], ws.psi_deg[1], n["psi"])
-    theta = np.linspace(ws.theta_deg[0], ws.theta_deg[1], n["theta"])
-    phi = np.linspace(ws.phi_deg[0], ws.phi_deg[1], n["phi"])
+@dataclasses.dataclass(frozen=True)
+class WorkspaceOptions:
+    """Options of the ``workspace`` experiment."""
+
+    grid: GridCounts = option(GridCounts(), doc="the reachability and cond(Jx) grid")
+    random_poses: int = option(5000, 1, 1e6, "random poses through the inverse-forward round trip")
+    margin_deg: float = option(10.0, 0.0, 30.0, "the random poses' margin beyond the workspace (deg)")
+
+
+def _grid(ws, n: GridCounts):
+    psi = np.linspace(ws.psi_deg[0], ws.psi_deg[1], n.psi)
+    theta = np.linspace(ws.theta_deg[0], ws.theta_deg[1], n.theta)
+    phi = np.linspace(ws.phi_deg[0], ws.phi_deg[1], n.phi)
     return psi, theta, phi
 
 
@@ -59,8 +71,8 @@ def _grid_study(kin, ws, n) -> _GridStudy:
     return _GridStudy((psi, theta, phi), P.shape, ok, cond, d)
 
 
-def _round_trip(kin, ws, opt: dict, rng) -> _RoundTrip:
-    R_r = kin.rotations(uniform_workspace_angles(ws, opt["random_poses"], rng, opt["margin_deg"]))
+def _round_trip(kin, ws, opt: WorkspaceOptions, rng) -> _RoundTrip:
+    R_r = kin.rotations(uniform_workspace_angles(ws, opt.random_poses, rng, opt.margin_deg))
     reach_r = kin.reachable(R_r)
     R_back = kin.forward(kin.inverse(R_r[reach_r]))
     return _RoundTrip(len(R_r), reach_r, geodesic_angle_np(R_r[reach_r], R_back))
@@ -109,9 +121,9 @@ def run(ctx) -> Report:
     kin = nominal_model(cfg.geometry, cfg.workspace)
     rng = ctx.rng()
     report = Report(title=ctx.name)
-    grid = _grid_study(kin, cfg.workspace, opt["grid"])
+    grid = _grid_study(kin, cfg.workspace, opt.grid)
     trip = _round_trip(kin, cfg.workspace, opt, rng)
-    _workspace_tables(report, cfg.workspace, grid, trip, opt["margin_deg"])
+    _workspace_tables(report, cfg.workspace, grid, trip, opt.margin_deg)
     _workspace_figures(report, grid, trip)
     res = _workspace_results(grid, trip)
     report.results.update(res)
