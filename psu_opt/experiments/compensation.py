@@ -65,6 +65,8 @@ class PaperDataOptions:
             raise fail("compare", "each entry must be a list of catalog names")
         if self.nested and not self.compare:
             raise fail("nested", "needs the parameter sets to choose from in options.compare")
+
+
 #: Identified values beyond this many identification scales are called effective in the report.
 EFFECTIVE_FACTOR = 5.0
 #: Table 7 of the paper: maximum deviation after its calibration, deg.

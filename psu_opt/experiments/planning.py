@@ -59,6 +59,8 @@ class PlanningOptions:
             shown = sizes if isinstance(self.poses, tuple) else self.poses
             raise fail("poses", f"expected \"auto\", a positive integer or a list of them, got {shown!r}")
         check_registration_estimate(self.registration_estimate, fail)
+
+
 FIGURES = ("mean_sigma_tol", "max_sigma_tol", "geodesic_max_deg", "geodesic_rms_deg", "condition")
 
 
