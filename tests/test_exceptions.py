@@ -99,7 +99,8 @@ def test_the_planning_study_does_not_swallow_a_bug(monkeypatch, cfg, bug):
     with pytest.raises(type(bug), match="bug"):  # the N search
         planning.full_rank(cfg, 40)
     assert len(calls) == 1
-    ctx = SimpleNamespace(options={"random_designs": 1, "grid": False, "criteria": ["D"], "candidates": 40})
+    ctx = SimpleNamespace(options=planning.PlanningOptions(random_designs=1, grid=False, criteria=("D",),
+                                                           candidates=40))
     with pytest.raises(type(bug), match="bug"):  # the table of designs at one N
         planning._designs_at(ctx, cfg, _judge, 12, np.random.default_rng(0), lambda: None)
 
@@ -119,7 +120,8 @@ def test_the_planning_study_records_and_searches_past_singular_designs(monkeypat
     r, n = planning.full_rank(cfg, 40)
     assert n == calls[2] == calls[0] + 2
     calls.clear()
-    ctx = SimpleNamespace(options={"random_designs": 1, "grid": False, "criteria": ["D"], "candidates": 40})
+    ctx = SimpleNamespace(options=planning.PlanningOptions(random_designs=1, grid=False, criteria=("D",),
+                                                           candidates=40))
     out = planning._designs_at(ctx, cfg, _judge, 12, np.random.default_rng(0), lambda: None)
     assert out["D"] == {"failed": "--poses: no 12 of the candidate poses determine them"}
 
