@@ -184,6 +184,8 @@ def _run(tmp_path, capsys, kind: str, options) -> str:
      "options.methods: 'x' is not one of linear, iterated, nonlinear, map"),
     ("linear_vs_nonlinear", {"headline_poses": 30}, "options.headline_poses: 30 is not among options.poses"),
     ("simulate_calibration", {"prior": "maybe"}, "options.prior: expected one of "),
+    ("simulate_calibration", {"methods": ["linear", "gradient"]},
+     "options.methods: expected a list among linear, iterated, nonlinear"),
     ("pose_planning", {"registration_estimate": "x"}, "options.registration_estimate: expected one of "),
     ("pose_planning", {"poses": 2.5}, 'options.poses: expected "auto", a positive integer or a list of them, got 2.5'),
     ("sensitivity", {"workspace_sample": {"mode": "cube"}},

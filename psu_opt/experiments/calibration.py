@@ -56,10 +56,12 @@ class CalibrationOptions:
 
     def check(self, fail: Fail) -> None:
         if not self.methods or any(m not in CALIBRATION_METHODS for m in self.methods):
-            raise fail("methods", "expected a list among linear, iterated, nonlinear")
+            raise fail("methods", f"expected a list among {', '.join(CALIBRATION_METHODS)}")
         check_registration_estimate(self.registration_estimate, fail)
         if self.prior not in PRIORS:
             raise fail("prior", f"expected one of {', '.join(PRIORS)}, got {self.prior!r}")
+
+
 #: Table 5's identified values (no noise, noise), by catalog name.
 PAPER_TABLE5 = dict(zip(
     ["dd_1", "dx01_1", "dy01_1", "da01_1", "db01_1", "dl_1", "dz76_1", "dd_2", "dx01_2", "dy01_2", "da01_2",
