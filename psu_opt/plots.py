@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Mapping, Sequence
 
 import matplotlib
 
@@ -197,21 +199,94 @@ def identified_bars(path: Path, labels: list[str], given: list[float], recoverab
     _save(fig, path)
 
 
-def workspace_poses(path: Path, poses_deg: dict[str, np.ndarray], theta_max_deg: float) -> None:
-    """Poses over the workspace, like the paper's Fig. 8: tilt direction psi (angle) and tilt
-    theta (radius), coloured by torsion phi; one marker per set of (N, 3) angles in deg."""
-    fig = plt.figure(figsize=(5.2, 4.6))
-    ax = fig.add_subplot(projection="polar")
+@dataclass(frozen=True)
+class PoseView:
+    """How :func:`workspace_poses` draws a mechanism's poses: its pose columns (in the order of the
+    arrays' columns), each with a symbol and a unit, and a layout.
+
+    - ``"pairs"`` (any mechanism): one panel per entry of ``pairs``, column i against column j,
+      coloured by column k where a third index is given; without ``pairs``, the columns in runs of
+      one unit (position, then orientation), up to three a run: x against y, coloured by the third
+      (a column alone in its unit against its neighbour).
+    - ``"polar"`` (the 3-PSU&S's Fig. 8 form): column 0 as the angle (deg), column 1 as the
+      radius out to ``radius_max``, coloured by column 2.
+    """
+
+    columns: tuple[str, ...]
+    symbols: tuple[str, ...]
+    units: tuple[str, ...]
+    layout: str = "pairs"
+    pairs: tuple[tuple[int, ...], ...] = ()
+    radius_max: float | None = None
+
+    def __post_init__(self):
+        if not len(self.columns) == len(self.symbols) == len(self.units):
+            raise ValueError("PoseView: columns, symbols and units differ in length")
+        if self.layout not in ("pairs", "polar"):
+            raise ValueError(f"PoseView: layout is 'pairs' or 'polar', got {self.layout!r}")
+        if self.layout == "polar" and len(self.columns) != 3:
+            raise ValueError("PoseView: the polar layout draws three columns (angle, radius, colour)")
+
+    def label(self, k: int) -> str:
+        return f"{self.symbols[k]} ({self.units[k]})"
+
+    def panels(self) -> tuple[tuple[int, ...], ...]:
+        """The ``pairs`` layout's panels: (x, y) or (x, y, colour) column indices."""
+        if self.pairs:
+            return self.pairs
+        n, out, k = len(self.columns), [], 0
+        while k < n:
+            run = [k]
+            while len(run) < 3 and run[-1] + 1 < n and self.units[run[-1] + 1] == self.units[k]:
+                run.append(run[-1] + 1)
+            out.append(tuple(run))
+            k = run[-1] + 1
+        # A column alone in its unit is drawn against its neighbour.
+        return tuple(p if len(p) > 1 else (p[0], p[0] - 1 if p[0] else min(1, n - 1)) for p in out)
+
+
+def workspace_poses(path: Path, poses: dict[str, np.ndarray], view: PoseView) -> list:
+    """Poses over the workspace: one marker per set of (N, C) pose coordinates (the columns of
+    ``view``), drawn as ``view.layout`` says; the axes drawn."""
     markers = "os^D"
-    for k, (name, a) in enumerate(poses_deg.items()):
-        sc = ax.scatter(np.radians(a[:, 0]), a[:, 1], c=a[:, 2], marker=markers[k % len(markers)], s=22,
-                        cmap="viridis", label=name, edgecolors="k", linewidths=0.3)
-    ax.set_rmax(max(theta_max_deg, max(float(np.max(a[:, 1])) for a in poses_deg.values())))
-    fig.colorbar(sc, ax=ax, shrink=0.75, label="φ (deg)")
-    ax.set_title("poses: ψ around, θ (deg) outwards", fontsize=9)
-    if len(poses_deg) > 1:
-        ax.legend(fontsize=7, loc="lower left", bbox_to_anchor=(-0.15, -0.15))
+    for name, a in poses.items():
+        if np.ndim(a) != 2 or np.shape(a)[1] != len(view.columns):
+            raise ValueError(f"workspace_poses: {name!r} is {np.shape(a)}, not (N, {len(view.columns)}) "
+                             f"({', '.join(view.columns)})")
+    if view.layout == "polar":
+        fig = plt.figure(figsize=(5.2, 4.6))
+        ax = fig.add_subplot(projection="polar")
+        for k, (name, a) in enumerate(poses.items()):
+            sc = ax.scatter(np.radians(a[:, 0]), a[:, 1], c=a[:, 2], marker=markers[k % len(markers)], s=22,
+                            cmap="viridis", label=name, edgecolors="k", linewidths=0.3)
+        rmax = max(float(np.max(a[:, 1])) for a in poses.values())
+        ax.set_rmax(rmax if view.radius_max is None else max(view.radius_max, rmax))
+        fig.colorbar(sc, ax=ax, shrink=0.75, label=view.label(2))
+        ax.set_title(f"poses: {view.symbols[0]} around, {view.label(1)} outwards", fontsize=9)
+        if len(poses) > 1:
+            ax.legend(fontsize=7, loc="lower left", bbox_to_anchor=(-0.15, -0.15))
+        axes = [ax]
+    else:
+        panels = view.panels()
+        fig, grid = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 4.2), squeeze=False)
+        axes = list(grid[0])
+        for ax, panel in zip(axes, panels):
+            i, j = panel[:2]
+            c_all = np.concatenate([a[:, panel[-1]] for a in poses.values()])
+            for k, (name, a) in enumerate(poses.items()):  # one colour scale over the sets
+                colour = (dict(c=a[:, panel[2]], cmap="viridis", vmin=float(np.min(c_all)), vmax=float(np.max(c_all)))
+                          if len(panel) > 2 else {})
+                sc = ax.scatter(a[:, i], a[:, j], marker=markers[k % len(markers)], s=22, label=name,
+                                edgecolors="k", linewidths=0.3, **colour)
+            if len(panel) > 2:
+                fig.colorbar(sc, ax=ax, shrink=0.8, label=view.label(panel[2]))
+            ax.set_xlabel(view.label(i))
+            ax.set_ylabel(view.label(j))
+        axes[0].set_title("poses", fontsize=9)
+        if len(poses) > 1:
+            axes[0].legend(fontsize=7)
     _save(fig, path)
+    return axes
 
 
 def normal_qq(path: Path, values: np.ndarray, label: str) -> None:
@@ -229,67 +304,122 @@ def normal_qq(path: Path, values: np.ndarray, label: str) -> None:
     _save(fig, path)
 
 
-def error_curves(path: Path, labels: list[str], series: dict[str, np.ndarray], geodesic: dict[str, np.ndarray],
-                 theta_deg: np.ndarray | None = None, psi_min_tilt_deg: float | None = None) -> None:
-    """Fig. 13: the geodesic angle per pose (the primary panel, log axis), then dpsi, dtheta, dphi
-    (symmetric log axes, so that a small "after" is not flat at zero); dpsi only where the tilt
-    ``theta_deg`` makes it meaningful (:func:`psu_opt.validation.psi_defined`, the rule of every
-    dpsi figure; ``psi_min_tilt_deg`` is only checked against it)."""
+@dataclass(frozen=True)
+class Panel:
+    """One panel of :func:`error_curves`: ``series`` maps a series' name to its (P,) values per pose,
+    drawn on a ``"log"`` axis (sizes: a geodesic angle, a position error) or a ``"symlog"`` one (signed
+    errors); ``mask`` ((P,) bool), where given, leaves out the poses where it is False, and
+    ``mask_caption`` says which are kept (under the axis label)."""
+
+    label: str
+    unit: str
+    series: Mapping[str, np.ndarray]
+    scale: str = "log"
+    mask: np.ndarray | None = None
+    mask_caption: str = ""
+
+    def __post_init__(self):
+        if self.scale not in ("log", "symlog"):
+            raise ValueError(f"Panel {self.label!r}: scale is 'log' or 'symlog', got {self.scale!r}")
+
+    @property
+    def ylabel(self) -> str:
+        return f"{self.label} ({self.unit})" + (f",\n{self.mask_caption}" if self.mask_caption else "")
+
+    def values(self, name: str) -> np.ndarray:
+        v = np.asarray(self.series[name], dtype=float)
+        return v if self.mask is None else np.where(np.asarray(self.mask, dtype=bool), v, np.nan)
+
+
+def geodesic_panel(series: Mapping[str, np.ndarray]) -> Panel:
+    """The primary panel of every mechanism: the geodesic orientation error per pose (deg, log axis)."""
+    return Panel("geodesic error", "deg", series, "log")
+
+
+def position_panel(series: Mapping[str, np.ndarray]) -> Panel:
+    """A mechanism with a position error: that of the platform origin per pose (mm, log axis)."""
+    return Panel("position error", "mm", series, "log")
+
+
+def _log_panel(ax, panel: Panel, styles: dict) -> None:
+    shown = {name: panel.values(name) for name in panel.series}
+    positive = [v[np.isfinite(v) & (v > 0)] for v in shown.values()]
+    floor = min((float(np.min(v)) if len(v) else 1e-6) for v in positive)
+    for name, v in shown.items():
+        ax.plot(styles[name]["x"], np.maximum(v, floor / 10), **styles[name]["style"])
+    g_all = np.concatenate([np.maximum(v, floor / 10) for v in shown.values()])
+    g_all = g_all[np.isfinite(g_all)]
+    ax.set_yscale("log")
+    if len(g_all):
+        ax.set_ylim(float(g_all.min()) / 2, float(g_all.max()) * 2)  # no point on the frame
+    _plain_log_ticks(ax)
+    ax.set_ylabel(panel.ylabel)
+
+
+def _symlog_panel(ax, panel: Panel, styles: dict) -> None:
     from matplotlib.ticker import FuncFormatter
 
-    from psu_opt.validation import PSI_MIN_TILT_DEG, psi_defined
+    columns = []
+    for name in panel.series:
+        values = panel.values(name)
+        ax.plot(styles[name]["x"], values, **styles[name]["style"])
+        columns.append(values)
+    v = np.abs(np.concatenate(columns))
+    v = v[np.isfinite(v) & (v > 0)]
+    top = float(v.max()) if len(v) else 1.0
+    # The linear part spans the smallest errors shown; ticks only at whole decades beyond it.
+    lin = max(float(np.min(v)) if len(v) else 1e-6, top * 1e-4, 1e-9)
+    lin = 10.0 ** np.floor(np.log10(lin))
+    ax.set_yscale("symlog", linthresh=lin, linscale=0.5)
+    # The frame a decade above the largest error, so that no "before" point sits on it; ticks
+    # at 0 and at whole decades from 10x the linear part (none crowding 0), at most three a side.
+    edge = 10.0 ** np.ceil(np.log10(top * 1.5))
+    decades = 10.0 ** np.arange(np.floor(np.log10(lin)) + 1, np.log10(edge) + 0.5)
+    step = max(1, int(np.ceil(len(decades) / 3)))
+    kept = decades[::-1][::step][::-1]
+    ax.set_yticks(np.concatenate([-kept[::-1], [0.0], kept]))
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda t, _: "0" if t == 0 else f"{t:g}"))
+    ax.yaxis.set_minor_formatter(FuncFormatter(lambda t, _: ""))
+    ax.set_ylim(-edge, edge)
+    ax.tick_params(axis="y", labelsize=7)
+    ax.set_ylabel(panel.ylabel, fontsize=8)
+    ax.axhline(0, color="0.7", lw=0.5)
 
-    if psi_min_tilt_deg is not None and psi_min_tilt_deg != PSI_MIN_TILT_DEG:
-        raise ValueError(f"error_curves: the dpsi rule is theta >= {PSI_MIN_TILT_DEG:g} deg, got {psi_min_tilt_deg:g}")
-    fig, axes = plt.subplots(4, 1, figsize=(9, 9.5), sharex=True, gridspec_kw={"height_ratios": [2, 1.2, 1.2, 1.2]})
+
+def error_curves(path: Path, labels: list[str], panels: Sequence[Panel]) -> list:
+    """Fig. 13 for any mechanism: one panel per :class:`Panel`, over the poses ``labels``, every
+    panel with the same series (the legend on the first). A log panel (the geodesic orientation
+    error first, then a position error where the mechanism has one) is twice the height of a
+    symlog one (signed errors per pose coordinate, so that a small "after" is not flat at zero).
+    The axes drawn, top to bottom."""
+    panels = tuple(panels)
+    if not panels:
+        raise ValueError("error_curves: no panel")
+    names = list(panels[0].series)
+    for p in panels[1:]:
+        if list(p.series) != names:
+            raise ValueError(f"error_curves: panel {p.label!r} has series {list(p.series)}, the first {names}")
+    ratios = [2.0 if p.scale == "log" else 1.2 for p in panels]
+    fig, axes = plt.subplots(len(panels), 1, figsize=(9, round(9.5 * sum(ratios) / 5.6, 6)), sharex=True,
+                             gridspec_kw={"height_ratios": ratios}, squeeze=False)
+    axes = list(axes[:, 0])
     x = np.arange(len(labels))
     markers, styles = "os^Dvx", ["-", "--", ":", "-."]
-    floor = min(float(np.min(g[g > 0])) if np.any(g > 0) else 1e-6 for g in geodesic.values())
-    seen = None if theta_deg is None else psi_defined(theta_deg)
-    columns = {}
-    for k, (name, err) in enumerate(series.items()):
-        # Many poses: markers only, since lines between unrelated poses only zig-zag.
-        style = dict(marker=markers[k % len(markers)], ms=3.5, ls=styles[k % len(styles)],
-                     lw=0.8 if len(labels) <= 30 else 0, label=name, clip_on=False, zorder=3 + k)
-        axes[0].plot(x, np.maximum(geodesic[name], floor / 10), **style)
-        psi = err[:, 0] if seen is None else np.where(seen, err[:, 0], np.nan)
-        for j, values in enumerate((psi, err[:, 1], err[:, 2]), start=1):
-            axes[j].plot(x, values, **style)
-            columns.setdefault(j, []).append(values)
-    axes[0].set_yscale("log")
-    g_all = np.concatenate([np.maximum(g, floor / 10) for g in geodesic.values()])
-    axes[0].set_ylim(float(g_all.min()) / 2, float(g_all.max()) * 2)  # no point on the frame
-    _plain_log_ticks(axes[0])
-    axes[0].set_ylabel("geodesic error (deg)")
+    # Many poses: markers only, since lines between unrelated poses only zig-zag.
+    style = {name: {"x": x, "style": dict(marker=markers[k % len(markers)], ms=3.5, ls=styles[k % len(styles)],
+                                          lw=0.8 if len(labels) <= 30 else 0, label=name, clip_on=False,
+                                          zorder=3 + k)}
+             for k, name in enumerate(names)}
+    for ax, panel in zip(axes, panels):
+        (_log_panel if panel.scale == "log" else _symlog_panel)(ax, panel, style)
     axes[0].legend(fontsize=7, ncol=3)
-    psi_label = "Δψ (deg)" if theta_deg is None else f"Δψ (deg),\nθ ≥ {PSI_MIN_TILT_DEG:g}°"
-    for j, (ax, lab) in enumerate(zip(axes[1:], [psi_label, "Δθ (deg)", "Δφ (deg)"]), start=1):
-        v = np.abs(np.concatenate(columns[j]))
-        v = v[np.isfinite(v) & (v > 0)]
-        top = float(v.max()) if len(v) else 1.0
-        # The linear part spans the smallest errors shown; ticks only at whole decades beyond it.
-        lin = max(float(np.min(v)) if len(v) else 1e-6, top * 1e-4, 1e-9)
-        lin = 10.0 ** np.floor(np.log10(lin))
-        ax.set_yscale("symlog", linthresh=lin, linscale=0.5)
-        # The frame a decade above the largest error, so that no "before" point sits on it; ticks
-        # at 0 and at whole decades from 10x the linear part (none crowding 0), at most three a side.
-        edge = 10.0 ** np.ceil(np.log10(top * 1.5))
-        decades = 10.0 ** np.arange(np.floor(np.log10(lin)) + 1, np.log10(edge) + 0.5)
-        step = max(1, int(np.ceil(len(decades) / 3)))
-        kept = decades[::-1][::step][::-1]
-        ax.set_yticks(np.concatenate([-kept[::-1], [0.0], kept]))
-        ax.yaxis.set_major_formatter(FuncFormatter(lambda t, _: "0" if t == 0 else f"{t:g}"))
-        ax.yaxis.set_minor_formatter(FuncFormatter(lambda t, _: ""))
-        ax.set_ylim(-edge, edge)
-        ax.tick_params(axis="y", labelsize=7)
-        ax.set_ylabel(lab, fontsize=8)
-        ax.axhline(0, color="0.7", lw=0.5)
     if len(labels) <= 30:
-        axes[3].set_xticks(x, labels, fontsize=7)
-        axes[3].set_xlabel("pose")
+        axes[-1].set_xticks(x, labels, fontsize=7)
+        axes[-1].set_xlabel("pose")
     else:
-        axes[3].set_xlabel(f"pose (index, {len(labels)} poses)")
+        axes[-1].set_xlabel(f"pose (index, {len(labels)} poses)")
     _save(fig, path)
+    return axes
 
 
 def design_curves(path: Path, ns: np.ndarray, series: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],

@@ -103,8 +103,10 @@ def test_fig13_panels_keep_every_point_inside_and_no_tick_crowds_zero(captured, 
     before[3] = [2.9, -0.33, 0.53]  # the largest of each column sits near a decade's edge
     after = rng.normal(0, 0.004, (20, 3))
     theta = np.r_[np.full(17, 12.0), [0.5, 2.0, 4.0]]
-    plots.error_curves(tmp_path / "e.png", [str(k) for k in range(20)], {"before": before, "after": after},
-                       {"before": np.abs(before).sum(1), "after": np.abs(after).sum(1)}, theta, 5.0)
+    from psu_opt.experiments.report import table7_panels
+
+    plots.error_curves(tmp_path / "e.png", [str(k) for k in range(20)], table7_panels(
+        {"before": before, "after": after}, {"before": np.abs(before).sum(1), "after": np.abs(after).sum(1)}, theta))
     axes = captured[0].axes
     for j, ax in enumerate(axes[1:4]):
         lo, hi = ax.get_ylim()

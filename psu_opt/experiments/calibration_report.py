@@ -12,7 +12,7 @@ import numpy as np
 from psu_opt import __version__, plots
 from psu_opt.compensation import predict_angles_deg
 from psu_opt.config import config_to_dict
-from psu_opt.experiments.report import Report, markdown_table
+from psu_opt.experiments.report import Report, fig8_view, markdown_table
 from psu_opt.identification.calibrate import registration_statement
 from psu_opt.identification.problem import identification_scales
 from psu_opt.identification.records import method_name, readings_of
@@ -37,7 +37,7 @@ def write_calibration_report(out_dir: str | Path, result, meas, args) -> Path:
     angles = (meas.angles_deg if isinstance(meas, OrientationMeasurements)
               else predict_angles_deg(result.model, meas.d_mm))
     report.figure("poses.png", "The measured poses over the workspace (Fig. 8 form)",
-                  lambda p: plots.workspace_poses(p, {"measured": angles}, result.config.workspace.theta_deg[1]))
+                  lambda p: plots.workspace_poses(p, {"measured": angles}, fig8_view(result.config.workspace.theta_deg[1])))
     report.text(_identifiability_appendix(result))
     report.results.update(_results(result, val, angles))
     provenance = {"command": "calibrate", "config_file": str(args.config), "data_file": str(args.data),

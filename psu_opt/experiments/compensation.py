@@ -22,7 +22,7 @@ from psu_opt.config import Config
 from psu_opt.errors.catalog import Catalog, build_catalog
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.calibration import workspace_angles
-from psu_opt.experiments.report import Report, fit_status, markdown_table, unconverged_text
+from psu_opt.experiments.report import Report, fig8_view, fit_status, markdown_table, table7_panels, unconverged_text
 from psu_opt.identification import CalibrationResult, identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.identification.records import readings_of
@@ -159,9 +159,9 @@ def _simulated_figure(report: Report, held: _HeldOut) -> None:
     before, after = held.before, held.after
     labels = [str(j + 1) for j in range(len(held.angles))]
     report.figure("fig13_errors.png", "Orientation errors at the held-out poses, before and after (Fig. 13)",
-                  lambda p: plots.error_curves(p, labels, {"before": before.angles_deg, "after": after.angles_deg},
-                                               {"before": before.geodesic_deg, "after": after.geodesic_deg},
-                                               np.degrees(held.angles[:, 1]), PSI_MIN_TILT_DEG))
+                  lambda p: plots.error_curves(p, labels, table7_panels(
+                      {"before": before.angles_deg, "after": after.angles_deg},
+                      {"before": before.geodesic_deg, "after": after.geodesic_deg}, np.degrees(held.angles[:, 1]))))
 
 
 def run_simulated(ctx) -> Report:
@@ -393,12 +393,12 @@ def _paper_figure(report: Report, meas: Measurements, before: PoseErrors, paper_
     series = {"before": before, **({"paper after": paper_after} if paper_after is not None else {}),
               "this model, held out": cv.held_out}
     report.figure("fig13_errors.png", "Orientation errors per test pose (Fig. 13)",
-                  lambda p: plots.error_curves(p, labels, {k: e.angles_deg for k, e in series.items()},
-                                               {k: e.geodesic_deg for k, e in series.items()},
-                                               _measured_deg(meas, before)[:, 1], PSI_MIN_TILT_DEG))
+                  lambda p: plots.error_curves(p, labels, table7_panels(
+                      {k: e.angles_deg for k, e in series.items()}, {k: e.geodesic_deg for k, e in series.items()},
+                      _measured_deg(meas, before)[:, 1])))
     measured = _measured_deg(meas, before)
     report.figure("poses.png", "The measured poses over the workspace (Fig. 8 form)",
-                  lambda p: plots.workspace_poses(p, {"measured (before)": measured}, theta_max_deg))
+                  lambda p: plots.workspace_poses(p, {"measured (before)": measured}, fig8_view(theta_max_deg)))
 
 
 def run_paper(ctx) -> Report:

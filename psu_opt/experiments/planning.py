@@ -22,7 +22,7 @@ from psu_opt.design.planner import candidate_rows, design_condition, workspace_c
 from psu_opt.errors.catalog import Catalog, build_catalog, load_errors
 from psu_opt.exceptions import InputError, NoConvergence, SingularDesign
 from psu_opt.experiments.calibration import band, band_name, with_registration_estimate, workspace_angles
-from psu_opt.experiments.report import NOT_CONVERGED_MARK, Report, markdown_table
+from psu_opt.experiments.report import NOT_CONVERGED_MARK, Report, fig8_view, markdown_table
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.kinematics import nominal_model
@@ -251,7 +251,7 @@ def _report(ctx, cfg: Config, sizes: list[int], sweep: dict, reference: float, r
     planned = {f"{c}-optimal": sweep[n_show][c]["poses_deg"] for c in opt["criteria"] if "poses_deg" in sweep[n_show][c]}
     if planned:
         report.figure("planning_poses.png", f"The planned poses of N = {n_show} over the workspace (Fig. 8 form)",
-                      lambda p: plots.workspace_poses(p, planned, cfg.workspace.theta_deg[1]))
+                      lambda p: plots.workspace_poses(p, planned, fig8_view(cfg.workspace.theta_deg[1])))
     report.headlines.append(_headline(sweep, reference, ref_n, opt["criteria"]))
     report.text(f"**Headline.** {report.headlines[-1]}.")
     return report

@@ -18,6 +18,29 @@ def _jsonable(x: Any) -> Any:
     return plain_data(x, nonfinite_as_text=True)
 
 
+def table7_panels(angles_deg: dict, geodesic_deg: dict, theta_deg=None) -> tuple:
+    """The 3-PSU&S's Fig. 13 panels for :func:`psu_opt.plots.error_curves`: the geodesic error, then
+    Δψ, Δθ, Δφ ({series: (P, 3) deg}); Δψ only where the tilt ``theta_deg`` makes it meaningful
+    (:func:`psu_opt.validation.psi_defined`, the rule of every Δψ figure), unmasked without it."""
+    from psu_opt.plots import Panel, geodesic_panel
+    from psu_opt.validation import PSI_MIN_TILT_DEG, psi_defined
+
+    seen = None if theta_deg is None else psi_defined(theta_deg)
+    caption = "" if seen is None else f"θ ≥ {PSI_MIN_TILT_DEG:g}°"
+    col = lambda j: {k: np.asarray(a)[:, j] for k, a in angles_deg.items()}  # noqa: E731
+    return (geodesic_panel(geodesic_deg), Panel("Δψ", "deg", col(0), "symlog", seen, caption),
+            Panel("Δθ", "deg", col(1), "symlog"), Panel("Δφ", "deg", col(2), "symlog"))
+
+
+def fig8_view(theta_max_deg: float):
+    """The 3-PSU&S's Fig. 8 view for :func:`psu_opt.plots.workspace_poses`: tilt direction ψ around,
+    tilt θ outwards to at least ``theta_max_deg``, coloured by torsion φ; (N, 3) angles in deg."""
+    from psu_opt.plots import PoseView
+
+    return PoseView(("psi_deg", "theta_deg", "phi_deg"), ("ψ", "θ", "φ"), ("deg",) * 3, layout="polar",
+                    radius_max=theta_max_deg)
+
+
 #: Marks a fit that did not converge, in tables and legends.
 NOT_CONVERGED_MARK = "†"
 

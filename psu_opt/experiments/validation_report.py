@@ -10,7 +10,7 @@ from pathlib import Path
 
 from psu_opt import __version__, plots
 from psu_opt.config import config_to_dict
-from psu_opt.experiments.report import Report, markdown_table
+from psu_opt.experiments.report import Report, markdown_table, table7_panels
 from psu_opt.identification.records import readings_of
 from psu_opt.io import dump_yaml
 from psu_opt.validation import PSI_MIN_TILT_DEG, psi_rule_text
@@ -48,9 +48,9 @@ def write_validation_report(out_dir: str | Path, val, model, args) -> Path:
                                                  rows, fmt="{:.4f}"))
     labels = list(val.pose_ids)
     report.figure("errors.png", "Orientation error per pose, nominal model against this one",
-                  lambda p: plots.error_curves(p, labels, {"before": val.before.angles_deg, "after": val.after.angles_deg},
-                                               {"before": val.before.geodesic_deg, "after": val.after.geodesic_deg},
-                                               val.measured_deg[:, 1], PSI_MIN_TILT_DEG))
+                  lambda p: plots.error_curves(p, labels, table7_panels(
+                      {"before": val.before.angles_deg, "after": val.after.angles_deg},
+                      {"before": val.before.geodesic_deg, "after": val.after.geodesic_deg}, val.measured_deg[:, 1])))
     report.results.update({
         "data": val.source, "kind": val.kind, "registration": val.registration,
         "registration_text": val.registration_text, "registration_estimated_rms": val.registration_rms,
