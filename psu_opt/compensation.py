@@ -20,7 +20,7 @@ import numpy as np
 
 from psu_opt.config import MAX_CONDITION
 from psu_opt.errors.chain import CLOSURE_TOL, ErrorChain, newton_rootfinder
-from psu_opt.exceptions import UnreachablePose, raise_first_bad_row
+from psu_opt.exceptions import OptionError, UnreachablePose, raise_first_bad_row
 from psu_opt.kinematics import NominalModel, geodesic_angle_np
 from psu_opt.kinematics.rotation import (angles_deg_for_output, angles_from_matrix_np, angles_text, matrix_from_r9,
                                          vee_rotation_error)
@@ -68,9 +68,10 @@ def commands(model: ManipulatorModel, angles_rad: np.ndarray, labels: list[str] 
         def outside(k: int, name: str) -> str:
             return (f"{name} ({angles_text(angles_rad[k])}) is outside the configured "
                     f"workspace (psi {list(ws.psi_deg)}, theta {list(ws.theta_deg)}, phi {list(ws.phi_deg)} deg); "
-                    "--allow-outside-workspace lifts this")
+                    "{allow_outside_workspace} lifts this")
 
-        raise_first_bad_row(outside_workspace(ws, angles_rad), labels, outside, "more outside")
+        raise_first_bad_row(outside_workspace(ws, angles_rad), labels, outside, "more outside",
+                            error=lambda text, k, name: OptionError(text, ("allow_outside_workspace",)))
     d = _commands(model, angles_rad, labels)
     reached = predict_rotations(model, d, labels)
     miss = np.degrees(geodesic_angle_np(model.kinematics.rotations(angles_rad), reached))

@@ -6,7 +6,13 @@ give an answer (a pose the machine cannot reach, a chain that does not close, a 
 information is singular, a solver that did not converge). The numerical types carry their data as
 attributes, so that code that steers on them (a planner dropping a candidate, a study recording a
 failed trial) catches exactly them and nothing else; a bug raising ``InputError`` or ``ValueError``
-there is not swallowed. Every ``str()`` is one line the CLI prints as it is (exit status 2).
+there is not swallowed. Every ``str()`` is one line the CLI prints (exit status 2).
+
+The library does not know the CLI's flags. A message about an argument the CLI takes as an option
+(``criterion``, ``poses``, ``workers``, ``out``, ``force``, ...) is a template with ``{name}``
+where the option stands (:class:`OptionError`, or a :class:`SingularDesign` given ``options``):
+``str()`` writes the library's name, :meth:`NamesOptions.spelled` another spelling, which is how
+the CLI writes its flags (``--criterion``).
 """
 
 from __future__ import annotations
@@ -18,6 +24,31 @@ if TYPE_CHECKING:  # NumPy is imported where it is used, so that importing psu_o
     import numpy as np
 
 
+class NamesOptions:
+    """A message that names options: ``template`` with ``{name}`` for each of ``options``."""
+
+    template: str | None = None
+    options: tuple[str, ...] = ()
+
+    def _name_options(self, template: str, options: Sequence[str]) -> str:
+        self.template, self.options = " ".join(str(template).split()), tuple(options)
+        return self.spelled(lambda name: name)
+
+    def spelled(self, spell: Callable[[str], str]) -> str:
+        """The message, each option written as ``spell(name)``."""
+        if self.template is None:
+            return str(self)
+        out = self.template
+        for name in self.options:
+            out = out.replace("{" + name + "}", spell(name))
+        return out
+
+
+def option_names(template: str, known: Sequence[str]) -> tuple[str, ...]:
+    """Which of ``known`` option names stand in ``template`` as ``{name}``."""
+    return tuple(name for name in known if "{" + name + "}" in template)
+
+
 class InputError(Exception):
     """A user's mistake: bad config, bad CSV, a value out of range.
 
@@ -27,6 +58,16 @@ class InputError(Exception):
 
     def __init__(self, message: str):
         super().__init__(" ".join(str(message).split()))
+
+
+class OptionError(NamesOptions, InputError):
+    """Bad input through an argument the CLI takes as an option: ``template`` with ``{name}`` for
+    each of ``options`` (library names), e.g. ``OptionError("{criterion}: expected one of D, A",
+    ("criterion",))``; ``str()`` is ``criterion: expected one of D, A``, and the CLI writes
+    ``--criterion: expected one of D, A``."""
+
+    def __init__(self, template: str, options: Sequence[str] = ()):
+        super().__init__(self._name_options(template, options))
 
 
 class NumericalFailure(Exception):
@@ -42,6 +83,8 @@ class NumericalFailure(Exception):
         """The same failure, of the same type and with the same data, its message led by ``prefix``."""
         out = copy.copy(self)
         out.args = (" ".join(f"{prefix}{self}".split()),)
+        if getattr(out, "template", None) is not None:
+            out.template = " ".join(f"{prefix}{out.template}".split())
         return out
 
 
@@ -72,12 +115,14 @@ class ChainNotClosed(_PoseFailure):
         self.residual = None if residual is None else float(residual)
 
 
-class SingularDesign(NumericalFailure):
+class SingularDesign(NamesOptions, NumericalFailure):
     """Rank-deficient information: ``rank`` (what the design determines, where known) of ``needed``
-    (the identifiable parameters)."""
+    (the identifiable parameters). ``options``: the options ``message`` names as ``{name}`` (the
+    planner's ``{poses}``), as for :class:`OptionError`."""
 
-    def __init__(self, message: str, rank: int | None = None, needed: int | None = None):
-        super().__init__(message)
+    def __init__(self, message: str, rank: int | None = None, needed: int | None = None,
+                 options: Sequence[str] = ()):
+        super().__init__(self._name_options(message, options) if options else message)
         self.rank = None if rank is None else int(rank)
         self.needed = None if needed is None else int(needed)
 

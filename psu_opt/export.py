@@ -19,6 +19,7 @@ the export. It is a sampled maximum.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -137,7 +138,7 @@ def export_text(export: dict, fmt: str) -> str:
     return dump_yaml(export)
 
 
-# ---- the grid form (psu-opt export --format grid) -----------------------------------------------
+# ---- the grid form (build_export with grid=True) ------------------------------------------------
 
 GRID_SCHEMA = "psu_opt.grid/1"
 #: Node spacing of the grid in psi, theta and phi (deg).
@@ -200,3 +201,31 @@ def export_grid(model: ManipulatorModel) -> dict:
     grid["max_deviation_sample"] = (f"the largest over {CHECK_POSES} seeded random poses of the configured workspace "
                                     "(a sampled maximum), interpolation included")
     return grid
+
+
+@dataclass(frozen=True)
+class Export:
+    """An export and what is said of it: ``document`` (the file's content, schema
+    ``psu_opt.export/1`` or, with ``grid``, ``psu_opt.grid/1``), its sampled ``max_deviation_deg``
+    from the full model and ``sample_poses``, the number of seeded workspace poses that maximum is
+    over."""
+
+    document: dict
+    grid: bool
+    max_deviation_deg: float
+    sample_poses: int
+
+    @property
+    def schema(self) -> str:
+        return self.document["schema"]
+
+    def text(self, fmt: str) -> str:
+        """The file: ``json`` or ``yaml``."""
+        return export_text(self.document, fmt)
+
+
+def build_export(model: ManipulatorModel, grid: bool = False) -> Export:
+    """The export of ``model``: the effective geometry (:func:`export_model`) or, with ``grid``,
+    the grid of command corrections (:func:`export_grid`)."""
+    document = export_grid(model) if grid else export_model(model)
+    return Export(document, grid, float(document["max_deviation_deg"]), CHECK_POSES)

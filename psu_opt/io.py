@@ -21,7 +21,7 @@ from typing import Any, Iterable, Iterator, Sequence
 import numpy as np
 import yaml
 
-from psu_opt.exceptions import InputError
+from psu_opt.exceptions import InputError, OptionError, option_names
 
 log = logging.getLogger(__name__)
 
@@ -498,17 +498,30 @@ def glob_escape(name: str) -> str:
     return re.sub(r"([*?\[])", r"[\1]", name)
 
 
-def _output_path(path: str | Path, what: str = "--out") -> Path:
+#: The options that io's messages name as ``{name}`` (:class:`~psu_opt.exceptions.OptionError`):
+#: the output, the permission to replace a directory, a report folder.
+OPTIONS = ("out", "force", "report")
+
+
+def _refusal(text: str) -> InputError:
+    """The refusal ``text``: an :class:`OptionError` where it names any of :data:`OPTIONS` as
+    ``{name}`` (the CLI writes them as its flags), else an :class:`InputError`."""
+    names = option_names(text, OPTIONS)
+    return OptionError(text, names) if names else InputError(text)
+
+
+def _output_path(path: str | Path, what: str = "{out}") -> Path:
     """``path`` checked as a file to write: a name, not a directory, a device or a FIFO, and
-    short enough for the file system together with the temporary name it is written under."""
+    short enough for the file system together with the temporary name it is written under.
+    ``what`` names the output in the messages (``{out}``: the option ``out``, see :func:`_refusal`)."""
     text = str(path)
     if not text.strip() or text.strip() in (".", "..") or text.endswith(("/", "\\")):
-        raise InputError(f"{what}: expected a file name, got {text!r}")
+        raise _refusal(f"{what}: expected a file name, got {text!r}")
     p = Path(path)
     _check_name_lengths(p, what)  # first: asking about a name too long is an OSError
     if p.exists() and not p.is_file():
         kind = "a directory" if p.is_dir() else "not a regular file (a device or a FIFO?)"
-        raise InputError(f"{p}: {kind}; give a file name to write")
+        raise _refusal(f"{p}: {kind}; give a file name to write")
     return p
 
 
@@ -525,19 +538,19 @@ def _check_name_lengths(p: Path, what: str) -> None:
     (with its temporary's additions), a folder still to be created, or the whole path."""
     full = Path(os.path.abspath(p))
     if len(os.fsencode(str(full))) + TEMP_NAME_EXTRA > PATH_MAX:
-        raise InputError(f"{what}: the path is {len(os.fsencode(str(full)))} bytes long; at most "
-                         f"{PATH_MAX - TEMP_NAME_EXTRA} can be written")
+        raise _refusal(f"{what}: the path is {len(os.fsencode(str(full)))} bytes long; at most "
+                       f"{PATH_MAX - TEMP_NAME_EXTRA} can be written")
     name = len(os.fsencode(full.name))
     if name + TEMP_NAME_EXTRA > NAME_MAX:
-        raise InputError(f"{what}: the name {_shown(full.name)} is {name} bytes long; at most "
-                         f"{NAME_MAX - TEMP_NAME_EXTRA} bytes can be written (the file system takes {NAME_MAX}, and "
-                         "psu-opt writes under a temporary name first)")
+        raise _refusal(f"{what}: the name {_shown(full.name)} is {name} bytes long; at most "
+                       f"{NAME_MAX - TEMP_NAME_EXTRA} bytes can be written (the file system takes {NAME_MAX}, and "
+                       "psu-opt writes under a temporary name first)")
     for part in full.parents:
         if os.path.lexists(part):
             break
         if len(os.fsencode(part.name)) > NAME_MAX:
-            raise InputError(f"{what}: the folder name {_shown(part.name)} is {len(os.fsencode(part.name))} bytes "
-                             f"long; the file system takes at most {NAME_MAX}")
+            raise _refusal(f"{what}: the folder name {_shown(part.name)} is {len(os.fsencode(part.name))} bytes "
+                           f"long; the file system takes at most {NAME_MAX}")
 
 
 def _shown(name: str) -> str:
@@ -567,9 +580,9 @@ def _writable_folder(p: Path, what: str) -> None:
     while not os.path.lexists(folder):
         folder = folder.parent
     if not folder.is_dir():
-        raise InputError(f"{p}: {folder} is not a directory, so {what} cannot be written there")
+        raise _refusal(f"{p}: {folder} is not a directory, so {what} cannot be written there")
     if not os.access(folder, os.W_OK | os.X_OK):
-        raise InputError(f"{p}: cannot write there ({folder} is not writable); give another {what}")
+        raise _refusal(f"{p}: cannot write there ({folder} is not writable); give another {what}")
 
 
 def check_outputs(inputs: dict[str, str | Path | None], files: dict[str, str | Path | None] | None = None,
@@ -595,18 +608,18 @@ def check_outputs(inputs: dict[str, str | Path | None], files: dict[str, str | P
     for what, p in {**outs, **dirs}.items():
         for role, q in given.items():
             if same_file(p, q):
-                raise InputError(f"{p}: {what} is the same file as the {role} input ({q}); writing it would "
-                                 f"replace the input, so nothing was written; give another {what}")
+                raise _refusal(f"{p}: {what} is the same file as the {role} input ({q}); writing it would "
+                               f"replace the input, so nothing was written; give another {what}")
         for other, q in seen.items():
             if same_file(p, q):
-                raise InputError(f"{p}: {what} and {other} name the same path; give another {what}")
+                raise _refusal(f"{p}: {what} and {other} name the same path; give another {what}")
         seen[what] = p
     for what, d in dirs.items():
         for role, q in {**{f"the {r} input": v for r, v in given.items()},
                         **{f"the {w} output": v for w, v in outs.items()}}.items():
             if _inside_resolved(q, d):
-                raise InputError(f"{d}: {what} holds {role} ({q}), which replacing the directory would delete; "
-                                 f"give another {what}")
+                raise _refusal(f"{d}: {what} holds {role} ({q}), which replacing the directory would delete; "
+                               f"give another {what}")
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:
@@ -625,7 +638,7 @@ def write_text_atomic(path: str | Path, text: str) -> None:
         fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=FILE_TEMP_SUFFIX, dir=parent)
         os.chmod(tmp, 0o666 & ~_umask())  # as an ordinary file would be, not mkstemp's 0600
     except OSError as exc:
-        raise InputError(f"{p}: cannot write file ({exc.strerror})") from None
+        raise _refusal(f"{p}: cannot write file ({exc.strerror})") from None
     try:
         with os.fdopen(fd, "w") as fh:
             fh.write(text)
@@ -681,8 +694,8 @@ def _remove_stale(target: Path) -> None:
 
 
 @contextlib.contextmanager
-def atomic_directory(path: str | Path, force: bool = False, force_hint: str = "give --force to replace it, "
-                     "or another --out", inputs: Iterable[str | Path] = ()) -> Iterator[Path]:
+def atomic_directory(path: str | Path, force: bool = False, force_hint: str = "give {force} to replace it, "
+                     "or another {out}", inputs: Iterable[str | Path] = ()) -> Iterator[Path]:
     """Yield a temporary directory that replaces ``path`` only if the block succeeds.
 
     - ``path`` is checked first (:func:`check_output_directory`): a non-empty directory that
@@ -706,7 +719,7 @@ def atomic_directory(path: str | Path, force: bool = False, force_hint: str = "g
             os.chmod(tmp, 0o777 & ~_umask())  # as an ordinary directory would be, not mkdtemp's 0700
             (tmp / OUTPUT_MARKER).write_text("written by psu-opt; psu-opt may replace this directory\n")
         except OSError as exc:
-            raise InputError(f"{target}: cannot write there ({exc.strerror})") from None
+            raise _refusal(f"{target}: cannot write there ({exc.strerror})") from None
         try:
             yield tmp
         except BaseException:
@@ -747,8 +760,8 @@ def _path_within(child: Path, folder: Path) -> bool:
     return child == folder or folder in child.parents
 
 
-def check_output_directory(path: str | Path, force: bool = False, force_hint: str = "give --force to replace it, "
-                           "or another --out", inputs: Iterable[str | Path] = (), what: str = "--out") -> Path:
+def check_output_directory(path: str | Path, force: bool = False, force_hint: str = "give {force} to replace it, "
+                           "or another {out}", inputs: Iterable[str | Path] = (), what: str = "{out}") -> Path:
     """``path`` checked as an output directory to replace whole, before any work; the Path.
 
     Refused, each in one line: an empty name, ``.`` or ``..``; a name (or a folder on the way)
@@ -761,43 +774,43 @@ def check_output_directory(path: str | Path, force: bool = False, force_hint: st
     """
     text = str(path)
     if not text.strip() or text.strip() in (".", ".."):
-        raise InputError(f"{what}: expected a directory name other than {text!r}")
+        raise _refusal(f"{what}: expected a directory name other than {text!r}")
     target = Path(path)
     if target.name in ("", ".", ".."):
-        raise InputError(f"{what}: expected a directory name, got {text!r} (it ends in {target.name or '/'!r})")
+        raise _refusal(f"{what}: expected a directory name, got {text!r} (it ends in {target.name or '/'!r})")
     anchor = _existing_ancestor(target)
     limit = _name_max(anchor if anchor.is_dir() else anchor.parent)
     for part in Path(os.path.abspath(target)).parts:
         size = len(os.fsencode(part))
         if size > limit:
-            raise InputError(f"{target}: the name {part[:40]!r}... is {size} bytes long; the system takes at most {limit}")
+            raise _refusal(f"{target}: the name {part[:40]!r}... is {size} bytes long; the system takes at most {limit}")
     if len(os.fsencode(target.name)) > limit - _NAME_DECORATION:
-        raise InputError(f"{target}: the name is {len(os.fsencode(target.name))} bytes long; psu-opt needs it at "
-                         f"most {limit - _NAME_DECORATION} bytes, to keep its temporary folders beside it")
+        raise _refusal(f"{target}: the name is {len(os.fsencode(target.name))} bytes long; psu-opt needs it at "
+                       f"most {limit - _NAME_DECORATION} bytes, to keep its temporary folders beside it")
     if target.is_symlink():
-        raise InputError(f"{target}: is a symbolic link; give the directory it points to, or another {what}")
+        raise _refusal(f"{target}: is a symbolic link; give the directory it points to, or another {what}")
     if os.path.lexists(target) and not target.is_dir():
-        raise InputError(f"{target}: exists and is not a directory; give another {what}")
+        raise _refusal(f"{target}: exists and is not a directory; give another {what}")
     absolute = Path(os.path.abspath(target))
     # The folder psu-opt writes in: DIR's own, or the nearest one that exists on the way to it.
     where = absolute.parent if anchor == absolute else anchor
     if not where.is_dir():
-        raise InputError(f"{where}: is not a folder, where {target} needs one; give another {what}")
+        raise _refusal(f"{where}: is not a folder, where {target} needs one; give another {what}")
     if not os.access(where, os.W_OK | os.X_OK):
-        raise InputError(f"{where}: cannot write there (permission denied); give another {what}")
+        raise _refusal(f"{where}: cannot write there (permission denied); give another {what}")
     if target.is_dir():
         real = Path(os.path.realpath(target))
         for given in inputs:
             for form in (Path(os.path.abspath(given)), Path(os.path.realpath(given))):
                 if _path_within(form, absolute) or _path_within(form, real):
-                    raise InputError(f"{target}: holds {given}, which this run reads; psu-opt replaces the "
-                                     f"directory whole, so give another {what}")
+                    raise _refusal(f"{target}: holds {given}, which this run reads; psu-opt replaces the "
+                                   f"directory whole, so give another {what}")
         try:
             empty = not any(target.iterdir())
         except OSError as exc:
-            raise InputError(f"{target}: cannot read the directory ({exc.strerror}); give another {what}") from None
+            raise _refusal(f"{target}: cannot read the directory ({exc.strerror}); give another {what}") from None
         if not empty and not (target / OUTPUT_MARKER).exists() and not force:
-            raise InputError(f"{target}: a non-empty directory that psu-opt did not write; {force_hint}")
+            raise _refusal(f"{target}: a non-empty directory that psu-opt did not write; {force_hint}")
     return target
 
 
@@ -807,22 +820,22 @@ def check_private_folder(folder: Path, pattern: str = "*") -> None:
     psu-opt can read and write, and every entry matching ``pattern`` a regular file it can read
     and write. Each problem is one line."""
     if folder.is_symlink():
-        raise InputError(f"{folder}: is a symbolic link; psu-opt keeps its own files there, so it must be a "
-                         "folder of psu-opt's (remove the link, or give another --out)")
+        raise _refusal(f"{folder}: is a symbolic link; psu-opt keeps its own files there, so it must be a "
+                       "folder of psu-opt's (remove the link, or give another {out})")
     if not os.path.lexists(folder):
         return
     if not folder.is_dir():
-        raise InputError(f"{folder}: exists and is not a folder; psu-opt keeps its own files there (remove it, "
-                         "or give another --out)")
+        raise _refusal(f"{folder}: exists and is not a folder; psu-opt keeps its own files there (remove it, "
+                       "or give another {out})")
     if not os.access(folder, os.R_OK | os.W_OK | os.X_OK):
-        raise InputError(f"{folder}: cannot read and write there (permission denied); psu-opt keeps its own "
-                         "files there")
+        raise _refusal(f"{folder}: cannot read and write there (permission denied); psu-opt keeps its own "
+                       "files there")
     for entry in folder.glob(pattern):
         if entry.is_symlink() or not entry.is_file():
-            raise InputError(f"{entry}: is not a regular file; psu-opt keeps its own files there (remove it, "
-                             "or give another --out)")
+            raise _refusal(f"{entry}: is not a regular file; psu-opt keeps its own files there (remove it, "
+                           "or give another {out})")
         if not os.access(entry, os.R_OK | os.W_OK):
-            raise InputError(f"{entry}: cannot read and write it (permission denied)")
+            raise _refusal(f"{entry}: cannot read and write it (permission denied)")
 
 
 def _lock_holder(fd: int) -> int | None:
@@ -851,7 +864,7 @@ def directory_lock(target: Path) -> Iterator[None]:
             target.parent.mkdir(parents=True, exist_ok=True)
             fd = os.open(lock, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o666 & ~_umask())
         except OSError as exc:
-            raise InputError(f"{target}: cannot write beside it ({exc.strerror})") from None
+            raise _refusal(f"{target}: cannot write beside it ({exc.strerror})") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
@@ -859,8 +872,8 @@ def directory_lock(target: Path) -> Iterator[None]:
             os.close(fd)
             if holder != os.getpid():
                 who = f"pid {holder}" if holder is not None else "its pid not yet written"
-                raise InputError(f"{target}: is being written by another psu-opt run ({who}); wait for it to "
-                                 "finish, or give another --out") from None
+                raise _refusal(f"{target}: is being written by another psu-opt run ({who}); wait for it to "
+                               "finish, or give another {out}") from None
             fd = -1  # this process holds it further up
             break
         # A holder that finished removed the file between our open and our lock: take a fresh one.

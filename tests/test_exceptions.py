@@ -2,6 +2,7 @@
 carries its data, and only that is caught where code steers on a failure (planner retry, the
 planning study's N search and its table, the sweep's failed trials), so a bug is not swallowed."""
 
+import re
 from types import SimpleNamespace
 
 import numpy as np
@@ -51,9 +52,14 @@ def test_an_unreachable_target_through_compensate_carries_its_pose(cfg):
 def test_a_design_with_too_few_poses_is_singular_and_says_what_it_needs(cfg):
     from psu_opt.design import plan_poses
 
-    with pytest.raises(SingularDesign, match=r"--poses: 2 poses give \d+ readings for \d+ identifiable") as err:
+    from psu_opt.cli._common import user_message
+
+    with pytest.raises(SingularDesign, match=r"^poses: 2 poses give \d+ readings for \d+ identifiable") as err:
         plan_poses(cfg, 2, "D", np.random.default_rng(0), candidates=40, random_trials=1)
     assert err.value.needed > 6 and err.value.rank is None
+    # The library names its argument; the CLI's line names the flag.
+    assert err.value.options == ("poses",)
+    assert re.match(r"--poses: 2 poses give \d+ readings for \d+ identifiable", user_message(err.value))
 
 
 def test_the_cli_prints_a_numerical_failure_as_one_line_with_status_2(tmp_path, capsys):
@@ -141,3 +147,85 @@ def test_a_sweep_trial_records_numerical_failures_and_raises_bugs(monkeypatch, c
         monkeypatch.setattr(ln, "identify", failing(bug))
         with pytest.raises(type(bug), match="bug"):
             ln._method_record(cfg, None, "linear", {}, None, None)
+
+
+# ---- only the edge writes flag names -------------------------------------------------------------
+
+
+def test_an_option_error_names_the_option_by_its_library_name_and_the_cli_by_its_flag():
+    import pickle
+
+    from psu_opt.cli._common import flag, user_message
+    from psu_opt.exceptions import OptionError
+
+    exc = OptionError("{allow_outside_workspace}: no; {workers} and {scheduler}", ("allow_outside_workspace", "workers",
+                                                                                 "scheduler"))
+    assert isinstance(exc, InputError)
+    assert str(exc) == "allow_outside_workspace: no; workers and scheduler"
+    assert user_message(exc) == "--allow-outside-workspace: no; --workers and --scheduler"
+    assert flag("allow_outside_workspace") == "--allow-outside-workspace"
+    back = pickle.loads(pickle.dumps(exc))  # as from a worker process
+    assert type(back) is OptionError and user_message(back) == user_message(exc)
+    assert user_message(InputError("a: b")) == "a: b"
+    prefixed = SingularDesign("{poses}: too few", options=("poses",)).with_prefix("study.yaml: ")
+    assert str(prefixed) == "study.yaml: poses: too few" and user_message(prefixed) == "study.yaml: --poses: too few"
+
+
+def test_the_planner_and_the_engine_name_no_flag(cfg):
+    from psu_opt.cli._common import user_message
+    from psu_opt.design import plan_poses
+    from psu_opt.experiments.sweep import Engine, scheduler_address
+
+    with pytest.raises(InputError) as err:
+        plan_poses(cfg, 10, "X", np.random.default_rng(0), candidates=40)
+    assert str(err.value).startswith("criterion: expected one of D, A, E, K, got 'X'")
+    assert user_message(err.value).startswith("--criterion: expected one of D, A, E, K")
+    with pytest.raises(InputError) as err:
+        plan_poses(cfg, 10, "D", np.random.default_rng(0), candidates=5)
+    assert user_message(err.value) == "--candidates: 5 candidates cannot give 10 distinct poses"
+    with pytest.raises(InputError) as err:
+        Engine(workers=0)
+    assert "--" not in str(err.value) and user_message(err.value) == "--workers: expected a positive integer, got 0"
+    with pytest.raises(InputError) as err:
+        Engine(workers=2, scheduler="tcp://h:1")
+    assert user_message(err.value) == "--workers and --scheduler: give one of them"
+    with pytest.raises(InputError) as err:
+        scheduler_address("ucx://h:1")
+    assert str(err.value).startswith("scheduler: ") and user_message(err.value).startswith("--scheduler: 'ucx://h:1'")
+
+
+def test_the_workspace_guard_names_its_argument_and_the_cli_its_flag(tmp_path, capsys):
+    from psu_opt.compensation import commands
+
+    model = ManipulatorModel.nominal(load_config(PAPER_CONFIG))
+    with pytest.raises(InputError, match=r"is outside the configured workspace .*; allow_outside_workspace lifts this"):
+        commands(model, np.radians([[30.0, 21.0, 0.0]]), ["target 1"])
+    t = tmp_path / "t.csv"
+    t.write_text("psi_deg,theta_deg,phi_deg\n30,21,0\n")
+    assert main(["compensate", str(PAPER_CONFIG), str(t), "--out", str(tmp_path / "o.csv")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.rstrip().endswith("deg); --allow-outside-workspace lifts this"), err
+
+
+def test_an_output_directory_refusal_names_the_options_only_at_the_edge(tmp_path):
+    from psu_opt.cli._common import user_message
+    from psu_opt.io import check_output_directory
+
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "mine.txt").write_text("x")
+    with pytest.raises(InputError) as err:
+        check_output_directory(tmp_path / "d")
+    assert str(err.value).endswith("psu-opt did not write; give force to replace it, or another out")
+    assert user_message(err.value).endswith("psu-opt did not write; give --force to replace it, or another --out")
+    with pytest.raises(InputError) as err:
+        check_output_directory(tmp_path / "d", force_hint="give another {report} directory")
+    assert user_message(err.value).endswith("; give another --report directory")
+
+
+def test_the_export_record_carries_its_sample_size():
+    from psu_opt.export import CHECK_POSES, build_export
+
+    export = build_export(ManipulatorModel.nominal(load_config(PAPER_CONFIG)))
+    assert export.sample_poses == CHECK_POSES and f"over {CHECK_POSES} seeded" in export.document["max_deviation_sample"]
+    assert export.schema == "psu_opt.export/1" and export.max_deviation_deg == export.document["max_deviation_deg"]
+    assert export.text("json").startswith("{")

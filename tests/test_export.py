@@ -74,7 +74,9 @@ def test_reexporting_a_reloaded_model_is_byte_identical(calibrated, tmp_path, ca
     doc = json.loads(a.read_text())
     assert doc["schema"] == "psu_opt.export/1" and len(doc["limbs"]) == 3
     assert main(["export", str(PAPER_CONFIG), "--out", str(tmp_path / "n.yaml"), "--format", "yaml"]) == 0
-    assert "largest deviation from the full model" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "largest deviation from the full model" in out
+    assert "(sampled over 4000 workspace poses)" in out  # the count the export's record carries
 
 
 def test_the_grid_of_corrections_stays_within_its_stated_deviation(cfg, calibrated, tmp_path, capsys):

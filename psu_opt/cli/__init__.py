@@ -30,7 +30,8 @@ try:
     from psu_opt.cli import (calibrate, compensate, errors, example, export, plan, predict,  # noqa: E402
                              register, run, simulate, validate)
     from psu_opt.cli._common import (ANGLE_COLUMNS, JOINT_COLUMNS, _KeepPaths, _Parser,  # noqa: E402
-                                     _sigint_recorded, _WithoutCasadiInterrupt, contract_path)
+                                     _sigint_recorded, _WithoutCasadiInterrupt, contract_path,
+                                     user_message)
     from psu_opt.cli.example import EXAMPLE_FILES  # noqa: E402
     from psu_opt.cli.plan import PLAN_MEMORY_SHARE, plan_sidecar_path  # noqa: E402
     from psu_opt.cli.validate import validation_lines  # noqa: E402
@@ -110,7 +111,7 @@ def _main(argv: list[str] | None, interrupted: list[int]) -> int:
     except (InputError, NumericalFailure, FitRefused) as exc:
         if interrupted:  # a solve cut short by Ctrl-C, reported as a failure
             return INTERRUPTED_STATUS
-        print(f"psu-opt: error: {exc}", file=sys.stderr)
+        print(f"psu-opt: error: {user_message(exc)}", file=sys.stderr)
         return exc.exit_status if isinstance(exc, FitRefused) else 2
     except BrokenPipeError:
         # The reader went away (`psu-opt errors | head`): stop quietly, as other tools do.

@@ -16,6 +16,18 @@ ANGLE_COLUMNS = ("psi_deg", "theta_deg", "phi_deg")
 JOINT_COLUMNS = ("d1_mm", "d2_mm", "d3_mm")
 
 
+def flag(option: str) -> str:
+    """The flag of a library option name: ``allow_outside_workspace`` -> ``--allow-outside-workspace``."""
+    return "--" + option.replace("_", "-")
+
+
+def user_message(exc: BaseException) -> str:
+    """The line a user reads for a library exception: the options it names written as flags."""
+    from psu_opt.exceptions import NamesOptions
+
+    return exc.spelled(flag) if isinstance(exc, NamesOptions) else str(exc)
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, as for every other user mistake
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")

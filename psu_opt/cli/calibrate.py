@@ -30,7 +30,7 @@ def _cmd_calibrate(args) -> None:
         from psu_opt.experiments.calibration_report import write_calibration_report
 
         _unless_interrupted(args)
-        write_calibration_report(args.report, result, meas, args)
+        write_calibration_report(args.report, result, meas, config_file=args.config, data_file=args.data)
         print(_wrote_report(args.report))
     if args.strict and verdict.warnings:
         raise FitRefused(f"{args.data}: {len(verdict.warnings)} warning(s) under --strict (listed above); "

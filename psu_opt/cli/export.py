@@ -9,7 +9,7 @@ from psu_opt.exceptions import InputError
 
 
 def _cmd_export(args) -> None:
-    from psu_opt.export import export_grid, export_model, export_text
+    from psu_opt.export import build_export
     from psu_opt.io import check_outputs, write_text_atomic
     from psu_opt.model import load_model
 
@@ -17,19 +17,19 @@ def _cmd_export(args) -> None:
     if not (args.max_deviation_deg > 0 and np.isfinite(args.max_deviation_deg)):
         raise InputError(f"--max-deviation-deg: expected a positive number, got {args.max_deviation_deg}")
     model = load_model(args.model)
-    export = export_grid(model) if args.format == "grid" else export_model(model)
+    export = build_export(model, grid=args.format == "grid")
     _unless_interrupted(args)
-    write_text_atomic(args.out, export_text(export, "yaml" if args.format == "yaml" else "json"))
-    dev = export["max_deviation_deg"]
+    write_text_atomic(args.out, export.text("yaml" if args.format == "yaml" else "json"))
+    dev = export.max_deviation_deg
     what = "grid of command corrections" if args.format == "grid" else "effective geometry"
     print(f"{what} of {model.describe()}: largest deviation from the full model {dev:.3g} deg "
-          f"(sampled over {export['max_deviation_sample'].split(' seeded')[0].split('over ')[1]} workspace poses)")
+          f"(sampled over {export.sample_poses} workspace poses)")
     if dev > args.max_deviation_deg:
         print(f"WARNING: that exceeds --max-deviation-deg {args.max_deviation_deg:g}"
               + (": the grid is too coarse for it; use compensate's commands where that matters" if args.format == "grid"
                  else ": the form of Eq. (3) cannot represent some identified errors (offset joint axes); "
                       "--format grid carries them, or use compensate's commands"))
-    print(f"wrote {args.out} ({export['schema']}, {args.format})")
+    print(f"wrote {args.out} ({export.schema}, {args.format})")
 
 
 

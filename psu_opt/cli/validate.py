@@ -25,7 +25,9 @@ def _cmd_validate(args) -> None:
         from psu_opt.experiments.validation_report import write_validation_report
 
         _unless_interrupted(args)
-        write_validation_report(args.report, val, model, args)
+        write_validation_report(args.report, val, model, model_file=args.model, data_file=args.data,
+                                registration_from=args.registration,
+                                estimate_registration=args.estimate_registration)
         print(_wrote_report(args.report))
     if args.strict and val.warnings:
         raise FitRefused(f"{args.data}: {len(val.warnings)} warning(s) under --strict (listed above)", 4)

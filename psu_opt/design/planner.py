@@ -30,7 +30,7 @@ from psu_opt.design.criteria import MEANING, augmentation_efficiency, blocks_of,
 from psu_opt.design.fast import d_optimal, variances
 from psu_opt.design.limits import spacing_conflicts, visible_targets, within_limits
 from psu_opt.design.rounding import round_design
-from psu_opt.exceptions import InputError, SingularDesign, UnreachablePose
+from psu_opt.exceptions import InputError, OptionError, SingularDesign, UnreachablePose
 from psu_opt.identification import CalibrationProblem, analyse
 from psu_opt.kinematics import nominal_model
 from psu_opt.kinematics.workspace import uniform_workspace_angles
@@ -291,9 +291,9 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
     ``progress(step)``, when given, is called as each of PLAN_STEPS is done."""
     done = progress or (lambda step: None)
     if criterion not in CRITERIA:
-        raise InputError(f"--criterion: expected one of {', '.join(CRITERIA)}, got {criterion!r}")
+        raise OptionError(f"{{criterion}}: expected one of {', '.join(CRITERIA)}, got {criterion!r}", ("criterion",))
     if candidates < n:
-        raise InputError(f"--candidates: {candidates} candidates cannot give {n} distinct poses")
+        raise OptionError(f"{{candidates}}: {candidates} candidates cannot give {n} distinct poses", ("candidates",))
     new = workspace_candidates(config, candidates, rng)
     f_ang, f_d = (np.zeros((0, 3)), np.zeros((0, 3))) if fixed is None else fixed
     kin = nominal_model(config.geometry, config.workspace)
@@ -309,8 +309,9 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
     fixed_idx, free = np.arange(nf), np.arange(nf, len(ang))
     m = raw.shape[1]
     if (n + nf) * m <= len(base):
-        raise SingularDesign(f"--poses: {n + nf} poses give {(n + nf) * m} readings for {len(base)} identifiable "
-                             f"parameters; plan at least {len(base) // m + 1 - nf} poses", needed=len(base))
+        raise SingularDesign(f"{{poses}}: {n + nf} poses give {(n + nf) * m} readings for {len(base)} identifiable "
+                             f"parameters; plan at least {len(base) // m + 1 - nf} poses", needed=len(base),
+                             options=("poses",))
     rows = criterion_rows(raw, criterion)
     done(PLAN_STEPS[0])
     design = approximate_design(rows[free], criterion)
@@ -324,9 +325,9 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
     pick = lambda sel: np.isin(np.arange(K), np.concatenate([fixed_idx, sel])) / (len(sel) + nf)  # noqa: E731
     M = information(rows, pick(chosen))
     if not np.isfinite(criterion_value(M, criterion)):
-        raise SingularDesign(f"--poses: no {n} of the candidate poses determine the {len(base)} identifiable "
+        raise SingularDesign(f"{{poses}}: no {n} of the candidate poses determine the {len(base)} identifiable "
                              f"parameters (singular information matrix); plan more poses",
-                             rank=int(np.linalg.matrix_rank(M)), needed=len(base))
+                             rank=int(np.linalg.matrix_rank(M)), needed=len(base), options=("poses",))
     rand = [rng.choice(free, n, replace=False) for _ in range(random_trials)]
 
     def cond(sel):  # of the tolerance-scaled H of the chosen poses (and the kept ones)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from psu_opt.design.criteria import criterion_value, information
-from psu_opt.exceptions import InputError
+from psu_opt.exceptions import OptionError
 
 #: Exchange passes of the rounding step.
 EXCHANGE_PASSES = 3
@@ -80,8 +80,8 @@ def _start(order, n, fixed, conflicts) -> list:
         chosen.append(int(k))
         if len(chosen) == n:
             return chosen
-    raise InputError(f"--poses: only {len(chosen)} candidate poses keep limits.min_spacing_deg from each other "
-                     f"and from the kept poses; plan fewer poses, more candidates, or a smaller spacing")
+    raise OptionError(f"{{poses}}: only {len(chosen)} candidate poses keep limits.min_spacing_deg from each other "
+                      f"and from the kept poses; plan fewer poses, more candidates, or a smaller spacing", ("poses",))
 
 
 def round_design(rows: np.ndarray, weights: np.ndarray, n: int, criterion: str, shortlist: int | None = None,

@@ -1,4 +1,4 @@
-"""The report of ``psu-opt calibrate --report DIR`` for the user's own data.
+"""The report of ``psu-opt calibrate`` (its report folder) for the user's own data.
 
 Every number in report.md is formatted from the value that goes to results.json next to it.
 """
@@ -21,8 +21,10 @@ from psu_opt.measurement import OrientationMeasurements
 from psu_opt.validation import validate
 
 
-def write_calibration_report(out_dir: str | Path, result, meas, args) -> Path:
-    """report.md, residuals_qq.png, poses.png and results.json for a calibration."""
+def write_calibration_report(out_dir: str | Path, result, meas, *, config_file: str | Path,
+                             data_file: str | Path) -> Path:
+    """report.md, residuals_qq.png, poses.png and results.json for a calibration from ``config_file``
+    and ``data_file`` (for the provenance)."""
     val = validate(result.model, meas)
     report = Report(title=f"Calibration from {meas.source}")
     report.text(_summary_text(result, meas))
@@ -40,12 +42,12 @@ def write_calibration_report(out_dir: str | Path, result, meas, args) -> Path:
                   lambda p: plots.workspace_poses(p, {"measured": angles}, fig8_view(result.config.workspace.theta_deg[1])))
     report.text(_identifiability_appendix(result))
     report.results.update(_results(result, val, angles))
-    provenance = {"command": "calibrate", "config_file": str(args.config), "data_file": str(args.data),
+    provenance = {"command": "calibrate", "config_file": str(config_file), "data_file": str(data_file),
                   "method": result.method, "version": __version__,
-                  "summary": f"`psu-opt calibrate {args.config} {args.data}`, psu_opt {__version__}; the "
+                  "summary": f"`psu-opt calibrate {config_file} {data_file}`, psu_opt {__version__}; the "
                              "configuration is in `config.yaml`, every figure below also in `results.json`."}
     return report.write(out_dir, provenance, dump_yaml(config_to_dict(result.config)),
-                        force_hint="give another --report directory")
+                        force_hint="give another {report} directory")
 
 
 def _summary_text(result, meas) -> str:

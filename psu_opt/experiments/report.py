@@ -119,9 +119,10 @@ class Report:
         self.figures += [(renames[f], c, d) for f, c, d in other.figures]
 
     def write(self, out_dir: str | Path, provenance: dict[str, Any], config_text: str, force: bool = False,
-              force_hint: str = "give --force to replace it, or another --out") -> Path:
+              force_hint: str = "give {force} to replace it, or another {out}") -> Path:
         """Write report.md, report.html, the figures, results.json and the configuration into
-        ``out_dir``, whole or not at all; a non-empty directory psu-opt did not write is refused unless ``force``."""
+        ``out_dir``, whole or not at all; a non-empty directory psu-opt did not write is refused unless ``force``,
+        with ``force_hint`` (``{force}``, ``{out}``, ``{report}`` name options: :data:`psu_opt.io.OPTIONS`)."""
         out = Path(out_dir)
         with atomic_directory(out, force, force_hint) as tmp:
             for filename, _, draw in self.figures:

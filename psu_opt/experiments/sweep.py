@@ -36,7 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
-from psu_opt.exceptions import InputError
+from psu_opt.exceptions import InputError, OptionError
 
 log = logging.getLogger(__name__)
 
@@ -68,9 +68,9 @@ class Engine:
 
     def __post_init__(self):
         if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 1:
-            raise InputError(f"--workers: expected a positive integer, got {self.workers!r}")
+            raise OptionError(f"{{workers}}: expected a positive integer, got {self.workers!r}", ("workers",))
         if self.scheduler is not None and self.workers != 1:
-            raise InputError("--workers and --scheduler: give one of them")
+            raise OptionError("{workers} and {scheduler}: give one of them", ("workers", "scheduler"))
         if isinstance(self.scheduler, str) or (self.scheduler is not None and not hasattr(self.scheduler, "submit")):
             scheduler_address(self.scheduler)  # a bad address is refused before any work
 
@@ -232,19 +232,24 @@ _MAX_HANDSHAKE_BYTES = 1 << 20
 _HOST_PORT = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):([0-9]{1,5})/?$")
 
 
+def _scheduler_error(text: str) -> OptionError:
+    """A refused ``scheduler`` (an address): ``text`` says why."""
+    return OptionError("{scheduler}: " + text, ("scheduler",))
+
+
 def scheduler_address(text: str) -> tuple[str, str, int]:
-    """(tcp:// address, host, port) of a ``--scheduler`` value; anything else is one line."""
+    """(tcp:// address, host, port) of a ``scheduler`` value; anything else is one line."""
     if not isinstance(text, str) or not text.strip():
-        raise InputError(f"--scheduler: expected an address tcp://host:port, got {text!r}")
+        raise _scheduler_error(f"expected an address tcp://host:port, got {text!r}")
     scheme, sep, rest = text.strip().partition("://")
     if not sep:
         scheme, rest = "tcp", text.strip()
     if scheme.lower() != "tcp":
-        raise InputError(f"--scheduler: {text[:80]!r}: psu-opt run reaches a Dask scheduler over tcp:// only "
-                         f"(tcp://host:port or host:port), not {scheme[:20]}://")
+        raise _scheduler_error(f"{text[:80]!r}: psu-opt run reaches a Dask scheduler over tcp:// only "
+                               f"(tcp://host:port or host:port), not {scheme[:20]}://")
     m = _HOST_PORT.match(rest)
     if not m or not 1 <= int(m.group(2)) <= 65535:
-        raise InputError(f"--scheduler: {text[:80]!r}: expected tcp://host:port with a port from 1 to 65535")
+        raise _scheduler_error(f"{text[:80]!r}: expected tcp://host:port with a port from 1 to 65535")
     host = m.group(1).strip("[]")
     return f"tcp://{m.group(1)}:{int(m.group(2))}", host, int(m.group(2))
 
@@ -258,8 +263,8 @@ def _recv(sock: socket.socket, n: int, deadline: float, address: str) -> bytes:
         sock.settimeout(left)
         chunk = sock.recv(min(n - len(buf), 65536))
         if not chunk:
-            raise InputError(f"--scheduler: {address} closed the connection without a Dask handshake; "
-                             "is it a Dask scheduler?")
+            raise _scheduler_error(f"{address} closed the connection without a Dask handshake; "
+                                   "is it a Dask scheduler?")
         buf += chunk
     return buf
 
@@ -274,25 +279,25 @@ def probe_scheduler(address: str, timeout: float | None = None) -> None:
     timeout = SCHEDULER_TIMEOUT_S if timeout is None else timeout
     address, host, port = scheduler_address(address)
     deadline = time.monotonic() + timeout
-    not_dask = f"--scheduler: {address} answers, but not as a Dask scheduler does"
+    not_dask = f"{address} answers, but not as a Dask scheduler does"
     try:
         with socket.create_connection((host, port), timeout=timeout) as sock:
             (total,) = struct.unpack("=Q", _recv(sock, 8, deadline, address))
             if not 16 <= total <= _MAX_HANDSHAKE_BYTES:
-                raise InputError(f"{not_dask} (a first message of {total} bytes)")
+                raise _scheduler_error(f"{not_dask} (a first message of {total} bytes)")
             body = _recv(sock, total, deadline, address)
     except socket.timeout:
-        raise InputError(f"--scheduler: {address} accepts connections but sent no Dask handshake within "
-                         f"{timeout:g} s; is it a Dask scheduler?") from None
+        raise _scheduler_error(f"{address} accepts connections but sent no Dask handshake within "
+                               f"{timeout:g} s; is it a Dask scheduler?") from None
     except OSError as exc:
-        raise InputError(f"--scheduler: cannot reach the Dask scheduler at {address} "
-                         f"({exc.strerror or exc.__class__.__name__})") from None
+        raise _scheduler_error(f"cannot reach the Dask scheduler at {address} "
+                               f"({exc.strerror or exc.__class__.__name__})") from None
     (n_frames,) = struct.unpack_from("=Q", body)
     if not 1 <= n_frames <= 64 or 8 * (1 + n_frames) > total:
-        raise InputError(f"{not_dask} ({n_frames} frames in its first message)")
+        raise _scheduler_error(f"{not_dask} ({n_frames} frames in its first message)")
     lengths = struct.unpack_from(f"={n_frames}Q", body, 8)
     if 8 * (1 + n_frames) + sum(lengths) != total:
-        raise InputError(f"{not_dask} (frame lengths that do not add up)")
+        raise _scheduler_error(f"{not_dask} (frame lengths that do not add up)")
     try:
         from distributed.protocol import loads
 
@@ -302,9 +307,9 @@ def probe_scheduler(address: str, timeout: float | None = None) -> None:
             at += length
         message = loads(frames, deserialize=False)
     except Exception:  # noqa: BLE001 - whatever the decoder makes of garbage
-        raise InputError(f"{not_dask} (a first message that does not decode)") from None
+        raise _scheduler_error(f"{not_dask} (a first message that does not decode)") from None
     if not isinstance(message, dict) or "python" not in message:
-        raise InputError(f"{not_dask} (its first message is not a handshake)")
+        raise _scheduler_error(f"{not_dask} (its first message is not a handshake)")
 
 
 def connect_scheduler(address: str, timeout: float | None = None):
@@ -313,7 +318,7 @@ def connect_scheduler(address: str, timeout: float | None = None):
     try:
         from distributed import Client
     except ImportError:
-        raise InputError("--scheduler: Dask distributed is not installed (pip install 'psu_opt[dask]')") from None
+        raise _scheduler_error("Dask distributed is not installed (pip install 'psu_opt[dask]')") from None
     timeout = SCHEDULER_TIMEOUT_S if timeout is None else timeout
     address = scheduler_address(address)[0]
     probe_scheduler(address, timeout)
@@ -329,12 +334,12 @@ def connect_scheduler(address: str, timeout: float | None = None):
     worker.start()
     worker.join(timeout + _GUARD_MARGIN_S)
     if worker.is_alive():
-        raise InputError(f"--scheduler: the Dask scheduler at {address} answered its handshake but did not "
-                         f"finish connecting within {timeout + _GUARD_MARGIN_S:g} s")
+        raise _scheduler_error(f"the Dask scheduler at {address} answered its handshake but did not "
+                               f"finish connecting within {timeout + _GUARD_MARGIN_S:g} s")
     if "error" in box:
         exc = box["error"]
-        raise InputError(f"--scheduler: cannot reach the Dask scheduler at {address} "
-                         f"({' '.join(str(exc).split())[:160] or exc.__class__.__name__})")
+        raise _scheduler_error(f"cannot reach the Dask scheduler at {address} "
+                               f"({' '.join(str(exc).split())[:160] or exc.__class__.__name__})")
     return box["client"]
 
 

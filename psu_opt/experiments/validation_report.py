@@ -1,4 +1,4 @@
-"""The report of ``psu-opt validate --report DIR``: a model against new measurements.
+"""The report of ``psu-opt validate`` (its report folder): a model against new measurements.
 
 Every figure in the text is formatted from the same numbers that go to ``results.json``.
 """
@@ -22,8 +22,13 @@ def _row(name: str, e, seen) -> list:
     return [name, *e.table7(seen)[0].tolist(), e.geodesic_max_deg, e.geodesic_rms_deg]
 
 
-def write_validation_report(out_dir: str | Path, val, model, args) -> Path:
-    """report.md, errors.png and results.json for a :class:`~psu_opt.validation.Validation`."""
+def write_validation_report(out_dir: str | Path, val, model, *, model_file: str | Path, data_file: str | Path,
+                            registration_from: str | Path | None = None,
+                            estimate_registration: str | None = None) -> Path:
+    """report.md, errors.png and results.json for a :class:`~psu_opt.validation.Validation` of
+    ``model`` (read from ``model_file``) against ``data_file``; ``registration_from``: the config
+    whose tracker registration was given, ``estimate_registration``: what was estimated, if anything
+    (for the provenance)."""
     report = Report(title=f"Validation of {model.describe()}")
     seen = val.psi_seen
     report.text(f"## Data\n\n`{val.source}`: {len(val.pose_ids)} poses of {readings_of(val.kind)}; tracker registration: "
@@ -59,10 +64,10 @@ def write_validation_report(out_dir: str | Path, val, model, args) -> Path:
         "rejected": [{"where": w, "sigma": s} for w, s in val.rejected], "warnings": val.warnings,
         "measured_deg": val.measured_deg, "predicted_deg": val.predicted_deg,
     })
-    provenance = {"command": "validate", "model": str(args.model), "data_file": str(args.data),
-                  "registration_from": args.registration, "estimate_registration": args.estimate_registration,
-                  "version": __version__,
-                  "summary": f"`psu-opt validate {args.model} {args.data}`, psu_opt {__version__}; the model's "
+    provenance = {"command": "validate", "model": str(model_file), "data_file": str(data_file),
+                  "registration_from": None if registration_from is None else str(registration_from),
+                  "estimate_registration": estimate_registration, "version": __version__,
+                  "summary": f"`psu-opt validate {model_file} {data_file}`, psu_opt {__version__}; the model's "
                              "configuration is in `config.yaml`, the figures below also in `results.json`."}
     return report.write(out_dir, provenance, dump_yaml(config_to_dict(model.config)),
-                        force_hint="give another --report directory")
+                        force_hint="give another {report} directory")
