@@ -590,9 +590,9 @@ def check_outputs(inputs: dict[str, str | Path | None], files: dict[str, str | P
     """Refuse, before any work and writing nothing, outputs that could not be written whole or would
     destroy an input.
 
-    ``inputs``, ``files`` and ``directories`` map what the user gave (``CONFIG``, ``--out``,
-    ``--report``) to the path (None: not given). A file output must be a writable file name; a
-    directory output is replaced whole (:func:`atomic_directory`). No output may be the same file
+    ``inputs``, ``files`` and ``directories`` map what the user gave (the caller's names for them:
+    ``CONFIG``, an option's flag) to the path (None: not given). A file output must be a writable
+    file name; a directory output is replaced whole (:func:`atomic_directory`). No output may be the same file
     as an input (through a symbolic or hard link as well) or as another output, and no directory
     output may equal or hold an input or a file output.
     """

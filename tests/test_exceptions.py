@@ -226,6 +226,7 @@ def test_the_export_record_carries_its_sample_size():
     from psu_opt.export import CHECK_POSES, build_export
 
     export = build_export(ManipulatorModel.nominal(load_config(PAPER_CONFIG)))
-    assert export.sample_poses == CHECK_POSES and f"over {CHECK_POSES} seeded" in export.document["max_deviation_sample"]
+    assert export.sample_poses == CHECK_POSES
+    assert f"over {CHECK_POSES} seeded" in export.document["max_deviation_sample"]
     assert export.schema == "psu_opt.export/1" and export.max_deviation_deg == export.document["max_deviation_deg"]
     assert export.text("json").startswith("{")

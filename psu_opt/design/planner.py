@@ -189,7 +189,7 @@ class Plan:
     efficiency: float
     candidates: int
     random_efficiency: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    #: Poses kept from an earlier campaign (``--fixed``), listed first in the output.
+    #: Poses kept from an earlier campaign (``fixed``), listed first in the output.
     fixed_angles_rad: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     fixed_d_mm: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     #: (N, T) which targets the tracker sees at each planned pose.

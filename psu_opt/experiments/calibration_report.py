@@ -38,8 +38,9 @@ def write_calibration_report(out_dir: str | Path, result, meas, *, config_file: 
             [[f.where, f.sigma, f.size] for f in result.rejected], fmt="{:.4g}"))
     angles = (meas.angles_deg if isinstance(meas, OrientationMeasurements)
               else predict_angles_deg(result.model, meas.d_mm))
+    view = fig8_view(result.config.workspace.theta_deg[1])
     report.figure("poses.png", "The measured poses over the workspace (Fig. 8 form)",
-                  lambda p: plots.workspace_poses(p, {"measured": angles}, fig8_view(result.config.workspace.theta_deg[1])))
+                  lambda p: plots.workspace_poses(p, {"measured": angles}, view))
     report.text(_identifiability_appendix(result))
     report.results.update(_results(result, val, angles))
     provenance = {"command": "calibrate", "config_file": str(config_file), "data_file": str(data_file),
