@@ -148,3 +148,54 @@ def test_a_consumer_sits_above_what_it_uses(consumer, below):
     graph = import_graph(PACKAGE)
     assert reaches(graph, consumer, below)
     assert not reaches(graph, below, consumer)
+
+
+def mechanism_packages() -> list[str]:
+    """The mechanism packages: psu_opt.mechanisms.<name>, one directory each."""
+    root = PACKAGE / "mechanisms"
+    return sorted(f"psu_opt.mechanisms.{d.name}" for d in root.iterdir() if (d / "__init__.py").exists())
+
+
+def test_only_the_registry_reaches_into_a_mechanism_package():
+    """The seam: a mechanism's package is imported by itself and by the registry, by no one else;
+    the rest of psu_opt reaches a machine through psu_opt.mechanisms and its interface."""
+    graph = import_graph(PACKAGE)
+    packages = mechanism_packages()
+    assert "psu_opt.mechanisms.psu_s" in packages
+    for mech in packages:
+        outside = sorted(m for m, targets in graph.items()
+                         if m != "psu_opt.mechanisms" and not (m == mech or m.startswith(mech + "."))
+                         and any(t == mech or t.startswith(mech + ".") for t in targets))
+        assert outside == [], f"{mech} is imported from outside its package: {outside}"
+
+
+def test_a_mechanism_package_imports_nothing_above_the_registry():
+    """A mechanism's modules import only the shared layers beneath the registry (so that a new one
+    cannot close a cycle through the config, the measurement model or the command line)."""
+    allowed = {"psu_opt.catalog", "psu_opt.exceptions", "psu_opt.io", "psu_opt.numerics", "psu_opt.reader",
+               "psu_opt.rotation", "psu_opt.setup_records", "psu_opt.mechanisms.interface"}
+    graph = import_graph(PACKAGE)
+    for mech in mechanism_packages():
+        for m, targets in graph.items():
+            if m == mech or m.startswith(mech + "."):
+                above = sorted(t for t in targets if not (t == mech or t.startswith(mech + "."))
+                               and not any(t == a or t.startswith(a + ".") for a in allowed))
+                assert above == [], f"{m} imports {above}"
+        # ...and not the registry itself, which imports every mechanism (the graph leaves out imports
+        # of a module's own parents, so read the source).
+        for f in (PACKAGE / "mechanisms" / mech.rsplit(".", 1)[1]).rglob("*.py"):
+            for node in ast.walk(ast.parse(f.read_text())):
+                if isinstance(node, ast.ImportFrom) and not node.level:
+                    assert node.module != "psu_opt.mechanisms", f"{f} imports the registry"
+
+
+def test_the_seam_rule_catches_a_reach_into_a_mechanism(tmp_path):
+    pkg = tmp_path / "psu_opt"
+    (pkg / "mechanisms" / "toy").mkdir(parents=True)
+    for f in ("__init__.py", "mechanisms/__init__.py", "mechanisms/toy/__init__.py", "mechanisms/toy/kin.py"):
+        (pkg / f).write_text("")
+    (pkg / "mechanisms" / "__init__.py").write_text("from psu_opt.mechanisms.toy import kin\n")
+    (pkg / "measurement.py").write_text("from psu_opt.mechanisms.toy.kin import x\n")
+    graph = import_graph(pkg)
+    assert "psu_opt.mechanisms.toy.kin" in graph["psu_opt.measurement"]
+    assert "psu_opt.mechanisms.toy" in graph["psu_opt.mechanisms"]

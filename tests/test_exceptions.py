@@ -225,7 +225,8 @@ def test_an_output_directory_refusal_names_the_options_only_at_the_edge(tmp_path
 
 
 def test_the_export_record_carries_its_sample_size():
-    from psu_opt.export import CHECK_POSES, build_export
+    from psu_opt.export import build_export
+    from psu_opt.mechanisms.psu_s.export import CHECK_POSES
 
     export = build_export(ManipulatorModel.nominal(load_config(PAPER_CONFIG)))
     assert export.sample_poses == CHECK_POSES

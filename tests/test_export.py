@@ -9,7 +9,8 @@ import pytest
 from psu_opt.cli import main
 from psu_opt.compensation import commands
 from psu_opt.mechanisms import build_catalog
-from psu_opt.export import export_model, max_deviation_deg, reference_commands
+from psu_opt.export import MODEL_OPS
+from psu_opt.mechanisms.psu_s.export import export_model, max_deviation_deg, reference_commands
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.measurement import simulate
@@ -19,7 +20,7 @@ from tests.conftest import PAPER_CONFIG, random_angles, workspace_poses
 
 
 def test_the_nominal_export_is_eq3_exactly(cfg, kin):
-    export = export_model(ManipulatorModel.nominal(cfg))
+    export = export_model(ManipulatorModel.nominal(cfg), MODEL_OPS)
     R = kin.rotations(random_angles(cfg, 1000, np.random.default_rng(1)))
     assert np.abs(reference_commands(export, R) - kin.inverse(R)).max() < 1e-9
     assert export["max_deviation_deg"] < 1e-9 and export["limbs"][0]["platform_point_mm"] == [160.0, 0.0, 75.0]
@@ -35,13 +36,13 @@ def calibrated(cfg):
     truth = ManipulatorModel(cfg, tuple(zip(names, (s * rng.uniform(-1, 1, len(names))).tolist())))
     meas = simulate(cfg, workspace_poses(cfg, 54, seed=4), truth.eps, np.random.default_rng(5))
     fit = identify(cfg, meas, "nonlinear", "paper-18-types")
-    return truth, fit.model, export_model(fit.model)
+    return truth, fit.model, export_model(fit.model, MODEL_OPS)
 
 
 def test_a_calibrated_export_stays_within_its_stated_deviation(cfg, calibrated):
     _, model, export = calibrated
     # Another seeded sample than the stated one: a sampled maximum may be passed by a hair.
-    again = max_deviation_deg(model, export, n=1000, seed=99)
+    again = max_deviation_deg(model, export, MODEL_OPS, n=1000, seed=99)
     assert again <= 1.1 * export["max_deviation_deg"]
 
 
@@ -80,10 +81,10 @@ def test_reexporting_a_reloaded_model_is_byte_identical(calibrated, tmp_path, ca
 
 
 def test_the_grid_of_corrections_stays_within_its_stated_deviation(cfg, calibrated, tmp_path, capsys):
-    from psu_opt.export import export_grid, grid_commands
+    from psu_opt.mechanisms.psu_s.export import export_grid, grid_commands
 
     truth, model, export = calibrated
-    grid = export_grid(model)
+    grid = export_grid(model, MODEL_OPS)
     ang = random_angles(cfg, 500, np.random.default_rng(7))
     R = model.kinematics.rotations(ang)
     d = grid_commands(grid, np.degrees(ang), model.kinematics.inverse(R))
@@ -95,7 +96,7 @@ def test_the_grid_of_corrections_stays_within_its_stated_deviation(cfg, calibrat
     # It carries what the geometric form cannot: the grid deviates less than the effective geometry.
     assert grid["max_deviation_deg"] < export["max_deviation_deg"]
     # The nominal machine's grid is all zeros: Eq. (3) itself.
-    nominal = export_grid(ManipulatorModel.nominal(cfg))
+    nominal = export_grid(ManipulatorModel.nominal(cfg), MODEL_OPS)
     assert np.abs(np.array(nominal["correction_mm"])).max() < 1e-9
     path = tmp_path / "m.yaml"
     model.save(path)

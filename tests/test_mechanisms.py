@@ -99,18 +99,17 @@ class _Toy(Mechanism):
     def sample_poses(self, workspace, n, rng, margin_deg=0.0):
         return rng.uniform(size=(n, 1))
 
-    def kinematics(self, geometry, workspace=None):
-        raise NotImplementedError
-
-    chain = linear_model = platform_origin = kinematics
+    has_position, error_names, error_units = False, ("da",), ("deg",)
 
     def limits_to_dict(self, config):
         return {}
 
-    def within_limits(self, config, R, d_mm):
-        raise NotImplementedError
+    def _unused(self, *args, **kwargs):
+        raise NotImplementedError("not needed to read a config")
 
-    visible_targets = within_limits
+    # What reading a config does not reach; each still has to be implemented for the class to exist.
+    kinematics = chain = linear_model = platform_origin = within_limits = visible_targets = export = _unused
+    poses_to_output = poses_from_output = frames_of = poses_of = coordinate_errors = coordinate_defined = _unused
 
 
 def test_a_second_mechanism_reads_its_own_sections_and_its_own_catalog(cfg, monkeypatch):

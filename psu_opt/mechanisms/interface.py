@@ -19,7 +19,8 @@ How to add one: docs/mechanisms.md.
 from __future__ import annotations
 
 import abc
-from typing import Any, Protocol
+from dataclasses import dataclass
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
@@ -54,6 +55,17 @@ class ExactChain(Protocol):
     def pose(self, d_mm: np.ndarray, eps: np.ndarray, z0: np.ndarray | None = None,
              labels: list[str] | None = None, check: bool = True): ...
     def nominal_joints(self, R: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class ModelOps:
+    """What a mechanism's export needs of a calibrated model, passed in by the layer above (so that
+    the mechanism imports nothing above it): ``commands(model, poses, labels=None)`` gives the
+    actuator values that take the model to target poses, ``predict_rotations(model, d)`` where
+    actuator values take it."""
+
+    commands: Callable
+    predict_rotations: Callable
 
 
 class Mechanism(abc.ABC):
@@ -150,6 +162,14 @@ class Mechanism(abc.ABC):
     @abc.abstractmethod
     def limits_to_dict(self, config) -> dict:
         """The config's ``limits`` section that reloads to its limits record."""
+
+    # ---- export ---------------------------------------------------------------------------
+
+    @abc.abstractmethod
+    def export(self, model, grid: bool, ops: ModelOps) -> tuple[dict, int]:
+        """The controller export of a calibrated ``model`` (``grid``: the grid form, where the
+        mechanism has one; else an :class:`~psu_opt.exceptions.InputError` saying why), and the
+        number of seeded workspace poses its stated deviation from the full model is sampled over."""
 
     @abc.abstractmethod
     def within_limits(self, config, R: np.ndarray, d_mm: np.ndarray) -> np.ndarray:

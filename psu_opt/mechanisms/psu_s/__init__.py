@@ -20,7 +20,7 @@ import numpy as np
 
 from psu_opt.mechanisms.interface import Mechanism
 from psu_opt.rotation import angle_errors_deg, angles_deg_for_output, angles_from_matrix_np
-from psu_opt.mechanisms.psu_s import catalog, chain, kinematics, limits, screw_model, setup, workspace
+from psu_opt.mechanisms.psu_s import catalog, chain, export, kinematics, limits, screw_model, setup, workspace
 
 
 class PsuS(Mechanism):
@@ -94,6 +94,10 @@ class PsuS(Mechanism):
 
     def limits_to_dict(self, config):
         return setup.limits_to_dict(config.limits, config.tracker.target_names)
+
+    def export(self, model, grid, ops):
+        document = export.export_grid(model, ops) if grid else export.export_model(model, ops)
+        return document, export.CHECK_POSES
 
     def within_limits(self, config, R, d_mm):
         return limits.within_limits(config, R, d_mm)
