@@ -13,16 +13,14 @@ Both act on a :class:`~psu_opt.model.ManipulatorModel`:
 
 from __future__ import annotations
 
-import functools
 
-import casadi as cs
 import numpy as np
 
-from psu_opt.numerics import CLOSURE_TOL, newton_rootfinder
+from psu_opt.numerics import CLOSURE_TOL
 from psu_opt.exceptions import OptionError, UnreachablePose, raise_first_bad_row
-from psu_opt.mechanisms.interface import ExactChain, NominalKinematics
+from psu_opt.mechanisms.interface import NominalKinematics
 from psu_opt.rotation import geodesic_angle_np
-from psu_opt.rotation import (angles_deg_for_output, angles_from_matrix_np, angles_text, matrix_from_r9, vee_rotation_error)
+from psu_opt.rotation import angles_deg_for_output, angles_from_matrix_np, angles_text
 from psu_opt.model import ManipulatorModel
 
 
@@ -40,18 +38,6 @@ def nominal_commands(kin: NominalKinematics, angles_rad: np.ndarray,
 ROUND_TRIP_DEG = 1e-6
 
 
-def outside_workspace(workspace, angles_rad: np.ndarray) -> np.ndarray:
-    """(N,) bool: targets outside the configured workspace (psi and phi taken modulo 360 deg)."""
-    lo, hi = workspace.bounds_rad().T
-    a = np.atleast_2d(angles_rad)
-    out = (a[:, 1] < lo[1] - 1e-12) | (a[:, 1] > hi[1] + 1e-12)
-    for k in (0, 2):
-        if hi[k] - lo[k] < 2 * np.pi - 1e-12:
-            wrapped = lo[k] + np.mod(a[:, k] - lo[k], 2 * np.pi)
-            out |= wrapped > hi[k] + 1e-12
-    return out
-
-
 def commands(model: ManipulatorModel, angles_rad: np.ndarray, labels: list[str] | None = None,
              allow_outside_workspace: bool = False) -> np.ndarray:
     """(N, 3) target angles in rad -> (N, 3) actuator commands in mm that make ``model`` reach them.
@@ -65,11 +51,10 @@ def commands(model: ManipulatorModel, angles_rad: np.ndarray, labels: list[str] 
         ws = model.config.workspace
 
         def outside(k: int, name: str) -> str:
-            return (f"{name} ({angles_text(angles_rad[k])}) is outside the configured "
-                    f"workspace (psi {list(ws.psi_deg)}, theta {list(ws.theta_deg)}, phi {list(ws.phi_deg)} deg); "
+            return (f"{name} ({angles_text(angles_rad[k])}) is outside the configured workspace ({ws.describe()}); "
                     "{allow_outside_workspace} lifts this")
 
-        raise_first_bad_row(outside_workspace(ws, angles_rad), labels, outside, "more outside",
+        raise_first_bad_row(ws.outside(angles_rad), labels, outside, "more outside",
                             error=lambda text, k, name: OptionError(text, ("allow_outside_workspace",)))
     d = _commands(model, angles_rad, labels)
     reached = predict_rotations(model, d, labels)
@@ -90,7 +75,7 @@ def _commands(model: ManipulatorModel, angles_rad: np.ndarray, labels: list[str]
     R_platform = R_target @ model.frame_offset.T
     chain = model.chain
     z0 = chain.nominal_joints(R_platform)
-    d, res = compensation_solve(chain, R_platform, d0, z0, model.eps)
+    d, res = chain.exact_inverse(R_platform, d0, z0, model.eps)
 
     def unreachable(k: int, name: str) -> str:
         return (f"{name} ({angles_text(angles_rad[k])}): the calibrated model cannot "
@@ -115,37 +100,6 @@ def predict_rotations(model: ManipulatorModel, d_mm: np.ndarray, labels: list[st
 def predict_angles_deg(model: ManipulatorModel, d_mm: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
     """(N, 3) slider readings -> (N, 3) angles in deg (psi in [0, 360), phi in [-180, 180))."""
     return angles_deg_for_output(angles_from_matrix_np(predict_rotations(model, d_mm, labels)))
-
-
-@functools.lru_cache(maxsize=8)
-def _compensation_function(chain: ExactChain) -> cs.Function:
-    """Newton solve of closure(z, d, eps) = 0 with the platform at R: (R, d0, z0, eps) -> (d, res)."""
-    w = cs.SX.sym("w", 21)
-    r9 = cs.SX.sym("R", 9)
-    eps = cs.SX.sym("eps", chain.n)
-    z, d = w[:18], w[18:]
-    R_P, _ = chain.platform(z, eps)
-    g = cs.vertcat(chain.residual(z, d, eps), vee_rotation_error(matrix_from_r9(r9), matrix_from_r9(R_P)))
-    G = cs.Function("compensation_residual", [w, cs.vertcat(r9, eps)], [g])
-    solver = newton_rootfinder("compensation_newton", G)
-    d0, z0 = cs.MX.sym("d0", 3), cs.MX.sym("z0", 18)
-    R_m, eps_m = cs.MX.sym("R", 9), cs.MX.sym("eps", chain.n)
-    sol = solver(cs.vertcat(z0, d0), cs.vertcat(R_m, eps_m))
-    res = cs.norm_inf(G(sol, cs.vertcat(R_m, eps_m)))
-    f = cs.Function("compensated_inverse", [R_m, d0, z0, eps_m], [sol[18:], res],
-                    ["R_rowmajor", "d0_mm", "z0", "eps"], ["d_mm", "residual"])
-    assert not f.has_free()
-    return f
-
-
-def compensation_solve(chain: ExactChain, R_platform: np.ndarray, d0: np.ndarray, z0: np.ndarray,
-                       eps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Batched exact inverse: (N, 3, 3) platform rotations -> ((N, 3) d_mm, (N,) residual)."""
-    n = len(d0)
-    f = chain.mapped(_compensation_function(chain), n)
-    E = np.broadcast_to(np.asarray(eps, dtype=float), (n, chain.n))
-    d, res = f(np.asarray(R_platform).reshape(n, 9).T, np.asarray(d0).T, np.asarray(z0).T, E.T)
-    return np.asarray(d).T, np.asarray(res).ravel()
 
 
 def check_conditioning(kin: NominalKinematics, R: np.ndarray, angles_rad: np.ndarray, labels: list[str] | None) -> None:

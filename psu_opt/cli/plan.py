@@ -132,9 +132,8 @@ def _fixed_poses(path, config, model):
     if not len(d):
         raise InputError(f"{path}: no poses to keep")
     deg = table.matrix(ANGLE_COLUMNS) if has_angles else angles_deg_for_output(ang)
-    from psu_opt.compensation import outside_workspace
 
-    outside = np.flatnonzero(outside_workspace(config.workspace, ang))
+    outside = np.flatnonzero(config.workspace.outside(ang))
     if len(outside):
         print(f"notice: {len(outside)} of the {len(d)} kept poses of {path} lie outside the configured workspace "
               f"(first: {labels[int(outside[0])]}); they are kept as measured", file=sys.stderr)

@@ -21,9 +21,8 @@ def _cmd_predict(args) -> None:
     rows = [tuple(x) + tuple(a) for x, a in zip(d, angles_deg)]
     _unless_interrupted(args)
     write_csv_atomic(args.out, JOINT_COLUMNS + ANGLE_COLUMNS, rows)
-    from psu_opt.compensation import outside_workspace
 
-    out = np.flatnonzero(outside_workspace(model.config.workspace, np.radians(angles_deg)))
+    out = np.flatnonzero(model.config.workspace.outside(np.radians(angles_deg)))
     if out.size:
         print(f"NOTICE: {out.size} of {len(rows)} predicted poses lie outside the configured workspace, where the "
               f"assembly branch is less certain (first: {labels[int(out[0])]})")

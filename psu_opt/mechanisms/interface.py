@@ -55,6 +55,8 @@ class ExactChain(Protocol):
     def pose(self, d_mm: np.ndarray, eps: np.ndarray, z0: np.ndarray | None = None,
              labels: list[str] | None = None, check: bool = True): ...
     def nominal_joints(self, R: np.ndarray) -> np.ndarray: ...
+    def exact_inverse(self, R_platform: np.ndarray, d0: np.ndarray, z0: np.ndarray,
+                      eps: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 @dataclass(frozen=True)
@@ -86,6 +88,7 @@ class Mechanism(abc.ABC):
     #: Per ``tracker.registration.estimate``: the catalog entries fixed at 0, in order and only where
     #: the data cannot tell them from the registration, so that the base frame is defined.
     gauge: dict[str, tuple[str, ...]]
+    #: A workspace record has ``outside(poses) -> (N,) bool`` and ``describe() -> str`` (for messages).
     #: Config sections of its own: (required, optional) top-level keys.
     setup_keys: tuple[frozenset[str], frozenset[str]]
 

@@ -24,7 +24,8 @@ from psu_opt.mechanisms.psu_s.catalog import SPEC
 from psu_opt.exceptions import ChainNotClosed, raise_first_bad_row
 from psu_opt.mechanisms.psu_s.kinematics import BETA, nominal_model, platform_origin
 from psu_opt.numerics import CLOSURE_TOL, MapCache, newton_rootfinder
-from psu_opt.rotation.symbolic import matrix_from_angle, matrix_from_euler_xyz, r9_from_matrix, vee_rotation_error
+from psu_opt.rotation.symbolic import (matrix_from_angle, matrix_from_euler_xyz, matrix_from_r9, r9_from_matrix,
+                                      vee_rotation_error)
 from psu_opt.setup_records import Config
 from psu_opt.mechanisms.psu_s.setup import Geometry, Workspace
 
@@ -278,10 +279,45 @@ class ErrorChain:
             R[bad], p[bad], z[bad] = np.nan, np.nan, np.nan
         return R, p, z
 
+    def exact_inverse(self, R_platform: np.ndarray, d0: np.ndarray, z0: np.ndarray,
+                      eps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The exact inverse, batched: the slider values that put the platform at (N, 3, 3) rotations
+        ``R_platform`` with errors ``eps``, by Newton from the nominal commands ``d0`` and joints ``z0``:
+        ((N, 3) d_mm, (N,) closure residual; above CLOSURE_TOL the orientation is not reached)."""
+        n = len(d0)
+        f = self.mapped(self._inverse, n)
+        E = np.broadcast_to(np.asarray(eps, dtype=float), (n, self.n))
+        d, res = f(np.asarray(R_platform).reshape(n, 9).T, np.asarray(d0).T, np.asarray(z0).T, E.T)
+        return np.asarray(d).T, np.asarray(res).ravel()
+
+    @functools.cached_property
+    def _inverse(self) -> cs.Function:
+        return _inverse_function(self)
+
     def _solve(self, z0, d, E):
         n = len(d)
         R, p, z, res = (np.asarray(x) for x in self.mapped(self.solve, n)(z0.T, d.T, E.T))
         return R.T.reshape(n, 3, 3), p.T, z.T, res.ravel()
+
+
+def _inverse_function(chain: "ErrorChain") -> cs.Function:
+    """Newton solve of closure(z, d, eps) = 0 with the platform at R: (R, d0, z0, eps) -> (d, res)."""
+    w = cs.SX.sym("w", 21)
+    r9 = cs.SX.sym("R", 9)
+    eps = cs.SX.sym("eps", chain.n)
+    z, d = w[:18], w[18:]
+    R_P, _ = chain.platform(z, eps)
+    g = cs.vertcat(chain.residual(z, d, eps), vee_rotation_error(matrix_from_r9(r9), matrix_from_r9(R_P)))
+    G = cs.Function("compensation_residual", [w, cs.vertcat(r9, eps)], [g])
+    solver = newton_rootfinder("compensation_newton", G)
+    d0, z0 = cs.MX.sym("d0", 3), cs.MX.sym("z0", 18)
+    R_m, eps_m = cs.MX.sym("R", 9), cs.MX.sym("eps", chain.n)
+    sol = solver(cs.vertcat(z0, d0), cs.vertcat(R_m, eps_m))
+    res = cs.norm_inf(G(sol, cs.vertcat(R_m, eps_m)))
+    f = cs.Function("compensated_inverse", [R_m, d0, z0, eps_m], [sol[18:], res],
+                    ["R_rowmajor", "d0_mm", "z0", "eps"], ["d_mm", "residual"])
+    assert not f.has_free()
+    return f
 
 
 @functools.lru_cache(maxsize=8)

@@ -54,6 +54,21 @@ class Workspace:
         out[1, 0] = max(out[1, 0], 0.0)
         return out
 
+    def outside(self, angles_rad: np.ndarray) -> np.ndarray:
+        """(N,) bool: targets outside the configured workspace (psi and phi taken modulo 360 deg)."""
+        lo, hi = self.bounds_rad().T
+        a = np.atleast_2d(angles_rad)
+        out = (a[:, 1] < lo[1] - 1e-12) | (a[:, 1] > hi[1] + 1e-12)
+        for k in (0, 2):
+            if hi[k] - lo[k] < 2 * np.pi - 1e-12:
+                wrapped = lo[k] + np.mod(a[:, k] - lo[k], 2 * np.pi)
+                out |= wrapped > hi[k] + 1e-12
+        return out
+
+    def describe(self) -> str:
+        """The ranges, for messages: ``psi [0.0, 360.0], theta [0.0, 30.0], phi [-80.0, -15.0] deg``."""
+        return f"psi {list(self.psi_deg)}, theta {list(self.theta_deg)}, phi {list(self.phi_deg)} deg"
+
 
 @dataclass(frozen=True)
 class SetupLimits:
