@@ -18,7 +18,8 @@ from psu_opt.catalog import REGISTRATION_NAMES, catalog_names
 from psu_opt.io import load_yaml
 from psu_opt.mechanisms import DEFAULT_MECHANISM, MECHANISMS, mechanism_of
 from psu_opt.reader import Reader, short as _short
-from psu_opt.setup_records import (METHODS, PRIORS, REGULARIZATION_RULES, ROBUST_LOSSES, Config, Identification,
+from psu_opt.setup_records import (METHODS, PRIORS, REGISTRATION_ESTIMATES, REGULARIZATION_RULES, ROBUST_LOSSES, Config,
+                                    Identification,
                                     Registration, Tracker)
 
 #: Stated ranges: the tracker noise, errors and tolerances (mm or deg), and the identification options.
@@ -26,8 +27,6 @@ NOISE_RANGE_MM = (1e-6, 100.0)
 MAX_ERROR = 1e3
 IDENTIFICATION_RANGES = {"bound_multiple": (1e-3, 1e4), "robust_scale_sigma": (1e-3, 1e3), "flag_sigma": (1.0, 1e3),
                          "rank_rtol": (1e-16, 0.1), "orientation_noise_deg": (1e-9, 90.0)}
-#: What calibration estimates of the tracker registration (``tracker.registration.estimate``).
-REGISTRATION_ESTIMATES = ("fixed", "translation", "full")
 #: The registration parameters each choice estimates.
 ESTIMATED_REGISTRATION = {"fixed": (), "translation": REGISTRATION_NAMES[:3], "full": REGISTRATION_NAMES}
 

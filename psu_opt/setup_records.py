@@ -58,6 +58,12 @@ class Tracker:
         return Registration(self.registration_rotation, self.registration_translation_mm)
 
 
+#: What calibration estimates of the tracker registration (``tracker.registration.estimate``).
+REGISTRATION_ESTIMATES = ("fixed", "translation", "full")
+#: Pose-design criteria (:mod:`psu_opt.design.criteria`).
+CRITERIA = ("D", "A", "E", "K")
+#: Forms of the controller export (:mod:`psu_opt.export`): the effective geometry as JSON or YAML, or a grid.
+EXPORT_FORMATS = ("json", "yaml", "grid")
 #: Identification methods, best first (see :mod:`psu_opt.identification`).
 METHODS = ("nonlinear", "iterated", "linear")
 ROBUST_LOSSES = ("none", "huber", "cauchy")

@@ -130,3 +130,20 @@ def test_a_second_mechanism_reads_its_own_sections_and_its_own_catalog(cfg, monk
     with pytest.raises(InputError, match=r"^toy.yaml: toy_geometry.arm_mm: expected a positive"):
         config_from_dict({**toy, "toy_geometry": {"arm_mm": -1}}, source="toy.yaml")
     assert dataclasses.replace(c, mechanism="psu_s").mechanism == "psu_s"
+
+
+def test_the_cli_choices_are_the_librarys_constants():
+    """Item 6: a choice offered on the command line is the library's own constant, so the two
+    cannot drift apart (and the criteria's meanings cover exactly the criteria)."""
+    import argparse
+
+    from psu_opt.cli import build_parser
+    from psu_opt.design.criteria import MEANING
+    from psu_opt.setup_records import CRITERIA, EXPORT_FORMATS, METHODS, REGISTRATION_ESTIMATES
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    choices = {(cmd, a.dest): tuple(a.choices) for cmd, p in sub.choices.items() for a in p._actions if a.choices}
+    assert choices[("plan", "criterion")] == CRITERIA == tuple(MEANING)
+    assert choices[("export", "format")] == EXPORT_FORMATS
+    assert choices[("calibrate", "method")] == METHODS
+    assert choices[("validate", "estimate_registration")] == tuple(e for e in REGISTRATION_ESTIMATES if e != "fixed")

@@ -6,6 +6,7 @@ import numpy as np
 
 from psu_opt.cli._common import _unless_interrupted
 from psu_opt.exceptions import InputError
+from psu_opt.setup_records import EXPORT_FORMATS
 
 
 def _cmd_export(args) -> None:
@@ -37,7 +38,7 @@ def add_parser(sub) -> None:
     x = sub.add_parser("export", help="the calibrated effective geometry a controller runs (generalised Eq. 3)")
     x.add_argument("model", help="calibrated model (YAML) or a plain config for the nominal model")
     x.add_argument("--out", required=True, help="export file to write")
-    x.add_argument("--format", choices=("json", "yaml", "grid"), default="json",
+    x.add_argument("--format", choices=EXPORT_FORMATS, default="json",
                    help="json or yaml: the effective geometry; grid: commands on a psi/theta/phi grid (JSON)")
     x.add_argument("--max-deviation-deg", type=float, default=2e-3,
                    help="warn when the export deviates from the full model by more than this (default 2e-3)")

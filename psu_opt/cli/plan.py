@@ -9,6 +9,7 @@ import numpy as np
 
 from psu_opt.cli._common import ANGLE_COLUMNS, JOINT_COLUMNS, _progress, _read_poses, _unless_interrupted
 from psu_opt.exceptions import InputError
+from psu_opt.setup_records import CRITERIA
 
 
 def _cmd_plan(args) -> None:
@@ -151,7 +152,7 @@ def add_parser(sub) -> None:
     q.add_argument("config", nargs="?", default=None,
                    help="config YAML; its identification.parameters set is planned for (optional with --from-model)")
     q.add_argument("--poses", type=int, required=True, help="number of poses to plan")
-    q.add_argument("--criterion", choices=("D", "A", "E", "K"), default="D",
+    q.add_argument("--criterion", choices=CRITERIA, default="D",
                    help="optimality criterion: D, A, E, or K (condition number); default D")
     q.add_argument("--out", required=True, help="planned poses CSV: psi_deg,theta_deg,phi_deg,d1_mm,d2_mm,d3_mm; "
                    "the certificate, solver and fallbacks go to OUT.json")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from psu_opt.cli._common import _unless_interrupted, _wrote_report
 from psu_opt.exceptions import FitRefused
+from psu_opt.setup_records import REGISTRATION_ESTIMATES
 
 
 def _cmd_validate(args) -> None:
@@ -69,7 +70,7 @@ def add_parser(sub) -> None:
     v.add_argument("--report", default=None, help="directory for report.md, report.html, a PNG and results.json")
     v.add_argument("--registration", default=None,
                    help="config whose tracker registration these data were taken with (from psu-opt register)")
-    v.add_argument("--estimate-registration", choices=("translation", "full"), default=None,
+    v.add_argument("--estimate-registration", choices=tuple(e for e in REGISTRATION_ESTIMATES if e != "fixed"), default=None,
                    help="estimate this station's registration from the data, the model's errors held")
     v.add_argument("--strict", action="store_true", help="exit 4 when the check has warnings")
     v.set_defaults(func=_cmd_validate)

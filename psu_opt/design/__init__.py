@@ -8,7 +8,8 @@
 """
 
 from psu_opt.design.conic import DesignSolve, optimal_weights, solve_design
-from psu_opt.design.criteria import CRITERIA, Certificate, certify, criterion_value, information, whiten, whiten_rows
+from psu_opt.setup_records import CRITERIA
+from psu_opt.design.criteria import Certificate, certify, criterion_value, information, whiten, whiten_rows
 from psu_opt.design.planner import PLAN_STEPS, Plan, approximate_design, candidate_rows, plan_poses
 from psu_opt.design.rounding import round_design
 

@@ -30,7 +30,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_triangular
 
-CRITERIA = ("D", "A", "E", "K")
 #: What each criterion is, in one line, for reports and the sidecar.
 MEANING = {
     "D": "maximise log det M (whitened by the uniform design; the D-optimum does not depend on it)",

@@ -33,10 +33,10 @@ from psu_opt.exceptions import InputError, OptionError, SingularDesign, Unreacha
 from psu_opt.identification import CalibrationProblem, analyse
 from psu_opt.mechanisms import mechanism_of, nominal_kinematics, sample_poses
 from psu_opt.measurement import PointMeasurements
+from psu_opt.setup_records import CRITERIA
 
 log = logging.getLogger("psu_opt.design")
 
-CRITERIA = tuple(MEANING)
 #: The approximate efficiency the design aims to certify.
 TARGET_EFFICIENCY = 0.999
 #: Conic solves over all candidates up to this many; above, on a working set.
