@@ -17,10 +17,10 @@ from scipy.optimize import root
 
 from psu_opt.compensation import _compensation_function, commands
 from psu_opt.mechanisms import build_catalog
-from psu_opt.mechanisms.psu_s.chain import error_chain
+from psu_opt.mechanisms.psu_s.chain import chain_of
 from psu_opt.identification.problem import identification_scales
 from psu_opt.rotation import matrix_from_r9
-from psu_opt.model import ManipulatorModel
+from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import compensation_errors
 
 
@@ -44,7 +44,7 @@ def main() -> None:
     t_batch = time.perf_counter() - t
     err = compensation_errors(man, man, ang[:500]).geodesic_deg.max()
 
-    chain = error_chain(cfg)
+    chain = chain_of(cfg)
     f = _compensation_function(chain)
     m = min(args.loop_n, args.n)
     d0 = kin.inverse(R[:m])

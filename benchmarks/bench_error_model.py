@@ -15,7 +15,7 @@ from paper_case import paper_case
 
 from psu_opt.mechanisms.psu_s.screw_model import linear_model
 from psu_opt.numerics import pose_error_twist
-from psu_opt.mechanisms.psu_s.chain import error_chain
+from psu_opt.mechanisms.psu_s.chain import chain_of
 from psu_opt.mechanisms.psu_s.kinematics import platform_origin
 
 def main() -> None:
@@ -24,7 +24,7 @@ def main() -> None:
     ap.add_argument("--fd-n", type=int, default=20)
     args = ap.parse_args()
     cfg, kin, R, rng = paper_case(args.n)
-    chain = error_chain(cfg)
+    chain = chain_of(cfg)
     lin = linear_model(chain)
     cat = chain.catalog
     d = kin.inverse(R)

@@ -30,7 +30,7 @@ from psu_opt.config import config_to_dict
 from psu_opt.rotation import rot_np
 from psu_opt.mechanisms.psu_s.workspace import uniform_workspace_angles
 from psu_opt.measurement import simulate, write_measurements
-from psu_opt.model import ManipulatorModel, load_model
+from psu_opt.manipulator import ManipulatorModel, load_model
 from psu_opt.validation import held_out_errors, measured_errors
 
 MODES = ("fixed", "translation", "full")

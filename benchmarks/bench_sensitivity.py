@@ -15,12 +15,12 @@ from paper_case import paper_case
 
 from psu_opt.mechanisms.psu_s.screw_model import linear_model
 from psu_opt.mechanisms.psu_s.catalog import PAPER_TYPES
-from psu_opt.mechanisms.psu_s.chain import error_chain
+from psu_opt.mechanisms.psu_s.chain import chain_of
 from psu_opt.sensitivity import SIGMA_PER_TOLERANCE, paper_indices, type_members
 
 def main() -> None:
     cfg, kin, R, rng = paper_case(1000)
-    chain = error_chain(cfg)
+    chain = chain_of(cfg)
     lin = linear_model(chain)
     cat = chain.catalog
     lin.jc(R[:10])

@@ -36,7 +36,7 @@ from psu_opt.config import config_to_dict
 from psu_opt.identification import identify
 from psu_opt.mechanisms.psu_s.workspace import uniform_workspace_angles
 from psu_opt.measurement import simulate, write_measurements
-from psu_opt.model import ManipulatorModel
+from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import compensation_errors
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from psu_opt.config import load_config
-from psu_opt.mechanisms.psu_s.kinematics import nominal_model
+from psu_opt.mechanisms.psu_s.kinematics import kinematics_for
 from psu_opt.mechanisms.psu_s.workspace import uniform_workspace_angles
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "paper_3psu_s.yaml"
@@ -27,6 +27,6 @@ def physical_truth(cfg, rng: np.random.Generator, scale: float = 3.0) -> dict[st
 def paper_case(n: int, seed: int = 0):
     """(config, nominal model, (n, 3, 3) random workspace rotations, the generator used)."""
     cfg = load_config(CONFIG)
-    kin = nominal_model(cfg.geometry, cfg.workspace)
+    kin = kinematics_for(cfg.geometry, cfg.workspace)
     rng = np.random.default_rng(seed)
     return cfg, kin, kin.rotations(uniform_workspace_angles(cfg.workspace, n, rng)), rng

@@ -1,6 +1,6 @@
 """The controller side of a model: target orientations to actuator commands, readings to poses.
 
-Both act on a :class:`~psu_opt.model.ManipulatorModel`:
+Both act on a :class:`~psu_opt.manipulator.ManipulatorModel`:
 
 - the nominal model (no errors): commands from the closed-form inverse position, Eq. (3), and
   poses from the Newton forward position;
@@ -21,7 +21,7 @@ from psu_opt.exceptions import OptionError, UnreachablePose, raise_first_bad_row
 from psu_opt.mechanisms.interface import NominalKinematics
 from psu_opt.rotation import geodesic_angle_np
 from psu_opt.rotation import angles_deg_for_output, angles_from_matrix_np, angles_text
-from psu_opt.model import ManipulatorModel
+from psu_opt.manipulator import ManipulatorModel
 
 
 def nominal_commands(kin: NominalKinematics, angles_rad: np.ndarray,

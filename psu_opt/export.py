@@ -14,7 +14,7 @@ from psu_opt.compensation import commands, predict_rotations
 from psu_opt.io import dump_yaml
 from psu_opt.mechanisms import mechanism_of
 from psu_opt.mechanisms.interface import ModelOps
-from psu_opt.model import ManipulatorModel
+from psu_opt.manipulator import ManipulatorModel
 
 #: What a mechanism's export needs of a calibrated model: its commands and where they take it.
 MODEL_OPS = ModelOps(commands=commands, predict_rotations=predict_rotations)

@@ -20,7 +20,7 @@ from psu_opt.rotation import geodesic_angle_np
 from psu_opt.mechanisms import nominal_kinematics
 from psu_opt.rotation import angle_errors_deg, angles_deg_for_output, angles_from_matrix_np, vee_np
 from psu_opt.measurement import OrientationMeasurements, fit_rotation_np, orientation_std_rad
-from psu_opt.model import ManipulatorModel
+from psu_opt.manipulator import ManipulatorModel
 
 
 @dataclass

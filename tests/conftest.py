@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from psu_opt.config import config_to_dict, load_config
-from psu_opt.mechanisms.psu_s.kinematics import nominal_model
+from psu_opt.mechanisms.psu_s.kinematics import kinematics_for
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_CONFIG = ROOT / "configs" / "paper_3psu_s.yaml"
@@ -22,7 +22,7 @@ def cfg():
 
 @pytest.fixture(scope="session")
 def kin(cfg):
-    return nominal_model(cfg.geometry, cfg.workspace)
+    return kinematics_for(cfg.geometry, cfg.workspace)
 
 
 def random_angles(cfg, n: int, rng: np.random.Generator, margin_deg: float = 0.0) -> np.ndarray:
@@ -58,7 +58,7 @@ TABLE5_GIVEN = dict(zip(
 def workspace_poses(cfg, n: int, seed: int) -> np.ndarray:
     """(n, 3) nominal actuator values at poses drawn uniformly over the workspace."""
     rng = np.random.default_rng(seed)
-    return nominal_model(cfg.geometry, cfg.workspace).inverse_angles(random_angles(cfg, n, rng))
+    return kinematics_for(cfg.geometry, cfg.workspace).inverse_angles(random_angles(cfg, n, rng))
 
 
 def with_registration(cfg, estimate: str):

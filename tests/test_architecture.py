@@ -139,7 +139,7 @@ def test_the_setup_records_import_nothing_of_the_package():
     assert import_graph(PACKAGE)["psu_opt.setup_records"] == set()
 
 
-@pytest.mark.parametrize("consumer, below", [("psu_opt.identification.calibrate", "psu_opt.model"),
+@pytest.mark.parametrize("consumer, below", [("psu_opt.identification.calibrate", "psu_opt.manipulator"),
                                              ("psu_opt.validation", "psu_opt.compensation"),
                                              ("psu_opt.config", "psu_opt.catalog"),
                                              ("psu_opt.config", "psu_opt.mechanisms"),

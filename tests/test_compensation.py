@@ -9,10 +9,10 @@ from psu_opt.cli import main
 from psu_opt.mechanisms import build_catalog
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
-from psu_opt.mechanisms.psu_s.kinematics import nominal_model
+from psu_opt.mechanisms.psu_s.kinematics import kinematics_for
 from psu_opt.rotation import vee_np
 from psu_opt.measurement import orientation_std_rad, simulate
-from psu_opt.model import ManipulatorModel
+from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import compensation_errors, leave_one_out, measured_rotations
 from tests.conftest import random_angles, workspace_poses
 
@@ -110,7 +110,7 @@ def test_leave_one_out_matches_the_deletion_formula(orientation_case):
     J = pr.jacobian(x, ev)
     H = J @ np.linalg.solve(J.T @ J, J.T)
     R_meas = measured_rotations(cfg, meas)
-    R_pred = nominal_model(cfg.geometry, cfg.workspace).rotations(np.radians(cv.predicted_deg))
+    R_pred = kinematics_for(cfg.geometry, cfg.workspace).rotations(np.radians(cv.predicted_deg))
     held = vee_np(np.swapaxes(R_meas, 1, 2) @ R_pred) / orientation_std_rad(cfg)
     r = ev.r.reshape(-1, 3)
     for k in range(meas.n_poses):

@@ -42,9 +42,9 @@ def test_planned_poses_identify_better_than_random_ones(cfg):
     assert plan.condition < np.median(plan.random_condition)
     # The consequence a user cares about: smaller uncertainties from the same number of poses.
     eps = build_catalog(c).vector(TABLE5_GIVEN)
-    from psu_opt.mechanisms.psu_s.kinematics import nominal_model
+    from psu_opt.mechanisms.psu_s.kinematics import kinematics_for
 
-    d_random = nominal_model(c.geometry, c.workspace).inverse_angles(random_angles(c, 30, np.random.default_rng(2)))
+    d_random = kinematics_for(c.geometry, c.workspace).inverse_angles(random_angles(c, 30, np.random.default_rng(2)))
     sig = {}
     for name, d in (("planned", plan.d_mm), ("random", d_random)):
         fit = identify(c, simulate(c, d, eps, np.random.default_rng(3)), "iterated")

@@ -14,8 +14,8 @@ from psu_opt.design import information, plan_poses
 from psu_opt.mechanisms.psu_s.limits import joint_angles_deg, visible_targets
 from psu_opt.design.planner import candidate_rows
 from psu_opt.io import read_table
-from psu_opt.mechanisms.psu_s.kinematics import nominal_model
-from psu_opt.model import ManipulatorModel
+from psu_opt.mechanisms.psu_s.kinematics import kinematics_for
+from psu_opt.manipulator import ManipulatorModel
 from tests.conftest import PAPER_CONFIG, TABLE5_GIVEN, random_angles, with_identification
 
 
@@ -29,7 +29,7 @@ def paper26():
 
 
 def test_no_planned_pose_breaks_a_stroke_joint_or_spacing_limit(paper26):
-    kin = nominal_model(paper26.geometry, paper26.workspace)
+    kin = kinematics_for(paper26.geometry, paper26.workspace)
     # Limits that cut into the workspace: each removes part of the random candidates.
     d_all = kin.inverse_angles(random_angles(paper26, 400, np.random.default_rng(0)))
     lo, hi = np.percentile(d_all, 10), np.percentile(d_all, 90)
@@ -55,7 +55,7 @@ def test_no_planned_pose_breaks_a_stroke_joint_or_spacing_limit(paper26):
 def _line_of_sight_config(cfg, acceptance_deg=20.0):
     """Nests that face the tracker at the workspace's centre pose: tilting and turning the platform
     takes each one out of sight over part of the workspace."""
-    kin = nominal_model(cfg.geometry, cfg.workspace)
+    kin = kinematics_for(cfg.geometry, cfg.workspace)
     R0 = kin.rotations(np.radians([[np.mean(r) for r in (cfg.workspace.psi_deg, cfg.workspace.theta_deg,
                                                           cfg.workspace.phi_deg)]]))[0]
     tracker = np.array(cfg.tracker.registration_translation_mm)
@@ -70,7 +70,7 @@ def _line_of_sight_config(cfg, acceptance_deg=20.0):
 
 def test_with_line_of_sight_every_planned_target_is_seen_and_unseen_ones_give_nothing(paper26):
     c = dataclasses.replace(_line_of_sight_config(paper26), identification=paper26.identification)
-    kin = nominal_model(c.geometry, c.workspace)
+    kin = kinematics_for(c.geometry, c.workspace)
     ang = random_angles(c, 200, np.random.default_rng(3))
     R = kin.rotations(ang)
     seen = visible_targets(c, R)
@@ -96,7 +96,7 @@ def test_with_line_of_sight_every_planned_target_is_seen_and_unseen_ones_give_no
 def test_a_second_round_helps_the_weakest_directions_more_than_random_additions(paper26):
     """20 random poses measured; 6 added by D against 20 random sets of 6: the largest σ over the
     five directions the first round saw worst."""
-    kin = nominal_model(paper26.geometry, paper26.workspace)
+    kin = kinematics_for(paper26.geometry, paper26.workspace)
     f_ang = random_angles(paper26, 20, np.random.default_rng(5))
     fixed = (f_ang, kin.inverse_angles(f_ang))
     plan = plan_poses(paper26, 6, "D", np.random.default_rng(6), candidates=200, fixed=fixed)
@@ -143,11 +143,11 @@ def test_plan_from_model_designs_at_the_calibrated_machine(tmp_path, capsys):
                  "-q"]) == 0
     t = read_table(out, numeric=["psi_deg", "theta_deg", "phi_deg", "d1_mm", "d2_mm", "d3_mm"])
     ang, d = np.radians(t.matrix(["psi_deg", "theta_deg", "phi_deg"])), t.matrix(["d1_mm", "d2_mm", "d3_mm"])
-    from psu_opt.model import load_model
+    from psu_opt.manipulator import load_model
 
     # The slider values are the calibrated machine's commands for the poses, not the nominal inverse.
     assert np.allclose(d, commands(load_model(path), ang), atol=1e-6)
-    assert np.max(np.abs(d - nominal_model(c.geometry, c.workspace).inverse_angles(ang))) > 0.01
+    assert np.max(np.abs(d - kinematics_for(c.geometry, c.workspace).inverse_angles(ang))) > 0.01
     import json
 
     assert json.loads((tmp_path / "plan.csv.json").read_text())["designed_at"] == str(path)

@@ -5,7 +5,7 @@ import pytest
 
 from psu_opt.mechanisms.psu_s.screw_model import linear_model
 from psu_opt.numerics import inactive_errors, pose_error_twist
-from psu_opt.mechanisms.psu_s.chain import error_chain
+from psu_opt.mechanisms.psu_s.chain import chain_of
 from psu_opt.exceptions import ChainNotClosed, InputError
 from tests.conftest import random_angles
 
@@ -14,7 +14,7 @@ E_Z = np.array([0.0, 0.0, 1.0])
 
 @pytest.fixture(scope="module")
 def chain(cfg):
-    return error_chain(cfg)
+    return chain_of(cfg)
 
 
 @pytest.fixture(scope="module")

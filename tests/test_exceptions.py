@@ -12,7 +12,7 @@ from psu_opt.cli import main
 from psu_opt.config import load_config
 from psu_opt.exceptions import (ChainNotClosed, InputError, NoConvergence, NumericalFailure, SingularDesign,
                                 UnreachablePose)
-from psu_opt.model import ManipulatorModel
+from psu_opt.manipulator import ManipulatorModel
 from tests.conftest import PAPER_CONFIG
 
 

@@ -14,7 +14,7 @@ from psu_opt.mechanisms.psu_s.export import export_model, max_deviation_deg, ref
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.measurement import simulate
-from psu_opt.model import ManipulatorModel, load_model
+from psu_opt.manipulator import ManipulatorModel, load_model
 from psu_opt.validation import compensation_errors
 from tests.conftest import PAPER_CONFIG, random_angles, workspace_poses
 

@@ -10,7 +10,7 @@ from psu_opt.identification import identify
 from psu_opt.identification.linear import SVDSystem, tikhonov
 from psu_opt.identification.problem import identification_scales
 from psu_opt.measurement import simulate
-from psu_opt.model import load_model
+from psu_opt.manipulator import load_model
 from tests.conftest import TABLE5_GIVEN, with_identification, with_registration, workspace_poses
 
 

@@ -97,7 +97,7 @@ def test_simulate_writes_mixed_data_that_calibrate_reads(cfg, tmp_path, write_co
     cfg_file = write_config({**config_dict, "identification": {"parameters": ["dd_1", "dl_2", "frame_g"]}})
     out = tmp_path / "m.yaml"
     assert main(["calibrate", str(cfg_file), str(data), "--out", str(out)]) == 0
-    from psu_opt.model import load_model
+    from psu_opt.manipulator import load_model
 
     m = load_model(out)
     values = dict(m.errors)

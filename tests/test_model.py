@@ -16,7 +16,7 @@ from psu_opt.exceptions import InputError
 from psu_opt.identification import identify
 from psu_opt.identification.records import FlaggedReading, ResidualSummary, SolverStatus
 from psu_opt.measurement import measurement_model, simulate
-from psu_opt.model import MODEL_SCHEMA, ManipulatorModel, load_model
+from psu_opt.manipulator import MODEL_SCHEMA, ManipulatorModel, load_model
 from tests.conftest import ROOT, TABLE5_GIVEN, random_angles, with_identification, workspace_poses
 
 SCHEMA1 = ROOT / "tests" / "data" / "schema1"

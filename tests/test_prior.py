@@ -10,7 +10,7 @@ from psu_opt.identification import CalibrationProblem, identify
 from psu_opt.identification.linear import SVDSystem
 from psu_opt.identification.problem import identification_scales
 from psu_opt.measurement import simulate
-from psu_opt.model import ManipulatorModel
+from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import compensation_errors
 from tests.conftest import random_angles, with_identification, workspace_poses
 

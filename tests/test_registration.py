@@ -15,7 +15,7 @@ from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.rotation import frame_rotation_np, rot_np, rotation_vector_np
 from psu_opt.measurement import simulate
-from psu_opt.model import ManipulatorModel, load_model
+from psu_opt.manipulator import ManipulatorModel, load_model
 from psu_opt.registration import fit_registration
 from psu_opt.validation import held_out_errors, measured_errors
 from tests.conftest import PAPER_CONFIG, random_angles, with_identification, with_registration, workspace_poses

@@ -9,7 +9,7 @@ from psu_opt.cli import main
 from psu_opt.mechanisms.psu_s.screw_model import linear_model
 from psu_opt.catalog import Catalog
 from psu_opt.mechanisms.psu_s.catalog import SPEC
-from psu_opt.mechanisms.psu_s.chain import ErrorChain, error_chain
+from psu_opt.mechanisms.psu_s.chain import PsuSChain, chain_of
 from psu_opt.rotation import geodesic_angle_np
 from psu_opt.rotation import angle_errors_deg, cayley_np
 from psu_opt.sensitivity import SIGMA_PER_TOLERANCE, paper_indices
@@ -18,7 +18,7 @@ from tests.conftest import ROOT, random_angles
 
 @pytest.fixture(scope="module")
 def setup(cfg, kin):
-    chain = error_chain(cfg)
+    chain = chain_of(cfg)
     R = kin.rotations(random_angles(cfg, 25, np.random.default_rng(31)))
     return chain, linear_model(chain), R
 
@@ -67,7 +67,7 @@ def test_error_that_cannot_move_the_platform_has_zero_index(cfg, kin, setup):
     # Give the S-joint frame rotation 1delta alpha2,1 a tolerance: it turns a spherical-joint frame
     # about its own centre, which the passive joints absorb.
     cat = Catalog(SPEC, cfg.tracker.target_names, {"da12_1": 0.1})
-    chain = ErrorChain(cfg.geometry, cat)
+    chain = PsuSChain(cfg.geometry, cat)
     Jc = linear_model(chain).jc(R)
     ind = paper_indices(cat, Jc, ("da12", "dl"), [1], 100, np.random.default_rng(1))
     assert ind.mu_alpha[0] < 1e-12 * ind.mu_alpha[1] + 1e-15

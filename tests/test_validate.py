@@ -11,7 +11,7 @@ from psu_opt.cli import main
 from psu_opt.identification import identify
 from psu_opt.rotation import rot_np
 from psu_opt.measurement import simulate, write_measurements
-from psu_opt.model import ManipulatorModel
+from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import validate
 from tests.conftest import TABLE5_GIVEN, workspace_poses
 
@@ -127,14 +127,14 @@ def test_calibrate_report_on_the_readme_data_matches_its_results(tmp_path, capsy
 
 def _low_tilt_data(cfg, truth, seed):
     """Readings at 10 workspace poses and 3 of a tilt below PSI_MIN_TILT_DEG (psi ill-defined)."""
-    from psu_opt.mechanisms.psu_s.kinematics import nominal_model
+    from psu_opt.mechanisms.psu_s.kinematics import kinematics_for
 
     rng = np.random.default_rng(seed)
     lo, hi = cfg.workspace.bounds_rad().T
     ang = rng.uniform(lo, hi, size=(13, 3))
     ang[:10, 1] = np.radians(rng.uniform(8.0, 25.0, 10))
     ang[10:, 1] = np.radians([0.3, 1.0, 2.5])
-    d = nominal_model(cfg.geometry, cfg.workspace).inverse_angles(ang)
+    d = kinematics_for(cfg.geometry, cfg.workspace).inverse_angles(ang)
     return simulate(cfg, d, truth.eps, np.random.default_rng(seed + 1))
 
 

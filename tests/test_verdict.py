@@ -12,7 +12,7 @@ from psu_opt.mechanisms import build_catalog
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.measurement import simulate, write_measurements
-from psu_opt.model import ManipulatorModel
+from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import compensation_errors
 from tests.conftest import TABLE5_GIVEN, random_angles, workspace_poses
 

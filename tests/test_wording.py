@@ -59,7 +59,7 @@ def test_calibrate_names_its_method_with_the_prior_it_used(cfg):
 
     from psu_opt.identification import identify
     from psu_opt.measurement import simulate
-    from psu_opt.model import ManipulatorModel
+    from psu_opt.manipulator import ManipulatorModel
     from tests.conftest import TABLE5_GIVEN, with_identification, workspace_poses
 
     truth = ManipulatorModel(cfg, tuple(TABLE5_GIVEN.items()))

@@ -252,7 +252,7 @@ def test_every_message_bounds_the_value_it_shows(counted, cfg):
     from psu_opt.experiments.planning import PlanningOptions
     from psu_opt.experiments.verify import VerifyOptions
     from psu_opt.experiments.workspace import WorkspaceOptions
-    from psu_opt.model import model_from_dict
+    from psu_opt.manipulator import model_from_dict
 
     doc = config_to_dict(cfg)
     cases = [

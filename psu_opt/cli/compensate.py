@@ -10,7 +10,7 @@ from psu_opt.cli._common import ANGLE_COLUMNS, JOINT_COLUMNS, _unless_interrupte
 def _cmd_compensate(args) -> None:
     from psu_opt.compensation import commands
     from psu_opt.io import check_outputs, read_table, write_csv_atomic
-    from psu_opt.model import load_model
+    from psu_opt.manipulator import load_model
 
     check_outputs({"MODEL": args.model, "TARGETS": args.targets}, {"--out": args.out})
     model = load_model(args.model)

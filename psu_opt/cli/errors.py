@@ -14,7 +14,7 @@ def _cmd_errors(args) -> None:
     from psu_opt.mechanisms import sample_poses
     from psu_opt.catalog import (DEFAULT_SCALE_DEG, DEFAULT_SCALE_MM, REGISTRATION_NAMES, REGISTRATION_SCALE_DEG, REGISTRATION_SCALE_MM)
     from psu_opt.io import load_yaml
-    from psu_opt.model import ManipulatorModel
+    from psu_opt.manipulator import ManipulatorModel
 
     path = args.config or (files("psu_opt") / "data" / "paper_3psu_s.yaml")
     cfg = config_from_dict(load_yaml(path), source=str(args.config or "the built-in config"))

@@ -12,7 +12,7 @@ from psu_opt.setup_records import EXPORT_FORMATS
 def _cmd_export(args) -> None:
     from psu_opt.export import build_export
     from psu_opt.io import check_outputs, write_text_atomic
-    from psu_opt.model import load_model
+    from psu_opt.manipulator import load_model
 
     check_outputs({"MODEL": args.model}, {"--out": args.out})
     if not (args.max_deviation_deg > 0 and np.isfinite(args.max_deviation_deg)):

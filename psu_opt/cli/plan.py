@@ -28,7 +28,7 @@ def _cmd_plan(args) -> None:
                   {"--out": args.out, "the certificate OUT.json": sidecar})
     model = None
     if args.from_model is not None:
-        from psu_opt.model import load_model
+        from psu_opt.manipulator import load_model
 
         model = load_model(args.from_model)
         config = model.config

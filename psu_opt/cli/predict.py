@@ -10,7 +10,7 @@ from psu_opt.cli._common import ANGLE_COLUMNS, JOINT_COLUMNS, _unless_interrupte
 def _cmd_predict(args) -> None:
     from psu_opt.compensation import predict_angles_deg
     from psu_opt.io import check_outputs, read_table, write_csv_atomic
-    from psu_opt.model import load_model
+    from psu_opt.manipulator import load_model
 
     check_outputs({"MODEL": args.model, "JOINTS": args.joints}, {"--out": args.out})
     model = load_model(args.model)
@@ -29,7 +29,7 @@ def _cmd_predict(args) -> None:
     if not model.is_nominal:
         from psu_opt.compensation import predict_rotations
         from psu_opt.rotation import geodesic_angle_np
-        from psu_opt.model import ManipulatorModel
+        from psu_opt.manipulator import ManipulatorModel
 
         nominal = predict_rotations(ManipulatorModel.nominal(model.config), d, labels)
         diff = np.degrees(geodesic_angle_np(nominal, predict_rotations(model, d, labels)))

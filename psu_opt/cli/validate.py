@@ -11,7 +11,7 @@ def _cmd_validate(args) -> None:
     from psu_opt.config import load_config
     from psu_opt.io import check_outputs
     from psu_opt.measurement import read_measurements
-    from psu_opt.model import load_model
+    from psu_opt.manipulator import load_model
     from psu_opt.validation import validate
 
     check_outputs({"MODEL": args.model, "DATA": args.data, "--registration": args.registration}, {},

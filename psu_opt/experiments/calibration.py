@@ -22,7 +22,7 @@ from psu_opt.experiments.report import Report, fit_status, markdown_table, marke
 from psu_opt.experiments.sweep import trial_seed
 from psu_opt.identification import CalibrationResult, identify
 from psu_opt.measurement import Measurements, simulate
-from psu_opt.model import ManipulatorModel
+from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import PoseErrors, held_out_errors
 
 #: The identification methods the simulated calibration compares.

@@ -30,7 +30,7 @@ from psu_opt.identification.records import readings_of
 from psu_opt.io import read_header, read_table
 from psu_opt.rotation import angles_deg_for_output, angles_from_matrix_np
 from psu_opt.measurement import Measurements, OrientationMeasurements, read_measurements, simulate
-from psu_opt.model import ManipulatorModel
+from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import (CrossValidation, PoseErrors, compensation_errors, leave_one_out, measured_rotations,
                                 PSI_MIN_TILT_DEG, nested_leave_one_out, pose_errors,
                                 psi_defined)

@@ -41,7 +41,7 @@ from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.identification.records import method_name
 from psu_opt.measurement import simulate
-from psu_opt.model import ManipulatorModel
+from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import compensation_errors
 
 #: method label: (identification method, prior)

@@ -37,7 +37,7 @@ from psu_opt.identification.records import method_name
 from psu_opt.identification.records import FlaggedReading, PoseRMS, ResidualSummary, SolverStatus, Verdict
 from psu_opt.identification.verdict import check_readings, judge
 from psu_opt.measurement import Measurements, PointMeasurements
-from psu_opt.model import ManipulatorModel
+from psu_opt.manipulator import ManipulatorModel
 
 log = logging.getLogger(__name__)
 

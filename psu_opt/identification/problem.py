@@ -25,7 +25,7 @@ from psu_opt.catalog import REGISTRATION_NAMES
 from psu_opt.mechanisms import mechanism_of
 from psu_opt.rotation import rot_np, skew_np, vee_np
 from psu_opt.measurement import MixedMeasurements, Measurements, OrientationMeasurements, orientation_std_rad
-from psu_opt.model import ManipulatorModel
+from psu_opt.manipulator import ManipulatorModel
 
 
 #: Gauge: the parameters fixed at 0, in this order and only where the data cannot tell them from

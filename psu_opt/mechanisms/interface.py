@@ -30,7 +30,7 @@ from psu_opt.reader import Reader
 
 class NominalKinematics(Protocol):
     """A mechanism's nominal kinematics, batched over poses (for the 3-PSU&S
-    :class:`psu_opt.mechanisms.psu_s.kinematics.NominalModel`)."""
+    :class:`psu_opt.mechanisms.psu_s.kinematics.PsuSKinematics`)."""
 
     geometry: Any
     #: Poses whose scaled Jacobian condition number exceeds this are refused as near-singular.
@@ -45,7 +45,7 @@ class NominalKinematics(Protocol):
 
 class ExactChain(Protocol):
     """A mechanism's exact erroneous chain: the closure over its passive joints z for actuator
-    values d and the full error vector eps (for the 3-PSU&S :class:`psu_opt.mechanisms.psu_s.chain.ErrorChain`)."""
+    values d and the full error vector eps (for the 3-PSU&S :class:`psu_opt.mechanisms.psu_s.chain.PsuSChain`)."""
 
     #: Catalog length, and the number of passive joints the closure solves for.
     n: int

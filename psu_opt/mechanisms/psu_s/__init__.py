@@ -62,7 +62,7 @@ class PsuS(Mechanism):
         return np.radians(np.asarray(values, dtype=float))
 
     def frames_of(self, geometry, poses):
-        R = kinematics.nominal_model(geometry).rotations(poses)
+        R = kinematics.kinematics_for(geometry).rotations(poses)
         return R, kinematics.platform_origin(geometry, R)
 
     def poses_of(self, R, p_mm):
@@ -81,10 +81,10 @@ class PsuS(Mechanism):
         return workspace_sample(workspace, n, rng, margin_deg)
 
     def kinematics(self, geometry, workspace=None):
-        return kinematics.nominal_model(geometry, workspace)
+        return kinematics.kinematics_for(geometry, workspace)
 
     def chain(self, config):
-        return chain.error_chain(config)
+        return chain.chain_of(config)
 
     def linear_model(self, chain_):
         return screw_model.linear_model(chain_)

@@ -22,7 +22,7 @@ import numpy as np
 from psu_opt.catalog import Catalog
 from psu_opt.mechanisms.psu_s.catalog import SPEC
 from psu_opt.exceptions import ChainNotClosed, raise_first_bad_row
-from psu_opt.mechanisms.psu_s.kinematics import BETA, nominal_model, platform_origin
+from psu_opt.mechanisms.psu_s.kinematics import BETA, kinematics_for, platform_origin
 from psu_opt.numerics import CLOSURE_TOL, MapCache, newton_rootfinder
 from psu_opt.rotation.symbolic import (matrix_from_angle, matrix_from_euler_xyz, matrix_from_r9, r9_from_matrix,
                                       vee_rotation_error)
@@ -100,7 +100,7 @@ def s_steps(geometry: Geometry, q) -> list[tuple[str, object]]:
             ("34", _trans("y", -g.h0_mm) @ _rot("x", HALF_PI))]
 
 
-class ErrorChain:
+class PsuSChain:
     """Symbolic exact chain for one geometry and catalog, with the closure rootfinder."""
 
     #: Passive joints of the closure: 3 in the S limb, then 5 in each PSU limb.
@@ -255,7 +255,7 @@ class ErrorChain:
         n = len(d)
         E = np.broadcast_to(np.asarray(eps, dtype=float), (n, self.n))
         if z0 is None:
-            R0 = nominal_model(self.geometry, self.workspace).forward(d, labels)
+            R0 = kinematics_for(self.geometry, self.workspace).forward(d, labels)
             z0 = self.nominal_joints(R0)
         R, p, z, res = self._solve(z0, d, E)
         bad = ~(res < CLOSURE_TOL)
@@ -300,7 +300,7 @@ class ErrorChain:
         return R.T.reshape(n, 3, 3), p.T, z.T, res.ravel()
 
 
-def _inverse_function(chain: "ErrorChain") -> cs.Function:
+def _inverse_function(chain: "PsuSChain") -> cs.Function:
     """Newton solve of closure(z, d, eps) = 0 with the platform at R: (R, d0, z0, eps) -> (d, res)."""
     w = cs.SX.sym("w", 21)
     r9 = cs.SX.sym("R", 9)
@@ -321,15 +321,15 @@ def _inverse_function(chain: "ErrorChain") -> cs.Function:
 
 
 @functools.lru_cache(maxsize=8)
-def chain_for(geometry: Geometry, target_names: tuple[str, ...], workspace: Workspace | None) -> ErrorChain:
+def chain_for(geometry: Geometry, target_names: tuple[str, ...], workspace: Workspace | None) -> PsuSChain:
     """The exact chain of one geometry and catalog layout, cached on exactly what it depends on.
 
     Tolerances do not change the chain, so its catalog carries the Table 4 values; whoever scales
     by tolerances takes the config's catalog (:func:`psu_opt.mechanisms.build_catalog`).
     """
-    return ErrorChain(geometry, Catalog(SPEC, target_names), workspace)
+    return PsuSChain(geometry, Catalog(SPEC, target_names), workspace)
 
 
-def error_chain(config: Config) -> ErrorChain:
+def chain_of(config: Config) -> PsuSChain:
     """The cached exact chain of a config (geometry, target names, workspace seeds)."""
     return chain_for(config.geometry, config.tracker.target_names, config.workspace)

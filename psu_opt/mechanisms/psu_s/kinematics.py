@@ -111,7 +111,7 @@ def omega_map(geometry: Geometry, R):
     return cs.solve(Jrho[:3, :3], Jx[:3, :] @ G)
 
 
-class NominalModel:
+class PsuSKinematics:
     """Nominal kinematics for one geometry: CasADi Functions plus batched NumPy wrappers."""
 
     #: Poses whose scaled Jx condition number exceeds this are refused as near-singular.
@@ -317,22 +317,22 @@ class NominalModel:
 
 def _reaches(radicand_mm2: np.ndarray, leg_wz: np.ndarray, min_leg_wz: float = MIN_LEG_WZ) -> np.ndarray:
     """(N,) bool from the (N, 3) radicands and leg z components of ``ik_matrix``: the test of
-    :meth:`NominalModel.reachable`, shared with :meth:`NominalModel.inverse`."""
+    :meth:`PsuSKinematics.reachable`, shared with :meth:`PsuSKinematics.inverse`."""
     return np.all(radicand_mm2 > 0, axis=1) & np.all(leg_wz > min_leg_wz, axis=1)
 
 
-def nominal_model(geometry: Geometry, workspace: Workspace | None = None) -> NominalModel:
-    """The cached :class:`NominalModel` for ``geometry``, seeding forward solves over ``workspace``.
+def kinematics_for(geometry: Geometry, workspace: Workspace | None = None) -> PsuSKinematics:
+    """The cached :class:`PsuSKinematics` for ``geometry``, seeding forward solves over ``workspace``.
 
     The forward position has mirror branches (torsion phi and about -phi give nearly the same
     slider positions), so the branch is fixed by the workspace the manipulator is used in.
     """
     box = None if workspace is None else workspace.bounds_rad(SEED_MARGIN_DEG)
-    return _cached_model(geometry, None if box is None else tuple(map(tuple, box)))
+    return _cached_kinematics(geometry, None if box is None else tuple(map(tuple, box)))
 
 
 @functools.lru_cache(maxsize=16)
-def _cached_model(geometry: Geometry, box: tuple | None) -> NominalModel:
-    model = NominalModel(geometry, None if box is None else np.array(box))
+def _cached_kinematics(geometry: Geometry, box: tuple | None) -> PsuSKinematics:
+    model = PsuSKinematics(geometry, None if box is None else np.array(box))
     model.check_assembles()
     return model

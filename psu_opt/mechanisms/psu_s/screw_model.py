@@ -17,11 +17,11 @@ import functools
 import casadi as cs
 import numpy as np
 
-from psu_opt.mechanisms.psu_s.chain import S_BASE, ErrorChain, psu_base, psu_steps, s_steps
+from psu_opt.mechanisms.psu_s.chain import S_BASE, PsuSChain, psu_base, psu_steps, s_steps
 from psu_opt.mechanisms.psu_s.kinematics import BETA, inverse_from_matrix, platform_origin, screw_jacobians
 from psu_opt.rotation import matrix_from_angle, matrix_from_r9, vee_np
 
-def _limb_frames(chain: ErrorChain, R, z):
+def _limb_frames(chain: PsuSChain, R, z):
     """Nominal frames (rotation, origin) of every limb: {(limb, transform): (R_prev, o_frame)}.
 
     The frames are those of the exact chain (:func:`psu_opt.mechanisms.psu_s.chain.psu_steps` and
@@ -50,7 +50,7 @@ def _limb_frames(chain: ErrorChain, R, z):
     return frames, origin
 
 
-def screw_jc(chain: ErrorChain):
+def screw_jc(chain: PsuSChain):
     """CasADi Function: row-major R -> (Jc (6 x n), Ee (6 x n)), internal units, twist (v; w) at O'."""
     r9 = cs.SX.sym("R", 9)
     R = matrix_from_r9(r9)
@@ -89,14 +89,14 @@ def screw_jc(chain: ErrorChain):
 
 
 @functools.lru_cache(maxsize=8)
-def _screw_jc_cached(chain: ErrorChain):
+def _screw_jc_cached(chain: PsuSChain):
     return screw_jc(chain)
 
 
-class LinearErrorModel:
+class ScrewErrorModel:
     """Jc(pose) in batches, plus the AD check through the exact chain."""
 
-    def __init__(self, chain: ErrorChain):
+    def __init__(self, chain: PsuSChain):
         self.chain = chain
         self.f = _screw_jc_cached(chain)
 
@@ -134,5 +134,5 @@ class LinearErrorModel:
         return out
 
 
-def linear_model(chain: ErrorChain) -> LinearErrorModel:
-    return LinearErrorModel(chain)
+def linear_model(chain: PsuSChain) -> ScrewErrorModel:
+    return ScrewErrorModel(chain)
