@@ -16,9 +16,8 @@ from psu_opt.compensation import commands, predict_rotations
 from psu_opt.exceptions import NumericalFailure
 from psu_opt.identification import identify
 from psu_opt.identification.calibrate import CHI3_MEDIAN, identify_registration
-from psu_opt.kinematics import geodesic_angle_np, nominal_model
-from psu_opt.kinematics.rotation import angle_errors_deg, angles_deg_for_output, angles_from_matrix_np, vee_np
-from psu_opt.measurement import OrientationMeasurements, fit_rotation_np, orientation_std_rad
+from psu_opt.kinematics import geodesic_angle_np
+from psu_opt.kinematics.rotation import angle_errors_deg, angles_deg_for_output, angles_from_matrix_np
 from psu_opt.model import ManipulatorModel
 
 
@@ -146,11 +145,7 @@ def measured_rotations(config, meas, model: ManipulatorModel | None = None) -> n
     """(P, 3, 3) measured orientations: the angles of orientation-only data, or the frames fitted to
     each pose's target readings, referred to the base through ``model``'s registration (the
     config's without a model)."""
-    if isinstance(meas, OrientationMeasurements):
-        return nominal_model(config.geometry, config.workspace).rotations(np.radians(meas.angles_deg))
-    model = ManipulatorModel.nominal(config) if model is None else model
-    Y, mask = meas.points_array(model.measurement.n_targets)
-    return fit_rotation_np(model.measurement.targets, model.measurement.base_from_readings(Y, model.eps), mask)
+    return meas.kind_spec.measured_rotations(meas, ManipulatorModel.nominal(config) if model is None else model)
 
 
 def leave_one_out(config, meas, names, method: str = "iterated", progress=None) -> CrossValidation:
@@ -299,12 +294,13 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
     register``); ``station_source`` names the file it came from, for the output.
     """
     labels = [meas.pose_where(k) for k in range(meas.n_poses)]
-    if not isinstance(meas, OrientationMeasurements):
+    points = meas.kind_spec.target_readings(meas)
+    if points is not None:
         # Readings in metres are refused as calibrate refuses them, before a registration is fitted to them.
         from psu_opt.identification.verdict import check_millimetres
 
         start = model if station is None else dataclasses.replace(model, registration=station)
-        Y, mask = meas.points_array(start.measurement.n_targets)
+        Y, mask = points.points_array(start.measurement.n_targets)
         check_millimetres(meas.source, Y, start.measurement.predict(
             meas.d_mm, start.eps, labels=labels, check=False)[0], mask)
     fitted = 0
@@ -318,25 +314,9 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
     nominal = dataclasses.replace(ManipulatorModel.nominal(model.config), registration=model.registration)
     R_pred = predict_rotations(model, meas.d_mm, labels)
     R_nom = predict_rotations(nominal, meas.d_mm, labels)
-    if isinstance(meas, OrientationMeasurements):
-        R_meas = model.kinematics.rotations(np.radians(meas.angles_deg))
-        sigma = np.degrees(orientation_std_rad(model.config))
-        res = np.degrees(vee_np(np.swapaxes(R_meas, 1, 2) @ R_pred))
-        where, groups = labels, ("pose",) * len(labels)
-        unit = "deg"
-    else:
-        pts, _, _ = model.measurement.predict(meas.d_mm, model.eps, labels=labels)
-        Y, mask = meas.points_array(model.measurement.n_targets)
-        R_meas = model.measurement.frame_of_readings(np.where(mask[:, :, None], Y, pts), model.eps)
-        res = (Y - pts)[mask]
-        sigma = model.config.tracker.noise_std_mm
-        names = model.config.tracker.target_names
-        lines = {(int(p), int(t)): int(ln) for p, t, ln in zip(meas.reading_pose, meas.reading_target, meas.reading_lines)}
-        P, T = mask.shape
-        where = [f"{meas.source}:{lines[(p, t)]} (pose {meas.pose_ids[p]}, target {names[t]})"
-                 for p in range(P) for t in range(T) if mask[p, t]]
-        groups = tuple(names[t] for p in range(P) for t in range(T) if mask[p, t])
-        unit = "mm"
+    seen = meas.kind_spec.validation_residuals(meas, model, labels, R_pred)
+    R_meas, res, where, groups, unit, sigma = (seen.R_measured, seen.residuals, seen.where, seen.groups, seen.unit,
+                                               seen.sigma)
     norms = np.linalg.norm(res, axis=1) / sigma
     scale = max(1.0, float(np.median(norms)) / CHI3_MEDIAN)
     flag = model.config.identification.flag_sigma * scale

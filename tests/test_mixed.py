@@ -11,7 +11,7 @@ from psu_opt.errors.catalog import build_catalog
 from psu_opt.exceptions import InputError
 from psu_opt.identification import identify
 from psu_opt.kinematics.rotation import angles_deg_for_output, angles_from_matrix_np, rot_np
-from psu_opt.measurement import (MixedMeasurements, PointMeasurements, measurement_model, orientation_std_rad,
+from psu_opt.measurement import (MixedMeasurements, OrientationMeasurements, measurement_model, orientation_std_rad,
                                  read_measurements, simulate, write_measurements)
 from tests.conftest import workspace_poses
 
@@ -33,8 +33,9 @@ def _mixed(cfg, seed=2, n=30):
     s = orientation_std_rad(cfg)
     noisy = np.array([Rk @ rot_np("x", a) @ rot_np("y", b) @ rot_np("z", c)
                       for Rk, (a, b, c) in zip(R_seen, rng.normal(0, s, (n, 3)))])
-    return MixedMeasurements(**{f.name: getattr(points, f.name) for f in dataclasses.fields(PointMeasurements)},
-                             angles_deg=angles_deg_for_output(angles_from_matrix_np(noisy)))
+    orientation = OrientationMeasurements(source=points.source, pose_ids=points.pose_ids, pose_lines=points.pose_lines,
+                                          d_mm=points.d_mm, angles_deg=angles_deg_for_output(angles_from_matrix_np(noisy)))
+    return MixedMeasurements(points, orientation)
 
 
 def test_mixed_data_recover_the_errors_both_parts_see(cfg):
@@ -46,7 +47,7 @@ def test_mixed_data_recover_the_errors_both_parts_see(cfg):
     print("errors in sigma:", np.round(z, 2), "orientation RMS", fit.residuals.orientation_rms_deg)
     assert len(z) == len(TRUTH) and max(abs(v) for v in z) < 4
     # The measured-frame rotation is seen only through the orientation rows: points alone refuse it.
-    points_only = PointMeasurements(**{f.name: getattr(meas, f.name) for f in dataclasses.fields(PointMeasurements)})
+    points_only = meas.points
     with pytest.raises(InputError, match="frame_a: the measured-frame rotation acts on orientation-only data only"):
         identify(c, points_only, "iterated")
     assert fit.residuals.orientation_rms_deg == pytest.approx(np.degrees(orientation_std_rad(c)) * np.sqrt(3), rel=0.5)
@@ -69,7 +70,8 @@ def test_a_mixed_file_round_trips_and_calibrates(cfg, tmp_path, write_config, co
     write_measurements(path, meas, cfg.tracker.target_names)
     back = read_measurements(path, cfg)
     assert isinstance(back, MixedMeasurements)
-    assert np.allclose(back.angles_deg, meas.angles_deg, atol=1e-8) and np.allclose(back.xyz_mm, meas.xyz_mm)
+    assert np.allclose(back.orientation.angles_deg, meas.orientation.angles_deg, atol=1e-8)
+    assert np.allclose(back.points.xyz_mm, meas.points.xyz_mm)
     cfg_file = write_config({**config_dict, "identification": {"parameters": list(TRUTH)}})
     assert main(["calibrate", str(cfg_file), str(path), "--out", str(tmp_path / "m.yaml")]) == 0
     # One pose with two different orientations on its rows is refused by line.

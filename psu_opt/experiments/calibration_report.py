@@ -17,7 +17,6 @@ from psu_opt.identification.calibrate import registration_statement
 from psu_opt.identification.problem import identification_scales
 from psu_opt.identification.records import method_name, readings_of
 from psu_opt.io import dump_yaml
-from psu_opt.measurement import OrientationMeasurements
 from psu_opt.validation import validate
 
 
@@ -34,8 +33,8 @@ def write_calibration_report(out_dir: str | Path, result, meas, args) -> Path:
         report.text("## Readings rejected as gross\n\n" + markdown_table(
             ["reading", "size (σ)", f"size ({result.residuals.unit})"],
             [[f.where, f.sigma, f.size] for f in result.rejected], fmt="{:.4g}"))
-    angles = (meas.angles_deg if isinstance(meas, OrientationMeasurements)
-              else predict_angles_deg(result.model, meas.d_mm))
+    angles = meas.kind_spec.measured_angles_deg(meas)
+    angles = predict_angles_deg(result.model, meas.d_mm) if angles is None else angles
     report.figure("poses.png", "The measured poses over the workspace (Fig. 8 form)",
                   lambda p: plots.workspace_poses(p, {"measured": angles}, result.config.workspace.theta_deg[1]))
     report.text(_identifiability_appendix(result))

@@ -382,9 +382,8 @@ def _nested_text(ctx, nested, compare: list[list], paper_after: PoseErrors | Non
 
 def _measured_deg(meas: Measurements, before: PoseErrors) -> np.ndarray:
     """(P, 3) measured angles: as the file gives them, or those of the frames fitted to the targets."""
-    if isinstance(meas, OrientationMeasurements):
-        return meas.angles_deg
-    return angles_deg_for_output(angles_from_matrix_np(before.reached))
+    given = meas.kind_spec.measured_angles_deg(meas)
+    return given if given is not None else angles_deg_for_output(angles_from_matrix_np(before.reached))
 
 
 def _paper_figure(report: Report, meas: Measurements, before: PoseErrors, paper_after: PoseErrors | None,

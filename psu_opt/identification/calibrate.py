@@ -36,7 +36,7 @@ from psu_opt.identification.problem import CalibrationProblem, Evaluation
 from psu_opt.identification.records import method_name
 from psu_opt.identification.records import FlaggedReading, PoseRMS, ResidualSummary, SolverStatus, Verdict
 from psu_opt.identification.verdict import check_readings, judge
-from psu_opt.measurement import Measurements, PointMeasurements
+from psu_opt.measurement import Measurements
 from psu_opt.model import ManipulatorModel
 
 log = logging.getLogger(__name__)
@@ -372,7 +372,7 @@ def identify_registration(model: ManipulatorModel, meas: Measurements, estimate:
     """
     if estimate not in ("translation", "full"):
         raise InputError(f"registration estimate: expected translation or full, got {estimate!r}")
-    if not isinstance(meas, PointMeasurements):
+    if not meas.kind_spec.sees_registration:
         raise InputError(f"{meas.source}: orientation-only data do not see the tracker registration; "
                          "a new station needs target readings")
     t0 = time.perf_counter()
@@ -508,47 +508,33 @@ def snoop_outliers(J: np.ndarray, r: np.ndarray, k_sigma: float, max_share: floa
 
 def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float,
                      J: np.ndarray) -> tuple[ResidualSummary, list[FlaggedReading]]:
-    """Residual statistics in user units (mm, or deg for orientation data) and flagged readings."""
-    meas = pr.meas
-    points = isinstance(meas, PointMeasurements)
-    unit = "mm" if points else "deg"
-    to_unit = pr.sigma if points else np.degrees(pr.sigma)
+    """Residual statistics in user units (mm, or deg for orientation data) and flagged readings.
+
+    The statistics and flags are those of the kind's main blocks; the others (the orientations of
+    mixed data, Eq. 35) are summarised apart and never rejected on their own."""
+    meas, blocks = pr.meas, pr.blocks
+    to_unit = blocks.sigma
+    main = np.repeat(blocks.main, 3)
+    r_all = r
     orientation_rms = None
-    if pr.mixed:
-        # Eq. (35): the statistics and flags are the target readings'; the orientation rows, one
-        # triple per pose after them, are summarised apart and never rejected on their own.
-        n = 3 * int(pr.mask.sum())
-        r_o = r[n:].reshape(-1, 3)
-        orientation_rms = float(np.sqrt(np.mean((r_o ** 2).sum(axis=1))) * np.degrees(pr.sigma_orientation))
-        r_all, r, J = r, r[:n], J[:n]
+    if not blocks.main.all():
+        r_o = r[~main].reshape(-1, 3)
+        orientation_rms = float(np.sqrt(np.mean((r_o ** 2).sum(axis=1))) * blocks.aside_sigma_deg)
+        r, J = r[main], J[main]
     per_reading = np.sqrt((r.reshape(-1, 3) ** 2).sum(axis=1))  # sigma units
-    if points:
-        P, T = pr.mask.shape
-        pose_of = np.repeat(np.arange(P)[:, None], T, axis=1)[pr.mask]
-        target_of = np.repeat(np.arange(T)[None, :], P, axis=0)[pr.mask]
-        names = pr.config.tracker.target_names
-        # reading lines in the order of the mask (pose-major, target-minor)
-        line = {(int(p), int(t)): int(ln) for p, t, ln in zip(meas.reading_pose, meas.reading_target, meas.reading_lines)}
-    else:
-        pose_of = np.arange(meas.n_poses)
-        target_of = None
+    pose_of = blocks.pose[blocks.main]
+    kept = np.flatnonzero(blocks.main)
+    where, target = [blocks.where[i] for i in kept], [blocks.target[i] for i in kept]
+    line = blocks.line[blocks.main]
     per_pose = [PoseRMS(meas.pose_ids[k], float(np.sqrt(np.mean(per_reading[pose_of == k] ** 2)) * to_unit))
                 for k in range(meas.n_poses)]
     flagged = []
     snooped = snoop_outliers(J, r, pr.config.identification.flag_sigma)
     for j, size_sigma in sorted(snooped.items(), key=lambda kv: -kv[1]):
-        p = int(pose_of[j])
-        if points:
-            t = int(target_of[j])
-            where = f"{meas.source}:{line[(p, t)]} (pose {meas.pose_ids[p]}, target {names[t]})"
-        else:
-            where = meas.pose_where(p)
-        flagged.append(FlaggedReading(where=where, pose=meas.pose_ids[p],
-                                      target=names[int(target_of[j])] if points else None,
-                                      sigma=size_sigma, size=size_sigma * to_unit,
-                                      line=line[(p, t)] if points else int(meas.pose_lines[p])))
-    chi2 = float(r_all @ r_all) if pr.mixed else float(r @ r)
-    residuals = ResidualSummary(unit=unit, rms=float(np.sqrt(np.mean(per_reading ** 2)) * to_unit),
+        flagged.append(FlaggedReading(where=where[j], pose=meas.pose_ids[int(pose_of[j])], target=target[j],
+                                      sigma=size_sigma, size=size_sigma * to_unit, line=int(line[j])))
+    chi2 = float(r_all @ r_all)
+    residuals = ResidualSummary(unit=blocks.unit, rms=float(np.sqrt(np.mean(per_reading ** 2)) * to_unit),
                                 max=float(per_reading.max() * to_unit), chi2=chi2, dof=float(dof),
                                 chi2_per_dof=chi2 / max(dof, 1e-12), sigma=float(to_unit), per_pose=per_pose,
                                 orientation_rms_deg=orientation_rms)

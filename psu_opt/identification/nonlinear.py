@@ -13,7 +13,9 @@ per pose, is small next to a nested solve's implicit second derivatives. The sol
 re-closed with the exact chain and checked.
 
 rho is the identity (least squares), a pseudo-Huber 2c^2 (sqrt(1 + s/c^2) - 1) or a Cauchy
-c^2 log(1 + s/c^2) on s = |r|^2 of one reading (sigma units), c the kink in sigma.
+c^2 log(1 + s/c^2) on s = |r|^2 of one reading (sigma units), c the kink in sigma. The readings'
+whitened residuals r are the measurement kind's own Function (:mod:`psu_opt.measurement.kinds`),
+the one Gauss-Newton maps in :mod:`.problem`.
 """
 
 from __future__ import annotations
@@ -28,8 +30,7 @@ import numpy as np
 
 from psu_opt.exceptions import FitRefused
 from psu_opt.identification.problem import CalibrationProblem
-from psu_opt.kinematics.rotation.symbolic import matrix_from_euler_xyz, matrix_from_r9, vee
-from psu_opt.measurement import MeasurementModel
+from psu_opt.measurement import MeasurementKind, MeasurementModel
 
 log = logging.getLogger(__name__)
 
@@ -69,66 +70,55 @@ def robust_weight(s: np.ndarray, loss: str, c: float) -> np.ndarray:
     return np.ones_like(s)
 
 
-def _pose_function(model: MeasurementModel, sigma: float, orientation: bool, E: np.ndarray,
-                   sigma_orientation: float | None = None) -> cs.Function:
-    """(z, d, x, y, w) -> (closure 18, per-reading squared residuals (T, 1, or T + 1)) for one pose.
+def _pose_function(model: MeasurementModel, kind: MeasurementKind, E: np.ndarray) -> cs.Function:
+    """(z, d, x, y, L, w) -> (closure 18, per-reading squared residuals (G)) for one pose.
 
-    x are the scaled base parameters, eps = E x, so derivatives are taken in x alone. With
-    ``sigma_orientation`` (mixed data, Eq. 35) a pose has its T readings and, last, its measured
-    orientation (y: 3T reading coordinates, then the 9 entries of the measured rotation).
+    x are the scaled base parameters, eps = E x, so derivatives are taken in x alone; y are the
+    pose's measured data, L the Cholesky factors of its G readings and w their weights (0 for a
+    reading the pose lacks), as the kind's residual takes them.
     """
     chain = model.chain
     z, d, x = cs.SX.sym("z", 18), cs.SX.sym("d", 3), cs.SX.sym("x", E.shape[1])
     eps = cs.mtimes(cs.DM(E), x)
     g = chain.residual(z, d, eps)
     readings, r9 = model.readings(z, eps)
-    a, b, gam = (eps[int(k)] for k in model.frame_index)
-
-    def turned(y9, s_):  # the squared orientation residual against a measured rotation
-        M = matrix_from_r9(y9).T @ matrix_from_r9(r9) @ matrix_from_euler_xyz(a, b, gam)
-        return cs.sumsqr(vee(M) / s_)
-
-    if not orientation:
-        T = model.n_targets
-        mixed = sigma_orientation is not None
-        y, w = cs.SX.sym("y", 3 * T + (9 if mixed else 0)), cs.SX.sym("w", T + (1 if mixed else 0))
-        r = cs.reshape((readings - y[: 3 * T]) / sigma, 3, T)
-        s = cs.sum1(r ** 2).T
-        if mixed:
-            s = cs.vertcat(s, turned(y[3 * T:], sigma_orientation))
-        s = s * w
-    else:
-        y, w = cs.SX.sym("y", 9), cs.SX.sym("w", 1)
-        s = turned(y, sigma) * w
-    f = cs.Function("calibration_pose", [z, d, x, y, w], [g, s], ["z", "d_mm", "x", "y", "w"], ["closure", "s"])
+    residual = kind.residual(model)
+    y, L = cs.SX.sym("y", residual.size1_in(3)), cs.SX.sym("L", residual.size1_in(4))
+    G = residual.size1_in(4) // 9
+    w = cs.SX.sym("w", G)
+    rows = residual(readings, r9, eps, y, L)
+    s = cs.sum1(cs.reshape(rows, 3, G) ** 2).T * w
+    f = cs.Function("calibration_pose", [z, d, x, y, L, w], [g, s], ["z", "d_mm", "x", "y", "L", "w"],
+                    ["closure", "s"])
     assert not f.has_free()
     return f
 
 
 @functools.lru_cache(maxsize=16)
-def _solver(model: MeasurementModel, sigma: float, orientation: bool, index: tuple, tol: tuple, n_poses: int,
-            loss: str, c: float, max_iter: int, sigma_orientation: float | None = None):
+def _solver(model: MeasurementModel, kind: MeasurementKind, index: tuple, tol: tuple, n_poses: int,
+            loss: str, c: float, max_iter: int):
     """The NLP of one problem shape; data enter as parameters, so repeated fits reuse it.
 
-    Cached on what the NLP depends on: the measurement model, the noise, the kind of data, the
-    parameter set and its scales, the number of poses and the solver options.
+    Cached on what the NLP depends on: the measurement model, the kind of data, the parameter set
+    and its scales, the number of poses and the solver options (the noise enters as data).
     """
     n_all = model.chain.n
     nx = len(index)
     E = np.zeros((n_all, nx))
     E[list(index), np.arange(nx)] = tol
-    pose_f = _pose_function(model, sigma, orientation, E, sigma_orientation)
+    pose_f = _pose_function(model, kind, E)
     x = cs.MX.sym("x", nx)
     Z = cs.MX.sym("Z", 18, n_poses)
-    n_y = pose_f.size1_in(3)
-    n_w = pose_f.size1_in(4)
-    # Data enter as parameters: actuator values, readings, reading weights, and the prior weight.
-    p = cs.MX.sym("p", 3 * n_poses + (n_y + n_w) * n_poses + 1)
+    n_y, n_L, n_w = pose_f.size1_in(3), pose_f.size1_in(4), pose_f.size1_in(5)
+    # Data enter as parameters: actuator values, readings, their Cholesky factors and weights, and
+    # the prior weight.
+    p = cs.MX.sym("p", (3 + n_y + n_L + n_w) * n_poses + 1)
     D = cs.reshape(p[: 3 * n_poses], 3, n_poses)
     Y = cs.reshape(p[3 * n_poses: (3 + n_y) * n_poses], n_y, n_poses)
-    W = cs.reshape(p[(3 + n_y) * n_poses: (3 + n_y + n_w) * n_poses], n_w, n_poses)
+    L = cs.reshape(p[(3 + n_y) * n_poses: (3 + n_y + n_L) * n_poses], n_L, n_poses)
+    W = cs.reshape(p[(3 + n_y + n_L) * n_poses: (3 + n_y + n_L + n_w) * n_poses], n_w, n_poses)
     prior = p[-1]
-    G, S = pose_f.map(n_poses, MAP_MODE, MAP_WORKERS)(Z, D, cs.repmat(x, 1, n_poses), Y, W)
+    G, S = pose_f.map(n_poses, MAP_MODE, MAP_WORKERS)(Z, D, cs.repmat(x, 1, n_poses), Y, L, W)
     # The tolerance prior: x ~ N(0, I / prior) in tolerance units, i.e. + prior/2 |x|^2.
     f = 0.5 * cs.sum2(cs.sum1(robust_rho(S, loss, c))) + 0.5 * prior * cs.sumsqr(x)
     nlp = {"x": cs.vertcat(x, cs.vec(Z)), "p": p, "f": f, "g": cs.vec(G)}
@@ -149,20 +139,12 @@ def solve_nonlinear(problem: CalibrationProblem, base_idx: np.ndarray, x0: np.nd
     opts = problem.config.identification
     index = tuple(int(i) for i in problem.index[base_idx])
     tol = tuple(float(t) for t in problem.tol[base_idx])
-    s_o = float(problem.sigma_orientation) if problem.mixed else None
-    solver = _solver(problem.model, float(problem.sigma), problem.orientation, index, tol, problem.meas.n_poses,
-                     opts.robust_loss, float(opts.robust_scale_sigma), int(opts.max_iterations), s_o)
+    solver = _solver(problem.model, problem.kind, index, tol, problem.meas.n_poses,
+                     opts.robust_loss, float(opts.robust_scale_sigma), int(opts.max_iterations))
     P = problem.meas.n_poses
-    if problem.orientation:
-        Y = problem.R_meas.reshape(P, 9)
-        W = np.ones((P, 1))
-    else:
-        Y = problem.Y.reshape(P, -1)
-        W = problem.mask.astype(float)
-        if problem.mixed:
-            Y = np.hstack([Y, problem.R_meas.reshape(P, 9)])
-            W = np.hstack([W, np.ones((P, 1))])
-    p = np.concatenate([problem.meas.d_mm.ravel(), Y.ravel(), W.ravel(), [prior_weight]])
+    data = problem.data
+    p = np.concatenate([problem.meas.d_mm.ravel(), data.y.ravel(), data.L.ravel(),
+                        data.present.astype(float).ravel(), [prior_weight]])
     nx = len(index)
     lbx = np.concatenate([-bound * np.ones(nx), -np.inf * np.ones(18 * P)])
     ubx = -lbx

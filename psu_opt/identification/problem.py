@@ -1,11 +1,17 @@
 """One calibration problem: the data, the parameter set, the whitened residual and its Jacobians.
 
-Residuals are in units of sigma (whitened), so every row weighs by its noise:
+Residuals are in units of sigma (whitened), so every row weighs by its noise; the measurement
+kind of the data writes them (:mod:`psu_opt.measurement.kinds`), once, as a CasADi Function per
+pose that is mapped over the poses here and put in the NLP by :mod:`.nonlinear`:
 
-- target readings: r = (predicted - measured) / sigma_mm, three rows per reading (Eq. 29-30);
-- orientation-only readings: r = vee(skew(R_meas^T R_pred)) / sigma_rad, three rows per pose, body
+- target readings: r = L^-1 (predicted - measured), three rows per reading (Eq. 29-30);
+- orientation-only readings: r = L^-1 vee(skew(R_meas^T R_pred)), three rows per pose, body
   axes (for small errors the rotation vector taking the measured frame to the predicted one);
-- mixed data (Eq. 35): the target readings' rows, then the orientation rows of every pose.
+- mixed data (Eq. 35): the target readings' rows, then the orientation rows of every pose;
+
+with L L^T the covariance of the reading (sigma^2 I today). Its Jacobian is the kind's Function
+differentiated in the predictions, chained with the exact derivatives of the readings and the
+rotation through the closure.
 
 Parameters are the catalog entries of the set, in internal units (mm, rad). Solvers work on
 tolerance-scaled parameters x = eps / tolerance, so that the conditioning figures compare like
@@ -14,18 +20,19 @@ with like.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
+import casadi as cs
 import numpy as np
 
-from psu_opt.config import Config
+from psu_opt.config import ESTIMATED_REGISTRATION, Config
 from psu_opt.error_model import linear_model
-from psu_opt.exceptions import InputError
-from psu_opt.config import ESTIMATED_REGISTRATION
 from psu_opt.errors.catalog import REGISTRATION_NAMES
+from psu_opt.exceptions import InputError
 from psu_opt.kinematics.model import platform_origin
-from psu_opt.kinematics.rotation import rot_np, skew_np, vee_np
-from psu_opt.measurement import MixedMeasurements, Measurements, OrientationMeasurements, orientation_std_rad
+from psu_opt.kinematics.rotation import skew_np
+from psu_opt.measurement import MeasurementKind, MeasurementModel, Measurements, ReadingBlocks, whiten_np
 from psu_opt.model import ManipulatorModel
 
 
@@ -43,13 +50,30 @@ def identification_scales(cat, names: list[str]) -> np.ndarray:
     return np.array([cat.identification_scale(n) * cat.entry(n).to_internal for n in names])
 
 
+@functools.lru_cache(maxsize=16)
+def error_sensitivities(kind: MeasurementKind, model: MeasurementModel) -> cs.Function:
+    """The derivatives of the kind's errors of one pose (before whitening, which is linear) in the
+    predicted readings, the predicted rotation's row-major entries and the error vector: the first
+    links of Gauss-Newton's chain rule."""
+    f = kind.error(model)
+    ins = f.sx_in()
+    e = f(*ins)
+    g = cs.Function(f"{f.name()}_sensitivities", ins, [cs.jacobian(e, ins[0]), cs.jacobian(e, ins[1]),
+                                                       cs.jacobian(e, ins[2])],
+                    f.name_in(), ["e_readings", "e_R", "e_eps"])
+    assert not g.has_free()
+    return g
+
+
 @dataclass
 class Evaluation:
-    """Residual (m,) in sigma units at one error vector, with the closed joints z (P, 18)."""
+    """Residual (m,) in sigma units at one error vector, with the closed joints z (P, 18), the
+    predicted readings (P, 3T) and platform rotations (P, 3, 3) it was computed from."""
 
     r: np.ndarray
     z: np.ndarray
     R: np.ndarray
+    readings: np.ndarray | None = None
 
 
 class CalibrationProblem:
@@ -59,9 +83,8 @@ class CalibrationProblem:
                  R_nominal: np.ndarray | None = None, held: ManipulatorModel | None = None):
         self.config = config
         self.meas = meas
-        self.orientation = isinstance(meas, OrientationMeasurements)
-        #: Eq. (35): target readings and each pose's measured orientation; both parts are seen.
-        self.mixed = isinstance(meas, MixedMeasurements)
+        #: The kind of the data: it writes the residual, and says what the data cannot see.
+        self.kind = meas.kind_spec
         #: The model the set's entries are identified against: the nominal one, or ``held``, whose
         #: errors stay as they are while the set is estimated on top (a new tracker station).
         self.start = ManipulatorModel.nominal(config) if held is None else held
@@ -72,42 +95,41 @@ class CalibrationProblem:
         spec = config.identification.parameters if names is None else names
         where = f"{config.source}: identification.parameters"
         names = cat.subset(spec, where=where)
-        hidden = "lc_" if self.orientation else ("<none>" if self.mixed else "frame_")
-        unseen = [n for n in names if n.startswith(hidden)]
+        unseen = self.kind.unseen(names)
         if unseen and not isinstance(spec, str):
-            what = ("target offsets cannot be seen in orientation-only data" if hidden == "lc_" else
-                    "the measured-frame rotation acts on orientation-only data only, not on target readings")
-            raise InputError(f"{where}: {unseen[0]}: {what} ({meas.source}); leave it out")
-        names = [n for n in names if not n.startswith(hidden)]
+            raise InputError(f"{where}: {unseen[0]}: {self.kind.hidden_reason} ({meas.source}); leave it out")
+        names = [n for n in names if n not in unseen]
         listed = [n for n in names if n in REGISTRATION_NAMES]
         if listed and not isinstance(spec, str):
             raise InputError(f"{where}: {listed[0]}: the registration is estimated as "
                              "tracker.registration.estimate says (fixed, translation or full); leave it out")
         #: What is estimated of the registration, and the gauge that then defines the base frame.
-        self.registration_estimate = "fixed" if self.orientation else config.tracker.registration_estimate
+        self.registration_estimate = self.kind.registration_estimate(config)
         self.gauge_preference = GAUGE[self.registration_estimate]
         names = [n for n in names if n not in REGISTRATION_NAMES] + list(ESTIMATED_REGISTRATION[self.registration_estimate])
         self.names = names
         self.index = np.array([cat.index[n] for n in names], dtype=int)
         self.tol = identification_scales(cat, names)
         self.user_scale = cat.scales(names)
-        if not self.orientation:
-            self.sigma = config.tracker.noise_std_mm
-            Y, mask = meas.points_array(self.model.n_targets)
-            self.Y, self.mask = Y, mask
-            self.rows_per_pose = 3 * mask.sum(axis=1)
-        else:
-            self.sigma = orientation_std_rad(config)
-            self.R_meas = self.start.kinematics.rotations(np.radians(meas.angles_deg))
-            self.rows_per_pose = np.full(meas.n_poses, 3)
-        if self.mixed:
-            self.sigma_orientation = orientation_std_rad(config)
-            self.R_meas = self.start.kinematics.rotations(np.radians(meas.angles_deg))
-            self.rows_per_pose = self.rows_per_pose + 3
+        #: The measured side of the residual: data, Cholesky factors, present readings per pose.
+        self.data = self.kind.pose_data(config, meas, self.model.n_targets, self.start.kinematics.rotations)
+        #: Target readings (P, T, 3) with their mask, and measured rotations (P, 3, 3), where the
+        #: data have them (the plausibility checks of :mod:`.verdict`).
+        self.Y, self.mask, self.R_meas = self.data.readings_mm, self.data.mask, self.data.R_measured
+        self.rows_per_pose = 3 * self.data.present.sum(axis=1)
+        self._rows = self.kind.row_order(self.data.present)
         self.m = int(self.rows_per_pose.sum())
         self.labels = [meas.pose_where(k) for k in range(meas.n_poses)]
         # Nominal rotations at the poses, when the caller knows them (else a forward solve).
         self._R_nominal = R_nominal
+        self._blocks = None
+
+    @property
+    def blocks(self) -> ReadingBlocks:
+        """The residual's three-row blocks in row order (what summaries count and flagging names)."""
+        if self._blocks is None:
+            self._blocks = self.kind.blocks(self.config, self.meas, self.data.present)
+        return self._blocks
 
     # ---- parameters ---------------------------------------------------------------------------
 
@@ -126,70 +148,46 @@ class CalibrationProblem:
 
     # ---- residuals ----------------------------------------------------------------------------
 
+    def _mapped(self, f: cs.Function, readings: np.ndarray, R: np.ndarray, eps: np.ndarray):
+        P = len(readings)
+        E = np.broadcast_to(eps, (P, len(eps)))
+        data = (self.data.y.T, self.data.L.T)[: f.n_in() - 3]
+        return self.model.mapped(f, P)(readings.T, R.reshape(P, 9).T, E.T, *data)
+
     def evaluate(self, eps_set: np.ndarray, z0: np.ndarray | None = None, check: bool = True) -> Evaluation:
         """Residual at ``eps_set``; with ``check=False`` a pose that does not close gives NaN rows."""
         eps = self.full(eps_set)
         if z0 is None:
             z0 = self.chain.nominal_joints(self.R_nominal)
         pts, R, z = self.model.predict(self.meas.d_mm, eps, z0=z0, labels=self.labels, check=check)
-        # What orientation-only data see: the platform frame turned by the measured-frame rotation.
-        R_seen = R @ self._frame(eps_set)[0] if self.orientation or self.mixed else R
-        return Evaluation(self._residual(pts, R_seen), z, R_seen)
+        readings = pts.reshape(len(pts), -1)
+        rows = np.asarray(self._mapped(self.kind.residual(self.model), readings, R, eps))
+        return Evaluation(rows.T.ravel()[self._rows], z, R, readings)
 
-    def _frame(self, eps_set: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Measured-frame rotation R_F (Eq. in the catalog) and its body Jacobian (3, n_set)."""
-        eps = self.full(eps_set)
-        _, b, g = eps[self.model.frame_index]
-        RF = self.model.frame_rotation(eps)
-        J = np.zeros((3, len(self.names)))
-        axes = {"frame_a": rot_np("z", g).T @ rot_np("y", b).T @ np.array([1.0, 0, 0]),
-                "frame_b": rot_np("z", g).T @ np.array([0, 1.0, 0]), "frame_g": np.array([0, 0, 1.0])}
-        for k, n in enumerate(self.names):
-            if n in axes:
-                J[:, k] = axes[n]
-        return RF, J
-
-    def _residual(self, pts: np.ndarray, R: np.ndarray) -> np.ndarray:
-        if not self.orientation:
-            r = ((pts - self.Y)[self.mask] / self.sigma).ravel()
-            if not self.mixed:
-                return r
-            return np.concatenate([r, (vee_np(np.swapaxes(self.R_meas, 1, 2) @ R) / self.sigma_orientation).ravel()])
-        M = np.swapaxes(self.R_meas, 1, 2) @ R
-        return (vee_np(M) / self.sigma).ravel()
-
-    def _orientation_rows(self, J_rot: np.ndarray, R: np.ndarray, sigma: float) -> np.ndarray:
-        # vee(skew(R_meas^T R exp(w))) changes by sym(R_meas^T R) w to first order; at the solution
-        # R_meas ~ R, so this is w itself up to the (tiny) residual rotation.
-        M = np.swapaxes(self.R_meas, 1, 2) @ R
-        A = 0.5 * (np.trace(M, axis1=1, axis2=2)[:, None, None] * np.eye(3) - np.swapaxes(M, 1, 2))
-        return (A @ J_rot[:, :, self.index]).reshape(-1, len(self.index)) / sigma
-
-    def _stack(self, J_read: np.ndarray, J_rot: np.ndarray, R: np.ndarray) -> np.ndarray:
-        """Whitened (m, n_set) rows from per-pose reading (P, 3T, n) and body-rotation (P, 3, n) derivatives."""
-        if not self.orientation:
-            P, T = self.mask.shape
-            J = J_read[:, :, self.index].reshape(P, T, 3, -1)
-            rows = J[self.mask].reshape(-1, len(self.index)) / self.sigma
-            if not self.mixed:
-                return rows
-            return np.vstack([rows, self._orientation_rows(J_rot, R, self.sigma_orientation)])
-        return self._orientation_rows(J_rot, R, self.sigma)
+    def _whitened(self, J_read: np.ndarray, J_R: np.ndarray, readings: np.ndarray, R: np.ndarray,
+                  eps: np.ndarray) -> np.ndarray:
+        """Whitened (m, n_set) rows from per-pose derivatives of the readings (P, 3T, n) and of the
+        rotation's entries (P, 9, n), at predictions ``readings`` (P, 3T), ``R`` (P, 3, 3)."""
+        P = len(readings)
+        Jy, JR, Je = (np.asarray(o) for o in self._mapped(error_sensitivities(self.kind, self.model), readings, R, eps))
+        k = Jy.shape[0]
+        Jy = Jy.reshape(k, P, -1).transpose(1, 0, 2)
+        JR = JR.reshape(k, P, 9).transpose(1, 0, 2)
+        Je = Je.reshape(k, P, -1).transpose(1, 0, 2)
+        dE = Jy @ J_read[:, :, self.index] + JR @ J_R[:, :, self.index] + Je[:, :, self.index]
+        return whiten_np(self.data.L, dE).reshape(P * k, -1)[self._rows]
 
     def jacobian(self, eps_set: np.ndarray, ev: Evaluation) -> np.ndarray:
         """Exact whitened Jacobian (m, n_set) at ``eps_set`` (internal units), implicit through closure."""
-        J_read, J_rot = self.model.jacobians(ev.z, self.meas.d_mm, self.full(eps_set))
-        if self.orientation or self.mixed:
-            RF, JF = self._frame(eps_set)
-            # Body rate of R_P R_F: R_F^T w_P + w_F.
-            J_rot = RF.T @ J_rot
-            J_rot[:, :, self.index] += JF
-        return self._stack(J_read, J_rot, ev.R)
+        eps = self.full(eps_set)
+        J_read, J_R = self.model.jacobians(ev.z, self.meas.d_mm, eps)
+        return self._whitened(J_read, J_R, ev.readings, ev.R, eps)
 
     def linear_jacobian(self) -> np.ndarray:
         """Whitened H (m, n_set) of the linear screw model at the nominal poses (Eq. 31-35).
 
-        A target at R l_t moves by v + w x (R l_t) + R dl_t for the platform twist (v; w) = Jc eps.
+        A target at R l_t moves by v + w x (R l_t) + R dl_t for the platform twist (v; w) = Jc eps;
+        the platform turns by R [R^T w]x.
         """
         R = self.R_nominal
         Jc = linear_model(self.chain).jc(R)
@@ -209,6 +207,10 @@ class CalibrationProblem:
             dp[:, :, reg_t] += np.eye(3)
             dp[:, :, reg_r] += -skew_np(origin + arm)
             J_read[:, 3 * t: 3 * t + 3, :] = Rt @ dp
-        J_rot = np.swapaxes(R, 1, 2) @ Jc[:, 3:, :]
-        J_rot[:, :, self.index] += self._frame(np.zeros(len(self.names)))[1]
-        return self._stack(J_read, J_rot, R)
+        w_body = np.swapaxes(R, 1, 2) @ Jc[:, 3:, :]
+        J_R = np.einsum("pil,plkj->pikj", R, skew_np(np.swapaxes(w_body, 1, 2)).transpose(0, 2, 3, 1)).reshape(P, 9, n)
+        eps0 = self.full(np.zeros(len(self.names)))
+        z0 = self.chain.nominal_joints(R)
+        readings = np.asarray(self.model.mapped(self.model.readings, P)(
+            z0.T, np.broadcast_to(eps0, (P, n)).T)[0]).T
+        return self._whitened(J_read, J_R, readings, R, eps0)

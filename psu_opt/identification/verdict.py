@@ -45,9 +45,9 @@ def check_readings(pr: CalibrationProblem) -> None:
     """Raise :class:`InputError` naming the likely cause when readings are in metres or labels
     are swapped, when readings or measured orientations are as a whole far from what the set-up
     predicts, or when the readings do not move with the poses (see the module docstring)."""
-    if pr.orientation or pr.mixed:
+    if pr.R_meas is not None:
         _check_orientations(pr)
-    if pr.orientation:
+    if pr.Y is None:
         return
     # The nominal forward solve is the problem's own (cached), which the fit then reuses.
     pts, _, _ = pr.model.predict(pr.meas.d_mm, pr.full(np.zeros(len(pr.names))),
@@ -105,7 +105,7 @@ def _check_motion(pr: CalibrationProblem, pts: np.ndarray) -> None:
             continue
         seen.append(np.sqrt(np.mean(np.sum((Y[rows, t] - Y[rows, t].mean(axis=0)) ** 2, axis=1))))
         moved.append(np.sqrt(np.mean(np.sum((pts[rows, t] - pts[rows, t].mean(axis=0)) ** 2, axis=1))))
-    if moved and min(moved) > STILL_NOISE * pr.sigma and max(s / m for s, m in zip(seen, moved)) < STILL_SHARE:
+    if moved and min(moved) > STILL_NOISE * pr.config.tracker.noise_std_mm and max(s / m for s, m in zip(seen, moved)) < STILL_SHARE:
         raise InputError(f"{pr.meas.source}: the readings hardly move between poses ({max(seen):.3g} mm RMS about "
                          f"their mean at most), while the set-up moves the targets by {max(moved):.4g} mm RMS: one "
                          "reading repeated is no measurement of these poses")
@@ -141,8 +141,9 @@ def _check_single_readings(pr: CalibrationProblem, dist: np.ndarray, mask: np.nd
         others = [u for u in np.flatnonzero(mask[p]) if u != t]
         if any(far[p, u] for u in others):
             continue  # two far readings at one pose: perhaps swapped labels, judged below
-        line = {(int(a), int(b)): int(ln) for a, b, ln in zip(pr.meas.reading_pose, pr.meas.reading_target,
-                                                               pr.meas.reading_lines)}[(int(p), int(t))]
+        points = pr.kind.target_readings(pr.meas)
+        line = {(int(a), int(b)): int(ln) for a, b, ln in zip(points.reading_pose, points.reading_target,
+                                                               points.reading_lines)}[(int(p), int(t))]
         raise InputError(f"{pr.meas.source}:{line} (pose {pr.meas.pose_ids[p]}, target {names[t]}): this reading is "
                          f"{dist[p, t]:.4g} mm from where the set-up puts it, while the median reading is {typical:.3g} "
                          "mm off: a gross reading (a typing error, another target); correct or remove it")

@@ -1,0 +1,753 @@
+"""The kinds of tracker data, one object each: what a file of that kind holds, and what it sees.
+
+Three kinds, registered in :data:`KINDS` by the name files and ``simulate`` give them:
+
+- :data:`TARGETS` (``points``): target readings (x, y, z) in the tracker frame, Eq. (29-30);
+- :data:`ORIENTATIONS` (``orientation``): one measured orientation per pose (Table 6), the frame
+  fitted to the targets, turned by the measured-frame rotation (``frame_*``);
+- :data:`MIXED` (``mixed``): Eq. (35), both on the same rows; the record holds a part of each kind.
+
+A kind (:class:`MeasurementKind`) owns its CSV columns, the catalog parameters it cannot see, its
+whitened residual, its reading blocks (what summaries count and gross-reading flagging names) and
+its simulation. Nothing outside this module asks which kind a record is.
+
+The residual is written once, per pose, as a CasADi Function of the predicted readings and
+platform rotation, the error vector, the measured data and the whitening factors; Gauss-Newton
+(:mod:`psu_opt.identification.problem`) maps it over the poses and IPOPT
+(:mod:`psu_opt.identification.nonlinear`) puts the same expression in its NLP. Every reading is a
+block of three rows whitened by its covariance C = L L^T:
+
+- a target reading: r = L^-1 (predicted - measured), in the tracker frame;
+- a measured orientation: r = L^-1 vee(skew(R_meas^T R_P R_F)), body axes (for small errors the
+  rotation vector taking the measured frame to the predicted one).
+
+Today the covariances are isotropic (sigma^2 I: the tracker noise for targets, the orientation
+sigma for frames); a tracker noise model changes :meth:`MeasurementKind.covariances` alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar
+
+import casadi as cs
+import numpy as np
+
+from psu_opt.config import Config
+from psu_opt.exceptions import InputError, UnreachablePose
+from psu_opt.io import Table, format_rows, read_header, read_table, write_text_atomic
+from psu_opt.kinematics import nominal_model
+from psu_opt.kinematics.rotation import (angles_deg_for_output, angles_from_matrix_np, matrix_from_euler_xyz, matrix_from_r9, vee,
+                                         vee_np)
+from psu_opt.measurement.tracker import MeasurementModel, fit_rotation_np, measurement_model, orientation_std_rad
+
+JOINT_COLUMNS = ("d1_mm", "d2_mm", "d3_mm")
+COMMAND_COLUMNS = ("psi_cmd_deg", "theta_cmd_deg", "phi_cmd_deg")
+POINT_COLUMNS = ("x_mm", "y_mm", "z_mm")
+ANGLE_COLUMNS = ("psi_deg", "theta_deg", "phi_deg")
+
+
+# ---- the data records ---------------------------------------------------------------------------
+
+class Measurements:
+    """Tracker readings grouped by pose: what every kind's record offers.
+
+    ``source`` names the file, ``pose_ids`` (P,) the poses and ``pose_lines`` (P,) their first
+    file lines; ``d_mm`` (P, 3) are the actuator values and ``commanded_deg`` (P, 3) the commanded
+    angles where the file gave those instead (``d_mm`` then follows from Eq. 3). ``kind`` names the
+    kind in files; :attr:`kind_spec` is its :class:`MeasurementKind`.
+    """
+
+    kind: ClassVar[str]
+    source: str
+    pose_ids: tuple[str, ...]
+    pose_lines: np.ndarray
+    d_mm: np.ndarray
+    commanded_deg: np.ndarray | None
+
+    @property
+    def kind_spec(self) -> "MeasurementKind":
+        return KINDS[self.kind]
+
+    @property
+    def n_poses(self) -> int:
+        return len(self.pose_ids)
+
+    def pose_where(self, k: int) -> str:
+        return f"{self.source}:{int(self.pose_lines[k])} (pose {self.pose_ids[k]})"
+
+
+@dataclass(frozen=True, kw_only=True)
+class _Poses(Measurements):
+    source: str
+    pose_ids: tuple[str, ...]
+    pose_lines: np.ndarray
+    d_mm: np.ndarray
+    commanded_deg: np.ndarray | None = None
+
+    def _pose_fields(self, poses: np.ndarray) -> dict:
+        return dict(source=self.source, pose_ids=tuple(self.pose_ids[k] for k in poses),
+                    pose_lines=self.pose_lines[poses], d_mm=self.d_mm[poses],
+                    commanded_deg=None if self.commanded_deg is None else self.commanded_deg[poses])
+
+
+@dataclass(frozen=True, kw_only=True)
+class PointMeasurements(_Poses):
+    """Target readings: ``xyz_mm`` (M, 3) in the tracker frame, reading M taken at pose
+    ``reading_pose[M]`` of target ``reading_target[M]`` (an index into the config's targets), from
+    file line ``reading_lines[M]``."""
+
+    kind: ClassVar[str] = "points"
+    reading_pose: np.ndarray
+    reading_target: np.ndarray
+    xyz_mm: np.ndarray
+    reading_lines: np.ndarray
+
+    @property
+    def n_readings(self) -> int:
+        return len(self.xyz_mm)
+
+    def points_array(self, n_targets: int) -> tuple[np.ndarray, np.ndarray]:
+        """((P, T, 3) readings with zeros where missing, (P, T) bool mask of present readings)."""
+        P = np.zeros((self.n_poses, n_targets, 3))
+        mask = np.zeros((self.n_poses, n_targets), dtype=bool)
+        P[self.reading_pose, self.reading_target] = self.xyz_mm
+        mask[self.reading_pose, self.reading_target] = True
+        return P, mask
+
+    def with_targets(self, targets: list[int]) -> "PointMeasurements":
+        """Only the readings of the listed target indices (e.g. the paper's single point P)."""
+        keep = np.isin(self.reading_target, targets)
+        return dataclasses.replace(self, reading_pose=self.reading_pose[keep], reading_target=self.reading_target[keep],
+                                   xyz_mm=self.xyz_mm[keep], reading_lines=self.reading_lines[keep])
+
+    def without_lines(self, lines) -> "PointMeasurements":
+        """The readings whose file lines are not in ``lines``; poses left with none are dropped."""
+        keep = ~np.isin(self.reading_lines, list(lines))
+        kept = dataclasses.replace(self, reading_pose=self.reading_pose[keep], reading_target=self.reading_target[keep],
+                                   xyz_mm=self.xyz_mm[keep], reading_lines=self.reading_lines[keep])
+        return kept.subset(np.unique(kept.reading_pose))
+
+    def subset(self, poses: np.ndarray) -> "PointMeasurements":
+        """The measurements of the listed pose indices (for held-out validation)."""
+        poses = np.asarray(poses, dtype=int)
+        new = -np.ones(self.n_poses, dtype=int)
+        new[poses] = np.arange(len(poses))
+        keep = new[self.reading_pose] >= 0
+        return PointMeasurements(**self._pose_fields(poses), reading_pose=new[self.reading_pose[keep]],
+                                 reading_target=self.reading_target[keep], xyz_mm=self.xyz_mm[keep],
+                                 reading_lines=self.reading_lines[keep])
+
+
+@dataclass(frozen=True, kw_only=True)
+class OrientationMeasurements(_Poses):
+    """Orientation-only data, one row per pose: ``angles_deg`` (P, 3) measured tilt-and-torsion angles."""
+
+    kind: ClassVar[str] = "orientation"
+    angles_deg: np.ndarray
+
+    @property
+    def n_readings(self) -> int:
+        return self.n_poses
+
+    def without_lines(self, lines) -> "OrientationMeasurements":
+        """The poses whose file lines are not in ``lines``."""
+        return self.subset(np.flatnonzero(~np.isin(self.pose_lines, list(lines))))
+
+    def subset(self, poses: np.ndarray) -> "OrientationMeasurements":
+        """The measurements of the listed pose indices (for held-out validation)."""
+        poses = np.asarray(poses, dtype=int)
+        return OrientationMeasurements(**self._pose_fields(poses), angles_deg=self.angles_deg[poses])
+
+
+@dataclass(frozen=True)
+class MixedMeasurements(Measurements):
+    """The paper's Eq. (35): the target readings ``points`` and, at the same poses, each pose's
+    measured orientation ``orientation`` (in the file, on every row of the pose). The poses,
+    their lines and actuator values are the target readings'."""
+
+    kind: ClassVar[str] = "mixed"
+    points: PointMeasurements
+    orientation: OrientationMeasurements
+
+    def __post_init__(self):
+        if self.points.pose_ids != self.orientation.pose_ids:
+            raise ValueError("the two parts of mixed data must hold the same poses, in the same order")
+
+    source = property(lambda self: self.points.source)
+    pose_ids = property(lambda self: self.points.pose_ids)
+    pose_lines = property(lambda self: self.points.pose_lines)
+    d_mm = property(lambda self: self.points.d_mm)
+    commanded_deg = property(lambda self: self.points.commanded_deg)
+
+    @property
+    def n_readings(self) -> int:
+        """The target readings (a pose's orientation is not counted apart)."""
+        return self.points.n_readings
+
+    def without_lines(self, lines) -> "MixedMeasurements":
+        """Without the target readings of ``lines`` (orientations are never rejected on their own);
+        poses left with no reading are dropped from both parts."""
+        keep = ~np.isin(self.points.reading_lines, list(lines))
+        return MixedMeasurements(self.points.without_lines(lines),
+                                 self.orientation.subset(np.unique(self.points.reading_pose[keep])))
+
+    def subset(self, poses: np.ndarray) -> "MixedMeasurements":
+        poses = np.asarray(poses, dtype=int)
+        return MixedMeasurements(self.points.subset(poses), self.orientation.subset(poses))
+
+
+# ---- what a kind hands the solvers and the summaries --------------------------------------------
+
+@dataclass(frozen=True)
+class PoseData:
+    """The measured side of the residual Function, per pose: ``y`` (P, n_y) the measured data,
+    ``L`` (P, 9 G) the Cholesky factors (row-major, lower) of the covariances of the pose's G
+    readings, ``present`` (P, G) which of them the pose has. The target readings (P, T, 3) with
+    their mask (P, T), and the measured rotations (P, 3, 3), where the data have them."""
+
+    y: np.ndarray
+    L: np.ndarray
+    present: np.ndarray
+    readings_mm: np.ndarray | None = None
+    mask: np.ndarray | None = None
+    R_measured: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class ReadingBlocks:
+    """The three-row blocks of a problem's residual, in row order: the pose of each, where it is
+    in the file (``where``, ``line``), its target (None for an orientation). ``main`` blocks are
+    the ones the summary counts, in ``unit`` with the stated noise ``sigma``, and gross-reading
+    flagging may reject; the others (the orientations of mixed data) are summarised apart, in deg
+    with the stated noise ``aside_sigma_deg``."""
+
+    pose: np.ndarray
+    where: tuple[str, ...]
+    target: tuple[str | None, ...]
+    line: np.ndarray
+    main: np.ndarray
+    unit: str
+    sigma: float
+    aside_sigma_deg: float | None = None
+
+
+@dataclass(frozen=True)
+class ValidationResiduals:
+    """A record checked against a model (``psu-opt validate``): the measured orientations (P, 3, 3),
+    the residual of every reading (n, 3) in ``unit`` (measured against predicted), where each is,
+    its group (a target, or "pose"), and the stated noise ``sigma`` in ``unit``."""
+
+    R_measured: np.ndarray
+    residuals: np.ndarray
+    where: list[str]
+    groups: tuple[str, ...]
+    unit: str
+    sigma: float
+
+
+def _whiten(l9, v):
+    """L^-1 v for a lower-triangular L (row-major 9-vector), by forward substitution: for an
+    isotropic L = sigma I it is v / sigma to the last bit."""
+    r0 = v[0] / l9[0]
+    r1 = (v[1] - l9[3] * r0) / l9[4]
+    r2 = (v[2] - l9[6] * r0 - l9[7] * r1) / l9[8]
+    return cs.vertcat(r0, r1, r2)
+
+
+def whiten_np(L: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """The numeric twin of the residual's whitening: L^-1 per reading block of (P, 3 G, ...) ``E``
+    (errors or their derivatives), by the same forward substitution, for (P, 9 G) factors ``L``."""
+    P, G = L.shape[0], L.shape[1] // 9
+    l = L.reshape((P, G, 9) + (1,) * (E.ndim - 2))
+    e = E.reshape((P, G, 3) + E.shape[2:])
+    r0 = e[:, :, 0] / l[:, :, 0]
+    r1 = (e[:, :, 1] - l[:, :, 3] * r0) / l[:, :, 4]
+    r2 = (e[:, :, 2] - l[:, :, 6] * r0 - l[:, :, 7] * r1) / l[:, :, 8]
+    return np.stack([r0, r1, r2], axis=2).reshape(E.shape)
+
+
+def _cholesky_rows(cov: np.ndarray) -> np.ndarray:
+    """(P, G, 3, 3) covariances -> (P, 9 G) row-major Cholesky factors."""
+    P = cov.shape[0]
+    return np.linalg.cholesky(cov).reshape(P, -1)
+
+
+def _isotropic(sigma: float, P: int, G: int) -> np.ndarray:
+    return np.broadcast_to(sigma ** 2 * np.eye(3), (P, G, 3, 3)).copy()
+
+
+class MeasurementKind:
+    """One kind of tracker data (see the module docstring). Kinds are stateless singletons."""
+
+    #: The kind's name in files, ``simulate`` and the model file's record.
+    name: ClassVar[str]
+    #: What a whitened residual of these data is in user units.
+    unit: ClassVar[str]
+    #: Whether these data see the tracker registration (only then can it be estimated from them).
+    sees_registration: ClassVar[bool]
+    #: The catalog entries (by prefix) that these data cannot see, and why (None: they see all).
+    hidden_prefix: ClassVar[str | None] = None
+    hidden_reason: ClassVar[str] = ""
+    #: The kind's own CSV columns beside pose and the actuator columns, and its text columns.
+    numeric_columns: ClassVar[tuple[str, ...]]
+    text_columns: ClassVar[tuple[str, ...]]
+    #: Orientation-only files have one row per pose; target readings one per (pose, target).
+    one_row_per_pose: ClassVar[bool] = False
+
+    def __repr__(self) -> str:
+        return f"<measurement kind {self.name}>"
+
+    # ---- parameters ---------------------------------------------------------------------------
+
+    def unseen(self, names: list[str]) -> list[str]:
+        """The entries of ``names`` these data cannot see."""
+        return [n for n in names if self.hidden_prefix is not None and n.startswith(self.hidden_prefix)]
+
+    def registration_estimate(self, config: Config) -> str:
+        """What is estimated of the registration from these data: the config's choice, or
+        ``fixed`` where the data do not see the registration."""
+        return config.tracker.registration_estimate if self.sees_registration else "fixed"
+
+    # ---- statistics and the residual ----------------------------------------------------------
+
+    def covariances(self, config: Config, meas, n_targets: int) -> np.ndarray:
+        """(P, G, 3, 3) covariance of every reading block of every pose, internal units (mm^2, rad^2)."""
+        raise NotImplementedError
+
+    def pose_data(self, config: Config, meas, n_targets: int, rotations) -> PoseData:
+        """The measured side of the residual; ``rotations`` turns (P, 3) angles (rad) into (P, 3, 3)."""
+        raise NotImplementedError
+
+    def n_blocks(self, n_targets: int) -> int:
+        """G: the reading blocks (three rows each) of one pose."""
+        raise NotImplementedError
+
+    def n_data(self, n_targets: int) -> int:
+        """n_y: the measured numbers of one pose the residual takes."""
+        raise NotImplementedError
+
+    def error(self, model: MeasurementModel) -> cs.Function:
+        """The errors of one pose before whitening, (readings_mm (3T), R_rowmajor (9), eps (n), y)
+        -> e (3 G), in mm and rad: named, cached per measurement model."""
+        return _functions(self.name, model)[0]
+
+    def residual(self, model: MeasurementModel) -> cs.Function:
+        """The whitened residual of one pose, (readings_mm, R_rowmajor, eps, y, L) -> rows (3 G):
+        L^-1 e per reading, L (9 G) the row-major Cholesky factors; named, cached per model."""
+        return _functions(self.name, model)[1]
+
+    def _errors(self, model: MeasurementModel, readings, r9, eps, y):
+        raise NotImplementedError
+
+    def row_order(self, present: np.ndarray) -> np.ndarray:
+        """Flat indices into the (P, 3 G) per-pose rows of the present blocks, in the problem's order."""
+        return np.flatnonzero(np.repeat(present, 3, axis=1).ravel())
+
+    def blocks(self, config: Config, meas, present: np.ndarray) -> ReadingBlocks:
+        raise NotImplementedError
+
+    # ---- the parts, for the checks that need one --------------------------------------------
+
+    def target_readings(self, meas) -> PointMeasurements | None:
+        """The target readings of ``meas``, where it has them."""
+        return None
+
+    def orientations(self, meas) -> OrientationMeasurements | None:
+        """The measured orientations of ``meas``, where it has them."""
+        return None
+
+    def measured_angles_deg(self, meas) -> np.ndarray | None:
+        """(P, 3) the measured angles where they are what the data are (orientation-only data); None
+        where a pose's orientation is the frame fitted to its target readings."""
+        return None
+
+    # ---- validation and simulation ------------------------------------------------------------
+
+    def measured_rotations(self, meas, model) -> np.ndarray:
+        """(P, 3, 3) measured orientations: the frames fitted to each pose's target readings,
+        referred to the base through ``model``'s registration, or the orientation-only angles."""
+        raise NotImplementedError
+
+    def validation_residuals(self, meas, model, labels: list[str], R_predicted: np.ndarray) -> ValidationResiduals:
+        """The readings of ``meas`` against ``model``, whose predicted orientations are ``R_predicted``."""
+        raise NotImplementedError
+
+    def simulate(self, model: MeasurementModel, clean: np.ndarray, noisy: np.ndarray, eps: np.ndarray,
+                 rng: np.random.Generator, sigma: float, base: dict):
+        """The record of noise-free (N, T, 3) target readings ``clean`` read with noise as ``noisy``."""
+        raise NotImplementedError
+
+    # ---- files --------------------------------------------------------------------------------
+
+    def from_table(self, table: Table, config: Config, base: dict, order: dict[str, int], first: list[int]):
+        raise NotImplementedError
+
+    def text(self, meas, target_names: tuple[str, ...]) -> str:
+        raise NotImplementedError
+
+
+class TargetReadings(MeasurementKind):
+    name = "points"
+    unit = "mm"
+    sees_registration = True
+    hidden_prefix = "frame_"
+    hidden_reason = "the measured-frame rotation acts on orientation-only data only, not on target readings"
+    numeric_columns = POINT_COLUMNS
+    text_columns = ("pose", "target")
+
+    def n_blocks(self, n_targets):
+        return n_targets
+
+    def n_data(self, n_targets):
+        return 3 * n_targets
+
+    def covariances(self, config, meas, n_targets):
+        return _isotropic(config.tracker.noise_std_mm, meas.n_poses, n_targets)
+
+    def pose_data(self, config, meas, n_targets, rotations):
+        Y, mask = meas.points_array(n_targets)
+        return PoseData(Y.reshape(meas.n_poses, -1), _cholesky_rows(self.covariances(config, meas, n_targets)),
+                        mask, readings_mm=Y, mask=mask)
+
+    def _errors(self, model, readings, r9, eps, y):
+        return readings - y
+
+    def blocks(self, config, meas, present):
+        P, T = present.shape
+        pose_of = np.repeat(np.arange(P)[:, None], T, axis=1)[present]
+        target_of = np.repeat(np.arange(T)[None, :], P, axis=0)[present]
+        names = config.tracker.target_names
+        line = {(int(p), int(t)): int(ln) for p, t, ln in zip(meas.reading_pose, meas.reading_target, meas.reading_lines)}
+        lines = np.array([line[(int(p), int(t))] for p, t in zip(pose_of, target_of)], dtype=int)
+        where = tuple(f"{meas.source}:{ln} (pose {meas.pose_ids[p]}, target {names[t]})"
+                      for p, t, ln in zip(pose_of, target_of, lines))
+        return ReadingBlocks(pose=pose_of, where=where, target=tuple(names[t] for t in target_of), line=lines,
+                             main=np.ones(len(pose_of), dtype=bool), unit=self.unit,
+                             sigma=float(config.tracker.noise_std_mm))
+
+    def target_readings(self, meas):
+        return meas
+
+    def measured_rotations(self, meas, model):
+        tracker = model.measurement
+        Y, mask = meas.points_array(tracker.n_targets)
+        return fit_rotation_np(tracker.targets, tracker.base_from_readings(Y, model.eps), mask)
+
+    def validation_residuals(self, meas, model, labels, R_predicted):
+        pts, _, _ = model.measurement.predict(meas.d_mm, model.eps, labels=labels)
+        Y, mask = meas.points_array(model.measurement.n_targets)
+        R_meas = model.measurement.frame_of_readings(np.where(mask[:, :, None], Y, pts), model.eps)
+        names = model.config.tracker.target_names
+        lines = {(int(p), int(t)): int(ln) for p, t, ln in zip(meas.reading_pose, meas.reading_target, meas.reading_lines)}
+        P, T = mask.shape
+        where = [f"{meas.source}:{lines[(p, t)]} (pose {meas.pose_ids[p]}, target {names[t]})"
+                 for p in range(P) for t in range(T) if mask[p, t]]
+        groups = tuple(names[t] for p in range(P) for t in range(T) if mask[p, t])
+        return ValidationResiduals(R_meas, (Y - pts)[mask], where, groups, self.unit,
+                                   float(model.config.tracker.noise_std_mm))
+
+    def simulate(self, model, clean, noisy, eps, rng, sigma, base):
+        N, T = noisy.shape[:2]
+        return PointMeasurements(**base, reading_pose=np.repeat(np.arange(N), T), reading_target=np.tile(np.arange(T), N),
+                                 xyz_mm=noisy.reshape(-1, 3), reading_lines=np.arange(N * T) + 2)
+
+    def from_table(self, table, config, base, order, first):
+        names = config.tracker.target_names
+        tindex = {n: i for i, n in enumerate(names)}
+        pose_col = table.columns["pose"]
+        tgt = np.empty(len(table), dtype=int)
+        seen: dict[tuple[str, str], int] = {}
+        for k, t in enumerate(table.columns["target"]):
+            if t not in tindex:
+                raise InputError(f"{table.where(k)}: unknown target {t!r} (the config has: {', '.join(names)})")
+            key = (pose_col[k], t)
+            if key in seen:
+                raise InputError(f"{table.where(k)}: pose {key[0]}, target {t} was already read at line "
+                                 f"{int(table.lines[seen[key]])}")
+            seen[key] = k
+            tgt[k] = tindex[t]
+        return PointMeasurements(**base, reading_pose=np.array([order[p] for p in pose_col]), reading_target=tgt,
+                                 xyz_mm=table.matrix(POINT_COLUMNS), reading_lines=table.lines)
+
+    def _row_cells(self, meas, target_names):
+        return [(meas.pose_ids[p], *meas.d_mm[p], target_names[t], *x)
+                for p, t, x in zip(meas.reading_pose, meas.reading_target, meas.xyz_mm)]
+
+    def text(self, meas, target_names):
+        return format_rows(("pose",) + JOINT_COLUMNS + ("target",) + POINT_COLUMNS, self._row_cells(meas, target_names))
+
+
+class OrientationReadings(MeasurementKind):
+    name = "orientation"
+    unit = "deg"
+    sees_registration = False
+    hidden_prefix = "lc_"
+    hidden_reason = "target offsets cannot be seen in orientation-only data"
+    numeric_columns = ANGLE_COLUMNS
+    text_columns = ("pose",)
+    one_row_per_pose = True
+
+    def n_blocks(self, n_targets):
+        return 1
+
+    def n_data(self, n_targets):
+        return 9
+
+    def covariances(self, config, meas, n_targets):
+        return _isotropic(orientation_std_rad(config), meas.n_poses, 1)
+
+    def pose_data(self, config, meas, n_targets, rotations):
+        R = rotations(np.radians(meas.angles_deg))
+        return PoseData(R.reshape(meas.n_poses, 9), _cholesky_rows(self.covariances(config, meas, n_targets)),
+                        np.ones((meas.n_poses, 1), dtype=bool), R_measured=R)
+
+    def _errors(self, model, readings, r9, eps, y):
+        a, b, g = (eps[int(k)] for k in model.frame_index)
+        # What orientation-only data see: the platform frame turned by the measured-frame rotation.
+        seen = matrix_from_r9(r9) @ matrix_from_euler_xyz(a, b, g)
+        return vee(matrix_from_r9(y).T @ seen)
+
+    def blocks(self, config, meas, present):
+        P = meas.n_poses
+        return ReadingBlocks(pose=np.arange(P), where=tuple(meas.pose_where(k) for k in range(P)), target=(None,) * P,
+                             line=np.asarray(meas.pose_lines, dtype=int), main=np.ones(P, dtype=bool), unit=self.unit,
+                             sigma=float(np.degrees(orientation_std_rad(config))))
+
+    def orientations(self, meas):
+        return meas
+
+    def measured_angles_deg(self, meas):
+        return meas.angles_deg
+
+    def measured_rotations(self, meas, model):
+        return model.kinematics.rotations(np.radians(meas.angles_deg))
+
+    def validation_residuals(self, meas, model, labels, R_predicted):
+        R_meas = self.measured_rotations(meas, model)
+        return ValidationResiduals(R_meas, np.degrees(vee_np(np.swapaxes(R_meas, 1, 2) @ R_predicted)), list(labels),
+                                   ("pose",) * len(labels), self.unit, float(np.degrees(orientation_std_rad(model.config))))
+
+    def simulate(self, model, clean, noisy, eps, rng, sigma, base):
+        # Orientation-only data are referred to the base frame itself (as Sec. 6 reports them).
+        R = model.frame_of_readings(noisy, eps) @ model.frame_rotation(eps)
+        return OrientationMeasurements(**base, angles_deg=angles_deg_for_output(angles_from_matrix_np(R)))
+
+    def from_table(self, table, config, base, order, first):
+        return OrientationMeasurements(**base, angles_deg=table.matrix(ANGLE_COLUMNS))
+
+    def text(self, meas, target_names):
+        rows = [(pid, *meas.d_mm[k], *meas.angles_deg[k]) for k, pid in enumerate(meas.pose_ids)]
+        return format_rows(("pose",) + JOINT_COLUMNS + ANGLE_COLUMNS, rows)
+
+
+class MixedReadings(MeasurementKind):
+    """Eq. (35): a target-readings part and an orientation part; their residual blocks are the
+    readings' (every pose) and then the orientations' (every pose), and both parts' parameters are
+    seen."""
+
+    name = "mixed"
+    unit = "mm"
+    sees_registration = True
+    numeric_columns = POINT_COLUMNS + ANGLE_COLUMNS
+    text_columns = ("pose", "target")
+
+    def n_blocks(self, n_targets):
+        return TARGETS.n_blocks(n_targets) + ORIENTATIONS.n_blocks(n_targets)
+
+    def n_data(self, n_targets):
+        return TARGETS.n_data(n_targets) + ORIENTATIONS.n_data(n_targets)
+
+    def covariances(self, config, meas, n_targets):
+        return np.concatenate([TARGETS.covariances(config, meas.points, n_targets),
+                               ORIENTATIONS.covariances(config, meas.orientation, n_targets)], axis=1)
+
+    def pose_data(self, config, meas, n_targets, rotations):
+        a = TARGETS.pose_data(config, meas.points, n_targets, rotations)
+        b = ORIENTATIONS.pose_data(config, meas.orientation, n_targets, rotations)
+        return PoseData(np.hstack([a.y, b.y]), np.hstack([a.L, b.L]), np.hstack([a.present, b.present]),
+                        readings_mm=a.readings_mm, mask=a.mask, R_measured=b.R_measured)
+
+    def _errors(self, model, readings, r9, eps, y):
+        n = TARGETS.n_data(model.n_targets)
+        return cs.vertcat(TARGETS._errors(model, readings, r9, eps, y[:n]),
+                          ORIENTATIONS._errors(model, readings, r9, eps, y[n:]))
+
+    def row_order(self, present):
+        P, G = present.shape
+        flat = np.arange(3 * P * G).reshape(P, 3 * G)
+        n = 3 * (G - 1)
+        # Every pose's target rows first, then every pose's orientation rows (Eq. 35's stacking).
+        return np.concatenate([flat[:, :n].ravel()[TARGETS.row_order(present[:, :-1])],
+                               flat[:, n:].ravel()[ORIENTATIONS.row_order(present[:, -1:])]])
+
+    def blocks(self, config, meas, present):
+        a = TARGETS.blocks(config, meas.points, present[:, :-1])
+        b = ORIENTATIONS.blocks(config, meas.orientation, present[:, -1:])
+        return ReadingBlocks(pose=np.concatenate([a.pose, b.pose]), where=a.where + b.where, target=a.target + b.target,
+                             line=np.concatenate([a.line, b.line]),
+                             main=np.concatenate([a.main, np.zeros(len(b.main), dtype=bool)]), unit=a.unit,
+                             sigma=a.sigma, aside_sigma_deg=b.sigma)
+
+    def target_readings(self, meas):
+        return meas.points
+
+    def orientations(self, meas):
+        return meas.orientation
+
+    def measured_rotations(self, meas, model):
+        return TARGETS.measured_rotations(meas.points, model)
+
+    def validation_residuals(self, meas, model, labels, R_predicted):
+        return TARGETS.validation_residuals(meas.points, model, labels, R_predicted)
+
+    def simulate(self, model, clean, noisy, eps, rng, sigma, base):
+        points = TARGETS.simulate(model, clean, noisy, eps, rng, sigma, base)
+        # Each pose's measured orientation: the frame fitted to an independent noisy reading of the targets.
+        other = clean + sigma * rng.standard_normal(clean.shape)
+        return MixedMeasurements(points, ORIENTATIONS.simulate(model, clean, other, eps, rng, sigma, base))
+
+    def from_table(self, table, config, base, order, first):
+        points = TARGETS.from_table(table, config, base, order, first)
+        ang = table.matrix(ANGLE_COLUMNS)
+        for k, pid in enumerate(table.columns["pose"]):
+            j = first[order[pid]]
+            if not np.array_equal(ang[k], ang[j]):
+                raise InputError(f"{table.where(k)}: pose {pid} has {', '.join(ANGLE_COLUMNS)} = "
+                                 f"{', '.join(f'{v:g}' for v in ang[k])}, but line {int(table.lines[j])} gave "
+                                 f"{', '.join(f'{v:g}' for v in ang[j])}; a pose has one measured orientation")
+        return MixedMeasurements(points, OrientationMeasurements(**base, angles_deg=ang[np.array(first)]))
+
+    def text(self, meas, target_names):
+        angles = meas.orientation.angles_deg
+        rows = [row + tuple(angles[p]) for row, p in zip(TARGETS._row_cells(meas.points, target_names),
+                                                         meas.points.reading_pose)]
+        return format_rows(("pose",) + JOINT_COLUMNS + ("target",) + POINT_COLUMNS + ANGLE_COLUMNS, rows)
+
+
+TARGETS, ORIENTATIONS, MIXED = TargetReadings(), OrientationReadings(), MixedReadings()
+#: The kinds by their name in files (and ``simulate``'s choices), in that order.
+KINDS: dict[str, MeasurementKind] = {k.name: k for k in (TARGETS, ORIENTATIONS, MIXED)}
+KIND_NAMES = tuple(KINDS)
+
+
+@functools.lru_cache(maxsize=16)
+def _functions(name: str, model: MeasurementModel) -> tuple[cs.Function, cs.Function]:
+    """A kind's error and whitened-residual Functions for one measurement model."""
+    kind = KINDS[name]
+    T, n, G = model.n_targets, model.chain.n, kind.n_blocks(model.n_targets)
+    readings, r9, eps = cs.SX.sym("readings_mm", 3 * T), cs.SX.sym("R_rowmajor", 9), cs.SX.sym("eps", n)
+    y, L = cs.SX.sym("y", kind.n_data(T)), cs.SX.sym("L", 9 * G)
+    e = kind._errors(model, readings, r9, eps, y)
+    rows = cs.vertcat(*(_whiten(L[9 * k: 9 * k + 9], e[3 * k: 3 * k + 3]) for k in range(G)))
+    error = cs.Function(f"{name}_error", [readings, r9, eps, y], [e], ["readings_mm", "R_rowmajor", "eps", "y"], ["e"])
+    residual = cs.Function(f"{name}_residual", [readings, r9, eps, y, L], [rows],
+                           ["readings_mm", "R_rowmajor", "eps", "y", "L"], ["rows"])
+    assert not error.has_free() and not residual.has_free()
+    return error, residual
+
+
+# ---- files --------------------------------------------------------------------------------------
+
+def _kind_of_header(path, header: list[str]) -> MeasurementKind:
+    if "psi_deg" in header and "target" not in header:
+        return ORIENTATIONS
+    if any(c in header for c in ANGLE_COLUMNS):
+        missing = [c for c in ANGLE_COLUMNS if c not in header]
+        if missing:
+            raise InputError(f"{path}:1: a mixed file (target readings and the pose's orientation, Eq. 35) needs all "
+                             f"of {', '.join(ANGLE_COLUMNS)}; {missing[0]} is missing")
+        return MIXED
+    return TARGETS
+
+
+def read_measurements(path: str | Path, config: Config) -> Measurements:
+    """Read and validate a measurement CSV (docs/interfaces.md) for ``config``; the header tells
+    the kind.
+
+    Errors name the file and line: a missing column, a NaN, an unknown target, a duplicate
+    (pose, target), a pose whose actuator values differ between rows, or an unreachable commanded
+    pose.
+    """
+    header = read_header(path)
+    joints = JOINT_COLUMNS if "d1_mm" in header or "psi_cmd_deg" not in header else COMMAND_COLUMNS
+    if joints == JOINT_COLUMNS and "psi_cmd_deg" in header:
+        raise InputError(f"{path}:1: give either d1_mm..d3_mm or psi_cmd_deg..phi_cmd_deg, not both")
+    kind = _kind_of_header(path, header)
+    table = read_table(path, numeric=joints + kind.numeric_columns, text=kind.text_columns)
+    return _group(table, config, kind, joints)
+
+
+def _group(table: Table, config: Config, kind: MeasurementKind, joints: tuple[str, ...]) -> Measurements:
+    pose_col = table.columns["pose"]
+    q = table.matrix(joints)
+    order: dict[str, int] = {}
+    first: list[int] = []
+    for k, pid in enumerate(pose_col):
+        if pid not in order:
+            order[pid] = len(order)
+            first.append(k)
+        elif not np.array_equal(q[k], q[first[order[pid]]]):
+            j = first[order[pid]]
+            raise InputError(f"{table.where(k)}: pose {pid} has {', '.join(joints)} = "
+                             f"{', '.join(f'{v:g}' for v in q[k])}, but line {int(table.lines[j])} gave "
+                             f"{', '.join(f'{v:g}' for v in q[j])}; one pose is one actuator setting")
+        elif kind.one_row_per_pose:
+            raise InputError(f"{table.where(k)}: pose {pid} appears twice (line {int(table.lines[first[order[pid]]])}); "
+                             "orientation-only data have one row per pose")
+    first_rows = np.array(first)
+    pose_q = q[first_rows]
+    pose_ids = tuple(order)
+    lines = table.lines[first_rows]
+    commanded = None
+    if joints == COMMAND_COLUMNS:
+        commanded = pose_q
+        kin = nominal_model(config.geometry, config.workspace)
+        labels = [f"{table.source}:{int(ln)} (pose {p})" for ln, p in zip(lines, pose_ids)]
+        try:
+            d = kin.inverse_angles(np.radians(commanded), labels)
+        except UnreachablePose as exc:  # a row commands a pose no slider setting reaches: the file is wrong
+            raise InputError(str(exc)) from None
+    else:
+        d = pose_q
+    base = dict(source=table.source, pose_ids=pose_ids, pose_lines=lines, d_mm=d, commanded_deg=commanded)
+    return kind.from_table(table, config, base, order, first)
+
+
+def measurements_text(meas: Measurements, target_names: tuple[str, ...]) -> str:
+    """The CSV text of ``meas`` (actuator columns; commanded angles are not repeated)."""
+    return meas.kind_spec.text(meas, target_names)
+
+
+def write_measurements(path: str | Path, meas: Measurements, target_names: tuple[str, ...]) -> None:
+    write_text_atomic(path, measurements_text(meas, target_names))
+
+
+# ---- simulation ---------------------------------------------------------------------------------
+
+def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.Generator,
+             kind: str = "points", noise_std_mm: float | None = None,
+             pose_ids: tuple[str, ...] | None = None, source: str = "<simulated>",
+             labels: list[str] | None = None) -> Measurements:
+    """Synthetic tracker data of ``kind`` (a name in :data:`KINDS`) from the exact chain with
+    errors ``eps`` (full vector, internal units).
+
+    Every coordinate of every target reading gets Gaussian noise of ``noise_std_mm`` (the config's
+    by default). Orientation-only data are the frames fitted to those noisy targets, as in Sec. 6,
+    turned by the measured-frame rotation (``frame_*`` entries). Mixed data (Eq. 35) are the target
+    readings and, as each pose's measured orientation, the frame fitted to an independent noisy
+    reading of the targets, turned the same way.
+    """
+    if kind not in KINDS:
+        raise InputError(f"--kind: expected points, orientation or mixed, got {kind!r}")
+    model = measurement_model(config)
+    d = np.atleast_2d(np.asarray(d_mm, dtype=float))
+    ids = pose_ids or tuple(str(k) for k in range(len(d)))
+    sigma = config.tracker.noise_std_mm if noise_std_mm is None else noise_std_mm
+    clean, _, _ = model.predict(d, eps, labels=labels or [f"pose {p}" for p in ids])
+    pts = clean + sigma * rng.standard_normal(clean.shape)
+    base = dict(source=source, pose_ids=ids, pose_lines=np.arange(len(d)) + 2, d_mm=d)
+    return KINDS[kind].simulate(model, clean, pts, eps, rng, sigma, base)

@@ -1,0 +1,193 @@
+"""The laser tracker's measurement model: predicted target readings on the exact chain (Eq. 29-30).
+
+A reading of datum target t at a pose is, in the tracker frame,
+
+    r_m = R_t^T (O' + R_P (l_t + dl_t) - r_M)                                   (Eq. 29)
+
+where O' and R_P come from the exact chain (:mod:`psu_opt.errors.chain`) for the actuator readings
+and the error vector, l_t is the nominal target position in O'-uvw, dl_t its catalog offset
+(``lc_<t>_<x|y|z>``) and (R_t, r_M) the registration of the config. Orientation-only data (the
+paper's Table 6) report the rotation fitted to the targets; without target offsets that is R_P.
+
+The registration is taken as given: the base frame is defined by it (the gauge), so base-frame
+errors are identified relative to the tracker set-up the config states. What each kind of data
+makes of these predictions is :mod:`psu_opt.measurement.kinds`.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import casadi as cs
+import numpy as np
+
+from psu_opt.config import Config, Registration
+from psu_opt.errors.catalog import REGISTRATION_NAMES
+from psu_opt.errors.chain import ErrorChain, error_chain
+from psu_opt.kinematics.model import MapCache
+from psu_opt.kinematics.rotation import frame_rotation_np, matrix_from_euler_xyz, matrix_from_r9
+
+# ---- frame fits ---------------------------------------------------------------------------------
+
+def fit_rotation_np(nominal: np.ndarray, observed: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """Least-squares rotation (Kabsch) carrying (T, 3) ``nominal`` onto (N, T, 3) ``observed``.
+
+    ``mask`` (N, T) drops missing points; each fit needs three non-collinear points. Returns
+    (N, 3, 3).
+    """
+    obs = np.asarray(observed, dtype=float)
+    m = np.ones(obs.shape[:2], dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    w = m[:, :, None].astype(float)
+    cnt = w.sum(axis=1)
+    c_obs = (obs * w).sum(axis=1) / cnt
+    c_nom = (nominal[None] * w).sum(axis=1) / cnt
+    A = np.einsum("nti,ntj->nij", (obs - c_obs[:, None]) * w, (nominal[None] - c_nom[:, None]) * w)
+    U, _, Vt = np.linalg.svd(A)
+    D = np.ones((len(obs), 3))
+    D[:, 2] = np.sign(np.linalg.det(U @ Vt))
+    return (U * D[:, None, :]) @ Vt
+
+
+def orientation_noise_cov(targets_mm: np.ndarray, noise_std_mm: float) -> np.ndarray:
+    """3x3 covariance (rad^2) of the fitted platform rotation, body axes, for isotropic target noise.
+
+    To first order the fit's rotation error is (sum_t [c_t]x^T [c_t]x)^-1 sum_t c_t x n_t with c_t
+    the targets about their centroid, so its covariance is sigma^2 (sum_t |c_t|^2 I - c_t c_t^T)^-1.
+    """
+    c = targets_mm - targets_mm.mean(axis=0)
+    M = sum(np.dot(v, v) * np.eye(3) - np.outer(v, v) for v in c)
+    return noise_std_mm ** 2 * np.linalg.inv(M)
+
+
+def orientation_std_rad(config: Config) -> float:
+    """Scalar sigma of orientation-only readings: the config's value, else the RMS of the fit's."""
+    given = config.identification.orientation_noise_deg
+    if given is not None:
+        return math.radians(given)
+    cov = orientation_noise_cov(config.tracker.targets_array(), config.tracker.noise_std_mm)
+    return float(np.sqrt(np.trace(cov) / 3.0))
+
+
+# ---- the model ----------------------------------------------------------------------------------
+
+class MeasurementModel:
+    """Predicted tracker readings of one set-up, from the exact chain (Eq. 29).
+
+    The set-up is the chain, the datum targets (nominal coordinates in O'-uvw, in the order of the
+    chain's catalog) and the tracker registration.
+    """
+
+    def __init__(self, chain: ErrorChain, targets_mm: np.ndarray, registration: Registration):
+        self.chain = chain
+        self.registration = registration
+        cat = chain.catalog
+        self.targets = np.asarray(targets_mm, dtype=float)
+        self.n_targets = len(self.targets)
+        self.R_tracker = registration.rotation_array()
+        self.t_tracker = registration.translation_array()
+        self.mapped = MapCache()
+        #: Catalog indices of each target's offset (T, 3) and of the measured-frame rotation (3,).
+        self.offset_index = np.array([[cat.index[f"lc_{t}_{ax}"] for ax in "xyz"] for t in cat.target_names])
+        self.frame_index = np.array([cat.index[f"frame_{ax}"] for ax in "abg"])
+        #: Catalog indices of the registration correction (x, y, z, a, b, g).
+        self.registration_index = np.array([cat.index[n] for n in REGISTRATION_NAMES])
+        z = cs.SX.sym("z", 18)
+        eps = cs.SX.sym("eps", chain.n)
+        r9, origin = chain.platform(z, eps)
+        R = matrix_from_r9(r9)
+        rx, ry, rz, ra, rb, rg = (eps[int(k)] for k in self.registration_index)
+        R_reg, t_reg = matrix_from_euler_xyz(ra, rb, rg), cs.vertcat(rx, ry, rz)
+        pts = []
+        for t in range(self.n_targets):
+            p_base = origin + R @ (cs.DM(self.targets[t]) + eps[self.offset_index[t].tolist()])
+            # The base frame the readings refer to: the stated one, corrected by the registration entries.
+            p_seen = R_reg @ p_base + t_reg
+            pts.append(cs.DM(self.R_tracker.T) @ (p_seen - cs.DM(self.t_tracker)))
+        readings = cs.vertcat(*pts)
+        self.readings = cs.Function("target_readings", [z, eps], [readings, r9], ["z", "eps"],
+                                    ["readings_mm", "R_rowmajor"])
+        d = cs.SX.sym("d", 3)
+        g = chain.residual(z, d, eps)
+        # Implicit-function derivative of the readings: d(read)/d(eps) = P_e - P_z G_z^-1 G_e.
+        self.sensitivities = cs.Function(
+            "reading_sensitivities", [z, d, eps],
+            [cs.jacobian(g, z), cs.jacobian(g, eps), cs.jacobian(readings, z), cs.jacobian(readings, eps),
+             cs.jacobian(r9, z), cs.jacobian(r9, eps), r9],
+            ["z", "d_mm", "eps"], ["G_z", "G_eps", "P_z", "P_eps", "R_z", "R_eps", "R_rowmajor"])
+        for f in (self.readings, self.sensitivities):
+            assert not f.has_free()
+
+    def frame_rotation(self, eps: np.ndarray) -> np.ndarray:
+        """R_F: the measured frame is the fitted target frame turned by Rx(a) Ry(b) Rz(g)."""
+        return frame_rotation_np(*np.asarray(eps, dtype=float)[self.frame_index])
+
+    def offset_tilt(self, eps: np.ndarray) -> np.ndarray:
+        """R_off: the fixed tilt that the target offsets give the fitted frame (R_fit = R_P R_off)."""
+        off = np.asarray(eps, dtype=float)[self.offset_index]
+        return fit_rotation_np(self.targets, (self.targets + off)[None])[0]
+
+    def predict(self, d_mm: np.ndarray, eps: np.ndarray, z0: np.ndarray | None = None,
+                labels: list[str] | None = None, check: bool = True):
+        """Readings (N, T, 3) in the tracker frame, platform rotations (N, 3, 3) and joints z (N, 18).
+
+        A pose the exact chain cannot close raises :class:`InputError` (NaN rows with ``check=False``).
+        """
+        R, _, z = self.chain.pose(d_mm, eps, z0=z0, labels=labels, check=check)
+        n = len(z)
+        E = np.broadcast_to(np.asarray(eps, dtype=float), (n, self.chain.n))
+        out = self.mapped(self.readings, n)(z.T, E.T)
+        return np.asarray(out[0]).T.reshape(n, self.n_targets, 3), R, z
+
+    def fitted_rotation(self, d_mm: np.ndarray, eps: np.ndarray, z0: np.ndarray | None = None,
+                        labels: list[str] | None = None) -> np.ndarray:
+        """(N, 3, 3) platform orientation as the tracker sees it: the frame fitted to the targets."""
+        return self.frame_of_readings(self.predict(d_mm, eps, z0, labels)[0], eps)
+
+    def base_from_readings(self, readings_mm: np.ndarray, eps: np.ndarray | None = None) -> np.ndarray:
+        """(..., 3) tracker-frame points in the base frame: the stated registration, then the
+        registration correction of ``eps`` undone (none without ``eps``)."""
+        p = readings_mm @ self.R_tracker.T + self.t_tracker
+        if eps is None:
+            return p
+        e = np.asarray(eps, dtype=float)[self.registration_index]
+        if not np.any(e):
+            return p
+        return (p - e[:3]) @ frame_rotation_np(*e[3:])
+
+    def frame_of_readings(self, readings_mm: np.ndarray, eps: np.ndarray | None = None) -> np.ndarray:
+        """(N, 3, 3) rotation fitted to (N, T, 3) tracker-frame target readings, in the base frame
+        (corrected by the registration entries of ``eps``, when given)."""
+        return fit_rotation_np(self.targets, self.base_from_readings(readings_mm, eps))
+
+    def jacobians(self, z: np.ndarray, d_mm: np.ndarray, eps: np.ndarray):
+        """Exact derivatives at closed poses w.r.t. eps: of the readings (N, 3T, n) and of the
+        platform rotation's row-major entries (N, 9, n), implicit through the closure."""
+        n = len(z)
+        E = np.broadcast_to(np.asarray(eps, dtype=float), (n, self.chain.n))
+        outs = self.mapped(self.sensitivities, n)(z.T, np.asarray(d_mm).T, E.T)
+        m = self.chain.n
+        Gz, Ge, Pz, Pe, Rz, Re, _ = (np.asarray(o) for o in outs)
+        Gz = Gz.reshape(18, n, 18).transpose(1, 0, 2)
+        Ge = Ge.reshape(18, n, m).transpose(1, 0, 2)
+        Pz = Pz.reshape(-1, n, 18).transpose(1, 0, 2)
+        Pe = Pe.reshape(-1, n, m).transpose(1, 0, 2)
+        Rz = Rz.reshape(9, n, 18).transpose(1, 0, 2)
+        Re = Re.reshape(9, n, m).transpose(1, 0, 2)
+        dz = -np.linalg.solve(Gz, Ge)
+        return Pe + Pz @ dz, Re + Rz @ dz
+
+
+@functools.lru_cache(maxsize=8)
+def _model(chain: ErrorChain, targets_mm: tuple, registration: Registration) -> MeasurementModel:
+    return MeasurementModel(chain, np.array(targets_mm), registration)
+
+
+def measurement_model(config: Config, registration: Registration | None = None) -> MeasurementModel:
+    """The measurement model of a config's set-up, with ``registration`` in place of the config's.
+
+    Cached on what it depends on: the chain (geometry, targets, workspace seeds), the target
+    coordinates and the registration; never on noise or identification options.
+    """
+    reg = config.tracker.registration if registration is None else registration
+    return _model(error_chain(config), config.tracker.targets_mm, reg)
