@@ -169,12 +169,15 @@ class CalibrationProblem:
         """Whitened (m, n_set) rows from per-pose derivatives of the readings (P, 3T, n) and of the
         rotation's entries (P, 9, n), at predictions ``readings`` (P, 3T), ``R`` (P, 3, 3)."""
         P = len(readings)
-        Jy, JR, Je = (np.asarray(o) for o in self._mapped(error_sensitivities(self.kind, self.model), readings, R, eps))
-        k = Jy.shape[0]
-        Jy = Jy.reshape(k, P, -1).transpose(1, 0, 2)
-        JR = JR.reshape(k, P, 9).transpose(1, 0, 2)
-        Je = Je.reshape(k, P, -1).transpose(1, 0, 2)
-        dE = Jy @ J_read[:, :, self.index] + JR @ J_R[:, :, self.index] + Je[:, :, self.index]
+        f = error_sensitivities(self.kind, self.model)
+        Jy, JR, Je = self._mapped(f, readings, R, eps)
+        k = f.size1_out(0)
+        dE = np.asarray(Jy).reshape(k, P, -1).transpose(1, 0, 2) @ J_read[:, :, self.index]
+        # Kinds whose errors do not depend on the rotation or on eps directly (target readings) skip those links.
+        if f.sparsity_out(1).nnz():
+            dE = dE + np.asarray(JR).reshape(k, P, 9).transpose(1, 0, 2) @ J_R[:, :, self.index]
+        if f.sparsity_out(2).nnz():
+            dE = dE + np.asarray(Je).reshape(k, P, -1).transpose(1, 0, 2)[:, :, self.index]
         return whiten_np(self.data.L, dE).reshape(P * k, -1)[self._rows]
 
     def jacobian(self, eps_set: np.ndarray, ev: Evaluation) -> np.ndarray:
