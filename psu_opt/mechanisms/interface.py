@@ -47,9 +47,10 @@ class ExactChain(Protocol):
     """A mechanism's exact erroneous chain: the closure over its passive joints z for actuator
     values d and the full error vector eps (for the 3-PSU&S :class:`psu_opt.mechanisms.psu_s.chain.PsuSChain`)."""
 
-    #: Catalog length, and the number of passive joints the closure solves for.
+    #: Catalog length, the number of passive joints the closure solves for, and of actuators.
     n: int
     n_joints: int
+    n_actuators: int
     catalog: Any
 
     def pose(self, d_mm: np.ndarray, eps: np.ndarray, z0: np.ndarray | None = None,

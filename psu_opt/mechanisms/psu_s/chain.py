@@ -103,8 +103,9 @@ def s_steps(geometry: Geometry, q) -> list[tuple[str, object]]:
 class PsuSChain:
     """Symbolic exact chain for one geometry and catalog, with the closure rootfinder."""
 
-    #: Passive joints of the closure: 3 in the S limb, then 5 in each PSU limb.
+    #: Passive joints of the closure: 3 in the S limb, then 5 in each PSU limb; one actuator per PSU limb.
     n_joints = 18
+    n_actuators = 3
 
     def __init__(self, geometry: Geometry, catalog: Catalog, workspace: Workspace | None = None):
         self.geometry = geometry
