@@ -18,19 +18,19 @@ import numpy as np
 
 from psu_opt.numerics import CLOSURE_TOL
 from psu_opt.exceptions import OptionError, UnreachablePose, raise_first_bad_row
+from psu_opt.mechanisms import mechanism_of
 from psu_opt.mechanisms.interface import NominalKinematics
 from psu_opt.rotation import geodesic_angle_np
-from psu_opt.rotation import angles_deg_for_output, angles_from_matrix_np, angles_text
 from psu_opt.manipulator import ManipulatorModel
 
 
-def nominal_commands(kin: NominalKinematics, angles_rad: np.ndarray,
+def nominal_commands(kin: NominalKinematics, poses: np.ndarray,
                      labels: list[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(target rotations (N, 3, 3), Eq. 3 slider values (N, 3)); refuses unreachable and
-    near-singular targets."""
-    R = kin.rotations(angles_rad)
+    """(target rotations (N, 3, 3), nominal actuator values (N, a), for the 3-PSU&S Eq. 3); refuses
+    unreachable and near-singular targets."""
+    R = kin.rotations(poses)
     d = kin.inverse(R, labels)
-    check_conditioning(kin, R, angles_rad, labels)
+    check_conditioning(kin, R, poses, labels)
     return R, d
 
 
@@ -38,38 +38,41 @@ def nominal_commands(kin: NominalKinematics, angles_rad: np.ndarray,
 ROUND_TRIP_DEG = 1e-6
 
 
-def commands(model: ManipulatorModel, angles_rad: np.ndarray, labels: list[str] | None = None,
+def commands(model: ManipulatorModel, poses: np.ndarray, labels: list[str] | None = None,
              allow_outside_workspace: bool = False) -> np.ndarray:
-    """(N, 3) target angles in rad -> (N, 3) actuator commands in mm that make ``model`` reach them.
+    """(N, k) target poses (the mechanism's, internal units) -> (N, a) actuator commands in mm that
+    make ``model`` reach them.
 
     Targets outside the configured workspace are refused unless ``allow_outside_workspace``; every
     command is checked by a forward round trip, and one whose forward solution is another
     assembly branch (predict(compensate(T)) != T) is an error, never an output.
     """
-    angles_rad = np.atleast_2d(np.asarray(angles_rad, dtype=float))
+    poses = np.atleast_2d(np.asarray(poses, dtype=float))
+    kin = model.kinematics
     if not allow_outside_workspace:
         ws = model.config.workspace
 
         def outside(k: int, name: str) -> str:
-            return (f"{name} ({angles_text(angles_rad[k])}) is outside the configured workspace ({ws.describe()}); "
+            return (f"{name} ({kin.pose_text(poses[k])}) is outside the configured workspace ({ws.describe()}); "
                     "{allow_outside_workspace} lifts this")
 
-        raise_first_bad_row(ws.outside(angles_rad), labels, outside, "more outside",
+        raise_first_bad_row(ws.outside(poses), labels, outside, "more outside",
                             error=lambda text, k, name: OptionError(text, ("allow_outside_workspace",)))
-    d = _commands(model, angles_rad, labels)
+    d = _commands(model, poses, labels)
     reached = predict_rotations(model, d, labels)
-    miss = np.degrees(geodesic_angle_np(model.kinematics.rotations(angles_rad), reached))
+    miss = np.degrees(geodesic_angle_np(model.kinematics.rotations(poses), reached))
 
     def branch(k: int, name: str) -> str:
-        return (f"{name} ({angles_text(angles_rad[k])}): the command reaches another "
+        return (f"{name} ({kin.pose_text(poses[k])}): the command reaches another "
                 f"assembly branch ({miss[k]:.3g} deg away from the target); no command is written for it")
 
-    raise_first_bad_row(~(miss < ROUND_TRIP_DEG), labels, branch, error=_unreachable(angles_rad))
+    raise_first_bad_row(~(miss < ROUND_TRIP_DEG), labels, branch, error=_unreachable(poses))
     return d
 
 
-def _commands(model: ManipulatorModel, angles_rad: np.ndarray, labels: list[str] | None) -> np.ndarray:
-    R_target, d0 = nominal_commands(model.kinematics, angles_rad, labels)
+def _commands(model: ManipulatorModel, poses: np.ndarray, labels: list[str] | None) -> np.ndarray:
+    kin = model.kinematics
+    R_target, d0 = nominal_commands(kin, poses, labels)
     if model.is_nominal:
         return d0
     R_platform = R_target @ model.frame_offset.T
@@ -78,16 +81,16 @@ def _commands(model: ManipulatorModel, angles_rad: np.ndarray, labels: list[str]
     d, res = chain.exact_inverse(R_platform, d0, z0, model.eps)
 
     def unreachable(k: int, name: str) -> str:
-        return (f"{name} ({angles_text(angles_rad[k])}): the calibrated model cannot "
+        return (f"{name} ({kin.pose_text(poses[k])}): the calibrated model cannot "
                 f"reach this orientation (residual {res[k]:.3g})")
 
-    raise_first_bad_row(~(res < CLOSURE_TOL), labels, unreachable, error=_unreachable(angles_rad))
+    raise_first_bad_row(~(res < CLOSURE_TOL), labels, unreachable, error=_unreachable(poses))
     return d
 
 
-def _unreachable(angles_rad: np.ndarray):
-    """The :class:`UnreachablePose` of row k of ``angles_rad``, for :func:`raise_first_bad_row`."""
-    return lambda text, k, name: UnreachablePose(text, name, k, angles_rad[k])
+def _unreachable(poses: np.ndarray):
+    """The :class:`UnreachablePose` of row k of ``poses``, for :func:`raise_first_bad_row`."""
+    return lambda text, k, name: UnreachablePose(text, name, k, poses[k])
 
 
 def predict_rotations(model: ManipulatorModel, d_mm: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
@@ -97,19 +100,21 @@ def predict_rotations(model: ManipulatorModel, d_mm: np.ndarray, labels: list[st
     return model.measurement.fitted_rotation(d_mm, model.eps, labels=labels) @ model.measured_frame
 
 
-def predict_angles_deg(model: ManipulatorModel, d_mm: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
-    """(N, 3) slider readings -> (N, 3) angles in deg (psi in [0, 360), phi in [-180, 180))."""
-    return angles_deg_for_output(angles_from_matrix_np(predict_rotations(model, d_mm, labels)))
+def predict_poses(model: ManipulatorModel, d_mm: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
+    """(N, a) actuator readings -> (N, k) predicted poses in the mechanism's pose columns and units
+    (for the 3-PSU&S psi in [0, 360), theta, phi in [-180, 180) deg)."""
+    mech = mechanism_of(model.config)
+    return mech.poses_to_output(mech.poses_of(predict_rotations(model, d_mm, labels), None))
 
 
-def check_conditioning(kin: NominalKinematics, R: np.ndarray, angles_rad: np.ndarray, labels: list[str] | None) -> None:
+def check_conditioning(kin: NominalKinematics, R: np.ndarray, poses: np.ndarray, labels: list[str] | None) -> None:
     """Raise :class:`InputError` naming the first pose whose Jx condition exceeds the mechanism's
     ``max_condition``."""
     cond = kin.condition_number(R)
     max_condition = kin.max_condition
 
     def singular(k: int, name: str) -> str:
-        return (f"{name} ({angles_text(angles_rad[k])}) is near a singular "
+        return (f"{name} ({kin.pose_text(poses[k])}) is near a singular "
                 f"configuration (cond(Jx) = {cond[k]:.3g} > {max_condition:.0e})")
 
     raise_first_bad_row(~(cond < max_condition), labels, singular)

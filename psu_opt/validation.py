@@ -16,19 +16,35 @@ from psu_opt.compensation import commands, predict_rotations
 from psu_opt.exceptions import NumericalFailure
 from psu_opt.identification import identify
 from psu_opt.identification.calibrate import CHI3_MEDIAN, identify_registration
-from psu_opt.rotation import geodesic_angle_np
-from psu_opt.rotation import angle_errors_deg, angles_deg_for_output, angles_from_matrix_np
 from psu_opt.manipulator import ManipulatorModel
+from psu_opt.mechanisms import mechanism_of
+from psu_opt.rotation import geodesic_angle_np
 
 
 @dataclass
 class PoseErrors:
-    """Per-pose errors: geodesic (N,) and (dpsi, dtheta, dphi) (N, 3), degrees; and the reached
-    orientations (N, 3, 3) they were measured from."""
+    """Per-pose errors of reached poses against targets, in the general form of a mechanism's poses:
+    the geodesic orientation error (N,) deg; the position error of the platform's reference point
+    (N,) mm where the mechanism's poses have a position (else None); and the per-coordinate errors
+    ``coordinates`` (N, k), named ``names`` in ``units`` (for the 3-PSU&S dpsi, dtheta, dphi in deg,
+    the paper's Table 7). ``reached`` are the orientations (N, 3, 3) they were measured from, and
+    ``rules`` the mechanism's :attr:`~psu_opt.mechanisms.interface.Mechanism.coordinate_rules`."""
 
     geodesic_deg: np.ndarray
-    angles_deg: np.ndarray
+    coordinates: np.ndarray
     reached: np.ndarray
+    names: tuple[str, ...]
+    units: tuple[str, ...]
+    position_mm: np.ndarray | None = None
+    rules: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def angles_deg(self) -> np.ndarray:
+        """The per-coordinate errors of a mechanism whose pose is its orientation (the 3-PSU&S's
+        dpsi, dtheta, dphi, deg)."""
+        if any(u != "deg" for u in self.units):
+            raise ValueError(f"angles_deg: the pose errors {self.names} are not all angles")
+        return self.coordinates
 
     @property
     def geodesic_max_deg(self) -> float:
@@ -39,78 +55,98 @@ class PoseErrors:
         return float(np.sqrt(np.mean(self.geodesic_deg ** 2)))
 
     @property
-    def max_abs_deg(self) -> np.ndarray:
-        """(3,) max |dpsi|, |dtheta|, |dphi| over every pose (dpsi included where it is ill-defined;
-        :meth:`table7` applies the tilt rule)."""
-        return np.abs(self.angles_deg).max(axis=0)
+    def max_abs(self) -> np.ndarray:
+        """(k,) max |error| per coordinate over every pose (rules not applied; :meth:`table` applies them)."""
+        return np.abs(self.coordinates).max(axis=0)
 
     @property
-    def rms_deg(self) -> np.ndarray:
-        """(3,) RMS of dpsi, dtheta, dphi over every pose."""
-        return np.sqrt(np.mean(self.angles_deg ** 2, axis=0))
+    def rms(self) -> np.ndarray:
+        """(k,) RMS per coordinate over every pose."""
+        return np.sqrt(np.mean(self.coordinates ** 2, axis=0))
 
-    def table7(self, psi_seen: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(3,) max |dpsi|, |dtheta|, |dphi| and (3,) their RMS, as Table 7 gives them: with
-        ``psi_seen`` (see :func:`psi_defined`), dpsi over those poses only (NaN if there are none)."""
-        mx, rms = self.max_abs_deg.copy(), self.rms_deg.copy()
-        if psi_seen is not None:
-            psi = self.angles_deg[np.asarray(psi_seen, dtype=bool), 0]
-            mx[0], rms[0] = (np.abs(psi).max(), np.sqrt(np.mean(psi ** 2))) if len(psi) else (np.nan, np.nan)
+    def table(self, defined: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(k,) max |error| and (k,) RMS per coordinate; with ``defined`` ((N, k) bool, the
+        mechanism's :meth:`~psu_opt.mechanisms.interface.Mechanism.coordinate_defined` at the
+        targets), a coordinate with a rule over the poses where it is defined only (NaN if none)."""
+        mx, rms = self.max_abs.copy(), self.rms.copy()
+        if defined is not None:
+            for j, name in enumerate(self.names):
+                if name in self.rules:
+                    v = self.coordinates[np.asarray(defined, dtype=bool)[:, j], j]
+                    mx[j], rms[j] = (np.abs(v).max(), np.sqrt(np.mean(v ** 2))) if len(v) else (np.nan, np.nan)
         return mx, rms
 
-    def summary(self, psi_seen: np.ndarray | None = None) -> dict:
-        """The figures above, for a results file; with ``psi_seen``, dpsi by the tilt rule."""
-        mx, rms = self.table7(psi_seen)
-        out = {"geodesic_max_deg": float(self.geodesic_deg.max()),
-               "geodesic_rms_deg": float(np.sqrt(np.mean(self.geodesic_deg ** 2))),
-               "max_abs_deg": dict(zip(("dpsi", "dtheta", "dphi"), mx.tolist())),
-               "rms_deg": dict(zip(("dpsi", "dtheta", "dphi"), rms.tolist()))}
-        if psi_seen is not None:
-            out["dpsi_poses"] = int(np.count_nonzero(psi_seen))
-            out["dpsi_rule"] = f"dpsi over the poses with a tilt theta of at least {PSI_MIN_TILT_DEG:g} deg"
+    def summary(self, defined: np.ndarray | None = None) -> dict:
+        """The figures above, for a results file: geodesic, position where there is one, and per
+        coordinate grouped by unit (``max_abs_deg``, ``rms_deg``, ...); with ``defined``, the rules
+        applied and recorded."""
+        mx, rms = self.table(defined)
+        out = {"geodesic_max_deg": self.geodesic_max_deg, "geodesic_rms_deg": self.geodesic_rms_deg}
+        if self.position_mm is not None:
+            out["position_max_mm"] = float(self.position_mm.max())
+            out["position_rms_mm"] = float(np.sqrt(np.mean(self.position_mm ** 2)))
+        for unit in dict.fromkeys(self.units):
+            cols = [j for j, u in enumerate(self.units) if u == unit]
+            out[f"max_abs_{unit}"] = {self.names[j]: float(mx[j]) for j in cols}
+            out[f"rms_{unit}"] = {self.names[j]: float(rms[j]) for j in cols}
+        if defined is not None:
+            for j, name in enumerate(self.names):
+                if name in self.rules:
+                    out[f"{name}_poses"] = int(np.count_nonzero(np.asarray(defined, dtype=bool)[:, j]))
+                    out[f"{name}_rule"] = f"{name} over the poses {self.rules[name].where}"
         return out
 
 
-#: Below this tilt, psi and phi are nearly the same rotation (only psi + phi is well defined), so
-#: a psi error says nothing there; reports and plots show dpsi only at tilts of at least this.
-PSI_MIN_TILT_DEG = 5.0
+def rule_text(mech, defined: np.ndarray, plain: bool = False) -> str:
+    """Over which poses the coordinates with a rule are taken, for the text beside a table or figure
+    (for the 3-PSU&S "Δψ over the 10 of 13 poses with a tilt θ of at least 5°"; ``plain``: "dpsi over
+    ... theta of at least 5 deg (below it psi is ill-defined)"); empty where there are none."""
+    defined = np.asarray(defined, dtype=bool)
+    parts = []
+    for j, name in enumerate(mech.error_names):
+        rule = mech.coordinate_rules.get(name)
+        if rule is not None:
+            count = f"over the {int(np.count_nonzero(defined[:, j]))} of {len(defined)} poses"
+            parts.append(f"{name} {count} {rule.where} ({rule.why})" if plain else
+                         f"{mech.error_symbols[j]} {count} {rule.where_text}")
+    return "; ".join(parts)
 
 
-def psi_defined(theta_deg) -> np.ndarray:
-    """Where a dpsi means something: the poses with a tilt theta (deg) of at least PSI_MIN_TILT_DEG.
-    The one rule of every dpsi figure, table and plot."""
-    return np.asarray(theta_deg, dtype=float) >= PSI_MIN_TILT_DEG
+def pose_errors(mech, R_target: np.ndarray, R_reached: np.ndarray, p_target: np.ndarray | None = None,
+                p_reached: np.ndarray | None = None) -> PoseErrors:
+    """The errors of reached frames against target frames, in ``mech``'s pose coordinates; the
+    position error only where the mechanism's poses have a position (and both positions are given)."""
+    position = None
+    if mech.has_position and p_target is not None and p_reached is not None:
+        position = np.linalg.norm(np.asarray(p_reached) - np.asarray(p_target), axis=1)
+    return PoseErrors(np.degrees(geodesic_angle_np(R_target, R_reached)),
+                      mech.coordinate_errors(R_target, p_target, R_reached, p_reached), np.asarray(R_reached),
+                      tuple(mech.error_names), tuple(mech.error_units), position, dict(mech.coordinate_rules))
 
 
-def psi_rule_text(seen: np.ndarray) -> str:
-    """Over which poses a max |dpsi| is taken, for the text beside it."""
-    return (f"Δψ over the {int(np.count_nonzero(seen))} of {len(seen)} poses with a tilt θ of at least "
-            f"{PSI_MIN_TILT_DEG:g}°")
-
-
-def pose_errors(R_target: np.ndarray, R_reached: np.ndarray) -> PoseErrors:
-    return PoseErrors(np.degrees(geodesic_angle_np(R_target, R_reached)), angle_errors_deg(R_target, R_reached),
-                      np.asarray(R_reached))
-
-
-def held_out_errors(truth: ManipulatorModel, model: ManipulatorModel, angles_rad: np.ndarray,
+def held_out_errors(truth: ManipulatorModel, model: ManipulatorModel, poses: np.ndarray,
                     labels: list[str] | None = None) -> tuple[PoseErrors, PoseErrors]:
-    """Command each target with ``model``; measure where the ``truth`` manipulator goes.
+    """Command each target pose (the mechanism's, internal units) with ``model``; measure where the
+    ``truth`` manipulator goes.
 
     Returns the errors of the frame fitted to the targets (what the tracker reports) and of the
     platform frame itself, against the platform orientation the model aimed for (the target turned
     back by the model's frame offset R_off R_F). One command and one exact solve serve both.
     """
-    d = commands(model, angles_rad, labels)
-    R_target = truth.kinematics.rotations(angles_rad)
+    mech = mechanism_of(truth.config)
+    d = commands(model, poses, labels)
+    R_target, p_target = mech.frames_of(truth.kinematics, poses)
     measurement = truth.measurement
     pts, R_platform, _ = measurement.predict(d, truth.eps)
-    R_fitted = measurement.frame_of_readings(pts, truth.eps)
+    R_fitted, p_fitted = measurement.frame_of_readings(pts, truth.eps), None
+    if mech.has_position:
+        p_fitted = measurement.origin_of_readings(pts, R_fitted, truth.eps)
     offset = np.eye(3) if model.is_nominal else model.frame_offset
-    return pose_errors(R_target, R_fitted), pose_errors(R_target @ offset.T, R_platform)
+    return (pose_errors(mech, R_target, R_fitted, p_target, p_fitted),
+            pose_errors(mech, R_target @ offset.T, R_platform))
 
 
-def measured_errors(truth: ManipulatorModel, model: ManipulatorModel, angles_rad: np.ndarray,
+def measured_errors(truth: ManipulatorModel, model: ManipulatorModel, poses: np.ndarray,
                     labels: list[str] | None = None) -> PoseErrors:
     """Command each target with ``model``; read the ``truth`` manipulator's targets with the tracker,
     and refer the readings to the base frame with the *model's* registration.
@@ -119,16 +155,19 @@ def measured_errors(truth: ManipulatorModel, model: ManipulatorModel, angles_rad
     that its own registration and gauge define (the true base frame is not observable when the
     registration is estimated).
     """
-    d = commands(model, angles_rad, labels)
+    mech = mechanism_of(model.config)
+    d = commands(model, poses, labels)
     pts, _, _ = truth.measurement.predict(d, truth.eps)
     seen = model.measurement.frame_of_readings(pts, model.eps)
-    return pose_errors(model.kinematics.rotations(angles_rad), seen)
+    R_target, p_target = mech.frames_of(model.kinematics, poses)
+    p_seen = model.measurement.origin_of_readings(pts, seen, model.eps) if mech.has_position else None
+    return pose_errors(mech, R_target, seen, p_target, p_seen)
 
 
-def compensation_errors(truth: ManipulatorModel, model: ManipulatorModel, angles_rad: np.ndarray,
+def compensation_errors(truth: ManipulatorModel, model: ManipulatorModel, poses: np.ndarray,
                         labels: list[str] | None = None) -> PoseErrors:
     """The fitted-frame errors of :func:`held_out_errors`."""
-    return held_out_errors(truth, model, angles_rad, labels)[0]
+    return held_out_errors(truth, model, poses, labels)[0]
 
 
 @dataclass
@@ -137,7 +176,8 @@ class CrossValidation:
 
     held_out: PoseErrors
     in_sample: PoseErrors
-    predicted_deg: np.ndarray
+    #: (P, k) the held-out predictions as poses (the mechanism's pose columns, their units).
+    predicted: np.ndarray
     fits: list
 
 
@@ -171,8 +211,9 @@ def leave_one_out(config, meas, names, method: str = "iterated", progress=None) 
     full = identify(config, meas, method, names)
     in_pred = predict_rotations(full.model, meas.d_mm)
     R_in = measured_rotations(config, meas, full.model)
-    return CrossValidation(held_out=pose_errors(R_meas, predicted), in_sample=pose_errors(R_in, in_pred),
-                           predicted_deg=angles_deg_for_output(angles_from_matrix_np(predicted)), fits=[full] + fits)
+    mech = mechanism_of(config)
+    return CrossValidation(held_out=pose_errors(mech, R_meas, predicted), in_sample=pose_errors(mech, R_in, in_pred),
+                           predicted=mech.poses_to_output(mech.poses_of(predicted, None)), fits=[full] + fits)
 
 
 @dataclass
@@ -204,7 +245,7 @@ def nested_leave_one_out(config, meas, candidates: list, method: str = "iterated
     def error(si: int, out: frozenset, j: int) -> float:
         m = model(si, out)
         R = measured_rotations(config, meas.subset(np.array([j])), m)
-        return float(pose_errors(R, predict_rotations(m, meas.d_mm[j:j + 1])).geodesic_deg[0])
+        return float(np.degrees(geodesic_angle_np(R, predict_rotations(m, meas.d_mm[j:j + 1])))[0])
 
     scores = np.zeros((P, len(candidates)))
     predicted, R_meas, chosen = np.zeros((P, 3, 3)), np.zeros((P, 3, 3)), []
@@ -218,7 +259,7 @@ def nested_leave_one_out(config, meas, candidates: list, method: str = "iterated
         R_meas[k] = measured_rotations(config, meas.subset(np.array([k])), m)[0]
         if progress is not None:
             progress()
-    return NestedValidation(pose_errors(R_meas, predicted), chosen, scores)
+    return NestedValidation(pose_errors(mechanism_of(config), R_meas, predicted), chosen, scores)
 
 
 # ---- new measurements against a model (psu-opt validate) ----------------------------------------
@@ -227,17 +268,20 @@ def nested_leave_one_out(config, meas, candidates: list, method: str = "iterated
 class Validation:
     """A model checked against readings it was not fitted on.
 
-    ``after`` and ``before`` are the orientation errors, measured against predicted, of the model
-    and of the nominal model; ``rms`` is the RMS per reading of the kept readings (mm for target
+    ``after`` and ``before`` are the pose errors (:class:`PoseErrors`), measured against predicted,
+    of the model and of the nominal model; ``rms`` is the RMS per reading of the kept readings (mm for target
     readings, deg for orientations) against the stated ``sigma``; ``rejected`` are the readings
     left out as gross (file:line, size in sigma), ``warnings`` the verdict.
     """
 
     source: str
     kind: str
+    #: The model's mechanism (its ``mechanism:`` key).
+    mechanism: str
     pose_ids: tuple[str, ...]
-    predicted_deg: np.ndarray
-    measured_deg: np.ndarray
+    #: (P, k) predicted and measured poses, in the mechanism's pose columns and their units.
+    predicted: np.ndarray
+    measured: np.ndarray
     after: PoseErrors
     before: PoseErrors
     unit: str
@@ -258,11 +302,9 @@ class Validation:
     #: Far-off target readings only: the RMS per reading, mm, with the registration estimated
     #: from them (a diagnosis of a registration that is grossly wrong); None where not checked.
     registration_rms: float | None = None
-
-    @property
-    def psi_seen(self) -> np.ndarray:
-        """The poses whose measured tilt makes a Δψ meaningful (:func:`psi_defined`)."""
-        return psi_defined(self.measured_deg[:, 1])
+    #: (P, k) where each pose coordinate's error means something at the measured poses (the
+    #: mechanism's :meth:`~psu_opt.mechanisms.interface.Mechanism.coordinate_defined`).
+    defined: np.ndarray | None = None
 
 
 #: A residual RMS per reading more than this many sigma is checked against a registration estimated
@@ -324,14 +366,16 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
     kept = norms[~gross]
     dof = int(res.shape[1] * len(kept)) - fitted
     chi2_dof = float(np.sum(kept ** 2) / max(dof, 1))
-    val = Validation(source=meas.source, kind=meas.kind, pose_ids=tuple(meas.pose_ids),
-                     predicted_deg=angles_deg_for_output(angles_from_matrix_np(R_pred)),
-                     measured_deg=angles_deg_for_output(angles_from_matrix_np(R_meas)),
-                     after=pose_errors(R_meas, R_pred), before=pose_errors(R_meas, R_nom), unit=unit,
+    mech = mechanism_of(model.config)
+    measured = mech.poses_of(R_meas, None)
+    val = Validation(source=meas.source, kind=meas.kind, mechanism=mech.name, pose_ids=tuple(meas.pose_ids),
+                     predicted=mech.poses_to_output(mech.poses_of(R_pred, None)), measured=mech.poses_to_output(measured),
+                     after=pose_errors(mech, R_meas, R_pred), before=pose_errors(mech, R_meas, R_nom), unit=unit,
                      rms=float(np.sqrt(np.mean(kept ** 2))) * sigma, sigma=float(sigma), chi2_per_dof=chi2_dof,
                      dof=dof, rejected=[(w, float(n)) for w, n, g in zip(where, norms, gross) if g], warnings=[],
                      registration=registration, normalized=res / sigma, groups=groups, gross=gross,
-                     registration_text=registration_text(registration, station_source))
+                     registration_text=registration_text(registration, station_source),
+                     defined=mech.coordinate_defined(measured))
     val.registration_rms = _registration_check(val, given_model, meas, station)
     val.warnings = _validation_warnings(val, len(norms), station_source)
     return val

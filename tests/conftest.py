@@ -58,7 +58,7 @@ TABLE5_GIVEN = dict(zip(
 def workspace_poses(cfg, n: int, seed: int) -> np.ndarray:
     """(n, 3) nominal actuator values at poses drawn uniformly over the workspace."""
     rng = np.random.default_rng(seed)
-    return kinematics_for(cfg.geometry, cfg.workspace).inverse_angles(random_angles(cfg, n, rng))
+    return kinematics_for(cfg.geometry, cfg.workspace).inverse_poses(random_angles(cfg, n, rng))
 
 
 def with_registration(cfg, estimate: str):
@@ -87,3 +87,20 @@ def clarabel_fails(monkeypatch):
         return original(self, *args, solver=solver, **kwargs)
 
     monkeypatch.setattr(cp.Problem, "solve", solve)
+
+
+def psu_s_errors(coordinates, geodesic):
+    """PoseErrors of the 3-PSU&S from (N, 3) Δψ, Δθ, Δφ and (N,) geodesic errors, deg (plots only read these)."""
+    from psu_opt.mechanisms.psu_s import PSU_S
+    from psu_opt.validation import PoseErrors
+
+    return PoseErrors(np.asarray(geodesic), np.asarray(coordinates), None, PSU_S.error_names, PSU_S.error_units,
+                      rules=dict(PSU_S.coordinate_rules))
+
+
+def tilt_defined(theta_deg):
+    """The 3-PSU&S's coordinate_defined at poses of these tilts (deg)."""
+    from psu_opt.mechanisms.psu_s import PSU_S
+
+    theta = np.radians(np.asarray(theta_deg, dtype=float))
+    return PSU_S.coordinate_defined(np.column_stack([np.zeros_like(theta), theta, np.zeros_like(theta)]))

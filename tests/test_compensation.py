@@ -110,7 +110,7 @@ def test_leave_one_out_matches_the_deletion_formula(orientation_case):
     J = pr.jacobian(x, ev)
     H = J @ np.linalg.solve(J.T @ J, J.T)
     R_meas = measured_rotations(cfg, meas)
-    R_pred = kinematics_for(cfg.geometry, cfg.workspace).rotations(np.radians(cv.predicted_deg))
+    R_pred = kinematics_for(cfg.geometry, cfg.workspace).rotations(np.radians(cv.predicted))
     held = vee_np(np.swapaxes(R_meas, 1, 2) @ R_pred) / orientation_std_rad(cfg)
     r = ev.r.reshape(-1, 3)
     for k in range(meas.n_poses):

@@ -44,7 +44,7 @@ def test_planned_poses_identify_better_than_random_ones(cfg):
     eps = build_catalog(c).vector(TABLE5_GIVEN)
     from psu_opt.mechanisms.psu_s.kinematics import kinematics_for
 
-    d_random = kinematics_for(c.geometry, c.workspace).inverse_angles(random_angles(c, 30, np.random.default_rng(2)))
+    d_random = kinematics_for(c.geometry, c.workspace).inverse_poses(random_angles(c, 30, np.random.default_rng(2)))
     sig = {}
     for name, d in (("planned", plan.d_mm), ("random", d_random)):
         fit = identify(c, simulate(c, d, eps, np.random.default_rng(3)), "iterated")

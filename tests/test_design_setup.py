@@ -31,13 +31,13 @@ def paper26():
 def test_no_planned_pose_breaks_a_stroke_joint_or_spacing_limit(paper26):
     kin = kinematics_for(paper26.geometry, paper26.workspace)
     # Limits that cut into the workspace: each removes part of the random candidates.
-    d_all = kin.inverse_angles(random_angles(paper26, 400, np.random.default_rng(0)))
+    d_all = kin.inverse_poses(random_angles(paper26, 400, np.random.default_rng(0)))
     lo, hi = np.percentile(d_all, 10), np.percentile(d_all, 90)
     lim = SetupLimits(stroke_mm=((lo, hi),) * 3, spherical_cone_deg=25.0, u_radial_deg=(-25.0, 25.0),
                       u_tangential_deg=(-45.0, 10.0), min_spacing_deg=8.0)
     c = dataclasses.replace(paper26, limits=lim)
     plan = plan_poses(c, 20, "D", np.random.default_rng(1), candidates=150)
-    R = kin.rotations(plan.angles_rad)
+    R = kin.rotations(plan.poses)
     assert np.all((plan.d_mm >= lo) & (plan.d_mm <= hi))
     ang = joint_angles_deg(c, R, plan.d_mm)
     assert np.all(ang["cone"] <= 25.0) and np.all(np.abs(ang["u_radial"]) <= 25.0)
@@ -49,7 +49,7 @@ def test_no_planned_pose_breaks_a_stroke_joint_or_spacing_limit(paper26):
     assert np.allclose(ang["cone"], np.degrees(np.arccos(R[:, 2, 2])))
     # Without the limits the same plan breaks them: they were binding.
     free = plan_poses(paper26, 20, "D", np.random.default_rng(1), candidates=150)
-    assert not np.all((free.d_mm >= lo) & (free.d_mm <= hi)) or np.any(np.degrees(free.angles_rad[:, 1]) > 25)
+    assert not np.all((free.d_mm >= lo) & (free.d_mm <= hi)) or np.any(np.degrees(free.poses[:, 1]) > 25)
 
 
 def _line_of_sight_config(cfg, acceptance_deg=20.0):
@@ -87,7 +87,7 @@ def test_with_line_of_sight_every_planned_target_is_seen_and_unseen_ones_give_no
     blocks = rows.reshape(200, 3, 3, -1)
     assert np.all(blocks[~seen] == 0) and np.all(np.abs(blocks[seen]).sum(axis=(1, 2)) > 0)
     plan = plan_poses(c, 25, "D", np.random.default_rng(4), candidates=200)
-    again = visible_targets(c, kin.rotations(plan.angles_rad))
+    again = visible_targets(c, kin.rotations(plan.poses))
     assert np.array_equal(plan.visible, again)
     side = plan.sidecar()["targets_seen"]
     assert all(set(s) == {n for n, v in zip(c.tracker.target_names, row) if v} for s, row in zip(side, again))
@@ -98,11 +98,11 @@ def test_a_second_round_helps_the_weakest_directions_more_than_random_additions(
     five directions the first round saw worst."""
     kin = kinematics_for(paper26.geometry, paper26.workspace)
     f_ang = random_angles(paper26, 20, np.random.default_rng(5))
-    fixed = (f_ang, kin.inverse_angles(f_ang))
+    fixed = (f_ang, kin.inverse_poses(f_ang))
     plan = plan_poses(paper26, 6, "D", np.random.default_rng(6), candidates=200, fixed=fixed)
-    assert np.array_equal(plan.fixed_angles_rad, f_ang) and len(plan.d_mm) == 6
+    assert np.array_equal(plan.fixed_poses, f_ang) and len(plan.d_mm) == 6
     pool = random_angles(paper26, 20 * 6, np.random.default_rng(7)).reshape(20, 6, 3)
-    all_ang = np.concatenate([f_ang, plan.angles_rad, *pool])
+    all_ang = np.concatenate([f_ang, plan.poses, *pool])
     raw, base, _ = candidate_rows(paper26, all_ang)
     M_fixed = information(raw[:20], np.ones(20))
     lam, V = np.linalg.eigh(M_fixed)
@@ -147,7 +147,7 @@ def test_plan_from_model_designs_at_the_calibrated_machine(tmp_path, capsys):
 
     # The slider values are the calibrated machine's commands for the poses, not the nominal inverse.
     assert np.allclose(d, commands(load_model(path), ang), atol=1e-6)
-    assert np.max(np.abs(d - kinematics_for(c.geometry, c.workspace).inverse_angles(ang))) > 0.01
+    assert np.max(np.abs(d - kinematics_for(c.geometry, c.workspace).inverse_poses(ang))) > 0.01
     import json
 
     assert json.loads((tmp_path / "plan.csv.json").read_text())["designed_at"] == str(path)

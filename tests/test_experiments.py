@@ -197,10 +197,10 @@ def test_the_improvement_sentence_follows_the_tables():
 
     import psu_opt.experiments.compensation as comp
 
-    before = SimpleNamespace(max_abs_deg=np.array([1.9749, 0.2351, 1.7481]))
-    after = SimpleNamespace(max_abs_deg=np.array([0.5387, 0.1051, 0.1928]))
+    before = SimpleNamespace(max_abs=np.array([1.9749, 0.2351, 1.7481]))
+    after = SimpleNamespace(max_abs=np.array([0.5387, 0.1051, 0.1928]))
     text = comp._improvement_text(before, after)
     assert "56.0% from Table 7" in text and "55.3% from the maxima" in text and "Neither reproduces it." in text
     # Had Table 6's maxima given the claim, the sentence would say so.
-    after.max_abs_deg = np.array([0.5387, 0.2351 * (1 - 0.534), 0.1928])
+    after.max_abs = np.array([0.5387, 0.2351 * (1 - 0.534), 0.1928])
     assert "Table 6 reproduces it; Table 7 does not." in comp._improvement_text(before, after)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from psu_opt.compensation import commands, predict_angles_deg
+from psu_opt.compensation import commands, predict_poses
 from psu_opt.mechanisms import build_catalog
 from psu_opt.exceptions import InputError
 from psu_opt.identification import identify
@@ -187,7 +187,7 @@ def test_reload_predicts_exactly(cfg, poses54, tmp_path):
     res.model.save(path)
     mem, disk = res.model, load_model(path)
     d = workspace_poses(cfg, 10, seed=14)
-    assert np.array_equal(predict_angles_deg(mem, d), predict_angles_deg(disk, d))
+    assert np.array_equal(predict_poses(mem, d), predict_poses(disk, d))
     ang = np.radians([[30.0, 12.0, -30.0], [250.0, 25.0, -50.0]])
     assert np.array_equal(commands(mem, ang), commands(disk, ang))
 

@@ -70,7 +70,7 @@ def test_inverse_matches_paper_closed_form(cfg, kin):
     s3 = math.sqrt(3)
     poses = np.radians([[35, 15, 60], [15, 10, 20], [345, 20, 40], [120, 25, -40], [0, 0, -30]])
     R = matrix_from_angles_np(poses)
-    for Rk, d in zip(R, kin.inverse_angles(poses)):
+    for Rk, d in zip(R, kin.inverse_poses(poses)):
         (R11, R12, R13), (R21, R22, R23), (R31, R32, R33) = Rk
         M1 = math.sqrt(l**2 - (h0 * R13 + a * R11 - b) ** 2 - (h0 * R23 + a * R21) ** 2)
         M2 = math.sqrt(l**2 - (h0 * R13 - a * R11 / 2 + s3 * a * R12 / 2 + b / 2) ** 2
@@ -86,7 +86,7 @@ def test_inverse_matches_paper_closed_form(cfg, kin):
 def test_unreachable_pose_is_named(kin):
     # Table 2 pose II (phi = 120 deg) puts A_i 327 mm from B_i horizontally: legs of 280 mm cannot reach.
     with pytest.raises(UnreachablePose, match=r"row 7 \(psi=45\.0000, theta=20\.0000, phi=120\.0000 deg\) is unreachable: leg") as err:
-        kin.inverse_angles(np.radians([[45, 20, 120]]), labels=["row 7"])
+        kin.inverse_poses(np.radians([[45, 20, 120]]), labels=["row 7"])
     assert (err.value.pose, err.value.index) == ("row 7", 0) and not isinstance(err.value, InputError)
     assert np.allclose(np.degrees(err.value.values), [45, 20, 120])
     assert not kin.reachable(matrix_from_angles_np(np.radians([[45, 20, 120]])))[0]

@@ -95,7 +95,7 @@ def test_commanded_angles_become_nominal_actuator_values(cfg, kin, tmp_path):
     p = tmp_path / "c.csv"
     p.write_text("pose,psi_cmd_deg,theta_cmd_deg,phi_cmd_deg,target,x_mm,y_mm,z_mm\n" + "\n".join(rows) + "\n")
     meas = read_measurements(p, cfg)
-    assert np.allclose(meas.d_mm, kin.inverse_angles(np.radians(ang)), atol=1e-12)
+    assert np.allclose(meas.d_mm, kin.inverse_poses(np.radians(ang)), atol=1e-12)
     assert np.allclose(meas.commanded_deg, ang)
 
 

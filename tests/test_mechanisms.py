@@ -99,7 +99,8 @@ class _Toy(Mechanism):
     def sample_poses(self, workspace, n, rng, margin_deg=0.0):
         return rng.uniform(size=(n, 1))
 
-    has_position, error_names, error_units = False, ("da",), ("deg",)
+    has_position, pose_symbols, error_names, error_symbols, error_units = False, ("a",), ("da",), ("Δa",), ("deg",)
+    coordinate_rules: dict = {}
 
     def limits_to_dict(self, config):
         return {}
@@ -110,6 +111,7 @@ class _Toy(Mechanism):
     # What reading a config does not reach; each still has to be implemented for the class to exist.
     kinematics = chain = linear_model = platform_origin = within_limits = visible_targets = export = _unused
     poses_to_output = poses_from_output = frames_of = poses_of = coordinate_errors = coordinate_defined = _unused
+    pose_view = _unused
 
 
 def test_a_second_mechanism_reads_its_own_sections_and_its_own_catalog(cfg, monkeypatch):

@@ -4,11 +4,15 @@ workspace_poses any mechanism's pose columns."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
 from psu_opt import plots
-from psu_opt.experiments.report import fig8_view, table7_panels
+from psu_opt.experiments.report import error_panels, pose_view
+from psu_opt.mechanisms.psu_s import PSU_S
+from tests.conftest import psu_s_errors
 
 HEXAPOD_COLUMNS = ("px_mm", "py_mm", "pz_mm", "rx_deg", "ry_deg", "rz_deg")
 
@@ -77,8 +81,8 @@ def test_panels_are_checked():
 def test_the_3psus_figure_keeps_its_four_panels(captured, tmp_path):
     rng = np.random.default_rng(2)
     before, after = rng.normal(0, 0.4, (8, 3)), rng.normal(0, 0.004, (8, 3))
-    plots.error_curves(tmp_path / "e.png", [str(k) for k in range(8)], table7_panels(
-        {"before": before, "after": after}, {"before": np.abs(before).sum(1), "after": np.abs(after).sum(1)}))
+    plots.error_curves(tmp_path / "e.png", [str(k) for k in range(8)], error_panels(
+        PSU_S, {"before": psu_s_errors(before, np.abs(before).sum(1)), "after": psu_s_errors(after, np.abs(after).sum(1))}))
     axes = captured[0].axes
     assert [ax.get_ylabel() for ax in axes] == ["geodesic error (deg)", "Δψ (deg)", "Δθ (deg)", "Δφ (deg)"]
     assert [ax.get_yscale() for ax in axes] == ["log", "symlog", "symlog", "symlog"]
@@ -111,7 +115,7 @@ def test_a_column_alone_in_its_unit_is_drawn_against_its_neighbour():
 
 def test_the_3psus_keeps_its_polar_view_and_a_file_is_written(tmp_path):
     angles = np.column_stack([np.linspace(-180, 180, 9), np.linspace(0, 30, 9), np.linspace(-10, 10, 9)])
-    axes = plots.workspace_poses(tmp_path / "poses.png", {"measured": angles}, fig8_view(35.0))
+    axes = plots.workspace_poses(tmp_path / "poses.png", {"measured": angles}, pose_view(PSU_S, SimpleNamespace(theta_deg=(0.0, 35.0))))
     assert (tmp_path / "poses.png").stat().st_size > 0
     assert axes[0].name == "polar" and axes[0].get_rmax() == pytest.approx(35.0)
     assert axes[0].get_title() == "poses: ψ around, θ (deg) outwards"

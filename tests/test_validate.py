@@ -134,7 +134,7 @@ def _low_tilt_data(cfg, truth, seed):
     ang = rng.uniform(lo, hi, size=(13, 3))
     ang[:10, 1] = np.radians(rng.uniform(8.0, 25.0, 10))
     ang[10:, 1] = np.radians([0.3, 1.0, 2.5])
-    d = kinematics_for(cfg.geometry, cfg.workspace).inverse_angles(ang)
+    d = kinematics_for(cfg.geometry, cfg.workspace).inverse_poses(ang)
     return simulate(cfg, d, truth.eps, np.random.default_rng(seed + 1))
 
 
@@ -142,17 +142,18 @@ def test_dpsi_figures_follow_the_tilt_rule_of_the_plot_and_table7(cfg, fitted, t
     """Δψ is taken over the poses of a tilt of at least PSI_MIN_TILT_DEG only, in validate's printed
     figures, its report's Table 7 and results.json alike; the output says over which poses."""
     from psu_opt.cli import validation_lines
-    from psu_opt.validation import PSI_MIN_TILT_DEG, psi_defined
+    from psu_opt.mechanisms.psu_s import PSI_MIN_TILT_DEG
 
     truth, _, fit = fitted
     fresh = _low_tilt_data(cfg, truth, 80)
     val = validate(fit.model, fresh)
-    seen = val.psi_seen
-    assert seen.tolist() == psi_defined(val.measured_deg[:, 1]).tolist() and seen.sum() == 10
-    before = val.before.table7(seen)[0]
+    seen = val.defined[:, 0]
+    assert seen.tolist() == (val.measured[:, 1] >= PSI_MIN_TILT_DEG).tolist() and seen.sum() == 10
+    assert val.defined[:, 1:].all()  # dtheta and dphi have no rule
+    before = val.before.table(val.defined)[0]
     assert before[0] == pytest.approx(np.abs(val.before.angles_deg[seen, 0]).max())
     # the ill-defined poses carry a psi error that the rule leaves out (the old figure)
-    assert val.before.max_abs_deg[0] > 5 * before[0]
+    assert val.before.max_abs[0] > 5 * before[0]
     lines = "\n".join(validation_lines(val, "m"))
     assert f"before {before[0]:.4g}, " in lines
     assert f"dpsi over the 10 of 13 poses with a tilt theta of at least {PSI_MIN_TILT_DEG:g} deg" in lines

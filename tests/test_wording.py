@@ -103,10 +103,13 @@ def test_fig13_panels_keep_every_point_inside_and_no_tick_crowds_zero(captured, 
     before[3] = [2.9, -0.33, 0.53]  # the largest of each column sits near a decade's edge
     after = rng.normal(0, 0.004, (20, 3))
     theta = np.r_[np.full(17, 12.0), [0.5, 2.0, 4.0]]
-    from psu_opt.experiments.report import table7_panels
+    from psu_opt.experiments.report import error_panels
+    from psu_opt.mechanisms.psu_s import PSU_S
+    from tests.conftest import psu_s_errors, tilt_defined
 
-    plots.error_curves(tmp_path / "e.png", [str(k) for k in range(20)], table7_panels(
-        {"before": before, "after": after}, {"before": np.abs(before).sum(1), "after": np.abs(after).sum(1)}, theta))
+    plots.error_curves(tmp_path / "e.png", [str(k) for k in range(20)], error_panels(
+        PSU_S, {"before": psu_s_errors(before, np.abs(before).sum(1)), "after": psu_s_errors(after, np.abs(after).sum(1))},
+        tilt_defined(theta)))
     axes = captured[0].axes
     for j, ax in enumerate(axes[1:4]):
         lo, hi = ax.get_ylim()

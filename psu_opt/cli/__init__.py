@@ -29,7 +29,7 @@ try:
     from psu_opt import __version__  # noqa: E402
     from psu_opt.cli import (calibrate, compensate, errors, example, export, plan, predict,  # noqa: E402
                              register, run, simulate, validate)
-    from psu_opt.cli._common import (ANGLE_COLUMNS, JOINT_COLUMNS, _KeepPaths, _Parser,  # noqa: E402
+    from psu_opt.cli._common import (_KeepPaths, _Parser,  # noqa: E402
                                      _sigint_recorded, _WithoutCasadiInterrupt, contract_path,
                                      user_message)
     from psu_opt.cli.example import EXAMPLE_FILES  # noqa: E402
@@ -40,7 +40,7 @@ except KeyboardInterrupt:
     print(INTERRUPTED, file=sys.stderr)
     raise SystemExit(INTERRUPTED_STATUS) from None
 
-__all__ = ["ANGLE_COLUMNS", "EXAMPLE_FILES", "INTERRUPTED", "INTERRUPTED_STATUS", "JOINT_COLUMNS", "PLAN_MEMORY_SHARE",
+__all__ = ["EXAMPLE_FILES", "INTERRUPTED", "INTERRUPTED_STATUS", "PLAN_MEMORY_SHARE",
            "build_parser", "contract_path", "main", "plan_sidecar_path", "validation_lines"]
 
 

@@ -10,11 +10,6 @@ import threading
 from pathlib import Path
 
 
-ANGLE_COLUMNS = ("psi_deg", "theta_deg", "phi_deg")
-
-
-JOINT_COLUMNS = ("d1_mm", "d2_mm", "d3_mm")
-
 
 def flag(option: str) -> str:
     """The flag of a library option name: ``allow_outside_workspace`` -> ``--allow-outside-workspace``."""
@@ -71,14 +66,15 @@ def _wrote_report(folder) -> str:
     return f"wrote report to {Path(folder) / 'report.md'} (open {Path(folder) / 'report.html'} in a browser)"
 
 
-def _read_poses(path):
-    """A poses CSV: actuator values (d1_mm..d3_mm, angles optional) or angles alone (psi_deg..)."""
+def _read_poses(path, mech):
+    """A poses CSV for mechanism ``mech``: its actuator values (pose columns optional) or its pose
+    columns alone (for the 3-PSU&S d1_mm..d3_mm, or psi_deg..phi_deg)."""
     from psu_opt.io import read_header, read_table
 
     header = read_header(path)
-    if "d1_mm" in header:
-        return read_table(path, numeric=JOINT_COLUMNS, optional=ANGLE_COLUMNS)
-    return read_table(path, numeric=ANGLE_COLUMNS)
+    if mech.actuator_columns[0] in header:
+        return read_table(path, numeric=mech.actuator_columns, optional=mech.pose_columns)
+    return read_table(path, numeric=mech.pose_columns)
 
 
 @contextlib.contextmanager

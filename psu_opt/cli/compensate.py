@@ -4,27 +4,30 @@ from __future__ import annotations
 
 import numpy as np
 
-from psu_opt.cli._common import ANGLE_COLUMNS, JOINT_COLUMNS, _unless_interrupted
+from psu_opt.cli._common import _unless_interrupted
 
 
 def _cmd_compensate(args) -> None:
     from psu_opt.compensation import commands
     from psu_opt.io import check_outputs, read_table, write_csv_atomic
     from psu_opt.manipulator import load_model
+    from psu_opt.mechanisms import mechanism_of
 
     check_outputs({"MODEL": args.model, "TARGETS": args.targets}, {"--out": args.out})
     model = load_model(args.model)
-    table = read_table(args.targets, numeric=ANGLE_COLUMNS)
-    angles_deg = table.matrix(ANGLE_COLUMNS)
+    mech = mechanism_of(model.config)
+    table = read_table(args.targets, numeric=mech.pose_columns)
+    targets = table.matrix(mech.pose_columns)
+    poses = mech.poses_from_output(targets)
     labels = table.row_labels()
-    d = commands(model, np.radians(angles_deg), labels, allow_outside_workspace=args.allow_outside_workspace)
-    rows = [tuple(a) + tuple(x) for a, x in zip(angles_deg, d)]
+    d = commands(model, poses, labels, allow_outside_workspace=args.allow_outside_workspace)
+    rows = [tuple(a) + tuple(x) for a, x in zip(targets, d)]
     _unless_interrupted(args)
-    write_csv_atomic(args.out, ANGLE_COLUMNS + JOINT_COLUMNS, rows)
+    write_csv_atomic(args.out, mech.pose_columns + mech.actuator_columns, rows)
     if not model.is_nominal:
-        delta = np.abs(d - model.kinematics.inverse_angles(np.radians(angles_deg), labels))
+        delta = np.abs(d - model.kinematics.inverse_poses(poses, labels))
         k = np.unravel_index(int(np.argmax(delta)), delta.shape)
-        print(f"corrections to the nominal commands (Eq. 3): up to {delta.max():.4g} mm (slider {k[1] + 1}, "
+        print(f"corrections to the nominal commands (Eq. 3): up to {delta.max():.4g} mm ({mech.actuator_columns[k[1]]}, "
               f"{labels[k[0]]}), {np.sqrt(np.mean(delta ** 2)):.4g} mm RMS")
     print(f"wrote {len(rows)} commands to {args.out} ({model.describe()})")
 

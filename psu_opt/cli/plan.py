@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 
-from psu_opt.cli._common import ANGLE_COLUMNS, JOINT_COLUMNS, _progress, _read_poses, _unless_interrupted
+from psu_opt.cli._common import _progress, _read_poses, _unless_interrupted
 from psu_opt.exceptions import InputError
 from psu_opt.setup_records import CRITERIA
 
@@ -19,7 +19,7 @@ def _cmd_plan(args) -> None:
     from psu_opt.design import PLAN_STEPS, plan_poses
     from psu_opt.design.criteria import percent_at_least
     from psu_opt.io import check_outputs, plain_data, write_csv_atomic, write_text_atomic
-    from psu_opt.rotation import angles_deg_for_output
+    from psu_opt.mechanisms import mechanism_of
 
     if args.poses < 1:
         raise InputError(f"--poses: expected a positive number of poses, got {args.poses}")
@@ -45,11 +45,12 @@ def _cmd_plan(args) -> None:
         plan = plan_poses(config, args.poses, args.criterion, np.random.default_rng(args.seed), args.candidates,
                           progress=step, model=model, fixed=fixed)
     # The kept poses exactly as read, then the new ones.
-    rows = kept + [tuple(a) + tuple(x) for a, x in zip(angles_deg_for_output(plan.angles_rad), plan.d_mm)]
+    mech = mechanism_of(config)
+    rows = kept + [tuple(a) + tuple(x) for a, x in zip(mech.poses_to_output(plan.poses), plan.d_mm)]
     record = {**plan.sidecar(), "config": str(args.config or args.from_model), "seed": args.seed,
               "poses_file": str(args.out), "fixed_file": args.fixed}
     _unless_interrupted(args)
-    write_csv_atomic(args.out, ANGLE_COLUMNS + JOINT_COLUMNS, rows)
+    write_csv_atomic(args.out, mech.pose_columns + mech.actuator_columns, rows)
     write_text_atomic(sidecar, json.dumps(plain_data(record, nonfinite_as_text=True), indent=2) + "\n")
     better = float(np.mean(plan.value > plan.random_values))
     d = plan.design
@@ -104,35 +105,35 @@ def _size(n_bytes: float) -> str:
 
 
 def _fixed_poses(path, config, model):
-    """((angles rad, d mm), output rows as read) of an already measured poses CSV, for ``plan --fixed``."""
-    from psu_opt.mechanisms import nominal_kinematics
-    from psu_opt.rotation import angles_deg_for_output
-
+    """((poses, internal units; d mm), output rows as read) of an already measured poses CSV, for
+    ``plan --fixed``."""
     from psu_opt.io import read_header, read_table
+    from psu_opt.mechanisms import mechanism_of, nominal_kinematics
 
+    mech = mechanism_of(config)
     header = read_header(path)
-    has_angles = all(c in header for c in ANGLE_COLUMNS)
-    table = (read_table(path, numeric=JOINT_COLUMNS + ANGLE_COLUMNS) if has_angles and "d1_mm" in header
-             else _read_poses(path))
+    has_poses = all(c in header for c in mech.pose_columns)
+    table = (read_table(path, numeric=mech.actuator_columns + mech.pose_columns)
+             if has_poses and mech.actuator_columns[0] in header else _read_poses(path, mech))
     labels = table.row_labels()
     kin = nominal_kinematics(config)
-    if "d1_mm" in table.columns:
-        d = table.matrix(JOINT_COLUMNS)
-        if has_angles:
-            ang = np.radians(table.matrix(ANGLE_COLUMNS))
+    if mech.actuator_columns[0] in table.columns:
+        d = table.matrix(mech.actuator_columns)
+        if has_poses:
+            ang = mech.poses_from_output(table.matrix(mech.pose_columns))
         else:
             from psu_opt.compensation import predict_rotations
 
-            ang = kin.angles_of(kin.forward(d, labels) if model is None else predict_rotations(model, d, labels))
+            ang = mech.poses_of(kin.forward(d, labels) if model is None else predict_rotations(model, d, labels), None)
     else:
         from psu_opt.compensation import commands
 
-        ang = np.radians(table.matrix(ANGLE_COLUMNS))
-        d = kin.inverse_angles(ang, labels) if model is None else commands(model, ang, labels,
+        ang = mech.poses_from_output(table.matrix(mech.pose_columns))
+        d = kin.inverse_poses(ang, labels) if model is None else commands(model, ang, labels,
                                                                            allow_outside_workspace=True)
     if not len(d):
         raise InputError(f"{path}: no poses to keep")
-    deg = table.matrix(ANGLE_COLUMNS) if has_angles else angles_deg_for_output(ang)
+    deg = table.matrix(mech.pose_columns) if has_poses else mech.poses_to_output(ang)
 
     outside = np.flatnonzero(config.workspace.outside(ang))
     if len(outside):

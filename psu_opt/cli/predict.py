@@ -4,25 +4,27 @@ from __future__ import annotations
 
 import numpy as np
 
-from psu_opt.cli._common import ANGLE_COLUMNS, JOINT_COLUMNS, _unless_interrupted
+from psu_opt.cli._common import _unless_interrupted
 
 
 def _cmd_predict(args) -> None:
-    from psu_opt.compensation import predict_angles_deg
+    from psu_opt.compensation import predict_poses
     from psu_opt.io import check_outputs, read_table, write_csv_atomic
     from psu_opt.manipulator import load_model
+    from psu_opt.mechanisms import mechanism_of
 
     check_outputs({"MODEL": args.model, "JOINTS": args.joints}, {"--out": args.out})
     model = load_model(args.model)
-    table = read_table(args.joints, numeric=JOINT_COLUMNS, optional=ANGLE_COLUMNS)
-    d = table.matrix(JOINT_COLUMNS)
+    mech = mechanism_of(model.config)
+    table = read_table(args.joints, numeric=mech.actuator_columns, optional=mech.pose_columns)
+    d = table.matrix(mech.actuator_columns)
     labels = table.row_labels()
-    angles_deg = predict_angles_deg(model, d, labels)
-    rows = [tuple(x) + tuple(a) for x, a in zip(d, angles_deg)]
+    poses = predict_poses(model, d, labels)
+    rows = [tuple(x) + tuple(a) for x, a in zip(d, poses)]
     _unless_interrupted(args)
-    write_csv_atomic(args.out, JOINT_COLUMNS + ANGLE_COLUMNS, rows)
+    write_csv_atomic(args.out, mech.actuator_columns + mech.pose_columns, rows)
 
-    out = np.flatnonzero(model.config.workspace.outside(np.radians(angles_deg)))
+    out = np.flatnonzero(model.config.workspace.outside(mech.poses_from_output(poses)))
     if out.size:
         print(f"NOTICE: {out.size} of {len(rows)} predicted poses lie outside the configured workspace, where the "
               f"assembly branch is less certain (first: {labels[int(out[0])]})")

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from psu_opt.cli._common import ANGLE_COLUMNS, JOINT_COLUMNS, _read_poses, _unless_interrupted
+from psu_opt.cli._common import _read_poses, _unless_interrupted
 
 
 def _cmd_simulate(args) -> None:
     from psu_opt.config import checked_noise_std_mm, load_config
-    from psu_opt.mechanisms import build_catalog
     from psu_opt.catalog import check_simulated, load_errors
-    from psu_opt.mechanisms import nominal_kinematics
+    from psu_opt.mechanisms import build_catalog, mechanism_of, nominal_kinematics
     from psu_opt.io import check_outputs
     from psu_opt.measurement import simulate, write_measurements
 
@@ -23,13 +22,13 @@ def _cmd_simulate(args) -> None:
     cat = build_catalog(config)
     errors = load_errors(args.errors, cat)
     check_simulated(errors, args.kind, f"{args.errors}: errors")
-    table = _read_poses(args.poses)
+    mech = mechanism_of(config)
+    table = _read_poses(args.poses, mech)
     labels = table.row_labels()
-    if "d1_mm" in table.columns:
-        d = table.matrix(JOINT_COLUMNS)
+    if mech.actuator_columns[0] in table.columns:
+        d = table.matrix(mech.actuator_columns)
     else:
-        d = nominal_kinematics(config).inverse_angles(
-            np.radians(table.matrix(ANGLE_COLUMNS)), labels)
+        d = nominal_kinematics(config).inverse_poses(mech.poses_from_output(table.matrix(mech.pose_columns)), labels)
     rng = np.random.default_rng(args.seed)
     meas = simulate(config, d, cat.vector(errors), rng, kind=args.kind, noise_std_mm=args.noise_mm,
                     source=str(args.poses), labels=labels)

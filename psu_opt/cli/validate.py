@@ -37,20 +37,21 @@ def _cmd_validate(args) -> None:
 def validation_lines(val, what: str, verbose: bool = False) -> list[str]:
     """What ``validate`` prints: the data, the before/after figures, the noise check, the verdict."""
     from psu_opt.identification.records import readings_of
-    from psu_opt.validation import PSI_MIN_TILT_DEG
+    from psu_opt.mechanisms import MECHANISMS
+    from psu_opt.validation import rule_text
 
     a, b = val.after, val.before
-    seen = val.psi_seen
-    (b_max, _), (a_max, _) = b.table7(seen), a.table7(seen)
-    over = (f"dpsi over the {int(seen.sum())} of {len(seen)} poses with a tilt theta of at least {PSI_MIN_TILT_DEG:g} deg "
-            "(below it psi is ill-defined)")
+    (b_max, _), (a_max, _) = b.table(val.defined), a.table(val.defined)
     out = [f"{val.source}: {len(val.pose_ids)} poses of {readings_of(val.kind)}, {what}",
            f"tracker registration: {val.registration_text or val.registration}",
            f"orientation error, measured against predicted: max {b.geodesic_max_deg:.4g} deg with the nominal "
-           f"model, {a.geodesic_max_deg:.4g} deg with this one (RMS {b.geodesic_rms_deg:.4g} and {a.geodesic_rms_deg:.4g})",
-           f"  max |dpsi|, |dtheta|, |dphi|: before {', '.join(f'{v:.4g}' for v in b_max)}; "
-           f"after {', '.join(f'{v:.4g}' for v in a_max)} deg; {over}",
-           f"residual RMS {val.rms:.4g} {val.unit} per reading against sigma {val.sigma:.3g} {val.unit} per "
+           f"model, {a.geodesic_max_deg:.4g} deg with this one (RMS {b.geodesic_rms_deg:.4g} and {a.geodesic_rms_deg:.4g})"]
+    rules = rule_text(MECHANISMS[val.mechanism], val.defined, plain=True)
+    for unit in dict.fromkeys(a.units):
+        cols = [j for j, u in enumerate(a.units) if u == unit]
+        out.append(f"  max |{'|, |'.join(a.names[j] for j in cols)}|: before {', '.join(f'{b_max[j]:.4g}' for j in cols)}; "
+                   f"after {', '.join(f'{a_max[j]:.4g}' for j in cols)} {unit}" + (f"; {rules}" if rules else ""))
+    out += [f"residual RMS {val.rms:.4g} {val.unit} per reading against sigma {val.sigma:.3g} {val.unit} per "
            f"coordinate (chi2/dof {val.chi2_per_dof:.3g})"]
     shown = val.rejected if verbose else val.rejected[:10]
     if val.rejected:

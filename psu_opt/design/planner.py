@@ -72,7 +72,7 @@ class ApproximateDesign:
     working_set: int
 
 
-def candidate_rows(config: Config, angles_rad: np.ndarray, names=None, model=None, d_mm=None,
+def candidate_rows(config: Config, poses: np.ndarray, names=None, model=None, d_mm=None,
                    visible: np.ndarray | None = None) -> tuple[np.ndarray, list[str], np.ndarray]:
     """Per-candidate rows (K, 3T, r) of the tolerance-scaled base set, the base names, and d (K, 3).
 
@@ -82,14 +82,14 @@ def candidate_rows(config: Config, angles_rad: np.ndarray, names=None, model=Non
     pose gives no rows there (zeros)."""
     kin = nominal_kinematics(config)
     if d_mm is None:
-        d_mm = kin.inverse_angles(angles_rad) if model is None else commands(model, angles_rad,
+        d_mm = kin.inverse_poses(poses) if model is None else commands(model, poses,
                                                                               allow_outside_workspace=True)
     K, T = len(d_mm), len(config.tracker.target_names)
     meas = PointMeasurements(source="<candidates>", pose_ids=tuple(str(k) for k in range(K)),
                              pose_lines=np.arange(K), d_mm=d_mm, reading_pose=np.repeat(np.arange(K), T),
                              reading_target=np.tile(np.arange(T), K), xyz_mm=np.zeros((K * T, 3)),
                              reading_lines=np.arange(K * T))
-    R = kin.rotations(angles_rad)
+    R = kin.rotations(poses)
     if model is None:
         pr = CalibrationProblem(config, meas, names, R_nominal=R)
         H = H_base = pr.linear_jacobian()
@@ -108,9 +108,9 @@ def candidate_rows(config: Config, angles_rad: np.ndarray, names=None, model=Non
     return (H[:, base] * pr.tol[base]).reshape(K, 3 * T, len(base)), idf.base, d_mm
 
 
-def design_condition(config: Config, angles_rad: np.ndarray, names=None) -> float:
+def design_condition(config: Config, poses: np.ndarray, names=None) -> float:
     """cond(H) of the tolerance-scaled base Jacobian of these poses, as Plan.condition reports it."""
-    rows = candidate_rows(config, angles_rad, names)[0]
+    rows = candidate_rows(config, poses, names)[0]
     return float(np.sqrt(np.linalg.cond(information(rows, np.ones(len(rows))))))
 
 
@@ -184,7 +184,7 @@ def approximate_design(rows: np.ndarray, criterion: str, target: float = TARGET_
 class Plan:
     """Planned poses, their certificates, and how they compare with random ones."""
 
-    angles_rad: np.ndarray
+    poses: np.ndarray
     d_mm: np.ndarray
     criterion: str
     value: float
@@ -199,7 +199,7 @@ class Plan:
     candidates: int
     random_efficiency: np.ndarray = field(default_factory=lambda: np.zeros(0))
     #: Poses kept from an earlier campaign (``fixed``), listed first in the output.
-    fixed_angles_rad: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    fixed_poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     fixed_d_mm: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     #: (N, T) which targets the tracker sees at each planned pose.
     visible: np.ndarray | None = None
@@ -307,7 +307,7 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
     f_ang, f_d = (np.zeros((0, 3)), np.zeros((0, 3))) if fixed is None else fixed
     kin = nominal_kinematics(config)
     if model is None:
-        new_d = kin.inverse_angles(new)
+        new_d = kin.inverse_poses(new)
     else:
         new, new_d = _reachable_by(model, new, n)
     ang, d_all = np.concatenate([f_ang, new]), np.concatenate([f_d, new_d])
@@ -348,12 +348,12 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
         return design.certificate.efficiency(information(rows, pick(sel)))
 
     rand_M = [information(rows, pick(s)) for s in rand]
-    plan = Plan(angles_rad=ang[chosen], d_mm=d[chosen], criterion=criterion, value=criterion_value(M, criterion),
+    plan = Plan(poses=ang[chosen], d_mm=d[chosen], criterion=criterion, value=criterion_value(M, criterion),
                 random_values=np.array([criterion_value(Mr, criterion) for Mr in rand_M]), condition=cond(chosen),
                 random_condition=np.array([cond(s) for s in rand]), base=base, design=design,
                 efficiency=efficiency(chosen), candidates=candidates,
                 random_efficiency=np.array([np.nan if efficiency(s) is None else efficiency(s) for s in rand]),
-                fixed_angles_rad=f_ang, fixed_d_mm=f_d, visible=visible[chosen],
+                fixed_poses=f_ang, fixed_d_mm=f_d, visible=visible[chosen],
                 target_names=config.tracker.target_names, from_model=None if model is None else model.source,
                 limits=mechanism_of(config).limits_to_dict(config) if config.limits.any() else None)
     done(PLAN_STEPS[3])

@@ -171,7 +171,7 @@ def _simulate(setup: _Setup, rng) -> _Data:
     """Measure the virtual prototype at poses spread over the workspace, without and with noise."""
     kin = nominal_kinematics(setup.cfg)
     eps_true = setup.cat.vector(setup.given)
-    d = kin.inverse_angles(workspace_angles(setup.cfg, setup.n_poses, rng))
+    d = kin.inverse_poses(workspace_angles(setup.cfg, setup.n_poses, rng))
     clean = simulate(setup.cfg, d, eps_true, rng, noise_std_mm=0.0)
     noisy = simulate(setup.cfg, d, eps_true, rng, noise_std_mm=setup.noise)
     return _Data(d, eps_true, clean, noisy)

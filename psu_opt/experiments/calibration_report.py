@@ -10,12 +10,13 @@ from pathlib import Path
 import numpy as np
 
 from psu_opt import __version__, plots
-from psu_opt.compensation import predict_angles_deg
+from psu_opt.compensation import predict_poses
 from psu_opt.config import config_to_dict
-from psu_opt.experiments.report import Report, fig8_view, markdown_table
+from psu_opt.experiments.report import Report, markdown_table, pose_view
 from psu_opt.identification.calibrate import registration_statement
 from psu_opt.identification.problem import identification_scales
 from psu_opt.identification.records import method_name, readings_of
+from psu_opt.mechanisms import mechanism_of
 from psu_opt.io import dump_yaml
 from psu_opt.validation import validate
 
@@ -36,8 +37,8 @@ def write_calibration_report(out_dir: str | Path, result, meas, *, config_file: 
             ["reading", "size (σ)", f"size ({result.residuals.unit})"],
             [[f.where, f.sigma, f.size] for f in result.rejected], fmt="{:.4g}"))
     angles = meas.kind_spec.measured_angles_deg(meas)
-    angles = predict_angles_deg(result.model, meas.d_mm) if angles is None else angles
-    view = fig8_view(result.config.workspace.theta_deg[1])
+    angles = predict_poses(result.model, meas.d_mm) if angles is None else angles
+    view = pose_view(mechanism_of(result.config), result.config.workspace)
     report.figure("poses.png", "The measured poses over the workspace (Fig. 8 form)",
                   lambda p: plots.workspace_poses(p, {"measured": angles}, view))
     report.text(_identifiability_appendix(result))

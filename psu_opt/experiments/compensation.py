@@ -20,10 +20,10 @@ from psu_opt import plots
 from psu_opt.compensation import commands
 from psu_opt.config import Config
 from psu_opt.catalog import Catalog
-from psu_opt.mechanisms import build_catalog, nominal_kinematics
+from psu_opt.mechanisms import build_catalog, mechanism_of, nominal_kinematics
 from psu_opt.experiments.calibration import workspace_angles
 from psu_opt.experiments.options import Fail, option
-from psu_opt.experiments.report import Report, fig8_view, fit_status, markdown_table, table7_panels, unconverged_text
+from psu_opt.experiments.report import Report, error_panels, fit_status, markdown_table, pose_view, unconverged_text
 from psu_opt.identification import CalibrationResult, identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.identification.records import readings_of
@@ -32,8 +32,7 @@ from psu_opt.rotation import angles_deg_for_output, angles_from_matrix_np
 from psu_opt.measurement import Measurements, OrientationMeasurements, read_measurements, simulate
 from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import (CrossValidation, PoseErrors, compensation_errors, leave_one_out, measured_rotations,
-                                PSI_MIN_TILT_DEG, nested_leave_one_out, pose_errors,
-                                psi_defined)
+                                nested_leave_one_out, pose_errors, rule_text)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,11 +75,11 @@ PAPER_TABLE7_BEFORE = {"dpsi": 1.9749, "dtheta": 0.2351, "dphi": 1.7481}
 PAPER_IMPROVEMENT_CLAIM = 0.534
 
 
-def _summary_rows(named: dict[str, PoseErrors], psi_seen: np.ndarray | None = None) -> list[list]:
-    """Table 7 rows; with ``psi_seen`` (poses with a tilt of at least PSI_MIN_TILT_DEG), Δψ over those only."""
+def _summary_rows(named: dict[str, PoseErrors], defined: np.ndarray | None = None) -> list[list]:
+    """Table 7 rows; with ``defined`` (the mechanism's coordinate_defined at the poses), Δψ where it is defined only."""
     rows = []
     for name, e in named.items():
-        mx, rms = e.table7(psi_seen)
+        mx, rms = e.table(defined)
         rows.append([name, *mx.tolist(), *rms.tolist(), e.geodesic_max_deg, e.geodesic_rms_deg])
     return rows
 
@@ -98,11 +97,13 @@ class _HeldOut:
     before: PoseErrors
     after: PoseErrors
     exact: PoseErrors
+    mech: object
 
     @property
-    def psi_seen(self) -> np.ndarray:
-        """The poses where a Δψ means something (the tilt rule of :func:`psi_defined`)."""
-        return psi_defined(np.degrees(self.angles[:, 1]))
+    def defined(self) -> np.ndarray:
+        """Where each coordinate's error means something at the held-out poses (for the 3-PSU&S Δψ at
+        a tilt of 5° or more; :meth:`~psu_opt.mechanisms.interface.Mechanism.coordinate_defined`)."""
+        return self.mech.coordinate_defined(self.angles)
 
     @property
     def improvement(self) -> float:
@@ -122,7 +123,7 @@ def _calibrate_simulated(ctx, cat: Catalog, truth: dict[str, float], rng) -> tup
     """Measure the simulated manipulator at workspace poses and identify it: (readings, fit)."""
     cfg, opt = ctx.config, ctx.options
     kin = nominal_kinematics(cfg)
-    d = kin.inverse_angles(workspace_angles(cfg, opt.poses, rng))
+    d = kin.inverse_poses(workspace_angles(cfg, opt.poses, rng))
     meas = simulate(cfg, d, cat.vector(truth), rng, noise_std_mm=opt.noise_mm)
     return meas, identify(cfg, meas, opt.method, opt.parameters)
 
@@ -134,7 +135,7 @@ def _validate_simulated(cfg: Config, truth: dict[str, float], model: Manipulator
     before = compensation_errors(truth_model, ManipulatorModel.nominal(cfg), ang)
     after = compensation_errors(truth_model, model, ang)
     exact = compensation_errors(truth_model, truth_model, ang)
-    return _HeldOut(ang, before, after, exact)
+    return _HeldOut(ang, before, after, exact, mechanism_of(cfg))
 
 
 def _simulated_setup_text(ctx, truth: dict[str, float], meas: Measurements, fit: CalibrationResult,
@@ -152,10 +153,10 @@ def _simulated_setup_text(ctx, truth: dict[str, float], meas: Measurements, fit:
 
 
 def _table7_form(held: _HeldOut) -> str:
-    seen = held.psi_seen
-    header = [h.replace("Δψ", f"Δψ (θ ≥ {PSI_MIN_TILT_DEG:g}°)") for h in SUMMARY_HEADER]
-    return (f"Table 7 form, over the held-out poses (deg). Δψ is over the {int(seen.sum())} of {len(seen)} poses with "
-            f"a tilt θ of at least {PSI_MIN_TILT_DEG:g}°: below it ψ and φ turn about nearly the same axis and only "
+    seen, rule = held.defined, held.mech.coordinate_rules["dpsi"]
+    header = [h.replace("Δψ", f"Δψ ({rule.caption})") for h in SUMMARY_HEADER]
+    return (f"Table 7 form, over the held-out poses (deg). {rule_text(held.mech, seen)}: below it ψ and φ turn about "
+            "nearly the same axis and only "
             "their sum is well defined, so a Δψ there says nothing about the error (the geodesic does).\n\n" +
             markdown_table(header, _summary_rows({"before (nominal model)": held.before,
                                                   "after (calibrated model)": held.after}, seen), fmt="{:.4g}"))
@@ -176,9 +177,8 @@ def _simulated_figure(report: Report, held: _HeldOut) -> None:
     before, after = held.before, held.after
     labels = [str(j + 1) for j in range(len(held.angles))]
     report.figure("fig13_errors.png", "Orientation errors at the held-out poses, before and after (Fig. 13)",
-                  lambda p: plots.error_curves(p, labels, table7_panels(
-                      {"before": before.angles_deg, "after": after.angles_deg},
-                      {"before": before.geodesic_deg, "after": after.geodesic_deg}, np.degrees(held.angles[:, 1]))))
+                  lambda p: plots.error_curves(p, labels, error_panels(held.mech, {"before": before, "after": after},
+                                                                       held.defined)))
 
 
 def run_simulated(ctx) -> Report:
@@ -194,8 +194,8 @@ def run_simulated(ctx) -> Report:
     report.text(_table6_form(held, min(opt.table_poses, len(held.angles))))
     _simulated_figure(report, held)
     report.results.update({"truth": truth, "identified": fit.values, "std": fit.std, "solver": fit.solver.to_dict(),
-                           "verdict": fit_status(fit), "before": held.before.summary(held.psi_seen),
-                           "after": held.after.summary(held.psi_seen), "with_true_errors": held.exact.summary(held.psi_seen), "improvement_max_geodesic": held.improvement})
+                           "verdict": fit_status(fit), "before": held.before.summary(held.defined),
+                           "after": held.after.summary(held.defined), "with_true_errors": held.exact.summary(held.defined), "improvement_max_geodesic": held.improvement})
     report.headlines.append(f"held-out max geodesic {held.before.geodesic_max_deg:.3g} deg before, "
                             f"{held.after.geodesic_max_deg:.3g} deg after ({held.improvement:.0f}x smaller)")
     return report
@@ -205,7 +205,7 @@ def _improvement_text(before: PoseErrors, paper_after: PoseErrors) -> str:
     """The paper's 'improved by at least 53.4%' against its Table 7 and against Table 6 recomputed."""
     keys = ("dpsi", "dtheta", "dphi")
     printed = [1 - PAPER_TABLE7_AFTER[k] / PAPER_TABLE7_BEFORE[k] for k in keys]
-    recomputed = 1 - paper_after.max_abs_deg / before.max_abs_deg
+    recomputed = 1 - paper_after.max_abs / before.max_abs
     agree = [abs(min(v) - PAPER_IMPROVEMENT_CLAIM) < 5e-4 for v in (printed, recomputed)]
     verdict = ("Both reproduce it." if all(agree) else "Table 7 reproduces it; Table 6 does not." if agree[0] else
                "Table 6 reproduces it; Table 7 does not." if agree[1] else "Neither reproduces it.")
@@ -216,7 +216,7 @@ def _improvement_text(before: PoseErrors, paper_after: PoseErrors) -> str:
 
 def _table7_check(paper_after: PoseErrors) -> str:
     """Compare Table 7's printed maxima with those recomputed from Table 6's after columns."""
-    got = paper_after.max_abs_deg
+    got = paper_after.max_abs
     parts = []
     for k, (key, sym) in enumerate((("dpsi", "Δψ"), ("dtheta", "Δθ"), ("dphi", "Δφ"))):
         printed, recomputed = PAPER_TABLE7_AFTER[key], got[k]
@@ -234,7 +234,7 @@ def read_paper_table6(path, config) -> tuple[OrientationMeasurements, np.ndarray
     t = read_table(path, numeric=cols, text=["point"])
     cmd = t.matrix(cols[:3])
     labels = t.row_labels()
-    d = nominal_kinematics(config).inverse_angles(np.radians(cmd), labels)
+    d = nominal_kinematics(config).inverse_poses(np.radians(cmd), labels)
     meas = OrientationMeasurements(source=str(path), pose_ids=tuple(t.columns["point"]), pose_lines=t.lines,
                                    d_mm=d, commanded_deg=cmd, angles_deg=t.matrix(cols[3:6]))
     return meas, cmd, t.matrix(cols[6:])
@@ -262,10 +262,11 @@ def _paper_errors(cfg: Config, meas: Measurements, cmd: np.ndarray,
     """Errors against the commanded orientation: measured before, and after the paper's calibration."""
     kin = nominal_kinematics(cfg)
     R_cmd = kin.rotations(np.radians(cmd))
-    before = pose_errors(R_cmd, measured_rotations(cfg, meas))
+    mech = mechanism_of(cfg)
+    before = pose_errors(mech, R_cmd, measured_rotations(cfg, meas))
     if after_paper is None:
         return before, None
-    return before, pose_errors(R_cmd, kin.rotations(np.radians(after_paper)))
+    return before, pose_errors(mech, R_cmd, kin.rotations(np.radians(after_paper)))
 
 
 def _paper_model_text(data_file: str, meas: Measurements, method: str, full: CalibrationResult,
@@ -317,7 +318,7 @@ def _per_pose_text(meas: Measurements, cmd: np.ndarray, after_paper: np.ndarray 
                    paper_after: PoseErrors | None, cv: CrossValidation) -> str:
     measured = _measured_deg(meas, before)
     paper = after_paper is not None
-    rows = [[meas.pose_ids[j], *cmd[j], *measured[j], *(after_paper[j] if paper else []), *cv.predicted_deg[j],
+    rows = [[meas.pose_ids[j], *cmd[j], *measured[j], *(after_paper[j] if paper else []), *cv.predicted[j],
              before.geodesic_deg[j], *([paper_after.geodesic_deg[j]] if paper else []), cv.held_out.geodesic_deg[j]]
             for j in range(meas.n_poses)]
     header = (["pose", "ψ cmd", "θ cmd", "φ cmd", "ψ before", "θ before", "φ before"]
@@ -401,17 +402,16 @@ def _measured_deg(meas: Measurements, before: PoseErrors) -> np.ndarray:
 
 
 def _paper_figure(report: Report, meas: Measurements, before: PoseErrors, paper_after: PoseErrors | None,
-                  cv: CrossValidation, theta_max_deg: float) -> None:
-    labels = list(meas.pose_ids)
+                  cv: CrossValidation, cfg: Config) -> None:
+    labels, mech = list(meas.pose_ids), mechanism_of(cfg)
     series = {"before": before, **({"paper after": paper_after} if paper_after is not None else {}),
               "this model, held out": cv.held_out}
     report.figure("fig13_errors.png", "Orientation errors per test pose (Fig. 13)",
-                  lambda p: plots.error_curves(p, labels, table7_panels(
-                      {k: e.angles_deg for k, e in series.items()}, {k: e.geodesic_deg for k, e in series.items()},
-                      _measured_deg(meas, before)[:, 1])))
+                  lambda p: plots.error_curves(p, labels, error_panels(
+                      mech, series, mech.coordinate_defined(mech.poses_from_output(_measured_deg(meas, before))))))
     measured = _measured_deg(meas, before)
     report.figure("poses.png", "The measured poses over the workspace (Fig. 8 form)",
-                  lambda p: plots.workspace_poses(p, {"measured (before)": measured}, fig8_view(theta_max_deg)))
+                  lambda p: plots.workspace_poses(p, {"measured (before)": measured}, pose_view(mech, cfg.workspace)))
 
 
 def run_paper(ctx) -> Report:
@@ -437,7 +437,7 @@ def run_paper(ctx) -> Report:
     if compare:
         report.text(_compare_text(compare, meas.n_poses))
     nested = _nested(ctx, report, meas, method, compare, paper_after)
-    _paper_figure(report, meas, before, paper_after, cv, cfg.workspace.theta_deg[1])
+    _paper_figure(report, meas, before, paper_after, cv, cfg)
     # Every leave-one-out fit is checked: one that did not converge is named, and recorded.
     loo = {"all poses": full, **{f"without {meas.pose_ids[k]}": f for k, f in enumerate(cv.fits[1:])}}
     note = unconverged_text(loo)

@@ -140,7 +140,7 @@ def trial(item) -> dict:
     truth_model = ManipulatorModel(cfg, tuple(truth.items()), source="truth")
     ang = workspace_angles(cfg, int(c["poses"]), rng)
     try:
-        meas = simulate(cfg, nominal_kinematics(cfg).inverse_angles(ang),
+        meas = simulate(cfg, nominal_kinematics(cfg).inverse_poses(ang),
                         build_catalog(cfg).vector(truth), rng)
     except ChainNotClosed as exc:  # a pose of this manipulator does not assemble
         return {"status": "failed", "detail": str(exc)[:200], "seed": seed}

@@ -20,12 +20,12 @@ from psu_opt.design import plan_poses
 from psu_opt.design.criteria import percent_at_least
 from psu_opt.design.planner import candidate_rows, design_condition, workspace_candidates
 from psu_opt.catalog import Catalog, load_errors
-from psu_opt.mechanisms import build_catalog, nominal_kinematics
+from psu_opt.mechanisms import build_catalog, mechanism_of, nominal_kinematics
 from psu_opt.exceptions import NoConvergence, SingularDesign
 from psu_opt.experiments.calibration import (band, band_name, check_registration_estimate, with_registration_estimate,
                                              workspace_angles)
 from psu_opt.experiments.options import AUTO, Fail, option
-from psu_opt.experiments.report import NOT_CONVERGED_MARK, Report, fig8_view, markdown_table
+from psu_opt.experiments.report import NOT_CONVERGED_MARK, Report, markdown_table, pose_view
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.rotation import angles_deg_for_output
@@ -96,7 +96,7 @@ class _Judge:
 
     def __call__(self, angles: np.ndarray, seed: int) -> _Score:
         # A generator of its own (fixed seed), so that judging draws nothing from the experiment's stream.
-        d = nominal_kinematics(self.cfg).inverse_angles(angles)
+        d = nominal_kinematics(self.cfg).inverse_poses(angles)
         fit = identify(self.cfg, simulate(self.cfg, d, self.eps, np.random.default_rng(seed)), "iterated")
         base = fit.identifiability.base
         rel = np.array([fit.std[b] for b in base]) / (identification_scales(self.cat, base) / self.cat.scales(base))
@@ -176,8 +176,8 @@ def _designs_at(ctx, cfg: Config, judge: _Judge, n: int, rng, tick) -> dict:
         except (SingularDesign, NoConvergence) as exc:  # no full-rank design of n poses among the candidates
             out[c] = {"failed": str(exc)}
             continue
-        out[c] = {**judge(plan.angles_rad, 2000 * n).to_dict(), "certificate": plan.sidecar(),
-                  "poses_deg": angles_deg_for_output(plan.angles_rad)}
+        out[c] = {**judge(plan.poses, 2000 * n).to_dict(), "certificate": plan.sidecar(),
+                  "poses_deg": angles_deg_for_output(plan.poses)}
         tick()
     return out
 
@@ -261,7 +261,7 @@ def _report(ctx, cfg: Config, sizes: list[int], sweep: dict, reference: float, r
     planned = {f"{c}-optimal": sweep[n_show][c]["poses_deg"] for c in opt.criteria if "poses_deg" in sweep[n_show][c]}
     if planned:
         report.figure("planning_poses.png", f"The planned poses of N = {n_show} over the workspace (Fig. 8 form)",
-                      lambda p: plots.workspace_poses(p, planned, fig8_view(cfg.workspace.theta_deg[1])))
+                      lambda p: plots.workspace_poses(p, planned, pose_view(mechanism_of(cfg), cfg.workspace)))
     report.headlines.append(_headline(sweep, reference, ref_n, opt.criteria))
     report.text(f"**Headline.** {report.headlines[-1]}.")
     return report

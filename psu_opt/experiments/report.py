@@ -18,27 +18,31 @@ def _jsonable(x: Any) -> Any:
     return plain_data(x, nonfinite_as_text=True)
 
 
-def table7_panels(angles_deg: dict, geodesic_deg: dict, theta_deg=None) -> tuple:
-    """The 3-PSU&S's Fig. 13 panels for :func:`psu_opt.plots.error_curves`: the geodesic error, then
-    Δψ, Δθ, Δφ ({series: (P, 3) deg}); Δψ only where the tilt ``theta_deg`` makes it meaningful
-    (:func:`psu_opt.validation.psi_defined`, the rule of every Δψ figure), unmasked without it."""
-    from psu_opt.plots import Panel, geodesic_panel
-    from psu_opt.validation import PSI_MIN_TILT_DEG, psi_defined
+def error_panels(mech, errors: dict, defined=None) -> tuple:
+    """The panels of an error figure for :func:`psu_opt.plots.error_curves`, from a mechanism's
+    pose errors ``{series: PoseErrors}``: the geodesic orientation error, the position error where
+    the mechanism's poses have one, then one signed panel per pose coordinate (for the 3-PSU&S Δψ,
+    Δθ, Δφ, the paper's Fig. 13). With ``defined`` ((P, k) bool, the mechanism's
+    ``coordinate_defined``), a coordinate with a rule is drawn where it is defined only."""
+    from psu_opt.plots import Panel, geodesic_panel, position_panel
 
-    seen = None if theta_deg is None else psi_defined(theta_deg)
-    caption = "" if seen is None else f"θ ≥ {PSI_MIN_TILT_DEG:g}°"
-    col = lambda j: {k: np.asarray(a)[:, j] for k, a in angles_deg.items()}  # noqa: E731
-    return (geodesic_panel(geodesic_deg), Panel("Δψ", "deg", col(0), "symlog", seen, caption),
-            Panel("Δθ", "deg", col(1), "symlog"), Panel("Δφ", "deg", col(2), "symlog"))
+    panels = [geodesic_panel({k: e.geodesic_deg for k, e in errors.items()})]
+    if mech.has_position and all(e.position_mm is not None for e in errors.values()):
+        panels.append(position_panel({k: e.position_mm for k, e in errors.items()}))
+    for j, (name, symbol, unit) in enumerate(zip(mech.error_names, mech.error_symbols, mech.error_units)):
+        rule = mech.coordinate_rules.get(name)
+        mask = None if defined is None or rule is None else np.asarray(defined, dtype=bool)[:, j]
+        panels.append(Panel(symbol, unit, {k: e.coordinates[:, j] for k, e in errors.items()}, "symlog", mask,
+                            "" if mask is None else rule.caption))
+    return tuple(panels)
 
 
-def fig8_view(theta_max_deg: float):
-    """The 3-PSU&S's Fig. 8 view for :func:`psu_opt.plots.workspace_poses`: tilt direction ψ around,
-    tilt θ outwards to at least ``theta_max_deg``, coloured by torsion φ; (N, 3) angles in deg."""
+def pose_view(mech, workspace):
+    """How :func:`psu_opt.plots.workspace_poses` draws the mechanism's poses over ``workspace``
+    (for the 3-PSU&S the paper's Fig. 8: tilt direction ψ around, tilt θ outwards, coloured by φ)."""
     from psu_opt.plots import PoseView
 
-    return PoseView(("psi_deg", "theta_deg", "phi_deg"), ("ψ", "θ", "φ"), ("deg",) * 3, layout="polar",
-                    radius_max=theta_max_deg)
+    return PoseView(**mech.pose_view(workspace))
 
 
 #: Marks a fit that did not converge, in tables and legends.

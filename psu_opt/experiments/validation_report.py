@@ -10,16 +10,21 @@ from pathlib import Path
 
 from psu_opt import __version__, plots
 from psu_opt.config import config_to_dict
-from psu_opt.experiments.report import Report, markdown_table, table7_panels
+from psu_opt.experiments.report import Report, error_panels, markdown_table
 from psu_opt.identification.records import readings_of
 from psu_opt.io import dump_yaml
-from psu_opt.validation import PSI_MIN_TILT_DEG, psi_rule_text
+from psu_opt.mechanisms import mechanism_of
+from psu_opt.validation import rule_text
 
-HEADER = ["", "max |Δψ|", "max |Δθ|", "max |Δφ|", "max geodesic", "RMS geodesic"]
+def _header(mech) -> list[str]:
+    """max |error| per pose coordinate (a coordinate with a rule says so), then the geodesic."""
+    cols = [f"max |{sym}" + (f" ({mech.coordinate_rules[n].caption})" if n in mech.coordinate_rules else "") + "|"
+            for n, sym in zip(mech.error_names, mech.error_symbols)]
+    return ["", *cols, "max geodesic", "RMS geodesic"]
 
 
-def _row(name: str, e, seen) -> list:
-    return [name, *e.table7(seen)[0].tolist(), e.geodesic_max_deg, e.geodesic_rms_deg]
+def _row(name: str, e, defined) -> list:
+    return [name, *e.table(defined)[0].tolist(), e.geodesic_max_deg, e.geodesic_rms_deg]
 
 
 def write_validation_report(out_dir: str | Path, val, model, *, model_file: str | Path, data_file: str | Path,
@@ -30,15 +35,15 @@ def write_validation_report(out_dir: str | Path, val, model, *, model_file: str 
     whose tracker registration was given, ``estimate_registration``: what was estimated, if anything
     (for the provenance)."""
     report = Report(title=f"Validation of {model.describe()}")
-    seen = val.psi_seen
+    mech, defined = mechanism_of(model.config), val.defined
     report.text(f"## Data\n\n`{val.source}`: {len(val.pose_ids)} poses of {readings_of(val.kind)}; tracker registration: "
-                f"{val.registration_text or val.registration}. Orientation errors are measured minus predicted, in "
-                "degrees.")
-    header = [h.replace("Δψ", f"Δψ (θ ≥ {PSI_MIN_TILT_DEG:g}°)") for h in HEADER]
-    report.text(f"Table 7 form. {psi_rule_text(seen)} (measured tilt): below it ψ and φ turn about nearly the same "
-                "axis, and a Δψ there says nothing about the error (the geodesic does).\n\n"
-                + markdown_table(header, [_row("before (nominal model)", val.before, seen),
-                                          _row("after (this model)", val.after, seen)], fmt="{:.4g}"))
+                f"{val.registration_text or val.registration}. Pose errors are measured minus predicted, in the units "
+                "of the pose columns.")
+    rules = rule_text(mech, defined)
+    report.text((f"{rules} (measured poses): elsewhere such an error says nothing about the pose (the geodesic "
+                 "does).\n\n" if rules else "")
+                + markdown_table(_header(mech), [_row("before (nominal model)", val.before, defined),
+                                                 _row("after (this model)", val.after, defined)], fmt="{:.4g}"))
     report.text(f"Residual RMS {val.rms:.4g} {val.unit} per reading against the stated σ {val.sigma:.3g} "
                 f"{val.unit} per coordinate: χ²/dof {val.chi2_per_dof:.3g} with {val.dof} degrees of freedom.")
     if val.rejected:
@@ -46,23 +51,22 @@ def write_validation_report(out_dir: str | Path, val, model, *, model_file: str 
                     markdown_table(["reading", "size (σ)"], [[w, s] for w, s in val.rejected], fmt="{:.1f}"))
     if val.warnings:
         report.text("\n".join(f"- **Warning:** {w}" for w in val.warnings))
-    rows = [[p, *val.measured_deg[k], *val.predicted_deg[k], val.before.geodesic_deg[k], val.after.geodesic_deg[k]]
+    rows = [[p, *val.measured[k], *val.predicted[k], val.before.geodesic_deg[k], val.after.geodesic_deg[k]]
             for k, p in enumerate(val.pose_ids)]
-    report.text("Per pose:\n\n" + markdown_table(["pose", "ψ measured", "θ measured", "φ measured", "ψ predicted",
-                                                  "θ predicted", "φ predicted", "geodesic before", "geodesic after"],
-                                                 rows, fmt="{:.4f}"))
+    report.text("Per pose:\n\n" + markdown_table(["pose", *(f"{s} measured" for s in mech.pose_symbols),
+                                                  *(f"{s} predicted" for s in mech.pose_symbols), "geodesic before",
+                                                  "geodesic after"], rows, fmt="{:.4f}"))
     labels = list(val.pose_ids)
-    report.figure("errors.png", "Orientation error per pose, nominal model against this one",
-                  lambda p: plots.error_curves(p, labels, table7_panels(
-                      {"before": val.before.angles_deg, "after": val.after.angles_deg},
-                      {"before": val.before.geodesic_deg, "after": val.after.geodesic_deg}, val.measured_deg[:, 1])))
+    report.figure("errors.png", "Pose error per pose, nominal model against this one",
+                  lambda p: plots.error_curves(p, labels, error_panels(
+                      mech, {"before": val.before, "after": val.after}, defined)))
     report.results.update({
         "data": val.source, "kind": val.kind, "registration": val.registration,
         "registration_text": val.registration_text, "registration_estimated_rms": val.registration_rms,
-        "poses": list(val.pose_ids), "before": val.before.summary(seen), "after": val.after.summary(seen), "rms": val.rms, "unit": val.unit,
+        "poses": list(val.pose_ids), "before": val.before.summary(defined), "after": val.after.summary(defined), "rms": val.rms, "unit": val.unit,
         "sigma": val.sigma, "chi2_per_dof": val.chi2_per_dof, "dof": val.dof,
         "rejected": [{"where": w, "sigma": s} for w, s in val.rejected], "warnings": val.warnings,
-        "measured_deg": val.measured_deg, "predicted_deg": val.predicted_deg,
+        "pose_columns": list(mech.pose_columns), "measured": val.measured, "predicted": val.predicted,
     })
     provenance = {"command": "validate", "model": str(model_file), "data_file": str(data_file),
                   "registration_from": None if registration_from is None else str(registration_from),

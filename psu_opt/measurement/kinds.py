@@ -707,7 +707,7 @@ def _group(table: Table, config: Config, kind: MeasurementKind, joints: tuple[st
         kin = nominal_kinematics(config)
         labels = [f"{table.source}:{int(ln)} (pose {p})" for ln, p in zip(lines, pose_ids)]
         try:
-            d = kin.inverse_angles(np.radians(commanded), labels)
+            d = kin.inverse_poses(np.radians(commanded), labels)
         except UnreachablePose as exc:  # a row commands a pose no slider setting reaches: the file is wrong
             raise InputError(str(exc)) from None
     else:

@@ -38,6 +38,8 @@ class NominalKinematics(Protocol):
 
     def rotations(self, poses: np.ndarray) -> np.ndarray: ...
     def inverse(self, R: np.ndarray, labels: list[str] | None = None) -> np.ndarray: ...
+    def inverse_poses(self, poses: np.ndarray, labels: list[str] | None = None) -> np.ndarray: ...
+    def pose_text(self, pose: np.ndarray) -> str: ...
     def forward(self, d_mm: np.ndarray, labels: list[str] | None = None) -> np.ndarray: ...
     def reachable(self, R: np.ndarray) -> np.ndarray: ...
     def condition_number(self, R: np.ndarray) -> np.ndarray: ...
@@ -58,6 +60,19 @@ class ExactChain(Protocol):
     def nominal_joints(self, R: np.ndarray) -> np.ndarray: ...
     def exact_inverse(self, R_platform: np.ndarray, d0: np.ndarray, z0: np.ndarray,
                       eps: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+@dataclass(frozen=True)
+class CoordinateRule:
+    """Where a pose coordinate's error means something (see :meth:`Mechanism.coordinate_defined`),
+    in words: ``caption`` for a table header or plot axis (``θ ≥ 5°``), ``where`` and ``where_text``
+    after "over the poses" in plain text and in a report (``with a tilt theta of at least 5 deg``,
+    ``with a tilt θ of at least 5°``), and ``why`` (``below it psi is ill-defined``)."""
+
+    caption: str
+    where: str
+    where_text: str
+    why: str
 
 
 @dataclass(frozen=True)
@@ -108,10 +123,16 @@ class Mechanism(abc.ABC):
     #: Whether a pose has a position of its own (a 6-DOF machine) besides its orientation; held-out
     #: accuracy then reports a position error too. The 3-PSU&S's position follows from its orientation.
     has_position: bool
-    #: The per-coordinate pose errors, in the order of :attr:`pose_columns` (e.g. ``dpsi``), with their
-    #: output unit: ``deg`` or ``mm``.
+    #: The pose coordinates' symbols for tables and plots (``ψ``), in the order of :attr:`pose_columns`.
+    pose_symbols: tuple[str, ...]
+    #: The per-coordinate pose errors, in the same order (e.g. ``dpsi``), their symbols (``Δψ``) and
+    #: their output unit: ``deg`` or ``mm``.
     error_names: tuple[str, ...]
+    error_symbols: tuple[str, ...]
     error_units: tuple[str, ...]
+    #: Coordinates whose error means something only at some poses (:meth:`coordinate_defined`), by
+    #: error name.
+    coordinate_rules: dict[str, CoordinateRule]
 
     @abc.abstractmethod
     def poses_to_output(self, poses: np.ndarray) -> np.ndarray:
@@ -122,8 +143,9 @@ class Mechanism(abc.ABC):
         """The inverse of :meth:`poses_to_output`."""
 
     @abc.abstractmethod
-    def frames_of(self, geometry, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(N, k) poses (internal units) -> (R (N, 3, 3), position of the platform's reference point (N, 3) mm)."""
+    def frames_of(self, kinematics, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, k) poses (internal units) -> (R (N, 3, 3), position of the platform's reference point
+        (N, 3) mm), with the mechanism's nominal ``kinematics`` (:meth:`kinematics`)."""
 
     @abc.abstractmethod
     def poses_of(self, R: np.ndarray, p_mm: np.ndarray) -> np.ndarray:
@@ -138,6 +160,11 @@ class Mechanism(abc.ABC):
     def coordinate_defined(self, poses: np.ndarray) -> np.ndarray:
         """(N, k) bool: where a coordinate's error means something at the target poses (internal
         units); the 3-PSU&S's dpsi only at a tilt of 5 deg or more."""
+
+    @abc.abstractmethod
+    def pose_view(self, workspace) -> dict:
+        """How to draw poses over the workspace: the fields of a :class:`psu_opt.plots.PoseView`
+        (``layout`` ``pairs`` serves any mechanism)."""
 
     @abc.abstractmethod
     def sample_poses(self, workspace, n: int, rng: np.random.Generator, margin_deg: float = 0.0) -> np.ndarray:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from psu_opt.mechanisms.interface import Mechanism
+from psu_opt.mechanisms.interface import CoordinateRule, Mechanism
 from psu_opt.rotation import angle_errors_deg, angles_deg_for_output, angles_from_matrix_np
 from psu_opt.mechanisms.psu_s import catalog, chain, export, kinematics, limits, screw_model, setup, workspace
 
@@ -52,8 +52,22 @@ class PsuS(Mechanism):
         return out
 
     has_position = False
+    pose_symbols = ("ψ", "θ", "φ")
     error_names = ("dpsi", "dtheta", "dphi")
+    error_symbols = ("Δψ", "Δθ", "Δφ")
     error_units = ("deg", "deg", "deg")
+
+    @property
+    def coordinate_rules(self):
+        """dpsi only at a tilt of PSI_MIN_TILT_DEG or more: below it psi and phi turn about nearly the
+        same axis and only their sum is well defined."""
+        return {"dpsi": CoordinateRule(f"θ ≥ {PSI_MIN_TILT_DEG:g}°", f"with a tilt theta of at least {PSI_MIN_TILT_DEG:g} deg",
+                                       f"with a tilt θ of at least {PSI_MIN_TILT_DEG:g}°", "below it psi is ill-defined")}
+
+    def pose_view(self, workspace):
+        """The paper's Fig. 8: tilt direction ψ around, tilt θ outwards, coloured by torsion φ."""
+        return {"columns": self.pose_columns, "symbols": self.pose_symbols, "units": ("deg",) * 3,
+                "layout": "polar", "radius_max": workspace.theta_deg[1]}
 
     def poses_to_output(self, poses):
         return angles_deg_for_output(np.asarray(poses, dtype=float))
@@ -61,9 +75,9 @@ class PsuS(Mechanism):
     def poses_from_output(self, values):
         return np.radians(np.asarray(values, dtype=float))
 
-    def frames_of(self, geometry, poses):
-        R = kinematics.kinematics_for(geometry).rotations(poses)
-        return R, kinematics.platform_origin(geometry, R)
+    def frames_of(self, kin, poses):
+        R = kin.rotations(poses)
+        return R, kinematics.platform_origin(kin.geometry, R)
 
     def poses_of(self, R, p_mm):
         return angles_from_matrix_np(np.asarray(R, dtype=float))

@@ -174,7 +174,7 @@ def export_grid(model, ops: ModelOps) -> dict:
     P, T, Ph = np.meshgrid(*axes, indexing="ij")
     nodes = np.stack([P.ravel(), T.ravel(), Ph.ravel()], axis=1)
     labels = [f"grid node {k}" for k in range(len(nodes))]
-    d = ops.commands(model, np.radians(nodes), labels) - model.kinematics.inverse_angles(np.radians(nodes), labels)
+    d = ops.commands(model, np.radians(nodes), labels) - model.kinematics.inverse_poses(np.radians(nodes), labels)
     grid = {"schema": GRID_SCHEMA, "base_frame": _base_frame(model),
             "psi_deg": axes[0].tolist(), "theta_deg": axes[1].tolist(), "phi_deg": axes[2].tolist(),
             "psi_periodic": bool(ws.psi_deg[1] - ws.psi_deg[0] >= 360.0 - 1e-9),

@@ -205,8 +205,13 @@ class PsuSKinematics:
                             lambda text, k, name: UnreachablePose(text, name, k, self.angles_of(R[k:k + 1])[0]))
         return d
 
-    def inverse_angles(self, angles_rad: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
-        """Inverse position from (N, 3) tilt-and-torsion angles in rad."""
+    @staticmethod
+    def pose_text(angles_rad) -> str:
+        """One pose for messages: ``psi=…, theta=…, phi=… deg``."""
+        return angles_text(angles_rad)
+
+    def inverse_poses(self, angles_rad: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
+        """Inverse position from (N, 3) poses: the tilt-and-torsion angles in rad."""
         return self.inverse(self.rotations(angles_rad), labels)
 
     def forward(self, d_mm: np.ndarray, labels: list[str] | None = None, tol_mm: float = 1e-11,
