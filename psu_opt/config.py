@@ -112,10 +112,11 @@ def _parse_tolerances(r: Reader, data: Any, spec, target_names) -> tuple[tuple[s
     return tuple(sorted(out))
 
 
-def _parse_identification(r: Reader, data: Any) -> Identification:
+def _parse_identification(r: Reader, data: Any, default_parameters: str) -> Identification:
+    """The ``identification`` section; without ``parameters``, the mechanism's default error set."""
     keys = {f for f in Identification.__dataclass_fields__}
     d = r.mapping(data, "identification", set(), keys)
-    out: dict[str, Any] = {}
+    out: dict[str, Any] = {"parameters": default_parameters}
     if "parameters" in d:
         v = d["parameters"]
         if isinstance(v, str):
@@ -161,8 +162,8 @@ def config_from_dict(data: Any, source: str = "<memory>") -> Config:
         tracker=tracker,
         tolerances=(_parse_tolerances(r, top["tolerances"], mech.catalog, tracker.target_names)
                     if "tolerances" in top else ()),
-        identification=(_parse_identification(r, top["identification"])
-                        if top.get("identification") is not None else Identification()),
+        identification=_parse_identification(r, top["identification"] if top.get("identification") is not None else {},
+                                             mech.default_parameters),
         limits=own["limits"],
         source=source,
         mechanism=name,

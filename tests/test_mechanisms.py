@@ -85,7 +85,10 @@ class _Toy(Mechanism):
     measurement_kinds = ("points",)
     catalog = CatalogSpec(entries=(ErrorEntry("dq", "Δq", "mm", 1, "home", "d", -1, "dq", None, None, 0.3),),
                           subsets={}, measured_frame=False)
-    gauge = {"fixed": (), "translation": (), "full": ()}
+    default_parameters = "full"
+
+    def gauge(self, config):
+        return {"fixed": (), "translation": (), "full": ()}
     setup_keys = (frozenset({"toy_geometry"}), frozenset())
 
     def read_setup(self, reader, top, target_names):

@@ -20,6 +20,7 @@ from psu_opt.manipulator import MODEL_SCHEMA, ManipulatorModel, load_model
 from tests.conftest import ROOT, TABLE5_GIVEN, random_angles, with_identification, workspace_poses
 
 SCHEMA1 = ROOT / "tests" / "data" / "schema1"
+SCHEMA2 = ROOT / "tests" / "data" / "schema2"
 
 
 @pytest.fixture(scope="module")
@@ -60,9 +61,22 @@ def test_a_schema_1_file_loads_and_reproduces_that_version_s_outputs(tmp_path, c
     pred, cmd = tmp_path / "pred.csv", tmp_path / "cmd.csv"
     assert main(["predict", str(model), str(SCHEMA1 / "poses.csv"), "--out", str(pred)]) == 0
     assert main(["compensate", str(model), str(ROOT / "experiments" / "targets_12.csv"), "--out", str(cmd)]) == 0
-    assert pred.read_text() == (SCHEMA1 / "pred_v1.csv").read_text()
-    assert cmd.read_text() == (SCHEMA1 / "cmd_v1.csv").read_text()
+    assert pred.read_bytes() == (SCHEMA1 / "pred_v1.csv").read_bytes()
+    assert cmd.read_bytes() == (SCHEMA1 / "cmd_v1.csv").read_bytes()
     assert load_model(model).registration is None  # the config's, which it was identified with
+
+
+def test_a_schema_2_file_from_before_the_mechanism_seam_reproduces_that_version_s_outputs(tmp_path, capsys):
+    """Written by the commit before issue 25 moved the 3-PSU&S behind the mechanism interface: its
+    predict and compensate outputs are reproduced byte for byte."""
+    model = SCHEMA2 / "model_v2.yaml"
+    pred, cmd = tmp_path / "pred.csv", tmp_path / "cmd.csv"
+    assert main(["predict", str(model), str(SCHEMA1 / "poses.csv"), "--out", str(pred)]) == 0
+    assert main(["compensate", str(model), str(ROOT / "experiments" / "targets_12.csv"), "--out", str(cmd)]) == 0
+    assert pred.read_bytes() == (SCHEMA2 / "pred_v2.csv").read_bytes()
+    assert cmd.read_bytes() == (SCHEMA2 / "cmd_v2.csv").read_bytes()
+    loaded = load_model(model)
+    assert loaded.config.mechanism == "psu_s" and not loaded.is_nominal and len(loaded.errors) == 48
 
 
 def test_an_unknown_schema_is_refused_with_what_to_do(tmp_path, capsys):

@@ -27,6 +27,15 @@ def _row(name: str, e, defined) -> list:
     return [name, *e.table(defined)[0].tolist(), e.geodesic_max_deg, e.geodesic_rms_deg]
 
 
+def _per_pose_text(val, mech) -> str:
+    """Each pose: measured and predicted, in the mechanism's pose columns, and the geodesic errors."""
+    rows = [[p, *val.measured[k], *val.predicted[k], val.before.geodesic_deg[k], val.after.geodesic_deg[k]]
+            for k, p in enumerate(val.pose_ids)]
+    return "Per pose:\n\n" + markdown_table(["pose", *(f"{s} measured" for s in mech.pose_symbols),
+                                             *(f"{s} predicted" for s in mech.pose_symbols), "geodesic before",
+                                             "geodesic after"], rows, fmt="{:.4f}")
+
+
 def write_validation_report(out_dir: str | Path, val, model, *, model_file: str | Path, data_file: str | Path,
                             registration_from: str | Path | None = None,
                             estimate_registration: str | None = None) -> Path:
@@ -51,11 +60,7 @@ def write_validation_report(out_dir: str | Path, val, model, *, model_file: str 
                     markdown_table(["reading", "size (σ)"], [[w, s] for w, s in val.rejected], fmt="{:.1f}"))
     if val.warnings:
         report.text("\n".join(f"- **Warning:** {w}" for w in val.warnings))
-    rows = [[p, *val.measured[k], *val.predicted[k], val.before.geodesic_deg[k], val.after.geodesic_deg[k]]
-            for k, p in enumerate(val.pose_ids)]
-    report.text("Per pose:\n\n" + markdown_table(["pose", *(f"{s} measured" for s in mech.pose_symbols),
-                                                  *(f"{s} predicted" for s in mech.pose_symbols), "geodesic before",
-                                                  "geodesic after"], rows, fmt="{:.4f}"))
+    report.text(_per_pose_text(val, mech))
     labels = list(val.pose_ids)
     report.figure("errors.png", "Pose error per pose, nominal model against this one",
                   lambda p: plots.error_curves(p, labels, error_panels(

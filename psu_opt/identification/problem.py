@@ -97,7 +97,7 @@ class CalibrationProblem:
                              "tracker.registration.estimate says (fixed, translation or full); leave it out")
         #: What is estimated of the registration, and the gauge that then defines the base frame.
         self.registration_estimate = self.kind.registration_estimate(config)
-        self.gauge_preference = mechanism_of(config).gauge[self.registration_estimate]
+        self.gauge_preference = mechanism_of(config).gauge(config)[self.registration_estimate]
         names = [n for n in names if n not in REGISTRATION_NAMES] + list(ESTIMATED_REGISTRATION[self.registration_estimate])
         self.names = names
         self.index = np.array([cat.index[n] for n in names], dtype=int)

@@ -88,9 +88,10 @@ class MeasurementModel:
         self.R_tracker = registration.rotation_array()
         self.t_tracker = registration.translation_array()
         self.mapped = MapCache()
-        #: Catalog indices of each target's offset (T, 3) and of the measured-frame rotation (3,).
+        #: Catalog indices of each target's offset (T, 3) and of the measured-frame rotation (3,; None
+        #: where the mechanism's catalog has no measured frame, its data being target readings only).
         self.offset_index = np.array([[cat.index[f"lc_{t}_{ax}"] for ax in "xyz"] for t in cat.target_names])
-        self.frame_index = np.array([cat.index[f"frame_{ax}"] for ax in "abg"])
+        self.frame_index = (np.array([cat.index[f"frame_{ax}"] for ax in "abg"]) if "frame_a" in cat.index else None)
         #: Catalog indices of the registration correction (x, y, z, a, b, g).
         self.registration_index = np.array([cat.index[n] for n in REGISTRATION_NAMES])
         z = cs.SX.sym("z", chain.n_joints)
@@ -108,7 +109,7 @@ class MeasurementModel:
         readings = cs.vertcat(*pts)
         self.readings = cs.Function("target_readings", [z, eps], [readings, r9], ["z", "eps"],
                                     ["readings_mm", "R_rowmajor"])
-        d = cs.SX.sym("d", 3)
+        d = cs.SX.sym("d", chain.n_actuators)
         g = chain.residual(z, d, eps)
         # Implicit-function derivative of the readings: d(read)/d(eps) = P_e - P_z G_z^-1 G_e.
         self.sensitivities = cs.Function(
@@ -120,7 +121,10 @@ class MeasurementModel:
             assert not f.has_free()
 
     def frame_rotation(self, eps: np.ndarray) -> np.ndarray:
-        """R_F: the measured frame is the fitted target frame turned by Rx(a) Ry(b) Rz(g)."""
+        """R_F: the measured frame is the fitted target frame turned by Rx(a) Ry(b) Rz(g) (the identity
+        for a catalog without a measured frame)."""
+        if self.frame_index is None:
+            return np.eye(3)
         return frame_rotation_np(*np.asarray(eps, dtype=float)[self.frame_index])
 
     def offset_tilt(self, eps: np.ndarray) -> np.ndarray:

@@ -101,10 +101,9 @@ class Mechanism(abc.ABC):
     measurement_kinds: tuple[str, ...]
     #: Its part of the error catalog (:class:`psu_opt.catalog.CatalogSpec`).
     catalog: CatalogSpec
-    #: Per ``tracker.registration.estimate``: the catalog entries fixed at 0, in order and only where
-    #: the data cannot tell them from the registration, so that the base frame is defined.
-    gauge: dict[str, tuple[str, ...]]
     #: A workspace record has ``outside(poses) -> (N,) bool`` and ``describe() -> str`` (for messages).
+    #: The error set identified when the config's ``identification.parameters`` is absent.
+    default_parameters: str
     #: Config sections of its own: (required, optional) top-level keys.
     setup_keys: tuple[frozenset[str], frozenset[str]]
 
@@ -169,6 +168,12 @@ class Mechanism(abc.ABC):
     @abc.abstractmethod
     def sample_poses(self, workspace, n: int, rng: np.random.Generator, margin_deg: float = 0.0) -> np.ndarray:
         """(n, k) pose coordinates in internal units, uniform over the workspace box, from ``rng``."""
+
+    @abc.abstractmethod
+    def gauge(self, config) -> dict[str, tuple[str, ...]]:
+        """Per ``tracker.registration.estimate``: the catalog entries fixed at 0, in order and only
+        where the data cannot tell them from the registration, so that the base frame is defined
+        (a function of the config, since which entries serve may depend on the geometry)."""
 
     # ---- kinematics -----------------------------------------------------------------------
 

@@ -36,7 +36,10 @@ class PsuS(Mechanism):
     #: With ``translation``: C4 at its nominal height (dh = 0), so the registration's z takes up the
     #: S joint's height; with ``full`` also the first limb's rail, tangential position (dy01_1) and
     #: direction (da01_1, db01_1), which fix the base frame's yaw and tilt.
-    gauge = {"fixed": (), "translation": ("dh",), "full": ("dh", "dy01_1", "da01_1", "db01_1")}
+    default_parameters = "full"
+
+    def gauge(self, config):
+        return {"fixed": (), "translation": ("dh",), "full": ("dh", "dy01_1", "da01_1", "db01_1")}
     setup_keys = (frozenset({"geometry", "workspace_deg"}), frozenset({"limits"}))
 
     def read_setup(self, reader, top, target_names):
