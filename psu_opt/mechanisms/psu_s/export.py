@@ -19,7 +19,6 @@ the export. It is a sampled maximum.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from psu_opt.exceptions import NoConvergence
 from psu_opt.mechanisms.interface import ModelOps
@@ -98,6 +97,7 @@ def export_model(model, ops: ModelOps) -> dict:
     if model.is_nominal:
         x = x0
     else:
+        from scipy.optimize import least_squares  # only an export fits; every command imports this module
         ang = uniform_workspace_angles(model.config.workspace, FIT_POSES, np.random.default_rng(FIT_SEED))
         R = model.kinematics.rotations(ang)
         ok = model.kinematics.reachable(R)
