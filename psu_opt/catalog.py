@@ -27,7 +27,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from psu_opt.exceptions import InputError
+from psu_opt.exceptions import InputError, OptionError
 from psu_opt.io import load_yaml, short_key, short_repr
 
 #: Scale of entries without a Table 4 tolerance (home errors, target offsets, ...), unless the
@@ -240,9 +240,10 @@ def check_simulated(errors: dict[str, float], kind: str, where: str) -> None:
         if not value:
             continue
         if kind == "orientation" and name in REGISTRATION_NAMES:
-            raise InputError(f"{where}: {name}: a registration error acts on target readings only, and orientation-"
-                             "only data are referred to the base frame, so --kind orientation cannot show it; "
-                             "simulate --kind points or mixed, or leave it out")
+            raise OptionError(f"{where}: {name}: a registration error acts on target readings only, and orientation-"
+                              "only data are referred to the base frame, so {kind} orientation cannot show it; "
+                              "simulate {kind} points or mixed, or leave it out", ("kind",))
         if kind == "points" and name.startswith("frame_"):
-            raise InputError(f"{where}: {name}: the measured-frame rotation acts on orientation data only, which "
-                             "--kind points does not give; simulate --kind orientation or mixed, or leave it out")
+            raise OptionError(f"{where}: {name}: the measured-frame rotation acts on orientation data only, which "
+                              "{kind} points does not give; simulate {kind} orientation or mixed, or leave it out",
+                              ("kind",))

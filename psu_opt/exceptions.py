@@ -49,6 +49,21 @@ def option_names(template: str, known: Sequence[str]) -> tuple[str, ...]:
     return tuple(name for name in known if "{" + name + "}" in template)
 
 
+def flag(option: str) -> str:
+    """The command line's flag of a library option name: ``allow_outside_workspace`` ->
+    ``--allow-outside-workspace`` (how the edge, the CLI and the report writers, spells options)."""
+    return "--" + option.replace("_", "-")
+
+
+def spell_options(template: str, options: Sequence[str], spell: Callable[[str], str] = lambda name: name) -> str:
+    """``template`` with each ``{name}`` of ``options`` written as ``spell(name)``: a library sentence
+    that names options (a warning, a record's text), for the edge to write as flags."""
+    out = template
+    for name in options:
+        out = out.replace("{" + name + "}", spell(name))
+    return out
+
+
 class InputError(Exception):
     """A user's mistake: bad config, bad CSV, a value out of range.
 
@@ -88,14 +103,14 @@ class NumericalFailure(Exception):
         return out
 
 
-class _PoseFailure(NumericalFailure):
+class _PoseFailure(NamesOptions, NumericalFailure):
     """A failure at one pose: ``pose`` (its label, or ``pose k``), ``index`` (its row) and
     ``values`` (what the pose was given as: angles in rad or slider readings in mm), ``None`` where
-    not known."""
+    not known. ``options``: the options ``message`` names as ``{name}``, as for :class:`OptionError`."""
 
     def __init__(self, message: str, pose: str | None = None, index: int | None = None,
-                 values: tuple[float, ...] | None = None):
-        super().__init__(message)
+                 values: tuple[float, ...] | None = None, options: Sequence[str] = ()):
+        super().__init__(self._name_options(message, options) if options else message)
         self.pose, self.index = pose, index
         self.values = None if values is None else tuple(float(v) for v in values)
 
@@ -110,8 +125,8 @@ class ChainNotClosed(_PoseFailure):
     slider readings in mm; ``residual``: the residual left, where known."""
 
     def __init__(self, message: str, pose: str | None = None, index: int | None = None,
-                 values: tuple[float, ...] | None = None, residual: float | None = None):
-        super().__init__(message, pose, index, values)
+                 values: tuple[float, ...] | None = None, residual: float | None = None, options: Sequence[str] = ()):
+        super().__init__(message, pose, index, values, options)
         self.residual = None if residual is None else float(residual)
 
 

@@ -13,7 +13,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from psu_opt.compensation import commands, predict_rotations
-from psu_opt.exceptions import NumericalFailure
+from psu_opt.exceptions import NumericalFailure, spell_options
 from psu_opt.identification import identify
 from psu_opt.identification.calibrate import CHI3_MEDIAN, identify_registration
 from psu_opt.manipulator import ManipulatorModel
@@ -302,6 +302,13 @@ class Validation:
     #: Far-off target readings only: the RMS per reading, mm, with the registration estimated
     #: from them (a diagnosis of a registration that is grossly wrong); None where not checked.
     registration_rms: float | None = None
+
+    def spelled(self, spell=lambda name: name) -> tuple[str, list[str]]:
+        """The registration text and the warnings, each option they name written as ``spell(name)``
+        (the CLI and the report writers give a flag's spelling; the default is the plain name)."""
+        return (spell_options(self.registration_text, VALIDATION_OPTIONS, spell),
+                [spell_options(w, VALIDATION_OPTIONS, spell) for w in self.warnings])
+
     #: (P, k) where each pose coordinate's error means something at the measured poses (the
     #: mechanism's :meth:`~psu_opt.mechanisms.interface.Mechanism.coordinate_defined`).
     defined: np.ndarray | None = None
@@ -314,14 +321,19 @@ GROSS_RMS_SIGMA = 100.0
 REGISTRATION_EXPLAINS = 10.0
 
 
+#: The options that validation's sentences (its warnings, its registration text) name as ``{name}``.
+VALIDATION_OPTIONS = ("registration", "estimate_registration")
+
+
 def registration_text(registration: str, station_source: str | None = None) -> str:
-    """What ``validate`` used as the tracker registration, in words."""
+    """What ``validate`` used as the tracker registration, in words; the options it names stand as
+    ``{registration}`` (:data:`VALIDATION_OPTIONS`), for the edge to spell as flags."""
     start = f"the registration of {station_source}" if station_source else "the model's registration"
     if registration in ("translation", "full"):
         what = "translation" if registration == "translation" else "rotation and translation"
         return f"estimated from these readings ({what}, the model's errors held), starting from {start}"
     if registration == "given":
-        return f"as given by {station_source} (--registration)" if station_source else "as given (--registration)"
+        return f"as given by {station_source} ({{registration}})" if station_source else "as given ({registration})"
     return "the model's (that of the station it was calibrated at)"
 
 
@@ -399,9 +411,9 @@ def _validation_warnings(val: Validation, n: int, station_source: str | None = N
     if wrong:
         used = (f"the registration of {station_source}" if val.registration == "given" and station_source
                 else "the registration given" if val.registration == "given" else "the model's registration")
-        fix = ("give this station's registration (--registration CONFIG, from psu-opt register) or estimate it "
-               "(--estimate-registration full)" if val.registration == "model" else
-               "check that it is this station's, or estimate it (--estimate-registration full)")
+        fix = ("give this station's registration ({registration} CONFIG, from psu-opt register) or estimate it "
+               "({estimate_registration} full)" if val.registration == "model" else
+               "check that it is this station's, or estimate it ({estimate_registration} full)")
         out.append(f"the tracker registration is grossly wrong for these readings: RMS {val.rms:.4g} mm per reading, "
                    f"{val.rms / val.sigma:.3g} times the stated sigma {val.sigma:.3g} mm, far more than any calibration "
                    f"error explains; with the registration estimated from these readings the RMS is "
@@ -417,11 +429,11 @@ def _validation_warnings(val: Validation, n: int, station_source: str | None = N
             advice = ""
             if val.unit == "mm" and val.registration_rms is None:
                 if val.registration == "model":
-                    advice = ("; if the tracker was moved, give its registration (--registration) or estimate it "
-                              "(--estimate-registration)")
+                    advice = ("; if the tracker was moved, give its registration ({registration}) or estimate it "
+                              "({estimate_registration})")
                 elif val.registration == "given":
                     advice = ("; if the registration given is not this station's, estimate it "
-                              "(--estimate-registration)")
+                              "({estimate_registration})")
             out.append(f"the model does not predict these readings to the stated noise: chi2/dof "
                        f"{val.chi2_per_dof:.3g} outside {lo:.3g}-{hi:.3g} (RMS {val.rms:.4g} {val.unit} per reading "
                        f"against sigma {val.sigma:.3g} {val.unit} per coordinate)" + advice)

@@ -157,7 +157,8 @@ def test_a_sweep_trial_records_numerical_failures_and_raises_bugs(monkeypatch, c
 def test_an_option_error_names_the_option_by_its_library_name_and_the_cli_by_its_flag():
     import pickle
 
-    from psu_opt.cli._common import flag, user_message
+    from psu_opt.cli._common import user_message
+    from psu_opt.exceptions import flag
     from psu_opt.exceptions import OptionError
 
     exc = OptionError("{allow_outside_workspace}: no; {workers} and {scheduler}", ("allow_outside_workspace", "workers",
@@ -233,3 +234,28 @@ def test_the_export_record_carries_its_sample_size():
     assert f"over {CHECK_POSES} seeded" in export.document["max_deviation_sample"]
     assert export.schema == "psu_opt.export/1" and export.max_deviation_deg == export.document["max_deviation_deg"]
     assert export.text("json").startswith("{")
+
+
+def test_library_sentences_name_options_and_the_cli_spells_them_as_flags(tmp_path, capsys):
+    """Item 5: the library's messages name an option by its library name; only the CLI writes the flag."""
+    from psu_opt.catalog import check_simulated
+    from psu_opt.cli._common import user_message
+    from psu_opt.measurement import simulate
+
+    with pytest.raises(InputError) as exc:
+        check_simulated({"reg_x": 0.5}, "orientation", "errors.yaml: errors")
+    assert "--" not in str(exc.value) and "so kind orientation cannot show it" in str(exc.value)
+    assert "so --kind orientation cannot show it; simulate --kind points or mixed" in user_message(exc.value)
+    with pytest.raises(InputError) as exc:
+        check_simulated({"frame_a": 0.01}, "points", "errors.yaml: errors")
+    assert "--kind points does not give; simulate --kind orientation" in user_message(exc.value)
+    with pytest.raises(InputError) as exc:
+        simulate(load_config(PAPER_CONFIG), np.zeros((1, 3)), np.zeros(3), np.random.default_rng(0), kind="angles")
+    assert str(exc.value) == "kind: expected one of points, orientation, mixed, got 'angles'"
+    assert user_message(exc.value).startswith("--kind: expected one of points, orientation, mixed")
+    from psu_opt.exceptions import ChainNotClosed
+
+    failure = ChainNotClosed("p: too far for a linearised identification, use {method} iterated or nonlinear",
+                             "p", 0, options=("method",))
+    assert str(failure).endswith("use method iterated or nonlinear")
+    assert user_message(failure).endswith("use --method iterated or nonlinear")

@@ -5,6 +5,8 @@ import json
 import re
 
 import numpy as np
+
+from psu_opt.exceptions import flag
 import pytest
 
 from psu_opt.cli import main
@@ -58,7 +60,10 @@ def test_a_moved_tracker_needs_its_station_registration(cfg, fitted):
     moved = ManipulatorModel(moved_cfg, truth.errors)
     data = simulate(moved_cfg, workspace_poses(cfg, 30, seed=67), moved.eps, np.random.default_rng(68))
     stale = validate(fit.model, data)
-    assert any("--estimate-registration" in w for w in stale.warnings)
+    # The library names the option; the edge (CLI, report) spells it as the flag.
+    assert any("{estimate_registration}" in w for w in stale.warnings)
+    assert any("--estimate-registration" in w for w in stale.spelled(flag)[1])
+    assert not any("--" in w for w in stale.spelled()[1])
     station = validate(fit.model, data, "full")
     assert station.warnings == [] and station.after.geodesic_max_deg < 0.2 * stale.after.geodesic_max_deg
 

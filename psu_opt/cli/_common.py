@@ -10,15 +10,9 @@ import threading
 from pathlib import Path
 
 
-
-def flag(option: str) -> str:
-    """The flag of a library option name: ``allow_outside_workspace`` -> ``--allow-outside-workspace``."""
-    return "--" + option.replace("_", "-")
-
-
 def user_message(exc: BaseException) -> str:
     """The line a user reads for a library exception: the options it names written as flags."""
-    from psu_opt.exceptions import NamesOptions
+    from psu_opt.exceptions import NamesOptions, flag
 
     return exc.spelled(flag) if isinstance(exc, NamesOptions) else str(exc)
 

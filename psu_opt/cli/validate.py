@@ -40,10 +40,13 @@ def validation_lines(val, what: str, verbose: bool = False) -> list[str]:
     from psu_opt.mechanisms import MECHANISMS
     from psu_opt.validation import rule_text
 
+    from psu_opt.exceptions import flag
+
+    registration, warnings = val.spelled(flag)
     a, b = val.after, val.before
     (b_max, _), (a_max, _) = b.table(val.defined), a.table(val.defined)
     out = [f"{val.source}: {len(val.pose_ids)} poses of {readings_of(val.kind)}, {what}",
-           f"tracker registration: {val.registration_text or val.registration}",
+           f"tracker registration: {registration or val.registration}",
            f"orientation error, measured against predicted: max {b.geodesic_max_deg:.4g} deg with the nominal "
            f"model, {a.geodesic_max_deg:.4g} deg with this one (RMS {b.geodesic_rms_deg:.4g} and {a.geodesic_rms_deg:.4g})"]
     rules = rule_text(MECHANISMS[val.mechanism], val.defined, plain=True)
@@ -59,7 +62,7 @@ def validation_lines(val, what: str, verbose: bool = False) -> list[str]:
         out += [f"  {w}: {s:.1f} sigma" for w, s in shown]
         if len(shown) < len(val.rejected):
             out.append(f"  ... {len(val.rejected) - len(shown)} more (-v lists them)")
-    out += [f"WARNING: {w}" for w in val.warnings]
+    out += [f"WARNING: {w}" for w in warnings]
     return out
 
 

@@ -12,6 +12,7 @@ from psu_opt import __version__, plots
 from psu_opt.config import config_to_dict
 from psu_opt.experiments.report import Report, error_panels, markdown_table
 from psu_opt.identification.records import readings_of
+from psu_opt.exceptions import flag
 from psu_opt.io import dump_yaml
 from psu_opt.mechanisms import mechanism_of
 from psu_opt.validation import rule_text
@@ -45,8 +46,9 @@ def write_validation_report(out_dir: str | Path, val, model, *, model_file: str 
     (for the provenance)."""
     report = Report(title=f"Validation of {model.describe()}")
     mech, defined = mechanism_of(model.config), val.defined
+    registration, warnings = val.spelled(flag)
     report.text(f"## Data\n\n`{val.source}`: {len(val.pose_ids)} poses of {readings_of(val.kind)}; tracker registration: "
-                f"{val.registration_text or val.registration}. Pose errors are measured minus predicted, in the units "
+                f"{registration or val.registration}. Pose errors are measured minus predicted, in the units "
                 "of the pose columns.")
     rules = rule_text(mech, defined)
     report.text((f"{rules} (measured poses): elsewhere such an error says nothing about the pose (the geodesic "
@@ -58,8 +60,8 @@ def write_validation_report(out_dir: str | Path, val, model, *, model_file: str 
     if val.rejected:
         report.text("Readings left out of the figures as gross:\n\n" +
                     markdown_table(["reading", "size (σ)"], [[w, s] for w, s in val.rejected], fmt="{:.1f}"))
-    if val.warnings:
-        report.text("\n".join(f"- **Warning:** {w}" for w in val.warnings))
+    if warnings:
+        report.text("\n".join(f"- **Warning:** {w}" for w in warnings))
     report.text(_per_pose_text(val, mech))
     labels = list(val.pose_ids)
     report.figure("errors.png", "Pose error per pose, nominal model against this one",
@@ -67,10 +69,10 @@ def write_validation_report(out_dir: str | Path, val, model, *, model_file: str 
                       mech, {"before": val.before, "after": val.after}, defined)))
     report.results.update({
         "data": val.source, "kind": val.kind, "registration": val.registration,
-        "registration_text": val.registration_text, "registration_estimated_rms": val.registration_rms,
+        "registration_text": registration, "registration_estimated_rms": val.registration_rms,
         "poses": list(val.pose_ids), "before": val.before.summary(defined), "after": val.after.summary(defined), "rms": val.rms, "unit": val.unit,
         "sigma": val.sigma, "chi2_per_dof": val.chi2_per_dof, "dof": val.dof,
-        "rejected": [{"where": w, "sigma": s} for w, s in val.rejected], "warnings": val.warnings,
+        "rejected": [{"where": w, "sigma": s} for w, s in val.rejected], "warnings": warnings,
         "pose_columns": list(mech.pose_columns), "measured": val.measured, "predicted": val.predicted,
     })
     provenance = {"command": "validate", "model": str(model_file), "data_file": str(data_file),

@@ -307,7 +307,8 @@ def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
             bad = int(np.flatnonzero(~np.isfinite(ev.z).all(axis=1))[0])
             raise ChainNotClosed(f"{pr.labels[bad]}: the one-shot linear estimate is so far from nominal that the "
                                  "exact chain no longer assembles there; the errors are too large for a linearised "
-                                 "identification, use --method iterated or nonlinear", pr.labels[bad], bad)
+                                 "identification, use {method} iterated or nonlinear", pr.labels[bad], bad,
+                                 options=("method",))
         # The stated linearisation bias: the distance to the exact model's least-squares point
         # from the same data (Gauss-Newton from here), i.e. what linearising and regularising cost.
         x_exact, _, (bias_status, bias_converged, _) = _gauss_newton(pr, base, x, ev, opts.max_iterations)

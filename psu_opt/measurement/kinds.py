@@ -37,8 +37,8 @@ import casadi as cs
 import numpy as np
 
 from psu_opt.config import Config
-from psu_opt.exceptions import InputError, UnreachablePose
-from psu_opt.io import Table, format_rows, read_header, read_table, write_text_atomic
+from psu_opt.exceptions import InputError, OptionError, UnreachablePose
+from psu_opt.io import Table, format_rows, read_header, read_table, short_repr, write_text_atomic
 from psu_opt.mechanisms import nominal_kinematics
 from psu_opt.rotation import (angles_deg_for_output, angles_from_matrix_np, matrix_from_euler_xyz, matrix_from_r9, vee, vee_np)
 from psu_opt.measurement.tracker import MeasurementModel, fit_rotation_np, measurement_model, orientation_std_rad
@@ -741,7 +741,7 @@ def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.G
     reading of the targets, turned the same way.
     """
     if kind not in KINDS:
-        raise InputError(f"--kind: expected points, orientation or mixed, got {kind!r}")
+        raise OptionError("{kind}: expected one of " + ", ".join(KINDS) + f", got {short_repr(kind)}", ("kind",))
     model = measurement_model(config)
     d = np.atleast_2d(np.asarray(d_mm, dtype=float))
     ids = pose_ids or tuple(str(k) for k in range(len(d)))
