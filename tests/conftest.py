@@ -89,6 +89,20 @@ def clarabel_fails(monkeypatch):
     monkeypatch.setattr(cp.Problem, "solve", solve)
 
 
+@pytest.fixture
+def captured(monkeypatch):
+    """The figures the plots module would save, kept open for the test to read."""
+    from psu_opt import plots
+
+    figs = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: figs.append(fig))
+    yield figs
+    import matplotlib.pyplot as plt
+
+    for f in figs:
+        plt.close(f)
+
+
 def psu_s_errors(coordinates, geodesic):
     """PoseErrors of the 3-PSU&S from (N, 3) Δψ, Δθ, Δφ and (N,) geodesic errors, deg (plots only read these)."""
     from psu_opt.mechanisms.psu_s import PSU_S

@@ -17,18 +17,6 @@ from tests.conftest import psu_s_errors
 HEXAPOD_COLUMNS = ("px_mm", "py_mm", "pz_mm", "rx_deg", "ry_deg", "rz_deg")
 
 
-@pytest.fixture
-def captured(monkeypatch):
-    """The figures the plots module would save, kept open for the test to read."""
-    figs = []
-    monkeypatch.setattr(plots, "_save", lambda fig, path: figs.append(fig))
-    yield figs
-    import matplotlib.pyplot as plt
-
-    for f in figs:
-        plt.close(f)
-
-
 def _hexapod_errors(n=12, seed=0):
     rng = np.random.default_rng(seed)
     geo = {"before": np.abs(rng.normal(0, 0.3, n)) + 0.01, "after": np.abs(rng.normal(0, 0.003, n)) + 1e-4}

@@ -79,20 +79,6 @@ def test_the_study_names_its_methods_as_calibrate_does():
     assert "`map` is what `psu-opt calibrate --method nonlinear` does" in NAMES_TEXT
 
 
-@pytest.fixture
-def captured(monkeypatch):
-    """The figures the plots module would save, kept open for the test to read."""
-    from psu_opt import plots
-
-    figs = []
-    monkeypatch.setattr(plots, "_save", lambda fig, path: figs.append(fig))
-    yield figs
-    import matplotlib.pyplot as plt
-
-    for f in figs:
-        plt.close(f)
-
-
 def test_fig13_panels_keep_every_point_inside_and_no_tick_crowds_zero(captured, tmp_path):
     import numpy as np
 
