@@ -15,7 +15,7 @@ import numpy as np
 from paper_case import paper_case
 from scipy.optimize import root
 
-from psu_opt.compensation import _compensation_function, commands
+from psu_opt.compensation import commands
 from psu_opt.mechanisms import build_catalog
 from psu_opt.mechanisms.psu_s.chain import chain_of
 from psu_opt.identification.problem import identification_scales
@@ -45,7 +45,7 @@ def main() -> None:
     err = compensation_errors(man, man, ang[:500]).geodesic_deg.max()
 
     chain = chain_of(cfg)
-    f = _compensation_function(chain)
+    f = chain._inverse  # the exact inverse of one pose (PsuSChain.exact_inverse maps it)
     m = min(args.loop_n, args.n)
     d0 = kin.inverse(R[:m])
     z0 = chain.nominal_joints(R[:m])
