@@ -1,6 +1,8 @@
 """Identification: known truths recovered, uncertainties that match the spread, honest rank."""
 
 import numpy as np
+
+from psu_opt.experiments.calibration_report import calibration_lines
 import pytest
 
 from psu_opt.compensation import commands, predict_poses
@@ -222,7 +224,7 @@ def test_a_bound_that_binds_is_reported(cfg, poses54):
     c = with_identification(cfg, bound_multiple=2.0)
     res = identify(c, _sim(c, poses54, TABLE5_GIVEN, 0.0), "nonlinear", "paper-26")
     assert "dl_1" in res.solver.at_bound
-    assert any("at a bound" in line for line in res.lines())
+    assert any("at a bound" in line for line in calibration_lines(res))
 
 
 def test_measured_frame_rotation_is_recovered_from_orientation_data(cfg, poses54):

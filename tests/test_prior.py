@@ -3,6 +3,8 @@ its weight chosen by the evidence."""
 
 
 import numpy as np
+
+from psu_opt.experiments.calibration_report import calibration_lines
 import pytest
 
 from psu_opt.mechanisms import build_catalog
@@ -93,7 +95,7 @@ def test_the_weight_is_the_evidence_maximum_and_sigma_is_reported_with_and_witho
     meas = simulate(cfg, workspace_poses(cfg, 30, seed=14), build_catalog(cfg).vector(truth), np.random.default_rng(1))
     c = _set(cfg, "tolerance")
     fit = identify(c, meas, "iterated")
-    lines = "\n".join(fit.lines())
+    lines = "\n".join(calibration_lines(fit))
     assert f"tolerance prior: weight {fit.solver.prior_weight:.3g} by the evidence" in lines
     assert all(fit.std[n] <= fit.std_without_prior[n] * (1 + 1e-9) for n in fit.identifiability.base)
     assert fit.model.to_dict()["std_without_prior"] == fit.std_without_prior

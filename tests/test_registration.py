@@ -4,6 +4,8 @@ reference points by ``psu-opt register``."""
 import dataclasses
 
 import numpy as np
+
+from psu_opt.experiments.calibration_report import calibration_lines
 import pytest
 import yaml
 
@@ -126,7 +128,7 @@ def test_the_registration_and_the_errors_are_recovered_in_the_gauge_frame(cfg):
 def test_the_report_names_the_gauge_and_what_the_registration_takes_up(cfg):
     meas = simulate(cfg, workspace_poses(cfg, 30, seed=6), np.zeros(len(build_catalog(cfg))), np.random.default_rng(0))
     fit = identify(cfg, meas, "iterated", "paper-26")
-    lines = "\n".join(fit.lines(verbose=True))
+    lines = "\n".join(calibration_lines(fit, verbose=True))
     assert "registration: translation estimated, rotation as given; gauge: dh = 0" in lines
     assert "dh acts only together with [-1·dd_1 -1·dd_2 -1·dd_3 +1·reg_z]; the gauge" in lines
     record = fit.model.to_dict()

@@ -4,6 +4,7 @@ import pytest
 
 from psu_opt.cli import main
 from psu_opt.design.criteria import percent_at_least
+from psu_opt.experiments.calibration_report import calibration_lines
 from tests.conftest import PAPER_CONFIG, ROOT
 
 
@@ -65,10 +66,10 @@ def test_calibrate_names_its_method_with_the_prior_it_used(cfg):
     truth = ManipulatorModel(cfg, tuple(TABLE5_GIVEN.items()))
     meas = simulate(cfg, workspace_poses(cfg, 20, seed=3), truth.eps, np.random.default_rng(4))
     fit = identify(cfg, meas, "nonlinear", "paper-26")
-    assert fit.lines()[0].startswith("method nonlinear (bounded, MAP with the tolerance prior): ")
+    assert calibration_lines(fit)[0].startswith("method nonlinear (bounded, MAP with the tolerance prior): ")
     plain = identify(with_identification(cfg, prior="none"), meas, "nonlinear", "paper-26")
-    assert plain.lines()[0].startswith("method nonlinear (bounded, no prior): ")
-    assert identify(cfg, meas, "linear", "paper-26").lines()[0].startswith("method linear (one-shot Tikhonov")
+    assert calibration_lines(plain)[0].startswith("method nonlinear (bounded, no prior): ")
+    assert calibration_lines(identify(cfg, meas, "linear", "paper-26"))[0].startswith("method linear (one-shot Tikhonov")
 
 
 def test_the_study_names_its_methods_as_calibrate_does():

@@ -9,6 +9,7 @@ from psu_opt.setup_records import METHODS
 
 def _cmd_calibrate(args) -> None:
     from psu_opt.config import load_config
+    from psu_opt.experiments.calibration_report import calibration_lines
     from psu_opt.identification import identify
     from psu_opt.io import check_outputs
     from psu_opt.measurement import read_measurements
@@ -17,7 +18,7 @@ def _cmd_calibrate(args) -> None:
     config = load_config(args.config)
     meas = read_measurements(args.data, config)
     result = identify(config, meas, method=args.method, reject=not args.keep_all_readings)
-    for line in result.lines(verbose=args.verbose):
+    for line in calibration_lines(result, verbose=args.verbose):
         print(line)
     verdict = result.verdict
     if not verdict.converged and not args.accept_unconverged:

@@ -22,6 +22,7 @@ from psu_opt.config import Config
 from psu_opt.catalog import Catalog
 from psu_opt.mechanisms import build_catalog, mechanism_of, nominal_kinematics
 from psu_opt.experiments.calibration import workspace_angles
+from psu_opt.experiments.calibration_report import calibration_lines
 from psu_opt.experiments.options import Fail, option
 from psu_opt.experiments.report import Report, error_panels, fit_status, markdown_table, pose_view, unconverged_text
 from psu_opt.identification import CalibrationResult, identify
@@ -146,7 +147,7 @@ def _simulated_setup_text(ctx, truth: dict[str, float], meas: Measurements, fit:
             f"Calibrated by `{opt.method}` on the `{opt.parameters}` set from {meas.n_poses} poses × "
             f"{cfg.tracker.targets_array().shape[0]} targets, tracker noise {opt.noise_mm} mm; validated at "
             f"{len(held.angles)} held-out workspace poses by commanding the true manipulator.\n\n"
-            + "\n".join(fit.lines()[:2] + [f"WARNING: {w}" for w in fit.verdict.warnings]) +
+            + "\n".join(calibration_lines(fit)[:2] + [f"WARNING: {w}" for w in fit.verdict.warnings]) +
             f"\n\nMaximum geodesic error: **{held.before.geodesic_max_deg:.4f}° before, "
             f"{held.after.geodesic_max_deg:.5f}° after** ({held.improvement:.0f}× smaller). Commanding with the "
             f"true errors (an exactness check of the compensation solve) leaves {held.exact.geodesic_max_deg:.2e}°.")
@@ -275,7 +276,7 @@ def _paper_model_text(data_file: str, meas: Measurements, method: str, full: Cal
             "joint values from Eq. (3) at the commanded angles" if paper else
             f"{meas.n_poses} poses of {readings_of(meas.kind)}. The model is identified from them")
     return (f"## Data and model\n\n`{data_file}`: {what}; method `{method}`, parameters "
-            f"{', '.join(full.names)}.\n\n" + "\n".join(full.lines()) +
+            f"{', '.join(full.names)}.\n\n" + "\n".join(calibration_lines(full)) +
             "\n\n" + _regularisation_text(full, 3 * meas.n_poses))
 
 
