@@ -152,3 +152,32 @@ def test_the_cli_choices_are_the_librarys_constants():
     assert choices[("export", "format")] == EXPORT_FORMATS
     assert choices[("calibrate", "method")] == METHODS
     assert choices[("validate", "estimate_registration")] == tuple(e for e in REGISTRATION_ESTIMATES if e != "fixed")
+
+
+def test_measurement_files_use_the_mechanisms_actuator_columns_and_kinds(cfg, monkeypatch, tmp_path):
+    """A measurement CSV is read with the config's mechanism's actuator columns, written back with
+    them, and a kind the mechanism does not take is refused in one line."""
+    from psu_opt.measurement import read_measurements, write_measurements
+
+    monkeypatch.setitem(MECHANISMS, "toy", _Toy())
+    data = config_to_dict(cfg)
+    toy = config_from_dict({"mechanism": "toy", "toy_geometry": {"arm_mm": 250.0}, "tracker": data["tracker"]},
+                           source="toy.yaml")
+    names = toy.tracker.target_names
+    points = tmp_path / "points.csv"
+    points.write_text("pose,q_mm,target,x_mm,y_mm,z_mm\n" + "".join(
+        f"{p},{10.0 * p},{t},{p}.5,2.0,3.0\n" for p in (1, 2) for t in names))
+    meas = read_measurements(points, toy)
+    assert meas.actuator_columns == ("q_mm",) and meas.d_mm.tolist() == [[10.0], [20.0]]
+    out = tmp_path / "again.csv"
+    write_measurements(out, meas, names)
+    assert out.read_text().splitlines()[0] == "pose,q_mm,target,x_mm,y_mm,z_mm"
+    assert read_measurements(out, toy).xyz_mm.tolist() == meas.xyz_mm.tolist()
+    frames = tmp_path / "frames.csv"
+    frames.write_text("pose,q_mm,psi_deg,theta_deg,phi_deg\n1,10,0,10,-30\n")
+    with pytest.raises(InputError, match=rf"^{frames}:1: orientation data are not taken for the toy \(it takes points\)$"):
+        read_measurements(frames, toy)
+    with pytest.raises(InputError, match=r"give either q_mm..q_mm or a_cmd_deg..a_cmd_deg, not both"):
+        both = tmp_path / "both.csv"
+        both.write_text("pose,q_mm,a_cmd_deg,target,x_mm,y_mm,z_mm\n1,1,1,T1,0,0,0\n")
+        read_measurements(both, toy)

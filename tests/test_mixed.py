@@ -34,7 +34,8 @@ def _mixed(cfg, seed=2, n=30):
     noisy = np.array([Rk @ rot_np("x", a) @ rot_np("y", b) @ rot_np("z", c)
                       for Rk, (a, b, c) in zip(R_seen, rng.normal(0, s, (n, 3)))])
     orientation = OrientationMeasurements(source=points.source, pose_ids=points.pose_ids, pose_lines=points.pose_lines,
-                                          d_mm=points.d_mm, angles_deg=angles_deg_for_output(angles_from_matrix_np(noisy)))
+                                          d_mm=points.d_mm, angles_deg=angles_deg_for_output(angles_from_matrix_np(noisy)),
+                                          actuator_columns=points.actuator_columns)
     return MixedMeasurements(points, orientation)
 
 

@@ -88,7 +88,7 @@ def candidate_rows(config: Config, poses: np.ndarray, names=None, model=None, d_
     meas = PointMeasurements(source="<candidates>", pose_ids=tuple(str(k) for k in range(K)),
                              pose_lines=np.arange(K), d_mm=d_mm, reading_pose=np.repeat(np.arange(K), T),
                              reading_target=np.tile(np.arange(T), K), xyz_mm=np.zeros((K * T, 3)),
-                             reading_lines=np.arange(K * T))
+                             reading_lines=np.arange(K * T), actuator_columns=mechanism_of(config).actuator_columns)
     R = kin.rotations(poses)
     if model is None:
         pr = CalibrationProblem(config, meas, names, R_nominal=R)

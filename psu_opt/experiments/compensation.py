@@ -237,7 +237,8 @@ def read_paper_table6(path, config) -> tuple[OrientationMeasurements, np.ndarray
     labels = t.row_labels()
     d = nominal_kinematics(config).inverse_poses(np.radians(cmd), labels)
     meas = OrientationMeasurements(source=str(path), pose_ids=tuple(t.columns["point"]), pose_lines=t.lines,
-                                   d_mm=d, commanded_deg=cmd, angles_deg=t.matrix(cols[3:6]))
+                                   d_mm=d, commanded_deg=cmd, angles_deg=t.matrix(cols[3:6]),
+                                   actuator_columns=mechanism_of(config).actuator_columns)
     return meas, cmd, t.matrix(cols[6:])
 
 

@@ -2,7 +2,7 @@
 the kinds of data it gives, each one object that reads, writes, whitens, reports and simulates its
 own (:mod:`.kinds`)."""
 
-from psu_opt.measurement.kinds import (ANGLE_COLUMNS, COMMAND_COLUMNS, JOINT_COLUMNS, KIND_NAMES, KINDS, MIXED,
+from psu_opt.measurement.kinds import (ANGLE_COLUMNS, KIND_NAMES, KINDS, MIXED,
                                        ORIENTATIONS, POINT_COLUMNS, TARGETS, MeasurementKind, Measurements,
                                        MixedMeasurements, MixedReadings, OrientationMeasurements, OrientationReadings,
                                        PointMeasurements, PoseData, ReadingBlocks, TargetReadings, ValidationResiduals,
@@ -12,7 +12,7 @@ from psu_opt.measurement.tracker import (MeasurementModel, fit_rotation_np, meas
                                          orientation_std_rad)
 
 __all__ = [
-    "ANGLE_COLUMNS", "COMMAND_COLUMNS", "JOINT_COLUMNS", "KIND_NAMES", "KINDS", "MIXED", "ORIENTATIONS",
+    "ANGLE_COLUMNS", "KIND_NAMES", "KINDS", "MIXED", "ORIENTATIONS",
     "POINT_COLUMNS", "TARGETS", "MeasurementKind", "Measurements", "MixedMeasurements", "MixedReadings",
     "OrientationMeasurements", "OrientationReadings", "PointMeasurements", "PoseData", "ReadingBlocks",
     "TargetReadings", "ValidationResiduals", "measurements_text", "read_measurements", "simulate",

@@ -39,12 +39,10 @@ import numpy as np
 from psu_opt.config import Config
 from psu_opt.exceptions import InputError, OptionError, UnreachablePose
 from psu_opt.io import Table, format_rows, read_header, read_table, short_repr, write_text_atomic
-from psu_opt.mechanisms import nominal_kinematics
+from psu_opt.mechanisms import mechanism_of, nominal_kinematics
 from psu_opt.rotation import (angles_deg_for_output, angles_from_matrix_np, matrix_from_euler_xyz, matrix_from_r9, vee, vee_np)
 from psu_opt.measurement.tracker import MeasurementModel, fit_rotation_np, measurement_model, orientation_std_rad
 
-JOINT_COLUMNS = ("d1_mm", "d2_mm", "d3_mm")
-COMMAND_COLUMNS = ("psi_cmd_deg", "theta_cmd_deg", "phi_cmd_deg")
 POINT_COLUMNS = ("x_mm", "y_mm", "z_mm")
 ANGLE_COLUMNS = ("psi_deg", "theta_deg", "phi_deg")
 
@@ -86,11 +84,14 @@ class _Poses(Measurements):
     pose_lines: np.ndarray
     d_mm: np.ndarray
     commanded_deg: np.ndarray | None = None
+    #: The mechanism's actuator columns that ``d_mm`` holds (files are written with them).
+    actuator_columns: tuple[str, ...] = ()
 
     def _pose_fields(self, poses: np.ndarray) -> dict:
         return dict(source=self.source, pose_ids=tuple(self.pose_ids[k] for k in poses),
                     pose_lines=self.pose_lines[poses], d_mm=self.d_mm[poses],
-                    commanded_deg=None if self.commanded_deg is None else self.commanded_deg[poses])
+                    commanded_deg=None if self.commanded_deg is None else self.commanded_deg[poses],
+                    actuator_columns=self.actuator_columns)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -181,6 +182,7 @@ class MixedMeasurements(Measurements):
     pose_lines = property(lambda self: self.points.pose_lines)
     d_mm = property(lambda self: self.points.d_mm)
     commanded_deg = property(lambda self: self.points.commanded_deg)
+    actuator_columns = property(lambda self: self.points.actuator_columns)
 
     @property
     def n_readings(self) -> int:
@@ -477,7 +479,8 @@ class TargetReadings(MeasurementKind):
                 for p, t, x in zip(meas.reading_pose, meas.reading_target, meas.xyz_mm)]
 
     def text(self, meas, target_names):
-        return format_rows(("pose",) + JOINT_COLUMNS + ("target",) + POINT_COLUMNS, self._row_cells(meas, target_names))
+        return format_rows(("pose",) + meas.actuator_columns + ("target",) + POINT_COLUMNS,
+                           self._row_cells(meas, target_names))
 
 
 class OrientationReadings(MeasurementKind):
@@ -540,7 +543,7 @@ class OrientationReadings(MeasurementKind):
 
     def text(self, meas, target_names):
         rows = [(pid, *meas.d_mm[k], *meas.angles_deg[k]) for k, pid in enumerate(meas.pose_ids)]
-        return format_rows(("pose",) + JOINT_COLUMNS + ANGLE_COLUMNS, rows)
+        return format_rows(("pose",) + meas.actuator_columns + ANGLE_COLUMNS, rows)
 
 
 class MixedReadings(MeasurementKind):
@@ -624,7 +627,7 @@ class MixedReadings(MeasurementKind):
         angles = meas.orientation.angles_deg
         rows = [row + tuple(angles[p]) for row, p in zip(TARGETS._row_cells(meas.points, target_names),
                                                          meas.points.reading_pose)]
-        return format_rows(("pose",) + JOINT_COLUMNS + ("target",) + POINT_COLUMNS + ANGLE_COLUMNS, rows)
+        return format_rows(("pose",) + meas.actuator_columns + ("target",) + POINT_COLUMNS + ANGLE_COLUMNS, rows)
 
 
 TARGETS, ORIENTATIONS, MIXED = TargetReadings(), OrientationReadings(), MixedReadings()
@@ -672,10 +675,16 @@ def read_measurements(path: str | Path, config: Config) -> Measurements:
     pose.
     """
     header = read_header(path)
-    joints = JOINT_COLUMNS if "d1_mm" in header or "psi_cmd_deg" not in header else COMMAND_COLUMNS
-    if joints == JOINT_COLUMNS and "psi_cmd_deg" in header:
-        raise InputError(f"{path}:1: give either d1_mm..d3_mm or psi_cmd_deg..phi_cmd_deg, not both")
+    mech = mechanism_of(config)
+    actuators, commands = mech.actuator_columns, mech.command_columns
+    joints = actuators if actuators[0] in header or commands[0] not in header else commands
+    if joints == actuators and commands[0] in header:
+        raise InputError(f"{path}:1: give either {actuators[0]}..{actuators[-1]} or {commands[0]}..{commands[-1]}, "
+                         "not both")
     kind = _kind_of_header(path, header)
+    if kind.name not in mech.measurement_kinds:
+        raise InputError(f"{path}:1: {kind.name} data are not taken for the {mech.title} (it takes "
+                         f"{', '.join(mech.measurement_kinds)})")
     table = read_table(path, numeric=joints + kind.numeric_columns, text=kind.text_columns)
     return _group(table, config, kind, joints)
 
@@ -702,17 +711,19 @@ def _group(table: Table, config: Config, kind: MeasurementKind, joints: tuple[st
     pose_ids = tuple(order)
     lines = table.lines[first_rows]
     commanded = None
-    if joints == COMMAND_COLUMNS:
+    mech = mechanism_of(config)
+    if joints == mech.command_columns:
         commanded = pose_q
         kin = nominal_kinematics(config)
         labels = [f"{table.source}:{int(ln)} (pose {p})" for ln, p in zip(lines, pose_ids)]
         try:
-            d = kin.inverse_poses(np.radians(commanded), labels)
+            d = kin.inverse_poses(mech.poses_from_output(commanded), labels)
         except UnreachablePose as exc:  # a row commands a pose no slider setting reaches: the file is wrong
             raise InputError(str(exc)) from None
     else:
         d = pose_q
-    base = dict(source=table.source, pose_ids=pose_ids, pose_lines=lines, d_mm=d, commanded_deg=commanded)
+    base = dict(source=table.source, pose_ids=pose_ids, pose_lines=lines, d_mm=d, commanded_deg=commanded,
+                actuator_columns=mech.actuator_columns)
     return kind.from_table(table, config, base, order, first)
 
 
@@ -748,5 +759,6 @@ def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.G
     sigma = config.tracker.noise_std_mm if noise_std_mm is None else noise_std_mm
     clean, _, _ = model.predict(d, eps, labels=labels or [f"pose {p}" for p in ids])
     pts = clean + sigma * rng.standard_normal(clean.shape)
-    base = dict(source=source, pose_ids=ids, pose_lines=np.arange(len(d)) + 2, d_mm=d)
+    base = dict(source=source, pose_ids=ids, pose_lines=np.arange(len(d)) + 2, d_mm=d,
+                actuator_columns=mechanism_of(config).actuator_columns)
     return KINDS[kind].simulate(model, clean, pts, eps, rng, sigma, base)
