@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from psu_opt.experiments.calibration_report import calibration_lines
+from psu_opt.summaries import calibration_lines
 import pytest
 
 from psu_opt.compensation import commands, predict_poses

@@ -4,7 +4,7 @@ its weight chosen by the evidence."""
 
 import numpy as np
 
-from psu_opt.experiments.calibration_report import calibration_lines
+from psu_opt.summaries import calibration_lines
 import pytest
 
 from psu_opt.mechanisms import build_catalog

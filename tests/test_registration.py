@@ -5,7 +5,7 @@ import dataclasses
 
 import numpy as np
 
-from psu_opt.experiments.calibration_report import calibration_lines
+from psu_opt.summaries import calibration_lines
 import pytest
 import yaml
 

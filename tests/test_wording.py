@@ -4,7 +4,7 @@ import pytest
 
 from psu_opt.cli import main
 from psu_opt.design.criteria import percent_at_least
-from psu_opt.experiments.calibration_report import calibration_lines
+from psu_opt.summaries import calibration_lines
 from tests.conftest import PAPER_CONFIG, ROOT
 
 

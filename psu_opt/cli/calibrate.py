@@ -9,7 +9,7 @@ from psu_opt.setup_records import METHODS
 
 def _cmd_calibrate(args) -> None:
     from psu_opt.config import load_config
-    from psu_opt.experiments.calibration_report import calibration_lines
+    from psu_opt.summaries import calibration_lines
     from psu_opt.identification import identify
     from psu_opt.io import check_outputs
     from psu_opt.measurement import read_measurements

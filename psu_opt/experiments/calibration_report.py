@@ -13,10 +13,10 @@ from psu_opt import __version__, plots
 from psu_opt.compensation import predict_poses
 from psu_opt.config import config_to_dict
 from psu_opt.experiments.report import Report, markdown_table, pose_view
-from psu_opt.identification.calibrate import POOR_FACTOR, POOR_SHOWN
 from psu_opt.identification.problem import identification_scales
 from psu_opt.identification.records import method_name, readings_of
 from psu_opt.mechanisms import mechanism_of
+from psu_opt.summaries import registration_statement
 from psu_opt.io import dump_yaml
 from psu_opt.validation import validate
 
@@ -110,57 +110,3 @@ def _results(result, val, angles: np.ndarray) -> dict:
                                                               "tolerance", "at_bound"], row))
                                                      for row in _parameter_rows(result)],
             "rejected": [f.to_dict() for f in result.rejected], "poses_deg": angles}
-
-
-def calibration_lines(result, verbose: bool = False) -> list[str]:
-    """The summary of a :class:`~psu_opt.identification.CalibrationResult` that ``calibrate`` prints:
-    about a dozen lines, or with ``verbose`` every dependent combination, poorly determined parameter
-    and rejected reading."""
-    idf, sv, r = result.identifiability, result.solver, result.residuals
-    out = [f"method {method_name(result.method, sv.prior_weight is not None)}: {sv.status}, {sv.iterations} iteration(s), {sv.seconds:.2f} s",
-           f"identifiable: {idf.rank} of {len(result.names)} parameters "
-           f"(condition number {idf.condition_number:.3g} of the tolerance-scaled H)",
-           "registration: " + registration_statement(result.registration_estimate, idf.gauge)]
-    if verbose:
-        out += [f"  {s}" for s in idf.describe()]
-    elif idf.dependent:
-        out.append(f"  {len(idf.dependent)} fixed at 0 (no effect, or acting only together with others); "
-                   "-v or the model file's 'fixed' says how")
-    if result.poorly_determined:
-        worst = sorted(result.poorly_determined.items(), key=lambda kv: -kv[1])
-        shown = worst if verbose else worst[:POOR_SHOWN]
-        out.append(f"poorly determined (sigma above {POOR_FACTOR:g} tolerance, data alone): {len(worst)}"
-                   + (", the worst " if len(shown) < len(worst) else ": ")
-                   + ", ".join(f"{n} ({v:.3g}x)" for n, v in shown))
-    if sv.prior_weight is not None:
-        out.append(f"tolerance prior: weight {sv.prior_weight:.3g} by the evidence (prior sigma "
-                   f"{sv.prior_weight ** -0.5:.3g} tolerances); sigma with and without it in the model file")
-    out.append(f"residual RMS {r.rms:.4g} {r.unit} per reading, chi2/dof {r.chi2_per_dof:.3g}")
-    out += _reading_lines("rejected as gross", result.rejected, r.unit, verbose)
-    out += _reading_lines("flagged", result.flagged, r.unit, verbose)
-    if sv.at_bound:
-        out.append(f"  at a bound: {', '.join(sv.at_bound)}")
-    if result.verdict is not None:
-        out += [f"WARNING: {w}" for w in result.verdict.warnings]
-    return out
-
-
-def _reading_lines(what: str, readings: list, unit: str, verbose: bool) -> list[str]:
-    """``what``: the count, then the first 10 readings (all with ``verbose``)."""
-    if not readings:
-        return []
-    shown = readings if verbose else readings[:10]
-    out = [f"{what}: {len(readings)} reading(s)"] + [f"  {f.where}: {f.sigma:.1f} sigma ({f.size:.4g} {unit})"
-                                                    for f in shown]
-    if len(shown) < len(readings):
-        out.append(f"  ... {len(readings) - len(shown)} more (-v lists them)")
-    return out
-
-
-def registration_statement(estimate: str, gauge: list[str]) -> str:
-    """One line on what was estimated of the registration and what then defines the base frame."""
-    if estimate == "fixed":
-        return "fixed as the config gives it; it defines the base frame"
-    what = "translation estimated, rotation as given" if estimate == "translation" else "all six estimated"
-    return what + "; gauge: " + (", ".join(f"{g} = 0" for g in gauge) + " (defining the base frame)" if gauge else
-                                 "none needed, the data fix the base frame")

@@ -22,7 +22,7 @@ from psu_opt.config import Config
 from psu_opt.catalog import Catalog
 from psu_opt.mechanisms import build_catalog, mechanism_of, nominal_kinematics
 from psu_opt.experiments.calibration import workspace_angles
-from psu_opt.experiments.calibration_report import calibration_lines
+from psu_opt.summaries import calibration_lines
 from psu_opt.experiments.options import Fail, option
 from psu_opt.experiments.report import Report, error_panels, fit_status, markdown_table, pose_view, unconverged_text
 from psu_opt.identification import CalibrationResult, identify
