@@ -1,0 +1,133 @@
+"""The 6-UPS Gough-Stewart platform (hexapod): six legs of variable length between base joints B_i
+(U joints) and platform joints P_i (S joints).
+
+The package holds everything the framework knows about this machine, in the layout of the
+3-PSU&S's (docs/mechanisms.md):
+
+- :mod:`.setup`: the geometry (joint centres, optional joint axes), the 6-D workspace box and the
+  set-up limits, as records and as config sections;
+- :mod:`.kinematics`: the closed-form inverse, the Newton forward position, the leg Jacobian and
+  its condition number;
+- :mod:`.chain`: the exact erroneous chain (the six leg-length equations with every error);
+- :mod:`.catalog`: dB, dP, dl (the classic 42 parameters) and the optional encoder scales dk;
+- :mod:`.screw_model`: the first-order error model;
+- :mod:`.limits`: stroke, joint-cone and line-of-sight limits;
+- :mod:`.workspace`: the seeded uniform sample of the workspace;
+- :mod:`.export`: the controller export (``psu_opt.export.gough_stewart/1``).
+
+A pose is (px, py, pz, rx, ry, rz), mm and rad inside (the pose columns: mm and deg), with
+R = Rz(rz) Ry(ry) Rx(rx). Where the interface passes rotations R (N, 3, 3) as the pose (the
+3-PSU&S's pose is its orientation), this package's methods take poses (N, 6), or R with ``p_mm``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from psu_opt.mechanisms.gough_stewart import catalog, chain, export, kinematics, limits, screw_model, setup, workspace
+from psu_opt.mechanisms.gough_stewart.kinematics import as_poses, frames_from_poses, poses_from_frames
+from psu_opt.mechanisms.interface import Mechanism
+from psu_opt.rotation import wrap_deg
+
+
+class GoughStewart(Mechanism):
+    """The 6-UPS Gough-Stewart hexapod through the mechanism interface."""
+
+    name = "gough_stewart"
+    title = "Gough–Stewart hexapod"
+    pose_columns = setup.POSE_KEYS
+    actuator_columns = tuple(f"d{i}_mm" for i in range(1, setup.N_LEGS + 1))
+    command_columns = ("px_cmd_mm", "py_cmd_mm", "pz_cmd_mm", "rx_cmd_deg", "ry_cmd_deg", "rz_cmd_deg")
+    measurement_kinds = ("points",)
+    catalog = catalog.SPEC
+    #: A rigid motion of all six base joints moves the whole machine, platform and targets with it:
+    #: target readings cannot tell it from the registration. With ``translation`` (the registration's
+    #: translation estimated) base joint 1 stays at its nominal place (dB1 = 0), which removes the
+    #: common translation dB_i = c. With ``full`` also joint 2's x and z and joint 3's z, which remove
+    #: the rotations dB_i = w x (B_i - B_1): dB2_z and dB2_x fix w across and about the normal of
+    #: B_1B_2 (nearly along y in the example), dB3_z the turn about B_1B_2 (B_3 is off that line).
+    #: tests/test_gough_stewart.py checks with the linear model that each removes exactly the
+    #: registration's null directions.
+    gauge = {"fixed": (), "translation": ("dB1_x", "dB1_y", "dB1_z"),
+             "full": ("dB1_x", "dB1_y", "dB1_z", "dB2_x", "dB2_z", "dB3_z")}
+    setup_keys = (frozenset({"geometry", "workspace"}), frozenset({"limits"}))
+
+    def read_setup(self, reader, top, target_names):
+        g = setup.read_geometry(reader, top["geometry"])
+        w = setup.read_workspace(reader, top["workspace"])
+        lim = (setup.read_limits(reader, top["limits"], target_names) if top.get("limits") is not None
+               else setup.SetupLimits())
+        kin = kinematics.kinematics_for(g, w)
+        setup.check_workspace(reader, g, w, lim, kin.frames, kin.condition_number)
+        return {"geometry": g, "workspace": w, "limits": lim}
+
+    def setup_to_dict(self, config):
+        out = setup.setup_to_dict(config.geometry, config.workspace)
+        if config.limits.any():
+            out["limits"] = setup.limits_to_dict(config.limits, config.tracker.target_names)
+        return out
+
+    has_position = True
+    error_names = ("dpx", "dpy", "dpz", "drx", "dry", "drz")
+    error_units = ("mm", "mm", "mm", "deg", "deg", "deg")
+
+    def poses_to_output(self, poses):
+        x = np.array(np.atleast_2d(np.asarray(poses, dtype=float)))
+        x[:, 3:] = np.degrees(x[:, 3:])
+        return x
+
+    def poses_from_output(self, values):
+        x = np.array(np.atleast_2d(np.asarray(values, dtype=float)))
+        x[:, 3:] = np.radians(x[:, 3:])
+        return x
+
+    def frames_of(self, geometry, poses):
+        return frames_from_poses(poses)
+
+    def poses_of(self, R, p_mm):
+        return poses_from_frames(R, p_mm)
+
+    def coordinate_errors(self, R_target, p_target, R_reached, p_reached):
+        target = self.poses_to_output(poses_from_frames(R_target, p_target))
+        reached = self.poses_to_output(poses_from_frames(R_reached, p_reached))
+        out = reached - target
+        out[:, 3:] = wrap_deg(out[:, 3:])
+        return out
+
+    def coordinate_defined(self, poses):
+        return np.ones(np.atleast_2d(np.asarray(poses)).shape, dtype=bool)
+
+    def sample_poses(self, workspace, n, rng, margin_deg=0.0):
+        return workspace_sample(workspace, n, rng, margin_deg)
+
+    def kinematics(self, geometry, workspace=None):
+        return kinematics.kinematics_for(geometry, workspace)
+
+    def chain(self, config):
+        return chain.chain_of(config)
+
+    def linear_model(self, chain_):
+        return screw_model.linear_model(chain_)
+
+    def platform_origin(self, geometry, R, p_mm=None):
+        """O' of poses (N, 6), or of rotations with ``p_mm``: the pose's own position (a rotation alone
+        does not fix it, and is refused)."""
+        return as_poses(R, p_mm)[:, :3].copy()
+
+    def limits_to_dict(self, config):
+        return setup.limits_to_dict(config.limits, config.tracker.target_names)
+
+    def export(self, model, grid, ops):
+        return export.export(model, grid), export.CHECK_POSES
+
+    def within_limits(self, config, R, d_mm, p_mm=None):
+        return limits.within_limits(config, R, d_mm, p_mm)
+
+    def visible_targets(self, config, R, p_mm=None):
+        return limits.visible_targets(config, R, p_mm)
+
+
+workspace_sample = workspace.uniform_workspace_poses
+
+#: The one instance, to be registered in :mod:`psu_opt.mechanisms`.
+GOUGH_STEWART = GoughStewart()
