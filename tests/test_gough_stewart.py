@@ -117,6 +117,7 @@ def test_inverse_matches_the_numpy_closed_form(setup_records, kin):
     np.testing.assert_allclose(R, rot_zyx(x[:, 3:]), atol=1e-15)
     np.testing.assert_allclose(kin.poses_of(R, p), x, atol=1e-14)
     np.testing.assert_allclose(kin.inverse(R, p_mm=p), d, atol=1e-12)
+    np.testing.assert_array_equal(kin.inverse_angles(x), d)
 
 
 def test_an_unreachable_pose_or_reading_is_named(setup_records, kin):

@@ -233,6 +233,11 @@ class GoughStewartKinematics:
                             lambda text, k, name: UnreachablePose(text, name, k, x[k]))
         return d
 
+    def inverse_angles(self, poses: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
+        """:meth:`inverse` under the 3-PSU&S's name for "inverse from pose coordinates" (its callers
+        pass the sampled pose coordinates, which here are (N, 6) poses)."""
+        return self.inverse(poses, labels)
+
     def inverse_frames(self, R: np.ndarray, p_mm: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
         """Inverse from frames: (N, 3, 3) rotations and (N, 3) positions -> (N, 6) mm."""
         return self.inverse(R, labels, p_mm=p_mm)
