@@ -7,7 +7,6 @@ section of docs/interfaces.md.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -269,7 +268,7 @@ def check_workspace(r: Reader, geometry: Geometry, workspace: Workspace, limits:
         out = np.flatnonzero((c < lo) | (c > hi))
         if out.size:
             i = int(out[0])
-            raise r.fail(f"limits.stroke_mm", f"leg {i + 1} needs {c[i]:.3f} mm at the workspace's centre, outside its "
+            raise r.fail("limits.stroke_mm", f"leg {i + 1} needs {c[i]:.3f} mm at the workspace's centre, outside its "
                          f"stroke [{lo[i]:g}, {hi[i]:g}] mm")
 
 
