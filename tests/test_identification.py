@@ -1,9 +1,11 @@
 """Identification: known truths recovered, uncertainties that match the spread, honest rank."""
 
 import numpy as np
+
+from psu_opt.experiments.calibration_report import calibration_lines
 import pytest
 
-from psu_opt.compensation import commands, predict_angles_deg
+from psu_opt.compensation import commands, predict_poses
 from psu_opt.mechanisms import build_catalog
 from psu_opt.exceptions import InputError
 from psu_opt.identification import identify
@@ -187,7 +189,7 @@ def test_reload_predicts_exactly(cfg, poses54, tmp_path):
     res.model.save(path)
     mem, disk = res.model, load_model(path)
     d = workspace_poses(cfg, 10, seed=14)
-    assert np.array_equal(predict_angles_deg(mem, d), predict_angles_deg(disk, d))
+    assert np.array_equal(predict_poses(mem, d), predict_poses(disk, d))
     ang = np.radians([[30.0, 12.0, -30.0], [250.0, 25.0, -50.0]])
     assert np.array_equal(commands(mem, ang), commands(disk, ang))
 
@@ -222,7 +224,7 @@ def test_a_bound_that_binds_is_reported(cfg, poses54):
     c = with_identification(cfg, bound_multiple=2.0)
     res = identify(c, _sim(c, poses54, TABLE5_GIVEN, 0.0), "nonlinear", "paper-26")
     assert "dl_1" in res.solver.at_bound
-    assert any("at a bound" in line for line in res.lines())
+    assert any("at a bound" in line for line in calibration_lines(res))
 
 
 def test_measured_frame_rotation_is_recovered_from_orientation_data(cfg, poses54):

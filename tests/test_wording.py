@@ -4,6 +4,7 @@ import pytest
 
 from psu_opt.cli import main
 from psu_opt.design.criteria import percent_at_least
+from psu_opt.experiments.calibration_report import calibration_lines
 from tests.conftest import PAPER_CONFIG, ROOT
 
 
@@ -65,10 +66,10 @@ def test_calibrate_names_its_method_with_the_prior_it_used(cfg):
     truth = ManipulatorModel(cfg, tuple(TABLE5_GIVEN.items()))
     meas = simulate(cfg, workspace_poses(cfg, 20, seed=3), truth.eps, np.random.default_rng(4))
     fit = identify(cfg, meas, "nonlinear", "paper-26")
-    assert fit.lines()[0].startswith("method nonlinear (bounded, MAP with the tolerance prior): ")
+    assert calibration_lines(fit)[0].startswith("method nonlinear (bounded, MAP with the tolerance prior): ")
     plain = identify(with_identification(cfg, prior="none"), meas, "nonlinear", "paper-26")
-    assert plain.lines()[0].startswith("method nonlinear (bounded, no prior): ")
-    assert identify(cfg, meas, "linear", "paper-26").lines()[0].startswith("method linear (one-shot Tikhonov")
+    assert calibration_lines(plain)[0].startswith("method nonlinear (bounded, no prior): ")
+    assert calibration_lines(identify(cfg, meas, "linear", "paper-26"))[0].startswith("method linear (one-shot Tikhonov")
 
 
 def test_the_study_names_its_methods_as_calibrate_does():
@@ -77,20 +78,6 @@ def test_the_study_names_its_methods_as_calibrate_does():
     assert LABELS["map"] == "nonlinear (bounded, MAP with the tolerance prior)"
     assert LABELS["nonlinear"] == "nonlinear (bounded, no prior)"
     assert "`map` is what `psu-opt calibrate --method nonlinear` does" in NAMES_TEXT
-
-
-@pytest.fixture
-def captured(monkeypatch):
-    """The figures the plots module would save, kept open for the test to read."""
-    from psu_opt import plots
-
-    figs = []
-    monkeypatch.setattr(plots, "_save", lambda fig, path: figs.append(fig))
-    yield figs
-    import matplotlib.pyplot as plt
-
-    for f in figs:
-        plt.close(f)
 
 
 def test_fig13_panels_keep_every_point_inside_and_no_tick_crowds_zero(captured, tmp_path):
@@ -103,10 +90,13 @@ def test_fig13_panels_keep_every_point_inside_and_no_tick_crowds_zero(captured, 
     before[3] = [2.9, -0.33, 0.53]  # the largest of each column sits near a decade's edge
     after = rng.normal(0, 0.004, (20, 3))
     theta = np.r_[np.full(17, 12.0), [0.5, 2.0, 4.0]]
-    from psu_opt.experiments.report import table7_panels
+    from psu_opt.experiments.report import error_panels
+    from psu_opt.mechanisms.psu_s import PSU_S
+    from tests.conftest import psu_s_errors, tilt_defined
 
-    plots.error_curves(tmp_path / "e.png", [str(k) for k in range(20)], table7_panels(
-        {"before": before, "after": after}, {"before": np.abs(before).sum(1), "after": np.abs(after).sum(1)}, theta))
+    plots.error_curves(tmp_path / "e.png", [str(k) for k in range(20)], error_panels(
+        PSU_S, {"before": psu_s_errors(before, np.abs(before).sum(1)), "after": psu_s_errors(after, np.abs(after).sum(1))},
+        tilt_defined(theta)))
     axes = captured[0].axes
     for j, ax in enumerate(axes[1:4]):
         lo, hi = ax.get_ylim()
