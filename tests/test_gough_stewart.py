@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import inspect
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -22,7 +23,7 @@ from psu_opt.mechanisms.gough_stewart.catalog import SPEC
 from psu_opt.mechanisms.gough_stewart.chain import chain_for
 from psu_opt.mechanisms.gough_stewart.kinematics import kinematics_for
 from psu_opt.mechanisms.gough_stewart.screw_model import linear_model
-from psu_opt.mechanisms.gough_stewart.setup import read_geometry, read_workspace
+from psu_opt.mechanisms.gough_stewart.setup import Geometry, read_geometry, read_workspace
 from psu_opt.mechanisms.interface import Mechanism
 from psu_opt.reader import Reader
 
@@ -117,7 +118,8 @@ def test_inverse_matches_the_numpy_closed_form(setup_records, kin):
     np.testing.assert_allclose(R, rot_zyx(x[:, 3:]), atol=1e-15)
     np.testing.assert_allclose(kin.poses_of(R, p), x, atol=1e-14)
     np.testing.assert_allclose(kin.inverse(R, p_mm=p), d, atol=1e-12)
-    np.testing.assert_array_equal(kin.inverse_angles(x), d)
+    np.testing.assert_array_equal(kin.inverse_poses(x), d)
+    assert kin.pose_text(x[0]).startswith(f"px, py, pz = {x[0, 0]:.4g}, ") and kin.pose_text(x[0]).endswith(" deg")
 
 
 def test_an_unreachable_pose_or_reading_is_named(setup_records, kin):
@@ -267,8 +269,22 @@ def test_45_of_the_51_parameters_are_identifiable_and_the_null_space_is_the_plat
     assert np.abs(H @ N).max() < 1e-9 * np.abs(H).max() * np.abs(N).max()
 
 
+def turned(geometry, deg):
+    """The same machine turned about the base's z (base and platform joints alike)."""
+    Rz = rot_zyx([[0.0, 0.0, np.radians(deg)]])[0]
+    return Geometry(tuple(map(tuple, geometry.base_array() @ Rz.T)), tuple(map(tuple, geometry.platform_array() @ Rz.T)))
+
+
+@pytest.mark.parametrize("turn_deg, full_gauge", [
+    (0.0, ("dB2_x", "dB2_z", "dB3_z")),   # the example: B_1B_2 along y
+    (90.0, ("dB2_y", "dB2_z", "dB3_z")),  # B_1B_2 along x: dB2_x would not move with any turn
+    (30.0, ("dB2_x", "dB2_z", "dB3_z")),   # B_1B_2 across x and y: still x and z (the least along it)
+])
 @pytest.mark.parametrize("estimate, registration", [("translation", "xyz"), ("full", "xyzabg")])
-def test_the_gauge_removes_exactly_what_the_registration_takes_up(setup_records, chain, raw, estimate, registration):
+def test_the_gauge_removes_exactly_what_the_registration_takes_up(setup_records, raw, estimate, registration, turn_deg,
+                                                                  full_gauge):
+    g = turned(setup_records[0], turn_deg)
+    chain = chain_for(g, TARGETS, setup_records[1])
     x = poses(setup_records, 60, 10)
     targets = np.array([raw["tracker"]["targets_mm"][t] for t in TARGETS], dtype=float)
     cat = chain.catalog
@@ -280,11 +296,10 @@ def test_the_gauge_removes_exactly_what_the_registration_takes_up(setup_records,
         return len(names) - int(np.sum(s > 1e-9 * s[0]))
 
     assert null_dim(base + reg) == 6 + len(reg)  # the base's rigid motion joins the platform frame's six
-    gauge = GOUGH_STEWART.gauge[estimate]
-    assert len(gauge) == len(reg)
+    gauge = GOUGH_STEWART.gauge(SimpleNamespace(geometry=g))[estimate]
+    assert gauge == ("dB1_x", "dB1_y", "dB1_z") + (full_gauge if estimate == "full" else ())
     assert null_dim([n for n in base if n not in gauge] + reg) == 6
     # A rigid motion of all base joints is a null direction with the registration's opposite.
-    B = setup_records[0].base_array()
     names = base + reg
     v = np.zeros(len(names))
     c = np.array([0.3, -0.2, 0.5])
@@ -296,7 +311,11 @@ def test_the_gauge_removes_exactly_what_the_registration_takes_up(setup_records,
     H = reading_jacobian(chain, x, targets, names)
     scale = np.array([cat.identification_scale(n) for n in names])
     assert np.abs(H @ (v / scale)).max() < 1e-9 * np.abs(H).max()
-    assert B.shape == (6, 3)
+
+
+def test_the_gauge_of_the_config_and_the_default_set(hexcfg):
+    assert GOUGH_STEWART.gauge(hexcfg)["full"] == ("dB1_x", "dB1_y", "dB1_z", "dB2_x", "dB2_z", "dB3_z")
+    assert GOUGH_STEWART.default_parameters in SPEC.subsets and hexcfg.identification.parameters == "standard"
 
 
 # ---- catalog ----------------------------------------------------------------------------------
@@ -376,13 +395,23 @@ def test_poses_columns_sampling_and_errors(setup_records):
     np.testing.assert_array_equal(a, GOUGH_STEWART.sample_poses(w, 500, np.random.default_rng(11)))
     assert not w.outside(a).any() and w.outside(a + np.array([0, 0, 81.0, 0, 0, 0])).all()
     np.testing.assert_allclose(GOUGH_STEWART.poses_from_output(GOUGH_STEWART.poses_to_output(a)), a, atol=1e-15)
-    R, p = GOUGH_STEWART.frames_of(setup_records[0], a)
+    R, p = GOUGH_STEWART.frames_of(kinematics_for(*setup_records), a)
     np.testing.assert_allclose(GOUGH_STEWART.poses_of(R, p), a, atol=1e-14)
     np.testing.assert_allclose(GOUGH_STEWART.platform_origin(setup_records[0], a), a[:, :3])
     moved = a + np.array([0.1, 0, 0, 0, 0, np.radians(0.2)])
-    err = GOUGH_STEWART.coordinate_errors(R, p, *GOUGH_STEWART.frames_of(None, moved))
+    err = GOUGH_STEWART.coordinate_errors(R, p, *GOUGH_STEWART.frames_of(kinematics_for(*setup_records), moved))
     np.testing.assert_allclose(err, np.tile([0.1, 0, 0, 0, 0, 0.2], (len(a), 1)), atol=1e-9)
     assert "pz [460.0, 540.0] mm" in w.describe() and "rz [-12.0, 12.0] deg" in w.describe()
+
+
+def test_pose_symbols_rules_and_view(setup_records):
+    from psu_opt.plots import PoseView
+    m = GOUGH_STEWART
+    assert len(m.pose_symbols) == len(m.error_symbols) == len(m.error_names) == len(m.pose_columns) == 6
+    assert m.coordinate_rules == {}  # ry stays 5 deg or more from +/-90 (the workspace reader), so rx, rz mean something
+    assert m.coordinate_defined(poses(setup_records, 5, 15)).all()
+    view = PoseView(**m.pose_view(setup_records[1]))
+    assert view.panels() == ((0, 1, 2), (3, 4, 5)) and view.label(2) == "pz (mm)" and view.label(5) == "rz (deg)"
 
 
 def test_limits_stroke_cones_and_line_of_sight(registered, raw, setup_records, kin):
@@ -416,7 +445,7 @@ def test_the_export_is_exact_and_refuses_the_grid_form(hexcfg):
     assert doc["max_deviation_mm"] < 1e-9 and doc["max_deviation_deg"] < 1e-9
     # The export's IK, applied to its numbers, is the exact chain's inverse at the platform frame.
     x = poses((hexcfg.geometry, hexcfg.workspace), 20, 14)
-    R_T, p_T = GOUGH_STEWART.frames_of(None, x)
+    R_T, p_T = GOUGH_STEWART.frames_of(model.kinematics, x)
     F, o = np.array(doc["frame_rotation"]), np.array(doc["frame_offset_mm"])
     d = model.chain.exact_inverse_frames(R_T @ F, p_T + R_T @ o, model.eps)
     np.testing.assert_allclose(gs_export.reference_commands(doc, x), d, atol=1e-9)

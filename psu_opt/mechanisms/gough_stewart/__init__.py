@@ -26,7 +26,7 @@ import numpy as np
 
 from psu_opt.mechanisms.gough_stewart import catalog, chain, export, kinematics, limits, screw_model, setup, workspace
 from psu_opt.mechanisms.gough_stewart.kinematics import as_poses, frames_from_poses, poses_from_frames
-from psu_opt.mechanisms.interface import Mechanism
+from psu_opt.mechanisms.interface import CoordinateRule, Mechanism
 from psu_opt.rotation import wrap_deg
 
 
@@ -40,16 +40,14 @@ class GoughStewart(Mechanism):
     command_columns = ("px_cmd_mm", "py_cmd_mm", "pz_cmd_mm", "rx_cmd_deg", "ry_cmd_deg", "rz_cmd_deg")
     measurement_kinds = ("points",)
     catalog = catalog.SPEC
-    #: A rigid motion of all six base joints moves the whole machine, platform and targets with it:
-    #: target readings cannot tell it from the registration. With ``translation`` (the registration's
-    #: translation estimated) base joint 1 stays at its nominal place (dB1 = 0), which removes the
-    #: common translation dB_i = c. With ``full`` also joint 2's x and z and joint 3's z, which remove
-    #: the rotations dB_i = w x (B_i - B_1): dB2_z and dB2_x fix w across and about the normal of
-    #: B_1B_2 (nearly along y in the example), dB3_z the turn about B_1B_2 (B_3 is off that line).
-    #: tests/test_gough_stewart.py checks with the linear model that each removes exactly the
-    #: registration's null directions.
-    gauge = {"fixed": (), "translation": ("dB1_x", "dB1_y", "dB1_z"),
-             "full": ("dB1_x", "dB1_y", "dB1_z", "dB2_x", "dB2_z", "dB3_z")}
+    #: The classic model (dB, dP, dl and the target offsets); the encoder scales dk are ``full``'s.
+    default_parameters = "standard"
+
+    def gauge(self, config):
+        """Base joint 1 (and, with ``full``, three components of two more joints) at the nominal place,
+        chosen from the geometry: :func:`.catalog.gauge`."""
+        return catalog.gauge(config.geometry)
+
     setup_keys = (frozenset({"geometry", "workspace"}), frozenset({"limits"}))
 
     def read_setup(self, reader, top, target_names):
@@ -68,8 +66,13 @@ class GoughStewart(Mechanism):
         return out
 
     has_position = True
+    pose_symbols = ("px", "py", "pz", "rx", "ry", "rz")
     error_names = ("dpx", "dpy", "dpz", "drx", "dry", "drz")
+    error_symbols = ("Δpx", "Δpy", "Δpz", "Δrx", "Δry", "Δrz")
     error_units = ("mm", "mm", "mm", "deg", "deg", "deg")
+    #: Every coordinate's error means something at every pose: the workspace keeps ry at least 5 deg
+    #: from +/-90 (setup refuses it otherwise), where rx and rz would turn about the same axis.
+    coordinate_rules: dict[str, CoordinateRule] = {}
 
     def poses_to_output(self, poses):
         x = np.array(np.atleast_2d(np.asarray(poses, dtype=float)))
@@ -81,7 +84,8 @@ class GoughStewart(Mechanism):
         x[:, 3:] = np.radians(x[:, 3:])
         return x
 
-    def frames_of(self, geometry, poses):
+    def frames_of(self, kin, poses):
+        """The pose is the frame itself (p, and R = Rz Ry Rx): the nominal kinematics ``kin`` is not needed."""
         return frames_from_poses(poses)
 
     def poses_of(self, R, p_mm):
@@ -96,6 +100,11 @@ class GoughStewart(Mechanism):
 
     def coordinate_defined(self, poses):
         return np.ones(np.atleast_2d(np.asarray(poses)).shape, dtype=bool)
+
+    def pose_view(self, workspace):
+        """The ``pairs`` layout: px against py coloured by pz, and rx against ry coloured by rz."""
+        return {"columns": self.pose_columns, "symbols": self.pose_symbols, "units": ("mm",) * 3 + ("deg",) * 3,
+                "layout": "pairs", "pairs": ((0, 1, 2), (3, 4, 5))}
 
     def sample_poses(self, workspace, n, rng, margin_deg=0.0):
         return workspace_sample(workspace, n, rng, margin_deg)
@@ -118,6 +127,8 @@ class GoughStewart(Mechanism):
         return setup.limits_to_dict(config.limits, config.tracker.target_names)
 
     def export(self, model, grid, ops):
+        """The geometric export, exact for the model: it needs nothing of ``ops`` (it evaluates the
+        model's own exact chain)."""
         return export.export(model, grid), export.CHECK_POSES
 
     def within_limits(self, config, R, d_mm, p_mm=None):

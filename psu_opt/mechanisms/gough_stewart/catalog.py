@@ -15,6 +15,8 @@ Default tolerances: 0.1 mm (dB, dP), 0.5 mm (dl), 100 ppm (dk). The named subset
 
 from __future__ import annotations
 
+import numpy as np
+
 from psu_opt.catalog import CatalogSpec, ErrorEntry
 from psu_opt.mechanisms.gough_stewart.setup import N_LEGS
 
@@ -58,3 +60,51 @@ def standard(catalog) -> list[str]:
 
 #: The hexapod's part of every catalog. Target readings only, so no measured-frame entries.
 SPEC = CatalogSpec(entries=tuple(leg_entries()), subsets={"standard": standard}, measured_frame=False, types=TYPES)
+
+
+#: A joint serves the third component of the ``full`` gauge when it is off the line B_1B_2 by at
+#: least this fraction of |B_2 - B_1| (in the determinant below).
+OFF_LINE = 1e-6
+
+
+def gauge(geometry) -> dict[str, tuple[str, ...]]:
+    """Per ``tracker.registration.estimate``, the base-joint entries fixed at 0 (the interface's
+    :meth:`~psu_opt.mechanisms.interface.Mechanism.gauge`).
+
+    A rigid motion of all six base joints moves the whole machine, platform and targets with it:
+    target readings cannot tell it from the registration. ``translation`` (the registration's
+    translation estimated) keeps base joint 1 at its nominal place (dB1 = 0), which removes the common
+    translation dB_i = c. ``full`` also removes the rotations about B_1, dB_i = w x u_i with
+    u_i = B_i - B_1, whose component c is w . (u_i x e_c): joint 2's two components most across
+    B_1B_2 (there w x u_2 has no part along u_2), and the component of the first joint from 3 on off
+    that line that best completes them (the largest |det| of the three rows u_i x e_c). For the
+    example's geometry (B_1B_2 along y) that is dB2_x, dB2_z and dB3_z. tests/test_gough_stewart.py
+    checks with the linear model that each removes exactly the registration's null directions.
+    """
+    B = geometry.base_array()
+    u = B[1] - B[0]
+    across = sorted(int(c) for c in np.argsort(np.abs(u), kind="stable")[:2])
+    rows = [np.cross(u, np.eye(3)[c]) for c in across]
+    third = None
+    for j in range(2, N_LEGS):
+        v = B[j] - B[0]
+        det = [abs(np.linalg.det(np.array(rows + [np.cross(v, np.eye(3)[c])]))) for c in range(3)]
+        c = int(np.argmax(det))
+        if det[c] > OFF_LINE * np.dot(u, u) * np.linalg.norm(v):
+            third = (j, c)
+            break
+    if third is None:  # the reader refuses collinear joints; kept for a geometry built in code
+        raise ValueError("gauge: the base joints are collinear, so no joint fixes the turn about B_1B_2")
+    first = tuple(f"dB1_{ax}" for ax in "xyz")
+    return {"fixed": (), "translation": first,
+            "full": first + tuple(f"dB2_{'xyz'[c]}" for c in across) + (f"dB{third[0] + 1}_{'xyz'[third[1]]}",)}
+
+
+def gauge_text(names: tuple[str, ...]) -> str:
+    """The gauge in words, per joint: ``base joint 1 at its nominal place, joint 2 at its nominal x and z``."""
+    by_joint: dict[int, list[str]] = {}
+    for n in names:
+        by_joint.setdefault(int(n[2:n.index("_")]), []).append(n[n.index("_") + 1:])
+    parts = [f"joint {j} at its nominal " + ("place" if len(ax) == 3 else " and ".join(ax))
+             for j, ax in by_joint.items()]
+    return "base " + ", ".join(parts[:-1]) + (" and " if len(parts) > 1 else "") + parts[-1]

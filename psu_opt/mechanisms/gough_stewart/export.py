@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from psu_opt.exceptions import InputError
+from psu_opt.mechanisms.gough_stewart.catalog import gauge, gauge_text
 from psu_opt.mechanisms.gough_stewart.chain import PPM
 from psu_opt.mechanisms.gough_stewart.kinematics import frames_from_poses
 from psu_opt.mechanisms.gough_stewart.setup import N_LEGS
@@ -71,10 +72,10 @@ def _base_frame(model) -> str:
     est = model.config.tracker.registration_estimate
     if model.is_nominal or est == "fixed":
         return "the tracker registration as the config gives it"
+    fixed = gauge_text(gauge(model.config.geometry)[est])
     if est == "translation":
-        return "the registration's rotation as given, its translation estimated; base joint 1 at its nominal place (gauge)"
-    return ("the mechanism's own: base joint 1 at its nominal place, joint 2 at its nominal x and z and joint 3 at its "
-            "nominal z (gauge)")
+        return f"the registration's rotation as given, its translation estimated; {fixed} (gauge)"
+    return f"the mechanism's own: {fixed} (gauge)"
 
 
 def export_model(model) -> dict:

@@ -27,7 +27,6 @@ import math
 
 import casadi as cs
 import numpy as np
-from scipy.spatial import cKDTree
 
 from psu_opt.exceptions import ChainNotClosed, InputError, UnreachablePose, raise_first_bad_row
 from psu_opt.mechanisms.gough_stewart.setup import MAX_CONDITION, N_LEGS, Geometry, Workspace
@@ -233,10 +232,13 @@ class GoughStewartKinematics:
                             lambda text, k, name: UnreachablePose(text, name, k, x[k]))
         return d
 
-    def inverse_angles(self, poses: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
-        """:meth:`inverse` under the 3-PSU&S's name for "inverse from pose coordinates" (its callers
-        pass the sampled pose coordinates, which here are (N, 6) poses)."""
+    def inverse_poses(self, poses: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
+        """The interface's inverse from pose coordinates (N, 6): :meth:`inverse`."""
         return self.inverse(poses, labels)
+
+    def pose_text(self, pose: np.ndarray) -> str:
+        """One pose (internal units) for messages: :func:`pose_text`."""
+        return pose_text(pose)
 
     def inverse_frames(self, R: np.ndarray, p_mm: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
         """Inverse from frames: (N, 3, 3) rotations and (N, 3) positions -> (N, 6) mm."""
@@ -313,6 +315,7 @@ class GoughStewartKinematics:
 
     @functools.cached_property
     def _seed_grid(self):
+        from scipy.spatial import cKDTree  # here, not at import: scipy would load with every command
         lo, hi = self.seed_bounds[:, 0], self.seed_bounds[:, 1]
         axes = [np.linspace(lo[k], hi[k], SEED_NODES) for k in range(6)]
         grid = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
