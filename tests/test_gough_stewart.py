@@ -455,3 +455,74 @@ def test_the_export_is_exact_and_refuses_the_grid_form(hexcfg):
     assert nominal["frame_offset_mm"] == [0.0, 0.0, 0.0] or np.abs(nominal["frame_offset_mm"]).max() < 1e-12
     with pytest.raises(InputError, match="grid: the hexapod has no grid form"):
         GOUGH_STEWART.export(model, True, None)
+
+
+# ---- the calibration path on poses (the generic layers with the hexapod registered) ------------
+
+def with_options(config, estimate="fixed", prior="none"):
+    import dataclasses
+    return dataclasses.replace(config, tracker=dataclasses.replace(config.tracker, registration_estimate=estimate),
+                               identification=dataclasses.replace(config.identification, prior=prior))
+
+
+def true_errors(cat, names, rng):
+    eps = np.zeros(len(cat))
+    eps[[cat.index[n] for n in names]] = rng.uniform(-1, 1, len(names)) * np.array(
+        [cat.identification_scale(n) * cat.entry(n).to_internal for n in names])
+    return eps
+
+
+def test_the_problem_poses_and_linear_jacobian_are_the_hexapods(hexcfg, raw):
+    from psu_opt.identification import CalibrationProblem
+    from psu_opt.measurement import simulate
+    cfg = with_options(hexcfg, "full")
+    x = poses((cfg.geometry, cfg.workspace), 12, 21)
+    meas = simulate(cfg, kinematics_for(cfg.geometry, cfg.workspace).inverse(x), np.zeros(63),
+                    np.random.default_rng(0), noise_std_mm=0.0)
+    pr = CalibrationProblem(cfg, meas)
+    # The nominal forward solutions are the poses themselves, with their frames.
+    np.testing.assert_allclose(pr.nominal.poses, x, atol=1e-9)
+    np.testing.assert_allclose(pr.nominal.R, rot_zyx(x[:, 3:]), atol=1e-12)
+    np.testing.assert_allclose(pr.nominal.p, x[:, :3], atol=1e-9)
+    np.testing.assert_array_equal(pr.z_nominal, pr.nominal.poses)
+    assert pr.names[-6:] == [f"reg_{a}" for a in "xyzabg"]
+    targets = np.array([raw["tracker"]["targets_mm"][t] for t in TARGETS], dtype=float)
+    H = pr.linear_jacobian() * pr.tol
+    H_ref = reading_jacobian(pr.chain, x, targets, pr.names)
+    np.testing.assert_allclose(H, H_ref, atol=1e-9 * np.abs(H_ref).max())
+    # The exact Jacobian at eps = 0 is the linear one.
+    J = pr.jacobian(np.zeros(len(pr.names)), pr.evaluate(np.zeros(len(pr.names)))) * pr.tol
+    np.testing.assert_allclose(J, H_ref, atol=1e-7 * np.abs(H_ref).max())
+
+
+def test_identify_recovers_the_identifiable_combinations_of_a_simulated_hexapod(hexcfg):
+    """Noise-free target readings of a hexapod with tolerance-sized errors of the ``standard`` set:
+    the fit reproduces the readings, at its poses and at others, to about 1e-6 of what the errors
+    move them, and its base estimates are the truth's identifiable combinations."""
+    from psu_opt.identification import identify
+    from psu_opt.measurement import measurement_model, simulate
+    cfg = with_options(hexcfg, "fixed")
+    kin = kinematics_for(cfg.geometry, cfg.workspace)
+    cat = Catalog(SPEC, TARGETS)
+    names = cat.subset("standard")
+    eps = true_errors(cat, names, np.random.default_rng(3))
+    x = poses((cfg.geometry, cfg.workspace), 40, 4)
+    meas = simulate(cfg, kin.inverse(x), eps, np.random.default_rng(5), noise_std_mm=0.0)
+    res = identify(cfg, meas)
+    idf = res.identifiability
+    assert res.names == names and res.solver.success and res.verdict.converged
+    # 51 parameters, 45 identifiable: the six platform-frame directions are the dependent ones.
+    assert idf.rank == 45 and len(idf.dependent) == 6
+    assert all(n.startswith(("dP", "lc_")) for n in idf.dependent)
+    model = measurement_model(cfg)
+    x_new = poses((cfg.geometry, cfg.workspace), 30, 6)
+    for d in (meas.d_mm, kin.inverse(x_new)):
+        y_true, y_fit = model.predict(d, eps)[0], model.predict(d, res.model.eps)[0]
+        effect = np.abs(y_true - model.predict(d, np.zeros(len(eps)))[0]).max()
+        assert effect > 0.3
+        assert np.abs(y_fit - y_true).max() < 1e-6 * effect
+    # The base estimates against the truth's projection (first order: the projection is linear).
+    given = {n: eps[cat.index[n]] / cat.entry(n).to_internal for n in names}
+    truth = idf.absorbed_truth(given)
+    err = max(abs(res.values[b] - truth[b]) / cat.identification_scale(b) for b in idf.base)
+    assert err < 5e-3

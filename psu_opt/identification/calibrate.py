@@ -219,7 +219,7 @@ def _set_rank(pr: CalibrationProblem) -> int:
     config = pr.config
     ang = sample_poses(config, RANK_SAMPLE_POSES, np.random.default_rng(0))
     kin = nominal_kinematics(config)
-    ang = ang[kin.reachable(kin.rotations(ang))]
+    ang = ang[kin.reachable_poses(ang)]
     sample = simulate(config, kin.inverse_poses(ang), np.zeros(pr.chain.n), np.random.default_rng(0),
                       kind=pr.meas.kind, noise_std_mm=0.0)
     sampled = CalibrationProblem(config, sample, [n for n in pr.names if n not in REGISTRATION_NAMES])

@@ -30,6 +30,7 @@ from psu_opt.config import ESTIMATED_REGISTRATION, Config
 from psu_opt.catalog import REGISTRATION_NAMES
 from psu_opt.exceptions import InputError
 from psu_opt.mechanisms import mechanism_of
+from psu_opt.mechanisms.interface import PoseFrames
 from psu_opt.rotation import skew_np
 from psu_opt.measurement import MeasurementKind, MeasurementModel, Measurements, ReadingBlocks, whiten_np
 from psu_opt.manipulator import ManipulatorModel
@@ -72,7 +73,8 @@ class CalibrationProblem:
     """Measurements + config + parameter set; evaluates residuals and Jacobians on the exact chain."""
 
     def __init__(self, config: Config, meas: Measurements, names: list[str] | None = None,
-                 R_nominal: np.ndarray | None = None, held: ManipulatorModel | None = None):
+                 R_nominal: np.ndarray | None = None, held: ManipulatorModel | None = None,
+                 nominal: PoseFrames | np.ndarray | None = None):
         self.config = config
         self.meas = meas
         #: The kind of the data: it writes the residual, and says what the data cannot see.
@@ -112,8 +114,14 @@ class CalibrationProblem:
         self._rows = self.kind.row_order(self.data.present)
         self.m = int(self.rows_per_pose.sum())
         self.labels = [meas.pose_where(k) for k in range(meas.n_poses)]
-        # Nominal rotations at the poses, when the caller knows them (else a forward solve).
-        self._R_nominal = R_nominal
+        # Nominal poses at the readings, when the caller knows them (else a forward solve): as poses
+        # ((P, k) or PoseFrames), or, where a mechanism's pose follows from its orientation, as rotations.
+        self._mech = mechanism_of(config)
+        if nominal is None and R_nominal is not None:
+            R = np.asarray(R_nominal, dtype=float).reshape(-1, 3, 3)
+            p = self._mech.platform_origin(config.geometry, R)
+            nominal = PoseFrames(self._mech.poses_of(R, p), R, p)
+        self._nominal = None if nominal is None else self.start.kinematics.pose_frames(nominal)
         self._blocks = None
 
     @property
@@ -132,11 +140,22 @@ class CalibrationProblem:
         return out
 
     @property
+    def nominal(self) -> PoseFrames:
+        """The nominal forward solutions at the readings, as poses with their frames (the seeds of
+        the closure and the poses of the linear model)."""
+        if self._nominal is None:
+            self._nominal = self.start.kinematics.forward_poses(self.meas.d_mm, self.labels)
+        return self._nominal
+
+    @property
     def R_nominal(self) -> np.ndarray:
-        """(P, 3, 3) nominal forward solutions at the readings (seeds and the linear model)."""
-        if self._R_nominal is None:
-            self._R_nominal = self.start.kinematics.forward(self.meas.d_mm, self.labels)
-        return self._R_nominal
+        """(P, 3, 3) nominal platform rotations at the readings (:attr:`nominal`'s)."""
+        return self.nominal.R
+
+    @property
+    def z_nominal(self) -> np.ndarray:
+        """(P, n_joints) the chain's joints at the nominal poses: the seeds of the exact solves."""
+        return self.chain.joints_from_poses(self.nominal)
 
     # ---- residuals ----------------------------------------------------------------------------
 
@@ -150,7 +169,7 @@ class CalibrationProblem:
         """Residual at ``eps_set``; with ``check=False`` a pose that does not close gives NaN rows."""
         eps = self.full(eps_set)
         if z0 is None:
-            z0 = self.chain.nominal_joints(self.R_nominal)
+            z0 = self.z_nominal
         pts, R, z = self.model.predict(self.meas.d_mm, eps, z0=z0, labels=self.labels, check=check)
         readings = pts.reshape(len(pts), -1)
         rows = np.asarray(self._mapped(self.kind.residual(self.model), readings, R, eps))
@@ -184,14 +203,14 @@ class CalibrationProblem:
         A target at R l_t moves by v + w x (R l_t) + R dl_t for the platform twist (v; w) = Jc eps;
         the platform turns by R [R^T w]x.
         """
-        R = self.R_nominal
-        mech = mechanism_of(self.config)
-        Jc = mech.linear_model(self.chain).jc(R)
+        nominal = self.nominal
+        R = nominal.R
+        Jc = self._mech.linear_model(self.chain).jc_poses(nominal)
         P = len(R)
         n = self.chain.n
         J_read = np.zeros((P, 3 * self.model.n_targets, n))
         Rt = self.model.R_tracker.T
-        origin = mech.platform_origin(self.config.geometry, R)
+        origin = nominal.p
         reg_t, reg_r = self.model.registration_index[:3], self.model.registration_index[3:]
         for t in range(self.model.n_targets):
             arm = R @ self.model.targets[t]
@@ -206,7 +225,7 @@ class CalibrationProblem:
         w_body = np.swapaxes(R, 1, 2) @ Jc[:, 3:, :]
         J_R = np.einsum("pil,plkj->pikj", R, skew_np(np.swapaxes(w_body, 1, 2)).transpose(0, 2, 3, 1)).reshape(P, 9, n)
         eps0 = self.full(np.zeros(len(self.names)))
-        z0 = self.chain.nominal_joints(R)
+        z0 = self.z_nominal
         readings = np.asarray(self.model.mapped(self.model.readings, P)(
             z0.T, np.broadcast_to(eps0, (P, n)).T)[0]).T
         return self._whitened(J_read, J_R, readings, R, eps0)

@@ -51,7 +51,7 @@ def check_readings(pr: CalibrationProblem) -> None:
         return
     # The nominal forward solve is the problem's own (cached), which the fit then reuses.
     pts, _, _ = pr.model.predict(pr.meas.d_mm, pr.full(np.zeros(len(pr.names))),
-                                 z0=pr.chain.nominal_joints(pr.R_nominal), labels=pr.labels, check=False)
+                                 z0=pr.z_nominal, labels=pr.labels, check=False)
     if not np.all(np.isfinite(pts)):
         return
     Y, mask = pr.Y, pr.mask

@@ -28,13 +28,55 @@ from psu_opt.catalog import CatalogSpec
 from psu_opt.reader import Reader
 
 
+@dataclass(frozen=True, eq=False)
+class PoseFrames:
+    """Poses with their frames, computed once: ``poses`` (N, k) in internal units (the order of
+    :attr:`Mechanism.pose_columns`), the platform rotations ``R`` (N, 3, 3) and the positions ``p``
+    (N, 3) mm of its reference point O'.
+
+    The pose-level methods (``forward_poses``, ``joints_from_poses``, ``jc_poses``, ...) pass this
+    record, so that each mechanism works from whichever it computed first: the 3-PSU&S's forward
+    solution is a rotation (its angles and position follow from it; going back from the angles would
+    add round-off), a hexapod's is the pose (its frame follows from it)."""
+
+    poses: np.ndarray
+    R: np.ndarray
+    p: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.R)
+
+    def subset(self, idx) -> "PoseFrames":
+        """The poses at ``idx`` (indices, a slice or a boolean mask)."""
+        return PoseFrames(self.poses[idx], self.R[idx], self.p[idx])
+
+
+def as_pose_frames(poses, frames: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]) -> PoseFrames:
+    """``poses`` as a :class:`PoseFrames`: as it is when it is one, else (N, k) pose coordinates whose
+    frames ``frames(poses) -> (R, p)`` gives (a mechanism's own)."""
+    if isinstance(poses, PoseFrames):
+        return poses
+    x = np.atleast_2d(np.asarray(poses, dtype=float))
+    R, p = frames(x)
+    return PoseFrames(x, R, p)
+
+
 class NominalKinematics(Protocol):
     """A mechanism's nominal kinematics, batched over poses (for the 3-PSU&S
-    :class:`psu_opt.mechanisms.psu_s.kinematics.PsuSKinematics`)."""
+    :class:`psu_opt.mechanisms.psu_s.kinematics.PsuSKinematics`).
+
+    The pose-level methods take (N, k) pose coordinates or a :class:`PoseFrames`; ``forward_poses``
+    and ``pose_frames`` give a :class:`PoseFrames`. The R-only methods (``inverse``, ``forward``,
+    ``reachable``, ``condition_number``) are each mechanism's own form and serve only where its
+    pose follows from its orientation."""
 
     geometry: Any
     #: Poses whose scaled Jacobian condition number exceeds this are refused as near-singular.
     max_condition: float
+
+    def pose_frames(self, poses) -> PoseFrames: ...
+    def forward_poses(self, d_mm: np.ndarray, labels: list[str] | None = None) -> PoseFrames: ...
+    def reachable_poses(self, poses) -> np.ndarray: ...
 
     def rotations(self, poses: np.ndarray) -> np.ndarray: ...
     def inverse(self, R: np.ndarray, labels: list[str] | None = None) -> np.ndarray: ...
@@ -58,6 +100,9 @@ class ExactChain(Protocol):
     def pose(self, d_mm: np.ndarray, eps: np.ndarray, z0: np.ndarray | None = None,
              labels: list[str] | None = None, check: bool = True): ...
     def nominal_joints(self, R: np.ndarray) -> np.ndarray: ...
+    def joints_from_poses(self, poses) -> np.ndarray:
+        """(N, n_joints) passive joints z of the nominal machine at poses ((N, k) or
+        :class:`PoseFrames`): the seeds of the closure."""
     def exact_inverse(self, R_platform: np.ndarray, d0: np.ndarray, z0: np.ndarray,
                       eps: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -144,7 +189,8 @@ class Mechanism(abc.ABC):
     @abc.abstractmethod
     def frames_of(self, kinematics, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, k) poses (internal units) -> (R (N, 3, 3), position of the platform's reference point
-        (N, 3) mm), with the mechanism's nominal ``kinematics`` (:meth:`kinematics`)."""
+        (N, 3) mm), with the mechanism's nominal ``kinematics`` (:meth:`kinematics`); a
+        :class:`PoseFrames` gives its own frames."""
 
     @abc.abstractmethod
     def poses_of(self, R: np.ndarray, p_mm: np.ndarray) -> np.ndarray:
@@ -187,7 +233,9 @@ class Mechanism(abc.ABC):
 
     @abc.abstractmethod
     def linear_model(self, chain):
-        """The first-order error model of ``chain``: pose twist per unit error at nominal poses."""
+        """The first-order error model of ``chain``: pose twist per unit error at nominal poses,
+        ``jc_poses(poses) -> (N, 6, n)`` at poses ((N, k) or :class:`PoseFrames`), twist (v; w) at
+        O' in base axes."""
 
     @abc.abstractmethod
     def platform_origin(self, geometry, R):

@@ -26,7 +26,7 @@ import numpy as np
 
 from psu_opt.mechanisms.gough_stewart import catalog, chain, export, kinematics, limits, screw_model, setup, workspace
 from psu_opt.mechanisms.gough_stewart.kinematics import as_poses, frames_from_poses, poses_from_frames
-from psu_opt.mechanisms.interface import CoordinateRule, Mechanism
+from psu_opt.mechanisms.interface import CoordinateRule, Mechanism, PoseFrames
 from psu_opt.rotation import wrap_deg
 
 
@@ -85,7 +85,10 @@ class GoughStewart(Mechanism):
         return x
 
     def frames_of(self, kin, poses):
-        """The pose is the frame itself (p, and R = Rz Ry Rx): the nominal kinematics ``kin`` is not needed."""
+        """The pose is the frame itself (p, and R = Rz Ry Rx): the nominal kinematics ``kin`` is not needed
+        (a :class:`PoseFrames` gives its own)."""
+        if isinstance(poses, PoseFrames):
+            return poses.R, poses.p
         return frames_from_poses(poses)
 
     def poses_of(self, R, p_mm):

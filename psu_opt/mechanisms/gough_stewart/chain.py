@@ -101,6 +101,10 @@ class GoughStewartChain:
         with ``p_mm`` (N, 3): the pose itself, z = (p, rx, ry, rz). A rotation alone is refused."""
         return as_poses(poses, p_mm).copy()
 
+    def joints_from_poses(self, poses) -> np.ndarray:
+        """(N, 6) pose unknowns z at poses ((N, 6) or a :class:`PoseFrames`): the poses themselves."""
+        return as_poses(poses).copy()
+
     def pose(self, d_mm: np.ndarray, eps: np.ndarray, z0: np.ndarray | None = None,
              labels: list[str] | None = None, check: bool = True):
         """Exact platform pose for leg readings d (N, 6) and errors eps ((n,) or (N, n), internal units).

@@ -29,6 +29,7 @@ import casadi as cs
 import numpy as np
 
 from psu_opt.exceptions import ChainNotClosed, InputError, UnreachablePose, raise_first_bad_row
+from psu_opt.mechanisms.interface import PoseFrames, as_pose_frames
 from psu_opt.mechanisms.gough_stewart.setup import MAX_CONDITION, N_LEGS, Geometry, Workspace
 from psu_opt.numerics import MapCache
 from psu_opt.rotation import matrix_from_angle, matrix_from_r9, r9_from_matrix
@@ -84,10 +85,13 @@ def poses_from_frames(R: np.ndarray, p_mm: np.ndarray) -> np.ndarray:
 
 
 def as_poses(x: np.ndarray, p_mm: np.ndarray | None = None) -> np.ndarray:
-    """(N, 6) poses from poses (N, 6) or from rotations (N, 3, 3) with ``p_mm`` (N, 3).
+    """(N, 6) poses from poses (N, 6), from a :class:`PoseFrames` or from rotations (N, 3, 3) with
+    ``p_mm`` (N, 3).
 
     A rotation alone does not fix a hexapod pose: without ``p_mm`` it is refused.
     """
+    if isinstance(x, PoseFrames):
+        return np.atleast_2d(np.asarray(x.poses, dtype=float))
     a = np.asarray(x, dtype=float)
     if a.ndim >= 2 and a.shape[-2:] == (3, 3):
         if p_mm is None:
@@ -193,6 +197,18 @@ class GoughStewartKinematics:
         """(N, 6) poses -> (R (N, 3, 3), p (N, 3) mm)."""
         x = as_poses(poses)
         return self.rotations(x), x[:, :3].copy()
+
+    def pose_frames(self, poses) -> PoseFrames:
+        """(N, 6) poses (or a :class:`PoseFrames`, as it is) with their frames (R = Rz Ry Rx, p)."""
+        return as_pose_frames(poses, frames_from_poses)
+
+    def forward_poses(self, d_mm: np.ndarray, labels: list[str] | None = None) -> PoseFrames:
+        """The forward position (:meth:`forward`) as poses with their frames."""
+        return self.pose_frames(self.forward(d_mm, labels))
+
+    def reachable_poses(self, poses) -> np.ndarray:
+        """:meth:`reachable` at poses ((N, 6) or a :class:`PoseFrames`)."""
+        return self.reachable(as_poses(poses))
 
     def poses_of(self, R: np.ndarray, p_mm: np.ndarray) -> np.ndarray:
         """(N, 6) poses of frames (R, p)."""

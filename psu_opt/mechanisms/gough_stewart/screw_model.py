@@ -70,6 +70,10 @@ class LinearErrorModel:
         Jc = np.asarray(self.chain.mapped(self.f, n)(R.reshape(n, 9).T, p.T)[0])
         return Jc.reshape(6, n, self.chain.n).transpose(1, 0, 2)
 
+    def jc_poses(self, poses) -> np.ndarray:
+        """:meth:`jc` at poses ((N, 6) or a :class:`PoseFrames`)."""
+        return self.jc(as_poses(poses))
+
     @functools.cached_property
     def _ad(self):
         ch = self.chain

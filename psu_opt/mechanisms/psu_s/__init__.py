@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from psu_opt.mechanisms.interface import CoordinateRule, Mechanism
+from psu_opt.mechanisms.interface import CoordinateRule, Mechanism, PoseFrames
 from psu_opt.rotation import angle_errors_deg, angles_deg_for_output, angles_from_matrix_np
 from psu_opt.mechanisms.psu_s import catalog, chain, export, kinematics, limits, screw_model, setup, workspace
 
@@ -79,6 +79,8 @@ class PsuS(Mechanism):
         return np.radians(np.asarray(values, dtype=float))
 
     def frames_of(self, kin, poses):
+        if isinstance(poses, PoseFrames):
+            return poses.R, poses.p
         R = kin.rotations(poses)
         return R, kinematics.platform_origin(kin.geometry, R)
 

@@ -244,6 +244,10 @@ class PsuSChain:
         R = np.asarray(R).reshape(-1, 9)
         return np.asarray(self.mapped(self.seed, len(R))(R.T)).T
 
+    def joints_from_poses(self, poses) -> np.ndarray:
+        """:meth:`nominal_joints` at poses ((N, 3) angles, or a :class:`PoseFrames` whose R is used)."""
+        return self.nominal_joints(kinematics_for(self.geometry, self.workspace).pose_frames(poses).R)
+
     def pose(self, d_mm: np.ndarray, eps: np.ndarray, z0: np.ndarray | None = None,
              labels: list[str] | None = None, check: bool = True):
         """Exact platform pose for readings d (N, 3) and errors eps ((n,) or (N, n), internal units).

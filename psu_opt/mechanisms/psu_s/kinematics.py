@@ -15,7 +15,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from psu_opt.exceptions import ChainNotClosed, InputError, UnreachablePose, raise_first_bad_row
+from psu_opt.mechanisms.interface import PoseFrames, as_pose_frames
 from psu_opt.numerics import MapCache
+from psu_opt.rotation import angles_from_matrix_np
 from psu_opt.rotation import (angles_from_matrix, angles_text, cayley, matrix_from_angles, matrix_from_r9, r9_from_matrix, skew)
 from psu_opt.mechanisms.psu_s.setup import MAX_CONDITION, Geometry, Workspace
 
@@ -183,6 +185,29 @@ class PsuSKinematics:
     def angles_of(self, R: np.ndarray) -> np.ndarray:
         """(N, 3, 3) rotations -> (N, 3) tilt-and-torsion angles in rad, Eq. (38)."""
         return self.batch(self.angles, np.asarray(R).reshape(-1, 9))[0]
+
+    # ---- poses: the tilt-and-torsion angles with their frames (PoseFrames) ----------------------
+
+    def frames_of_rotations(self, R: np.ndarray) -> PoseFrames:
+        """(N, 3, 3) rotations as poses: their angles and O' follow from R, which is kept as it is."""
+        R = np.asarray(R, dtype=float).reshape(-1, 3, 3)
+        return PoseFrames(angles_from_matrix_np(R), R, platform_origin(self.geometry, R))
+
+    def pose_frames(self, poses) -> PoseFrames:
+        """(N, 3) angles (or a :class:`PoseFrames`, as it is) with their frames: R of Eq. (1) and O'."""
+        return as_pose_frames(poses, self._frames)
+
+    def _frames(self, angles_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        R = self.rotations(angles_rad)
+        return R, platform_origin(self.geometry, R)
+
+    def forward_poses(self, d_mm: np.ndarray, labels: list[str] | None = None) -> PoseFrames:
+        """The forward position as poses: :meth:`forward`'s rotations, kept, with their angles and O'."""
+        return self.frames_of_rotations(self.forward(d_mm, labels))
+
+    def reachable_poses(self, poses) -> np.ndarray:
+        """:meth:`reachable` at poses ((N, 3) angles or a :class:`PoseFrames`)."""
+        return self.reachable(self.pose_frames(poses).R)
 
     def reachable(self, R: np.ndarray, min_leg_wz: float = MIN_LEG_WZ) -> np.ndarray:
         """(N,) bool: every leg reaches (radicand > 0) and is not horizontal."""

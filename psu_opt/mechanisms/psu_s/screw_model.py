@@ -18,7 +18,7 @@ import casadi as cs
 import numpy as np
 
 from psu_opt.mechanisms.psu_s.chain import S_BASE, PsuSChain, psu_base, psu_steps, s_steps
-from psu_opt.mechanisms.psu_s.kinematics import BETA, inverse_from_matrix, platform_origin, screw_jacobians
+from psu_opt.mechanisms.psu_s.kinematics import BETA, inverse_from_matrix, kinematics_for, platform_origin, screw_jacobians
 from psu_opt.rotation import matrix_from_angle, matrix_from_r9, vee_np
 
 def _limb_frames(chain: PsuSChain, R, z):
@@ -106,6 +106,10 @@ class ScrewErrorModel:
         n = len(R)
         Jc = np.asarray(self.chain.mapped(self.f, n)(R.T)[0])
         return Jc.reshape(6, n, self.chain.n).transpose(1, 0, 2)
+
+    def jc_poses(self, poses) -> np.ndarray:
+        """:meth:`jc` at poses ((N, 3) angles, or a :class:`PoseFrames` whose R is used)."""
+        return self.jc(kinematics_for(self.chain.geometry, self.chain.workspace).pose_frames(poses).R)
 
     @functools.cached_property
     def _ad(self):
