@@ -19,23 +19,24 @@ import numpy as np
 from psu_opt.numerics import CLOSURE_TOL
 from psu_opt.exceptions import OptionError, UnreachablePose, raise_first_bad_row
 from psu_opt.mechanisms import mechanism_of
-from psu_opt.mechanisms.interface import NominalKinematics
+from psu_opt.mechanisms.interface import NominalKinematics, PoseFrames
 from psu_opt.rotation import geodesic_angle_np
 from psu_opt.manipulator import ManipulatorModel
 
 
 def nominal_commands(kin: NominalKinematics, poses: np.ndarray,
-                     labels: list[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(target rotations (N, 3, 3), nominal actuator values (N, a), for the 3-PSU&S Eq. 3); refuses
-    unreachable and near-singular targets."""
-    R = kin.rotations(poses)
-    d = kin.inverse(R, labels)
-    check_conditioning(kin, R, poses, labels)
-    return R, d
+                     labels: list[str] | None = None) -> tuple[PoseFrames, np.ndarray]:
+    """(the target poses with their frames, nominal actuator values (N, a), for the 3-PSU&S Eq. 3);
+    refuses unreachable and near-singular targets."""
+    frames = kin.pose_frames(poses)
+    d = kin.inverse_poses(frames, labels)
+    check_conditioning(kin, frames, poses, labels)
+    return frames, d
 
 
-#: A command whose forward solution misses its target by more than this (deg) is on another branch.
-ROUND_TRIP_DEG = 1e-6
+#: A command whose forward solution misses its target by more than this (deg, and mm where poses
+#: have a position) is on another branch.
+ROUND_TRIP_DEG, ROUND_TRIP_MM = 1e-6, 1e-6
 
 
 def commands(model: ManipulatorModel, poses: np.ndarray, labels: list[str] | None = None,
@@ -58,26 +59,41 @@ def commands(model: ManipulatorModel, poses: np.ndarray, labels: list[str] | Non
 
         raise_first_bad_row(ws.outside(poses), labels, outside, "more outside",
                             error=lambda text, k, name: OptionError(text, ("allow_outside_workspace",)))
-    d = _commands(model, poses, labels)
-    reached = predict_rotations(model, d, labels)
-    miss = np.degrees(geodesic_angle_np(model.kinematics.rotations(poses), reached))
+    target, d = _commands(model, poses, labels)
+    if mechanism_of(model.config).has_position:
+        R_reached, p_reached = predict_frames(model, d, labels)
+        miss_mm = np.linalg.norm(p_reached - target.p, axis=1)
+    else:
+        R_reached, miss_mm = predict_rotations(model, d, labels), np.zeros(len(d))
+    miss = np.degrees(geodesic_angle_np(target.R, R_reached))
 
     def branch(k: int, name: str) -> str:
+        far = f"{miss[k]:.3g} deg" + (f" and {miss_mm[k]:.3g} mm" if miss_mm[k] else "")
         return (f"{name} ({kin.pose_text(poses[k])}): the command reaches another "
-                f"assembly branch ({miss[k]:.3g} deg away from the target); no command is written for it")
+                f"assembly branch ({far} away from the target); no command is written for it")
 
-    raise_first_bad_row(~(miss < ROUND_TRIP_DEG), labels, branch, error=_unreachable(poses))
+    raise_first_bad_row(~((miss < ROUND_TRIP_DEG) & (miss_mm < ROUND_TRIP_MM)), labels, branch,
+                        error=_unreachable(poses))
     return d
 
 
-def _commands(model: ManipulatorModel, poses: np.ndarray, labels: list[str] | None) -> np.ndarray:
+def _commands(model: ManipulatorModel, poses: np.ndarray, labels: list[str] | None) -> tuple[PoseFrames, np.ndarray]:
+    """(the target poses with their frames, the commands (N, a))."""
     kin = model.kinematics
-    R_target, d0 = nominal_commands(kin, poses, labels)
+    target, d0 = nominal_commands(kin, poses, labels)
     if model.is_nominal:
-        return d0
-    R_platform = R_target @ model.frame_offset.T
+        return target, d0
+    mech = mechanism_of(model.config)
+    # The target is the frame fitted to the targets; the platform frame is it turned back by the
+    # model's frame offset R_off R_F (and, with a position, moved back by the fitted frame's origin
+    # offset c_off: the fitted frame is (R_P R_off, O' + R_P c_off)).
+    R_platform = target.R @ model.frame_offset.T
+    if mech.has_position:
+        p_platform = target.p - R_platform @ model.measurement.offset_origin(model.eps)
+    else:
+        p_platform = mech.platform_origin(model.config.geometry, R_platform)
     chain = model.chain
-    z0 = chain.nominal_joints(R_platform)
+    z0 = chain.joints_from_poses(PoseFrames(mech.poses_of(R_platform, p_platform), R_platform, p_platform))
     d, res = chain.exact_inverse(R_platform, d0, z0, model.eps)
 
     def unreachable(k: int, name: str) -> str:
@@ -85,7 +101,7 @@ def _commands(model: ManipulatorModel, poses: np.ndarray, labels: list[str] | No
                 f"reach this orientation (residual {res[k]:.3g})")
 
     raise_first_bad_row(~(res < CLOSURE_TOL), labels, unreachable, error=_unreachable(poses))
-    return d
+    return target, d
 
 
 def _unreachable(poses: np.ndarray):
@@ -100,17 +116,33 @@ def predict_rotations(model: ManipulatorModel, d_mm: np.ndarray, labels: list[st
     return model.measurement.fitted_rotation(d_mm, model.eps, labels=labels) @ model.measured_frame
 
 
+def predict_frames(model: ManipulatorModel, d_mm: np.ndarray,
+                   labels: list[str] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """(N, a) actuator readings -> the fitted target frame: (R (N, 3, 3), its origin p (N, 3) mm),
+    p only where the mechanism's poses have a position (None otherwise: the 3-PSU&S's follows from R)."""
+    mech = mechanism_of(model.config)
+    if not mech.has_position:
+        return predict_rotations(model, d_mm, labels), None
+    if model.is_nominal:
+        nominal = model.kinematics.forward_poses(d_mm, labels)
+        return nominal.R, nominal.p
+    measurement = model.measurement
+    pts = measurement.predict(d_mm, model.eps, labels=labels)[0]
+    R_fit = measurement.frame_of_readings(pts, model.eps)
+    return R_fit @ model.measured_frame, measurement.origin_of_readings(pts, R_fit, model.eps)
+
+
 def predict_poses(model: ManipulatorModel, d_mm: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
     """(N, a) actuator readings -> (N, k) predicted poses in the mechanism's pose columns and units
     (for the 3-PSU&S psi in [0, 360), theta, phi in [-180, 180) deg)."""
     mech = mechanism_of(model.config)
-    return mech.poses_to_output(mech.poses_of(predict_rotations(model, d_mm, labels), None))
+    return mech.poses_to_output(mech.poses_of(*predict_frames(model, d_mm, labels)))
 
 
-def check_conditioning(kin: NominalKinematics, R: np.ndarray, poses: np.ndarray, labels: list[str] | None) -> None:
+def check_conditioning(kin: NominalKinematics, frames: PoseFrames, poses: np.ndarray, labels: list[str] | None) -> None:
     """Raise :class:`InputError` naming the first pose whose Jx condition exceeds the mechanism's
-    ``max_condition``."""
-    cond = kin.condition_number(R)
+    ``max_condition`` (``frames``: the poses with their frames)."""
+    cond = kin.condition_number_poses(frames)
     max_condition = kin.max_condition
 
     def singular(k: int, name: str) -> str:

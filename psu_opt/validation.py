@@ -137,13 +137,20 @@ def held_out_errors(truth: ManipulatorModel, model: ManipulatorModel, poses: np.
     d = commands(model, poses, labels)
     R_target, p_target = mech.frames_of(truth.kinematics, poses)
     measurement = truth.measurement
-    pts, R_platform, _ = measurement.predict(d, truth.eps)
+    pts, R_platform, z = measurement.predict(d, truth.eps)
     R_fitted, p_fitted = measurement.frame_of_readings(pts, truth.eps), None
+    offset = np.eye(3) if model.is_nominal else model.frame_offset
+    R_aim, p_aim, p_platform = R_target @ offset.T, None, None
     if mech.has_position:
         p_fitted = measurement.origin_of_readings(pts, R_fitted, truth.eps)
-    offset = np.eye(3) if model.is_nominal else model.frame_offset
+        # The platform's O' where the truth goes, and where the model aimed it: the target frame's
+        # origin moved back by the model's fitted-frame offset c_off.
+        n = len(z)
+        E = np.broadcast_to(truth.eps, (n, len(truth.eps)))
+        p_platform = np.asarray(measurement.mapped(truth.chain.platform, n)(z.T, E.T)[1]).T
+        p_aim = p_target - R_aim @ (np.zeros(3) if model.is_nominal else model.measurement.offset_origin(model.eps))
     return (pose_errors(mech, R_target, R_fitted, p_target, p_fitted),
-            pose_errors(mech, R_target @ offset.T, R_platform))
+            pose_errors(mech, R_aim, R_platform, p_aim, p_platform))
 
 
 def measured_errors(truth: ManipulatorModel, model: ManipulatorModel, poses: np.ndarray,

@@ -526,3 +526,33 @@ def test_identify_recovers_the_identifiable_combinations_of_a_simulated_hexapod(
     truth = idf.absorbed_truth(given)
     err = max(abs(res.values[b] - truth[b]) / cat.identification_scale(b) for b in idf.base)
     assert err < 5e-3
+
+
+def test_commands_predictions_and_held_out_errors_carry_the_position(hexcfg):
+    """A model's commands put its own exact chain's target frame (position and orientation) at the
+    target; the nominal model's commands miss a machine with errors by a fraction of a mm."""
+    from psu_opt.compensation import commands, predict_frames, predict_poses
+    from psu_opt.manipulator import ManipulatorModel
+    from psu_opt.validation import held_out_errors, measured_errors
+    cat = Catalog(SPEC, TARGETS)
+    names = cat.subset("standard")
+    eps = true_errors(cat, names, np.random.default_rng(2))
+    truth = ManipulatorModel(hexcfg, errors=tuple((n, float(eps[cat.index[n]])) for n in names))
+    nominal = ManipulatorModel.nominal(hexcfg)
+    x = poses((hexcfg.geometry, hexcfg.workspace), 15, 8)
+    for model in (truth, nominal):
+        d = commands(model, x)
+        np.testing.assert_allclose(predict_poses(model, d), GOUGH_STEWART.poses_to_output(x), atol=1e-9)
+        R, p = predict_frames(model, d)
+        np.testing.assert_allclose(p, x[:, :3], atol=1e-9)
+        np.testing.assert_allclose(R, rot_zyx(x[:, 3:]), atol=1e-12)
+    # The truth's commands equal the export's closed form (the target frame of target_frame()).
+    doc, _ = GOUGH_STEWART.export(truth, False, None)
+    np.testing.assert_allclose(commands(truth, x), gs_export.reference_commands(doc, x), atol=1e-9)
+    fitted, platform = held_out_errors(truth, truth, x)
+    assert fitted.position_mm.max() < 1e-9 and platform.position_mm.max() < 1e-9
+    assert fitted.geodesic_deg.max() < 1e-9 and np.abs(platform.coordinates).max() < 1e-9
+    assert measured_errors(truth, truth, x).position_mm.max() < 1e-9
+    miss, _ = held_out_errors(truth, nominal, x)
+    assert 0.01 < miss.position_mm.max() < 5.0
+    assert fitted.units == ("mm",) * 3 + ("deg",) * 3

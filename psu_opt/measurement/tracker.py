@@ -165,6 +165,26 @@ class MeasurementModel:
         (corrected by the registration entries of ``eps``, when given)."""
         return fit_rotation_np(self.targets, self.base_from_readings(readings_mm, eps))
 
+    def origin_of_readings(self, readings_mm: np.ndarray, R_fitted: np.ndarray, eps: np.ndarray | None = None,
+                           mask: np.ndarray | None = None) -> np.ndarray:
+        """(N, 3) origin of the frame fitted to (N, T, 3) tracker-frame target readings, in the base
+        frame: with the fit's rotation ``R_fitted`` (:meth:`frame_of_readings`), the point p with
+        readings ~ p + R_fitted l_t (the centroids' difference; ``mask`` (N, T) drops missing ones)."""
+        obs = self.base_from_readings(readings_mm, eps)
+        m = np.ones(obs.shape[:2], dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        w = m[:, :, None].astype(float)
+        cnt = w.sum(axis=1)
+        c_obs = (obs * w).sum(axis=1) / cnt
+        c_nom = (self.targets[None] * w).sum(axis=1) / cnt
+        return c_obs - np.einsum("nij,nj->ni", np.asarray(R_fitted, dtype=float), c_nom)
+
+    def offset_origin(self, eps: np.ndarray) -> np.ndarray:
+        """c_off (3,) mm, platform frame: the origin of the frame fitted to the offset targets, whose
+        rotation is :meth:`offset_tilt` (the fitted frame is (R_P R_off, O' + R_P c_off))."""
+        off = np.asarray(eps, dtype=float)[self.offset_index]
+        moved = self.targets + off
+        return moved.mean(axis=0) - self.offset_tilt(eps) @ self.targets.mean(axis=0)
+
     def jacobians(self, z: np.ndarray, d_mm: np.ndarray, eps: np.ndarray):
         """Exact derivatives at closed poses w.r.t. eps: of the readings (N, 3T, n) and of the
         platform rotation's row-major entries (N, 9, n), implicit through the closure."""

@@ -206,6 +206,10 @@ class GoughStewartKinematics:
         """The forward position (:meth:`forward`) as poses with their frames."""
         return self.pose_frames(self.forward(d_mm, labels))
 
+    def condition_number_poses(self, poses) -> np.ndarray:
+        """:meth:`condition_number` at poses ((N, 6) or a :class:`PoseFrames`)."""
+        return self.condition_number(as_poses(poses))
+
     def reachable_poses(self, poses) -> np.ndarray:
         """:meth:`reachable` at poses ((N, 6) or a :class:`PoseFrames`)."""
         return self.reachable(as_poses(poses))

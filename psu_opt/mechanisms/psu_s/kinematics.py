@@ -235,9 +235,16 @@ class PsuSKinematics:
         """One pose for messages: ``psi=…, theta=…, phi=… deg``."""
         return angles_text(angles_rad)
 
-    def inverse_poses(self, angles_rad: np.ndarray, labels: list[str] | None = None) -> np.ndarray:
-        """Inverse position from (N, 3) poses: the tilt-and-torsion angles in rad."""
+    def inverse_poses(self, angles_rad, labels: list[str] | None = None) -> np.ndarray:
+        """Inverse position from (N, 3) poses: the tilt-and-torsion angles in rad (or a
+        :class:`PoseFrames`, whose R is used)."""
+        if isinstance(angles_rad, PoseFrames):
+            return self.inverse(angles_rad.R, labels)
         return self.inverse(self.rotations(angles_rad), labels)
+
+    def condition_number_poses(self, poses) -> np.ndarray:
+        """:meth:`condition_number` at poses ((N, 3) angles or a :class:`PoseFrames`)."""
+        return self.condition_number(self.pose_frames(poses).R)
 
     def forward(self, d_mm: np.ndarray, labels: list[str] | None = None, tol_mm: float = 1e-11,
                 max_iter: int = 30, seed_R: np.ndarray | None = None) -> np.ndarray:
