@@ -490,6 +490,10 @@ def test_the_problem_poses_and_linear_jacobian_are_the_hexapods(hexcfg, raw):
     H = pr.linear_jacobian() * pr.tol
     H_ref = reading_jacobian(pr.chain, x, targets, pr.names)
     np.testing.assert_allclose(H, H_ref, atol=1e-9 * np.abs(H_ref).max())
+    # Poses the caller knows (a design's) stand in for the forward solve.
+    known = CalibrationProblem(cfg, meas, nominal=x)
+    np.testing.assert_array_equal(known.nominal.poses, x)
+    np.testing.assert_allclose(known.linear_jacobian() * known.tol, H_ref, atol=1e-9 * np.abs(H_ref).max())
     # The exact Jacobian at eps = 0 is the linear one.
     J = pr.jacobian(np.zeros(len(pr.names)), pr.evaluate(np.zeros(len(pr.names)))) * pr.tol
     np.testing.assert_allclose(J, H_ref, atol=1e-7 * np.abs(H_ref).max())
