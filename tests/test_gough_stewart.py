@@ -28,7 +28,7 @@ from psu_opt.mechanisms.interface import Mechanism
 from psu_opt.reader import Reader
 
 ROOT = Path(__file__).resolve().parents[1]
-HEXAPOD_CONFIG = ROOT / "configs" / "hexapod.yaml"
+HEXAPOD_CONFIG = ROOT / "tests" / "data" / "hexapod.yaml"
 TARGETS = ("T1", "T2", "T3")
 
 
