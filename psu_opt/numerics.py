@@ -51,6 +51,37 @@ def newton_rootfinder(name: str, residual: cs.Function) -> cs.Function:
     return cs.rootfinder(name, "newton", residual, dict(NEWTON_OPTIONS))
 
 
+def batch_evaluate(mapped: MapCache, f: cs.Function, *args: np.ndarray) -> list[np.ndarray]:
+    """Evaluate ``f`` over N rows of each (N, k) argument with ``f.map(N)`` (from ``mapped``);
+    outputs (N, r) for column outputs, (N, r, c) for matrices."""
+    arrays = [np.atleast_2d(np.asarray(a, dtype=float)) for a in args]
+    n = arrays[0].shape[0]
+    out = mapped(f, n)(*[a.T for a in arrays])
+    out = out if isinstance(out, (list, tuple)) else [out]
+    res = []
+    for k, o in enumerate(out):
+        o = np.asarray(o)
+        r, c = f.size_out(k)
+        res.append(o.T.reshape(n, r) if c == 1 else o.reshape(r, n, c).transpose(1, 0, 2))
+    return res
+
+
+def closure_functions(z, d, eps, residual, r9, origin) -> tuple[cs.Function, cs.Function, cs.Function, cs.Function]:
+    """The named Functions of an exact chain from its symbols (joints ``z``, actuator values ``d``,
+    errors ``eps``), its closure ``residual`` and its platform frame (row-major ``r9``, ``origin``):
+    ``closure_residual(z, d, eps)``, ``platform_from_joints(z, eps)``, the Newton ``closure_solve``
+    and ``exact_pose(z0, d, eps) -> (R, origin, z, residual)``."""
+    res = cs.Function("closure_residual", [z, d, eps], [residual], ["z", "d_mm", "eps"], ["residual"])
+    platform = cs.Function("platform_from_joints", [z, eps], [r9, origin], ["z", "eps"], ["R_rowmajor", "origin_mm"])
+    solver = newton_rootfinder("closure_solve", cs.Function("closure", [z, cs.vertcat(d, eps)], [residual]))
+    z0 = cs.SX.sym("z0", z.size1())
+    zs = solver(z0, cs.vertcat(d, eps))
+    Rs, ps = platform(zs, eps)
+    solve = cs.Function("exact_pose", [z0, d, eps], [Rs, ps, zs, cs.norm_inf(res(zs, d, eps))],
+                        ["z0", "d_mm", "eps"], ["R_rowmajor", "origin_mm", "z", "residual"])
+    return res, platform, solver, solve
+
+
 def pose_error_twist(R_nom: np.ndarray, p_nom: np.ndarray, R: np.ndarray, p: np.ndarray) -> np.ndarray:
     """(N, 6) finite pose error (dp; rotation vector of R R_nom^T), base axes, mm and rad."""
     rv = rotation_vector_np(np.asarray(R) @ np.swapaxes(np.asarray(R_nom), 1, 2))

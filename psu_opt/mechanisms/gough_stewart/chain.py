@@ -25,7 +25,7 @@ from psu_opt.exceptions import ChainNotClosed, raise_first_bad_row
 from psu_opt.mechanisms.gough_stewart.catalog import SPEC
 from psu_opt.mechanisms.gough_stewart.kinematics import as_poses, kinematics_for, matrix_from_zyx, zyx_from_matrix_np
 from psu_opt.mechanisms.gough_stewart.setup import N_LEGS, Geometry, Workspace
-from psu_opt.numerics import CLOSURE_TOL, MapCache, newton_rootfinder
+from psu_opt.numerics import CLOSURE_TOL, MapCache, closure_functions
 from psu_opt.rotation import matrix_from_r9, r9_from_matrix
 
 log = logging.getLogger(__name__)
@@ -76,16 +76,8 @@ class GoughStewartChain:
         R, p = matrix_from_zyx(z[3:]), z[:3]
         length = cs.vertcat(*[cs.norm_2(p + R @ Pq[:, i] - Bq[:, i]) for i in range(N_LEGS)])
         residual = length - ((1 + PPM * dk) * d + dl)
-        self.residual = cs.Function("closure_residual", [z, d, eps], [residual], ["z", "d_mm", "eps"], ["residual"])
-        self.platform = cs.Function("platform_from_joints", [z, eps], [r9_from_matrix(R), p],
-                                    ["z", "eps"], ["R_rowmajor", "origin_mm"])
-        g = cs.Function("closure", [z, cs.vertcat(d, eps)], [residual])
-        self.solver = newton_rootfinder("closure_solve", g)
-        z0 = cs.SX.sym("z0", 6)
-        zs = self.solver(z0, cs.vertcat(d, eps))
-        Rs, ps = self.platform(zs, eps)
-        self.solve = cs.Function("exact_pose", [z0, d, eps], [Rs, ps, zs, cs.norm_inf(self.residual(zs, d, eps))],
-                                 ["z0", "d_mm", "eps"], ["R_rowmajor", "origin_mm", "z", "residual"])
+        self.residual, self.platform, self.solver, self.solve = closure_functions(
+            z, d, eps, residual, r9_from_matrix(R), p)
         r9, pf = cs.SX.sym("R", 9), cs.SX.sym("p", 3)
         Rf = matrix_from_r9(r9)
         d_inv = (cs.vertcat(*[cs.norm_2(pf + Rf @ Pq[:, i] - Bq[:, i]) for i in range(N_LEGS)]) - dl) / (1 + PPM * dk)

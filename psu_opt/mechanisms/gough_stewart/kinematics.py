@@ -31,7 +31,7 @@ import numpy as np
 from psu_opt.exceptions import ChainNotClosed, InputError, UnreachablePose, raise_first_bad_row
 from psu_opt.mechanisms.interface import PoseFrames, as_pose_frames
 from psu_opt.mechanisms.gough_stewart.setup import MAX_CONDITION, N_LEGS, Geometry, Workspace
-from psu_opt.numerics import MapCache
+from psu_opt.numerics import MapCache, batch_evaluate
 from psu_opt.rotation import matrix_from_angle, matrix_from_r9, r9_from_matrix
 from psu_opt.rotation import rot_np
 
@@ -175,16 +175,7 @@ class GoughStewartKinematics:
 
     def batch(self, f: cs.Function, *args: np.ndarray) -> list[np.ndarray]:
         """Evaluate ``f`` over N rows of each (N, k) argument with ``f.map(N)``; outputs (N, ...)."""
-        arrays = [np.atleast_2d(np.asarray(a, dtype=float)) for a in args]
-        n = arrays[0].shape[0]
-        out = self.mapped(f, n)(*[a.T for a in arrays])
-        out = out if isinstance(out, (list, tuple)) else [out]
-        res = []
-        for k, o in enumerate(out):
-            o = np.asarray(o)
-            r, c = f.size_out(k)
-            res.append(o.T.reshape(n, r) if c == 1 else o.reshape(r, n, c).transpose(1, 0, 2))
-        return res
+        return batch_evaluate(self.mapped, f, *args)
 
     # ---- poses ------------------------------------------------------------------------------
 

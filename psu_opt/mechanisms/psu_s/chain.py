@@ -23,7 +23,7 @@ from psu_opt.catalog import Catalog
 from psu_opt.mechanisms.psu_s.catalog import SPEC
 from psu_opt.exceptions import ChainNotClosed, raise_first_bad_row
 from psu_opt.mechanisms.psu_s.kinematics import BETA, kinematics_for, platform_origin
-from psu_opt.numerics import CLOSURE_TOL, MapCache, newton_rootfinder
+from psu_opt.numerics import CLOSURE_TOL, MapCache, closure_functions, newton_rootfinder
 from psu_opt.rotation.symbolic import (matrix_from_angle, matrix_from_euler_xyz, matrix_from_r9, r9_from_matrix,
                                       vee_rotation_error)
 from psu_opt.setup_records import Config
@@ -127,17 +127,8 @@ class PsuSChain:
             R7, p7 = _rt(T7)
             Rt, pt = _rt(target)
             res += [p7 - pt, vee_rotation_error(Rt, R7)]
-        residual = cs.vertcat(*res)
-        self.residual = cs.Function("closure_residual", [z, d, eps], [residual], ["z", "d_mm", "eps"], ["residual"])
-        self.platform = cs.Function("platform_from_joints", [z, eps], [r9_from_matrix(R_P), p_P],
-                                    ["z", "eps"], ["R_rowmajor", "origin_mm"])
-        g = cs.Function("closure", [z, cs.vertcat(d, eps)], [residual])
-        self.solver = newton_rootfinder("closure_solve", g)
-        z0 = cs.SX.sym("z0", 18)
-        zs = self.solver(z0, cs.vertcat(d, eps))
-        Rs, ps = self.platform(zs, eps)
-        self.solve = cs.Function("exact_pose", [z0, d, eps], [Rs, ps, zs, cs.norm_inf(self.residual(zs, d, eps))],
-                                 ["z0", "d_mm", "eps"], ["R_rowmajor", "origin_mm", "z", "residual"])
+        self.residual, self.platform, self.solver, self.solve = closure_functions(
+            z, d, eps, cs.vertcat(*res), r9_from_matrix(R_P), p_P)
         r9 = cs.SX.sym("R", 9)
         self.seed = cs.Function("nominal_joints", [r9], [self._nominal_joints(cs.reshape(r9, 3, 3).T)],
                                 ["R_rowmajor"], ["z"])

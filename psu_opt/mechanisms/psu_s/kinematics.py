@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 
 from psu_opt.exceptions import ChainNotClosed, InputError, UnreachablePose, raise_first_bad_row
 from psu_opt.mechanisms.interface import PoseFrames, as_pose_frames
-from psu_opt.numerics import MapCache
+from psu_opt.numerics import MapCache, batch_evaluate
 from psu_opt.rotation import angles_from_matrix_np
 from psu_opt.rotation import (angles_from_matrix, angles_text, cayley, matrix_from_angles, matrix_from_r9, r9_from_matrix, skew)
 from psu_opt.mechanisms.psu_s.setup import MAX_CONDITION, Geometry, Workspace
@@ -162,19 +162,7 @@ class PsuSKinematics:
 
     def batch(self, f: cs.Function, *args: np.ndarray) -> list[np.ndarray]:
         """Evaluate ``f`` over N rows of each (N, k) argument with ``f.map(N)``; outputs (N, ...)."""
-        arrays = [np.atleast_2d(np.asarray(a, dtype=float)) for a in args]
-        n = arrays[0].shape[0]
-        out = self.mapped(f, n)(*[a.T for a in arrays])
-        out = out if isinstance(out, (list, tuple)) else [out]
-        res = []
-        for k, o in enumerate(out):
-            o = np.asarray(o)
-            r, c = f.size_out(k)
-            if c == 1:
-                res.append(o.T.reshape(n, r))
-            else:
-                res.append(o.reshape(r, n, c).transpose(1, 0, 2))
-        return res
+        return batch_evaluate(self.mapped, f, *args)
 
     # ---- public numeric API ---------------------------------------------------------------
 
