@@ -24,7 +24,8 @@ from psu_opt.mechanisms.gough_stewart.chain import chain_for
 from psu_opt.mechanisms.gough_stewart.kinematics import kinematics_for
 from psu_opt.mechanisms.gough_stewart.screw_model import linear_model
 from psu_opt.mechanisms.gough_stewart.setup import Geometry, read_geometry, read_workspace
-from psu_opt.mechanisms.interface import Mechanism
+from psu_opt.mechanisms.gough_stewart import limits
+from psu_opt.mechanisms.interface import Mechanism, PoseFrames
 from psu_opt.reader import Reader
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -421,15 +422,15 @@ def test_limits_stroke_cones_and_line_of_sight(registered, raw, setup_records, k
                                                 "T1": [-1, 0.3, 0], "T2": [-1, 0.3, 0.1], "T3": [1, 0, 0]}}}})
     x = poses(setup_records, 200, 12)
     d = kin.inverse(x)
-    ok = GOUGH_STEWART.within_limits(c, x, d)
     R, p = kin.frames(x)
-    np.testing.assert_array_equal(GOUGH_STEWART.within_limits(c, R, d), ok)  # positions from the forward solve
+    ok = GOUGH_STEWART.within_limits(c, PoseFrames(x, R, p), d)
+    np.testing.assert_array_equal(limits.within_limits(c, R, d), ok)  # positions from the forward solve
     g = setup_records[0]
     q = x[:, None, :3] + np.einsum("nij,lj->nli", R, g.platform_array()) - g.base_array()
     tilt = np.degrees(np.arccos(q[:, :, 2] / np.linalg.norm(q, axis=2)))
     np.testing.assert_array_equal(ok, np.all((d >= 480) & (d <= 600), axis=1) & np.all(tilt <= 30.0, axis=1))
     assert 0 < ok.sum() < len(ok)
-    seen = GOUGH_STEWART.visible_targets(c, x)
+    seen = GOUGH_STEWART.visible_targets(c, PoseFrames(x, R, p))
     assert seen.shape == (200, 3) and seen[:, 2].sum() == 0 and seen[:, :2].all()
 
 

@@ -89,17 +89,17 @@ def candidate_rows(config: Config, poses: np.ndarray, names=None, model=None, d_
                              pose_lines=np.arange(K), d_mm=d_mm, reading_pose=np.repeat(np.arange(K), T),
                              reading_target=np.tile(np.arange(T), K), xyz_mm=np.zeros((K * T, 3)),
                              reading_lines=np.arange(K * T), actuator_columns=mechanism_of(config).actuator_columns)
-    R = kin.rotations(poses)
+    frames = kin.pose_frames(poses)
     if model is None:
-        pr = CalibrationProblem(config, meas, names, R_nominal=R)
+        pr = CalibrationProblem(config, meas, names, nominal=frames)
         H = H_base = pr.linear_jacobian()
     else:
-        pr = CalibrationProblem(config, meas, names, R_nominal=R, held=model)
+        pr = CalibrationProblem(config, meas, names, nominal=frames, held=model)
         eps = model.eps[pr.index]
         H = pr.jacobian(eps, pr.evaluate(eps))
         # The base set as calibrate finds it (the linear model at the nominal machine): at the
         # estimate, errors that act only at second order would count as identifiable as well.
-        H_base = CalibrationProblem(config, meas, names, R_nominal=R).linear_jacobian()
+        H_base = CalibrationProblem(config, meas, names, nominal=frames).linear_jacobian()
     if visible is not None:
         H = H * np.repeat(visible.reshape(-1), 3)[:, None]
         H_base = H_base * np.repeat(visible.reshape(-1), 3)[:, None]
@@ -276,11 +276,12 @@ def workspace_candidates(config: Config, count: int, rng: np.random.Generator) -
     the set-up's stroke and joint limits (config.limits)."""
     kin = nominal_kinematics(config)
     ang = sample_poses(config, 4 * count, rng)
-    R = kin.rotations(ang)
-    ok = kin.reachable(R)
-    ok[ok] = kin.condition_number(R[ok]) < 0.1 * kin.max_condition
+    frames = kin.pose_frames(ang)
+    ok = kin.reachable_poses(frames)
+    ok[ok] = kin.condition_number_poses(frames.subset(ok)) < 0.1 * kin.max_condition
     if config.limits.any():
-        ok[ok] = mechanism_of(config).within_limits(config, R[ok], kin.inverse(R[ok]))
+        kept = frames.subset(ok)
+        ok[ok] = mechanism_of(config).within_limits(config, kept, kin.inverse_poses(kept))
     ang = ang[ok][:count]
     if len(ang) < count:
         where = f"{config.source}: limits: " if config.limits.any() else "pose planning: "
@@ -311,8 +312,8 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
     else:
         new, new_d = _reachable_by(model, new, n)
     ang, d_all = np.concatenate([f_ang, new]), np.concatenate([f_d, new_d])
-    R = kin.rotations(ang)
-    visible = mechanism_of(config).visible_targets(config, R)
+    frames = kin.pose_frames(ang)
+    visible = mechanism_of(config).visible_targets(config, frames)
     raw, base, d = candidate_rows(config, ang, names, model=model, d_mm=d_all, visible=visible)
     nf = len(f_ang)
     fixed_idx, free = np.arange(nf), np.arange(nf, len(ang))
@@ -326,7 +327,7 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
     design = approximate_design(rows[free], criterion)
     done(PLAN_STEPS[1])
     weights = np.concatenate([np.zeros(nf), design.weights])
-    conflicts = spacing_conflicts(R, config.limits.min_spacing_deg)
+    conflicts = spacing_conflicts(frames.R, config.limits.min_spacing_deg)
     chosen = round_design(rows, weights, n, criterion, shortlist=max(3 * n, 3 * len(base)), fixed=fixed_idx,
                           conflicts=conflicts)
     done(PLAN_STEPS[2])

@@ -257,9 +257,10 @@ class Mechanism(abc.ABC):
         number of seeded workspace poses its stated deviation from the full model is sampled over."""
 
     @abc.abstractmethod
-    def within_limits(self, config, R: np.ndarray, d_mm: np.ndarray) -> np.ndarray:
-        """(K,) whether each pose keeps the set-up's stroke and joint limits."""
+    def within_limits(self, config, frames: PoseFrames, d_mm: np.ndarray) -> np.ndarray:
+        """(K,) whether each pose (its :class:`PoseFrames`, and the actuator values ``d_mm`` there)
+        keeps the set-up's stroke and joint limits."""
 
     @abc.abstractmethod
-    def visible_targets(self, config, R: np.ndarray) -> np.ndarray:
-        """(K, T) whether the tracker sees each target."""
+    def visible_targets(self, config, frames: PoseFrames) -> np.ndarray:
+        """(K, T) whether the tracker sees each target at each pose (its :class:`PoseFrames`)."""

@@ -134,11 +134,11 @@ class GoughStewart(Mechanism):
         model's own exact chain)."""
         return export.export(model, grid), export.CHECK_POSES
 
-    def within_limits(self, config, R, d_mm, p_mm=None):
-        return limits.within_limits(config, R, d_mm, p_mm)
+    def within_limits(self, config, frames, d_mm):
+        return limits.within_limits(config, frames.poses, d_mm)
 
-    def visible_targets(self, config, R, p_mm=None):
-        return limits.visible_targets(config, R, p_mm)
+    def visible_targets(self, config, frames):
+        return limits.visible_targets(config, frames.poses)
 
 
 workspace_sample = workspace.uniform_workspace_poses

@@ -118,11 +118,11 @@ class PsuS(Mechanism):
         document = export.export_grid(model, ops) if grid else export.export_model(model, ops)
         return document, export.CHECK_POSES
 
-    def within_limits(self, config, R, d_mm):
-        return limits.within_limits(config, R, d_mm)
+    def within_limits(self, config, frames, d_mm):
+        return limits.within_limits(config, frames.R, d_mm)
 
-    def visible_targets(self, config, R):
-        return limits.visible_targets(config, R)
+    def visible_targets(self, config, frames):
+        return limits.visible_targets(config, frames.R)
 
 
 workspace_sample = workspace.uniform_workspace_angles
