@@ -27,6 +27,7 @@ sigma for frames); a tracker noise model changes :meth:`MeasurementKind.covarian
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 import functools
 from dataclasses import dataclass
@@ -281,7 +282,7 @@ def _isotropic(sigma: float, P: int, G: int) -> np.ndarray:
     return np.broadcast_to(sigma ** 2 * np.eye(3), (P, G, 3, 3)).copy()
 
 
-class MeasurementKind:
+class MeasurementKind(abc.ABC):
     """One kind of tracker data (see the module docstring). Kinds are stateless singletons."""
 
     #: The kind's name in files, ``simulate`` and the model file's record.
@@ -315,21 +316,21 @@ class MeasurementKind:
 
     # ---- statistics and the residual ----------------------------------------------------------
 
+    @abc.abstractmethod
     def covariances(self, config: Config, meas, n_targets: int) -> np.ndarray:
         """(P, G, 3, 3) covariance of every reading block of every pose, internal units (mm^2, rad^2)."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def pose_data(self, config: Config, meas, n_targets: int, rotations) -> PoseData:
         """The measured side of the residual; ``rotations`` turns (P, 3) angles (rad) into (P, 3, 3)."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def n_blocks(self, n_targets: int) -> int:
         """G: the reading blocks (three rows each) of one pose."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def n_data(self, n_targets: int) -> int:
         """n_y: the measured numbers of one pose the residual takes."""
-        raise NotImplementedError
 
     def error(self, model: MeasurementModel) -> cs.Function:
         """The errors of one pose before whitening, (readings_mm (3T), R_rowmajor (9), eps (n), y)
@@ -341,15 +342,17 @@ class MeasurementKind:
         L^-1 e per reading, L (9 G) the row-major Cholesky factors; named, cached per model."""
         return _functions(self.name, model)[1]
 
+    @abc.abstractmethod
     def _errors(self, model: MeasurementModel, readings, r9, eps, y):
-        raise NotImplementedError
+        """The symbolic errors of one pose, (3 G) in mm and rad, for :meth:`error` and :meth:`residual`."""
 
     def row_order(self, present: np.ndarray) -> np.ndarray:
         """Flat indices into the (P, 3 G) per-pose rows of the present blocks, in the problem's order."""
         return np.flatnonzero(np.repeat(present, 3, axis=1).ravel())
 
+    @abc.abstractmethod
     def blocks(self, config: Config, meas, present: np.ndarray) -> ReadingBlocks:
-        raise NotImplementedError
+        """The present reading blocks of ``meas``: where each is in the file, its group, its unit."""
 
     # ---- the parts, for the checks that need one --------------------------------------------
 
@@ -368,27 +371,31 @@ class MeasurementKind:
 
     # ---- validation and simulation ------------------------------------------------------------
 
+    @abc.abstractmethod
     def measured_rotations(self, meas, model) -> np.ndarray:
         """(P, 3, 3) measured orientations: the frames fitted to each pose's target readings,
         referred to the base through ``model``'s registration, or the orientation-only angles."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def validation_residuals(self, meas, model, labels: list[str], R_predicted: np.ndarray) -> ValidationResiduals:
         """The readings of ``meas`` against ``model``, whose predicted orientations are ``R_predicted``."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def simulate(self, model: MeasurementModel, clean: np.ndarray, noisy: np.ndarray, eps: np.ndarray,
                  rng: np.random.Generator, sigma: float, base: dict):
         """The record of noise-free (N, T, 3) target readings ``clean`` read with noise as ``noisy``."""
-        raise NotImplementedError
 
     # ---- files --------------------------------------------------------------------------------
 
+    @abc.abstractmethod
     def from_table(self, table: Table, config: Config, base: dict, order: dict[str, int], first: list[int]):
-        raise NotImplementedError
+        """The record of a read table: ``base`` holds the pose fields, ``order`` each pose's index and
+        ``first`` each pose's first row."""
 
+
+    @abc.abstractmethod
     def text(self, meas, target_names: tuple[str, ...]) -> str:
-        raise NotImplementedError
+        """The CSV text of ``meas``, in this kind's columns."""
 
 
 class TargetReadings(MeasurementKind):
