@@ -7,6 +7,7 @@ from collections import OrderedDict
 import casadi as cs
 import numpy as np
 
+from psu_opt.exceptions import ChainNotClosed, raise_first_bad_row
 from psu_opt.rotation import rotation_vector_np
 
 #: Mapped Functions kept per owner (one per function and batch size); the least recently used
@@ -99,3 +100,39 @@ def inactive_errors(Jc: np.ndarray, names: list[str], rel_tol: float = 1e-9) -> 
     mag = np.abs(Jc).max(axis=(0, 1))
     ref = mag.max()
     return [n for n, m in zip(names, mag) if m <= rel_tol * ref]
+
+
+def solve_closures(mapped: MapCache, solve: cs.Function, z0: np.ndarray, d: np.ndarray, E: np.ndarray,
+                   continuation: tuple[int, ...], labels: list[str] | None, check: bool,
+                   residual_unit: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An exact chain's ``exact_pose`` Function (:func:`closure_functions`) over N poses: (R (N, 3, 3),
+    origin (N, 3), z (N, n_joints)). Poses a direct Newton solve misses are retried by continuation
+    in the error size, in ``continuation``'s numbers of steps, one after the other; a pose whose
+    residual still exceeds CLOSURE_TOL raises :class:`ChainNotClosed` naming it (``check=False``:
+    NaN rows). ``residual_unit`` follows the residual in the message (none for mixed mm and rad)."""
+    def run(z, dd, EE):
+        k = len(dd)
+        R, p, zs, res = (np.asarray(x) for x in mapped(solve, k)(np.asarray(z).T, dd.T, EE.T))
+        return R.T.reshape(k, 3, 3), p.T, zs.T, res.ravel()
+
+    R, p, z, res = run(z0, d, E)
+    bad = ~(res < CLOSURE_TOL)
+    for steps in continuation:
+        if not bad.any():
+            break
+        idx = np.flatnonzero(bad)
+        zk = np.asarray(z0)[idx]
+        for s in np.linspace(1.0 / steps, 1.0, steps):
+            zk = run(zk, d[idx], s * E[idx])[2]
+        R[idx], p[idx], z[idx], res[idx] = run(zk, d[idx], E[idx])
+        bad = ~(res < CLOSURE_TOL)
+    if bad.any():
+        if check:
+            unit = f" {residual_unit}" if residual_unit else ""
+            raise_first_bad_row(bad, labels, lambda k, name: (
+                f"{name} (d = {', '.join(f'{v:.4f}' for v in d[k])} mm): the exact chain did not close "
+                f"(residual {res[k]:.3g}{unit}); the errors are too large for this pose or the pose is near a "
+                "singularity"), error=lambda text, k, name: ChainNotClosed(text, name, k, d[k], res[k]))
+        R[bad], p[bad], z[bad] = np.nan, np.nan, np.nan
+    return R, p, z
+

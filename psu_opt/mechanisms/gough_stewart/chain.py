@@ -21,11 +21,10 @@ import casadi as cs
 import numpy as np
 
 from psu_opt.catalog import Catalog
-from psu_opt.exceptions import ChainNotClosed, raise_first_bad_row
 from psu_opt.mechanisms.gough_stewart.catalog import SPEC
 from psu_opt.mechanisms.gough_stewart.kinematics import as_poses, kinematics_for, matrix_from_zyx, zyx_from_matrix_np
 from psu_opt.mechanisms.gough_stewart.setup import N_LEGS, Geometry, Workspace
-from psu_opt.numerics import CLOSURE_TOL, MapCache, closure_functions
+from psu_opt.numerics import MapCache, closure_functions, solve_closures
 from psu_opt.rotation import matrix_from_r9, r9_from_matrix
 
 log = logging.getLogger(__name__)
@@ -111,24 +110,7 @@ class GoughStewartChain:
         if z0 is None:
             z0 = kinematics_for(self.geometry, self.workspace).forward(d, labels)
         z0 = np.broadcast_to(np.asarray(z0, dtype=float), (n, 6))
-        R, p, z, res = self._solve(z0, d, E)
-        bad = ~(res < CLOSURE_TOL)
-        if bad.any():
-            # Continuation in the error size for the poses a direct Newton solve missed.
-            idx = np.flatnonzero(bad)
-            zk = z0[idx]
-            for s in np.linspace(0.125, 1.0, 8):
-                zk = self._solve(zk, d[idx], s * E[idx])[2]
-            R[idx], p[idx], z[idx], res[idx] = self._solve(zk, d[idx], E[idx])
-            bad = ~(res < CLOSURE_TOL)
-        if bad.any():
-            if check:
-                raise_first_bad_row(bad, labels, lambda k, name: (
-                    f"{name} (d = {', '.join(f'{v:.4f}' for v in d[k])} mm): the exact chain did not close "
-                    f"(residual {res[k]:.3g} mm); the errors are too large for this pose or the pose is near a "
-                    "singularity"), error=lambda text, k, name: ChainNotClosed(text, name, k, d[k], res[k]))
-            R[bad], p[bad], z[bad] = np.nan, np.nan, np.nan
-        return R, p, z
+        return solve_closures(self.mapped, self.solve, z0, d, E, (8,), labels, check, "mm")
 
     def exact_inverse_frames(self, R: np.ndarray, p_mm: np.ndarray, eps: np.ndarray) -> np.ndarray:
         """(N, 6) leg readings that put the erroneous platform frame at (R (N, 3, 3), p (N, 3)), closed form."""
@@ -154,10 +136,6 @@ class GoughStewartChain:
         res = np.asarray(self.mapped(self.residual, n)(z.T, d.T, E.T)).T
         return d, np.abs(res).max(axis=1)
 
-    def _solve(self, z0, d, E):
-        n = len(d)
-        R, p, z, res = (np.asarray(x) for x in self.mapped(self.solve, n)(np.asarray(z0).T, d.T, E.T))
-        return R.T.reshape(n, 3, 3), p.T, z.T, res.ravel()
 
 
 @functools.lru_cache(maxsize=8)

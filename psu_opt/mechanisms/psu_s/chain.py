@@ -21,9 +21,8 @@ import numpy as np
 
 from psu_opt.catalog import Catalog
 from psu_opt.mechanisms.psu_s.catalog import SPEC
-from psu_opt.exceptions import ChainNotClosed, raise_first_bad_row
 from psu_opt.mechanisms.psu_s.kinematics import BETA, kinematics_for, platform_origin
-from psu_opt.numerics import CLOSURE_TOL, MapCache, closure_functions, newton_rootfinder
+from psu_opt.numerics import MapCache, closure_functions, newton_rootfinder, solve_closures
 from psu_opt.rotation.symbolic import (matrix_from_angle, matrix_from_euler_xyz, matrix_from_r9, r9_from_matrix,
                                       vee_rotation_error)
 from psu_opt.setup_records import Config
@@ -253,27 +252,7 @@ class PsuSChain:
         if z0 is None:
             R0 = kinematics_for(self.geometry, self.workspace).forward(d, labels)
             z0 = self.nominal_joints(R0)
-        R, p, z, res = self._solve(z0, d, E)
-        bad = ~(res < CLOSURE_TOL)
-        for steps in (4, 16):
-            # Continuation in the error size for the poses a direct Newton solve missed.
-            if not bad.any():
-                break
-            idx = np.flatnonzero(bad)
-            zk = z0[idx]
-            for s in np.linspace(1.0 / steps, 1.0, steps):
-                zk, resk = self._solve(zk, d[idx], s * E[idx])[2:]
-            Rk, pk, zk, resk = self._solve(zk, d[idx], E[idx])
-            R[idx], p[idx], z[idx], res[idx] = Rk, pk, zk, resk
-            bad = ~(res < CLOSURE_TOL)
-        if bad.any():
-            if check:
-                raise_first_bad_row(bad, labels, lambda k, name: (
-                    f"{name} (d = {d[k, 0]:.4f}, {d[k, 1]:.4f}, {d[k, 2]:.4f} mm): the exact chain did not "
-                    f"close (residual {res[k]:.3g}); the errors are too large for this pose or the pose is "
-                    "near a singularity"), error=lambda text, k, name: ChainNotClosed(text, name, k, d[k], res[k]))
-            R[bad], p[bad], z[bad] = np.nan, np.nan, np.nan
-        return R, p, z
+        return solve_closures(self.mapped, self.solve, z0, d, E, (4, 16), labels, check)
 
     def exact_inverse(self, R_platform: np.ndarray, d0: np.ndarray, z0: np.ndarray,
                       eps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -290,10 +269,6 @@ class PsuSChain:
     def _inverse(self) -> cs.Function:
         return _inverse_function(self)
 
-    def _solve(self, z0, d, E):
-        n = len(d)
-        R, p, z, res = (np.asarray(x) for x in self.mapped(self.solve, n)(z0.T, d.T, E.T))
-        return R.T.reshape(n, 3, 3), p.T, z.T, res.ravel()
 
 
 def _inverse_function(chain: "PsuSChain") -> cs.Function:
