@@ -47,7 +47,7 @@ def test_an_unknown_mechanism_is_one_line_naming_the_key_and_the_known_ones(cfg,
     msg = str(exc.value)
     assert msg.startswith("lab.yaml: mechanism: unknown mechanism")
     assert "known: psu_s" in msg and "\n" not in msg
-    with pytest.raises(InputError, match=r"^where: unknown mechanism 'x' \(known: psu_s\)$"):
+    with pytest.raises(InputError, match=r"^where: unknown mechanism 'x' \(known: psu_s, gough_stewart\)$"):
         mechanism("x", where="where")
 
 
@@ -56,7 +56,7 @@ def test_the_cli_refuses_an_unknown_mechanism_with_status_2(cfg, tmp_path, capsy
     bad.write_text(dump_yaml({"mechanism": "hexapod", **config_to_dict(cfg)}))
     assert main(["errors", "--config", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].endswith(f"{bad}: mechanism: unknown mechanism 'hexapod' (known: psu_s)")
+    assert len(err) == 1 and err[0].endswith(f"{bad}: mechanism: unknown mechanism 'hexapod' (known: psu_s, gough_stewart)")
 
 
 def test_the_catalog_is_the_mechanisms_entries_then_the_trackers(cfg):

@@ -12,10 +12,11 @@ import numpy as np
 from psu_opt.catalog import Catalog
 from psu_opt.exceptions import InputError
 from psu_opt.mechanisms.interface import Mechanism
+from psu_opt.mechanisms.gough_stewart import GOUGH_STEWART
 from psu_opt.mechanisms.psu_s import PSU_S
 
 #: Every mechanism, by its config key.
-MECHANISMS: dict[str, Mechanism] = {m.name: m for m in (PSU_S,)}
+MECHANISMS: dict[str, Mechanism] = {m.name: m for m in (PSU_S, GOUGH_STEWART)}
 #: The mechanism of a config without a ``mechanism:`` key: the paper's 3-PSU&S.
 DEFAULT_MECHANISM = PSU_S.name
 
