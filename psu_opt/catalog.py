@@ -78,6 +78,8 @@ class CatalogSpec:
     measured_frame: bool = True
     #: The error types (``ErrorEntry.type_key``) that sensitivity studies rank, in order.
     types: tuple[str, ...] = ()
+    #: Where the entries' own tolerances come from, in the catalog listing (the 3-PSU&S's: the paper's Table 4).
+    tolerance_source: str = "Table 4"
 
 
 def tracker_entries(target_names: Sequence[str], measured_frame: bool = True) -> list[ErrorEntry]:
@@ -201,10 +203,11 @@ class Catalog:
 
     def scale_source(self, name: str) -> str:
         """Where :meth:`identification_scale` takes the entry's scale from: ``config`` (the config's
-        ``tolerances``), ``Table 4``, or ``default`` (no tolerance known: the prior's default scale)."""
+        ``tolerances``), the mechanism's own (:attr:`CatalogSpec.tolerance_source`: ``Table 4`` for the
+        3-PSU&S), or ``default`` (no tolerance known: the prior's default scale)."""
         if name in self.overridden:
             return "config"
-        return "default" if self.entry(name).tolerance is None else "Table 4"
+        return "default" if self.entry(name).tolerance is None else self.spec.tolerance_source
 
     def tolerances_internal(self, names: Sequence[str]) -> np.ndarray:
         """Tolerances in internal units; an entry without one raises :class:`InputError`."""

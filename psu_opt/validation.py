@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
-from psu_opt.compensation import commands, predict_rotations
+from psu_opt.compensation import commands, predict_frames, predict_rotations
 from psu_opt.exceptions import NumericalFailure, spell_options
 from psu_opt.identification import identify
 from psu_opt.identification.calibrate import CHI3_MEDIAN, identify_registration
@@ -195,6 +195,29 @@ def measured_rotations(config, meas, model: ManipulatorModel | None = None) -> n
     return meas.kind_spec.measured_rotations(meas, ManipulatorModel.nominal(config) if model is None else model)
 
 
+def measured_frames(config, meas, model: ManipulatorModel | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """(P, 3, 3) measured orientations (:func:`measured_rotations`) and, where the mechanism's poses
+    have a position, the (P, 3) mm origins of the frames fitted to each pose's target readings
+    (None otherwise)."""
+    model = ManipulatorModel.nominal(config) if model is None else model
+    R = meas.kind_spec.measured_rotations(meas, model)
+    if not mechanism_of(config).has_position:
+        return R, None
+    Y, mask = meas.kind_spec.target_readings(meas).points_array(model.measurement.n_targets)
+    return R, model.measurement.origin_of_readings(Y, R, model.eps, mask)
+
+
+def _frame_errors(mech, measured, predicted) -> PoseErrors:
+    """:func:`pose_errors` of predicted (R, p) frames against measured ones (p None without a position)."""
+    return pose_errors(mech, measured[0], predicted[0], measured[1], predicted[1])
+
+
+def _stack(frames: list) -> tuple[np.ndarray, np.ndarray | None]:
+    """Per-pose (R (1, 3, 3), p (1, 3) or None) frames as one (R (P, 3, 3), p (P, 3) or None)."""
+    R = np.concatenate([f[0] for f in frames])
+    return R, (None if frames[0][1] is None else np.concatenate([f[1] for f in frames]))
+
+
 def leave_one_out(config, meas, names, method: str = "iterated", progress=None) -> CrossValidation:
     """Predict each pose's measured orientation from a model identified on the other poses.
 
@@ -205,7 +228,7 @@ def leave_one_out(config, meas, names, method: str = "iterated", progress=None) 
     model would leave.
     """
     P = meas.n_poses
-    predicted, R_meas = np.zeros((P, 3, 3)), np.zeros((P, 3, 3))
+    predicted, measured = [], []
     fits = []
     for k in range(P):
         train = meas.subset(np.array([j for j in range(P) if j != k]))
@@ -213,14 +236,15 @@ def leave_one_out(config, meas, names, method: str = "iterated", progress=None) 
         fits.append(fit)
         if progress is not None:
             progress()
-        predicted[k] = predict_rotations(fit.model, meas.d_mm[k:k + 1])[0]
-        R_meas[k] = measured_rotations(config, meas.subset(np.array([k])), fit.model)[0]
+        predicted.append(predict_frames(fit.model, meas.d_mm[k:k + 1]))
+        measured.append(measured_frames(config, meas.subset(np.array([k])), fit.model))
+    predicted, measured = _stack(predicted), _stack(measured)
     full = identify(config, meas, method, names)
-    in_pred = predict_rotations(full.model, meas.d_mm)
-    R_in = measured_rotations(config, meas, full.model)
     mech = mechanism_of(config)
-    return CrossValidation(held_out=pose_errors(mech, R_meas, predicted), in_sample=pose_errors(mech, R_in, in_pred),
-                           predicted=mech.poses_to_output(mech.poses_of(predicted, None)), fits=[full] + fits)
+    return CrossValidation(held_out=_frame_errors(mech, measured, predicted),
+                           in_sample=_frame_errors(mech, measured_frames(config, meas, full.model),
+                                                   predict_frames(full.model, meas.d_mm)),
+                           predicted=mech.poses_to_output(mech.poses_of(*predicted)), fits=[full] + fits)
 
 
 @dataclass
@@ -255,18 +279,18 @@ def nested_leave_one_out(config, meas, candidates: list, method: str = "iterated
         return float(np.degrees(geodesic_angle_np(R, predict_rotations(m, meas.d_mm[j:j + 1])))[0])
 
     scores = np.zeros((P, len(candidates)))
-    predicted, R_meas, chosen = np.zeros((P, 3, 3)), np.zeros((P, 3, 3)), []
+    predicted, measured, chosen = [], [], []
     for k in range(P):
         for si in range(len(candidates)):
             scores[k, si] = max(error(si, frozenset((k, j)), j) for j in range(P) if j != k)
         best = int(np.argmin(scores[k]))
         chosen.append(best)
         m = model(best, frozenset((k,)))
-        predicted[k] = predict_rotations(m, meas.d_mm[k:k + 1])[0]
-        R_meas[k] = measured_rotations(config, meas.subset(np.array([k])), m)[0]
+        predicted.append(predict_frames(m, meas.d_mm[k:k + 1]))
+        measured.append(measured_frames(config, meas.subset(np.array([k])), m))
         if progress is not None:
             progress()
-    return NestedValidation(pose_errors(mechanism_of(config), R_meas, predicted), chosen, scores)
+    return NestedValidation(_frame_errors(mechanism_of(config), _stack(measured), _stack(predicted)), chosen, scores)
 
 
 # ---- new measurements against a model (psu-opt validate) ----------------------------------------
@@ -373,8 +397,8 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
         model = dataclasses.replace(model, registration=station)
         registration = "given"
     nominal = dataclasses.replace(ManipulatorModel.nominal(model.config), registration=model.registration)
-    R_pred = predict_rotations(model, meas.d_mm, labels)
-    R_nom = predict_rotations(nominal, meas.d_mm, labels)
+    R_pred, p_pred = predict_frames(model, meas.d_mm, labels)
+    R_nom, p_nom = predict_frames(nominal, meas.d_mm, labels)
     seen = meas.kind_spec.validation_residuals(meas, model, labels, R_pred)
     R_meas, res, where, groups, unit, sigma = (seen.R_measured, seen.residuals, seen.where, seen.groups, seen.unit,
                                                seen.sigma)
@@ -386,10 +410,12 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
     dof = int(res.shape[1] * len(kept)) - fitted
     chi2_dof = float(np.sum(kept ** 2) / max(dof, 1))
     mech = mechanism_of(model.config)
-    measured = mech.poses_of(R_meas, None)
+    p_meas = seen.p_measured if mech.has_position else None
+    measured = mech.poses_of(R_meas, p_meas)
     val = Validation(source=meas.source, kind=meas.kind, mechanism=mech.name, pose_ids=tuple(meas.pose_ids),
-                     predicted=mech.poses_to_output(mech.poses_of(R_pred, None)), measured=mech.poses_to_output(measured),
-                     after=pose_errors(mech, R_meas, R_pred), before=pose_errors(mech, R_meas, R_nom), unit=unit,
+                     predicted=mech.poses_to_output(mech.poses_of(R_pred, p_pred)), measured=mech.poses_to_output(measured),
+                     after=pose_errors(mech, R_meas, R_pred, p_meas, p_pred),
+                     before=pose_errors(mech, R_meas, R_nom, p_meas, p_nom), unit=unit,
                      rms=float(np.sqrt(np.mean(kept ** 2))) * sigma, sigma=float(sigma), chi2_per_dof=chi2_dof,
                      dof=dof, rejected=[(w, float(n)) for w, n, g in zip(where, norms, gross) if g], warnings=[],
                      registration=registration, normalized=res / sigma, groups=groups, gross=gross,

@@ -1,4 +1,4 @@
-"""``psu-opt compensate``: actuator commands that reach target orientations."""
+"""``psu-opt compensate``: actuator commands that reach target poses."""
 
 from __future__ import annotations
 
@@ -27,17 +27,19 @@ def _cmd_compensate(args) -> None:
     if not model.is_nominal:
         delta = np.abs(d - model.kinematics.inverse_poses(poses, labels))
         k = np.unravel_index(int(np.argmax(delta)), delta.shape)
-        print(f"corrections to the nominal commands (Eq. 3): up to {delta.max():.4g} mm ({mech.actuator_columns[k[1]]}, "
+        print(f"corrections to the nominal commands ({mech.nominal_inverse_name}): up to {delta.max():.4g} mm ({mech.actuator_columns[k[1]]}, "
               f"{labels[k[0]]}), {np.sqrt(np.mean(delta ** 2)):.4g} mm RMS")
     print(f"wrote {len(rows)} commands to {args.out} ({model.describe()})")
 
 
 
 def add_parser(sub) -> None:
-    c = sub.add_parser("compensate", help="actuator commands that reach target orientations")
+    c = sub.add_parser("compensate", help="actuator commands that reach target poses")
     c.add_argument("model", help="calibrated model (YAML) or a plain config for the nominal model")
-    c.add_argument("targets", help="CSV with psi_deg,theta_deg,phi_deg")
-    c.add_argument("--out", required=True, help="commands CSV: psi_deg,theta_deg,phi_deg,d1_mm,d2_mm,d3_mm")
+    c.add_argument("targets", help="CSV with the mechanism's pose columns (3-PSU&S: psi_deg,theta_deg,phi_deg; "
+                                   "hexapod: px_mm,py_mm,pz_mm,rx_deg,ry_deg,rz_deg)")
+    c.add_argument("--out", required=True, help="commands CSV: the target columns, then the actuator values "
+                                                "d1_mm,...")
     c.add_argument("--allow-outside-workspace", action="store_true",
                    help="accept targets outside the configured workspace (each command is still checked by a "
                         "forward round trip, so no command of another assembly branch is written)")

@@ -23,8 +23,8 @@ def _cmd_errors(args) -> None:
     names = cat.subset(args.subset, where="--subset")
     if args.subset == "full":  # the listing is the whole catalog; "full" as a fit's set leaves reg_* to the config
         names += [n for n in REGISTRATION_NAMES if n not in names]
-    R = model.kinematics.rotations(sample_poses(cfg, 60, np.random.default_rng(0)))
-    zero = set(inactive_errors(mechanism_of(cfg).linear_model(model.chain).jc(R), cat.names))
+    frames = model.kinematics.pose_frames(sample_poses(cfg, 60, np.random.default_rng(0)))
+    zero = set(inactive_errors(mechanism_of(cfg).linear_model(model.chain).jc_poses(frames), cat.names))
     print(f"{'name':12s} {'symbol':22s} {'unit':4s} {'tolerance':>9s} {'from':7s}  effect on the platform pose")
     for n in names:
         e = cat.entry(n)
@@ -34,7 +34,8 @@ def _cmd_errors(args) -> None:
         tol = cat.identification_scale(n)
         print(f"{n:12s} {e.symbol:22s} {e.unit:4s} {tol:>9g} {cat.scale_source(n):7s}  {effect}")
     print(f"{len(names)} entries ({args.subset}) for {cfg.source}"
-          f"{' (the registration reg_* included)' if args.subset == 'full' else ''}; tolerance from Table 4, "
+          f"{' (the registration reg_* included)' if args.subset == 'full' else ''}; tolerance from "
+          f"{cat.spec.tolerance_source}, "
           "the config's tolerances, or, where neither gives one, the default scale the prior uses "
           f"({DEFAULT_SCALE_MM:g} mm, {DEFAULT_SCALE_DEG:g} deg; registration {REGISTRATION_SCALE_MM:g} mm, "
           f"{REGISTRATION_SCALE_DEG:g} deg)")
@@ -43,7 +44,8 @@ def _cmd_errors(args) -> None:
 
 def add_parser(sub) -> None:
     z = sub.add_parser("errors", help="list the error catalog")
-    z.add_argument("--subset", default="full", help="full (default), paper-26, paper-18-types")
+    z.add_argument("--subset", default="full", help="full (default) or a named set of the config's mechanism "
+                   "(the 3-PSU&S: paper-26, paper-18-types; the hexapod: standard)")
     z.add_argument("--config", default=None, help="config whose targets and tolerances to use (default: built-in)")
     z.set_defaults(func=_cmd_errors)
 

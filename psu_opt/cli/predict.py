@@ -1,4 +1,4 @@
-"""``psu-opt predict``: orientation the model predicts for actuator readings."""
+"""``psu-opt predict``: the pose the model predicts for actuator readings."""
 
 from __future__ import annotations
 
@@ -29,22 +29,33 @@ def _cmd_predict(args) -> None:
         print(f"NOTICE: {out.size} of {len(rows)} predicted poses lie outside the configured workspace, where the "
               f"assembly branch is less certain (first: {labels[int(out[0])]})")
     if not model.is_nominal:
-        from psu_opt.compensation import predict_rotations
+        from psu_opt.compensation import predict_frames
         from psu_opt.rotation import geodesic_angle_np
         from psu_opt.manipulator import ManipulatorModel
 
-        nominal = predict_rotations(ManipulatorModel.nominal(model.config), d, labels)
-        diff = np.degrees(geodesic_angle_np(nominal, predict_rotations(model, d, labels)))
+        (R_nom, p_nom), (R, p) = predict_frames(ManipulatorModel.nominal(model.config), d, labels), predict_frames(
+            model, d, labels)
+        diff = np.degrees(geodesic_angle_np(R_nom, R))
         print(f"against the nominal model's prediction: up to {diff.max():.4g} deg ({labels[int(np.argmax(diff))]}), "
-              f"{np.sqrt(np.mean(diff ** 2)):.4g} deg RMS")
+              f"{np.sqrt(np.mean(diff ** 2)):.4g} deg RMS"
+              + ("" if p is None else _position_text(np.linalg.norm(p - p_nom, axis=1), labels, "O'")))
     print(f"wrote {len(rows)} predicted poses to {args.out} ({model.describe()})")
 
 
 
+def _position_text(dist: np.ndarray, labels: list[str], point: str) -> str:
+    """``; the position of O' up to ... mm (row), ... mm RMS`` for a prediction's position differences."""
+    return (f"; the position of {point} up to {dist.max():.4g} mm ({labels[int(np.argmax(dist))]}), "
+            f"{np.sqrt(np.mean(dist ** 2)):.4g} mm RMS")
+
+
 def add_parser(sub) -> None:
-    r = sub.add_parser("predict", help="orientation the model predicts for actuator readings")
+    r = sub.add_parser("predict", help="pose the model predicts for actuator readings")
     r.add_argument("model", help="calibrated model (YAML) or a plain config for the nominal model")
-    r.add_argument("joints", help="CSV with d1_mm,d2_mm,d3_mm (a commands CSV works too)")
-    r.add_argument("--out", required=True, help="poses CSV: d1_mm,d2_mm,d3_mm,psi_deg,theta_deg,phi_deg")
+    r.add_argument("joints", help="CSV with the actuator values d1_mm,... of the model's mechanism (a commands "
+                                  "CSV works too)")
+    r.add_argument("--out", required=True, help="poses CSV: the actuator values, then the mechanism's pose "
+                                                "columns (3-PSU&S: psi_deg,theta_deg,phi_deg; hexapod: "
+                                                "px_mm,py_mm,pz_mm,rx_deg,ry_deg,rz_deg)")
     r.set_defaults(func=_cmd_predict)
 

@@ -36,6 +36,8 @@ def _cmd_validate(args) -> None:
 
 def validation_lines(val, what: str, verbose: bool = False) -> list[str]:
     """What ``validate`` prints: the data, the before/after figures, the noise check, the verdict."""
+    import numpy as np
+
     from psu_opt.identification.records import readings_of
     from psu_opt.mechanisms import MECHANISMS
     from psu_opt.validation import rule_text
@@ -49,6 +51,10 @@ def validation_lines(val, what: str, verbose: bool = False) -> list[str]:
            f"tracker registration: {registration or val.registration}",
            f"orientation error, measured against predicted: max {b.geodesic_max_deg:.4g} deg with the nominal "
            f"model, {a.geodesic_max_deg:.4g} deg with this one (RMS {b.geodesic_rms_deg:.4g} and {a.geodesic_rms_deg:.4g})"]
+    if a.position_mm is not None and b.position_mm is not None:
+        out.append(f"position error of O', measured against predicted: max {b.position_mm.max():.4g} mm with the "
+                   f"nominal model, {a.position_mm.max():.4g} mm with this one (RMS "
+                   f"{np.sqrt(np.mean(b.position_mm ** 2)):.4g} and {np.sqrt(np.mean(a.position_mm ** 2)):.4g})")
     rules = rule_text(MECHANISMS[val.mechanism], val.defined, plain=True)
     for unit in dict.fromkeys(a.units):
         cols = [j for j, u in enumerate(a.units) if u == unit]

@@ -98,14 +98,15 @@ def _identifiability_appendix(result) -> str:
     idf = result.identifiability
     lines = "\n".join(f"- {s}" for s in idf.describe()) or "- every parameter of the set is identifiable"
     return (f"## Appendix: identifiability\n\nRank {idf.rank} of {len(result.names)}, condition number "
-            f"{idf.condition_number:.3g}; gauge: {', '.join(idf.gauge) or 'none'}. The parameters fixed at 0:\n\n"
-            + lines)
+            f"{idf.condition_number:.3g}; gauge: {', '.join(idf.gauge) or 'none'}"
+            + (f"; {idf.weakest_text()}" if idf.weakest else "") + ". The parameters fixed at 0:\n\n" + lines)
 
 
 def _results(result, val, angles: np.ndarray) -> dict:
     r = result.residuals
     return {"method": result.method, "solver": result.solver.to_dict(), "verdict": result.verdict.to_dict(),
-            "identifiability": result.identifiability.to_dict(), "registration": result.registration_estimate,
+            "identifiability": {**result.identifiability.to_dict(),
+                                "weakest_direction": dict(result.identifiability.weakest)}, "registration": result.registration_estimate,
             "residuals": r.to_dict(), "parameters": [dict(zip(["name", "unit", "value", "std", "std_without_prior",
                                                               "tolerance", "at_bound"], row))
                                                      for row in _parameter_rows(result)],

@@ -250,7 +250,7 @@ def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
     zero = np.zeros(n)
     ev0 = pr.evaluate(zero)
     H = pr.linear_jacobian()
-    idf = analyse(H, pr.names, pr.tol, pr.user_scale, opts.rank_rtol, pr.gauge_preference)
+    idf = analyse(H, pr.names, pr.tol, pr.user_scale, opts.rank_rtol, pr.gauge_preference, pr.null_families)
     base = np.array([pr.names.index(b) for b in idf.base], dtype=int)
     tol_b = pr.tol[base]
     A0 = H[:, base] * tol_b

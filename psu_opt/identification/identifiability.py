@@ -37,6 +37,20 @@ class Identifiability:
     combinations: dict[str, list[tuple[str, float]]] = field(default_factory=dict)
     #: Dependent parameters fixed by choice to define the base frame (see ``analyse``'s gauge).
     gauge: list[str] = field(default_factory=list)
+    #: The mechanism's named families of null directions found in these data: (what they are, how
+    #: many of the n - rank null directions are of that family), see :func:`family_counts`.
+    families: list[tuple[str, int]] = field(default_factory=list)
+    #: The weakest identifiable direction, in tolerances: its largest components (name, coefficient)
+    #: of the unit right singular vector of the smallest nonzero singular value (empty at rank 0).
+    weakest: list[tuple[str, float]] = field(default_factory=list)
+
+    def weakest_text(self) -> str:
+        """The weakest identifiable direction in words, for the report."""
+        if not self.weakest:
+            return ""
+        combo = " ".join(f"{c:+.3g}·{n}" for n, c in self.weakest)
+        return (f"the weakest identifiable direction, in tolerances, is [{combo}] (condition number "
+                f"{self.condition_number:.3g}: its singular value against the largest)")
 
     @property
     def condition_number(self) -> float:
@@ -47,7 +61,8 @@ class Identifiability:
     def describe(self) -> list[str]:
         """Statements on the dependent parameters: the inert ones in one line, then one per combination."""
         inert = [d for d in self.dependent if not self.combinations[d]]
-        out = []
+        out = [f"{k} of the {len(self.names) - self.rank} null directions are {text}"
+               for text, k in self.families if k]
         if inert:
             out.append(f"no effect on these measurements, fixed at 0: {', '.join(inert)}")
         for dep in self.dependent:
@@ -71,6 +86,7 @@ class Identifiability:
             "base": list(self.base), "dependent": list(self.dependent), "gauge": list(self.gauge),
             "combinations": {d: {n: float(c) for n, c in combo} for d, combo in self.combinations.items()},
             "statements": self.describe(),
+            **({"null_families": [{"family": t, "directions": k} for t, k in self.families]} if self.families else {}),
         }
 
     def absorbed_truth(self, truth: dict[str, float]) -> dict[str, float]:
@@ -80,13 +96,59 @@ class Identifiability:
         return dict(zip(self.base, (tb + self.absorption @ td).tolist())) if self.base else {}
 
 
+#: A null direction lies in a family's span where its distance from the span is below this.
+FAMILY_TOL = 1e-6
+
+
+#: The weakest direction names its components down to this fraction of its largest (twelve at most).
+WEAKEST_CUT, WEAKEST_SHOWN = 0.1, 12
+
+
+def _weakest(Vt: np.ndarray, rank: int, names: list[str]) -> list[tuple[str, float]]:
+    """The largest components of the right singular vector of the smallest nonzero singular value."""
+    if rank == 0:
+        return []
+    v = Vt[rank - 1]
+    v = v * np.sign(v[np.argmax(np.abs(v))])
+    order = [int(k) for k in np.argsort(-np.abs(v), kind="stable") if abs(v[k]) >= WEAKEST_CUT * np.abs(v).max()]
+    return [(names[k], float(v[k])) for k in order[:WEAKEST_SHOWN]]
+
+
+def family_counts(Vt: np.ndarray, rank: int, names: list[str], to_scaled: np.ndarray, families) -> list[tuple[str, int]]:
+    """How many of the null directions of the scaled H (its right singular vectors ``Vt``) each family spans.
+
+    A family is (text, vectors (k, n) in user units over ``names``, free names): the null
+    directions that are a combination of the vectors and of the free entries (a rigid motion of
+    the base joints goes with the registration's change, whose coefficients the data fix), less
+    those of the free entries alone. ``to_scaled`` converts user units to the scaled columns."""
+    n = len(names)
+    if not families or rank >= n:
+        return [(t, 0) for t, _, _ in families]
+    null = Vt[rank:].T  # (n, n - rank), orthonormal
+
+    def inside(span: np.ndarray) -> int:
+        if not span.size:
+            return 0
+        q = scipy.linalg.orth(span.T)  # the span's orthonormal basis, (n, r)
+        cos = np.linalg.svd(q.T @ null, compute_uv=False)
+        return int(np.sum(cos > 1 - FAMILY_TOL))
+
+    out = []
+    for text, vectors, free in families:
+        e_free = np.eye(n)[[names.index(f) for f in free if f in names]]
+        v = np.asarray(vectors, dtype=float) * to_scaled[None, :]
+        out.append((text, inside(np.vstack([v, e_free])) - inside(e_free)))
+    return out
+
+
 def analyse(H: np.ndarray, names: list[str], tol: np.ndarray, user_scale: np.ndarray,
-            rank_rtol: float, gauge: tuple[str, ...] = ()) -> Identifiability:
+            rank_rtol: float, gauge: tuple[str, ...] = (), families=()) -> Identifiability:
     """Identifiability of whitened H (m, n) in internal units; ``tol`` and ``user_scale`` per column.
 
     ``user_scale`` converts user units to internal ones (deg -> rad), as in the catalog. ``gauge``
     names parameters to fix first, in order, each only where the others can stand in for it (the
     rank stays the same without it): that choice, not the pivoting, then defines the frame.
+    ``families``: the mechanism's named null families (:func:`family_counts`), counted in the result.
     """
     Hs = H * tol
     if Hs.shape[0] < Hs.shape[1]:
@@ -112,6 +174,7 @@ def analyse(H: np.ndarray, names: list[str], tol: np.ndarray, user_scale: np.nda
         _, _, piv = scipy.linalg.qr(Hs, mode="economic", pivoting=True)
         base_idx = np.sort(piv[:rank])
         dep_idx = np.sort(piv[rank:])
+    Vt = np.linalg.svd(Hs, full_matrices=True)[2]  # the directions, apart from the values above
     Hb, Hd = Hs[:, base_idx], Hs[:, dep_idx]
     C_scaled = np.linalg.lstsq(Hb, Hd, rcond=None)[0] if rank and dep_idx.size else np.zeros((rank, dep_idx.size))
     # Scaled x = eps / tol; user value = eps / user_scale. Hs_dep = Hb C  ->  eps_b += tol_b C eps_d / tol_d.
@@ -130,4 +193,6 @@ def analyse(H: np.ndarray, names: list[str], tol: np.ndarray, user_scale: np.nda
         combos[names[d]] = [(names[base_idx[i]], float(col[i])) for i in np.flatnonzero(keep)]
     return Identifiability(names=list(names), singular_values=sv, rank=rank, rank_rtol=rank_rtol,
                            base=[names[i] for i in base_idx], dependent=[names[i] for i in dep_idx],
-                           absorption=absorption, combinations=combos, gauge=fixed)
+                           absorption=absorption, combinations=combos, gauge=fixed,
+                           families=family_counts(Vt, rank, list(names), user_scale / tol, families),
+                           weakest=_weakest(Vt, rank, list(names)))

@@ -102,6 +102,8 @@ class CalibrationProblem:
         self.gauge_preference = mechanism_of(config).gauge(config)[self.registration_estimate]
         names = [n for n in names if n not in REGISTRATION_NAMES] + list(ESTIMATED_REGISTRATION[self.registration_estimate])
         self.names = names
+        #: The mechanism's named null families over these names, for the identifiability report.
+        self.null_families = mechanism_of(config).null_families(config, names)
         self.index = np.array([cat.index[n] for n in names], dtype=int)
         self.tol = identification_scales(cat, names)
         self.user_scale = cat.scales(names)

@@ -241,7 +241,8 @@ class ReadingBlocks:
 class ValidationResiduals:
     """A record checked against a model (``psu-opt validate``): the measured orientations (P, 3, 3),
     the residual of every reading (n, 3) in ``unit`` (measured against predicted), where each is,
-    its group (a target, or "pose"), and the stated noise ``sigma`` in ``unit``."""
+    its group (a target, or "pose"), and the stated noise ``sigma`` in ``unit``; the measured
+    frames' origins (P, 3) mm where the data give them (target readings)."""
 
     R_measured: np.ndarray
     residuals: np.ndarray
@@ -249,6 +250,7 @@ class ValidationResiduals:
     groups: tuple[str, ...]
     unit: str
     sigma: float
+    p_measured: np.ndarray | None = None
 
 
 def _whiten(l9, v):
@@ -448,7 +450,8 @@ class TargetReadings(MeasurementKind):
     def validation_residuals(self, meas, model, labels, R_predicted):
         pts, _, _ = model.measurement.predict(meas.d_mm, model.eps, labels=labels)
         Y, mask = meas.points_array(model.measurement.n_targets)
-        R_meas = model.measurement.frame_of_readings(np.where(mask[:, :, None], Y, pts), model.eps)
+        filled = np.where(mask[:, :, None], Y, pts)
+        R_meas = model.measurement.frame_of_readings(filled, model.eps)
         names = model.config.tracker.target_names
         lines = {(int(p), int(t)): int(ln) for p, t, ln in zip(meas.reading_pose, meas.reading_target, meas.reading_lines)}
         P, T = mask.shape
@@ -456,7 +459,8 @@ class TargetReadings(MeasurementKind):
                  for p in range(P) for t in range(T) if mask[p, t]]
         groups = tuple(names[t] for p in range(P) for t in range(T) if mask[p, t])
         return ValidationResiduals(R_meas, (Y - pts)[mask], where, groups, self.unit,
-                                   float(model.config.tracker.noise_std_mm))
+                                   float(model.config.tracker.noise_std_mm),
+                                   model.measurement.origin_of_readings(filled, R_meas, model.eps))
 
     def simulate(self, model, clean, noisy, eps, rng, sigma, base):
         N, T = noisy.shape[:2]
@@ -691,7 +695,7 @@ def read_measurements(path: str | Path, config: Config) -> Measurements:
     kind = _kind_of_header(path, header)
     if kind.name not in mech.measurement_kinds:
         raise InputError(f"{path}:1: {kind.name} data are not taken for the {mech.title} (it takes "
-                         f"{', '.join(mech.measurement_kinds)})")
+                         f"{', '.join(mech.measurement_kinds)})" + (f": {mech.measurement_reason}" if mech.measurement_reason else ""))
     table = read_table(path, numeric=joints + kind.numeric_columns, text=kind.text_columns)
     return _group(table, config, kind, joints)
 

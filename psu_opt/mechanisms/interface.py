@@ -143,8 +143,10 @@ class Mechanism(abc.ABC):
     pose_columns: tuple[str, ...]
     actuator_columns: tuple[str, ...]
     command_columns: tuple[str, ...]
-    #: The measurement kinds (:mod:`psu_opt.measurement`) this mechanism's data may be.
+    #: The measurement kinds (:mod:`psu_opt.measurement`) this mechanism's data may be, and why the
+    #: others are refused (for the message).
     measurement_kinds: tuple[str, ...]
+    measurement_reason: str = ""
     #: Its part of the error catalog (:class:`psu_opt.catalog.CatalogSpec`).
     catalog: CatalogSpec
     #: A workspace record has ``outside(poses) -> (N,) bool`` and ``describe() -> str`` (for messages).
@@ -222,6 +224,13 @@ class Mechanism(abc.ABC):
         where the data cannot tell them from the registration, so that the base frame is defined
         (a function of the config, since which entries serve may depend on the geometry)."""
 
+    def null_families(self, config, names: list[str]) -> tuple:
+        """The families of null directions this mechanism knows by name, for the identifiability
+        report to count (:func:`psu_opt.identification.identifiability.family_counts`): each
+        (what it is, vectors (k, len(names)) in user units over ``names``, entries free to go with
+        them). None by default."""
+        return ()
+
     # ---- kinematics -----------------------------------------------------------------------
 
     @abc.abstractmethod
@@ -249,6 +258,12 @@ class Mechanism(abc.ABC):
         """The config's ``limits`` section that reloads to its limits record."""
 
     # ---- export ---------------------------------------------------------------------------
+
+    #: The nominal inverse kinematics by name, for messages (the 3-PSU&S's: ``Eq. 3``).
+    nominal_inverse_name: str = "the nominal inverse kinematics"
+    #: Why the export may deviate from the full model, and what to do then (for the warning above
+    #: ``--max-deviation-deg``).
+    export_limitation: str = "use compensate's commands where that matters"
 
     @abc.abstractmethod
     def export(self, model, grid: bool, ops: ModelOps) -> tuple[dict, int]:

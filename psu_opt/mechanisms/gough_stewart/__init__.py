@@ -35,10 +35,16 @@ class GoughStewart(Mechanism):
 
     name = "gough_stewart"
     title = "Gough–Stewart hexapod"
+    nominal_inverse_name = "the closed-form leg lengths"
+    export_limitation = ("the geometric export is exact for this model, so a deviation this large is a failed "
+                         "check: use compensate's commands and report it")
     pose_columns = setup.POSE_KEYS
     actuator_columns = tuple(f"d{i}_mm" for i in range(1, setup.N_LEGS + 1))
     command_columns = ("px_cmd_mm", "py_cmd_mm", "pz_cmd_mm", "rx_cmd_deg", "ry_cmd_deg", "rz_cmd_deg")
     measurement_kinds = ("points",)
+    measurement_reason = ("a hexapod pose has a position as well as an orientation, and an orientation alone "
+                          "(or one point with it) does not determine the position of O'; give the readings of "
+                          "every target (x_mm,y_mm,z_mm per target row)")
     catalog = catalog.SPEC
     #: The classic model (dB, dP, dl and the target offsets); the encoder scales dk are ``full``'s.
     default_parameters = "standard"
@@ -47,6 +53,13 @@ class GoughStewart(Mechanism):
         """Base joint 1 (and, with ``full``, three components of two more joints) at the nominal place,
         chosen from the geometry: :func:`.catalog.gauge`."""
         return catalog.gauge(config.geometry)
+
+    def null_families(self, config, names):
+        """The rigid motions of the platform frame's definition (dP_i = a + w x P_i with
+        dT_j = a + w x T_j: the targets define the platform frame), and of the base joints
+        (dB_i = a + w x B_i, which the registration's change absorbs where it is estimated)."""
+        return catalog.null_families(config.geometry, config.tracker.targets_array(), config.tracker.target_names,
+                                     names)
 
     setup_keys = (frozenset({"geometry", "workspace"}), frozenset({"limits"}))
 

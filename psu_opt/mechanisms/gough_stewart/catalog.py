@@ -59,7 +59,8 @@ def standard(catalog) -> list[str]:
 
 
 #: The hexapod's part of every catalog. Target readings only, so no measured-frame entries.
-SPEC = CatalogSpec(entries=tuple(leg_entries()), subsets={"standard": standard}, measured_frame=False, types=TYPES)
+SPEC = CatalogSpec(entries=tuple(leg_entries()), subsets={"standard": standard}, measured_frame=False, types=TYPES,
+                   tolerance_source="catalog")
 
 
 #: A joint serves the third component of the ``full`` gauge when it is off the line B_1B_2 by at
@@ -108,3 +109,38 @@ def gauge_text(names: tuple[str, ...]) -> str:
     parts = [f"joint {j} at its nominal " + ("place" if len(ax) == 3 else " and ".join(ax))
              for j, ax in by_joint.items()]
     return "base " + ", ".join(parts[:-1]) + (" and " if len(parts) > 1 else "") + parts[-1]
+
+
+def _rigid_motions(points: np.ndarray) -> np.ndarray:
+    """(6, len(points), 3) the displacements a + w x q of ``points`` q for unit a (3) and unit w (3)."""
+    out = np.zeros((6, len(points), 3))
+    for c in range(3):
+        out[c] = np.eye(3)[c]
+        out[3 + c] = np.cross(np.eye(3)[c], points)
+    return out
+
+
+def null_families(geometry, targets: np.ndarray, target_names: tuple[str, ...], names: list[str]) -> tuple:
+    """The interface's :meth:`~psu_opt.mechanisms.interface.Mechanism.null_families` over ``names``:
+    the platform frame's rigid motions (its joints with the target offsets) and the base joints'
+    (free to go with the registration entries)."""
+    col = {n: k for k, n in enumerate(names)}
+
+    def vectors(groups) -> np.ndarray:
+        v = np.zeros((6, len(names)))
+        for prefix, moves in groups:
+            for i, label in enumerate(prefix):
+                for a, ax in enumerate("xyz"):
+                    k = col.get(f"{label}_{ax}")
+                    if k is not None:
+                        v[:, k] = moves[:, i, a]
+        return v
+
+    P = vectors([([f"dP{i + 1}" for i in range(N_LEGS)], _rigid_motions(geometry.platform_array())),
+                 ([f"lc_{t}" for t in target_names], _rigid_motions(np.asarray(targets, dtype=float)))])
+    B = vectors([([f"dB{i + 1}" for i in range(N_LEGS)], _rigid_motions(geometry.base_array()))])
+    free = [n for n in names if n.startswith("reg_")]
+    return (("rigid motions of the platform frame's definition (dP_i = a + w x P_i with dT_j = a + w x T_j: "
+             "the targets define the platform frame)", P, ()),
+            ("rigid motions of the base joints (dB_i = a + w x B_i), which the registration estimated absorbs",
+             B, tuple(free)))

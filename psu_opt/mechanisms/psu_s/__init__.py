@@ -27,6 +27,9 @@ class PsuS(Mechanism):
     """The 3-PSU&S through the mechanism interface."""
 
     name = "psu_s"
+    nominal_inverse_name = "Eq. 3"
+    export_limitation = ("the form of Eq. (3) cannot represent some identified errors (offset joint axes); "
+                         "--format grid carries them, or use compensate's commands")
     title = "3-PSU&S"
     pose_columns = ("psi_deg", "theta_deg", "phi_deg")
     actuator_columns = ("d1_mm", "d2_mm", "d3_mm")
