@@ -219,6 +219,11 @@ class PoseView:
     pairs: tuple[tuple[int, ...], ...] = ()
     radius_max: float | None = None
 
+    @property
+    def form(self) -> str:
+        """`` (Fig. 8 form)`` for the polar layout (the paper's figure), else nothing: for captions."""
+        return " (Fig. 8 form)" if self.layout == "polar" else ""
+
     def __post_init__(self):
         if not len(self.columns) == len(self.symbols) == len(self.units):
             raise ValueError("PoseView: columns, symbols and units differ in length")

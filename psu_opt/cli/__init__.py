@@ -45,8 +45,9 @@ __all__ = ["EXAMPLE_FILES", "INTERRUPTED", "INTERRUPTED_STATUS", "PLAN_MEMORY_SH
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="psu-opt", formatter_class=_KeepPaths, description="Kinematic calibration of the 3-PSU&S "
-                "manipulator with a laser tracker. Lengths are in mm and user-facing angles in degrees. The formats "
+    p = _Parser(prog="psu-opt", formatter_class=_KeepPaths, description="Kinematic calibration of parallel "
+                "manipulators with a laser tracker: the 3-PSU&S (mechanism: psu_s, the default) and the "
+                "Gough-Stewart hexapod (mechanism: gough_stewart). Lengths are in mm and user-facing angles in degrees. The formats "
                 f"and commands are documented in {contract_path()} (installed with psu_opt).")
     p.add_argument("-v", "--verbose", action="store_true", help="log solver progress, list everything")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")

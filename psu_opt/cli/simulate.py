@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from psu_opt.cli._common import _read_poses, _unless_interrupted
+from psu_opt.exceptions import InputError
 
 
 def _cmd_simulate(args) -> None:
@@ -23,6 +24,9 @@ def _cmd_simulate(args) -> None:
     errors = load_errors(args.errors, cat)
     check_simulated(errors, args.kind, f"{args.errors}: errors")
     mech = mechanism_of(config)
+    if args.kind not in mech.measurement_kinds:
+        raise InputError(f"--kind {args.kind}: the {mech.title} takes {', '.join(mech.measurement_kinds)} data only"
+                         + (f": {mech.measurement_reason}" if mech.measurement_reason else ""))
     table = _read_poses(args.poses, mech)
     labels = table.row_labels()
     if mech.actuator_columns[0] in table.columns:
@@ -44,13 +48,15 @@ def _cmd_simulate(args) -> None:
 def add_parser(sub) -> None:
     s = sub.add_parser("simulate", help="synthetic measurements from the exact erroneous chain")
     s.add_argument("config", help="config YAML")
-    s.add_argument("poses", help="poses CSV: d1_mm,d2_mm,d3_mm (angles optional) or psi_deg,theta_deg,phi_deg")
+    s.add_argument("poses", help="poses CSV: the actuator values d1_mm,... of the config's mechanism (pose columns "
+                                  "optional) or its pose columns (3-PSU&S: psi_deg,theta_deg,phi_deg; hexapod: "
+                                  "px_mm,py_mm,pz_mm,rx_deg,ry_deg,rz_deg)")
     s.add_argument("--errors", required=True, help="errors YAML: errors: {catalog name: value}")
     s.add_argument("--out", required=True, help="measurement CSV to write")
     s.add_argument("--seed", type=int, default=0, help="seed of the noise generator (default 0)")
     s.add_argument("--noise-mm", type=float, default=None, help="target noise sigma (default: the config's)")
     s.add_argument("--kind", choices=("points", "orientation", "mixed"), default="points",
                    help="target readings, orientation-only rows fitted to the noisy targets, or both on the same "
-                        "rows (mixed, Eq. 35)")
+                        "rows (mixed, Eq. 35); the hexapod takes target readings only")
     s.set_defaults(func=_cmd_simulate)
 

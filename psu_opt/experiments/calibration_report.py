@@ -39,7 +39,7 @@ def write_calibration_report(out_dir: str | Path, result, meas, *, config_file: 
     angles = meas.kind_spec.measured_angles_deg(meas)
     angles = predict_poses(result.model, meas.d_mm) if angles is None else angles
     view = pose_view(mechanism_of(result.config), result.config.workspace)
-    report.figure("poses.png", "The measured poses over the workspace (Fig. 8 form)",
+    report.figure("poses.png", f"The measured poses over the workspace{view.form}",
                   lambda p: plots.workspace_poses(p, {"measured": angles}, view))
     report.text(_identifiability_appendix(result))
     report.results.update(_results(result, val, angles))

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 
 from psu_opt import __version__, plots
 from psu_opt.config import config_to_dict
@@ -21,20 +22,26 @@ def _header(mech) -> list[str]:
     """max |error| per pose coordinate (a coordinate with a rule says so), then the geodesic."""
     cols = [f"max |{sym}" + (f" ({mech.coordinate_rules[n].caption})" if n in mech.coordinate_rules else "") + "|"
             for n, sym in zip(mech.error_names, mech.error_symbols)]
-    return ["", *cols, "max geodesic", "RMS geodesic"]
+    return ["", *cols, "max geodesic", "RMS geodesic"] + (["max position of O'", "RMS position of O'"]
+                                                          if mech.has_position else [])
 
 
 def _row(name: str, e, defined) -> list:
-    return [name, *e.table(defined)[0].tolist(), e.geodesic_max_deg, e.geodesic_rms_deg]
+    position = [] if e.position_mm is None else [float(e.position_mm.max()),
+                                                 float(np.sqrt(np.mean(e.position_mm ** 2)))]
+    return [name, *e.table(defined)[0].tolist(), e.geodesic_max_deg, e.geodesic_rms_deg, *position]
 
 
 def _per_pose_text(val, mech) -> str:
     """Each pose: measured and predicted, in the mechanism's pose columns, and the geodesic errors."""
+    position = val.after.position_mm is not None and val.before.position_mm is not None
     rows = [[p, *val.measured[k], *val.predicted[k], val.before.geodesic_deg[k], val.after.geodesic_deg[k]]
+            + ([val.before.position_mm[k], val.after.position_mm[k]] if position else [])
             for k, p in enumerate(val.pose_ids)]
     return "Per pose:\n\n" + markdown_table(["pose", *(f"{s} measured" for s in mech.pose_symbols),
                                              *(f"{s} predicted" for s in mech.pose_symbols), "geodesic before",
-                                             "geodesic after"], rows, fmt="{:.4f}")
+                                             "geodesic after"] + (["position before", "position after"]
+                                                                  if position else []), rows, fmt="{:.4f}")
 
 
 def write_validation_report(out_dir: str | Path, val, model, *, model_file: str | Path, data_file: str | Path,
@@ -49,7 +56,8 @@ def write_validation_report(out_dir: str | Path, val, model, *, model_file: str 
     registration, warnings = val.spelled(flag)
     report.text(f"## Data\n\n`{val.source}`: {len(val.pose_ids)} poses of {readings_of(val.kind)}; tracker registration: "
                 f"{registration or val.registration}. Pose errors are measured minus predicted, in the units "
-                "of the pose columns.")
+                "of the pose columns" + ("; the position error of O' is in mm, the geodesic in degrees."
+                                        if mech.has_position else "."))
     rules = rule_text(mech, defined)
     report.text((f"{rules} (measured poses): elsewhere such an error says nothing about the pose (the geodesic "
                  "does).\n\n" if rules else "")

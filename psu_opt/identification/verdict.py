@@ -23,6 +23,7 @@ from scipy.special import chdtri  # scipy.stats' chi2.ppf, without its 0.6 s imp
 from psu_opt.exceptions import InputError
 from psu_opt.identification.problem import CalibrationProblem
 from psu_opt.identification.records import Verdict
+from psu_opt.mechanisms import mechanism_of
 
 #: Two-sided probability outside which chi^2/dof is reported.
 CHI2_TAIL = 1e-4
@@ -124,8 +125,9 @@ def _check_orientations(pr: CalibrationProblem) -> None:
         worst = int(np.argmax(angle))
         raise InputError(f"{pr.meas.source}: the measured orientations are {np.median(angle):.3g} deg (median) from what "
                          f"the set-up predicts at their actuator values (up to {angle[worst]:.3g} deg, {pr.labels[worst]}), "
-                         "where errors of a few tolerances turn the platform by a fraction of a degree: check psi_deg, "
-                         "theta_deg, phi_deg (their convention and sign) against the actuator columns")
+                         "where errors of a few tolerances turn the platform by a fraction of a degree: check "
+                         f"{', '.join(mechanism_of(pr.config).pose_columns)} (their convention and sign) against the "
+                         "actuator columns")
 
 
 def _check_single_readings(pr: CalibrationProblem, dist: np.ndarray, mask: np.ndarray) -> None:

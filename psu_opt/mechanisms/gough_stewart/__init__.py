@@ -42,9 +42,9 @@ class GoughStewart(Mechanism):
     actuator_columns = tuple(f"d{i}_mm" for i in range(1, setup.N_LEGS + 1))
     command_columns = ("px_cmd_mm", "py_cmd_mm", "pz_cmd_mm", "rx_cmd_deg", "ry_cmd_deg", "rz_cmd_deg")
     measurement_kinds = ("points",)
-    measurement_reason = ("a hexapod pose has a position as well as an orientation, and an orientation alone "
-                          "(or one point with it) does not determine the position of O'; give the readings of "
-                          "every target (x_mm,y_mm,z_mm per target row)")
+    measurement_reason = ("a hexapod pose has a position as well as an orientation, which an orientation alone "
+                          "does not determine, and orientation readings beside target readings (mixed) are not "
+                          "supported for this mechanism; use target readings")
     catalog = catalog.SPEC
     #: The classic model (dB, dP, dl and the target offsets); the encoder scales dk are ``full``'s.
     default_parameters = "standard"
