@@ -125,9 +125,10 @@ def kabsch(nominal: np.ndarray, observed: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def geodesic_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
-    """(N,) angle of Ra^T Rb in degrees."""
-    c = (np.einsum("nij,nij->n", Ra, Rb) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+    """(N,) angle of Ra^T Rb in degrees, from |Ra - Rb|_F = 2 sqrt(2) sin(angle / 2) (exact near 0,
+    where the arccos of the trace is not)."""
+    f = np.linalg.norm(Ra - Rb, axis=(1, 2)) / (2 * np.sqrt(2))
+    return np.degrees(2 * np.arcsin(np.clip(f, 0.0, 1.0)))
 
 
 def _rodrigues(w: np.ndarray) -> np.ndarray:
