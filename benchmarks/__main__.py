@@ -27,12 +27,15 @@ def main() -> None:
     from threadpoolctl import threadpool_limits
 
     import bench_design
+    import bench_hexapod_calibrate
+    import bench_hexapod_peer
     import bench_identification
     import bench_kinematics
 
     rows = []
     with threadpool_limits(1):
-        for module in (bench_identification, bench_design, bench_kinematics):
+        for module in (bench_identification, bench_design, bench_kinematics, bench_hexapod_peer,
+                       bench_hexapod_calibrate):
             rows += module.figures()
     print()
     print(f"# benchmarks, {datetime.date.today().isoformat()}, {_machine()}, one BLAS thread")

@@ -4,15 +4,18 @@ and its independent forward solve agrees with psu_opt's exact chain."""
 
 from __future__ import annotations
 
+import importlib.util
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-
-import bench_hexapod_peer as bp  # noqa: E402
+_spec = importlib.util.spec_from_file_location(
+    "bench_hexapod_peer", Path(__file__).resolve().parents[1] / "benchmarks" / "bench_hexapod_peer.py")
+bp = importlib.util.module_from_spec(_spec)
+sys.modules["bench_hexapod_peer"] = bp  # its dataclasses look their module up
+_spec.loader.exec_module(bp)
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +91,7 @@ def test_target_offsets_are_absorbed_and_the_base_gauge_is_psu_opts(case):
     assert got["pos_max"] < 1e-8 and got["rot_max"] < 1e-9
 
 
-def test_the_analytic_jacobian_and_the_forward_solve(case):
+def test_the_analytic_jacobian_and_the_forward_solve(case, monkeypatch):
     cfg, cat, mech = case
     from psu_opt.compensation import predict_frames
     from psu_opt.manipulator import ManipulatorModel
@@ -116,11 +119,8 @@ def test_the_analytic_jacobian_and_the_forward_solve(case):
         captured.update(fun=fun, jac=jac)
         return real(fun, x0, jac=jac, **kw)
 
-    bp.least_squares = spy
-    try:
-        bp.peer_calibrate(*args)
-    finally:
-        bp.least_squares = real
+    monkeypatch.setattr(bp, "least_squares", spy)
+    bp.peer_calibrate(*args)
     th = np.random.default_rng(8).uniform(-0.1, 0.1, len(bp.peer_names("full")) - 1)
     J = captured["jac"](th)
     h = 1e-6
