@@ -46,7 +46,14 @@ Held-out accuracy: ``--held-out`` other workspace poses are commanded through ea
 is driven with those commands by an independent forward solve written here (Newton on the six leg
 equations of the true B_i + dB_i, P_i + dP_i, dl_i), its true targets T_j + lc_j are fitted with
 their nominal coordinates, and that frame is compared with the commanded pose: the position error of
-its origin (mm) and its geodesic orientation error (deg). Ratios peer / psu_opt per seed; the
+its origin (mm) and its geodesic orientation error (deg). Scored twice: in each model's own base
+frame (the true targets' readings referred back with the model's registration, what a lab can check:
+psu_opt.validation.measured_errors' notion), and in the true base frame (with the registration
+estimated, a model's base frame is pinned by the gauge to base joint 1, whose height is the weakest
+direction, so this one carries that uncertainty). The case runs with the registration as configured
+and with it fixed. A diagnosis, not the classic method: the same peer with each pose's six residuals
+whitened by their noise covariance through the pose fit (:func:`leg_whitening`), which tells whether
+the weighting is what separates the two. Ratios peer / psu_opt per seed; the
 interval is the 95 % t-interval of the mean log ratio (and a seeded bootstrap of it), exponentiated.
 CPU: time.process_time of each fit (psu_opt: ``identify``; the peer: pose fits and
 least_squares), after one untimed psu_opt fit that builds its CasADi functions (reported apart).
@@ -222,12 +229,34 @@ def measured_poses(targets_nominal: np.ndarray, readings_tracker: np.ndarray, R_
     return kabsch(targets_nominal, readings_tracker @ R_tr.T + t_tr)
 
 
+def leg_whitening(B0: np.ndarray, P0: np.ndarray, targets_nominal: np.ndarray, readings_tracker: np.ndarray,
+                  R_tr: np.ndarray, t_tr: np.ndarray, sigma_mm: float, h: float = 1e-4) -> np.ndarray:
+    """(N, 6, 6) whitening of each pose's six leg residuals for the diagnosis ``peer, weighted``: the
+    residuals' covariance from isotropic reading noise sigma through the pose fit and the nominal
+    legs, C_k = sigma^2 A_k A_k^T with A_k = d lengths / d readings (central differences), and
+    W_k = chol(C_k)^-1. Not the classic method: it asks what the peer loses by weighting the legs alike."""
+    Y = np.asarray(readings_tracker, dtype=float)
+    N, T, _ = Y.shape
+    nominal = LegMachine(B0, P0, np.zeros(N_LEGS))
+    A = np.zeros((N, N_LEGS, 3 * T))
+    for k in range(3 * T):
+        e = np.zeros((T, 3))
+        e.flat[k] = h
+        up = nominal.inverse(*measured_poses(targets_nominal, Y + e, R_tr, t_tr))
+        dn = nominal.inverse(*measured_poses(targets_nominal, Y - e, R_tr, t_tr))
+        A[:, :, k] = (up - dn) / (2 * h)
+    C = sigma_mm ** 2 * A @ np.swapaxes(A, 1, 2)
+    return np.linalg.inv(np.linalg.cholesky(C))
+
+
 def peer_calibrate(B0: np.ndarray, P0: np.ndarray, targets_nominal: np.ndarray, readings_tracker: np.ndarray,
                    d_meas: np.ndarray, R_tr: np.ndarray, t_tr: np.ndarray, estimate: str = "fixed",
-                   gauge: tuple[str, ...] = ()) -> PeerFit:
+                   gauge: tuple[str, ...] = (), whiten: np.ndarray | None = None) -> PeerFit:
     """Calibrate by inverse-kinematic residuals (module docstring), holding the ``gauge`` entries at 0.
 
-    ``readings_tracker`` (N, T, 3): every target at every pose, tracker frame; ``d_meas`` (N, 6)."""
+    ``readings_tracker`` (N, T, 3): every target at every pose, tracker frame; ``d_meas`` (N, 6).
+    ``whiten`` (N, 6, 6), for the diagnosis only (the classic method has none): each pose's six
+    residuals are multiplied by it (:func:`leg_whitening`)."""
     names = peer_names(estimate)
     free = [n for n in names if n not in gauge]
     col = {n: k for k, n in enumerate(free)}
@@ -255,9 +284,11 @@ def peer_calibrate(B0: np.ndarray, P0: np.ndarray, targets_nominal: np.ndarray, 
         L = np.linalg.norm(u, axis=2)
         return B, P, dl, Rc, dRc, u, L
 
+    W = np.broadcast_to(np.eye(N_LEGS), (N, N_LEGS, N_LEGS)) if whiten is None else whiten
+
     def residual(theta):
         _, _, dl, _, _, _, L = parts(theta)
-        return (d_meas - (L - dl)).ravel()
+        return np.einsum("nij,nj->ni", W, d_meas - (L - dl)).ravel()
 
     def jacobian(theta):
         B, _, _, Rc, dRc, u, L = parts(theta)
@@ -269,7 +300,7 @@ def peer_calibrate(B0: np.ndarray, P0: np.ndarray, targets_nominal: np.ndarray, 
             J[:, i, il[i]] += 1.0
             J[:, i, it] += n[:, i]
             J[:, i, ia] += np.einsum("nj,ajk,k->na", n[:, i], dRc, B[i])
-        return J[:, :, :-1].reshape(N * N_LEGS, len(free))
+        return (W @ J[:, :, :-1]).reshape(N * N_LEGS, len(free))
 
     sol = least_squares(residual, np.zeros(len(free)), jac=jacobian, method="lm", xtol=PEER_XTOL, ftol=PEER_FTOL,
                         gtol=PEER_GTOL)
@@ -370,6 +401,11 @@ def run_seed(cfg, cat, mech, seed: int, n_poses: int, n_held: int) -> dict:
                           readings, meas.d_mm, reg.rotation_array(), reg.translation_array(), estimate,
                           tuple(mech.gauge(cfg)[estimate]))
     cpu["peer"] = time.process_time() - t
+    W = leg_whitening(cfg.geometry.base_array(), cfg.geometry.platform_array(), cfg.tracker.targets_array(),
+                      readings, reg.rotation_array(), reg.translation_array(), cfg.tracker.noise_std_mm)
+    weighted = peer_calibrate(cfg.geometry.base_array(), cfg.geometry.platform_array(), cfg.tracker.targets_array(),
+                              readings, meas.d_mm, reg.rotation_array(), reg.translation_array(), estimate,
+                              tuple(mech.gauge(cfg)[estimate]), whiten=W)
 
     truth, T_true = true_machine(cfg, values)
     T_nom = cfg.tracker.targets_array()
@@ -379,7 +415,8 @@ def run_seed(cfg, cat, mech, seed: int, n_poses: int, n_held: int) -> dict:
     # Each method's commands, and how it refers the true targets' readings to its base frame (the
     # truth's registration is the stated one, so the seen frame is the true base frame).
     runs = {"nominal": (commands(ManipulatorModel.nominal(cfg), x_held), lambda q: q),
-            "peer": (peer.machine.inverse(R_aim, p_aim), lambda q: peer_base_from_seen(peer, q))}
+            "peer": (peer.machine.inverse(R_aim, p_aim), lambda q: peer_base_from_seen(peer, q)),
+            "peer_weighted": (weighted.machine.inverse(R_aim, p_aim), lambda q: peer_base_from_seen(weighted, q))}
     R_tr, t_tr = reg.rotation_array(), reg.translation_array()
     for k, f in fits.items():
         runs[k] = (commands(f.model, x_held),
@@ -437,7 +474,7 @@ FRAMES = {"own": "in each model's own base frame (its registration applied to th
 def accuracy_lines(results: list[dict], frame: str, rng: np.random.Generator) -> tuple[list[str], dict]:
     """The accuracy lines of one scoring frame, and the intervals of the ratios."""
     lines = [f"held-out accuracy {FRAMES[frame]}:"]
-    for m in ("nominal", "peer", "psu_opt", "psu_opt_prior_none"):
+    for m in ("nominal", "peer", "peer_weighted", "psu_opt", "psu_opt_prior_none"):
         a = {k: np.array([r[frame][m][k] for r in results]) for k in ("pos_rms", "pos_max", "rot_rms", "rot_max")}
         lines.append(f"  {m:18s}: O' position error RMS {np.mean(a['pos_rms']) * 1e3:.2f} um (mean over seeds; "
                      f"{a['pos_rms'].min() * 1e3:.2f} to {a['pos_rms'].max() * 1e3:.2f}), max {a['pos_max'].max() * 1e3:.2f} um; "
@@ -448,6 +485,11 @@ def accuracy_lines(results: list[dict], frame: str, rng: np.random.Generator) ->
             ratios = np.array([r[frame]["peer"][key] / r[frame][ref][key] for r in results])
             ivs[ref, key] = log_ratio_interval(ratios, rng)
             lines.append("  " + _compare(f"{what}, against {ref}", ivs[ref, key]))
+    for key, what in (("pos_rms", "position RMS"), ("rot_rms", "orientation RMS")):
+        ratios = np.array([r[frame]["peer_weighted"][key] / r[frame]["psu_opt_prior_none"][key] for r in results])
+        ivs["weighted", key] = log_ratio_interval(ratios, rng)
+        lines.append("  " + _compare(f"diagnosis, {what}: the peer weighted by its legs' noise covariance, against "
+                                     "psu_opt_prior_none", ivs["weighted", key]).replace("peer / psu_opt", "ratio"))
     return lines, ivs
 
 
@@ -465,6 +507,15 @@ def report(results: list[dict], cold_s: float, rng: np.random.Generator) -> list
         lines.append(WHY["peer_better"])
     if any(own[r, k]["t_lo"] > 1 for r in refs for k in keys):
         lines.append(WHY["weighting"])
+        w = [own["weighted", k] for k in keys]
+        if all(iv["t_lo"] <= 1 <= iv["t_hi"] or abs(np.log(iv["gmean"])) < 0.1 for iv in w):
+            lines.append(f"The diagnosis bears this out: weighted by that covariance, the same peer is within "
+                         f"{max(abs(iv['gmean'] - 1) for iv in w) * 100:.1f} % of psu_opt without prior (ratios "
+                         f"{w[0]['gmean']:.3f} in position, {w[1]['gmean']:.3f} in orientation).")
+        else:
+            lines.append(f"Weighting alone does not close the gap: weighted by that covariance the peer's ratios to "
+                         f"psu_opt without prior are still {w[0]['gmean']:.3f} (position) and {w[1]['gmean']:.3f} "
+                         "(orientation).")
     true, est = ivs["true"], results[0]["estimate"]
     spread = {m: np.mean([r["true"][m]["pos_rms"] / r["own"][m]["pos_rms"] for r in results])
               for m in ("peer", "psu_opt", "psu_opt_prior_none")}
