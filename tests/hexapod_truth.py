@@ -262,7 +262,7 @@ def fit(nominal: Hexapod, d, readings, seeds, iterations=20, rcond=1e-10):
         step = np.linalg.lstsq(J, r, rcond=rcond)[0]
         theta = theta + step
         model = nominal.with_params(theta)
-        if np.abs(step).max() < 1e-12:
+        if np.abs(step).max() < 1e-10:  # mm: the quadratic convergence's next step is round-off
             break
     x = model.forward(d, seeds)
     J = reading_jacobian(model, d, x).reshape(-1, 51)
