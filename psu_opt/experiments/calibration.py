@@ -4,6 +4,11 @@ The virtual prototype (exact chain with the given errors) is measured at poses s
 workspace; each method identifies the parameter set; the report compares the identified values
 with what the data can determine: for a dependent parameter nothing, for a base parameter its own
 value plus the first-order share of the dependent ones it absorbs.
+
+Any mechanism: the given errors are a file or, with ``errors: tolerance``, drawn tolerance-sized
+from the experiment's seed; the paper's Table 5 columns appear where the parameter set has the
+paper's names; held-out accuracy has the position error of O' (mm) besides the geodesic
+orientation error where the mechanism's poses have a position (the hexapod, with its figure).
 """
 
 from __future__ import annotations
@@ -15,10 +20,10 @@ import numpy as np
 from psu_opt import plots
 from psu_opt.config import PRIORS, REGISTRATION_ESTIMATES, Config
 from psu_opt.catalog import Catalog, load_errors
-from psu_opt.mechanisms import build_catalog, nominal_kinematics, sample_poses
+from psu_opt.mechanisms import build_catalog, mechanism_of, nominal_kinematics, sample_poses
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.options import Fail, option
-from psu_opt.experiments.report import Report, fit_status, markdown_table, marked, unconverged_text
+from psu_opt.experiments.report import Report, error_panels, fit_status, markdown_table, marked, unconverged_text
 from psu_opt.experiments.sweep import trial_seed
 from psu_opt.identification import CalibrationResult, identify
 from psu_opt.measurement import Measurements, simulate
@@ -39,7 +44,8 @@ def check_registration_estimate(value: str, fail: Fail) -> None:
 class CalibrationOptions:
     """Options of the ``simulate_calibration`` experiment."""
 
-    errors: str = option("table5_errors.yaml", doc="the given errors (YAML), relative to the experiment")
+    errors: str = option("table5_errors.yaml", doc="the given errors (YAML), relative to the experiment, or "
+                         "tolerance: each error of the parameter set drawn uniform in ±its tolerance")
     parameters: str = option("paper-26", doc="the identified parameter set")
     poses: int = option(54, 1, 1e4, "poses drawn uniformly over the workspace")
     noise_mm: float = option(0.002, 0.0, 10.0, "tracker noise σ per coordinate (mm)")
@@ -96,8 +102,34 @@ def band_name(n: int, of: str = "repetitions") -> str:
 
 
 def workspace_angles(cfg, n: int, rng) -> np.ndarray:
-    """(n, 3) rad, uniform over the prescribed workspace."""
+    """(n, k) poses in internal units (for the 3-PSU&S (n, 3) rad), uniform over the prescribed workspace."""
     return sample_poses(cfg, n, rng)
+
+
+#: The ``errors`` option's value that draws the given errors rather than reading them from a file.
+TOLERANCE_ERRORS = "tolerance"
+#: The key of the generator that draws them (from the experiment's seed, not from its stream).
+TOLERANCE_ERRORS_KEY = (("errors", TOLERANCE_ERRORS),)
+
+
+def given_errors(ctx, cat: Catalog, errors: str, parameters: str) -> dict[str, float]:
+    """The given errors of an experiment: the file ``errors`` (relative to the experiment), or with
+    ``errors: tolerance`` every entry of the set ``parameters`` drawn uniform in ±its tolerance (the
+    default scale of its unit where it has none), each entry's unit, from a generator of the
+    experiment's seed of its own, so that the experiment's other draws are those of a file."""
+    if errors != TOLERANCE_ERRORS:
+        return load_errors(ctx.path(errors), cat)
+    names = cat.subset(parameters, where=f"{ctx.source}: options.parameters")
+    rng = np.random.default_rng(trial_seed(ctx.seed, TOLERANCE_ERRORS_KEY))
+    tol = np.array([cat.identification_scale(n) for n in names])
+    return dict(zip(names, (tol * rng.uniform(-1.0, 1.0, len(names))).tolist()))
+
+
+def errors_text(errors: str, n_given: int) -> str:
+    """The given errors in words, after "the exact chain with"."""
+    if errors == TOLERANCE_ERRORS:
+        return f"{n_given} errors drawn uniform in ±their tolerance (seeded)"
+    return f"the {n_given} given errors of `{errors}`"
 
 
 def with_registration_estimate(ctx, cfg: Config) -> Config:
@@ -156,7 +188,7 @@ def _read_setup(ctx) -> _Setup:
     """Validate the options and load the given errors."""
     cfg, opt = ctx.config, ctx.options
     cat = build_catalog(cfg)
-    given = load_errors(ctx.path(opt.errors), cat)
+    given = given_errors(ctx, cat, opt.errors, opt.parameters)
     sets = _target_sets(ctx, cfg)
     cfg = with_registration_estimate(ctx, cfg)
     cfg = dataclasses.replace(cfg, identification=dataclasses.replace(cfg.identification, prior=opt.prior))
@@ -178,8 +210,8 @@ def _simulate(setup: _Setup, rng) -> _Data:
 
 
 def _setup_text(setup: _Setup) -> str:
-    return (f"## Set-up\n\n{setup.n_poses} poses drawn uniformly over the workspace, the exact chain with the "
-            f"{len(setup.given)} given errors of `{setup.errors_file}` as the manipulator, tracker noise σ = "
+    return (f"## Set-up\n\n{setup.n_poses} poses drawn uniformly over the workspace, the exact chain with "
+            f"{errors_text(setup.errors_file, len(setup.given))} as the manipulator, tracker noise σ = "
             f"{setup.noise} mm per coordinate. Parameter set `{setup.parameters}`, tracker registration "
             f"`{setup.cfg.tracker.registration_estimate}`, prior `{setup.cfg.identification.prior}`. Relative errors "
             "are against the "
@@ -207,9 +239,18 @@ def _identifiability_text(tnames: list[str], ref: CalibrationResult) -> str:
     return "\n".join(section)
 
 
-def _value_row(setup: _Setup, fits: Fits, name: str, truth: dict[str, float]) -> list:
-    """One parameter: given, recoverable and the paper's values, then each method's."""
-    paper = PAPER_TABLE5.get(name, ("—", "—"))
+#: The machine of the paper's Table 5 (the config's ``mechanism:``).
+PAPER_MECHANISM = "psu_s"
+
+
+def has_paper_values(cfg: Config) -> bool:
+    """Whether the paper's Table 5 speaks to a config's calibration: it is the paper's machine's."""
+    return mechanism_of(cfg).name == PAPER_MECHANISM
+
+
+def _value_row(setup: _Setup, fits: Fits, name: str, truth: dict[str, float], paper_columns: bool = True) -> list:
+    """One parameter: given, recoverable and (``paper_columns``) the paper's values, then each method's."""
+    paper = PAPER_TABLE5.get(name, ("—", "—")) if paper_columns else ()
     row = [setup.cat.entry(name).symbol, setup.given.get(name, 0.0), truth.get(name, "not identifiable"), *paper]
     for m in setup.methods:
         clean, noisy = fits[(m, "clean")], fits[(m, "noisy")]
@@ -224,10 +265,11 @@ def _value_row(setup: _Setup, fits: Fits, name: str, truth: dict[str, float]) ->
 
 
 def _values_table(setup: _Setup, fits: Fits, ref: CalibrationResult, truth: dict[str, float]) -> str:
-    header = ["error", "given", "recoverable", "paper no noise", "paper noise"]
+    paper = has_paper_values(setup.cfg)
+    header = ["error", "given", "recoverable"] + (["paper no noise", "paper noise"] if paper else [])
     for m in setup.methods:
         header += [f"{m} no noise", f"{m} noise", f"{m} rel. err.", f"{m} σ"]
-    rows = [_value_row(setup, fits, name, truth) for name in ref.names]
+    rows = [_value_row(setup, fits, name, truth, paper) for name in ref.names]
     return markdown_table(header, rows, fmt="{:.4g}")
 
 
@@ -292,7 +334,8 @@ def _repeat_fits(setup: _Setup, data: _Data, idx: list[int], base: list[str], rn
 
 def _repetition_stats(setup: _Setup, reps: list[list[float]], ref: CalibrationResult,
                       truth: dict[str, float]) -> tuple[dict, str | None]:
-    """The spread of the repeated fits against the stated σ, and the paper's 5% claim: (results, text)."""
+    """The spread of the repeated fits against the stated σ, and the paper's 5% claim for the
+    paper's machine (:func:`has_paper_values`): (results, text)."""
     if not reps:
         return {}, None
     base = ref.identifiability.base
@@ -305,6 +348,12 @@ def _repetition_stats(setup: _Setup, reps: list[list[float]], ref: CalibrationRe
              "empirical_std": dict(zip(base, emp.tolist())), "stated_std": dict(zip(base, sd.tolist())),
              "converged_repetitions": len(reps), "repetitions": setup.repetitions}
     left_out = setup.repetitions - len(reps)
+    if not has_paper_values(setup.cfg):
+        return stats, (f"Over {len(reps)} noise repetitions (iterated method; each repetition's noise seeded from the "
+                       "experiment's seed, the target set and the repetition's number, so that `run --workers` gives "
+                       "the same" + (f"; {left_out} that did not converge left out" if left_out else "") +
+                       f"): empirical/stated σ ratio {np.min(emp / sd):.2f}–{np.max(emp / sd):.2f} over the "
+                       f"{len(tv)} identifiable parameters (median {np.median(emp / sd):.2f}).")
     hard = [setup.cat.entry(n).symbol for n, s, t in zip(base, sd, tv) if s > PAPER_CLAIM * abs(t) / 2]
     text = (f"Over {len(reps)} noise repetitions (iterated method; each repetition's noise seeded from the "
             "experiment's seed, the target set and the repetition's number, so that `run --workers` gives the same"
@@ -328,8 +377,32 @@ def _validate(setup: _Setup, fits: Fits, ang_v: np.ndarray) -> tuple[dict[str, P
     return {name: e[0] for name, e in both.items()}, {name: e[1] for name, e in both.items()}
 
 
+def _has_position(errors: dict[str, PoseErrors]) -> bool:
+    return all(e.position_mm is not None for e in errors.values())
+
+
+def _position_max(e: PoseErrors) -> float:
+    return float(e.position_mm.max())
+
+
+def _position_rms(e: PoseErrors) -> float:
+    return float(np.sqrt(np.mean(e.position_mm ** 2)))
+
+
 def _validation_text(fitted: dict[str, PoseErrors], plat: dict[str, PoseErrors], n_poses: int,
                      one_target: bool) -> str:
+    if _has_position(fitted) and _has_position(plat):
+        rows = [[name, _position_max(e), _position_rms(e), e.geodesic_max_deg, e.geodesic_rms_deg,
+                 _position_max(plat[name]), _position_rms(plat[name]), plat[name].geodesic_max_deg,
+                 plat[name].geodesic_rms_deg] for name, e in fitted.items()]
+        return (f"Held-out accuracy at {n_poses} new workspace poses, commanding the true manipulator with each "
+                "model: the position error of the origin O' (mm) and the geodesic orientation error (deg) of the "
+                "frame fitted to all datum targets (what the tracker reports), and of the platform frame itself "
+                "(the mechanism, against the platform pose the model aimed for):\n\n" +
+                markdown_table(["commands from", "fitted frame position max (mm)", "position RMS (mm)",
+                                "orientation max (deg)", "orientation RMS (deg)", "platform position max (mm)",
+                                "position RMS (mm)", "orientation max (deg)", "orientation RMS (deg)"], rows,
+                               fmt="{:.3g}"))
     rows = [[name, e.geodesic_max_deg, e.geodesic_rms_deg, plat[name].geodesic_max_deg, plat[name].geodesic_rms_deg]
             for name, e in fitted.items()]
     return (f"Held-out accuracy at {n_poses} new workspace poses, commanding the true manipulator "
@@ -386,7 +459,7 @@ def _calibrate_targets(report: Report, setup: _Setup, data: _Data, idx: list[int
     truth = ref.identifiability.absorbed_truth(setup.given)
     report.text(_identifiability_text(tnames, ref))
     report.text(_values_table(setup, fits, ref, truth))
-    if first:
+    if first and has_paper_values(setup.cfg):
         report.text(_paper_bias_text(ref, setup.given, fits, truth))
     report.text(_methods_text(setup.methods, fits, truth))
     # Repetitions: the spread of the identified values against the stated sigma, and the 5% claim.
@@ -398,9 +471,29 @@ def _calibrate_targets(report: Report, setup: _Setup, data: _Data, idx: list[int
     ang_v = workspace_angles(setup.cfg, setup.validation_poses, rng)
     fitted, plat = _validate(setup, fits, ang_v)
     report.text(_validation_text(fitted, plat, len(ang_v), one_target=len(idx) == 1))
+    if _has_position(fitted):
+        # A mechanism with a position: its held-out errors per pose, position and orientation (the
+        # 3-PSU&S's part stays the paper's Table 5 form; its Fig. 13 is the compensation part's).
+        mech = mechanism_of(setup.cfg)
+        name = "targets_" + "".join(tnames)
+        report.figure(f"held_out_{name}.png", f"Held-out errors per pose, targets {', '.join(tnames)}: commands from "
+                      "each model, errors of the frame fitted to the targets",
+                      lambda p, f=fitted: plots.error_curves(p, [str(k + 1) for k in range(len(ang_v))],
+                                                             error_panels(mech, f)))
     out = _target_set_results(tnames, ref, truth, fits, stats, fitted, plat)
     out["_deviations"] = _deviations(setup, fits, ref, truth)
     return out
+
+
+def _position_headline(ts: dict) -> str:
+    """The headline of a target set whose held-out errors have a position: before and after, each method."""
+    v = ts["validation"]["fitted_frame"]
+    after = "; ".join(f"{k.removeprefix('calibrated, ')} {e['position_max_mm']:.3g} mm, {e['geodesic_max_deg']:.3g} deg"
+                      for k, e in v.items() if k != "nominal model")
+    nominal = v["nominal model"]
+    return (f"targets {', '.join(ts['targets'])}: rank {ts['identifiability']['rank']}; held-out max position and "
+            f"orientation error {nominal['position_max_mm']:.3g} mm, {nominal['geodesic_max_deg']:.3g} deg nominal; "
+            f"after calibration {after}")
 
 
 def run(ctx) -> Report:
@@ -416,6 +509,9 @@ def run(ctx) -> Report:
     report.results.update({"given": setup.given, "target_sets": target_sets})
     for ts in target_sets:
         v = ts["validation"]["fitted_frame"]
+        if all("position_max_mm" in e for e in v.values()):
+            report.headlines.append(_position_headline(ts))
+            continue
         best = min((k for k in v if k != "nominal model"), key=lambda k: v[k]["geodesic_max_deg"])
         report.headlines.append(f"targets {', '.join(ts['targets'])}: rank {ts['identifiability']['rank']}; held-out "
                                 f"max {v['nominal model']['geodesic_max_deg']:.3g} deg nominal, "
