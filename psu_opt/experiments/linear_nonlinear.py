@@ -15,8 +15,10 @@ every method on the same data:
 Reports name them by :func:`~psu_opt.identification.records.method_name`, as ``calibrate`` does.
 
 Each records the parameter error in σ units on the identifiable set (RMS of (estimate -
-recoverable value) / σ), the held-out geodesic error after compensating the true manipulator, the
-solve time and its status. A trial whose poses do not all assemble is recorded as a failure. The
+recoverable value) / σ), the held-out geodesic error after compensating the true manipulator (and
+the position error of O', in mm, where the mechanism's poses have a position: the hexapod), the
+solve time and its status. The home offsets add to each mechanism's actuator zeros
+(:data:`HOME_OFFSETS`). A trial whose poses do not all assemble is recorded as a failure. The
 trials run on the sweep engine (``run --workers`` / ``--scheduler``), stream, and resume.
 """
 
@@ -31,9 +33,9 @@ import numpy as np
 
 from psu_opt import plots
 from psu_opt.config import Config
-from psu_opt.mechanisms import build_catalog, nominal_kinematics
-from psu_opt.exceptions import ChainNotClosed, NumericalFailure
-from psu_opt.experiments.calibration import band, band_name, workspace_angles
+from psu_opt.mechanisms import build_catalog, mechanism_of, nominal_kinematics
+from psu_opt.exceptions import ChainNotClosed, InputError, NumericalFailure
+from psu_opt.experiments.calibration import band, band_name, has_paper_values, workspace_angles
 from psu_opt.experiments.options import Fail, option
 from psu_opt.experiments.report import Report, markdown_table
 from psu_opt.experiments.sweep import trial_seed
@@ -87,6 +89,28 @@ class LinearNonlinearOptions:
 #: The sweep's axes: options of LinearNonlinearOptions, and the coordinates of each trial's key.
 AXES = ("error_scale", "home_offset_mm", "noise_mm", "poses")
 
+#: Per mechanism, its actuators' zero errors (``{i}`` the actuator's number, from 1), which the home
+#: offsets add to: the 3-PSU&S's sliders' home offsets, the hexapod's leg-encoder zeros.
+HOME_OFFSETS = {"psu_s": "dd_{i}", "gough_stewart": "dl{i}"}
+
+#: The held-out figures a trial records: (key, what, unit); the position only where the mechanism's
+#: poses have one.
+ORIENTATION = ("held_out_max_deg", "orientation", "deg")
+POSITION = ("held_out_max_mm", "position", "mm")
+
+
+def home_offset_names(cfg: Config, where: str = "options.home_offset_mm") -> list[str]:
+    """The catalog names of the config's actuator zeros (:data:`HOME_OFFSETS`)."""
+    mech = mechanism_of(cfg)
+    if mech.name not in HOME_OFFSETS:
+        raise InputError(f"{where}: no home offsets are known for the {mech.title}; give [0]")
+    return [HOME_OFFSETS[mech.name].format(i=i) for i in range(1, len(mech.actuator_columns) + 1)]
+
+
+def held_out_figures(cfg: Config) -> list[tuple[str, str, str]]:
+    """The held-out figures of the config's mechanism: the orientation, and the position where it has one."""
+    return [ORIENTATION, POSITION] if mechanism_of(cfg).has_position else [ORIENTATION]
+
 
 @dataclasses.dataclass(frozen=True)
 class Spec:
@@ -102,8 +126,8 @@ def _truth(cfg: Config, drawn, scale: float, home_mm: float, rng) -> dict[str, f
     cat = build_catalog(cfg)
     s = scale * identification_scales(cat, list(drawn)) / cat.scales(list(drawn))
     truth = dict(zip(drawn, (s * rng.uniform(-1, 1, len(drawn))).tolist()))
-    for i in (1, 2, 3):
-        truth[f"dd_{i}"] = truth.get(f"dd_{i}", 0.0) + float(rng.uniform(-1, 1) * home_mm)
+    for name in home_offset_names(cfg):
+        truth[name] = truth.get(name, 0.0) + float(rng.uniform(-1, 1) * home_mm)
     return truth
 
 
@@ -123,10 +147,14 @@ def _method_record(cfg: Config, meas, label: str, truth: dict, truth_model, ang_
         held = compensation_errors(truth_model, fit.model, ang_v)
     except NumericalFailure as exc:  # the model's commands take the true machine where it does not assemble
         return {"status": "failed", "detail": f"compensation: {str(exc)[:200]}", "seconds": seconds}
-    return {"status": "converged" if fit.verdict.converged else "not converged", "solver": fit.solver.status,
-            "param_error_sigma_rms": float(np.sqrt(np.mean(z ** 2))) if len(z) else float("nan"),
-            "held_out_max_deg": held.geodesic_max_deg, "held_out_rms_deg": held.geodesic_rms_deg,
-            "seconds": seconds, "rank": len(base)}
+    out = {"status": "converged" if fit.verdict.converged else "not converged", "solver": fit.solver.status,
+           "param_error_sigma_rms": float(np.sqrt(np.mean(z ** 2))) if len(z) else float("nan"),
+           "held_out_max_deg": held.geodesic_max_deg, "held_out_rms_deg": held.geodesic_rms_deg,
+           "seconds": seconds, "rank": len(base)}
+    if held.position_mm is not None:
+        out.update(held_out_max_mm=float(held.position_mm.max()),
+                   held_out_rms_mm=float(np.sqrt(np.mean(held.position_mm ** 2))))
+    return out
 
 
 def trial(item) -> dict:
@@ -180,9 +208,9 @@ def _grouped(records: dict) -> dict:
     return out
 
 
-def _crossover(ctx, groups: dict) -> dict:
+def _crossover(ctx, groups: dict, figure: str = ORIENTATION[0]) -> dict:
     """Per noise level at N = headline_poses: the smallest error size (per home offset) at which
-    linear costs more than linear_factor x the best other method's held-out max (medians)."""
+    linear costs more than linear_factor x the best other method's held-out max ``figure`` (medians)."""
     opt = ctx.options
     others = [m for m in opt.methods if m != "linear"]
     out = {}
@@ -191,15 +219,16 @@ def _crossover(ctx, groups: dict) -> dict:
             worse = []
             for scale in sorted(opt.error_scale):
                 recs = groups.get((scale, home, noise, opt.headline_poses), [])
-                lin = _cell(recs, "linear", "held_out_max_deg")[0]
-                best = min((_cell(recs, m, "held_out_max_deg")[0] for m in others), default=np.nan)
+                lin = _cell(recs, "linear", figure)[0]
+                best = min((_cell(recs, m, figure)[0] for m in others), default=np.nan)
                 if np.isfinite(lin) and np.isfinite(best) and lin > opt.linear_factor * best:
                     worse.append(scale)
             out[f"{noise}|{home}"] = min(worse) if worse else None
     return out
 
 
-def _headline(ctx, cross: dict) -> str:
+def _headline(ctx, cross: dict, error: str = "") -> str:
+    """The crossover in words; ``error`` names the held-out error (``position``) where there are several."""
     opt = ctx.options
     parts = []
     for noise in opt.noise_mm:
@@ -210,49 +239,63 @@ def _headline(ctx, cross: dict) -> str:
                     f"at none of {', '.join(f'{x:g}' for x in sorted(opt.error_scale))}x tolerance")
             parts.append(f"noise {noise:g} mm, home offsets ±{home:g} mm: {what}")
     return (f"at N = {opt.headline_poses}, linear identification costs more than {opt.linear_factor:g}x "
-            f"the best of the other methods' ({', '.join(m for m in opt.methods if m != 'linear')}) held-out max error: " + "; ".join(parts))
+            f"the best of the other methods' ({', '.join(m for m in opt.methods if m != 'linear')}) held-out max "
+            f"{error + ' ' if error else ''}error: " + "; ".join(parts))
 
 
-def _table(ctx, groups: dict) -> str:
+def _table(ctx, groups: dict, figures=(ORIENTATION,)) -> str:
     opt = ctx.options
     rows = []
     for point in sorted(groups):
         recs = groups[point]
         for m in opt.methods:
-            med, lo, hi, fails = _cell(recs, m, "held_out_max_deg")
+            held = []
+            for key, _, _ in figures:
+                med, lo, hi, fails = _cell(recs, m, key)
+                held += [med, f"{lo:.3g}–{hi:.3g}"]
             z = _cell(recs, m, "param_error_sigma_rms")[0]
             t = _cell(recs, m, "seconds")[0]
-            rows.append([*point, f"`{m}`: {LABELS[m]}", med, f"{lo:.3g}–{hi:.3g}", z, t, f"{fails} of {len(recs)}"])
-    return markdown_table(["error scale (× tol)", "home offsets (mm)", "noise (mm)", "N", "method",
-                           "held-out max (deg, median)", band_name(opt.repetitions), "param. error (σ, RMS)", "time (s)",
-                           "failed"], rows, fmt="{:.4g}")
+            rows.append([*point, f"`{m}`: {LABELS[m]}", *held, z, t, f"{fails} of {len(recs)}"])
+    header = []
+    for _, what, unit in figures:
+        header += [f"held-out max ({unit}, median)" if len(figures) == 1 else f"held-out max {what} ({unit}, median)",
+                   band_name(opt.repetitions)]
+    return markdown_table(["error scale (× tol)", "home offsets (mm)", "noise (mm)", "N", "method", *header,
+                           "param. error (σ, RMS)", "time (s)", "failed"], rows, fmt="{:.4g}")
 
 
-def _figures(ctx, report: Report, groups: dict) -> None:
+def _figures(ctx, report: Report, groups: dict, figures=(ORIENTATION,)) -> None:
+    """Per held-out figure (the orientation; the position too where the mechanism has one): the
+    error against error size per noise level and linear's ratio map; then the solve times."""
     opt = ctx.options
     scales = np.array(sorted(opt.error_scale), dtype=float)
     n, home = opt.headline_poses, max(opt.home_offset_mm)
-    for noise in opt.noise_mm:
-        def series(figure, noise=noise):
-            return {f"{m}: {LABELS[m]}": tuple(np.array([_cell(groups.get((s, home, noise, n), []), m, figure)[i]
-                                                          for s in scales])
-                             for i in range(3)) for m in opt.methods}
-        report.figure(f"lvn_error_noise{noise:g}.png",
-                      f"Held-out max error against error size, noise {noise:g} mm, N = {n}, home offsets ±{home:g} mm "
-                      f"(median and {band_name(opt.repetitions)})",
-                      lambda p, s=series: plots.design_curves(p, scales, s("held_out_max_deg"), "held-out max (deg)",
-                                                              xlabel="error size (× tolerance)", logx=True))
-    ratio = np.array([[_cell(groups.get((s, home, noise, n), []), "linear", "held_out_max_deg")[0]
-                       / min(_cell(groups.get((s, home, noise, n), []), m, "held_out_max_deg")[0]
-                             for m in opt.methods if m != "linear") for s in scales] for noise in opt.noise_mm])
-    level = opt.linear_factor
-    contour = (f", the dashed line is the {level:g}x contour" if plots.contour_drawable(ratio, level) else
-               f" (no {level:g}x contour: the grid is smaller than 2 × 2)" if min(ratio.shape) < 2 else
-               f" (no {level:g}x contour: the ratio lies on one side of it everywhere)")
-    report.figure("lvn_crossover.png", f"Linear's held-out max over the best other method's (N = {n}, home "
-                  f"offsets ±{home:g} mm); the cells outlined are above {level:g}x{contour}",
-                  lambda p: plots.ratio_map(p, scales, np.array(opt.noise_mm, dtype=float), ratio,
-                                            opt.linear_factor, "error size (× tolerance)", "noise (mm)"))
+    for key, what, unit in figures:
+        # The orientation's files and captions are those of a mechanism without a position.
+        tag, name = ("", "") if key == ORIENTATION[0] else (f"_{what}", f"{what} ")
+        named = f"{what} " if len(figures) > 1 else ""
+        for noise in opt.noise_mm:
+            def series(figure, noise=noise):
+                return {f"{m}: {LABELS[m]}": tuple(np.array([_cell(groups.get((s, home, noise, n), []), m, figure)[i]
+                                                              for s in scales])
+                                 for i in range(3)) for m in opt.methods}
+            report.figure(f"lvn_{name.strip() or 'error'}_noise{noise:g}.png",
+                          f"Held-out max {named}error against error size, noise {noise:g} mm, N = {n}, home offsets "
+                          f"±{home:g} mm (median and {band_name(opt.repetitions)})",
+                          lambda p, s=series, key=key, label=f"held-out max {named}({unit})": plots.design_curves(
+                              p, scales, s(key), label, xlabel="error size (× tolerance)", logx=True))
+        ratio = np.array([[_cell(groups.get((s, home, noise, n), []), "linear", key)[0]
+                           / min(_cell(groups.get((s, home, noise, n), []), m, key)[0]
+                                 for m in opt.methods if m != "linear") for s in scales] for noise in opt.noise_mm])
+        level = opt.linear_factor
+        contour = (f", the dashed line is the {level:g}x contour" if plots.contour_drawable(ratio, level) else
+                   f" (no {level:g}x contour: the grid is smaller than 2 × 2)" if min(ratio.shape) < 2 else
+                   f" (no {level:g}x contour: the ratio lies on one side of it everywhere)")
+        report.figure(f"lvn_crossover{tag}.png", f"Linear's held-out max {named}over the best other method's (N = {n}, "
+                      f"home offsets ±{home:g} mm); the cells outlined are above {level:g}x{contour}",
+                      lambda p, ratio=ratio: plots.ratio_map(p, scales, np.array(opt.noise_mm, dtype=float), ratio,
+                                                             opt.linear_factor, "error size (× tolerance)",
+                                                             "noise (mm)"))
     times = {m: np.array([r["methods"][m]["seconds"] for recs in groups.values() for r in recs
                           if r["status"] == "ok"]) for m in opt.methods}
     report.figure("lvn_time.png", "Solve time per method (all trials)",
@@ -272,17 +315,23 @@ def run(ctx) -> Report:
     groups = _grouped(records)
     report = Report(title=ctx.name)
     failed = sum(r["status"] != "ok" for r in records.values())
-    report.text(f"## Set-up\n\n{len(trials)} trials: error sizes {list(opt.error_scale)} × the Table 4 tolerances of "
+    tolerances = "the Table 4 tolerances" if has_paper_values(cfg) else "the tolerances"
+    report.text(f"## Set-up\n\n{len(trials)} trials: error sizes {list(opt.error_scale)} × {tolerances} of "
                 f"`{opt.errors_drawn}`, home offsets ±{list(opt.home_offset_mm)} mm, noise {list(opt.noise_mm)} mm, "
                 f"N = {list(opt.poses)} poses, {opt.repetitions} repetitions each; identified set `{opt.parameters}`, "
                 f"the registration known; held-out: {opt.validation_poses} poses after compensation. {failed} trials "
                 "had a pose that does not assemble and are counted as failures. Each trial's seed comes from the study "
                 "seed and its coordinates.")
     report.text(NAMES_TEXT)
-    cross = _crossover(ctx, groups)
-    report.headlines.append(_headline(ctx, cross))
-    report.text(f"**Headline.** {report.headlines[-1]}.")
-    report.text(_table(ctx, groups))
-    _figures(ctx, report, groups)
-    report.results.update({"crossover": cross, "trials": [{"key": json.loads(key), **rec} for key, rec in records.items()]})
+    figures = held_out_figures(cfg)
+    crossings = {key: _crossover(ctx, groups, key) for key, _, _ in figures}
+    for key, what, _ in figures:
+        report.headlines.append(_headline(ctx, crossings[key], what if len(figures) > 1 else ""))
+        report.text(f"**Headline.** {report.headlines[-1]}.")
+    report.text(_table(ctx, groups, figures))
+    _figures(ctx, report, groups, figures)
+    # The orientation's crossover is "crossover" for every mechanism; the position's is "crossover_position".
+    report.results.update({"crossover": crossings[ORIENTATION[0]],
+                           **{f"crossover_{what}": crossings[key] for key, what, _ in figures if key != ORIENTATION[0]},
+                           "trials": [{"key": json.loads(key), **rec} for key, rec in records.items()]})
     return report
