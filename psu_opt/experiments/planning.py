@@ -6,6 +6,10 @@ simulated campaign on the exact chain with tracker noise: the identified paramet
 tolerance units, the held-out geodesic error after compensating the true manipulator, and cond(H)
 of the tolerance-scaled base Jacobian. The headline is the smallest N whose D- or K-optimal design
 reaches the median held-out error of ``reference_poses`` random poses.
+
+Any mechanism: where its poses have a position (the hexapod), the held-out position error of O'
+(mm) is scored, tabled, drawn and given its headline beside the orientation; ``errors: tolerance``
+draws tolerance-sized given errors; the regular grid is the 3-PSU&S's (ψ, θ, φ) only.
 """
 
 from __future__ import annotations
@@ -19,16 +23,15 @@ from psu_opt.config import Config
 from psu_opt.design import plan_poses
 from psu_opt.design.criteria import percent_at_least
 from psu_opt.design.planner import candidate_rows, design_condition, workspace_candidates
-from psu_opt.catalog import Catalog, load_errors
+from psu_opt.catalog import Catalog
 from psu_opt.mechanisms import build_catalog, mechanism_of, nominal_kinematics
-from psu_opt.exceptions import NoConvergence, SingularDesign
-from psu_opt.experiments.calibration import (band, band_name, check_registration_estimate, with_registration_estimate,
-                                             workspace_angles)
+from psu_opt.exceptions import InputError, NoConvergence, SingularDesign
+from psu_opt.experiments.calibration import (TOLERANCE_ERRORS, band, band_name, check_registration_estimate, given_errors,
+                                             has_paper_values, with_registration_estimate, workspace_angles)
 from psu_opt.experiments.options import AUTO, Fail, option
 from psu_opt.experiments.report import NOT_CONVERGED_MARK, Report, markdown_table, pose_view
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
-from psu_opt.rotation import angles_deg_for_output
 from psu_opt.measurement import simulate
 from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import compensation_errors
@@ -38,7 +41,8 @@ from psu_opt.validation import compensation_errors
 class PlanningOptions:
     """Options of the ``pose_planning`` experiment."""
 
-    errors: str = option("table5_errors.yaml", doc="the given errors (YAML), relative to the experiment")
+    errors: str = option("table5_errors.yaml", doc="the given errors (YAML), relative to the experiment, or "
+                         "tolerance: each error of the parameter set drawn uniform in ±its tolerance")
     parameters: str = option("paper-26", doc="the identified parameter set")
     poses: str | int | tuple[int, ...] = option(AUTO, 1, 1e4, "the sweep of N: a size, a list of sizes, or "
                                                 "auto: six sizes from the smallest full-rank design to "
@@ -62,6 +66,8 @@ class PlanningOptions:
 
 
 FIGURES = ("mean_sigma_tol", "max_sigma_tol", "geodesic_max_deg", "geodesic_rms_deg", "condition")
+#: The figures of a mechanism whose poses have a position, besides FIGURES.
+POSITION_FIGURES = ("position_max_mm", "position_rms_mm")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,9 +84,13 @@ class _Score:
     rank: int = 0
     #: Whether the design's fit converged.
     converged: bool = True
+    #: The held-out position error of O' (mm), where the mechanism's poses have a position.
+    position_max_mm: float | None = None
+    position_rms_mm: float | None = None
 
     def to_dict(self) -> dict[str, float]:
-        return dataclasses.asdict(self)
+        """The figures; the position's only where there is one."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if not (k in POSITION_FIGURES and v is None)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,15 +111,19 @@ class _Judge:
         base = fit.identifiability.base
         rel = np.array([fit.std[b] for b in base]) / (identification_scales(self.cat, base) / self.cat.scales(base))
         held = compensation_errors(self.truth, fit.model, self.ang_v)
+        position = {} if held.position_mm is None else {
+            "position_max_mm": float(held.position_mm.max()),
+            "position_rms_mm": float(np.sqrt(np.mean(held.position_mm ** 2)))}
         return _Score(float(rel.mean()), float(rel.max()), held.geodesic_max_deg, held.geodesic_rms_deg,
-                      design_condition(self.cfg, angles), rank=len(base), converged=fit.verdict.converged)
+                      design_condition(self.cfg, angles), rank=len(base), converged=fit.verdict.converged, **position)
 
 
 def _summary(scores: list[_Score]) -> dict:
     """Median and band (interquartile, or the range of fewer than QUARTILE_MIN) of each figure over
     ``scores``; ``low`` and ``high`` are the band's ends."""
     out = {}
-    for f in FIGURES:
+    position = all(s.position_max_mm is not None for s in scores)
+    for f in FIGURES + (POSITION_FIGURES if position else ()):
         v = np.array([getattr(s, f) for s in scores])
         lo, hi = band(v)
         out[f] = {"median": float(np.median(v)), "low": lo, "high": hi, "band": band_name(len(v), "random designs")}
@@ -148,6 +162,19 @@ def _sizes(opt: PlanningOptions, n_min: int) -> list[int]:
     return sorted(set(opt.poses if isinstance(opt.poses, tuple) else [opt.poses]))
 
 
+def poses_key(cfg: Config) -> str:
+    """The results key of a design's poses, in the pose columns' units: ``poses_deg`` for a mechanism
+    whose pose is its orientation (the 3-PSU&S), else ``poses`` (mm and deg)."""
+    return "poses" if mechanism_of(cfg).has_position else "poses_deg"
+
+
+def check_grid(ctx, cfg: Config) -> None:
+    """The regular grid is drawn over the paper's machine's (ψ, θ, φ) only: refuse ``grid: true`` for another."""
+    if ctx.options.grid and not has_paper_values(cfg):
+        raise InputError(f"{ctx.source}: options.grid: the regular grid is drawn over the 3-PSU&S's (ψ, θ, φ) only; "
+                         f"give grid: false for the {mechanism_of(cfg).title}")
+
+
 def grid_angles(cfg: Config, n: int) -> np.ndarray:
     """About ``n`` poses on a regular grid over the workspace (cell centres, reachable and well
     conditioned), psi with four times the points of theta and phi."""
@@ -177,7 +204,7 @@ def _designs_at(ctx, cfg: Config, judge: _Judge, n: int, rng, tick) -> dict:
             out[c] = {"failed": str(exc)}
             continue
         out[c] = {**judge(plan.poses, 2000 * n).to_dict(), "certificate": plan.sidecar(),
-                  "poses_deg": angles_deg_for_output(plan.poses)}
+                  poses_key(cfg): mechanism_of(cfg).poses_to_output(plan.poses)}
         tick()
     return out
 
@@ -191,7 +218,7 @@ def _figure(entry: dict, f: str) -> tuple[float, float, float]:
     return (entry[f],) * 3
 
 
-def _rows(sweep: dict, labels: list[str], r: int) -> list[list]:
+def _rows(sweep: dict, labels: list[str], r: int, figures=FIGURES) -> list[list]:
     rows = []
     for n, designs in sweep.items():
         for key in labels:
@@ -199,9 +226,9 @@ def _rows(sweep: dict, labels: list[str], r: int) -> list[list]:
             if e is None:
                 continue
             if "failed" in e:
-                rows.append([n, _label(key, e), "no full-rank design", "", "", "", "", ""])
+                rows.append([n, _label(key, e), "no full-rank design", *[""] * len(figures)])
                 continue
-            med = [_figure(e, f)[0] for f in FIGURES]
+            med = [_figure(e, f)[0] for f in figures]
             cert = e.get("certificate", {}).get("planned_design", {}).get("efficiency_at_least")
             rank = e.get("rank_min", e.get("rank", r))
             label = _label(key, e) + ("" if rank >= r else f" (rank {rank} of {r})")
@@ -214,34 +241,54 @@ def _label(key: str, e: dict) -> str:
     return base if e.get("converged", True) or "failed" in e else f"{base} {NOT_CONVERGED_MARK}"
 
 
-def _headline(sweep: dict, reference: float, ref_n: int, criteria) -> str:
+def _headline(sweep: dict, reference: float, ref_n: int, criteria, figure: str = "geodesic_max_deg", unit: str = "deg",
+              error: str = "") -> str:
+    """The headline of one held-out ``figure`` (``error`` names it where there are several)."""
     hits = [n for n, d in sweep.items() for c in ("D", "K") if c in criteria and "failed" not in d.get(c, {"failed": 1})
-            and d[c]["geodesic_max_deg"] <= reference]
+            and d[c][figure] <= reference]
     first = min(sweep)
     where = (f"the smallest N whose D- or K-optimal design reaches it is {min(hits)}" if hits and min(hits) > first else
              f"a D- or K-optimal design reaches it already at N = {first}, the smallest N tried: the smallest such N "
              f"is at or below {first}" if hits else
              f"no D- or K-optimal design of the sweep's sizes ({', '.join(map(str, sweep))}) reaches it")
-    return (f"median held-out max error of {ref_n} random poses: {reference:.3g} deg; " + where)
+    return (f"median held-out max {error + ' ' if error else ''}error of {ref_n} random poses: {reference:.3g} {unit}; "
+            + where)
 
 
-def _report(ctx, cfg: Config, sizes: list[int], sweep: dict, reference: float, ref_n: int, n_validation: int,
-            rank: tuple[int, int]) -> Report:
+def _held_out_figures(cfg: Config) -> list[tuple[str, str, str, str]]:
+    """(max figure, RMS figure, unit, name) of each held-out error: the orientation's, and the
+    position's where the mechanism's poses have one (then each is named)."""
+    if not mechanism_of(cfg).has_position:
+        return [("geodesic_max_deg", "geodesic_rms_deg", "deg", "")]
+    return [("position_max_mm", "position_rms_mm", "mm", "position"),
+            ("geodesic_max_deg", "geodesic_rms_deg", "deg", "orientation")]
+
+
+def _report(ctx, cfg: Config, sizes: list[int], sweep: dict, ref: dict, ref_n: int, n_validation: int,
+            rank: tuple[int, int], n_given: int) -> Report:
     opt = ctx.options
     labels = ["random", "grid", *opt.criteria]
+    held = _held_out_figures(cfg)
     report = Report(title=ctx.name)
-    report.text(f"## Set-up\n\nN = {', '.join(map(str, sizes))} poses; parameter set `{opt.parameters}`, the "
-                f"errors of `{opt.errors}`, tracker noise {opt.noise_mm} mm, registration "
+    errors = (f"{n_given} errors drawn uniform in ±their tolerance (seeded)" if opt.errors == TOLERANCE_ERRORS
+              else f"the errors of `{opt.errors}`")
+    measured = ("the geodesic error" if len(held) == 1 else
+                "the position error of O' (mm) and the geodesic orientation error (deg)")
+    report.text(f"## Set-up\n\nN = {', '.join(map(str, sizes))} poses; parameter set `{opt.parameters}`, "
+                f"{errors}, tracker noise {opt.noise_mm} mm, registration "
                 f"`{opt.registration_estimate}`, identification `iterated`. Planned designs choose from "
                 f"{opt.candidates} random candidates; random designs: {opt.random_designs} per N. σ is in units "
-                f"of each parameter's tolerance; held-out: the geodesic error after compensation at {n_validation} "
+                f"of each parameter's tolerance; held-out: {measured} after compensation at {n_validation} "
                 "new poses; cond(H) of the tolerance-scaled base Jacobian; the last column the planned poses' proven "
                 "efficiency against any design of that size, in the criterion's own sense. The set has "
                 f"{rank[0]} base parameters over the candidates; the fewest poses of a D-optimal design that determines "
                 f"them all is {rank[1]}. A design marked (rank k of {rank[0]}) determines only k: its σ is of those "
                 "k, not comparable with the others'.")
-    report.text(markdown_table(["N", "design", "mean σ/tol", "max σ/tol", "held-out max (deg)", "held-out RMS (deg)",
-                                "cond(H)", "efficiency ≥"], _rows(sweep, labels, rank[0]), fmt="{:.4g}"))
+    figures = FIGURES[:2] + tuple(f for mx, rms, _, _ in held for f in (mx, rms)) + FIGURES[4:]
+    held_header = [h for _, _, unit, name in held for h in
+                   (f"held-out max{' ' + name if name else ''} ({unit})", f"held-out RMS{' ' + name if name else ''} ({unit})")]
+    report.text(markdown_table(["N", "design", "mean σ/tol", "max σ/tol", *held_header,
+                                "cond(H)", "efficiency ≥"], _rows(sweep, labels, rank[0], figures), fmt="{:.4g}"))
     ns = np.array(sizes, dtype=float)
     bname = band_name(opt.random_designs, "random designs")
 
@@ -251,27 +298,35 @@ def _report(ctx, cfg: Config, sizes: list[int], sweep: dict, reference: float, r
                                      for i in range(3))
                 for k in labels if any(k in sweep[n] for n in sizes)}
 
-    report.figure("planning_error.png", "Held-out max error after calibration against N (random: median and "
-                  f"{bname})", lambda p: plots.design_curves(
-                      p, ns, series("geodesic_max_deg"), "held-out max error (deg)", reference,
-                      f"median of {ref_n} random poses"))
+    for mx, _, unit, name in held:
+        # The orientation's file and caption are those of a mechanism without a position.
+        named = f"{name} " if name else ""
+        filename = "planning_error.png" if mx == "geodesic_max_deg" else f"planning_{name}.png"
+        report.figure(filename, f"Held-out max {named}error after calibration against N (random: median and "
+                      f"{bname})", lambda p, mx=mx, label=f"held-out max {named}error ({unit})",
+                      reference=ref[mx]["median"]: plots.design_curves(
+                          p, ns, series(mx), label, reference, f"median of {ref_n} random poses"))
     report.figure("planning_sigma.png", "Mean parameter σ (tolerance units) against N",
                   lambda p: plots.design_curves(p, ns, series("mean_sigma_tol"), "mean σ / tolerance"))
     n_show = sizes[-1]
-    planned = {f"{c}-optimal": sweep[n_show][c]["poses_deg"] for c in opt.criteria if "poses_deg" in sweep[n_show][c]}
+    key = poses_key(cfg)
+    planned = {f"{c}-optimal": sweep[n_show][c][key] for c in opt.criteria if key in sweep[n_show][c]}
     if planned:
-        report.figure("planning_poses.png", f"The planned poses of N = {n_show} over the workspace (Fig. 8 form)",
+        form = " (Fig. 8 form)" if has_paper_values(cfg) else ""
+        report.figure("planning_poses.png", f"The planned poses of N = {n_show} over the workspace{form}",
                       lambda p: plots.workspace_poses(p, planned, pose_view(mechanism_of(cfg), cfg.workspace)))
-    report.headlines.append(_headline(sweep, reference, ref_n, opt.criteria))
-    report.text(f"**Headline.** {report.headlines[-1]}.")
+    for mx, _, unit, name in held:
+        report.headlines.append(_headline(sweep, ref[mx]["median"], ref_n, opt.criteria, mx, unit, name))
+        report.text(f"**Headline.** {report.headlines[-1]}.")
     return report
 
 
 def run(ctx) -> Report:
     opt = ctx.options
     cfg = _planning_config(ctx)
+    check_grid(ctx, cfg)
     cat = build_catalog(cfg)
-    given = load_errors(ctx.path(opt.errors), cat)
+    given = given_errors(ctx, cat, opt.errors, opt.parameters)
     truth = ManipulatorModel(cfg, tuple(given.items()), source="truth")
     rank = full_rank(cfg, opt.candidates)
     sizes, rng = _sizes(opt, rank[1]), ctx.rng()
@@ -283,7 +338,6 @@ def run(ctx) -> Report:
     ref = sweep[ref_n]["random"] if ref_n in sweep else _summary(
         [judge(workspace_angles(cfg, ref_n, rng), 7000 + k) for k in range(opt.random_designs)])
     close()
-    reference = ref["geodesic_max_deg"]["median"]
-    report = _report(ctx, cfg, sizes, sweep, reference, ref_n, len(judge.ang_v), rank)
+    report = _report(ctx, cfg, sizes, sweep, ref, ref_n, len(judge.ang_v), rank, len(given))
     report.results.update({"base_parameters": rank[0], "smallest_full_rank_design": rank[1], "sizes": sizes, "reference": {"poses": ref_n, **ref}, "sweep": {str(n): v for n, v in sweep.items()}})
     return report
