@@ -122,7 +122,7 @@ def _summary(scores: list[_Score]) -> dict:
     """Median and band (interquartile, or the range of fewer than QUARTILE_MIN) of each figure over
     ``scores``; ``low`` and ``high`` are the band's ends."""
     out = {}
-    position = all(s.position_max_mm is not None for s in scores)
+    position = all(getattr(s, "position_max_mm", None) is not None for s in scores)
     for f in FIGURES + (POSITION_FIGURES if position else ()):
         v = np.array([getattr(s, f) for s in scores])
         lo, hi = band(v)
