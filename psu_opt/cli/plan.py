@@ -121,10 +121,12 @@ def _fixed_poses(path, config, model):
         d = table.matrix(mech.actuator_columns)
         if has_poses:
             ang = mech.poses_from_output(table.matrix(mech.pose_columns))
+        elif model is None:
+            ang = kin.forward_poses(d, labels).poses
         else:
-            from psu_opt.compensation import predict_rotations
+            from psu_opt.compensation import predict_frames
 
-            ang = mech.poses_of(kin.forward(d, labels) if model is None else predict_rotations(model, d, labels), None)
+            ang = mech.poses_of(*predict_frames(model, d, labels))
     else:
         from psu_opt.compensation import commands
 
@@ -155,8 +157,9 @@ def add_parser(sub) -> None:
     q.add_argument("--poses", type=int, required=True, help="number of poses to plan")
     q.add_argument("--criterion", choices=CRITERIA, default="D",
                    help="optimality criterion: D, A, E, or K (condition number); default D")
-    q.add_argument("--out", required=True, help="planned poses CSV: psi_deg,theta_deg,phi_deg,d1_mm,d2_mm,d3_mm; "
-                   "the certificate, solver and fallbacks go to OUT.json")
+    q.add_argument("--out", required=True, help="planned poses CSV: the mechanism's pose columns, then its actuator values (3-PSU&S: "
+                   "psi_deg,theta_deg,phi_deg,d1_mm,d2_mm,d3_mm; hexapod: px_mm,py_mm,pz_mm,rx_deg,ry_deg,rz_deg,"
+                   "d1_mm..d6_mm); the certificate, solver and fallbacks go to OUT.json")
     q.add_argument("--seed", type=int, default=0, help="seed of the candidate sample (default 0)")
     q.add_argument("--candidates", type=int, default=300, help="random workspace candidates (default 300)")
     q.add_argument("--from-model", default=None, metavar="MODEL",

@@ -48,7 +48,9 @@ PLAN_STEPS = ("candidate information", "design solve", "rounding", "comparison w
 
 
 def spacing_conflicts(R: np.ndarray, min_deg: float | None) -> np.ndarray | None:
-    """(K, K) whether two poses are closer (geodesic) than ``min_deg``; None without a limit."""
+    """(K, K) whether two poses' orientations ``R`` (K, 3, 3) are closer (geodesic) than ``min_deg``;
+    None without a limit. ``limits.min_spacing_deg`` is an angle for every mechanism: a 6-DOF
+    machine's poses keep it between their orientations, whatever their positions."""
     if min_deg is None:
         return None
     tr = np.einsum("aij,bij->ab", R, R)
@@ -74,7 +76,8 @@ class ApproximateDesign:
 
 def candidate_rows(config: Config, poses: np.ndarray, names=None, model=None, d_mm=None,
                    visible: np.ndarray | None = None) -> tuple[np.ndarray, list[str], np.ndarray]:
-    """Per-candidate rows (K, 3T, r) of the tolerance-scaled base set, the base names, and d (K, 3).
+    """Per-candidate rows (K, 3T, r) of the tolerance-scaled base set, the base names, and d (K, a)
+    (``poses``: (K, k) in the mechanism's pose coordinates, internal units; a actuators).
 
     At the nominal machine the rows are the linear screw model's; at a calibrated ``model`` (a
     second round) they are the exact chain's Jacobian at its estimate, at the commands that make
@@ -250,29 +253,45 @@ class Plan:
         }
 
 
-def _reachable_by(model, angles: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """The candidates a calibrated model can be commanded to, and its commands there; the others
-    (the model's workspace edge differs from the nominal one) are dropped with a warning."""
+def _reachable_by(model, poses: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The candidates (K, k) a calibrated model can be commanded to, and its commands there; the
+    others (the model's workspace edge differs from the nominal one) are dropped with a warning."""
     try:
-        return angles, commands(model, angles, allow_outside_workspace=True)
+        return poses, commands(model, poses, allow_outside_workspace=True)
     except UnreachablePose:
         keep, d = [], []
-        for k in range(len(angles)):
+        for k in range(len(poses)):
             try:
-                d.append(commands(model, angles[k:k + 1], allow_outside_workspace=True)[0])
+                d.append(commands(model, poses[k:k + 1], allow_outside_workspace=True)[0])
                 keep.append(k)
             except UnreachablePose:
                 continue
-    log.warning("%d of %d candidate poses cannot be reached by %s and were dropped", len(angles) - len(keep),
-                len(angles), model.source)
+    log.warning("%d of %d candidate poses cannot be reached by %s and were dropped", len(poses) - len(keep),
+                len(poses), model.source)
     if len(keep) < n:
         raise InputError(f"{model.source}: only {len(keep)} of the candidate poses can be reached by this model; "
                          f"{n} poses were asked for")
-    return angles[keep], np.array(d)
+    return poses[keep], np.array(d)
+
+
+def _within_limits_by(config: Config, model, poses: np.ndarray, d_mm: np.ndarray,
+                      n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The candidates whose commands at a calibrated ``model`` (``d_mm``) keep the set-up's limits:
+    the candidates were drawn within them at the nominal commands, which differ from the model's
+    (a leg's or slider's zero error moves its stroke). The others are dropped with a warning."""
+    ok = mechanism_of(config).within_limits(config, nominal_kinematics(config).pose_frames(poses), d_mm)
+    if ok.all():
+        return poses, d_mm
+    log.warning("%d of %d candidate poses break the limits at the commands of %s and were dropped",
+                int((~ok).sum()), len(ok), model.source)
+    if ok.sum() < n:
+        raise InputError(f"{config.source}: limits: only {int(ok.sum())} of the candidate poses keep these limits at "
+                         f"the commands of {model.source}; {n} poses were asked for")
+    return poses[ok], d_mm[ok]
 
 
 def workspace_candidates(config: Config, count: int, rng: np.random.Generator) -> np.ndarray:
-    """``count`` random workspace poses (rad): reachable, well away from singularities, and within
+    """``count`` random workspace poses (internal units): reachable, well away from singularities, and within
     the set-up's stroke and joint limits (config.limits)."""
     kin = nominal_kinematics(config)
     ang = sample_poses(config, 4 * count, rng)
@@ -296,8 +315,9 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
                fixed: tuple[np.ndarray, np.ndarray] | None = None) -> Plan:
     """Choose ``n`` measurement poses from ``candidates`` random workspace poses.
 
-    ``model``: design at a calibrated model's estimate (a second round); ``fixed``: (angles rad,
-    d mm) of poses already measured, which stay and count, the ``n`` new ones added to them.
+    ``model``: design at a calibrated model's estimate (a second round); ``fixed``: (poses (F, k) in
+    the mechanism's pose coordinates, internal units; actuator values (F, a) mm) of poses already
+    measured, which stay and count, the ``n`` new ones added to them.
     ``progress(step)``, when given, is called as each of PLAN_STEPS is done."""
     done = progress or (lambda step: None)
     if criterion not in CRITERIA:
@@ -305,12 +325,16 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
     if candidates < n:
         raise OptionError(f"{{candidates}}: {candidates} candidates cannot give {n} distinct poses", ("candidates",))
     new = workspace_candidates(config, candidates, rng)
-    f_ang, f_d = (np.zeros((0, 3)), np.zeros((0, 3))) if fixed is None else fixed
+    mech = mechanism_of(config)
+    f_ang, f_d = ((np.zeros((0, len(mech.pose_columns))), np.zeros((0, len(mech.actuator_columns))))
+                  if fixed is None else fixed)
     kin = nominal_kinematics(config)
     if model is None:
         new_d = kin.inverse_poses(new)
     else:
         new, new_d = _reachable_by(model, new, n)
+        if config.limits.any():
+            new, new_d = _within_limits_by(config, model, new, new_d, n)
     ang, d_all = np.concatenate([f_ang, new]), np.concatenate([f_d, new_d])
     frames = kin.pose_frames(ang)
     visible = mechanism_of(config).visible_targets(config, frames)
