@@ -40,22 +40,24 @@ def test_the_study_and_its_parts_load_on_the_hexapod_config():
         r, c = load_experiment(part)
         assert c.mechanism == "gough_stewart" and Path(r["config"]) == CONFIG.resolve()
         kinds.append(r["kind"])
-    assert {"simulate_calibration", "linear_vs_nonlinear"} <= set(kinds)
+    assert kinds == ["simulate_calibration", "pose_planning", "linear_vs_nonlinear"]
 
 
 def test_a_small_hexapod_study_reports_position_and_orientation_before_and_after(tmp_path, capsys):
     calibration = small_part(parts()[0], tmp_path, poses=30, repetitions=2, validation_poses=20)
+    planning = small_part(next(p for p in parts() if "planning" in p.name), tmp_path, poses=[12], reference_poses=20,
+                          candidates=100, criteria=["D"], random_designs=2, validation_poses=20)
     sweep = small_part(next(p for p in parts() if "linear_vs_nonlinear" in p.name), tmp_path, error_scale=[1.0],
                        home_offset_mm=[0.0], noise_mm=[0.015], poses=[30], repetitions=1, validation_poses=20,
                        headline_poses=30)
     study = tmp_path / "study.yaml"
     study.write_text(yaml.safe_dump({"kind": "study", "config": str(CONFIG), "seed": 0,
-                                     "options": {"parts": [str(calibration), str(sweep)]}}))
+                                     "options": {"parts": [str(calibration), str(planning), str(sweep)]}}))
     out = tmp_path / "out"
     assert main(["run", str(study), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     res = json.loads((out / "results.json").read_text())
-    assert list(res["parts"]) == ["1_simulate_calibration", "2_linear_vs_nonlinear"]
+    assert list(res["parts"]) == ["1_simulate_calibration", "2_pose_planning", "3_linear_vs_nonlinear"]
 
     # The calibration: 45 of the 51 identifiable, every method after calibration below the nominal
     # model's held-out error, in position (mm) and orientation (deg), fitted frame and platform.
@@ -77,8 +79,17 @@ def test_a_small_hexapod_study_reports_position_and_orientation_before_and_after
     assert len(given) == 51 and all(abs(v) <= (0.5 if k.startswith("dl") else 0.1) for k, v in given.items()
                                     if not k.startswith("lc_"))
 
+    # The planning: the D-optimal design and the random ones scored in position and orientation, the
+    # planned poses in the hexapod's columns (mm, deg) and inside the workspace.
+    plan = res["parts"]["2_pose_planning"]
+    d, rand = plan["sweep"]["12"]["D"], plan["sweep"]["12"]["random"]
+    assert d["position_max_mm"] > 0 and d["geodesic_max_deg"] > 0 and rand["position_max_mm"]["median"] > 0
+    assert plan["reference"]["position_max_mm"]["median"] > 0
+    poses = np.array(d["poses"])
+    assert poses.shape == (12, 6) and np.all(np.abs(poses[:, :2]) <= 40.0) and np.all(np.abs(poses[:, 3:5]) <= 8.0)
+
     # The sweep: each method's held-out position and orientation, and a crossover for each.
-    lvn = res["parts"]["2_linear_vs_nonlinear"]
+    lvn = res["parts"]["3_linear_vs_nonlinear"]
     (trial,) = lvn["trials"]
     assert trial["status"] == "ok"
     for m in ("linear", "iterated", "nonlinear", "map"):
@@ -92,10 +103,16 @@ def test_a_small_hexapod_study_reports_position_and_orientation_before_and_after
         in line
     after = v["calibrated, nonlinear"]
     assert f"nonlinear {after['position_max_mm']:.3g} mm, {after['geodesic_max_deg']:.3g} deg" in line
-    assert "held-out max position error" in printed and "held-out max orientation error" in printed
+    for part in ("part 2 (pose_planning): median held-out max position error",
+                 "part 2 (pose_planning): median held-out max orientation error",
+                 "part 3 (linear_vs_nonlinear): at N = 30, linear identification costs more than 1.5x the best of the "
+                 "other methods' (iterated, nonlinear, map) held-out max position error",
+                 "held-out max orientation error: noise"):
+        assert part in printed
     # The report draws the held-out errors (position and orientation panels) and the sweep's figures.
     text = (out / "report.md").read_text()
-    for f in ("part1_held_out_targets_T1T2T3.png", "part2_lvn_crossover_position.png", "part2_lvn_crossover.png"):
+    for f in ("part1_held_out_targets_T1T2T3.png", "part2_planning_position.png", "part2_planning_poses.png",
+              "part3_lvn_crossover_position.png", "part3_lvn_crossover.png"):
         assert (out / f).stat().st_size > 1000 and f"]({f})" in text
     assert "fitted frame position max (mm)" in text and "paper no noise" not in text
 
