@@ -14,7 +14,7 @@ options:
   home_offset_mm: [0.0, 3.0]
   noise_mm: [0.005, 0.05]
   poses: [30, 60]
-  repetitions: 1
+  repetitions: 3
   methods: [linear, iterated, nonlinear, map]
   validation_poses: 100
   linear_factor: 1.5
