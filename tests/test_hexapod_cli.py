@@ -198,3 +198,24 @@ def test_register_fits_the_hexapods_registration(tmp_path, capsys):
     reg = yaml.safe_load((tmp_path / "cfg2.yaml").read_text())
     assert reg["mechanism"] == "gough_stewart"
     np.testing.assert_allclose(reg["tracker"]["registration"]["translation_mm"], t_true, atol=1e-6)
+
+
+def test_the_hexapod_example_then_the_readme_flow_inside_it(tmp_path, capsys, monkeypatch):
+    from psu_opt.cli.example import EXAMPLES
+
+    assert main(["example", str(tmp_path / "ex"), "--mechanism", "gough_stewart"]) == 0
+    files, _ = EXAMPLES["gough_stewart"]
+    assert sorted(p.name for p in (tmp_path / "ex").iterdir()) == sorted(files)
+    # The shipped config is the repository's
+    assert (tmp_path / "ex" / "hexapod.yaml").read_text() == CONFIG.read_text()
+    out = capsys.readouterr().out
+    assert "psu-opt simulate hexapod.yaml hexapod_poses_60.csv --errors hexapod_errors.yaml" in out
+    monkeypatch.chdir(tmp_path / "ex")
+    assert main(["-q", "simulate", "hexapod.yaml", "hexapod_poses_60.csv", "--errors", "hexapod_errors.yaml",
+                 "--out", "data.csv", "--seed", "1"]) == 0
+    assert main(["-q", "calibrate", "hexapod.yaml", "data.csv", "--out", "model.yaml"]) == 0
+    assert main(["compensate", "model.yaml", "hexapod_targets_12.csv", "--out", "commands.csv"]) == 0
+    assert main(["predict", "model.yaml", "commands.csv", "--out", "poses.csv"]) == 0
+    assert len(_rows("poses.csv")) == 12
+    assert main(["example", ".", "--mechanism", "gough_stewart"]) == 2  # nothing a user has is overwritten
+    assert "hexapod.yaml: exists" in capsys.readouterr().err

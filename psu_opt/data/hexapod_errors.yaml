@@ -1,0 +1,56 @@
+description: >-
+  Tolerance-sized errors of a simulated lab hexapod (mm), by catalog name: every base joint, platform
+  joint and leg zero of the standard set and every target offset, each uniform within its tolerance
+  (numpy.random.default_rng(26)).
+errors:
+  dB1_x: -0.0017
+  dB1_y: -0.0531
+  dB1_z: -0.0865
+  dP1_x: 0.0426
+  dP1_y: 0.0626
+  dP1_z: 0.0097
+  dl1: 0.1343
+  dB2_x: -0.0662
+  dB2_y: 0.0109
+  dB2_z: -0.0648
+  dP2_x: 0.0013
+  dP2_y: -0.0316
+  dP2_z: 0.0925
+  dl2: 0.0198
+  dB3_x: -0.0595
+  dB3_y: -0.0485
+  dB3_z: 0.0101
+  dP3_x: 0.0696
+  dP3_y: -0.0326
+  dP3_z: 0.0809
+  dl3: -0.2597
+  dB4_x: 0.0835
+  dB4_y: 0.0458
+  dB4_z: 0.0864
+  dP4_x: 0.0901
+  dP4_y: -0.068
+  dP4_z: 0.0404
+  dl4: -0.2602
+  dB5_x: 0.0228
+  dB5_y: -0.0489
+  dB5_z: -0.0078
+  dP5_x: -0.0215
+  dP5_y: -0.087
+  dP5_z: 0.0253
+  dl5: 0.1759
+  dB6_x: 0.0759
+  dB6_y: 0.0426
+  dB6_z: -0.0618
+  dP6_x: 0.024
+  dP6_y: -0.006
+  dP6_z: -0.0432
+  dl6: -0.3926
+  lc_T1_x: -0.0876
+  lc_T1_y: 0.0585
+  lc_T1_z: -0.0384
+  lc_T2_x: -0.0447
+  lc_T2_y: 0.0547
+  lc_T2_z: 0.04
+  lc_T3_x: -0.053
+  lc_T3_y: 0.0479
+  lc_T3_z: 0.0366
