@@ -18,6 +18,7 @@ The approximate design:
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 
@@ -290,6 +291,22 @@ def _within_limits_by(config: Config, model, poses: np.ndarray, d_mm: np.ndarray
     return poses[ok], d_mm[ok]
 
 
+def _round_from_d(raw, rows, weights, free, fixed_idx, n, criterion, shortlist, conflicts, design):
+    """Round an E or K design whose N largest weights leave the information singular (the exchanges,
+    one pose at a time, cannot lift a rank by more than one pose's rows): start the exchanges from the
+    D-optimal N poses instead, and record it with the design's fallbacks."""
+    d_rows = criterion_rows(raw, "D")
+    d_weights = np.zeros(len(rows))
+    d_weights[free] = d_optimal(d_rows[free], TARGET_EFFICIENCY).weights
+    start = round_design(d_rows, d_weights, n, "D", fixed=fixed_idx, conflicts=conflicts)
+    chosen = round_design(rows, weights, n, criterion, shortlist=shortlist, fixed=fixed_idx, conflicts=conflicts,
+                          start=start)
+    note = (f"rounding: the {n} largest {criterion} weights left the information matrix singular; the exchanges "
+            f"started from the D-optimal {n} poses")
+    log.warning("the %s-optimal design: %s", criterion, note)
+    return chosen, dataclasses.replace(design, fallback="; ".join(filter(None, [design.fallback, note])))
+
+
 def workspace_candidates(config: Config, count: int, rng: np.random.Generator) -> np.ndarray:
     """``count`` random workspace poses (internal units): reachable, well away from singularities, and within
     the set-up's stroke and joint limits (config.limits)."""
@@ -352,12 +369,16 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
     done(PLAN_STEPS[1])
     weights = np.concatenate([np.zeros(nf), design.weights])
     conflicts = spacing_conflicts(frames.R, config.limits.min_spacing_deg)
-    chosen = round_design(rows, weights, n, criterion, shortlist=max(3 * n, 3 * len(base)), fixed=fixed_idx,
-                          conflicts=conflicts)
-    done(PLAN_STEPS[2])
+    shortlist = max(3 * n, 3 * len(base))
+    chosen = round_design(rows, weights, n, criterion, shortlist=shortlist, fixed=fixed_idx, conflicts=conflicts)
     K = len(rows)
     pick = lambda sel: np.isin(np.arange(K), np.concatenate([fixed_idx, sel])) / (len(sel) + nf)  # noqa: E731
     M = information(rows, pick(chosen))
+    if criterion in ("E", "K") and not np.isfinite(criterion_value(M, criterion)):
+        chosen, design = _round_from_d(raw, rows, weights, free, fixed_idx, n, criterion, shortlist, conflicts,
+                                       design)
+        M = information(rows, pick(chosen))
+    done(PLAN_STEPS[2])
     if not np.isfinite(criterion_value(M, criterion)):
         raise SingularDesign(f"{{poses}}: no {n} of the candidate poses determine the {len(base)} identifiable "
                              f"parameters (singular information matrix); plan more poses",

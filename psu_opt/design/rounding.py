@@ -85,8 +85,10 @@ def _start(order, n, fixed, conflicts) -> list:
 
 
 def round_design(rows: np.ndarray, weights: np.ndarray, n: int, criterion: str, shortlist: int | None = None,
-                 fixed: np.ndarray | None = None, conflicts: np.ndarray | None = None) -> np.ndarray:
-    """N distinct candidates: the N largest weights, then exchanges while the criterion improves.
+                 fixed: np.ndarray | None = None, conflicts: np.ndarray | None = None,
+                 start: np.ndarray | None = None) -> np.ndarray:
+    """N distinct candidates: the N largest weights (or ``start``, N candidates that keep the
+    spacing), then exchanges while the criterion improves.
 
     ``fixed`` candidates stay in the design (their information counts) and are not among the N;
     ``conflicts`` (K, K) marks pairs of poses too close to be chosen together."""
@@ -94,8 +96,15 @@ def round_design(rows: np.ndarray, weights: np.ndarray, n: int, criterion: str, 
     fixed = np.array([], dtype=int) if fixed is None else np.asarray(fixed, dtype=int)
     free = np.setdiff1d(np.arange(K), fixed)
     order = free[np.argsort(-weights[free], kind="stable")]
-    chosen = _start(order, n, fixed, conflicts)
+    # A candidate without information (no target in sight) is chosen only where too few others are
+    # left: K's weights on them are arbitrary (they do not enter M), and cond M can fall as a pose's
+    # information leaves the design.
+    blind = ~np.any(rows.reshape(K, -1) != 0, axis=1)
+    order = np.concatenate([order[~blind[order]], order[blind[order]]])
+    chosen = _start(order, n, fixed, conflicts) if start is None else [int(k) for k in start]
     pool = order if shortlist is None or criterion in ("D", "A") else order[: max(shortlist, n + 1)]
+    if (~blind[pool]).sum() > n:
+        pool = pool[~blind[pool]]
     M = information(rows, np.isin(np.arange(K), np.concatenate([fixed, chosen])).astype(float))
     best = criterion_value(M, criterion)
     G = None  # rows @ M^-1, refreshed when a swap is made
