@@ -339,3 +339,33 @@ def test_a_singular_k_rounding_starts_from_the_d_optimal_poses_and_says_so(caplo
                               "exchanges started from the D-optimal 5 poses")
     assert noted.solver == "CLARABEL" and noted.status == "optimal"
     assert any("started from the D-optimal 5 poses" in r.getMessage() for r in caplog.records)
+
+
+def test_a_second_round_at_a_hexapod_calibrated_from_simulated_readings(tmp_path, hexcfg, capsys):
+    """plan -> simulated readings -> identify -> plan --from-model --fixed: the kept poses first,
+    the new ones the model's commands, designed for the base set that calibrate identified."""
+    from psu_opt.identification import identify
+    from psu_opt.measurement import simulate
+
+    first = tmp_path / "first.csv"
+    assert main(["plan", str(HEXAPOD), "--poses", "20", "--candidates", "60", "--seed", "9", "--out", str(first),
+                 "-q"]) == 0
+    truth = _model_with_errors(hexcfg)
+    t = read_table(first, numeric=POSE_COLUMNS + LEG_COLUMNS)
+    fit = identify(hexcfg, simulate(hexcfg, t.matrix(LEG_COLUMNS), truth.eps, np.random.default_rng(4)))
+    path = tmp_path / "calibrated.yaml"
+    fit.model.save(path)
+    capsys.readouterr()
+    second = tmp_path / "second.csv"
+    assert main(["plan", "--from-model", str(path), "--poses", "6", "--candidates", "60", "--fixed", str(first),
+                 "--out", str(second), "-q"]) == 0
+    assert f"({fit.identifiability.rank} identifiable parameters, as calibrate counts them" in capsys.readouterr().out
+    a, b = _rows(first), _rows(second)
+    assert b[: len(a)] == a and len(b) == len(a) + 6
+    new = read_table(second, numeric=POSE_COLUMNS + LEG_COLUMNS)
+    x = mechanism_of(hexcfg).poses_from_output(new.matrix(POSE_COLUMNS)[20:])
+    np.testing.assert_allclose(new.matrix(LEG_COLUMNS)[20:], commands(load_model(path), x,
+                                                                      allow_outside_workspace=True), atol=1e-6)
+    side = json.loads((tmp_path / "second.csv.json").read_text())
+    assert side["kept_poses"] == 20 and side["designed_at"] == str(path)
+    assert side["planned_design"]["against"] == "any 6 poses added to the 20 kept ones"
