@@ -157,7 +157,8 @@ def add_parser(sub) -> None:
     q.add_argument("--poses", type=int, required=True, help="number of poses to plan")
     q.add_argument("--criterion", choices=CRITERIA, default="D",
                    help="optimality criterion: D, A, E, or K (condition number); default D")
-    q.add_argument("--out", required=True, help="planned poses CSV: the mechanism's pose columns, then its actuator values (3-PSU&S: "
+    q.add_argument("--out", required=True,
+                   help="planned poses CSV: the mechanism's pose columns, then its actuator values (3-PSU&S: "
                    "psi_deg,theta_deg,phi_deg,d1_mm,d2_mm,d3_mm; hexapod: px_mm,py_mm,pz_mm,rx_deg,ry_deg,rz_deg,"
                    "d1_mm..d6_mm); the certificate, solver and fallbacks go to OUT.json")
     q.add_argument("--seed", type=int, default=0, help="seed of the candidate sample (default 0)")
