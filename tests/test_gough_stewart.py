@@ -1,8 +1,8 @@
 """The Gough-Stewart hexapod's package (issue 26): kinematics, exact chain, linear model,
 identifiability, config sections and export, each against an independent computation.
 
-The mechanism is registered for each test that loads a config (the registry's own entry is the
-integrator's to add)."""
+The example config is configs/hexapod.yaml, the lab hexapod that ``psu-opt example --mechanism
+gough_stewart`` ships."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ from psu_opt.mechanisms.interface import Mechanism, PoseFrames
 from psu_opt.reader import Reader
 
 ROOT = Path(__file__).resolve().parents[1]
-HEXAPOD_CONFIG = ROOT / "tests" / "data" / "hexapod.yaml"
+HEXAPOD_CONFIG = ROOT / "configs" / "hexapod.yaml"
 TARGETS = ("T1", "T2", "T3")
 
 
@@ -77,12 +77,7 @@ def chain(setup_records):
 
 
 @pytest.fixture
-def registered(monkeypatch):
-    monkeypatch.setitem(psu_opt.mechanisms.MECHANISMS, "gough_stewart", GOUGH_STEWART)
-
-
-@pytest.fixture
-def hexcfg(registered):
+def hexcfg():
     from psu_opt.config import load_config
     return load_config(HEXAPOD_CONFIG)
 
@@ -375,7 +370,7 @@ def test_the_config_reads_and_round_trips(hexcfg, raw):
     (lambda d: d.__setitem__("workspace_deg", {}), r"workspace_deg: unknown key"),
     (lambda d: d.__setitem__("tolerances", {"dl_1": 0.2}), r"tolerances\.dl_1: unknown error name"),
 ])
-def test_a_bad_section_is_one_line_naming_the_key(registered, raw, edit, message):
+def test_a_bad_section_is_one_line_naming_the_key(raw, edit, message):
     import copy
 
     from psu_opt.config import config_from_dict
@@ -415,7 +410,7 @@ def test_pose_symbols_rules_and_view(setup_records):
     assert view.panels() == ((0, 1, 2), (3, 4, 5)) and view.label(2) == "pz (mm)" and view.label(5) == "rz (deg)"
 
 
-def test_limits_stroke_cones_and_line_of_sight(registered, raw, setup_records, kin):
+def test_limits_stroke_cones_and_line_of_sight(raw, setup_records, kin):
     from psu_opt.config import config_from_dict
     c = config_from_dict({**raw, "limits": {"stroke_mm": [480.0, 600.0], "joint_cone_deg": {"base": 30.0},
                                             "line_of_sight": {"acceptance_deg": 60.0, "normals": {

@@ -219,3 +219,15 @@ def test_the_hexapod_example_then_the_readme_flow_inside_it(tmp_path, capsys, mo
     assert len(_rows("poses.csv")) == 12
     assert main(["example", ".", "--mechanism", "gough_stewart"]) == 2  # nothing a user has is overwritten
     assert "hexapod.yaml: exists" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kind", ["compensation", "verify_error_model", "sensitivity", "workspace_study",
+                                  "paper_table6"])
+def test_the_papers_own_experiments_refuse_a_hexapod_config(tmp_path, capsys, kind):
+    raw = yaml.safe_load((ROOT / "experiments" / f"{kind}.yaml").read_text())
+    raw["config"] = str(CONFIG)
+    exp = tmp_path / f"{kind}.yaml"
+    exp.write_text(yaml.safe_dump(raw, sort_keys=False))
+    _one_line_error(capsys, 2, ["-q", "run", str(exp), "--out", str(tmp_path / "out")],
+                    f"is the 3-PSU&S's (")
+    assert not (tmp_path / "out").exists()

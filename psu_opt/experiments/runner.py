@@ -16,6 +16,7 @@ from psu_opt.exceptions import InputError
 from psu_opt.experiments.options import options_dict, read_options
 from psu_opt.experiments.sweep import Engine, connect_scheduler, run_trials, stream_temporary
 from psu_opt.io import check_output_directory, check_private_folder, directory_lock, dump_yaml
+from psu_opt.mechanisms import DEFAULT_MECHANISM, mechanism_of
 
 #: Beside an output DIR, the folder where a run's finished trials stream, so that a run stopped
 #: part-way resumes; the run's own stream files are removed once the output is written (and the
@@ -81,6 +82,16 @@ def _kinds() -> dict[str, tuple[type, Callable]]:
     }
 
 
+#: The kinds that are the paper's study of the 3-PSU&S and serve it only, with why.
+PAPER_KINDS = {
+    "compensation": "the paper's Tables 6-7 form, with its dpsi at a tilt of 5 deg or more",
+    "paper_data": "the paper's own Table 6 measurements",
+    "workspace": "the 3-PSU&S's tilt-and-torsion workspace study",
+    "verify_error_model": "the paper's Sec. 3.2 check of its screw-theory model",
+    "sensitivity": "the paper's Sec. 4 indices over its error types",
+}
+
+
 def _read(path: str | Path) -> tuple[dict[str, Any], Any, Config]:
     """Validate an experiment file: (resolved spec, options record, config)."""
     src = Path(path)
@@ -106,6 +117,10 @@ def _read(path: str | Path) -> tuple[dict[str, Any], Any, Config]:
     if not cfg_path.is_absolute():
         cfg_path = (src.parent / cfg_path).resolve()
     config = config_from_dict(load_yaml(cfg_path), source=str(cfg_path))
+    if spec["kind"] in PAPER_KINDS and config.mechanism != DEFAULT_MECHANISM:
+        others = ", ".join(k for k in kinds if k not in PAPER_KINDS)
+        raise InputError(f"{src}: kind: {spec['kind']} is the 3-PSU&S's ({PAPER_KINDS[spec['kind']]}), and "
+                         f"{cfg_path} is a {mechanism_of(config).title}'s config; for it use {others}")
     record_type, _ = kinds[spec["kind"]]
     options = read_options(str(src), record_type, spec.get("options"))
     resolved = {

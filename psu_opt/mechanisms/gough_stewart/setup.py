@@ -17,7 +17,7 @@ from psu_opt.reader import MAX_LENGTH_MM, Reader, checked_range
 #: Number of legs (and of joints on each side).
 N_LEGS = 6
 #: Poses whose scaled leg-Jacobian condition number exceeds this are refused as near-singular. Over
-#: the example's workspace (tests/data/hexapod.yaml) it stays in 4.5..6.
+#: the example's workspace (configs/hexapod.yaml) it stays in 4.5..6.
 MAX_CONDITION = 1e3
 #: Two joints closer than this (mm) are one joint: the geometry is degenerate.
 MIN_JOINT_SPACING_MM = 1.0
