@@ -264,26 +264,31 @@ def _held_out_figures(cfg: Config) -> list[tuple[str, str, str, str]]:
             ("geodesic_max_deg", "geodesic_rms_deg", "deg", "orientation")]
 
 
+def _setup_text(opt, sizes: list[int], n_given: int, n_held: int, n_validation: int, rank: tuple[int, int]) -> str:
+    """The report's set-up paragraph: the sizes, the errors, the noise, what is measured held out."""
+    errors = (f"{n_given} errors drawn uniform in ±their tolerance (seeded)" if opt.errors == TOLERANCE_ERRORS
+              else f"the errors of `{opt.errors}`")
+    measured = ("the geodesic error" if n_held == 1 else
+                "the position error of O' (mm) and the geodesic orientation error (deg)")
+    return (f"## Set-up\n\nN = {', '.join(map(str, sizes))} poses; parameter set `{opt.parameters}`, "
+            f"{errors}, tracker noise {opt.noise_mm} mm, registration "
+            f"`{opt.registration_estimate}`, identification `iterated`. Planned designs choose from "
+            f"{opt.candidates} random candidates; random designs: {opt.random_designs} per N. σ is in units "
+            f"of each parameter's tolerance; held-out: {measured} after compensation at {n_validation} "
+            "new poses; cond(H) of the tolerance-scaled base Jacobian; the last column the planned poses' proven "
+            "efficiency against any design of that size, in the criterion's own sense. The set has "
+            f"{rank[0]} base parameters over the candidates; the fewest poses of a D-optimal design that determines "
+            f"them all is {rank[1]}. A design marked (rank k of {rank[0]}) determines only k: its σ is of those "
+                "k, not comparable with the others'.")
+
+
 def _report(ctx, cfg: Config, sizes: list[int], sweep: dict, ref: dict, ref_n: int, n_validation: int,
             rank: tuple[int, int], n_given: int) -> Report:
     opt = ctx.options
     labels = ["random", "grid", *opt.criteria]
     held = _held_out_figures(cfg)
     report = Report(title=ctx.name)
-    errors = (f"{n_given} errors drawn uniform in ±their tolerance (seeded)" if opt.errors == TOLERANCE_ERRORS
-              else f"the errors of `{opt.errors}`")
-    measured = ("the geodesic error" if len(held) == 1 else
-                "the position error of O' (mm) and the geodesic orientation error (deg)")
-    report.text(f"## Set-up\n\nN = {', '.join(map(str, sizes))} poses; parameter set `{opt.parameters}`, "
-                f"{errors}, tracker noise {opt.noise_mm} mm, registration "
-                f"`{opt.registration_estimate}`, identification `iterated`. Planned designs choose from "
-                f"{opt.candidates} random candidates; random designs: {opt.random_designs} per N. σ is in units "
-                f"of each parameter's tolerance; held-out: {measured} after compensation at {n_validation} "
-                "new poses; cond(H) of the tolerance-scaled base Jacobian; the last column the planned poses' proven "
-                "efficiency against any design of that size, in the criterion's own sense. The set has "
-                f"{rank[0]} base parameters over the candidates; the fewest poses of a D-optimal design that determines "
-                f"them all is {rank[1]}. A design marked (rank k of {rank[0]}) determines only k: its σ is of those "
-                "k, not comparable with the others'.")
+    report.text(_setup_text(opt, sizes, n_given, len(held), n_validation, rank))
     figures = FIGURES[:2] + tuple(f for mx, rms, _, _ in held for f in (mx, rms)) + FIGURES[4:]
     held_header = [h for _, _, unit, name in held for h in
                    (f"held-out max{' ' + name if name else ''} ({unit})", f"held-out RMS{' ' + name if name else ''} ({unit})")]
@@ -308,17 +313,21 @@ def _report(ctx, cfg: Config, sizes: list[int], sweep: dict, ref: dict, ref_n: i
                           p, ns, series(mx), label, reference, f"median of {ref_n} random poses"))
     report.figure("planning_sigma.png", "Mean parameter σ (tolerance units) against N",
                   lambda p: plots.design_curves(p, ns, series("mean_sigma_tol"), "mean σ / tolerance"))
-    n_show = sizes[-1]
-    key = poses_key(cfg)
-    planned = {f"{c}-optimal": sweep[n_show][c][key] for c in opt.criteria if key in sweep[n_show][c]}
-    if planned:
-        form = " (Fig. 8 form)" if has_paper_values(cfg) else ""
-        report.figure("planning_poses.png", f"The planned poses of N = {n_show} over the workspace{form}",
-                      lambda p: plots.workspace_poses(p, planned, pose_view(mechanism_of(cfg), cfg.workspace)))
+    _poses_figure(report, cfg, sweep, sizes[-1], opt.criteria)
     for mx, _, unit, name in held:
         report.headlines.append(_headline(sweep, ref[mx]["median"], ref_n, opt.criteria, mx, unit, name))
         report.text(f"**Headline.** {report.headlines[-1]}.")
     return report
+
+
+def _poses_figure(report: Report, cfg: Config, sweep: dict, n_show: int, criteria) -> None:
+    """The planned poses of the largest N over the workspace, in the mechanism's pose view."""
+    key = poses_key(cfg)
+    planned = {f"{c}-optimal": sweep[n_show][c][key] for c in criteria if key in sweep[n_show][c]}
+    if planned:
+        view = pose_view(mechanism_of(cfg), cfg.workspace)
+        report.figure("planning_poses.png", f"The planned poses of N = {n_show} over the workspace{view.form}",
+                      lambda p: plots.workspace_poses(p, planned, view))
 
 
 def run(ctx) -> Report:

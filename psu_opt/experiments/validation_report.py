@@ -44,6 +44,16 @@ def _per_pose_text(val, mech) -> str:
                                                                   if position else []), rows, fmt="{:.4f}")
 
 
+def _summary_table(val, mech) -> str:
+    """Before and after, max per pose coordinate and the geodesic (a coordinate's rule said first)."""
+    defined = val.defined
+    rules = rule_text(mech, defined)
+    return ((f"{rules} (measured poses): elsewhere such an error says nothing about the pose (the geodesic "
+             "does).\n\n" if rules else "")
+            + markdown_table(_header(mech), [_row("before (nominal model)", val.before, defined),
+                                             _row("after (this model)", val.after, defined)], fmt="{:.4g}"))
+
+
 def write_validation_report(out_dir: str | Path, val, model, *, model_file: str | Path, data_file: str | Path,
                             registration_from: str | Path | None = None,
                             estimate_registration: str | None = None) -> Path:
@@ -58,11 +68,7 @@ def write_validation_report(out_dir: str | Path, val, model, *, model_file: str 
                 f"{registration or val.registration}. Pose errors are measured minus predicted, in the units "
                 "of the pose columns" + ("; the position error of O' is in mm, the geodesic in degrees."
                                         if mech.has_position else "."))
-    rules = rule_text(mech, defined)
-    report.text((f"{rules} (measured poses): elsewhere such an error says nothing about the pose (the geodesic "
-                 "does).\n\n" if rules else "")
-                + markdown_table(_header(mech), [_row("before (nominal model)", val.before, defined),
-                                                 _row("after (this model)", val.after, defined)], fmt="{:.4g}"))
+    report.text(_summary_table(val, mech))
     report.text(f"Residual RMS {val.rms:.4g} {val.unit} per reading against the stated σ {val.sigma:.3g} "
                 f"{val.unit} per coordinate: χ²/dof {val.chi2_per_dof:.3g} with {val.dof} degrees of freedom.")
     if val.rejected:
