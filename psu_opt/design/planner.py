@@ -355,6 +355,11 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
     ang, d_all = np.concatenate([f_ang, new]), np.concatenate([f_d, new_d])
     frames = kin.pose_frames(ang)
     visible = mechanism_of(config).visible_targets(config, frames)
+    if not visible.any():
+        raise InputError(f"{config.source}: limits.line_of_sight: no target is in sight at any of the {len(ang)} "
+                         f"candidate poses (the beam to the tracker, at the registration's translation, is more than "
+                         f"{config.limits.acceptance_deg:g} deg from every nest's normal); check the normals' "
+                         f"direction (platform axes, pointing out of the nest) and acceptance_deg")
     raw, base, d = candidate_rows(config, ang, names, model=model, d_mm=d_all, visible=visible)
     nf = len(f_ang)
     fixed_idx, free = np.arange(nf), np.arange(nf, len(ang))
