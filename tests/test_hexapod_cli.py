@@ -231,3 +231,35 @@ def test_the_papers_own_experiments_refuse_a_hexapod_config(tmp_path, capsys, ki
     _one_line_error(capsys, 2, ["-q", "run", str(exp), "--out", str(tmp_path / "out")],
                     f"is the 3-PSU&S's (")
     assert not (tmp_path / "out").exists()
+
+
+def test_validates_before_figures_do_not_depend_on_the_model_checked_where_a_target_is_hidden(lab, tmp_path):
+    """A pose missing one of four targets is measured from its three readings alone: the nominal
+    model's errors ("before") are the same whichever model is validated (in one base frame: the
+    registration held fixed; an estimated one refers the readings to each model's own)."""
+    d, _ = lab
+    raw = yaml.safe_load(CONFIG.read_text())
+    raw["tracker"]["targets_mm"]["T4"] = [0.0, 60.0, 70.0]
+    raw["tracker"]["registration"]["estimate"] = "fixed"  # one base frame for both models' readings
+    cfg = tmp_path / "cfg4.yaml"
+    cfg.write_text(yaml.safe_dump(raw, sort_keys=False))
+    errors = tmp_path / "e.yaml"
+    errors.write_text(yaml.safe_dump({"errors": ERRORS}))
+    assert main(["-q", "simulate", str(cfg), str(d / "held.csv"), "--errors", str(errors), "--out",
+                 str(tmp_path / "all.csv"), "--seed", "5"]) == 0
+    rows = _rows(tmp_path / "all.csv")
+    kept = [r for r in rows if not (r["target"] == "T4" and int(r["pose"]) % 2 == 0)]
+    with open(tmp_path / "hidden.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(kept)
+    assert main(["-q", "simulate", str(cfg), str(d / "poses.csv"), "--errors", str(errors), "--out",
+                 str(tmp_path / "cal.csv"), "--seed", "6"]) == 0
+    assert main(["-q", "calibrate", str(cfg), str(tmp_path / "cal.csv"), "--out", str(tmp_path / "m4.yaml")]) == 0
+    before = []
+    for model in (cfg, tmp_path / "m4.yaml"):
+        out = tmp_path / f"v_{len(before)}"
+        assert main(["-q", "validate", str(model), str(tmp_path / "hidden.csv"), "--report", str(out)]) == 0
+        before.append(json.loads((out / "results.json").read_text())["before"])
+    assert before[0]["position_max_mm"] == pytest.approx(before[1]["position_max_mm"], rel=1e-9)
+    assert before[0]["geodesic_max_deg"] == pytest.approx(before[1]["geodesic_max_deg"], rel=1e-9)

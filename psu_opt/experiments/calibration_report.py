@@ -98,7 +98,7 @@ def _identifiability_appendix(result) -> str:
     idf = result.identifiability
     lines = "\n".join(f"- {s}" for s in idf.describe()) or "- every parameter of the set is identifiable"
     return (f"## Appendix: identifiability\n\nRank {idf.rank} of {len(result.names)}, condition number "
-            f"{idf.condition_number:.3g}; gauge: {', '.join(idf.gauge) or 'none'}"
+            f"{idf.condition_number:.3g}; base-frame gauge: {', '.join(idf.gauge) or 'none (the registration as given defines the base frame)'}"
             + (f"; {idf.weakest_text()}" if idf.weakest else "") + ". The parameters fixed at 0:\n\n" + lines)
 
 

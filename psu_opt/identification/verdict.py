@@ -165,6 +165,9 @@ def judge(result, n_readings: int) -> Verdict:
             cause = ("the stated noise is too small for these data, or the model misses an effect (an error "
                      "outside the parameter set, a registration held fixed)" if r.chi2_per_dof > hi else
                      "the stated noise is larger than the residuals show")
+            if result.method == "linear" and r.chi2_per_dof > hi:
+                cause += ("; or the one-shot linear fit's first-order bias, which grows with the errors' size: "
+                          "compare the nonlinear method")
             warnings.append(f"chi2/dof {r.chi2_per_dof:.3g} is outside its expected range {lo:.3g}-{hi:.3g} for "
                             f"{r.dof:.0f} degrees of freedom: the residuals are {ratio:.3g} times the stated noise "
                             f"({r.sigma:.3g} {r.unit}); {cause}")

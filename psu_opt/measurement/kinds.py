@@ -451,16 +451,25 @@ class TargetReadings(MeasurementKind):
         pts, _, _ = model.measurement.predict(meas.d_mm, model.eps, labels=labels)
         Y, mask = meas.points_array(model.measurement.n_targets)
         filled = np.where(mask[:, :, None], Y, pts)
-        R_meas = model.measurement.frame_of_readings(filled, model.eps)
+        tracker = model.measurement
+        R_meas = tracker.frame_of_readings(filled, model.eps)
+        # A pose with three readings or more is fitted to its own readings alone, so that what is
+        # "measured" does not depend on the model checked; one with fewer borrows the model's
+        # prediction for the missing targets (one point alone fixes no frame).
+        own = (mask.sum(axis=1) >= 3) & ~mask.all(axis=1)
+        if own.any():
+            R_meas[own] = fit_rotation_np(tracker.targets, tracker.base_from_readings(Y[own], model.eps), mask[own])
         names = model.config.tracker.target_names
         lines = {(int(p), int(t)): int(ln) for p, t, ln in zip(meas.reading_pose, meas.reading_target, meas.reading_lines)}
         P, T = mask.shape
         where = [f"{meas.source}:{lines[(p, t)]} (pose {meas.pose_ids[p]}, target {names[t]})"
                  for p in range(P) for t in range(T) if mask[p, t]]
         groups = tuple(names[t] for p in range(P) for t in range(T) if mask[p, t])
+        origin = tracker.origin_of_readings(filled, R_meas, model.eps)
+        if own.any():
+            origin[own] = tracker.origin_of_readings(Y[own], R_meas[own], model.eps, mask[own])
         return ValidationResiduals(R_meas, (Y - pts)[mask], where, groups, self.unit,
-                                   float(model.config.tracker.noise_std_mm),
-                                   model.measurement.origin_of_readings(filled, R_meas, model.eps))
+                                   float(model.config.tracker.noise_std_mm), origin)
 
     def simulate(self, model, clean, noisy, eps, rng, sigma, base):
         N, T = noisy.shape[:2]
