@@ -1,6 +1,7 @@
 # A lab 6-UPS Gough-Stewart hexapod (positioning stage class) with a three-target tracker set-up.
 # Base joints in pairs 30 deg apart around 0, 120 and 240 deg on a 300 mm circle; platform joints
-# in pairs 30 deg apart around 60, 180 and 300 deg on a 150 mm circle; legs 490-600 mm.
+# in pairs 30 deg apart around 60, 180 and 300 deg on a 150 mm circle; legs 448-628 mm over the
+# workspace box (its corners included).
 mechanism: gough_stewart
 geometry:
   base_joints_mm:      # B_1..B_6, U-joint centres, base frame
