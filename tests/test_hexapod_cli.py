@@ -84,6 +84,7 @@ def test_calibrate_report_names_the_identifiability_and_the_gauge(lab):
     assert "6 of the 9 null directions are rigid motions of the platform frame's definition" in text
     assert "Fig. 8" not in text  # the 3-PSU&S's figure form is not the hexapod's
     assert results["verdict"]["warnings"] == []
+    assert results["pose_columns"] == list(HEX.pose_columns) and len(results["poses"]) == 60
 
 
 @pytest.mark.parametrize("estimate, rank, n, base", [("fixed", 45, 51, 0), ("full", 45, 57, 6)])

@@ -104,10 +104,13 @@ def _identifiability_appendix(result) -> str:
 
 def _results(result, val, angles: np.ndarray) -> dict:
     r = result.residuals
+    mech = mechanism_of(result.config)
     return {"method": result.method, "solver": result.solver.to_dict(), "verdict": result.verdict.to_dict(),
             "identifiability": {**result.identifiability.to_dict(),
                                 "weakest_direction": dict(result.identifiability.weakest)}, "registration": result.registration_estimate,
             "residuals": r.to_dict(), "parameters": [dict(zip(["name", "unit", "value", "std", "std_without_prior",
                                                               "tolerance", "at_bound"], row))
                                                      for row in _parameter_rows(result)],
-            "rejected": [f.to_dict() for f in result.rejected], "poses_deg": angles}
+            "rejected": [f.to_dict() for f in result.rejected],
+            # The measured poses in the pose columns (the 3-PSU&S's all in degrees, as before).
+            **({"poses": angles, "pose_columns": list(mech.pose_columns)} if mech.has_position else {"poses_deg": angles})}
