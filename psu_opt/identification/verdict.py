@@ -10,7 +10,10 @@ two mistakes move it by far more and are named as such:
 After a fit, :func:`judge` gives the verdict: whether the solve converged, and one warning line
 for each of: chi^2/dof outside the range its degrees of freedom allow (99.98 % two-sided, the
 stated noise against the residuals), parameters on their bounds, many readings rejected as gross,
-and a linearisation bias from a Gauss-Newton run that did not converge.
+a linearisation bias from a Gauss-Newton run that did not converge, and a base frame that is not
+what the registration states (:func:`frame_findings`): a registration held at a wrong rotation is
+absorbed by the registration's translation and the base-side errors at the noise floor, so the
+chi^2 test cannot see it, but the size of those corrections can.
 """
 
 from __future__ import annotations
@@ -20,10 +23,11 @@ import itertools
 import numpy as np
 from scipy.special import chdtri  # scipy.stats' chi2.ppf, without its 0.6 s import
 
+from psu_opt.catalog import REGISTRATION_NAMES
 from psu_opt.exceptions import InputError
 from psu_opt.identification.problem import CalibrationProblem
 from psu_opt.identification.records import Verdict
-from psu_opt.mechanisms import mechanism_of
+from psu_opt.mechanisms import build_catalog, mechanism_of
 
 #: Two-sided probability outside which chi^2/dof is reported.
 CHI2_TAIL = 1e-4
@@ -40,6 +44,15 @@ FAR_DEG = 5.0
 STILL_SHARE = 0.1
 #: ... where the predicted spread is at least this many noise sigmas.
 STILL_NOISE = 100.0
+#: A registration correction (``reg_*``) or a base-side error (:meth:`Mechanism.base_side
+#: <psu_opt.mechanisms.interface.Mechanism.base_side>`) is named when its estimate lies beyond
+#: FRAME_SCALES times its scale (:meth:`~psu_opt.catalog.Catalog.identification_scale`: its tolerance;
+#: 1 mm and 0.05 deg for the registration unless the config's tolerances say otherwise) by more than
+#: FRAME_SIGMAS of its sigma, so that an estimate the data hardly pin is not named for its noise.
+FRAME_SCALES = 3.0
+FRAME_SIGMAS = 2.0
+#: Entries of each kind the warning names, the furthest first.
+FRAME_SHOWN = 3
 
 
 def check_readings(pr: CalibrationProblem) -> None:
@@ -181,4 +194,67 @@ def judge(result, n_readings: int) -> Verdict:
     if sv.bias_converged is False:
         warnings.append("the linearisation bias comes from a Gauss-Newton run that did not converge; it is a "
                         "lower bound")
+    frame = frame_warning(result)
+    if frame:
+        warnings.append(frame)
     return Verdict(converged=bool(sv.success), warnings=warnings)
+
+
+def frame_findings(result) -> tuple[list[tuple[str, float, float]], list[tuple[str, float, float]]]:
+    """The registration corrections and the base-side errors of a fit beyond FRAME_SCALES times their
+    scale by more than FRAME_SIGMAS sigma, each (name, value in the entry's unit, value / scale), the
+    furthest first. Base-side errors (the mechanism's :meth:`~psu_opt.mechanisms.interface.Mechanism.base_side`)
+    count only where the fit holds the registration's rotation (``fixed`` or ``translation``) and the
+    data are target readings, which see the registration: there a rotation error of the registration
+    can hide in them; with ``full`` the rotation is estimated, and orientation-only data do not see it."""
+    cat = build_catalog(result.config)
+    base = result.identifiability.base
+
+    def beyond(names):
+        out = []
+        for n in names:
+            scale, value = cat.identification_scale(n), result.values[n]
+            if abs(value) - FRAME_SIGMAS * result.std.get(n, 0.0) > FRAME_SCALES * scale:
+                out.append((n, value, value / scale))
+        return sorted(out, key=lambda t: -abs(t[2]))
+
+    registration = beyond([n for n in base if n in REGISTRATION_NAMES])
+    held = result.registration_estimate != "full" and result.residuals.unit == "mm"
+    side = beyond(mechanism_of(result.config).base_side(cat, base)) if held else []
+    return registration, side
+
+
+def frame_warning(result) -> str | None:
+    """The warning of :func:`frame_findings`' entries in plain words, or None where there are none."""
+    registration, side = frame_findings(result)
+    if not registration and not side:
+        return None
+    cat = build_catalog(result.config)
+
+    def listed(found, what) -> str:
+        shown = [f"{n} = {v:.3g} {cat.entry(n).unit} ({abs(r):.3g} {what} of {cat.identification_scale(n):g} "
+                 f"{cat.entry(n).unit})" for n, v, r in found[:FRAME_SHOWN]]
+        more = f" and {len(found) - FRAME_SHOWN} more" if len(found) > FRAME_SHOWN else ""
+        return ", ".join(shown) + more
+
+    parts = []
+    if registration:
+        parts.append("the registration correction " + listed(registration, "times its scale"))
+    if side:
+        parts.append("the base-side errors " + listed(side, "times its tolerance"))
+    found = (f"the fit puts {' and '.join(parts)}, each beyond {FRAME_SCALES:g} times its scale by more than "
+             f"{FRAME_SIGMAS:g} sigma")
+    estimate = result.registration_estimate
+    register = ("run psu-opt register CONFIG READINGS --out CONFIG2 on tracker readings of the base reference points "
+                "(tracker.base_points_mm) for a measured registration")
+    if estimate == "full":
+        gauge = ", ".join(f"{g} = 0" for g in result.identifiability.gauge)
+        return (f"the base frame is not the stated registration's: {found}; the base orientation is only as good "
+                "as the registration's rotation, and this fit estimated it (tracker.registration.estimate: full), "
+                f"so the base frame is the one its gauge defines ({gauge or 'none needed'}) and the stated "
+                f"registration is that far off; {register}")
+    what = "registration's rotation" if estimate == "translation" else "registration (rotation and translation)"
+    return (f"the base frame may not be what the registration states: {found}; the base orientation is only as "
+            f"good as the registration's rotation, which this fit holds as the config states it "
+            f"(tracker.registration.estimate: {estimate}), and an error of the {what} hides in these "
+            f"corrections without raising chi2/dof; {register}, or set tracker.registration.estimate: full")

@@ -224,6 +224,18 @@ class Mechanism(abc.ABC):
         where the data cannot tell them from the registration, so that the base frame is defined
         (a function of the config, since which entries serve may depend on the geometry)."""
 
+    #: The catalog transforms (:attr:`~psu_opt.catalog.ErrorEntry.transform`) whose entries place the
+    #: machine on its base: the 3-PSU&S's rails and S-joint height (``01``), the hexapod's base joints
+    #: (``B``). Where the registration's rotation is held (``fixed``, ``translation``), an error of it
+    #: can hide in these, so the verdict names one beyond a few tolerances (:meth:`base_side`,
+    #: :func:`psu_opt.identification.verdict.judge`).
+    base_side_transforms: tuple[str, ...] = ()
+
+    def base_side(self, catalog, names) -> list[str]:
+        """The entries among ``names`` (in their order) that place the machine on its base: those of
+        :attr:`base_side_transforms` in ``catalog``."""
+        return [n for n in names if catalog.entry(n).transform in self.base_side_transforms]
+
     def null_families(self, config, names: list[str]) -> tuple:
         """The families of null directions this mechanism knows by name, for the identifiability
         report to count (:func:`psu_opt.identification.identifiability.family_counts`): each

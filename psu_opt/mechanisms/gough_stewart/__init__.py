@@ -48,6 +48,8 @@ class GoughStewart(Mechanism):
     catalog = catalog.SPEC
     #: The classic model (dB, dP, dl and the target offsets); the encoder scales dk are ``full``'s.
     default_parameters = "standard"
+    #: The base side: the base joints' centres (dB).
+    base_side_transforms = ("B",)
 
     def gauge(self, config):
         """Base joint 1 (and, with ``full``, three components of two more joints) at the nominal place,

@@ -40,6 +40,8 @@ class PsuS(Mechanism):
     #: S joint's height; with ``full`` also the first limb's rail, tangential position (dy01_1) and
     #: direction (da01_1, db01_1), which fix the base frame's yaw and tilt.
     default_parameters = "full"
+    #: The base side: each rail's frame 1 on the base (dx01, dy01, da01, db01) and C4's height (dh).
+    base_side_transforms = ("01",)
 
     def gauge(self, config):
         return {"fixed": (), "translation": ("dh",), "full": ("dh", "dy01_1", "da01_1", "db01_1")}
