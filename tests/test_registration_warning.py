@@ -166,3 +166,16 @@ def test_the_rule_is_beyond_3_scales_by_more_than_2_sigma_with_the_configs_scale
     tilted = dataclasses.replace(fit, values={**fit.values, "da01_2": 0.2}, std={**fit.std, "da01_2": 0.02})
     assert frame_findings(tilted)[1] == [("da01_2", 0.2, pytest.approx(4.0))]
     assert "da01_2 = 0.2 deg (4 times its tolerance of 0.05 deg)" in frame_warning(tilted)
+
+
+def test_with_the_registration_fixed_a_large_dh_is_named_as_it_cannot_be_told_from_the_registration(psu_case):
+    """Table 5's dh is 0.8 mm, 8 times its tolerance. With the registration fixed it is estimated, and
+    it acts as the registration's z does (the gauge of ``translation``), so it is named; with the default
+    ``translation`` the gauge fixes it and the registration's z takes it up, within 3 mm (no warning)."""
+    cfg, d, eps, fit = psu_case
+    fixed = identify(with_registration(cfg, "fixed"), simulate(cfg, d, eps, np.random.default_rng(271)))
+    registration, side = frame_findings(fixed)
+    assert registration == [] and [n for n, _, _ in side] == ["dh"]
+    assert "(tracker.registration.estimate: fixed)" in frame_warning(fixed)
+    assert "registration (rotation and translation)" in frame_warning(fixed)
+    assert abs(fit.values["reg_z"]) < FRAME_SCALES and fit.verdict.warnings == []
