@@ -219,6 +219,7 @@ def frame_findings(result) -> tuple[list[tuple[str, float, float]], list[tuple[s
         return sorted(out, key=lambda t: -abs(t[2]))
 
     registration = beyond([n for n in base if n in REGISTRATION_NAMES])
+    # Residuals in mm: target readings (alone or mixed), the kinds that see the registration.
     held = result.registration_estimate != "full" and result.residuals.unit == "mm"
     side = beyond(mechanism_of(result.config).base_side(cat, base)) if held else []
     return registration, side
