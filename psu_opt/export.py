@@ -31,13 +31,21 @@ def export_text(export: dict, fmt: str) -> str:
 class Export:
     """An export and what is said of it: ``document`` (the file's content, schema
     ``psu_opt.export/1`` or, with ``grid``, ``psu_opt.grid/1``), its sampled ``max_deviation_deg``
-    from the full model and ``sample_poses``, the number of seeded workspace poses that maximum is
-    over."""
+    from the full model and ``sample_poses``, the number of seeded workspace poses in the interior
+    sample that maximum is searched over, besides a grid on the workspace's boundary and local
+    polishes (the document's ``max_deviation_sample`` says how; :mod:`psu_opt.sampled_maximum`)."""
 
     document: dict
     grid: bool
     max_deviation_deg: float
     sample_poses: int
+
+    @property
+    def deviation_at(self) -> dict[str, dict[str, float]]:
+        """Where each stated maximum lies, by unit (``deg``, and ``mm`` where the document has it):
+        the pose in the mechanism's pose columns."""
+        return {unit: self.document[f"max_deviation_{unit}_at"] for unit in ("deg", "mm")
+                if f"max_deviation_{unit}_at" in self.document}
 
     @property
     def schema(self) -> str:

@@ -10,8 +10,11 @@ R = R_T F and p = p_T + R_T o. The inverse kinematics is then
     d_i = (|p + R P'_i - B'_i| - dl_i) / (1 + 1e-6 dk_i)     (d_i = |p + R P'_i - B'_i| - dl_i for dk = 0)
 
 which is the exact chain's inverse: the form is exact for this model, so ``max_deviation_mm`` and
-``max_deviation_deg`` (the largest pose error of the full model commanded by the export, over
-seeded workspace poses, a sampled maximum) are round-off.
+``max_deviation_deg`` are round-off. Each is the largest pose error of the full model commanded by
+the export over seeded workspace poses and a grid on the workspace box's boundary (its 12 faces,
+their edges and its 64 corners), polished locally where it is above round-off
+(:func:`psu_opt.sampled_maximum.sampled_maximum`): a sampled maximum, not a bound, with the pose
+where it lies in ``max_deviation_mm_at`` and ``max_deviation_deg_at`` (the pose columns).
 """
 
 from __future__ import annotations
@@ -22,13 +25,17 @@ from psu_opt.exceptions import InputError
 from psu_opt.mechanisms.gough_stewart.catalog import gauge, gauge_text
 from psu_opt.mechanisms.gough_stewart.chain import PPM
 from psu_opt.mechanisms.gough_stewart.kinematics import frames_from_poses
-from psu_opt.mechanisms.gough_stewart.setup import N_LEGS
+from psu_opt.mechanisms.gough_stewart.setup import N_LEGS, POSE_KEYS
 from psu_opt.mechanisms.gough_stewart.workspace import uniform_workspace_poses
 from psu_opt.rotation import geodesic_angle_np
+from psu_opt.sampled_maximum import SampledMaximum, sampled_maximum
 
 SCHEMA = "psu_opt.export.gough_stewart/1"
 #: Seeded workspace poses the deviation is sampled over.
 CHECK_POSES, CHECK_SEED = 1000, 20162
+#: Nodes per axis of the grid on the workspace box's boundary: 3 puts one at each face's centre,
+#: edge's midpoint and corner (3^6 - 1 = 728 poses).
+BOUNDARY_LEVELS = 3
 
 
 def reference_commands(export: dict, poses: np.ndarray) -> np.ndarray:
@@ -93,25 +100,48 @@ def export_model(model) -> dict:
     out = {"schema": SCHEMA, "base_frame": _base_frame(model), "base_joints_mm": B.tolist(),
            "platform_joints_mm": P.tolist(), "leg_zero_mm": dl, "leg_scale_ppm": dk, "frame_rotation": F.tolist(),
            "frame_offset_mm": o.tolist()}
-    dev_mm, dev_deg = max_deviation(model, out)
-    out.update({"max_deviation_mm": dev_mm, "max_deviation_deg": dev_deg,
-                "max_deviation_sample": f"the largest over {CHECK_POSES} seeded random poses of the configured "
-                                        "workspace (a sampled maximum)"})
+    mm, deg = search_deviation(model, out)
+    interior = f"{CHECK_POSES} seeded random poses of the configured workspace"
+    out.update({"max_deviation_mm": mm.value, "max_deviation_mm_at": _pose_columns(mm.at),
+                "max_deviation_deg": deg.value, "max_deviation_deg_at": _pose_columns(deg.at),
+                "max_deviation_sample": f"mm: {mm.describe(interior)}; deg: {deg.describe(interior)}"})
     return out
 
 
-def max_deviation(model, export: dict, n: int = CHECK_POSES, seed: int = CHECK_SEED) -> tuple[float, float]:
-    """The largest position (mm) and orientation (deg) error of the target frame of the full model
-    (its exact chain) commanded by ``export``, over ``n`` seeded workspace poses."""
-    poses = uniform_workspace_poses(model.config.workspace, n, np.random.default_rng(seed))
+def _pose_columns(pose: np.ndarray) -> dict:
+    """One pose (6,) in internal units (mm, rad) as the pose columns px_mm .. rz_deg."""
+    return dict(zip(POSE_KEYS, [float(v) for v in pose[:3]] + [float(v) for v in np.degrees(pose[3:])]))
+
+
+def _deviations(model, export: dict, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) position (mm) and orientation (deg) errors of the target frame of the full model (its
+    exact chain) commanded by ``export`` at (N, 6) target poses."""
     d = reference_commands(export, poses)
     R, p, _ = model.chain.pose(d, model.eps)
     F, o = target_frame(model)
     R_T = R @ F.T
     p_T = p - R_T @ o
     R_goal, p_goal = frames_from_poses(poses)
-    return (float(np.linalg.norm(p_T - p_goal, axis=1).max()),
-            float(np.degrees(geodesic_angle_np(R_goal, R_T)).max()))
+    return np.linalg.norm(p_T - p_goal, axis=1), np.degrees(geodesic_angle_np(R_goal, R_T))
+
+
+def search_deviation(model, export: dict, n: int = CHECK_POSES,
+                     seed: int = CHECK_SEED) -> tuple[SampledMaximum, SampledMaximum]:
+    """The largest position (mm) and orientation (deg) error of :func:`_deviations`, each over ``n``
+    seeded workspace poses, the boundary grid (BOUNDARY_LEVELS) and, above round-off, local polishes."""
+    lo, hi = model.config.workspace.bounds().T
+    interior = uniform_workspace_poses(model.config.workspace, n, np.random.default_rng(seed))
+    levels = (BOUNDARY_LEVELS,) * 6
+    return tuple(sampled_maximum(lambda x, k=k: _deviations(model, export, np.atleast_2d(x))[k], lo, hi, interior,
+                                 levels) for k in (0, 1))
+
+
+def max_deviation(model, export: dict, n: int = CHECK_POSES, seed: int = CHECK_SEED) -> tuple[float, float]:
+    """The largest position (mm) and orientation (deg) error of the target frame of the full model
+    (its exact chain) commanded by ``export``, over ``n`` seeded workspace poses: the interior
+    sample alone (the export's own figures are :func:`search_deviation`'s)."""
+    mm, deg = _deviations(model, export, uniform_workspace_poses(model.config.workspace, n, np.random.default_rng(seed)))
+    return float(mm.max()), float(deg.max())
 
 
 def export(model, grid: bool) -> dict:

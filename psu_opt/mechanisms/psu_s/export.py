@@ -12,8 +12,12 @@ the target (measured) frame into the kinematic platform frame. For a target orie
 The nominal machine is exactly Eq. (3). For a calibrated model the form is fitted, in the
 least-squares sense over the commands of the full model at seeded workspace poses, and errors it
 cannot represent (offset joint axes, for example) leave ``max_deviation_deg``: the largest
-orientation error, over a second seeded sample of the workspace, of the full model commanded by
-the export. It is a sampled maximum.
+orientation error of the full model commanded by the export, searched over a second seeded sample
+of the workspace, a grid on the workspace box's boundary and local polishes from the best of these
+(:func:`psu_opt.sampled_maximum.sampled_maximum`), with ``max_deviation_deg_at`` the pose where it
+lies. It is a sampled maximum, not a bound. The box's faces are theta and phi at their bounds
+(psi, a full turn, has none; where its range is less than a turn, its bounds are faces too); on
+theta = 0 the rotation is Rz(psi + phi), so that face is a circle of rotations.
 """
 
 from __future__ import annotations
@@ -24,12 +28,15 @@ from psu_opt.exceptions import NoConvergence
 from psu_opt.mechanisms.interface import ModelOps
 from psu_opt.mechanisms.psu_s.kinematics import BETA
 from psu_opt.mechanisms.psu_s.workspace import uniform_workspace_angles
-from psu_opt.rotation import geodesic_angle_np
+from psu_opt.rotation import angles_deg_for_output, geodesic_angle_np
+from psu_opt.sampled_maximum import SampledMaximum, sampled_maximum
 
 SCHEMA = "psu_opt.export/1"
 #: Seeded workspace poses the form is fitted on, and those its deviation is measured on.
 FIT_POSES, CHECK_POSES = 1500, 4000
 FIT_SEED, CHECK_SEED = 20161, 20162
+#: Node spacing (deg) in psi, theta and phi of the grid on the workspace box's boundary.
+BOUNDARY_STEP_DEG = (15.0, 3.0, 5.0)
 
 
 def reference_commands(export: dict, R: np.ndarray) -> np.ndarray:
@@ -67,7 +74,7 @@ def _nominal_params(model) -> np.ndarray:
     return np.array(out)
 
 
-def _export_dict(x: np.ndarray, F: np.ndarray, base_frame: str, deviation: float) -> dict:
+def _export_dict(x: np.ndarray, F: np.ndarray, base_frame: str, deviation: SampledMaximum | None) -> dict:
     limbs = []
     for i in range(3):
         ax, ay, ux, uy, h, leg, px, py, pz = x[3 + 9 * i: 12 + 9 * i]
@@ -75,10 +82,19 @@ def _export_dict(x: np.ndarray, F: np.ndarray, base_frame: str, deviation: float
         limbs.append({"rail_point_mm": [float(ax), float(ay), 0.0], "rail_direction": u.tolist(),
                       "home_offset_mm": float(h), "leg_length_mm": float(leg),
                       "platform_point_mm": [float(px), float(py), float(pz)]})
-    return {"schema": SCHEMA, "base_frame": base_frame, "center_mm": [float(v) for v in x[:3]],
-            "frame_rotation": F.tolist(), "limbs": limbs, "max_deviation_deg": float(deviation),
-            "max_deviation_sample": f"the largest over {CHECK_POSES} seeded random poses of the configured workspace "
-                                    "(a sampled maximum)"}
+    out = {"schema": SCHEMA, "base_frame": base_frame, "center_mm": [float(v) for v in x[:3]],
+           "frame_rotation": F.tolist(), "limbs": limbs}
+    return out if deviation is None else {**out, **deviation_fields(deviation)}
+
+
+def deviation_fields(found: SampledMaximum, what: str = "") -> dict:
+    """The document's ``max_deviation_deg``, ``max_deviation_deg_at`` (the pose, in the pose
+    columns psi_deg, theta_deg, phi_deg) and ``max_deviation_sample`` of a search ``found``."""
+    at = angles_deg_for_output(found.at[None, :])[0]
+    return {"max_deviation_deg": found.value,
+            "max_deviation_deg_at": dict(zip(("psi_deg", "theta_deg", "phi_deg"), (float(v) for v in at))),
+            "max_deviation_sample": found.describe(f"{CHECK_POSES} seeded random poses of the configured workspace")
+                                    + what}
 
 
 def _base_frame(model) -> str:
@@ -106,25 +122,48 @@ def export_model(model, ops: ModelOps) -> dict:
         c = x0[:3]
 
         def residual(limbs: np.ndarray) -> np.ndarray:
-            return (reference_commands(_export_dict(np.concatenate([c, limbs]), F, "", 0.0), R) - target).ravel()
+            return (reference_commands(_export_dict(np.concatenate([c, limbs]), F, "", None), R) - target).ravel()
 
         fit = least_squares(residual, x0[3:], method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=4000)
         if not fit.success:
             raise NoConvergence(f"{model.source}: export: the effective geometry fit did not converge ({fit.message})",
                                 status=str(fit.message))
         x = np.concatenate([c, fit.x])
-    deviation = max_deviation_deg(model, _export_dict(x, F, "", 0.0), ops)
-    return _export_dict(x, F, _base_frame(model), deviation)
+    found = search_deviation(model, lambda R, ang: reference_commands(_export_dict(x, F, "", None), R), ops)
+    return _export_dict(x, F, _base_frame(model), found)
+
+
+def _deviations_deg(model, command, ops: ModelOps, ang: np.ndarray) -> np.ndarray:
+    """(N,) orientation error (deg) of the full model sent ``command(R, angles_rad)`` at (N, 3)
+    target angles (rad); NaN where the pose is not reachable."""
+    ang = np.atleast_2d(ang)
+    R = model.kinematics.rotations(ang)
+    ok = model.kinematics.reachable(R)
+    out = np.full(len(ang), np.nan)
+    if ok.any():
+        reached = ops.predict_rotations(model, command(R[ok], ang[ok]))
+        out[ok] = np.degrees(geodesic_angle_np(R[ok], reached))
+    return out
+
+
+def search_deviation(model, command, ops: ModelOps, n: int = CHECK_POSES, seed: int = CHECK_SEED) -> SampledMaximum:
+    """The largest orientation error (deg) of the full model sent ``command(R, angles_rad)`` (N, 3)
+    mm, over ``n`` seeded workspace poses, the boundary grid (BOUNDARY_STEP_DEG) and local polishes."""
+    ws = model.config.workspace
+    lo, hi = ws.bounds_rad().T
+    periodic = np.array([hi[0] - lo[0] >= 2 * np.pi - 1e-9, False, False])
+    levels = tuple(int(np.ceil((b - a) / np.radians(s) - 1e-9)) + (0 if p else 1)
+                   for a, b, s, p in zip(lo, hi, BOUNDARY_STEP_DEG, periodic))
+    interior = uniform_workspace_angles(ws, n, np.random.default_rng(seed))
+    return sampled_maximum(lambda a: _deviations_deg(model, command, ops, a), lo, hi, interior, levels, periodic)
 
 
 def max_deviation_deg(model, export: dict, ops: ModelOps, n: int = CHECK_POSES, seed: int = CHECK_SEED) -> float:
     """The largest orientation error of the full model commanded by ``export`` over ``n`` seeded
-    workspace poses (deg)."""
+    workspace poses (deg): the interior sample alone (the export's own figure is
+    :func:`search_deviation`'s, which adds the boundary and a local polish)."""
     ang = uniform_workspace_angles(model.config.workspace, n, np.random.default_rng(seed))
-    R = model.kinematics.rotations(ang)
-    R = R[model.kinematics.reachable(R)]
-    reached = ops.predict_rotations(model, reference_commands(export, R))
-    return float(np.degrees(geodesic_angle_np(R, reached)).max())
+    return float(np.nanmax(_deviations_deg(model, lambda R, a: reference_commands(export, R), ops, ang)))
 
 
 # ---- the grid form (build_export with grid=True) ------------------------------------------------
@@ -168,7 +207,8 @@ def grid_commands(grid: dict, angles_deg: np.ndarray, nominal_mm: np.ndarray) ->
 
 def export_grid(model, ops: ModelOps) -> dict:
     """Commands of the full model on a psi/theta/phi grid over the workspace, with the sampled
-    largest orientation error of the full model commanded by the interpolated grid."""
+    largest orientation error of the full model commanded by the interpolated grid (searched as
+    the geometric form's, :func:`search_deviation`)."""
     ws = model.config.workspace
     axes = [_axis(*r, s) for r, s in zip((ws.psi_deg, ws.theta_deg, ws.phi_deg), GRID_STEP_DEG)]
     P, T, Ph = np.meshgrid(*axes, indexing="ij")
@@ -181,12 +221,7 @@ def export_grid(model, ops: ModelOps) -> dict:
             "interpolation": "command = nominal Eq. (3) + the correction, trilinear in (psi, theta, phi) deg; psi "
                              "modulo 360 where the axis is a full turn",
             "correction_mm": d.reshape(len(axes[0]), len(axes[1]), len(axes[2]), 3).tolist()}
-    ang = uniform_workspace_angles(model.config.workspace, CHECK_POSES, np.random.default_rng(CHECK_SEED))
-    R = model.kinematics.rotations(ang)
-    keep = model.kinematics.reachable(R)
-    nominal = model.kinematics.inverse(R[keep])
-    reached = ops.predict_rotations(model, grid_commands(grid, np.degrees(ang[keep]), nominal))
-    grid["max_deviation_deg"] = float(np.degrees(geodesic_angle_np(R[keep], reached)).max())
-    grid["max_deviation_sample"] = (f"the largest over {CHECK_POSES} seeded random poses of the configured workspace "
-                                    "(a sampled maximum), interpolation included")
+    found = search_deviation(model, lambda R, ang: grid_commands(grid, np.degrees(ang), model.kinematics.inverse(R)),
+                             ops)
+    grid.update(deviation_fields(found, "; interpolation included"))
     return grid
