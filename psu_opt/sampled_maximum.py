@@ -87,9 +87,12 @@ def boundary_grid(lo: np.ndarray, hi: np.ndarray, levels: tuple[int, ...], perio
         if periodic[j]:
             axes.append(lo[j] + (hi[j] - lo[j]) * np.arange(n) / n)
             ends.append(np.zeros(n, dtype=bool))
-        else:
+        elif hi[j] > lo[j]:
             axes.append(np.linspace(lo[j], hi[j], max(2, n)))
             ends.append(np.isin(np.arange(max(2, n)), (0, max(2, n) - 1)))
+        else:  # a flat box is all boundary
+            axes.append(np.array([lo[j]]))
+            ends.append(np.ones(1, dtype=bool))
     grids = np.meshgrid(*axes, indexing="ij")
     on_face = np.logical_or.reduce(np.meshgrid(*ends, indexing="ij"))
     return np.stack([g[on_face] for g in grids], axis=1)
@@ -166,7 +169,7 @@ def sampled_maximum(deviation: Callable[[np.ndarray], np.ndarray], lo: np.ndarra
     if not np.isfinite(sampled_v).any():
         raise InputError("the workspace box has no reachable pose to measure the export's deviation at")
     polishes = []
-    bounds = [(None, None) if periodic[j] else (0.0, 1.0) for j in range(k)]
+    bounds = [(None, None) if periodic[j] else (0.0, 1.0 if hi[j] > lo[j] else 0.0) for j in range(k)]
     chosen = _starts(sampled_x - lo, sampled_v, span, periodic, starts) if np.nanmax(sampled_v) > ROUND_OFF else []
     for i in chosen:
         u0 = (sampled_x[i] - lo) / span
@@ -178,7 +181,7 @@ def sampled_maximum(deviation: Callable[[np.ndarray], np.ndarray], lo: np.ndarra
     finite = np.where(np.isfinite(all_v), all_v, -np.inf)
     best = int(np.argmax(finite))
     at = all_x[best].copy()
-    at = np.where(periodic, lo + np.mod(at - lo, hi - lo), at)
+    at = np.where(periodic, lo + np.mod(at - lo, span), at)
     found_by = "interior sample" if best < len(inner) else (
         "boundary grid" if best < len(sampled_v) else "local polish")
     return SampledMaximum(float(finite[best]), at, n_interior, n_boundary, tuple(polishes), int(np.isfinite(all_v).sum()),
