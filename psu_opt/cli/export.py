@@ -31,7 +31,7 @@ def _cmd_export(args) -> None:
                       for unit, pose in at.items())
     print(f"{what} of {model.describe()}: largest deviation from the full model {dev:.3g} deg"
           + ("" if mm is None else f" and {mm:.3g} mm") + f" (sampled over {export.sample_poses} workspace poses)"
-          + f" and the workspace box's boundary, polished locally above round-off: a sampled maximum, not a bound, "
+          + " and the workspace box's boundary, polished locally above round-off: a sampled maximum, not a bound, "
           + where)
     if dev > args.max_deviation_deg:
         print(f"WARNING: that exceeds --max-deviation-deg {args.max_deviation_deg:g}"
