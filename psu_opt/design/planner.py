@@ -13,7 +13,8 @@ The approximate design:
 - A, E and K by cvxpy (conic.solve_design) on a working set, all candidates when there are at most
   DIRECT_LIMIT: the certificate is then checked over all candidates, and the candidates that
   would improve the design most join the working set, until the certificate reaches the target
-  or ROUNDS are done.
+  or ROUNDS are done. K's lower eigenvalue constraint is whitened by the uniform design where the
+  mechanism asks for it (Mechanism.k_design_whitened; conic.solve_design).
 """
 
 from __future__ import annotations
@@ -154,8 +155,10 @@ def _fast_d(rows: np.ndarray, target: float) -> ApproximateDesign:
                              sol.status, "; ".join(filter(None, [fallback, sol.fallback])), 1, len(rows))
 
 
-def approximate_design(rows: np.ndarray, criterion: str, target: float = TARGET_EFFICIENCY) -> ApproximateDesign:
-    """The certified approximate ``criterion``-optimal design over all candidate ``rows``."""
+def approximate_design(rows: np.ndarray, criterion: str, target: float = TARGET_EFFICIENCY,
+                       whitened_k: bool = False) -> ApproximateDesign:
+    """The certified approximate ``criterion``-optimal design over all candidate ``rows``.
+    ``whitened_k``: K's lower eigenvalue constraint whitened by the uniform design (conic)."""
     if criterion == "D":
         return _fast_d(rows, target)
     K, m, r = rows.shape
@@ -166,7 +169,7 @@ def approximate_design(rows: np.ndarray, criterion: str, target: float = TARGET_
         work = np.sort(np.argsort(-variances(rows, wd))[: 3 * r])
     best = None
     for rnd in range(1, ROUNDS + 1):
-        sol = solve_design(blocks_of(rows[work]), criterion)
+        sol = solve_design(blocks_of(rows[work]), criterion, whitened=whitened_k)
         w = np.zeros(K)
         w[work] = sol.weights
         cert = certify(rows, w, criterion, sol.duals)
@@ -370,7 +373,7 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
                              options=("poses",))
     rows = criterion_rows(raw, criterion)
     done(PLAN_STEPS[0])
-    design = approximate_design(rows[free], criterion)
+    design = approximate_design(rows[free], criterion, whitened_k=mech.k_design_whitened)
     done(PLAN_STEPS[1])
     weights = np.concatenate([np.zeros(nf), design.weights])
     conflicts = spacing_conflicts(frames.R, config.limits.min_spacing_deg)

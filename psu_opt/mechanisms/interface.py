@@ -257,6 +257,11 @@ class Mechanism(abc.ABC):
     def limits_to_dict(self, config) -> dict:
         """The config's ``limits`` section that reloads to its limits record."""
 
+    #: Whether ``plan``'s K design poses its lower eigenvalue constraint whitened by the uniform
+    #: design (psu_opt.design.conic): the same problem, which Clarabel solves where cond M* is near
+    #: 1e8; the unscaled form stops at Clarabel's first step or inaccurate there.
+    k_design_whitened: bool = True
+
     # ---- export ---------------------------------------------------------------------------
 
     #: The nominal inverse kinematics by name, for messages (the 3-PSU&S's: ``Eq. 3``).

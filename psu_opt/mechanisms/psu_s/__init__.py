@@ -30,6 +30,9 @@ class PsuS(Mechanism):
     nominal_inverse_name = "Eq. 3"
     export_limitation = ("the form of Eq. (3) cannot represent some identified errors (offset joint axes); "
                          "--format grid carries them, or use compensate's commands")
+    #: The unscaled K SDP, with which its published plans were made (issue 26 keeps them byte for byte;
+    #: its K certificate is as weak there as the hexapod's was: ~10% at 150 candidates).
+    k_design_whitened = False
     title = "3-PSU&S"
     pose_columns = ("psi_deg", "theta_deg", "phi_deg")
     actuator_columns = ("d1_mm", "d2_mm", "d3_mm")
