@@ -369,3 +369,33 @@ def test_a_second_round_at_a_hexapod_calibrated_from_simulated_readings(tmp_path
     side = json.loads((tmp_path / "second.csv.json").read_text())
     assert side["kept_poses"] == 20 and side["designed_at"] == str(path)
     assert side["planned_design"]["against"] == "any 6 poses added to the 20 kept ones"
+
+
+# ---- the K design's SDP (issue 26: Clarabel failed at its first step on the 45 parameters) -------
+
+def test_the_hexapods_k_design_certifies_near_its_target(raw):
+    """cond M* of the tolerance-scaled base information is ~6e6 here (~5e7 for the 45 parameters at
+    300 candidates): in the unscaled SDP, s I <= M <= I, s* = 1/cond M* is at the solvers' tolerance
+    and the design stops short of the target (99.4% here; 7% for the 45 parameters, SCS after
+    Clarabel failed). Whitened, the same SDP certifies at the target; the unscaled form, which the
+    3-PSU&S keeps, stays available and the two agree on the optimum to within the certificates."""
+    from psu_opt.design.planner import TARGET_EFFICIENCY, approximate_design, criterion_rows
+
+    config = config_from_dict({**raw, "identification": {"parameters": SMALL_SET}})
+    assert mechanism_of(config).k_design_whitened and not mechanism_of(load_config(ROOT / "configs" /
+                                                                                 "paper_3psu_s.yaml")).k_design_whitened
+    plan = plan_poses(config, 12, "K", np.random.default_rng(1), candidates=100)
+    design = plan.design
+    assert design.efficiency >= TARGET_EFFICIENCY
+    assert design.solver == "CLARABEL" and design.status == "optimal" and design.fallback is None
+    side = json.loads(json.dumps(plan.sidecar()))["approximate_design"]
+    assert side["certified_efficiency"] >= TARGET_EFFICIENCY and side["status"] == "optimal"
+    # the bound is a lower bound on cond M*, below the design's own cond and within 0.1% of it
+    rows = criterion_rows(candidate_rows(config, workspace_candidates(config, 100, np.random.default_rng(1)))[0],
+                          "K")
+    lam = np.linalg.eigvalsh(information(rows, design.weights))
+    assert design.certificate.bound <= lam[-1] / lam[0] <= design.certificate.bound / TARGET_EFFICIENCY
+    # the unscaled form is the same problem: its design is no better than the certified bound allows
+    plain = approximate_design(rows, "K", whitened_k=False)
+    lam_plain = np.linalg.eigvalsh(information(rows, plain.weights))
+    assert lam_plain[-1] / lam_plain[0] >= design.certificate.bound
