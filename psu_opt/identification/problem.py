@@ -161,10 +161,11 @@ class CalibrationProblem:
 
     # ---- residuals ----------------------------------------------------------------------------
 
-    def _mapped(self, f: cs.Function, readings: np.ndarray, R: np.ndarray, eps: np.ndarray):
+    def _mapped(self, f: cs.Function, readings: np.ndarray, R: np.ndarray, eps: np.ndarray,
+                y: np.ndarray | None = None):
         P = len(readings)
         E = np.broadcast_to(eps, (P, len(eps)))
-        data = (self.data.y.T, self.data.L.T)[: f.n_in() - 3]
+        data = (self.data.y.T if y is None else y.T, self.data.L.T)[: f.n_in() - 3]
         return self.model.mapped(f, P)(readings.T, R.reshape(P, 9).T, E.T, *data)
 
     def evaluate(self, eps_set: np.ndarray, z0: np.ndarray | None = None, check: bool = True) -> Evaluation:
@@ -178,12 +179,13 @@ class CalibrationProblem:
         return Evaluation(rows.T.ravel()[self._rows], z, R, readings)
 
     def _whitened(self, J_read: np.ndarray, J_R: np.ndarray, readings: np.ndarray, R: np.ndarray,
-                  eps: np.ndarray) -> np.ndarray:
+                  eps: np.ndarray, y: np.ndarray | None = None) -> np.ndarray:
         """Whitened (m, n_set) rows from per-pose derivatives of the readings (P, 3T, n) and of the
-        rotation's entries (P, 9, n), at predictions ``readings`` (P, 3T), ``R`` (P, 3, 3)."""
+        rotation's entries (P, 9, n), at predictions ``readings`` (P, 3T), ``R`` (P, 3, 3), with
+        the measured side ``y`` (P, n_y) of the errors (the data's by default)."""
         P = len(readings)
         f = error_sensitivities(self.kind, self.model)
-        Jy, JR, Je = self._mapped(f, readings, R, eps)
+        Jy, JR, Je = self._mapped(f, readings, R, eps, y)
         k = f.size1_out(0)
         dE = np.asarray(Jy).reshape(k, P, -1).transpose(1, 0, 2) @ J_read[:, :, self.index]
         # Kinds whose errors do not depend on the rotation or on eps directly (target readings) skip those links.
@@ -199,11 +201,20 @@ class CalibrationProblem:
         J_read, J_R = self.model.jacobians(ev.z, self.meas.d_mm, eps)
         return self._whitened(J_read, J_R, ev.readings, ev.R, eps)
 
-    def linear_jacobian(self) -> np.ndarray:
+    def linear_jacobian(self, design: bool = False) -> np.ndarray:
         """Whitened H (m, n_set) of the linear screw model at the nominal poses (Eq. 31-35).
 
         A target at R l_t moves by v + w x (R l_t) + R dl_t for the platform twist (v; w) = Jc eps;
         the platform turns by R [R^T w]x.
+
+        The errors of orientation data (and of mixed data's orientation rows) are taken against
+        the measured rotation, so their derivatives carry it: the default H is the exact
+        Jacobian of the residual at zero errors, what the linear fit solves with. With ``design``
+        the measured side is what noiseless readings of the nominal machine would give
+        (:meth:`design_data`), and H depends on the poses' commands alone: the identifiability
+        analysis (rank, base set, gauge) is done on it, so that the same poses estimate the same
+        parameters whatever the noise of a campaign. Target readings enter their errors linearly,
+        and there the two are the same.
         """
         nominal = self.nominal
         R = nominal.R
@@ -230,4 +241,18 @@ class CalibrationProblem:
         z0 = self.z_nominal
         readings = np.asarray(self.model.mapped(self.model.readings, P)(
             z0.T, np.broadcast_to(eps0, (P, n)).T)[0]).T
-        return self._whitened(J_read, J_R, readings, R, eps0)
+        y = self.design_data(readings, eps0) if design else None
+        return self._whitened(J_read, J_R, readings, R, eps0, y)
+
+    def design_data(self, readings: np.ndarray, eps: np.ndarray) -> np.ndarray:
+        """(P, n_y) the measured side of the residual as the kind would record noiseless readings
+        ``readings`` (P, 3T) of the model with errors ``eps`` (full vector): every target read,
+        the orientation the frame fitted to them. It depends on the poses, not on the data."""
+        P, T = len(readings), self.model.n_targets
+        clean = readings.reshape(P, T, 3)
+        meas = self.meas
+        base = dict(source=meas.source, pose_ids=tuple(meas.pose_ids), pose_lines=np.asarray(meas.pose_lines),
+                    d_mm=meas.d_mm, actuator_columns=meas.actuator_columns)
+        # Zero noise: the generator is asked for nothing that counts (mixed data draw zeros times it).
+        ideal = self.kind.simulate(self.model, clean, clean, eps, np.random.default_rng(0), 0.0, base)
+        return self.kind.pose_data(self.config, ideal, T, self.start.kinematics.rotations).y
