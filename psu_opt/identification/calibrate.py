@@ -1,6 +1,7 @@
 """Identification from tracker data: linear (Eq. 37), iterated Gauss-Newton and nonlinear IPOPT.
 
-All three share the identifiability analysis at the nominal poses: only the base parameters are
+All three share the identifiability analysis at the nominal poses, from the design alone (the
+poses' commands, with noiseless readings as the measured side): only the base parameters are
 estimated, the dependent ones are fixed at zero and named with the combination they belong to.
 
 - ``linear``: one Tikhonov solve on the screw-theory H at the nominal poses, alpha by GCV or the
@@ -14,7 +15,11 @@ estimated, the dependent ones are fixed at zero and named with the combination t
 
 Uncertainties are for the noise stated in the config (whitened residuals): the covariance is
 (A^T W A)^-1 at the solution for the iterated and nonlinear fits (W the robust weights), and
-sigma^2 (A^T A + alpha I)^-1 A^T A (A^T A + alpha I)^-1 for the regularised one.
+sigma^2 (A^T A + alpha I)^-1 A^T A (A^T A + alpha I)^-1 for the regularised one. That last is the
+spread of an estimate shrunk towards nominal, not its error: it leaves out the shrinkage bias
+-alpha (A^T A + alpha I)^-1 x, and is smaller than the data alone give. So the linear method's
+``std`` is labelled Tikhonov's (``solver.std_is``), and its ``std_without_prior``, which the poorly
+determined parameters are judged by as for the other methods, is the data alone's (A^T A)^-1.
 """
 
 from __future__ import annotations
@@ -115,6 +120,13 @@ class CalibrationResult:
                 "rejected": [f.to_dict() for f in self.rejected],
                 **({"verdict": self.verdict.to_dict()} if self.verdict is not None else {}),
                 **({"linearisation_bias": self.linearisation_bias} if self.linearisation_bias else {})}
+
+
+def linear_std_is(alpha: float, rule: str) -> str:
+    """What the linear method's ``std`` is, for the record and the summary."""
+    return (f"Tikhonov-regularised sigma (alpha {alpha:.3g} by {rule}): the spread of an estimate shrunk towards "
+            "nominal, smaller than the data alone give and without the shrinkage bias, which "
+            "linearisation_bias includes; the data alone's sigma is std_without_prior")
 
 
 def identify(config: Config, meas: Measurements, method: str | None = None,
@@ -250,7 +262,10 @@ def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
     zero = np.zeros(n)
     ev0 = pr.evaluate(zero)
     H = pr.linear_jacobian()
-    idf = analyse(H, pr.names, pr.tol, pr.user_scale, opts.rank_rtol, pr.gauge_preference, pr.null_families)
+    # Which parameters are estimated is the design's (the poses' commands), not the noise's: the
+    # analysis runs on H with noiseless readings as the measured side; the fit on the data's H.
+    idf = analyse(pr.linear_jacobian(design=True), pr.names, pr.tol, pr.user_scale, opts.rank_rtol,
+                  pr.gauge_preference, pr.null_families)
     base = np.array([pr.names.index(b) for b in idf.base], dtype=int)
     tol_b = pr.tol[base]
     A0 = H[:, base] * tol_b
@@ -283,6 +298,7 @@ def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
         bias = dict(zip(idf.base, (np.abs(x_exact - x) * tol_b / pr.user_scale[base]).tolist()))
         solver.bias_converged = bias_converged
         cov = lin.covariance
+        solver.std_is = linear_std_is(lin.alpha, lin.rule)
     else:
         prior = _evidence_weight(pr, base, x, ev) if opts.prior == "tolerance" else 0.0
         for _ in range(PRIOR_PASSES):
@@ -308,8 +324,9 @@ def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
     for i, nm in enumerate(idf.base):
         values[nm] = float(x[i] * to_user[i])
         std[nm] = float(np.sqrt(max(cov[i, i], 0.0)) * to_user[i])
-    # Poorly determined is what the data alone leave open, whatever the prior makes of it.
-    cov_alone = lin.covariance if method == "linear" else cov_data
+    # Poorly determined is what the data alone leave open, whatever the prior (or, for linear,
+    # Tikhonov's alpha) makes of it.
+    cov_alone = lin.covariance_data if method == "linear" else cov_data
     std_alone = {nm: float(np.sqrt(max(cov_alone[i, i], 0.0)) * to_user[i]) for i, nm in enumerate(idf.base)}
     poor = {nm: float(np.sqrt(max(cov_alone[i, i], 0.0))) for i, nm in enumerate(idf.base)
             if np.sqrt(max(cov_alone[i, i], 0.0)) > POOR_FACTOR}

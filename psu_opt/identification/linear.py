@@ -21,10 +21,13 @@ class TikhonovSolution:
     x: np.ndarray
     alpha: float
     rule: str
-    #: Covariance of x for unit-variance (whitened) data: V F S^-2 F V^T.
+    #: Covariance of x for unit-variance (whitened) data: V F S^-2 F V^T (the regularised
+    #: estimate's spread; it leaves out the shrinkage bias -alpha (A^T A + alpha I)^-1 x).
     covariance: np.ndarray
     effective_parameters: float
     residual_norm: float
+    #: The data alone's covariance (A^T A)^-1 = V S^-2 V^T, alpha = 0 (pseudo-inverse on A's range).
+    covariance_data: np.ndarray | None = None
 
 
 class SVDSystem:
@@ -113,6 +116,11 @@ class SVDSystem:
         w = np.where(self.s > 0, f / np.where(self.s > 0, self.s, 1.0), 0.0)
         return (self.Vt.T * w ** 2) @ self.Vt
 
+    def covariance_data(self) -> np.ndarray:
+        """(A^T A)^-1 = V S^-2 V^T (on A's range), for unit-variance data: the data alone's."""
+        w = np.where(self.s > 0, 1.0 / np.where(self.s > 0, self.s, 1.0), 0.0)
+        return (self.Vt.T * w ** 2) @ self.Vt
+
 
 def _grid_min(f, grid: np.ndarray, f_grid=None) -> float:
     """The alpha minimising ``f`` over ``grid`` (``f_grid``: f at every point in one call),
@@ -138,4 +146,4 @@ def tikhonov(A: np.ndarray, b: np.ndarray, rule: str | float = "gcv") -> Tikhono
         alpha = float(rule)
     return TikhonovSolution(x=sys.solve(alpha), alpha=alpha, rule=str(rule), covariance=sys.covariance(alpha),
                             effective_parameters=float(np.sum(sys.filters(alpha))),
-                            residual_norm=float(np.sqrt(sys.residual_sq(alpha))))
+                            residual_norm=float(np.sqrt(sys.residual_sq(alpha))), covariance_data=sys.covariance_data())

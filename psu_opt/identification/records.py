@@ -64,6 +64,9 @@ class SolverStatus:
     #: and no robust weight active at its solution) or "ipopt"; and why IPOPT was needed.
     route: str | None = None
     ipopt_because: str | None = None
+    #: Linear method only: what its ``std`` is (Tikhonov's regularised sigma, not the data alone's,
+    #: which is ``std_without_prior``), in words.
+    std_is: str | None = None
 
     def to_dict(self) -> dict:
         return _without_none(dataclasses.asdict(self))
