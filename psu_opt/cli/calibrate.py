@@ -20,6 +20,9 @@ def _cmd_calibrate(args) -> None:
     result = identify(config, meas, method=args.method, reject=not args.keep_all_readings)
     for line in calibration_lines(result, verbose=args.verbose):
         print(line)
+    if result.solver.std_is:
+        # The linear method's sigma in the model file is Tikhonov's, not the data alone's.
+        print(f"sigma in the model file: {result.solver.std_is}")
     verdict = result.verdict
     if not verdict.converged and not args.accept_unconverged:
         raise FitRefused(f"{args.data}: the fit did not converge ({result.solver.status}); no model written "
