@@ -88,7 +88,8 @@ def _parameter_rows(result) -> list[list]:
 
 
 def _parameter_text(result) -> str:
-    return ("## Identified parameters\n\nValues and σ in each entry's unit; σ with the prior (if any) and from "
+    sigma = (f"σ: {result.solver.std_is}; and" if result.solver.std_is else "σ with the prior (if any) and")
+    return (f"## Identified parameters\n\nValues and σ in each entry's unit; {sigma} from "
             "the data alone; the tolerance is the identification scale.\n\n"
             + markdown_table(["parameter", "unit", "value", "σ", "σ, data alone", "tolerance", "at a bound"],
                              _parameter_rows(result), fmt="{:.4g}"))
