@@ -20,7 +20,7 @@ from psu_opt.mechanisms import DEFAULT_MECHANISM, MECHANISMS, mechanism_of
 from psu_opt.reader import Reader, short as _short
 from psu_opt.setup_records import (METHODS, PRIORS, REGISTRATION_ESTIMATES, REGULARIZATION_RULES, ROBUST_LOSSES, Config,
                                     Identification,
-                                    Registration, Tracker)
+                                    Registration, Tracker, TrackerNoise, representative_noise_mm)
 
 #: Stated ranges: the tracker noise, errors and tolerances (mm or deg), and the identification options.
 NOISE_RANGE_MM = (1e-6, 100.0)
@@ -37,8 +37,26 @@ def checked_noise_std_mm(value: Any, source: str, key: str = "tracker.noise_std_
     return Reader(source).number(value, key, positive=True, limits=NOISE_RANGE_MM)
 
 
+def _parse_noise(r: Reader, data: Any) -> TrackerNoise:
+    """``tracker.noise``: the tracker's own error model (docs/interfaces.md)."""
+    key = "tracker.noise"
+    n = r.mapping(data, key, {"radial_mm", "transverse_mm", "transverse_per_m_mm"}, {"radial_per_m_mm", "origin_mm"})
+    per_m = (0.0, NOISE_RANGE_MM[1])
+    return TrackerNoise(radial_mm=checked_noise_std_mm(n["radial_mm"], r.source, f"{key}.radial_mm"),
+                        transverse_mm=checked_noise_std_mm(n["transverse_mm"], r.source, f"{key}.transverse_mm"),
+                        transverse_per_m_mm=r.number(n["transverse_per_m_mm"], f"{key}.transverse_per_m_mm",
+                                                     nonneg=True, limits=per_m),
+                        radial_per_m_mm=r.number(n.get("radial_per_m_mm", 0.0), f"{key}.radial_per_m_mm",
+                                                 nonneg=True, limits=per_m),
+                        origin_mm=r.vector(n["origin_mm"], f"{key}.origin_mm", 3) if "origin_mm" in n else (0.0, 0.0, 0.0))
+
+
 def _parse_tracker(r: Reader, data: Any) -> Tracker:
-    t = r.mapping(data, "tracker", {"targets_mm", "registration", "noise_std_mm"}, {"base_points_mm"})
+    t = r.mapping(data, "tracker", {"targets_mm", "registration"}, {"noise_std_mm", "noise", "base_points_mm"})
+    given = [k for k in ("noise_std_mm", "noise") if k in t]
+    if len(given) != 1:
+        raise r.fail("tracker.noise_std_mm", "give exactly one of tracker.noise_std_mm (one isotropic sigma) and "
+                     "tracker.noise (the tracker's error model), " + ("not both" if given else "neither is given"))
     targets = t["targets_mm"]
     if not isinstance(targets, Mapping) or not targets:
         raise r.fail("tracker.targets_mm", "expected a mapping of target name to [u, v, w]")
@@ -57,10 +75,12 @@ def _parse_tracker(r: Reader, data: Any) -> Tracker:
     if sv[1] <= 1e-6 * max(sv[0], 1.0):
         raise r.fail("tracker.targets_mm", "the targets are collinear; at least three non-collinear targets are needed")
     reg, estimate = _parse_registration(r, t["registration"], "tracker.registration")
-    noise = checked_noise_std_mm(t["noise_std_mm"], r.source)
+    model = _parse_noise(r, t["noise"]) if "noise" in t else None
+    noise = (checked_noise_std_mm(t["noise_std_mm"], r.source) if model is None
+             else representative_noise_mm(model, reg.rotation, reg.translation_mm))
     return Tracker(target_names=tuple(names), targets_mm=tuple(coords),
                    registration_rotation=reg.rotation, registration_translation_mm=reg.translation_mm,
-                   noise_std_mm=noise, registration_estimate=estimate,
+                   noise_std_mm=noise, registration_estimate=estimate, noise=model,
                    base_points_mm=_parse_base_points(r, t["base_points_mm"]) if "base_points_mm" in t else ())
 
 
@@ -188,7 +208,8 @@ def config_to_dict(cfg: Config) -> dict:
         "tracker": {
             "targets_mm": {n: list(c) for n, c in zip(cfg.tracker.target_names, cfg.tracker.targets_mm)},
             "registration": {**cfg.tracker.registration.to_dict(), "estimate": cfg.tracker.registration_estimate},
-            "noise_std_mm": cfg.tracker.noise_std_mm,
+            **({"noise_std_mm": cfg.tracker.noise_std_mm} if cfg.tracker.noise is None
+               else {"noise": cfg.tracker.noise.to_dict()}),
             **({"base_points_mm": {n: list(p) for n, p in cfg.tracker.base_points_mm}}
                if cfg.tracker.base_points_mm else {}),
         },

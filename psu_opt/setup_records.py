@@ -31,6 +31,60 @@ class Registration:
 
 
 @dataclass(frozen=True)
+class TrackerNoise:
+    """A laser tracker's own error model (``tracker.noise``), as its datasheet states it.
+
+    Along the beam (the distance meter) sigma_r = ``radial_mm`` + ``radial_per_m_mm`` L, across it
+    (the angle encoders) sigma_t = ``transverse_mm`` + ``transverse_per_m_mm`` L, L the range in
+    metres from the tracker's head ``origin_mm`` (tracker frame) to the reading. A reading's
+    covariance is C = sigma_r^2 u u^T + sigma_t^2 (I - u u^T), u the beam's unit direction, in the
+    tracker frame. Every sigma is 1 sigma, in mm.
+    """
+
+    radial_mm: float
+    transverse_mm: float
+    transverse_per_m_mm: float = 0.0
+    radial_per_m_mm: float = 0.0
+    origin_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def sigmas_mm(self, range_m) -> tuple[np.ndarray, np.ndarray]:
+        """(sigma along the beam, sigma across it) in mm at ``range_m`` metres."""
+        L = np.asarray(range_m, dtype=float)
+        return self.radial_mm + self.radial_per_m_mm * L, self.transverse_mm + self.transverse_per_m_mm * L
+
+    def covariances(self, readings_mm: np.ndarray) -> np.ndarray:
+        """(..., 3, 3) covariance (mm^2, tracker frame) of readings (..., 3) in the tracker frame.
+
+        A reading at the head itself has no beam direction; it gets the constants' sigma_t
+        isotropically (sigma_r = sigma_t there would be the same), which no real reading needs."""
+        v = np.asarray(readings_mm, dtype=float) - np.asarray(self.origin_mm, dtype=float)
+        dist = np.linalg.norm(v, axis=-1)
+        u = v / np.where(dist > 0, dist, 1.0)[..., None]
+        s_r, s_t = self.sigmas_mm(dist / 1000.0)
+        uu = u[..., :, None] * u[..., None, :]
+        cov = (s_r ** 2)[..., None, None] * uu + (s_t ** 2)[..., None, None] * (np.eye(3) - uu)
+        at_head = dist == 0
+        if np.any(at_head):
+            cov[at_head] = self.transverse_mm ** 2 * np.eye(3)
+        return cov
+
+    def per_coordinate_mm(self, range_m: float) -> float:
+        """The RMS per-coordinate sigma at ``range_m``: sqrt((sigma_r^2 + 2 sigma_t^2) / 3), the one
+        number a summary states for this model."""
+        s_r, s_t = self.sigmas_mm(range_m)
+        return float(np.sqrt((s_r ** 2 + 2.0 * s_t ** 2) / 3.0))
+
+    def to_dict(self) -> dict:
+        out = {"radial_mm": self.radial_mm, "transverse_mm": self.transverse_mm,
+               "transverse_per_m_mm": self.transverse_per_m_mm}
+        if self.radial_per_m_mm:
+            out["radial_per_m_mm"] = self.radial_per_m_mm
+        if any(self.origin_mm):
+            out["origin_mm"] = list(self.origin_mm)
+        return out
+
+
+@dataclass(frozen=True)
 class Tracker:
     """Laser-tracker set-up: datum targets in O'-uvw, registration, noise.
 
@@ -47,6 +101,12 @@ class Tracker:
     registration_estimate: str = "translation"
     #: Base reference points for ``psu-opt register``: (name, (x, y, z) mm in the base frame).
     base_points_mm: tuple[tuple[str, tuple[float, float, float]], ...] = ()
+    #: The tracker's own error model (``tracker.noise``), or None for the isotropic ``noise_std_mm``.
+    #: Where it is given, ``noise_std_mm`` is the one number that stands for it where a summary,
+    #: a registration fit or an orientation sigma needs one: the model's RMS per-coordinate sigma
+    #: at the range of the base frame's origin (:meth:`representative_noise_mm`); every fit
+    #: weighs each reading by its own covariance (:meth:`TrackerNoise.covariances`).
+    noise: TrackerNoise | None = None
 
     def targets_array(self) -> np.ndarray:
         """(K, 3) nominal target coordinates in O'-uvw, mm."""
@@ -56,6 +116,21 @@ class Tracker:
     def registration(self) -> Registration:
         """The registration as the config states it."""
         return Registration(self.registration_rotation, self.registration_translation_mm)
+
+    @property
+    def noise_words(self) -> str:
+        """How the stated noise reads in a report: the isotropic sigma, or the error model's."""
+        if self.noise is None:
+            return f"sigma {self.noise_std_mm:g} mm"
+        return f"per-reading covariance (tracker error model; about {self.noise_std_mm:.3g} mm per coordinate)"
+
+
+def representative_noise_mm(noise: TrackerNoise, rotation, translation_mm) -> float:
+    """The one sigma that stands for ``noise``: its RMS per-coordinate sigma at the range from the
+    tracker's head to the base frame's origin (p_tracker = R^T (0 - t))."""
+    R, t = np.asarray(rotation, dtype=float), np.asarray(translation_mm, dtype=float)
+    at = R.T @ (-t) - np.asarray(noise.origin_mm, dtype=float)
+    return noise.per_coordinate_mm(float(np.linalg.norm(at)) / 1000.0)
 
 
 #: What calibration estimates of the tracker registration (``tracker.registration.estimate``).
