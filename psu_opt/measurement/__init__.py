@@ -5,9 +5,9 @@ own (:mod:`.kinds`)."""
 from psu_opt.measurement.kinds import (ANGLE_COLUMNS, KIND_NAMES, KINDS, MIXED,
                                        ORIENTATIONS, POINT_COLUMNS, TARGETS, MeasurementKind, Measurements,
                                        MixedMeasurements, MixedReadings, OrientationMeasurements, OrientationReadings,
-                                       PointMeasurements, PoseData, ReadingBlocks, TargetReadings, ValidationResiduals,
-                                       measurements_text, read_measurements, simulate, whiten_np,
-                                       write_measurements)
+                                       PointMeasurements, PoseData, ReadingBlocks, TargetReadings, UNCERTAINTY_COLUMNS,
+                                       ValidationResiduals, draw_noise, measurements_text, read_measurements,
+                                       reading_covariances, simulate, whiten_np, write_measurements)
 from psu_opt.measurement.tracker import (MeasurementModel, fit_rotation_np, measurement_model, orientation_noise_cov,
                                          orientation_std_rad)
 
@@ -15,7 +15,8 @@ __all__ = [
     "ANGLE_COLUMNS", "KIND_NAMES", "KINDS", "MIXED", "ORIENTATIONS",
     "POINT_COLUMNS", "TARGETS", "MeasurementKind", "Measurements", "MixedMeasurements", "MixedReadings",
     "OrientationMeasurements", "OrientationReadings", "PointMeasurements", "PoseData", "ReadingBlocks",
-    "TargetReadings", "ValidationResiduals", "measurements_text", "read_measurements", "simulate",
+    "TargetReadings", "UNCERTAINTY_COLUMNS", "ValidationResiduals", "draw_noise", "measurements_text",
+    "reading_covariances", "read_measurements", "simulate",
     "whiten_np", "write_measurements", "MeasurementModel", "fit_rotation_np", "measurement_model", "orientation_noise_cov",
     "orientation_std_rad",
 ]

@@ -21,8 +21,11 @@ block of three rows whitened by its covariance C = L L^T:
 - a measured orientation: r = L^-1 vee(skew(R_meas^T R_P R_F)), body axes (for small errors the
   rotation vector taking the measured frame to the predicted one).
 
-Today the covariances are isotropic (sigma^2 I: the tracker noise for targets, the orientation
-sigma for frames); a tracker noise model changes :meth:`MeasurementKind.covariances` alone.
+A target reading's covariance is, in the tracker frame (where its residual is formed), the
+file's own per-reading uncertainties ``ux_mm,uy_mm,uz_mm`` (diagonal) where it has them, else the
+tracker's error model (``tracker.noise``: radial and transverse sigma about the beam, see
+:class:`psu_opt.setup_records.TrackerNoise`), else sigma^2 I with the config's ``noise_std_mm``.
+Orientations are weighted by the orientation sigma (isotropic).
 """
 
 from __future__ import annotations
@@ -45,6 +48,8 @@ from psu_opt.rotation import (angles_deg_for_output, angles_from_matrix_np, matr
 from psu_opt.measurement.tracker import MeasurementModel, fit_rotation_np, measurement_model, orientation_std_rad
 
 POINT_COLUMNS = ("x_mm", "y_mm", "z_mm")
+#: Per-reading standard uncertainties (1 sigma, tracker-frame axes, uncorrelated), optional.
+UNCERTAINTY_COLUMNS = ("ux_mm", "uy_mm", "uz_mm")
 ANGLE_COLUMNS = ("psi_deg", "theta_deg", "phi_deg")
 
 
@@ -106,6 +111,15 @@ class PointMeasurements(_Poses):
     reading_target: np.ndarray
     xyz_mm: np.ndarray
     reading_lines: np.ndarray
+    #: (M, 3) each reading's own 1-sigma uncertainties along the tracker's axes (``ux_mm,uy_mm,uz_mm``),
+    #: or None where the file has none (the config's noise then applies).
+    u_mm: np.ndarray | None = None
+
+    def _readings(self, keep: np.ndarray, **fields) -> dict:
+        """The reading fields of the readings ``keep`` (a mask or indices)."""
+        return dict(reading_target=self.reading_target[keep], xyz_mm=self.xyz_mm[keep],
+                    reading_lines=self.reading_lines[keep], u_mm=None if self.u_mm is None else self.u_mm[keep],
+                    **fields)
 
     @property
     def n_readings(self) -> int:
@@ -122,14 +136,12 @@ class PointMeasurements(_Poses):
     def with_targets(self, targets: list[int]) -> "PointMeasurements":
         """Only the readings of the listed target indices (e.g. the paper's single point P)."""
         keep = np.isin(self.reading_target, targets)
-        return dataclasses.replace(self, reading_pose=self.reading_pose[keep], reading_target=self.reading_target[keep],
-                                   xyz_mm=self.xyz_mm[keep], reading_lines=self.reading_lines[keep])
+        return dataclasses.replace(self, **self._readings(keep, reading_pose=self.reading_pose[keep]))
 
     def without_lines(self, lines) -> "PointMeasurements":
         """The readings whose file lines are not in ``lines``; poses left with none are dropped."""
         keep = ~np.isin(self.reading_lines, list(lines))
-        kept = dataclasses.replace(self, reading_pose=self.reading_pose[keep], reading_target=self.reading_target[keep],
-                                   xyz_mm=self.xyz_mm[keep], reading_lines=self.reading_lines[keep])
+        kept = dataclasses.replace(self, **self._readings(keep, reading_pose=self.reading_pose[keep]))
         return kept.subset(np.unique(kept.reading_pose))
 
     def subset(self, poses: np.ndarray) -> "PointMeasurements":
@@ -138,9 +150,7 @@ class PointMeasurements(_Poses):
         new = -np.ones(self.n_poses, dtype=int)
         new[poses] = np.arange(len(poses))
         keep = new[self.reading_pose] >= 0
-        return PointMeasurements(**self._pose_fields(poses), reading_pose=new[self.reading_pose[keep]],
-                                 reading_target=self.reading_target[keep], xyz_mm=self.xyz_mm[keep],
-                                 reading_lines=self.reading_lines[keep])
+        return PointMeasurements(**self._pose_fields(poses), **self._readings(keep, reading_pose=new[self.reading_pose[keep]]))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -284,6 +294,35 @@ def _isotropic(sigma: float, P: int, G: int) -> np.ndarray:
     return np.broadcast_to(sigma ** 2 * np.eye(3), (P, G, 3, 3)).copy()
 
 
+def reading_covariances(config: Config, xyz_mm: np.ndarray, u_mm: np.ndarray | None = None) -> np.ndarray | None:
+    """(M, 3, 3) covariance (mm^2, tracker frame) of target readings ``xyz_mm`` (M, 3): their own
+    uncertainties ``u_mm`` (M, 3) where given (diagonal), else the tracker's error model; None
+    where neither is given (the isotropic ``noise_std_mm`` then applies, to the last bit as before)."""
+    if u_mm is not None:
+        return np.einsum("mi,ij->mij", np.asarray(u_mm, dtype=float) ** 2, np.eye(3))
+    if config.tracker.noise is not None:
+        return config.tracker.noise.covariances(xyz_mm)
+    return None
+
+
+def draw_noise(sigma, shape: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
+    """Reading noise of ``shape`` (..., 3): ``sigma`` one isotropic sigma (mm), or (..., 3, 3) lower
+    Cholesky factors of each reading's covariance."""
+    z = rng.standard_normal(shape)
+    if np.ndim(sigma) == 0:
+        return sigma * z
+    return np.einsum("...ij,...j->...i", sigma, z)
+
+
+def _stated_sigma(config: Config, meas: PointMeasurements) -> float:
+    """The one sigma (mm) a summary states for target readings: the config's ``noise_std_mm``, or,
+    where readings carry their own covariance, its RMS per coordinate over the readings."""
+    cov = reading_covariances(config, meas.xyz_mm, meas.u_mm)
+    if cov is None or not len(cov):
+        return float(config.tracker.noise_std_mm)
+    return float(np.sqrt(np.mean(np.trace(cov, axis1=1, axis2=2)) / 3.0))
+
+
 class MeasurementKind(abc.ABC):
     """One kind of tracker data (see the module docstring). Kinds are stateless singletons."""
 
@@ -384,8 +423,9 @@ class MeasurementKind(abc.ABC):
 
     @abc.abstractmethod
     def simulate(self, model: MeasurementModel, clean: np.ndarray, noisy: np.ndarray, eps: np.ndarray,
-                 rng: np.random.Generator, sigma: float, base: dict):
-        """The record of noise-free (N, T, 3) target readings ``clean`` read with noise as ``noisy``."""
+                 rng: np.random.Generator, sigma, base: dict):
+        """The record of noise-free (N, T, 3) target readings ``clean`` read with noise as ``noisy``;
+        ``sigma`` is the noise they were drawn with (as :func:`draw_noise` takes it)."""
 
     # ---- files --------------------------------------------------------------------------------
 
@@ -416,7 +456,11 @@ class TargetReadings(MeasurementKind):
         return 3 * n_targets
 
     def covariances(self, config, meas, n_targets):
-        return _isotropic(config.tracker.noise_std_mm, meas.n_poses, n_targets)
+        cov = _isotropic(config.tracker.noise_std_mm, meas.n_poses, n_targets)
+        own = reading_covariances(config, meas.xyz_mm, meas.u_mm)
+        if own is not None:  # a missing reading keeps sigma^2 I: its rows are not in the residual
+            cov[meas.reading_pose, meas.reading_target] = own
+        return cov
 
     def pose_data(self, config, meas, n_targets, rotations):
         Y, mask = meas.points_array(n_targets)
@@ -437,7 +481,7 @@ class TargetReadings(MeasurementKind):
                       for p, t, ln in zip(pose_of, target_of, lines))
         return ReadingBlocks(pose=pose_of, where=where, target=tuple(names[t] for t in target_of), line=lines,
                              main=np.ones(len(pose_of), dtype=bool), unit=self.unit,
-                             sigma=float(config.tracker.noise_std_mm))
+                             sigma=_stated_sigma(config, meas))
 
     def target_readings(self, meas):
         return meas
@@ -469,7 +513,7 @@ class TargetReadings(MeasurementKind):
         if own.any():
             origin[own] = tracker.origin_of_readings(Y[own], R_meas[own], model.eps, mask[own])
         return ValidationResiduals(R_meas, (Y - pts)[mask], where, groups, self.unit,
-                                   float(model.config.tracker.noise_std_mm), origin)
+                                   _stated_sigma(model.config, meas), origin)
 
     def simulate(self, model, clean, noisy, eps, rng, sigma, base):
         N, T = noisy.shape[:2]
@@ -491,15 +535,28 @@ class TargetReadings(MeasurementKind):
                                  f"{int(table.lines[seen[key]])}")
             seen[key] = k
             tgt[k] = tindex[t]
+        u = None
+        if all(c in table.columns for c in UNCERTAINTY_COLUMNS):
+            u = table.matrix(UNCERTAINTY_COLUMNS)
+            for k in range(len(table)):
+                bad = next((c for c, v in zip(UNCERTAINTY_COLUMNS, u[k]) if not v > 0), None)
+                if bad is not None:
+                    raise InputError(f"{table.where(k)}: column '{bad}': a reading's standard uncertainty must be "
+                                     f"positive, got {table.columns[bad][k]:g}")
         return PointMeasurements(**base, reading_pose=np.array([order[p] for p in pose_col]), reading_target=tgt,
-                                 xyz_mm=table.matrix(POINT_COLUMNS), reading_lines=table.lines)
+                                 xyz_mm=table.matrix(POINT_COLUMNS), reading_lines=table.lines, u_mm=u)
+
+    def _columns(self, meas):
+        """The reading columns of ``meas``: the point, and its uncertainties where it has them."""
+        return POINT_COLUMNS + (UNCERTAINTY_COLUMNS if meas.u_mm is not None else ())
 
     def _row_cells(self, meas, target_names):
-        return [(meas.pose_ids[p], *meas.d_mm[p], target_names[t], *x)
-                for p, t, x in zip(meas.reading_pose, meas.reading_target, meas.xyz_mm)]
+        u = meas.u_mm if meas.u_mm is not None else np.zeros((meas.n_readings, 0))
+        return [(meas.pose_ids[p], *meas.d_mm[p], target_names[t], *x, *e)
+                for p, t, x, e in zip(meas.reading_pose, meas.reading_target, meas.xyz_mm, u)]
 
     def text(self, meas, target_names):
-        return format_rows(("pose",) + meas.actuator_columns + ("target",) + POINT_COLUMNS,
+        return format_rows(("pose",) + meas.actuator_columns + ("target",) + self._columns(meas),
                            self._row_cells(meas, target_names))
 
 
@@ -629,7 +686,7 @@ class MixedReadings(MeasurementKind):
     def simulate(self, model, clean, noisy, eps, rng, sigma, base):
         points = TARGETS.simulate(model, clean, noisy, eps, rng, sigma, base)
         # Each pose's measured orientation: the frame fitted to an independent noisy reading of the targets.
-        other = clean + sigma * rng.standard_normal(clean.shape)
+        other = clean + draw_noise(sigma, clean.shape, rng)
         return MixedMeasurements(points, ORIENTATIONS.simulate(model, clean, other, eps, rng, sigma, base))
 
     def from_table(self, table, config, base, order, first):
@@ -647,7 +704,8 @@ class MixedReadings(MeasurementKind):
         angles = meas.orientation.angles_deg
         rows = [row + tuple(angles[p]) for row, p in zip(TARGETS._row_cells(meas.points, target_names),
                                                          meas.points.reading_pose)]
-        return format_rows(("pose",) + meas.actuator_columns + ("target",) + POINT_COLUMNS + ANGLE_COLUMNS, rows)
+        return format_rows(("pose",) + meas.actuator_columns + ("target",) + TARGETS._columns(meas.points) + ANGLE_COLUMNS,
+                           rows)
 
 
 TARGETS, ORIENTATIONS, MIXED = TargetReadings(), OrientationReadings(), MixedReadings()
@@ -705,7 +763,14 @@ def read_measurements(path: str | Path, config: Config) -> Measurements:
     if kind.name not in mech.measurement_kinds:
         raise InputError(f"{path}:1: {kind.name} data are not taken for the {mech.title} (it takes "
                          f"{', '.join(mech.measurement_kinds)})" + (f": {mech.measurement_reason}" if mech.measurement_reason else ""))
-    table = read_table(path, numeric=joints + kind.numeric_columns, text=kind.text_columns)
+    own = [c for c in UNCERTAINTY_COLUMNS if c in header]
+    if own and kind is not ORIENTATIONS:
+        missing = [c for c in UNCERTAINTY_COLUMNS if c not in header]
+        if missing:
+            raise InputError(f"{path}:1: per-reading uncertainties need all of {', '.join(UNCERTAINTY_COLUMNS)}; "
+                             f"{missing[0]} is missing")
+    extra = UNCERTAINTY_COLUMNS if own and kind is not ORIENTATIONS else ()
+    table = read_table(path, numeric=joints + kind.numeric_columns + extra, text=kind.text_columns)
     return _group(table, config, kind, joints)
 
 
@@ -765,8 +830,10 @@ def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.G
     """Synthetic tracker data of ``kind`` (a name in :data:`KINDS`) from the exact chain with
     errors ``eps`` (full vector, internal units).
 
-    Every coordinate of every target reading gets Gaussian noise of ``noise_std_mm`` (the config's
-    by default). Orientation-only data are the frames fitted to those noisy targets, as in Sec. 6,
+    Every coordinate of every target reading gets Gaussian noise of ``noise_std_mm`` where it is
+    given; otherwise the config's noise: its isotropic ``noise_std_mm``, or, with ``tracker.noise``,
+    a draw from each reading's covariance under the tracker's error model (at its noise-free
+    reading). Orientation-only data are the frames fitted to those noisy targets, as in Sec. 6,
     turned by the measured-frame rotation (``frame_*`` entries). Mixed data (Eq. 35) are the target
     readings and, as each pose's measured orientation, the frame fitted to an independent noisy
     reading of the targets, turned the same way.
@@ -778,7 +845,11 @@ def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.G
     ids = pose_ids or tuple(str(k) for k in range(len(d)))
     sigma = config.tracker.noise_std_mm if noise_std_mm is None else noise_std_mm
     clean, _, _ = model.predict(d, eps, labels=labels or [f"pose {p}" for p in ids])
-    pts = clean + sigma * rng.standard_normal(clean.shape)
+    if noise_std_mm is None and config.tracker.noise is not None:
+        sigma = np.linalg.cholesky(config.tracker.noise.covariances(clean))
+        pts = clean + draw_noise(sigma, clean.shape, rng)
+    else:  # one isotropic sigma: the draw as it always was
+        pts = clean + sigma * rng.standard_normal(clean.shape)
     base = dict(source=source, pose_ids=ids, pose_lines=np.arange(len(d)) + 2, d_mm=d,
                 actuator_columns=mechanism_of(config).actuator_columns)
     return KINDS[kind].simulate(model, clean, pts, eps, rng, sigma, base)
