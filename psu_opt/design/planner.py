@@ -1,6 +1,7 @@
 """``psu-opt plan``: candidate poses, the certified approximate design, rounding to N poses.
 
-Each candidate pose k contributes rows A_k (three per target) of the whitened, tolerance-scaled
+Each candidate pose k contributes rows A_k (three per target) of the whitened (by each reading's
+covariance: the tracker's error model at the predicted reading, or sigma I), tolerance-scaled
 linear screw model at the nominal pose (design at a model's errors: issue of a second round),
 in the config's base parameters. D, A and E work in the coordinates where the uniform design
 over the candidates has M = I (criteria.whiten_rows; D does not depend on them). K works in the
@@ -33,7 +34,7 @@ from psu_opt.design.rounding import round_design
 from psu_opt.exceptions import InputError, OptionError, SingularDesign, UnreachablePose
 from psu_opt.identification import CalibrationProblem, analyse
 from psu_opt.mechanisms import mechanism_of, nominal_kinematics, sample_poses
-from psu_opt.measurement import PointMeasurements
+from psu_opt.measurement import PointMeasurements, measurement_model
 from psu_opt.setup_records import CRITERIA
 
 log = logging.getLogger("psu_opt.design")
@@ -89,9 +90,16 @@ def candidate_rows(config: Config, poses: np.ndarray, names=None, model=None, d_
         d_mm = kin.inverse_poses(poses) if model is None else commands(model, poses,
                                                                               allow_outside_workspace=True)
     K, T = len(d_mm), len(config.tracker.target_names)
+    # The rows are whitened by each reading's covariance: under the tracker's error model it
+    # follows the beam to the predicted reading (the nominal machine's); isotropic noise needs none.
+    if config.tracker.noise is None:
+        xyz = np.zeros((K * T, 3))
+    else:
+        tracker = measurement_model(config)
+        xyz = tracker.predict(d_mm, np.zeros(tracker.chain.n))[0].reshape(K * T, 3)
     meas = PointMeasurements(source="<candidates>", pose_ids=tuple(str(k) for k in range(K)),
                              pose_lines=np.arange(K), d_mm=d_mm, reading_pose=np.repeat(np.arange(K), T),
-                             reading_target=np.tile(np.arange(T), K), xyz_mm=np.zeros((K * T, 3)),
+                             reading_target=np.tile(np.arange(T), K), xyz_mm=xyz,
                              reading_lines=np.arange(K * T), actuator_columns=mechanism_of(config).actuator_columns)
     frames = kin.pose_frames(poses)
     if model is None:
