@@ -178,14 +178,14 @@ def test_uncertainty_columns_round_trip(tmp_path):
     write_measurements(path, _with_u(meas, u), cfg.tracker.target_names)
     assert path.read_text().splitlines()[0].endswith("x_mm,y_mm,z_mm,ux_mm,uy_mm,uz_mm")
     back = read_measurements(path, cfg)
-    np.testing.assert_allclose(back.u_mm, u, rtol=1e-9)
+    np.testing.assert_allclose(back.u_mm, u, rtol=0, atol=1e-9)  # written to 1e-9 mm, as the points are
     cov = TARGETS.covariances(cfg, back, 3)
     np.testing.assert_allclose(cov[back.reading_pose, back.reading_target],
                                np.einsum("mi,ij->mij", back.u_mm ** 2, np.eye(3)))
     # A subset keeps them with their readings.
     sub = back.subset(np.array([2, 0]))
     assert sub.u_mm.shape == (sub.n_readings, 3)
-    np.testing.assert_array_equal(sub.u_mm, back.u_mm[np.r_[6:9, 0:3]])
+    np.testing.assert_array_equal(sub.u_mm, back.u_mm[np.r_[0:3, 6:9]])  # readings keep their file order
     # Without them, the file is written as before.
     write_measurements(path, meas, cfg.tracker.target_names)
     assert "ux_mm" not in path.read_text() and read_measurements(path, cfg).u_mm is None
