@@ -265,3 +265,19 @@ def test_plan_whitens_each_candidate_by_the_model():
             raw = iso.tracker.noise_std_mm * rows_iso[k, 3 * t: 3 * t + 3]
             np.testing.assert_allclose(rows[k, 3 * t: 3 * t + 3], np.linalg.solve(np.linalg.cholesky(C), raw),
                                        rtol=1e-8, atol=1e-8 * np.abs(rows[k]).max())
+
+
+def test_validation_residuals_carry_each_readings_covariance():
+    from psu_opt.manipulator import ManipulatorModel
+
+    cfg = _cfg()
+    meas = simulate(cfg, workspace_poses(cfg, 3, seed=6), np.zeros(len(build_catalog(cfg))), np.random.default_rng(3))
+    model = ManipulatorModel.nominal(cfg)
+    labels = [meas.pose_where(k) for k in range(meas.n_poses)]
+    seen = TARGETS.validation_residuals(meas, model, labels, None)
+    want = np.array([_independent_cov(x, np.zeros(3), MODEL) for x in meas.xyz_mm])
+    np.testing.assert_allclose(seen.covariances, want, rtol=1e-12, atol=1e-18)
+    # Its one sigma: the RMS per coordinate over these readings.
+    assert seen.sigma == pytest.approx(np.sqrt(np.mean(np.trace(want, axis1=1, axis2=2)) / 3), rel=1e-12)
+    iso = load_config(PAPER_CONFIG)
+    assert TARGETS.validation_residuals(meas, ManipulatorModel.nominal(iso), labels, None).covariances is None

@@ -261,6 +261,9 @@ class ValidationResiduals:
     unit: str
     sigma: float
     p_measured: np.ndarray | None = None
+    #: (n, 3, 3) each residual's covariance in ``unit`` squared (tracker frame), where the readings
+    #: carry their own (the tracker's error model, or ux/uy/uz columns); None where ``sigma`` is all.
+    covariances: np.ndarray | None = None
 
 
 def _whiten(l9, v):
@@ -512,8 +515,10 @@ class TargetReadings(MeasurementKind):
         origin = tracker.origin_of_readings(filled, R_meas, model.eps)
         if own.any():
             origin[own] = tracker.origin_of_readings(Y[own], R_meas[own], model.eps, mask[own])
+        own = reading_covariances(model.config, meas.xyz_mm, meas.u_mm)
         return ValidationResiduals(R_meas, (Y - pts)[mask], where, groups, self.unit,
-                                   _stated_sigma(model.config, meas), origin)
+                                   _stated_sigma(model.config, meas), origin,
+                                   None if own is None else self.covariances(model.config, meas, T)[mask])
 
     def simulate(self, model, clean, noisy, eps, rng, sigma, base):
         N, T = noisy.shape[:2]
