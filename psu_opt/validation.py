@@ -402,7 +402,12 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
     seen = meas.kind_spec.validation_residuals(meas, model, labels, R_pred)
     R_meas, res, where, groups, unit, sigma = (seen.R_measured, seen.residuals, seen.where, seen.groups, seen.unit,
                                                seen.sigma)
-    norms = np.linalg.norm(res, axis=1) / sigma
+    # Each residual whitened by its own covariance where the readings carry one (the tracker's error
+    # model, ux/uy/uz columns), else by the stated sigma.
+    white = (res / sigma if seen.covariances is None else
+             np.linalg.solve(np.linalg.cholesky(seen.covariances), res[:, :, None])[:, :, 0])
+    norms = np.linalg.norm(white, axis=1)
+    raw = np.linalg.norm(res, axis=1)
     scale = max(1.0, float(np.median(norms)) / CHI3_MEDIAN)
     flag = model.config.identification.flag_sigma * scale
     gross = norms > flag
@@ -416,9 +421,9 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
                      predicted=mech.poses_to_output(mech.poses_of(R_pred, p_pred)), measured=mech.poses_to_output(measured),
                      after=pose_errors(mech, R_meas, R_pred, p_meas, p_pred),
                      before=pose_errors(mech, R_meas, R_nom, p_meas, p_nom), unit=unit,
-                     rms=float(np.sqrt(np.mean(kept ** 2))) * sigma, sigma=float(sigma), chi2_per_dof=chi2_dof,
+                     rms=float(np.sqrt(np.mean(raw[~gross] ** 2))), sigma=float(sigma), chi2_per_dof=chi2_dof,
                      dof=dof, rejected=[(w, float(n)) for w, n, g in zip(where, norms, gross) if g], warnings=[],
-                     registration=registration, normalized=res / sigma, groups=groups, gross=gross,
+                     registration=registration, normalized=white, groups=groups, gross=gross,
                      registration_text=registration_text(registration, station_source),
                      defined=mech.coordinate_defined(measured))
     val.registration_rms = _registration_check(val, given_model, meas, station)
