@@ -20,6 +20,17 @@ spread of an estimate shrunk towards nominal, not its error: it leaves out the s
 -alpha (A^T A + alpha I)^-1 x, and is smaller than the data alone give. So the linear method's
 ``std`` is labelled Tikhonov's (``solver.std_is``), and its ``std_without_prior``, which the poorly
 determined parameters are judged by as for the other methods, is the data alone's (A^T A)^-1.
+
+The stated noise is not taken as true. The noise covariance is s^2 times the stated one, and the
+tolerance prior's weight lambda (x ~ N(0, s^2 I / lambda) in tolerance units, the weight of
+|r|^2 + lambda |x|^2 in the stated whitening) is chosen by the evidence jointly with s^2: at each
+lambda the evidence's s^2 is (|r|^2 + lambda |x|^2) / m in closed form, and lambda maximises the
+evidence so profiled (:meth:`~psu_opt.identification.linear.SVDSystem.log_evidence_joint`). At
+that maximum s^2 = |r|^2 / (m - gamma), gamma = sum s_i^2 / (s_i^2 + lambda) the effective
+number of parameters (MacKay 1992, the Bayesian ridge). The fit reports s = sqrt(chi2 / dof),
+dof = m - gamma (m - n without the prior), as ``residuals.noise_scale``: the same number as
+chi2/dof, tested against the same band. ``std`` stays with the stated noise (as model files
+always had it); ``std_estimated_scale`` is s times it, the posterior sigma with the estimated noise.
 """
 
 from __future__ import annotations
@@ -39,7 +50,7 @@ from psu_opt.identification.linear import SVDSystem, tikhonov
 from psu_opt.identification.nonlinear import robust_weight, solve_nonlinear
 from psu_opt.identification.problem import CalibrationProblem, Evaluation
 from psu_opt.identification.records import FlaggedReading, PoseRMS, ResidualSummary, SolverStatus, Verdict
-from psu_opt.identification.verdict import check_readings, judge
+from psu_opt.identification.verdict import check_readings, chi2_band, judge
 from psu_opt.measurement import Measurements
 from psu_opt.manipulator import ManipulatorModel
 
@@ -96,6 +107,9 @@ class CalibrationResult:
     registration_estimate: str = "fixed"
     #: {name: sigma} from the data alone (without the tolerance prior), catalog units.
     std_without_prior: dict[str, float] = field(default_factory=dict)
+    #: {name: sigma} with the estimated noise scale (``residuals.noise_scale`` times ``std``): the
+    #: posterior sigma where the noise is s^2 times the stated covariance, s from the data.
+    std_estimated_scale: dict[str, float] = field(default_factory=dict)
     #: Readings rejected as gross before the final fit, each as found (size against that fit).
     rejected: list[FlaggedReading] = field(default_factory=list)
     verdict: Verdict | None = None
@@ -114,6 +128,7 @@ class CalibrationResult:
                 "fixed": {d: idf.statement(d) for d in idf.dependent},
                 "poorly_determined_sigma_in_tolerances": self.poorly_determined,
                 "std_without_prior": self.std_without_prior,
+                "std_estimated_scale": self.std_estimated_scale,
                 "identifiability": idf.to_dict(),
                 "residuals": {**self.residuals.to_dict(), "flagged": [f.to_dict() for f in self.flagged]},
                 "solver": self.solver.to_dict(),
@@ -162,14 +177,17 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
 
 def _evidence_weight(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev: Evaluation,
                      current: float | None = None):
-    """The prior weight of largest evidence for the model linearised at ``x`` (r(x') ~ J x' - b);
-    with ``current``, also how much more evidence (log units) it has than ``current``."""
+    """The prior weight of largest evidence for the model linearised at ``x`` (r(x') ~ J x' - b),
+    chosen jointly with the noise scale (the data's covariance s^2 times the stated one, see
+    :meth:`~psu_opt.identification.linear.SVDSystem.log_evidence_joint`), and which end of the
+    search it lies at (None: inside); with ``current``, also how much more evidence (log units) it
+    has than ``current``."""
     J = pr.jacobian(_expand(x, base, pr), ev)[:, base] * pr.tol[base]
     system = SVDSystem(J, J @ x - ev.r)
-    best = system.alpha_evidence()
+    best, edge = system.alpha_evidence_joint()
     if current is None:
-        return best
-    return best, system.log_evidence(best) - system.log_evidence(current)
+        return best, edge
+    return best, edge, system.log_evidence_joint(best) - system.log_evidence_joint(current)
 
 
 def _solve(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev: Evaluation, method: str, prior: float,
@@ -300,17 +318,18 @@ def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
         cov = lin.covariance
         solver.std_is = linear_std_is(lin.alpha, lin.rule)
     else:
-        prior = _evidence_weight(pr, base, x, ev) if opts.prior == "tolerance" else 0.0
+        prior, edge = _evidence_weight(pr, base, x, ev) if opts.prior == "tolerance" else (0.0, None)
         for _ in range(PRIOR_PASSES):
             x, ev = _solve(pr, base, x, ev, method, prior, solver, idf)
             if opts.prior != "tolerance":
                 break
             # The weight again, from the model linearised at this solution: r(x') ~ J x' - b.
-            again, gain = _evidence_weight(pr, base, x, ev, prior)
+            again, again_edge, gain = _evidence_weight(pr, base, x, ev, prior)
             if gain < PRIOR_EVIDENCE_NATS:
                 break
-            prior = again
+            prior, edge = again, again_edge
         solver.prior_weight = prior if opts.prior == "tolerance" else None
+        solver.prior_weight_edge = edge
     if method != "linear":
         J = pr.jacobian(_expand(x, base, pr), ev)[:, base] * tol_b
         w = _row_weights(pr, ev.r, opts) if method == "nonlinear" else np.ones(len(ev.r))
@@ -337,10 +356,12 @@ def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
         dof = pr.m - (float(np.sum(s2 / (s2 + prior))) if prior else len(base))
     J_final = A0 if method == "linear" else J
     residuals, flagged = _residual_report(pr, ev.r, dof, J_final)
+    scale = residuals.noise_scale if residuals.noise_scale is not None else 1.0
     result = CalibrationResult(config=config, method=method, names=pr.names, identifiability=idf, values=values,
                                std=std, solver=solver, residuals=residuals, flagged=flagged,
                                linearisation_bias=bias, covariance_scaled=cov, poorly_determined=poor,
-                               registration_estimate=pr.registration_estimate, std_without_prior=std_alone)
+                               registration_estimate=pr.registration_estimate, std_without_prior=std_alone,
+                               std_estimated_scale={nm: scale * v for nm, v in std.items()})
     result.model = ManipulatorModel(config, tuple((n, values[n]) for n in idf.base),
                                     tuple((n, std[n]) for n in idf.base))
     return result
@@ -499,8 +520,12 @@ def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float,
         flagged.append(FlaggedReading(where=where[j], pose=meas.pose_ids[int(pose_of[j])], target=target[j],
                                       sigma=size_sigma, size=size_sigma * to_unit, line=int(line[j])))
     chi2 = float(r_all @ r_all)
+    # The estimated noise scale: s^2 = chi2 / (m - gamma), the evidence's joint maximum (MacKay).
+    band = chi2_band(dof)
     residuals = ResidualSummary(unit=blocks.unit, rms=float(np.sqrt(np.mean(per_reading ** 2)) * to_unit),
                                 max=float(per_reading.max() * to_unit), chi2=chi2, dof=float(dof),
                                 chi2_per_dof=chi2 / max(dof, 1e-12), sigma=float(to_unit), per_pose=per_pose,
-                                orientation_rms_deg=orientation_rms)
+                                orientation_rms_deg=orientation_rms,
+                                noise_scale=float(np.sqrt(chi2 / dof)) if dof > 0 else None,
+                                noise_scale_band=[float(np.sqrt(b)) for b in band] if band else None)
     return residuals, flagged

@@ -95,14 +95,56 @@ class SVDSystem:
         return -0.5 * (fit + float(np.sum(np.log1p(s2 / alpha))))
 
     def alpha_evidence(self) -> float:
-        """The alpha of largest evidence (empirical Bayes), searched in log alpha and refined.
+        """The alpha of largest evidence (empirical Bayes) with the noise known (unit variance),
+        searched in log alpha and refined.
 
         The search reaches six decades above the largest s^2: data that barely see the parameters
         rightly give a prior stronger than all of them.
         """
+        return _grid_min(lambda a: -self.log_evidence(a), self.evidence_grid(), lambda g: -self.log_evidence_grid(g))
+
+    def evidence_grid(self) -> np.ndarray:
+        """The alphas the evidence is searched over: :meth:`alpha_grid` and six decades above it."""
         grid = self.alpha_grid()
-        grid = np.concatenate([grid, grid[-1] * np.logspace(0, 6, 121)[1:]])
-        return _grid_min(lambda a: -self.log_evidence(a), grid, lambda g: -self.log_evidence_grid(g))
+        return np.concatenate([grid, grid[-1] * np.logspace(0, 6, 121)[1:]])
+
+    def fit_sq(self, alpha: float) -> float:
+        """b^T (I + A A^T / alpha)^-1 b = |A x - b|^2 + alpha |x|^2 at the regularised x."""
+        s2 = self.s ** 2
+        return float(np.sum(self.beta ** 2 * alpha / (alpha + s2))) + self.outside
+
+    def noise_variance(self, alpha: float) -> float:
+        """The noise variance s^2 of largest evidence at ``alpha`` (the data's covariance s^2 I):
+        s^2 = (|A x - b|^2 + alpha |x|^2) / m. At the joint maximum it equals MacKay's
+        |A x - b|^2 / (m - gamma), gamma = sum s_i^2 / (s_i^2 + alpha)."""
+        return self.fit_sq(alpha) / self.m
+
+    def log_evidence_joint(self, alpha: float) -> float:
+        """log p(b | alpha, s^2) at the s^2 of :meth:`noise_variance`, up to a constant, for
+        b = A x + n, n ~ N(0, s^2 I), x ~ N(0, s^2 I / alpha): alpha is then the weight of
+        |A x - b|^2 + alpha |x|^2, the prior's sigma s / sqrt(alpha).
+
+        With b's covariance s^2 (I + A A^T / alpha), maximised over s^2:
+        -(m log(fit / m) + sum log(1 + s_i^2 / alpha)) / 2, fit = :meth:`fit_sq` (the constant -m/2 left out).
+        """
+        fit = max(self.fit_sq(alpha), 1e-300)
+        return -0.5 * (self.m * np.log(fit / self.m) + float(np.sum(np.log1p(self.s ** 2 / alpha))))
+
+    def log_evidence_joint_grid(self, alphas: np.ndarray) -> np.ndarray:
+        """:meth:`log_evidence_joint` at every alpha of ``alphas`` in one array operation."""
+        s2, a = self.s ** 2, alphas[:, None]
+        fit = np.maximum(np.sum(self.beta ** 2 * a / (a + s2), axis=1) + self.outside, 1e-300)
+        return -0.5 * (self.m * np.log(fit / self.m) + np.sum(np.log1p(s2 / a), axis=1))
+
+    def alpha_evidence_joint(self) -> tuple[float, str | None]:
+        """The alpha of largest evidence jointly with the noise scale (:meth:`log_evidence_joint`),
+        over :meth:`evidence_grid`, and which end of that search it lies at (``"lower"``, ``"upper"``),
+        None inside it: there the evidence still grows beyond the search, and the weight is its edge."""
+        grid = self.evidence_grid()
+        values = -self.log_evidence_joint_grid(grid)
+        k = int(np.argmin(values))
+        edge = "lower" if k == 0 else "upper" if k == len(grid) - 1 else None
+        return _grid_min(lambda a: -self.log_evidence_joint(a), grid, lambda g: values), edge
 
     def log_evidence_grid(self, alphas: np.ndarray) -> np.ndarray:
         """:meth:`log_evidence` at every alpha of ``alphas`` in one array operation."""

@@ -60,6 +60,10 @@ class SolverStatus:
     #: The tolerance prior (iterated and nonlinear): its weight lambda, x ~ N(0, I / lambda) in
     #: tolerance units, chosen by the evidence; None without a prior.
     prior_weight: float | None = None
+    #: Where the evidence's search for ``prior_weight`` ended at one of its ends: ``"upper"``
+    #: (six decades above the largest s^2: the data barely see the parameters, the prior sets
+    #: them) or ``"lower"`` (the prior has no effect); None inside the search or without a prior.
+    prior_weight_edge: str | None = None
     #: Nonlinear only: the route that gave the solution: "gauss-newton" (the fast path: no bound
     #: and no robust weight active at its solution) or "ipopt"; and why IPOPT was needed.
     route: str | None = None
@@ -93,6 +97,17 @@ class ResidualSummary:
     per_pose: list[PoseRMS] = field(default_factory=list)
     #: Mixed data (Eq. 35) only: the RMS of the orientation rows, deg (the rest is the readings').
     orientation_rms_deg: float | None = None
+    #: The estimated noise scale s = sqrt(chi2 / dof): the noise is s times the stated one (the
+    #: estimated sigma is s * ``sigma``), from ``dof`` degrees of freedom (m - gamma); and the
+    #: band [lo, hi] of s that the stated noise allows (chi^2 with ``dof`` degrees of freedom,
+    #: two-sided CHI2_TAIL of :mod:`~psu_opt.identification.verdict`).
+    noise_scale: float | None = None
+    noise_scale_band: list[float] | None = None
+
+    @property
+    def sigma_estimated(self) -> float | None:
+        """The estimated noise in ``unit`` (one sigma): ``noise_scale`` times the stated ``sigma``."""
+        return None if self.noise_scale is None else self.noise_scale * self.sigma
 
     def to_dict(self, per_pose: bool = True) -> dict:
         out = dataclasses.asdict(self)
@@ -100,6 +115,11 @@ class ResidualSummary:
             del out["per_pose"]
         if out["orientation_rms_deg"] is None:  # only mixed data (Eq. 35) have it
             del out["orientation_rms_deg"]
+        for key in ("noise_scale", "noise_scale_band"):
+            if out[key] is None:
+                del out[key]
+        if self.noise_scale is not None:
+            out["sigma_estimated"] = self.sigma_estimated
         return out
 
 

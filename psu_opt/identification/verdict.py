@@ -9,8 +9,9 @@ two mistakes move it by far more and are named as such:
 
 After a fit, :func:`judge` gives the verdict: whether the solve converged, and one warning line
 for each of: chi^2/dof outside the range its degrees of freedom allow (99.98 % two-sided, the
-stated noise against the residuals), parameters on their bounds, many readings rejected as gross,
-a linearisation bias from a Gauss-Newton run that did not converge, and a base frame that is not
+stated noise against the residuals; the same test as the estimated noise scale sqrt(chi2/dof)
+against its band, :func:`chi2_band`), a tolerance prior whose weight lies at an end of the
+evidence's search, parameters on their bounds, many readings rejected as gross, a linearisation bias from a Gauss-Newton run that did not converge, and a base frame that is not
 what the registration states (:func:`frame_findings`): a registration held at a wrong rotation is
 absorbed by the registration's translation and the base-side errors at the noise floor, so the
 chi^2 test cannot see it, but the size of those corrections can.
@@ -164,6 +165,15 @@ def _check_single_readings(pr: CalibrationProblem, dist: np.ndarray, mask: np.nd
                          "mm off: a gross reading (a typing error, another target); correct or remove it")
 
 
+def chi2_band(dof: float) -> tuple[float, float] | None:
+    """The range of chi2/dof the stated noise allows with ``dof`` degrees of freedom (two-sided
+    CHI2_TAIL); None below one degree of freedom. The noise scale's band is its square root."""
+    if not dof >= 1:
+        return None
+    lo, hi = chdtri(dof, np.array([1 - CHI2_TAIL / 2, CHI2_TAIL / 2])) / dof
+    return float(lo), float(hi)
+
+
 def judge(result, n_readings: int) -> Verdict:
     """The verdict on a :class:`~psu_opt.identification.calibrate.CalibrationResult`."""
     sv, r = result.solver, result.residuals
@@ -171,8 +181,9 @@ def judge(result, n_readings: int) -> Verdict:
     if not sv.success:
         warnings.append(f"the {result.method} solve did not converge ({sv.status}, {sv.iterations} iterations); "
                         "its values are the last iterate")
-    if r.dof >= 1:
-        lo, hi = chdtri(r.dof, np.array([1 - CHI2_TAIL / 2, CHI2_TAIL / 2])) / r.dof
+    band = chi2_band(r.dof)
+    if band is not None:
+        lo, hi = band
         if not lo <= r.chi2_per_dof <= hi:
             ratio = float(np.sqrt(r.chi2_per_dof))
             cause = ("the stated noise is too small for these data, or the model misses an effect (an error "
@@ -181,9 +192,14 @@ def judge(result, n_readings: int) -> Verdict:
             if result.method == "linear" and r.chi2_per_dof > hi:
                 cause += ("; or the one-shot linear fit's first-order bias, which grows with the errors' size: "
                           "compare the nonlinear method")
+            # The estimated noise scale is sqrt(chi2/dof): one test, said once, in both forms.
             warnings.append(f"chi2/dof {r.chi2_per_dof:.3g} is outside its expected range {lo:.3g}-{hi:.3g} for "
                             f"{r.dof:.0f} degrees of freedom: the residuals are {ratio:.3g} times the stated noise "
-                            f"({r.sigma:.3g} {r.unit}); {cause}")
+                            f"({r.sigma:.3g} {r.unit}; estimated sigma {ratio * r.sigma:.3g} {r.unit}, outside the "
+                            f"band {np.sqrt(lo):.3g}-{np.sqrt(hi):.3g} times the stated one); {cause}; the parameter "
+                            "sigma with the estimated noise are std_estimated_scale")
+    if sv.prior_weight_edge is not None:
+        warnings.append(prior_edge_warning(sv.prior_weight, sv.prior_weight_edge))
     if sv.at_bound:
         warnings.append(f"{len(sv.at_bound)} parameter(s) at their bounds (+/-{sv.bound_multiple:g} tolerances): "
                         f"{', '.join(sv.at_bound)}; the bounds, not the data, set them")
@@ -198,6 +214,20 @@ def judge(result, n_readings: int) -> Verdict:
     if frame:
         warnings.append(frame)
     return Verdict(converged=bool(sv.success), warnings=warnings)
+
+
+def prior_edge_warning(weight: float, edge: str) -> str:
+    """The warning for a tolerance prior whose weight the evidence put at an end of its search."""
+    if edge == "upper":
+        why = ("the evidence still grows with it: the data see no error of the base parameters beyond the "
+               "noise, so the prior, not the data, sets their values (near 0) and their sigma; measure more or "
+               "better-spread poses, or choose a smaller identification.parameters set")
+    else:
+        why = ("the evidence still grows as it falls: the errors are far beyond their tolerances, the prior has no "
+               "effect and the fit is plain least squares; check the tolerances and the set-up")
+    return (f"the tolerance prior's weight {weight:.3g} lies at the {edge} end of the evidence's search "
+            f"({'six decades above the largest' if edge == 'upper' else 'sixteen decades below the largest'} "
+            f"squared singular value of the scaled Jacobian): {why}")
 
 
 def frame_findings(result) -> tuple[list[tuple[str, float, float]], list[tuple[str, float, float]]]:
