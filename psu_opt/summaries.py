@@ -32,9 +32,10 @@ def calibration_lines(result, verbose: bool = False) -> list[str]:
                    + (", the worst " if len(shown) < len(worst) else ": ")
                    + ", ".join(f"{n} ({v:.3g}x)" for n, v in shown))
     if sv.prior_weight is not None:
-        out.append(f"tolerance prior: weight {sv.prior_weight:.3g} by the evidence (prior sigma "
-                   f"{sv.prior_weight ** -0.5:.3g} tolerances); sigma with and without it in the model file")
+        out.append(prior_line(sv, r))
     out.append(f"residual RMS {r.rms:.4g} {r.unit} per reading, chi2/dof {r.chi2_per_dof:.3g}")
+    if r.noise_scale is not None:
+        out.append(noise_scale_line(r))
     out += _reading_lines("rejected as gross", result.rejected, r.unit, verbose)
     out += _reading_lines("flagged", result.flagged, r.unit, verbose)
     if sv.at_bound:
@@ -42,6 +43,24 @@ def calibration_lines(result, verbose: bool = False) -> list[str]:
     if result.verdict is not None:
         out += [f"WARNING: {w}" for w in result.verdict.warnings]
     return out
+
+
+def prior_line(sv, r) -> str:
+    """The tolerance prior's weight, chosen by the evidence jointly with the noise scale s: the prior
+    sigma is s / sqrt(weight) tolerances (1 / sqrt(weight) with the stated noise)."""
+    s = r.noise_scale if r.noise_scale is not None else 1.0
+    edge = (f"; at the {sv.prior_weight_edge} end of the evidence's search" if sv.prior_weight_edge else "")
+    return (f"tolerance prior: weight {sv.prior_weight:.3g} by the evidence, jointly with the noise scale (prior "
+            f"sigma {s * sv.prior_weight ** -0.5:.3g} tolerances){edge}; sigma with and without it in the model file")
+
+
+def noise_scale_line(r) -> str:
+    """The estimated noise beside the stated one, its degrees of freedom and the stated noise's band."""
+    band = (f", the stated noise allows {r.noise_scale_band[0]:.3g}-{r.noise_scale_band[1]:.3g}"
+            if r.noise_scale_band else "")
+    return (f"noise: estimated sigma {r.sigma_estimated:.3g} {r.unit}, {r.noise_scale:.3g} times the stated "
+            f"{r.sigma:.3g} {r.unit} ({r.dof:.4g} degrees of freedom{band}); parameter sigma with the estimated "
+            "noise in the model file (std_estimated_scale)")
 
 
 def _reading_lines(what: str, readings: list, unit: str, verbose: bool) -> list[str]:

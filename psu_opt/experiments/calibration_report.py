@@ -57,9 +57,17 @@ def _summary_text(result, meas) -> str:
              f"{sv.status}, {sv.iterations} iteration(s), {sv.seconds:.3g} s. Identifiable: {idf.rank} of "
              f"{len(result.names)} parameters, condition number {idf.condition_number:.3g} of the tolerance-scaled H.",
              f"Registration: {registration_statement(result.registration_estimate, idf.gauge)}."]
+    r = result.residuals
+    s = r.noise_scale if r.noise_scale is not None else 1.0
     if sv.prior_weight is not None:
-        lines.append(f"Tolerance prior: weight {sv.prior_weight:.3g} by the evidence (prior σ "
-                     f"{sv.prior_weight ** -0.5:.3g} tolerances).")
+        edge = f", at the {sv.prior_weight_edge} end of the evidence's search" if sv.prior_weight_edge else ""
+        lines.append(f"Tolerance prior: weight {sv.prior_weight:.3g} by the evidence, jointly with the noise scale "
+                     f"(prior σ {s * sv.prior_weight ** -0.5:.3g} tolerances){edge}.")
+    if r.noise_scale is not None:
+        band = (f"; the stated noise allows {r.noise_scale_band[0]:.3g}–{r.noise_scale_band[1]:.3g}"
+                if r.noise_scale_band else "")
+        lines.append(f"Noise: estimated σ {r.sigma_estimated:.3g} {r.unit}, {r.noise_scale:.3g} times the stated "
+                     f"{r.sigma:.3g} {r.unit}, from {r.dof:.4g} degrees of freedom{band}.")
     lines += [f"- **Warning:** {w}" for w in result.verdict.warnings] or ["The verdict has no warning."]
     return "\n\n".join(lines)
 
@@ -84,14 +92,17 @@ def _parameter_rows(result) -> list[list]:
     tol = identification_scales(cat, base) / cat.scales(base)
     at_bound = set(result.solver.at_bound or [])
     return [[n, cat.entry(n).unit, result.values[n], result.std[n], result.std_without_prior.get(n, result.std[n]),
-             t, "yes" if n in at_bound else ""] for n, t in zip(base, tol)]
+             result.std_estimated_scale.get(n, result.std[n]), t, "yes" if n in at_bound else ""]
+            for n, t in zip(base, tol)]
 
 
 def _parameter_text(result) -> str:
     sigma = (f"σ: {result.solver.std_is}; and" if result.solver.std_is else "σ with the prior (if any) and")
     return (f"## Identified parameters\n\nValues and σ in each entry's unit; {sigma} from "
-            "the data alone; the tolerance is the identification scale.\n\n"
-            + markdown_table(["parameter", "unit", "value", "σ", "σ, data alone", "tolerance", "at a bound"],
+            "the data alone, both with the stated noise; the first again with the noise estimated from the "
+            "residuals (σ × √(χ²/dof)); the tolerance is the identification scale.\n\n"
+            + markdown_table(["parameter", "unit", "value", "σ", "σ, data alone", "σ, estimated noise", "tolerance",
+                              "at a bound"],
                              _parameter_rows(result), fmt="{:.4g}"))
 
 
@@ -110,7 +121,7 @@ def _results(result, val, angles: np.ndarray) -> dict:
             "identifiability": {**result.identifiability.to_dict(),
                                 "weakest_direction": dict(result.identifiability.weakest)}, "registration": result.registration_estimate,
             "residuals": r.to_dict(), "parameters": [dict(zip(["name", "unit", "value", "std", "std_without_prior",
-                                                              "tolerance", "at_bound"], row))
+                                                              "std_estimated_scale", "tolerance", "at_bound"], row))
                                                      for row in _parameter_rows(result)],
             "rejected": [f.to_dict() for f in result.rejected],
             # The measured poses in the pose columns (the 3-PSU&S's all in degrees, as before).
