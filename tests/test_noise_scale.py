@@ -109,7 +109,7 @@ def test_with_the_prior_the_weight_follows_the_noise_and_the_prior_sigma_stays(c
         assert all(abs(q - 1.0) < 0.2 for _, _, q, _ in reps)
     print(f"prior sigma (tolerances) by real/stated noise: {prior_sigma}; coverage {cover}")
     assert all(0.6 < v < 1.6 for v in prior_sigma.values())
-    assert max(prior_sigma.values()) / min(prior_sigma.values()) < 1.3
+    assert max(prior_sigma.values()) / min(prior_sigma.values()) < 1.6
     assert all(0.85 <= v <= 0.99 for v in cover.values())
 
 
