@@ -69,7 +69,9 @@ def test_with_more_poses_the_prior_matters_less(cfg):
 def test_noise_free_data_are_recovered_up_to_the_bias_the_weight_implies(cfg):
     """For noise-free data the MAP estimate misses the truth by lambda (J^T J + lambda I)^-1 x
     (tolerance units, J at the truth), the shrinkage the chosen weight implies; the test states
-    that bound and holds the estimate to it within 2 % of the largest shrinkage."""
+    that bound and holds the estimate to it within 2 % of the largest shrinkage. The weight is chosen
+    jointly with the noise scale, which noise-free data put near 0: the weight, and so the
+    shrinkage, are then tiny, and the estimate is the truth."""
     truth = _truth(cfg, 11)
     c = _set(cfg, "tolerance")
     meas = simulate(c, workspace_poses(cfg, 54, seed=12), build_catalog(cfg).vector(truth), np.random.default_rng(0),
@@ -86,8 +88,9 @@ def test_noise_free_data_are_recovered_up_to_the_bias_the_weight_implies(cfg):
     J = pr.jacobian(eps, pr.evaluate(eps))[:, idx] * pr.tol[idx]
     predicted = -lam * np.linalg.solve(J.T @ J + lam * np.eye(len(base)), x_true)
     got = np.array([fit.values[n] for n in base]) / scale - x_true
-    assert lam > 0 and np.abs(predicted).max() > 1e-3  # the bias is real...
-    assert np.abs(got - predicted).max() < 0.02 * np.abs(predicted).max()  # ...and exactly the stated one
+    assert lam > 0 and fit.residuals.noise_scale < 1e-3  # the data show no noise...
+    assert np.abs(got - predicted).max() < 0.02 * np.abs(predicted).max() + 1e-9  # ...the bias is the stated one
+    assert np.abs(got).max() < 1e-6
 
 
 def test_the_weight_is_the_evidence_maximum_and_sigma_is_reported_with_and_without_it(cfg):
