@@ -118,7 +118,7 @@ def model_covariance(model) -> tuple[list[str], np.ndarray] | None:
 def covariance_record(result, accuracy: PredictedAccuracy) -> dict:
     """The model-file field: the workspace summary and the covariance it was propagated from."""
     names, C = result_covariance(result)
-    return {"workspace_poses": accuracy.n, "seed": WORKSPACE_SEED, **accuracy.summary(),
+    return {"seed": WORKSPACE_SEED, **accuracy.summary(),
             "parameters": names, "covariance": C.tolist(),
             "what": "predicted 1-sigma error of the frame fitted to the targets, sqrt(tr(J C J^T)), from the "
                     "covariance of the base parameters (catalog units) at the stated tracker noise"}

@@ -494,3 +494,35 @@ def ratio_map(path: Path, x: np.ndarray, y: np.ndarray, ratio: np.ndarray, level
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     _save(fig, path)
+
+
+def workspace_values(path: Path, poses: np.ndarray, values: np.ndarray, view: PoseView, label: str) -> list:
+    """Poses over the workspace coloured by a value per pose (for example a predicted error):
+    the first panel of ``view``'s layout (polar: column 0 around, column 1 outwards), colour =
+    ``values`` on one scale; the axes drawn."""
+    a, v = np.asarray(poses, dtype=float), np.asarray(values, dtype=float)
+    if np.ndim(a) != 2 or np.shape(a)[1] != len(view.columns) or len(v) != len(a):
+        raise ValueError(f"workspace_values: poses {np.shape(a)} and values {np.shape(v)} do not match "
+                         f"(N, {len(view.columns)}) and (N,)")
+    if view.layout == "polar":
+        fig = plt.figure(figsize=(5.2, 4.6))
+        ax = fig.add_subplot(projection="polar")
+        sc = ax.scatter(np.radians(a[:, 0]), a[:, 1], c=v, s=22, cmap="viridis", edgecolors="k", linewidths=0.3)
+        rmax = float(np.max(a[:, 1]))
+        ax.set_rmax(rmax if view.radius_max is None else max(view.radius_max, rmax))
+        ax.set_title(f"{view.symbols[0]} around, {view.label(1)} outwards", fontsize=9)
+        fig.colorbar(sc, ax=ax, shrink=0.75, label=label)
+        axes = [ax]
+    else:
+        panels = view.panels()
+        fig, grid = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 4.2), squeeze=False)
+        axes = list(grid[0])
+        for ax, panel in zip(axes, panels):
+            i, j = panel[:2]
+            sc = ax.scatter(a[:, i], a[:, j], c=v, s=22, cmap="viridis", vmin=float(v.min()), vmax=float(v.max()),
+                            edgecolors="k", linewidths=0.3)
+            ax.set_xlabel(view.label(i))
+            ax.set_ylabel(view.label(j))
+        fig.colorbar(sc, ax=axes, shrink=0.8, label=label)
+    _save(fig, path)
+    return axes

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 from psu_opt.cli._common import _unless_interrupted, _wrote_report
 from psu_opt.exceptions import FitRefused
 from psu_opt.setup_records import METHODS
@@ -20,6 +22,15 @@ def _cmd_calibrate(args) -> None:
     result = identify(config, meas, method=args.method, reject=not args.keep_all_readings)
     for line in calibration_lines(result, verbose=args.verbose):
         print(line)
+    # The parameter covariance propagated to the pose over a seeded workspace sample (psu_opt.accuracy);
+    # the model file keeps the summary and the covariance, for compensate --predicted-error and validate.
+    from psu_opt.accuracy import FIELD, covariance_record, predicted_accuracy, workspace_sample
+
+    sample = workspace_sample(config)
+    accuracy = predicted_accuracy(result, sample)
+    print(accuracy.line())
+    result.model = dataclasses.replace(result.model, record={**result.model.record,
+                                                             FIELD: covariance_record(result, accuracy)})
     if result.solver.std_is:
         # The linear method's sigma in the model file is Tikhonov's, not the data alone's.
         print(f"sigma in the model file: {result.solver.std_is}")
@@ -34,7 +45,8 @@ def _cmd_calibrate(args) -> None:
         from psu_opt.experiments.calibration_report import write_calibration_report
 
         _unless_interrupted(args)
-        write_calibration_report(args.report, result, meas, config_file=args.config, data_file=args.data)
+        write_calibration_report(args.report, result, meas, config_file=args.config, data_file=args.data,
+                                 accuracy=(sample, accuracy))
         print(_wrote_report(args.report))
     if args.strict and verdict.warnings:
         raise FitRefused(f"{args.data}: {len(verdict.warnings)} warning(s) under --strict (listed above); "

@@ -22,9 +22,10 @@ from psu_opt.validation import validate
 
 
 def write_calibration_report(out_dir: str | Path, result, meas, *, config_file: str | Path,
-                             data_file: str | Path) -> Path:
-    """report.md, residuals_qq.png, poses.png and results.json for a calibration from ``config_file``
-    and ``data_file`` (for the provenance)."""
+                             data_file: str | Path, accuracy=None) -> Path:
+    """report.md, residuals_qq.png, poses.png, predicted_accuracy.png and results.json for a
+    calibration from ``config_file`` and ``data_file`` (for the provenance); ``accuracy`` is
+    (workspace poses, :class:`psu_opt.accuracy.PredictedAccuracy` there), computed when not given."""
     val = validate(result.model, meas)
     report = Report(title=f"Calibration from {meas.source}")
     report.text(_summary_text(result, meas))
@@ -41,6 +42,7 @@ def write_calibration_report(out_dir: str | Path, result, meas, *, config_file: 
     view = pose_view(mechanism_of(result.config), result.config.workspace)
     report.figure("poses.png", f"The measured poses over the workspace{view.form}",
                   lambda p: plots.workspace_poses(p, {"measured": angles}, view))
+    _accuracy_section(report, result, view, accuracy)
     report.text(_identifiability_appendix(result))
     report.results.update(_results(result, val, angles))
     provenance = {"command": "calibrate", "config_file": str(config_file), "data_file": str(data_file),
@@ -93,6 +95,38 @@ def _parameter_text(result) -> str:
             "the data alone; the tolerance is the identification scale.\n\n"
             + markdown_table(["parameter", "unit", "value", "σ", "σ, data alone", "tolerance", "at a bound"],
                              _parameter_rows(result), fmt="{:.4g}"))
+
+
+def _accuracy_section(report: Report, result, view, accuracy=None) -> None:
+    """The predicted accuracy over the workspace sample: a sentence, a map and results.json's
+    ``predicted_accuracy`` (see :mod:`psu_opt.accuracy`)."""
+    from psu_opt.accuracy import WORKSPACE_SEED, predicted_accuracy, workspace_sample
+
+    if accuracy is None:
+        sample = workspace_sample(result.config)
+        accuracy = (sample, predicted_accuracy(result, sample))
+    poses, acc = accuracy
+    mech = mechanism_of(result.config)
+    shown = mech.poses_to_output(poses)
+    summary = acc.summary()
+    o = summary["orientation_deg"]
+    text = (f"## Predicted accuracy\n\nThe parameter covariance propagated to the pose, √tr(J C Jᵀ) with J the "
+            f"fitted target frame's change per unit error, over {acc.n} workspace poses (uniform, seed "
+            f"{WORKSPACE_SEED}): orientation median {o['median']:.3g}°, 95th percentile {o['p95']:.3g}°")
+    if acc.position_mm is not None:
+        p = summary["position_mm"]
+        text += f"; position median {p['median']:.3g} mm, 95th percentile {p['p95']:.3g} mm"
+    text += (". This is the 1σ error that compensation with this model leaves from the parameters' uncertainty at "
+             "the stated tracker noise, not from errors the model does not have.")
+    report.text(text)
+    report.figure("predicted_accuracy.png", f"Predicted orientation error over the workspace{view.form}",
+                  lambda p: plots.workspace_values(p, shown, acc.orientation_deg, view, "predicted orientation error (deg)"))
+    if acc.position_mm is not None:
+        report.figure("predicted_position_accuracy.png", "Predicted position error over the workspace",
+                      lambda p: plots.workspace_values(p, shown, acc.position_mm, view, "predicted position error (mm)"))
+    per_pose = {"poses": shown, "pose_columns": list(mech.pose_columns), "orientation_deg": acc.orientation_deg,
+                **({"position_mm": acc.position_mm} if acc.position_mm is not None else {})}
+    report.results["predicted_accuracy"] = {**summary, "seed": WORKSPACE_SEED, "per_pose": per_pose}
 
 
 def _identifiability_appendix(result) -> str:
