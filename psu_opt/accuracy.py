@@ -42,6 +42,8 @@ from psu_opt.exceptions import InputError
 #: The workspace sample calibrate summarises the predicted accuracy over, and its seed.
 WORKSPACE_POSES = 200
 WORKSPACE_SEED = 20270
+#: The columns ``compensate --predicted-error`` adds (the position's only where the mechanism has one).
+PREDICTED_COLUMNS = ("predicted_orientation_error_deg", "predicted_position_error_mm")
 #: The model-file field that keeps the summary and the covariance it was computed from.
 FIELD = "predicted_accuracy"
 
@@ -247,3 +249,104 @@ def frame_fit_noise(model, d_mm: np.ndarray, sigma_mm: float, mask: np.ndarray |
         rot[k] = np.sqrt(max(np.trace(theta @ S @ theta.T), 0.0))
         pos[k] = np.sqrt(max(np.trace(dp @ S @ dp.T), 0.0))
     return np.degrees(rot), pos
+
+
+# ---- against a validation -------------------------------------------------------------------
+
+@dataclass
+class AccuracyCheck:
+    """The predicted accuracy beside the measured error of a validation, over its poses.
+
+    ``measured_*``: the RMS over the poses of the measured-minus-predicted error (validate's
+    "after"); ``noise_*``: the RMS that the validation readings' own noise gives that error (the
+    frame fitted to the present targets, :func:`frame_fit_noise`, each reading with its covariance,
+    the stated sigma or the tracker's model; 3 sigma^2 per orientation-only reading); ``net_*``: sqrt(max(measured^2 - noise^2, 0)), the model's
+    error with the readings' noise removed, to compare with ``predicted_*``, the RMS of the
+    predicted error at the same commands. Position parts are ``None`` without a position.
+    """
+
+    poses: int
+    predicted_orientation_deg: float
+    measured_orientation_deg: float
+    noise_orientation_deg: float
+    predicted_position_mm: float | None = None
+    measured_position_mm: float | None = None
+    noise_position_mm: float | None = None
+
+    @staticmethod
+    def _net(measured: float, noise: float) -> float:
+        return float(np.sqrt(max(measured ** 2 - noise ** 2, 0.0)))
+
+    @property
+    def net_orientation_deg(self) -> float:
+        return self._net(self.measured_orientation_deg, self.noise_orientation_deg)
+
+    @property
+    def net_position_mm(self) -> float | None:
+        if self.measured_position_mm is None:
+            return None
+        return self._net(self.measured_position_mm, self.noise_position_mm)
+
+    def parts(self) -> list[tuple[str, str, float, float, float, float]]:
+        """(what, unit, predicted, measured, noise, net) of the orientation and, where there is one, the position."""
+        out = [("orientation", "deg", self.predicted_orientation_deg, self.measured_orientation_deg,
+                self.noise_orientation_deg, self.net_orientation_deg)]
+        if self.predicted_position_mm is not None:
+            out.append(("position", "mm", self.predicted_position_mm, self.measured_position_mm,
+                        self.noise_position_mm, self.net_position_mm))
+        return out
+
+    @staticmethod
+    def sentence(what, unit, predicted, measured, noise, net) -> str:
+        """One part in words: the measured RMS against sqrt(predicted^2 + noise^2), and net against predicted."""
+        expected = float(np.hypot(predicted, noise))
+        net_text = (f"with the noise removed {net:.3g} {unit} against the predicted {predicted:.3g} {unit}" if net > 0 else
+                    "with the noise removed nothing is left: these readings cannot resolve an error of the "
+                    "predicted size")
+        return (f"{what}: measured RMS {measured:.3g} {unit}, expected {expected:.3g} {unit} from the predicted "
+                f"{predicted:.3g} {unit} and the readings' own noise {noise:.3g} {unit} (sqrt(predicted^2 + noise^2)); "
+                + net_text)
+
+    def lines(self) -> list[str]:
+        """What validate prints: predicted against measured, the method named."""
+        return ([f"predicted accuracy against the measured error over these {self.poses} poses (RMS; the readings' "
+                 "noise is that of the frame fitted to them; net = sqrt(measured^2 - noise^2)):"]
+                + [f"  {self.sentence(*p)}" for p in self.parts()])
+
+    def to_dict(self) -> dict:
+        out = {"poses": self.poses, "method": "net = sqrt(max(measured_rms^2 - noise_rms^2, 0)); noise: the frame "
+               "fitted to readings with the stated sigma",
+               "orientation_deg": {"predicted_rms": self.predicted_orientation_deg,
+                                   "measured_rms": self.measured_orientation_deg,
+                                   "noise_rms": self.noise_orientation_deg, "net_rms": self.net_orientation_deg}}
+        if self.predicted_position_mm is not None:
+            out["position_mm"] = {"predicted_rms": self.predicted_position_mm, "measured_rms": self.measured_position_mm,
+                                  "noise_rms": self.noise_position_mm, "net_rms": self.net_position_mm}
+        return out
+
+
+def accuracy_check(model, meas, val) -> AccuracyCheck | None:
+    """The predicted accuracy of ``model`` beside validation ``val`` of it on ``meas``; ``None``
+    where the model has no covariance (a nominal model, or an older model file)."""
+    if model_covariance(model) is None:
+        return None
+    d = np.asarray(meas.d_mm, dtype=float)
+    acc = predicted_accuracy(model, d_mm=d)
+    rms = lambda x: float(np.sqrt(np.mean(np.asarray(x, dtype=float) ** 2)))  # noqa: E731
+    points = meas.kind_spec.target_readings(meas)
+    if points is not None:
+        _, mask = points.points_array(model.measurement.n_targets)
+        sigma_mm = float(val.sigma) if val.unit == "mm" else float(model.config.tracker.noise_std_mm)
+        covs = None
+        if meas.kind == "points":  # each reading's own covariance (the tracker's model, or ux/uy/uz), base axes
+            R = model.measurement.R_tracker
+            covs = np.einsum("ij,ptjk,lk->ptil", R, meas.kind_spec.covariances(model.config, meas, mask.shape[1]), R)
+        rot, pos = frame_fit_noise(model, d, sigma_mm, mask, covs)
+    else:  # orientation-only readings: sigma (deg) per component of the rotation
+        rot, pos = np.full(len(d), np.sqrt(3.0) * float(val.sigma)), None
+    a = val.after
+    check = AccuracyCheck(len(d), rms(acc.orientation_deg), rms(a.geodesic_deg), rms(rot))
+    if acc.position_mm is not None and a.position_mm is not None and pos is not None:
+        check.predicted_position_mm, check.measured_position_mm = rms(acc.position_mm), rms(a.position_mm)
+        check.noise_position_mm = rms(pos)
+    return check

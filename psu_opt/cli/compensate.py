@@ -21,9 +21,17 @@ def _cmd_compensate(args) -> None:
     poses = mech.poses_from_output(targets)
     labels = table.row_labels()
     d = commands(model, poses, labels, allow_outside_workspace=args.allow_outside_workspace)
-    rows = [tuple(a) + tuple(x) for a, x in zip(targets, d)]
+    columns, extra = tuple(mech.pose_columns) + tuple(mech.actuator_columns), np.zeros((len(d), 0))
+    if args.predicted_error:
+        from psu_opt.accuracy import PREDICTED_COLUMNS, predicted_accuracy
+
+        # The model file's parameter covariance propagated to each command's pose (psu_opt.accuracy).
+        acc = predicted_accuracy(model, d_mm=d)
+        parts = [acc.orientation_deg] + ([acc.position_mm] if acc.position_mm is not None else [])
+        columns, extra = columns + PREDICTED_COLUMNS[:len(parts)], np.stack(parts, axis=1)
+    rows = [tuple(a) + tuple(x) + tuple(e) for a, x, e in zip(targets, d, extra)]
     _unless_interrupted(args)
-    write_csv_atomic(args.out, mech.pose_columns + mech.actuator_columns, rows)
+    write_csv_atomic(args.out, columns, rows)
     if not model.is_nominal:
         delta = np.abs(d - model.kinematics.inverse_poses(poses, labels))
         k = np.unravel_index(int(np.argmax(delta)), delta.shape)
@@ -43,5 +51,8 @@ def add_parser(sub) -> None:
     c.add_argument("--allow-outside-workspace", action="store_true",
                    help="accept targets outside the configured workspace (each command is still checked by a "
                         "forward round trip, so no command of another assembly branch is written)")
+    c.add_argument("--predicted-error", action="store_true",
+                   help="add each command's predicted 1-sigma error from the model's parameter covariance: "
+                        "predicted_orientation_error_deg (and predicted_position_error_mm on the hexapod)")
     c.set_defaults(func=_cmd_compensate)
 

@@ -22,13 +22,19 @@ def _cmd_validate(args) -> None:
     val = validate(model, meas, args.estimate_registration or "model", station, station_source=args.registration)
     for line in validation_lines(val, model.describe(), verbose=args.verbose):
         print(line)
+    from psu_opt.accuracy import accuracy_check
+
+    # The model file's predicted accuracy at these poses beside the measured error, less the readings' noise.
+    accuracy = accuracy_check(model, meas, val)
+    for line in accuracy.lines() if accuracy is not None else []:
+        print(line)
     if args.report:
         from psu_opt.experiments.validation_report import write_validation_report
 
         _unless_interrupted(args)
         write_validation_report(args.report, val, model, model_file=args.model, data_file=args.data,
                                 registration_from=args.registration,
-                                estimate_registration=args.estimate_registration)
+                                estimate_registration=args.estimate_registration, accuracy=accuracy)
         print(_wrote_report(args.report))
     if args.strict and val.warnings:
         raise FitRefused(f"{args.data}: {len(val.warnings)} warning(s) under --strict (listed above)", 4)

@@ -56,11 +56,11 @@ def _summary_table(val, mech) -> str:
 
 def write_validation_report(out_dir: str | Path, val, model, *, model_file: str | Path, data_file: str | Path,
                             registration_from: str | Path | None = None,
-                            estimate_registration: str | None = None) -> Path:
+                            estimate_registration: str | None = None, accuracy=None) -> Path:
     """report.md, errors.png and results.json for a :class:`~psu_opt.validation.Validation` of
     ``model`` (read from ``model_file``) against ``data_file``; ``registration_from``: the config
     whose tracker registration was given, ``estimate_registration``: what was estimated, if anything
-    (for the provenance)."""
+    (for the provenance); ``accuracy``: the :class:`psu_opt.accuracy.AccuracyCheck` of these data, if any."""
     report = Report(title=f"Validation of {model.describe()}")
     mech, defined = mechanism_of(model.config), val.defined
     registration, warnings = val.spelled(flag)
@@ -71,6 +71,9 @@ def write_validation_report(out_dir: str | Path, val, model, *, model_file: str 
     report.text(_summary_table(val, mech))
     report.text(f"Residual RMS {val.rms:.4g} {val.unit} per reading against the stated σ {val.sigma:.3g} "
                 f"{val.unit} per coordinate: χ²/dof {val.chi2_per_dof:.3g} with {val.dof} degrees of freedom.")
+    if accuracy is not None:
+        report.text(_accuracy_text(accuracy))
+        report.results["predicted_accuracy"] = accuracy.to_dict()
     if val.rejected:
         report.text("Readings left out of the figures as gross:\n\n" +
                     markdown_table(["reading", "size (σ)"], [[w, s] for w, s in val.rejected], fmt="{:.1f}"))
@@ -96,3 +99,10 @@ def write_validation_report(out_dir: str | Path, val, model, *, model_file: str 
                              "configuration is in `config.yaml`, the figures below also in `results.json`."}
     return report.write(out_dir, provenance, dump_yaml(config_to_dict(model.config)),
                         force_hint="give another {report} directory")
+
+
+def _accuracy_text(acc) -> str:
+    """The predicted accuracy beside the measured error, the readings' own noise accounted for."""
+    return (f"Predicted accuracy (the calibration's parameter covariance at these {acc.poses} poses, RMS) against the "
+            "measured error; the readings' own noise is that of the frame fitted to them: "
+            + "; ".join(acc.sentence(*p) for p in acc.parts()) + ".")
