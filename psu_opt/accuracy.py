@@ -11,10 +11,14 @@ from the exact derivatives of the readings (:meth:`MeasurementModel.jacobians`, 
 the closure) and the linearised fit of a rigid frame to them: the rotation part is the least-squares
 theta of dq_t - mean(dq) = theta x (q_t - mean(q)), the origin's dp = mean(dq) - theta x (R l_mean).
 So a target offset (lc_*) moves the fitted frame as it moves the targets, which the platform's own
-twist (``linear_model(chain).jc_poses``) leaves out. The registration entries do not move the frame
-in the base frame (the readings are referred back through them) and get zero columns; a
+twist (``linear_model(chain).jc_poses``) leaves out. The frame is the one seen through the model's
+own registration, in the base frame that its registration and gauge define (as
+:func:`psu_opt.validation.measured_errors` and ``validate`` at the calibration's station see it):
+the registration entries' columns are their readings' change, so an estimated registration's
+uncertainty and its correlation with the chain's errors are carried. With the registration fixed
+this is the error in the true base frame (:func:`psu_opt.validation.held_out_errors`). A
 measured-frame rotation (frame_*) is a property of orientation readings, not of the fitted frame,
-and gets zero too.
+and moves no reading.
 
 With C the calibration's covariance of its base parameters (catalog units), the predicted error
 at a pose is sqrt(tr(Jw C Jw^T)) (rad, reported in deg) for the orientation, the RMS of the
@@ -36,7 +40,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from psu_opt.catalog import REGISTRATION_NAMES
 from psu_opt.exceptions import InputError
 
 #: The workspace sample calibrate summarises the predicted accuracy over, and its seed.
@@ -150,7 +153,6 @@ def frame_jacobians(model, d_mm: np.ndarray, names: list[str]) -> tuple[np.ndarr
     idx = np.array([cat.index[n] for n in names], dtype=int)
     dq = Pe[:, :, idx].reshape(N, T, 3, len(idx))
     dq = np.einsum("ij,ntjk->ntik", meas.R_tracker, dq) * cat.scales(names)
-    dq[..., [k for k, n in enumerate(names) if n in REGISTRATION_NAMES]] = 0.0
     return (*_fit_linearised(q, dq, meas.targets), q)
 
 

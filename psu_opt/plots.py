@@ -523,6 +523,6 @@ def workspace_values(path: Path, poses: np.ndarray, values: np.ndarray, view: Po
                             edgecolors="k", linewidths=0.3)
             ax.set_xlabel(view.label(i))
             ax.set_ylabel(view.label(j))
-        fig.colorbar(sc, ax=axes, shrink=0.8, label=label)
+        fig.colorbar(sc, ax=axes[-1], shrink=0.8, label=label)
     _save(fig, path)
     return axes
