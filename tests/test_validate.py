@@ -120,7 +120,7 @@ def test_calibrate_report_on_the_readme_data_matches_its_results(tmp_path, capsy
     res = json.loads((rep / "results.json").read_text())
     for png in re.findall(r"\]\(([^)]+\.png)\)", text):
         assert (rep / png).stat().st_size > 1000, png
-    assert len(re.findall(r"\]\(([^)]+\.png)\)", text)) == 2
+    assert len(re.findall(r"\]\(([^)]+\.png)\)", text)) == 3  # residuals, poses, predicted accuracy (issue 27)
     r = res["residuals"]
     assert f"RMS {r['rms']:.4g} mm per reading" in text and f"χ²/dof {r['chi2_per_dof']:.3g}" in text
     for p in res["parameters"]:
