@@ -16,9 +16,10 @@ own registration, in the base frame that its registration and gauge define (as
 :func:`psu_opt.validation.measured_errors` and ``validate`` at the calibration's station see it):
 the registration entries' columns are their readings' change, so an estimated registration's
 uncertainty and its correlation with the chain's errors are carried. With the registration fixed
-this is the error in the true base frame (:func:`psu_opt.validation.held_out_errors`). A
-measured-frame rotation (frame_*) is a property of orientation readings, not of the fitted frame,
-and moves no reading.
+this is the error in the true base frame (:func:`psu_opt.validation.held_out_errors`). Where the
+catalog has a measured-frame rotation (frame_*, orientation readings), the orientation is that of
+the measured frame R_fit R_F, which compensation aims at the target: its entries turn it about the
+fitted frame's own axes.
 
 With C the calibration's covariance of its base parameters (catalog units), the predicted error
 at a pose is sqrt(tr(Jw C Jw^T)) (rad, reported in deg) for the orientation, the RMS of the
@@ -140,8 +141,8 @@ def workspace_sample(config, n: int = WORKSPACE_POSES, seed: int = WORKSPACE_SEE
 
 
 def frame_jacobians(model, d_mm: np.ndarray, names: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """At commands ``d_mm`` (N, n_act) on ``model``'s chain: the fitted frame's rotation (N, 3, k)
-    in rad and origin (N, 3, k) in mm per catalog unit of each of ``names``, and the base-frame
+    """At commands ``d_mm`` (N, n_act) on ``model``'s chain: the (measured) frame's rotation (N, 3, k)
+    in rad and the fitted frame's origin (N, 3, k) in mm per catalog unit of each of ``names``, and the base-frame
     target positions (N, T, 3) they were linearised at."""
     meas = model.measurement
     cat = model.catalog
@@ -153,7 +154,18 @@ def frame_jacobians(model, d_mm: np.ndarray, names: list[str]) -> tuple[np.ndarr
     idx = np.array([cat.index[n] for n in names], dtype=int)
     dq = Pe[:, :, idx].reshape(N, T, 3, len(idx))
     dq = np.einsum("ij,ntjk->ntik", meas.R_tracker, dq) * cat.scales(names)
-    return (*_fit_linearised(q, dq, meas.targets), q)
+    theta, dp = _fit_linearised(q, dq, meas.targets)
+    if meas.frame_index is not None:
+        # The measured frame R_fit R_F (what compensation aims at the target): R_F = Rx(a) Ry(b) Rz(g)
+        # turns it about the fitted frame's own axes, first order R_fit (da, db, dg) in base axes.
+        from psu_opt.measurement.tracker import fit_rotation_np
+
+        R = fit_rotation_np(meas.targets, q)
+        for axis, k in enumerate(meas.frame_index):
+            if int(k) in idx:
+                j = int(np.flatnonzero(idx == k)[0])
+                theta[:, :, j] += R[:, :, axis] * cat.scales([names[j]])[0]
+    return theta, dp, q
 
 
 def _fit_linearised(q: np.ndarray, dq: np.ndarray, targets: np.ndarray):
