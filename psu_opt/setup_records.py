@@ -158,7 +158,10 @@ class Identification:
     - ``bound_multiple``: nonlinear bounds are +/- this many tolerances on every parameter.
     - ``robust_loss``/``robust_scale_sigma``: ``huber`` (pseudo-Huber) or ``cauchy`` on each
       reading's residual norm, with the kink at this many sigma; ``none`` is plain least squares.
-    - ``flag_sigma``: readings whose residual norm exceeds this many sigma are flagged.
+    - ``flag_sigma``: by default (None) a reading is flagged when its leverage-corrected statistic
+      over the robust noise scale exceeds the chi2_3 quantile corrected for the number of readings
+      (:func:`psu_opt.identification.calibrate.gross_test`); a number replaces that quantile by
+      ``flag_sigma`` squared (a reading this many sigma off, leverage-corrected).
     - ``rank_rtol``: singular values below this fraction of the largest count as zero.
     - ``regularization``: rule for Tikhonov's alpha, ``gcv`` or ``lcurve`` (corner).
     - ``orientation_noise_deg``: sigma of orientation-only readings; by default it follows from
@@ -174,7 +177,7 @@ class Identification:
     bound_multiple: float = 50.0
     robust_loss: str = "none"
     robust_scale_sigma: float = 3.0
-    flag_sigma: float = 5.0
+    flag_sigma: float | None = None
     rank_rtol: float = 1e-8
     regularization: str = "gcv"
     orientation_noise_deg: float | None = None

@@ -38,7 +38,8 @@ from psu_opt.identification.identifiability import Identifiability, analyse
 from psu_opt.identification.linear import SVDSystem, tikhonov
 from psu_opt.identification.nonlinear import robust_weight, solve_nonlinear
 from psu_opt.identification.problem import CalibrationProblem, Evaluation
-from psu_opt.identification.records import FlaggedReading, PoseRMS, ResidualSummary, SolverStatus, Verdict
+from psu_opt.identification.records import (FlaggedReading, GrossTest, PoseRMS, ReadingCheck, ResidualSummary,
+                                            SolverStatus, Verdict)
 from psu_opt.identification.verdict import check_readings, judge
 from psu_opt.measurement import Measurements
 from psu_opt.manipulator import ManipulatorModel
@@ -53,6 +54,21 @@ POOR_FACTOR = 1.0
 CHI3_MEDIAN = 1.5382
 #: Gross-reading rejection: at most this many rounds of snooping and refitting.
 MAX_REJECTION_ROUNDS = 3
+#: The gross-reading test's family-wise false-alarm rate, over all readings (and, for the per-pose
+#: test, over all poses): per reading 1 - (1 - FAMILY_ALPHA)^(1/n) (Sidak).
+FAMILY_ALPHA = 0.01
+#: The probability at which a reading's minimal detectable bias is found.
+MDB_POWER = 0.8
+#: Readings whose redundancy (trace(I - J_i C J_i^T) / 3, whitened) is below this cannot be checked:
+#: the fit follows them, and a blunder there moves the parameters instead of showing.
+UNCHECKABLE_REDUNDANCY = 0.05
+#: Directions of a reading's residual covariance with an eigenvalue below this carry no check.
+CHECK_EIGEN_FLOOR = 1e-3
+#: The robust noise scale (over the stated noise) is held to this range: below, noise-free data
+#: would test round-off; above, the residuals are no noise (the chi2 verdict says so).
+SCALE_RANGE = (0.1, 10.0)
+#: Singular values of J below this fraction of the largest span no direction of the fit.
+RANGE_RTOL = 1e-10
 #: The tolerance prior's weight is chosen again at the solution; the solve is repeated with the
 #: new weight only where the evidence prefers it to the one used by more than this (log units),
 #: at most PRIOR_PASSES solves in all. The evidence is flat near its peak, and weights it can
@@ -99,6 +115,9 @@ class CalibrationResult:
     #: Readings rejected as gross before the final fit, each as found (size against that fit).
     rejected: list[FlaggedReading] = field(default_factory=list)
     verdict: Verdict | None = None
+    #: The gross-reading test of the final fit: the noise scale, thresholds, and each reading's
+    #: redundancy and minimal detectable bias (the uncheckable ones named).
+    gross_test: GrossTest | None = None
 
     def trusted(self) -> bool:
         """Converged and without warnings."""
@@ -118,6 +137,7 @@ class CalibrationResult:
                 "residuals": {**self.residuals.to_dict(), "flagged": [f.to_dict() for f in self.flagged]},
                 "solver": self.solver.to_dict(),
                 "rejected": [f.to_dict() for f in self.rejected],
+                **({"gross_test": self.gross_test.to_dict()} if self.gross_test is not None else {}),
                 **({"verdict": self.verdict.to_dict()} if self.verdict is not None else {}),
                 **({"linearisation_bias": self.linearisation_bias} if self.linearisation_bias else {})}
 
@@ -134,9 +154,9 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
     """Identify the errors of ``config``'s parameter set (or ``names``) from ``meas``.
 
     Gross readings are rejected unless ``reject`` is False (or the method is ``linear``): the fit
-    is searched for readings more
-    than ``flag_sigma`` off by data snooping (one at a time, each against the fit without the ones
-    found before), those are dropped, and the fit is repeated on the rest, for at most
+    is searched for gross readings by :func:`gross_test` (leverage-corrected, against a robust
+    two-sided noise scale, one at a time and then pose by pose), those are dropped, and the fit is
+    repeated on the rest, for at most
     MAX_REJECTION_ROUNDS rounds. The result lists them (``rejected``) and carries a verdict.
     """
     method = method or config.identification.method
@@ -336,11 +356,12 @@ def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
         s2 = np.linalg.eigvalsh(JtWJ)
         dof = pr.m - (float(np.sum(s2 / (s2 + prior))) if prior else len(base))
     J_final = A0 if method == "linear" else J
-    residuals, flagged = _residual_report(pr, ev.r, dof, J_final)
+    residuals, flagged, gross = _residual_report(pr, ev.r, dof, J_final)
     result = CalibrationResult(config=config, method=method, names=pr.names, identifiability=idf, values=values,
                                std=std, solver=solver, residuals=residuals, flagged=flagged,
                                linearisation_bias=bias, covariance_scaled=cov, poorly_determined=poor,
-                               registration_estimate=pr.registration_estimate, std_without_prior=std_alone)
+                               registration_estimate=pr.registration_estimate, std_without_prior=std_alone,
+                               gross_test=gross)
     result.model = ManipulatorModel(config, tuple((n, values[n]) for n in idf.base),
                                     tuple((n, std[n]) for n in idf.base))
     return result
@@ -372,7 +393,7 @@ def identify_registration(model: ManipulatorModel, meas: Measurements, estimate:
     x, ev, (status, success, iterations) = _gauss_newton(pr, base, x0, pr.evaluate(pr.tol * x0),
                                                          cfg.identification.max_iterations)
     J = pr.jacobian(_expand(x, base, pr), ev) * pr.tol
-    residuals, _ = _residual_report(pr, ev.r, pr.m - len(base), J)
+    residuals, _, _ = _residual_report(pr, ev.r, pr.m - len(base), J)
     cov = np.linalg.pinv(J.T @ J)
     to_user = pr.tol / pr.user_scale
     values = tuple((n, float(v)) for n, v in zip(pr.names, x * to_user))
@@ -439,40 +460,167 @@ def _row_weights(pr: CalibrationProblem, r: np.ndarray, opts) -> np.ndarray:
     return np.repeat(robust_weight(s, opts.robust_loss, opts.robust_scale_sigma), 3)
 
 
-def snoop_outliers(J: np.ndarray, r: np.ndarray, k_sigma: float, max_share: float = 0.1) -> dict[int, float]:
-    """Readings (3-row blocks) more than ``k_sigma`` off, found one at a time (data snooping).
+def _range_basis(J: np.ndarray) -> np.ndarray:
+    """An orthonormal basis of J's column space (the directions the fit absorbs)."""
+    if J.shape[1] == 0:
+        return np.zeros((J.shape[0], 0))
+    U, sv, _ = np.linalg.svd(J, full_matrices=False)
+    return U[:, sv > RANGE_RTOL * max(sv[0], 1e-300)]
 
-    A least-squares fit spreads one gross error over many readings, so a plain threshold flags
-    innocent neighbours. Instead the worst reading is flagged, the fit is updated without it (a
-    linear update about the solution), and the search repeats. Returns {reading: residual norm in
-    sigma, measured against the fit without the flagged readings}.
 
-    Where the residuals as a whole are larger than the stated noise (the median reading beyond
-    what noise of that size gives), the threshold grows with them: a reading is judged against the
-    scatter of the others, not against a noise figure the data contradict.
+def _block_statistics(U: np.ndarray, e: np.ndarray, groups: list[np.ndarray]):
+    """For each group of rows: the redundancy trace(Q) / size, the statistic e^T Q^+ e and its
+    degrees of freedom (Q's eigenvalues above CHECK_EIGEN_FLOOR), with Q = I - U_g U_g^T the
+    covariance of the least-squares residual e of whitened rows."""
+    red, stat, dof = np.zeros(len(groups)), np.zeros(len(groups)), np.zeros(len(groups), dtype=int)
+    for k, rows in enumerate(groups):
+        Ug = U[rows]
+        Q = np.eye(len(rows)) - Ug @ Ug.T
+        lam, V = np.linalg.eigh(Q)
+        red[k] = float(np.clip(lam, 0.0, 1.0).sum()) / len(rows)
+        keep = lam > CHECK_EIGEN_FLOOR
+        proj = V[:, keep].T @ e[rows]
+        stat[k] = float(np.sum(proj ** 2 / lam[keep]))
+        dof[k] = int(keep.sum())
+    return red, stat, dof
+
+
+def _noncentrality(threshold: float, dof: int, power: float) -> float:
+    """The noncentrality at which a chi2_dof statistic exceeds ``threshold`` with ``power``."""
+    from scipy.optimize import brentq
+    from scipy.stats import ncx2
+    hi = 10.0 * threshold + 100.0
+    return float(brentq(lambda lam: ncx2.sf(threshold, dof, lam) - power, 1e-9, hi))
+
+
+@dataclass
+class GrossFinding:
+    """What :func:`gross_test` found, in whitened (stated-sigma) units: the readings flagged
+    {reading: (residual norm against the fit without the flagged, test, statistic, threshold,
+    redundancy)}, each reading's redundancy and minimal detectable bias (NaN: cannot be checked),
+    and the test's constants (the fields of :class:`GrossTest`)."""
+
+    flagged: dict[int, tuple[float, str, float, float, float]]
+    redundancy: np.ndarray
+    mdb_sigma: np.ndarray
+    scale: float
+    alpha_reading: float
+    threshold_reading: float
+    threshold_from: str
+    alpha_pose: float | None
+    poses_tested: int
+    checked: int
+    noncentrality: float
+
+
+def gross_test(J: np.ndarray, r: np.ndarray, main: np.ndarray, pose: np.ndarray,
+               flag_sigma: float | None = None, max_share: float = 0.1) -> GrossFinding:
+    """Gross readings (3-row blocks of the whitened residual ``r``, Jacobian ``J``) by data snooping.
+
+    ``main`` marks the blocks that are readings to test (the others, the orientations of mixed
+    data, constrain the fit but are never rejected on their own), ``pose`` the pose of each block.
+
+    The statistic of reading i is w_i = e_i^T (I - J_i C J_i^T)^+ e_i, with e the least-squares
+    residual about the solution and C = (J^T J)^+ the data-alone covariance of the whitened problem:
+    I - J_i C J_i^T is the covariance of e_i, so w_i is chi2_3 for a good reading whatever its
+    leverage (the prior is left out: it checks no reading). Its redundancy is trace(I - J_i C J_i^T)/3.
+    The noise scale s^2 is the median of w_i over its chi2 median, two-sided (a stated sigma too
+    large gives s < 1 as too small gives s > 1), held to SCALE_RANGE. A reading is gross when
+    w_i / s^2 exceeds the chi2_3 quantile at the Sidak-corrected rate 1 - (1 - FAMILY_ALPHA)^(1/n)
+    over the n readings checked (or ``flag_sigma`` squared, where given). The worst is flagged, the
+    fit updated without it (linear, about the solution), and the search repeats, up to
+    ``max_share`` of the readings. Then all of a pose's remaining readings are tested jointly
+    (chi2 with 3 T degrees of freedom, Sidak over the poses), one pose at a time in the same way:
+    a pose shifted as a whole, as a mis-joined actuator log does, with each reading below its own
+    threshold.
+
+    Readings with redundancy below UNCHECKABLE_REDUNDANCY are not tested: the fit follows them.
+    The minimal detectable bias of the others is s sqrt(lambda0 / redundancy) (stated sigma), with
+    lambda0 the noncentrality at which the reading test finds a bias with probability MDB_POWER:
+    a bias of that size along an average direction of the reading.
     """
-    n_read = len(r) // 3
-    scale = max(1.0, float(np.median(np.sqrt((r.reshape(-1, 3) ** 2).sum(axis=1)))) / CHI3_MEDIAN)
-    k_sigma = k_sigma * scale
-    keep = np.ones(n_read, dtype=bool)
-    flagged: dict[int, float] = {}
-    res = r.copy()
-    for _ in range(max(1, int(max_share * n_read))):
-        norms = np.sqrt((res.reshape(-1, 3) ** 2).sum(axis=1))
-        norms_kept = np.where(keep, norms, -np.inf)
-        j = int(np.argmax(norms_kept))
-        if norms_kept[j] <= k_sigma:
+    from scipy.stats import chi2
+    n_block = len(r) // 3
+    rows_of = [np.arange(3 * i, 3 * i + 3) for i in range(n_block)]
+    readings = np.flatnonzero(main)
+    keep = np.ones(n_block, dtype=bool)
+
+    def residual(kept):
+        rows = np.repeat(kept, 3)
+        U = np.zeros((len(r), 0))
+        if rows.any():
+            Uk = _range_basis(J[rows])
+            U = np.zeros((len(r), Uk.shape[1]))
+            U[rows] = Uk
+        delta = np.linalg.lstsq(J[rows], r[rows], rcond=None)[0] if rows.any() else np.zeros(J.shape[1])
+        return U, r - J @ delta
+
+    U, e = residual(keep)
+    red, stat, dof = _block_statistics(U, e, [rows_of[i] for i in readings])
+    checkable = red >= UNCHECKABLE_REDUNDANCY
+    redundancy = np.full(n_block, np.nan)
+    redundancy[readings] = red
+    if checkable.any():
+        ratio = stat[checkable] / chi2.median(np.maximum(dof[checkable], 1))
+        scale = float(np.sqrt(np.clip(np.median(ratio), SCALE_RANGE[0] ** 2, SCALE_RANGE[1] ** 2)))
+    else:
+        scale = 1.0
+    n_checked = int(checkable.sum())
+    alpha = 1.0 - (1.0 - FAMILY_ALPHA) ** (1.0 / max(n_checked, 1))
+    threshold_from = "flag_sigma" if flag_sigma is not None else "chi2_3 quantile"
+
+    def threshold(k):
+        return float(flag_sigma) ** 2 if flag_sigma is not None else float(chi2.isf(alpha, max(k, 1)))
+
+    t3 = threshold(3)
+    lam0 = _noncentrality(t3, 3, MDB_POWER)
+    mdb = np.full(n_block, np.nan)
+    mdb[readings[checkable]] = scale * np.sqrt(lam0 / red[checkable])
+    tested = np.zeros(n_block, dtype=bool)
+    tested[readings[checkable]] = True
+
+    flagged: dict[int, tuple[float, str, float, float, float]] = {}
+    found: list[tuple[int, str, float, float]] = []
+    for _ in range(max(1, int(max_share * len(readings)))):
+        idx = np.flatnonzero(tested & keep)
+        if not len(idx):
             break
-        keep[j] = False
-        rows = np.repeat(keep, 3)
-        delta = np.linalg.lstsq(J[rows], r[rows], rcond=None)[0]
-        res = r - J @ delta
-        flagged = {i: float(np.linalg.norm(res[3 * i: 3 * i + 3])) for i in np.flatnonzero(~keep)}
-    return flagged
+        red_k, stat_k, dof_k = _block_statistics(U, e, [rows_of[i] for i in idx])
+        ok = (red_k >= UNCHECKABLE_REDUNDANCY) & (dof_k > 0)
+        thr = np.array([threshold(k) for k in dof_k])
+        over = np.where(ok, stat_k / scale ** 2 / thr, -np.inf)
+        j = int(np.argmax(over))
+        if over[j] <= 1.0:
+            break
+        keep[idx[j]] = False
+        found.append((int(idx[j]), "reading", float(stat_k[j] / scale ** 2), float(thr[j])))
+        U, e = residual(keep)
+    # The per-pose test on the readings left: all of a pose's readings jointly.
+    poses = [p for p in np.unique(pose[readings]) if np.sum(main & (pose == p)) >= 2]
+    alpha_pose = 1.0 - (1.0 - FAMILY_ALPHA) ** (1.0 / len(poses)) if poses else None
+    for _ in range(max(1, int(max_share * len(poses)))):
+        groups = [(p, np.flatnonzero(main & keep & tested & (pose == p))) for p in poses]
+        groups = [(p, g) for p, g in groups if len(g) >= 2]
+        if not groups:
+            break
+        red_p, stat_p, dof_p = _block_statistics(U, e, [np.concatenate([rows_of[i] for i in g]) for _, g in groups])
+        thr = np.array([float(chi2.isf(alpha_pose, max(k, 1))) for k in dof_p])
+        over = np.where(dof_p > 0, stat_p / scale ** 2 / thr, -np.inf)
+        j = int(np.argmax(over))
+        if over[j] <= 1.0:
+            break
+        keep[groups[j][1]] = False
+        found += [(int(i), "pose", float(stat_p[j] / scale ** 2), float(thr[j])) for i in groups[j][1]]
+        U, e = residual(keep)
+    for i, test, st, th in found:
+        flagged[i] = (float(np.linalg.norm(e[rows_of[i]])), test, st, th, float(redundancy[i]))
+    return GrossFinding(flagged=flagged, redundancy=redundancy, mdb_sigma=mdb, scale=scale, alpha_reading=alpha,
+                        threshold_reading=t3, threshold_from=threshold_from, alpha_pose=alpha_pose,
+                        poses_tested=len(poses), checked=n_checked, noncentrality=lam0)
 
 
 def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float,
-                     J: np.ndarray) -> tuple[ResidualSummary, list[FlaggedReading]]:
+                     J: np.ndarray) -> tuple[ResidualSummary, list[FlaggedReading], GrossTest]:
     """Residual statistics in user units (mm, or deg for orientation data) and flagged readings.
 
     The statistics and flags are those of the kind's main blocks; the others (the orientations of
@@ -480,7 +628,7 @@ def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float,
     meas, blocks = pr.meas, pr.blocks
     to_unit = blocks.sigma
     main = np.repeat(blocks.main, 3)
-    r_all = r
+    r_all, J_all = r, J
     orientation_rms = None
     if not blocks.main.all():
         r_o = r[~main].reshape(-1, 3)
@@ -494,13 +642,24 @@ def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float,
     per_pose = [PoseRMS(meas.pose_ids[k], float(np.sqrt(np.mean(per_reading[pose_of == k] ** 2)) * to_unit))
                 for k in range(meas.n_poses)]
     flagged = []
-    snooped = snoop_outliers(J, r, pr.config.identification.flag_sigma)
-    for j, size_sigma in sorted(snooped.items(), key=lambda kv: -kv[1]):
+    test = gross_test(J_all, r_all, blocks.main, blocks.pose, pr.config.identification.flag_sigma)
+    at = {int(b): j for j, b in enumerate(kept)}
+    for b, (size_sigma, how, st, th, red) in sorted(test.flagged.items(), key=lambda kv: -kv[1][0]):
+        j = at[b]
         flagged.append(FlaggedReading(where=where[j], pose=meas.pose_ids[int(pose_of[j])], target=target[j],
-                                      sigma=size_sigma, size=size_sigma * to_unit, line=int(line[j])))
+                                      sigma=size_sigma, size=size_sigma * to_unit, line=int(line[j]), test=how,
+                                      statistic=st, threshold=th, redundancy=red))
+    checks = [ReadingCheck(where=where[j], line=int(line[j]), redundancy=float(test.redundancy[b]),
+                           mdb=None if np.isnan(test.mdb_sigma[b]) else float(test.mdb_sigma[b] * to_unit))
+              for j, b in enumerate(kept)]
+    gross = GrossTest(scale=test.scale, scale_range=SCALE_RANGE, family_alpha=FAMILY_ALPHA,
+                      alpha_reading=test.alpha_reading, threshold_reading=test.threshold_reading,
+                      threshold_from=test.threshold_from, alpha_pose=test.alpha_pose, poses_tested=test.poses_tested,
+                      checked=test.checked, power=MDB_POWER, noncentrality=test.noncentrality,
+                      uncheckable_below=UNCHECKABLE_REDUNDANCY, unit=blocks.unit, readings=checks)
     chi2 = float(r_all @ r_all)
     residuals = ResidualSummary(unit=blocks.unit, rms=float(np.sqrt(np.mean(per_reading ** 2)) * to_unit),
                                 max=float(per_reading.max() * to_unit), chi2=chi2, dof=float(dof),
                                 chi2_per_dof=chi2 / max(dof, 1e-12), sigma=float(to_unit), per_pose=per_pose,
                                 orientation_rms_deg=orientation_rms)
-    return residuals, flagged
+    return residuals, flagged, gross

@@ -105,10 +105,14 @@ class ResidualSummary:
 
 @dataclass
 class FlaggedReading:
-    """A reading more than ``flag_sigma`` off: where it is, and its residual in sigma and in units.
+    """A reading found gross: where it is, its residual in sigma and in units, and the test.
 
     ``line`` is its line in the measurement file (a pose's line for orientation-only data), which
-    names it uniquely across subsets of the data.
+    names it uniquely across subsets of the data. ``sigma`` and ``size`` are its residual against
+    the fit without the readings flagged (in stated sigma, and in the unit). ``test`` is the test
+    that found it: ``reading`` (its own leverage-corrected statistic) or ``pose`` (all of its
+    pose's readings jointly: a pose shifted as a whole); ``statistic`` is that test's statistic
+    over the robust noise scale squared and ``threshold`` the value it exceeded.
     """
 
     where: str
@@ -117,9 +121,69 @@ class FlaggedReading:
     sigma: float
     size: float
     line: int = 0
+    test: str = "reading"
+    statistic: float | None = None
+    threshold: float | None = None
+    #: The reading's redundancy, trace(I - J_i C J_i^T) / 3 (whitened), in the fit it was found in.
+    redundancy: float | None = None
+
+    def to_dict(self) -> dict:
+        return _without_none(dataclasses.asdict(self))
+
+
+@dataclass
+class ReadingCheck:
+    """What the gross-reading test can see of one reading: its redundancy (the share of its noise
+    left in its residual, trace(I - J_i C J_i^T) / 3 of the whitened problem; 0: the reading alone
+    fixes what it measures) and its minimal detectable bias ``mdb`` in the unit (a bias of this
+    size along an average direction is found with the stated power; None where it cannot be checked)."""
+
+    where: str
+    line: int
+    redundancy: float
+    mdb: float | None
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+
+@dataclass
+class GrossTest:
+    """The gross-reading test of a fit (see :func:`psu_opt.identification.calibrate.gross_test`).
+
+    ``scale`` is the robust noise scale over the stated noise (median statistic over its chi2
+    median, two-sided, held to ``scale_range``); ``alpha_reading`` the per-reading false-alarm
+    rate (Sidak-corrected from ``family_alpha`` over the ``checked`` readings) and
+    ``threshold_reading`` the chi2_3 quantile for it (or ``flag_sigma`` squared, where the config
+    sets it: ``threshold_from``); ``alpha_pose`` likewise over the poses tested jointly. ``power``
+    is the probability at which each reading's minimal detectable bias (``readings``) is found.
+    ``uncheckable`` names the readings whose redundancy is below ``uncheckable_below``: no test
+    can see a blunder there, the fit follows them."""
+
+    scale: float
+    scale_range: tuple[float, float]
+    family_alpha: float
+    alpha_reading: float
+    threshold_reading: float
+    threshold_from: str
+    alpha_pose: float | None
+    poses_tested: int
+    checked: int
+    power: float
+    noncentrality: float
+    uncheckable_below: float
+    unit: str
+    readings: list[ReadingCheck] = field(default_factory=list)
+
+    @property
+    def uncheckable(self) -> list[ReadingCheck]:
+        return [c for c in self.readings if c.mdb is None]
+
+    def to_dict(self) -> dict:
+        out = dataclasses.asdict(self)
+        out["scale_range"] = list(self.scale_range)
+        out["uncheckable"] = [c.where for c in self.uncheckable]
+        return out
 
 
 @dataclass
