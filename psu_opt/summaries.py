@@ -7,6 +7,8 @@ no report machinery (no plots, no experiment runner), so that ``calibrate`` star
 
 from __future__ import annotations
 
+from statistics import median
+
 from psu_opt.identification.calibrate import POOR_FACTOR, POOR_SHOWN
 from psu_opt.identification.records import method_name
 
@@ -35,6 +37,7 @@ def calibration_lines(result, verbose: bool = False) -> list[str]:
         out.append(f"tolerance prior: weight {sv.prior_weight:.3g} by the evidence (prior sigma "
                    f"{sv.prior_weight ** -0.5:.3g} tolerances); sigma with and without it in the model file")
     out.append(f"residual RMS {r.rms:.4g} {r.unit} per reading, chi2/dof {r.chi2_per_dof:.3g}")
+    out += gross_test_lines(result.gross_test, verbose)
     out += _reading_lines("rejected as gross", result.rejected, r.unit, verbose)
     out += _reading_lines("flagged", result.flagged, r.unit, verbose)
     if sv.at_bound:
@@ -44,12 +47,38 @@ def calibration_lines(result, verbose: bool = False) -> list[str]:
     return out
 
 
+#: Uncheckable readings the default summary names.
+UNCHECKABLE_SHOWN = 3
+
+
+def gross_test_lines(test, verbose: bool = False) -> list[str]:
+    """The gross-reading test in a line (its noise scale, threshold and the readings' minimal
+    detectable bias), and the readings it cannot check, counted and the first few named."""
+    if test is None:
+        return []
+    mdb = [c.mdb for c in test.readings if c.mdb is not None]
+    thr = (f"chi2_3 quantile {test.threshold_reading:.3g} (false alarms {100 * test.family_alpha:g} % over "
+           f"{test.checked} readings)" if test.threshold_from != "flag_sigma" else
+           f"flag_sigma^2 = {test.threshold_reading:.3g}")
+    out = [f"gross-reading test: noise scale {test.scale:.3g} x stated, threshold {thr}"
+           + (f"; minimal detectable bias median {median(mdb):.3g} {test.unit}, largest {max(mdb):.3g}"
+              if mdb else "")]
+    bad = test.uncheckable
+    if bad:
+        shown = bad if verbose else bad[:UNCHECKABLE_SHOWN]
+        out.append(f"cannot be checked (redundancy below {test.uncheckable_below:g}, the fit follows them): "
+                   f"{len(bad)} reading(s): " + ", ".join(c.where for c in shown)
+                   + (f" and {len(bad) - len(shown)} more (-v lists them)" if len(shown) < len(bad) else ""))
+    return out
+
+
 def _reading_lines(what: str, readings: list, unit: str, verbose: bool) -> list[str]:
     """``what``: the count, then the first 10 readings (all with ``verbose``)."""
     if not readings:
         return []
     shown = readings if verbose else readings[:10]
     out = [f"{what}: {len(readings)} reading(s)"] + [f"  {f.where}: {f.sigma:.1f} sigma ({f.size:.4g} {unit})"
+                                                    + (" (its pose as a whole)" if f.test == "pose" else "")
                                                     for f in shown]
     if len(shown) < len(readings):
         out.append(f"  ... {len(readings) - len(shown)} more (-v lists them)")

@@ -113,5 +113,6 @@ def _results(result, val, angles: np.ndarray) -> dict:
                                                               "tolerance", "at_bound"], row))
                                                      for row in _parameter_rows(result)],
             "rejected": [f.to_dict() for f in result.rejected],
+            **({"gross_test": result.gross_test.to_dict()} if result.gross_test is not None else {}),
             # The measured poses in the pose columns (the 3-PSU&S's all in degrees, as before).
             **({"poses": angles, "pose_columns": list(mech.pose_columns)} if mech.has_position else {"poses_deg": angles})}

@@ -25,6 +25,7 @@ determined parameters are judged by as for the other methods, is the data alone'
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import time
 from dataclasses import dataclass, field
@@ -462,10 +463,12 @@ def _row_weights(pr: CalibrationProblem, r: np.ndarray, opts) -> np.ndarray:
 
 def _range_basis(J: np.ndarray) -> np.ndarray:
     """An orthonormal basis of J's column space (the directions the fit absorbs)."""
-    if J.shape[1] == 0:
+    if J.shape[1] == 0 or J.shape[0] == 0:
         return np.zeros((J.shape[0], 0))
-    U, sv, _ = np.linalg.svd(J, full_matrices=False)
-    return U[:, sv > RANGE_RTOL * max(sv[0], 1e-300)]
+    # QR first, then the SVD of the small R: as exact as J's own SVD, and much cheaper for tall J.
+    Q, R = np.linalg.qr(J)
+    Ur, sv, _ = np.linalg.svd(R)
+    return Q @ Ur[:, sv > RANGE_RTOL * max(sv[0], 1e-300)]
 
 
 def _block_statistics(U: np.ndarray, e: np.ndarray, groups: list[np.ndarray]):
@@ -473,15 +476,18 @@ def _block_statistics(U: np.ndarray, e: np.ndarray, groups: list[np.ndarray]):
     degrees of freedom (Q's eigenvalues above CHECK_EIGEN_FLOOR), with Q = I - U_g U_g^T the
     covariance of the least-squares residual e of whitened rows."""
     red, stat, dof = np.zeros(len(groups)), np.zeros(len(groups)), np.zeros(len(groups), dtype=int)
-    for k, rows in enumerate(groups):
-        Ug = U[rows]
-        Q = np.eye(len(rows)) - Ug @ Ug.T
+    sizes = np.array([len(g) for g in groups])
+    for size in np.unique(sizes):
+        at = np.flatnonzero(sizes == size)
+        rows = np.array([groups[k] for k in at])  # (g, size)
+        Ug = U[rows]  # (g, size, rank)
+        Q = np.eye(size) - Ug @ np.swapaxes(Ug, 1, 2)
         lam, V = np.linalg.eigh(Q)
-        red[k] = float(np.clip(lam, 0.0, 1.0).sum()) / len(rows)
         keep = lam > CHECK_EIGEN_FLOOR
-        proj = V[:, keep].T @ e[rows]
-        stat[k] = float(np.sum(proj ** 2 / lam[keep]))
-        dof[k] = int(keep.sum())
+        proj = np.einsum("gij,gi->gj", V, e[rows])
+        red[at] = np.clip(lam, 0.0, 1.0).sum(axis=1) / size
+        stat[at] = np.sum(np.where(keep, proj ** 2 / np.where(keep, lam, 1.0), 0.0), axis=1)
+        dof[at] = keep.sum(axis=1)
     return red, stat, dof
 
 
@@ -527,7 +533,8 @@ def gross_test(J: np.ndarray, r: np.ndarray, main: np.ndarray, pose: np.ndarray,
     The noise scale s^2 is the median of w_i over its chi2 median, two-sided (a stated sigma too
     large gives s < 1 as too small gives s > 1), held to SCALE_RANGE. A reading is gross when
     w_i / s^2 exceeds the chi2_3 quantile at the Sidak-corrected rate 1 - (1 - FAMILY_ALPHA)^(1/n)
-    over the n readings checked (or ``flag_sigma`` squared, where given). The worst is flagged, the
+    over the n readings checked (or ``flag_sigma`` squared, where given, and then the per-pose test
+    at the same tail probability). The worst is flagged, the
     fit updated without it (linear, about the solution), and the search repeats, up to
     ``max_share`` of the readings. Then all of a pose's remaining readings are tested jointly
     (chi2 with 3 T degrees of freedom, Sidak over the poses), one pose at a time in the same way:
@@ -552,6 +559,7 @@ def gross_test(J: np.ndarray, r: np.ndarray, main: np.ndarray, pose: np.ndarray,
             Uk = _range_basis(J[rows])
             U = np.zeros((len(r), Uk.shape[1]))
             U[rows] = Uk
+        # The least-squares residual of the kept rows, and the others' prediction errors.
         delta = np.linalg.lstsq(J[rows], r[rows], rcond=None)[0] if rows.any() else np.zeros(J.shape[1])
         return U, r - J @ delta
 
@@ -569,6 +577,7 @@ def gross_test(J: np.ndarray, r: np.ndarray, main: np.ndarray, pose: np.ndarray,
     alpha = 1.0 - (1.0 - FAMILY_ALPHA) ** (1.0 / max(n_checked, 1))
     threshold_from = "flag_sigma" if flag_sigma is not None else "chi2_3 quantile"
 
+    @functools.lru_cache(maxsize=None)
     def threshold(k):
         return float(flag_sigma) ** 2 if flag_sigma is not None else float(chi2.isf(alpha, max(k, 1)))
 
@@ -598,13 +607,17 @@ def gross_test(J: np.ndarray, r: np.ndarray, main: np.ndarray, pose: np.ndarray,
     # The per-pose test on the readings left: all of a pose's readings jointly.
     poses = [p for p in np.unique(pose[readings]) if np.sum(main & (pose == p)) >= 2]
     alpha_pose = 1.0 - (1.0 - FAMILY_ALPHA) ** (1.0 / len(poses)) if poses else None
+    if flag_sigma is not None and poses:
+        # flag_sigma sets the per-test tail (that of flag_sigma^2 for chi2_3); the poses take the same.
+        alpha_pose = float(chi2.sf(float(flag_sigma) ** 2, 3))
+    pose_threshold = functools.lru_cache(maxsize=None)(lambda k: float(chi2.isf(alpha_pose, max(k, 1))))
     for _ in range(max(1, int(max_share * len(poses)))):
         groups = [(p, np.flatnonzero(main & keep & tested & (pose == p))) for p in poses]
         groups = [(p, g) for p, g in groups if len(g) >= 2]
         if not groups:
             break
         red_p, stat_p, dof_p = _block_statistics(U, e, [np.concatenate([rows_of[i] for i in g]) for _, g in groups])
-        thr = np.array([float(chi2.isf(alpha_pose, max(k, 1))) for k in dof_p])
+        thr = np.array([pose_threshold(int(k)) for k in dof_p])
         over = np.where(dof_p > 0, stat_p / scale ** 2 / thr, -np.inf)
         j = int(np.argmax(over))
         if over[j] <= 1.0:
