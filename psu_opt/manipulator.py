@@ -52,7 +52,7 @@ READABLE_SCHEMAS = (1, 2)
 _MODEL_KEYS = ("psu_opt_model", "config", "registration", "identified")
 #: The record's keys, as calibrate writes them (schema 1 files have a subset).
 RECORD_KEYS = ("method", "data", "parameters", "fixed", "poorly_determined_sigma_in_tolerances", "std_without_prior",
-               "identifiability", "residuals", "solver", "rejected", "verdict", "linearisation_bias")
+               "identifiability", "residuals", "solver", "rejected", "gross_test", "verdict", "linearisation_bias")
 
 
 @dataclass(frozen=True, eq=False)

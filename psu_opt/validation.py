@@ -20,6 +20,9 @@ from psu_opt.manipulator import ManipulatorModel
 from psu_opt.mechanisms import mechanism_of
 from psu_opt.rotation import geodesic_angle_np
 
+#: validate's gross-reading threshold (sigma) where identification.flag_sigma is unset.
+VALIDATE_FLAG_SIGMA = 5.0
+
 
 @dataclass
 class PoseErrors:
@@ -409,7 +412,10 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
     norms = np.linalg.norm(white, axis=1)
     raw = np.linalg.norm(res, axis=1)
     scale = max(1.0, float(np.median(norms)) / CHI3_MEDIAN)
-    flag = model.config.identification.flag_sigma * scale
+    # validate keeps its 5-sigma snooping threshold where the config leaves flag_sigma unset (the
+    # calibration's gross-reading test, with its leverage correction, is calibrate's).
+    given = model.config.identification.flag_sigma
+    flag = (VALIDATE_FLAG_SIGMA if given is None else given) * scale
     gross = norms > flag
     kept = norms[~gross]
     dof = int(res.shape[1] * len(kept)) - fitted
