@@ -352,7 +352,8 @@ def accuracy_check(model, meas, val) -> AccuracyCheck | None:
         _, mask = points.points_array(model.measurement.n_targets)
         sigma_mm = float(val.sigma) if val.unit == "mm" else float(model.config.tracker.noise_std_mm)
         covs = None
-        if meas.kind == "points":  # each reading's own covariance (the tracker's model, or ux/uy/uz), base axes
+        if points is meas:  # target readings alone: each reading's own covariance (the tracker's model, or
+            # ux/uy/uz), base axes
             R = model.measurement.R_tracker
             covs = np.einsum("ij,ptjk,lk->ptil", R, meas.kind_spec.covariances(model.config, meas, mask.shape[1]), R)
         rot, pos = frame_fit_noise(model, d, sigma_mm, mask, covs)
