@@ -513,10 +513,10 @@ def _block_statistics(U: np.ndarray, e: np.ndarray, groups: list[np.ndarray]):
 
 def _noncentrality(threshold: float, dof: int, power: float) -> float:
     """The noncentrality at which a chi2_dof statistic exceeds ``threshold`` with ``power``."""
-    from scipy.optimize import brentq
-    from scipy.stats import ncx2
-    hi = 10.0 * threshold + 100.0
-    return float(brentq(lambda lam: ncx2.sf(threshold, dof, lam) - power, 1e-9, hi))
+    # scipy.special's inverse of the noncentral chi2 CDF in its noncentrality (scipy.stats and
+    # scipy.optimize cost calibrate 0.6 s of imports, tests/test_startup.py).
+    from scipy.special import chndtrinc
+    return float(chndtrinc(threshold, dof, 1.0 - power))
 
 
 @dataclass
@@ -566,7 +566,7 @@ def gross_test(J: np.ndarray, r: np.ndarray, main: np.ndarray, pose: np.ndarray,
     lambda0 the noncentrality at which the reading test finds a bias with probability MDB_POWER:
     a bias of that size along an average direction of the reading.
     """
-    from scipy.stats import chi2
+    from scipy.special import chdtrc, chdtri  # chi2's survival function and its inverse (not scipy.stats)
     n_block = len(r) // 3
     rows_of = [np.arange(3 * i, 3 * i + 3) for i in range(n_block)]
     readings = np.flatnonzero(main)
@@ -589,7 +589,7 @@ def gross_test(J: np.ndarray, r: np.ndarray, main: np.ndarray, pose: np.ndarray,
     redundancy = np.full(n_block, np.nan)
     redundancy[readings] = red
     if checkable.any():
-        ratio = stat[checkable] / chi2.median(np.maximum(dof[checkable], 1))
+        ratio = stat[checkable] / chdtri(np.maximum(dof[checkable], 1), 0.5)
         scale = float(np.sqrt(np.clip(np.median(ratio), SCALE_RANGE[0] ** 2, SCALE_RANGE[1] ** 2)))
     else:
         scale = 1.0
@@ -599,7 +599,7 @@ def gross_test(J: np.ndarray, r: np.ndarray, main: np.ndarray, pose: np.ndarray,
 
     @functools.lru_cache(maxsize=None)
     def threshold(k):
-        return float(flag_sigma) ** 2 if flag_sigma is not None else float(chi2.isf(alpha, max(k, 1)))
+        return float(flag_sigma) ** 2 if flag_sigma is not None else float(chdtri(max(k, 1), alpha))
 
     t3 = threshold(3)
     lam0 = _noncentrality(t3, 3, MDB_POWER)
@@ -629,8 +629,8 @@ def gross_test(J: np.ndarray, r: np.ndarray, main: np.ndarray, pose: np.ndarray,
     alpha_pose = 1.0 - (1.0 - FAMILY_ALPHA) ** (1.0 / len(poses)) if poses else None
     if flag_sigma is not None and poses:
         # flag_sigma sets the per-test tail (that of flag_sigma^2 for chi2_3); the poses take the same.
-        alpha_pose = float(chi2.sf(float(flag_sigma) ** 2, 3))
-    pose_threshold = functools.lru_cache(maxsize=None)(lambda k: float(chi2.isf(alpha_pose, max(k, 1))))
+        alpha_pose = float(chdtrc(3, float(flag_sigma) ** 2))
+    pose_threshold = functools.lru_cache(maxsize=None)(lambda k: float(chdtri(max(k, 1), alpha_pose)))
     for _ in range(max(1, int(max_share * len(poses)))):
         groups = [(p, np.flatnonzero(main & keep & tested & (pose == p))) for p in poses]
         groups = [(p, g) for p, g in groups if len(g) >= 2]
