@@ -18,7 +18,7 @@ Each records the parameter error in σ units on the identifiable set (RMS of (es
 recoverable value) / σ), the held-out geodesic error after compensating the true manipulator (and
 the position error of O', in mm, where the mechanism's poses have a position: the hexapod), the
 solve time and its status. The home offsets add to each mechanism's actuator zeros
-(:data:`HOME_OFFSETS`). A trial whose poses do not all assemble is recorded as a failure. The
+(the mechanism's ``actuator_zero_errors``). A trial whose poses do not all assemble is recorded as a failure. The
 trials run on the sweep engine (``run --workers`` / ``--scheduler``), stream, and resume.
 """
 
@@ -89,10 +89,6 @@ class LinearNonlinearOptions:
 #: The sweep's axes: options of LinearNonlinearOptions, and the coordinates of each trial's key.
 AXES = ("error_scale", "home_offset_mm", "noise_mm", "poses")
 
-#: Per mechanism, its actuators' zero errors (``{i}`` the actuator's number, from 1), which the home
-#: offsets add to: the 3-PSU&S's sliders' home offsets, the hexapod's leg-encoder zeros.
-HOME_OFFSETS = {"psu_s": "dd_{i}", "gough_stewart": "dl{i}"}
-
 #: The held-out figures a trial records: (key, what, unit); the position only where the mechanism's
 #: poses have one.
 ORIENTATION = ("held_out_max_deg", "orientation", "deg")
@@ -100,11 +96,11 @@ POSITION = ("held_out_max_mm", "position", "mm")
 
 
 def home_offset_names(cfg: Config, where: str = "options.home_offset_mm") -> list[str]:
-    """The catalog names of the config's actuator zeros (:data:`HOME_OFFSETS`)."""
+    """The catalog names of the config's actuator zeros (the mechanism's ``actuator_zero_errors``)."""
     mech = mechanism_of(cfg)
-    if mech.name not in HOME_OFFSETS:
+    if not mech.actuator_zero_errors:
         raise InputError(f"{where}: no home offsets are known for the {mech.title}; give [0]")
-    return [HOME_OFFSETS[mech.name].format(i=i) for i in range(1, len(mech.actuator_columns) + 1)]
+    return list(mech.actuator_zero_errors)
 
 
 def held_out_figures(cfg: Config) -> list[tuple[str, str, str]]:

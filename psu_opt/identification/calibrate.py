@@ -524,19 +524,13 @@ class GrossFinding:
     """What :func:`gross_test` found, in whitened (stated-sigma) units: the readings flagged
     {reading: (residual norm against the fit without the flagged, test, statistic, threshold,
     redundancy)}, each reading's redundancy and minimal detectable bias (NaN: cannot be checked),
-    and the test's constants (the fields of :class:`GrossTest`)."""
+    and the test's record (:class:`GrossTest`, its unit and per-reading checks left for the caller,
+    who knows where each reading is)."""
 
     flagged: dict[int, tuple[float, str, float, float, float]]
     redundancy: np.ndarray
     mdb_sigma: np.ndarray
-    scale: float
-    alpha_reading: float
-    threshold_reading: float
-    threshold_from: str
-    alpha_pose: float | None
-    poses_tested: int
-    checked: int
-    noncentrality: float
+    test: GrossTest
 
 
 def gross_test(J: np.ndarray, r: np.ndarray, main: np.ndarray, pose: np.ndarray,
@@ -647,9 +641,11 @@ def gross_test(J: np.ndarray, r: np.ndarray, main: np.ndarray, pose: np.ndarray,
         U, e = residual(keep)
     for i, test, st, th in found:
         flagged[i] = (float(np.linalg.norm(e[rows_of[i]])), test, st, th, float(redundancy[i]))
-    return GrossFinding(flagged=flagged, redundancy=redundancy, mdb_sigma=mdb, scale=scale, alpha_reading=alpha,
-                        threshold_reading=t3, threshold_from=threshold_from, alpha_pose=alpha_pose,
-                        poses_tested=len(poses), checked=n_checked, noncentrality=lam0)
+    record = GrossTest(scale=scale, scale_range=SCALE_RANGE, family_alpha=FAMILY_ALPHA, alpha_reading=alpha,
+                       threshold_reading=t3, threshold_from=threshold_from, alpha_pose=alpha_pose,
+                       poses_tested=len(poses), checked=n_checked, power=MDB_POWER, noncentrality=lam0,
+                       uncheckable_below=UNCHECKABLE_REDUNDANCY, unit="")
+    return GrossFinding(flagged=flagged, redundancy=redundancy, mdb_sigma=mdb, test=record)
 
 
 def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float,
@@ -685,11 +681,7 @@ def _residual_report(pr: CalibrationProblem, r: np.ndarray, dof: float,
     checks = [ReadingCheck(where=where[j], line=int(line[j]), redundancy=float(test.redundancy[b]),
                            mdb=None if np.isnan(test.mdb_sigma[b]) else float(test.mdb_sigma[b] * to_unit))
               for j, b in enumerate(kept)]
-    gross = GrossTest(scale=test.scale, scale_range=SCALE_RANGE, family_alpha=FAMILY_ALPHA,
-                      alpha_reading=test.alpha_reading, threshold_reading=test.threshold_reading,
-                      threshold_from=test.threshold_from, alpha_pose=test.alpha_pose, poses_tested=test.poses_tested,
-                      checked=test.checked, power=MDB_POWER, noncentrality=test.noncentrality,
-                      uncheckable_below=UNCHECKABLE_REDUNDANCY, unit=blocks.unit, readings=checks)
+    gross = dataclasses.replace(test.test, unit=blocks.unit, readings=checks)
     chi2 = float(r_all @ r_all)
     # The estimated noise scale: s^2 = chi2 / (m - gamma), the evidence's joint maximum (MacKay).
     band = chi2_band(dof)

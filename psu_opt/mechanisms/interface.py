@@ -142,6 +142,9 @@ class Mechanism(abc.ABC):
     #: actuator values, or instead the commanded pose.
     pose_columns: tuple[str, ...]
     actuator_columns: tuple[str, ...]
+    #: The catalog names of the actuators' zero errors, one per actuator in order (the 3-PSU&S's
+    #: sliders' home offsets, a hexapod's leg-encoder zeros); empty where the mechanism names none.
+    actuator_zero_errors: tuple[str, ...] = ()
     command_columns: tuple[str, ...]
     #: The measurement kinds (:mod:`psu_opt.measurement`) this mechanism's data may be, and why the
     #: others are refused (for the message).

@@ -40,6 +40,7 @@ class GoughStewart(Mechanism):
                          "check: use compensate's commands and report it")
     pose_columns = setup.POSE_KEYS
     actuator_columns = tuple(f"d{i}_mm" for i in range(1, setup.N_LEGS + 1))
+    actuator_zero_errors = tuple(f"dl{i}" for i in range(1, setup.N_LEGS + 1))
     command_columns = ("px_cmd_mm", "py_cmd_mm", "pz_cmd_mm", "rx_cmd_deg", "ry_cmd_deg", "rz_cmd_deg")
     measurement_kinds = ("points",)
     measurement_reason = ("a hexapod pose has a position as well as an orientation, which an orientation alone "

@@ -36,6 +36,7 @@ class PsuS(Mechanism):
     title = "3-PSU&S"
     pose_columns = ("psi_deg", "theta_deg", "phi_deg")
     actuator_columns = ("d1_mm", "d2_mm", "d3_mm")
+    actuator_zero_errors = ("dd_1", "dd_2", "dd_3")
     command_columns = ("psi_cmd_deg", "theta_cmd_deg", "phi_cmd_deg")
     measurement_kinds = ("points", "orientation", "mixed")
     catalog = catalog.SPEC
