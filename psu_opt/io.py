@@ -322,9 +322,13 @@ def _repr_pieces(value: Any, limit: int) -> Iterator[str]:
         yield repr(value)[:limit + 1]
 
 
-class _Dumper(yaml.SafeDumper):
+class _Dumper(getattr(yaml, "CSafeDumper", yaml.SafeDumper)):
     """``yaml.SafeDumper`` that quotes every text :func:`load_yaml` would read as something else
-    ("1.6e2", "08"), so that what psu-opt writes it reads back the same."""
+    ("1.6e2", "08"), so that what psu-opt writes it reads back the same.
+
+    It emits through libyaml where PyYAML has it (5x faster on a model file's covariance; the
+    representer and resolver, which decide what is written, are the same Python classes); only
+    where long quoted strings fold differs from the pure-Python emitter."""
 
 
 _Dumper.add_implicit_resolver(

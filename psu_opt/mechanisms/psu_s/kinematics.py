@@ -12,7 +12,6 @@ import math
 
 import casadi as cs
 import numpy as np
-from scipy.spatial import cKDTree
 
 from psu_opt.exceptions import ChainNotClosed, InputError, UnreachablePose, raise_first_bad_row
 from psu_opt.mechanisms.interface import PoseFrames, as_pose_frames
@@ -328,6 +327,10 @@ class PsuSKinematics:
 
     @functools.cached_property
     def _seed_grid(self):
+        # scipy.spatial costs 0.5 s to import: only a command that solves a forward position pays it.
+        # (An exact brute-force nearest node was tried instead: it breaks the k-d tree's ties among
+        # the grid's duplicate nodes (psi and psi + 360 deg) otherwise, and the fit's results move.)
+        from scipy.spatial import cKDTree
         lo, hi = self.seed_bounds_rad[:, 0], self.seed_bounds_rad[:, 1]
         step = np.radians([5.0, 2.0, 3.0])
         psi, theta, phi = (np.arange(lo[k], hi[k] + 0.5 * step[k], step[k]) for k in range(3))
