@@ -10,7 +10,15 @@ that best fits them in the least-squares sense (Kabsch on the centred points, th
 centroids). With isotropic reading noise sigma (the config's ``tracker.noise_std_mm``), to first
 order the rotation error w (base axes) has covariance sigma^2 R (sum_k |c_k|^2 I - c_k c_k^T)^-1 R^T
 for the centred tracker points c_k, and t = mean(p_base) - R mean(p_tracker) has covariance
-sigma^2 / n I + [m]x Cov(w) [m]x^T with m = R mean(p_tracker).
+sigma^2 / n I + [m]x Cov(w) [m]x^T with m = R mean(p_tracker); their cross-covariance is
+Cov(w) [m]x^T (t = t0 + [m]x w - R mean(e), and the mean noise is independent of the centred).
+
+How far the fit moved the registration from the one the config had: the translation change
+dt = t_new - t_old with sigma sqrt(u^T Cov(t) u) along u = dt / |dt|, and the geodesic angle of
+R_new R_old^T (the length of its rotation vector phi) with sigma sqrt(v^T Cov(w) v), v = phi / |phi|:
+to first order the angle changes by v . w, exactly, since the rotation's Jacobian leaves phi's own
+direction as it is. For a change of zero the direction is undefined, and the sigma given is that
+of the worst-determined direction (the largest eigenvalue's root).
 """
 
 from __future__ import annotations
@@ -25,7 +33,7 @@ import numpy as np
 from psu_opt.config import Config, Registration
 from psu_opt.exceptions import InputError
 from psu_opt.io import read_table
-from psu_opt.rotation import skew_np
+from psu_opt.rotation import rotation_vector_np, skew_np
 from psu_opt.measurement import POINT_COLUMNS, fit_rotation_np, orientation_noise_cov
 
 
@@ -42,6 +50,8 @@ class RegistrationFit:
     translation_std_mm: np.ndarray
     #: Sum of squared residuals over sigma^2 per degree of freedom (3n - 6).
     chi2_per_dof: float
+    #: (6, 6) first-order covariance of (w rad, base axes x, y, z; t mm x, y, z).
+    covariance: np.ndarray
 
     @property
     def rms_mm(self) -> float:
@@ -63,11 +73,51 @@ def fit_registration(base_mm: np.ndarray, tracker_mm: np.ndarray, noise_std_mm: 
     cov_w = R @ orientation_noise_cov(trk, noise_std_mm) @ R.T
     S = skew_np(R @ trk.mean(axis=0))
     cov_t = noise_std_mm ** 2 / len(trk) * np.eye(3) + S @ cov_w @ S.T
+    cov = np.block([[cov_w, cov_w @ S.T], [S @ cov_w, cov_t]])
     dof = 3 * len(trk) - 6
     chi2 = float(np.sum(res ** 2)) / noise_std_mm ** 2
     return RegistrationFit(Registration(tuple(map(tuple, R.tolist())), tuple(t.tolist())), tuple(names), res,
                            np.sqrt(np.diag(cov_w)), np.sqrt(np.diag(cov_t)),
-                           chi2 / dof if dof > 0 else float("nan"))
+                           chi2 / dof if dof > 0 else float("nan"), cov)
+
+
+@dataclass(frozen=True)
+class RegistrationMove:
+    """How far a fitted registration lies from an earlier one, with the fit's one sigma."""
+
+    #: t_new - t_old, mm (base frame).
+    translation_mm: np.ndarray
+    distance_mm: float
+    distance_std_mm: float
+    #: The geodesic angle between the rotations, deg.
+    angle_deg: float
+    angle_std_deg: float
+
+
+def _std_along(direction: np.ndarray, cov: np.ndarray) -> float:
+    norm = float(np.linalg.norm(direction))
+    if norm == 0.0:
+        return float(np.sqrt(max(np.linalg.eigvalsh(cov).max(), 0.0)))
+    u = direction / norm
+    return float(np.sqrt(max(u @ cov @ u, 0.0)))
+
+
+def registration_move(fit: RegistrationFit, old: Registration) -> RegistrationMove:
+    """The change from ``old`` to the fitted registration (module docstring)."""
+    R_new, R_old = np.array(fit.registration.rotation), np.array(old.rotation)
+    dt = np.array(fit.registration.translation_mm) - np.array(old.translation_mm)
+    phi = rotation_vector_np(R_new @ R_old.T)[0]
+    return RegistrationMove(dt, float(np.linalg.norm(dt)), _std_along(dt, fit.covariance[3:, 3:]),
+                            float(np.degrees(np.linalg.norm(phi))),
+                            float(np.degrees(_std_along(phi, fit.covariance[:3, :3]))))
+
+
+def move_line(move: RegistrationMove, what: str) -> str:
+    """The line ``register`` prints: how far the registration moved from ``what``."""
+    d = move.translation_mm
+    return (f"moved from {what}: translation {move.distance_mm:.4g} mm (sigma {move.distance_std_mm:.2g} mm; "
+            f"{d[0]:+.4f}, {d[1]:+.4f}, {d[2]:+.4f} mm in x, y, z), rotation {move.angle_deg:.4g} deg "
+            f"(sigma {move.angle_std_deg:.2g} deg)")
 
 
 def read_base_point_readings(path: str | Path, config: Config) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
