@@ -38,11 +38,12 @@ def _cmd_register(args) -> None:
     out_path = args.config if args.in_place else args.out
     inputs = {"READINGS": args.readings} if args.in_place else {"CONFIG": args.config, "READINGS": args.readings}
     check_outputs(inputs, {"--in-place" if args.in_place else "--out": out_path})
+    station_old = None if args.station is None else _station_before(load_yaml(args.config), args.station,
+                                                                     args.config)
     config = load_config(args.config)
     old, what = config.tracker.registration, "tracker.registration"
     path = ("tracker", "registration")
     if args.station is not None:
-        station_old = _station_before(load_yaml(args.config), args.station, args.config)
         path = ("tracker", "stations", args.station)
         if station_old is not None:
             old, what = station_old, f"tracker.stations.{args.station}"
