@@ -22,6 +22,7 @@ from typing import Any, Mapping
 import yaml
 
 from psu_opt.exceptions import InputError
+from psu_opt.io import dump_yaml
 
 _STEP = 2  # indentation step of a new block where the document shows none
 
@@ -30,7 +31,7 @@ def scalar_text(value: Any) -> str:
     """A number, boolean, None or text as the YAML dumper writes it; a float round-trips exactly
     (``repr``, with ``.0`` before an exponent so that a YAML 1.1 reader takes it as a float)."""
     if isinstance(value, bool) or value is None or isinstance(value, str):
-        return yaml.safe_dump(value, default_flow_style=True, width=10**9).split("\n...")[0].rstrip("\n")
+        return dump_yaml(value).split("\n...")[0].rstrip("\n")  # quoted where psu-opt's loader would misread it
     if isinstance(value, int):
         return str(value)
     text = repr(float(value)).lower()
