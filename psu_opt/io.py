@@ -215,9 +215,21 @@ def _size_text(n_bytes: int) -> str:
 
 
 def read_text(path: str | Path, limit: int = MAX_INPUT_BYTES) -> str:
-    """The text of a file, UTF-8 (a byte-order mark is allowed); anything else is an InputError:
-    a directory, something that is not a regular file (a FIFO, which would wait for a writer, or a
-    device such as /dev/zero, which never ends), or more than ``limit`` bytes (only that much is read)."""
+    """The text of a file, UTF-8 (a byte-order mark is allowed); anything else is an InputError,
+    as for :func:`read_bytes`."""
+    p = Path(path)
+    data = read_bytes(p, limit)
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{p}: not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
+    return text.replace("\r\n", "\n").replace("\r", "\n")  # universal newlines, as text mode reads
+
+
+def read_bytes(path: str | Path, limit: int = MAX_INPUT_BYTES) -> bytes:
+    """The bytes of a file; anything else is an InputError: a directory, something that is not a
+    regular file (a FIFO, which would wait for a writer, or a device such as /dev/zero, which never
+    ends), or more than ``limit`` bytes (only that much is read)."""
     import stat
 
     p = Path(path)
@@ -240,11 +252,7 @@ def read_text(path: str | Path, limit: int = MAX_INPUT_BYTES) -> str:
     if len(data) > limit:
         raise InputError(f"{p}: larger than {_size_text(limit)}, more than any input psu-opt reads of this kind "
                          "(only that much was read)")
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{p}: not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
-    return text.replace("\r\n", "\n").replace("\r", "\n")  # universal newlines, as text mode reads
+    return data
 
 
 def load_yaml(path: str | Path) -> Any:

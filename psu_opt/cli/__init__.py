@@ -29,6 +29,7 @@ try:
     from psu_opt import __version__  # noqa: E402
     from psu_opt.cli import (calibrate, compensate, errors, example, export, plan, predict,  # noqa: E402
                              register, run, simulate, validate)
+    from psu_opt.cli import import_  # noqa: E402
     from psu_opt.cli._common import (_KeepPaths, _Parser,  # noqa: E402
                                      _sigint_recorded, _WithoutCasadiInterrupt, contract_path,
                                      user_message)
@@ -71,6 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     errors.add_parser(sub)
     example.add_parser(sub)
     register.add_parser(sub)
+    import_.add_parser(sub)
     run.add_parser(sub)
     return p
 
