@@ -232,8 +232,14 @@ def _readings(source, encoding, header, keys, header_line, rows, sep, unit, comm
     else:
         u_cols, u_div, what = [], 1.0, None
     file_unit = _file_unit(where, unit, comment_unit)
-    scale = {j: _column_mm(where, header[j], unit, file_unit) for j in cols + u_cols}
-    units = sorted({_unit_of(header[j], file_unit) for j in cols})
+    scale = {j: _column_mm(where, header[j], unit, file_unit) for j in cols}
+    units = "/".join(sorted({_unit_of(header[j], file_unit) for j in cols}))
+    # An uncertainty column that states no unit is in its coordinates' unit (where they share one).
+    shared = _unit_of(header[cols[0]], file_unit) if len({scale[j] for j in cols}) == 1 else None
+    scale.update({j: _column_mm(where, header[j], unit, file_unit or shared) for j in u_cols})
+    u_units = "/".join(sorted({_unit_of(header[j], file_unit or shared) for j in u_cols}))
+    if u_cols and u_units != units:
+        units += f" (U(95) in {u_units})"
     readings = []
     for line, raw in rows:
         cells = _cells(raw, sep)
@@ -251,7 +257,7 @@ def _readings(source, encoding, header, keys, header_line, rows, sep, unit, comm
         readings.append(Reading(line, name, xyz, u))
     if not readings:
         raise InputError(f"{where}: no readings after the header")
-    return Export(source, layout, encoding, "/".join(units), what, name_col is not None, tuple(readings))
+    return Export(source, layout, encoding, units, what, name_col is not None, tuple(readings))
 
 
 def _file_unit(where: str, unit: str | None, comment_unit: str | None) -> str | None:
@@ -287,7 +293,8 @@ def _number(source: str, line: int, column: str, cell: str) -> float:
         raise InputError(f"{source}:{line}: column '{column}' is empty")
     value = parse_number(cell)
     if value is None:
-        raise InputError(f"{source}:{line}: column '{column}': {number_problem(cell)}")
+        comma = "; a decimal comma: export with a decimal point" if re.fullmatch(r"[+-]?[0-9]+,[0-9]+", cell) else ""
+        raise InputError(f"{source}:{line}: column '{column}': {number_problem(cell)}{comma}")
     if abs(value) > MAX_CELL:
         raise InputError(f"{source}:{line}: column '{column}': {cell[:40]} is beyond any value psu-opt reads")
     return value

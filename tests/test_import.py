@@ -324,3 +324,36 @@ def test_the_hexapod_imports_and_calibrates_the_same(tmp_path, capsys):
                              "--actuators", tmp_path / "log3.csv")
     assert status == 2 and "log3.csv:1: missing column 'd4_mm'" in err and not (tmp_path / "bad.csv").exists()
     _same_calibration(tmp_path, HEX_CONFIG, tmp_path / "direct.csv", tmp_path / "data.csv", "--method", "iterated")
+
+
+def test_each_column_has_its_own_unit_and_an_unstated_one_is_its_coordinates(lab, tmp_path, capsys):
+    d, rows = lab
+    mixed = _leica(rows, "m").replace("U(95) X [m]", "U(95) X [µm]").replace("U(95) Y [m]", "U(95) Y [µm]") \
+        .replace("U(95) Z [m]", "U(95) Z [µm]")
+    lines = mixed.splitlines()
+    for k in range(1, len(lines)):  # the per-axis U(95) (cells 4-6) in µm, the rest in m
+        cells = lines[k].split(",")
+        cells[4:7] = [repr(float(c) * 1e6) for c in cells[4:7]]
+        lines[k] = ",".join(cells)
+    src = _write(tmp_path / "leica.csv", "\n".join(lines) + "\n", "utf-16")
+    status, out, err = _import(capsys, PAPER_CONFIG, src, tmp_path / "data.csv", "--names", REGEX,
+                               "--actuators", d / "log.csv")
+    assert status == 0 and "readings in m (U(95) in µm)" in out, err + out
+    _numbers_equal(tmp_path / "data.csv", d / "direct.csv")
+    plain = _leica(rows, "in").replace("U(95) X [in]", "U(95) X").replace("U(95) Y [in]", "U(95) Y") \
+        .replace("U(95) Z [in]", "U(95) Z")
+    src = _write(tmp_path / "leica.csv", plain, "utf-8")
+    assert _import(capsys, PAPER_CONFIG, src, tmp_path / "data.csv", "--names", REGEX,
+                   "--actuators", d / "log.csv")[0] == 0
+    _numbers_equal(tmp_path / "data.csv", d / "direct.csv")
+
+
+def test_a_decimal_comma_is_named(lab, tmp_path, capsys):
+    d, rows = lab
+    text = "Point;X [mm];Y [mm];Z [mm]\n" + "".join(
+        f"P{r['pose']}_{r['target']};{r['x_mm'].replace('.', ',')};{r['y_mm']};{r['z_mm']}\n" for r in rows)
+    src = _write(tmp_path / "leica.csv", text, "latin-1")
+    status, _, err = _import(capsys, PAPER_CONFIG, src, tmp_path / "data.csv", "--names", REGEX,
+                             "--actuators", d / "log.csv")
+    assert status == 2 and "leica.csv:2: column 'X [mm]'" in err and "a decimal comma" in err, err
+    assert not (tmp_path / "data.csv").exists()
