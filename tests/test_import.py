@@ -357,3 +357,17 @@ def test_a_decimal_comma_is_named(lab, tmp_path, capsys):
                              "--actuators", d / "log.csv")
     assert status == 2 and "leica.csv:2: column 'X [mm]'" in err and "a decimal comma" in err, err
     assert not (tmp_path / "data.csv").exists()
+
+
+@pytest.mark.parametrize("role", ["CONFIG", "READINGS", "--actuators"])
+def test_an_output_over_an_input_is_refused(lab, tmp_path, capsys, role):
+    d, rows = lab
+    files = {"CONFIG": tmp_path / "cfg.yaml", "READINGS": _write(tmp_path / "leica.csv", _leica(rows), "utf-8"),
+             "--actuators": tmp_path / "log.csv"}
+    files["CONFIG"].write_bytes(PAPER_CONFIG.read_bytes())
+    files["--actuators"].write_bytes((d / "log.csv").read_bytes())
+    before = {k: p.read_bytes() for k, p in files.items()}
+    status, _, err = _import(capsys, files["CONFIG"], files["READINGS"], files[role], "--names", REGEX,
+                             "--actuators", files["--actuators"])
+    assert status == 2 and f"--out is the same file as the {role} input" in err, err
+    assert {k: p.read_bytes() for k, p in files.items()} == before
