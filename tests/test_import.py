@@ -8,6 +8,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
+import os
 
 import numpy as np
 import pytest
@@ -371,3 +372,17 @@ def test_an_output_over_an_input_is_refused(lab, tmp_path, capsys, role):
                              "--actuators", files["--actuators"])
     assert status == 2 and f"--out is the same file as the {role} input" in err, err
     assert {k: p.read_bytes() for k, p in files.items()} == before
+
+
+@pytest.mark.parametrize("special", ["fifo", "/dev/zero", "directory"])
+def test_an_export_that_is_no_regular_file_is_one_line_not_a_hang(lab, tmp_path, capsys, monkeypatch, special):
+    d, _ = lab
+    monkeypatch.chdir(tmp_path)
+    if special == "fifo":
+        os.mkfifo("fifo")
+    elif special == "directory":
+        os.mkdir("directory")
+    status, _, err = _import(capsys, PAPER_CONFIG, special, "data.csv", "--names", REGEX, "--actuators", d / "log.csv")
+    what = "is a directory; give a file" if special == "directory" else "not a regular file"
+    assert status == 2 and err.count("\n") == 1 and f"{special}: {what}" in err, err
+    assert not os.path.exists("data.csv")
