@@ -215,8 +215,11 @@ def _readings(source, encoding, header, keys, header_line, rows, sep, unit, comm
     dup = next((h for h, k in zip(header, keys) if k and keys.count(k) > 1), None)
     if dup is not None:
         raise InputError(f"{where}: column '{dup}' appears twice")
-    layout = _SA if ("collection" in keys or "group" in keys) else _LEICA
-    name_col = next((keys.index(k) for k in (("target",) if layout == _SA else _NAME_COLUMNS) if k in keys), None)
+    # A Point or Name column is the name; SpatialAnalyzer's Target is, a Leica Target (the reflector) is not.
+    name_col = next((keys.index(k) for k in _NAME_COLUMNS if k in keys), None)
+    layout = _SA if "collection" in keys or ("group" in keys and name_col is None) else _LEICA
+    if layout == _SA and name_col is None and "target" in keys:
+        name_col = keys.index("target")
     if layout == _SA and name_col is None:
         raise InputError(f"{where}: a SpatialAnalyzer export needs its Target column (the point names)")
     cols = [keys.index(a) for a in _AXES]
