@@ -2,6 +2,7 @@
 its whitening by the reading covariances, the composition of mixed data, and that nothing outside
 the kinds module asks which kind a record is."""
 
+import dataclasses
 import re
 from pathlib import Path
 
@@ -12,7 +13,7 @@ from psu_opt.mechanisms import build_catalog
 from psu_opt.identification.problem import CalibrationProblem
 from psu_opt.rotation import frame_rotation_np, vee_np
 from psu_opt.measurement import (KINDS, MIXED, ORIENTATIONS, TARGETS, MixedMeasurements, OrientationMeasurements,
-                                 PointMeasurements, measurements_text, orientation_std_rad, read_measurements, simulate,
+                                 PointMeasurements, measurements_text, orientation_noise_cov, orientation_std_rad, read_measurements, simulate,
                                  whiten_np, write_measurements)
 from tests.conftest import workspace_poses
 
@@ -40,7 +41,9 @@ def _numpy_residual(cfg, pr, eps_set):
     if isinstance(angles, OrientationMeasurements):
         R_meas = pr.start.kinematics.rotations(np.radians(angles.angles_deg))
         R_seen = R @ frame_rotation_np(*eps[pr.model.frame_index])
-        parts.append((vee_np(np.swapaxes(R_meas, 1, 2) @ R_seen) / orientation_std_rad(cfg)).ravel())
+        # Whitened by the frame fit's covariance, sigma^2 (sum_t [c_t]x^T [c_t]x)^-1 (isotropic target noise).
+        L = np.linalg.cholesky(orientation_noise_cov(cfg.tracker.targets_array(), cfg.tracker.noise_std_mm))
+        parts.append(np.linalg.solve(L, vee_np(np.swapaxes(R_meas, 1, 2) @ R_seen).T).T.ravel())
     return np.concatenate(parts)
 
 
@@ -71,6 +74,9 @@ def test_the_gauss_newton_jacobian_is_the_residuals_derivative(cfg, kind):
 
 
 def test_isotropic_covariances_whiten_as_a_division_by_sigma(cfg):
+    # A stated orientation sigma is isotropic (the frame fit's own covariance is not).
+    cfg = dataclasses.replace(cfg, identification=dataclasses.replace(
+        cfg.identification, orientation_noise_deg=float(np.degrees(orientation_std_rad(cfg)))))
     meas = _data(cfg, "mixed")
     T = len(cfg.tracker.target_names)
     cov = MIXED.covariances(cfg, meas, T)

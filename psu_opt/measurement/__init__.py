@@ -9,7 +9,7 @@ from psu_opt.measurement.kinds import (ANGLE_COLUMNS, KIND_NAMES, KINDS, MIXED,
                                        ValidationResiduals, draw_noise, measurements_text, read_measurements,
                                        reading_covariances, simulate, whiten_np, write_measurements)
 from psu_opt.measurement.tracker import (MeasurementModel, fit_rotation_np, measurement_model, orientation_noise_cov,
-                                         orientation_std_rad)
+                                         orientation_covariances, orientation_std_rad)
 
 __all__ = [
     "ANGLE_COLUMNS", "KIND_NAMES", "KINDS", "MIXED", "ORIENTATIONS",
@@ -18,5 +18,5 @@ __all__ = [
     "TargetReadings", "UNCERTAINTY_COLUMNS", "ValidationResiduals", "draw_noise", "measurements_text",
     "reading_covariances", "read_measurements", "simulate",
     "whiten_np", "write_measurements", "MeasurementModel", "fit_rotation_np", "measurement_model", "orientation_noise_cov",
-    "orientation_std_rad",
+    "orientation_std_rad", "orientation_covariances",
 ]

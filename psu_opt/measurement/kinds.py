@@ -25,7 +25,12 @@ A target reading's covariance is, in the tracker frame (where its residual is fo
 file's own per-reading uncertainties ``ux_mm,uy_mm,uz_mm`` (diagonal) where it has them, else the
 tracker's error model (``tracker.noise``: radial and transverse sigma about the beam, see
 :class:`psu_opt.setup_records.TrackerNoise`), else sigma^2 I with the config's ``noise_std_mm``.
-Orientations are weighted by the orientation sigma (isotropic).
+A measured orientation's covariance is, in its body axes, that of the frame fitted to the config's
+targets under the tracker's noise (:func:`psu_opt.measurement.tracker.orientation_covariances`:
+sigma^2 (sum_t [c_t]x^T [c_t]x)^-1 for isotropic noise, 1.095 and 0.775 times the RMS sigma about
+x/y and z for the paper's three targets), or sigma^2 I where ``identification.orientation_noise_deg``
+states sigma. Mixed data whose orientation is that of the pose's own readings
+(``orientation_source`` ``targets``) add no orientation rows: the readings count once.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from __future__ import annotations
 import abc
 import dataclasses
 import functools
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
@@ -45,12 +51,18 @@ from psu_opt.exceptions import InputError, OptionError, UnreachablePose
 from psu_opt.io import Table, format_rows, read_header, read_table, short_repr, write_text_atomic
 from psu_opt.mechanisms import mechanism_of, nominal_kinematics
 from psu_opt.rotation import (angles_deg_for_output, angles_from_matrix_np, matrix_from_euler_xyz, matrix_from_r9, vee, vee_np)
-from psu_opt.measurement.tracker import MeasurementModel, fit_rotation_np, measurement_model, orientation_std_rad
+from psu_opt.measurement.tracker import (MeasurementModel, fit_rotation_np, measurement_model, orientation_covariances,
+                                         orientation_std_rad)
 
 POINT_COLUMNS = ("x_mm", "y_mm", "z_mm")
 #: Per-reading standard uncertainties (1 sigma, tracker-frame axes, uncorrelated), optional.
 UNCERTAINTY_COLUMNS = ("ux_mm", "uy_mm", "uz_mm")
 ANGLE_COLUMNS = ("psi_deg", "theta_deg", "phi_deg")
+#: Mixed data: where each pose's orientation came from (docs/interfaces.md, "Measurements (CSV)").
+ORIENTATION_SOURCE_COLUMN = "orientation_source"
+ORIENTATION_SOURCES = ("independent", "targets")
+
+log = logging.getLogger(__name__)
 
 
 # ---- the data records ---------------------------------------------------------------------------
@@ -183,10 +195,19 @@ class MixedMeasurements(Measurements):
     kind: ClassVar[str] = "mixed"
     points: PointMeasurements
     orientation: OrientationMeasurements
+    #: (P,) bool: the poses whose orientation is the frame fitted to their own target readings
+    #: (``orientation_source`` ``targets``), which adds no information; None: every pose's is
+    #: independent (another instrument), as in a file without the column.
+    from_targets: np.ndarray | None = None
 
     def __post_init__(self):
         if self.points.pose_ids != self.orientation.pose_ids:
             raise ValueError("the two parts of mixed data must hold the same poses, in the same order")
+        if self.from_targets is not None and len(self.from_targets) != len(self.points.pose_ids):
+            raise ValueError("orientation sources must be given per pose")
+
+    def _sources(self, poses: np.ndarray) -> np.ndarray | None:
+        return None if self.from_targets is None else np.asarray(self.from_targets, dtype=bool)[poses]
 
     source = property(lambda self: self.points.source)
     pose_ids = property(lambda self: self.points.pose_ids)
@@ -204,12 +225,12 @@ class MixedMeasurements(Measurements):
         """Without the target readings of ``lines`` (orientations are never rejected on their own);
         poses left with no reading are dropped from both parts."""
         keep = ~np.isin(self.points.reading_lines, list(lines))
-        return MixedMeasurements(self.points.without_lines(lines),
-                                 self.orientation.subset(np.unique(self.points.reading_pose[keep])))
+        poses = np.unique(self.points.reading_pose[keep])
+        return MixedMeasurements(self.points.without_lines(lines), self.orientation.subset(poses), self._sources(poses))
 
     def subset(self, poses: np.ndarray) -> "MixedMeasurements":
         poses = np.asarray(poses, dtype=int)
-        return MixedMeasurements(self.points.subset(poses), self.orientation.subset(poses))
+        return MixedMeasurements(self.points.subset(poses), self.orientation.subset(poses), self._sources(poses))
 
 
 # ---- what a kind hands the solvers and the summaries --------------------------------------------
@@ -261,8 +282,9 @@ class ValidationResiduals:
     unit: str
     sigma: float
     p_measured: np.ndarray | None = None
-    #: (n, 3, 3) each residual's covariance in ``unit`` squared (tracker frame), where the readings
-    #: carry their own (the tracker's error model, or ux/uy/uz columns); None where ``sigma`` is all.
+    #: (n, 3, 3) each residual's covariance in ``unit`` squared (tracker frame; an orientation's in its
+    #: body axes), where the readings carry their own (the tracker's error model, or ux/uy/uz columns;
+    #: the frame fit's covariance); None where ``sigma`` is all.
     covariances: np.ndarray | None = None
 
 
@@ -343,6 +365,8 @@ class MeasurementKind(abc.ABC):
     text_columns: ClassVar[tuple[str, ...]]
     #: Orientation-only files have one row per pose; target readings one per (pose, target).
     one_row_per_pose: ClassVar[bool] = False
+    #: Text columns a file of this kind may carry (read where present, else their default).
+    optional_text_columns: ClassVar[tuple[str, ...]] = ()
 
     def __repr__(self) -> str:
         return f"<measurement kind {self.name}>"
@@ -429,6 +453,12 @@ class MeasurementKind(abc.ABC):
                  rng: np.random.Generator, sigma, base: dict):
         """The record of noise-free (N, T, 3) target readings ``clean`` read with noise as ``noisy``;
         ``sigma`` is the noise they were drawn with (as :func:`draw_noise` takes it)."""
+
+    def orientation_from_targets(self, model: MeasurementModel, meas, noisy: np.ndarray, eps: np.ndarray, base: dict):
+        """``meas`` (simulated) with each pose's orientation the frame fitted to its own readings
+        ``noisy`` (``orientation_source`` ``targets``); only mixed data have such a choice."""
+        raise OptionError("{orientation_source}: targets applies to mixed data only (Eq. 35), not to "
+                          f"{self.name} data", ("orientation_source",))
 
     # ---- files --------------------------------------------------------------------------------
 
@@ -582,7 +612,7 @@ class OrientationReadings(MeasurementKind):
         return 9
 
     def covariances(self, config, meas, n_targets):
-        return _isotropic(orientation_std_rad(config), meas.n_poses, 1)
+        return orientation_covariances(config, meas.d_mm)[:, None]
 
     def pose_data(self, config, meas, n_targets, rotations):
         R = rotations(np.radians(meas.angles_deg))
@@ -613,7 +643,8 @@ class OrientationReadings(MeasurementKind):
     def validation_residuals(self, meas, model, labels, R_predicted):
         R_meas = self.measured_rotations(meas, model)
         return ValidationResiduals(R_meas, np.degrees(vee_np(np.swapaxes(R_meas, 1, 2) @ R_predicted)), list(labels),
-                                   ("pose",) * len(labels), self.unit, float(np.degrees(orientation_std_rad(model.config))))
+                                   ("pose",) * len(labels), self.unit, float(np.degrees(orientation_std_rad(model.config))),
+                                   covariances=np.degrees(1.0) ** 2 * self.covariances(model.config, meas, 1)[:, 0])
 
     def simulate(self, model, clean, noisy, eps, rng, sigma, base):
         # Orientation-only data are referred to the base frame itself (as Sec. 6 reports them).
@@ -638,6 +669,7 @@ class MixedReadings(MeasurementKind):
     sees_registration = True
     numeric_columns = POINT_COLUMNS + ANGLE_COLUMNS
     text_columns = ("pose", "target")
+    optional_text_columns = (ORIENTATION_SOURCE_COLUMN,)
 
     def n_blocks(self, n_targets):
         return TARGETS.n_blocks(n_targets) + ORIENTATIONS.n_blocks(n_targets)
@@ -652,7 +684,10 @@ class MixedReadings(MeasurementKind):
     def pose_data(self, config, meas, n_targets, rotations):
         a = TARGETS.pose_data(config, meas.points, n_targets, rotations)
         b = ORIENTATIONS.pose_data(config, meas.orientation, n_targets, rotations)
-        return PoseData(np.hstack([a.y, b.y]), np.hstack([a.L, b.L]), np.hstack([a.present, b.present]),
+        # An orientation fitted to the pose's own readings is a function of them: its rows would
+        # count the readings twice, so they are not in the residual (the readings count once).
+        own = np.zeros(meas.n_poses, dtype=bool) if meas.from_targets is None else np.asarray(meas.from_targets, dtype=bool)
+        return PoseData(np.hstack([a.y, b.y]), np.hstack([a.L, b.L]), np.hstack([a.present, b.present & ~own[:, None]]),
                         readings_mm=a.readings_mm, mask=a.mask, R_measured=b.R_measured)
 
     def _errors(self, model, readings, r9, eps, y):
@@ -671,6 +706,9 @@ class MixedReadings(MeasurementKind):
     def blocks(self, config, meas, present):
         a = TARGETS.blocks(config, meas.points, present[:, :-1])
         b = ORIENTATIONS.blocks(config, meas.orientation, present[:, -1:])
+        kept = np.asarray(present[:, -1], dtype=bool)  # the orientation blocks in the residual
+        b = dataclasses.replace(b, pose=b.pose[kept], where=tuple(w for w, k in zip(b.where, kept) if k),
+                                target=tuple(t for t, k in zip(b.target, kept) if k), line=b.line[kept], main=b.main[kept])
         return ReadingBlocks(pose=np.concatenate([a.pose, b.pose]), where=a.where + b.where, target=a.target + b.target,
                              line=np.concatenate([a.line, b.line]),
                              main=np.concatenate([a.main, np.zeros(len(b.main), dtype=bool)]), unit=a.unit,
@@ -694,6 +732,11 @@ class MixedReadings(MeasurementKind):
         other = clean + draw_noise(sigma, clean.shape, rng)
         return MixedMeasurements(points, ORIENTATIONS.simulate(model, clean, other, eps, rng, sigma, base))
 
+    def orientation_from_targets(self, model, meas, noisy, eps, base):
+        # The frame fitted to the pose's own noisy readings: no second draw (ORIENTATIONS.simulate draws nothing).
+        return MixedMeasurements(meas.points, ORIENTATIONS.simulate(model, None, noisy, eps, None, None, base),
+                                 np.ones(meas.n_poses, dtype=bool))
+
     def from_table(self, table, config, base, order, first):
         points = TARGETS.from_table(table, config, base, order, first)
         ang = table.matrix(ANGLE_COLUMNS)
@@ -703,14 +746,38 @@ class MixedReadings(MeasurementKind):
                 raise InputError(f"{table.where(k)}: pose {pid} has {', '.join(ANGLE_COLUMNS)} = "
                                  f"{', '.join(f'{v:g}' for v in ang[k])}, but line {int(table.lines[j])} gave "
                                  f"{', '.join(f'{v:g}' for v in ang[j])}; a pose has one measured orientation")
-        return MixedMeasurements(points, OrientationMeasurements(**base, angles_deg=ang[np.array(first)]))
+        return MixedMeasurements(points, OrientationMeasurements(**base, angles_deg=ang[np.array(first)]),
+                                 self._sources_of(table, order, first))
+
+    def _sources_of(self, table, order, first) -> np.ndarray | None:
+        """(P,) whether each pose's orientation is the frame fitted to its own readings, from the
+        optional ``orientation_source`` column (None without it: all independent)."""
+        col = table.columns.get(ORIENTATION_SOURCE_COLUMN)
+        if col is None:
+            return None
+        for k, v in enumerate(col):
+            if v not in ORIENTATION_SOURCES:
+                raise InputError(f"{table.where(k)}: column '{ORIENTATION_SOURCE_COLUMN}': expected one of "
+                                 f"{', '.join(ORIENTATION_SOURCES)}, got {short_repr(v)}")
+            j = first[order[table.columns['pose'][k]]]
+            if v != col[j]:
+                raise InputError(f"{table.where(k)}: pose {table.columns['pose'][k]} has {ORIENTATION_SOURCE_COLUMN} {v}, "
+                                 f"but line {int(table.lines[j])} gave {col[j]}; a pose has one measured orientation")
+        own = np.array([col[j] == "targets" for j in first], dtype=bool)
+        if own.any():
+            log.warning("%s: %d of %d pose(s) have %s targets (the frame fitted to their own readings): their "
+                        "orientation rows add no information and are left out of the fit, so the readings count once",
+                        table.source, int(own.sum()), len(own), ORIENTATION_SOURCE_COLUMN)
+        return own
 
     def text(self, meas, target_names):
         angles = meas.orientation.angles_deg
-        rows = [row + tuple(angles[p]) for row, p in zip(TARGETS._row_cells(meas.points, target_names),
-                                                         meas.points.reading_pose)]
-        return format_rows(("pose",) + meas.actuator_columns + ("target",) + TARGETS._columns(meas.points) + ANGLE_COLUMNS,
-                           rows)
+        source = (() if meas.from_targets is None else
+                  tuple((ORIENTATION_SOURCES[1] if own else ORIENTATION_SOURCES[0],) for own in meas.from_targets))
+        rows = [row + tuple(angles[p]) + (source[p] if source else ())
+                for row, p in zip(TARGETS._row_cells(meas.points, target_names), meas.points.reading_pose)]
+        return format_rows(("pose",) + meas.actuator_columns + ("target",) + TARGETS._columns(meas.points) + ANGLE_COLUMNS
+                           + ((ORIENTATION_SOURCE_COLUMN,) if source else ()), rows)
 
 
 TARGETS, ORIENTATIONS, MIXED = TargetReadings(), OrientationReadings(), MixedReadings()
@@ -775,7 +842,8 @@ def read_measurements(path: str | Path, config: Config) -> Measurements:
             raise InputError(f"{path}:1: per-reading uncertainties need all of {', '.join(UNCERTAINTY_COLUMNS)}; "
                              f"{missing[0]} is missing")
     extra = UNCERTAINTY_COLUMNS if own and kind is not ORIENTATIONS else ()
-    table = read_table(path, numeric=joints + kind.numeric_columns + extra, text=kind.text_columns)
+    table = read_table(path, numeric=joints + kind.numeric_columns + extra,
+                       text=kind.text_columns + tuple(c for c in kind.optional_text_columns if c in header))
     return _group(table, config, kind, joints)
 
 
@@ -831,7 +899,7 @@ def write_measurements(path: str | Path, meas: Measurements, target_names: tuple
 def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.Generator,
              kind: str = "points", noise_std_mm: float | None = None,
              pose_ids: tuple[str, ...] | None = None, source: str = "<simulated>",
-             labels: list[str] | None = None) -> Measurements:
+             labels: list[str] | None = None, orientation_source: str = "independent") -> Measurements:
     """Synthetic tracker data of ``kind`` (a name in :data:`KINDS`) from the exact chain with
     errors ``eps`` (full vector, internal units).
 
@@ -841,10 +909,14 @@ def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.G
     reading). Orientation-only data are the frames fitted to those noisy targets, as in Sec. 6,
     turned by the measured-frame rotation (``frame_*`` entries). Mixed data (Eq. 35) are the target
     readings and, as each pose's measured orientation, the frame fitted to an independent noisy
-    reading of the targets, turned the same way.
+    reading of the targets, turned the same way; with ``orientation_source="targets"``, the frame
+    fitted to the pose's own simulated readings (written in the ``orientation_source`` column).
     """
     if kind not in KINDS:
         raise OptionError("{kind}: expected one of " + ", ".join(KINDS) + f", got {short_repr(kind)}", ("kind",))
+    if orientation_source not in ORIENTATION_SOURCES:
+        raise OptionError("{orientation_source}: expected one of " + ", ".join(ORIENTATION_SOURCES)
+                          + f", got {short_repr(orientation_source)}", ("orientation_source",))
     model = measurement_model(config)
     d = np.atleast_2d(np.asarray(d_mm, dtype=float))
     ids = pose_ids or tuple(str(k) for k in range(len(d)))
@@ -857,4 +929,7 @@ def simulate(config: Config, d_mm: np.ndarray, eps: np.ndarray, rng: np.random.G
         pts = clean + sigma * rng.standard_normal(clean.shape)
     base = dict(source=source, pose_ids=ids, pose_lines=np.arange(len(d)) + 2, d_mm=d,
                 actuator_columns=mechanism_of(config).actuator_columns)
-    return KINDS[kind].simulate(model, clean, pts, eps, rng, sigma, base)
+    meas = KINDS[kind].simulate(model, clean, pts, eps, rng, sigma, base)
+    if orientation_source == "targets":
+        meas = KINDS[kind].orientation_from_targets(model, meas, pts, eps, base)
+    return meas

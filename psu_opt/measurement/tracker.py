@@ -61,8 +61,54 @@ def orientation_noise_cov(targets_mm: np.ndarray, noise_std_mm: float) -> np.nda
     return noise_std_mm ** 2 * np.linalg.inv(M)
 
 
+def frame_fit_covariance(targets_mm: np.ndarray, reading_cov: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) covariance (rad^2, body axes) of the rotation that the least-squares frame fit
+    (:func:`fit_rotation_np`, unweighted) finds from target readings whose (..., T, 3, 3)
+    covariances ``reading_cov`` are given in the platform's body axes.
+
+    To first order the fit's rotation error is delta = -A^-1 sum_t [c_t]x^T n_t, A = sum_t
+    [c_t]x^T [c_t]x, c_t the targets about their centroid (the centroid's noise drops out), so its
+    covariance is the sandwich A^-1 (sum_t [c_t]x^T C_t [c_t]x) A^-1; for C_t = sigma^2 I it is
+    sigma^2 A^-1 (:func:`orientation_noise_cov`)."""
+    c = targets_mm - targets_mm.mean(axis=0)
+    X = np.array([[[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]] for v in c])
+    A_inv = np.linalg.inv(np.einsum("tji,tjk->ik", X, X))
+    middle = np.einsum("tji,...tjk,tkl->...il", X, np.asarray(reading_cov, dtype=float), X)
+    return A_inv @ middle @ A_inv
+
+
+def orientation_covariances(config: Config, d_mm: np.ndarray) -> np.ndarray:
+    """(P, 3, 3) covariance (rad^2, body axes of the fitted frame) of the measured orientations of
+    orientation-only data at actuator values ``d_mm`` (P, a): the frame fitted to the config's
+    targets read with the tracker's noise (Sec. 6).
+
+    - ``identification.orientation_noise_deg`` stated: sigma^2 I with that sigma (one number per
+      axis: the orientations of another instrument, or the user's own figure);
+    - else ``tracker.noise_std_mm``: sigma^2 A^-1 (:func:`orientation_noise_cov`), the same at every pose;
+    - else the tracker's error model (``tracker.noise``): each target's covariance at the nominal
+      machine's reading of it, turned into the fitted frame's axes, through :func:`frame_fit_covariance`.
+
+    The measured-frame rotation (``frame_*``, small) is not applied to the axes."""
+    P = len(np.atleast_2d(d_mm))
+    given = config.identification.orientation_noise_deg
+    if given is not None:
+        return np.broadcast_to(math.radians(given) ** 2 * np.eye(3), (P, 3, 3)).copy()
+    targets = config.tracker.targets_array()
+    if config.tracker.noise is None:
+        return np.broadcast_to(orientation_noise_cov(targets, config.tracker.noise_std_mm), (P, 3, 3)).copy()
+    model = measurement_model(config)
+    clean = model.predict(np.atleast_2d(d_mm), np.zeros(model.chain.n))[0]
+    # A reading's noise n (tracker axes) is R_fit^T R_t n in the fitted frame's body axes; R = (R_fit^T R_t)^T.
+    R = model.R_tracker.T @ model.frame_of_readings(clean)
+    body = np.einsum("pji,ptjk,pkl->ptil", R, config.tracker.noise.covariances(clean), R)
+    return frame_fit_covariance(targets, body)
+
+
 def orientation_std_rad(config: Config) -> float:
-    """Scalar sigma of orientation-only readings: the config's value, else the RMS of the fit's."""
+    """The one sigma (rad, per axis) stated for orientation readings: the config's value, else the
+    RMS per axis of the frame fit's covariance (sqrt(tr C / 3)) under ``tracker.noise_std_mm``.
+    Orientation-only rows are whitened by :func:`orientation_covariances`, whose RMS per axis this
+    is where the noise is isotropic."""
     given = config.identification.orientation_noise_deg
     if given is not None:
         return math.radians(given)
