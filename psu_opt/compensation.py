@@ -9,6 +9,11 @@ Both act on a :class:`~psu_opt.manipulator.ManipulatorModel`:
   platform at the target, a Newton solve seeded by the nominal inverse. Orientation means the
   frame fitted to the datum targets (docs/interfaces.md), so identified target offsets, which tilt that
   frame by a fixed rotation, are compensated too.
+
+Commands and readings are held to the config's stroke and joint limits (``limits``) by
+:func:`limit_breaches`, at the nominal geometry at the pose (as ``plan`` holds its candidates):
+``compensate`` refuses the rows that break one (:func:`refuse_outside_limits`), ``predict`` gives
+notice of them.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import numpy as np
 
 from psu_opt.numerics import CLOSURE_TOL
 from psu_opt.exceptions import OptionError, UnreachablePose, raise_first_bad_row
-from psu_opt.mechanisms import mechanism_of
+from psu_opt.mechanisms import mechanism_of, nominal_kinematics
 from psu_opt.mechanisms.interface import NominalKinematics, PoseFrames
 from psu_opt.rotation import geodesic_angle_np
 from psu_opt.manipulator import ManipulatorModel
@@ -150,3 +155,72 @@ def check_conditioning(kin: NominalKinematics, frames: PoseFrames, poses: np.nda
                 f"configuration (cond(Jx) = {cond[k]:.3g} > {max_condition:.0e})")
 
     raise_first_bad_row(~(cond < max_condition), labels, singular)
+
+
+def limit_breaches(config, poses: np.ndarray, d_mm: np.ndarray) -> dict[str, np.ndarray]:
+    """Which rows break each of the config's stroke and joint limits: (N,) bool per limit that some row
+    breaks, by its key in the config's ``limits`` (``stroke_mm``, ``u_joint_deg.radial``, ...; the
+    mechanism's :meth:`~psu_opt.mechanisms.interface.Mechanism.limit_checks`), for actuator values
+    ``d_mm`` (N, a) at poses (N, k) (the mechanism's, internal units), with the nominal geometry's
+    joint angles there. Empty where every row keeps every limit, or the config sets none."""
+    if not config.limits.any() or not len(d_mm):
+        return {}
+    frames = nominal_kinematics(config).pose_frames(np.atleast_2d(np.asarray(poses, dtype=float)))
+    checks = mechanism_of(config).limit_checks(config, frames, np.atleast_2d(np.asarray(d_mm, dtype=float)))
+    return {key: ~keeps for key, keeps in checks.items() if not keeps.all()}
+
+
+#: With ``compensate --allow-outside-limits``, the commands CSV's last column: the limits (their keys
+#: in the config's ``limits``, ``;``-separated) each row's command breaks, empty where it keeps them all.
+OUTSIDE_LIMITS_COLUMN = "outside_limits"
+#: Rows named in a limits message, per limit; the rest are counted.
+LIMIT_ROWS_NAMED = 3
+
+
+def limit_text(config, key: str) -> str:
+    """``limits.stroke_mm [300, 480] mm``: a limit of the config by its key (dotted where nested), with
+    its value as the config's ``limits`` section reloads it (one range where every actuator has the same)."""
+    value = mechanism_of(config).limits_to_dict(config)
+    for part in key.split("."):
+        value = value.get(part) if isinstance(value, dict) else None
+    if isinstance(value, list) and value and isinstance(value[0], list) and all(v == value[0] for v in value):
+        value = value[0]
+    if value is None:
+        return f"limits.{key}"
+    unit = next((u for u in ("mm", "deg") if key.split(".")[0].endswith("_" + u)), "")
+    shown = f"[{', '.join(f'{x:g}' for x in value)}]" if isinstance(value, list) and all(
+        isinstance(x, (int, float)) for x in value) else (f"{value:g}" if isinstance(value, (int, float)) else str(value))
+    return f"limits.{key} {shown}" + (f" {unit}" if unit else "")
+
+
+def breaches_text(config, breaches: dict[str, np.ndarray], labels: list[str] | None) -> str:
+    """One clause per broken limit: ``limits.stroke_mm [300, 480] mm at 28 (a, b, c and 25 more)``,
+    joined by ``; `` (``labels``: the rows' names; ``row k`` without)."""
+    parts = []
+    for key, bad in breaches.items():
+        rows = np.flatnonzero(bad)
+        names = [labels[k] if labels is not None else f"row {k}" for k in rows[:LIMIT_ROWS_NAMED]]
+        more = f" and {rows.size - len(names)} more" if rows.size > len(names) else ""
+        parts.append(f"{limit_text(config, key)} at {rows.size} ({', '.join(names)}{more})")
+    return "; ".join(parts)
+
+
+def outside_any(breaches: dict[str, np.ndarray], n: int) -> np.ndarray:
+    """(n,) whether a row breaks any of ``breaches``' limits."""
+    out = np.zeros(n, dtype=bool)
+    for bad in breaches.values():
+        out |= bad
+    return out
+
+
+def refuse_outside_limits(config, poses: np.ndarray, d_mm: np.ndarray, labels: list[str] | None,
+                          allow_outside_limits: bool = False) -> dict[str, np.ndarray]:
+    """:func:`limit_breaches` of commands ``d_mm`` for target ``poses``; unless ``allow_outside_limits``, an
+    :class:`OptionError` naming the rows that break a limit, and which, where any does."""
+    breaches = limit_breaches(config, poses, d_mm)
+    if breaches and not allow_outside_limits:
+        n = int(outside_any(breaches, len(d_mm)).sum())
+        raise OptionError(f"the commands of {n} of {len(d_mm)} targets are outside the configured limits: "
+                          f"{breaches_text(config, breaches, labels)}; no command is written "
+                          "({allow_outside_limits} writes them)", ("allow_outside_limits",))
+    return breaches

@@ -8,7 +8,7 @@ from psu_opt.cli._common import _unless_interrupted
 
 
 def _cmd_compensate(args) -> None:
-    from psu_opt.compensation import commands
+    from psu_opt.compensation import OUTSIDE_LIMITS_COLUMN, breaches_text, commands, outside_any, refuse_outside_limits
     from psu_opt.io import check_outputs, read_table, write_csv_atomic
     from psu_opt.manipulator import load_model
     from psu_opt.mechanisms import mechanism_of
@@ -21,6 +21,8 @@ def _cmd_compensate(args) -> None:
     poses = mech.poses_from_output(targets)
     labels = table.row_labels()
     d = commands(model, poses, labels, allow_outside_workspace=args.allow_outside_workspace)
+    # Refused by row, before anything is written, unless --allow-outside-limits.
+    breaches = refuse_outside_limits(model.config, poses, d, labels, args.allow_outside_limits)
     columns, extra = tuple(mech.pose_columns) + tuple(mech.actuator_columns), np.zeros((len(d), 0))
     if args.predicted_error:
         from psu_opt.accuracy import PREDICTED_COLUMNS, predicted_accuracy
@@ -30,8 +32,16 @@ def _cmd_compensate(args) -> None:
         parts = [acc.orientation_deg] + ([acc.position_mm] if acc.position_mm is not None else [])
         columns, extra = columns + PREDICTED_COLUMNS[:len(parts)], np.stack(parts, axis=1)
     rows = [tuple(a) + tuple(x) + tuple(e) for a, x, e in zip(targets, d, extra)]
+    if args.allow_outside_limits:
+        # The limits each row breaks (their keys in the config's limits), empty where it keeps them all.
+        columns += (OUTSIDE_LIMITS_COLUMN,)
+        rows = [r + (";".join(key for key, bad in breaches.items() if bad[k]),) for k, r in enumerate(rows)]
     _unless_interrupted(args)
     write_csv_atomic(args.out, columns, rows)
+    if breaches:
+        print(f"NOTICE: the commands of {int(outside_any(breaches, len(d)).sum())} of {len(d)} targets are outside "
+              f"the configured limits: {breaches_text(model.config, breaches, labels)}; written as asked "
+              f"(--allow-outside-limits), each marked in the {OUTSIDE_LIMITS_COLUMN} column")
     if not model.is_nominal:
         delta = np.abs(d - model.kinematics.inverse_poses(poses, labels))
         k = np.unravel_index(int(np.argmax(delta)), delta.shape)
@@ -51,6 +61,10 @@ def add_parser(sub) -> None:
     c.add_argument("--allow-outside-workspace", action="store_true",
                    help="accept targets outside the configured workspace (each command is still checked by a "
                         "forward round trip, so no command of another assembly branch is written)")
+    c.add_argument("--allow-outside-limits", action="store_true",
+                   help="write commands beyond the config's stroke or joint limits (limits: stroke_mm, the joint "
+                        "angles) instead of refusing them; a notice counts them, and a last column "
+                        "outside_limits names the limits each row breaks (empty where it keeps them all)")
     c.add_argument("--predicted-error", action="store_true",
                    help="add each command's predicted 1-sigma error from the model's parameter covariance: "
                         "predicted_orientation_error_deg (and predicted_position_error_mm on the hexapod)")

@@ -8,7 +8,7 @@ from psu_opt.cli._common import _unless_interrupted
 
 
 def _cmd_predict(args) -> None:
-    from psu_opt.compensation import predict_poses
+    from psu_opt.compensation import OUTSIDE_LIMITS_COLUMN, predict_poses
     from psu_opt.io import check_outputs, read_table, write_csv_atomic
     from psu_opt.manipulator import load_model
     from psu_opt.mechanisms import mechanism_of
@@ -16,7 +16,8 @@ def _cmd_predict(args) -> None:
     check_outputs({"MODEL": args.model, "JOINTS": args.joints}, {"--out": args.out})
     model = load_model(args.model)
     mech = mechanism_of(model.config)
-    table = read_table(args.joints, numeric=mech.actuator_columns, optional=mech.pose_columns)
+    table = read_table(args.joints, numeric=mech.actuator_columns,
+                       optional=mech.pose_columns + (OUTSIDE_LIMITS_COLUMN,))
     d = table.matrix(mech.actuator_columns)
     labels = table.row_labels()
     poses = predict_poses(model, d, labels)
@@ -28,6 +29,12 @@ def _cmd_predict(args) -> None:
     if out.size:
         print(f"NOTICE: {out.size} of {len(rows)} predicted poses lie outside the configured workspace, where the "
               f"assembly branch is less certain (first: {labels[int(out[0])]})")
+    from psu_opt.compensation import breaches_text, limit_breaches, outside_any
+
+    breaches = limit_breaches(model.config, mech.poses_from_output(poses), d)
+    if breaches:
+        print(f"NOTICE: {int(outside_any(breaches, len(d)).sum())} of {len(rows)} actuator readings are outside the "
+              f"configured limits (at the predicted poses): {breaches_text(model.config, breaches, labels)}")
     if not model.is_nominal:
         from psu_opt.compensation import predict_frames
         from psu_opt.rotation import geodesic_angle_np

@@ -296,6 +296,16 @@ class Mechanism(abc.ABC):
         """(K,) whether each pose (its :class:`PoseFrames`, and the actuator values ``d_mm`` there)
         keeps the set-up's stroke and joint limits."""
 
+    def limit_checks(self, config, frames: PoseFrames, d_mm: np.ndarray) -> dict[str, np.ndarray]:
+        """(K,) whether each pose keeps each of the set-up's stroke and joint limits, by the key of
+        the config's ``limits`` section that sets it (``stroke_mm``; dotted where nested:
+        ``joint_cone_deg.base``), only those the config sets; :meth:`within_limits` is their
+        conjunction. By default one entry, ``limits``, from :meth:`within_limits` (a mechanism that
+        names its limits apart overrides this)."""
+        if not config.limits.any():
+            return {}
+        return {"limits": np.asarray(self.within_limits(config, frames, d_mm), dtype=bool)}
+
     @abc.abstractmethod
     def visible_targets(self, config, frames: PoseFrames) -> np.ndarray:
         """(K, T) whether the tracker sees each target at each pose (its :class:`PoseFrames`)."""

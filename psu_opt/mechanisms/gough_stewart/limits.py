@@ -33,8 +33,10 @@ def joint_angles_deg(geometry, poses: np.ndarray) -> dict[str, np.ndarray]:
             "platform": np.degrees(np.arccos(np.clip(cos_p, -1.0, 1.0)))}
 
 
-def within_limits(config, poses: np.ndarray, d_mm: np.ndarray, p_mm: np.ndarray | None = None) -> np.ndarray:
-    """(K,) whether each pose keeps the stroke and joint-cone limits (``d_mm`` (K, 6) its leg readings)."""
+def limit_checks(config, poses: np.ndarray, d_mm: np.ndarray, p_mm: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """(K,) whether each pose keeps each configured stroke and joint-cone limit, by its config key
+    (``stroke_mm``, ``joint_cone_deg.base``, ``joint_cone_deg.platform``); only the limits the
+    config sets. ``d_mm`` (K, 6) are its leg readings; poses as :func:`within_limits` takes them."""
     lim = config.limits
     d = np.atleast_2d(np.asarray(d_mm, dtype=float))
     a = np.asarray(poses, dtype=float)
@@ -42,15 +44,23 @@ def within_limits(config, poses: np.ndarray, d_mm: np.ndarray, p_mm: np.ndarray 
         x = kinematics_for(config.geometry, config.workspace).forward(d)
     else:
         x = as_poses(a, p_mm)
-    ok = np.ones(len(x), dtype=bool)
+    out: dict[str, np.ndarray] = {}
     if lim.stroke_mm is not None:
         lo, hi = np.array(lim.stroke_mm).T
-        ok &= np.all((d >= lo) & (d <= hi), axis=1)
+        out["stroke_mm"] = np.all((d >= lo) & (d <= hi), axis=1)
     if lim.base_cone_deg is not None or lim.platform_cone_deg is not None:
         ang = joint_angles_deg(config.geometry, x)
         for key, cone in (("base", lim.base_cone_deg), ("platform", lim.platform_cone_deg)):
             if cone is not None:
-                ok &= np.all(ang[key] <= cone, axis=1)
+                out["joint_cone_deg." + key] = np.all(ang[key] <= cone, axis=1)
+    return out
+
+
+def within_limits(config, poses: np.ndarray, d_mm: np.ndarray, p_mm: np.ndarray | None = None) -> np.ndarray:
+    """(K,) whether each pose keeps the stroke and joint-cone limits (``d_mm`` (K, 6) its leg readings)."""
+    ok = np.ones(len(np.atleast_2d(np.asarray(d_mm, dtype=float))), dtype=bool)
+    for keeps in limit_checks(config, poses, d_mm, p_mm).values():
+        ok &= keeps
     return ok
 
 

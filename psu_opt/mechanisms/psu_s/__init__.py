@@ -130,6 +130,9 @@ class PsuS(Mechanism):
     def within_limits(self, config, frames, d_mm):
         return limits.within_limits(config, frames.R, d_mm)
 
+    def limit_checks(self, config, frames, d_mm):
+        return limits.limit_checks(config, frames.R, d_mm)
+
     def visible_targets(self, config, frames):
         return limits.visible_targets(config, frames.R)
 

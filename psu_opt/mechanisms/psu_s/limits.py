@@ -39,19 +39,31 @@ def joint_angles_deg(config: Config, R: np.ndarray, d_mm: np.ndarray) -> dict[st
     }
 
 
-def within_limits(config: Config, R: np.ndarray, d_mm: np.ndarray) -> np.ndarray:
-    """(K,) whether each pose keeps the stroke and joint-angle limits."""
+def limit_checks(config: Config, R: np.ndarray, d_mm: np.ndarray) -> dict[str, np.ndarray]:
+    """(K,) whether each pose keeps each configured stroke and joint-angle limit, by its config key
+    (``stroke_mm``, ``spherical_cone_deg``, ``u_joint_deg.radial``, ``u_joint_deg.tangential``);
+    only the limits the config sets."""
     lim = config.limits
-    ok = np.ones(len(R), dtype=bool)
+    out: dict[str, np.ndarray] = {}
     if lim.stroke_mm is not None:
         lo, hi = np.array(lim.stroke_mm).T
-        ok &= np.all((d_mm >= lo) & (d_mm <= hi), axis=1)
+        out["stroke_mm"] = np.all((d_mm >= lo) & (d_mm <= hi), axis=1)
+    if lim.spherical_cone_deg is None and lim.u_radial_deg is None and lim.u_tangential_deg is None:
+        return out
     ang = joint_angles_deg(config, R, d_mm)
     if lim.spherical_cone_deg is not None:
-        ok &= ang["cone"] <= lim.spherical_cone_deg
+        out["spherical_cone_deg"] = ang["cone"] <= lim.spherical_cone_deg
     for key, rng in (("u_radial", lim.u_radial_deg), ("u_tangential", lim.u_tangential_deg)):
         if rng is not None:
-            ok &= np.all((ang[key] >= rng[0]) & (ang[key] <= rng[1]), axis=1)
+            out["u_joint_deg." + key[2:]] = np.all((ang[key] >= rng[0]) & (ang[key] <= rng[1]), axis=1)
+    return out
+
+
+def within_limits(config: Config, R: np.ndarray, d_mm: np.ndarray) -> np.ndarray:
+    """(K,) whether each pose keeps the stroke and joint-angle limits."""
+    ok = np.ones(len(R), dtype=bool)
+    for keeps in limit_checks(config, R, d_mm).values():
+        ok &= keeps
     return ok
 
 
