@@ -71,6 +71,8 @@ def _cmd_plan(args) -> None:
               f"{better:.0%} of them")
     print(f"cond(H), tolerance-scaled: {plan.condition:.3g}, against {np.median(plan.random_condition):.3g} "
           "for the median random set")
+    for line in limits_lines(config, plan.limits_summary):
+        print(line)
     print(f"wrote {len(rows)} poses to {args.out}" + (f" ({nf} kept, then {args.poses} new)" if nf else "")
           + f" and the certificate to {sidecar}")
 
@@ -142,6 +144,38 @@ def _fixed_poses(path, config, model):
         print(f"notice: {len(outside)} of the {len(d)} kept poses of {path} lie outside the configured workspace "
               f"(first: {labels[int(outside[0])]}); they are kept as measured", file=sys.stderr)
     return (ang, d), [tuple(a) + tuple(x) for a, x in zip(deg, d)]
+
+
+def limits_lines(config, summary: dict | None) -> list[str]:
+    """The console's per-limit summary of a plan (:attr:`psu_opt.design.planner.Plan.limits_summary`,
+    the same counts as POSES.json's ``limits_summary``); none without limits."""
+    if summary is None:
+        return []
+    from psu_opt.compensation import limit_text
+
+    dropped = summary["dropped_by_limit"]
+    by_limit = ", ".join(f"{limit_text(config, key)} dropped {n}" for key, n in dropped.items()) or "no stroke or joint limit"
+    lines = [f"limits: of {summary['drawn']} random workspace poses, {summary['unreachable']} unreachable and "
+             f"{summary['near_singular']} near-singular; of the rest, {by_limit}"
+             + (" (a pose may break several)" if len(dropped) > 1 else "")
+             + f"; {summary['within_limits']} within them all, {summary['candidates']} taken as candidates"]
+    at_model = summary.get("dropped_at_model")
+    if at_model:
+        lines.append(f"limits at the model's commands: {at_model['unreachable']} candidates unreachable"
+                     + "".join(f", {limit_text(config, key)} dropped {n}" for key, n in at_model.items()
+                               if key != "unreachable"))
+    los = summary.get("line_of_sight")
+    if los is not None:
+        lines.append(f"line of sight (limits.line_of_sight, acceptance {config.limits.acceptance_deg:g} deg): "
+                     f"{los['hidden_candidate_readings']} of {los['candidate_readings']} candidate target readings "
+                     f"hidden, {los['candidates_without_sight']} candidates see no target; at the planned poses "
+                     f"{los['hidden_planned_readings']} of {los['planned_readings']} target readings hidden, at "
+                     f"{los['planned_poses_with_hidden']} poses (POSES.json's targets_seen; simulate leaves them out)")
+    spacing = summary.get("min_spacing")
+    if spacing is not None:
+        lines.append(f"spacing (limits.min_spacing_deg {config.limits.min_spacing_deg:g} deg): "
+                     f"{spacing['candidates_too_close']} candidates lie closer than that to a planned or kept pose")
+    return lines
 
 
 def plan_sidecar_path(poses: str) -> str:

@@ -36,6 +36,7 @@ def _cmd_simulate(args) -> None:
     rng = np.random.default_rng(args.seed)
     meas = simulate(config, d, cat.vector(errors), rng, kind=args.kind, noise_std_mm=args.noise_mm,
                     source=str(args.poses), labels=labels)
+    meas = _leave_out_hidden(meas, _planned_sight(args.poses, config, len(d)), args.poses)
     _unless_interrupted(args)
     write_measurements(args.out, meas, config.tracker.target_names)
     from psu_opt.identification.records import readings_of
@@ -44,13 +45,73 @@ def _cmd_simulate(args) -> None:
           f"(seed {args.seed}, {len(errors)} given errors)")
 
 
+def _planned_sight(poses_path, config, n_rows: int) -> np.ndarray | None:
+    """(N, T) which targets the tracker sees at each row of a planned poses file, as its POSES.json
+    sidecar (``plan``'s certificate) records them (``kept_targets_seen`` for the kept rows, listed
+    first, then ``targets_seen``); None where the file has no sidecar, or the sidecar no such record."""
+    import json
+    from pathlib import Path
+
+    from psu_opt.cli.plan import plan_sidecar_path
+    from psu_opt.io import read_text
+
+    sidecar = plan_sidecar_path(str(poses_path))
+    if not Path(sidecar).is_file():
+        return None
+    try:
+        record = json.loads(read_text(sidecar))
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{sidecar}: the plan certificate beside {poses_path} is not JSON ({exc.msg}, line {exc.lineno})")
+    if not isinstance(record, dict) or record.get("schema") != "psu_opt.plan/1":
+        raise InputError(f"{sidecar}: beside {poses_path} but not a plan certificate (schema psu_opt.plan/1); "
+                         "move it away to simulate every target")
+    seen, kept = record.get("targets_seen"), record.get("kept_targets_seen")
+    if seen is None:
+        return None
+    n_kept = int(record.get("kept_poses") or 0)
+    rows = (kept if kept is not None else [list(config.tracker.target_names)] * n_kept) + list(seen)
+    if len(rows) != n_rows:
+        raise InputError(f"{sidecar}: the plan lists the targets seen at {len(rows)} poses, {poses_path} has "
+                         f"{n_rows} rows; plan again, or move the sidecar away to simulate every target")
+    names = config.tracker.target_names
+    out = np.zeros((n_rows, len(names)), dtype=bool)
+    for k, row in enumerate(rows):
+        for t in row:
+            if t not in names:
+                raise InputError(f"{sidecar}: targets_seen of pose {k + 1}: unknown target {t!r} (the config has: "
+                                 f"{', '.join(names)})")
+            out[k, names.index(t)] = True
+    return out
+
+
+def _leave_out_hidden(meas, seen: np.ndarray | None, poses_path):
+    """``meas`` without the target readings the plan's line of sight hides (``seen``, from
+    :func:`_planned_sight`), said in one line; as it is where nothing is hidden."""
+    if seen is None or seen.all():
+        return meas
+    points = meas.kind_spec.target_readings(meas)
+    hidden = ~seen
+    if points is None:
+        print(f"notice: the plan beside {poses_path} hides {int(hidden.sum())} target readings from the tracker; "
+              "these data have no target readings to leave out, so every pose is written as fitted to all targets")
+        return meas
+    lines = points.reading_lines[hidden[points.reading_pose, points.reading_target]]
+    out = meas.without_lines(lines)
+    gone = meas.n_poses - out.n_poses
+    print(f"left out {len(lines)} target readings the plan's line of sight hides (targets_seen in the "
+          f"POSES.json beside {poses_path}), at {int(hidden.any(axis=1).sum())} poses"
+          + (f"; {gone} poses with no target in sight are left out whole" if gone else ""))
+    return out
+
 
 def add_parser(sub) -> None:
     s = sub.add_parser("simulate", help="synthetic measurements from the exact erroneous chain")
     s.add_argument("config", help="config YAML")
     s.add_argument("poses", help="poses CSV: the actuator values d1_mm,... of the config's mechanism (pose columns "
                                   "optional) or its pose columns (3-PSU&S: psi_deg,theta_deg,phi_deg; hexapod: "
-                                  "px_mm,py_mm,pz_mm,rx_deg,ry_deg,rz_deg)")
+                                  "px_mm,py_mm,pz_mm,rx_deg,ry_deg,rz_deg); a planned poses file's POSES.json "
+                                  "sidecar, where there is one, leaves out the target readings the plan's line of "
+                                  "sight hides")
     s.add_argument("--errors", required=True, help="errors YAML: errors: {catalog name: value}")
     s.add_argument("--out", required=True, help="measurement CSV to write")
     s.add_argument("--seed", type=int, default=0, help="seed of the noise generator (default 0)")

@@ -222,6 +222,17 @@ class Plan:
     from_model: str | None = None
     #: The config's ``limits`` section (as it reloads), or None without limits.
     limits: dict | None = None
+    #: (F, T) which targets the tracker sees at each kept pose (``fixed``).
+    fixed_visible: np.ndarray | None = None
+    #: What the limits did, or None without limits: of the ``drawn`` random workspace poses, how many
+    #: were ``unreachable`` or ``near_singular``, how many of the rest each stroke or joint limit
+    #: dropped (``dropped_by_limit``, by its key in the config's ``limits``; a pose may break several),
+    #: how many kept them all (``within_limits``) and became ``candidates``; with a calibrated model,
+    #: how many more its commands dropped (``dropped_at_model``); the target readings the line of
+    #: sight hides (``line_of_sight``: over the new candidates and at the planned poses) and the
+    #: candidates left out for lying within ``min_spacing_deg`` of a planned or kept pose
+    #: (``min_spacing``); each None where the config does not set that limit.
+    limits_summary: dict | None = None
 
     @property
     def solver(self) -> str:
@@ -246,6 +257,9 @@ class Plan:
             "designed_at": self.from_model or "the nominal machine", "base_parameters": list(self.base),
             "limits": self.limits or None,
             "targets_seen": seen,
+            "kept_targets_seen": (None if self.visible is None or self.fixed_visible is None or not len(self.fixed_d_mm)
+                                  else [[t for t, v in zip(self.target_names, row) if v] for row in self.fixed_visible]),
+            "limits_summary": self.limits_summary,
             "approximate_design": {
                 "certified_efficiency": self.design.efficiency, "target_efficiency": TARGET_EFFICIENCY,
                 "solver": self.design.solver, "status": self.design.status, "fallback": self.design.fallback,
@@ -287,11 +301,17 @@ def _reachable_by(model, poses: np.ndarray, n: int) -> tuple[np.ndarray, np.ndar
 
 
 def _within_limits_by(config: Config, model, poses: np.ndarray, d_mm: np.ndarray,
-                      n: int) -> tuple[np.ndarray, np.ndarray]:
+                      n: int, tally: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The candidates whose commands at a calibrated ``model`` (``d_mm``) keep the set-up's limits:
     the candidates were drawn within them at the nominal commands, which differ from the model's
-    (a leg's or slider's zero error moves its stroke). The others are dropped with a warning."""
-    ok = mechanism_of(config).within_limits(config, nominal_kinematics(config).pose_frames(poses), d_mm)
+    (a leg's or slider's zero error moves its stroke). The others are dropped with a warning;
+    ``tally`` receives how many break each limit."""
+    checks = mechanism_of(config).limit_checks(config, nominal_kinematics(config).pose_frames(poses), d_mm)
+    ok = np.ones(len(poses), dtype=bool)
+    for key, keeps in checks.items():
+        if tally is not None:
+            tally[key] = int((~keeps).sum())
+        ok &= keeps
     if ok.all():
         return poses, d_mm
     log.warning("%d of %d candidate poses break the limits at the commands of %s and were dropped",
@@ -318,17 +338,29 @@ def _round_from_d(raw, rows, weights, free, fixed_idx, n, criterion, shortlist, 
     return chosen, dataclasses.replace(design, fallback="; ".join(filter(None, [design.fallback, note])))
 
 
-def workspace_candidates(config: Config, count: int, rng: np.random.Generator) -> np.ndarray:
+def workspace_candidates(config: Config, count: int, rng: np.random.Generator,
+                         tally: dict | None = None) -> np.ndarray:
     """``count`` random workspace poses (internal units): reachable, well away from singularities, and within
-    the set-up's stroke and joint limits (config.limits)."""
+    the set-up's stroke and joint limits (config.limits). ``tally``, where given, receives how many of
+    the poses drawn each step dropped (:data:`Plan.limits_summary`'s first fields)."""
     kin = nominal_kinematics(config)
     ang = sample_poses(config, 4 * count, rng)
     frames = kin.pose_frames(ang)
     ok = kin.reachable_poses(frames)
+    reachable = int(ok.sum())
     ok[ok] = kin.condition_number_poses(frames.subset(ok)) < 0.1 * kin.max_condition
+    conditioned, dropped = int(ok.sum()), {}
     if config.limits.any():
         kept = frames.subset(ok)
-        ok[ok] = mechanism_of(config).within_limits(config, kept, kin.inverse_poses(kept))
+        checks = mechanism_of(config).limit_checks(config, kept, kin.inverse_poses(kept))
+        within = np.ones(len(kept), dtype=bool)
+        for key, keeps in checks.items():
+            dropped[key] = int((~keeps).sum())
+            within &= keeps
+        ok[ok] = within
+    if tally is not None:
+        tally.update(drawn=len(ang), unreachable=len(ang) - reachable, near_singular=reachable - conditioned,
+                     dropped_by_limit=dropped, within_limits=int(ok.sum()), candidates=min(count, int(ok.sum())))
     ang = ang[ok][:count]
     if len(ang) < count:
         where = f"{config.source}: limits: " if config.limits.any() else "pose planning: "
@@ -336,6 +368,31 @@ def workspace_candidates(config: Config, count: int, rng: np.random.Generator) -
                          f"well-conditioned" + (" and within these limits" if config.limits.any() else "")
                          + f"; {count} candidates were asked for")
     return ang
+
+
+def _limits_summary(config: Config, tally: dict, visible: np.ndarray, free: np.ndarray, chosen: np.ndarray,
+                    conflicts: np.ndarray | None) -> dict | None:
+    """:data:`Plan.limits_summary`: the candidates each limit dropped (``tally``, from
+    :func:`workspace_candidates` and the model's commands), the target readings the line of sight hides
+    among the new candidates and at the planned poses, and the candidates the spacing kept out of the
+    plan; None without limits."""
+    if not config.limits.any():
+        return None
+    out = dict(tally)
+    out["line_of_sight"] = None if config.limits.acceptance_deg is None else {
+        "candidate_readings": int(visible[free].size), "hidden_candidate_readings": int((~visible[free]).sum()),
+        "candidates_without_sight": int((~visible[free].any(axis=1)).sum()),
+        "planned_readings": int(visible[chosen].size), "hidden_planned_readings": int((~visible[chosen]).sum()),
+        "planned_poses_with_hidden": int((~visible[chosen]).any(axis=1).sum())}
+    if conflicts is None:
+        out["min_spacing"] = None
+    else:
+        taken = np.zeros(len(conflicts), dtype=bool)
+        taken[chosen] = True
+        taken[: len(conflicts) - len(free)] = True  # the kept poses
+        near = conflicts[:, taken].any(axis=1) & ~taken
+        out["min_spacing"] = {"candidates_too_close": int(near[free].sum())}
+    return out
 
 
 def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator, candidates: int = 300,
@@ -352,7 +409,8 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
         raise OptionError(f"{{criterion}}: expected one of {', '.join(CRITERIA)}, got {criterion!r}", ("criterion",))
     if candidates < n:
         raise OptionError(f"{{candidates}}: {candidates} candidates cannot give {n} distinct poses", ("candidates",))
-    new = workspace_candidates(config, candidates, rng)
+    tally: dict = {}
+    new = workspace_candidates(config, candidates, rng, tally)
     mech = mechanism_of(config)
     f_ang, f_d = ((np.zeros((0, len(mech.pose_columns))), np.zeros((0, len(mech.actuator_columns))))
                   if fixed is None else fixed)
@@ -360,9 +418,12 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
     if model is None:
         new_d = kin.inverse_poses(new)
     else:
+        at_model: dict = {"unreachable": len(new)}
         new, new_d = _reachable_by(model, new, n)
+        at_model["unreachable"] -= len(new)
         if config.limits.any():
-            new, new_d = _within_limits_by(config, model, new, new_d, n)
+            new, new_d = _within_limits_by(config, model, new, new_d, n, at_model)
+        tally["dropped_at_model"] = at_model
     ang, d_all = np.concatenate([f_ang, new]), np.concatenate([f_d, new_d])
     frames = kin.pose_frames(ang)
     visible = mechanism_of(config).visible_targets(config, frames)
@@ -399,6 +460,7 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
         raise SingularDesign(f"{{poses}}: no {n} of the candidate poses determine the {len(base)} identifiable "
                              f"parameters (singular information matrix); plan more poses",
                              rank=int(np.linalg.matrix_rank(M)), needed=len(base), options=("poses",))
+    summary = _limits_summary(config, tally, visible, free, chosen, conflicts)
     rand = [rng.choice(free, n, replace=False) for _ in range(random_trials)]
 
     def cond(sel):  # of the tolerance-scaled H of the chosen poses (and the kept ones)
@@ -417,6 +479,7 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
                 random_efficiency=np.array([np.nan if efficiency(s) is None else efficiency(s) for s in rand]),
                 fixed_poses=f_ang, fixed_d_mm=f_d, visible=visible[chosen],
                 target_names=config.tracker.target_names, from_model=None if model is None else model.source,
-                limits=mechanism_of(config).limits_to_dict(config) if config.limits.any() else None)
+                limits=mechanism_of(config).limits_to_dict(config) if config.limits.any() else None,
+                fixed_visible=visible[fixed_idx], limits_summary=summary)
     done(PLAN_STEPS[3])
     return plan
