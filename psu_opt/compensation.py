@@ -188,9 +188,14 @@ def limit_text(config, key: str) -> str:
     if value is None:
         return f"limits.{key}"
     unit = next((u for u in ("mm", "deg") if key.split(".")[0].endswith("_" + u)), "")
-    shown = f"[{', '.join(f'{x:g}' for x in value)}]" if isinstance(value, list) and all(
-        isinstance(x, (int, float)) for x in value) else (f"{value:g}" if isinstance(value, (int, float)) else str(value))
-    return f"limits.{key} {shown}" + (f" {unit}" if unit else "")
+    return f"limits.{key} {_numbers_text(value)}" + (f" {unit}" if unit else "")
+
+
+def _numbers_text(value) -> str:
+    """A number or (nested) list of numbers as ``[300, 480]``."""
+    if isinstance(value, list):
+        return f"[{', '.join(_numbers_text(v) for v in value)}]"
+    return f"{value:g}" if isinstance(value, (int, float)) else str(value)
 
 
 def breaches_text(config, breaches: dict[str, np.ndarray], labels: list[str] | None) -> str:
