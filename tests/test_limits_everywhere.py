@@ -180,11 +180,11 @@ def psu_s_sight_limits():
 
 
 PLAN_LIMITS = {
-    "psu_s": (psu_s_sight_limits, 30, 60, ["--errors", str(DATA / "table5_errors.yaml")]),
+    "psu_s": (psu_s_sight_limits, 20, 60, ["--errors", str(DATA / "table5_errors.yaml")]),
     "gough_stewart": (lambda: {"stroke_mm": [490.0, 590.0], "joint_cone_deg": {"base": 27.0, "platform": 33.0},
                                "line_of_sight": {"acceptance_deg": 8.0, "normals": HEXAPOD_NORMALS},
                                "min_spacing_deg": 3.0},
-                      40, 60, ["--errors", str(DATA / "hexapod_errors.yaml")]),
+                      20, 60, ["--errors", str(DATA / "hexapod_errors.yaml")]),
 }
 
 
@@ -224,7 +224,9 @@ def test_plan_prints_a_per_limit_summary_equal_to_the_sidecar(planned):
     los = s["line_of_sight"]
     sight = next(x for x in lines if x.startswith("line of sight"))
     assert (f"{los['hidden_candidate_readings']} of {los['candidate_readings']} candidate target readings hidden, "
-            f"{los['candidates_without_sight']} candidates see no target") in sight
+            f"{los['candidates_without_sight']} candidates saw no target and were left out") in sight
+    # A pose that sees no target is never planned (it would be measured for nothing).
+    assert all(side['targets_seen']), "a planned pose sees no target"
     assert (f"at the planned poses {los['hidden_planned_readings']} of {los['planned_readings']} target readings "
             f"hidden, at {los['planned_poses_with_hidden']} poses") in sight
     # The planned poses' hidden readings are those the sidecar's targets_seen leaves out.

@@ -168,7 +168,7 @@ def limits_lines(config, summary: dict | None) -> list[str]:
     if los is not None:
         lines.append(f"line of sight (limits.line_of_sight, acceptance {config.limits.acceptance_deg:g} deg): "
                      f"{los['hidden_candidate_readings']} of {los['candidate_readings']} candidate target readings "
-                     f"hidden, {los['candidates_without_sight']} candidates see no target; at the planned poses "
+                     f"hidden, {los['candidates_without_sight']} candidates saw no target and were left out; at the planned poses "
                      f"{los['hidden_planned_readings']} of {los['planned_readings']} target readings hidden, at "
                      f"{los['planned_poses_with_hidden']} poses (POSES.json's targets_seen; simulate leaves them out)")
     spacing = summary.get("min_spacing")

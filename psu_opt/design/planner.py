@@ -371,17 +371,17 @@ def workspace_candidates(config: Config, count: int, rng: np.random.Generator,
 
 
 def _limits_summary(config: Config, tally: dict, visible: np.ndarray, free: np.ndarray, chosen: np.ndarray,
-                    conflicts: np.ndarray | None) -> dict | None:
+                    conflicts: np.ndarray | None, blind: int) -> dict | None:
     """:data:`Plan.limits_summary`: the candidates each limit dropped (``tally``, from
     :func:`workspace_candidates` and the model's commands), the target readings the line of sight hides
-    among the new candidates and at the planned poses, and the candidates the spacing kept out of the
-    plan; None without limits."""
+    among the new candidates and at the planned poses (``blind``: the candidates that saw no target,
+    left out), and the candidates the spacing kept out of the plan; None without limits."""
     if not config.limits.any():
         return None
     out = dict(tally)
     out["line_of_sight"] = None if config.limits.acceptance_deg is None else {
         "candidate_readings": int(visible[free].size), "hidden_candidate_readings": int((~visible[free]).sum()),
-        "candidates_without_sight": int((~visible[free].any(axis=1)).sum()),
+        "candidates_without_sight": blind,  # left out of the candidates, before the counts above
         "planned_readings": int(visible[chosen].size), "hidden_planned_readings": int((~visible[chosen]).sum()),
         "planned_poses_with_hidden": int((~visible[chosen]).any(axis=1).sum())}
     if conflicts is None:
@@ -432,6 +432,18 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
                          f"candidate poses (the beam to the tracker, at the registration's translation, is more than "
                          f"{config.limits.acceptance_deg:g} deg from every nest's normal); check the normals' "
                          f"direction (platform axes, pointing out of the nest) and acceptance_deg")
+    # A new candidate that sees no target adds no reading: it is no candidate (planned, it would
+    # be a pose measured for nothing).
+    blind = ~visible[len(f_ang):].any(axis=1)
+    if blind.any():
+        sighted = int((~blind).sum())
+        if sighted < n:
+            raise OptionError(f"{{poses}}: only {sighted} of the {len(blind)} candidate poses see a target "
+                              f"(limits.line_of_sight); plan at most {sighted} poses, or draw more {{candidates}}",
+                              ("poses", "candidates"))
+        keep = np.concatenate([np.ones(len(f_ang), dtype=bool), ~blind])
+        ang, d_all, visible = ang[keep], d_all[keep], visible[keep]
+        frames = kin.pose_frames(ang)
     raw, base, d = candidate_rows(config, ang, names, model=model, d_mm=d_all, visible=visible)
     nf = len(f_ang)
     fixed_idx, free = np.arange(nf), np.arange(nf, len(ang))
@@ -460,7 +472,7 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
         raise SingularDesign(f"{{poses}}: no {n} of the candidate poses determine the {len(base)} identifiable "
                              f"parameters (singular information matrix); plan more poses",
                              rank=int(np.linalg.matrix_rank(M)), needed=len(base), options=("poses",))
-    summary = _limits_summary(config, tally, visible, free, chosen, conflicts)
+    summary = _limits_summary(config, tally, visible, free, chosen, conflicts, int(blind.sum()))
     rand = [rng.choice(free, n, replace=False) for _ in range(random_trials)]
 
     def cond(sel):  # of the tolerance-scaled H of the chosen poses (and the kept ones)
