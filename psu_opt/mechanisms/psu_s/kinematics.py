@@ -337,10 +337,9 @@ class PsuSKinematics:
         P, T, F = np.meshgrid(psi, theta, phi, indexing="ij")
         ang = np.stack([P.ravel(), T.ravel(), F.ravel()], axis=1)
         R = self.rotations(ang)
-        ok = self.reachable(R, min_leg_wz=0.05)
-        R = R[ok]
-        d, _, _ = self.batch(self.ik_matrix, R.reshape(-1, 9))
-        return cKDTree(d), R
+        d, rad, wz = self.batch(self.ik_matrix, R.reshape(-1, 9))  # once: the test and the nodes' d
+        ok = _reaches(rad, wz, min_leg_wz=0.05)
+        return cKDTree(d[ok]), R[ok]
 
 
 def _reaches(radicand_mm2: np.ndarray, leg_wz: np.ndarray, min_leg_wz: float = MIN_LEG_WZ) -> np.ndarray:
