@@ -174,7 +174,9 @@ def analyse(H: np.ndarray, names: list[str], tol: np.ndarray, user_scale: np.nda
         _, _, piv = scipy.linalg.qr(Hs, mode="economic", pivoting=True)
         base_idx = np.sort(piv[:rank])
         dep_idx = np.sort(piv[rank:])
-    Vt = np.linalg.svd(Hs, full_matrices=True)[2]  # the directions, apart from the values above
+    # The directions, apart from the values above. Vt is all of them either way; with more rows than
+    # columns the full U (readings x readings: 7 GB at 10,000 poses) is not formed, and Vt is the same.
+    Vt = np.linalg.svd(Hs, full_matrices=Hs.shape[0] < Hs.shape[1])[2]
     Hb, Hd = Hs[:, base_idx], Hs[:, dep_idx]
     C_scaled = np.linalg.lstsq(Hb, Hd, rcond=None)[0] if rank and dep_idx.size else np.zeros((rank, dep_idx.size))
     # Scaled x = eps / tol; user value = eps / user_scale. Hs_dep = Hb C  ->  eps_b += tol_b C eps_d / tol_d.
