@@ -98,6 +98,9 @@ def result_covariance(result) -> tuple[list[str], np.ndarray]:
     if cov is None:
         raise ValueError("the calibration result has no covariance")
     cat = result.model.catalog
+    own = [k for k, n in enumerate(names) if n in cat.index]
+    if len(own) < len(names):  # other stations' registrations: the catalog's block (their marginal covariance)
+        names, cov = [names[k] for k in own], np.asarray(cov, dtype=float)[np.ix_(own, own)]
     s = identification_scales(cat, names) / cat.scales(names)  # tolerance units -> catalog units
     return names, np.asarray(cov, dtype=float) * np.outer(s, s)
 

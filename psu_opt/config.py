@@ -52,7 +52,8 @@ def _parse_noise(r: Reader, data: Any) -> TrackerNoise:
 
 
 def _parse_tracker(r: Reader, data: Any) -> Tracker:
-    t = r.mapping(data, "tracker", {"targets_mm", "registration"}, {"noise_std_mm", "noise", "base_points_mm"})
+    t = r.mapping(data, "tracker", {"targets_mm", "registration"},
+                  {"noise_std_mm", "noise", "base_points_mm", "stations", "base_station"})
     given = [k for k in ("noise_std_mm", "noise") if k in t]
     if len(given) != 1:
         raise r.fail("tracker.noise_std_mm", "give exactly one of tracker.noise_std_mm (one isotropic sigma) and "
@@ -81,7 +82,33 @@ def _parse_tracker(r: Reader, data: Any) -> Tracker:
     return Tracker(target_names=tuple(names), targets_mm=tuple(coords),
                    registration_rotation=reg.rotation, registration_translation_mm=reg.translation_mm,
                    noise_std_mm=noise, registration_estimate=estimate, noise=model,
-                   base_points_mm=_parse_base_points(r, t["base_points_mm"]) if "base_points_mm" in t else ())
+                   base_points_mm=_parse_base_points(r, t["base_points_mm"]) if "base_points_mm" in t else (),
+                   **_parse_stations(r, t))
+
+
+def _parse_stations(r: Reader, t: Mapping) -> dict:
+    """``tracker.base_station`` and ``tracker.stations`` (docs/interfaces.md, "Several tracker stations")."""
+    base = t.get("base_station")
+    if "base_station" in t and (not isinstance(base, str) or not base.strip() or "," in base):
+        raise r.fail("tracker.base_station", f"expected a station name (text without commas), got {_short(base)}")
+    data = t.get("stations")
+    if data is None:
+        return {"base_station": base}
+    if not isinstance(data, Mapping):
+        raise r.fail("tracker.stations", "expected a mapping of station name to {rotation, translation_mm}")
+    out = []
+    for name, entry in data.items():
+        key = f"tracker.stations.{name}"
+        if not isinstance(name, str) or not name.strip() or "," in name:
+            raise r.fail("tracker.stations", f"station names must be non-empty text without commas, got {_short(name)}")
+        if name == base:
+            raise r.fail(key, f"{name} is the base station (tracker.base_station), whose registration is "
+                         "tracker.registration; name it in one place only")
+        if isinstance(entry, Mapping) and "estimate" in entry:
+            raise r.fail(f"{key}.estimate", "another station's registration is always estimated in full (all six); "
+                         "tracker.registration.estimate applies to the base station only")
+        out.append((name, _parse_registration(r, entry, key)[0]))
+    return {"base_station": base, "stations": tuple(out)}
 
 
 def _parse_base_points(r: Reader, data: Any) -> tuple[tuple[str, tuple[float, float, float]], ...]:
@@ -212,6 +239,8 @@ def config_to_dict(cfg: Config) -> dict:
                else {"noise": cfg.tracker.noise.to_dict()}),
             **({"base_points_mm": {n: list(p) for n, p in cfg.tracker.base_points_mm}}
                if cfg.tracker.base_points_mm else {}),
+            **({"base_station": cfg.tracker.base_station} if cfg.tracker.base_station is not None else {}),
+            **({"stations": {n: reg.to_dict() for n, reg in cfg.tracker.stations}} if cfg.tracker.stations else {}),
         },
     }
     if cfg.tolerances:

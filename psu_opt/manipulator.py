@@ -49,12 +49,12 @@ MODEL_SCHEMA = 2
 #: Schemas this version reads; older files are converted on load.
 READABLE_SCHEMAS = (1, 2)
 #: Top-level keys of a model file that determine predictions; everything else is the record.
-_MODEL_KEYS = ("psu_opt_model", "config", "registration", "identified")
+_MODEL_KEYS = ("psu_opt_model", "config", "registration", "identified", "base_station", "stations")
 #: The record's keys, as calibrate writes them (schema 1 files have a subset).
 RECORD_KEYS = ("method", "data", "parameters", "fixed", "poorly_determined_sigma_in_tolerances", "std_without_prior",
                "std_estimated_scale",
                "identifiability", "residuals", "solver", "rejected", "gross_test", "verdict", "linearisation_bias",
-               "predicted_accuracy")
+               "predicted_accuracy", "station_fit")
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,6 +68,27 @@ class ManipulatorModel:
     registration: Registration | None = None
     source: str = "<memory>"
     record: Mapping[str, Any] = field(default_factory=dict)
+    #: The other tracker stations a calibration estimated (name, registration in this model's base
+    #: frame), and the base station's name (that of ``registration``); () and None for one station.
+    stations: tuple[tuple[str, Registration], ...] = ()
+    base_station: str | None = None
+
+    def at_station(self, name: str | None) -> "ManipulatorModel":
+        """This model as seen from station ``name``: the base station's (or None) is the model
+        itself; another's reads through that station's estimated registration, the base station's
+        registration correction (``reg_*``) not applying there. Unknown stations are an error."""
+        if name is None or name == self.base_station:
+            return self
+        known = dict(self.stations)
+        if name not in known:
+            have = ", ".join(([self.base_station] if self.base_station else []) + list(known)) or "none (one station)"
+            raise InputError(f"{self.source}: unknown station {name} (the model knows: {have}); give its registration "
+                             "(validate --registration) or estimate it (--estimate-registration)")
+        from psu_opt.catalog import REGISTRATION_NAMES
+
+        keep = lambda pairs: tuple(e for e in pairs if e[0] not in REGISTRATION_NAMES)
+        return ManipulatorModel(self.config, keep(self.errors), keep(self.std), known[name],
+                                f"{self.source} at station {name}", self.record)
 
     @classmethod
     def nominal(cls, config: Config) -> "ManipulatorModel":
@@ -134,6 +155,8 @@ class ManipulatorModel:
                            "registration": {**self.tracker_registration.to_dict(),
                                             "estimate": self.config.tracker.registration_estimate},
                            "identified": identified,
+                           **({"base_station": self.base_station} if self.base_station is not None else {}),
+                           **({"stations": {n: reg.to_dict() for n, reg in self.stations}} if self.stations else {}),
                            **{k: v for k, v in self.record.items() if k not in _MODEL_KEYS}})
 
     def save(self, path: str | Path) -> None:
@@ -193,7 +216,14 @@ def model_from_dict(data: dict, source: str) -> ManipulatorModel:
             raise InputError(f"{source}: identified.{name}.unit: expected {cat.entry(name).unit}, "
                              f"got {short_repr(unit)}")
     record = {k: v for k, v in data.items() if k not in _MODEL_KEYS}
-    return ManipulatorModel(config, tuple(errors), tuple(std), registration, source, record)
+    stations = data.get("stations") or {}
+    if not isinstance(stations, dict):
+        raise InputError(f"{source}: stations: expected a mapping of station name to {{rotation, translation_mm}}")
+    regs = tuple((str(n), registration_from_dict(r, source, f"stations.{n}")[0]) for n, r in stations.items())
+    base = data.get("base_station")
+    if base is not None and not isinstance(base, str):
+        raise InputError(f"{source}: base_station: expected a station name, got {short_repr(base)}")
+    return ManipulatorModel(config, tuple(errors), tuple(std), registration, source, record, regs, base)
 
 
 def _finite(v: Any, where: str, allow_inf: bool = False) -> float:

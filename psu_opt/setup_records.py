@@ -107,6 +107,16 @@ class Tracker:
     #: at the range of the base frame's origin (:meth:`representative_noise_mm`); every fit
     #: weighs each reading by its own covariance (:meth:`TrackerNoise.covariances`).
     noise: TrackerNoise | None = None
+    #: The other tracker stations' registrations (``tracker.stations``, as ``register --station``
+    #: writes them): (name, registration), each the start of that station's full estimate.
+    stations: tuple[tuple[str, Registration], ...] = ()
+    #: The base station's name (``tracker.base_station``): the station whose registration is
+    #: ``tracker.registration``; None: the first station in the data, in file order.
+    base_station: str | None = None
+
+    def station_registration(self, name: str) -> Registration | None:
+        """The given registration of station ``name`` (``tracker.stations``), None where not given."""
+        return dict(self.stations).get(name)
 
     def targets_array(self) -> np.ndarray:
         """(K, 3) nominal target coordinates in O'-uvw, mm."""

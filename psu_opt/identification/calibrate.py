@@ -133,6 +133,9 @@ class CalibrationResult:
     #: The gross-reading test of the final fit: the noise scale, thresholds, and each reading's
     #: redundancy and minimal detectable bias (the uncheckable ones named).
     gross_test: GrossTest | None = None
+    #: The other tracker stations' registrations as estimated (:class:`StationCorrection`), in
+    #: data order; empty for one station.
+    stations: list = field(default_factory=list)
 
     def trusted(self) -> bool:
         """Converged and without warnings."""
@@ -154,6 +157,8 @@ class CalibrationResult:
                 "solver": self.solver.to_dict(),
                 "rejected": [f.to_dict() for f in self.rejected],
                 **({"gross_test": self.gross_test.to_dict()} if self.gross_test is not None else {}),
+                **({"station_fit": {"base": self.model.base_station,
+                                 "others": {c.name: c.to_dict() for c in self.stations}}} if self.stations else {}),
                 **({"verdict": self.verdict.to_dict()} if self.verdict is not None else {}),
                 **({"linearisation_bias": self.linearisation_bias} if self.linearisation_bias else {})}
 
@@ -192,7 +197,8 @@ def identify(config: Config, meas: Measurements, method: str | None = None,
         result = _fit(_enough_rows(CalibrationProblem(config, meas, names)), method)
     result.rejected = rejected
     result.verdict = judge(result, n_readings)
-    result.model = ManipulatorModel(config, result.model.errors, result.model.std, record=result.record(meas))
+    stations = {} if not result.stations else dict(stations=result.model.stations, base_station=result.model.base_station)
+    result.model = ManipulatorModel(config, result.model.errors, result.model.std, record=result.record(meas), **stations)
     return result
 
 
@@ -273,10 +279,14 @@ def _set_rank(pr: CalibrationProblem) -> int:
     ang = ang[kin.reachable_poses(ang)]
     sample = simulate(config, kin.inverse_poses(ang), np.zeros(pr.chain.n), np.random.default_rng(0),
                       kind=pr.meas.kind, noise_std_mm=0.0)
-    sampled = CalibrationProblem(config, sample, [n for n in pr.names if n not in REGISTRATION_NAMES])
-    assert sampled.names == pr.names
+    own = [n for n in pr.names if n in pr.start.catalog.index]
+    sampled = CalibrationProblem(config, sample, [n for n in own if n not in REGISTRATION_NAMES])
+    assert sampled.names == own
     H = sampled.linear_jacobian()
-    return analyse(H, pr.names, pr.tol, pr.user_scale, config.identification.rank_rtol, pr.gauge_preference).rank
+    k = len(own)
+    # Another station's registration (six entries) is fixed by its readings, three points or more.
+    return analyse(H, own, pr.tol[:k], pr.user_scale[:k], config.identification.rank_rtol,
+                   pr.gauge_preference).rank + len(pr.names) - k
 
 
 def _enough_rows(pr: CalibrationProblem) -> CalibrationProblem:
@@ -383,9 +393,60 @@ def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
                                linearisation_bias=bias, covariance_scaled=cov, poorly_determined=poor,
                                registration_estimate=pr.registration_estimate, std_without_prior=std_alone,
                                std_estimated_scale={nm: scale * v for nm, v in std.items()}, gross_test=gross)
-    result.model = ManipulatorModel(config, tuple((n, values[n]) for n in idf.base),
-                                    tuple((n, std[n]) for n in idf.base))
+    if pr.stations is None:
+        result.model = ManipulatorModel(config, tuple((n, values[n]) for n in idf.base),
+                                        tuple((n, std[n]) for n in idf.base))
+        return result
+    result.stations = station_corrections(pr.stations, values, std)
+    own = [n for n in idf.base if n in pr.start.catalog.index]
+    result.model = ManipulatorModel(config, tuple((n, values[n]) for n in own), tuple((n, std[n]) for n in own),
+                                    stations=tuple((c.name, c.registration) for c in result.stations),
+                                    base_station=pr.stations.base)
     return result
+
+
+@dataclass(frozen=True)
+class StationCorrection:
+    """Another station's registration as a fit estimated it: its start (and where that came
+    from), the correction (x, y, z mm; a, b, g deg, the ``reg_*`` convention) with its sigma, and
+    the registration corrected (the base frame from this station's tracker frame)."""
+
+    name: str
+    start: Registration
+    started_from: str
+    correction: tuple[float, ...]
+    std: tuple[float, ...]
+    registration: Registration
+
+    def to_dict(self) -> dict:
+        return {"started_from": self.started_from, "start": self.start.to_dict(),
+                "correction": {n: {"value": v, "std": s} for n, v, s in zip(REGISTRATION_NAMES, self.correction, self.std)},
+                "registration": self.registration.to_dict()}
+
+
+def corrected_registration(start: Registration, correction) -> Registration:
+    """The registration ``start`` corrected by (x, y, z mm, a, b, g deg): readings seen through it
+    are R_s^T (Rc p + tc - t_s), i.e. p = Rc^T (R_s y + t_s - tc)."""
+    from psu_opt.rotation import frame_rotation_np
+
+    c = np.asarray(correction, dtype=float)
+    Rc = frame_rotation_np(*np.radians(c[3:]))
+    R = Rc.T @ start.rotation_array()
+    t = Rc.T @ (start.translation_array() - c[:3])
+    return Registration(tuple(map(tuple, R.tolist())), tuple(t.tolist()))
+
+
+def station_corrections(stations, values: dict, std: dict) -> list[StationCorrection]:
+    """Each other station's correction (catalog units) with its sigma, from a fit's values."""
+    from psu_opt.identification.problem import station_parameter
+
+    out = []
+    for name, start, source in zip(stations.names, stations.start, stations.started_from):
+        keys = [station_parameter(n, name) for n in REGISTRATION_NAMES]
+        corr = tuple(float(values[k]) for k in keys)
+        out.append(StationCorrection(name, start, source, corr, tuple(float(std.get(k, np.inf)) for k in keys),
+                                     corrected_registration(start, corr)))
+    return out
 
 
 def identify_registration(model: ManipulatorModel, meas: Measurements, estimate: str = "full",

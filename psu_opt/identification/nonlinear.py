@@ -133,6 +133,55 @@ def _solver(model: MeasurementModel, kind: MeasurementKind, index: tuple, tol: t
     return cs.nlpsol("calibration_nlp", "ipopt", nlp, opts)
 
 
+@functools.lru_cache(maxsize=16)
+def _station_solver(models: tuple, kind: MeasurementKind, index: tuple, tol: tuple, counts: tuple,
+                    loss: str, c: float, max_iter: int):
+    """:func:`_solver` for data of several stations: ``models[0]`` is the base station's, ``models[j
+    + 1]`` station j's, ``counts`` their poses (the poses in that order). Station j's poses see its
+    registration entries (past the catalog's ``n``) where the base station's see the catalog's."""
+    model = models[0]
+    n_all = model.chain.n
+    reg = model.registration_index
+    nx = len(index)
+    Es = []
+    for j in range(len(models)):
+        E = np.zeros((n_all, nx))
+        for col, (i, t) in enumerate(zip(index, tol)):
+            if i < n_all and not (j and i in reg):
+                E[i, col] = t
+            elif j and n_all + 6 * (j - 1) <= i < n_all + 6 * j:
+                E[reg[i - n_all - 6 * (j - 1)], col] = t
+        Es.append(E)
+    x = cs.MX.sym("x", nx)
+    nj, na = model.chain.n_joints, model.chain.n_actuators
+    P = sum(counts)
+    Z = cs.MX.sym("Z", nj, P)
+    pose_fs = [_pose_function(m, kind, E) for m, E in zip(models, Es)]
+    n_y, n_L, n_w = pose_fs[0].size1_in(3), pose_fs[0].size1_in(4), pose_fs[0].size1_in(5)
+    p = cs.MX.sym("p", (na + n_y + n_L + n_w) * P + 1)
+    D = cs.reshape(p[: na * P], na, P)
+    Y = cs.reshape(p[na * P: (na + n_y) * P], n_y, P)
+    L = cs.reshape(p[(na + n_y) * P: (na + n_y + n_L) * P], n_L, P)
+    W = cs.reshape(p[(na + n_y + n_L) * P: (na + n_y + n_L + n_w) * P], n_w, P)
+    prior = p[-1]
+    gs, f, at = [], 0.5 * prior * cs.sumsqr(x), 0
+    for pose_f, k in zip(pose_fs, counts):
+        if not k:
+            continue
+        cols = slice(at, at + k)
+        G, S = pose_f.map(k, MAP_MODE, MAP_WORKERS)(Z[:, cols], D[:, cols], cs.repmat(x, 1, k), Y[:, cols], L[:, cols],
+                                                   W[:, cols])
+        gs.append(cs.vec(G))
+        f = f + 0.5 * cs.sum2(cs.sum1(robust_rho(S, loss, c)))
+        at += k
+    nlp = {"x": cs.vertcat(x, cs.vec(Z)), "p": p, "f": f, "g": cs.vertcat(*gs)}
+    opts = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "tol": IPOPT_TOL,
+                                          "max_iter": max_iter, "mu_strategy": "adaptive",
+                                          "mu_init": 1e-6, "warm_start_init_point": "yes",
+                                          "warm_start_bound_push": 1e-9, "warm_start_mult_bound_push": 1e-9}}
+    return cs.nlpsol("calibration_nlp_stations", "ipopt", nlp, opts)
+
+
 def solve_nonlinear(problem: CalibrationProblem, base_idx: np.ndarray, x0: np.ndarray,
                     z0: np.ndarray, bound: float, prior_weight: float = 0.0) -> NonlinearOutcome:
     """IPOPT from (x0 scaled base parameters, z0 (P, n_joints) joints); returns the scaled solution.
@@ -141,12 +190,21 @@ def solve_nonlinear(problem: CalibrationProblem, base_idx: np.ndarray, x0: np.nd
     opts = problem.config.identification
     index = tuple(int(i) for i in problem.index[base_idx])
     tol = tuple(float(t) for t in problem.tol[base_idx])
-    solver = _solver(problem.model, problem.kind, index, tol, problem.meas.n_poses,
-                     opts.robust_loss, float(opts.robust_scale_sigma), int(opts.max_iterations))
     P = problem.meas.n_poses
     data = problem.data
-    p = np.concatenate([problem.meas.d_mm.ravel(), data.y.ravel(), data.L.ravel(),
-                        data.present.astype(float).ravel(), [prior_weight]])
+    d_mm, y, L, present = problem.meas.d_mm, data.y, data.L, data.present
+    if problem.stations is None:
+        solver = _solver(problem.model, problem.kind, index, tol, problem.meas.n_poses,
+                         opts.robust_loss, float(opts.robust_scale_sigma), int(opts.max_iterations))
+    else:
+        # The poses station by station (the base station's first); the joints are put back after.
+        st = problem.stations.pose_station
+        order = np.concatenate([np.flatnonzero(st == j) for j in range(-1, len(problem.stations.names))])
+        counts = tuple(int(np.sum(st == j)) for j in range(-1, len(problem.stations.names)))
+        solver = _station_solver((problem.model,) + problem.stations.models, problem.kind, index, tol, counts,
+                                 opts.robust_loss, float(opts.robust_scale_sigma), int(opts.max_iterations))
+        d_mm, y, L, present, z0 = d_mm[order], y[order], L[order], present[order], z0[order]
+    p = np.concatenate([d_mm.ravel(), y.ravel(), L.ravel(), present.astype(float).ravel(), [prior_weight]])
     nx = len(index)
     lbx = np.concatenate([-bound * np.ones(nx), -np.inf * np.ones(problem.chain.n_joints * P)])
     ubx = -lbx

@@ -26,14 +26,97 @@ from dataclasses import dataclass
 import casadi as cs
 import numpy as np
 
-from psu_opt.config import ESTIMATED_REGISTRATION, Config
+from psu_opt.config import ESTIMATED_REGISTRATION, Config, Registration
 from psu_opt.catalog import REGISTRATION_NAMES
 from psu_opt.exceptions import InputError
 from psu_opt.mechanisms import mechanism_of
 from psu_opt.mechanisms.interface import PoseFrames
 from psu_opt.rotation import skew_np
-from psu_opt.measurement import MeasurementKind, MeasurementModel, Measurements, ReadingBlocks, whiten_np
+from psu_opt.measurement import (MeasurementKind, MeasurementModel, Measurements, ReadingBlocks, fit_rotation_np,
+                                  measurement_model, whiten_np)
 from psu_opt.manipulator import ManipulatorModel
+
+#: The identification scales of another station's registration correction (mm, deg): it starts
+#: from a rough registration (``register``'s, or a rigid fit of its readings to the nominal
+#: model), a few mm and tenths of a degree off, so its scale is wider than the base station's
+#: (1 mm, 0.05 deg); the tolerance prior then weighs a 5 mm, 0.3 deg correction as about one
+#: geometric error, and the data fix it to microns whatever the prior.
+STATION_SCALE_MM, STATION_SCALE_DEG = 10.0, 1.0
+#: Readings a station needs for its six registration parameters: at least this many, not collinear.
+MIN_STATION_READINGS = 3
+
+
+def station_parameter(name: str, station: str) -> str:
+    """The name of another station's registration entry: ``reg_x@B`` for station B."""
+    return f"{name}@{station}"
+
+
+@dataclass(frozen=True, eq=False)
+class Stations:
+    """The tracker stations of a problem beside the base station: their names (data order), their
+    starting registrations and where each came from, each pose's station (-1: the base station)
+    and the measurement model of each (its registration the start)."""
+
+    base: str
+    names: tuple[str, ...]
+    start: tuple[Registration, ...]
+    started_from: tuple[str, ...]
+    pose_station: np.ndarray
+    models: tuple[MeasurementModel, ...]
+
+    @property
+    def parameters(self) -> list[str]:
+        return [station_parameter(n, s) for s in self.names for n in REGISTRATION_NAMES]
+
+
+def station_layout(config: Config, meas: Measurements, model: MeasurementModel, eps0: np.ndarray) -> Stations | None:
+    """The stations of ``meas`` beside the base station (docs/interfaces.md, "Several tracker
+    stations"); None for one-station data, whose problem is as it always was."""
+    names = getattr(meas, "stations", ())
+    if getattr(meas, "pose_station", None) is None or not names:
+        return None
+    tracker = config.tracker
+    base = tracker.base_station if tracker.base_station is not None else names[0]
+    if base not in names:
+        raise InputError(f"{config.source}: tracker.base_station: {base} is not a station of the data "
+                         f"({meas.source} has: {', '.join(names)})")
+    given = dict(tracker.stations)
+    if base in given:
+        raise InputError(f"{config.source}: tracker.stations.{base}: {base} is the base station (the first station in "
+                         f"{meas.source}); its registration is tracker.registration: name another station as "
+                         "tracker.base_station, or leave this one out of tracker.stations")
+    others = tuple(n for n in names if n != base)
+    if not others:
+        return None
+    per_pose = np.asarray(meas.pose_station)
+    pose_station = np.full(meas.n_poses, -1)
+    starts, sources, models = [], [], []
+    pts = None
+    for j, name in enumerate(others):
+        poses = np.flatnonzero(per_pose == names.index(name))
+        pose_station[poses] = j
+        at = np.isin(meas.reading_pose, poses)
+        y = meas.xyz_mm[at]
+        centred = y - y.mean(axis=0) if len(y) else y
+        sv = np.linalg.svd(centred, compute_uv=False) if len(y) >= MIN_STATION_READINGS else np.zeros(2)
+        if len(y) < MIN_STATION_READINGS or sv[1] <= 1e-6 * max(sv[0], 1.0):
+            raise InputError(f"{meas.source}: station {name}: {len(y)} reading(s){' on a line' if len(y) >= 3 else ''}; "
+                             f"a station's registration (six parameters) needs at least {MIN_STATION_READINGS} readings "
+                             "of points not on one line")
+        if name in given:
+            reg, source = given[name], f"tracker.stations.{name}"
+        else:
+            if pts is None:  # the nominal model's readings in the base frame, at every pose
+                labels = [meas.pose_where(k) for k in range(meas.n_poses)]
+                pts = model.base_from_readings(model.predict(meas.d_mm, eps0, labels=labels)[0])
+            p_base = pts[meas.reading_pose[at], meas.reading_target[at]]
+            R = fit_rotation_np(y, p_base[None])[0]
+            t = p_base.mean(axis=0) - R @ y.mean(axis=0)
+            reg, source = Registration(tuple(map(tuple, R.tolist())), tuple(t.tolist())), "a rigid fit of its readings"
+        starts.append(reg)
+        sources.append(source)
+        models.append(measurement_model(config, reg))
+    return Stations(base, others, tuple(starts), tuple(sources), pose_station, tuple(models))
 
 
 
@@ -101,12 +184,26 @@ class CalibrationProblem:
         self.registration_estimate = self.kind.registration_estimate(config)
         self.gauge_preference = mechanism_of(config).gauge(config)[self.registration_estimate]
         names = [n for n in names if n not in REGISTRATION_NAMES] + list(ESTIMATED_REGISTRATION[self.registration_estimate])
+        #: The other tracker stations, each with its registration's six entries after the set's
+        #: (``reg_x@B``...; None for one station): they index past the catalog vector.
+        self.stations = station_layout(config, meas, self.model, self.full(np.zeros(len(names)), names))
+        own = names
+        if self.stations is not None:
+            if held is not None:
+                raise InputError(f"{meas.source}: data of several stations with the model's errors held: give one "
+                                 "station's data")
+            names = names + self.stations.parameters
         self.names = names
         #: The mechanism's named null families over these names, for the identifiability report.
         self.null_families = mechanism_of(config).null_families(config, names)
-        self.index = np.array([cat.index[n] for n in names], dtype=int)
-        self.tol = identification_scales(cat, names)
-        self.user_scale = cat.scales(names)
+        self.index = np.array([cat.index[n] for n in own], dtype=int)
+        self.tol = identification_scales(cat, own)
+        self.user_scale = cat.scales(own)
+        if self.stations is not None:
+            k = len(self.stations.names)
+            self.index = np.concatenate([self.index, self.chain.n + np.arange(6 * k)])
+            self.tol = np.concatenate([self.tol, np.tile([STATION_SCALE_MM] * 3 + [np.radians(STATION_SCALE_DEG)] * 3, k)])
+            self.user_scale = np.concatenate([self.user_scale, np.tile([1.0] * 3 + [np.radians(1.0)] * 3, k)])
         #: The measured side of the residual: data, Cholesky factors, present readings per pose.
         self.data = self.kind.pose_data(config, meas, self.model.n_targets, self.start.kinematics.rotations)
         #: Target readings (P, T, 3) with their mask, and measured rotations (P, 3, 3), where the
@@ -135,11 +232,59 @@ class CalibrationProblem:
 
     # ---- parameters ---------------------------------------------------------------------------
 
-    def full(self, eps_set: np.ndarray) -> np.ndarray:
-        """Full catalog vector (internal units) with the set's entries at ``eps_set``."""
-        out = np.zeros(self.chain.n) if self._eps0 is None else self._eps0.copy()
+    def full(self, eps_set: np.ndarray, names: list[str] | None = None) -> np.ndarray:
+        """Full catalog vector (internal units) with the set's entries at ``eps_set``; with other
+        stations, their registration entries follow the catalog's (``chain.n`` on)."""
+        if names is not None:  # the set's own entries, before the stations are known
+            out = np.zeros(self.chain.n) if self._eps0 is None else self._eps0.copy()
+            out[[self.start.catalog.index[n] for n in names]] = eps_set
+            return out
+        if self.stations is not None:
+            out = np.zeros(self.chain.n + 6 * len(self.stations.names))
+        else:
+            out = np.zeros(self.chain.n) if self._eps0 is None else self._eps0.copy()
         out[self.index] = eps_set
         return out
+
+    def pose_eps(self, eps: np.ndarray) -> np.ndarray:
+        """(P, n) each pose's catalog vector: ``eps`` (a :meth:`full` vector), with the registration
+        entries of a pose read from another station that station's own."""
+        n = self.chain.n
+        E = np.tile(eps[:n], (self.meas.n_poses, 1))
+        reg = self.model.registration_index
+        for j in range(len(self.stations.names)):
+            rows = np.flatnonzero(self.stations.pose_station == j)
+            E[np.ix_(rows, reg)] = eps[n + 6 * j: n + 6 * j + 6]
+        return E
+
+    def _station_readings(self, readings: np.ndarray, z: np.ndarray, E: np.ndarray) -> np.ndarray:
+        """(P, 3T) predicted readings with each other station's poses read through its registration."""
+        out = readings.copy()
+        for j, model in enumerate(self.stations.models):
+            rows = np.flatnonzero(self.stations.pose_station == j)
+            if len(rows):
+                out[rows] = np.asarray(model.mapped(model.readings, len(rows))(z[rows].T, E[rows].T)[0]).T
+        return out
+
+    def _station_columns(self, J_read: np.ndarray, J_R: np.ndarray, z: np.ndarray, E: np.ndarray):
+        """The readings' and rotation's derivatives (P, ., n) extended by the other stations'
+        registration columns: a pose read from station j has its reading derivatives from that
+        station's model, whose registration columns are station j's entries."""
+        n, S = self.chain.n, len(self.stations.names)
+        reg = self.model.registration_index
+        out = np.zeros(J_read.shape[:2] + (n + 6 * S,))
+        out[:, :, :n] = J_read
+        for j, model in enumerate(self.stations.models):
+            rows = np.flatnonzero(self.stations.pose_station == j)
+            if not len(rows):
+                continue
+            Jj = model.jacobians(z[rows], self.meas.d_mm[rows], E[rows[0]])[0]
+            out[rows, :, n + 6 * j: n + 6 * j + 6] = Jj[:, :, reg]
+            Jj[:, :, reg] = 0.0
+            out[rows, :, :n] = Jj
+        JR = np.zeros(J_R.shape[:2] + (n + 6 * S,))
+        JR[:, :, :n] = J_R
+        return out, JR
 
     @property
     def nominal(self) -> PoseFrames:
@@ -164,7 +309,7 @@ class CalibrationProblem:
     def _mapped(self, f: cs.Function, readings: np.ndarray, R: np.ndarray, eps: np.ndarray,
                 y: np.ndarray | None = None):
         P = len(readings)
-        E = np.broadcast_to(eps, (P, len(eps)))
+        E = eps if np.ndim(eps) == 2 else np.broadcast_to(eps, (P, len(eps)))
         data = (self.data.y.T if y is None else y.T, self.data.L.T)[: f.n_in() - 3]
         return self.model.mapped(f, P)(readings.T, R.reshape(P, 9).T, E.T, *data)
 
@@ -173,6 +318,12 @@ class CalibrationProblem:
         eps = self.full(eps_set)
         if z0 is None:
             z0 = self.z_nominal
+        if self.stations is not None:
+            E = self.pose_eps(eps)
+            pts, R, z = self.model.predict(self.meas.d_mm, eps[: self.chain.n], z0=z0, labels=self.labels, check=check)
+            readings = self._station_readings(pts.reshape(len(pts), -1), z, E)
+            rows = np.asarray(self._mapped(self.kind.residual(self.model), readings, R, E))
+            return Evaluation(rows.T.ravel()[self._rows], z, R, readings)
         pts, R, z = self.model.predict(self.meas.d_mm, eps, z0=z0, labels=self.labels, check=check)
         readings = pts.reshape(len(pts), -1)
         rows = np.asarray(self._mapped(self.kind.residual(self.model), readings, R, eps))
@@ -192,12 +343,20 @@ class CalibrationProblem:
         if f.sparsity_out(1).nnz():
             dE = dE + np.asarray(JR).reshape(k, P, 9).transpose(1, 0, 2) @ J_R[:, :, self.index]
         if f.sparsity_out(2).nnz():
-            dE = dE + np.asarray(Je).reshape(k, P, -1).transpose(1, 0, 2)[:, :, self.index]
+            Je = np.asarray(Je).reshape(k, P, -1).transpose(1, 0, 2)
+            if J_read.shape[2] > Je.shape[2]:  # other stations' entries: the kind's errors do not take them
+                Je = np.concatenate([Je, np.zeros((P, k, J_read.shape[2] - Je.shape[2]))], axis=2)
+            dE = dE + Je[:, :, self.index]
         return whiten_np(self.data.L, dE).reshape(P * k, -1)[self._rows]
 
     def jacobian(self, eps_set: np.ndarray, ev: Evaluation) -> np.ndarray:
         """Exact whitened Jacobian (m, n_set) at ``eps_set`` (internal units), implicit through closure."""
         eps = self.full(eps_set)
+        if self.stations is not None:
+            E = self.pose_eps(eps)
+            J_read, J_R = self.model.jacobians(ev.z, self.meas.d_mm, eps[: self.chain.n])
+            J_read, J_R = self._station_columns(J_read, J_R, ev.z, E)
+            return self._whitened(J_read, J_R, ev.readings, ev.R, E)
         J_read, J_R = self.model.jacobians(ev.z, self.meas.d_mm, eps)
         return self._whitened(J_read, J_R, ev.readings, ev.R, eps)
 
@@ -216,6 +375,8 @@ class CalibrationProblem:
         parameters whatever the noise of a campaign. Target readings enter their errors linearly,
         and there the two are the same.
         """
+        if self.stations is not None:
+            return self._linear_jacobian_stations(design)
         nominal = self.nominal
         R = nominal.R
         Jc = self._mech.linear_model(self.chain).jc_poses(nominal)
@@ -243,6 +404,48 @@ class CalibrationProblem:
             z0.T, np.broadcast_to(eps0, (P, n)).T)[0]).T
         y = self.design_data(readings, eps0) if design else None
         return self._whitened(J_read, J_R, readings, R, eps0, y)
+
+    def _linear_jacobian_stations(self, design: bool) -> np.ndarray:
+        """:meth:`linear_jacobian` with other stations: a pose read from station j is read through
+        its registration, whose correction is station j's entries (the same screw model)."""
+        nominal = self.nominal
+        R = nominal.R
+        Jc = self._mech.linear_model(self.chain).jc_poses(nominal)
+        P = len(R)
+        n, S = self.chain.n, len(self.stations.names)
+        J_read = np.zeros((P, 3 * self.model.n_targets, n + 6 * S))
+        Rt = np.broadcast_to(self.model.R_tracker.T, (P, 3, 3)).copy()
+        for j, model in enumerate(self.stations.models):
+            Rt[self.stations.pose_station == j] = model.R_tracker.T
+        origin = nominal.p
+        reg = self.model.registration_index
+        # Each pose's registration columns: the base station's, or its station's own entries.
+        cols = np.tile(reg, (P, 1))
+        for j in range(S):
+            cols[self.stations.pose_station == j] = n + 6 * j + np.arange(6)
+        at = np.arange(P)[:, None]
+        for t in range(self.model.n_targets):
+            arm = R @ self.model.targets[t]
+            cross = np.cross(arm[:, :, None], Jc[:, 3:, :], axis=1)
+            dp = np.zeros((P, 3, n + 6 * S))
+            dp[:, :, :n] = Jc[:, :3, :] - cross
+            dp[:, :, self.model.offset_index[t]] += R
+            move = np.zeros((P, 3, 6))
+            move[:, :, :3] = np.eye(3)
+            move[:, :, 3:] = -skew_np(origin + arm)
+            for k in range(6):
+                dp[at[:, 0], :, cols[:, k]] += move[:, :, k]
+            J_read[:, 3 * t: 3 * t + 3, :] = Rt @ dp
+        w_body = np.swapaxes(R, 1, 2) @ Jc[:, 3:, :]
+        J_R = np.zeros((P, 9, n + 6 * S))
+        J_R[:, :, :n] = np.einsum("pil,plkj->pikj", R, skew_np(np.swapaxes(w_body, 1, 2)).transpose(0, 2, 3, 1)).reshape(P, 9, n)
+        eps0 = self.full(np.zeros(len(self.names)))
+        E0 = self.pose_eps(eps0)
+        z0 = self.z_nominal
+        readings = np.asarray(self.model.mapped(self.model.readings, P)(z0.T, E0.T)[0]).T
+        readings = self._station_readings(readings, z0, E0)
+        y = self.design_data(readings, eps0[:n]) if design else None
+        return self._whitened(J_read, J_R, readings, R, E0, y)
 
     def design_data(self, readings: np.ndarray, eps: np.ndarray) -> np.ndarray:
         """(P, n_y) the measured side of the residual as the kind would record noiseless readings

@@ -65,8 +65,11 @@ def check_readings(pr: CalibrationProblem) -> None:
     if pr.Y is None:
         return
     # The nominal forward solve is the problem's own (cached), which the fit then reuses.
-    pts, _, _ = pr.model.predict(pr.meas.d_mm, pr.full(np.zeros(len(pr.names))),
-                                 z0=pr.z_nominal, labels=pr.labels, check=False)
+    if pr.stations is None:
+        pts, _, _ = pr.model.predict(pr.meas.d_mm, pr.full(np.zeros(len(pr.names))),
+                                     z0=pr.z_nominal, labels=pr.labels, check=False)
+    else:  # each station's poses read through its starting registration
+        pts = pr.evaluate(np.zeros(len(pr.names)), z0=pr.z_nominal, check=False).readings.reshape(pr.Y.shape)
     if not np.all(np.isfinite(pts)):
         return
     Y, mask = pr.Y, pr.mask
@@ -238,7 +241,8 @@ def frame_findings(result) -> tuple[list[tuple[str, float, float]], list[tuple[s
     data are target readings, which see the registration: there a rotation error of the registration
     can hide in them; with ``full`` the rotation is estimated, and orientation-only data do not see it."""
     cat = build_catalog(result.config)
-    base = result.identifiability.base
+    # Other stations' registrations start rough and are estimated in full: no frame finding of theirs.
+    base = [n for n in result.identifiability.base if n in cat.index]
 
     def beyond(names):
         out = []

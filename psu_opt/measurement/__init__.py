@@ -7,7 +7,8 @@ from psu_opt.measurement.kinds import (ANGLE_COLUMNS, KIND_NAMES, KINDS, MIXED,
                                        MixedMeasurements, MixedReadings, OrientationMeasurements, OrientationReadings,
                                        PointMeasurements, PoseData, ReadingBlocks, TargetReadings, UNCERTAINTY_COLUMNS,
                                        ValidationResiduals, draw_noise, measurements_text, read_measurements,
-                                       reading_covariances, simulate, whiten_np, write_measurements)
+                                       reading_covariances, simulate, whiten_np, write_measurements,
+                                       STATION_COLUMN, combine_stations, read_station_files)
 from psu_opt.measurement.tracker import (MeasurementModel, fit_rotation_np, measurement_model, orientation_noise_cov,
                                          orientation_std_rad)
 
@@ -18,5 +19,5 @@ __all__ = [
     "TargetReadings", "UNCERTAINTY_COLUMNS", "ValidationResiduals", "draw_noise", "measurements_text",
     "reading_covariances", "read_measurements", "simulate",
     "whiten_np", "write_measurements", "MeasurementModel", "fit_rotation_np", "measurement_model", "orientation_noise_cov",
-    "orientation_std_rad",
+    "orientation_std_rad", "STATION_COLUMN", "combine_stations", "read_station_files",
 ]

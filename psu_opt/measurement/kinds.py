@@ -80,7 +80,16 @@ class Measurements:
         return len(self.pose_ids)
 
     def pose_where(self, k: int) -> str:
-        return f"{self.source}:{int(self.pose_lines[k])} (pose {self.pose_ids[k]})"
+        return f"{self.line_where(self.pose_lines[k])} (pose {self.pose_ids[k]})"
+
+    def line_where(self, line) -> str:
+        """``file:line`` of a line number of this record (several files' records map it back)."""
+        return f"{self.source}:{int(line)}"
+
+    #: Tracker stations (:class:`PointMeasurements` with a ``station`` column or of several files):
+    #: their names in data order, and each pose's station index; () and None for one station.
+    stations: tuple[str, ...] = ()
+    pose_station: np.ndarray | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -114,6 +123,30 @@ class PointMeasurements(_Poses):
     #: (M, 3) each reading's own 1-sigma uncertainties along the tracker's axes (``ux_mm,uy_mm,uz_mm``),
     #: or None where the file has none (the config's noise then applies).
     u_mm: np.ndarray | None = None
+    #: The tracker stations (the ``station`` column, or one per file of several): their names in
+    #: data order and each pose's station (an index into ``stations``); a pose is read from one
+    #: station (a file's pose read from two is two poses). () and None: one station, the config's.
+    stations: tuple[str, ...] = ()
+    pose_station: np.ndarray | None = None
+    #: Several files in one record: (file, line offset) each, in order; a line number of the record
+    #: is the file's own plus its offset (:meth:`line_where` maps it back). () for one file.
+    parts: tuple[tuple[str, int], ...] = ()
+
+    def line_where(self, line) -> str:
+        line = int(line)
+        for source, offset in reversed(self.parts):
+            if line > offset:
+                return f"{source}:{line - offset}"
+        return f"{self.source}:{line}"
+
+    def station_of(self, k: int) -> str | None:
+        """The station of pose ``k`` (None for one-station data)."""
+        return None if self.pose_station is None else self.stations[int(self.pose_station[k])]
+
+    def at_station(self, name: str) -> "PointMeasurements":
+        """The poses read from station ``name``, as one-station data."""
+        poses = np.flatnonzero(np.asarray(self.pose_station) == self.stations.index(name))
+        return dataclasses.replace(self.subset(poses), stations=(), pose_station=None)
 
     def _readings(self, keep: np.ndarray, **fields) -> dict:
         """The reading fields of the readings ``keep`` (a mask or indices)."""
@@ -150,7 +183,10 @@ class PointMeasurements(_Poses):
         new = -np.ones(self.n_poses, dtype=int)
         new[poses] = np.arange(len(poses))
         keep = new[self.reading_pose] >= 0
-        return PointMeasurements(**self._pose_fields(poses), **self._readings(keep, reading_pose=new[self.reading_pose[keep]]))
+        stations = ({} if self.pose_station is None else
+                    dict(stations=self.stations, pose_station=self.pose_station[poses], parts=self.parts))
+        return PointMeasurements(**self._pose_fields(poses), **self._readings(keep, reading_pose=new[self.reading_pose[keep]]),
+                                 **stations)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -480,7 +516,7 @@ class TargetReadings(MeasurementKind):
         names = config.tracker.target_names
         line = {(int(p), int(t)): int(ln) for p, t, ln in zip(meas.reading_pose, meas.reading_target, meas.reading_lines)}
         lines = np.array([line[(int(p), int(t))] for p, t in zip(pose_of, target_of)], dtype=int)
-        where = tuple(f"{meas.source}:{ln} (pose {meas.pose_ids[p]}, target {names[t]})"
+        where = tuple(f"{meas.line_where(ln)} (pose {meas.pose_ids[p]}, target {names[t]})"
                       for p, t, ln in zip(pose_of, target_of, lines))
         return ReadingBlocks(pose=pose_of, where=where, target=tuple(names[t] for t in target_of), line=lines,
                              main=np.ones(len(pose_of), dtype=bool), unit=self.unit,
@@ -509,7 +545,7 @@ class TargetReadings(MeasurementKind):
         names = model.config.tracker.target_names
         lines = {(int(p), int(t)): int(ln) for p, t, ln in zip(meas.reading_pose, meas.reading_target, meas.reading_lines)}
         P, T = mask.shape
-        where = [f"{meas.source}:{lines[(p, t)]} (pose {meas.pose_ids[p]}, target {names[t]})"
+        where = [f"{meas.line_where(lines[(p, t)])} (pose {meas.pose_ids[p]}, target {names[t]})"
                  for p in range(P) for t in range(T) if mask[p, t]]
         groups = tuple(names[t] for p in range(P) for t in range(T) if mask[p, t])
         origin = tracker.origin_of_readings(filled, R_meas, model.eps)
@@ -525,10 +561,11 @@ class TargetReadings(MeasurementKind):
         return PointMeasurements(**base, reading_pose=np.repeat(np.arange(N), T), reading_target=np.tile(np.arange(T), N),
                                  xyz_mm=noisy.reshape(-1, 3), reading_lines=np.arange(N * T) + 2)
 
-    def from_table(self, table, config, base, order, first):
+    def from_table(self, table, config, base, order, first, keys=None):
         names = config.tracker.target_names
         tindex = {n: i for i, n in enumerate(names)}
-        pose_col = table.columns["pose"]
+        # A pose is a (pose, station) pair where the file has a station column (``keys``).
+        pose_col = table.columns["pose"] if keys is None else keys
         tgt = np.empty(len(table), dtype=int)
         seen: dict[tuple[str, str], int] = {}
         for k, t in enumerate(table.columns["target"]):
@@ -536,7 +573,8 @@ class TargetReadings(MeasurementKind):
                 raise InputError(f"{table.where(k)}: unknown target {t!r} (the config has: {', '.join(names)})")
             key = (pose_col[k], t)
             if key in seen:
-                raise InputError(f"{table.where(k)}: pose {key[0]}, target {t} was already read at line "
+                at = "" if keys is None else f" from station {keys[k][1]}"
+                raise InputError(f"{table.where(k)}: pose {table.columns['pose'][k]}, target {t} was already read{at} at line "
                                  f"{int(table.lines[seen[key]])}")
             seen[key] = k
             tgt[k] = tindex[t]
@@ -561,8 +599,13 @@ class TargetReadings(MeasurementKind):
                 for p, t, x, e in zip(meas.reading_pose, meas.reading_target, meas.xyz_mm, u)]
 
     def text(self, meas, target_names):
-        return format_rows(("pose",) + meas.actuator_columns + ("target",) + self._columns(meas),
-                           self._row_cells(meas, target_names))
+        rows = self._row_cells(meas, target_names)
+        if meas.pose_station is None:
+            return format_rows(("pose",) + meas.actuator_columns + ("target",) + self._columns(meas), rows)
+        # The station, last, on every row.
+        return format_rows(("pose",) + meas.actuator_columns + ("target",) + self._columns(meas) + ("station",),
+                           [row + (meas.stations[int(meas.pose_station[p])],)
+                            for row, p in zip(rows, meas.reading_pose)])
 
 
 class OrientationReadings(MeasurementKind):
@@ -775,22 +818,91 @@ def read_measurements(path: str | Path, config: Config) -> Measurements:
             raise InputError(f"{path}:1: per-reading uncertainties need all of {', '.join(UNCERTAINTY_COLUMNS)}; "
                              f"{missing[0]} is missing")
     extra = UNCERTAINTY_COLUMNS if own and kind is not ORIENTATIONS else ()
-    table = read_table(path, numeric=joints + kind.numeric_columns + extra, text=kind.text_columns)
+    station = ()
+    if STATION_COLUMN in header:
+        if kind is not TARGETS:
+            raise InputError(f"{path}:1: a '{STATION_COLUMN}' column is taken for target readings only: {kind.name} "
+                             "data from several tracker stations are not supported (an orientation does not see the "
+                             "registration it was measured through); give one station's data without the column")
+        station = (STATION_COLUMN,)
+    table = read_table(path, numeric=joints + kind.numeric_columns + extra, text=kind.text_columns + station)
     return _group(table, config, kind, joints)
 
 
+#: The column naming each reading's tracker station (docs/interfaces.md, "Several tracker stations").
+STATION_COLUMN = "station"
+
+
+def read_station_files(paths, config: Config) -> Measurements:
+    """The measurements of one or several files (``calibrate CONFIG DATA [DATA ...]``): one file as
+    :func:`read_measurements` reads it; several, one record of their target readings, each file's
+    poses read from its own stations (its ``station`` column, or one station named after the
+    file's stem)."""
+    paths = [paths] if isinstance(paths, (str, Path)) else list(paths)
+    if len(paths) == 1:
+        return read_measurements(paths[0], config)
+    return combine_stations([read_measurements(p, config) for p in paths])
+
+
+def combine_stations(records) -> PointMeasurements:
+    """One record of several files' target readings: a file without a ``station`` column is one
+    station named after its stem; lines are offset so that each maps back to its file."""
+    parts, names, stations, fields = [], [], [], []
+    offset = 0
+    for meas in records:
+        if meas.kind_spec is not TARGETS:
+            raise InputError(f"{meas.source}:1: several data files are taken for target readings only ({meas.kind} "
+                             "data from several tracker stations are not supported); give one file")
+        own = meas.stations if meas.pose_station is not None else (Path(meas.source).stem,)
+        if meas.pose_station is None and own[0] in names:
+            raise InputError(f"{meas.source}: its station is named after the file's stem, {own[0]}, which another "
+                             "data file already names; give the files a station column or distinct names")
+        index = np.array([names.index(n) if n in names else names.append(n) or len(names) - 1 for n in own])
+        per_pose = np.zeros(meas.n_poses, dtype=int) if meas.pose_station is None else np.asarray(meas.pose_station)
+        stations.append(index[per_pose])
+        parts.append((meas.source, offset))
+        fields.append((meas, offset))
+        offset += int(max(np.max(meas.reading_lines), np.max(meas.pose_lines))) + 1
+    first = records[0]
+    cols = {tuple(m.actuator_columns) for m in records}
+    P0 = np.cumsum([0] + [m.n_poses for m in records])
+    u = [m.u_mm for m in records]
+    if any(x is None for x in u) and not all(x is None for x in u):
+        raise InputError(f"{next(m.source for m in records if m.u_mm is None)}:1: no {', '.join(UNCERTAINTY_COLUMNS)} "
+                         "columns, which other data files have; give them to every file or to none")
+    assert len(cols) == 1
+    commanded = [m.commanded_deg for m in records]
+    return PointMeasurements(
+        source=", ".join(m.source for m in records), pose_ids=sum((tuple(m.pose_ids) for m in records), ()),
+        pose_lines=np.concatenate([m.pose_lines + off for m, off in fields]),
+        d_mm=np.concatenate([m.d_mm for m in records]),
+        commanded_deg=None if any(c is None for c in commanded) else np.concatenate(commanded),
+        actuator_columns=first.actuator_columns,
+        reading_pose=np.concatenate([m.reading_pose + P0[k] for k, m in enumerate(records)]),
+        reading_target=np.concatenate([m.reading_target for m in records]),
+        xyz_mm=np.concatenate([m.xyz_mm for m in records]),
+        reading_lines=np.concatenate([m.reading_lines + off for m, off in fields]),
+        u_mm=None if u[0] is None else np.concatenate(u),
+        stations=tuple(names), pose_station=np.concatenate(stations), parts=tuple(parts))
+
+
 def _group(table: Table, config: Config, kind: MeasurementKind, joints: tuple[str, ...]) -> Measurements:
-    pose_col = table.columns["pose"]
+    # With a station column, a pose is a (pose, station) pair: each station's readings of a pose
+    # are referred to the base through that station's registration.
+    station = table.columns.get(STATION_COLUMN)
+    keys = None if station is None else list(zip(table.columns["pose"], station))
+    pose_col = table.columns["pose"] if keys is None else keys
     q = table.matrix(joints)
-    order: dict[str, int] = {}
+    order: dict = {}
     first: list[int] = []
     for k, pid in enumerate(pose_col):
+        pid_text = pid if keys is None else pid[0]
         if pid not in order:
             order[pid] = len(order)
             first.append(k)
         elif not np.array_equal(q[k], q[first[order[pid]]]):
             j = first[order[pid]]
-            raise InputError(f"{table.where(k)}: pose {pid} has {', '.join(joints)} = "
+            raise InputError(f"{table.where(k)}: pose {pid_text} has {', '.join(joints)} = "
                              f"{', '.join(f'{v:g}' for v in q[k])}, but line {int(table.lines[j])} gave "
                              f"{', '.join(f'{v:g}' for v in q[j])}; one pose is one actuator setting")
         elif kind.one_row_per_pose:
@@ -798,7 +910,7 @@ def _group(table: Table, config: Config, kind: MeasurementKind, joints: tuple[st
                              "orientation-only data have one row per pose")
     first_rows = np.array(first)
     pose_q = q[first_rows]
-    pose_ids = tuple(order)
+    pose_ids = tuple(order) if keys is None else tuple(key[0] for key in order)
     lines = table.lines[first_rows]
     commanded = None
     mech = mechanism_of(config)
@@ -814,7 +926,11 @@ def _group(table: Table, config: Config, kind: MeasurementKind, joints: tuple[st
         d = pose_q
     base = dict(source=table.source, pose_ids=pose_ids, pose_lines=lines, d_mm=d, commanded_deg=commanded,
                 actuator_columns=mech.actuator_columns)
-    return kind.from_table(table, config, base, order, first)
+    if keys is None:
+        return kind.from_table(table, config, base, order, first)
+    names = tuple(dict.fromkeys(station))
+    meas = kind.from_table(table, config, base, order, first, keys=keys)
+    return dataclasses.replace(meas, stations=names, pose_station=np.array([names.index(key[1]) for key in order]))
 
 
 def measurements_text(meas: Measurements, target_names: tuple[str, ...]) -> str:
