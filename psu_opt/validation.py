@@ -437,6 +437,36 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
     return val
 
 
+def validate_by_station(model: ManipulatorModel, meas) -> list[tuple[str | None, Validation]]:
+    """:func:`validate` station by station: each station's readings through the model's
+    registration of that station (:meth:`ManipulatorModel.at_station`); one-station data (no
+    station column) as :func:`validate` checks them, under the name None. A one-station model
+    checks data of one named station as its own."""
+    names = getattr(meas, "stations", ())
+    if getattr(meas, "pose_station", None) is None:
+        return [(None, validate(model, meas))]
+    if not model.stations and len(names) == 1:
+        return [(names[0], validate(model, meas.at_station(names[0])))]
+    return [(name, validate(model.at_station(name), meas.at_station(name))) for name in names]
+
+
+def merged_validation(vals: list[tuple[str | None, Validation]]) -> Validation:
+    """The first station's validation with every station's normalised residuals, groups and gross
+    flags (the residual figures of a calibration report)."""
+    first = vals[0][1]
+    if len(vals) == 1:
+        return first
+    return dataclasses.replace(first, normalized=np.concatenate([v.normalized for _, v in vals]),
+                               groups=sum((tuple(v.groups) for _, v in vals), ()),
+                               gross=np.concatenate([v.gross for _, v in vals]))
+
+
+def station_table(vals: list[tuple[str | None, Validation]]) -> list[list]:
+    """[station, poses, readings kept, RMS per reading, chi2/dof, orientation error RMS (deg) after] per station."""
+    return [[name, len(v.pose_ids), int(np.sum(~v.gross)), v.rms, v.chi2_per_dof, v.after.geodesic_rms_deg]
+            for name, v in vals]
+
+
 def _registration_check(val: Validation, model: ManipulatorModel, meas, station) -> float | None:
     """For target readings far off (RMS above GROSS_RMS_SIGMA sigma) with a registration that was not
     estimated: the RMS per reading with this station's registration estimated from the readings

@@ -14,13 +14,17 @@ def _cmd_calibrate(args) -> None:
     from psu_opt.summaries import calibration_lines
     from psu_opt.identification import identify
     from psu_opt.io import check_outputs
-    from psu_opt.measurement import read_measurements
+    from psu_opt.identification.calibrate import station_lines
+    from psu_opt.measurement import read_station_files
 
-    check_outputs({"CONFIG": args.config, "DATA": args.data}, {"--out": args.out}, {"--report": args.report})
+    data = list(args.data)
+    check_outputs({"CONFIG": args.config, **{("DATA" if len(data) == 1 else f"DATA {p}"): p for p in data}},
+                  {"--out": args.out}, {"--report": args.report})
     config = load_config(args.config)
-    meas = read_measurements(args.data, config)
+    meas = read_station_files(data, config)
+    args.data = meas.source
     result = identify(config, meas, method=args.method, reject=not args.keep_all_readings)
-    for line in calibration_lines(result, verbose=args.verbose):
+    for line in calibration_lines(result, verbose=args.verbose) + station_lines(result):
         print(line)
     # The parameter covariance propagated to the pose over a seeded workspace sample (psu_opt.accuracy);
     # the model file keeps the summary and the covariance, for compensate --predicted-error and validate.
@@ -58,7 +62,8 @@ def add_parser(sub) -> None:
     k = sub.add_parser("calibrate", help="identify the errors from measurements; write the calibrated model")
     k.add_argument("config", help="config YAML (the contract's config format), optionally with an identification "
                    "section")
-    k.add_argument("data", help="measurement CSV (target readings or orientation-only rows)")
+    k.add_argument("data", nargs="+", help="measurement CSV (target readings or orientation-only rows); several "
+                   "files of target readings are one fit, each file without a station column one tracker station")
     k.add_argument("--out", required=True, help="calibrated model YAML")
     k.add_argument("--method", choices=METHODS, default=None,
                    help="identification method (default: the config's, else nonlinear)")

@@ -34,8 +34,16 @@ def _cmd_simulate(args) -> None:
     else:
         d = nominal_kinematics(config).inverse_poses(mech.poses_from_output(table.matrix(mech.pose_columns)), labels)
     rng = np.random.default_rng(args.seed)
-    meas = simulate(config, d, cat.vector(errors), rng, kind=args.kind, noise_std_mm=args.noise_mm,
+    eps = cat.vector(errors)
+    station = args.station
+    if station is not None:
+        config, eps = _at_station(config, eps, station, args.kind)
+    meas = simulate(config, d, eps, rng, kind=args.kind, noise_std_mm=args.noise_mm,
                     source=str(args.poses), labels=labels)
+    if station is not None:
+        import dataclasses
+
+        meas = dataclasses.replace(meas, stations=(station,), pose_station=np.zeros(meas.n_poses, dtype=int))
     _unless_interrupted(args)
     write_measurements(args.out, meas, config.tracker.target_names)
     from psu_opt.identification.records import readings_of
@@ -43,6 +51,32 @@ def _cmd_simulate(args) -> None:
     print(f"wrote {meas.n_readings} {readings_of(args.kind)} at {meas.n_poses} poses to {args.out} "
           f"(seed {args.seed}, {len(errors)} given errors)")
 
+
+
+def _at_station(config, eps, station: str, kind: str):
+    """The config and errors as read from ``station``: another station's registration
+    (``tracker.stations``) in place of the base station's, whose correction ``reg_*`` does not
+    apply there; the base station (``tracker.base_station``, or any name not in
+    ``tracker.stations`` when that is unset) reads through ``tracker.registration``."""
+    import dataclasses
+
+    from psu_opt.catalog import REGISTRATION_NAMES
+    from psu_opt.mechanisms import build_catalog
+
+    if kind != "points":
+        raise InputError(f"--station {station}: --kind {kind}: a station column is taken for target readings only")
+    tracker = config.tracker
+    reg = tracker.station_registration(station)
+    if reg is None:
+        if tracker.base_station is not None and station != tracker.base_station:
+            raise InputError(f"--station {station}: not a station of {config.source} (tracker.base_station is "
+                             f"{tracker.base_station}; tracker.stations has: {', '.join(n for n, _ in tracker.stations) or 'none'})")
+        return config, eps
+    cat = build_catalog(config)
+    eps = eps.copy()
+    eps[[cat.index[n] for n in REGISTRATION_NAMES]] = 0.0
+    return dataclasses.replace(config, tracker=dataclasses.replace(
+        tracker, registration_rotation=reg.rotation, registration_translation_mm=reg.translation_mm)), eps
 
 
 def add_parser(sub) -> None:
@@ -58,5 +92,8 @@ def add_parser(sub) -> None:
     s.add_argument("--kind", choices=("points", "orientation", "mixed"), default="points",
                    help="target readings, orientation-only rows fitted to the noisy targets, or both on the same "
                         "rows (mixed, Eq. 35); the hexapod takes target readings only")
+    s.add_argument("--station", default=None,
+                   help="read through this tracker station's registration (tracker.stations.NAME; the base station's "
+                        "is tracker.registration) and write it in a station column")
     s.set_defaults(func=_cmd_simulate)
 

@@ -3,21 +3,25 @@
 from __future__ import annotations
 
 from psu_opt.cli._common import _unless_interrupted, _wrote_report
-from psu_opt.exceptions import FitRefused
+from psu_opt.exceptions import FitRefused, InputError
 from psu_opt.setup_records import REGISTRATION_ESTIMATES
 
 
 def _cmd_validate(args) -> None:
     from psu_opt.config import load_config
     from psu_opt.io import check_outputs
-    from psu_opt.measurement import read_measurements
+    from psu_opt.measurement import read_station_files
     from psu_opt.manipulator import load_model
     from psu_opt.validation import validate
 
-    check_outputs({"MODEL": args.model, "DATA": args.data, "--registration": args.registration}, {},
-                  {"--report": args.report})
+    data = list(args.data)
+    check_outputs({"MODEL": args.model, **{("DATA" if len(data) == 1 else f"DATA {p}"): p for p in data},
+                   "--registration": args.registration}, {}, {"--report": args.report})
     model = load_model(args.model)
-    meas = read_measurements(args.data, model.config)
+    meas = read_station_files(data, model.config)
+    args.data = meas.source
+    if getattr(meas, "pose_station", None) is not None:
+        return _validate_stations(args, model, meas)
     station = load_config(args.registration).tracker.registration if args.registration else None
     val = validate(model, meas, args.estimate_registration or "model", station, station_source=args.registration)
     for line in validation_lines(val, model.describe(), verbose=args.verbose):
@@ -38,6 +42,33 @@ def _cmd_validate(args) -> None:
         print(_wrote_report(args.report))
     if args.strict and val.warnings:
         raise FitRefused(f"{args.data}: {len(val.warnings)} warning(s) under --strict (listed above)", 4)
+
+
+def _validate_stations(args, model, meas) -> None:
+    """``validate`` of data from named stations: each station through the model's registration of
+    it, then the residuals by station."""
+    from psu_opt.validation import station_table, validate_by_station
+
+    if args.registration or args.estimate_registration:
+        raise InputError(f"{args.data}: --registration and --estimate-registration are for one station's data; these "
+                         f"have stations {', '.join(meas.stations)} (give one station's file, without a station column)")
+    if args.report:
+        raise InputError(f"{args.data}: --report is written for one station's data; these have stations "
+                         f"{', '.join(meas.stations)} (validate each station's file with its own --report)")
+    vals = validate_by_station(model, meas)
+    warnings = []
+    for name, val in vals:
+        print(f"station {name}:")
+        for line in validation_lines(val, model.at_station(name).describe() if model.stations else model.describe(),
+                                     verbose=args.verbose):
+            print("  " + line)
+        warnings += val.warnings
+    unit = vals[0][1].unit
+    print("residuals by station: " + "; ".join(
+        f"{n}: {p} poses, {k} readings, RMS {r:.4g} {unit}, chi2/dof {c:.3g}, orientation error RMS {g:.4g} deg"
+        for n, p, k, r, c, g in station_table(vals)))
+    if args.strict and warnings:
+        raise FitRefused(f"{args.data}: {len(warnings)} warning(s) under --strict (listed above)", 4)
 
 
 def validation_lines(val, what: str, verbose: bool = False) -> list[str]:
@@ -82,7 +113,8 @@ def validation_lines(val, what: str, verbose: bool = False) -> list[str]:
 def add_parser(sub) -> None:
     v = sub.add_parser("validate", help="check a model against new measurements it was not fitted on")
     v.add_argument("model", help="calibrated model (YAML) or a plain config for the nominal model")
-    v.add_argument("data", help="measurement CSV (target readings or orientation-only rows)")
+    v.add_argument("data", nargs="+", help="measurement CSV (target readings or orientation-only rows); several files "
+                   "of target readings, each without a station column one tracker station")
     v.add_argument("--report", default=None, help="directory for report.md, report.html, a PNG and results.json")
     v.add_argument("--registration", default=None,
                    help="config whose tracker registration these data were taken with (from psu-opt register)")

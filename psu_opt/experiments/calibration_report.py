@@ -18,7 +18,7 @@ from psu_opt.identification.records import method_name, readings_of
 from psu_opt.mechanisms import mechanism_of
 from psu_opt.summaries import registration_statement
 from psu_opt.io import dump_yaml
-from psu_opt.validation import validate
+from psu_opt.validation import merged_validation, station_table, validate_by_station
 
 
 def write_calibration_report(out_dir: str | Path, result, meas, *, config_file: str | Path,
@@ -26,10 +26,13 @@ def write_calibration_report(out_dir: str | Path, result, meas, *, config_file: 
     """report.md, residuals_qq.png, poses.png, predicted_accuracy.png and results.json for a
     calibration from ``config_file`` and ``data_file`` (for the provenance); ``accuracy`` is
     (workspace poses, :class:`psu_opt.accuracy.PredictedAccuracy` there), computed when not given."""
-    val = validate(result.model, meas)
+    vals = validate_by_station(result.model, meas)
+    val = merged_validation(vals)
     report = Report(title=f"Calibration from {meas.source}")
     report.text(_summary_text(result, meas))
     report.text(_residual_text(result, val))
+    if result.stations or vals[0][0] is not None:
+        report.text(_station_text(result, vals))
     report.figure("residuals_qq.png", "Normalised residuals of the kept readings against a normal distribution",
                   lambda p: plots.normal_qq(p, val.normalized[~val.gross], "residual / σ"))
     report.text(_parameter_text(result))
@@ -88,9 +91,29 @@ def _residual_text(result, val) -> str:
             + markdown_table(["target", f"RMS ({r.unit})"], per_group, fmt="{:.4g}"))
 
 
+def _station_text(result, vals) -> str:
+    """The tracker stations: the base station, each other's correction with its sigma, the
+    residuals by station."""
+    unit = result.residuals.unit
+    text = (f"## Tracker stations\n\nBase station: {result.model.base_station or vals[0][0]} (its registration is "
+            f"the config's `tracker.registration`, estimate `{result.registration_estimate}`).")
+    if result.stations:
+        text += (" Every other station's registration is estimated in full (all six); its correction is from its "
+                 "start (x, y, z in mm; a, b, g in degrees, the `reg_*` convention), with σ at the stated noise.\n\n"
+                 + markdown_table(["station", "started from"] + [f"{n}" for n in ("x", "y", "z", "a", "b", "g")]
+                                  + [f"σ {n}" for n in ("x", "y", "z", "a", "b", "g")],
+                                  [[c.name, c.started_from, *c.correction, *c.std] for c in result.stations],
+                                  fmt="{:.4g}"))
+    return (text + "\n\nResiduals by station (the fit's, then the model checked at each station's readings):\n\n"
+            + markdown_table(["station", "readings", f"fit RMS ({unit})"], [list(r) for r in result.station_rms],
+                             fmt="{:.4g}") + "\n\n"
+            + markdown_table(["station", "poses", "readings kept", f"RMS ({unit})", "χ²/dof", "orientation RMS (°)"],
+                             station_table(vals), fmt="{:.4g}"))
+
+
 def _parameter_rows(result) -> list[list]:
     cat = result.model.catalog
-    base = result.identifiability.base
+    base = [n for n in result.identifiability.base if n in cat.index]  # other stations' entries: their own section
     tol = identification_scales(cat, base) / cat.scales(base)
     at_bound = set(result.solver.at_bound or [])
     return [[n, cat.entry(n).unit, result.values[n], result.std[n], result.std_without_prior.get(n, result.std[n]),
@@ -158,6 +181,10 @@ def _results(result, val, angles: np.ndarray) -> dict:
                                                               "std_estimated_scale", "tolerance", "at_bound"], row))
                                                      for row in _parameter_rows(result)],
             "rejected": [f.to_dict() for f in result.rejected],
+            **({"stations": {"base": result.model.base_station, "others": [c.to_dict() | {"name": c.name}
+                                                                          for c in result.stations],
+                             "residuals": [dict(zip(("station", "readings", "rms"), r)) for r in result.station_rms]}}
+               if result.stations else {}),
             **({"gross_test": result.gross_test.to_dict()} if result.gross_test is not None else {}),
             # The measured poses in the pose columns (the 3-PSU&S's all in degrees, as before).
             **({"poses": angles, "pose_columns": list(mech.pose_columns)} if mech.has_position else {"poses_deg": angles})}

@@ -136,6 +136,9 @@ class CalibrationResult:
     #: The other tracker stations' registrations as estimated (:class:`StationCorrection`), in
     #: data order; empty for one station.
     stations: list = field(default_factory=list)
+    #: (station, readings, RMS per reading in the residual's unit) of every station, the base first;
+    #: empty for one station.
+    station_rms: list = field(default_factory=list)
 
     def trusted(self) -> bool:
         """Converged and without warnings."""
@@ -398,6 +401,7 @@ def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
                                         tuple((n, std[n]) for n in idf.base))
         return result
     result.stations = station_corrections(pr.stations, values, std)
+    result.station_rms = station_rms(pr, ev.r)
     own = [n for n in idf.base if n in pr.start.catalog.index]
     result.model = ManipulatorModel(config, tuple((n, values[n]) for n in own), tuple((n, std[n]) for n in own),
                                     stations=tuple((c.name, c.registration) for c in result.stations),
@@ -434,6 +438,35 @@ def corrected_registration(start: Registration, correction) -> Registration:
     R = Rc.T @ start.rotation_array()
     t = Rc.T @ (start.translation_array() - c[:3])
     return Registration(tuple(map(tuple, R.tolist())), tuple(t.tolist()))
+
+
+def station_rms(pr: CalibrationProblem, r: np.ndarray) -> list[tuple[str, int, float]]:
+    """(station, readings, RMS per reading) of the residual ``r``, the base station first."""
+    blocks = pr.blocks
+    norm2 = (r.reshape(-1, 3) ** 2).sum(axis=1)[blocks.main] * blocks.sigma ** 2
+    of = pr.stations.pose_station[blocks.pose[blocks.main]]
+    out = []
+    for j, name in enumerate((pr.stations.base,) + pr.stations.names):
+        at = of == j - 1
+        out.append((name, int(at.sum()), float(np.sqrt(np.mean(norm2[at]))) if at.any() else float("nan")))
+    return out
+
+
+def station_lines(result) -> list[str]:
+    """What ``calibrate`` prints of the stations: the base station, each other station's
+    correction with its sigma and where it started from, and the RMS per station."""
+    if not result.stations:
+        return []
+    unit = result.residuals.unit
+    rms = ", ".join(f"{n} {v:.4g} {unit} ({k} readings)" for n, k, v in result.station_rms)
+    out = [f"tracker stations: base {result.model.base_station} (tracker.registration, {result.registration_estimate}); "
+           f"RMS per reading by station: {rms}"]
+    for c in result.stations:
+        v, e = c.correction, c.std
+        out.append(f"  station {c.name} (from {c.started_from}): correction x {v[0]:+.4f} ± {e[0]:.2g}, y {v[1]:+.4f} ± "
+                   f"{e[1]:.2g}, z {v[2]:+.4f} ± {e[2]:.2g} mm; a {v[3]:+.5f} ± {e[3]:.2g}, b {v[4]:+.5f} ± {e[4]:.2g}, "
+                   f"g {v[5]:+.5f} ± {e[5]:.2g} deg (|t| {float(np.linalg.norm(v[:3])):.4g} mm)")
+    return out
 
 
 def station_corrections(stations, values: dict, std: dict) -> list[StationCorrection]:
