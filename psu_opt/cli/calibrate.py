@@ -22,7 +22,7 @@ def _cmd_calibrate(args) -> None:
                   {"--out": args.out}, {"--report": args.report})
     config = load_config(args.config)
     meas = read_station_files(data, config)
-    args.data = meas.source
+    args.data = data[0] if len(data) == 1 else meas.source
     result = identify(config, meas, method=args.method, reject=not args.keep_all_readings)
     for line in calibration_lines(result, verbose=args.verbose) + station_lines(result):
         print(line)

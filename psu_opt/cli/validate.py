@@ -19,7 +19,7 @@ def _cmd_validate(args) -> None:
                    "--registration": args.registration}, {}, {"--report": args.report})
     model = load_model(args.model)
     meas = read_station_files(data, model.config)
-    args.data = meas.source
+    args.data = data[0] if len(data) == 1 else meas.source
     if getattr(meas, "pose_station", None) is not None:
         return _validate_stations(args, model, meas)
     station = load_config(args.registration).tracker.registration if args.registration else None
