@@ -246,7 +246,15 @@ def read_bytes(path: str | Path, limit: int = MAX_INPUT_BYTES) -> bytes:
                              f"{p}: not a regular file (a FIFO, a device or a socket); psu-opt reads files: save the "
                              "data to a file and give that")
         with os.fdopen(fd, "rb") as fh:
-            data = fh.read(limit + 1)
+            # In chunks: read(limit + 1) would allocate the whole limit (256 MB) for every small file.
+            chunks, total = [], 0
+            while total <= limit:
+                chunk = fh.read(min(limit + 1 - total, 1 << 20))
+                if not chunk:
+                    break
+                chunks.append(chunk)
+                total += len(chunk)
+            data = b"".join(chunks)
     except OSError as exc:
         raise InputError(f"{p}: cannot read file ({exc.strerror})") from None
     if len(data) > limit:
