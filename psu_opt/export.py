@@ -56,8 +56,10 @@ class Export:
         return export_text(self.document, fmt)
 
 
-def build_export(model: ManipulatorModel, grid: bool = False) -> Export:
+def build_export(model: ManipulatorModel, grid: bool = False, progress=None) -> Export:
     """The export of ``model`` in its mechanism's form: for the 3-PSU&S the effective geometry or,
-    with ``grid``, the grid of command corrections."""
-    document, sampled = mechanism_of(model.config).export(model, grid, MODEL_OPS)
+    with ``grid``, the grid of command corrections. ``progress(step)``, when given, is called with
+    each step's name as it is done (the mechanism's: its fit, then the deviation search's interior
+    sample, boundary grid and each polish); how many steps depends on the model."""
+    document, sampled = mechanism_of(model.config).export(model, grid, MODEL_OPS, progress)
     return Export(document, grid, float(document["max_deviation_deg"]), sampled)

@@ -120,7 +120,7 @@ def _starts(points: np.ndarray, values: np.ndarray, span: np.ndarray, periodic: 
 
 def sampled_maximum(deviation: Callable[[np.ndarray], np.ndarray], lo: np.ndarray, hi: np.ndarray,
                     interior: np.ndarray, levels: tuple[int, ...], periodic: np.ndarray | None = None,
-                    starts: int = POLISH_STARTS) -> SampledMaximum:
+                    starts: int = POLISH_STARTS, progress: Callable[[str], None] | None = None) -> SampledMaximum:
     """The largest ``deviation`` over the box [``lo``, ``hi``] (k,) (internal units).
 
     Parameters
@@ -133,6 +133,8 @@ def sampled_maximum(deviation: Callable[[np.ndarray], np.ndarray], lo: np.ndarra
         Nodes per axis of the boundary grid (:func:`boundary_grid`).
     periodic
         (k,) bool: axes that are a full turn (no faces; left free in the polish). Default none.
+    progress
+        Called with a step's name as each is done: the interior sample, the boundary grid, each polish.
     """
     from scipy.optimize import minimize  # only an export searches; every command imports the exports
 
@@ -149,8 +151,11 @@ def sampled_maximum(deviation: Callable[[np.ndarray], np.ndarray], lo: np.ndarra
         seen_v.append(v)
         return v
 
+    done = progress or (lambda step: None)
     inner = evaluate(np.atleast_2d(np.asarray(interior, dtype=float)))
+    done(f"interior sample ({len(inner)} poses)")
     edge = evaluate(boundary_grid(lo, hi, levels, periodic))
+    done(f"boundary grid ({len(edge)} poses)")
     n_interior, n_boundary = int(np.isfinite(inner).sum()), int(np.isfinite(edge).sum())
     sampled_x, sampled_v = np.concatenate(seen_x), np.concatenate(seen_v)
     h = POLISH_STEP
@@ -171,12 +176,13 @@ def sampled_maximum(deviation: Callable[[np.ndarray], np.ndarray], lo: np.ndarra
     polishes = []
     bounds = [(None, None) if periodic[j] else (0.0, 1.0 if hi[j] > lo[j] else 0.0) for j in range(k)]
     chosen = _starts(sampled_x - lo, sampled_v, span, periodic, starts) if np.nanmax(sampled_v) > ROUND_OFF else []
-    for i in chosen:
+    for n_done, i in enumerate(chosen, 1):
         u0 = (sampled_x[i] - lo) / span
         res = minimize(negated, u0, jac=True, method="L-BFGS-B", bounds=bounds,
                        options={"maxiter": POLISH_MAX_ITER})
         polishes.append(Polish(sampled_x[i].copy(), lo + np.asarray(res.x) * span, float(sampled_v[i]),
                                float(-res.fun), bool(res.success), str(res.message), int(res.nfev)))
+        done(f"polish {n_done} of {len(chosen)}")
     all_x, all_v = np.concatenate(seen_x), np.concatenate(seen_v)
     finite = np.where(np.isfinite(all_v), all_v, -np.inf)
     best = int(np.argmax(finite))

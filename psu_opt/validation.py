@@ -357,6 +357,8 @@ REGISTRATION_EXPLAINS = 10.0
 
 #: The options that validation's sentences (its warnings, its registration text) name as ``{name}``.
 VALIDATION_OPTIONS = ("registration", "estimate_registration")
+#: The steps of :func:`validate`, for a progress display (each is reported, also where it had nothing to do).
+VALIDATE_STEPS = ("tracker registration", "predictions, the model's and the nominal", "residuals", "checks")
 
 
 def registration_text(registration: str, station_source: str | None = None) -> str:
@@ -372,7 +374,7 @@ def registration_text(registration: str, station_source: str | None = None) -> s
 
 
 def validate(model: ManipulatorModel, meas, registration: str = "model", station=None,
-             station_source: str | None = None) -> Validation:
+             station_source: str | None = None, progress=None) -> Validation:
     """Check ``model`` against new measurements ``meas`` (target readings or orientation-only).
 
     ``registration``: ``model`` (the model's own), ``translation`` or ``full`` (estimated from
@@ -380,7 +382,9 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
     judged with six (or three) parameters fitted to the same data, a small optimism). ``station``
     is a registration to start from or, with ``model``, to use (for example from ``psu-opt
     register``); ``station_source`` names the file it came from, for the output.
+    ``progress(step)``, when given, is called as each of VALIDATE_STEPS is done.
     """
+    done = progress or (lambda step: None)
     labels = [meas.pose_where(k) for k in range(meas.n_poses)]
     points = meas.kind_spec.target_readings(meas)
     if points is not None:
@@ -399,9 +403,11 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
     elif station is not None:
         model = dataclasses.replace(model, registration=station)
         registration = "given"
+    done(VALIDATE_STEPS[0])
     nominal = dataclasses.replace(ManipulatorModel.nominal(model.config), registration=model.registration)
     R_pred, p_pred = predict_frames(model, meas.d_mm, labels)
     R_nom, p_nom = predict_frames(nominal, meas.d_mm, labels)
+    done(VALIDATE_STEPS[1])
     seen = meas.kind_spec.validation_residuals(meas, model, labels, R_pred)
     R_meas, res, where, groups, unit, sigma = (seen.R_measured, seen.residuals, seen.where, seen.groups, seen.unit,
                                                seen.sigma)
@@ -432,22 +438,29 @@ def validate(model: ManipulatorModel, meas, registration: str = "model", station
                      registration=registration, normalized=white, groups=groups, gross=gross,
                      registration_text=registration_text(registration, station_source),
                      defined=mech.coordinate_defined(measured))
+    done(VALIDATE_STEPS[2])
     val.registration_rms = _registration_check(val, given_model, meas, station)
     val.warnings = _validation_warnings(val, len(norms), station_source)
+    done(VALIDATE_STEPS[3])
     return val
 
 
-def validate_by_station(model: ManipulatorModel, meas) -> list[tuple[str | None, Validation]]:
+def validate_by_station(model: ManipulatorModel, meas, progress=None) -> list[tuple[str | None, Validation]]:
     """:func:`validate` station by station: each station's readings through the model's
     registration of that station (:meth:`ManipulatorModel.at_station`); one-station data (no
     station column) as :func:`validate` checks them, under the name None. A one-station model
-    checks data of one named station as its own."""
+    checks data of one named station as its own. ``progress(step)``, when given, is called as each
+    of VALIDATE_STEPS is done, station by station (``station NAME: step`` where stations are named)."""
     names = getattr(meas, "stations", ())
     if getattr(meas, "pose_station", None) is None:
-        return [(None, validate(model, meas))]
+        return [(None, validate(model, meas, progress=progress))]
+
+    def at(name):
+        return None if progress is None else (lambda step: progress(f"station {name}: {step}"))
+
     if not model.stations and len(names) == 1:
-        return [(names[0], validate(model, meas.at_station(names[0])))]
-    return [(name, validate(model.at_station(name), meas.at_station(name))) for name in names]
+        return [(names[0], validate(model, meas.at_station(names[0]), progress=at(names[0])))]
+    return [(name, validate(model.at_station(name), meas.at_station(name), progress=at(name))) for name in names]
 
 
 def merged_validation(vals: list[tuple[str | None, Validation]]) -> Validation:

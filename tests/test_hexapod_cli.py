@@ -153,7 +153,7 @@ def test_export_is_the_calibrated_geometry_and_grid_is_refused(lab, tmp_path, ca
     assert np.array(doc["base_joints_mm"]).shape == (6, 3) and len(doc["leg_zero_mm"]) == 6
     assert doc["max_deviation_mm"] < 1e-9 and doc["max_deviation_deg"] < 1e-9
     assert "mm (sampled over" in capsys.readouterr().out
-    assert main(["export", str(d / "model.yaml"), "--out", str(tmp_path / "e.yaml"), "--format", "yaml"]) == 0
+    assert main(["-q", "export", str(d / "model.yaml"), "--out", str(tmp_path / "e.yaml"), "--format", "yaml"]) == 0
     assert yaml.safe_load((tmp_path / "e.yaml").read_text()) == doc
     _one_line_error(capsys, 2, ["export", str(d / "model.yaml"), "--out", str(tmp_path / "g.json"), "--format",
                                 "grid"], "the hexapod has no grid form")

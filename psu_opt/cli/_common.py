@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import signal
+import sys
 import threading
 from pathlib import Path
 
@@ -39,20 +40,72 @@ def contract_path() -> str:
     return str(files("psu_opt") / "data" / "interfaces.md")
 
 
+#: Seconds between redraws of a progress bar while a step runs, on a terminal, so that its clock moves.
+PROGRESS_TICK_S = 1.0
+
+
 @contextlib.contextmanager
-def _progress(total: int, desc: str, quiet: bool):
-    """A tqdm bar on stderr whose ``step(name)`` advances it and names the step done (nothing if quiet)."""
+def _progress(total: int | None, desc: str, quiet: bool):
+    """A tqdm bar on stderr whose ``step(name)`` advances it and names the step done (nothing if quiet);
+    ``total`` None where the number of steps is not known ahead (a count of steps, no bar).
+
+    The bar is shown once the first step is done (on a terminal, after PROGRESS_TICK_S already, and
+    redrawn as often while a step runs, so that its clock moves): a refusal before any work is
+    still the one line it says."""
     if quiet:
         yield lambda step: None
         return
-    from tqdm import tqdm
+    bar = _LazyBar(total, desc)
+    stop = threading.Event()
+    ticker = threading.Thread(target=bar.tick_until, args=(stop,), daemon=True) if _on_terminal(sys.stderr) else None
+    if ticker is not None:
+        ticker.start()
+    try:
+        yield bar.step
+    finally:
+        stop.set()
+        if ticker is not None:
+            ticker.join()
+        bar.close()
 
-    with tqdm(total=total, desc=desc, leave=False) as bar:
-        def step(name: str) -> None:
-            bar.set_postfix_str(name)
+
+class _LazyBar:
+    """A tqdm bar made at its first step or tick (the ticker thread's and the steps' under one lock)."""
+
+    def __init__(self, total: int | None, desc: str):
+        self._args = {"total": total, "desc": desc, "leave": False, "unit": " steps"}
+        self._bar = None
+        self._lock = threading.Lock()
+
+    def _shown(self):
+        if self._bar is None:
+            from tqdm import tqdm
+
+            self._bar = tqdm(**self._args)
+        return self._bar
+
+    def step(self, name: str) -> None:
+        with self._lock:
+            bar = self._shown()
+            bar.set_postfix_str(name, refresh=False)
             bar.update(1)
 
-        yield step
+    def tick_until(self, stop: threading.Event) -> None:
+        while not stop.wait(PROGRESS_TICK_S):
+            with self._lock:
+                self._shown().refresh()
+
+    def close(self) -> None:
+        with self._lock:
+            if self._bar is not None:
+                self._bar.close()
+
+
+def _on_terminal(stream) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):  # no such method, or a closed stream
+        return False
 
 
 def _wrote_report(folder) -> str:

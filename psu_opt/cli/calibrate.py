@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from psu_opt.cli._common import _unless_interrupted, _wrote_report
+from psu_opt.cli._common import _progress, _unless_interrupted, _wrote_report
 from psu_opt.exceptions import FitRefused
 from psu_opt.setup_records import METHODS
 
@@ -49,8 +49,10 @@ def _cmd_calibrate(args) -> None:
         from psu_opt.experiments.calibration_report import write_calibration_report
 
         _unless_interrupted(args)
-        write_calibration_report(args.report, result, meas, config_file=args.config, data_file=args.data,
-                                 accuracy=(sample, accuracy))
+        # How many steps depends on the data (stations, figures): a count, not a bar.
+        with _progress(None, "writing the report", args.quiet) as step:
+            write_calibration_report(args.report, result, meas, config_file=args.config, data_file=args.data,
+                                     accuracy=(sample, accuracy), progress=step)
         print(_wrote_report(args.report))
     if args.strict and verdict.warnings:
         raise FitRefused(f"{args.data}: {len(verdict.warnings)} warning(s) under --strict (listed above); "

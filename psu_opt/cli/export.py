@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from psu_opt.cli._common import _unless_interrupted
+from psu_opt.cli._common import _progress, _unless_interrupted
 from psu_opt.exceptions import InputError
 from psu_opt.setup_records import EXPORT_FORMATS
 
@@ -20,7 +20,9 @@ def _cmd_export(args) -> None:
         raise InputError(f"--max-deviation-deg: expected a positive number, got {args.max_deviation_deg}")
     model = load_model(args.model)
     mech = mechanism_of(model.config)
-    export = build_export(model, grid=args.format == "grid")
+    # How many steps depends on the model (the polishes the deviation search makes): a count, not a bar.
+    with _progress(None, "exporting", args.quiet) as step:
+        export = build_export(model, grid=args.format == "grid", progress=step)
     _unless_interrupted(args)
     write_text_atomic(args.out, export.text("yaml" if args.format == "yaml" else "json"))
     dev = export.max_deviation_deg

@@ -41,7 +41,7 @@ def _cmd_plan(args) -> None:
         config = load_config(args.config)
     _check_plan_size(config, args.candidates)
     fixed, kept = (None, []) if args.fixed is None else _fixed_poses(args.fixed, config, model)
-    with _progress(len(PLAN_STEPS), "planning", args.quiet) as step:
+    with _progress(len(PLAN_STEPS) + (model is not None), "planning", args.quiet) as step:
         plan = plan_poses(config, args.poses, args.criterion, np.random.default_rng(args.seed), args.candidates,
                           progress=step, model=model, fixed=fixed)
     # The kept poses exactly as read, then the new ones.

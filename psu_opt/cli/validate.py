@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from psu_opt.cli._common import _unless_interrupted, _wrote_report
+from psu_opt.cli._common import _progress, _unless_interrupted, _wrote_report
 from psu_opt.exceptions import FitRefused, InputError
 from psu_opt.setup_records import REGISTRATION_ESTIMATES
 
@@ -12,7 +12,7 @@ def _cmd_validate(args) -> None:
     from psu_opt.io import check_outputs
     from psu_opt.measurement import read_station_files
     from psu_opt.manipulator import load_model
-    from psu_opt.validation import validate
+    from psu_opt.validation import VALIDATE_STEPS, validate
 
     data = list(args.data)
     check_outputs({"MODEL": args.model, **{("DATA" if len(data) == 1 else f"DATA {p}"): p for p in data},
@@ -23,7 +23,9 @@ def _cmd_validate(args) -> None:
     if getattr(meas, "pose_station", None) is not None:
         return _validate_stations(args, model, meas)
     station = load_config(args.registration).tracker.registration if args.registration else None
-    val = validate(model, meas, args.estimate_registration or "model", station, station_source=args.registration)
+    with _progress(len(VALIDATE_STEPS), "validating", args.quiet) as step:
+        val = validate(model, meas, args.estimate_registration or "model", station, station_source=args.registration,
+                       progress=step)
     for line in validation_lines(val, model.describe(), verbose=args.verbose):
         print(line)
     from psu_opt.accuracy import accuracy_check
@@ -33,12 +35,14 @@ def _cmd_validate(args) -> None:
     for line in accuracy.lines() if accuracy is not None else []:
         print(line)
     if args.report:
-        from psu_opt.experiments.validation_report import write_validation_report
+        from psu_opt.experiments.validation_report import VALIDATION_REPORT_STEPS, write_validation_report
 
         _unless_interrupted(args)
-        write_validation_report(args.report, val, model, model_file=args.model, data_file=args.data,
-                                registration_from=args.registration,
-                                estimate_registration=args.estimate_registration, accuracy=accuracy)
+        with _progress(len(VALIDATION_REPORT_STEPS), "writing the report", args.quiet) as step:
+            write_validation_report(args.report, val, model, model_file=args.model, data_file=args.data,
+                                    registration_from=args.registration,
+                                    estimate_registration=args.estimate_registration, accuracy=accuracy,
+                                    progress=step)
         print(_wrote_report(args.report))
     if args.strict and val.warnings:
         raise FitRefused(f"{args.data}: {len(val.warnings)} warning(s) under --strict (listed above)", 4)
@@ -47,7 +51,7 @@ def _cmd_validate(args) -> None:
 def _validate_stations(args, model, meas) -> None:
     """``validate`` of data from named stations: each station through the model's registration of
     it, then the residuals by station."""
-    from psu_opt.validation import station_table, validate_by_station
+    from psu_opt.validation import VALIDATE_STEPS, station_table, validate_by_station
 
     if args.registration or args.estimate_registration:
         raise InputError(f"{args.data}: --registration and --estimate-registration are for one station's data; these "
@@ -55,7 +59,8 @@ def _validate_stations(args, model, meas) -> None:
     if args.report:
         raise InputError(f"{args.data}: --report is written for one station's data; these have stations "
                          f"{', '.join(meas.stations)} (validate each station's file with its own --report)")
-    vals = validate_by_station(model, meas)
+    with _progress(len(VALIDATE_STEPS) * len(meas.stations), "validating", args.quiet) as step:
+        vals = validate_by_station(model, meas, progress=step)
     warnings = []
     for name, val in vals:
         print(f"station {name}:")

@@ -48,6 +48,8 @@ DIRECT_LIMIT = 300
 ROUNDS = 5
 #: The steps of :func:`plan_poses`, for a progress display.
 PLAN_STEPS = ("candidate information", "design solve", "rounding", "comparison with random sets")
+#: The step before them with a model (``plan --from-model``): its commands at the candidates.
+MODEL_COMMANDS_STEP = "the model's commands at the candidates"
 
 
 def spacing_conflicts(R: np.ndarray, min_deg: float | None) -> np.ndarray | None:
@@ -403,7 +405,8 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
     ``model``: design at a calibrated model's estimate (a second round); ``fixed``: (poses (F, k) in
     the mechanism's pose coordinates, internal units; actuator values (F, a) mm) of poses already
     measured, which stay and count, the ``n`` new ones added to them.
-    ``progress(step)``, when given, is called as each of PLAN_STEPS is done."""
+    ``progress(step)``, when given, is called as each of PLAN_STEPS is done (with a model, after
+    MODEL_COMMANDS_STEP)."""
     done = progress or (lambda step: None)
     if criterion not in CRITERIA:
         raise OptionError(f"{{criterion}}: expected one of {', '.join(CRITERIA)}, got {criterion!r}", ("criterion",))
@@ -424,6 +427,7 @@ def plan_poses(config: Config, n: int, criterion: str, rng: np.random.Generator,
         if config.limits.any():
             new, new_d = _within_limits_by(config, model, new, new_d, n, at_model)
         tally["dropped_at_model"] = at_model
+        done(MODEL_COMMANDS_STEP)
     ang, d_all = np.concatenate([f_ang, new]), np.concatenate([f_d, new_d])
     frames = kin.pose_frames(ang)
     visible = mechanism_of(config).visible_targets(config, frames)

@@ -17,16 +17,25 @@ from psu_opt.identification.problem import identification_scales
 from psu_opt.identification.records import method_name, readings_of
 from psu_opt.mechanisms import mechanism_of
 from psu_opt.summaries import registration_statement
+from psu_opt.experiments.validation_report import write_stepped
 from psu_opt.io import dump_yaml
 from psu_opt.validation import merged_validation, station_table, validate_by_station
 
 
+#: Steps of :func:`write_calibration_report` where it computes what it was not given.
+PREDICTED_POSES, PREDICTED_ACCURACY = "the poses the model predicts", "the predicted accuracy"
+
+
 def write_calibration_report(out_dir: str | Path, result, meas, *, config_file: str | Path,
-                             data_file: str | Path, accuracy=None) -> Path:
+                             data_file: str | Path, accuracy=None, progress=None) -> Path:
     """report.md, residuals_qq.png, poses.png, predicted_accuracy.png and results.json for a
     calibration from ``config_file`` and ``data_file`` (for the provenance); ``accuracy`` is
-    (workspace poses, :class:`psu_opt.accuracy.PredictedAccuracy` there), computed when not given."""
-    vals = validate_by_station(result.model, meas)
+    (workspace poses, :class:`psu_opt.accuracy.PredictedAccuracy` there), computed when not given.
+    ``progress(step)``, when given, is called as each step is done: the readings' validation
+    (:func:`~psu_opt.validation.validate_by_station`'s steps), PREDICTED_POSES and
+    PREDICTED_ACCURACY where they are computed here, each figure, the files (:func:`write_stepped`)."""
+    done = progress or (lambda step: None)
+    vals = validate_by_station(result.model, meas, progress=progress)
     val = merged_validation(vals)
     report = Report(title=f"Calibration from {meas.source}")
     report.text(_summary_text(result, meas))
@@ -41,19 +50,21 @@ def write_calibration_report(out_dir: str | Path, result, meas, *, config_file: 
             ["reading", "size (σ)", f"size ({result.residuals.unit})"],
             [[f.where, f.sigma, f.size] for f in result.rejected], fmt="{:.4g}"))
     angles = meas.kind_spec.measured_angles_deg(meas)
-    angles = predict_poses(result.model, meas.d_mm) if angles is None else angles
+    if angles is None:
+        angles = predict_poses(result.model, meas.d_mm)
+        done(PREDICTED_POSES)
     view = pose_view(mechanism_of(result.config), result.config.workspace)
     report.figure("poses.png", f"The measured poses over the workspace{view.form}",
                   lambda p: plots.workspace_poses(p, {"measured": angles}, view))
-    _accuracy_section(report, result, view, accuracy)
+    _accuracy_section(report, result, view, accuracy, done)
     report.text(_identifiability_appendix(result))
     report.results.update(_results(result, val, angles))
     provenance = {"command": "calibrate", "config_file": str(config_file), "data_file": str(data_file),
                   "method": result.method, "version": __version__,
                   "summary": f"`psu-opt calibrate {config_file} {data_file}`, psu_opt {__version__}; the "
                              "configuration is in `config.yaml`, every figure below also in `results.json`."}
-    return report.write(out_dir, provenance, dump_yaml(config_to_dict(result.config)),
-                        force_hint="give another {report} directory")
+    return write_stepped(report, out_dir, progress, provenance, dump_yaml(config_to_dict(result.config)),
+                         force_hint="give another {report} directory")
 
 
 def _summary_text(result, meas) -> str:
@@ -131,7 +142,7 @@ def _parameter_text(result) -> str:
                              _parameter_rows(result), fmt="{:.4g}"))
 
 
-def _accuracy_section(report: Report, result, view, accuracy=None) -> None:
+def _accuracy_section(report: Report, result, view, accuracy=None, done=lambda step: None) -> None:
     """The predicted accuracy over the workspace sample: a sentence, a map and results.json's
     ``predicted_accuracy`` (see :mod:`psu_opt.accuracy`)."""
     from psu_opt.accuracy import WORKSPACE_SEED, predicted_accuracy, workspace_sample
@@ -139,6 +150,7 @@ def _accuracy_section(report: Report, result, view, accuracy=None) -> None:
     if accuracy is None:
         sample = workspace_sample(result.config)
         accuracy = (sample, predicted_accuracy(result, sample))
+        done(PREDICTED_ACCURACY)
     poses, acc = accuracy
     mech = mechanism_of(result.config)
     shown = mech.poses_to_output(poses)

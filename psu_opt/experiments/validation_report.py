@@ -56,13 +56,13 @@ def _summary_table(val, mech) -> str:
 
 def write_validation_report(out_dir: str | Path, val, model, *, model_file: str | Path, data_file: str | Path,
                             registration_from: str | Path | None = None,
-                            estimate_registration: str | None = None, accuracy=None) -> Path:
+                            estimate_registration: str | None = None, accuracy=None, progress=None) -> Path:
     """report.md, errors.png and results.json for a :class:`~psu_opt.validation.Validation` of
     ``model`` (read from ``model_file``) against ``data_file``; ``registration_from``: the config
     whose tracker registration was given, ``estimate_registration``: what was estimated, if anything
-    (for the provenance); ``accuracy``: the :class:`psu_opt.accuracy.AccuracyCheck` of these data, if any."""
-    report = Report(title=f"Validation of {model.describe()}")
-    mech, defined = mechanism_of(model.config), val.defined
+    (for the provenance); ``accuracy``: the :class:`psu_opt.accuracy.AccuracyCheck` of these data, if any;
+    ``progress(step)``, when given, is called as each figure is drawn and when all is written."""
+    report, mech, defined = Report(title=f"Validation of {model.describe()}"), mechanism_of(model.config), val.defined
     registration, warnings = val.spelled(flag)
     report.text(f"## Data\n\n`{val.source}`: {len(val.pose_ids)} poses of {readings_of(val.kind)}; tracker registration: "
                 f"{registration or val.registration}. Pose errors are measured minus predicted, in the units "
@@ -97,8 +97,31 @@ def write_validation_report(out_dir: str | Path, val, model, *, model_file: str 
                   "estimate_registration": estimate_registration, "version": __version__,
                   "summary": f"`psu-opt validate {model_file} {data_file}`, psu_opt {__version__}; the model's "
                              "configuration is in `config.yaml`, the figures below also in `results.json`."}
-    return report.write(out_dir, provenance, dump_yaml(config_to_dict(model.config)),
-                        force_hint="give another {report} directory")
+    return write_stepped(report, out_dir, progress, provenance, dump_yaml(config_to_dict(model.config)),
+                         force_hint="give another {report} directory")
+
+
+#: The last step :func:`write_stepped` reports, after each figure's (its file name); the steps of
+#: :func:`write_validation_report`.
+REPORT_WRITTEN = "report.md, report.html and results.json"
+VALIDATION_REPORT_STEPS = ("errors.png", REPORT_WRITTEN)
+
+
+def write_stepped(report: Report, out_dir, progress, provenance: dict, config_text: str, force_hint: str) -> Path:
+    """``report.write``, with ``progress(step)`` (when given) called as each figure is drawn (its file
+    name) and, last, REPORT_WRITTEN; the files are the same with or without it."""
+    if progress is not None:
+        def drawn(filename, draw):
+            def draw_then_say(path):
+                draw(path)
+                progress(filename)
+            return draw_then_say
+
+        report.figures = [(f, c, drawn(f, draw)) for f, c, draw in report.figures]
+    out = report.write(out_dir, provenance, config_text, force_hint=force_hint)
+    if progress is not None:
+        progress(REPORT_WRITTEN)
+    return out
 
 
 def _accuracy_text(acc) -> str:

@@ -286,10 +286,11 @@ class Mechanism(abc.ABC):
     export_limitation: str = "use compensate's commands where that matters"
 
     @abc.abstractmethod
-    def export(self, model, grid: bool, ops: ModelOps) -> tuple[dict, int]:
+    def export(self, model, grid: bool, ops: ModelOps, progress=None) -> tuple[dict, int]:
         """The controller export of a calibrated ``model`` (``grid``: the grid form, where the
         mechanism has one; else an :class:`~psu_opt.exceptions.InputError` saying why), and the
-        number of seeded workspace poses its stated deviation from the full model is sampled over."""
+        number of seeded workspace poses its stated deviation from the full model is sampled over;
+        ``progress(step)``, when given, is called with each step's name as it is done."""
 
     @abc.abstractmethod
     def within_limits(self, config, frames: PoseFrames, d_mm: np.ndarray) -> np.ndarray:

@@ -145,10 +145,10 @@ class GoughStewart(Mechanism):
     def limits_to_dict(self, config):
         return setup.limits_to_dict(config.limits, config.tracker.target_names)
 
-    def export(self, model, grid, ops):
+    def export(self, model, grid, ops, progress=None):
         """The geometric export, exact for the model: it needs nothing of ``ops`` (it evaluates the
         model's own exact chain)."""
-        return export.export(model, grid), export.CHECK_POSES
+        return export.export(model, grid, progress), export.CHECK_POSES
 
     def within_limits(self, config, frames, d_mm):
         return limits.within_limits(config, frames.poses, d_mm)

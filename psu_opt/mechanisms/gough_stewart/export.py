@@ -85,8 +85,9 @@ def _base_frame(model) -> str:
     return f"the mechanism's own: {fixed} (gauge)"
 
 
-def export_model(model) -> dict:
-    """The export of ``model`` (see the module docstring)."""
+def export_model(model, progress=None) -> dict:
+    """The export of ``model`` (see the module docstring); ``progress(step)``, when given, is called
+    as each of :func:`search_deviation`'s steps is done."""
     g, cat, eps = model.config.geometry, model.catalog, model.eps
 
     def per_leg(fmt: str) -> np.ndarray:
@@ -100,7 +101,7 @@ def export_model(model) -> dict:
     out = {"schema": SCHEMA, "base_frame": _base_frame(model), "base_joints_mm": B.tolist(),
            "platform_joints_mm": P.tolist(), "leg_zero_mm": dl, "leg_scale_ppm": dk, "frame_rotation": F.tolist(),
            "frame_offset_mm": o.tolist()}
-    mm, deg = search_deviation(model, out)
+    mm, deg = search_deviation(model, out, progress=progress)
     interior = f"{CHECK_POSES} seeded random poses of the configured workspace"
     out.update({"max_deviation_mm": mm.value, "max_deviation_mm_at": _pose_columns(mm.at),
                 "max_deviation_deg": deg.value, "max_deviation_deg_at": _pose_columns(deg.at),
@@ -125,15 +126,19 @@ def _deviations(model, export: dict, poses: np.ndarray) -> tuple[np.ndarray, np.
     return np.linalg.norm(p_T - p_goal, axis=1), np.degrees(geodesic_angle_np(R_goal, R_T))
 
 
-def search_deviation(model, export: dict, n: int = CHECK_POSES,
-                     seed: int = CHECK_SEED) -> tuple[SampledMaximum, SampledMaximum]:
+def search_deviation(model, export: dict, n: int = CHECK_POSES, seed: int = CHECK_SEED,
+                     progress=None) -> tuple[SampledMaximum, SampledMaximum]:
     """The largest position (mm) and orientation (deg) error of :func:`_deviations`, each over ``n``
-    seeded workspace poses, the boundary grid (BOUNDARY_LEVELS) and, above round-off, local polishes."""
+    seeded workspace poses, the boundary grid (BOUNDARY_LEVELS) and, above round-off, local polishes
+    (``progress(step)`` as each is done: :func:`psu_opt.sampled_maximum.sampled_maximum`'s steps, by unit)."""
     lo, hi = model.config.workspace.bounds().T
     interior = uniform_workspace_poses(model.config.workspace, n, np.random.default_rng(seed))
     levels = (BOUNDARY_LEVELS,) * 6
+    def step(unit: str):
+        return None if progress is None else (lambda name: progress(f"{unit} deviation search: {name}"))
+
     return tuple(sampled_maximum(lambda x, k=k: _deviations(model, export, np.atleast_2d(x))[k], lo, hi, interior,
-                                 levels) for k in (0, 1))
+                                 levels, progress=step(unit)) for k, unit in ((0, "mm"), (1, "deg")))
 
 
 def max_deviation(model, export: dict, n: int = CHECK_POSES, seed: int = CHECK_SEED) -> tuple[float, float]:
@@ -144,8 +149,8 @@ def max_deviation(model, export: dict, n: int = CHECK_POSES, seed: int = CHECK_S
     return float(mm.max()), float(deg.max())
 
 
-def export(model, grid: bool) -> dict:
+def export(model, grid: bool, progress=None) -> dict:
     if grid:
         raise InputError(f"{model.source}: export --format grid: the hexapod has no grid form: its geometric export "
                          "(json or yaml) is exact for this model; use --format json or yaml")
-    return export_model(model)
+    return export_model(model, progress)

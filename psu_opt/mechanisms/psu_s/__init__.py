@@ -123,8 +123,8 @@ class PsuS(Mechanism):
     def limits_to_dict(self, config):
         return setup.limits_to_dict(config.limits, config.tracker.target_names)
 
-    def export(self, model, grid, ops):
-        document = export.export_grid(model, ops) if grid else export.export_model(model, ops)
+    def export(self, model, grid, ops, progress=None):
+        document = export.export_grid(model, ops, progress) if grid else export.export_model(model, ops, progress)
         return document, export.CHECK_POSES
 
     def within_limits(self, config, frames, d_mm):

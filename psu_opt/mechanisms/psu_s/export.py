@@ -106,8 +106,10 @@ def _base_frame(model) -> str:
     return "the mechanism's own: C4 at (0, 0, h), rail 1 at its nominal place and along the base normal (gauge)"
 
 
-def export_model(model, ops: ModelOps) -> dict:
-    """The export of ``model`` (see the module docstring)."""
+def export_model(model, ops: ModelOps, progress=None) -> dict:
+    """The export of ``model`` (see the module docstring); ``progress(step)``, when given, is called
+    as each step is done (the fit's commands, the fit, then :func:`search_deviation`'s)."""
+    done = progress or (lambda step: None)
     F = np.eye(3) if model.is_nominal else model.frame_offset.T
     x0 = _nominal_params(model)
     if model.is_nominal:
@@ -119,6 +121,7 @@ def export_model(model, ops: ModelOps) -> dict:
         ok = model.kinematics.reachable(R)
         R, ang = R[ok], ang[ok]
         target = ops.commands(model, ang)
+        done(f"the full model's commands at {len(ang)} fit poses")
         c = x0[:3]
 
         def residual(limbs: np.ndarray) -> np.ndarray:
@@ -129,7 +132,9 @@ def export_model(model, ops: ModelOps) -> dict:
             raise NoConvergence(f"{model.source}: export: the effective geometry fit did not converge ({fit.message})",
                                 status=str(fit.message))
         x = np.concatenate([c, fit.x])
-    found = search_deviation(model, lambda R, ang: reference_commands(_export_dict(x, F, "", None), R), ops)
+        done("the effective geometry fit")
+    found = search_deviation(model, lambda R, ang: reference_commands(_export_dict(x, F, "", None), R), ops,
+                             progress=progress)
     return _export_dict(x, F, _base_frame(model), found)
 
 
@@ -146,16 +151,20 @@ def _deviations_deg(model, command, ops: ModelOps, ang: np.ndarray) -> np.ndarra
     return out
 
 
-def search_deviation(model, command, ops: ModelOps, n: int = CHECK_POSES, seed: int = CHECK_SEED) -> SampledMaximum:
+def search_deviation(model, command, ops: ModelOps, n: int = CHECK_POSES, seed: int = CHECK_SEED,
+                     progress=None) -> SampledMaximum:
     """The largest orientation error (deg) of the full model sent ``command(R, angles_rad)`` (N, 3)
-    mm, over ``n`` seeded workspace poses, the boundary grid (BOUNDARY_STEP_DEG) and local polishes."""
+    mm, over ``n`` seeded workspace poses, the boundary grid (BOUNDARY_STEP_DEG) and local polishes
+    (``progress(step)`` as each is done: :func:`psu_opt.sampled_maximum.sampled_maximum`'s steps)."""
     ws = model.config.workspace
     lo, hi = ws.bounds_rad().T
     periodic = np.array([hi[0] - lo[0] >= 2 * np.pi - 1e-9, False, False])
     levels = tuple(int(np.ceil((b - a) / np.radians(s) - 1e-9)) + (0 if p else 1)
                    for a, b, s, p in zip(lo, hi, BOUNDARY_STEP_DEG, periodic))
     interior = uniform_workspace_angles(ws, n, np.random.default_rng(seed))
-    return sampled_maximum(lambda a: _deviations_deg(model, command, ops, a), lo, hi, interior, levels, periodic)
+    step = None if progress is None else (lambda name: progress(f"deviation search: {name}"))
+    return sampled_maximum(lambda a: _deviations_deg(model, command, ops, a), lo, hi, interior, levels, periodic,
+                           progress=step)
 
 
 def max_deviation_deg(model, export: dict, ops: ModelOps, n: int = CHECK_POSES, seed: int = CHECK_SEED) -> float:
@@ -205,16 +214,18 @@ def grid_commands(grid: dict, angles_deg: np.ndarray, nominal_mm: np.ndarray) ->
     return np.asarray(nominal_mm, dtype=float) + out
 
 
-def export_grid(model, ops: ModelOps) -> dict:
+def export_grid(model, ops: ModelOps, progress=None) -> dict:
     """Commands of the full model on a psi/theta/phi grid over the workspace, with the sampled
     largest orientation error of the full model commanded by the interpolated grid (searched as
-    the geometric form's, :func:`search_deviation`)."""
+    the geometric form's, :func:`search_deviation`); ``progress(step)`` as :func:`export_model`'s."""
     ws = model.config.workspace
     axes = [_axis(*r, s) for r, s in zip((ws.psi_deg, ws.theta_deg, ws.phi_deg), GRID_STEP_DEG)]
     P, T, Ph = np.meshgrid(*axes, indexing="ij")
     nodes = np.stack([P.ravel(), T.ravel(), Ph.ravel()], axis=1)
     labels = [f"grid node {k}" for k in range(len(nodes))]
     d = ops.commands(model, np.radians(nodes), labels) - model.kinematics.inverse_poses(np.radians(nodes), labels)
+    if progress is not None:
+        progress(f"the full model's commands at {len(nodes)} grid nodes")
     grid = {"schema": GRID_SCHEMA, "base_frame": _base_frame(model),
             "psi_deg": axes[0].tolist(), "theta_deg": axes[1].tolist(), "phi_deg": axes[2].tolist(),
             "psi_periodic": bool(ws.psi_deg[1] - ws.psi_deg[0] >= 360.0 - 1e-9),
@@ -222,6 +233,6 @@ def export_grid(model, ops: ModelOps) -> dict:
                              "modulo 360 where the axis is a full turn",
             "correction_mm": d.reshape(len(axes[0]), len(axes[1]), len(axes[2]), 3).tolist()}
     found = search_deviation(model, lambda R, ang: grid_commands(grid, np.degrees(ang), model.kinematics.inverse(R)),
-                             ops)
+                             ops, progress=progress)
     grid.update(deviation_fields(found, "; interpolation included"))
     return grid
