@@ -8,6 +8,7 @@ import contextlib
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 
@@ -73,8 +74,9 @@ class _LazyBar:
     """A tqdm bar made at its first step or tick (the ticker thread's and the steps' under one lock)."""
 
     def __init__(self, total: int | None, desc: str):
-        self._args = {"total": total, "desc": desc, "leave": False, "unit": " steps"}
+        self._args = {"total": total, "desc": desc, "leave": False, "unit": "step"}
         self._bar = None
+        self._started = time.time()  # tqdm's clock: the bar's time counts from the command's start
         self._lock = threading.Lock()
 
     def _shown(self):
@@ -82,6 +84,7 @@ class _LazyBar:
             from tqdm import tqdm
 
             self._bar = tqdm(**self._args)
+            self._bar.start_t = self._started
         return self._bar
 
     def step(self, name: str) -> None:
