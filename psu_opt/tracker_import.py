@@ -91,6 +91,9 @@ class Export:
 def decode(data: bytes, source: str) -> tuple[str, str]:
     """(text with newlines as ``\\n``, the encoding's name) of an export's bytes: UTF-8 (with or
     without a byte-order mark), UTF-16 with one, else Windows-1252 or Latin-1."""
+    if data.startswith((b"PK\x03\x04", b"\xd0\xcf\x11\xe0\xa1\xb1\x1a\xe1")):
+        raise InputError(f"{source}: a spreadsheet workbook (Excel .xlsx or .xls), not a text export; save it as CSV "
+                         "(or export the points from the tracker software as CSV)")
     if data.startswith(b"\xef\xbb\xbf"):
         text, name = _decode(data, "utf-8-sig", source, "UTF-8 (it begins with UTF-8's byte-order mark)"), "UTF-8 with byte-order mark"
     elif data.startswith((b"\xff\xfe", b"\xfe\xff")):
@@ -360,7 +363,7 @@ def _by_names(export: Export, pattern: str, targets: Sequence[str], log: Actuato
     missing = [g for g in ("pose", "target") if g not in rx.groupindex]
     if missing:
         raise InputError(f"--names: needs the named groups pose and target, e.g. P(?P<pose>\\d+)_(?P<target>T\\d); "
-                         f"{pattern!r} has no group {missing[0]!r}")
+                         f"'{pattern}' has no group {missing[0]!r}")
     if not export.has_names:
         raise InputError(f"{export.source}: this {export.layout} has no point-name column (Point or Name"
                          + ("; its Target column is the reflector type" if export.layout == _LEICA else "")
@@ -372,7 +375,7 @@ def _by_names(export: Export, pattern: str, targets: Sequence[str], log: Actuato
             if skip_unmatched:
                 skipped += 1
                 continue
-            raise InputError(f"{export.source}:{r.line}: point name {r.name!r} does not match --names {pattern!r} "
+            raise InputError(f"{export.source}:{r.line}: point name {r.name!r} does not match --names '{pattern}' "
                              "(the whole name must match; --skip-unmatched reads past such points)")
         pose, target = m.group("pose"), m.group("target")
         if target not in targets:
@@ -383,7 +386,7 @@ def _by_names(export: Export, pattern: str, targets: Sequence[str], log: Actuato
                              f"{log.source}")
         out.append((log.index[pose_key(pose)], target, r))
     if not out:
-        raise InputError(f"{export.source}: no point name matches --names {pattern!r} ({skipped} skipped)")
+        raise InputError(f"{export.source}: no point name matches --names '{pattern}' ({skipped} skipped)")
     return out, skipped
 
 
