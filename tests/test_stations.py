@@ -288,3 +288,21 @@ def test_hexapod_two_stations_recover_the_second_registration():
     (c,) = fit.stations
     z = (np.array(c.correction) - true_correction(start, reg_b)) / np.array(c.std)
     assert np.all(np.abs(z) < 3.0), z
+
+
+def test_the_fit_does_not_depend_on_where_the_second_station_starts(cfg, campaign):
+    """The other stations' registrations have no tolerance: the prior does not weigh them (and its
+    weight is chosen with them marginalised), so a rough start and the truth as the start give the
+    same fit. A review found the weight 3.9 from a rough start and 6.2 from the truth before."""
+    from psu_opt.compensation import predict_frames
+
+    from_truth = identify(at(cfg, cfg.tracker.registration, stations=(("B", campaign["reg_b"]),)), campaign["two"])
+    rough_fit = campaign["fit_two"]
+    assert rough_fit.identifiability.base == from_truth.identifiability.base
+    assert from_truth.solver.prior_weight == pytest.approx(rough_fit.solver.prior_weight, rel=1e-4)
+    d = workspace_poses(cfg, 10, seed=12)
+    R1, R2 = predict_frames(rough_fit.model, d)[0], predict_frames(from_truth.model, d)[0]
+    assert np.abs(R1 - R2).max() < 1e-8
+    for name in rough_fit.identifiability.base:
+        if "@" not in name:
+            assert abs(rough_fit.values[name] - from_truth.values[name]) < 1e-3 * rough_fit.std[name], name

@@ -213,7 +213,17 @@ def _evidence_weight(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev
     search it lies at (None: inside); with ``current``, also how much more evidence (log units) it
     has than ``current``."""
     J = pr.jacobian(_expand(x, base, pr), ev)[:, base] * pr.tol[base]
-    system = SVDSystem(J, J @ x - ev.r)
+    b = J @ x - ev.r
+    mask = pr.prior_mask(base)
+    if mask is None:
+        system = SVDSystem(J, b)
+    else:
+        # The other stations' registrations have a flat prior: marginalised, they leave the
+        # evidence of the rest on the readings' part outside their columns' range (m - 6 per station).
+        Q = _range_basis(J[:, mask == 0])
+        J = J[:, mask == 1]
+        J, b = J - Q @ (Q.T @ J), b - Q @ (Q.T @ b)
+        system = SVDSystem(J, b, rows=J.shape[0] - Q.shape[1])
     best, edge = system.alpha_evidence_joint()
     if current is None:
         return best, edge
@@ -369,7 +379,9 @@ def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
         w = _row_weights(pr, ev.r, opts) if method == "nonlinear" else np.ones(len(ev.r))
         JtWJ = (J * w[:, None]).T @ J
         cov_data = np.linalg.pinv(JtWJ)
-        cov = np.linalg.inv(JtWJ + prior * np.eye(len(base))) if prior else cov_data
+        mask = pr.prior_mask(base)
+        weights = prior * np.eye(len(base)) if mask is None else np.diag(prior * mask)
+        cov = np.linalg.inv(JtWJ + weights) if prior else cov_data
     solver.seconds = time.perf_counter() - t0
     values = {nm: 0.0 for nm in pr.names}
     std = {}
@@ -386,8 +398,11 @@ def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
     if method == "linear":
         dof = pr.m - lin.effective_parameters
     else:
-        s2 = np.linalg.eigvalsh(JtWJ)
-        dof = pr.m - (float(np.sum(s2 / (s2 + prior))) if prior else len(base))
+        if mask is None:
+            s2 = np.linalg.eigvalsh(JtWJ)
+            dof = pr.m - (float(np.sum(s2 / (s2 + prior))) if prior else len(base))
+        else:  # the effective parameters: tr((J^T W J + lambda D)^-1 J^T W J)
+            dof = pr.m - (float(np.trace(cov @ JtWJ)) if prior else len(base))
     J_final = A0 if method == "linear" else J
     residuals, flagged, gross = _residual_report(pr, ev.r, dof, J_final)
     scale = residuals.noise_scale if residuals.noise_scale is not None else 1.0
@@ -545,16 +560,21 @@ def _gauss_newton(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev: E
                   prior: float = 0.0):
     """Damped Gauss-Newton from ``x`` (scaled base parameters) whose closed evaluation is ``ev``,
     on |r|^2 + prior |x|^2 (the tolerance prior; 0: plain least squares)."""
-    cost = float(ev.r @ ev.r) + prior * float(x @ x)
+    mask = pr.prior_mask(base)
+    if mask is None:
+        weights, pull, penalty = prior * np.eye(len(x)), lambda v: prior * v, lambda v: prior * float(v @ v)
+    else:  # the other stations' registrations are not weighed (Problem.prior_mask)
+        weights, pull, penalty = np.diag(prior * mask), lambda v: prior * mask * v, lambda v: prior * float((mask * v) @ v)
+    cost = float(ev.r @ ev.r) + penalty(x)
     lam = 0.0
     status, k = "maximum iterations reached", 0
     for k in range(1, max_iter + 1):
         J = pr.jacobian(_expand(x, base, pr), ev)[:, base] * pr.tol[base]
-        JtJ, g = J.T @ J + prior * np.eye(len(x)), J.T @ ev.r + prior * x
+        JtJ, g = J.T @ J + weights, J.T @ ev.r + pull(x)
         while True:
             step = -np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ)), g)
             trial = pr.evaluate(_expand(x + step, base, pr), z0=ev.z, check=False)
-            new_cost = float(trial.r @ trial.r) + prior * float((x + step) @ (x + step))
+            new_cost = float(trial.r @ trial.r) + penalty(x + step)
             # A step to where some pose cannot close (NaN) is refused like an uphill one.
             if np.isfinite(new_cost) and new_cost <= cost * (1 + 1e-12):
                 break

@@ -33,8 +33,12 @@ class TikhonovSolution:
 class SVDSystem:
     """The SVD of A and the projections of b, for fast solves over many alpha."""
 
-    def __init__(self, A: np.ndarray, b: np.ndarray):
+    def __init__(self, A: np.ndarray, b: np.ndarray, rows: int | None = None):
+        """``rows``: the data's dimension where A and b lie in a subspace of fewer than A's rows (a
+        flat-prior block projected out); A's row count otherwise."""
         self.m, self.n = A.shape
+        if rows is not None:
+            self.m = rows
         U, s, Vt = np.linalg.svd(A, full_matrices=False)
         self.s, self.Vt = s, Vt
         self.beta = U.T @ b

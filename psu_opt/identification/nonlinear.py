@@ -164,7 +164,10 @@ def _station_solver(models: tuple, kind: MeasurementKind, index: tuple, tol: tup
     L = cs.reshape(p[(na + n_y) * P: (na + n_y + n_L) * P], n_L, P)
     W = cs.reshape(p[(na + n_y + n_L) * P: (na + n_y + n_L + n_w) * P], n_w, P)
     prior = p[-1]
-    gs, f, at = [], 0.5 * prior * cs.sumsqr(x), 0
+    # The tolerance prior weighs the catalog's entries, not the other stations' registrations
+    # (CalibrationProblem.prior_mask).
+    weighed = [col for col, i in enumerate(index) if i < n_all]
+    gs, f, at = [], 0.5 * prior * cs.sumsqr(x[weighed]), 0
     for pose_f, k in zip(pose_fs, counts):
         if not k:
             continue

@@ -232,6 +232,16 @@ class CalibrationProblem:
 
     # ---- parameters ---------------------------------------------------------------------------
 
+    def prior_mask(self, base: np.ndarray) -> np.ndarray | None:
+        """Which of the estimated entries ``base`` (indices into :attr:`names`) the tolerance prior
+        weighs: 1 for the catalog's, 0 for the other stations' registrations, which have no
+        tolerance (a flat prior: the readings alone fix them, whatever their start); None for one
+        station, where the prior weighs every entry."""
+        if self.stations is None:
+            return None
+        own = len(self.names) - len(self.stations.parameters)
+        return (np.asarray(base) < own).astype(float)
+
     def full(self, eps_set: np.ndarray, names: list[str] | None = None) -> np.ndarray:
         """Full catalog vector (internal units) with the set's entries at ``eps_set``; with other
         stations, their registration entries follow the catalog's (``chain.n`` on)."""
