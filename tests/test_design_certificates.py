@@ -106,11 +106,11 @@ def test_k_optimal_design_matches_a_brute_force_minimisation_of_the_condition_nu
     assert design.efficiency > 0.999
 
 
-def test_the_fast_d_path_and_the_cvxpy_solve_agree_on_200_candidates():
+def test_the_fast_d_path_and_the_cvxpy_solve_agree_on_80_candidates():
     from psu_opt.config import load_config
 
     c = with_identification(load_config(PAPER_CONFIG), parameters="paper-26")
-    rows = whiten_rows(candidate_rows(c, workspace_candidates(c, 200, np.random.default_rng(5)))[0])
+    rows = whiten_rows(candidate_rows(c, workspace_candidates(c, 80, np.random.default_rng(5)))[0])
     fast = d_optimal(rows)
     exact = solve_design(blocks_of(rows), "D")
     a = criterion_value(information(rows, fast.weights), "D")

@@ -80,21 +80,31 @@ def test_full_set_recovers_its_base_parameters(cfg, poses54):
     assert _worst_error(res, given) < 1e-6
 
 
-def test_noise_spread_matches_reported_sigma(cfg, poses54):
-    """30 seeded repetitions: the normalised errors (x - truth) / sigma have unit variance."""
+@pytest.mark.parametrize("seeds,mean_bounds,per_bounds", [
+    # 10 seeds in the default run. Bounds re-derived for 10: the fit's own correlation matrix
+    # (28 base parameters) gives Var(mean of one seed's z^2) = 2 sum(rho^2) / 28^2 = 0.185, about
+    # 10.8 independent normals a seed, so the 10-seed mean has sd 0.136: 1 +/- 0.43 is the same
+    # 3.2 sd as the 30-seed run's +/- 0.25 (sd 0.079). Per parameter chi2(10)/10 lies in
+    # [0.10, 3.4] with 99% probability over all 28 together. A sigma off by a factor of 2 gives a
+    # mean of 4 or 0.25, outside both.
+    pytest.param(10, (0.57, 1.43), (0.10, 3.4), id="10-seeds"),
+    # The 30-seed run (python -m pytest -m slow): 1 +/- 0.25; chi2(30)/30 in [0.45, 1.8] with
+    # 99.8% probability per parameter, widened to [0.35, 2.1] for the 28 together.
+    pytest.param(30, (0.75, 1.25), (0.35, 2.1), id="30-seeds", marks=pytest.mark.slow),
+])
+def test_noise_spread_matches_reported_sigma(cfg, poses54, seeds, mean_bounds, per_bounds):
+    """Seeded repetitions: the normalised errors (x - truth) / sigma have unit variance."""
     c = with_identification(cfg, parameters="paper-26")
     z2 = []
-    for seed in range(30):
+    for seed in range(seeds):
         res = identify(c, _sim(c, poses54, TABLE5_GIVEN, 0.015, seed=100 + seed), "iterated")
         truth = res.identifiability.absorbed_truth(TABLE5_GIVEN)
         z2.append([(res.values[k] - truth[k]) ** 2 / res.std[k] ** 2 for k in truth])
     z2 = np.array(z2)
-    # Mean of 780 squared standard normals: 1 +/- 0.05 if independent; correlated, allow +/- 25%.
     print(f"mean normalised squared error {z2.mean():.3f}, per parameter {z2.mean(axis=0).min():.2f}..{z2.mean(axis=0).max():.2f}")
-    assert 0.75 < z2.mean() < 1.25, z2.mean()
-    # Per parameter, chi2(30)/30 lies in [0.45, 1.8] with 99.8% probability.
+    assert mean_bounds[0] < z2.mean() < mean_bounds[1], z2.mean()
     per = z2.mean(axis=0)
-    assert per.min() > 0.35 and per.max() < 2.1, per
+    assert per.min() > per_bounds[0] and per.max() < per_bounds[1], per
 
 
 def test_nonlinear_and_iterated_reach_the_same_point(cfg, poses54):
