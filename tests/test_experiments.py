@@ -66,11 +66,27 @@ def test_paper_table6_experiment_reproduces_table7_before_and_validates_held_out
     assert len(res["verdicts"]) == 13 and all(v["converged"] for v in res["verdicts"].values())
 
 
+def _small_paper_data(tmp_path):
+    """A paper_data experiment on 12 simulated orientation readings and four parameters (no
+    ``compare``): the same kind as paper_table6.yaml, a few fits instead of its nested search."""
+    cfg_doc = yaml.safe_load((ROOT / "configs" / "paper_3psu_s.yaml").read_text())
+    cfg_doc["identification"] = {"parameters": ["dd_1", "dd_2", "dl_1", "dl_3"], "method": "iterated"}
+    (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg_doc))
+    (tmp_path / "errors.yaml").write_text("errors: {dd_1: 0.5, dl_3: -0.4, dl_1: 0.3}\n")
+    assert main(["simulate", str(tmp_path / "cfg.yaml"), str(ROOT / "experiments" / "targets_12.csv"), "--errors",
+                 str(tmp_path / "errors.yaml"), "--out", str(tmp_path / "data.csv"), "--kind", "orientation",
+                 "--seed", "3"]) == 0
+    exp = tmp_path / "paper_data.yaml"
+    exp.write_text(yaml.safe_dump({"kind": "paper_data", "config": "cfg.yaml", "options": {"data": "data.csv"}}))
+    return exp
+
+
 def test_study_runs_its_parts_into_one_report(tmp_path):
+    part2 = _small_paper_data(tmp_path)
     exp = tmp_path / "study.yaml"
     exp.write_text(yaml.safe_dump({"kind": "study", "config": str(ROOT / "configs" / "paper_3psu_s.yaml"),
                                    "options": {"parts": [str(ROOT / "experiments" / "verify_error_model.yaml"),
-                                                         str(ROOT / "experiments" / "paper_table6.yaml")]}}))
+                                                         str(part2)]}}))
     out = tmp_path / "out"
     assert main(["run", str(exp), "--out", str(out), "-q"]) == 0
     res = json.loads((out / "results.json").read_text())
@@ -81,7 +97,7 @@ def test_study_runs_its_parts_into_one_report(tmp_path):
         assert (out / f).exists() and f"]({f})" in text
     # A part's results are its own run's: the same as running the part alone.
     alone = tmp_path / "alone"
-    assert main(["run", str(ROOT / "experiments" / "paper_table6.yaml"), "--out", str(alone), "-q"]) == 0
+    assert main(["run", str(part2), "--out", str(alone), "-q"]) == 0
     solo = json.loads((alone / "results.json").read_text())
     assert res["parts"]["2_paper_data"]["identified"] == solo["identified"]
 
@@ -161,13 +177,15 @@ def test_the_verification_sentence_follows_the_computed_deviation():
 
 
 def test_nested_leave_one_out_with_one_candidate_is_plain_leave_one_out():
-    """With nothing to choose, the nested procedure must reduce to leave-one-pose-out itself."""
+    """With nothing to choose, the nested procedure must reduce to leave-one-pose-out itself (on the
+    first 7 of Table 6's 12 poses: 28 fits instead of 78, the same code path)."""
     from psu_opt.config import load_config
     from psu_opt.experiments.compensation import read_orientation_data
     from psu_opt.validation import leave_one_out, nested_leave_one_out
 
     cfg = load_config(ROOT / "configs" / "paper_3psu_s_table6.yaml")
     meas, _, _ = read_orientation_data(ROOT / "experiments" / "paper_table6.csv", cfg)
+    meas = meas.subset(np.arange(7))
     names = ["frame_a", "frame_b", "frame_g", "dd_1", "dd_2", "dd_3"]
     nested = nested_leave_one_out(cfg, meas, [names], "iterated")
     plain = leave_one_out(cfg, meas, names, "iterated")
