@@ -84,7 +84,12 @@ def test_the_grid_of_corrections_stays_within_its_stated_deviation(cfg, calibrat
     from psu_opt.mechanisms.psu_s.export import export_grid, grid_commands
 
     truth, model, export = calibrated
-    grid = export_grid(model, MODEL_OPS)
+    # The grid as `export --format grid` writes it (one grid build serves the command and the checks).
+    path = tmp_path / "m.yaml"
+    model.save(path)
+    assert main(["export", str(path), "--out", str(tmp_path / "g.json"), "--format", "grid"]) == 0
+    grid = json.loads((tmp_path / "g.json").read_text())
+    assert grid["schema"] == "psu_opt.grid/1"
     ang = random_angles(cfg, 500, np.random.default_rng(7))
     R = model.kinematics.rotations(ang)
     d = grid_commands(grid, np.degrees(ang), model.kinematics.inverse(R))
@@ -98,7 +103,3 @@ def test_the_grid_of_corrections_stays_within_its_stated_deviation(cfg, calibrat
     # The nominal machine's grid is all zeros: Eq. (3) itself.
     nominal = export_grid(ManipulatorModel.nominal(cfg), MODEL_OPS)
     assert np.abs(np.array(nominal["correction_mm"])).max() < 1e-9
-    path = tmp_path / "m.yaml"
-    model.save(path)
-    assert main(["export", str(path), "--out", str(tmp_path / "g.json"), "--format", "grid"]) == 0
-    assert json.loads((tmp_path / "g.json").read_text())["schema"] == "psu_opt.grid/1"
