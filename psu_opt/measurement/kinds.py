@@ -157,8 +157,19 @@ class PointMeasurements(_Poses):
 
     def at_station(self, name: str) -> "PointMeasurements":
         """The poses read from station ``name``, as one-station data."""
-        poses = np.flatnonzero(np.asarray(self.pose_station) == self.stations.index(name))
-        return dataclasses.replace(self.subset(poses), stations=(), pose_station=None)
+        station = np.asarray(self.pose_station)
+        poses = np.flatnonzero(station == self.stations.index(name))
+        # Named by the file(s) its poses came from, and by the station where a file holds several.
+        if self.parts:
+            offsets = np.array([off for _, off in self.parts])
+            file_of = np.searchsorted(offsets, np.asarray(self.pose_lines), side="left") - 1  # line > its offset
+            files = np.unique(file_of[poses])
+            source = ", ".join(self.parts[i][0] for i in files)
+            shared = bool(np.any(np.isin(file_of, files) & (station != station[poses[0]])))
+        else:
+            source, shared = self.source, len(self.stations) > 1
+        source += f" (station {name})" if shared else ""
+        return dataclasses.replace(self.subset(poses), source=source, stations=(), pose_station=None)
 
     def _readings(self, keep: np.ndarray, **fields) -> dict:
         """The reading fields of the readings ``keep`` (a mask or indices)."""
