@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import os
 from collections import OrderedDict
 
 import casadi as cs
@@ -20,13 +22,23 @@ class MapCache:
 
     Keyed on the Function object itself (it is held alongside, so its id stays unique), never on
     its name: two measurement models may each have a ``target_readings`` of their own.
+
+    With ``PSU_OPT_COMPILE=1`` a Function that compiles (:mod:`psu_opt.compiled`) is evaluated by
+    its compiled batch loop instead, called the same way and giving the same doubles; one that does
+    not (a forward solve's rootfinder, no C compiler) keeps ``f.map(n)``.
     """
 
     def __init__(self, size: int = MAP_CACHE_SIZE):
         self.size = size
         self._maps: OrderedDict[tuple[int, int], tuple[cs.Function, cs.Function]] = OrderedDict()
+        #: id(f) -> (f, its compiled batch evaluation or None), once per Function.
+        self._compiled: dict[int, tuple[cs.Function, object]] = {}
 
     def __call__(self, f: cs.Function, n: int) -> cs.Function:
+        if os.environ.get("PSU_OPT_COMPILE"):
+            batch = self._compiled_batch(f)
+            if batch is not None:
+                return functools.partial(batch, n)
         key = (id(f), n)
         hit = self._maps.get(key)
         if hit is not None:
@@ -37,6 +49,16 @@ class MapCache:
         if len(self._maps) > self.size:
             self._maps.popitem(last=False)
         return mapped
+
+    def _compiled_batch(self, f: cs.Function):
+        from psu_opt import compiled
+
+        if not compiled.enabled():
+            return None
+        hit = self._compiled.get(id(f))
+        if hit is None:
+            hit = self._compiled[id(f)] = (f, compiled.load(f))
+        return hit[1]
 
 
 #: Closure residual (mm, or rad for the orientation rows) below which a solve counts as converged.

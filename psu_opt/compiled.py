@@ -1,0 +1,233 @@
+"""Compiled batch evaluation of CasADi Functions: C code generation, a C compiler, a disk cache.
+
+A Function is written out with CasADi's ``CodeGenerator``, together with a small C loop that
+evaluates it over N instances laid out one after the other, compiled into a shared library with
+the system's C compiler and loaded with ``ctypes``. The library is cached on disk, keyed by a hash
+of the Function's serialized form, the compiler and its flags, and the CasADi version, so that its
+compilation is paid once per geometry per machine.
+
+The flags keep every floating-point operation as CasADi's virtual machine performs it: no
+``-ffast-math``, and ``-ffp-contract=off`` so that no multiply-add is fused into one rounding. The
+compiled outputs are then the virtual machine's doubles, bit for bit (``tests/test_compiled.py``,
+``benchmarks/bench_compiled.py``).
+
+Environment:
+- ``PSU_OPT_COMPILE``: ``1`` evaluates through compiled code, ``0`` (or unset) keeps the virtual
+  machine;
+- ``PSU_OPT_CACHE``: the cache folder (default ``$XDG_CACHE_HOME/psu_opt``, else
+  ``~/.cache/psu_opt``); the libraries go in its ``compiled`` subfolder;
+- ``CC``: the C compiler (default ``cc``, else ``gcc``).
+
+No compiler, a failed compilation or an unreadable cache file are never errors: the Function is
+evaluated by the virtual machine, and the reason is logged at INFO.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import logging
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import casadi as cs
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+#: Flags of every compilation; part of the cache key. -ffp-contract=off: no fused multiply-add,
+#: whatever the target (x86-64's default has no FMA, but a -march=native or an ARM default does).
+CFLAGS = ("-O1", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
+#: Seconds a compilation may take before the virtual machine is kept instead.
+COMPILE_TIMEOUT_S = 300
+_PREFIX = "psu_"
+
+
+def enabled() -> bool:
+    """Whether evaluation goes through compiled code (``PSU_OPT_COMPILE=1``)."""
+    return os.environ.get("PSU_OPT_COMPILE", "0").strip() not in ("", "0", "false", "no", "off")
+
+
+def cache_dir() -> Path:
+    """The folder of compiled libraries: ``$PSU_OPT_CACHE/compiled``, else the per-user cache's."""
+    root = os.environ.get("PSU_OPT_CACHE")
+    if not root:
+        xdg = os.environ.get("XDG_CACHE_HOME")
+        root = os.path.join(xdg, "psu_opt") if xdg else os.path.join(os.path.expanduser("~"), ".cache", "psu_opt")
+    return Path(root) / "compiled"
+
+
+def find_compiler() -> list[str] | None:
+    """The C compiler's command (``$CC``, else ``cc``, else ``gcc``); None when none is found."""
+    cc = os.environ.get("CC")
+    if cc:
+        words = shlex.split(cc)
+        exe = shutil.which(words[0]) if words else None
+        return [exe, *words[1:]] if exe else None
+    for name in ("cc", "gcc"):
+        exe = shutil.which(name)
+        if exe:
+            return [exe]
+    return None
+
+
+def _wrapper(name: str, n_in: int, n_out: int) -> str:
+    """C source of the batch loop around the generated ``name``: instance i reads argument j at
+    ``in[j] + i * in_stride[j]`` and writes output j at ``out[j] + i * out_stride[j]``."""
+    return f"""
+CASADI_SYMBOL_EXPORT casadi_int {_PREFIX}n_in(void) {{ return {n_in}; }}
+CASADI_SYMBOL_EXPORT casadi_int {_PREFIX}n_out(void) {{ return {n_out}; }}
+CASADI_SYMBOL_EXPORT int {_PREFIX}batch(const casadi_real** in, const casadi_int* in_stride,
+                                     casadi_real** out, const casadi_int* out_stride, casadi_int n) {{
+  casadi_int sz_arg, sz_res, sz_iw, sz_w, i, j;
+  const casadi_real** arg; casadi_real** res; casadi_int* iw; casadi_real* w;
+  int mem, flag = 0;
+  {name}_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  arg = (const casadi_real**) malloc((sz_arg + 1) * sizeof(*arg));
+  res = (casadi_real**) malloc((sz_res + 1) * sizeof(*res));
+  iw = (casadi_int*) malloc((sz_iw + 1) * sizeof(*iw));
+  w = (casadi_real*) malloc((sz_w + 1) * sizeof(*w));
+  if (!arg || !res || !iw || !w) {{ free(arg); free(res); free(iw); free(w); return -1; }}
+  {name}_incref();
+  mem = {name}_checkout();
+  for (i = 0; i < n && !flag; ++i) {{
+    for (j = 0; j < {n_in}; ++j) arg[j] = in[j] + i * in_stride[j];
+    for (j = 0; j < {n_out}; ++j) res[j] = out[j] + i * out_stride[j];
+    flag = {name}(arg, res, iw, w, mem);
+  }}
+  {name}_release(mem);
+  {name}_decref();
+  free(arg); free(res); free(iw); free(w);
+  return flag ? -2 : 0;
+}}
+"""
+
+
+def cache_key(f: cs.Function, compiler: list[str]) -> str:
+    """Hash of what the library depends on: the serialized Function, the compiler, its flags and
+    the CasADi version."""
+    h = hashlib.sha256()
+    for part in (f.serialize(), " ".join(compiler), " ".join(CFLAGS), cs.__version__, sys.platform):
+        h.update(part.encode())
+        h.update(b"\0")
+    return h.hexdigest()[:32]
+
+
+def _compile(f: cs.Function, compiler: list[str], target: Path) -> None:
+    """Generate, compile and move the library into ``target`` atomically (raises on failure)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=target.parent, prefix=".build-") as tmp:
+        src = os.path.join(tmp, "f.c")
+        cg = cs.CodeGenerator("f.c", {"with_header": False, "verbose": False})
+        cg.add(f)
+        cg.generate(tmp + os.sep)
+        with open(src, "a") as fh:
+            fh.write(_wrapper(f.name(), f.n_in(), f.n_out()))
+        lib = os.path.join(tmp, "f.so")
+        proc = subprocess.run([*compiler, *CFLAGS, "-o", lib, src, "-lm"], capture_output=True, text=True,
+                              timeout=COMPILE_TIMEOUT_S)
+        if proc.returncode != 0:
+            raise RuntimeError(f"{compiler[0]} exited {proc.returncode}: {proc.stderr.strip()[:500]}")
+        os.replace(lib, target)
+
+
+class CompiledFunction:
+    """A Function's compiled batch evaluation, called like ``f.map(n)``: each argument (k, n) (or
+    (k, 1), the same for every instance, or the matrix input's (r, n c)), outputs as NumPy arrays
+    of the mapped Function's shapes (r, n c)."""
+
+    def __init__(self, f: cs.Function, lib: ctypes.CDLL, path: Path):
+        self.f, self._lib, self.path = f, lib, path
+        self._batch = lib[_PREFIX + "batch"]
+        self._batch.restype = ctypes.c_int
+        self._batch.argtypes = [ctypes.POINTER(ctypes.c_void_p), ctypes.POINTER(ctypes.c_longlong),
+                                ctypes.POINTER(ctypes.c_void_p), ctypes.POINTER(ctypes.c_longlong),
+                                ctypes.c_longlong]
+        self.n_in, self.n_out = f.n_in(), f.n_out()
+        self._in = [(f.size1_in(j), f.size2_in(j), f.sparsity_in(j)) for j in range(self.n_in)]
+        self._out = []
+        for j in range(self.n_out):
+            sp = f.sparsity_out(j)
+            r, c = sp.size1(), sp.size2()
+            dense = sp.is_dense()
+            # Column-major position of every structural nonzero in the dense (c, r) block.
+            pos = None if dense else np.asarray(sp.get_col(), dtype=np.intp) * r + np.asarray(sp.row(), dtype=np.intp)
+            self._out.append((r, c, sp.nnz(), pos))
+
+    def _argument(self, j: int, a, n: int) -> tuple[np.ndarray, int]:
+        r, c, sp = self._in[j]
+        a = np.asarray(a, dtype=float)
+        if a.ndim < 2:
+            a = a.reshape(r, -1) if a.size else a.reshape(r, 0)
+        if a.shape == (r, c):
+            block, stride = a.T.reshape(1, r * c), 0
+        elif a.shape == (r, n * c):
+            block, stride = a.reshape(r, n, c).transpose(1, 2, 0).reshape(n, r * c), r * c
+        else:
+            raise ValueError(f"{self.f.name()}: argument {j} has shape {a.shape}, expected ({r}, {n * c})")
+        if not sp.is_dense():
+            flat = np.asarray(sp.get_col(), dtype=np.intp) * r + np.asarray(sp.row(), dtype=np.intp)
+            block = block[:, flat]
+            stride = sp.nnz() if stride else 0
+        return np.ascontiguousarray(block), stride
+
+    def __call__(self, n: int, *args):
+        if len(args) != self.n_in:
+            raise ValueError(f"{self.f.name()}: {len(args)} arguments, expected {self.n_in}")
+        blocks, strides = zip(*(self._argument(j, a, n) for j, a in enumerate(args))) if args else ((), ())
+        outs = [np.zeros((n, nnz)) for (_, _, nnz, _) in self._out]
+        in_p = (ctypes.c_void_p * max(self.n_in, 1))(*[b.ctypes.data for b in blocks])
+        in_s = (ctypes.c_longlong * max(self.n_in, 1))(*strides)
+        out_p = (ctypes.c_void_p * max(self.n_out, 1))(*[o.ctypes.data for o in outs])
+        out_s = (ctypes.c_longlong * max(self.n_out, 1))(*[o.shape[1] for o in outs])
+        flag = self._batch(in_p, in_s, out_p, out_s, n)
+        if flag:
+            raise RuntimeError(f"{self.f.name()}: compiled evaluation failed ({flag})")
+        res = []
+        for o, (r, c, _, pos) in zip(outs, self._out):
+            if pos is not None:
+                full = np.zeros((n, r * c))
+                full[:, pos] = o
+                o = full
+            res.append(o.reshape(n, c, r).transpose(2, 0, 1).reshape(r, n * c))
+        return res[0] if self.n_out == 1 else tuple(res)
+
+
+def load(f: cs.Function) -> CompiledFunction | None:
+    """``f`` compiled (from the cache, else compiled now and cached); None where it cannot be, with
+    the reason logged at INFO."""
+    if not f.is_a("SXFunction") or any(f.instruction_id(k) == cs.OP_CALL for k in range(f.n_instructions())):
+        # CasADi cannot generate a rootfinder's Newton loop; a Function calling one stays on the VM.
+        log.debug("%s calls another Function: evaluated by CasADi's virtual machine", f.name())
+        return None
+    compiler = find_compiler()
+    if compiler is None:
+        log.info("no C compiler found ($CC, cc, gcc): %s is evaluated by CasADi's virtual machine", f.name())
+        return None
+    try:
+        key = cache_key(f, compiler)
+    except Exception as exc:  # a Function CasADi cannot serialize
+        log.info("%s cannot be serialized (%s): evaluated by CasADi's virtual machine", f.name(), exc)
+        return None
+    path = cache_dir() / f"{f.name()}-{key}.so"
+    for attempt in (0, 1):
+        if not path.exists() or attempt:
+            try:
+                _compile(f, compiler, path)
+                log.debug("compiled %s into %s", f.name(), path)
+            except Exception as exc:
+                log.info("compiling %s failed (%s): evaluated by CasADi's virtual machine", f.name(), exc)
+                return None
+        try:
+            lib = ctypes.CDLL(str(path))
+            if lib[_PREFIX + "n_in"]() != f.n_in() or lib[_PREFIX + "n_out"]() != f.n_out():
+                raise OSError("the library's arity does not match the Function")
+            return CompiledFunction(f, lib, path)
+        except (OSError, AttributeError) as exc:
+            log.info("cached library %s is unreadable (%s): compiling it again", path, exc)
+    return None
