@@ -1,0 +1,156 @@
+"""Compiled batch evaluation (psu_opt.compiled): the virtual machine's doubles, a disk cache, fallbacks.
+
+Every compilation goes to a temporary cache folder and uses small Functions (a fraction of a second
+each), except one real kinematics Function of the paper's geometry.
+"""
+
+from __future__ import annotations
+
+import casadi as cs
+import numpy as np
+import pytest
+
+from psu_opt import compiled
+from psu_opt.numerics import MapCache
+
+needs_cc = pytest.mark.skipif(compiled.find_compiler() is None, reason="no C compiler on this machine")
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("PSU_OPT_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("PSU_OPT_COMPILE", "1")
+    return tmp_path / "cache" / "compiled"
+
+
+def small_function(tag: float = 1.0) -> cs.Function:
+    """Operations whose rounding a compiler could change: sums of products (FMA), divisions, libm
+    calls, fmin, powers; a matrix output, a structurally sparse one and a scalar."""
+    x = cs.SX.sym("x", 3)
+    y = cs.SX.sym("y", 2)
+    a = x[0] * x[1] + x[2] * y[0] - tag * y[1] * x[0]
+    b = cs.sin(a) * cs.cos(x[2]) + cs.atan2(y[0], x[1]) / (1.7 + x[0] ** 2)
+    c = cs.sqrt(1 + a ** 2) * cs.exp(-cs.fmin(y[1], 0.3)) + cs.power(cs.fabs(x[1]) + 1, 1.3)
+    M = cs.vertcat(cs.horzcat(a, b, c), cs.horzcat(b * c, a / c, x[0] * y[0] + x[1] * y[1]))
+    S = cs.SX(4, 2)
+    S[0, 0], S[3, 1], S[2, 0] = a * b, c - a, cs.tanh(b)
+    return cs.Function("probe", [x, y], [M, S, cs.dot(x, x) * c], ["x", "y"], ["M", "S", "s"])
+
+
+def same_doubles(a, b) -> bool:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return a.shape == b.shape and np.array_equal(a.view(np.uint64), b.view(np.uint64))
+
+
+def vm(f, n, *args):
+    out = f.map(n, "serial")(*args)
+    return out if isinstance(out, (list, tuple)) else [out]
+
+
+@needs_cc
+def test_compiled_gives_the_virtual_machines_doubles(cache):
+    f = small_function()
+    c = compiled.load(f)
+    assert c is not None
+    rng = np.random.default_rng(29)
+    n = 2000
+    X = rng.normal(scale=3.0, size=(3, n))
+    Y = rng.normal(scale=3.0, size=(2, n))
+    for ref, got in zip(vm(f, n, X, Y), c(n, X, Y)):
+        assert same_doubles(ref, got)
+    # An argument of one column is the same for every instance, as for f.map(n).
+    for ref, got in zip(vm(f, n, X, Y[:, :1]), c(n, X, Y[:, :1])):
+        assert same_doubles(ref, got)
+
+
+@needs_cc
+def test_map_cache_routes_through_compiled_code(cache, monkeypatch):
+    f = small_function(2.0)
+    X = np.random.default_rng(1).normal(size=(3, 7))
+    Y = np.random.default_rng(2).normal(size=(2, 7))
+    ref = vm(f, 7, X, Y)
+    got = MapCache()(f, 7)(X, Y)
+    assert list(cache.glob("probe-*.so"))
+    for a, b in zip(ref, got):
+        assert isinstance(b, np.ndarray) and same_doubles(a, b)
+    monkeypatch.setenv("PSU_OPT_COMPILE", "0")
+    assert isinstance(MapCache()(f, 7), cs.Function)
+
+
+@needs_cc
+def test_kinematics_function_is_bit_identical(cache, kin, cfg):
+    from tests.conftest import random_angles
+
+    R = kin.rotations(random_angles(cfg, 500, np.random.default_rng(5), margin_deg=2.0)).reshape(-1, 9)
+    c = compiled.load(kin.jacobians)
+    assert c is not None
+    for ref, got in zip(vm(kin.jacobians, len(R), R.T), c(len(R), R.T)):
+        assert same_doubles(ref, got)
+
+
+def test_a_rootfinder_stays_on_the_virtual_machine(cache):
+    z = cs.SX.sym("z")
+    p = cs.SX.sym("p")
+    solver = cs.rootfinder("root", "newton", cs.Function("g", [z, p], [z ** 3 - p]))
+    z0 = cs.SX.sym("z0")
+    f = cs.Function("cube_root", [z0, p], [solver(z0, p)])
+    assert compiled.load(f) is None
+    assert not cache.exists() or not list(cache.iterdir())
+
+
+def test_no_compiler_falls_back(cache, monkeypatch, caplog):
+    monkeypatch.setenv("CC", "/nonexistent/bin/gcc")
+    f = small_function(3.0)
+    with caplog.at_level("INFO", logger="psu_opt.compiled"):
+        assert compiled.load(f) is None
+    assert "no C compiler" in caplog.text
+    X, Y = np.ones((3, 4)), np.ones((2, 4))
+    out = MapCache()(f, 4)(X, Y)
+    for a, b in zip(vm(f, 4, X, Y), out):
+        assert same_doubles(a, b)
+
+
+def test_failing_compiler_falls_back(cache, monkeypatch, caplog):
+    monkeypatch.setenv("CC", "false")
+    with caplog.at_level("INFO", logger="psu_opt.compiled"):
+        assert compiled.load(small_function(4.0)) is None
+    assert "compiling probe failed" in caplog.text
+    assert not list(cache.glob("*.so")) and not list(cache.glob(".build-*"))
+
+
+@needs_cc
+def test_cache_is_reused_and_a_corrupt_file_is_rebuilt(cache, monkeypatch):
+    f = small_function(5.0)
+    assert compiled.load(f) is not None
+    (path,) = cache.glob("probe-*.so")
+
+    def no_compile(*args):
+        raise AssertionError("compiled again although cached")
+
+    monkeypatch.setattr(compiled, "_compile", no_compile)
+    again = compiled.load(small_function(5.0))  # another Function object, the same serialized form
+    assert again is not None and again.path == path
+    monkeypatch.undo()
+    monkeypatch.setenv("PSU_OPT_CACHE", str(cache.parent))
+    monkeypatch.setenv("PSU_OPT_COMPILE", "1")
+    other = small_function(6.0)
+    corrupt = cache / f"probe-{compiled.cache_key(other, compiled.find_compiler())}.so"
+    corrupt.write_bytes(b"not a shared library")
+    rebuilt = compiled.load(other)
+    assert rebuilt is not None and rebuilt.path == corrupt
+    X, Y = np.full((3, 2), 0.5), np.full((2, 2), -0.25)
+    for a, b in zip(vm(other, 2, X, Y), rebuilt(2, X, Y)):
+        assert same_doubles(a, b)
+
+
+def test_cache_folder_follows_the_environment(monkeypatch, tmp_path):
+    monkeypatch.delenv("PSU_OPT_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert compiled.cache_dir() == tmp_path / "xdg" / "psu_opt" / "compiled"
+    monkeypatch.setenv("PSU_OPT_CACHE", str(tmp_path / "mine"))
+    assert compiled.cache_dir() == tmp_path / "mine" / "compiled"
+    for off in ("0", "", "off"):
+        monkeypatch.setenv("PSU_OPT_COMPILE", off)
+        assert not compiled.enabled()
+    monkeypatch.setenv("PSU_OPT_COMPILE", "1")
+    assert compiled.enabled()
