@@ -42,7 +42,10 @@ log = logging.getLogger(__name__)
 
 #: Flags of every compilation; part of the cache key. -ffp-contract=off: no fused multiply-add,
 #: whatever the target (x86-64's default has no FMA, but a -march=native or an ARM default does).
-CFLAGS = ("-O1", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
+#: -O0: the largest library (a fit's reading sensitivities, 375 kB of C) compiles in about 1.5 s
+#: against 5 s at -O1 and 13 s at -O2, and still evaluates about 45 times faster than the VM
+#: (benchmarks/bench_compiled.py); both levels give the VM's doubles.
+CFLAGS = ("-O0", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
 #: Seconds a compilation may take before the virtual machine is kept instead.
 COMPILE_TIMEOUT_S = 300
 _PREFIX = "psu_"
@@ -80,6 +83,7 @@ def _wrapper(name: str, n_in: int, n_out: int) -> str:
     """C source of the batch loop around the generated ``name``: instance i reads argument j at
     ``in[j] + i * in_stride[j]`` and writes output j at ``out[j] + i * out_stride[j]``."""
     return f"""
+#include <stdlib.h>
 CASADI_SYMBOL_EXPORT casadi_int {_PREFIX}n_in(void) {{ return {n_in}; }}
 CASADI_SYMBOL_EXPORT casadi_int {_PREFIX}n_out(void) {{ return {n_out}; }}
 CASADI_SYMBOL_EXPORT int {_PREFIX}batch(const casadi_real** in, const casadi_int* in_stride,
