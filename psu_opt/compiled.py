@@ -24,6 +24,7 @@ evaluated by the virtual machine, and the reason is logged at INFO.
 
 from __future__ import annotations
 
+import _ctypes
 import ctypes
 import hashlib
 import logging
@@ -140,6 +141,20 @@ def _compile(f: cs.Function, compiler: list[str], target: Path) -> None:
         os.replace(lib, target)
 
 
+def _open(path: Path, fresh: bool) -> ctypes.CDLL:
+    """The library at ``path``; ``fresh``: through a copy of a name of its own, since the dynamic
+    loader hands back a library already open under the same name, even one rebuilt since."""
+    if not fresh:
+        return ctypes.CDLL(str(path))
+    fd, copy = tempfile.mkstemp(dir=path.parent, prefix=".load-", suffix=".so")
+    try:
+        with os.fdopen(fd, "wb") as fh, open(path, "rb") as src:
+            shutil.copyfileobj(src, fh)
+        return ctypes.CDLL(copy)
+    finally:
+        os.unlink(copy)  # the loaded mapping outlives the name
+
+
 class CompiledFunction:
     """A Function's compiled batch evaluation, called like ``f.map(n)``: each argument (k, n) (or
     (k, 1), the same for every instance, or the matrix input's (r, n c)), outputs as NumPy arrays
@@ -228,10 +243,20 @@ def load(f: cs.Function) -> CompiledFunction | None:
                 log.info("compiling %s failed (%s): evaluated by CasADi's virtual machine", f.name(), exc)
                 return None
         try:
-            lib = ctypes.CDLL(str(path))
-            if lib[_PREFIX + "n_in"]() != f.n_in() or lib[_PREFIX + "n_out"]() != f.n_out():
-                raise OSError("the library's arity does not match the Function")
-            return CompiledFunction(f, lib, path)
-        except (OSError, AttributeError) as exc:
+            lib = _open(path, fresh=bool(attempt))
+        except OSError as exc:
             log.info("cached library %s is unreadable (%s): compiling it again", path, exc)
+            continue
+        try:
+            arity = [lib[_PREFIX + name] for name in ("n_in", "n_out")]
+            for fn in arity:
+                fn.restype = ctypes.c_longlong
+            if (arity[0](), arity[1]()) == (f.n_in(), f.n_out()):
+                return CompiledFunction(f, lib, path)
+        except AttributeError:
+            pass
+        # Loadable but not this Function's: unloaded, so that the rebuilt file is the one opened.
+        log.info("cached library %s does not match %s: compiling it again", path, f.name())
+        _ctypes.dlclose(lib._handle)
+    log.info("%s: evaluated by CasADi's virtual machine", f.name())
     return None

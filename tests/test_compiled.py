@@ -143,6 +143,30 @@ def test_cache_is_reused_and_a_corrupt_file_is_rebuilt(cache, monkeypatch):
         assert same_doubles(a, b)
 
 
+@needs_cc
+def test_concurrent_compilations_of_one_function(cache):
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(2) as pool:
+        loaded = list(pool.map(lambda _: compiled.load(small_function(7.0)), range(2)))
+    assert all(c is not None for c in loaded)
+    assert len(list(cache.glob("probe-*.so"))) == 1 and not list(cache.glob(".build-*"))
+
+
+@needs_cc
+def test_a_library_of_another_function_is_rebuilt(cache):
+    f, other = small_function(8.0), cs.Function("probe", [cs.SX.sym("x")], [cs.SX.sym("x") * 0 + 1])
+    assert compiled.load(other) is not None
+    (path,) = cache.glob("probe-*.so")
+    target = cache / f"probe-{compiled.cache_key(f, compiled.find_compiler())}.so"
+    path.rename(target)  # a file under f's key that is another Function's library
+    c = compiled.load(f)
+    assert c is not None
+    X, Y = np.full((3, 3), 0.1), np.full((2, 3), 0.2)
+    for a, b in zip(vm(f, 3, X, Y), c(3, X, Y)):
+        assert same_doubles(a, b)
+
+
 def test_cache_folder_follows_the_environment(monkeypatch, tmp_path):
     monkeypatch.delenv("PSU_OPT_CACHE", raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
