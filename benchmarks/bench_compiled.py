@@ -10,6 +10,9 @@ Figures, each compiled against the virtual machine in this process:
 - per-pose residual and Jacobian: the Functions a Gauss-Newton iteration evaluates (the readings,
   their sensitivities, the kind's residual and its derivatives), at the fit's pose count, best of
   ``--repeats`` x 10 calls, summed over the Functions;
+- the forward solve: CasADi cannot generate C for a Newton rootfinder, so the compiled path keeps
+  it on the VM; the chain's rootfinder at the fit's largest batch against the same rootfinder built
+  with CasADi's ``jit`` option (residual and Jacobian compiled, the Newton loop still the VM's);
 - ``identify`` in process, time.process_time, best of ``--repeats`` after one untimed call;
 - ``python -m psu_opt calibrate``, fresh process, the child's user + system CPU, best of
   ``--cli-runs``, VM and compiled interleaved, the cache warm; and once with an empty cache (cold:
@@ -132,6 +135,36 @@ def per_pose(calls, repeats: int) -> tuple[float, float, list[str]]:
     return vm_s, comp_s, names
 
 
+def forward_solve(cfg, calls, repeats: int) -> tuple[float, float, float, int, bool]:
+    """(VM s, jit s, jit build s, poses, same doubles): the chain's Newton rootfinder at the fit's
+    largest forward-solve batch, against the same rootfinder built with CasADi's ``jit`` option
+    (its residual and Jacobian compiled; CasADi cannot generate the Newton loop itself)."""
+    import casadi as cs
+
+    from psu_opt.measurement import measurement_model
+    from psu_opt.numerics import NEWTON_OPTIONS
+
+    solver = measurement_model(cfg).chain.solver
+    n, (z0, d, E) = max((r for f, rec in calls.values() if f.name() == "exact_pose" for r in rec), key=lambda r: r[0])
+    P = np.vstack([d, E])
+    t = time.perf_counter()
+    jit = cs.rootfinder("closure_solve_jit", "newton", solver.oracle(),
+                        dict(NEWTON_OPTIONS, jit=True, compiler="shell",
+                             jit_options={"flags": ["-O1", "-ffp-contract=off"], "verbose": False}))
+    build = time.perf_counter() - t
+    best = {}
+    outs = {}
+    for name, f in (("vm", solver), ("jit", jit)):
+        mapped = f.map(n, "serial")
+        best[name] = np.inf
+        for _ in range(repeats):
+            t = time.perf_counter()
+            outs[name] = np.asarray(mapped(z0, P))
+            best[name] = min(best[name], time.perf_counter() - t)
+    same = bool(np.array_equal(outs["vm"].view(np.uint64), outs["jit"].view(np.uint64)))
+    return best["vm"], best["jit"], build, n, same
+
+
 def in_process(cfg, meas, repeats: int) -> tuple[float, float, bool]:
     """(VM s, compiled s, same estimate): ``identify`` best of ``repeats``, alternating."""
     from psu_opt.identification import identify
@@ -185,6 +218,10 @@ def main(argv=None) -> None:
             vm_s, comp_s, names = per_pose(calls, args.repeats)
             print(f"{name}: per-pose residual and Jacobian ({', '.join(names)}): VM {vm_s * 1e3:.2f} ms, "
                   f"compiled {comp_s * 1e3:.2f} ms, VM / compiled = {vm_s / comp_s:.1f}")
+            fvm, fjit, fbuild, fn, fsame = forward_solve(cfg, calls, args.repeats)
+            print(f"{name}: forward solve, {fn} poses: VM {fvm * 1e3:.1f} ms, jit (its residual and Jacobian compiled) "
+                  f"{fjit * 1e3:.1f} ms, VM / jit = {fvm / fjit:.2f}, jit built in {fbuild:.2f} s in every process; "
+                  f"{'bit-identical' if fsame else 'DIFFERENT'}")
             vm_id, comp_id, same = in_process(cfg, meas, args.repeats)
             print(f"{name}: identify in process, best of {args.repeats}: VM {vm_id:.3f} s, compiled {comp_id:.3f} s "
                   f"CPU, VM / compiled = {vm_id / comp_id:.2f}; estimate {'bit-identical' if same else 'DIFFERENT'}")
