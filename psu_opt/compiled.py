@@ -18,6 +18,12 @@ Environment:
   ``~/.cache/psu_opt``); the libraries go in its ``compiled`` subfolder;
 - ``CC``: the C compiler (default ``cc``, else ``gcc``).
 
+Why opt-in: CasADi cannot generate C for a Newton rootfinder, so the forward solve stays on the
+VM (its ``jit`` option, which compiles only the residual and Jacobian, gains nothing), and the
+first run of a geometry pays every compilation. benchmarks/bench_compiled.py measures the
+trade-off; on one loaded 2-core run it gave 24 % less CPU for a warm-cache 54-pose 3-PSU&S
+``calibrate``, 8 % for the hexapod at 60, and 1.9-2.2 times the VM's CPU with a cold cache.
+
 No compiler, a failed compilation or an unreadable cache file are never errors: the Function is
 evaluated by the virtual machine, and the reason is logged at INFO.
 """
