@@ -44,7 +44,7 @@ class MapCache:
         if hit is not None:
             self._maps.move_to_end(key)
             return hit[1]
-        mapped = f.map(n, "serial")
+        mapped = DenseCall(f.map(n, "serial"))
         self._maps[key] = (f, mapped)
         if len(self._maps) > self.size:
             self._maps.popitem(last=False)
@@ -72,6 +72,41 @@ NEWTON_OPTIONS = {"abstol": 1e-13, "abstolStep": 1e-15, "max_iter": 40, "error_o
 def newton_rootfinder(name: str, residual: cs.Function) -> cs.Function:
     """CasADi ``rootfinder`` (Newton) of ``residual(x, p) = 0`` for x, with :data:`NEWTON_OPTIONS`."""
     return cs.rootfinder(name, "newton", residual, dict(NEWTON_OPTIONS))
+
+
+class DenseCall:
+    """A CasADi Function called on numpy arrays through its buffers: the arguments' memory is read
+    and the results written into numpy arrays in place, with no DM in between.
+
+    A DM's conversion to numpy goes through a Python list of its elements (about 40 bytes per
+    number, and most of a batched evaluation's time at thousands of poses). The doubles are the
+    same: the Function evaluates the same operations, only its input and output change hands
+    differently. Arguments that are not numpy arrays of the exact input shape (a broadcast column,
+    a DM), and Functions with sparse inputs or outputs, take CasADi's own call.
+    """
+
+    def __init__(self, f: cs.Function):
+        self.f = f
+        self._shapes_in = [f.size_in(k) for k in range(f.n_in())]
+        self._shapes_out = [f.size_out(k) for k in range(f.n_out())]
+        self._dense = (all(f.sparsity_in(k).is_dense() for k in range(f.n_in()))
+                       and all(f.sparsity_out(k).is_dense() for k in range(f.n_out())))
+
+    def __call__(self, *args):
+        if not (self._dense and len(args) == len(self._shapes_in)
+                and all(isinstance(a, np.ndarray) and a.shape == s for a, s in zip(args, self._shapes_in))):
+            return self.f(*args)
+        buf, run = self.f.buffer()
+        # Column-major (CasADi's order) is the C order of the transpose: a.T of an (n, k) C array is free.
+        ins = [np.ascontiguousarray(a.T, dtype=float) for a in args]
+        outs = [np.empty((c, r)) for r, c in self._shapes_out]
+        for k, a in enumerate(ins):
+            buf.set_arg(k, memoryview(a))
+        for k, o in enumerate(outs):
+            buf.set_res(k, memoryview(o))
+        run()
+        res = [o.T for o in outs]
+        return res[0] if len(res) == 1 else tuple(res)
 
 
 def batch_evaluate(mapped: MapCache, f: cs.Function, *args: np.ndarray) -> list[np.ndarray]:

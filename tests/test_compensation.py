@@ -11,7 +11,7 @@ from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.mechanisms.psu_s.kinematics import kinematics_for
 from psu_opt.rotation import vee_np
-from psu_opt.measurement import orientation_std_rad, simulate
+from psu_opt.measurement import simulate
 from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import compensation_errors, leave_one_out, measured_rotations
 from tests.conftest import random_angles, workspace_poses
@@ -111,7 +111,12 @@ def test_leave_one_out_matches_the_deletion_formula(orientation_case):
     H = J @ np.linalg.solve(J.T @ J, J.T)
     R_meas = measured_rotations(cfg, meas)
     R_pred = kinematics_for(cfg.geometry, cfg.workspace).rotations(np.radians(cv.predicted))
-    held = vee_np(np.swapaxes(R_meas, 1, 2) @ R_pred) / orientation_std_rad(cfg)
+    # Whitened as the fit whitens orientation rows: by the frame fit's 3x3 covariance.
+    from psu_opt.measurement.kinds import whiten_np
+    from psu_opt.measurement.tracker import orientation_covariances
+
+    L = np.linalg.cholesky(orientation_covariances(cfg, meas.d_mm)).reshape(meas.n_poses, 9)
+    held = whiten_np(L, vee_np(np.swapaxes(R_meas, 1, 2) @ R_pred))
     r = ev.r.reshape(-1, 3)
     for k in range(meas.n_poses):
         Hkk = H[3 * k: 3 * k + 3, 3 * k: 3 * k + 3]

@@ -74,7 +74,10 @@ def test_map_cache_routes_through_compiled_code(cache, monkeypatch):
     for a, b in zip(ref, got):
         assert isinstance(b, np.ndarray) and same_doubles(a, b)
     monkeypatch.setenv("PSU_OPT_COMPILE", "0")
-    assert isinstance(MapCache()(f, 7), cs.Function)
+    from psu_opt.numerics import DenseCall
+
+    plain = MapCache()(f, 7)  # the VM's map, called through its buffers
+    assert isinstance(plain, DenseCall) and isinstance(plain.f, cs.Function)
 
 
 @needs_cc
