@@ -1,6 +1,6 @@
-"""How the default calibration scales with the number of poses: time and memory, 54 to 1,000.
+"""How the default calibration scales with the number of poses: time and memory, 54 to 10,000.
 
-Run: python benchmarks/bench_scaling.py [--poses 54 200 500 1000]
+Run: python benchmarks/bench_scaling.py [--poses 54 1000 3000 10000]
 
 For each pose count, a fresh process runs ``psu-opt calibrate`` on simulated readings (3 targets,
 0.015 mm noise, the full set, errors of about three tolerances): its wall time, CPU time and peak
@@ -54,7 +54,7 @@ def _run(cfg_file: Path, data: Path, out: Path) -> tuple[float, float, float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--poses", type=int, nargs="+", default=[54, 200, 500, 1000])
+    ap.add_argument("--poses", type=int, nargs="+", default=[54, 1000, 3000, 10000])
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as d:
@@ -65,7 +65,7 @@ def main() -> None:
         cfg_file.write_text(yaml.safe_dump(doc))
         for n in args.poses:
             data = _case(n, tmp)
-            runs = [_run(cfg_file, data, tmp / f"m{n}.yaml") for _ in range(2)]
+            runs = [_run(cfg_file, data, tmp / f"m{n}.yaml") for _ in range(2 if n < 5000 else 1)]
             rows.append((n, *min(runs)))
     print("| poses | wall (s) | CPU (s) | peak memory (MiB, the largest child so far) | slope of wall time |")
     print("|---|---|---|---|---|")

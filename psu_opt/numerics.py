@@ -81,16 +81,17 @@ class DenseCall:
     A DM's conversion to numpy goes through a Python list of its elements (about 40 bytes per
     number, and most of a batched evaluation's time at thousands of poses). The doubles are the
     same: the Function evaluates the same operations, only its input and output change hands
-    differently. Arguments that are not numpy arrays of the exact input shape (a broadcast column,
-    a DM), and Functions with sparse inputs or outputs, take CasADi's own call.
+    differently; a sparse output's structural zeros are written as 0, as the DM's conversion does.
+    Arguments that are not numpy arrays of the exact input shape (a broadcast column, a DM), and
+    Functions with sparse inputs, take CasADi's own call.
     """
 
     def __init__(self, f: cs.Function):
         self.f = f
         self._shapes_in = [f.size_in(k) for k in range(f.n_in())]
         self._shapes_out = [f.size_out(k) for k in range(f.n_out())]
-        self._dense = (all(f.sparsity_in(k).is_dense() for k in range(f.n_in()))
-                       and all(f.sparsity_out(k).is_dense() for k in range(f.n_out())))
+        self._dense = all(f.sparsity_in(k).is_dense() for k in range(f.n_in()))
+        self._scatter: dict[int, np.ndarray] = {}  # output -> its nonzeros' column-major positions
 
     def __call__(self, *args):
         if not (self._dense and len(args) == len(self._shapes_in)
@@ -99,14 +100,27 @@ class DenseCall:
         buf, run = self.f.buffer()
         # Column-major (CasADi's order) is the C order of the transpose: a.T of an (n, k) C array is free.
         ins = [np.ascontiguousarray(a.T, dtype=float) for a in args]
-        outs = [np.empty((c, r)) for r, c in self._shapes_out]
+        outs = [np.empty(self.f.nnz_out(k)) for k in range(len(self._shapes_out))]
         for k, a in enumerate(ins):
             buf.set_arg(k, memoryview(a))
         for k, o in enumerate(outs):
             buf.set_res(k, memoryview(o))
         run()
-        res = [o.T for o in outs]
+        res = [self._dense_out(k, o) for k, o in enumerate(outs)]
         return res[0] if len(res) == 1 else tuple(res)
+
+    def _dense_out(self, k: int, nz: np.ndarray) -> np.ndarray:
+        """Output ``k`` as an (r, c) array from its nonzeros (column-major; structural zeros are 0)."""
+        r, c = self._shapes_out[k]
+        if nz.size == r * c:
+            return nz.reshape(c, r).T
+        if k not in self._scatter:
+            sp = self.f.sparsity_out(k)
+            cols = np.asarray(sp.get_col(), dtype=np.intp)
+            self._scatter[k] = np.asarray(sp.row(), dtype=np.intp) + cols * r
+        out = np.zeros(r * c)
+        out[self._scatter[k]] = nz
+        return out.reshape(c, r).T
 
 
 def batch_evaluate(mapped: MapCache, f: cs.Function, *args: np.ndarray) -> list[np.ndarray]:

@@ -118,6 +118,9 @@ def orientation_std_rad(config: Config) -> float:
 
 # ---- the model ----------------------------------------------------------------------------------
 
+#: Poses whose exact Jacobians are evaluated at once (:meth:`MeasurementModel.jacobians`).
+JACOBIAN_CHUNK = 1024
+
 class MeasurementModel:
     """Predicted tracker readings of one set-up, from the exact chain (Eq. 29).
 
@@ -233,7 +236,18 @@ class MeasurementModel:
 
     def jacobians(self, z: np.ndarray, d_mm: np.ndarray, eps: np.ndarray):
         """Exact derivatives at closed poses w.r.t. eps: of the readings (N, 3T, n) and of the
-        platform rotation's row-major entries (N, 9, n), implicit through the closure."""
+        platform rotation's row-major entries (N, 9, n), implicit through the closure.
+
+        In chunks of :data:`JACOBIAN_CHUNK` poses: the closure's own derivatives (joints by
+        errors) are several times the result's size, and need not exist for every pose at once."""
+        z, d_mm = np.asarray(z), np.asarray(d_mm)
+        if len(z) <= JACOBIAN_CHUNK:
+            return self._jacobians(z, d_mm, eps)
+        parts = [self._jacobians(z[s:s + JACOBIAN_CHUNK], d_mm[s:s + JACOBIAN_CHUNK], eps)
+                 for s in range(0, len(z), JACOBIAN_CHUNK)]
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+    def _jacobians(self, z: np.ndarray, d_mm: np.ndarray, eps: np.ndarray):
         n = len(z)
         E = np.broadcast_to(np.asarray(eps, dtype=float), (n, self.chain.n))
         outs = self.mapped(self.sensitivities, n)(z.T, np.asarray(d_mm).T, E.T)
