@@ -172,6 +172,16 @@ def trial(item) -> dict:
             "methods": {m: _method_record(cfg, meas, m, truth, truth_model, spec.ang_v) for m in spec.methods}}
 
 
+def _trial_cost(item) -> float:
+    """An estimate of trial ``item``'s run time, for the sweep's longest-first dispatch: its pose
+    count times its method count (the fits and the simulation grow with the poses)."""
+    spec, coords, _ = item
+    return float(dict(coords)["poses"] * len(spec.methods))
+
+
+trial.cost = _trial_cost
+
+
 def _trials(ctx, spec: Spec) -> list:
     opt = ctx.options
     grid = [[(a, v) for v in getattr(opt, a)] for a in AXES]

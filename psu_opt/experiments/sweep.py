@@ -14,6 +14,18 @@
   answers, or answers with something else than Dask, is one line within seconds.
 - **Threads.** Every trial runs with BLAS limited to one thread (threadpoolctl), in every backend.
 - **Progress.** A tqdm bar with the time to finish, unless progress is off.
+- **Dispatch order.** A trial function may carry a ``cost(payload) -> float`` attribute, an
+  estimate of a trial's run time: trials are then handed out longest first (ties in the given
+  order), so that no long trial starts last while the other workers have nothing left to do.
+  Without it, trials go out in the given order. The order changes nothing in the records, nor in
+  the order :func:`run_trials` returns them in (the given order).
+- **Worker start-up.** Local workers start by forkserver where the platform has it, with the trial
+  function's module imported once in the server (each worker is forked from it, imports done);
+  elsewhere by spawn.
+- **Timings.** Each finished trial is logged at DEBUG level on this module's logger with an
+  ``extra`` attribute ``sweep_trial`` ({key, pid, start, end, cpu}: wall-clock start and end,
+  ``time.time()``, and the process CPU seconds of the trial), and each run with ``sweep_run``
+  ({backend, workers, trials, start, end}); benchmarks/bench_sweep.py reads them.
 
 The trial function must be a module-level function (picklable) of one payload, returning a
 JSON-serialisable dict.
@@ -78,11 +90,14 @@ class Engine:
         return Engine(self.workers, self.scheduler, stream, self.progress)
 
 
-def _call(fn: Callable, payload) -> dict:
+def _call(fn: Callable, payload) -> tuple[dict, dict]:
+    """(record, timing) of one trial, with BLAS limited to one thread."""
     from threadpoolctl import threadpool_limits
 
+    start, cpu = time.time(), time.process_time()
     with threadpool_limits(1):
-        return fn(payload)
+        record = fn(payload)
+    return record, {"pid": os.getpid(), "start": start, "end": time.time(), "cpu": time.process_time() - cpu}
 
 
 def _checksum(plain_key: list, record: dict) -> str:
@@ -206,20 +221,39 @@ def stream_temporary(path: Path) -> Path:
     return path.with_name(path.name + ".tmp")
 
 
-def _completed(engine: Engine, fn: Callable, todo: list[tuple[tuple, Any]]) -> Iterable[tuple[tuple, dict]]:
-    """(key, record) as trials finish, on the engine's backend."""
+def _dispatch_order(fn: Callable, todo: list[tuple[tuple, Any]]) -> list[tuple[tuple, Any]]:
+    """``todo`` longest first by ``fn.cost(payload)`` (a stable sort), or as given without it."""
+    cost = getattr(fn, "cost", None)
+    if cost is None:
+        return todo
+    costs = [float(cost(payload)) for _, payload in todo]
+    return [todo[i] for i in sorted(range(len(todo)), key=lambda i: -costs[i])]
+
+
+def _start_method(fn: Callable):
+    """The multiprocessing context of local workers: forkserver with ``fn``'s module (and the main
+    module, as spawn would) imported once in the server, where the platform has it; else spawn."""
+    import multiprocessing
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(list(dict.fromkeys(["__main__", fn.__module__])))
+    return ctx
+
+
+def _completed(engine: Engine, fn: Callable, todo: list[tuple[tuple, Any]]) -> Iterable[tuple[tuple, dict, dict]]:
+    """(key, record, timing) as trials finish, on the engine's backend."""
     if engine.scheduler is not None:
         yield from _dask(engine.scheduler, fn, todo)
     elif engine.workers == 1:
         for key, payload in todo:
-            yield key, _call(fn, payload)
+            yield key, *_call(fn, payload)
     else:
-        import multiprocessing
-
-        with ProcessPoolExecutor(engine.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(engine.workers, mp_context=_start_method(fn)) as pool:
             futures = {pool.submit(_call, fn, payload): key for key, payload in todo}
             for f in as_completed(futures):
-                yield futures[f], f.result()
+                yield futures[f], *f.result()
 
 
 #: Seconds each step of reaching a Dask scheduler may take: the probe's connect and its read of
@@ -351,7 +385,7 @@ def _dask(scheduler, fn: Callable, todo):
     try:
         futures = {client.submit(_call, fn, payload, pure=False): key for key, payload in todo}
         for f in dask_completed(list(futures)):
-            yield futures[f], f.result()
+            yield futures[f], *f.result()
     finally:
         if own:
             client.close()
@@ -365,22 +399,29 @@ def run_trials(engine: Engine, fn: Callable, trials: list[tuple[tuple, Any]], de
     done, kept, bad, torn = ({}, [], Counter(), False) if engine.stream is None else _scan_stream(engine.stream)
     _warn_untrusted(engine.stream, bad)
     done = {k: v for k, v in done.items() if k in set(keys)}
-    todo = [(k, p) for (k, p), text in zip(trials, keys) if text not in done]
+    todo = _dispatch_order(fn, [(k, p) for (k, p), text in zip(trials, keys) if text not in done])
     bar = None
     if engine.progress and todo:
         from tqdm import tqdm
 
         bar = tqdm(total=len(trials), initial=len(trials) - len(todo), desc=desc, leave=False)
     stream = _Stream(engine.stream, kept if bad or torn else None)
+    backend = "dask" if engine.scheduler is not None else "in process" if engine.workers == 1 else "processes"
+    start = time.time()
     try:
-        for key, record in _completed(engine, fn, todo):
+        for key, record, timing in _completed(engine, fn, todo):
             record = _canonical(record)
             done[key_text(key)] = record
             stream.add(key, record)
+            log.debug("trial %s: %.3f s", key_text(key), timing["end"] - timing["start"],
+                      extra={"sweep_trial": {"key": key_text(key), **timing}})
             if bar is not None:
                 bar.update(1)
     finally:
         stream.close()
         if bar is not None:
             bar.close()
+    log.debug("%d trials on %s: %.3f s", len(todo), backend, time.time() - start,
+              extra={"sweep_run": {"backend": backend, "workers": engine.workers, "trials": len(todo),
+                                   "start": start, "end": time.time()}})
     return {k: done[k] for k in keys}
