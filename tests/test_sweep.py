@@ -97,6 +97,29 @@ def test_a_stopped_sweep_resumes_without_redoing_finished_trials(tmp_path):
     assert len(read_stream(stream)) == 6
 
 
+def _costed(payload):
+    _CALLS.append(payload)
+    return {"value": payload * 2}
+
+
+_costed.cost = lambda payload: payload % 3  # an estimate of the trial's run time
+
+
+def test_trials_with_a_cost_go_out_longest_first_and_come_back_in_the_given_order(tmp_path):
+    items = [((("k", i),), i) for i in range(7)]
+    _CALLS.clear()
+    records = run_trials(Engine(progress=False), _costed, items)
+    assert _CALLS == [2, 5, 1, 4, 0, 3, 6]  # by decreasing cost, ties in the given order
+    assert list(records) == [json.dumps([["k", i]]) for i in range(7)]
+    assert records == run_trials(Engine(progress=False), _counted, items)
+    # A resumed run hands out what is left in the same order.
+    stream = tmp_path / "trials.jsonl"
+    run_trials(Engine(stream=stream, progress=False), _costed, items[:3])
+    _CALLS.clear()
+    assert run_trials(Engine(stream=stream, progress=False), _costed, items) == records
+    assert _CALLS == [5, 4, 3, 6]
+
+
 def test_a_killed_run_resumes_to_the_records_of_an_uninterrupted_one(tmp_path):
     exp = tmp_path / "lvn.yaml"
     exp.write_text(yaml.safe_dump({

@@ -23,8 +23,9 @@
   function's module imported once in the server (each worker is forked from it, imports done);
   elsewhere by spawn.
 - **Timings.** Each finished trial is logged at DEBUG level on this module's logger with an
-  ``extra`` attribute ``sweep_trial`` ({key, pid, start, end, cpu}: wall-clock start and end,
-  ``time.time()``, and the process CPU seconds of the trial), and each run with ``sweep_run``
+  ``extra`` attribute ``sweep_trial`` ({key, pid, start, end, cpu, thread_cpu}: wall-clock start
+  and end, ``time.time()``, the process CPU seconds of the trial and those of the thread it ran
+  on), and each run with ``sweep_run``
   ({backend, workers, trials, start, end}); benchmarks/bench_sweep.py reads them.
 
 The trial function must be a module-level function (picklable) of one payload, returning a
@@ -94,10 +95,11 @@ def _call(fn: Callable, payload) -> tuple[dict, dict]:
     """(record, timing) of one trial, with BLAS limited to one thread."""
     from threadpoolctl import threadpool_limits
 
-    start, cpu = time.time(), time.process_time()
+    start, cpu, thread = time.time(), time.process_time(), time.thread_time()
     with threadpool_limits(1):
         record = fn(payload)
-    return record, {"pid": os.getpid(), "start": start, "end": time.time(), "cpu": time.process_time() - cpu}
+    return record, {"pid": os.getpid(), "start": start, "end": time.time(), "cpu": time.process_time() - cpu,
+                    "thread_cpu": time.thread_time() - thread}
 
 
 def _checksum(plain_key: list, record: dict) -> str:
