@@ -5,6 +5,10 @@ Run from the repository root: python -m benchmarks
 Each row is timed in this process, with the peer side by side (see each bench_*.py for the case
 and the peer). Ratios are peer / ours: above 1, ours is faster. The machines are shared and noisy;
 quote ratios, and rerun for this machine's figures.
+
+Not in this table, for their run time: benchmarks/bench_sweep.py (the linear-vs-nonlinear study on
+1 worker, 2 local workers and 2 Dask workers; ``--quick`` for a 24-trial cut) and
+benchmarks/bench_scaling.py.
 """
 
 from __future__ import annotations
