@@ -19,9 +19,8 @@
   order), so that no long trial starts last while the other workers have nothing left to do.
   Without it, trials go out in the given order. The order changes nothing in the records, nor in
   the order :func:`run_trials` returns them in (the given order).
-- **Worker start-up.** Local workers start by forkserver where the platform has it, with the trial
-  function's module imported once in the server (each worker is forked from it, imports done);
-  elsewhere by spawn.
+- **Worker start-up.** Local workers start by spawn (a forkserver with the trial module preloaded
+  was tried: no shorter start-up in wall time on two cores, see benchmarks/bench_sweep.py).
 - **Timings.** Each finished trial is logged at DEBUG level on this module's logger with an
   ``extra`` attribute ``sweep_trial`` ({key, pid, start, end, cpu, thread_cpu}: wall-clock start
   and end, ``time.time()``, the process CPU seconds of the trial and those of the thread it ran
@@ -232,18 +231,6 @@ def _dispatch_order(fn: Callable, todo: list[tuple[tuple, Any]]) -> list[tuple[t
     return [todo[i] for i in sorted(range(len(todo)), key=lambda i: -costs[i])]
 
 
-def _start_method(fn: Callable):
-    """The multiprocessing context of local workers: forkserver with ``fn``'s module (and the main
-    module, as spawn would) imported once in the server, where the platform has it; else spawn."""
-    import multiprocessing
-
-    if "forkserver" not in multiprocessing.get_all_start_methods():
-        return multiprocessing.get_context("spawn")
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(list(dict.fromkeys(["__main__", fn.__module__])))
-    return ctx
-
-
 def _completed(engine: Engine, fn: Callable, todo: list[tuple[tuple, Any]]) -> Iterable[tuple[tuple, dict, dict]]:
     """(key, record, timing) as trials finish, on the engine's backend."""
     if engine.scheduler is not None:
@@ -252,7 +239,9 @@ def _completed(engine: Engine, fn: Callable, todo: list[tuple[tuple, Any]]) -> I
         for key, payload in todo:
             yield key, *_call(fn, payload)
     else:
-        with ProcessPoolExecutor(engine.workers, mp_context=_start_method(fn)) as pool:
+        import multiprocessing
+
+        with ProcessPoolExecutor(engine.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
             futures = {pool.submit(_call, fn, payload): key for key, payload in todo}
             for f in as_completed(futures):
                 yield futures[f], *f.result()
