@@ -112,15 +112,17 @@ class DenseCall:
     def _dense_out(self, k: int, nz: np.ndarray) -> np.ndarray:
         """Output ``k`` as an (r, c) array from its nonzeros (column-major; structural zeros are 0)."""
         r, c = self._shapes_out[k]
+        # C order, as the DM's conversion gives: numpy's reductions and BLAS add up in an order that
+        # follows the layout, and the same doubles must give the same sums downstream.
         if nz.size == r * c:
-            return nz.reshape(c, r).T
+            return np.ascontiguousarray(nz.reshape(c, r).T)
         if k not in self._scatter:
             sp = self.f.sparsity_out(k)
             cols = np.asarray(sp.get_col(), dtype=np.intp)
             self._scatter[k] = np.asarray(sp.row(), dtype=np.intp) + cols * r
         out = np.zeros(r * c)
         out[self._scatter[k]] = nz
-        return out.reshape(c, r).T
+        return np.ascontiguousarray(out.reshape(c, r).T)
 
 
 def batch_evaluate(mapped: MapCache, f: cs.Function, *args: np.ndarray) -> list[np.ndarray]:

@@ -217,6 +217,22 @@ def test_several_files_give_the_fit_of_one_file_with_a_station_column(tmp_path, 
     report = (tmp_path / "report" / "report.md").read_text()
     assert "## Tracker stations" in report and "Base station: A" in report
     assert main(["validate", str(tmp_path / "two.yaml"), str(plain_a), str(plain_b)]) == 0
+    # The report by station: each station's part is that station's own validation.
+    assert main(["validate", str(tmp_path / "two.yaml"), str(plain_a), str(plain_b), "-q",
+                 "--report", str(tmp_path / "val")]) == 0
+    import json
+
+    res = json.loads((tmp_path / "val" / "results.json").read_text())
+    assert [row["station"] for row in res["by_station"]] == ["A", "B"]
+    assert (tmp_path / "val" / "errors_1_A.png").exists() and (tmp_path / "val" / "errors_2_B.png").exists()
+    text = (tmp_path / "val" / "report.md").read_text()
+    assert "## Residuals by station" in text and "## Station A" in text and "## Station B" in text
+    assert main(["validate", str(tmp_path / "two.yaml"), str(plain_a), "-q", "--report", str(tmp_path / "val_a")]) == 0
+    alone = json.loads((tmp_path / "val_a" / "results.json").read_text())
+    by = res["stations"]["A"]
+    assert by["rms"] == pytest.approx(alone["rms"], rel=1e-12) and by["poses"] == alone["poses"]
+    assert by["after"] == alone["after"] and by["data"] == str(plain_a)
+    assert res["by_station"][0]["rms"] == pytest.approx(by["rms"], rel=1e-12)
 
 
 def test_a_station_column_with_one_station_gives_todays_results(tmp_path, cli_files):

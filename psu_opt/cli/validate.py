@@ -56,9 +56,6 @@ def _validate_stations(args, model, meas) -> None:
     if args.registration or args.estimate_registration:
         raise InputError(f"{args.data}: --registration and --estimate-registration are for one station's data; these "
                          f"have stations {', '.join(meas.stations)} (give one station's file, without a station column)")
-    if args.report:
-        raise InputError(f"{args.data}: --report is written for one station's data; these have stations "
-                         f"{', '.join(meas.stations)} (validate each station's file with its own --report)")
     with _progress(len(VALIDATE_STEPS) * len(meas.stations), "validating", args.quiet) as step:
         vals = validate_by_station(model, meas, progress=step)
     warnings = []
@@ -72,6 +69,14 @@ def _validate_stations(args, model, meas) -> None:
     print("residuals by station: " + "; ".join(
         f"{n}: {p} poses, {k} readings, RMS {r:.4g} {unit}, chi2/dof {c:.3g}, orientation error RMS {g:.4g} deg"
         for n, p, k, r, c, g in station_table(vals)))
+    if args.report:
+        from psu_opt.experiments.validation_report import write_station_validation_report
+
+        _unless_interrupted(args)
+        with _progress(len(vals) + 1, "writing the report", args.quiet) as step:
+            write_station_validation_report(args.report, vals, model, model_file=args.model, data_file=args.data,
+                                            progress=step)
+        print(_wrote_report(args.report))
     if args.strict and warnings:
         raise FitRefused(f"{args.data}: {len(warnings)} warning(s) under --strict (listed above)", 4)
 

@@ -5,6 +5,7 @@ Every figure in the text is formatted from the same numbers that go to ``results
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -62,18 +63,53 @@ def write_validation_report(out_dir: str | Path, val, model, *, model_file: str 
     whose tracker registration was given, ``estimate_registration``: what was estimated, if anything
     (for the provenance); ``accuracy``: the :class:`psu_opt.accuracy.AccuracyCheck` of these data, if any;
     ``progress(step)``, when given, is called as each figure is drawn and when all is written."""
-    report, mech, defined = Report(title=f"Validation of {model.describe()}"), mechanism_of(model.config), val.defined
+    report = Report(title=f"Validation of {model.describe()}")
+    report.results.update(_validation_part(report, val, model, accuracy, "##", "errors.png"))
+    provenance = _provenance(model_file, data_file, registration_from, estimate_registration)
+    return write_stepped(report, out_dir, progress, provenance, dump_yaml(config_to_dict(model.config)),
+                         force_hint="give another {report} directory")
+
+
+def write_station_validation_report(out_dir: str | Path, vals: list, model, *, model_file: str | Path,
+                                    data_file: str | Path, progress=None) -> Path:
+    """The report of ``validate`` for data from several tracker stations: the residuals by station,
+    then each station's validation (through its own registration) as in :func:`write_validation_report`,
+    its figure ``errors_K_NAME.png``; results.json holds ``by_station`` and ``stations: {NAME: ...}``."""
+    from psu_opt.validation import station_table
+
+    report = Report(title=f"Validation of {model.describe()} at {len(vals)} tracker stations")
+    unit = vals[0][1].unit
+    header = ["station", "poses", "readings kept", f"residual RMS ({unit})", "χ²/dof", "orientation error RMS (deg)"]
+    table = station_table(vals)
+    report.text("## Residuals by station\n\nEach station's readings through that station's registration in the "
+                "model (the base station's is the config's).\n\n" + markdown_table(header, table, fmt="{:.4g}"))
+    report.results["by_station"] = [dict(zip(("station", "poses", "readings", "rms", "chi2_per_dof",
+                                              "orientation_rms_deg"), row)) for row in table]
+    report.results["stations"] = {}
+    for k, (name, val) in enumerate(vals):
+        report.text(f"## Station {name}")
+        figure = f"errors_{k + 1}_{re.sub(r'[^A-Za-z0-9_.-]', '_', name)}.png"
+        report.results["stations"][name] = _validation_part(report, val, model.at_station(name), None, "###", figure)
+    provenance = _provenance(model_file, data_file, None, None)
+    return write_stepped(report, out_dir, progress, provenance, dump_yaml(config_to_dict(model.config)),
+                         force_hint="give another {report} directory")
+
+
+def _validation_part(report: Report, val, model, accuracy, level: str, figure: str) -> dict:
+    """One validation's sections (headings at ``level``) and its figure into ``report``; its results."""
+    mech, defined = mechanism_of(model.config), val.defined
     registration, warnings = val.spelled(flag)
-    report.text(f"## Data\n\n`{val.source}`: {len(val.pose_ids)} poses of {readings_of(val.kind)}; tracker registration: "
-                f"{registration or val.registration}. Pose errors are measured minus predicted, in the units "
-                "of the pose columns" + ("; the position error of O' is in mm, the geodesic in degrees."
-                                        if mech.has_position else "."))
+    report.text(f"{level} Data\n\n`{val.source}`: {len(val.pose_ids)} poses of {readings_of(val.kind)}; tracker "
+                f"registration: {registration or val.registration}. Pose errors are measured minus predicted, in the "
+                "units of the pose columns" + ("; the position error of O' is in mm, the geodesic in degrees."
+                                               if mech.has_position else "."))
     report.text(_summary_table(val, mech))
     report.text(f"Residual RMS {val.rms:.4g} {val.unit} per reading against the stated σ {val.sigma:.3g} "
                 f"{val.unit} per coordinate: χ²/dof {val.chi2_per_dof:.3g} with {val.dof} degrees of freedom.")
+    results = {}
     if accuracy is not None:
         report.text(_accuracy_text(accuracy))
-        report.results["predicted_accuracy"] = accuracy.to_dict()
+        results["predicted_accuracy"] = accuracy.to_dict()
     if val.rejected:
         report.text("Readings left out of the figures as gross:\n\n" +
                     markdown_table(["reading", "size (σ)"], [[w, s] for w, s in val.rejected], fmt="{:.1f}"))
@@ -81,10 +117,10 @@ def write_validation_report(out_dir: str | Path, val, model, *, model_file: str 
         report.text("\n".join(f"- **Warning:** {w}" for w in warnings))
     report.text(_per_pose_text(val, mech))
     labels = list(val.pose_ids)
-    report.figure("errors.png", "Pose error per pose, nominal model against this one",
+    report.figure(figure, "Pose error per pose, nominal model against this one",
                   lambda p: plots.error_curves(p, labels, error_panels(
                       mech, {"before": val.before, "after": val.after}, defined)))
-    report.results.update({
+    results.update({
         "data": val.source, "kind": val.kind, "registration": val.registration,
         "registration_text": registration, "registration_estimated_rms": val.registration_rms,
         "poses": list(val.pose_ids), "before": val.before.summary(defined), "after": val.after.summary(defined), "rms": val.rms, "unit": val.unit,
@@ -92,13 +128,15 @@ def write_validation_report(out_dir: str | Path, val, model, *, model_file: str 
         "rejected": [{"where": w, "sigma": s} for w, s in val.rejected], "warnings": warnings,
         "pose_columns": list(mech.pose_columns), "measured": val.measured, "predicted": val.predicted,
     })
-    provenance = {"command": "validate", "model": str(model_file), "data_file": str(data_file),
-                  "registration_from": None if registration_from is None else str(registration_from),
-                  "estimate_registration": estimate_registration, "version": __version__,
-                  "summary": f"`psu-opt validate {model_file} {data_file}`, psu_opt {__version__}; the model's "
-                             "configuration is in `config.yaml`, the figures below also in `results.json`."}
-    return write_stepped(report, out_dir, progress, provenance, dump_yaml(config_to_dict(model.config)),
-                         force_hint="give another {report} directory")
+    return results
+
+
+def _provenance(model_file, data_file, registration_from, estimate_registration) -> dict:
+    return {"command": "validate", "model": str(model_file), "data_file": str(data_file),
+            "registration_from": None if registration_from is None else str(registration_from),
+            "estimate_registration": estimate_registration, "version": __version__,
+            "summary": f"`psu-opt validate {model_file} {data_file}`, psu_opt {__version__}; the model's "
+                       "configuration is in `config.yaml`, the figures below also in `results.json`."}
 
 
 #: The last step :func:`write_stepped` reports, after each figure's (its file name); the steps of
