@@ -111,26 +111,34 @@ def _solver(model: MeasurementModel, kind: MeasurementKind, index: tuple, tol: t
     x = cs.MX.sym("x", nx)
     nj, na = model.chain.n_joints, model.chain.n_actuators
     Z = cs.MX.sym("Z", nj, n_poses)
-    n_y, n_L, n_w = pose_f.size1_in(3), pose_f.size1_in(4), pose_f.size1_in(5)
-    # Data enter as parameters: actuator values, readings, their Cholesky factors and weights, and
-    # the prior weight.
-    p = cs.MX.sym("p", (na + n_y + n_L + n_w) * n_poses + 1)
-    D = cs.reshape(p[: na * n_poses], na, n_poses)
-    Y = cs.reshape(p[na * n_poses: (na + n_y) * n_poses], n_y, n_poses)
-    L = cs.reshape(p[(na + n_y) * n_poses: (na + n_y + n_L) * n_poses], n_L, n_poses)
-    W = cs.reshape(p[(na + n_y + n_L) * n_poses: (na + n_y + n_L + n_w) * n_poses], n_w, n_poses)
-    prior = p[-1]
+    p, D, Y, L, W, prior = _data_parameters(pose_f, na, n_poses)
     G, S = pose_f.map(n_poses, MAP_MODE, MAP_WORKERS)(Z, D, cs.repmat(x, 1, n_poses), Y, L, W)
     # The tolerance prior: x ~ N(0, I / prior) in tolerance units, i.e. + prior/2 |x|^2.
     f = 0.5 * cs.sum2(cs.sum1(robust_rho(S, loss, c))) + 0.5 * prior * cs.sumsqr(x)
     nlp = {"x": cs.vertcat(x, cs.vec(Z)), "p": p, "f": f, "g": cs.vec(G)}
-    opts = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "tol": IPOPT_TOL,
-                                          "max_iter": max_iter, "mu_strategy": "adaptive",
-                                          # The start is the linear estimate, usually close: begin
-                                          # with a small barrier and keep the start where it is.
-                                          "mu_init": 1e-6, "warm_start_init_point": "yes",
-                                          "warm_start_bound_push": 1e-9, "warm_start_mult_bound_push": 1e-9}}
-    return cs.nlpsol("calibration_nlp", "ipopt", nlp, opts)
+    return cs.nlpsol("calibration_nlp", "ipopt", nlp, _ipopt_options(max_iter))
+
+
+def _data_parameters(pose_f: cs.Function, na: int, P: int):
+    """The NLP's parameter vector p and its parts: the data enter as parameters (actuator values D,
+    readings Y, their Cholesky factors L and weights W, each one column per pose) and, last, the
+    prior weight."""
+    n_y, n_L, n_w = pose_f.size1_in(3), pose_f.size1_in(4), pose_f.size1_in(5)
+    p = cs.MX.sym("p", (na + n_y + n_L + n_w) * P + 1)
+    D = cs.reshape(p[: na * P], na, P)
+    Y = cs.reshape(p[na * P: (na + n_y) * P], n_y, P)
+    L = cs.reshape(p[(na + n_y) * P: (na + n_y + n_L) * P], n_L, P)
+    W = cs.reshape(p[(na + n_y + n_L) * P: (na + n_y + n_L + n_w) * P], n_w, P)
+    return p, D, Y, L, W, p[-1]
+
+
+def _ipopt_options(max_iter: int) -> dict:
+    # The start is the linear estimate, usually close: begin with a small barrier and keep the
+    # start where it is.
+    return {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "tol": IPOPT_TOL,
+                                           "max_iter": max_iter, "mu_strategy": "adaptive",
+                                           "mu_init": 1e-6, "warm_start_init_point": "yes",
+                                           "warm_start_bound_push": 1e-9, "warm_start_mult_bound_push": 1e-9}}
 
 
 @functools.lru_cache(maxsize=16)
@@ -157,13 +165,7 @@ def _station_solver(models: tuple, kind: MeasurementKind, index: tuple, tol: tup
     P = sum(counts)
     Z = cs.MX.sym("Z", nj, P)
     pose_fs = [_pose_function(m, kind, E) for m, E in zip(models, Es)]
-    n_y, n_L, n_w = pose_fs[0].size1_in(3), pose_fs[0].size1_in(4), pose_fs[0].size1_in(5)
-    p = cs.MX.sym("p", (na + n_y + n_L + n_w) * P + 1)
-    D = cs.reshape(p[: na * P], na, P)
-    Y = cs.reshape(p[na * P: (na + n_y) * P], n_y, P)
-    L = cs.reshape(p[(na + n_y) * P: (na + n_y + n_L) * P], n_L, P)
-    W = cs.reshape(p[(na + n_y + n_L) * P: (na + n_y + n_L + n_w) * P], n_w, P)
-    prior = p[-1]
+    p, D, Y, L, W, prior = _data_parameters(pose_fs[0], na, P)
     # The tolerance prior weighs the catalog's entries, not the other stations' registrations
     # (CalibrationProblem.prior_mask).
     weighed = [col for col, i in enumerate(index) if i < n_all]
@@ -178,11 +180,7 @@ def _station_solver(models: tuple, kind: MeasurementKind, index: tuple, tol: tup
         f = f + 0.5 * cs.sum2(cs.sum1(robust_rho(S, loss, c)))
         at += k
     nlp = {"x": cs.vertcat(x, cs.vec(Z)), "p": p, "f": f, "g": cs.vertcat(*gs)}
-    opts = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "tol": IPOPT_TOL,
-                                          "max_iter": max_iter, "mu_strategy": "adaptive",
-                                          "mu_init": 1e-6, "warm_start_init_point": "yes",
-                                          "warm_start_bound_push": 1e-9, "warm_start_mult_bound_push": 1e-9}}
-    return cs.nlpsol("calibration_nlp_stations", "ipopt", nlp, opts)
+    return cs.nlpsol("calibration_nlp_stations", "ipopt", nlp, _ipopt_options(max_iter))
 
 
 def solve_nonlinear(problem: CalibrationProblem, base_idx: np.ndarray, x0: np.ndarray,
