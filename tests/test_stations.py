@@ -201,7 +201,7 @@ def _plain(path, to):
     return to
 
 
-def test_several_files_give_the_fit_of_one_file_with_a_station_column(tmp_path, cli_files):
+def test_several_files_give_the_fit_of_one_file_with_a_station_column(tmp_path, cli_files, capsys):
     cfg_path, files, _ = cli_files
     joined = tmp_path / "both.csv"
     a, b = files["A"].read_text().splitlines(), files["B"].read_text().splitlines()
@@ -216,7 +216,10 @@ def test_several_files_give_the_fit_of_one_file_with_a_station_column(tmp_path, 
     assert np.allclose(dict(one.stations)["B"].translation_array(), dict(two.stations)["B"].translation_array(), atol=1e-9)
     report = (tmp_path / "report" / "report.md").read_text()
     assert "## Tracker stations" in report and "Base station: A" in report
+    capsys.readouterr()
     assert main(["validate", str(tmp_path / "two.yaml"), str(plain_a), str(plain_b)]) == 0
+    # Each station's predicted accuracy beside its measured error, as for one station's data.
+    assert capsys.readouterr().out.count("predicted accuracy against the measured error") == 2
     # The report by station: each station's part is that station's own validation.
     assert main(["validate", str(tmp_path / "two.yaml"), str(plain_a), str(plain_b), "-q",
                  "--report", str(tmp_path / "val")]) == 0

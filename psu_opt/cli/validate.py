@@ -59,10 +59,16 @@ def _validate_stations(args, model, meas) -> None:
     with _progress(len(VALIDATE_STEPS) * len(meas.stations), "validating", args.quiet) as step:
         vals = validate_by_station(model, meas, progress=step)
     warnings = []
+    from psu_opt.accuracy import accuracy_check
+
     for name, val in vals:
         print(f"station {name}:")
-        for line in validation_lines(val, model.at_station(name).describe() if model.stations else model.describe(),
-                                     verbose=args.verbose):
+        at = model.at_station(name) if model.stations else model
+        for line in validation_lines(val, at.describe(), verbose=args.verbose):
+            print("  " + line)
+        # The model file's predicted accuracy at this station's poses beside the measured error.
+        accuracy = accuracy_check(at, meas.at_station(name), val)
+        for line in accuracy.lines() if accuracy is not None else []:
             print("  " + line)
         warnings += val.warnings
     unit = vals[0][1].unit

@@ -81,8 +81,8 @@ def write_station_validation_report(out_dir: str | Path, vals: list, model, *, m
     unit = vals[0][1].unit
     header = ["station", "poses", "readings kept", f"residual RMS ({unit})", "χ²/dof", "orientation error RMS (deg)"]
     table = station_table(vals)
-    report.text("## Residuals by station\n\nEach station's readings through that station's registration in the "
-                "model (the base station's is the config's).\n\n" + markdown_table(header, table, fmt="{:.4g}"))
+    report.text("## Residuals by station\n\nEach station's readings through that station's registration as the "
+                "model file records it.\n\n" + markdown_table(header, table, fmt="{:.4g}"))
     report.results["by_station"] = [dict(zip(("station", "poses", "readings", "rms", "chi2_per_dof",
                                               "orientation_rms_deg"), row)) for row in table]
     report.results["stations"] = {}
