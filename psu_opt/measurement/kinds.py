@@ -46,7 +46,7 @@ from typing import ClassVar
 import casadi as cs
 import numpy as np
 
-from psu_opt.config import Config
+from psu_opt.config import NOISE_RANGE_MM, Config
 from psu_opt.exceptions import InputError, OptionError, UnreachablePose
 from psu_opt.io import Table, format_rows, read_header, read_table, short_repr, write_text_atomic
 from psu_opt.mechanisms import mechanism_of, nominal_kinematics
@@ -627,6 +627,12 @@ class TargetReadings(MeasurementKind):
                 if bad is not None:
                     raise InputError(f"{table.where(k)}: column '{bad}': a reading's standard uncertainty must be "
                                      f"positive, got {table.columns[bad][k]:g}")
+                # The config's noise range: a sigma of 1e-200 mm squares to zero (no covariance to whiten by).
+                bad = next((c for c, v in zip(UNCERTAINTY_COLUMNS, u[k])
+                            if not NOISE_RANGE_MM[0] <= v <= NOISE_RANGE_MM[1]), None)
+                if bad is not None:
+                    raise InputError(f"{table.where(k)}: column '{bad}': a reading's standard uncertainty must lie in "
+                                     f"[{NOISE_RANGE_MM[0]:g}, {NOISE_RANGE_MM[1]:g}] mm, got {table.columns[bad][k]:g}")
         return PointMeasurements(**base, reading_pose=np.array([order[p] for p in pose_col]), reading_target=tgt,
                                  xyz_mm=table.matrix(POINT_COLUMNS), reading_lines=table.lines, u_mm=u)
 

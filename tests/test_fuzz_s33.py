@@ -1,0 +1,62 @@
+"""Session 33's fuzz campaign against the commands issue 28 added or changed (import, register,
+several stations, limits, per-reading uncertainties, orientation_source): each bug it found, as the
+smallest input that showed it. The rule for every input: exit 0, or one line on stderr naming the
+file, the row or key and what is wrong (status 2), no traceback, nothing written."""
+
+from __future__ import annotations
+
+import csv
+import re
+
+import pytest
+
+from psu_opt.cli import main
+from tests.conftest import PAPER_CONFIG, ROOT
+
+DATA = ROOT / "psu_opt" / "data"
+
+
+def _refused(capsys, argv, match, status=2):
+    code = main([str(a) for a in argv])
+    err = capsys.readouterr().err
+    assert code == status and err.count("\n") == 1 and "Traceback" not in err and re.search(match, err), (code, err)
+    return err
+
+
+@pytest.fixture(scope="module")
+def readings(tmp_path_factory):
+    """Twelve poses of simulated 3-PSU&S readings (no noise) and their rows."""
+    d = tmp_path_factory.mktemp("fuzz_s33")
+    poses = d / "poses.csv"
+    poses.write_text("".join((DATA / "poses_54.csv").read_text().splitlines(keepends=True)[:13]))
+    assert main(["-q", "simulate", str(PAPER_CONFIG), str(poses), "--errors", str(DATA / "table5_errors.yaml"),
+                 "--out", str(d / "data.csv")]) == 0
+    with open(d / "data.csv", newline="") as f:
+        return d, list(csv.DictReader(f))
+
+
+def _with_columns(path, rows, **columns):
+    """``rows`` written to ``path`` with ``columns`` (name -> function of the row index) added."""
+    head = list(rows[0]) + list(columns)
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(head)
+        for i, r in enumerate(rows):
+            w.writerow([r[h] for h in rows[0]] + [fn(i) for fn in columns.values()])
+    return path
+
+
+@pytest.mark.parametrize("value", ["1e-200", "5e-324", "1e-100"])
+@pytest.mark.parametrize("command", ["calibrate", "validate"])
+def test_a_vanishing_per_reading_uncertainty_is_refused_by_row(readings, tmp_path, capsys, command, value):
+    """ux_mm = 1e-200 is positive but squares to zero: calibrate and validate ended in numpy's
+    LinAlgError ("Matrix is not positive definite") with a traceback; 1e-100 gave a RuntimeWarning
+    and a fit on NaN. A per-reading sigma is held to the config's noise range, as noise_std_mm is."""
+    d, rows = readings
+    data = _with_columns(tmp_path / "u.csv", rows, ux_mm=lambda i: value if i == 0 else "0.003",
+                         uy_mm=lambda i: "0.003", uz_mm=lambda i: "0.003")
+    argv = (["calibrate", PAPER_CONFIG, data, "--out", tmp_path / "m.yaml"] if command == "calibrate"
+            else ["validate", ROOT / "tests" / "data" / "schema1" / "model_v1.yaml", data])
+    _refused(capsys, ["-q", *argv], r"u\.csv:2: column 'ux_mm': a reading's standard uncertainty must lie in "
+                                    r"\[1e-06, 100\] mm")
+    assert not (tmp_path / "m.yaml").exists()
