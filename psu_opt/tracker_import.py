@@ -141,11 +141,14 @@ def _separator(line: str) -> str | None:
     return next((s for s in (",", "\t", ";") if s in line), None)
 
 
-def _cells(line: str, sep: str | None) -> list[str]:
-    if sep is None:
-        row = next(csv.reader([line.replace("\t", " ").strip()], delimiter=" ", skipinitialspace=True), [])
-    else:
-        row = next(csv.reader([line], delimiter=sep), [])
+def _cells(line: str, sep: str | None, where: str) -> list[str]:
+    try:
+        if sep is None:
+            row = next(csv.reader([line.replace("\t", " ").strip()], delimiter=" ", skipinitialspace=True), [])
+        else:
+            row = next(csv.reader([line], delimiter=sep), [])
+    except csv.Error as exc:  # a field over the csv module's limit (131,072 characters)
+        raise InputError(f"{where}: not a line of fields we can read ({exc})") from None
     return [c.strip() for c in row]
 
 
@@ -191,14 +194,14 @@ def read_export(path: str | Path, unit: str | None = None) -> Export:
         raise InputError(f"{source}: no readings (the file is empty or holds only comments)")
     header_line, first = rows[0]
     sep = _separator(first)
-    header = _cells(first, sep)
+    header = _cells(first, sep, f"{source}:{header_line}")
     keys = [_key(_split_header_cell(c)[0]) for c in header]
     if not all(a in keys for a in _AXES):
         # SpatialAnalyzer may give its columns in a comment, or not at all.
-        width = len(_cells(first, sep))
-        named = next((c for _, t in reversed(comments) for c in [_cells(t, sep)]
+        width = len(_cells(first, sep, f"{source}:{header_line}"))
+        named = next((c for n, t in reversed(comments) for c in [_cells(t, sep, f"{source}:{n}")]
                       if len(c) == width and all(a in [_key(_split_header_cell(x)[0]) for x in c] for a in _AXES)), None)
-        implied = _headerless_sa(_cells(first, sep))
+        implied = _headerless_sa(_cells(first, sep, f"{source}:{header_line}"))
         if named:
             header = named
         elif implied:
@@ -248,7 +251,7 @@ def _readings(source, encoding, header, keys, header_line, rows, sep, unit, comm
         units += f" (U(95) in {u_units})"
     readings = []
     for line, raw in rows:
-        cells = _cells(raw, sep)
+        cells = _cells(raw, sep, f"{source}:{line}")
         if len(cells) > len(header) and not any(cells[len(header):]):
             cells = cells[:len(header)]  # a trailing separator
         if len(cells) != len(header):

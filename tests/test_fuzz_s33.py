@@ -60,3 +60,25 @@ def test_a_vanishing_per_reading_uncertainty_is_refused_by_row(readings, tmp_pat
     _refused(capsys, ["-q", *argv], r"u\.csv:2: column 'ux_mm': a reading's standard uncertainty must lie in "
                                     r"\[1e-06, 100\] mm")
     assert not (tmp_path / "m.yaml").exists()
+
+
+@pytest.fixture(scope="module")
+def log(readings):
+    """The controller's log of ``readings``: pose,d1_mm,d2_mm,d3_mm."""
+    d, rows = readings
+    lines = {r["pose"]: f"{r['pose']},{r['d1_mm']},{r['d2_mm']},{r['d3_mm']}\n" for r in rows}
+    (d / "log.csv").write_text("pose,d1_mm,d2_mm,d3_mm\n" + "".join(lines.values()))
+    return d / "log.csv"
+
+
+@pytest.mark.parametrize("where", ["row", "header"])
+def test_an_export_with_a_field_over_the_csv_modules_limit_is_one_line(log, tmp_path, capsys, where):
+    """A 200,000-character field: import ended in _csv.Error ("field larger than field limit
+    (131072)") with a traceback."""
+    big = "1" * 200_000
+    text = ("X [mm],Y [mm],Z [mm]\n" + big + ",2,3\n") if where == "row" else ("X [mm],Y [mm],Z [mm]" + big + "\n1,2,3\n")
+    (tmp_path / "r.csv").write_text(text)
+    _refused(capsys, ["import", PAPER_CONFIG, tmp_path / "r.csv", "--order", "T1,T2,T3", "--actuators", log,
+                      "--out", tmp_path / "o.csv"],
+             rf"r\.csv:{2 if where == 'row' else 1}: not a line of fields we can read \(field larger than field limit")
+    assert not (tmp_path / "o.csv").exists()
