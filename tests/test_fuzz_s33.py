@@ -82,3 +82,20 @@ def test_an_export_with_a_field_over_the_csv_modules_limit_is_one_line(log, tmp_
                       "--out", tmp_path / "o.csv"],
              rf"r\.csv:{2 if where == 'row' else 1}: not a line of fields we can read \(field larger than field limit")
     assert not (tmp_path / "o.csv").exists()
+
+
+@pytest.mark.parametrize("u95", ["1e-200", "1e8"])
+def test_an_export_whose_uncertainty_the_measurements_file_cannot_hold_is_refused_at_import(readings, log, tmp_path,
+                                                                                         capsys, u95):
+    """U(95) X = 1e-200 mm: import wrote ux_mm = 0.000000000 with exit 0, a file that calibrate then
+    refused ("must be positive, got 0"); 1e8 wrote a sigma of 5e7 mm. Import holds each sigma to
+    the range the measurements reader holds it to, naming the export's line."""
+    d, rows = readings
+    lines = ["X [mm],Y [mm],Z [mm],U(95) X [mm],U(95) Y [mm],U(95) Z [mm],Point"]
+    lines += [f"{r['x_mm']},{r['y_mm']},{r['z_mm']},{u95 if i == 1 else '0.007'},0.002,0.006,P{r['pose']}_{r['target']}"
+              for i, r in enumerate(rows)]
+    (tmp_path / "leica.csv").write_text("\n".join(lines) + "\n")
+    _refused(capsys, ["import", PAPER_CONFIG, tmp_path / "leica.csv", "--names", r"P(?P<pose>\d+)_(?P<target>T\d)",
+                      "--actuators", log, "--out", tmp_path / "o.csv"],
+             r"leica\.csv:3: a reading's 1-sigma uncertainty \(from its U\(95\)\) must lie in \[1e-06, 100\] mm")
+    assert not (tmp_path / "o.csv").exists()

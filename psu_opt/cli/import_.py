@@ -6,6 +6,20 @@ from __future__ import annotations
 from psu_opt.cli._common import _unless_interrupted
 
 
+def _uncertainties_in_range(export) -> None:
+    """Each reading's 1-sigma uncertainty within the config's noise range, as the measurements
+    reader holds it (a U(95) of 1e-200 mm would be written as 0.000000000, which it refuses)."""
+    from psu_opt.config import NOISE_RANGE_MM
+    from psu_opt.exceptions import InputError
+
+    low, high = NOISE_RANGE_MM
+    for r in export.readings:
+        bad = next((v for v in r.u_mm or () if not low <= v <= high), None)
+        if bad is not None:
+            raise InputError(f"{export.source}:{r.line}: a reading's 1-sigma uncertainty (from its U(95)) must lie in "
+                             f"[{low:g}, {high:g}] mm, got {bad:g} mm")
+
+
 def _cmd_import(args) -> None:
     from psu_opt.config import load_config
     from psu_opt.io import check_outputs, write_text_atomic
@@ -17,6 +31,7 @@ def _cmd_import(args) -> None:
     config = load_config(args.config)
     mech = mechanism_of(config)
     export = read_export(args.readings, args.unit)
+    _uncertainties_in_range(export)
     log = read_actuator_log(args.actuators, mech.actuator_columns)
     order = None if args.order is None else [t.strip() for t in args.order.split(",") if t.strip()]
     imported = import_export(export, log, config.tracker.target_names, names=args.names, order=order,
