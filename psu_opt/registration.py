@@ -58,15 +58,22 @@ class RegistrationFit:
         return float(np.sqrt(np.mean(np.sum(self.residuals_mm ** 2, axis=1))))
 
 
+def _collinear(points: np.ndarray) -> bool:
+    sv = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    return len(points) < 3 or sv[1] <= 1e-6 * max(sv[0], 1.0)
+
+
 def fit_registration(base_mm: np.ndarray, tracker_mm: np.ndarray, noise_std_mm: float,
-                     names: tuple[str, ...] = ()) -> RegistrationFit:
-    """Best-fit p_base = R p_tracker + t for (n, 3) matching points; n >= 3, not collinear."""
+                     names: tuple[str, ...] = (), source: str = "register",
+                     base_source: str = "tracker.base_points_mm") -> RegistrationFit:
+    """Best-fit p_base = R p_tracker + t for (n, 3) matching points; n >= 3, not collinear (the
+    readings, from ``source``, nor the base coordinates, from ``base_source``: either leaves the
+    rotation about their line free)."""
     base, trk = np.asarray(base_mm, dtype=float), np.asarray(tracker_mm, dtype=float)
-    centred = trk - trk.mean(axis=0)
-    sv = np.linalg.svd(centred, compute_uv=False)
-    if len(trk) < 3 or sv[1] <= 1e-6 * max(sv[0], 1.0):
-        raise InputError(f"register: {len(trk)} points{' that are collinear' if len(trk) >= 3 else ''}; "
-                         "at least three non-collinear base points are needed")
+    for points, where, what in ((trk, source, "points"), (base, base_source, "base coordinates")):
+        if _collinear(points):
+            raise InputError(f"{where}: {len(points)} {what}{' that are collinear' if len(points) >= 3 else ''}; "
+                             "at least three non-collinear base points are needed")
     R = fit_rotation_np(trk, base[None])[0]
     t = base.mean(axis=0) - R @ trk.mean(axis=0)
     res = base - (trk @ R.T + t)

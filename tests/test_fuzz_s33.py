@@ -99,3 +99,21 @@ def test_an_export_whose_uncertainty_the_measurements_file_cannot_hold_is_refuse
                       "--actuators", log, "--out", tmp_path / "o.csv"],
              r"leica\.csv:3: a reading's 1-sigma uncertainty \(from its U\(95\)\) must lie in \[1e-06, 100\] mm")
     assert not (tmp_path / "o.csv").exists()
+
+
+def test_register_refuses_collinear_base_coordinates_naming_the_config(tmp_path, capsys):
+    """tracker.base_points_mm on one line, read at three non-collinear places: only the readings
+    were checked for collinearity, so register wrote a registration whose rotation about that line
+    is arbitrary (exit 0, 147 degrees from the given one). The refusal of collinear readings did not
+    name the file ("register: 4 points ...")."""
+    text = PAPER_CONFIG.read_text()
+    text = text.replace("  noise_std_mm:", "  base_points_mm:\n    B1: [0.0, 0.0, 0.0]\n    B2: [100.0, 0.0, 0.0]\n"
+                                           "    B3: [200.0, 0.0, 0.0]\n  noise_std_mm:", 1)
+    (tmp_path / "c.yaml").write_text(text)
+    (tmp_path / "r.csv").write_text("point,x_mm,y_mm,z_mm\nB1,2400,-770,245\nB2,2700,-770,245\nB3,2550,-510,245\n")
+    _refused(capsys, ["register", tmp_path / "c.yaml", tmp_path / "r.csv", "--out", tmp_path / "o.yaml"],
+             r"c\.yaml: tracker\.base_points_mm \(B1, B2, B3\): 3 base coordinates that are collinear")
+    (tmp_path / "r.csv").write_text("point,x_mm,y_mm,z_mm\nB1,2400,-770,245\nB2,2500,-770,245\nB3,2600,-770,245\n")
+    _refused(capsys, ["register", tmp_path / "c.yaml", tmp_path / "r.csv", "--out", tmp_path / "o.yaml"],
+             r"r\.csv: 3 points that are collinear")
+    assert not (tmp_path / "o.yaml").exists()

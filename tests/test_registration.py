@@ -221,7 +221,7 @@ def test_register_writes_a_config_with_the_fitted_registration(cfg, tmp_path, ca
 
 
 @pytest.mark.parametrize("names,body,match", [
-    (("B1", "B2"), None, r"register: 2 points; at least three non-collinear base points are needed"),
+    (("B1", "B2"), None, r"base.csv: 2 points; at least three non-collinear base points are needed"),
     (None, "point,x_mm,y_mm,z_mm\nB1,0,0,0\nB2,1,0,0\nB3,2,0,0\n", r"3 points that are collinear"),
     (None, "point,x_mm,y_mm,z_mm\nB1,0,0,0\nB9,1,0,0\nB3,2,1,0\n", r"base.csv:3: unknown base point 'B9'"),
     (None, "point,x_mm,y_mm,z_mm\nB1,0,0,0\nB1,1,0,0\nB3,2,1,0\n", r"base.csv:3: base point B1 was already read at line 2"),

@@ -50,7 +50,8 @@ def _cmd_register(args) -> None:
         else:
             what = f"tracker.registration ({args.station} had no registration)"
     names, base, readings = read_base_point_readings(args.readings, config)
-    fit = fit_registration(base, readings, config.tracker.noise_std_mm, names)
+    fit = fit_registration(base, readings, config.tracker.noise_std_mm, names, str(args.readings),
+                           f"{args.config}: tracker.base_points_mm ({', '.join(names)})")
     # The file's own characters (load_config read it as UTF-8): line endings and a byte-order mark stay.
     text = Path(args.config).read_bytes().decode("utf-8")
     reg = fit.registration
