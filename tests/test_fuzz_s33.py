@@ -117,3 +117,20 @@ def test_register_refuses_collinear_base_coordinates_naming_the_config(tmp_path,
     _refused(capsys, ["register", tmp_path / "c.yaml", tmp_path / "r.csv", "--out", tmp_path / "o.yaml"],
              r"r\.csv: 3 points that are collinear")
     assert not (tmp_path / "o.yaml").exists()
+
+
+@pytest.mark.parametrize("name", ["", " ", "\t", "a,b", " B", "a\nb"])
+def test_register_refuses_a_station_name_the_config_cannot_hold(tmp_path, capsys, name):
+    """register --station '' (or ' ', a tab, 'a,b') wrote tracker.stations with that key, exit 0:
+    a config that every later command refused ("station names must be non-empty text without
+    commas"); 'a\\nb' was refused as "an anchor or alias on it?"."""
+    text = PAPER_CONFIG.read_text().replace("  noise_std_mm:", "  base_points_mm:\n    B1: [300.0, 0.0, 0.0]\n"
+                                            "    B2: [-150.0, 259.8, 0.0]\n    B3: [-150.0, -259.8, 0.0]\n"
+                                            "  noise_std_mm:", 1)
+    (tmp_path / "c.yaml").write_text(text)
+    (tmp_path / "r.csv").write_text("point,x_mm,y_mm,z_mm\nB1,2700,-770,245\nB2,2250,-510.2,245\nB3,2250,-1029.8,245\n")
+    _refused(capsys, ["register", tmp_path / "c.yaml", tmp_path / "r.csv", "--out", tmp_path / "o.yaml",
+                      "--station", name], r"--station: expected a station name \(printable text without commas")
+    assert not (tmp_path / "o.yaml").exists()
+    assert main(["-q", "register", str(tmp_path / "c.yaml"), str(tmp_path / "r.csv"), "--out", str(tmp_path / "o.yaml"),
+                 "--station", "B"]) == 0

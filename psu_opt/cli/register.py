@@ -17,6 +17,10 @@ def _station_before(doc, name: str, source: str):
     from psu_opt.config import registration_from_dict
     from psu_opt.exceptions import InputError
 
+    if not name.strip() or name != name.strip() or not name.isprintable() or "," in name:
+        # What tracker.stations reads back (non-empty, no commas), printable as import --station's.
+        raise InputError(f"--station: expected a station name (printable text without commas, no leading or "
+                         f"trailing spaces), got {name!r}")
     tracker = doc.get("tracker") if isinstance(doc, dict) else None
     tracker = tracker if isinstance(tracker, dict) else {}
     if "base_station" in tracker and str(tracker["base_station"]) == name:
