@@ -134,3 +134,38 @@ def test_register_refuses_a_station_name_the_config_cannot_hold(tmp_path, capsys
     assert not (tmp_path / "o.yaml").exists()
     assert main(["-q", "register", str(tmp_path / "c.yaml"), str(tmp_path / "r.csv"), "--out", str(tmp_path / "o.yaml"),
                  "--station", "B"]) == 0
+
+
+@pytest.mark.slow
+def test_hypothesis_campaign_on_import_exports(readings, log, tmp_path_factory):
+    """A longer campaign: a valid Leica export with random cells replaced by hostile text, in a
+    random encoding; import either succeeds or refuses in one line (status 2), never a traceback,
+    nothing written on a refusal."""
+    import contextlib
+    import io
+
+    from hypothesis import HealthCheck, given, settings, strategies as st
+
+    d, rows = readings
+    lines = ["X [mm],Y [mm],Z [mm],U(95) X [mm],U(95) Y [mm],U(95) Z [mm],Point"]
+    lines += [f"{r['x_mm']},{r['y_mm']},{r['z_mm']},0.007,0.002,0.006,P{r['pose']}_{r['target']}" for r in rows]
+    cells = st.one_of(st.sampled_from(["", "nan", "inf", "-0", "1e-300", "1e300", "0", "-1", "P0_T1", "P99_T1", '"', ",",
+                                       "[m]", "X [ft]", "µ", "\ufeff", "1,5", "\x00"]), st.text(max_size=6))
+
+    @settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
+    @given(edits=st.lists(st.tuples(st.integers(0, len(lines) - 1), st.integers(0, 6), cells), max_size=4),
+           encoding=st.sampled_from(["utf-8", "utf-8-sig", "utf-16", "cp1252"]))
+    def case(edits, encoding):
+        table = [line.split(",") for line in lines]
+        for i, j, v in edits:
+            table[i][j] = v
+        folder = tmp_path_factory.mktemp("hyp")
+        (folder / "r.csv").write_bytes("\n".join(",".join(r) for r in table).encode(encoding, errors="replace"))
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            code = main(["import", str(PAPER_CONFIG), str(folder / "r.csv"), "--names", r"P(?P<pose>\d+)_(?P<target>T\d)",
+                         "--actuators", str(log), "--out", str(folder / "o.csv")])
+        assert code == 0 or (code == 2 and err.getvalue().count("\n") == 1 and not (folder / "o.csv").exists()), \
+            (code, err.getvalue())
+
+    case()
