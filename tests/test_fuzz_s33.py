@@ -169,3 +169,14 @@ def test_hypothesis_campaign_on_import_exports(readings, log, tmp_path_factory):
             (code, err.getvalue())
 
     case()
+
+
+@pytest.mark.parametrize("name", ["", " ", "a,b", "a\nb"])
+def test_simulate_refuses_a_station_name_no_reader_takes(readings, tmp_path, capsys, name):
+    """simulate --station '' wrote a station column of empty cells, exit 0: calibrate then refused
+    the file ("column 'station' is empty")."""
+    d, _ = readings
+    _refused(capsys, ["simulate", PAPER_CONFIG, d / "poses.csv", "--errors", DATA / "table5_errors.yaml",
+                      "--out", tmp_path / "o.csv", "--station", name],
+             r"--station: expected a station name \(printable text without commas")
+    assert not (tmp_path / "o.csv").exists()

@@ -122,6 +122,10 @@ def _at_station(config, eps, station: str, kind: str):
     from psu_opt.catalog import REGISTRATION_NAMES
     from psu_opt.mechanisms import build_catalog
 
+    if not station.strip() or station != station.strip() or not station.isprintable() or "," in station:
+        # The measurements reader refuses an empty station cell; tracker.stations a name with a comma.
+        raise InputError(f"--station: expected a station name (printable text without commas, no leading or "
+                         f"trailing spaces), got {station!r}")
     if kind != "points":
         raise InputError(f"--station {station}: --kind {kind}: a station column is taken for target readings only")
     tracker = config.tracker
