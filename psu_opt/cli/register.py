@@ -17,6 +17,10 @@ def _station_before(doc, name: str, source: str):
     from psu_opt.config import registration_from_dict
     from psu_opt.exceptions import InputError
 
+    if not name.strip() or name != name.strip() or not name.isprintable() or "," in name:
+        # What tracker.stations reads back (non-empty, no commas), printable as import --station's.
+        raise InputError(f"--station: expected a station name (printable text without commas, no leading or "
+                         f"trailing spaces), got {name!r}")
     tracker = doc.get("tracker") if isinstance(doc, dict) else None
     tracker = tracker if isinstance(tracker, dict) else {}
     if "base_station" in tracker and str(tracker["base_station"]) == name:
@@ -50,7 +54,8 @@ def _cmd_register(args) -> None:
         else:
             what = f"tracker.registration ({args.station} had no registration)"
     names, base, readings = read_base_point_readings(args.readings, config)
-    fit = fit_registration(base, readings, config.tracker.noise_std_mm, names)
+    fit = fit_registration(base, readings, config.tracker.noise_std_mm, names, str(args.readings),
+                           f"{args.config}: tracker.base_points_mm ({', '.join(names)})")
     # The file's own characters (load_config read it as UTF-8): line endings and a byte-order mark stay.
     text = Path(args.config).read_bytes().decode("utf-8")
     reg = fit.registration
