@@ -325,3 +325,20 @@ def test_the_fit_does_not_depend_on_where_the_second_station_starts(cfg, campaig
     for name in rough_fit.identifiability.base:
         if "@" not in name:
             assert abs(rough_fit.values[name] - from_truth.values[name]) < 1e-3 * rough_fit.std[name], name
+
+
+def test_a_station_the_data_lack_is_named_in_a_notice(tmp_path, cli_files, caplog):
+    """tracker.stations naming a station that no reading comes from: the fit goes on, and a notice
+    says its registration is not used (a fuzz campaign found it passed in silence)."""
+    cfg_path, files, data = cli_files
+    data["tracker"]["stations"]["C"] = data["tracker"]["stations"]["B"]
+    cfg = _write_cfg(tmp_path, data, "with_c.yaml")
+    joined = tmp_path / "both.csv"
+    a, b = files["A"].read_text().splitlines(), files["B"].read_text().splitlines()
+    joined.write_text("\n".join(a + b[1:]) + "\n")
+    import logging
+
+    with caplog.at_level(logging.WARNING):
+        assert main(["calibrate", str(cfg), str(joined), "--out", str(tmp_path / "m.yaml"), "-q"]) == 0
+    notes = [r.getMessage() for r in caplog.records if "tracker.stations names C" in r.getMessage()]
+    assert len(notes) == 1 and "not used" in notes[0]

@@ -21,6 +21,7 @@ with like.
 from __future__ import annotations
 
 import functools
+import logging
 from dataclasses import dataclass
 
 import casadi as cs
@@ -42,6 +43,8 @@ from psu_opt.manipulator import ManipulatorModel
 #: (1 mm, 0.05 deg); the tolerance prior then weighs a 5 mm, 0.3 deg correction as about one
 #: geometric error, and the data fix it to microns whatever the prior.
 STATION_SCALE_MM, STATION_SCALE_DEG = 10.0, 1.0
+log = logging.getLogger(__name__)
+
 #: Readings a station needs for its six registration parameters: at least this many, not collinear.
 MIN_STATION_READINGS = 3
 
@@ -85,6 +88,11 @@ def station_layout(config: Config, meas: Measurements, model: MeasurementModel, 
         raise InputError(f"{config.source}: tracker.stations.{base}: {base} is the base station (the first station in "
                          f"{meas.source}); its registration is tracker.registration: name another station as "
                          "tracker.base_station, or leave this one out of tracker.stations")
+    unused = [n for n in given if n not in names]
+    if unused:
+        log.warning("%s: tracker.stations names %s, which no reading of the data (%s) comes from: %s not used",
+                    config.source, ", ".join(unused), meas.source,
+                    "its registration is" if len(unused) == 1 else "their registrations are")
     others = tuple(n for n in names if n != base)
     if not others:
         return None
