@@ -342,3 +342,20 @@ def test_a_station_the_data_lack_is_named_in_a_notice(tmp_path, cli_files, caplo
         assert main(["calibrate", str(cfg), str(joined), "--out", str(tmp_path / "m.yaml"), "-q"]) == 0
     notes = [r.getMessage() for r in caplog.records if "tracker.stations names C" in r.getMessage()]
     assert len(notes) == 1 and "not used" in notes[0]
+
+
+def test_one_named_station_validates_with_an_estimated_registration(tmp_path, cli_files, capsys):
+    """A file of one named station (a station column, as import --station writes it) takes
+    --estimate-registration like any one station's file (a review found it refused)."""
+    cfg_path, files, _ = cli_files
+    model = tmp_path / "m.yaml"
+    assert main(["calibrate", str(cfg_path), str(files["A"]), str(files["B"]), "--out", str(model), "-q"]) == 0
+    capsys.readouterr()
+    assert main(["validate", str(model), str(files["A"]), "--estimate-registration", "full", "-q"]) == 0
+    named = capsys.readouterr().out
+    plain = _plain(files["A"], tmp_path / "plain" / "A.csv")
+    assert main(["validate", str(model), str(plain), "--estimate-registration", "full", "-q"]) == 0
+    alone = capsys.readouterr().out
+    # The same figures as the same readings without the column (the file's name aside).
+    strip = lambda text: [line.split(": ", 1)[-1] for line in text.splitlines()[1:]]  # noqa: E731
+    assert strip(named) == strip(alone) and "RMS" in named

@@ -21,7 +21,12 @@ def _cmd_validate(args) -> None:
     meas = read_station_files(data, model.config)
     args.data = data[0] if len(data) == 1 else meas.source
     if getattr(meas, "pose_station", None) is not None:
-        return _validate_stations(args, model, meas)
+        if len(meas.stations) == 1 and (args.registration or args.estimate_registration):
+            # One named station (a file from import --station, say) with its registration given or
+            # estimated here: one station's data, whatever the model knows of that name.
+            meas = meas.at_station(meas.stations[0])
+        else:
+            return _validate_stations(args, model, meas)
     station = load_config(args.registration).tracker.registration if args.registration else None
     with _progress(len(VALIDATE_STEPS), "validating", args.quiet) as step:
         val = validate(model, meas, args.estimate_registration or "model", station, station_source=args.registration,
