@@ -250,6 +250,21 @@ class PoseView:
         return tuple(p if len(p) > 1 else (p[0], p[0] - 1 if p[0] else min(1, n - 1)) for p in out)
 
 
+def _view_axes(view: PoseView):
+    """(figure, axes, panels) for ``view``: one polar axis (panels None), or one axis per panel."""
+    if view.layout == "polar":
+        fig = plt.figure(figsize=(5.2, 4.6))
+        return fig, [fig.add_subplot(projection="polar")], None
+    panels = view.panels()
+    fig, grid = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 4.2), squeeze=False)
+    return fig, list(grid[0]), panels
+
+
+def _set_rmax(ax, view: PoseView, rmax: float) -> None:
+    """The polar axis out to the poses' largest radius, or to the view's own where that is larger."""
+    ax.set_rmax(rmax if view.radius_max is None else max(view.radius_max, rmax))
+
+
 def workspace_poses(path: Path, poses: dict[str, np.ndarray], view: PoseView) -> list:
     """Poses over the workspace: one marker per set of (N, C) pose coordinates (the columns of
     ``view``), drawn as ``view.layout`` says; the axes drawn."""
@@ -258,23 +273,18 @@ def workspace_poses(path: Path, poses: dict[str, np.ndarray], view: PoseView) ->
         if np.ndim(a) != 2 or np.shape(a)[1] != len(view.columns):
             raise ValueError(f"workspace_poses: {name!r} is {np.shape(a)}, not (N, {len(view.columns)}) "
                              f"({', '.join(view.columns)})")
-    if view.layout == "polar":
-        fig = plt.figure(figsize=(5.2, 4.6))
-        ax = fig.add_subplot(projection="polar")
+    fig, axes, panels = _view_axes(view)
+    if panels is None:
+        ax = axes[0]
         for k, (name, a) in enumerate(poses.items()):
             sc = ax.scatter(np.radians(a[:, 0]), a[:, 1], c=a[:, 2], marker=markers[k % len(markers)], s=22,
                             cmap="viridis", label=name, edgecolors="k", linewidths=0.3)
-        rmax = max(float(np.max(a[:, 1])) for a in poses.values())
-        ax.set_rmax(rmax if view.radius_max is None else max(view.radius_max, rmax))
+        _set_rmax(ax, view, max(float(np.max(a[:, 1])) for a in poses.values()))
         fig.colorbar(sc, ax=ax, shrink=0.75, label=view.label(2))
         ax.set_title(f"poses: {view.symbols[0]} around, {view.label(1)} outwards", fontsize=9)
         if len(poses) > 1:
             ax.legend(fontsize=7, loc="lower left", bbox_to_anchor=(-0.15, -0.15))
-        axes = [ax]
     else:
-        panels = view.panels()
-        fig, grid = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 4.2), squeeze=False)
-        axes = list(grid[0])
         for ax, panel in zip(axes, panels):
             i, j = panel[:2]
             c_all = np.concatenate([a[:, panel[-1]] for a in poses.values()])
@@ -504,19 +514,14 @@ def workspace_values(path: Path, poses: np.ndarray, values: np.ndarray, view: Po
     if np.ndim(a) != 2 or np.shape(a)[1] != len(view.columns) or len(v) != len(a):
         raise ValueError(f"workspace_values: poses {np.shape(a)} and values {np.shape(v)} do not match "
                          f"(N, {len(view.columns)}) and (N,)")
-    if view.layout == "polar":
-        fig = plt.figure(figsize=(5.2, 4.6))
-        ax = fig.add_subplot(projection="polar")
+    fig, axes, panels = _view_axes(view)
+    if panels is None:
+        ax = axes[0]
         sc = ax.scatter(np.radians(a[:, 0]), a[:, 1], c=v, s=22, cmap="viridis", edgecolors="k", linewidths=0.3)
-        rmax = float(np.max(a[:, 1]))
-        ax.set_rmax(rmax if view.radius_max is None else max(view.radius_max, rmax))
+        _set_rmax(ax, view, float(np.max(a[:, 1])))
         ax.set_title(f"{view.symbols[0]} around, {view.label(1)} outwards", fontsize=9)
         fig.colorbar(sc, ax=ax, shrink=0.75, label=label)
-        axes = [ax]
     else:
-        panels = view.panels()
-        fig, grid = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 4.2), squeeze=False)
-        axes = list(grid[0])
         for ax, panel in zip(axes, panels):
             i, j = panel[:2]
             sc = ax.scatter(a[:, i], a[:, j], c=v, s=22, cmap="viridis", vmin=float(v.min()), vmax=float(v.max()),
