@@ -90,11 +90,11 @@ class DenseCall:
         self.f = f
         self._shapes_in = [f.size_in(k) for k in range(f.n_in())]
         self._shapes_out = [f.size_out(k) for k in range(f.n_out())]
-        self._dense = all(f.sparsity_in(k).is_dense() for k in range(f.n_in()))
+        self._dense_in = all(f.sparsity_in(k).is_dense() for k in range(f.n_in()))
         self._scatter: dict[int, np.ndarray] = {}  # output -> its nonzeros' column-major positions
 
     def __call__(self, *args):
-        if not (self._dense and len(args) == len(self._shapes_in)
+        if not (self._dense_in and len(args) == len(self._shapes_in)
                 and all(isinstance(a, np.ndarray) and a.shape == s for a, s in zip(args, self._shapes_in))):
             return self.f(*args)
         buf, run = self.f.buffer()

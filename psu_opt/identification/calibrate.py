@@ -380,8 +380,7 @@ def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
         JtWJ = (J * w[:, None]).T @ J
         cov_data = np.linalg.pinv(JtWJ)
         mask = pr.prior_mask(base)
-        weights = prior * np.eye(len(base)) if mask is None else np.diag(prior * mask)
-        cov = np.linalg.inv(JtWJ + weights) if prior else cov_data
+        cov = np.linalg.inv(JtWJ + _prior_matrix(prior, mask, len(base))) if prior else cov_data
     solver.seconds = time.perf_counter() - t0
     values = {nm: 0.0 for nm in pr.names}
     std = {}
@@ -561,10 +560,11 @@ def _gauss_newton(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev: E
     """Damped Gauss-Newton from ``x`` (scaled base parameters) whose closed evaluation is ``ev``,
     on |r|^2 + prior |x|^2 (the tolerance prior; 0: plain least squares)."""
     mask = pr.prior_mask(base)
+    weights = _prior_matrix(prior, mask, len(x))
     if mask is None:
-        weights, pull, penalty = prior * np.eye(len(x)), lambda v: prior * v, lambda v: prior * float(v @ v)
+        pull, penalty = lambda v: prior * v, lambda v: prior * float(v @ v)
     else:  # the other stations' registrations are not weighed (Problem.prior_mask)
-        weights, pull, penalty = np.diag(prior * mask), lambda v: prior * mask * v, lambda v: prior * float((mask * v) @ v)
+        pull, penalty = lambda v: prior * mask * v, lambda v: prior * float((mask * v) @ v)
     cost = float(ev.r @ ev.r) + penalty(x)
     lam = 0.0
     status, k = "maximum iterations reached", 0
@@ -588,6 +588,12 @@ def _gauss_newton(pr: CalibrationProblem, base: np.ndarray, x: np.ndarray, ev: E
             status = "converged"
             break
     return x, ev, (status, status == "converged", k)
+
+
+def _prior_matrix(prior: float, mask: np.ndarray | None, n: int) -> np.ndarray:
+    """The tolerance prior's term in the normal equations over ``n`` estimated entries: prior I,
+    or prior diag(mask) where the other stations' registrations have none (Problem.prior_mask)."""
+    return prior * np.eye(n) if mask is None else np.diag(prior * mask)
 
 
 def _row_weights(pr: CalibrationProblem, r: np.ndarray, opts) -> np.ndarray:
