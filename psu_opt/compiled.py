@@ -7,22 +7,27 @@ of the Function's serialized form, the compiler and its flags, and the CasADi ve
 compilation is paid once per geometry per machine.
 
 The flags keep every floating-point operation as CasADi's virtual machine performs it: no
-``-ffast-math``, and ``-ffp-contract=off`` so that no multiply-add is fused into one rounding. The
-compiled outputs are then the virtual machine's doubles, bit for bit (``tests/test_compiled.py``,
-``benchmarks/bench_compiled.py``).
+``-ffast-math``, ``-ffp-contract=off`` so that no multiply-add is fused into one rounding, and at
+-O1 ``-fno-builtin``, so that no libm call is replaced by the compiler's own (without it, the main
+job's planning part moved in the 12th digit). The compiled outputs are then the virtual machine's
+doubles, bit for bit (``tests/test_compiled.py``, ``benchmarks/bench_compiled.py``).
+
+Two uses:
+- :func:`external`, by default: the Jacobian that every Newton step of a rootfinder evaluates
+  (:func:`psu_opt.numerics.newton_rootfinder`), handed to CasADi as a ``casadi.external`` Function.
+  That Jacobian on the VM was most of a forward solve's time; compiled at -O1 (about 1 s per
+  geometry, once per machine) the forward solve of 54 poses runs about 2.5 times faster, and the
+  main job takes about 0.7 times the CPU (benchmarks/bench_compiled.py; README).
+- :func:`load`, opt-in (``PSU_OPT_COMPILE=1``): every other batched Function through a compiled
+  batch loop. A Function that calls a rootfinder cannot be generated, the largest libraries take
+  seconds to compile, and a warm cache saved about 6 % of the main job's CPU: not the default.
 
 Environment:
-- ``PSU_OPT_COMPILE``: ``1`` evaluates through compiled code, ``0`` (or unset) keeps the virtual
-  machine;
+- ``PSU_OPT_COMPILE``: unset (the default) compiles the rootfinders' Jacobians; ``1`` every batch
+  evaluation as well; ``0`` (or ``off``, ``false``, ``no``) nothing, everything on the VM;
 - ``PSU_OPT_CACHE``: the cache folder (default ``$XDG_CACHE_HOME/psu_opt``, else
   ``~/.cache/psu_opt``); the libraries go in its ``compiled`` subfolder;
 - ``CC``: the C compiler (default ``cc``, else ``gcc``).
-
-Why opt-in: CasADi cannot generate C for a Newton rootfinder, so the forward solve stays on the
-VM (its ``jit`` option, which compiles only the residual and Jacobian, gains nothing), and the
-first run of a geometry pays every compilation. benchmarks/bench_compiled.py measures the
-trade-off; on one loaded 2-core run it gave 24 % less CPU for a warm-cache 54-pose 3-PSU&S
-``calibrate``, 8 % for the hexapod at 60, and 1.9-2.2 times the VM's CPU with a cold cache.
 
 No compiler, a failed compilation or an unreadable cache file are never errors: the Function is
 evaluated by the virtual machine, and the reason is logged at INFO.
@@ -53,14 +58,31 @@ log = logging.getLogger(__name__)
 #: against 5 s at -O1 and 13 s at -O2, and still evaluates about 45 times faster than the VM
 #: (benchmarks/bench_compiled.py); both levels give the VM's doubles.
 CFLAGS = ("-O0", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
+#: Flags of the Jacobians handed to CasADi's Newton rootfinders (:func:`external`): small Functions
+#: evaluated at every Newton step, where -O1 runs about 2.5 times faster than -O0 and the 3-PSU&S
+#: closure's compiles in about 1 s; the same doubles as the VM's (tests/test_compiled.py).
+ROOTFINDER_CFLAGS = ("-O1", "-fno-builtin") + CFLAGS[1:]
 #: Seconds a compilation may take before the virtual machine is kept instead.
 COMPILE_TIMEOUT_S = 300
 _PREFIX = "psu_"
 
 
+_OFF = ("0", "false", "no", "off")
+
+
+def _setting() -> str:
+    return os.environ.get("PSU_OPT_COMPILE", "").strip().lower()
+
+
 def enabled() -> bool:
-    """Whether evaluation goes through compiled code (``PSU_OPT_COMPILE=1``)."""
-    return os.environ.get("PSU_OPT_COMPILE", "0").strip() not in ("", "0", "false", "no", "off")
+    """Whether every batch evaluation goes through compiled code (``PSU_OPT_COMPILE=1``)."""
+    return _setting() not in ("", *_OFF)
+
+
+def rootfinders_enabled() -> bool:
+    """Whether the Newton rootfinders' Jacobians run compiled (:func:`psu_opt.numerics.newton_rootfinder`):
+    unless ``PSU_OPT_COMPILE`` is ``0`` (or ``false``, ``no``, ``off``, in any case)."""
+    return _setting() not in _OFF
 
 
 def cache_dir() -> Path:
@@ -119,28 +141,31 @@ CASADI_SYMBOL_EXPORT int {_PREFIX}batch(const casadi_real** in, const casadi_int
 """
 
 
-def cache_key(f: cs.Function, compiler: list[str]) -> str:
+def cache_key(f: cs.Function, compiler: list[str], cflags: tuple[str, ...] = CFLAGS) -> str:
     """Hash of what the library depends on: the serialized Function, the compiler, its flags and
     the CasADi version."""
     h = hashlib.sha256()
-    for part in (f.serialize(), " ".join(compiler), " ".join(CFLAGS), cs.__version__, sys.platform):
+    for part in (f.serialize(), " ".join(compiler), " ".join(cflags), cs.__version__, sys.platform):
         h.update(part.encode())
         h.update(b"\0")
     return h.hexdigest()[:32]
 
 
-def _compile(f: cs.Function, compiler: list[str], target: Path) -> None:
-    """Generate, compile and move the library into ``target`` atomically (raises on failure)."""
+def _compile(f: cs.Function, compiler: list[str], target: Path, cflags: tuple[str, ...] = CFLAGS,
+             batch: bool = True) -> None:
+    """Generate, compile and move the library into ``target`` atomically (raises on failure);
+    ``batch``: with the batch loop (:func:`_wrapper`) beside CasADi's own entry points."""
     target.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=target.parent, prefix=".build-") as tmp:
         src = os.path.join(tmp, "f.c")
         cg = cs.CodeGenerator("f.c", {"with_header": False, "verbose": False})
         cg.add(f)
         cg.generate(tmp + os.sep)
-        with open(src, "a") as fh:
-            fh.write(_wrapper(f.name(), f.n_in(), f.n_out()))
+        if batch:
+            with open(src, "a") as fh:
+                fh.write(_wrapper(f.name(), f.n_in(), f.n_out()))
         lib = os.path.join(tmp, "f.so")
-        proc = subprocess.run([*compiler, *CFLAGS, "-o", lib, src, "-lm"], capture_output=True, text=True,
+        proc = subprocess.run([*compiler, *cflags, "-o", lib, src, "-lm"], capture_output=True, text=True,
                               timeout=COMPILE_TIMEOUT_S)
         if proc.returncode != 0:
             raise RuntimeError(f"{compiler[0]} exited {proc.returncode}: {proc.stderr.strip()[:500]}")
@@ -230,29 +255,9 @@ def load(f: cs.Function) -> CompiledFunction | None:
         # CasADi cannot generate a rootfinder's Newton loop; a Function calling one stays on the VM.
         log.debug("%s calls another Function: evaluated by CasADi's virtual machine", f.name())
         return None
-    compiler = find_compiler()
-    if compiler is None:
-        log.info("no C compiler found ($CC, cc, gcc): %s is evaluated by CasADi's virtual machine", f.name())
-        return None
-    try:
-        key = cache_key(f, compiler)
-    except Exception as exc:  # a Function CasADi cannot serialize
-        log.info("%s cannot be serialized (%s): evaluated by CasADi's virtual machine", f.name(), exc)
-        return None
-    path = cache_dir() / f"{f.name()}-{key}.so"
-    for attempt in (0, 1):
-        if not path.exists() or attempt:
-            try:
-                _compile(f, compiler, path)
-                log.debug("compiled %s into %s", f.name(), path)
-            except Exception as exc:
-                log.info("compiling %s failed (%s): evaluated by CasADi's virtual machine", f.name(), exc)
-                return None
-        try:
-            lib = _open(path, fresh=bool(attempt))
-        except OSError as exc:
-            log.info("cached library %s is unreadable (%s): compiling it again", path, exc)
-            continue
+
+    def open_batch(path: Path, fresh: bool) -> CompiledFunction | None:
+        lib = _open(path, fresh)
         try:
             arity = [lib[_PREFIX + name] for name in ("n_in", "n_out")]
             for fn in arity:
@@ -262,7 +267,67 @@ def load(f: cs.Function) -> CompiledFunction | None:
         except AttributeError:
             pass
         # Loadable but not this Function's: unloaded, so that the rebuilt file is the one opened.
-        log.info("cached library %s does not match %s: compiling it again", path, f.name())
         _ctypes.dlclose(lib._handle)
+        return None
+
+    return _cached(f, CFLAGS, open_batch, batch=True)
+
+
+def external(f: cs.Function, cflags: tuple[str, ...] = ROOTFINDER_CFLAGS) -> cs.Function | None:
+    """``f`` as a CasADi Function that runs compiled code (``casadi.external`` of the cached library),
+    to hand to CasADi itself (a rootfinder's Jacobian); None where it cannot be, the reason logged."""
+    if not f.is_a("SXFunction"):
+        log.debug("%s is not an SX Function: evaluated by CasADi's virtual machine", f.name())
+        return None
+
+    def open_external(path: Path, fresh: bool) -> cs.Function | None:
+        if fresh:  # as _open: the loader would hand back the library already open under this name
+            fd, copy = tempfile.mkstemp(dir=path.parent, prefix=".load-", suffix=".so")
+            try:
+                with os.fdopen(fd, "wb") as fh, open(path, "rb") as src:
+                    shutil.copyfileobj(src, fh)
+                ext = cs.external(f.name(), copy)
+            finally:
+                os.unlink(copy)
+        else:
+            ext = cs.external(f.name(), str(path))
+        same = (ext.n_in(), ext.n_out()) == (f.n_in(), f.n_out()) and all(
+            ext.sparsity_in(k) == f.sparsity_in(k) for k in range(f.n_in())) and all(
+            ext.sparsity_out(k) == f.sparsity_out(k) for k in range(f.n_out()))
+        return ext if same else None
+
+    return _cached(f, cflags, open_external, batch=False)
+
+
+def _cached(f: cs.Function, cflags: tuple[str, ...], open_library, batch: bool):
+    """What ``open_library(path, fresh)`` makes of ``f``'s library compiled with ``cflags``: from the
+    cache, else compiled now and cached, and compiled again where the cached file cannot be opened
+    or is not ``f``'s (``open_library`` returns None); None where no library serves."""
+    compiler = find_compiler()
+    if compiler is None:
+        log.info("no C compiler found ($CC, cc, gcc): %s is evaluated by CasADi's virtual machine", f.name())
+        return None
+    try:
+        key = cache_key(f, compiler, cflags)
+    except Exception as exc:  # a Function CasADi cannot serialize
+        log.info("%s cannot be serialized (%s): evaluated by CasADi's virtual machine", f.name(), exc)
+        return None
+    path = cache_dir() / f"{f.name()}-{key}{'' if batch else '-api'}.so"
+    for attempt in (0, 1):
+        if not path.exists() or attempt:
+            try:
+                _compile(f, compiler, path, cflags, batch)
+                log.debug("compiled %s into %s", f.name(), path)
+            except Exception as exc:
+                log.info("compiling %s failed (%s): evaluated by CasADi's virtual machine", f.name(), exc)
+                return None
+        try:
+            got = open_library(path, bool(attempt))
+        except (OSError, RuntimeError) as exc:  # RuntimeError: casadi.external's refusal
+            log.info("cached library %s is unreadable (%s): compiling it again", path, exc)
+            continue
+        if got is not None:
+            return got
+        log.info("cached library %s does not match %s: compiling it again", path, f.name())
     log.info("%s: evaluated by CasADi's virtual machine", f.name())
     return None

@@ -70,8 +70,23 @@ NEWTON_OPTIONS = {"abstol": 1e-13, "abstolStep": 1e-15, "max_iter": 40, "error_o
 
 
 def newton_rootfinder(name: str, residual: cs.Function) -> cs.Function:
-    """CasADi ``rootfinder`` (Newton) of ``residual(x, p) = 0`` for x, with :data:`NEWTON_OPTIONS`."""
-    return cs.rootfinder(name, "newton", residual, dict(NEWTON_OPTIONS))
+    """CasADi ``rootfinder`` (Newton) of ``residual(x, p) = 0`` for x, with :data:`NEWTON_OPTIONS`.
+
+    Where compiled evaluation is on for rootfinders (:func:`psu_opt.compiled.rootfinders_enabled`),
+    the Jacobian that every Newton step evaluates, the one CasADi would build itself (the residual
+    Function's ``jac:`` factory, with the residual beside it), runs as compiled code: most of a
+    forward solve's time is that Jacobian on the virtual machine, and the compiled one gives the same
+    doubles. Without a compiler CasADi builds and evaluates its own."""
+    from psu_opt import compiled
+
+    options = dict(NEWTON_OPTIONS)
+    if compiled.rootfinders_enabled():
+        out, x = residual.name_out(0), residual.name_in(0)
+        jac = compiled.external(residual.factory(f"{name}_jacobian", residual.name_in(),
+                                                 [f"jac:{out}:{x}", *residual.name_out()]))
+        if jac is not None:
+            options["jacobian_function"] = jac
+    return cs.rootfinder(name, "newton", residual, options)
 
 
 class DenseCall:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +16,24 @@ from psu_opt.mechanisms.psu_s.kinematics import kinematics_for
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_CONFIG = ROOT / "configs" / "paper_3psu_s.yaml"
+
+#: The compiled-library cache (psu_opt.compiled) this run made, removed at its end; None where the
+#: run was given one (PSU_OPT_CACHE set) or is an xdist worker (it inherits the controller's).
+_OWN_CACHE: Path | None = None
+
+
+def pytest_configure(config):
+    """One compiled-library cache per test run, shared by the xdist workers and the CLI subprocesses
+    (they inherit the environment), and never the user's own cache."""
+    global _OWN_CACHE
+    if not os.environ.get("PSU_OPT_CACHE"):
+        _OWN_CACHE = Path(tempfile.mkdtemp(prefix="psu_opt_test_cache_"))
+        os.environ["PSU_OPT_CACHE"] = str(_OWN_CACHE)
+
+
+def pytest_unconfigure(config):
+    if _OWN_CACHE is not None:
+        shutil.rmtree(_OWN_CACHE, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

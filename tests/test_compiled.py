@@ -181,3 +181,86 @@ def test_cache_folder_follows_the_environment(monkeypatch, tmp_path):
         assert not compiled.enabled()
     monkeypatch.setenv("PSU_OPT_COMPILE", "1")
     assert compiled.enabled()
+
+
+@needs_cc
+def test_external_gives_the_virtual_machines_doubles(cache):
+    f = small_function(3.0)
+    ext = compiled.external(f)
+    assert ext is not None and ext.is_a("External")
+    rng = np.random.default_rng(30)
+    for _ in range(200):
+        x, y = rng.normal(scale=3.0, size=3), rng.normal(scale=3.0, size=2)
+        for ref, got in zip(f(x, y), ext(x, y)):
+            assert same_doubles(ref.full(), got.full())
+    # A second load is the cached library, not a new compilation.
+    assert len(list(cache.glob("probe-*-api.so"))) == 1
+    compiled.external(small_function(3.0))
+    assert len(list(cache.glob("probe-*-api.so"))) == 1
+
+
+def _fresh_chain(config_path: str):
+    """An exact chain built now (not the per-geometry cached one), and actuator values at 40 seeded
+    workspace poses."""
+    from psu_opt.config import load_config
+    from psu_opt.mechanisms import mechanism_of, nominal_kinematics, sample_poses
+
+    config = load_config(config_path)
+    cached = mechanism_of(config).chain(config)
+    kin = nominal_kinematics(config)
+    ang = sample_poses(config, 40, np.random.default_rng(31))
+    ang = ang[kin.reachable_poses(ang)]
+    return type(cached)(cached.geometry, cached.catalog, cached.workspace), kin.inverse_poses(ang)
+
+
+@needs_cc
+@pytest.mark.parametrize("config_path", ["configs/paper_3psu_s.yaml", "configs/hexapod.yaml"])
+def test_the_forward_solve_with_a_compiled_newton_jacobian_is_the_virtual_machines(cache, monkeypatch, config_path):
+    """The exact pose at errors of a few tolerances, solved by Newton with CasADi's own Jacobian
+    and with the compiled one: the same doubles, pose by pose (the same steps, not only the same root)."""
+    monkeypatch.setenv("PSU_OPT_COMPILE", "0")
+    plain, d = _fresh_chain(config_path)
+    assert plain.solver.get_function("jac_g_x").is_a("SXFunction")
+    monkeypatch.setenv("PSU_OPT_COMPILE", "")  # the default: rootfinders compiled
+    fast, _ = _fresh_chain(config_path)
+    assert fast.solver.get_function("jac_g_x").is_a("External")
+    eps = np.random.default_rng(32).normal(size=plain.n) * 1e-3
+    for ref, got in zip(plain.pose(d, eps), fast.pose(d, eps)):
+        assert same_doubles(ref, got)
+
+
+@needs_cc
+def test_the_compensated_inverse_and_the_derivative_through_the_rootfinder_keep_their_doubles(cache, monkeypatch):
+    """The 3-PSU&S's compensation Newton (another rootfinder) and the AD Jacobian of the exact
+    pose through the closure's rootfinder (implicit differentiation) with a compiled Newton Jacobian."""
+    from psu_opt.mechanisms.psu_s.screw_model import ScrewErrorModel
+
+    monkeypatch.setenv("PSU_OPT_COMPILE", "0")
+    plain, d = _fresh_chain("configs/paper_3psu_s.yaml")
+    monkeypatch.setenv("PSU_OPT_COMPILE", "")
+    fast, _ = _fresh_chain("configs/paper_3psu_s.yaml")
+    eps = np.random.default_rng(33).normal(size=plain.n) * 1e-3
+    R, _, z = plain.pose(d, eps)
+    for ref, got in zip(plain.exact_inverse(R, d, z, eps), fast.exact_inverse(R, d, z, eps)):
+        assert same_doubles(ref, got)
+    R0, _, _ = plain.pose(d[:5], np.zeros(plain.n))
+    assert same_doubles(ScrewErrorModel(plain).exact_jacobian(d[:5], R0), ScrewErrorModel(fast).exact_jacobian(d[:5], R0))
+
+
+def test_without_a_compiler_the_rootfinder_uses_casadis_own_jacobian(tmp_path, monkeypatch):
+    monkeypatch.setenv("PSU_OPT_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("PSU_OPT_COMPILE", "")
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
+    chain, d = _fresh_chain("configs/paper_3psu_s.yaml")
+    assert chain.solver.get_function("jac_g_x").is_a("SXFunction")
+    R, _, _ = chain.pose(d, np.zeros(chain.n))
+    assert np.isfinite(R).all()
+    assert not (tmp_path / "cache").exists()
+
+
+@pytest.mark.parametrize("value", ["0", "off", "False"])
+def test_psu_opt_compile_0_keeps_every_rootfinder_on_the_virtual_machine(monkeypatch, value):
+    monkeypatch.setenv("PSU_OPT_COMPILE", value)
+    assert not compiled.rootfinders_enabled() and not compiled.enabled()
+    monkeypatch.delenv("PSU_OPT_COMPILE")
+    assert compiled.rootfinders_enabled() and not compiled.enabled()
