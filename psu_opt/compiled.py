@@ -7,10 +7,10 @@ of the Function's serialized form, the compiler and its flags, and the CasADi ve
 compilation is paid once per geometry per machine.
 
 The flags keep every floating-point operation as CasADi's virtual machine performs it: no
-``-ffast-math``, ``-ffp-contract=off`` so that no multiply-add is fused into one rounding, and at
--O1 ``-fno-builtin``, so that no libm call is replaced by the compiler's own (without it, the main
-job's planning part moved in the 12th digit). The compiled outputs are then the virtual machine's
-doubles, bit for bit (``tests/test_compiled.py``, ``benchmarks/bench_compiled.py``).
+``-ffast-math``, ``-ffp-contract=off`` so that no multiply-add is fused into one rounding, and
+``-fno-builtin``, so that every libm call stays the libm call the VM makes. The compiled outputs are
+then the virtual machine's doubles, bit for bit, in the same memory order (``tests/test_compiled.py``,
+``benchmarks/bench_compiled.py``).
 
 Two uses:
 - :func:`external`, by default: the Jacobian that every Newton step of a rootfinder evaluates
@@ -57,11 +57,11 @@ log = logging.getLogger(__name__)
 #: -O0: the largest library (a fit's reading sensitivities, 375 kB of C) compiles in about 1.5 s
 #: against 5 s at -O1 and 13 s at -O2, and still evaluates about 45 times faster than the VM
 #: (benchmarks/bench_compiled.py); both levels give the VM's doubles.
-CFLAGS = ("-O0", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
+CFLAGS = ("-O0", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-fno-builtin")
 #: Flags of the Jacobians handed to CasADi's Newton rootfinders (:func:`external`): small Functions
 #: evaluated at every Newton step, where -O1 runs about 2.5 times faster than -O0 and the 3-PSU&S
 #: closure's compiles in about 1 s; the same doubles as the VM's (tests/test_compiled.py).
-ROOTFINDER_CFLAGS = ("-O1", "-fno-builtin") + CFLAGS[1:]
+ROOTFINDER_CFLAGS = ("-O1",) + CFLAGS[1:]
 #: Seconds a compilation may take before the virtual machine is kept instead.
 COMPILE_TIMEOUT_S = 300
 _PREFIX = "psu_"
@@ -244,7 +244,9 @@ class CompiledFunction:
                 full = np.zeros((n, r * c))
                 full[:, pos] = o
                 o = full
-            res.append(o.reshape(n, c, r).transpose(2, 0, 1).reshape(r, n * c))
+            # C order, as DenseCall's (for a column output the reshape is a Fortran-ordered view):
+            # NumPy sums in an order that follows the layout, and the same doubles must sum the same.
+            res.append(np.ascontiguousarray(o.reshape(n, c, r).transpose(2, 0, 1).reshape(r, n * c)))
         return res[0] if self.n_out == 1 else tuple(res)
 
 

@@ -264,3 +264,18 @@ def test_psu_opt_compile_0_keeps_every_rootfinder_on_the_virtual_machine(monkeyp
     assert not compiled.rootfinders_enabled() and not compiled.enabled()
     monkeypatch.delenv("PSU_OPT_COMPILE")
     assert compiled.rootfinders_enabled() and not compiled.enabled()
+
+
+@needs_cc
+def test_compiled_outputs_have_the_vms_memory_order(cache):
+    """Column outputs too: a Fortran-ordered view of the same doubles made NumPy sum them in another
+    order downstream, and the main job's planning part moved in the 12th digit."""
+    from psu_opt.numerics import DenseCall
+
+    x = cs.SX.sym("x", 3)
+    f = cs.Function("column", [x], [cs.vertcat(x[0] * x[1], cs.sin(x[2]), x[0] / 3.0)])
+    X = np.random.default_rng(34).normal(size=(3, 50))
+    ref = DenseCall(f.map(50, "serial"))(X)
+    got = compiled.load(f)(50, X)
+    assert same_doubles(ref, got)
+    assert got.flags.c_contiguous == ref.flags.c_contiguous and got.strides == ref.strides
