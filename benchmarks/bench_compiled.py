@@ -1,22 +1,28 @@
-"""Compiled evaluation (psu_opt.compiled, PSU_OPT_COMPILE=1) against CasADi's virtual machine (issue 29).
+"""Compiled evaluation (psu_opt.compiled) against CasADi's virtual machine (issue 29).
 
-Run: python benchmarks/bench_compiled.py [--repeats 5] [--cli-runs 5]
+Run: python benchmarks/bench_compiled.py [--repeats 5] [--cli-runs 5] [--job] [--job-runs 2]
 
+Three settings of PSU_OPT_COMPILE: ``0`` (everything on the VM), unset (the default: each Newton
+rootfinder's Jacobian compiled) and ``1`` (every batched Function as well).
 Cases (benchmarks/bench_hexapod_calibrate.py's): the 3-PSU&S at 54 poses and the hexapod at 60.
-Figures, each compiled against the virtual machine in this process:
+Figures, each against the virtual machine in this process:
 - bit identity: every Function ``identify`` evaluates through MapCache, on the arguments it was
   called with and on as many perturbed copies (1e-6 relative), at least 1,000 instances each: the
   compiled outputs are compared with the VM's as bit patterns; and ``identify``'s estimate;
 - per-pose residual and Jacobian: the Functions a Gauss-Newton iteration evaluates (the readings,
   their sensitivities, the kind's residual and its derivatives), at the fit's pose count, best of
   ``--repeats`` x 10 calls, summed over the Functions;
-- the forward solve: CasADi cannot generate C for a Newton rootfinder, so the compiled path keeps
-  it on the VM; the chain's rootfinder at the fit's largest batch against the same rootfinder built
-  with CasADi's ``jit`` option (residual and Jacobian compiled, the Newton loop still the VM's);
-- ``identify`` in process, time.process_time, best of ``--repeats`` after one untimed call;
+- the forward solve: the chain's Newton rootfinder at the fit's largest batch, on the VM, with its
+  Jacobian compiled (the default), and built with CasADi's ``jit`` option (residual and Jacobian
+  compiled in every process, not cached);
+- ``identify`` in process, time.process_time, best of ``--repeats`` after one untimed call
+  (``1`` against ``0``; the rootfinders are the VM's in both);
 - ``python -m psu_opt calibrate``, fresh process, the child's user + system CPU, best of
-  ``--cli-runs``, VM and compiled interleaved, the cache warm; and once with an empty cache (cold:
-  every library compiled in that run).
+  ``--cli-runs``, the three settings interleaved, the cache warm; and once each with an empty cache
+  (cold: every library compiled in that run);
+- with ``--job``: the main job (``python -m psu_opt run experiments/full_study.yaml``), fresh
+  processes, CPU, the three settings interleaved ``--job-runs`` times with a warm cache, once cold
+  each, and whether their results.json agree bit for bit (benchmarks/compare_results.py, rtol 0).
 The caches go to a temporary folder (PSU_OPT_CACHE), never the user's.
 """
 
@@ -32,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+ROOT = Path(__file__).resolve().parents[1]
 
 #: The Functions of one Gauss-Newton iteration's residual and Jacobian.
 PER_POSE = ("target_readings", "reading_sensitivities", "points_residual", "points_error_sensitivities",
@@ -135,34 +142,36 @@ def per_pose(calls, repeats: int) -> tuple[float, float, list[str]]:
     return vm_s, comp_s, names
 
 
-def forward_solve(cfg, calls, repeats: int) -> tuple[float, float, float, int, bool]:
-    """(VM s, jit s, jit build s, poses, same doubles): the chain's Newton rootfinder at the fit's
-    largest forward-solve batch, against the same rootfinder built with CasADi's ``jit`` option
-    (its residual and Jacobian compiled; CasADi cannot generate the Newton loop itself)."""
+def forward_solve(cfg, calls, repeats: int) -> dict:
+    """{setting: (best s, same doubles as the VM)} and the jit build time: the chain's Newton
+    rootfinder at the fit's largest forward-solve batch on the VM, with its Jacobian compiled
+    (:func:`psu_opt.numerics.newton_rootfinder`, cached) and with CasADi's ``jit`` option."""
     import casadi as cs
 
     from psu_opt.measurement import measurement_model
-    from psu_opt.numerics import NEWTON_OPTIONS
+    from psu_opt.numerics import NEWTON_OPTIONS, newton_rootfinder
 
-    solver = measurement_model(cfg).chain.solver
+    solver = measurement_model(cfg).chain.solver  # built with PSU_OPT_COMPILE=0: the VM's
     n, (z0, d, E) = max((r for f, rec in calls.values() if f.name() == "exact_pose" for r in rec), key=lambda r: r[0])
     P = np.vstack([d, E])
+    os.environ["PSU_OPT_COMPILE"] = ""
+    compiled_jacobian = newton_rootfinder("closure_solve_compiled", solver.oracle())
+    os.environ["PSU_OPT_COMPILE"] = "0"
     t = time.perf_counter()
     jit = cs.rootfinder("closure_solve_jit", "newton", solver.oracle(),
                         dict(NEWTON_OPTIONS, jit=True, compiler="shell",
-                             jit_options={"flags": ["-O1", "-ffp-contract=off"], "verbose": False}))
+                             jit_options={"flags": ["-O1", "-ffp-contract=off", "-fno-builtin"], "verbose": False}))
     build = time.perf_counter() - t
-    best = {}
-    outs = {}
-    for name, f in (("vm", solver), ("jit", jit)):
+    best, outs = {}, {}
+    for name, f in (("vm", solver), ("compiled Jacobian", compiled_jacobian), ("jit", jit)):
         mapped = f.map(n, "serial")
         best[name] = np.inf
         for _ in range(repeats):
             t = time.perf_counter()
             outs[name] = np.asarray(mapped(z0, P))
             best[name] = min(best[name], time.perf_counter() - t)
-    same = bool(np.array_equal(outs["vm"].view(np.uint64), outs["jit"].view(np.uint64)))
-    return best["vm"], best["jit"], build, n, same
+    same = {k: bool(np.array_equal(outs["vm"].view(np.uint64), v.view(np.uint64))) for k, v in outs.items()}
+    return {k: (best[k], same[k]) for k in best}, build, n
 
 
 def in_process(cfg, meas, repeats: int) -> tuple[float, float, bool]:
@@ -193,6 +202,8 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--cli-runs", type=int, default=5)
+    ap.add_argument("--job", action="store_true", help="also the main job under each setting (minutes)")
+    ap.add_argument("--job-runs", type=int, default=2)
     args = ap.parse_args(argv)
     from bench_hexapod_calibrate import _cli, cases
 
@@ -218,33 +229,65 @@ def main(argv=None) -> None:
             vm_s, comp_s, names = per_pose(calls, args.repeats)
             print(f"{name}: per-pose residual and Jacobian ({', '.join(names)}): VM {vm_s * 1e3:.2f} ms, "
                   f"compiled {comp_s * 1e3:.2f} ms, VM / compiled = {vm_s / comp_s:.1f}")
-            fvm, fjit, fbuild, fn, fsame = forward_solve(cfg, calls, args.repeats)
-            print(f"{name}: forward solve, {fn} poses: VM {fvm * 1e3:.1f} ms, jit (its residual and Jacobian compiled) "
-                  f"{fjit * 1e3:.1f} ms, VM / jit = {fvm / fjit:.2f}, jit built in {fbuild:.2f} s in every process; "
-                  f"{'bit-identical' if fsame else 'DIFFERENT'}")
+            fs, fbuild, fn = forward_solve(cfg, calls, args.repeats)
+            vm_f = fs["vm"][0]
+            print(f"{name}: forward solve, {fn} poses: " + ", ".join(
+                f"{k} {t * 1e3:.1f} ms (VM / it {vm_f / t:.2f}, {'bit-identical' if same else 'DIFFERENT'})"
+                for k, (t, same) in fs.items()) + f"; jit built in {fbuild:.2f} s in every process")
             vm_id, comp_id, same = in_process(cfg, meas, args.repeats)
             print(f"{name}: identify in process, best of {args.repeats}: VM {vm_id:.3f} s, compiled {comp_id:.3f} s "
                   f"CPU, VM / compiled = {vm_id / comp_id:.2f}; estimate {'bit-identical' if same else 'DIFFERENT'}")
-            cold_cache = work / f"cold_{name}"
-            os.environ["PSU_OPT_CACHE"] = str(cold_cache)
-            os.environ["PSU_OPT_COMPILE"] = "1"
-            cold = _cli(["calibrate", str(cfg_path), str(data), "--out", str(work / "cold.yaml"), "-q"])
-            cli = {"0": [], "1": []}
-            for k in range(args.cli_runs):
-                for flag in (("0", "1") if k % 2 == 0 else ("1", "0")):
-                    os.environ["PSU_OPT_COMPILE"] = flag
-                    cli[flag].append(_cli(["calibrate", str(cfg_path), str(data), "--out",
-                                           str(work / f"model_{flag}.yaml"), "-q"]))
-            same_file = _untimed(work / "model_0.yaml") == _untimed(work / "model_1.yaml")
-            os.environ["PSU_OPT_COMPILE"] = "0"
-            os.environ["PSU_OPT_CACHE"] = str(work / "cache")
-            vm_cli, comp_cli = min(cli["0"]), min(cli["1"])
-            print(f"{name}: psu-opt calibrate, fresh process, best of {args.cli_runs}: VM {vm_cli:.3f} s, compiled "
-                  f"(warm cache) {comp_cli:.3f} s CPU, VM / compiled = {vm_cli / comp_cli:.2f} "
-                  f"({100 * (1 - comp_cli / vm_cli):.0f} % less CPU); cold cache {cold:.2f} s "
-                  f"({cold / vm_cli:.1f} x the VM's); model files, timings aside, "
-                  f"{'identical' if same_file else 'DIFFERENT'}")
+            cli_figures(name, ["calibrate", str(cfg_path), str(data)], work, args.cli_runs, _cli, "model.yaml")
+        if args.job:
+            cli_figures("main job", ["run", str(ROOT / "experiments" / "full_study.yaml")], work, args.job_runs, _cli,
+                        "job", results=True)
 
+
+#: The settings of PSU_OPT_COMPILE compared, with their names.
+SETTINGS = {"0": "VM", "": "default (rootfinders' Jacobians)", "1": "all compiled"}
+
+
+def cli_figures(name: str, command: list[str], work: Path, runs: int, cli, out_name: str, results: bool = False) -> None:
+    """Fresh ``python -m psu_opt`` processes of ``command`` under each setting: once with an empty
+    cache, then ``runs`` times interleaved with a warm one; CPU (user + system) and identical outputs."""
+    cache = os.environ.get("PSU_OPT_CACHE")
+    cold = {}
+    for flag in SETTINGS:
+        os.environ["PSU_OPT_CACHE"] = str(work / f"cold_{name.replace(' ', '_')}_{flag or 'default'}")
+        os.environ["PSU_OPT_COMPILE"] = flag
+        cold[flag] = cli([*command, "--out", str(work / f"cold_{flag or 'default'}_{out_name}"), "-q"])
+    os.environ["PSU_OPT_CACHE"] = str(work / f"warm_{name.replace(' ', '_')}")
+    for flag in SETTINGS:  # warms the cache
+        os.environ["PSU_OPT_COMPILE"] = flag
+        cli([*command, "--out", str(work / f"warmup_{flag or 'default'}_{out_name}"), "-q"])
+    cpu = {flag: [] for flag in SETTINGS}
+    for k in range(runs):
+        order = list(SETTINGS) if k % 2 == 0 else list(SETTINGS)[::-1]
+        for flag in order:
+            os.environ["PSU_OPT_COMPILE"] = flag
+            out = work / f"{flag or 'default'}_{k}_{out_name}"
+            cpu[flag].append(cli([*command, "--out", str(out), "-q"]))
+    os.environ["PSU_OPT_COMPILE"] = "0"
+    os.environ["PSU_OPT_CACHE"] = cache or ""
+    if results:
+        from compare_results import differences
+
+        import json
+
+        ref = json.loads((work / f"0_0_{out_name}" / "results.json").read_text())
+        same = {}
+        for flag in SETTINGS:
+            num, disc, _ = differences(ref, json.loads((work / f"{flag or 'default'}_0_{out_name}" / "results.json").read_text()),
+                                       rtol=0.0)
+            same[flag] = "bit-identical" if not (num or disc) else f"{len(num)} numbers and {len(disc)} values differ"
+    else:
+        same = {flag: "identical" if _untimed(work / f"0_0_{out_name}") == _untimed(work / f"{flag or 'default'}_0_{out_name}")
+                else "DIFFERENT" for flag in SETTINGS}
+    vm = min(cpu["0"])
+    for flag, label in SETTINGS.items():
+        best = min(cpu[flag])
+        print(f"{name}: {label}, fresh process, best of {runs}: {best:.3f} s CPU (warm cache), {best / vm:.2f} x the VM's; "
+              f"cold cache {cold[flag]:.2f} s ({cold[flag] / vm:.2f} x); output against the VM's: {same[flag]}")
 
 if __name__ == "__main__":
     main()
