@@ -120,6 +120,38 @@ def test_trials_with_a_cost_go_out_longest_first_and_come_back_in_the_given_orde
     assert _CALLS == [5, 4, 3, 6]
 
 
+def test_trials_with_a_cost_start_longest_first_on_a_dask_worker_too():
+    distributed = pytest.importorskip("distributed")
+    items = [((("k", i),), i) for i in range(7)]
+    _CALLS.clear()
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        with distributed.Client(cluster) as client:
+            records = run_trials(Engine(scheduler=client, progress=False), _costed, items)
+    assert _CALLS == [2, 5, 1, 4, 0, 3, 6]  # the in-process order: Dask keeps it
+    assert records == run_trials(Engine(progress=False), _counted, items)
+
+
+def test_the_documented_dask_worker_config_is_the_engines_and_does_what_it_says():
+    pytest.importorskip("distributed")
+    import dask
+    from distributed.nanny import _get_env_variables
+
+    from psu_opt.experiments.sweep import DASK_WORKER_CONFIG
+
+    text = (ROOT / "docs" / "interfaces.md").read_text()
+    block = text.split("Dask workers (`run --scheduler`)")[1].split("```yaml\n")[1].split("```")[0]
+
+    def flat(d, prefix=""):
+        return {k: v for key, val in d.items()
+                for k, v in (flat(val, f"{prefix}{key}.").items() if isinstance(val, dict) else [(prefix + key, val)])}
+
+    assert flat(yaml.safe_load(block)) == DASK_WORKER_CONFIG
+    with dask.config.set(DASK_WORKER_CONFIG):
+        assert dask.config.get("distributed.worker.profile.enabled") is False
+        env = _get_env_variables("distributed.nanny.pre-spawn-environ")
+        assert "MALLOC_TRIM_THRESHOLD_" not in env and env.get("OMP_NUM_THREADS") == "1"
+
+
 def test_a_killed_run_resumes_to_the_records_of_an_uninterrupted_one(tmp_path):
     exp = tmp_path / "lvn.yaml"
     exp.write_text(yaml.safe_dump({

@@ -11,7 +11,10 @@
   edit, a record from before checksums) is dropped with a warning and its trial is redone.
 - **Dask.** A scheduler address is ``tcp://host:port`` (or ``host:port``); it is probed with
   bounded waits and bounded reads before distributed's client connects, so a port that never
-  answers, or answers with something else than Dask, is one line within seconds.
+  answers, or answers with something else than Dask, is one line within seconds. Trials are
+  submitted in the dispatch order below with Dask's default priority, which runs them first in,
+  first out. The workers' configuration is theirs; :data:`DASK_WORKER_CONFIG` is the one
+  recommended for psu-opt's trials (see there).
 - **Threads.** Every trial runs with BLAS limited to one thread (threadpoolctl), in every backend.
 - **Progress.** A tqdm bar with the time to finish, unless progress is off.
 - **Dispatch order.** A trial function may carry a ``cost(payload) -> float`` attribute, an
@@ -246,6 +249,17 @@ def _completed(engine: Engine, fn: Callable, todo: list[tuple[tuple, Any]]) -> I
             for f in as_completed(futures):
                 yield futures[f], *f.result()
 
+
+#: The Dask configuration recommended for the workers that run psu-opt's trials; neither key changes
+#: a result. ``distributed.worker.profile.enabled`` off: Dask's statistical profiler samples the
+#: running trial's stack every 10 ms from a thread of its own, CPU beside the trial's.
+#: ``MALLOC_TRIM_THRESHOLD_`` unset: a nanny starts its worker with glibc's trim threshold at 64 KiB,
+#: which hands freed memory back to the system at once, and the trials' allocations then pay for it
+#: again in system CPU (benchmarks/bench_sweep.py measures both). Set it before a LocalCluster starts
+#: (``dask.config.set(DASK_WORKER_CONFIG)``), or for ``dask worker`` in a Dask YAML config file
+#: (docs/interfaces.md, "Dask workers"); an environment variable cannot unset the trim threshold.
+DASK_WORKER_CONFIG = {"distributed.worker.profile.enabled": False,
+                      "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
 
 #: Seconds each step of reaching a Dask scheduler may take: the probe's connect and its read of
 #: the scheduler's handshake, then distributed's own connect (guarded from outside as well).
