@@ -10,7 +10,11 @@ pose count, two repetitions) for a figure in a few minutes.
 In this process, one after another: ``run_experiment`` with one worker (the trials in process),
 with ``workers=2`` (a local process pool), and with the scheduler address of a
 ``distributed.LocalCluster(n_workers=2, threads_per_worker=1)`` started beforehand (its start is
-timed apart: a user passes the address of a running cluster). Printed:
+timed apart: a user passes the address of a running cluster), twice: first configured as
+docs/interfaces.md recommends for psu-opt's trials (``sweep.DASK_WORKER_CONFIG``: Dask's profiler
+off, the nanny's malloc trim threshold unset), then with distributed's defaults (in that order: a
+nanny writes its variables into the environment of the process it runs in, and the workers of a
+later cluster inherit them). Printed:
 
 - the wall time of each run (import excluded: it is the same for all three) and of its trials
   phase, the ratios one worker / two, and ``uptime``'s load before and after each run;
@@ -18,7 +22,10 @@ timed apart: a user passes the address of a running cluster). Printed:
   start, imports, unpickling), its busy time and its idle time at the end (the critical path);
 - per-trial wall and CPU seconds (min / median / max; the process's CPU, and that of the thread
   the trial ran on: a Dask worker's own threads, its profiler and heartbeats, take CPU beside the
-  trial), the longest trial's share of the run, and
+  trial), the longest trial's share of the run, the order trials started in (their pose counts:
+  longest first is the engine's dispatch order), the workers' user and system CPU over the run
+  (the pool's start-up included) and this process's (where a LocalCluster's scheduler and nannies
+  run), and
   the CPU share (CPU seconds over wall seconds of the trials: below 1, other processes took the
   cores);
 - the start-up of a fresh process, measured apart in a subprocess: interpreter start, the imports
@@ -38,6 +45,7 @@ import argparse
 import json
 import logging
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -82,18 +90,32 @@ def _experiment(quick: bool, tmp: Path) -> Path:
     return path
 
 
-def _run(label: str, path: Path, out: Path, collect: _Collect, **engine) -> dict:
+def _cpu(who: int, pids: list[int]) -> tuple[float, float]:
+    """(user, system) CPU seconds of ``who`` (resource.RUSAGE_*), plus those of the processes ``pids``."""
+    import psutil
+
+    ru = resource.getrusage(who)
+    times = [psutil.Process(pid).cpu_times() for pid in pids]
+    return ru.ru_utime + sum(t.user for t in times), ru.ru_stime + sum(t.system for t in times)
+
+
+def _run(label: str, path: Path, out: Path, collect: _Collect, pids: list[int] = (), **engine) -> dict:
+    """One run; ``pids``: the Dask workers' processes (a pool's are this process's children)."""
     from psu_opt.experiments.runner import run_experiment
 
     collect.trials.clear()
     collect.runs.clear()
     before = _load()
+    cpu0 = _cpu(resource.RUSAGE_CHILDREN, list(pids)), _cpu(resource.RUSAGE_SELF, [])
     t0 = time.perf_counter()
     run_experiment(path, out, progress=False, **engine)
     wall = time.perf_counter() - t0
+    cpu1 = _cpu(resource.RUSAGE_CHILDREN, list(pids)), _cpu(resource.RUSAGE_SELF, [])
     (run,) = collect.runs
     print(f"  {label}: {wall:.1f} s ({_load()} after; {before} before)", flush=True)
-    return {"label": label, "wall": wall, "run": run, "trials": list(collect.trials), "out": out}
+    workers, me = ([b - a for a, b in zip(x0, x1)] for x0, x1 in zip(cpu0, cpu1))
+    return {"label": label, "wall": wall, "run": run, "trials": list(collect.trials), "out": out,
+            "workers_cpu": workers, "self_cpu": me}
 
 
 def _workers(r: dict) -> list[dict]:
@@ -122,6 +144,11 @@ def _breakdown(r: dict) -> None:
           f"trial wall s min/median/max {_stats(walls)}, CPU s {_stats(cpus)} (of which on the trial's own "
           f"thread {_stats(threads)}; the rest is the worker's other threads); longest trial "
           f"{max(walls):.1f} s = {max(walls) / phase:.1%} of the trials phase; CPU share {sum(cpus) / sum(walls):.2f}")
+    poses = [dict(json.loads(t["key"]))["poses"] for t in sorted(r["trials"], key=lambda t: t["start"])]
+    (wu, ws), (su, ss) = r["workers_cpu"], r["self_cpu"]
+    workers = f"worker processes user {wu:.1f} system {ws:.1f}" if wu + ws > 0 else "no worker processes"
+    print(f"    started in the order (poses) {poses}; CPU s over the run: {workers}, this process user {su:.1f} "
+          f"system {ss:.1f}")
     for w in _workers(r):
         print(f"    worker pid {w['pid']}: {w['trials']} trials, start-up {w['start_up']:.2f} s, busy "
               f"{w['busy']:.1f} s (CPU {w['cpu']:.1f} s), idle at the end {w['idle_end']:.2f} s")
@@ -213,20 +240,31 @@ def main(argv=None) -> int:
         runs = [_run("1 worker", path, tmp / "one", collect),
                 _run("--workers 2", path, tmp / "two", collect, workers=2)]
         if not args.no_dask:
-            import distributed
+            from psu_opt.experiments.sweep import DASK_WORKER_CONFIG
 
-            t = time.perf_counter()
-            with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                          dashboard_address=None) as cluster:
-                print(f"  (LocalCluster of 2 workers started in {time.perf_counter() - t:.1f} s, not counted)")
-                runs.append(_run("Dask LocalCluster, 2 workers", path, tmp / "dask", collect,
-                                 scheduler=cluster.scheduler_address))
+            runs.append(_dask("Dask LocalCluster, 2 workers, recommended config", path, tmp / "dask", collect,
+                              DASK_WORKER_CONFIG))
+            runs.append(_dask("Dask LocalCluster, 2 workers, distributed's defaults", path, tmp / "dask_default",
+                              collect, {}))
         _report(runs, probe)
         same = _identical(runs)
     print("\n## results.json, exact comparison (timings skipped)")
     for line in same:
         print("- " + line)
     return 0 if all(" 0 differ, 0 other" in line for line in same) else 1
+
+
+def _dask(label: str, path: Path, out: Path, collect: _Collect, config: dict) -> dict:
+    """A run on a LocalCluster of 2 one-thread workers started beforehand under ``config``."""
+    import dask
+    import distributed
+
+    t = time.perf_counter()
+    with dask.config.set(config), distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                                           dashboard_address=None) as cluster:
+        print(f"  (LocalCluster of 2 workers started in {time.perf_counter() - t:.1f} s, not counted)")
+        pids = [ws.pid for ws in cluster.scheduler.workers.values()]
+        return _run(label, path, out, collect, pids, scheduler=cluster.scheduler_address)
 
 
 def _report(runs: list[dict], probe: dict) -> None:
