@@ -155,20 +155,30 @@ def batch_evaluate(mapped: MapCache, f: cs.Function, *args: np.ndarray) -> list[
     return res
 
 
-def closure_functions(z, d, eps, residual, r9, origin) -> tuple[cs.Function, cs.Function, cs.Function, cs.Function]:
+def closure_functions(z, d, eps, residual, r9, origin) -> tuple[cs.Function, ...]:
     """The named Functions of an exact chain from its symbols (joints ``z``, actuator values ``d``,
     errors ``eps``), its closure ``residual`` and its platform frame (row-major ``r9``, ``origin``):
-    ``closure_residual(z, d, eps)``, ``platform_from_joints(z, eps)``, the Newton ``closure_solve``
-    and ``exact_pose(z0, d, eps) -> (R, origin, z, residual)``."""
+    ``closure_residual(z, d, eps)``, ``platform_from_joints(z, eps)``, the Newton ``closure_solve``,
+    ``exact_pose(z0, d, eps) -> (R, origin, z, residual)``, and the same pose for batches
+    (:func:`solve_closures`): where rootfinders are compiled, the platform frame and the residual's
+    norm at the root run as compiled code too (the same doubles; ``exact_pose`` itself stays all
+    CasADi, since whoever differentiates through it needs their derivatives), else ``exact_pose``."""
     res = cs.Function("closure_residual", [z, d, eps], [residual], ["z", "d_mm", "eps"], ["residual"])
     platform = cs.Function("platform_from_joints", [z, eps], [r9, origin], ["z", "eps"], ["R_rowmajor", "origin_mm"])
     solver = newton_rootfinder("closure_solve", cs.Function("closure", [z, cs.vertcat(d, eps)], [residual]))
     z0 = cs.SX.sym("z0", z.size1())
     zs = solver(z0, cs.vertcat(d, eps))
     Rs, ps = platform(zs, eps)
-    solve = cs.Function("exact_pose", [z0, d, eps], [Rs, ps, zs, cs.norm_inf(res(zs, d, eps))],
-                        ["z0", "d_mm", "eps"], ["R_rowmajor", "origin_mm", "z", "residual"])
-    return res, platform, solver, solve
+    names = (["z0", "d_mm", "eps"], ["R_rowmajor", "origin_mm", "z", "residual"])
+    solve = cs.Function("exact_pose", [z0, d, eps], [Rs, ps, zs, cs.norm_inf(res(zs, d, eps))], *names)
+    from psu_opt import compiled
+
+    finish = compiled.external(cs.Function("closure_finish", [z, d, eps], [r9, origin, cs.norm_inf(residual)])) \
+        if compiled.rootfinders_enabled() else None
+    if finish is None:
+        return res, platform, solver, solve, solve
+    Rf, pf, nf = finish(zs, d, eps)
+    return res, platform, solver, solve, cs.Function("exact_pose_batch", [z0, d, eps], [Rf, pf, zs, nf], *names)
 
 
 def pose_error_twist(R_nom: np.ndarray, p_nom: np.ndarray, R: np.ndarray, p: np.ndarray) -> np.ndarray:

@@ -75,7 +75,7 @@ class GoughStewartChain:
         R, p = matrix_from_zyx(z[3:]), z[:3]
         length = cs.vertcat(*[cs.norm_2(p + R @ Pq[:, i] - Bq[:, i]) for i in range(N_LEGS)])
         residual = length - ((1 + PPM * dk) * d + dl)
-        self.residual, self.platform, self.solver, self.solve = closure_functions(
+        self.residual, self.platform, self.solver, self.solve, self.batch_solve = closure_functions(
             z, d, eps, residual, r9_from_matrix(R), p)
         r9, pf = cs.SX.sym("R", 9), cs.SX.sym("p", 3)
         Rf = matrix_from_r9(r9)
@@ -110,7 +110,7 @@ class GoughStewartChain:
         if z0 is None:
             z0 = kinematics_for(self.geometry, self.workspace).forward(d, labels)
         z0 = np.broadcast_to(np.asarray(z0, dtype=float), (n, 6))
-        return solve_closures(self.mapped, self.solve, z0, d, E, (8,), labels, check, "mm")
+        return solve_closures(self.mapped, self.batch_solve, z0, d, E, (8,), labels, check, "mm")
 
     def exact_inverse_frames(self, R: np.ndarray, p_mm: np.ndarray, eps: np.ndarray) -> np.ndarray:
         """(N, 6) leg readings that put the erroneous platform frame at (R (N, 3, 3), p (N, 3)), closed form."""

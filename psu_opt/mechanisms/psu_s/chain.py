@@ -126,7 +126,7 @@ class PsuSChain:
             R7, p7 = _rt(T7)
             Rt, pt = _rt(target)
             res += [p7 - pt, vee_rotation_error(Rt, R7)]
-        self.residual, self.platform, self.solver, self.solve = closure_functions(
+        self.residual, self.platform, self.solver, self.solve, self.batch_solve = closure_functions(
             z, d, eps, cs.vertcat(*res), r9_from_matrix(R_P), p_P)
         r9 = cs.SX.sym("R", 9)
         self.seed = cs.Function("nominal_joints", [r9], [self._nominal_joints(cs.reshape(r9, 3, 3).T)],
@@ -252,7 +252,7 @@ class PsuSChain:
         if z0 is None:
             R0 = kinematics_for(self.geometry, self.workspace).forward(d, labels)
             z0 = self.nominal_joints(R0)
-        return solve_closures(self.mapped, self.solve, z0, d, E, (4, 16), labels, check)
+        return solve_closures(self.mapped, self.batch_solve, z0, d, E, (4, 16), labels, check)
 
     def exact_inverse(self, R_platform: np.ndarray, d0: np.ndarray, z0: np.ndarray,
                       eps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
