@@ -275,6 +275,19 @@ def load(f: cs.Function) -> CompiledFunction | None:
     return _cached(f, CFLAGS, open_batch, batch=True)
 
 
+def cached(f: cs.Function) -> CompiledFunction | None:
+    """``f``'s compiled batch evaluation where its library is already in the cache, else None
+    (nothing is compiled)."""
+    compiler = find_compiler() if f.is_a("SXFunction") else None
+    if compiler is None:
+        return None
+    try:
+        path = cache_dir() / f"{f.name()}-{cache_key(f, compiler, CFLAGS)}.so"
+    except Exception:  # a Function CasADi cannot serialize
+        return None
+    return load(f) if path.exists() else None
+
+
 def external(f: cs.Function, cflags: tuple[str, ...] = ROOTFINDER_CFLAGS) -> cs.Function | None:
     """``f`` as a CasADi Function that runs compiled code (``casadi.external`` of the cached library),
     to hand to CasADi itself (a rootfinder's Jacobian); None where it cannot be, the reason logged."""

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import functools
+import logging
 import os
+import time
 from collections import OrderedDict
 
 import casadi as cs
@@ -12,9 +14,18 @@ import numpy as np
 from psu_opt.exceptions import ChainNotClosed, raise_first_bad_row
 from psu_opt.rotation import rotation_vector_np
 
+log = logging.getLogger(__name__)
+
 #: Mapped Functions kept per owner (one per function and batch size); the least recently used
 #: beyond this are dropped and rebuilt on demand.
 MAP_CACHE_SIZE = 32
+#: Seconds a batched Function may take on CasADi's virtual machine in one process before it is
+#: compiled (:class:`MapCache`); the largest, a fit's reading sensitivities, compiles in about 1.5 s
+#: and then runs about 15 times faster.
+HOT_SECONDS = 1.0
+#: Functions smaller than this are never compiled on the way (their VM time stays small, and finding
+#: their library costs a hash of the Function).
+HOT_MIN_INSTRUCTIONS = 2000
 
 
 class MapCache:
@@ -23,28 +34,34 @@ class MapCache:
     Keyed on the Function object itself (it is held alongside, so its id stays unique), never on
     its name: two measurement models may each have a ``target_readings`` of their own.
 
-    With ``PSU_OPT_COMPILE=1`` a Function that compiles (:mod:`psu_opt.compiled`) is evaluated by
-    its compiled batch loop instead, called the same way and giving the same doubles; one that does
-    not (a forward solve's rootfinder, no C compiler) keeps ``f.map(n)``.
+    Compiled evaluation (:mod:`psu_opt.compiled`), which gives the same doubles in the same order:
+    - by default, a large Function (HOT_MIN_INSTRUCTIONS or more) runs compiled where its library is
+      already in the cache, and is compiled once it has taken HOT_SECONDS on the virtual machine in
+      this process: compilation where it pays (the main job's reading sensitivities), none for a
+      command that evaluates a Function a few times;
+    - with ``PSU_OPT_COMPILE=1`` every Function that compiles, from its first call;
+    - with ``PSU_OPT_COMPILE=0`` none.
+    One that cannot be compiled (a forward solve's rootfinder, no C compiler) keeps ``f.map(n)``.
     """
 
     def __init__(self, size: int = MAP_CACHE_SIZE):
         self.size = size
         self._maps: OrderedDict[tuple[int, int], tuple[cs.Function, cs.Function]] = OrderedDict()
-        #: id(f) -> (f, its compiled batch evaluation or None), once per Function.
-        self._compiled: dict[int, tuple[cs.Function, object]] = {}
+        #: id(f) -> (f, its compiled batch evaluation or None, whether that is final), once per Function.
+        self._compiled: dict[int, tuple[cs.Function, object, bool]] = {}
+        #: id(f) -> [seconds f has taken on the virtual machine in this process].
+        self._spent: dict[int, list[float]] = {}
 
     def __call__(self, f: cs.Function, n: int) -> cs.Function:
-        if os.environ.get("PSU_OPT_COMPILE"):
-            batch = self._compiled_batch(f)
-            if batch is not None:
-                return functools.partial(batch, n)
+        batch = self._compiled_batch(f)
+        if batch is not None:
+            return functools.partial(batch, n)
         key = (id(f), n)
         hit = self._maps.get(key)
         if hit is not None:
             self._maps.move_to_end(key)
             return hit[1]
-        mapped = DenseCall(f.map(n, "serial"))
+        mapped = DenseCall(f.map(n, "serial"), self._spent.setdefault(id(f), [0.0]))
         self._maps[key] = (f, mapped)
         if len(self._maps) > self.size:
             self._maps.popitem(last=False)
@@ -53,11 +70,22 @@ class MapCache:
     def _compiled_batch(self, f: cs.Function):
         from psu_opt import compiled
 
-        if not compiled.enabled():
-            return None
         hit = self._compiled.get(id(f))
+        if hit is not None and hit[2]:
+            return hit[1]
         if hit is None:
-            hit = self._compiled[id(f)] = (f, compiled.load(f))
+            if compiled.enabled():
+                hit = (f, compiled.load(f), True)
+            elif not compiled.rootfinders_enabled() or f.n_instructions() < HOT_MIN_INSTRUCTIONS:
+                hit = (f, None, True)
+            else:
+                cached = compiled.cached(f)
+                hit = (f, cached, cached is not None)
+            self._compiled[id(f)] = hit
+            return hit[1]
+        if self._spent.get(id(f), [0.0])[0] >= HOT_SECONDS:
+            log.info("%s took %.1f s on CasADi's virtual machine: compiling it", f.name(), self._spent[id(f)][0])
+            hit = self._compiled[id(f)] = (f, compiled.load(f), True)
         return hit[1]
 
 
@@ -101,14 +129,25 @@ class DenseCall:
     Functions with sparse inputs, take CasADi's own call.
     """
 
-    def __init__(self, f: cs.Function):
+    def __init__(self, f: cs.Function, spent: list[float] | None = None):
         self.f = f
+        #: Where the seconds of every call are added up (:class:`MapCache`), or None.
+        self._spent = spent
         self._shapes_in = [f.size_in(k) for k in range(f.n_in())]
         self._shapes_out = [f.size_out(k) for k in range(f.n_out())]
         self._dense_in = all(f.sparsity_in(k).is_dense() for k in range(f.n_in()))
         self._scatter: dict[int, np.ndarray] = {}  # output -> its nonzeros' column-major positions
 
     def __call__(self, *args):
+        if self._spent is None:
+            return self._call(*args)
+        t = time.perf_counter()
+        try:
+            return self._call(*args)
+        finally:
+            self._spent[0] += time.perf_counter() - t
+
+    def _call(self, *args):
         if not (self._dense_in and len(args) == len(self._shapes_in)
                 and all(isinstance(a, np.ndarray) and a.shape == s for a, s in zip(args, self._shapes_in))):
             return self.f(*args)

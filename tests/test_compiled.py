@@ -6,6 +6,8 @@ each), except one real kinematics Function of the paper's geometry.
 
 from __future__ import annotations
 
+import time
+
 import casadi as cs
 import numpy as np
 import pytest
@@ -279,3 +281,49 @@ def test_compiled_outputs_have_the_vms_memory_order(cache):
     got = compiled.load(f)(50, X)
     assert same_doubles(ref, got)
     assert got.flags.c_contiguous == ref.flags.c_contiguous and got.strides == ref.strides
+
+
+def big_function(tag: float = 1.0) -> cs.Function:
+    """A Function of more than HOT_MIN_INSTRUCTIONS instructions."""
+    from psu_opt.numerics import HOT_MIN_INSTRUCTIONS
+
+    x = cs.SX.sym("x", 3)
+    acc = x[0] * tag
+    for k in range(HOT_MIN_INSTRUCTIONS // 4 + 10):
+        acc = cs.sin(acc + x[k % 3]) * 0.7 + x[(k + 1) % 3] / (2.0 + k % 5)
+    f = cs.Function("big", [x], [cs.vertcat(acc, acc * x[1])])
+    assert f.n_instructions() >= HOT_MIN_INSTRUCTIONS
+    return f
+
+
+@needs_cc
+def test_a_large_function_is_compiled_once_it_has_taken_its_share_of_the_vm(tmp_path, monkeypatch):
+    """By default: on the VM at first (nothing compiled for a few calls), compiled once it has taken
+    HOT_SECONDS, the same doubles before and after; in a new process (a new MapCache) the cached
+    library is used from the first call."""
+    from psu_opt import numerics
+    from psu_opt.numerics import DenseCall, MapCache
+
+    monkeypatch.setenv("PSU_OPT_CACHE", str(tmp_path / "cache"))
+    monkeypatch.delenv("PSU_OPT_COMPILE", raising=False)
+    monkeypatch.setattr(numerics, "HOT_SECONDS", 0.05)
+    f = big_function(1.3)
+    X = np.random.default_rng(35).normal(size=(3, 40))
+    cache = MapCache()
+    first = cache(f, 40)
+    assert isinstance(first, DenseCall)
+    ref = first(X)
+    assert not (tmp_path / "cache").exists()
+    t0 = time.perf_counter()
+    while isinstance(cache(f, 40), DenseCall):
+        assert same_doubles(cache(f, 40)(X), ref)
+        assert time.perf_counter() - t0 < 60
+    assert same_doubles(cache(f, 40)(X), ref)
+    assert list((tmp_path / "cache" / "compiled").glob("big-*.so"))
+    assert not isinstance(MapCache()(big_function(1.3), 40), DenseCall)
+    # A small Function is never compiled on the way, nor anything with PSU_OPT_COMPILE=0.
+    small = MapCache()
+    for _ in range(3):
+        assert isinstance(small(small_function(8.0), 5), DenseCall)
+    monkeypatch.setenv("PSU_OPT_COMPILE", "0")
+    assert isinstance(MapCache()(big_function(1.3), 40), DenseCall)
