@@ -18,13 +18,16 @@ Two uses:
   That Jacobian on the VM was most of a forward solve's time; compiled at -O1 (about 1 s per
   geometry, once per machine) the forward solve of 54 poses runs about 2.5 times faster, and the
   main job takes about 0.7 times the CPU (benchmarks/bench_compiled.py; README).
-- :func:`load`, opt-in (``PSU_OPT_COMPILE=1``): every other batched Function through a compiled
-  batch loop. A Function that calls a rootfinder cannot be generated, the largest libraries take
-  seconds to compile, and a warm cache saved about 6 % of the main job's CPU: not the default.
+- :func:`load` and :func:`cached`: a batched Function through a compiled batch loop
+  (:class:`psu_opt.numerics.MapCache`). By default only a large one, once it has taken its share of
+  the VM in a process or where its library is cached (the largest take seconds to compile, so a
+  command that evaluates them a few times would pay more than it saves); with
+  ``PSU_OPT_COMPILE=1`` every one from its first call. A Function that calls a rootfinder cannot
+  be generated and stays on the VM.
 
 Environment:
-- ``PSU_OPT_COMPILE``: unset (the default) compiles the rootfinders' Jacobians; ``1`` every batch
-  evaluation as well; ``0`` (or ``off``, ``false``, ``no``) nothing, everything on the VM;
+- ``PSU_OPT_COMPILE``: unset (the default) compiles the rootfinders' Jacobians and the hot large
+  Functions; ``1`` every batch evaluation; ``0`` (or ``off``, ``false``, ``no``) nothing;
 - ``PSU_OPT_CACHE``: the cache folder (default ``$XDG_CACHE_HOME/psu_opt``, else
   ``~/.cache/psu_opt``); the libraries go in its ``compiled`` subfolder;
 - ``CC``: the C compiler (default ``cc``, else ``gcc``).
