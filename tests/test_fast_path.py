@@ -14,14 +14,14 @@ from psu_opt.measurement import simulate
 from tests.conftest import with_identification, workspace_poses
 
 
-def _case(cfg, scale=3.0, seed=1, parameters="paper-26"):
+def _case(cfg, scale=3.0, seed=1, parameters="paper-26", poses=54):
     c = with_identification(cfg, parameters=parameters)
     cat = build_catalog(c)
     names = cat.subset(parameters)
     rng = np.random.default_rng(seed)
     s = scale * identification_scales(cat, names) / cat.scales(names)
     truth = dict(zip(names, (s * rng.choice([-1, 1], len(names)) * rng.uniform(0.5, 1, len(names))).tolist()))
-    return c, simulate(c, workspace_poses(c, 54, seed), cat.vector(truth), rng)
+    return c, simulate(c, workspace_poses(c, poses, seed), cat.vector(truth), rng)
 
 
 @pytest.mark.parametrize("prior", ["tolerance", "none"])
@@ -42,7 +42,8 @@ def test_the_fast_path_reaches_ipopts_optimum(cfg, monkeypatch, prior):
 
 
 def test_where_a_bound_binds_ipopt_is_used_and_the_record_says_so(cfg):
-    c, meas = _case(cfg, scale=3.0)
+    # 20 poses (60 readings for 26 parameters): errors of 3 tolerances against bounds of 1 bind as at 54.
+    c, meas = _case(cfg, scale=3.0, poses=20)
     tight = dataclasses.replace(c, identification=dataclasses.replace(c.identification, bound_multiple=1.0, prior="none"))
     fit = identify(tight, meas, "nonlinear")
     assert fit.solver.route == "ipopt"
