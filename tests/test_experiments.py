@@ -47,9 +47,8 @@ def test_bad_experiment_files(tmp_path, capsys, spec, match):
     assert not out.exists()
 
 
-def test_paper_table6_experiment_reproduces_table7_before_and_validates_held_out(tmp_path):
-    out = tmp_path / "t6"
-    assert main(["run", str(ROOT / "experiments" / "paper_table6.yaml"), "--out", str(out), "-q"]) == 0
+def _check_table6_run(out):
+    """What paper_table6.yaml's run must give (its results in ``out``); the results, for more checks."""
     res = json.loads((out / "results.json").read_text())
     s = res["summary"]
     # The paper's Table 7 "before" maxima, recomputed from its Table 6 through Eq. (1) and (38).
@@ -64,6 +63,29 @@ def test_paper_table6_experiment_reproduces_table7_before_and_validates_held_out
     assert "Table 7 is not the maximum of Table 6" in (out / "report.md").read_text()
     # Every leave-one-out fit was checked and recorded: 12 held out plus the one on all poses.
     assert len(res["verdicts"]) == 13 and all(v["converged"] for v in res["verdicts"].values())
+    return res
+
+
+def test_paper_table6_experiment_reproduces_table7_before_and_validates_held_out(tmp_path):
+    """paper_table6.yaml without its ``compare`` sets (each is one more leave-one-pose-out of 13 fits):
+    a compared set runs in tests/test_html_report.py's study, the file as it is under ``slow``, below."""
+    doc = yaml.safe_load((ROOT / "experiments" / "paper_table6.yaml").read_text())
+    doc["config"] = str(ROOT / "configs" / "paper_3psu_s_table6.yaml")
+    doc["options"] = {**doc["options"], "data": str(ROOT / "experiments" / doc["options"]["data"]),
+                      "compare": []}
+    exp = tmp_path / "paper_table6.yaml"
+    exp.write_text(yaml.safe_dump(doc))
+    out = tmp_path / "t6"
+    assert main(["run", str(exp), "--out", str(out), "-q"]) == 0
+    assert _check_table6_run(out)["compare"] == []
+
+
+@pytest.mark.slow
+def test_the_paper_table6_file_as_it_is_with_its_four_compared_sets(tmp_path):
+    out = tmp_path / "t6"
+    assert main(["run", str(ROOT / "experiments" / "paper_table6.yaml"), "--out", str(out), "-q"]) == 0
+    res = _check_table6_run(out)
+    assert len(res["compare"]) == 4 and "## Other parameter sets" in (out / "report.md").read_text()
 
 
 def _small_paper_data(tmp_path):
