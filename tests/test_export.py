@@ -16,7 +16,7 @@ from psu_opt.identification.problem import identification_scales
 from psu_opt.measurement import simulate
 from psu_opt.manipulator import ManipulatorModel, load_model
 from psu_opt.validation import compensation_errors
-from tests.conftest import PAPER_CONFIG, random_angles, workspace_poses
+from tests.conftest import random_angles, workspace_poses
 
 
 def test_the_nominal_export_is_eq3_exactly(cfg, kin):
@@ -36,20 +36,34 @@ def calibrated(cfg):
     truth = ManipulatorModel(cfg, tuple(zip(names, (s * rng.uniform(-1, 1, len(names))).tolist())))
     meas = simulate(cfg, workspace_poses(cfg, 54, seed=4), truth.eps, np.random.default_rng(5))
     fit = identify(cfg, meas, "nonlinear", "paper-18-types")
-    return truth, fit.model, export_model(fit.model, MODEL_OPS)
+    return truth, fit.model
 
 
-def test_a_calibrated_export_stays_within_its_stated_deviation(cfg, calibrated):
-    _, model, export = calibrated
+@pytest.fixture(scope="module")
+def exported(calibrated, tmp_path_factory):
+    """The fit saved as a model file, ``psu-opt export``'s JSON of it, and that JSON read back: the
+    export of the fit itself, since the file reloads the very model (the same errors, bit for bit)."""
+    path = tmp_path_factory.mktemp("export") / "m.yaml"
+    calibrated[1].save(path)
+    assert np.array_equal(load_model(path).eps, calibrated[1].eps)
+    a = path.with_name("a.json")
+    assert main(["export", str(path), "--out", str(a)]) == 0
+    return path, a, json.loads(a.read_text())
+
+
+def test_a_calibrated_export_stays_within_its_stated_deviation(cfg, calibrated, exported):
+    _, model = calibrated
+    export = exported[2]
     # Another seeded sample than the stated one: a sampled maximum may be passed by a hair.
     again = max_deviation_deg(model, export, MODEL_OPS, n=1000, seed=99)
     assert again <= 1.1 * export["max_deviation_deg"]
 
 
-def test_the_export_is_the_machine(cfg, calibrated):
+def test_the_export_is_the_machine(cfg, calibrated, exported):
     """The reference implementation's commands place the true platform as well as compensate's,
     within 10 % or the stated deviation, whichever is larger."""
-    truth, model, export = calibrated
+    truth, model = calibrated
+    export = exported[2]
     ang = random_angles(cfg, 300, np.random.default_rng(6))
     by_compensate = compensation_errors(truth, model, ang).geodesic_max_deg
     d = reference_commands(export, model.kinematics.rotations(ang))
@@ -64,29 +78,25 @@ def test_the_export_is_the_machine(cfg, calibrated):
     assert np.abs(d - commands(model, ang)).max() < 0.05  # mm: the same commands, nearly
 
 
-def test_reexporting_a_reloaded_model_is_byte_identical(calibrated, tmp_path, capsys):
-    _, model, _ = calibrated
-    path = tmp_path / "m.yaml"
-    model.save(path)
-    a, b = tmp_path / "a.json", tmp_path / "b.json"
-    assert main(["export", str(path), "--out", str(a)]) == 0
+def test_reexporting_a_reloaded_model_is_byte_identical(exported, tmp_path, capsys):
+    path, a, _ = exported
+    b = tmp_path / "b.json"
     assert main(["export", str(load_model(path).source), "--out", str(b)]) == 0
     assert a.read_bytes() == b.read_bytes()
     doc = json.loads(a.read_text())
     assert doc["schema"] == "psu_opt.export/1" and len(doc["limbs"]) == 3
-    assert main(["export", str(PAPER_CONFIG), "--out", str(tmp_path / "n.yaml"), "--format", "yaml"]) == 0
+    # (--format yaml of a plain config: tests/test_export_deviation.py's printed line.)
     out = capsys.readouterr().out
     assert "largest deviation from the full model" in out
     assert "(sampled over 4000 workspace poses)" in out  # the count the export's record carries
 
 
-def test_the_grid_of_corrections_stays_within_its_stated_deviation(cfg, calibrated, tmp_path, capsys):
+def test_the_grid_of_corrections_stays_within_its_stated_deviation(cfg, calibrated, exported, tmp_path, capsys):
     from psu_opt.mechanisms.psu_s.export import export_grid, grid_commands
 
-    truth, model, export = calibrated
+    _, model = calibrated
+    path, _, export = exported
     # The grid as `export --format grid` writes it (one grid build serves the command and the checks).
-    path = tmp_path / "m.yaml"
-    model.save(path)
     assert main(["export", str(path), "--out", str(tmp_path / "g.json"), "--format", "grid"]) == 0
     grid = json.loads((tmp_path / "g.json").read_text())
     assert grid["schema"] == "psu_opt.grid/1"

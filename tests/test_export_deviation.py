@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+import yaml
 
 from psu_opt.cli import main
 from psu_opt.config import load_config
@@ -99,9 +100,10 @@ def test_the_grid_form_states_where_its_maximum_lies(cfg, offset_axes):
 
 
 def test_the_printed_line_calls_it_a_sampled_maximum_and_says_where(tmp_path, capsys):
-    assert main(["export", str(PAPER_CONFIG), "--out", str(tmp_path / "n.json")]) == 0
+    assert main(["export", str(PAPER_CONFIG), "--out", str(tmp_path / "n.yaml"), "--format", "yaml"]) == 0
     out = capsys.readouterr().out
-    doc = json.loads((tmp_path / "n.json").read_text())
+    doc = yaml.safe_load((tmp_path / "n.yaml").read_text())
+    assert doc["schema"] == "psu_opt.export/1" and len(doc["limbs"]) == 3
     assert doc["max_deviation_deg"] < 1e-9  # the nominal machine: Eq. (3) exactly
     assert "not polished: the sampled deviations are round-off" in doc["max_deviation_sample"]
     assert "(sampled over 4000 workspace poses) and the workspace box's boundary" in out
