@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import yaml
 
+from psu_opt.cli import main
 from psu_opt.config import load_config
 from psu_opt.mechanisms import build_catalog
 from psu_opt.experiments.calibration import workspace_angles
@@ -142,13 +143,14 @@ def test_a_killed_run_resumes_to_the_records_of_an_uninterrupted_one(tmp_path):
     assert not out.exists()
     finished = read_stream(files[0])
     assert 1 <= len(finished) < 4, len(finished)
-    assert subprocess.run(cmd, cwd=ROOT, capture_output=True).returncode == 0
+    # The resumed and the uninterrupted runs in this process: only the killed one needs its own.
+    assert main(cmd[3:]) == 0
     assert not trials_dir.exists()  # removed once the output is written
     resumed = {json.dumps(t["key"], sort_keys=True): t for t in json.loads((out / "results.json").read_text())["trials"]}
     for key, rec in finished.items():  # the finished trials were kept, not redone: same times too
         assert resumed[key]["methods"] == rec["methods"]
     whole = tmp_path / "whole"
-    assert subprocess.run(cmd[:-3] + ["--out", str(whole), "-q"], cwd=ROOT, capture_output=True).returncode == 0
+    assert main(cmd[3:-3] + ["--out", str(whole), "-q"]) == 0
     again = {json.dumps(t["key"], sort_keys=True): t for t in json.loads((whole / "results.json").read_text())["trials"]}
     assert _without_times(resumed) == _without_times(again)
 
