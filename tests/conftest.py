@@ -2,14 +2,30 @@
 
 from __future__ import annotations
 
-from pathlib import Path
+import os
+import sys
 
-import numpy as np
-import pytest
-import yaml
+# One BLAS thread in each test process, as the CLI sets for its commands (psu_opt/cli/__init__.py),
+# before NumPy loads: with pytest-xdist's two workers on two cores, two OpenBLAS threads each
+# oversubscribe the cores and the small SVDs and QRs the fits make stall in the threads' spinning
+# (the in-process calls of tests/test_registration.py, test_fast_path.py and test_verdict.py ran
+# about 3x slower under -n 2). A value the user set is kept.
+_USER_BLAS = "OPENBLAS_NUM_THREADS" in os.environ
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+if not _USER_BLAS and "numpy" in sys.modules:  # a plugin loaded NumPy first: limit its pool now
+    from threadpoolctl import threadpool_limits
 
-from psu_opt.config import config_to_dict, load_config
-from psu_opt.mechanisms.psu_s.kinematics import kinematics_for
+    threadpool_limits(limits=1)
+
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import yaml  # noqa: E402
+
+from psu_opt.config import config_to_dict, load_config  # noqa: E402
+from psu_opt.mechanisms.psu_s.kinematics import kinematics_for  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_CONFIG = ROOT / "configs" / "paper_3psu_s.yaml"
