@@ -440,5 +440,27 @@ def test_ctrl_c_at_any_moment_of_a_calibrate_is_one_line_and_130(tmp_path, simul
         pytest.skip(f"the calibration was done within {delay} s")
     child.send_signal(signal.SIGINT)
     _, err = child.communicate(timeout=120)
+    if child.returncode == 0 and out.exists() and not err:
+        pytest.skip(f"the calibration had finished its work within {delay} s (Ctrl-C while the process exits is ignored)")
     _interrupted((child.returncode, err), by_signal=True)
     assert not out.exists()
+
+
+def test_ctrl_c_as_the_process_exits_is_not_a_silent_death_by_signal(tmp_path):
+    """A Ctrl-C once the model is written, while the process ends: the command's own status (0) or
+    the one line and 130, never the process ended by SIGINT without a word (which Python's teardown
+    gave, with the default handler put back)."""
+    data, out = tmp_path / "d.csv", tmp_path / "m.yaml"
+    data.write_text((SCHEMA1 / "data.csv").read_text())
+    for _ in range(3):
+        out.unlink(missing_ok=True)
+        child = subprocess.Popen([sys.executable, "-m", "psu_opt", "calibrate", str(PAPER_CONFIG), str(data),
+                                  "--out", str(out), "-q"],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=_env(),
+                                 preexec_fn=_sigint_as_a_terminal_sends_it)
+        while not out.exists() and child.poll() is None:
+            time.sleep(0.002)
+        child.send_signal(signal.SIGINT)
+        _, err = child.communicate(timeout=120)
+        assert child.returncode in (0, 130), (child.returncode, err)
+        assert err.splitlines() == ([] if child.returncode == 0 else ["psu-opt: interrupted"]), (child.returncode, err)

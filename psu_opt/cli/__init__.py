@@ -97,6 +97,23 @@ def main(argv: list[str] | None = None) -> int:
     return status
 
 
+def entry() -> int:
+    """The process's own entry point (``psu-opt``, ``python -m psu_opt``): :func:`main`, then Ctrl-C
+    ignored while Python tears the process down. The command has done and said all it does by then;
+    a Ctrl-C in those last tens of milliseconds ended the process by the signal, without a word."""
+    import signal
+    import threading
+
+    try:
+        status = main()
+    except KeyboardInterrupt:  # in main's last lines, after its own handling ended
+        print(INTERRUPTED, file=sys.stderr)
+        status = INTERRUPTED_STATUS
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return status
+
+
 def _main(argv: list[str] | None, interrupted: list[int]) -> int:
     args = build_parser().parse_args(argv)
     args.interrupted = interrupted
