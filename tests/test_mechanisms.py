@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+from pathlib import Path
 
 import pytest
 
@@ -181,3 +182,19 @@ def test_measurement_files_use_the_mechanisms_actuator_columns_and_kinds(cfg, mo
         both = tmp_path / "both.csv"
         both.write_text("pose,q_mm,a_cmd_deg,target,x_mm,y_mm,z_mm\n1,1,1,T1,0,0,0\n")
         read_measurements(both, toy)
+
+
+def test_the_registry_loads_a_mechanism_only_when_asked_and_under_its_own_name():
+    """A 3-PSU&S command does not import the hexapod's package; every key is its mechanism's name."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from psu_opt.config import load_config; from psu_opt.mechanisms import exact_chain; "
+            "exact_chain(load_config('configs/paper_3psu_s.yaml')); "
+            "print('psu_opt.mechanisms.gough_stewart' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert out.stdout.strip() == "False"
+    assert [MECHANISMS[k].name for k in MECHANISMS] == list(MECHANISMS) == ["psu_s", "gough_stewart"]
+    with pytest.raises(InputError, match="unknown mechanism"):
+        mechanism(["psu_s"])

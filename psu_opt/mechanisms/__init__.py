@@ -7,18 +7,50 @@ registry (the architecture test checks it).
 
 from __future__ import annotations
 
+import importlib
+from collections.abc import MutableMapping
+
 import numpy as np
 
 from psu_opt.catalog import Catalog
 from psu_opt.exceptions import InputError
 from psu_opt.mechanisms.interface import Mechanism
-from psu_opt.mechanisms.gough_stewart import GOUGH_STEWART
-from psu_opt.mechanisms.psu_s import PSU_S
+
+
+class _Registry(MutableMapping):
+    """Every mechanism by its config key, each built-in package imported when it is first asked
+    for: a command on one machine does not load the other's (the hexapod's package took about 30 ms
+    of a 3-PSU&S calibrate's start). Another mechanism is registered by setting its entry."""
+
+    def __init__(self, where: dict[str, tuple[str, str]]):
+        #: name -> (module, attribute) of a built-in mechanism not yet imported, or the mechanism.
+        self._entries: dict[str, Mechanism | tuple[str, str]] = dict(where)
+
+    def __getitem__(self, name: str) -> Mechanism:
+        entry = self._entries[name]
+        if isinstance(entry, tuple):
+            entry = self._entries[name] = getattr(importlib.import_module(entry[0]), entry[1])
+        return entry
+
+    def __setitem__(self, name: str, mech: Mechanism) -> None:
+        self._entries[name] = mech
+
+    def __delitem__(self, name: str) -> None:
+        del self._entries[name]
+
+    def __iter__(self):
+        return iter(self._entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
 
 #: Every mechanism, by its config key.
-MECHANISMS: dict[str, Mechanism] = {m.name: m for m in (PSU_S, GOUGH_STEWART)}
+MECHANISMS: MutableMapping[str, Mechanism] = _Registry({
+    "psu_s": ("psu_opt.mechanisms.psu_s", "PSU_S"),
+    "gough_stewart": ("psu_opt.mechanisms.gough_stewart", "GOUGH_STEWART")})
 #: The mechanism of a config without a ``mechanism:`` key: the paper's 3-PSU&S.
-DEFAULT_MECHANISM = PSU_S.name
+DEFAULT_MECHANISM = "psu_s"
 
 
 def mechanism(name: str, where: str = "mechanism") -> Mechanism:
