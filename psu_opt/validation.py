@@ -10,7 +10,7 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import gammaincinv  # chi2.ppf(q, k) is 2 gammaincinv(k/2, q): scipy.stats costs 0.2 s more to import
 
 from psu_opt.compensation import commands, predict_frames, predict_rotations
 from psu_opt.exceptions import NumericalFailure, spell_options
@@ -511,7 +511,7 @@ def _validation_warnings(val: Validation, n: int, station_source: str | None = N
                    f"registration does not explain it (RMS {val.registration_rms:.4g} mm): check that the readings "
                    "are of this manipulator and its targets, in mm")
     if val.dof >= 1:
-        lo, hi = chi2.ppf([5e-5, 1 - 5e-5], val.dof) / val.dof
+        lo, hi = 2 * gammaincinv(val.dof / 2, np.array([5e-5, 1 - 5e-5])) / val.dof
         if not lo <= val.chi2_per_dof <= hi:
             advice = ""
             if val.unit == "mm" and val.registration_rms is None:

@@ -23,3 +23,25 @@ def test_calibrate_imports_no_report_machinery(tmp_path):
     assert status == 0
     loaded = [m for m in modules if any(m == h or m.startswith(h + ".") for h in HEAVY)]
     assert loaded == []
+
+
+def test_calibrate_and_validate_import_no_scipy_stats_and_no_other_mechanism(tmp_path):
+    """scipy.stats (0.2 s beyond scipy.special) and the hexapod's package stay out of a 3-PSU&S
+    calibrate and validate; validate's chi2 band is scipy.stats' own formula, 2 gammaincinv(k/2, q)."""
+    data = ROOT / "tests" / "data" / "schema1" / "data.csv"
+    code = ("import json, sys\n"
+            "from psu_opt.cli import main\n"
+            f"status = [main(['calibrate', {str(PAPER_CONFIG)!r}, {str(data)!r}, '--out', {str(tmp_path / 'm.yaml')!r}, '-q']),"
+            f" main(['validate', {str(tmp_path / 'm.yaml')!r}, {str(data)!r}])]\n"
+            "print(json.dumps([status, sorted(sys.modules)]))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    status, modules = json.loads(out.stdout.strip().splitlines()[-1])
+    assert status[0] == 0 and status[1] in (0, 4)
+    assert [m for m in modules if m == "scipy.stats" or m.startswith("psu_opt.mechanisms.gough_stewart")] == []
+    import numpy as np
+    from scipy.special import gammaincinv
+    from scipy.stats import chi2
+
+    q = np.array([5e-5, 1 - 5e-5])
+    for k in (1, 3, 7.5, 448.3):
+        assert np.array_equal(chi2.ppf(q, k), 2 * gammaincinv(k / 2, q))
