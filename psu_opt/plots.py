@@ -6,11 +6,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+
+def _pyplot():
+    """matplotlib.pyplot on the Agg backend, imported where a figure is drawn: a module that imports
+    this one only to draw later (an experiment, whose sweep workers draw nothing) does not pay
+    matplotlib's 0.3-0.4 s at its own import."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def _plain_log_ticks(ax, axis: str = "y") -> None:
@@ -38,14 +46,14 @@ def _plain_log_ticks(ax, axis: str = "y") -> None:
 def _save(fig, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _pyplot().close(fig)
 
 
 def condition_maps(path: Path, psi_deg: np.ndarray, theta_deg: np.ndarray, phi_deg: np.ndarray,
                    cond: np.ndarray) -> None:
     """One polar map of cond(Jx) over (psi, theta) per torsion slice; cond is (psi, theta, phi)."""
     n = len(phi_deg)
-    fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.8), subplot_kw={"projection": "polar"})
+    fig, axes = _pyplot().subplots(1, n, figsize=(3.6 * n, 3.8), subplot_kw={"projection": "polar"})
     axes = np.atleast_1d(axes)
     vmax = np.nanpercentile(cond, 99)
     P, T = np.meshgrid(np.radians(psi_deg), theta_deg, indexing="ij")
@@ -55,12 +63,12 @@ def condition_maps(path: Path, psi_deg: np.ndarray, theta_deg: np.ndarray, phi_d
         ax.set_yticklabels([])
     fig.colorbar(m, ax=list(axes), shrink=0.8, label="cond(Jx), angular columns scaled by a")
     fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _pyplot().close(fig)
 
 
 def histogram(path: Path, values: np.ndarray, xlabel: str, title: str, log: bool = False,
               overlay: np.ndarray | None = None, labels: tuple[str, str] = ("", "")) -> None:
-    fig, ax = plt.subplots(figsize=(6, 3.6))
+    fig, ax = _pyplot().subplots(figsize=(6, 3.6))
     bins = np.geomspace(max(values.min(), 1e-300), values.max(), 50) if log else 50
     ax.hist(values, bins=bins, alpha=0.7, label=labels[0] or None, density=overlay is not None)
     if overlay is not None:
@@ -81,9 +89,9 @@ def verification_bars(path: Path, table: dict, pose_names: list[str]) -> None:
     "largest relative orientation deviation", so that its maximum is that figure) on a log axis."""
     names = list(table)
     x = np.arange(len(names))
-    fig, axes = plt.subplots(3, 1, figsize=(10, 8.5), sharex=True)
+    fig, axes = _pyplot().subplots(3, 1, figsize=(10, 8.5), sharex=True)
     w = 0.8 / (2 * len(pose_names))
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colours = _pyplot().rcParams["axes.prop_cycle"].by_key()["color"]
     for k, pn in enumerate(pose_names):
         c = colours[k % len(colours)]
         off = (2 * k - len(pose_names)) * w
@@ -111,8 +119,8 @@ def verification_bars(path: Path, table: dict, pose_names: list[str]) -> None:
 def convergence(path: Path, scales: np.ndarray, dev: np.ndarray, labels: list[str]) -> None:
     """Deviation of the linear model against the error scale, one series per error (colour, marker
     and line style cycle together so that 18 series stay apart), with a slope-2 guide offset above."""
-    fig, ax = plt.subplots(figsize=(7.5, 5))
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    fig, ax = _pyplot().subplots(figsize=(7.5, 5))
+    colours = _pyplot().rcParams["axes.prop_cycle"].by_key()["color"]
     markers, styles = "os^Dvx*P", ["-", "--", ":"]
     for k, lab in enumerate(labels):
         ax.loglog(scales, dev[:, k], marker=markers[k % len(markers)], ls=styles[(k // len(colours)) % len(styles)],
@@ -128,7 +136,7 @@ def convergence(path: Path, scales: np.ndarray, dev: np.ndarray, labels: list[st
 
 def bars(path: Path, labels: list[str], values: np.ndarray, ylabel: str) -> None:
     """One horizontal bar per label, the labels written level beside them."""
-    fig, ax = plt.subplots(figsize=(8, 1.2 + 0.35 * len(labels)))
+    fig, ax = _pyplot().subplots(figsize=(8, 1.2 + 0.35 * len(labels)))
     y = np.arange(len(labels))[::-1]
     ax.barh(y, values)
     ax.set_yticks(y, labels, fontsize=8)
@@ -140,7 +148,7 @@ def sensitivity_bars(path: Path, labels: list[str], values: np.ndarray, ylabel: 
                      retained: np.ndarray, paper_negligible: np.ndarray) -> None:
     """Fig. 6: an index per error type, coloured retained / negligible by this project's rule, the
     paper's negligible types hatched, and the threshold as a line."""
-    fig, ax = plt.subplots(figsize=(7.5, 1.5 + 0.28 * len(labels)))
+    fig, ax = _pyplot().subplots(figsize=(7.5, 1.5 + 0.28 * len(labels)))
     x = np.arange(len(labels))[::-1]  # the first type on top, every label written level
     colours = np.where(retained, "tab:blue", "0.7")
     bars_ = ax.barh(x, values, color=colours, edgecolor="k", linewidth=0.4)
@@ -152,7 +160,7 @@ def sensitivity_bars(path: Path, labels: list[str], values: np.ndarray, ylabel: 
 
     ax.legend(handles=[Patch(color="tab:blue", label="retained (this rule)"), Patch(color="0.7", label="negligible (this rule)"),
                        Patch(facecolor="white", edgecolor="k", hatch="///", label="negligible (the paper)"),
-                       plt.Line2D([], [], color="tab:red", ls="--", label="threshold")], fontsize=7, loc="lower right")
+                       _pyplot().Line2D([], [], color="tab:red", ls="--", label="threshold")], fontsize=7, loc="lower right")
     ax.set_yticks(x, labels, fontsize=9)
     ax.set_ylabel("error type")
     ax.set_xlabel(ylabel)
@@ -163,7 +171,7 @@ def identified_deviations(path: Path, cases: dict[str, dict], unit_of: dict[str,
     """Fig. 10 as deviations: identified minus recoverable, per parameter, one panel per unit and a
     row per case ({case: {"labels", "series": {name: (deviation, sigma)}}}), with ±σ bars."""
     units = sorted({u for c in cases.values() for u in (unit_of[lab] for lab in c["labels"])})
-    fig, axes = plt.subplots(len(cases), len(units), figsize=(5.2 * len(units), 3.6 * len(cases)), squeeze=False)
+    fig, axes = _pyplot().subplots(len(cases), len(units), figsize=(5.2 * len(units), 3.6 * len(cases)), squeeze=False)
     markers = "osD^"
     for i, (case, c) in enumerate(cases.items()):
         for j, unit in enumerate(units):
@@ -186,7 +194,7 @@ def identified_deviations(path: Path, cases: dict[str, dict], unit_of: dict[str,
 def identified_bars(path: Path, labels: list[str], given: list[float], recoverable: list[float],
                     series: dict[str, list[float]]) -> None:
     """Fig. 10: given and recoverable against identified values, per parameter."""
-    fig, ax = plt.subplots(figsize=(11, 4))
+    fig, ax = _pyplot().subplots(figsize=(11, 4))
     x = np.arange(len(labels))
     w = 0.8 / (2 + len(series))
     ax.bar(x - 0.4 + w / 2, given, w, label="given", color="0.75")
@@ -253,10 +261,10 @@ class PoseView:
 def _view_axes(view: PoseView):
     """(figure, axes, panels) for ``view``: one polar axis (panels None), or one axis per panel."""
     if view.layout == "polar":
-        fig = plt.figure(figsize=(5.2, 4.6))
+        fig = _pyplot().figure(figsize=(5.2, 4.6))
         return fig, [fig.add_subplot(projection="polar")], None
     panels = view.panels()
-    fig, grid = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 4.2), squeeze=False)
+    fig, grid = _pyplot().subplots(1, len(panels), figsize=(4.6 * len(panels), 4.2), squeeze=False)
     return fig, list(grid[0]), panels
 
 
@@ -310,7 +318,7 @@ def normal_qq(path: Path, values: np.ndarray, label: str) -> None:
 
     v = np.sort(np.asarray(values, dtype=float).ravel())
     q = norm.ppf((np.arange(1, len(v) + 1) - 0.5) / len(v))
-    fig, ax = plt.subplots(figsize=(4.6, 4.2))
+    fig, ax = _pyplot().subplots(figsize=(4.6, 4.2))
     ax.plot(q, v, ".", ms=3)
     lim = max(abs(q).max(), abs(v).max())
     ax.plot([-lim, lim], [-lim, lim], color="0.5", lw=0.8)
@@ -415,7 +423,7 @@ def error_curves(path: Path, labels: list[str], panels: Sequence[Panel]) -> list
         if list(p.series) != names:
             raise ValueError(f"error_curves: panel {p.label!r} has series {list(p.series)}, the first {names}")
     ratios = [2.0 if p.scale == "log" else 1.2 for p in panels]
-    fig, axes = plt.subplots(len(panels), 1, figsize=(9, round(9.5 * sum(ratios) / 5.6, 6)), sharex=True,
+    fig, axes = _pyplot().subplots(len(panels), 1, figsize=(9, round(9.5 * sum(ratios) / 5.6, 6)), sharex=True,
                              gridspec_kw={"height_ratios": ratios}, squeeze=False)
     axes = list(axes[:, 0])
     x = np.arange(len(labels))
@@ -442,7 +450,7 @@ def design_curves(path: Path, ns: np.ndarray, series: dict[str, tuple[np.ndarray
                   logx: bool = False) -> None:
     """A figure against the number of poses, one line per design; a series given as (median, low,
     high) with low < high is drawn with its band (as the caption says: interquartile, or a range)."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig, ax = _pyplot().subplots(figsize=(6.4, 4.2))
     markers, styles = "os^Dvx*", ["-", "--", ":", "-."]
     n = len(series)
     for k, (name, (mid, lo, hi)) in enumerate(series.items()):
@@ -463,7 +471,7 @@ def design_curves(path: Path, ns: np.ndarray, series: dict[str, tuple[np.ndarray
     if logx:
         ax.set_xscale("log")
         ax.set_xticks(ns, [f"{v:g}" for v in ns])
-        ax.xaxis.set_minor_formatter(plt.NullFormatter())
+        ax.xaxis.set_minor_formatter(_pyplot().NullFormatter())
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     # Below the axes, so that no label covers a line; one column when the labels are long.
@@ -486,7 +494,7 @@ def ratio_map(path: Path, x: np.ndarray, y: np.ndarray, ratio: np.ndarray, level
     the cells above ``level`` outlined, and the ``level`` contour where :func:`contour_drawable`."""
     from matplotlib.patches import Rectangle
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig, ax = _pyplot().subplots(figsize=(6.4, 4.2))
     r = np.where(np.isfinite(ratio), ratio, np.nan)
     mesh = ax.pcolormesh(np.arange(len(x) + 1), np.arange(len(y) + 1), np.log10(r), cmap="coolwarm", shading="flat")
     fig.colorbar(mesh, ax=ax, label="log10 of the ratio")

@@ -45,3 +45,12 @@ def test_calibrate_and_validate_import_no_scipy_stats_and_no_other_mechanism(tmp
     q = np.array([5e-5, 1 - 5e-5])
     for k in (1, 3, 7.5, 448.3):
         assert np.array_equal(chi2.ppf(q, k), 2 * gammaincinv(k / 2, q))
+
+
+def test_a_sweep_worker_loads_no_matplotlib():
+    """A worker imports the trial's module (psu_opt.experiments.linear_nonlinear and what it
+    imports) and draws nothing: matplotlib (0.3-0.4 s of its start-up) is imported where a figure is."""
+    code = ("import json, sys\nimport psu_opt.experiments.linear_nonlinear\n"
+            "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] == 'matplotlib')))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == []
