@@ -327,3 +327,27 @@ def test_a_large_function_is_compiled_once_it_has_taken_its_share_of_the_vm(tmp_
         assert isinstance(small(small_function(8.0), 5), DenseCall)
     monkeypatch.setenv("PSU_OPT_COMPILE", "0")
     assert isinstance(MapCache()(big_function(1.3), 40), DenseCall)
+
+
+@needs_cc
+def test_a_corrupt_cached_external_library_is_compiled_again(cache):
+    f = small_function(9.0)
+    assert compiled.external(f) is not None
+    (lib,) = cache.glob("probe-*-api.so")
+    lib.write_bytes(b"not a library")
+    again = compiled.external(small_function(9.0))
+    assert again is not None and again.is_a("External")
+    x, y = np.array([0.3, -1.2, 2.0]), np.array([0.7, 1.1])
+    for ref, got in zip(f(x, y), again(x, y)):
+        assert same_doubles(ref.full(), got.full())
+
+
+def test_an_unusable_cache_folder_leaves_the_forward_solve_on_the_virtual_machine(tmp_path, monkeypatch):
+    """A cache path that cannot be a folder (under a file): no error, CasADi's own Jacobian."""
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    monkeypatch.setenv("PSU_OPT_CACHE", str(blocker / "cache"))
+    monkeypatch.setenv("PSU_OPT_COMPILE", "")
+    chain, d = _fresh_chain("configs/paper_3psu_s.yaml")
+    assert chain.solver.get_function("jac_g_x").is_a("SXFunction")
+    assert np.isfinite(chain.pose(d, np.zeros(chain.n))[0]).all()
