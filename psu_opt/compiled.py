@@ -90,11 +90,9 @@ def rootfinders_enabled() -> bool:
 
 def cache_dir() -> Path:
     """The folder of compiled libraries: ``$PSU_OPT_CACHE/compiled``, else the per-user cache's."""
-    root = os.environ.get("PSU_OPT_CACHE")
-    if not root:
-        xdg = os.environ.get("XDG_CACHE_HOME")
-        root = os.path.join(xdg, "psu_opt") if xdg else os.path.join(os.path.expanduser("~"), ".cache", "psu_opt")
-    return Path(root) / "compiled"
+    from psu_opt.disk_cache import cache_root
+
+    return cache_root() / "compiled"
 
 
 def find_compiler() -> list[str] | None:

@@ -172,8 +172,8 @@ def test_only_the_registry_reaches_into_a_mechanism_package():
 def test_a_mechanism_package_imports_nothing_above_the_registry():
     """A mechanism's modules import only the shared layers beneath the registry (so that a new one
     cannot close a cycle through the config, the measurement model or the command line)."""
-    allowed = {"psu_opt.catalog", "psu_opt.exceptions", "psu_opt.io", "psu_opt.numerics", "psu_opt.reader",
-               "psu_opt.rotation", "psu_opt.sampled_maximum", "psu_opt.setup_records", "psu_opt.mechanisms.interface"}
+    allowed = {"psu_opt.catalog", "psu_opt.disk_cache", "psu_opt.exceptions", "psu_opt.io", "psu_opt.numerics",
+               "psu_opt.reader", "psu_opt.rotation", "psu_opt.sampled_maximum", "psu_opt.setup_records", "psu_opt.mechanisms.interface"}
     graph = import_graph(PACKAGE)
     for mech in mechanism_packages():
         for m, targets in graph.items():

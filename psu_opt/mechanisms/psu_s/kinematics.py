@@ -331,15 +331,23 @@ class PsuSKinematics:
         # (An exact brute-force nearest node was tried instead: it breaks the k-d tree's ties among
         # the grid's duplicate nodes (psi and psi + 360 deg) otherwise, and the fit's results move.)
         from scipy.spatial import cKDTree
-        lo, hi = self.seed_bounds_rad[:, 0], self.seed_bounds_rad[:, 1]
-        step = np.radians([5.0, 2.0, 3.0])
-        psi, theta, phi = (np.arange(lo[k], hi[k] + 0.5 * step[k], step[k]) for k in range(3))
-        P, T, F = np.meshgrid(psi, theta, phi, indexing="ij")
-        ang = np.stack([P.ravel(), T.ravel(), F.ravel()], axis=1)
-        R = self.rotations(ang)
-        d, rad, wz = self.batch(self.ik_matrix, R.reshape(-1, 9))  # once: the test and the nodes' d
-        ok = _reaches(rad, wz, min_leg_wz=0.05)
-        return cKDTree(d[ok]), R[ok]
+
+        from psu_opt.disk_cache import cached_arrays
+
+        def nodes() -> dict[str, np.ndarray]:
+            lo, hi = self.seed_bounds_rad[:, 0], self.seed_bounds_rad[:, 1]
+            step = np.radians([5.0, 2.0, 3.0])
+            psi, theta, phi = (np.arange(lo[k], hi[k] + 0.5 * step[k], step[k]) for k in range(3))
+            P, T, F = np.meshgrid(psi, theta, phi, indexing="ij")
+            ang = np.stack([P.ravel(), T.ravel(), F.ravel()], axis=1)
+            R = self.rotations(ang)
+            d, rad, wz = self.batch(self.ik_matrix, R.reshape(-1, 9))  # once: the test and the nodes' d
+            ok = _reaches(rad, wz, min_leg_wz=0.05)
+            return {"d": d[ok], "R": R[ok]}
+
+        # The same every process for this geometry and box: kept on disk (psu_opt.disk_cache).
+        grid = cached_arrays("seed_grid_psu_s", (self.geometry, self.seed_bounds_rad.tobytes()), __file__, nodes)
+        return cKDTree(grid["d"]), grid["R"]
 
 
 def _reaches(radicand_mm2: np.ndarray, leg_wz: np.ndarray, min_leg_wz: float = MIN_LEG_WZ) -> np.ndarray:

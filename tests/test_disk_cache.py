@@ -1,0 +1,48 @@
+"""The forward solve's seed grid kept on disk (psu_opt.disk_cache): the same arrays, bit for bit,
+computed again where the file is unreadable, and no error where the cache cannot be written."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from psu_opt.config import load_config
+from psu_opt.mechanisms.psu_s.kinematics import PsuSKinematics
+from tests.conftest import PAPER_CONFIG
+
+
+def _grid(config):
+    kin = PsuSKinematics(config.geometry, config.workspace.bounds_rad(2.0))
+    tree, R = kin._seed_grid
+    return np.asarray(tree.data), R, kin
+
+
+def _same(a, b) -> bool:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return a.shape == b.shape and np.array_equal(a.view(np.uint64), b.view(np.uint64))
+
+
+def test_the_cached_seed_grid_is_the_computed_one_and_seeds_the_same_solve(tmp_path, monkeypatch):
+    cfg = load_config(PAPER_CONFIG)
+    monkeypatch.setenv("PSU_OPT_CACHE", str(tmp_path / "cache"))
+    d1, R1, kin1 = _grid(cfg)
+    files = list((tmp_path / "cache" / "seed_grid_psu_s").glob("*.npz"))
+    assert len(files) == 1 and len(R1) > 10000
+    d2, R2, kin2 = _grid(cfg)  # read back
+    assert _same(d1, d2) and _same(R1, R2)
+    d = kin1.inverse(R1[::997])
+    assert _same(kin1.forward(d), kin2.forward(d))
+    # Another box is another grid.
+    other = PsuSKinematics(cfg.geometry, cfg.workspace.bounds_rad(4.0))
+    assert len(other._seed_grid[1]) != len(R1)
+    assert len(list((tmp_path / "cache" / "seed_grid_psu_s").glob("*.npz"))) == 2
+    # Without a cache (a folder that cannot be made), the same grid.
+    monkeypatch.setenv("PSU_OPT_CACHE", str(files[0] / "under_a_file"))
+    d3, R3, _ = _grid(cfg)
+    assert _same(d1, d3) and _same(R1, R3)
+    # A damaged file is computed again and replaced.
+    monkeypatch.setenv("PSU_OPT_CACHE", str(tmp_path / "cache"))
+    files[0].write_bytes(b"not an npz")
+    d4, R4, _ = _grid(cfg)
+    assert _same(d1, d4) and _same(R1, R4)
+    d5, R5, _ = _grid(cfg)
+    assert _same(d1, d5) and _same(R1, R5)
