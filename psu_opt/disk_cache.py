@@ -3,14 +3,15 @@
 A grid of the 3-PSU&S takes about 0.1 s to build (inverse kinematics at some 41,000 nodes), every
 process that solves a forward position builds it, and it depends only on the geometry and the
 workspace box. It is kept in ``$PSU_OPT_CACHE/<kind>`` (else the per-user cache's, as
-:func:`psu_opt.compiled.cache_dir`), keyed by a hash of what it is computed from and of the source
-of the module that computes it, so that changed code computes afresh. The arrays read back are
-the ones written, bit for bit. A file that cannot be read is computed again; one that cannot be
-written is no error.
+:func:`psu_opt.compiled.cache_dir`), keyed by a hash of what it is computed from and of psu_opt's
+whole source (any changed module computes afresh; reading it costs about 5 ms once per process).
+The arrays read back are the ones written, bit for bit. A file that cannot be read is computed
+again; one that cannot be written is no error.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import os
@@ -32,13 +33,25 @@ def cache_root() -> Path:
     return Path(root)
 
 
-def cached_arrays(kind: str, key: tuple, source_file: str, compute: Callable[[], dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """``compute()``'s named arrays, read from the cache where this ``key`` (hashed with the text of
-    ``source_file`` and NumPy's and CasADi's versions) was stored before, else computed and stored."""
+@functools.lru_cache(maxsize=1)
+def source_digest() -> str:
+    """A hash of every module of the installed psu_opt, by path and content."""
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(b"\0")
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def cached_arrays(kind: str, key: tuple, compute: Callable[[], dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """``compute()``'s named arrays, read from the cache where this ``key`` (hashed with psu_opt's
+    source and NumPy's and CasADi's versions) was stored before, else computed and stored."""
     import casadi as cs
 
     h = hashlib.sha256()
-    for part in (kind, repr(key), Path(source_file).read_bytes(), np.__version__, cs.__version__):
+    for part in (kind, repr(key), source_digest(), np.__version__, cs.__version__):
         h.update(part if isinstance(part, bytes) else part.encode())
         h.update(b"\0")
     path = cache_root() / kind / f"{h.hexdigest()[:32]}.npz"

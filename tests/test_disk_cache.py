@@ -46,3 +46,15 @@ def test_the_cached_seed_grid_is_the_computed_one_and_seeds_the_same_solve(tmp_p
     assert _same(d1, d4) and _same(R1, R4)
     d5, R5, _ = _grid(cfg)
     assert _same(d1, d5) and _same(R1, R5)
+
+
+def test_changed_code_computes_the_grid_afresh(tmp_path, monkeypatch):
+    """The key holds psu_opt's whole source: another source, another file (a stale grid is never read)."""
+    from psu_opt import disk_cache
+
+    cfg = load_config(PAPER_CONFIG)
+    monkeypatch.setenv("PSU_OPT_CACHE", str(tmp_path / "cache"))
+    _grid(cfg)
+    monkeypatch.setattr(disk_cache, "source_digest", lambda: "another source")
+    _grid(cfg)
+    assert len(list((tmp_path / "cache" / "seed_grid_psu_s").glob("*.npz"))) == 2
