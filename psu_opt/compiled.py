@@ -88,11 +88,13 @@ def rootfinders_enabled() -> bool:
     return _setting() not in _OFF
 
 
-def cache_dir() -> Path:
-    """The folder of compiled libraries: ``$PSU_OPT_CACHE/compiled``, else the per-user cache's."""
+def cache_dir() -> Path | None:
+    """The folder of compiled libraries: ``$PSU_OPT_CACHE/compiled``, else the per-user cache's;
+    None where no cache folder can be named (:func:`psu_opt.disk_cache.cache_root`)."""
     from psu_opt.disk_cache import cache_root
 
-    return cache_root() / "compiled"
+    root = cache_root()
+    return None if root is None else root / "compiled"
 
 
 def find_compiler() -> list[str] | None:
@@ -282,8 +284,11 @@ def cached(f: cs.Function) -> CompiledFunction | None:
     compiler = find_compiler() if f.is_a("SXFunction") else None
     if compiler is None:
         return None
+    folder = cache_dir()
+    if folder is None:
+        return None
     try:
-        path = cache_dir() / f"{f.name()}-{cache_key(f, compiler, CFLAGS)}.so"
+        path = folder / f"{f.name()}-{cache_key(f, compiler, CFLAGS)}.so"
     except Exception:  # a Function CasADi cannot serialize
         return None
     return load(f) if path.exists() else None
@@ -328,7 +333,12 @@ def _cached(f: cs.Function, cflags: tuple[str, ...], open_library, batch: bool):
     except Exception as exc:  # a Function CasADi cannot serialize
         log.info("%s cannot be serialized (%s): evaluated by CasADi's virtual machine", f.name(), exc)
         return None
-    path = cache_dir() / f"{f.name()}-{key}{'' if batch else '-api'}.so"
+    folder = cache_dir()
+    if folder is None:
+        log.info("no cache folder (no home folder, PSU_OPT_CACHE unset): %s is evaluated by CasADi's virtual machine",
+                 f.name())
+        return None
+    path = folder / f"{f.name()}-{key}{'' if batch else '-api'}.so"
     for attempt in (0, 1):
         if not path.exists() or attempt:
             try:

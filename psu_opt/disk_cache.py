@@ -24,13 +24,16 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 
-def cache_root() -> Path:
-    """``$PSU_OPT_CACHE``, else ``$XDG_CACHE_HOME/psu_opt``, else ``~/.cache/psu_opt``."""
+def cache_root() -> Path | None:
+    """``$PSU_OPT_CACHE``, else ``$XDG_CACHE_HOME/psu_opt``, else ``~/.cache/psu_opt``; None where
+    that is no absolute path (no home folder found: nothing is kept, rather than a ``~`` folder
+    made in the working directory)."""
     root = os.environ.get("PSU_OPT_CACHE")
     if not root:
         xdg = os.environ.get("XDG_CACHE_HOME")
         root = os.path.join(xdg, "psu_opt") if xdg else os.path.join(os.path.expanduser("~"), ".cache", "psu_opt")
-    return Path(root)
+    path = Path(root)
+    return path if path.is_absolute() else None
 
 
 @functools.lru_cache(maxsize=1)
@@ -54,7 +57,10 @@ def cached_arrays(kind: str, key: tuple, compute: Callable[[], dict[str, np.ndar
     for part in (kind, repr(key), source_digest(), np.__version__, cs.__version__):
         h.update(part if isinstance(part, bytes) else part.encode())
         h.update(b"\0")
-    path = cache_root() / kind / f"{h.hexdigest()[:32]}.npz"
+    root = cache_root()
+    if root is None:
+        return compute()
+    path = root / kind / f"{h.hexdigest()[:32]}.npz"
     try:
         with np.load(path, allow_pickle=False) as stored:
             return {name: stored[name] for name in stored.files}

@@ -257,7 +257,7 @@ def test_without_a_compiler_the_rootfinder_uses_casadis_own_jacobian(tmp_path, m
     assert chain.solver.get_function("jac_g_x").is_a("SXFunction")
     R, _, _ = chain.pose(d, np.zeros(chain.n))
     assert np.isfinite(R).all()
-    assert not (tmp_path / "cache").exists()
+    assert not (tmp_path / "cache" / "compiled").exists()  # (the seed grid may be kept there)
 
 
 @pytest.mark.parametrize("value", ["0", "off", "False"])

@@ -58,3 +58,16 @@ def test_changed_code_computes_the_grid_afresh(tmp_path, monkeypatch):
     monkeypatch.setattr(disk_cache, "source_digest", lambda: "another source")
     _grid(cfg)
     assert len(list((tmp_path / "cache" / "seed_grid_psu_s").glob("*.npz"))) == 2
+
+
+def test_without_a_home_folder_nothing_is_kept_and_no_tilde_folder_is_made(tmp_path, monkeypatch):
+    from psu_opt import compiled, disk_cache
+
+    monkeypatch.delenv("PSU_OPT_CACHE", raising=False)
+    monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
+    monkeypatch.setattr(disk_cache.os.path, "expanduser", lambda p: p)  # as with HOME unset and no passwd entry
+    monkeypatch.chdir(tmp_path)
+    assert disk_cache.cache_root() is None and compiled.cache_dir() is None
+    cfg = load_config(PAPER_CONFIG)
+    d, R, kin = _grid(cfg)
+    assert len(R) > 10000 and list(tmp_path.iterdir()) == []
