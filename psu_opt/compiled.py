@@ -43,6 +43,7 @@ import ctypes
 import hashlib
 import logging
 import os
+import platform
 import shlex
 import shutil
 import subprocess
@@ -65,6 +66,9 @@ CFLAGS = ("-O0", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-fn
 #: evaluated at every Newton step, where -O1 runs about 2.5 times faster than -O0 and the 3-PSU&S
 #: closure's compiles in about 1 s; the same doubles as the VM's (tests/test_compiled.py).
 ROOTFINDER_CFLAGS = ("-O1",) + CFLAGS[1:]
+#: The layout of psu_opt's libraries (code generator options, entry points); part of the cache key,
+#: raised whenever they change, so that no library of an older layout is loaded.
+LIBRARY_FORMAT = "psu_opt-compiled-2"
 #: Seconds a compilation may take before the virtual machine is kept instead.
 COMPILE_TIMEOUT_S = 300
 _PREFIX = "psu_"
@@ -148,7 +152,8 @@ def cache_key(f: cs.Function, compiler: list[str], cflags: tuple[str, ...] = CFL
     """Hash of what the library depends on: the serialized Function, the compiler, its flags and
     the CasADi version."""
     h = hashlib.sha256()
-    for part in (f.serialize(), " ".join(compiler), " ".join(cflags), cs.__version__, sys.platform):
+    for part in (f.serialize(), " ".join(compiler), " ".join(cflags), cs.__version__, sys.platform,
+                 platform.machine(), _wrapper("f", 0, 0), LIBRARY_FORMAT):
         h.update(part.encode())
         h.update(b"\0")
     return h.hexdigest()[:32]
@@ -285,13 +290,14 @@ def cached(f: cs.Function) -> CompiledFunction | None:
     if compiler is None:
         return None
     folder = cache_dir()
-    if folder is None:
+    if folder is None or folder in _UNLOADABLE:
         return None
     try:
         path = folder / f"{f.name()}-{cache_key(f, compiler, CFLAGS)}.so"
-    except Exception:  # a Function CasADi cannot serialize
+        present = path.exists()
+    except Exception:  # a Function CasADi cannot serialize, a folder that cannot be searched
         return None
-    return load(f) if path.exists() else None
+    return load(f) if present else None
 
 
 def external(f: cs.Function, cflags: tuple[str, ...] = ROOTFINDER_CFLAGS) -> cs.Function | None:
@@ -320,6 +326,11 @@ def external(f: cs.Function, cflags: tuple[str, ...] = ROOTFINDER_CFLAGS) -> cs.
     return _cached(f, cflags, open_external, batch=False)
 
 
+#: Cache folders where a library compiled in this process could not be loaded (a noexec mount):
+#: nothing more is compiled into them.
+_UNLOADABLE: set[Path] = set()
+
+
 def _cached(f: cs.Function, cflags: tuple[str, ...], open_library, batch: bool):
     """What ``open_library(path, fresh)`` makes of ``f``'s library compiled with ``cflags``: from the
     cache, else compiled now and cached, and compiled again where the cached file cannot be opened
@@ -338,9 +349,17 @@ def _cached(f: cs.Function, cflags: tuple[str, ...], open_library, batch: bool):
         log.info("no cache folder (no home folder, PSU_OPT_CACHE unset): %s is evaluated by CasADi's virtual machine",
                  f.name())
         return None
+    if folder in _UNLOADABLE:
+        return None
     path = folder / f"{f.name()}-{key}{'' if batch else '-api'}.so"
     for attempt in (0, 1):
-        if not path.exists() or attempt:
+        try:
+            present = path.exists()
+        except OSError as exc:  # a folder that cannot be searched
+            log.info("cache folder %s cannot be read (%s): %s is evaluated by CasADi's virtual machine",
+                     folder, exc, f.name())
+            return None
+        if not present or attempt:
             try:
                 _compile(f, compiler, path, cflags, batch)
                 log.debug("compiled %s into %s", f.name(), path)
@@ -350,6 +369,10 @@ def _cached(f: cs.Function, cflags: tuple[str, ...], open_library, batch: bool):
         try:
             got = open_library(path, bool(attempt))
         except (OSError, RuntimeError) as exc:  # RuntimeError: casadi.external's refusal
+            if attempt:  # even a library compiled just now: the folder's (noexec?), for the whole run
+                _UNLOADABLE.add(folder)
+                log.info("a library compiled into %s cannot be loaded (%s): the virtual machine is used", folder, exc)
+                return None
             log.info("cached library %s is unreadable (%s): compiling it again", path, exc)
             continue
         if got is not None:

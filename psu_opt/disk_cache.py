@@ -15,6 +15,7 @@ import functools
 import hashlib
 import logging
 import os
+import platform
 import tempfile
 from pathlib import Path
 from typing import Callable
@@ -54,7 +55,10 @@ def cached_arrays(kind: str, key: tuple, compute: Callable[[], dict[str, np.ndar
     import casadi as cs
 
     h = hashlib.sha256()
-    for part in (kind, repr(key), source_digest(), np.__version__, cs.__version__):
+    from psu_opt import __version__
+
+    for part in (kind, repr(key), source_digest(), __version__, np.__version__, cs.__version__, platform.machine(),
+                 repr(platform.libc_ver())):
         h.update(part if isinstance(part, bytes) else part.encode())
         h.update(b"\0")
     root = cache_root()

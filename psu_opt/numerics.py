@@ -97,18 +97,20 @@ CLOSURE_TOL = 1e-9
 NEWTON_OPTIONS = {"abstol": 1e-13, "abstolStep": 1e-15, "max_iter": 40, "error_on_fail": False}
 
 
-def newton_rootfinder(name: str, residual: cs.Function) -> cs.Function:
+def newton_rootfinder(name: str, residual: cs.Function, compile_jacobian: bool = True) -> cs.Function:
     """CasADi ``rootfinder`` (Newton) of ``residual(x, p) = 0`` for x, with :data:`NEWTON_OPTIONS`.
 
-    Where compiled evaluation is on for rootfinders (:func:`psu_opt.compiled.rootfinders_enabled`),
-    the Jacobian that every Newton step evaluates, the one CasADi would build itself (the residual
-    Function's ``jac:`` factory, with the residual beside it), runs as compiled code: most of a
-    forward solve's time is that Jacobian on the virtual machine, and the compiled one gives the same
-    doubles. Without a compiler CasADi builds and evaluates its own."""
+    Where compiled evaluation is on for rootfinders (:func:`psu_opt.compiled.rootfinders_enabled`)
+    and ``compile_jacobian``, the Jacobian that every Newton step evaluates, the one CasADi would
+    build itself (the residual Function's ``jac:`` factory, with the residual beside it), runs as
+    compiled code: most of a forward solve's time is that Jacobian on the virtual machine, and the
+    compiled one gives the same doubles. Without a compiler CasADi builds and evaluates its own.
+    A rootfinder differentiated twice needs ``compile_jacobian=False``: CasADi cannot differentiate
+    the compiled Jacobian (first derivatives use it only numerically)."""
     from psu_opt import compiled
 
     options = dict(NEWTON_OPTIONS)
-    if compiled.rootfinders_enabled():
+    if compile_jacobian and compiled.rootfinders_enabled():
         out, x = residual.name_out(0), residual.name_in(0)
         jac = compiled.external(residual.factory(f"{name}_jacobian", residual.name_in(),
                                                  [f"jac:{out}:{x}", *residual.name_out()]))
@@ -199,25 +201,36 @@ def closure_functions(z, d, eps, residual, r9, origin) -> tuple[cs.Function, ...
     errors ``eps``), its closure ``residual`` and its platform frame (row-major ``r9``, ``origin``):
     ``closure_residual(z, d, eps)``, ``platform_from_joints(z, eps)``, the Newton ``closure_solve``,
     ``exact_pose(z0, d, eps) -> (R, origin, z, residual)``, and the same pose for batches
-    (:func:`solve_closures`): where rootfinders are compiled, the platform frame and the residual's
-    norm at the root run as compiled code too (the same doubles; ``exact_pose`` itself stays all
-    CasADi, since whoever differentiates through it needs their derivatives), else ``exact_pose``."""
+    (:func:`solve_closures`), ``exact_pose_batch``.
+
+    ``exact_pose`` is all CasADi, for whoever differentiates through it (to any order).
+    ``exact_pose_batch`` gives the same doubles faster where rootfinders are compiled: the Newton
+    Jacobian, and the platform frame and the residual's norm at the root, as compiled code; else it
+    is ``exact_pose``."""
     res = cs.Function("closure_residual", [z, d, eps], [residual], ["z", "d_mm", "eps"], ["residual"])
     platform = cs.Function("platform_from_joints", [z, eps], [r9, origin], ["z", "eps"], ["R_rowmajor", "origin_mm"])
-    solver = newton_rootfinder("closure_solve", cs.Function("closure", [z, cs.vertcat(d, eps)], [residual]))
-    z0 = cs.SX.sym("z0", z.size1())
-    zs = solver(z0, cs.vertcat(d, eps))
-    Rs, ps = platform(zs, eps)
+    closure = cs.Function("closure", [z, cs.vertcat(d, eps)], [residual])
     names = (["z0", "d_mm", "eps"], ["R_rowmajor", "origin_mm", "z", "residual"])
-    solve = cs.Function("exact_pose", [z0, d, eps], [Rs, ps, zs, cs.norm_inf(res(zs, d, eps))], *names)
+    z0 = cs.SX.sym("z0", z.size1())
+
+    def pose(solver):
+        zs = solver(z0, cs.vertcat(d, eps))
+        Rs, ps = platform(zs, eps)
+        return zs, cs.Function("exact_pose", [z0, d, eps], [Rs, ps, zs, cs.norm_inf(res(zs, d, eps))], *names)
+
+    plain = newton_rootfinder("closure_solve", closure, compile_jacobian=False)
+    _, solve = pose(plain)
     from psu_opt import compiled
 
-    finish = compiled.external(cs.Function("closure_finish", [z, d, eps], [r9, origin, cs.norm_inf(residual)])) \
-        if compiled.rootfinders_enabled() else None
-    if finish is None:
-        return res, platform, solver, solve, solve
-    Rf, pf, nf = finish(zs, d, eps)
-    return res, platform, solver, solve, cs.Function("exact_pose_batch", [z0, d, eps], [Rf, pf, zs, nf], *names)
+    if not compiled.rootfinders_enabled():
+        return res, platform, plain, solve, solve
+    solver = newton_rootfinder("closure_solve", closure)
+    zs, batch = pose(solver)
+    finish = compiled.external(cs.Function("closure_finish", [z, d, eps], [r9, origin, cs.norm_inf(residual)]))
+    if finish is not None:
+        Rf, pf, nf = finish(zs, d, eps)
+        batch = cs.Function("exact_pose_batch", [z0, d, eps], [Rf, pf, zs, nf], *names)
+    return res, platform, solver, solve, batch
 
 
 def pose_error_twist(R_nom: np.ndarray, p_nom: np.ndarray, R: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -252,8 +265,12 @@ def solve_closures(mapped: MapCache, solve: cs.Function, z0: np.ndarray, d: np.n
         R, p, zs, res = (np.asarray(x) for x in mapped(solve, k)(np.asarray(z).T, dd.T, EE.T))
         return R.T.reshape(k, 3, 3), p.T, zs.T, res.ravel()
 
+    def unsolved(res, z):
+        # The residual's max norm passes over NaN (fmax), so a NaN root is checked apart.
+        return ~(res < CLOSURE_TOL) | ~np.isfinite(z).all(axis=1)
+
     R, p, z, res = run(z0, d, E)
-    bad = ~(res < CLOSURE_TOL)
+    bad = unsolved(res, z)
     for steps in continuation:
         if not bad.any():
             break
@@ -262,7 +279,8 @@ def solve_closures(mapped: MapCache, solve: cs.Function, z0: np.ndarray, d: np.n
         for s in np.linspace(1.0 / steps, 1.0, steps):
             zk = run(zk, d[idx], s * E[idx])[2]
         R[idx], p[idx], z[idx], res[idx] = run(zk, d[idx], E[idx])
-        bad = ~(res < CLOSURE_TOL)
+        bad = unsolved(res, z)
+    res = np.where(np.isfinite(z).all(axis=1), res, np.nan)
     if bad.any():
         if check:
             unit = f" {residual_unit}" if residual_unit else ""

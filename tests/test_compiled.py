@@ -351,3 +351,56 @@ def test_an_unusable_cache_folder_leaves_the_forward_solve_on_the_virtual_machin
     chain, d = _fresh_chain("configs/paper_3psu_s.yaml")
     assert chain.solver.get_function("jac_g_x").is_a("SXFunction")
     assert np.isfinite(chain.pose(d, np.zeros(chain.n))[0]).all()
+
+
+@needs_cc
+def test_exact_pose_stays_differentiable_twice_where_the_batch_solve_is_compiled(cache, monkeypatch):
+    """exact_pose is all CasADi (a second derivative through its rootfinder works); the batch
+    Function is the compiled one (a review found the second derivative refused)."""
+    monkeypatch.setenv("PSU_OPT_COMPILE", "")
+    chain, d = _fresh_chain("configs/paper_3psu_s.yaml")
+    assert chain.batch_solve.name() == "exact_pose_batch"
+    z0, dd, eps = cs.MX.sym("z0", 18), cs.MX.sym("d", 3), cs.MX.sym("eps", chain.n)
+    R = chain.solve(z0, dd, eps)[0]
+    g = cs.Function("g", [z0, dd, eps], [cs.jacobian(cs.jacobian(R[0], eps), eps)])
+    R0 = chain.pose(d[:1], np.zeros(chain.n))[2]
+    H = np.asarray(g(R0[0], d[0], np.zeros(chain.n)))
+    assert H.shape == (chain.n, chain.n) and np.isfinite(H).all()
+
+
+def test_a_cache_folder_that_cannot_be_searched_leaves_the_vm(cache, monkeypatch):
+    from pathlib import Path
+
+    def refuse(self, *a, **k):
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(Path, "exists", refuse)
+    assert compiled.external(small_function(10.0)) is None
+    assert compiled.load(small_function(10.0)) is None
+    assert compiled.cached(small_function(10.0)) is None
+
+
+@needs_cc
+def test_a_folder_whose_fresh_libraries_cannot_be_loaded_is_not_compiled_into_again(cache, monkeypatch):
+    """A noexec cache: the first Function compiles twice (a damaged file is assumed first), then
+    nothing more is compiled in this process."""
+    compiles = []
+    real = compiled._compile
+    monkeypatch.setattr(compiled, "_compile", lambda *a, **k: (compiles.append(a[0].name()), real(*a, **k)))
+    monkeypatch.setattr(compiled.cs, "external", lambda *a: (_ for _ in ()).throw(RuntimeError("failed to open")))
+    monkeypatch.setattr(compiled, "_UNLOADABLE", set())
+    assert compiled.external(small_function(11.0)) is None
+    assert compiled.external(small_function(12.0)) is None
+    assert compiles == ["probe", "probe"]
+
+
+def test_a_nan_root_is_not_taken_for_a_closed_chain(tmp_path, monkeypatch):
+    """The residual's max norm passes over NaN: a NaN start once came back as a closed chain."""
+    from psu_opt.exceptions import ChainNotClosed
+
+    chain, d = _fresh_chain("configs/paper_3psu_s.yaml")
+    with pytest.raises(ChainNotClosed, match="did not close"):
+        chain.pose(d[:1], np.zeros(chain.n), z0=np.full((1, 18), np.nan))
+    R, p, z = chain.pose(d[:2], np.zeros(chain.n), z0=np.vstack([np.full(18, np.nan), chain.pose(d[1:2], 0.0)[2]]),
+                         check=False)
+    assert np.isnan(R[0]).all() and np.isfinite(R[1]).all()
