@@ -425,7 +425,7 @@ def test_ctrl_c_inside_ipopt_is_one_line_and_130(tmp_path):
     assert not out.exists()
 
 
-@pytest.mark.parametrize("delay", [0.3, 1.0, 2.0])
+@pytest.mark.parametrize("delay", [0.3, 0.8, 1.4])  # the robust calibrate takes about 2 s
 def test_ctrl_c_at_any_moment_of_a_calibrate_is_one_line_and_130(tmp_path, simulated, delay):
     """SIGINT from outside, as a terminal sends it, while the command imports, reads and fits."""
     data, out = tmp_path / "d.csv", tmp_path / "m.yaml"
