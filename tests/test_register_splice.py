@@ -75,6 +75,16 @@ def _write(tmp_path, text: str, name: str = "cfg.yaml") -> Path:
     return path
 
 
+def _register(tmp_path, text: str) -> tuple[Path, Path, Path]:
+    """(config, readings, output) of ``psu-opt register`` run on a config of ``text`` and readings
+    of its base points moved by _readings' default."""
+    config = _write(tmp_path, text)
+    readings = _readings(config, tmp_path)
+    out = tmp_path / "registered.yaml"
+    assert main(["register", str(config), str(readings), "--out", str(out)]) == 0
+    return config, readings, out
+
+
 def _fit_lines(lines: list[str], key: str) -> range:
     """The line numbers (0-based) of entry ``key`` of the registration block, its value included."""
     start = next(k for k, line in enumerate(lines) if line.lstrip().startswith(f"{key}:") and line.startswith("    "))
@@ -94,10 +104,7 @@ def _outside(lines: list[str]) -> list[str]:
 @pytest.mark.parametrize("style", ["flow", "block"])
 def test_every_line_outside_the_registration_block_is_kept(tmp_path, capsys, mechanism, style):
     text = _commented(mechanism, style)
-    config = _write(tmp_path, text)
-    readings = _readings(config, tmp_path)
-    out = tmp_path / "registered.yaml"
-    assert main(["register", str(config), str(readings), "--out", str(out)]) == 0
+    config, readings, out = _register(tmp_path, text)
     new = out.read_bytes().decode("utf-8")
     old_lines, new_lines = text.splitlines(keepends=True), new.splitlines(keepends=True)
     assert _outside(new_lines) == _outside(old_lines)
@@ -114,10 +121,7 @@ def test_every_line_outside_the_registration_block_is_kept(tmp_path, capsys, mec
 
 @pytest.mark.parametrize("mechanism", sorted(CONFIGS))
 def test_the_result_loads_as_the_old_full_rewrite_did(tmp_path, capsys, mechanism):
-    config = _write(tmp_path, _commented(mechanism))
-    readings = _readings(config, tmp_path)
-    out = tmp_path / "registered.yaml"
-    assert main(["register", str(config), str(readings), "--out", str(out)]) == 0
+    config, readings, out = _register(tmp_path, _commented(mechanism))
     cfg = load_config(config)
     names, base, trk = read_base_point_readings(readings, cfg)
     fit = fit_registration(base, trk, cfg.tracker.noise_std_mm, names)
@@ -218,10 +222,7 @@ def _numeric_std(f, trk: np.ndarray, h: float = 1e-4) -> float:
 
 @pytest.mark.parametrize("mechanism", sorted(CONFIGS))
 def test_the_move_and_its_sigma_against_an_independent_computation(tmp_path, capsys, mechanism):
-    config = _write(tmp_path, _commented(mechanism))
-    readings = _readings(config, tmp_path)
-    out = tmp_path / "registered.yaml"
-    assert main(["register", str(config), str(readings), "--out", str(out)]) == 0
+    config, readings, out = _register(tmp_path, _commented(mechanism))
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("moved from"))
     m = re.fullmatch(r"moved from tracker\.registration: translation (\S+) mm \(sigma (\S+) mm; (\S+), (\S+), (\S+) "
                      r"mm in x, y, z\), rotation (\S+) deg \(sigma (\S+) deg\)", line)
