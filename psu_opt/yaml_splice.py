@@ -22,7 +22,7 @@ from typing import Any, Mapping
 import yaml
 
 from psu_opt.exceptions import InputError
-from psu_opt.io import dump_yaml
+from psu_opt.io import dump_yaml, plain_data
 
 _STEP = 2  # indentation step of a new block where the document shows none
 
@@ -198,20 +198,12 @@ def _expected(doc: Any, path: tuple[str, ...], entries: dict) -> Any:
     return out
 
 
-def _plain(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    return value
-
-
 def set_entries(text: str, path: tuple[str, ...], entries: Mapping[str, Any], source: str = "<text>") -> str:
     """``text`` with the mapping at ``path`` (keys from the top) holding ``entries``: each entry's
     value replaced where the key is, added after the mapping's last entry where it is not; missing
     mappings along ``path`` are created under their parent, indented as its other entries are.
     Every other character of ``text`` stays as it was."""
-    entries = _plain(dict(entries))
+    entries = plain_data(dict(entries))
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
         before = yaml.safe_load(text)
