@@ -180,16 +180,17 @@ def _compile(f: cs.Function, compiler: list[str], target: Path, cflags: tuple[st
         os.replace(lib, target)
 
 
-def _open(path: Path, fresh: bool) -> ctypes.CDLL:
-    """The library at ``path``; ``fresh``: through a copy of a name of its own, since the dynamic
-    loader hands back a library already open under the same name, even one rebuilt since."""
+def _open(path: Path, fresh: bool, opener=lambda name: ctypes.CDLL(name)):
+    """``opener`` of the library at ``path`` (by default ctypes'); ``fresh``: through a copy of a name
+    of its own, since the dynamic loader hands back a library already open under the same name, even
+    one rebuilt since."""
     if not fresh:
-        return ctypes.CDLL(str(path))
+        return opener(str(path))
     fd, copy = tempfile.mkstemp(dir=path.parent, prefix=".load-", suffix=".so")
     try:
         with os.fdopen(fd, "wb") as fh, open(path, "rb") as src:
             shutil.copyfileobj(src, fh)
-        return ctypes.CDLL(copy)
+        return opener(copy)
     finally:
         os.unlink(copy)  # the loaded mapping outlives the name
 
@@ -308,16 +309,7 @@ def external(f: cs.Function, cflags: tuple[str, ...] = ROOTFINDER_CFLAGS) -> cs.
         return None
 
     def open_external(path: Path, fresh: bool) -> cs.Function | None:
-        if fresh:  # as _open: the loader would hand back the library already open under this name
-            fd, copy = tempfile.mkstemp(dir=path.parent, prefix=".load-", suffix=".so")
-            try:
-                with os.fdopen(fd, "wb") as fh, open(path, "rb") as src:
-                    shutil.copyfileobj(src, fh)
-                ext = cs.external(f.name(), copy)
-            finally:
-                os.unlink(copy)
-        else:
-            ext = cs.external(f.name(), str(path))
+        ext = _open(path, fresh, lambda name: cs.external(f.name(), name))
         same = (ext.n_in(), ext.n_out()) == (f.n_in(), f.n_out()) and all(
             ext.sparsity_in(k) == f.sparsity_in(k) for k in range(f.n_in())) and all(
             ext.sparsity_out(k) == f.sparsity_out(k) for k in range(f.n_out()))
