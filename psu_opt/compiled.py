@@ -259,9 +259,9 @@ class CompiledFunction:
         return res[0] if self.n_out == 1 else tuple(res)
 
 
-def load(f: cs.Function) -> CompiledFunction | None:
-    """``f`` compiled (from the cache, else compiled now and cached); None where it cannot be, with
-    the reason logged at INFO."""
+def load(f: cs.Function, compile_missing: bool = True) -> CompiledFunction | None:
+    """``f`` compiled (from the cache, else compiled now and cached, unless not ``compile_missing``);
+    None where it cannot be, with the reason logged at INFO."""
     if not f.is_a("SXFunction") or any(f.instruction_id(k) == cs.OP_CALL for k in range(f.n_instructions())):
         # CasADi cannot generate a rootfinder's Newton loop; a Function calling one stays on the VM.
         log.debug("%s calls another Function: evaluated by CasADi's virtual machine", f.name())
@@ -281,24 +281,13 @@ def load(f: cs.Function) -> CompiledFunction | None:
         _ctypes.dlclose(lib._handle)
         return None
 
-    return _cached(f, CFLAGS, open_batch, batch=True)
+    return _cached(f, CFLAGS, open_batch, batch=True, compile_missing=compile_missing)
 
 
 def cached(f: cs.Function) -> CompiledFunction | None:
     """``f``'s compiled batch evaluation where its library is already in the cache, else None
     (nothing is compiled)."""
-    compiler = find_compiler() if f.is_a("SXFunction") else None
-    if compiler is None:
-        return None
-    folder = cache_dir()
-    if folder is None or folder in _UNLOADABLE:
-        return None
-    try:
-        path = folder / f"{f.name()}-{cache_key(f, compiler, CFLAGS)}.so"
-        present = path.exists()
-    except Exception:  # a Function CasADi cannot serialize, a folder that cannot be searched
-        return None
-    return load(f) if present else None
+    return load(f, compile_missing=False)
 
 
 def external(f: cs.Function, cflags: tuple[str, ...] = ROOTFINDER_CFLAGS) -> cs.Function | None:
@@ -323,10 +312,11 @@ def external(f: cs.Function, cflags: tuple[str, ...] = ROOTFINDER_CFLAGS) -> cs.
 _UNLOADABLE: set[Path] = set()
 
 
-def _cached(f: cs.Function, cflags: tuple[str, ...], open_library, batch: bool):
+def _cached(f: cs.Function, cflags: tuple[str, ...], open_library, batch: bool, compile_missing: bool = True):
     """What ``open_library(path, fresh)`` makes of ``f``'s library compiled with ``cflags``: from the
-    cache, else compiled now and cached, and compiled again where the cached file cannot be opened
-    or is not ``f``'s (``open_library`` returns None); None where no library serves."""
+    cache, else compiled now and cached (unless not ``compile_missing``: None), and compiled again
+    where the cached file cannot be opened or is not ``f``'s (``open_library`` returns None); None
+    where no library serves."""
     compiler = find_compiler()
     if compiler is None:
         log.info("no C compiler found ($CC, cc, gcc): %s is evaluated by CasADi's virtual machine", f.name())
@@ -350,6 +340,8 @@ def _cached(f: cs.Function, cflags: tuple[str, ...], open_library, batch: bool):
         except OSError as exc:  # a folder that cannot be searched
             log.info("cache folder %s cannot be read (%s): %s is evaluated by CasADi's virtual machine",
                      folder, exc, f.name())
+            return None
+        if not present and not compile_missing:
             return None
         if not present or attempt:
             try:
