@@ -216,21 +216,21 @@ def closure_functions(z, d, eps, residual, r9, origin) -> tuple[cs.Function, ...
     def pose(solver):
         zs = solver(z0, cs.vertcat(d, eps))
         Rs, ps = platform(zs, eps)
-        return zs, cs.Function("exact_pose", [z0, d, eps], [Rs, ps, zs, cs.norm_inf(res(zs, d, eps))], *names)
+        return cs.Function("exact_pose", [z0, d, eps], [Rs, ps, zs, cs.norm_inf(res(zs, d, eps))], *names)
 
     plain = newton_rootfinder("closure_solve", closure, compile_jacobian=False)
-    _, solve = pose(plain)
+    solve = pose(plain)
     from psu_opt import compiled
 
     if not compiled.rootfinders_enabled():
         return res, platform, plain, solve, solve
     solver = newton_rootfinder("closure_solve", closure)
-    zs, batch = pose(solver)
     finish = compiled.external(cs.Function("closure_finish", [z, d, eps], [r9, origin, cs.norm_inf(residual)]))
-    if finish is not None:
-        Rf, pf, nf = finish(zs, d, eps)
-        batch = cs.Function("exact_pose_batch", [z0, d, eps], [Rf, pf, zs, nf], *names)
-    return res, platform, solver, solve, batch
+    if finish is None:
+        return res, platform, solver, solve, pose(solver)
+    zs = solver(z0, cs.vertcat(d, eps))
+    Rf, pf, nf = finish(zs, d, eps)
+    return res, platform, solver, solve, cs.Function("exact_pose_batch", [z0, d, eps], [Rf, pf, zs, nf], *names)
 
 
 def pose_error_twist(R_nom: np.ndarray, p_nom: np.ndarray, R: np.ndarray, p: np.ndarray) -> np.ndarray:
