@@ -71,6 +71,11 @@ class Stations:
     def parameters(self) -> list[str]:
         return [station_parameter(n, s) for s in self.names for n in REGISTRATION_NAMES]
 
+    @functools.cached_property
+    def poses(self) -> tuple[np.ndarray, ...]:
+        """The poses read from each station (indices), in :attr:`names` order."""
+        return tuple(np.flatnonzero(self.pose_station == j) for j in range(len(self.names)))
+
 
 def station_layout(config: Config, meas: Measurements, model: MeasurementModel, eps0: np.ndarray) -> Stations | None:
     """The stations of ``meas`` beside the base station (docs/interfaces.md, "Several tracker
@@ -270,16 +275,14 @@ class CalibrationProblem:
         n = self.chain.n
         E = np.tile(eps[:n], (self.meas.n_poses, 1))
         reg = self.model.registration_index
-        for j in range(len(self.stations.names)):
-            rows = np.flatnonzero(self.stations.pose_station == j)
+        for j, rows in enumerate(self.stations.poses):
             E[np.ix_(rows, reg)] = eps[n + 6 * j: n + 6 * j + 6]
         return E
 
     def _station_readings(self, readings: np.ndarray, z: np.ndarray, E: np.ndarray) -> np.ndarray:
         """(P, 3T) predicted readings with each other station's poses read through its registration."""
         out = readings.copy()
-        for j, model in enumerate(self.stations.models):
-            rows = np.flatnonzero(self.stations.pose_station == j)
+        for model, rows in zip(self.stations.models, self.stations.poses):
             if len(rows):
                 out[rows] = np.asarray(model.mapped(model.readings, len(rows))(z[rows].T, E[rows].T)[0]).T
         return out
@@ -292,8 +295,7 @@ class CalibrationProblem:
         reg = self.model.registration_index
         out = np.zeros(J_read.shape[:2] + (n + 6 * S,))
         out[:, :, :n] = J_read
-        for j, model in enumerate(self.stations.models):
-            rows = np.flatnonzero(self.stations.pose_station == j)
+        for j, (model, rows) in enumerate(zip(self.stations.models, self.stations.poses)):
             if not len(rows):
                 continue
             Jj = model.jacobians(z[rows], self.meas.d_mm[rows], E[rows[0]])[0]
@@ -433,14 +435,12 @@ class CalibrationProblem:
         n, S = self.chain.n, len(self.stations.names)
         J_read = np.zeros((P, 3 * self.model.n_targets, n + 6 * S))
         Rt = np.broadcast_to(self.model.R_tracker.T, (P, 3, 3)).copy()
-        for j, model in enumerate(self.stations.models):
-            Rt[self.stations.pose_station == j] = model.R_tracker.T
-        origin = nominal.p
-        reg = self.model.registration_index
         # Each pose's registration columns: the base station's, or its station's own entries.
-        cols = np.tile(reg, (P, 1))
-        for j in range(S):
-            cols[self.stations.pose_station == j] = n + 6 * j + np.arange(6)
+        cols = np.tile(self.model.registration_index, (P, 1))
+        for j, (model, rows) in enumerate(zip(self.stations.models, self.stations.poses)):
+            Rt[rows] = model.R_tracker.T
+            cols[rows] = n + 6 * j + np.arange(6)
+        origin = nominal.p
         at = np.arange(P)[:, None]
         for t in range(self.model.n_targets):
             arm = R @ self.model.targets[t]
