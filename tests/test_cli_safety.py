@@ -464,3 +464,20 @@ def test_ctrl_c_as_the_process_exits_is_not_a_silent_death_by_signal(tmp_path):
         _, err = child.communicate(timeout=120)
         assert child.returncode in (0, 130), (child.returncode, err)
         assert err.splitlines() == ([] if child.returncode == 0 else ["psu-opt: interrupted"]), (child.returncode, err)
+
+
+@pytest.mark.parametrize("argv", [
+    ["simulate", str(PAPER_CONFIG), str(POSES), "--errors", str(ERRORS), "--seed", "9" * 5000],
+    ["plan", str(PAPER_CONFIG), "--poses", "9" * 5000],
+    ["plan", str(PAPER_CONFIG), "--poses", "12", "--candidates", "1" * 4301],
+    ["plan", str(PAPER_CONFIG), "--poses", "12", "--seed", "x" * 5000],
+])
+def test_numbers_of_any_length_in_options_are_one_short_line(tmp_path, capsys, argv):
+    """A count or a seed of thousands of digits (past Python's int() limit of 4,300) is refused in
+    one line that says how long it was, and the line does not repeat the thousands of characters."""
+    with pytest.raises(SystemExit) as stop:
+        main([*argv, "--out", str(tmp_path / "o.csv")])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and err.count("\n") == 1 and len(err) < 300, err
+    assert re.search(r"(5000|4301) (digits|characters)", err), err
+    assert list(tmp_path.iterdir()) == []

@@ -19,9 +19,50 @@ def user_message(exc: BaseException) -> str:
     return exc.spelled(flag) if isinstance(exc, NamesOptions) else str(exc)
 
 
+def _shortened(message: str, limit: int = 60) -> str:
+    """``message`` with every quoted value longer than ``limit`` characters cut, its length said:
+    argparse quotes the whole of what was given, and a number of thousands of digits is no line."""
+    import re
+
+    def cut(m: re.Match) -> str:
+        value = m.group(1)
+        return m.group(0) if len(value) <= limit else f"'{value[:limit]}...' ({len(value)} characters)"
+
+    return re.sub(r"'([^'\n]*)'", cut, message)
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, as for every other user mistake
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+        self.exit(2, f"{self.prog}: error: {_shortened(message)} (see --help)\n")
+
+
+#: The most digits an integer option takes: a count or a seed of more is no count or seed a user
+#: means (and Python's int() refuses past 4,300 digits with a traceback of its own).
+MAX_INTEGER_DIGITS = 40
+
+
+def integer(what: str = "an integer"):
+    """An argparse ``type``: a decimal integer of at most :data:`MAX_INTEGER_DIGITS` digits; anything
+    else is argparse's one-line error, the value cut short. Its range is the command's to check
+    (with the message that names the option's meaning)."""
+    import re
+
+    def parse(text: str) -> int:
+        body = text.strip()
+        if not re.fullmatch(r"[+-]?[0-9]+", body):
+            raise argparse.ArgumentTypeError(f"expected {what}, got {_shown(text)}")
+        digits = len(body.lstrip("+-"))
+        if digits > MAX_INTEGER_DIGITS:
+            raise argparse.ArgumentTypeError(f"expected {what}, got a number of {digits} digits "
+                                             f"(at most {MAX_INTEGER_DIGITS})")
+        return int(body)
+
+    parse.__name__ = "integer"  # argparse names the type in its messages
+    return parse
+
+
+def _shown(text: str, limit: int = 40) -> str:
+    return repr(text) if len(text) <= limit else f"{text[:limit]!r}... ({len(text)} characters)"
 
 
 class _KeepPaths(argparse.HelpFormatter):

@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 
-from psu_opt.cli._common import _progress, _read_poses, _unless_interrupted
+from psu_opt.cli._common import _progress, _read_poses, _unless_interrupted, integer
 from psu_opt.exceptions import InputError
 from psu_opt.setup_records import CRITERIA
 
@@ -188,15 +188,18 @@ def add_parser(sub) -> None:
     q = sub.add_parser("plan", help="choose measurement poses by convex experiment design")
     q.add_argument("config", nargs="?", default=None,
                    help="config YAML; its identification.parameters set is planned for (optional with --from-model)")
-    q.add_argument("--poses", type=int, required=True, help="number of poses to plan")
+    q.add_argument("--poses", type=integer("a number of poses"), required=True,
+                   help="number of poses to plan")
     q.add_argument("--criterion", choices=CRITERIA, default="D",
                    help="optimality criterion: D, A, E, or K (condition number); default D")
     q.add_argument("--out", required=True,
                    help="planned poses CSV: the mechanism's pose columns, then its actuator values (3-PSU&S: "
                    "psi_deg,theta_deg,phi_deg,d1_mm,d2_mm,d3_mm; hexapod: px_mm,py_mm,pz_mm,rx_deg,ry_deg,rz_deg,"
                    "d1_mm..d6_mm); the certificate, solver and fallbacks go to OUT.json")
-    q.add_argument("--seed", type=int, default=0, help="seed of the candidate sample (default 0)")
-    q.add_argument("--candidates", type=int, default=300, help="random workspace candidates (default 300)")
+    q.add_argument("--seed", type=integer("a non-negative integer"), default=0,
+                   help="seed of the candidate sample (default 0)")
+    q.add_argument("--candidates", type=integer("a number of candidates"), default=300,
+                   help="random workspace candidates (default 300)")
     q.add_argument("--from-model", default=None, metavar="MODEL",
                    help="design at a calibrated model's estimate (a second round); its config is used")
     q.add_argument("--fixed", default=None, metavar="POSES",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from psu_opt.cli._common import _read_poses, _unless_interrupted
+from psu_opt.cli._common import _read_poses, _unless_interrupted, integer
 from psu_opt.exceptions import InputError
 
 
@@ -152,7 +152,8 @@ def add_parser(sub) -> None:
                                   "sight hides")
     s.add_argument("--errors", required=True, help="errors YAML: errors: {catalog name: value}")
     s.add_argument("--out", required=True, help="measurement CSV to write")
-    s.add_argument("--seed", type=int, default=0, help="seed of the noise generator (default 0)")
+    s.add_argument("--seed", type=integer("a non-negative integer"), default=0,
+                   help="seed of the noise generator (default 0)")
     s.add_argument("--noise-mm", type=float, default=None, help="target noise sigma (default: the config's)")
     s.add_argument("--kind", choices=("points", "orientation", "mixed"), default="points",
                    help="target readings, orientation-only rows fitted to the noisy targets, or both on the same "
