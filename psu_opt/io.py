@@ -13,7 +13,9 @@ import math
 import os
 import re
 import shutil
+import stat
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Sequence
@@ -642,27 +644,74 @@ def check_outputs(inputs: dict[str, str | Path | None], files: dict[str, str | P
                                f"give another {what}")
 
 
+#: How old (seconds) an unlocked temporary file of another write must be before it is taken for a
+#: killed write's and removed: a live writer locks its temporary file from the moment it makes it,
+#: and this covers the instant between the two.
+STALE_TEMP_AGE_S = 10.0
+
+
+def _lock_exclusive(fd: int, wait: bool) -> bool:
+    """flock ``fd`` exclusively (``wait``: blocking); True where it is held, and where the system
+    has no flock (not POSIX: nothing is locked)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - Windows
+        return True
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+    except OSError:
+        return False
+    return True
+
+
+def _remove_stale_temps(parent: Path, name: str) -> None:
+    """Remove the temporary files that killed writes of ``parent/name`` left: those no live writer
+    holds (its flock) that are older than :data:`STALE_TEMP_AGE_S`. Another process's write in
+    progress is never touched."""
+    for stale in parent.glob(f".{glob_escape(name)}.*{FILE_TEMP_SUFFIX}"):
+        try:
+            fd = os.open(stale, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOFOLLOW", 0))
+        except OSError:
+            continue
+        try:
+            st = os.fstat(fd)
+            if (stat.S_ISREG(st.st_mode) and time.time() - st.st_mtime > STALE_TEMP_AGE_S
+                    and _lock_exclusive(fd, wait=False)
+                    and os.path.samestat(st, os.stat(stale, follow_symlinks=False))):
+                os.unlink(stale)
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
+
+
 def write_text_atomic(path: str | Path, text: str) -> None:
     """Write ``text`` to ``path`` whole or not at all (temporary file, then rename).
 
     ``path`` must name a file: an empty name, ``.``, a directory, a device or a FIFO is refused.
+    The temporary file is locked (flock) from its creation to its rename, so that another psu-opt
+    writing the same output at once never removes it (:func:`_remove_stale_temps`): each writer's
+    file is whole, and the output is the last rename's.
     """
     p = _output_path(path)
     parent = p.parent if str(p.parent) else Path(".")
     try:
         parent.mkdir(parents=True, exist_ok=True)
-        # Temporary files of an earlier write of this output that was killed.
-        for stale in parent.glob(f".{glob_escape(p.name)}.*{FILE_TEMP_SUFFIX}"):
-            with contextlib.suppress(OSError):
-                stale.unlink()
+        _remove_stale_temps(parent, p.name)
         fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=FILE_TEMP_SUFFIX, dir=parent)
-        os.chmod(tmp, 0o666 & ~_umask())  # as an ordinary file would be, not mkstemp's 0600
     except OSError as exc:
         raise _refusal(f"{p}: cannot write file ({exc.strerror})") from None
     try:
         with os.fdopen(fd, "w") as fh:
+            _lock_exclusive(fd, wait=True)
+            os.chmod(tmp, 0o666 & ~_umask())  # as an ordinary file would be, not mkstemp's 0600
             fh.write(text)
-        os.replace(tmp, p)
+            fh.flush()
+            os.replace(tmp, p)  # while the lock is held: until then the name is this write's
+    except OSError as exc:  # a full disk, a folder made read-only, a directory put in its place
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise _refusal(f"{p}: cannot write file ({exc.strerror or exc})") from None
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)

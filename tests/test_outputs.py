@@ -134,8 +134,11 @@ def test_a_killed_calibrate_leaves_the_old_model_or_the_new_and_no_stray_file(tm
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         assert yaml.safe_load(model.read_text())["identified"]  # whole, old or new
-    # A temporary file a kill left is removed by the next write.
-    (tmp_path / ".m.yaml.abc.psu_opt.tmp").write_text("half")
+    # A temporary file a kill left (no writer holds it, and it is older than a write's start) is
+    # removed by the next write.
+    stray = tmp_path / ".m.yaml.abc.psu_opt.tmp"
+    stray.write_text("half")
+    os.utime(stray, (time.time() - 60, time.time() - 60))
     assert main(["calibrate", str(PAPER_CONFIG), str(data), "--out", str(model)]) == 0
     assert yaml.safe_load(model.read_text())["identified"] == first  # the same fit, timings aside
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.csv", "m.yaml"]
@@ -160,3 +163,42 @@ def test_atomic_directory_checks_and_locks_its_output_for_every_command(tmp_path
             (tmp / "a.txt").write_text("a")
     assert (tmp_path / "out" / "a.txt").read_text() == "a"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in", "link", "out", "real"]
+
+
+def test_a_write_never_removes_the_temporary_file_of_another_write_in_progress(tmp_path):
+    """Two processes writing one output at once: the one that starts second does not take the
+    first one's temporary file for a killed write's (it is locked), and each output is whole."""
+    import fcntl
+
+    from psu_opt.io import write_text_atomic
+
+    out = tmp_path / "o.txt"
+    live = tmp_path / ".o.txt.live1234.psu_opt.tmp"
+    live.write_text("a write in progress")
+    old = time.time() - 3600  # as old as a long write: only its lock says it is alive
+    os.utime(live, (old, old))
+    killed = tmp_path / ".o.txt.dead5678.psu_opt.tmp"
+    killed.write_text("half")
+    os.utime(killed, (old, old))
+    fresh = tmp_path / ".o.txt.new09876.psu_opt.tmp"
+    fresh.write_text("")  # made an instant ago, its writer not yet locked
+    with open(live) as held:
+        fcntl.flock(held, fcntl.LOCK_EX)
+        write_text_atomic(out, "mine")
+        assert live.read_text() == "a write in progress"
+    assert out.read_text() == "mine"
+    assert not killed.exists() and fresh.exists()
+
+
+def test_outputs_written_by_two_processes_at_once_are_each_whole(tmp_path):
+    """Many writes of one output from two processes at once: no error, no traceback, and the
+    output is always one writer's whole text."""
+    script = ("import sys\nfrom psu_opt.io import write_text_atomic\n"
+              "for k in range(300):\n    write_text_atomic(sys.argv[1], sys.argv[2] * 20000)\n")
+    out = tmp_path / "o.txt"
+    procs = [subprocess.Popen([sys.executable, "-c", script, str(out), tag], stderr=subprocess.PIPE, text=True)
+             for tag in "ab"]
+    errors = [p.communicate()[1] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], errors
+    assert out.read_text() in ("a" * 20000, "b" * 20000)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o.txt"]
