@@ -702,7 +702,7 @@ def write_text_atomic(path: str | Path, text: str) -> None:
     except OSError as exc:
         raise _refusal(f"{p}: cannot write file ({exc.strerror})") from None
     try:
-        with os.fdopen(fd, "w") as fh:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
             _lock_exclusive(fd, wait=True)
             os.chmod(tmp, 0o666 & ~_umask())  # as an ordinary file would be, not mkstemp's 0600
             fh.write(text)
@@ -716,6 +716,13 @@ def write_text_atomic(path: str | Path, text: str) -> None:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+
+
+def text_digest(text: str) -> str:
+    """SHA-256 (hex) of ``text`` as written (UTF-8): what a report names a file it comes with by."""
+    import hashlib
+
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
 def write_csv_atomic(path: str | Path, header: Sequence[str], rows: Iterable[Sequence]) -> None:

@@ -202,3 +202,18 @@ def test_outputs_written_by_two_processes_at_once_are_each_whole(tmp_path):
     assert [p.returncode for p in procs] == [0, 0], errors
     assert out.read_text() in ("a" * 20000, "b" * 20000)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o.txt"]
+
+
+def test_calibrate_writes_its_model_last_and_the_report_names_its_digest(tmp_path):
+    """calibrate --report renames the model file into place after every file of the report, so a
+    model on disk means the run finished; results.json names the model file and its SHA-256."""
+    import hashlib
+
+    data, model, report = tmp_path / "d.csv", tmp_path / "m.yaml", tmp_path / "rep"
+    assert main(["simulate", str(PAPER_CONFIG), str(ROOT / "experiments" / "poses_54.csv"), "--errors",
+                 str(ROOT / "experiments" / "table5_errors.yaml"), "--out", str(data), "-q"]) == 0
+    assert main(["calibrate", str(PAPER_CONFIG), str(data), "--out", str(model), "--report", str(report), "-q"]) == 0
+    written = max(p.stat().st_mtime_ns for p in report.rglob("*") if p.is_file())
+    assert model.stat().st_mtime_ns >= written
+    provenance = json.loads((report / "results.json").read_text())["provenance"]
+    assert provenance["model"] == {"file": str(model), "sha256": hashlib.sha256(model.read_bytes()).hexdigest()}

@@ -13,7 +13,7 @@ def _cmd_calibrate(args) -> None:
     from psu_opt.config import load_config
     from psu_opt.summaries import calibration_lines
     from psu_opt.identification import identify
-    from psu_opt.io import check_outputs
+    from psu_opt.io import check_outputs, dump_yaml, text_digest, write_text_atomic
     from psu_opt.identification.calibrate import station_lines
     from psu_opt.measurement import read_station_files
 
@@ -42,9 +42,9 @@ def _cmd_calibrate(args) -> None:
     if not verdict.converged and not args.accept_unconverged:
         raise FitRefused(f"{args.data}: the fit did not converge ({result.solver.status}); no model written "
                          "(--accept-unconverged writes it anyway, marked as not converged)", 3)
-    _unless_interrupted(args)
-    result.model.save(args.out)
-    print(f"wrote calibrated model to {args.out}" + ("" if verdict.converged else " (NOT CONVERGED)"))
+    # The model is renamed into place last, after every other output: a model file on disk means the
+    # run finished, and the report it came with names its digest.
+    model_text = dump_yaml(result.model.to_dict())  # what ManipulatorModel.save writes
     if args.report:
         from psu_opt.experiments.calibration_report import write_calibration_report
 
@@ -52,7 +52,12 @@ def _cmd_calibrate(args) -> None:
         # How many steps depends on the data (stations, figures): a count, not a bar.
         with _progress(None, "writing the report", args.quiet) as step:
             write_calibration_report(args.report, result, meas, config_file=args.config, data_file=args.data,
-                                     accuracy=(sample, accuracy), progress=step)
+                                     accuracy=(sample, accuracy), progress=step,
+                                     model={"file": str(args.out), "sha256": text_digest(model_text)})
+    _unless_interrupted(args)
+    write_text_atomic(args.out, model_text)
+    print(f"wrote calibrated model to {args.out}" + ("" if verdict.converged else " (NOT CONVERGED)"))
+    if args.report:
         print(_wrote_report(args.report))
     if args.strict and verdict.warnings:
         raise FitRefused(f"{args.data}: {len(verdict.warnings)} warning(s) under --strict (listed above); "

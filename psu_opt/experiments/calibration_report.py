@@ -27,13 +27,15 @@ PREDICTED_POSES, PREDICTED_ACCURACY = "the poses the model predicts", "the predi
 
 
 def write_calibration_report(out_dir: str | Path, result, meas, *, config_file: str | Path,
-                             data_file: str | Path, accuracy=None, progress=None) -> Path:
+                             data_file: str | Path, accuracy=None, progress=None, model: dict | None = None) -> Path:
     """report.md, residuals_qq.png, poses.png, predicted_accuracy.png and results.json for a
     calibration from ``config_file`` and ``data_file`` (for the provenance); ``accuracy`` is
     (workspace poses, :class:`psu_opt.accuracy.PredictedAccuracy` there), computed when not given.
     ``progress(step)``, when given, is called as each step is done: the readings' validation
     (:func:`~psu_opt.validation.validate_by_station`'s steps), PREDICTED_POSES and
-    PREDICTED_ACCURACY where they are computed here, each figure, the files (:func:`write_stepped`)."""
+    PREDICTED_ACCURACY where they are computed here, each figure, the files (:func:`write_stepped`).
+    ``model``: the model file this report comes with (``file`` and its text's ``sha256``), in the
+    provenance of results.json; calibrate writes the model after the report."""
     done = progress or (lambda step: None)
     vals = validate_by_station(result.model, meas, progress=progress)
     val = merged_validation(vals)
@@ -60,7 +62,7 @@ def write_calibration_report(out_dir: str | Path, result, meas, *, config_file: 
     report.text(_identifiability_appendix(result))
     report.results.update(_results(result, val, angles))
     provenance = {"command": "calibrate", "config_file": str(config_file), "data_file": str(data_file),
-                  "method": result.method, "version": __version__,
+                  "method": result.method, "version": __version__, **({"model": model} if model else {}),
                   "summary": f"`psu-opt calibrate {config_file} {data_file}`, psu_opt {__version__}; the "
                              "configuration is in `config.yaml`, every figure below also in `results.json`."}
     return write_stepped(report, out_dir, progress, provenance, dump_yaml(config_to_dict(result.config)),
