@@ -19,6 +19,24 @@ R_new R_old^T (the length of its rotation vector phi) with sigma sqrt(v^T Cov(w)
 to first order the angle changes by v . w, exactly, since the rotation's Jacobian leaves phi's own
 direction as it is. For a change of zero the direction is undefined, and the sigma given is that
 of the worst-determined direction (the largest eigenvalue's root).
+
+Readings that fit no rigid motion of the base points (:func:`readings_misfit`). A real set-up
+fits at some multiple of the tracker's noise: base points known to 0.1 mm read with a 0.015 mm
+tracker leave an RMS of about 0.1 mm (7 sigma, chi2/dof in the tens), a drawing's coordinates
+perhaps 0.5 mm. Readings are refused as fitting no rigid motion when
+
+- the RMS residual is beyond both FAR_SIGMAS (100) sigma and FAR_MM (1 mm): far past any survey
+  of base points a calibration to microns could use; or
+- it is beyond BEYOND_SIGMAS (10) sigma and one of the first three explanations below fits BETTER
+  (10) times better in RMS: a better explanation is proof, where the residual alone is not.
+
+The explanations tried, each a fit of its own: the readings scaled (the best similarity
+transform: readings in metres, inches, micrometres), a mirror image (the best orthogonal fit with
+a reflection), two points' names swapped (every pair), one point off (every point left out in
+turn, the rest not collinear). One point off is named where the RMS is far beyond the noise, never
+a reason to refuse by itself: one nest surveyed worse than the others is a real set-up. Base points that are symmetric, or all in one plane, leave a swap
+or a mirror image that fits as exactly as the truth turned half round; residuals cannot see it,
+and ``register`` refuses instead a rotation more than 90 degrees from the registration's.
 """
 
 from __future__ import annotations
@@ -164,3 +182,100 @@ def fit_lines(fit: RegistrationFit, noise_std_mm: float) -> list[str]:
     for name, r in zip(fit.names, fit.residuals_mm):
         out.append(f"  {name}: residual ({r[0]:+.4f}, {r[1]:+.4f}, {r[2]:+.4f}) mm, |r| = {math.hypot(*r):.4f} mm")
     return out
+
+
+#: Thresholds of :func:`readings_misfit` (module docstring).
+FAR_SIGMAS, FAR_MM = 100.0, 1.0
+BEYOND_SIGMAS = 10.0
+BETTER = 10.0
+#: Every pair of points is tried swapped up to this many points (n (n - 1) / 2 fits, batched).
+MAX_SWAP_POINTS = 80
+
+
+@dataclass(frozen=True)
+class Explanation:
+    """A better account of readings that fit the base points badly: ``cause`` is ``units`` (the
+    readings' spread is ``scale`` times the base points'), ``mirror``, ``swapped`` (``points``: the
+    two names) or ``outlier`` (``points``: the one left out); ``rms_mm`` is the fit's RMS under it."""
+
+    cause: str
+    rms_mm: float
+    scale: float = 1.0
+    points: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Misfit:
+    """Readings that fit the base points beyond the noise: the fit's RMS (mm) and chi2/dof, whether
+    the RMS alone is far beyond the noise, the explanations that fit ``BETTER`` times better (best
+    first), and whether they are refused (else: one point off, a notice)."""
+
+    rms_mm: float
+    chi2_per_dof: float
+    far: bool
+    explanations: tuple[Explanation, ...]
+    refused: bool
+
+
+def _fit_sums(base: np.ndarray, trk: np.ndarray, mirror: bool = False):
+    """(sum |base - mean|^2, sum |trk - mean|^2, sum of the singular values of the best proper
+    (``mirror``: improper) orthogonal fit) for (..., n, 3) batches of ``trk``: the best fit leaves
+    SS = sb + st - 2 k, the best similarity fit sb - k^2 / st."""
+    cb = base - base.mean(axis=-2, keepdims=True)
+    ct = trk - trk.mean(axis=-2, keepdims=True)
+    H = np.einsum("...ni,...nj->...ij", ct, cb)
+    U, S, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
+    d = np.where(d == 0, 1.0, d)
+    k = S[..., 0] + S[..., 1] + (-d if mirror else d) * S[..., 2]
+    return np.sum(cb ** 2, axis=(-2, -1)), np.sum(ct ** 2, axis=(-2, -1)), k
+
+
+def _rms(ss, n: int):
+    return np.sqrt(np.maximum(ss, 0.0) / n)
+
+
+def _explanations(base: np.ndarray, trk: np.ndarray, names: tuple[str, ...]) -> list[Explanation]:
+    n = len(trk)
+    out = []
+    sb, st, k = _fit_sums(base, trk)
+    if st > 0 and k > 0:
+        out.append(Explanation("units", float(_rms(sb - k ** 2 / st, n)), float(np.sqrt(st / sb))))
+    sb, st, k = _fit_sums(base, trk, mirror=True)
+    out.append(Explanation("mirror", float(_rms(sb + st - 2 * k, n))))
+    if n <= MAX_SWAP_POINTS:
+        pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+        swapped = np.repeat(trk[None], len(pairs), axis=0)
+        for row, (i, j) in enumerate(pairs):
+            swapped[row, [i, j]] = trk[[j, i]]
+        sb, st, k = _fit_sums(base, swapped)
+        best = int(np.argmin(sb + st - 2 * k))
+        i, j = pairs[best]
+        out.append(Explanation("swapped", float(_rms((sb + st - 2 * k)[best], n)), points=(names[i], names[j])))
+    if n >= 4:
+        for i in range(n):
+            keep = np.arange(n) != i
+            if _collinear(base[keep]) or _collinear(trk[keep]):
+                continue
+            sb, st, k = _fit_sums(base[keep], trk[keep])
+            out.append(Explanation("outlier", float(_rms(sb + st - 2 * k, n - 1)), points=(names[i],)))
+    return out
+
+
+def readings_misfit(fit: RegistrationFit, base_mm: np.ndarray, tracker_mm: np.ndarray,
+                    noise_std_mm: float) -> Misfit | None:
+    """Why the (n, 3) readings ``tracker_mm`` fit no rigid motion of the base points ``base_mm``
+    (module docstring), or None where the fit is one a real set-up gives and nothing explains it
+    better."""
+    rms = fit.rms_mm
+    far = rms > max(FAR_SIGMAS * noise_std_mm, FAR_MM)
+    if not far and rms <= BEYOND_SIGMAS * noise_std_mm:
+        return None
+    names = fit.names if len(fit.names) == len(tracker_mm) else tuple(f"point {k + 1}" for k in range(len(tracker_mm)))
+    found = [e for e in _explanations(np.asarray(base_mm, float), np.asarray(tracker_mm, float), names)
+             if e.rms_mm * BETTER <= rms]
+    if not far and not found:
+        return None
+    order = {"units": 0, "mirror": 1, "swapped": 2, "outlier": 3}  # the simpler first, where they fit alike
+    found.sort(key=lambda e: (e.rms_mm, order[e.cause]))
+    return Misfit(rms, fit.chi2_per_dof, far, tuple(found), far or any(e.cause != "outlier" for e in found))

@@ -1,0 +1,253 @@
+"""Rewrite a user's file in place without losing a write: ``psu-opt register --in-place``.
+
+A read-modify-write of a config by two processes at once loses one of them unless the whole of it
+is serialised, so :func:`locked_rewrite` holds an exclusive ``flock`` on a sidecar file beside the
+file's resolved target (``.NAME.psu_opt_lock``) from before the file is read until after the new
+text is renamed into place. The lock is on a sidecar, not the file: the rename gives the file a new
+inode, and a lock on the old one would no longer exclude anybody. A second run waits for the lock
+(at most :data:`LOCK_WAIT_S` seconds, saying once that it waits), then reads the file as the first
+left it, so both results are kept.
+
+What stays as it was:
+
+- A symbolic link (or a chain of them) stays a link: the target is rewritten, in its own folder
+  (the temporary file and the rename are there, so the rename never crosses file systems).
+- The file's permission bits, and its owner and group where the process may set them.
+- A file the user does not mean to be written is refused, not replaced: one that is not writable
+  by this process (``os.access``) or that has no write bit at all (mode 0444, 0000: checked by the
+  bits too, since for root ``os.access`` says yes to any file), one in a folder the process cannot
+  write or whose write bits are all off, and one with other hard links (a rename would leave them
+  holding the old text).
+- A file that another program (one that does not take the lock) changes between the read and the
+  rename is not overwritten: its bytes are compared just before the rename, and a change is an
+  :class:`~psu_opt.exceptions.InputError` with nothing written.
+
+POSIX only: where there is no ``fcntl.flock`` the rewrite runs unlocked.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import hashlib
+import logging
+import os
+import stat
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+from psu_opt.exceptions import InputError
+from psu_opt.io import LOCK_SUFFIX, MAX_YAML_BYTES, glob_escape, read_bytes
+
+log = logging.getLogger(__name__)
+
+#: How long a second run waits for the lock before it gives up (seconds); a ``register`` holds it
+#: for about a second.
+LOCK_WAIT_S = 60.0
+#: How often a waiting run tries the lock again (seconds).
+LOCK_POLL_S = 0.05
+#: Suffix of the temporary file the new text is written to before the rename; one left by a
+#: killed run is removed by the next run that holds the lock.
+REWRITE_SUFFIX = ".psu_opt_rewrite"
+#: The longest part of the file's name that goes into the lock's and the temporary's names (bytes):
+#: with what they add, a name of 255 bytes would be too long for the file system.
+_NAME_PART_BYTES = 200
+
+
+def _name_part(name: str) -> str:
+    raw = os.fsencode(name)
+    if len(raw) <= _NAME_PART_BYTES:
+        return name
+    digest = hashlib.sha256(raw).hexdigest()[:12]
+    return os.fsdecode(raw[:_NAME_PART_BYTES - 13]).rstrip("\udc80\udcff") + "." + digest
+
+
+def lock_path(target: Path) -> Path:
+    """The sidecar lock file of ``target`` (a resolved path)."""
+    return target.parent / f".{_name_part(target.name)}{LOCK_SUFFIX}"
+
+
+def _octal(mode: int) -> str:
+    return f"{stat.S_IMODE(mode):04o}"
+
+
+def resolved_target(path: str | Path) -> Path:
+    """The regular file that ``path`` names, through any symbolic links; an InputError where there
+    is none (a missing file, a dangling link or a loop of links, a folder, a FIFO)."""
+    p = Path(path)
+    try:
+        real = Path(os.path.realpath(p, strict=True))
+    except OSError as exc:
+        if os.path.islink(p):
+            what = "a loop of symbolic links" if exc.errno == errno.ELOOP else "a symbolic link to a file that is not there"
+            raise InputError(f"{p}: {what} ({os.path.realpath(p)}); --in-place rewrites the file a link names") from None
+        raise InputError(f"{p}: cannot read file ({exc.strerror})") from None
+    if not real.is_file():
+        raise InputError(f"{p}: not a regular file; --in-place rewrites a file")
+    return real
+
+
+def check_rewritable(shown: str | Path, target: Path) -> os.stat_result:
+    """Refuse (InputError) a ``target`` that --in-place must not replace (module docstring);
+    ``shown`` is the path as the user gave it. Returns the target's status."""
+    try:
+        st = os.stat(target)
+        folder_st = os.stat(target.parent)
+    except OSError as exc:
+        raise InputError(f"{shown}: cannot read file ({exc.strerror})") from None
+    where = f"{shown}" + (f" (a link to {target})" if os.path.islink(shown) else "")
+    if not os.access(target, os.W_OK) or not st.st_mode & 0o222:
+        raise InputError(f"{where}: read-only (mode {_octal(st.st_mode)}); --in-place does not replace a file "
+                         "that is not writable: make it writable (chmod u+w) or write --out; nothing was written")
+    if not os.access(target.parent, os.W_OK | os.X_OK) or not folder_st.st_mode & 0o222:
+        raise InputError(f"{where}: its folder {target.parent} is not writable (mode {_octal(folder_st.st_mode)}), and "
+                         "--in-place replaces the file there; write --out instead; nothing was written")
+    if st.st_nlink > 1:
+        raise InputError(f"{where}: has {st.st_nlink} hard links; replacing it would leave the other names with the "
+                         "old text: write --out, or remove the other links; nothing was written")
+    return st
+
+
+@dataclass
+class Rewrite:
+    """The file being rewritten, read inside the lock: ``text`` (UTF-8, as the file has it)."""
+
+    shown: str
+    target: Path
+    data: bytes
+    status: os.stat_result
+
+    @property
+    def text(self) -> str:
+        try:
+            return self.data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise InputError(f"{self.shown}: not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
+
+    def write(self, text: str) -> None:
+        """Replace the target with ``text`` (temporary file in its folder, then rename), its mode and
+        owner kept; refused where the file changed since it was read."""
+        folder, part = self.target.parent, _name_part(self.target.name)
+        for stale in folder.glob(f".{glob_escape(part)}.*{REWRITE_SUFFIX}"):
+            with contextlib.suppress(OSError):  # a killed run's: nobody else writes it while we hold the lock
+                if stale.is_file() and not stale.is_symlink():
+                    stale.unlink()
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=f".{part}.", suffix=REWRITE_SUFFIX, dir=folder)
+        except OSError as exc:
+            raise InputError(f"{self.shown}: cannot write in {folder} ({exc.strerror}); nothing was written") from None
+        try:
+            try:
+                with contextlib.suppress(OSError):  # as root, or a group the user is in; else the user's own
+                    os.fchown(fd, self.status.st_uid, self.status.st_gid)
+                os.fchmod(fd, stat.S_IMODE(self.status.st_mode))
+                with os.fdopen(fd, "wb") as fh:
+                    fh.write(text.encode("utf-8"))
+                    fh.flush()
+                    os.fsync(fh.fileno())
+            except OSError as exc:
+                raise InputError(f"{self.shown}: cannot write in {folder} ({exc.strerror}); nothing was "
+                                 "written") from None
+            self._unchanged()
+            os.replace(tmp, self.target)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
+        with contextlib.suppress(OSError):  # the rename itself made durable
+            dir_fd = os.open(folder, os.O_RDONLY)
+            try:
+                os.fsync(dir_fd)
+            finally:
+                os.close(dir_fd)
+
+    def _unchanged(self) -> None:
+        try:
+            st = os.stat(self.target, follow_symlinks=False)
+            same = (st.st_ino, st.st_dev) == (self.status.st_ino, self.status.st_dev) and \
+                read_bytes(self.target, MAX_YAML_BYTES) == self.data
+        except (OSError, InputError):
+            same = False
+        if not same:
+            raise InputError(f"{self.shown}: changed while register was working on it (another program wrote it); "
+                             "nothing was written: run register again")
+
+
+def _holder(fd: int) -> int | None:
+    try:
+        text = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+    except OSError:
+        return None
+    return int(text) if text.isdigit() else None
+
+
+@contextlib.contextmanager
+def _lock(shown: str, target: Path, wait_s: float) -> Iterator[None]:
+    """Hold the sidecar lock of ``target`` for the block, waiting at most ``wait_s`` for it."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    lock = lock_path(target)
+    deadline, told = time.monotonic() + wait_s, False
+    while True:
+        nofollow = getattr(os, "O_NOFOLLOW", 0)
+        try:
+            try:
+                fd = os.open(lock, os.O_RDWR | os.O_CREAT | nofollow, 0o666)
+            except PermissionError:  # another user's lock file: a lock taken through a read-only one is as good
+                fd = os.open(lock, os.O_RDONLY | nofollow)
+        except OSError as exc:
+            raise InputError(f"{shown}: cannot make its lock file {lock} ({exc.strerror}); nothing was written") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = _holder(fd)
+            os.close(fd)
+            who = f"pid {holder}" if holder is not None else "another process"
+            if time.monotonic() >= deadline:
+                raise InputError(f"{shown}: another psu-opt run ({who}) has held its lock ({lock}) for more than "
+                                 f"{wait_s:g} s; nothing was written: run register again when it has finished") from None
+            if not told:
+                log.warning("%s: waiting for another psu-opt run (%s) to finish writing it (at most %g s)",
+                            shown, who, wait_s)
+                told = True
+            time.sleep(LOCK_POLL_S)
+            continue
+        # A holder that finished removed the lock file between our open and our lock: take a fresh one.
+        try:
+            same = os.path.samestat(os.fstat(fd), os.stat(lock, follow_symlinks=False))
+        except OSError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    try:
+        with contextlib.suppress(OSError):  # who holds it, for the message of a run that waits
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(lock)
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def locked_rewrite(path: str | Path, wait_s: float | None = None) -> Iterator[Rewrite]:
+    """Yield the file ``path`` names (its resolved target) read under its sidecar lock; the block
+    computes the new text and calls :meth:`Rewrite.write`. The lock is held until the block ends
+    (module docstring). Refusals are :class:`~psu_opt.exceptions.InputError` with nothing written."""
+    shown = str(path)
+    target = resolved_target(path)
+    check_rewritable(shown, target)
+    with _lock(shown, target, LOCK_WAIT_S if wait_s is None else wait_s):
+        if resolved_target(path) != target:  # the link was pointed elsewhere while we waited
+            raise InputError(f"{shown}: the symbolic link now names another file than when register started; "
+                             "nothing was written: run register again")
+        st = check_rewritable(shown, target)  # as it is now that the lock is ours
+        yield Rewrite(shown, target, read_bytes(target, MAX_YAML_BYTES), st)
