@@ -22,7 +22,10 @@ What stays as it was:
   rename is not overwritten: its bytes are compared just before the rename, and a change is an
   :class:`~psu_opt.exceptions.InputError` with nothing written.
 
-POSIX only: where there is no ``fcntl.flock`` the rewrite runs unlocked.
+POSIX only: where there is no ``fcntl.flock`` the rewrite runs unlocked. So does one on a file
+system that takes no locks (some network and FUSE mounts answer ``ENOLCK`` or ``EOPNOTSUPP``),
+with a notice: a second run at once is then caught by the check before the rename (it is refused,
+never lost silently), not made to wait.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ from pathlib import Path
 from typing import Iterator
 
 from psu_opt.exceptions import InputError
-from psu_opt.io import LOCK_SUFFIX, MAX_YAML_BYTES, glob_escape, read_bytes
+from psu_opt.io import LOCK_SUFFIX, MAX_YAML_BYTES, STALE_TEMP_AGE_S, glob_escape, read_bytes
 
 log = logging.getLogger(__name__)
 
@@ -119,6 +122,8 @@ class Rewrite:
     target: Path
     data: bytes
     status: os.stat_result
+    #: Whether the sidecar lock is held: without it a temporary file may be another run's.
+    locked: bool = True
 
     @property
     def text(self) -> str:
@@ -133,7 +138,8 @@ class Rewrite:
         folder, part = self.target.parent, _name_part(self.target.name)
         for stale in folder.glob(f".{glob_escape(part)}.*{REWRITE_SUFFIX}"):
             with contextlib.suppress(OSError):  # a killed run's: nobody else writes it while we hold the lock
-                if stale.is_file() and not stale.is_symlink():
+                st = os.stat(stale, follow_symlinks=False)
+                if stat.S_ISREG(st.st_mode) and (self.locked or time.time() - st.st_mtime > STALE_TEMP_AGE_S):
                     stale.unlink()
         try:
             fd, tmp = tempfile.mkstemp(prefix=f".{part}.", suffix=REWRITE_SUFFIX, dir=folder)
@@ -152,7 +158,11 @@ class Rewrite:
                 raise InputError(f"{self.shown}: cannot write in {folder} ({exc.strerror}); nothing was "
                                  "written") from None
             self._unchanged()
-            os.replace(tmp, self.target)
+            try:
+                os.replace(tmp, self.target)
+            except OSError as exc:  # an immutable file (chattr +i), a mount gone read-only
+                raise InputError(f"{self.shown}: cannot replace {self.target} ({exc.strerror}); nothing was "
+                                 "written") from None
         except BaseException:
             with contextlib.suppress(OSError):
                 os.unlink(tmp)
@@ -184,28 +194,60 @@ def _holder(fd: int) -> int | None:
     return int(text) if text.isdigit() else None
 
 
+#: What ``flock`` answers on a file system that takes no locks (rather than "held by another").
+_NO_LOCKS = frozenset({errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOTSUP, errno.ENOSYS, errno.EINVAL, errno.EBADF})
+
+
+def _open_lock(shown: str, lock: Path) -> int:
+    """The lock file, opened (made where absent) without following a link or blocking on a FIFO;
+    an InputError where it cannot be, or is no regular file."""
+    fd: int | None
+    flags = getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
+    try:
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT | flags, 0o666)
+        except PermissionError:  # another user's lock file: a lock taken through a read-only one is as good
+            fd = os.open(lock, os.O_RDONLY | flags)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise InputError(f"{shown}: its lock file {lock} is a symbolic link; remove it (psu-opt makes its own); "
+                             "nothing was written") from None
+        if exc.errno != errno.EISDIR:
+            raise InputError(f"{shown}: cannot make its lock file {lock} ({exc.strerror}); nothing was "
+                             "written") from None
+        fd = None
+    if fd is None or not stat.S_ISREG(os.fstat(fd).st_mode):
+        if fd is not None:
+            os.close(fd)
+        raise InputError(f"{shown}: its lock file {lock} is not a regular file; remove it (psu-opt makes its own); "
+                         "nothing was written")
+    return fd
+
+
 @contextlib.contextmanager
-def _lock(shown: str, target: Path, wait_s: float) -> Iterator[None]:
-    """Hold the sidecar lock of ``target`` for the block, waiting at most ``wait_s`` for it."""
+def _lock(shown: str, target: Path, wait_s: float) -> Iterator[bool]:
+    """Hold the sidecar lock of ``target`` for the block, waiting at most ``wait_s`` for it; yields
+    whether it is held (False: the file system takes no locks, or there is no flock)."""
     try:
         import fcntl
     except ImportError:  # pragma: no cover - not POSIX
-        yield
+        yield False
         return
     lock = lock_path(target)
     deadline, told = time.monotonic() + wait_s, False
     while True:
-        nofollow = getattr(os, "O_NOFOLLOW", 0)
-        try:
-            try:
-                fd = os.open(lock, os.O_RDWR | os.O_CREAT | nofollow, 0o666)
-            except PermissionError:  # another user's lock file: a lock taken through a read-only one is as good
-                fd = os.open(lock, os.O_RDONLY | nofollow)
-        except OSError as exc:
-            raise InputError(f"{shown}: cannot make its lock file {lock} ({exc.strerror}); nothing was written") from None
+        fd = _open_lock(shown, lock)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
+        except OSError as exc:
+            if exc.errno in _NO_LOCKS:
+                os.close(fd)
+                with contextlib.suppress(OSError):
+                    os.unlink(lock)
+                log.warning("%s: its file system takes no locks (%s): a second register --in-place at once is "
+                            "refused before it writes, not made to wait", shown, exc.strerror)
+                yield False
+                return
             holder = _holder(fd)
             os.close(fd)
             who = f"pid {holder}" if holder is not None else "another process"
@@ -230,9 +272,9 @@ def _lock(shown: str, target: Path, wait_s: float) -> Iterator[None]:
         with contextlib.suppress(OSError):  # who holds it, for the message of a run that waits
             os.ftruncate(fd, 0)
             os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-        yield
+        yield True
     finally:
-        with contextlib.suppress(OSError):
+        with contextlib.suppress(OSError):  # while still held: a run that opened it meanwhile sees it gone
             os.unlink(lock)
         os.close(fd)
 
@@ -245,9 +287,9 @@ def locked_rewrite(path: str | Path, wait_s: float | None = None) -> Iterator[Re
     shown = str(path)
     target = resolved_target(path)
     check_rewritable(shown, target)
-    with _lock(shown, target, LOCK_WAIT_S if wait_s is None else wait_s):
+    with _lock(shown, target, LOCK_WAIT_S if wait_s is None else wait_s) as locked:
         if resolved_target(path) != target:  # the link was pointed elsewhere while we waited
             raise InputError(f"{shown}: the symbolic link now names another file than when register started; "
                              "nothing was written: run register again")
         st = check_rewritable(shown, target)  # as it is now that the lock is ours
-        yield Rewrite(shown, target, read_bytes(target, MAX_YAML_BYTES), st)
+        yield Rewrite(shown, target, read_bytes(target, MAX_YAML_BYTES), st, locked)

@@ -286,3 +286,52 @@ def test_one_point_off_is_named_but_taken(tmp_path, capsys, caplog):
     assert len(said) == 1 and "the readings fit the base points to an RMS of" in said[0], said
     assert "without B3 the others fit" in said[0] and "nothing was written" not in said[0]
     assert _rotation_error_deg(config) < 0.1 and "wrote" in capsys.readouterr().out
+
+
+def test_a_run_that_waits_too_long_for_the_lock_gives_up_in_one_line(tmp_path, capsys, monkeypatch):
+    import psu_opt.config_rewrite as rewrite
+
+    config = _config(tmp_path)
+    text = config.read_bytes()
+    fd = os.open(tmp_path / ".cfg.yaml.psu_opt_lock", os.O_RDWR | os.O_CREAT, 0o644)
+    os.write(fd, b"4242\n")
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    monkeypatch.setattr(rewrite, "LOCK_WAIT_S", 0.2)
+    try:
+        assert main(["register", str(config), str(_readings(tmp_path, _points())), "--in-place"]) == 2
+    finally:
+        os.close(fd)
+    _one_line_refusal(capsys, f"{config}: another psu-opt run (pid 4242) has held its lock", "nothing was written")
+    assert config.read_bytes() == text
+
+
+@pytest.mark.parametrize("planted", ["symlink", "fifo", "folder"])
+def test_a_lock_file_that_is_no_regular_file_is_refused_and_left_alone(tmp_path, capsys, planted):
+    """A link planted at the lock's name is never followed (its target is not made or truncated), a
+    FIFO never blocks the run."""
+    config = _config(tmp_path)
+    text = config.read_bytes()
+    lock = tmp_path / ".cfg.yaml.psu_opt_lock"
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep\n")
+    {"symlink": lambda: lock.symlink_to(victim), "fifo": lambda: os.mkfifo(lock), "folder": lock.mkdir}[planted]()
+    assert main(["register", str(config), str(_readings(tmp_path, _points())), "--in-place"]) == 2
+    _one_line_refusal(capsys, f"{config}: its lock file {lock}", "nothing was written")
+    assert config.read_bytes() == text and victim.read_text() == "keep\n" and os.path.lexists(lock)
+
+
+def test_a_file_system_without_locks_is_rewritten_with_a_notice(tmp_path, capsys, caplog, monkeypatch):
+    """flock answering ENOLCK (an NFS mount without its lock daemon) is no other run holding the
+    lock: the run goes on unlocked (the check before the rename still guards it), and says so once."""
+    import errno
+
+    def no_locks(fd, op):
+        raise OSError(errno.ENOLCK, os.strerror(errno.ENOLCK))
+
+    monkeypatch.setattr(fcntl, "flock", no_locks)
+    config = _config(tmp_path)
+    assert main(["register", str(config), str(_readings(tmp_path, _points())), "--in-place"]) == 0
+    said = [r.getMessage() for r in caplog.records]
+    assert len(said) == 1 and "its file system takes no locks" in said[0], said
+    assert _rotation_error_deg(config) < 0.01
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["base.csv", "cfg.yaml"]
