@@ -15,7 +15,8 @@ What stays as it was:
 - The file's permission bits, and its owner and group where the process may set them.
 - A file the user does not mean to be written is refused, not replaced: one that is not writable
   by this process (``os.access``) or that has no write bit at all (mode 0444, 0000: checked by the
-  bits too, since for root ``os.access`` says yes to any file), one in a folder the process cannot
+  bits too, since for root ``os.access`` says yes to any file, and for root the owner's write bit:
+  0464 is read-only to its owner), one in a folder the process cannot
   write or whose write bits are all off, and one with other hard links (a rename would leave them
   holding the old text).
 - A file that another program (one that does not take the lock) changes between the read and the
@@ -93,6 +94,10 @@ def resolved_target(path: str | Path) -> Path:
     return real
 
 
+def _as_root() -> bool:
+    return getattr(os, "geteuid", lambda: -1)() == 0
+
+
 def check_rewritable(shown: str | Path, target: Path) -> os.stat_result:
     """Refuse (InputError) a ``target`` that --in-place must not replace (module docstring);
     ``shown`` is the path as the user gave it. Returns the target's status."""
@@ -105,6 +110,9 @@ def check_rewritable(shown: str | Path, target: Path) -> os.stat_result:
     if not os.access(target, os.W_OK) or not st.st_mode & 0o222:
         raise InputError(f"{where}: read-only (mode {_octal(st.st_mode)}); --in-place does not replace a file "
                          "that is not writable: make it writable (chmod u+w) or write --out; nothing was written")
+    if _as_root() and not st.st_mode & stat.S_IWUSR:  # root may write anything: the owner's bit says
+        raise InputError(f"{where}: read-only for its owner (mode {_octal(st.st_mode)}); --in-place does not "
+                         "replace a file its owner may not write: chmod u+w, or write --out; nothing was written")
     if not os.access(target.parent, os.W_OK | os.X_OK) or not folder_st.st_mode & 0o222:
         raise InputError(f"{where}: its folder {target.parent} is not writable (mode {_octal(folder_st.st_mode)}), and "
                          "--in-place replaces the file there; write --out instead; nothing was written")

@@ -335,3 +335,13 @@ def test_a_file_system_without_locks_is_rewritten_with_a_notice(tmp_path, capsys
     assert len(said) == 1 and "its file system takes no locks" in said[0], said
     assert _rotation_error_deg(config) < 0.01
     assert sorted(x.name for x in tmp_path.iterdir()) == ["base.csv", "cfg.yaml"]
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="as root: os.access says any file may be written")
+def test_as_root_a_file_its_owner_may_not_write_is_refused(tmp_path, capsys):
+    config = _config(tmp_path)
+    text = config.read_bytes()
+    os.chmod(config, 0o464)
+    assert main(["register", str(config), str(_readings(tmp_path, _points())), "--in-place"]) == 2
+    _one_line_refusal(capsys, "read-only for its owner (mode 0464)")
+    assert config.read_bytes() == text
