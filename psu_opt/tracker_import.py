@@ -18,17 +18,27 @@ of the chi-square quantile with 3 degrees of freedom at 0.95, 2.7955).
 
 Each reading gets its pose and target from its name (a regular expression with named groups
 ``pose`` and ``target``) or from its place (``--order``); the pose's actuator values come from the
-controller's log, joined on the pose id, numeric ids as numbers (``007`` is ``7``). Nothing here
-imports CasADi: the caller gives the mechanism's actuator columns and the config's target names.
+controller's log, joined on the pose id, numeric ids as numbers (``007`` is ``7``, at most
+:data:`MAX_POSE_DIGITS` ASCII digits). Nothing here imports CasADi: the caller gives the mechanism's
+actuator columns and the config's target names.
+
+The names' pattern is the user's: it is checked before it is compiled (its length, how deep its
+groups nest, its repeat counts and how many copies of an atom its counted repeats spell out, which
+the ``regex`` package builds at compile time), and matched with ``regex`` under a time limit per
+name and in all (the standard ``re`` cannot be interrupted), so that nested repeats such as
+``(a+)+`` against a long name are one line, never a hang.
 """
 
 from __future__ import annotations
 
 import csv
 import re
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
+
+import regex
 
 from psu_opt.exceptions import InputError
 from psu_opt.io import MAX_CELL, format_rows, number_problem, parse_number, read_bytes, read_table
@@ -52,6 +62,29 @@ _AXES = ("x", "y", "z")
 _AXIS_U95 = {a: (f"u(95){a}", f"u95{a}") for a in _AXES}
 _TOTAL_U95 = ("u(95)", "u95")
 _NAME_COLUMNS = ("point", "name", "pointname", "pointid")
+#: SpatialAnalyzer's own columns: a header of these alone (``Target X Y Z``) is its export.
+_SA_COLUMNS = {"collection", "group", "target", "x", "y", "z"}
+#: A Leica ``Target`` cell that names the reflector (``RRR 1.5in``, ``CCR 0.5"``, ``TBR``).
+_REFLECTOR = re.compile(r"(?i)(rrr|ccr|brr|tbr|smr|cer|trr|hrr|rfi|red ?ring|tooling ?ball|cat ?eye|glass ?prism"
+                        r"|t-?probe|t-?mac|b-?probe)\b.*|.*\d(\.\d+)?\s*(in|inch|mm|\")")
+#: What a ``// ... Units: ...`` comment's qualifier says the line is about (a bare ``Units:`` is length).
+_LENGTH_QUALIFIERS = {"", "linear", "length", "distance", "coordinate", "coordinates", "position"}
+_OTHER_QUALIFIERS = {"angular", "angle", "angles", "rotation", "rotational", "temperature", "pressure",
+                     "humidity", "time", "mass", "weight", "force", "frequency"}
+
+#: Limits on a ``--names`` pattern, checked before it is compiled: its length, how deep its groups
+#: nest, any counted repeat (``{n}``, ``{n,m}``), and the copies of one atom its counted repeats
+#: spell out together (``(?:a{100}){100}`` is 10,000: ``regex`` builds them at compile time).
+MAX_PATTERN_CHARS = 1000
+MAX_GROUP_DEPTH = 20
+MAX_REPEAT = 1000
+MAX_REPEAT_COPIES = 10_000
+#: Seconds a match of one point name may take, and all of them together.
+MATCH_TIMEOUT_S = 1.0
+TOTAL_MATCH_S = 5.0
+#: A whole-number pose id has at most this many ASCII digits (int() refuses 4,300, and no log counts
+#: past 10**18 poses); a longer one is refused, naming its file and line.
+MAX_POSE_DIGITS = 18
 
 
 @dataclass(frozen=True)
@@ -69,8 +102,8 @@ class Reading:
 class Export:
     """A tracker export as read: its ``layout`` (Leica CSV or SpatialAnalyzer ASCII), the
     ``encoding`` it was decoded with, the ``units`` of its coordinates (text), where its 1-sigma
-    uncertainties came from (``uncertainty``, or None), whether it names its points, and the
-    readings in file order."""
+    uncertainties came from (``uncertainty``, or None), whether it names its points, the readings
+    in file order, and the reflector type its Target column holds where that is no name."""
 
     source: str
     layout: str
@@ -79,6 +112,8 @@ class Export:
     uncertainty: str | None
     has_names: bool
     readings: tuple[Reading, ...]
+    #: The reflector type a Target column holds instead of point names (``RRR 1.5in``), or None.
+    reflector: str | None = None
 
     def lines(self) -> list[str]:
         """What the command prints about the file."""
@@ -153,22 +188,36 @@ def _cells(line: str, sep: str | None, where: str) -> list[str]:
 
 
 def _comment_unit(source: str, comments: list[tuple[int, str]]) -> str | None:
-    """The unit a ``// Units: millimeters`` comment line states (SpatialAnalyzer writes one), or None."""
+    """The length unit the comment lines state (SpatialAnalyzer writes ``// Units: Millimeters`` or
+    ``// Linear Units: Millimeters``), or None. A line about another quantity (``// Angular Units:
+    Degrees``, a temperature's) is read past: a point export has no angles; two lines that state
+    different lengths are an error."""
+    found: tuple[int, str] | None = None
     for line, text in comments:
-        m = re.search(r"\bunits?\s*[:=]\s*([^\s,;]+)", text, re.IGNORECASE)
-        if m:
-            word = m.group(1).lower().rstrip(".")
-            unit = UNIT_WORDS.get(word.rstrip("s"), word if word in UNITS_MM else None)
-            if unit is None:
-                raise InputError(f"{source}:{line}: unit {m.group(1)!r} is not a length psu-opt knows "
-                                 "(mm, m, in, µm)")
-            return unit
-    return None
+        for m in re.finditer(r"(?:\b([^\W\d_]+)[ \t]+)?\bunits?\s*[:=]\s*([^\s,;]+)", text, re.IGNORECASE):
+            found = _unit_line(source, line, m, found)
+    return None if found is None else found[1]
+
+
+def _unit_line(source: str, line: int, m: re.Match, found: tuple[int, str] | None) -> tuple[int, str] | None:
+    """``found`` (the first length unit stated, and its line), after the unit statement ``m``."""
+    qualifier, word = (m.group(1) or "").lower(), m.group(2).lower().rstrip(".")
+    unit = UNIT_WORDS.get(word.rstrip("s"), word if word in UNITS_MM else None)
+    if qualifier in _OTHER_QUALIFIERS or (qualifier not in _LENGTH_QUALIFIERS and unit is None):
+        return found
+    if unit is None:
+        raise InputError(f"{source}:{line}: unit {m.group(2)[:40]!r} is not a length psu-opt knows "
+                         "(mm, m, in, µm)")
+    if found is not None and UNITS_MM[found[1]] != UNITS_MM[unit]:
+        raise InputError(f"{source}:{line}: the units are {unit} here, but {found[1]} at line {found[0]}")
+    return found or (line, unit)
 
 
 def _headerless_sa(cells: list[str]) -> list[str] | None:
     """SpatialAnalyzer's columns for a data row without a header line: [Collection] [Group] Target
     X Y Z, told by the count of fields and three numbers at the end."""
+    while cells and not cells[-1]:
+        cells = cells[:-1]  # a point file's trailing separators (``P1;1.0;2.0;3.0;;``)
     implied = {6: ["Collection", "Group", "Target"], 5: ["Group", "Target"], 4: ["Target"]}.get(len(cells))
     if implied and all(parse_number(c) is not None for c in cells[-3:]):
         return implied + ["X", "Y", "Z"]
@@ -221,12 +270,23 @@ def _readings(source, encoding, header, keys, header_line, rows, sep, unit, comm
     dup = next((h for h, k in zip(header, keys) if k and keys.count(k) > 1), None)
     if dup is not None:
         raise InputError(f"{where}: column '{dup}' appears twice")
-    # A Point or Name column is the name; SpatialAnalyzer's Target is, a Leica Target (the reflector) is not.
-    name_col = next((keys.index(k) for k in _NAME_COLUMNS if k in keys), None)
-    layout = _SA if "collection" in keys or ("group" in keys and name_col is None) else _LEICA
-    if layout == _SA and name_col is None and "target" in keys:
-        name_col = keys.index("target")
-    if layout == _SA and name_col is None:
+    # SpatialAnalyzer's columns alone (``Target X Y Z``, no units: those are in a comment), or no
+    # header line: its export.
+    sa = header_line is None or "collection" in keys or "group" in keys or (
+        "target" in keys and set(keys) <= _SA_COLUMNS and not any(_split_header_cell(c)[1] for c in header))
+    layout = _SA if sa else _LEICA
+    table = []
+    for line, raw in rows:
+        cells = _cells(raw, sep, f"{source}:{line}")
+        if len(cells) > len(header) and not any(cells[len(header):]):
+            cells = cells[:len(header)]  # a trailing separator
+        if len(cells) != len(header):
+            raise InputError(f"{source}:{line}: expected {len(header)} fields (as the header), got {len(cells)}")
+        table.append((line, cells))
+    if not table:
+        raise InputError(f"{where}: no readings after the header")
+    name_col, reflector = _name_column(keys, layout, [cells for _, cells in table])
+    if layout == _SA and name_col is None and reflector is None:
         raise InputError(f"{where}: a SpatialAnalyzer export needs its Target column (the point names)")
     cols = [keys.index(a) for a in _AXES]
     per_axis = [next((keys.index(k) for k in _AXIS_U95[a] if k in keys), None) for a in _AXES]
@@ -250,12 +310,7 @@ def _readings(source, encoding, header, keys, header_line, rows, sep, unit, comm
     if u_cols and u_units != units:
         units += f" (U(95) in {u_units})"
     readings = []
-    for line, raw in rows:
-        cells = _cells(raw, sep, f"{source}:{line}")
-        if len(cells) > len(header) and not any(cells[len(header):]):
-            cells = cells[:len(header)]  # a trailing separator
-        if len(cells) != len(header):
-            raise InputError(f"{source}:{line}: expected {len(header)} fields (as the header), got {len(cells)}")
+    for line, cells in table:
         xyz = tuple(_number(source, line, header[j], cells[j]) * scale[j] for j in cols)
         u = tuple(_number(source, line, header[j], cells[j]) * scale[j] / u_div for j in u_cols) or None
         if u is not None and not all(v > 0 for v in u):
@@ -264,9 +319,23 @@ def _readings(source, encoding, header, keys, header_line, rows, sep, unit, comm
         if name_col is not None and not name:
             raise InputError(f"{source}:{line}: column '{header[name_col]}' (the point name) is empty")
         readings.append(Reading(line, name, xyz, u))
-    if not readings:
-        raise InputError(f"{where}: no readings after the header")
-    return Export(source, layout, encoding, units, what, name_col is not None, tuple(readings))
+    return Export(source, layout, encoding, units, what, name_col is not None, tuple(readings), reflector)
+
+
+def _name_column(keys: list[str], layout: str, table: list[list[str]]) -> tuple[int | None, str | None]:
+    """(the point-name column or None, the reflector type a Target column holds or None). A Point or
+    Name column is the name. A Target column is too, unless it holds the reflector type: one value
+    on every row, or values that all read as reflectors (``RRR 1.5in``); a Leica Target with empty
+    cells is no name either (SpatialAnalyzer's Target is its name column: an empty one is an error)."""
+    name_col = next((keys.index(k) for k in _NAME_COLUMNS if k in keys), None)
+    if name_col is not None or "target" not in keys:
+        return name_col, None
+    col = keys.index("target")
+    values = [cells[col] for cells in table]
+    if (len(values) > 1 and len(set(values)) == 1) or all(_REFLECTOR.fullmatch(v) for v in values) \
+            or (layout == _LEICA and not all(values)):
+        return None, values[0]
+    return col, None
 
 
 def _file_unit(where: str, unit: str | None, comment_unit: str | None) -> str | None:
@@ -311,9 +380,24 @@ def _number(source: str, line: int, column: str, cell: str) -> float:
 
 # ---- the controller's log, and each reading's pose and target -----------------------------------
 
-def pose_key(pose: str) -> int | str:
-    """How pose ids compare: a whole number as that number (``007`` is ``7``), other text as it is."""
-    return int(pose) if re.fullmatch(r"[+-]?[0-9]+", pose) else pose
+def pose_key(pose: str, where: str) -> int | str:
+    """How pose ids compare: a whole number (ASCII digits) as that number (``007`` is ``7``), other
+    text as it is. A whole number of more than :data:`MAX_POSE_DIGITS` digits is an error naming
+    ``where`` (file and line)."""
+    m = re.fullmatch(r"[+-]?([0-9]+)", pose)
+    if m is None:
+        return pose
+    if len(m.group(1)) > MAX_POSE_DIGITS:
+        raise InputError(f"{where}: pose id {pose[:24]}... of {len(m.group(1))} digits; a whole-number pose id has at "
+                         f"most {MAX_POSE_DIGITS} digits")
+    return int(pose)
+
+
+def _shown(text: str | None, limit: int = 60) -> str:
+    """``text`` quoted for a message, cut at ``limit`` characters (a hostile name may have 100,000)."""
+    if text is None or len(text) <= limit:
+        return repr(text)
+    return repr(text[:limit]) + f"... ({len(text)} characters)"
 
 
 @dataclass(frozen=True)
@@ -334,9 +418,9 @@ def read_actuator_log(path: str | Path, columns: Sequence[str]) -> ActuatorLog:
     table = read_table(path, numeric=columns, text=("pose",))
     index: dict = {}
     for k, pid in enumerate(table.columns["pose"]):
-        key = pose_key(pid)
+        key = pose_key(pid, table.where(k))
         if key in index:
-            raise InputError(f"{table.where(k)}: pose {pid} is already at line {int(table.lines[index[key]])}")
+            raise InputError(f"{table.where(k)}: pose {pid[:60]} is already at line {int(table.lines[index[key]])}")
         index[key] = k
     values = tuple(tuple(float(v) for v in row) for row in table.matrix(columns))
     return ActuatorLog(table.source, tuple(columns), tuple(table.columns["pose"]), values, index)
@@ -357,40 +441,140 @@ class Imported:
         return format_rows(self.header, self.rows)
 
 
-def _by_names(export: Export, pattern: str, targets: Sequence[str], log: ActuatorLog,
-              skip_unmatched: bool) -> tuple[list[tuple[int, str, Reading]], int]:
+def names_pattern(pattern: str) -> "regex.Pattern":
+    """``--names`` compiled with ``regex`` (Python's syntax), after the limits on its length, nesting
+    and counted repeats (module docstring); it must have the named groups ``pose`` and ``target``.
+    Every problem is one line naming --names."""
+    problem = _pattern_problem(pattern)
+    if problem:
+        raise InputError(f"--names: {problem}; write a simpler pattern, e.g. P(?P<pose>\\d+)_(?P<target>T\\d)")
     try:
-        rx = re.compile(pattern)
-    except re.error as exc:
+        rx = regex.compile(pattern)
+    except regex.error as exc:
         raise InputError(f"--names: not a regular expression ({exc})") from None
+    except (OverflowError, RecursionError, MemoryError, ValueError) as exc:
+        raise InputError(f"--names: a regular expression too large to use ({type(exc).__name__})") from None
     missing = [g for g in ("pose", "target") if g not in rx.groupindex]
     if missing:
         raise InputError(f"--names: needs the named groups pose and target, e.g. P(?P<pose>\\d+)_(?P<target>T\\d); "
-                         f"'{pattern}' has no group {missing[0]!r}")
+                         f"{_shown(pattern)} has no group {missing[0]!r}")
+    return rx
+
+
+def _pattern_problem(pattern: str) -> str | None:
+    """Why ``pattern`` is beyond the limits, or None: a scan that knows escapes, sets, groups and
+    counted repeats (the compiler finds every other mistake). The copies are counted as ``regex``
+    builds them: the atom a counted repeat applies to, times its count, within each group."""
+    if len(pattern) > 10 * MAX_PATTERN_CHARS:  # past any scan's interest
+        return f"the pattern has {len(pattern)} characters, more than {MAX_PATTERN_CHARS}"
+    frames = [[0, 0]]  # per open group: [copies so far, copies of its last atom]
+    i, n = 0, len(pattern)
+    while i < n:
+        c, size = pattern[i], 1
+        if c == "\\":
+            m = _ESCAPE.match(pattern, i)
+            i += len(m.group(0)) if m else 1
+        elif c == "[":
+            m = _SET.match(pattern, i)
+            i += len(m.group(0)) if m else n  # a set never closed: the compiler says so
+        elif c == "(":
+            if pattern.startswith("(?#", i):
+                end = pattern.find(")", i)
+                i = n if end < 0 else end + 1
+                continue
+            frames.append([0, 0])
+            if len(frames) - 1 > MAX_GROUP_DEPTH:
+                return f"its groups nest deeper than {MAX_GROUP_DEPTH}"
+            m = _GROUP_OPEN.match(pattern, i)
+            i += len(m.group(0))
+            continue
+        elif c == ")" and len(frames) > 1:
+            size = max(frames.pop()[0], 1)
+            i += 1
+        elif c == "{" and (m := _COUNTED.match(pattern, i)) and (m.group(1) or m.group(2)):
+            counts = [g for g in m.groups() if g]
+            big = next((g for g in counts if len(g) > 9 or int(g) > MAX_REPEAT), None)
+            if big is not None:
+                shown = big if len(big) <= 12 else f"{big[:12]}... ({len(big)} digits)"
+                return f"a repeat count of {shown}, more than {MAX_REPEAT}"
+            low = int(m.group(1) or 0)  # regex builds the required copies; the optional ones are a loop
+            frame = frames[-1]
+            frame[0] += frame[1] * (low - 1)
+            frame[1] *= low
+            if frame[0] > MAX_REPEAT_COPIES:
+                return f"its counted repeats spell out {frame[0]:,} copies, more than {MAX_REPEAT_COPIES:,}"
+            i += len(m.group(0))
+            continue
+        else:
+            i += 1
+        if c in "*+?":
+            continue  # a loop, no copies (and a quantifier's own ? or +)
+        frames[-1][0] += size
+        frames[-1][1] = size
+        if frames[-1][0] > MAX_REPEAT_COPIES:
+            return f"its counted repeats spell out {frames[-1][0]:,} copies, more than {MAX_REPEAT_COPIES:,}"
+    if len(pattern) > MAX_PATTERN_CHARS:
+        return f"the pattern has {len(pattern)} characters, more than {MAX_PATTERN_CHARS}"
+    return None
+
+
+#: The pieces of a pattern :func:`_pattern_problem` steps over whole: an escape (``\\N{...}``,
+#: ``\\p{...}`` included), a set, a group's opening, a counted repeat.
+_ESCAPE = re.compile(r"\\(?:[NpPxuUgk][{<][^}>]{0,100}[}>]|.)", re.DOTALL)
+_SET = re.compile(r"\[\^?\]?(?:\\.|\[:[a-z]{1,20}:\]|[^\]])*+\]", re.DOTALL)
+_GROUP_OPEN = re.compile(r"\((?:\?(?:P?<[^>=!]{0,100}>|P=[^)]{0,100}|[:=!>|]|<[=!]|[a-zA-Z-]{1,20}:?))?")
+_COUNTED = re.compile(r"\{([0-9]*)(?:,([0-9]*))?\}")
+
+
+def _by_names(export: Export, pattern: str, targets: Sequence[str], log: ActuatorLog,
+              skip_unmatched: bool) -> tuple[list[tuple[int, str, Reading]], int]:
+    rx = names_pattern(pattern)
     if not export.has_names:
-        raise InputError(f"{export.source}: this {export.layout} has no point-name column (Point or Name"
-                         + ("; its Target column is the reflector type" if export.layout == _LEICA else "")
-                         + "); give --order T1,T2,... to take the rows in order")
+        if export.reflector:
+            target = f"; its Target column is the reflector type): {_shown(export.reflector, 30)}"
+        elif export.reflector is not None:
+            target = "; its Target column is empty)"
+        else:
+            target = "; its Target column is the reflector type)" if export.layout == _LEICA else ")"
+        raise InputError(f"{export.source}: this {export.layout} has no point-name column (Point or Name{target}; "
+                         "give --order T1,T2,... to take the rows in order")
     out, skipped = [], 0
+    deadline = time.monotonic() + TOTAL_MATCH_S
     for r in export.readings:
-        m = rx.fullmatch(r.name)
+        where = f"{export.source}:{r.line}"
+        m = _fullmatch(rx, r.name, where, deadline)
         if m is None:
             if skip_unmatched:
                 skipped += 1
                 continue
-            raise InputError(f"{export.source}:{r.line}: point name {r.name!r} does not match --names '{pattern}' "
+            raise InputError(f"{where}: point name {_shown(r.name)} does not match --names {_shown(pattern)} "
                              "(the whole name must match; --skip-unmatched reads past such points)")
         pose, target = m.group("pose"), m.group("target")
         if target not in targets:
-            raise InputError(f"{export.source}:{r.line}: point {r.name!r}: unknown target {target!r} (the config has: "
+            raise InputError(f"{where}: point {_shown(r.name)}: unknown target {_shown(target, 30)} (the config has: "
                              f"{', '.join(targets)})")
-        if pose is None or pose_key(pose) not in log.index:
-            raise InputError(f"{export.source}:{r.line}: point {r.name!r}: pose {pose} has no actuator values in "
-                             f"{log.source}")
-        out.append((log.index[pose_key(pose)], target, r))
+        key = None if not pose else pose_key(pose, f"{where}: point {_shown(r.name, 30)}")
+        if key not in log.index:
+            raise InputError(f"{where}: point {_shown(r.name)}: pose {pose[:40] if pose else repr(pose)} has no "
+                             f"actuator values in {log.source}")
+        out.append((log.index[key], target, r))
     if not out:
-        raise InputError(f"{export.source}: no point name matches --names '{pattern}' ({skipped} skipped)")
+        raise InputError(f"{export.source}: no point name matches --names {_shown(pattern)} ({skipped} skipped)")
     return out, skipped
+
+
+def _fullmatch(rx: "regex.Pattern", name: str, where: str, deadline: float):
+    """``rx.fullmatch(name)`` within :data:`MATCH_TIMEOUT_S`, and before ``deadline`` (all names)."""
+    left = deadline - time.monotonic()
+    if left <= 0:
+        raise InputError(f"--names: matching the point names took more than {TOTAL_MATCH_S:g} s in all (at {where}); "
+                         "a pattern whose repeats nest, such as (a+)+, backtracks without end: write a simpler one")
+    try:
+        return rx.fullmatch(name, timeout=min(MATCH_TIMEOUT_S, left))
+    except TimeoutError:
+        raise InputError(f"--names: matching the point name at {where} ({len(name)} characters) took more than "
+                         f"{MATCH_TIMEOUT_S:g} s; a pattern whose repeats nest, such as (a+)+, backtracks without "
+                         "end: write a simpler one") from None
 
 
 def _by_order(export: Export, order: Sequence[str], targets: Sequence[str], log: ActuatorLog) -> list:
