@@ -14,7 +14,8 @@ from psu_opt import __version__
 from psu_opt.config import Config, config_from_dict, config_to_dict, load_yaml
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.options import options_dict, read_options
-from psu_opt.experiments.sweep import Engine, connect_scheduler, run_trials, stream_temporary
+from psu_opt.experiments.sweep import (Engine, connect_scheduler, quiet_client, run_trials, scheduler_wait,
+                                      stream_temporary)
 from psu_opt.io import check_output_directory, check_private_folder, directory_lock, dump_yaml
 from psu_opt.mechanisms import DEFAULT_MECHANISM, mechanism_of
 
@@ -229,18 +230,21 @@ def _remove_own(trials_dir: Path, streams: list[Path], keep_records: bool) -> No
 
 def run_experiment(path: str | Path, out_dir: str | Path, progress: bool = True,
                    headlines: list[str] | None = None, force: bool = False, workers: int = 1,
-                   scheduler: Any = None) -> Path:
+                   scheduler: Any = None, scheduler_timeout: Any = None) -> Path:
     """Run the experiment in ``path`` and write report.md, results.json, figures and the resolved
     experiment and config into ``out_dir`` (all or nothing). ``headlines``, when given, receives
     what the experiment found in a few lines. Independent trials run on ``workers`` processes or
-    the Dask ``scheduler``, and stream beside ``out_dir`` until the output is written.
+    the Dask ``scheduler``, and stream beside ``out_dir`` until the output is written; on a
+    scheduler, trials wait at most ``scheduler_timeout`` seconds (None: the default of
+    :func:`psu_opt.experiments.sweep.scheduler_wait`) while it has no worker, then the run stops.
 
     Before any work: the experiment is validated, ``out_dir`` is checked as an output (see
     :func:`psu_opt.io.check_output_directory`; it must not hold any input of the run, even with
     ``force``), the trials folder beside it must be a real folder of psu-opt's, the scheduler is
     reached, and ``out_dir`` is locked against a second psu-opt run. A refusal creates nothing."""
     out = Path(out_dir)
-    engine = Engine(workers, scheduler, None, progress)
+    wait_s = scheduler_wait(scheduler_timeout)
+    engine = Engine(workers, scheduler, None, progress, wait_s)
     inputs = experiment_inputs(path, resolved=load_experiment(path)[0])
     check_output_directory(out, force, inputs=inputs)
     trials_dir = out.parent / f".{out.name}{TRIALS_SUFFIX}"
@@ -248,12 +252,12 @@ def run_experiment(path: str | Path, out_dir: str | Path, progress: bool = True,
     with directory_lock(out):
         check_output_directory(out, force, inputs=inputs)  # as it is now that it is ours
         check_private_folder(trials_dir, "*.jsonl*")
-        client = connect_scheduler(scheduler) if isinstance(scheduler, str) else None
+        client = connect_scheduler(scheduler, wait_s=wait_s) if isinstance(scheduler, str) else None
         streams: list[Path] = []
         done = False
         try:
             if client is not None:
-                engine = Engine(1, client, None, progress)
+                engine = Engine(1, client, None, progress, wait_s)
             resolved, config, report = _run(path, progress, engine=engine, trials_dir=trials_dir, streams=streams)
             if headlines is not None:
                 headlines += report.headlines
@@ -264,6 +268,7 @@ def run_experiment(path: str | Path, out_dir: str | Path, progress: bool = True,
             done = True
         finally:
             if client is not None:
-                client.close()
+                with quiet_client():
+                    client.close()
             _remove_own(trials_dir, streams, keep_records=not done)
     return written

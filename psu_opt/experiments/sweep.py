@@ -14,7 +14,12 @@
   answers, or answers with something else than Dask, is one line within seconds. Trials are
   submitted in the dispatch order below with Dask's default priority, which runs them first in,
   first out. The workers' configuration is theirs; :data:`DASK_WORKER_CONFIG` is the one
-  recommended for psu-opt's trials (see there).
+  recommended for psu-opt's trials (see there). While trials wait, the scheduler's workers are
+  counted every :data:`WORKER_POLL_S` seconds: a scheduler without a worker (or one that stops
+  answering) is a notice at once, and the run stops after ``scheduler_timeout`` seconds of it
+  (:data:`SCHEDULER_WAIT_S` by default); a worker that joins meanwhile ends the wait. A scheduler
+  lost mid-run, or a trial that keeps killing its workers, is one line; the finished trials are
+  in the stream, so the same run again resumes after them.
 - **Threads.** Every trial runs with BLAS limited to one thread (threadpoolctl), in every backend.
 - **Progress.** A tqdm bar with the time to finish, unless progress is off.
 - **Dispatch order.** A trial function may carry a ``cost(payload) -> float`` attribute, an
@@ -36,9 +41,12 @@ JSON-serialisable dict.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import hashlib
 import json
 import logging
+import math
 import os
 import re
 import socket
@@ -80,17 +88,44 @@ class Engine:
     scheduler: Any = None
     stream: Path | None = None
     progress: bool = True
+    #: Seconds the trials wait on a scheduler without a worker (or that does not answer) before the
+    #: run stops (checked by :func:`scheduler_wait`).
+    scheduler_timeout: float = 300.0
 
     def __post_init__(self):
         if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 1:
-            raise OptionError(f"{{workers}}: expected a positive integer, got {self.workers!r}", ("workers",))
+            shown = repr(self.workers)
+            shown = shown if len(shown) <= 40 else f"a number of {len(shown.lstrip('-'))} digits"
+            raise OptionError(f"{{workers}}: expected a positive integer, got {shown}", ("workers",))
+        if self.workers > max_workers():
+            raise OptionError(f"{{workers}}: at most {max_workers()} local processes on this machine "
+                              f"({MAX_WORKERS_PER_CPU} per CPU, {_cpus()} CPUs), got {self.workers}", ("workers",))
         if self.scheduler is not None and self.workers != 1:
             raise OptionError("{workers} and {scheduler}: give one of them", ("workers", "scheduler"))
         if isinstance(self.scheduler, str) or (self.scheduler is not None and not hasattr(self.scheduler, "submit")):
             scheduler_address(self.scheduler)  # a bad address is refused before any work
+        scheduler_wait(self.scheduler_timeout)
 
     def with_stream(self, stream: Path | None) -> "Engine":
-        return Engine(self.workers, self.scheduler, stream, self.progress)
+        return dataclasses.replace(self, stream=stream)
+
+
+#: The most local worker processes per CPU of the machine: each is a Python with NumPy and CasADi
+#: loaded (about 150 MB), and more than a few per CPU only share the same CPUs.
+MAX_WORKERS_PER_CPU = 8
+
+
+def _cpus() -> int:
+    """The CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def max_workers() -> int:
+    """The most ``workers`` an :class:`Engine` takes on this machine."""
+    return MAX_WORKERS_PER_CPU * _cpus()
 
 
 def _call(fn: Callable, payload) -> tuple[dict, dict]:
@@ -237,14 +272,16 @@ def _dispatch_order(fn: Callable, todo: list[tuple[tuple, Any]]) -> list[tuple[t
 def _completed(engine: Engine, fn: Callable, todo: list[tuple[tuple, Any]]) -> Iterable[tuple[tuple, dict, dict]]:
     """(key, record, timing) as trials finish, on the engine's backend."""
     if engine.scheduler is not None:
-        yield from _dask(engine.scheduler, fn, todo)
+        yield from _dask(engine.scheduler, fn, todo, engine.scheduler_timeout)
     elif engine.workers == 1:
         for key, payload in todo:
             yield key, *_call(fn, payload)
     else:
         import multiprocessing
 
-        with ProcessPoolExecutor(engine.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        # No more processes than trials: a process started for no trial only costs its start-up.
+        with ProcessPoolExecutor(min(engine.workers, max(len(todo), 1)),
+                                 mp_context=multiprocessing.get_context("spawn")) as pool:
             futures = {pool.submit(_call, fn, payload): key for key, payload in todo}
             for f in as_completed(futures):
                 yield futures[f], *f.result()
@@ -266,8 +303,17 @@ DASK_WORKER_CONFIG = {"distributed.worker.profile.enabled": False,
 SCHEDULER_TIMEOUT_S = 8.0
 #: How much longer than its own timeout distributed's connect is given before it is abandoned.
 _GUARD_MARGIN_S = 2.0
+#: Seconds trials wait on a scheduler that has no worker, or that does not answer, before the run
+#: stops (``scheduler_timeout``, :class:`Engine`'s default; ``run --scheduler-timeout``), and the
+#: most that may be asked (a week).
+SCHEDULER_WAIT_S = Engine.scheduler_timeout
+MAX_SCHEDULER_WAIT_S = 7 * 86400.0
+#: How often the workers are counted while trials wait, and how long one count may take.
+WORKER_POLL_S = 1.0
+_COUNT_TIMEOUT_S = 5.0
 #: No Dask handshake is larger than this; a length beyond it is not Dask talking.
 _MAX_HANDSHAKE_BYTES = 1 << 20
+_SECONDS_TEXT = re.compile(r"\s*[+]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]{1,4})?\s*", re.ASCII)
 _HOST_PORT = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):([0-9]{1,5})/?$")
 
 
@@ -290,6 +336,9 @@ def scheduler_address(text: str) -> tuple[str, str, int]:
     if not m or not 1 <= int(m.group(2)) <= 65535:
         raise _scheduler_error(f"{text[:80]!r}: expected tcp://host:port with a port from 1 to 65535")
     host = m.group(1).strip("[]")
+    if not m.group(1).startswith("[") and (len(host) > 253 or any(not 1 <= len(label) <= 63 for label in host.rstrip(".").split("."))):
+        raise _scheduler_error(f"{text[:80]!r}: {host[:40]!r}{'...' if len(host) > 40 else ''} is no host name "
+                               "(labels of 1 to 63 characters between dots, 253 in all)")
     return f"tcp://{m.group(1)}:{int(m.group(2))}", host, int(m.group(2))
 
 
@@ -308,6 +357,52 @@ def _recv(sock: socket.socket, n: int, deadline: float, address: str) -> bytes:
     return buf
 
 
+def _resolved(host: str, port: int, timeout: float, address: str) -> list:
+    """``getaddrinfo``'s answers for (host, port), waited for at most ``timeout``
+    seconds (the resolver's own wait is not bounded); one line if there is none."""
+    box: dict[str, Any] = {}
+
+    def resolve():
+        try:
+            box["found"] = socket.getaddrinfo(host, port, 0, socket.SOCK_STREAM)
+        except (OSError, UnicodeError) as exc:  # no such name; a name the IDNA codec refuses
+            box["error"] = exc
+
+    worker = threading.Thread(target=resolve, name="psu-opt dask resolve", daemon=True)
+    worker.start()
+    worker.join(timeout)
+    if worker.is_alive():
+        raise _scheduler_error(f"cannot reach the Dask scheduler at {address} (its host name was not resolved "
+                               f"within {timeout:g} s)")
+    if "error" in box or not box.get("found"):
+        exc = box.get("error")
+        why = getattr(exc, "strerror", None) or (" ".join(str(exc).split())[:80] if exc else "no address")
+        raise _scheduler_error(f"cannot reach the Dask scheduler at {address} ({why})")
+    return box["found"]
+
+
+def _connected(found: list, deadline: float, timeout: float, address: str) -> socket.socket:
+    """A socket connected to the first of ``found`` (getaddrinfo's answers) that takes the
+    connection before ``deadline`` (as socket.create_connection tries them); one line if none does."""
+    why = "no address"
+    for family, kind, proto, _, where in found:
+        sock = None
+        try:
+            sock = socket.socket(family, kind, proto)
+            sock.settimeout(max(deadline - time.monotonic(), 0.01))
+            sock.connect(where)
+            return sock
+        except socket.timeout:
+            why = f"no answer to a connection within {timeout:g} s"
+        except OSError as exc:
+            why = exc.strerror or exc.__class__.__name__
+        if sock is not None:
+            sock.close()
+        if time.monotonic() >= deadline:
+            break
+    raise _scheduler_error(f"cannot reach the Dask scheduler at {address} ({why})")
+
+
 def probe_scheduler(address: str, timeout: float | None = None) -> None:
     """Connect to a Dask scheduler and read its handshake, every wait bounded by ``timeout``
     seconds and every length checked before anything is allocated; one line if it is not there,
@@ -319,8 +414,9 @@ def probe_scheduler(address: str, timeout: float | None = None) -> None:
     address, host, port = scheduler_address(address)
     deadline = time.monotonic() + timeout
     not_dask = f"{address} answers, but not as a Dask scheduler does"
+    sock = _connected(_resolved(host, port, timeout, address), deadline, timeout, address)
     try:
-        with socket.create_connection((host, port), timeout=timeout) as sock:
+        with sock:
             (total,) = struct.unpack("=Q", _recv(sock, 8, deadline, address))
             if not 16 <= total <= _MAX_HANDSHAKE_BYTES:
                 raise _scheduler_error(f"{not_dask} (a first message of {total} bytes)")
@@ -351,15 +447,18 @@ def probe_scheduler(address: str, timeout: float | None = None) -> None:
         raise _scheduler_error(f"{not_dask} (its first message is not a handshake)")
 
 
-def connect_scheduler(address: str, timeout: float | None = None):
+def connect_scheduler(address: str, timeout: float | None = None, wait_s: float | None = None):
     """A ``distributed.Client`` of the scheduler at ``address``, after :func:`probe_scheduler`;
-    distributed's own connect is bounded from outside too. Each failure is one line."""
+    distributed's own connect is bounded from outside too. Each failure is one line. A scheduler
+    without a worker is a notice (its trials will wait up to ``wait_s`` seconds for one,
+    :func:`scheduler_wait`)."""
     try:
         from distributed import Client
     except ImportError:
         raise _scheduler_error("Dask distributed is not installed (pip install 'psu_opt[dask]')") from None
     timeout = SCHEDULER_TIMEOUT_S if timeout is None else timeout
     address = scheduler_address(address)[0]
+    wait_s = scheduler_wait(wait_s)
     probe_scheduler(address, timeout)
     box: dict[str, Any] = {}
 
@@ -379,21 +478,133 @@ def connect_scheduler(address: str, timeout: float | None = None):
         exc = box["error"]
         raise _scheduler_error(f"cannot reach the Dask scheduler at {address} "
                                f"({' '.join(str(exc).split())[:160] or exc.__class__.__name__})")
+    if _worker_count(box["client"]) == 0:
+        log.warning("the Dask scheduler at %s has no workers yet: its trials will wait for one to join (at most "
+                    "%g s, then the run stops)", address, wait_s)
     return box["client"]
 
 
-def _dask(scheduler, fn: Callable, todo):
-    from distributed import as_completed as dask_completed
+def scheduler_wait(value: Any) -> float:
+    """``scheduler_timeout`` as seconds: a finite number above 0 and at most MAX_SCHEDULER_WAIT_S,
+    given as a number or as its text (the command line's); None: SCHEDULER_WAIT_S. Anything else
+    is one line."""
+    if value is None:
+        return SCHEDULER_WAIT_S
+    ok = isinstance(value, (int, float, str)) and not isinstance(value, bool)
+    if isinstance(value, str):  # a plain decimal number: not float()'s other digits, underscores or words
+        ok = _SECONDS_TEXT.fullmatch(value) is not None
+    if ok:
+        try:
+            seconds = float(value)
+        except (OverflowError, ValueError):  # an int past the largest double; text that is no number
+            ok = False
+    if not ok or not math.isfinite(seconds) or not 0 < seconds <= MAX_SCHEDULER_WAIT_S:
+        shown = repr(value) if len(repr(value)) <= 40 else f"{repr(value)[:40]}... ({len(repr(value))} characters)"
+        raise OptionError(f"{{scheduler_timeout}}: expected a number of seconds above 0 and at most "
+                          f"{MAX_SCHEDULER_WAIT_S:g} (a week), got {shown}", ("scheduler_timeout",))
+    return seconds
 
-    own = isinstance(scheduler, str)
-    client = connect_scheduler(scheduler) if own else scheduler
+
+def _worker_count(client) -> int | None:
+    """How many workers the scheduler of ``client`` has; None where it does not answer in time."""
     try:
-        futures = {client.submit(_call, fn, payload, pure=False): key for key, payload in todo}
-        for f in dask_completed(list(futures)):
-            yield futures[f], *f.result()
+        return len(client.nthreads(callback_timeout=_COUNT_TIMEOUT_S))
+    except Exception:  # noqa: BLE001 - a timeout, a lost connection: no answer
+        return None
+
+
+class _Workers:
+    """The scheduler's workers, counted while trials wait: a notice when it has none (or does not
+    answer), and one line once that has lasted ``wait_s`` seconds; a worker that joins ends the wait."""
+
+    def __init__(self, client, wait_s: float, total: int):
+        self.client, self.wait_s, self.total = client, wait_s, total
+        self.address = str(getattr(getattr(client, "scheduler", None), "address", None) or "the scheduler")
+        self.since: float | None = None  # when the scheduler was first seen without a worker
+        self.why = ""
+
+    def check(self, finished: int) -> None:
+        n = _worker_count(self.client)
+        if n:
+            if self.since is not None:
+                log.info("the Dask scheduler at %s has %d worker(s) now; the trials run", self.address, n)
+            self.since = None
+            return
+        why = "does not answer" if n is None else "has no workers"
+        now = time.monotonic()
+        if self.since is None or why != self.why:
+            self.since = self.since if self.since is not None else now
+            self.why = why
+            log.warning("the Dask scheduler at %s %s: %d of %d trials wait for a worker to join (at most %g s, "
+                        "then the run stops)", self.address, why, self.total - finished, self.total, self.wait_s)
+        elif now - self.since >= self.wait_s:
+            raise OptionError(f"{{scheduler}}: the Dask scheduler at {self.address} {why}: no worker ran the "
+                              f"trials for {self.wait_s:g} s ({{scheduler_timeout}}); {finished} of {self.total} "
+                              "trials finished, and a run again with the same output resumes after them",
+                              ("scheduler", "scheduler_timeout"))
+
+
+def _lost(address: str, finished: int, total: int, why: str) -> OptionError:
+    return _scheduler_error(f"{why} (the Dask scheduler at {address}); {finished} of {total} trials finished, "
+                            "and a run again with the same output resumes after them")
+
+
+def _dask(scheduler, fn: Callable, todo, wait_s: float | None = None):
+    """(key, record, timing) as the trials finish on a Dask scheduler (an address or a client),
+    the workers watched while they wait (:class:`_Workers`)."""
+    own = isinstance(scheduler, str)
+    client = connect_scheduler(scheduler, wait_s=wait_s) if own else scheduler
+    try:
+        yield from _watched(client, fn, todo, wait_s)
     finally:
         if own:
             client.close()
+
+
+@contextlib.contextmanager
+def quiet_client():
+    """distributed's client logs a scheduler it lost on its own (an ERROR line of its own, before the
+    run's): held back below CRITICAL while the trials run, since the run says it in its one line."""
+    logger = logging.getLogger("distributed.client")
+    before = logger.level
+    logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        logger.setLevel(before)
+
+
+def _watched(client, fn: Callable, todo, wait_s: float | None):
+    from concurrent.futures import CancelledError
+
+    from distributed import KilledWorker, wait
+
+    with quiet_client():
+        futures = {client.submit(_call, fn, payload, pure=False): key for key, payload in todo}
+        workers = _Workers(client, scheduler_wait(wait_s), len(futures))
+        pending, finished = set(futures), 0
+        if pending:
+            workers.check(finished)
+        while pending:
+            try:
+                done, pending = wait(pending, timeout=WORKER_POLL_S, return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                workers.check(finished)
+                continue
+            except CancelledError:
+                raise _lost(workers.address, finished, len(futures), "the connection to the scheduler was lost") from None
+            for f in done:
+                if f.cancelled():
+                    raise _lost(workers.address, finished, len(futures), "the connection to the scheduler was lost")
+                try:
+                    record, timing = f.result()
+                except KilledWorker as exc:
+                    raise _lost(workers.address, finished, len(futures),
+                                f"a trial ended every Dask worker that ran it ({exc.__class__.__name__})") from None
+                except CancelledError:
+                    raise _lost(workers.address, finished, len(futures), "the connection to the scheduler was lost") from None
+                finished += 1
+                yield futures[f], record, timing
 
 
 def run_trials(engine: Engine, fn: Callable, trials: list[tuple[tuple, Any]], desc: str = "trials") -> dict[str, dict]:
