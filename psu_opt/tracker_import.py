@@ -34,6 +34,7 @@ from __future__ import annotations
 import csv
 import re
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -447,10 +448,13 @@ def names_pattern(pattern: str) -> "regex.Pattern":
     Every problem is one line naming --names."""
     problem = _pattern_problem(pattern)
     if problem:
-        raise InputError(f"--names: {problem}; write a simpler pattern, e.g. P(?P<pose>\\d+)_(?P<target>T\\d)")
+        raise InputError(f"--names: {problem}")
     try:
+        with warnings.catch_warnings():  # re's FutureWarning on a possible nested set, say
+            warnings.simplefilter("ignore")
+            re.compile(pattern)  # Python's syntax, without regex's own (recursion, fuzzy matches)
         rx = regex.compile(pattern)
-    except regex.error as exc:
+    except (re.error, regex.error) as exc:
         raise InputError(f"--names: not a regular expression ({exc})") from None
     except (OverflowError, RecursionError, MemoryError, ValueError) as exc:
         raise InputError(f"--names: a regular expression too large to use ({type(exc).__name__})") from None
@@ -466,7 +470,7 @@ def _pattern_problem(pattern: str) -> str | None:
     counted repeats (the compiler finds every other mistake). The copies are counted as ``regex``
     builds them: the atom a counted repeat applies to, times its count, within each group."""
     if len(pattern) > 10 * MAX_PATTERN_CHARS:  # past any scan's interest
-        return f"the pattern has {len(pattern)} characters, more than {MAX_PATTERN_CHARS}"
+        return f"the pattern has {len(pattern)} characters, more than {MAX_PATTERN_CHARS}" + _SIMPLER
     frames = [[0, 0]]  # per open group: [copies so far, copies of its last atom]
     i, n = 0, len(pattern)
     while i < n:
@@ -476,6 +480,9 @@ def _pattern_problem(pattern: str) -> str | None:
             i += len(m.group(0)) if m else 1
         elif c == "[":
             m = _SET.match(pattern, i)
+            if m and _POSIX_CLASS.search(m.group(0), 1):
+                return (f"{_POSIX_CLASS.search(m.group(0), 1).group(0)} in a set is a POSIX class to the regex package "
+                        "and the characters themselves to Python's re: write the characters (a-z) or escape the [")
             i += len(m.group(0)) if m else n  # a set never closed: the compiler says so
         elif c == "(":
             if pattern.startswith("(?#", i):
@@ -484,7 +491,7 @@ def _pattern_problem(pattern: str) -> str | None:
                 continue
             frames.append([0, 0])
             if len(frames) - 1 > MAX_GROUP_DEPTH:
-                return f"its groups nest deeper than {MAX_GROUP_DEPTH}"
+                return f"its groups nest deeper than {MAX_GROUP_DEPTH}" + _SIMPLER
             m = _GROUP_OPEN.match(pattern, i)
             i += len(m.group(0))
             continue
@@ -496,15 +503,18 @@ def _pattern_problem(pattern: str) -> str | None:
             big = next((g for g in counts if len(g) > 9 or int(g) > MAX_REPEAT), None)
             if big is not None:
                 shown = big if len(big) <= 12 else f"{big[:12]}... ({len(big)} digits)"
-                return f"a repeat count of {shown}, more than {MAX_REPEAT}"
+                return f"a repeat count of {shown}, more than {MAX_REPEAT}" + _SIMPLER
             low = int(m.group(1) or 0)  # regex builds the required copies; the optional ones are a loop
             frame = frames[-1]
             frame[0] += frame[1] * (low - 1)
             frame[1] *= low
             if frame[0] > MAX_REPEAT_COPIES:
-                return f"its counted repeats spell out {frame[0]:,} copies, more than {MAX_REPEAT_COPIES:,}"
+                return f"its counted repeats spell out {frame[0]:,} copies, more than {MAX_REPEAT_COPIES:,}" + _SIMPLER
             i += len(m.group(0))
             continue
+        elif c == "{" and (m := _FUZZY.match(pattern, i)):
+            return (f"{m.group(0)[:20]} is a fuzzy match to the regex package and text to Python's re: escape the brace "
+                    "(\\{) for text")
         else:
             i += 1
         if c in "*+?":
@@ -512,9 +522,9 @@ def _pattern_problem(pattern: str) -> str | None:
         frames[-1][0] += size
         frames[-1][1] = size
         if frames[-1][0] > MAX_REPEAT_COPIES:
-            return f"its counted repeats spell out {frames[-1][0]:,} copies, more than {MAX_REPEAT_COPIES:,}"
+            return f"its counted repeats spell out {frames[-1][0]:,} copies, more than {MAX_REPEAT_COPIES:,}" + _SIMPLER
     if len(pattern) > MAX_PATTERN_CHARS:
-        return f"the pattern has {len(pattern)} characters, more than {MAX_PATTERN_CHARS}"
+        return f"the pattern has {len(pattern)} characters, more than {MAX_PATTERN_CHARS}" + _SIMPLER
     return None
 
 
@@ -524,6 +534,10 @@ _ESCAPE = re.compile(r"\\(?:[NpPxuUgk][{<][^}>]{0,100}[}>]|.)", re.DOTALL)
 _SET = re.compile(r"\[\^?\]?(?:\\.|\[:[a-z]{1,20}:\]|[^\]])*+\]", re.DOTALL)
 _GROUP_OPEN = re.compile(r"\((?:\?(?:P?<[^>=!]{0,100}>|P=[^)]{0,100}|[:=!>|]|<[=!]|[a-zA-Z-]{1,20}:?))?")
 _COUNTED = re.compile(r"\{([0-9]*)(?:,([0-9]*))?\}")
+#: What ``regex`` reads otherwise than ``re``: a POSIX class in a set, a fuzzy constraint (``{e<=1}``).
+_POSIX_CLASS = re.compile(r"(?<!\\)\[:\^?[a-z]{1,20}:\]")
+_SIMPLER = "; write a simpler pattern, e.g. P(?P<pose>\\d+)_(?P<target>T\\d)"
+_FUZZY = re.compile(r"\{[^{}]{0,100}\b[eids]\b[^{}]{0,100}\}")
 
 
 def _by_names(export: Export, pattern: str, targets: Sequence[str], log: ActuatorLog,
@@ -571,6 +585,9 @@ def _fullmatch(rx: "regex.Pattern", name: str, where: str, deadline: float):
                          "a pattern whose repeats nest, such as (a+)+, backtracks without end: write a simpler one")
     try:
         return rx.fullmatch(name, timeout=min(MATCH_TIMEOUT_S, left))
+    except (MemoryError, RecursionError):
+        raise InputError(f"--names: matching the point name at {where} ({len(name)} characters) ran out of memory; "
+                         "write a simpler pattern") from None
     except TimeoutError:
         raise InputError(f"--names: matching the point name at {where} ({len(name)} characters) took more than "
                          f"{MATCH_TIMEOUT_S:g} s; a pattern whose repeats nest, such as (a+)+, backtracks without "
