@@ -49,12 +49,14 @@ def add_parser(sub) -> None:
                                       "measurements file")
     g.add_argument("config", help="config YAML (its mechanism's actuator columns and its targets are checked)")
     g.add_argument("readings", help="the tracker's export: a Leica CSV (X [mm],Y [mm],Z [mm],U(95) X [mm],...) or a "
-                                    "SpatialAnalyzer ASCII point export (Collection Group Target X Y Z); UTF-8, "
+                                    "SpatialAnalyzer ASCII point export (Collection Group Target X Y Z, Target X Y "
+                                    "Z, or name x y z rows without a header); UTF-8, "
                                     "UTF-16 with a byte-order mark, or Windows-1252/Latin-1")
     how = g.add_mutually_exclusive_group(required=True)
     how.add_argument("--names", metavar="REGEX",
-                     help="regular expression with named groups pose and target, matched against each whole "
-                          r"point name, e.g. 'P(?P<pose>\d+)_(?P<target>T\d)'")
+                     help="Python regular expression with named groups pose and target, matched against each whole "
+                          r"point name, e.g. 'P(?P<pose>\d+)_(?P<target>T\d)' (at most 1000 characters, groups nested "
+                          "20 deep, repeat counts of 1000; each name matched within 1 s)")
     how.add_argument("--order", metavar="TARGETS",
                      help="T1,T2,T3: the rows are the poses of --actuators in order, each reading these targets "
                           "in this order (for an export without point names)")
