@@ -80,7 +80,7 @@ MAX_PATTERN_CHARS = 1000
 MAX_GROUP_DEPTH = 20
 MAX_REPEAT = 1000
 MAX_REPEAT_COPIES = 10_000
-#: Seconds a match of one point name may take, and all of them together.
+#: Seconds a match of one point name may take, and all the matches together.
 MATCH_TIMEOUT_S = 1.0
 TOTAL_MATCH_S = 5.0
 #: A whole-number pose id has at most this many ASCII digits (int() refuses 4,300, and no log counts
@@ -552,11 +552,10 @@ def _by_names(export: Export, pattern: str, targets: Sequence[str], log: Actuato
             target = "; its Target column is the reflector type)" if export.layout == _LEICA else ")"
         raise InputError(f"{export.source}: this {export.layout} has no point-name column (Point or Name{target}; "
                          "give --order T1,T2,... to take the rows in order")
-    out, skipped = [], 0
-    deadline = time.monotonic() + TOTAL_MATCH_S
+    out, skipped, spent = [], 0, [0.0]
     for r in export.readings:
         where = f"{export.source}:{r.line}"
-        m = _fullmatch(rx, r.name, where, deadline)
+        m = _fullmatch(rx, r.name, where, spent)
         if m is None:
             if skip_unmatched:
                 skipped += 1
@@ -577,12 +576,15 @@ def _by_names(export: Export, pattern: str, targets: Sequence[str], log: Actuato
     return out, skipped
 
 
-def _fullmatch(rx: "regex.Pattern", name: str, where: str, deadline: float):
-    """``rx.fullmatch(name)`` within :data:`MATCH_TIMEOUT_S`, and before ``deadline`` (all names)."""
-    left = deadline - time.monotonic()
+def _fullmatch(rx: "regex.Pattern", name: str, where: str, spent: list[float]):
+    """``rx.fullmatch(name)`` within :data:`MATCH_TIMEOUT_S`, and all the matches within
+    :data:`TOTAL_MATCH_S` together (``spent[0]``: their seconds so far, updated here; the time
+    spent matching, not reading, so that a large export of ordinary names never runs out)."""
+    left = TOTAL_MATCH_S - spent[0]
     if left <= 0:
         raise InputError(f"--names: matching the point names took more than {TOTAL_MATCH_S:g} s in all (at {where}); "
                          "a pattern whose repeats nest, such as (a+)+, backtracks without end: write a simpler one")
+    t0 = time.monotonic()
     try:
         return rx.fullmatch(name, timeout=min(MATCH_TIMEOUT_S, left))
     except (MemoryError, RecursionError):
@@ -592,6 +594,8 @@ def _fullmatch(rx: "regex.Pattern", name: str, where: str, deadline: float):
         raise InputError(f"--names: matching the point name at {where} ({len(name)} characters) took more than "
                          f"{MATCH_TIMEOUT_S:g} s; a pattern whose repeats nest, such as (a+)+, backtracks without "
                          "end: write a simpler one") from None
+    finally:
+        spent[0] += time.monotonic() - t0
 
 
 def _by_order(export: Export, order: Sequence[str], targets: Sequence[str], log: ActuatorLog) -> list:
