@@ -3,8 +3,9 @@
 A Function is written out with CasADi's ``CodeGenerator``, together with a small C loop that
 evaluates it over N instances laid out one after the other, compiled into a shared library with
 the system's C compiler and loaded with ``ctypes``. The library is cached on disk, keyed by a hash
-of the Function's serialized form, the compiler and its flags, and the CasADi version, so that its
-compilation is paid once per geometry per machine.
+of the Function's serialized form, the compiler (its resolved path and the first line of its
+``--version``), its flags, and the CasADi version, so that its compilation is paid once per geometry
+per machine.
 
 The flags keep every floating-point operation as CasADi's virtual machine performs it: no
 ``-ffast-math``, ``-ffp-contract=off`` so that no multiply-add is fused into one rounding, and
@@ -25,34 +26,56 @@ Two uses:
   ``PSU_OPT_COMPILE=1`` every one from its first call. A Function that calls a rootfinder cannot
   be generated and stays on the VM.
 
+What is loaded, and from where (POSIX only; :mod:`psu_opt.cache_files`): a library is loaded only
+from a cache folder owned by the user and writable by no group or other user, below folders no one
+else may change (otherwise the VM is used, with one notice per process); each library file carries
+the length and SHA-256 of its bytes, recorded when it was built, and is read whole (a regular file
+only, opened without blocking or following a link), checked, and loaded from a private copy of
+the checked bytes, so that a truncated, flipped or swapped file is compiled again and never loaded.
+A compilation (and the compiler's ``--version``) is bounded in time (:data:`COMPILE_TIMEOUT_S`) and
+its whole process group killed when it runs over; a compiler that ran over is not used again in
+the process. Build folders of compilations that were killed are removed by the next process that
+uses the folder, and the cache is bounded (:data:`psu_opt.cache_files.CACHE_MAX_BYTES`, least
+recently used first).
+
 Environment:
 - ``PSU_OPT_COMPILE``: unset (the default) compiles the rootfinders' Jacobians and the hot large
   Functions; ``1`` every batch evaluation; ``0`` (or ``off``, ``false``, ``no``) nothing;
 - ``PSU_OPT_CACHE``: the cache folder (default ``$XDG_CACHE_HOME/psu_opt``, else
   ``~/.cache/psu_opt``); the libraries go in its ``compiled`` subfolder;
-- ``CC``: the C compiler (default ``cc``, else ``gcc``).
+- ``PSU_OPT_COMPILE_TIMEOUT``: seconds a compilation may take (default 60);
+- ``CC``: the C compiler (default ``cc``, else ``gcc``), split as a shell would (no shell runs it).
 
 No compiler, a failed compilation or an unreadable cache file are never errors: the Function is
-evaluated by the virtual machine, and the reason is logged at INFO.
+evaluated by the virtual machine, and the reason is logged at INFO; what the user should know (an
+untrusted cache folder, a ``CC`` that cannot be read, a compiler that ran over its time) is one
+warning per process.
 """
 
 from __future__ import annotations
 
 import _ctypes
+import contextlib
 import ctypes
 import hashlib
 import logging
+import math
 import os
 import platform
+import select
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import casadi as cs
 import numpy as np
+
+from psu_opt import cache_files
 
 log = logging.getLogger(__name__)
 
@@ -66,12 +89,16 @@ CFLAGS = ("-O0", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-fn
 #: evaluated at every Newton step, where -O1 runs about 2.5 times faster than -O0 and the 3-PSU&S
 #: closure's compiles in about 1 s; the same doubles as the VM's (tests/test_compiled.py).
 ROOTFINDER_CFLAGS = ("-O1",) + CFLAGS[1:]
-#: The layout of psu_opt's libraries (code generator options, entry points); part of the cache key,
-#: raised whenever they change, so that no library of an older layout is loaded.
-LIBRARY_FORMAT = "psu_opt-compiled-2"
-#: Seconds a compilation may take before the virtual machine is kept instead.
-COMPILE_TIMEOUT_S = 300
+#: The layout of psu_opt's libraries (code generator options, entry points, the cache file's
+#: header); part of the cache key, raised whenever they change, so that no older library is loaded.
+LIBRARY_FORMAT = "psu_opt-compiled-3"
+#: Seconds a compilation (or the compiler's ``--version``) may take before its process group is
+#: killed and the virtual machine kept, for the rest of the process; ``PSU_OPT_COMPILE_TIMEOUT``
+#: sets another.
+COMPILE_TIMEOUT_S = 60.0
 _PREFIX = "psu_"
+#: Bytes of a compiler's output kept (for the log); the rest is read and dropped.
+_OUTPUT_KEPT = 64 * 1024
 
 
 _OFF = ("0", "false", "no", "off")
@@ -92,6 +119,23 @@ def rootfinders_enabled() -> bool:
     return _setting() not in _OFF
 
 
+def compile_timeout_s() -> float:
+    """Seconds a compilation may take: ``PSU_OPT_COMPILE_TIMEOUT``, else :data:`COMPILE_TIMEOUT_S`
+    (also where the variable is no positive number, with one notice)."""
+    raw = os.environ.get("PSU_OPT_COMPILE_TIMEOUT", "").strip()
+    if not raw:
+        return COMPILE_TIMEOUT_S
+    try:
+        value = float(raw)
+    except ValueError:
+        value = math.nan
+    if not value > 0 or not math.isfinite(value):
+        cache_files.notice_once(log, ("timeout", raw), "PSU_OPT_COMPILE_TIMEOUT=%r is no positive number of "
+                                "seconds: %g s is used", raw, COMPILE_TIMEOUT_S)
+        return COMPILE_TIMEOUT_S
+    return min(value, 86400.0)
+
+
 def cache_dir() -> Path | None:
     """The folder of compiled libraries: ``$PSU_OPT_CACHE/compiled``, else the per-user cache's;
     None where no cache folder can be named (:func:`psu_opt.disk_cache.cache_root`)."""
@@ -102,17 +146,102 @@ def cache_dir() -> Path | None:
 
 
 def find_compiler() -> list[str] | None:
-    """The C compiler's command (``$CC``, else ``cc``, else ``gcc``); None when none is found."""
+    """The C compiler's command (``$CC``, split as a shell would, else ``cc``, else ``gcc``); None
+    when none is found, or ``$CC`` cannot be split (one notice)."""
     cc = os.environ.get("CC")
-    if cc:
-        words = shlex.split(cc)
+    if cc and cc.strip():
+        try:
+            words = shlex.split(cc)
+        except ValueError as exc:  # an unbalanced quote
+            cache_files.notice_once(log, ("CC", cc), "CC=%r cannot be read as a command (%s): nothing is "
+                                    "compiled, CasADi's virtual machine evaluates everything", cc, exc)
+            return None
         exe = shutil.which(words[0]) if words else None
-        return [exe, *words[1:]] if exe else None
+        return [os.path.abspath(exe), *words[1:]] if exe else None
     for name in ("cc", "gcc"):
         exe = shutil.which(name)
         if exe:
             return [exe]
     return None
+
+
+def _kill_group(pgid: int) -> None:
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(pgid, signal.SIGKILL)
+
+
+def _run_bounded(argv: list[str], timeout_s: float, cwd: str | None = None) -> tuple[int, str]:
+    """(exit status, the start of its output, stdout and stderr together) of ``argv`` run in a
+    session of its own; past ``timeout_s`` (or on any interruption) its whole process group is
+    killed and subprocess.TimeoutExpired raised. Whatever it left running in its group when it
+    ended is killed too. Its output is read as it comes, and only the first 64 kB kept, so that a
+    compiler that prints without end fills neither a pipe nor the memory."""
+    proc = subprocess.Popen(argv, cwd=cwd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, start_new_session=True)
+    deadline = time.monotonic() + timeout_s
+    kept = bytearray()
+    try:
+        fd = proc.stdout.fileno()
+        poll = select.poll()
+        poll.register(fd, select.POLLIN)
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise subprocess.TimeoutExpired(argv, timeout_s)
+            if poll.poll(max(int(left * 1000), 1)):
+                chunk = os.read(fd, 65536)
+                if not chunk:
+                    break
+                kept += chunk[:max(_OUTPUT_KEPT - len(kept), 0)]
+        # Its end awaited without reaping it (WNOWAIT), so that its pid, the group's id, is not
+        # handed to another process before the group is killed.
+        while os.waitid(os.P_PID, proc.pid, os.WEXITED | os.WNOWAIT | os.WNOHANG) is None:
+            if time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(argv, timeout_s)
+            time.sleep(0.005)
+        _kill_group(proc.pid)
+        status = proc.wait()
+    except BaseException:
+        _kill_group(proc.pid)  # the compiler's own children too (cc1, as, ld)
+        proc.wait()
+        raise
+    finally:
+        proc.stdout.close()
+    return status, kept.decode(errors="replace")
+
+
+#: Compilers (their commands) that ran over their time in this process: not used again.
+_TIMED_OUT: set[tuple[str, ...]] = set()
+#: Each compiler's identity (:func:`compiler_identity`), asked once per process.
+_IDENTITY: dict[tuple[str, ...], str | None] = {}
+
+
+def _ran_over(compiler: list[str], what: str) -> None:
+    _TIMED_OUT.add(tuple(compiler))
+    cache_files.notice_once(log, ("timeout", tuple(compiler)), "the C compiler %s did not finish %s within %g s: "
+                            "killed, and nothing more is compiled in this run (CasADi's virtual machine is used)",
+                            shlex.join(compiler), what, compile_timeout_s())
+
+
+def compiler_identity(compiler: list[str]) -> str | None:
+    """The compiler's resolved path, exit status and first line of ``--version``: part of the cache
+    key, so that another compiler or version builds its own libraries. Asked once per process;
+    None where the compiler cannot be run or did not answer in time (it is then not used)."""
+    key = tuple(compiler)
+    if key in _TIMED_OUT:
+        return None
+    if key not in _IDENTITY:
+        try:
+            status, out = _run_bounded([*compiler, "--version"], compile_timeout_s())
+            first = out.strip().splitlines()[0][:200] if out.strip() else ""
+            _IDENTITY[key] = f"{os.path.realpath(compiler[0])}\n{status}\n{first}"
+        except subprocess.TimeoutExpired:
+            _ran_over(compiler, "its --version")
+            _IDENTITY[key] = None
+        except OSError as exc:  # not an executable, a garbage file
+            log.info("the C compiler %s cannot be run (%s): CasADi's virtual machine is used", compiler[0], exc)
+            _IDENTITY[key] = None
+    return _IDENTITY[key]
 
 
 def _wrapper(name: str, n_in: int, n_out: int) -> str:
@@ -148,23 +277,41 @@ CASADI_SYMBOL_EXPORT int {_PREFIX}batch(const casadi_real** in, const casadi_int
 """
 
 
-def cache_key(f: cs.Function, compiler: list[str], cflags: tuple[str, ...] = CFLAGS) -> str:
-    """Hash of what the library depends on: the serialized Function, the compiler, its flags and
-    the CasADi version."""
+def cache_key(f: cs.Function, compiler: list[str], cflags: tuple[str, ...] = CFLAGS, identity: str = "") -> str:
+    """Hash of what the library depends on: the serialized Function, the compiler and its
+    ``identity`` (:func:`compiler_identity`), its flags and the CasADi version."""
     h = hashlib.sha256()
-    for part in (f.serialize(), " ".join(compiler), " ".join(cflags), cs.__version__, sys.platform,
+    for part in (f.serialize(), " ".join(compiler), identity, " ".join(cflags), cs.__version__, sys.platform,
                  platform.machine(), _wrapper("f", 0, 0), LIBRARY_FORMAT):
         h.update(part.encode())
         h.update(b"\0")
     return h.hexdigest()[:32]
 
 
+def library_path(f: cs.Function, cflags: tuple[str, ...] = CFLAGS, batch: bool = True) -> Path | None:
+    """Where ``f``'s library compiled with ``cflags`` is cached (``batch``: with the batch loop, for
+    :func:`load`; else for :func:`external`); None where there is no compiler or no cache folder."""
+    compiler = find_compiler()
+    if compiler is None:
+        return None
+    identity = compiler_identity(compiler)
+    folder = cache_dir()
+    if identity is None or folder is None:
+        return None
+    return Path(os.path.realpath(folder)) / _file_name(f, cache_key(f, compiler, cflags, identity), batch)
+
+
+def _file_name(f: cs.Function, key: str, batch: bool) -> str:
+    return f"{f.name()}-{key}{'' if batch else '-api'}.lib"
+
+
 def _compile(f: cs.Function, compiler: list[str], target: Path, cflags: tuple[str, ...] = CFLAGS,
-             batch: bool = True) -> None:
-    """Generate, compile and move the library into ``target`` atomically (raises on failure);
-    ``batch``: with the batch loop (:func:`_wrapper`) beside CasADi's own entry points."""
-    target.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=target.parent, prefix=".build-") as tmp:
+             batch: bool = True) -> bytes:
+    """Generate and compile ``f``'s library, keep it at ``target`` (a checked file,
+    :func:`psu_opt.cache_files.write_verified`) and return its bytes (raises on failure, and
+    subprocess.TimeoutExpired where the compiler ran over); ``batch``: with the batch loop
+    (:func:`_wrapper`) beside CasADi's own entry points."""
+    with tempfile.TemporaryDirectory(dir=target.parent, prefix=cache_files.temp_prefix("build")) as tmp:
         src = os.path.join(tmp, "f.c")
         cg = cs.CodeGenerator("f.c", {"with_header": False, "verbose": False})
         cg.add(f)
@@ -173,26 +320,17 @@ def _compile(f: cs.Function, compiler: list[str], target: Path, cflags: tuple[st
             with open(src, "a") as fh:
                 fh.write(_wrapper(f.name(), f.n_in(), f.n_out()))
         lib = os.path.join(tmp, "f.so")
-        proc = subprocess.run([*compiler, *cflags, "-o", lib, src, "-lm"], capture_output=True, text=True,
-                              timeout=COMPILE_TIMEOUT_S)
-        if proc.returncode != 0:
-            raise RuntimeError(f"{compiler[0]} exited {proc.returncode}: {proc.stderr.strip()[:500]}")
-        os.replace(lib, target)
-
-
-def _open(path: Path, fresh: bool, opener=lambda name: ctypes.CDLL(name)):
-    """``opener`` of the library at ``path`` (by default ctypes'); ``fresh``: through a copy of a name
-    of its own, since the dynamic loader hands back a library already open under the same name, even
-    one rebuilt since."""
-    if not fresh:
-        return opener(str(path))
-    fd, copy = tempfile.mkstemp(dir=path.parent, prefix=".load-", suffix=".so")
-    try:
-        with os.fdopen(fd, "wb") as fh, open(path, "rb") as src:
-            shutil.copyfileobj(src, fh)
-        return opener(copy)
-    finally:
-        os.unlink(copy)  # the loaded mapping outlives the name
+        status, out = _run_bounded([*compiler, *cflags, "-o", lib, src, "-lm"], compile_timeout_s(), cwd=tmp)
+        if status != 0:
+            raise RuntimeError(f"{compiler[0]} exited {status}: {out.strip()[:500]}")
+        try:
+            payload = cache_files.read_regular(lib)
+        except cache_files.DamagedFile as exc:
+            raise RuntimeError(f"{compiler[0]}'s library {exc}") from None
+        if not payload:
+            raise RuntimeError(f"{compiler[0]} wrote no library")
+        cache_files.write_verified(target, payload)
+    return payload
 
 
 class CompiledFunction:
@@ -267,8 +405,8 @@ def load(f: cs.Function, compile_missing: bool = True) -> CompiledFunction | Non
         log.debug("%s calls another Function: evaluated by CasADi's virtual machine", f.name())
         return None
 
-    def open_batch(path: Path, fresh: bool) -> CompiledFunction | None:
-        lib = _open(path, fresh)
+    def open_batch(name: str, path: Path) -> CompiledFunction | None:
+        lib = ctypes.CDLL(name)
         try:
             arity = [lib[_PREFIX + name] for name in ("n_in", "n_out")]
             for fn in arity:
@@ -277,7 +415,7 @@ def load(f: cs.Function, compile_missing: bool = True) -> CompiledFunction | Non
                 return CompiledFunction(f, lib, path)
         except AttributeError:
             pass
-        # Loadable but not this Function's: unloaded, so that the rebuilt file is the one opened.
+        # Loadable but not this Function's: unloaded.
         _ctypes.dlclose(lib._handle)
         return None
 
@@ -297,8 +435,8 @@ def external(f: cs.Function, cflags: tuple[str, ...] = ROOTFINDER_CFLAGS) -> cs.
         log.debug("%s is not an SX Function: evaluated by CasADi's virtual machine", f.name())
         return None
 
-    def open_external(path: Path, fresh: bool) -> cs.Function | None:
-        ext = _open(path, fresh, lambda name: cs.external(f.name(), name))
+    def open_external(name: str, path: Path) -> cs.Function | None:
+        ext = cs.external(f.name(), name)
         same = (ext.n_in(), ext.n_out()) == (f.n_in(), f.n_out()) and all(
             ext.sparsity_in(k) == f.sparsity_in(k) for k in range(f.n_in())) and all(
             ext.sparsity_out(k) == f.sparsity_out(k) for k in range(f.n_out()))
@@ -313,54 +451,72 @@ _UNLOADABLE: set[Path] = set()
 
 
 def _cached(f: cs.Function, cflags: tuple[str, ...], open_library, batch: bool, compile_missing: bool = True):
-    """What ``open_library(path, fresh)`` makes of ``f``'s library compiled with ``cflags``: from the
-    cache, else compiled now and cached (unless not ``compile_missing``: None), and compiled again
-    where the cached file cannot be opened or is not ``f``'s (``open_library`` returns None); None
-    where no library serves."""
+    """What ``open_library(name, path)`` makes of ``f``'s library compiled with ``cflags``, opened
+    from ``name`` (a private copy of the checked bytes of the cache file ``path``): from the cache,
+    else compiled now and cached (unless not ``compile_missing``: None), and compiled again where
+    the cached file is damaged, cannot be loaded or is not ``f``'s (``open_library`` returns None);
+    None where no library serves."""
     compiler = find_compiler()
     if compiler is None:
         log.info("no C compiler found ($CC, cc, gcc): %s is evaluated by CasADi's virtual machine", f.name())
         return None
+    identity = compiler_identity(compiler)
+    if identity is None or tuple(compiler) in _TIMED_OUT:
+        return None
     try:
-        key = cache_key(f, compiler, cflags)
+        key = cache_key(f, compiler, cflags, identity)
     except Exception as exc:  # a Function CasADi cannot serialize
         log.info("%s cannot be serialized (%s): evaluated by CasADi's virtual machine", f.name(), exc)
         return None
-    folder = cache_dir()
-    if folder is None:
+    named = cache_dir()
+    if named is None:
         log.info("no cache folder (no home folder, PSU_OPT_CACHE unset): %s is evaluated by CasADi's virtual machine",
                  f.name())
         return None
-    if folder in _UNLOADABLE:
+    folder = cache_files.private_folder(named, create=compile_missing)
+    if folder is None or folder in _UNLOADABLE:
         return None
-    path = folder / f"{f.name()}-{key}{'' if batch else '-api'}.so"
-    for attempt in (0, 1):
-        try:
-            present = path.exists()
-        except OSError as exc:  # a folder that cannot be searched
-            log.info("cache folder %s cannot be read (%s): %s is evaluated by CasADi's virtual machine",
-                     folder, exc, f.name())
-            return None
-        if not present and not compile_missing:
-            return None
-        if not present or attempt:
+    cache_files.tidy_once(folder, max(cache_files.STALE_S, 2 * compile_timeout_s()))
+    path = folder / _file_name(f, key, batch)
+    try:
+        payload = cache_files.read_verified(path)
+    except cache_files.DamagedFile as exc:
+        log.info("cached library %s %s: compiling it again", path, exc)
+        payload = None
+    fresh = False
+    for _ in range(2):
+        if payload is None:
+            if not compile_missing:
+                return None
+            if os.path.isdir(path) and not os.path.islink(path):
+                log.info("%s is a folder, not a library: %s is evaluated by CasADi's virtual machine", path, f.name())
+                return None
             try:
-                _compile(f, compiler, path, cflags, batch)
+                payload, fresh = _compile(f, compiler, path, cflags, batch), True
                 log.debug("compiled %s into %s", f.name(), path)
+                cache_files.bound(folder.parent, keep=path)
+            except subprocess.TimeoutExpired:
+                _ran_over(compiler, f"compiling {f.name()}")
+                return None
             except Exception as exc:
                 log.info("compiling %s failed (%s): evaluated by CasADi's virtual machine", f.name(), exc)
                 return None
         try:
-            got = open_library(path, bool(attempt))
+            with cache_files.private_copy(payload, folder) as name:
+                got = open_library(name, path)
         except (OSError, RuntimeError) as exc:  # RuntimeError: casadi.external's refusal
-            if attempt:  # even a library compiled just now: the folder's (noexec?), for the whole run
+            if fresh:  # a library compiled just now: the folder's fault (noexec?), for the whole run
                 _UNLOADABLE.add(folder)
                 log.info("a library compiled into %s cannot be loaded (%s): the virtual machine is used", folder, exc)
                 return None
-            log.info("cached library %s is unreadable (%s): compiling it again", path, exc)
+            log.info("cached library %s cannot be loaded (%s): compiling it again", path, exc)
+            payload = None
             continue
         if got is not None:
             return got
+        if fresh:
+            break
         log.info("cached library %s does not match %s: compiling it again", path, f.name())
+        payload = None
     log.info("%s: evaluated by CasADi's virtual machine", f.name())
     return None

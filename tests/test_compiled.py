@@ -72,7 +72,7 @@ def test_map_cache_routes_through_compiled_code(cache, monkeypatch):
     Y = np.random.default_rng(2).normal(size=(2, 7))
     ref = vm(f, 7, X, Y)
     got = MapCache()(f, 7)(X, Y)
-    assert list(cache.glob("probe-*.so"))
+    assert list(cache.glob("probe-*.lib"))
     for a, b in zip(ref, got):
         assert isinstance(b, np.ndarray) and same_doubles(a, b)
     monkeypatch.setenv("PSU_OPT_COMPILE", "0")
@@ -120,14 +120,14 @@ def test_failing_compiler_falls_back(cache, monkeypatch, caplog):
     with caplog.at_level("INFO", logger="psu_opt.compiled"):
         assert compiled.load(small_function(4.0)) is None
     assert "compiling probe failed" in caplog.text
-    assert not list(cache.glob("*.so")) and not list(cache.glob(".build-*"))
+    assert not list(cache.glob("*.lib")) and not list(cache.glob(".build-*"))
 
 
 @needs_cc
 def test_cache_is_reused_and_a_corrupt_file_is_rebuilt(cache, monkeypatch):
     f = small_function(5.0)
     assert compiled.load(f) is not None
-    (path,) = cache.glob("probe-*.so")
+    (path,) = cache.glob("probe-*.lib")
 
     def no_compile(*args):
         raise AssertionError("compiled again although cached")
@@ -139,7 +139,7 @@ def test_cache_is_reused_and_a_corrupt_file_is_rebuilt(cache, monkeypatch):
     monkeypatch.setenv("PSU_OPT_CACHE", str(cache.parent))
     monkeypatch.setenv("PSU_OPT_COMPILE", "1")
     other = small_function(6.0)
-    corrupt = cache / f"probe-{compiled.cache_key(other, compiled.find_compiler())}.so"
+    corrupt = compiled.library_path(other)
     corrupt.write_bytes(b"not a shared library")
     rebuilt = compiled.load(other)
     assert rebuilt is not None and rebuilt.path == corrupt
@@ -155,15 +155,15 @@ def test_concurrent_compilations_of_one_function(cache):
     with ThreadPoolExecutor(2) as pool:
         loaded = list(pool.map(lambda _: compiled.load(small_function(7.0)), range(2)))
     assert all(c is not None for c in loaded)
-    assert len(list(cache.glob("probe-*.so"))) == 1 and not list(cache.glob(".build-*"))
+    assert len(list(cache.glob("probe-*.lib"))) == 1 and not list(cache.glob(".build-*"))
 
 
 @needs_cc
 def test_a_library_of_another_function_is_rebuilt(cache):
     f, other = small_function(8.0), cs.Function("probe", [cs.SX.sym("x")], [cs.SX.sym("x") * 0 + 1])
     assert compiled.load(other) is not None
-    (path,) = cache.glob("probe-*.so")
-    target = cache / f"probe-{compiled.cache_key(f, compiled.find_compiler())}.so"
+    (path,) = cache.glob("probe-*.lib")
+    target = compiled.library_path(f)
     path.rename(target)  # a file under f's key that is another Function's library
     c = compiled.load(f)
     assert c is not None
@@ -196,9 +196,9 @@ def test_external_gives_the_virtual_machines_doubles(cache):
         for ref, got in zip(f(x, y), ext(x, y)):
             assert same_doubles(ref.full(), got.full())
     # A second load is the cached library, not a new compilation.
-    assert len(list(cache.glob("probe-*-api.so"))) == 1
+    assert len(list(cache.glob("probe-*-api.lib"))) == 1
     compiled.external(small_function(3.0))
-    assert len(list(cache.glob("probe-*-api.so"))) == 1
+    assert len(list(cache.glob("probe-*-api.lib"))) == 1
 
 
 def _fresh_chain(config_path: str):
@@ -319,7 +319,7 @@ def test_a_large_function_is_compiled_once_it_has_taken_its_share_of_the_vm(tmp_
         assert same_doubles(cache(f, 40)(X), ref)
         assert time.perf_counter() - t0 < 60
     assert same_doubles(cache(f, 40)(X), ref)
-    assert list((tmp_path / "cache" / "compiled").glob("big-*.so"))
+    assert list((tmp_path / "cache" / "compiled").glob("big-*.lib"))
     assert not isinstance(MapCache()(big_function(1.3), 40), DenseCall)
     # A small Function is never compiled on the way, nor anything with PSU_OPT_COMPILE=0.
     small = MapCache()
@@ -333,7 +333,7 @@ def test_a_large_function_is_compiled_once_it_has_taken_its_share_of_the_vm(tmp_
 def test_a_corrupt_cached_external_library_is_compiled_again(cache):
     f = small_function(9.0)
     assert compiled.external(f) is not None
-    (lib,) = cache.glob("probe-*-api.so")
+    (lib,) = cache.glob("probe-*-api.lib")
     lib.write_bytes(b"not a library")
     again = compiled.external(small_function(9.0))
     assert again is not None and again.is_a("External")
@@ -369,12 +369,12 @@ def test_exact_pose_stays_differentiable_twice_where_the_batch_solve_is_compiled
 
 
 def test_a_cache_folder_that_cannot_be_searched_leaves_the_vm(cache, monkeypatch):
-    from pathlib import Path
+    from psu_opt import cache_files
 
-    def refuse(self, *a, **k):
-        raise PermissionError(13, "Permission denied", str(self))
+    def refuse(path, *a, **k):
+        raise PermissionError(13, "Permission denied", str(path))
 
-    monkeypatch.setattr(Path, "exists", refuse)
+    monkeypatch.setattr(cache_files.os, "lstat", refuse)
     assert compiled.external(small_function(10.0)) is None
     assert compiled.load(small_function(10.0)) is None
     assert compiled.cached(small_function(10.0)) is None
@@ -382,16 +382,16 @@ def test_a_cache_folder_that_cannot_be_searched_leaves_the_vm(cache, monkeypatch
 
 @needs_cc
 def test_a_folder_whose_fresh_libraries_cannot_be_loaded_is_not_compiled_into_again(cache, monkeypatch):
-    """A noexec cache: the first Function compiles twice (a damaged file is assumed first), then
-    nothing more is compiled in this process."""
+    """A noexec cache: the first Function compiles once (the bytes just built were checked: the
+    folder is at fault), then nothing more is compiled in this process."""
     compiles = []
     real = compiled._compile
-    monkeypatch.setattr(compiled, "_compile", lambda *a, **k: (compiles.append(a[0].name()), real(*a, **k)))
+    monkeypatch.setattr(compiled, "_compile", lambda *a, **k: (compiles.append(a[0].name()), real(*a, **k))[1])
     monkeypatch.setattr(compiled.cs, "external", lambda *a: (_ for _ in ()).throw(RuntimeError("failed to open")))
     monkeypatch.setattr(compiled, "_UNLOADABLE", set())
     assert compiled.external(small_function(11.0)) is None
     assert compiled.external(small_function(12.0)) is None
-    assert compiles == ["probe", "probe"]
+    assert compiles == ["probe"]
 
 
 def test_a_nan_root_is_not_taken_for_a_closed_chain(tmp_path, monkeypatch):

@@ -346,7 +346,8 @@ class PsuSKinematics:
             return {"d": d[ok], "R": R[ok]}
 
         # The same every process for this geometry and box: kept on disk (psu_opt.disk_cache).
-        grid = cached_arrays("seed_grid_psu_s", (self.geometry, self.seed_bounds_rad.tobytes()), nodes)
+        grid = cached_arrays("seed_grid_psu_s", (self.geometry, self.seed_bounds_rad.tobytes()), nodes,
+                             expect={"d": ("node", 3), "R": ("node", 3, 3)})
         return cKDTree(grid["d"]), grid["R"]
 
 
