@@ -513,8 +513,8 @@ def _pattern_problem(pattern: str) -> str | None:
             i += len(m.group(0))
             continue
         elif c == "{" and (m := _FUZZY.match(pattern, i)):
-            return (f"{m.group(0)[:20]} is a fuzzy match to the regex package and text to Python's re: escape the brace "
-                    "(\\{) for text")
+            return (f"{m.group(0)[:20]} is a fuzzy match to the regex package and text to Python's re: escape "
+                    "the brace (\\{) for text")
         else:
             i += 1
         if c in "*+?":
@@ -563,12 +563,16 @@ def _by_names(export: Export, pattern: str, targets: Sequence[str], log: Actuato
             raise InputError(f"{where}: point name {_shown(r.name)} does not match --names {_shown(pattern)} "
                              "(the whole name must match; --skip-unmatched reads past such points)")
         pose, target = m.group("pose"), m.group("target")
+        idle = next((g for g, v in (("target", target), ("pose", pose)) if v is None), None)
+        if idle is not None:
+            raise InputError(f"{where}: point {_shown(r.name)}: --names' group {idle} took no part in the match "
+                             f"(a group in an alternative not taken); each name needs a {idle}")
         if target not in targets:
             raise InputError(f"{where}: point {_shown(r.name)}: unknown target {_shown(target, 30)} (the config has: "
                              f"{', '.join(targets)})")
         key = None if not pose else pose_key(pose, f"{where}: point {_shown(r.name, 30)}")
         if key not in log.index:
-            raise InputError(f"{where}: point {_shown(r.name)}: pose {pose[:40] if pose else repr(pose)} has no "
+            raise InputError(f"{where}: point {_shown(r.name)}: pose {pose[:40] or repr(pose)} has no "
                              f"actuator values in {log.source}")
         out.append((log.index[key], target, r))
     if not out:
