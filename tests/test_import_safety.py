@@ -82,9 +82,11 @@ def test_the_names_matched_together_have_a_budget_too(capsys, tmp_path, monkeypa
 @pytest.mark.parametrize("pattern, match", [
     (r"P(?P<pose>\d{99999999})_(?P<target>T\d)", "--names: a repeat count of 99999999, more than 1000"),
     (r"P(?P<pose>\d{99999999999})_(?P<target>T\d)", "--names: a repeat count of 99999999999, more than 1000"),
-    (r"P(?P<pose>\d{1," + "9" * 5000 + "})", "--names: a repeat count of 999999999999... (5000 digits), more than 1000"),
+    (r"P(?P<pose>\d{1," + "9" * 5000 + "})",
+     "--names: a repeat count of 999999999999... (5000 digits), more than 1000"),
     (r"P(?P<pose>\d{5000,})_(?P<target>T\d)", "--names: a repeat count of 5000, more than 1000"),
-    (r"(?:(?:a{100}){101})?P(?P<pose>\d+)_(?P<target>T\d)", "--names: its counted repeats spell out 10,100 copies, more than 10,000"),
+    (r"(?:(?:a{100}){101})?P(?P<pose>\d+)_(?P<target>T\d)",
+     "--names: its counted repeats spell out 10,100 copies, more than 10,000"),
     ("(" * 25 + ")" * 25 + REGEX, "--names: its groups nest deeper than 20"),
     ("(" * 3000 + ")" * 3000 + REGEX, "--names: its groups nest deeper than 20"),
     ("(?:" * 400 + ")" * 400 + REGEX, "--names: its groups nest deeper than 20"),
@@ -98,7 +100,8 @@ def test_a_pattern_beyond_the_limits_is_one_line_before_it_is_compiled(capsys, t
     assert len(err) < 400, err  # the pattern is not repeated whole
 
 
-@pytest.mark.parametrize("pattern", [REGEX, r"(?i)p(?P<pose>\d{1,4})_(?P<target>t\d)", r"P(?P<pose>\d+)_(?P<target>T[1-3])",
+@pytest.mark.parametrize("pattern", [REGEX, r"(?i)p(?P<pose>\d{1,4})_(?P<target>t\d)",
+                                     r"P(?P<pose>\d+)_(?P<target>T[1-3])",
                                      r"(?:(?:x{10}){999})?P(?P<pose>\d+)_(?P<target>T\d)",
                                      r"P(?P<pose>[0-9]+)[_\-](?P<target>T\d)\s*"])
 def test_ordinary_patterns_within_the_limits_still_work(capsys, tmp_path, pattern):
@@ -106,6 +109,13 @@ def test_ordinary_patterns_within_the_limits_still_work(capsys, tmp_path, patter
     status, _, err = _run(capsys, tmp_path, _sa(), "--names", pattern)
     assert status == 0, err
     _imported(tmp_path)
+
+
+@pytest.mark.parametrize("pattern, group", [(r"(?P<pose>\d+)|P\d+_(?P<target>T\d)", "pose"),
+                                            (r"P(?P<pose>\d+)_T\d|(?P<target>T\d)", "target")])
+def test_a_group_that_takes_no_part_in_the_match_is_named(capsys, tmp_path, pattern, group):
+    status, _, err = _run(capsys, tmp_path, _sa(), "--names", pattern)
+    _refused(status, err, tmp_path, f"export.txt:3: point 'P1_T1': --names' group {group} took no part in the match")
 
 
 def test_a_name_of_100000_characters_is_matched_and_shown_cut(capsys, tmp_path):
@@ -172,12 +182,12 @@ def test_the_spatialanalyzer_layouts_are_read_with_their_names(capsys, tmp_path,
                                                zip(POINTS, ["RRR 1.5in", "RRR 0.5in", "RRR 1.5in", "CCR 7/8in"])),
 ], ids=["SA one value", "Leica reflectors"])
 def test_a_target_column_of_reflectors_is_no_name(capsys, tmp_path, export):
-    status, _, err = _run(capsys, tmp_path, export, "--names", REGEX, *(["--unit", "mm"] if "[mm]" not in export else []))
-    _refused(status, err, tmp_path, "has no point-name column (Point or Name; its Target column is the reflector type): "
-             "'RR", "give --order")
-    # By order the same rows are readings (pose 1: T1, T2; pose 2: T1, T3 is no order: two per pose).
-    status, _, err = _run(capsys, tmp_path, export, "--order", "T1,T2",
-                          *(["--unit", "mm"] if "[mm]" not in export else []))
+    unit = ["--unit", "mm"] if "[mm]" not in export else []
+    status, _, err = _run(capsys, tmp_path, export, "--names", REGEX, *unit)
+    _refused(status, err, tmp_path, "has no point-name column (Point or Name; its Target column is the reflector "
+             "type): 'RR", "give --order")
+    # By order the same rows are readings: the log's first two poses, each reading T1 then T2.
+    status, _, err = _run(capsys, tmp_path, export, "--order", "T1,T2", *unit)
     assert status == 0, err
 
 
