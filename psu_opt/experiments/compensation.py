@@ -33,7 +33,10 @@ from psu_opt.rotation import angles_deg_for_output, angles_from_matrix_np
 from psu_opt.measurement import Measurements, OrientationMeasurements, read_measurements, simulate
 from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import (CrossValidation, PoseErrors, compensation_errors, leave_one_out, measured_rotations,
-                                nested_leave_one_out, pose_errors, rule_text)
+                                pose_errors, rule_text)
+from psu_opt.exceptions import NumericalFailure
+from psu_opt.experiments.selection import failure_reason, nested_selection
+from psu_opt.experiments.selection_report import best_row, failures_text, nested_results
 
 
 @dataclasses.dataclass(frozen=True)
@@ -340,25 +343,37 @@ def _commands_text(meas: OrientationMeasurements, d_new: np.ndarray) -> str:
                            fmt="{:.4f}"))
 
 
-def _compare_sets(ctx, meas: OrientationMeasurements, method: str) -> list[list]:
-    """Leave-one-pose-out figures of each parameter set in options.compare, one row each."""
-    compare = []
+def _compare_sets(ctx, meas: OrientationMeasurements, method: str) -> tuple[list[list], dict[str, str]]:
+    """Leave-one-pose-out figures of each parameter set in options.compare, one row each, and
+    {set: why} of the sets that could not be fitted (their row's figures None)."""
+    compare, failed = [], {}
     for names in map(list, ctx.options.compare):
-        c = leave_one_out(ctx.config, meas, names, method)
+        try:
+            c = leave_one_out(ctx.config, meas, names, method)
+        except NumericalFailure as exc:  # a set the readings cannot determine: failed, the others go on
+            failed[", ".join(names)] = failure_reason(exc, meas.source)
+            compare.append([", ".join(names), None, len(names), None, None, None, None])
+            continue
         compare.append([", ".join(names), c.fits[0].identifiability.rank, len(names),
                         c.in_sample.geodesic_max_deg, c.in_sample.geodesic_rms_deg,
                         c.held_out.geodesic_max_deg, c.held_out.geodesic_rms_deg])
-    return compare
+    return compare, failed
 
 
-def _compare_text(compare: list[list], n_poses: int) -> str:
-    best = min(compare, key=lambda row: row[5])
-    return ("## Other parameter sets\n\nLeave-one-pose-out error for other sets on the same data (deg). "
+def _compare_text(compare: list[list], failed: dict[str, str], n_poses: int) -> str:
+    best = best_row(compare)
+    lowest = (f"The lowest held-out maximum here is {best[5]:.4g} deg, with the {best[2]} parameters {best[0]}"
+              if best is not None else "No set here could be fitted")
+    text = ("## Other parameter sets\n\nLeave-one-pose-out error for other sets on the same data (deg). "
             f"They were compared on these {n_poses} poses, so the best held-out figure among them is optimistic by "
-            f"selection. The lowest held-out maximum here is {best[5]:.4g} deg, with the {best[2]} parameters "
-            f"{best[0]}:\n\n" +
+            f"selection. {lowest}:\n\n" +
             markdown_table(["parameters", "rank", "n", "in-sample max", "in-sample RMS", "held-out max",
-                            "held-out RMS"], compare, fmt="{:.4g}"))
+                            "held-out RMS"], [[("failed" if v is None else v) for v in row] for row in compare],
+                           fmt="{:.4g}"))
+    if failed:
+        text += "\n\nSets that could not be fitted (failed):\n\n" + "\n".join(
+            f"- {names}: {why}" for names, why in failed.items())
+    return text
 
 
 def _nested(ctx, report: Report, meas, method: str, compare: list[list], paper_after: PoseErrors | None):
@@ -366,27 +381,33 @@ def _nested(ctx, report: Report, meas, method: str, compare: list[list], paper_a
     if not ctx.options.nested:
         return None
     tick, close = ctx.progress_bar(meas.n_poses, "nested leave one pose out")
-    nested = nested_leave_one_out(ctx.config, meas, [list(names) for names in ctx.options.compare], method,
-                                  progress=tick)
+    nested = nested_selection(ctx.config, meas, [list(names) for names in ctx.options.compare], method,
+                              progress=tick)
     close()
-    report.text(_nested_text(ctx, nested, compare, paper_after, meas.n_poses))
+    report.text(_nested_text(ctx, nested, compare, paper_after, meas.n_poses, meas.pose_ids))
     return nested
 
 
-def _nested_text(ctx, nested, compare: list[list], paper_after: PoseErrors | None, n_poses: int) -> str:
-    """The nested result against the best set's own (optimistic) figure and the paper's."""
+def _nested_text(ctx, nested, compare: list[list], paper_after: PoseErrors | None, n_poses: int,
+                 pose_ids=None) -> str:
+    """The nested result against the best set's own (optimistic) figure and the paper's, and the
+    candidates that failed in a fold (named by ``pose_ids``)."""
     sets = [", ".join(names) for names in ctx.options.compare]
     counts = {i: nested.chosen.count(i) for i in sorted(set(nested.chosen))}
     picks = "; ".join(f"{sets[i]} in {c} of {n_poses} folds" for i, c in counts.items())
-    best = min(compare, key=lambda row: row[5])
+    best = best_row(compare)
     h = nested.held_out
-    lower = "below" if h.geodesic_max_deg < best[5] else ("equal to" if h.geodesic_max_deg == best[5] else "above")
     text = (f"## Model selection by nested leave-one-pose-out\n\nFor each pose, an inner leave-one-pose-out on the "
             f"other {n_poses - 1} poses chose among the {len(sets)} sets above (lowest held-out maximum), and the chosen "
             f"set, fitted to those {n_poses - 1} poses, predicted the pose left out: the selection never saw it. The "
             f"inner loop chose {picks}. **Nested held-out error: max {h.geodesic_max_deg:.4g} deg, RMS "
-            f"{h.geodesic_rms_deg:.4g} deg.** This is the result; the best set's own leave-one-pose-out maximum, "
-            f"{best[5]:.4g} deg, is optimistic by selection, and the nested figure is {lower} it.")
+            f"{h.geodesic_rms_deg:.4g} deg.** This is the result")
+    if best is not None:
+        lower = "below" if h.geodesic_max_deg < best[5] else ("equal to" if h.geodesic_max_deg == best[5] else "above")
+        text += (f"; the best set's own leave-one-pose-out maximum, {best[5]:.4g} deg, is optimistic by selection, "
+                 f"and the nested figure is {lower} it.")
+    else:
+        text += "."
     if paper_after is not None:
         cmp = "below" if h.geodesic_max_deg < paper_after.geodesic_max_deg else "above"
         text += (f" The paper's own figures after its calibration are max {paper_after.geodesic_max_deg:.4g} deg and "
@@ -394,7 +415,7 @@ def _nested_text(ctx, nested, compare: list[list], paper_after: PoseErrors | Non
                  "differ in kind: the paper's are measured at the same 12 poses its model was calibrated on, after "
                  "commanding the compensated machine; the nested figures predict each pose from a model that neither "
                  "chose its parameters nor fitted them with that pose, from the *before* readings alone.")
-    return text
+    return text + failures_text(nested, sets, pose_ids if pose_ids is not None else [str(k + 1) for k in range(n_poses)])
 
 
 def _measured_deg(meas: Measurements, before: PoseErrors) -> np.ndarray:
@@ -435,9 +456,9 @@ def run_paper(ctx) -> Report:
     report.text(_per_pose_text(meas, cmd, after_paper, before, paper_after, cv))
     d_new = commands(full.model, np.radians(cmd), [meas.pose_where(j) for j in range(meas.n_poses)])
     report.text(_commands_text(meas, d_new))
-    compare = _compare_sets(ctx, meas, method)
+    compare, compare_failed = _compare_sets(ctx, meas, method)
     if compare:
-        report.text(_compare_text(compare, meas.n_poses))
+        report.text(_compare_text(compare, compare_failed, meas.n_poses))
     nested = _nested(ctx, report, meas, method, compare, paper_after)
     _paper_figure(report, meas, before, paper_after, cv, cfg)
     # Every leave-one-out fit is checked: one that did not converge is named, and recorded.
@@ -450,8 +471,8 @@ def run_paper(ctx) -> Report:
                            "residuals": full.residuals.to_dict(per_pose=False),
                            "summary": {n: e.summary() for n, e in named.items()},
                            "commands_mm": d_new, "compare": compare,
-                           **({"nested": {**nested.held_out.summary(), "chosen": [list(opt.compare[i]) for i in nested.chosen],
-                                          "inner_scores": nested.inner_scores}} if nested is not None else {})})
+                           **({"compare_failed": compare_failed} if compare_failed else {}),
+                           **({"nested": nested_results(opt.compare, nested, meas)} if nested is not None else {})})
     if nested is not None:
         report.headlines.append(f"nested leave-one-pose-out (the set chosen inside each fold): max "
                                 f"{nested.held_out.geodesic_max_deg:.3g} deg, RMS {nested.held_out.geodesic_rms_deg:.3g} deg")

@@ -45,7 +45,7 @@ import numpy as np
 
 from psu_opt.config import METHODS, Config, Registration
 from psu_opt.catalog import REGISTRATION_NAMES
-from psu_opt.exceptions import ChainNotClosed, InputError
+from psu_opt.exceptions import ChainNotClosed, InputError, SingularDesign
 from psu_opt.identification.identifiability import Identifiability, analyse
 from psu_opt.identification.linear import SVDSystem, tikhonov
 from psu_opt.identification.nonlinear import robust_weight, solve_nonlinear
@@ -92,6 +92,12 @@ POOR_SHOWN = 3
 #: A linear estimate beyond this many tolerances (or 10 times the bounds, if more) is refused
 #: before any exact solve: errors of a set-up are a few tolerances, data that fit no set-up thousands.
 LINEAR_FAR = 1000.0
+#: Past LINEAR_FAR, readings whose residual at the linear estimate is beyond this many times the
+#: stated noise (RMS per row) fit no set-up; below it, and within LINEAR_FAR along the directions
+#: they determine, the parameter set is what they cannot determine (:func:`_far_estimate`).
+LINEAR_FAR_NOISE = 100.0
+#: The most parameters a set the readings cannot determine is named by.
+FAR_NAMED = 4
 #: The iterated solve stops when the largest scaled step falls below this.
 STEP_TOL = 1e-11
 #: Gauss-Newton also stops when its predicted decrease of the cost, -g.step, is below this
@@ -315,6 +321,40 @@ def _enough_rows(pr: CalibrationProblem) -> CalibrationProblem:
     return pr
 
 
+def _far_estimate(pr: CalibrationProblem, names: list[str], A: np.ndarray, b: np.ndarray, lin,
+                  limit: float) -> Exception:
+    """Why the linear estimate ``lin.x`` of ``A x = b`` (whitened, in tolerances) lies beyond ``limit``
+    tolerances: readings that fit no set-up (an :class:`InputError`), or a parameter set the
+    readings cannot determine (a :class:`SingularDesign` naming the parameters).
+
+    The readings fit no set-up when the residual they leave at that estimate is beyond
+    LINEAR_FAR_NOISE times the stated noise (RMS per row), or when the estimate is beyond ``limit``
+    along the directions they determine (the right singular vectors of ``A`` whose sigma is at
+    most POOR_FACTOR tolerances, the poorly determined parameters' own test). Otherwise the far
+    value lies along the directions the readings hardly see: the set asks of them what they do not
+    hold, and the parameters that carry it are named."""
+    x = lin.x
+    far = int(np.argmax(np.abs(x)))
+    bound = pr.config.identification.bound_multiple
+    beyond = (f"the linear estimate puts {names[far]} at {abs(x[far]):.3g} tolerances, beyond {limit:g} (and the "
+              f"bounds, +/-{bound:g})")
+    _, s, Vt = np.linalg.svd(A, full_matrices=False)
+    well = s * POOR_FACTOR >= 1.0
+    x_well = Vt[well].T @ (Vt[well] @ x)
+    rms = lin.residual_norm / np.sqrt(max(len(b), 1))
+    if not rms <= LINEAR_FAR_NOISE or not np.max(np.abs(x_well), initial=0.0) <= limit or well.all():
+        return InputError(f"{pr.meas.source}: {beyond}: these readings are no errors of this set-up (another "
+                          "set-up, a wrong registration, or data that do not follow the poses); no model written")
+    poor = np.abs(x - x_well)
+    carried = [names[j] for j in np.argsort(-poor, kind="stable")[:FAR_NAMED] if poor[j] >= 0.1 * poor.max()]
+    return SingularDesign(f"{pr.meas.source}: these readings cannot determine {', '.join(carried)} in this parameter "
+                          f"set: {beyond}, along {int((~well).sum())} of its {len(s)} directions that they hardly see "
+                          f"(sigma up to {1.0 / s[-1]:.3g} tolerances); along the others it is within "
+                          f"{np.max(np.abs(x_well), initial=0.0):.3g} tolerances, with the readings left at {rms:.3g} "
+                          "sigma RMS; identify fewer parameters, or add poses that move them; no "
+                          "model written", rank=int(well.sum()), needed=len(s))
+
+
 def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
     """One identification of the problem's set from all of its measurements (see :func:`identify`)."""
     config = pr.config
@@ -340,10 +380,7 @@ def _fit(pr: CalibrationProblem, method: str) -> CalibrationResult:
     limit = max(LINEAR_FAR, 10 * opts.bound_multiple)
     if len(x) and not abs(x[far]) <= limit:
         # Fail fast: from so far out, every exact solve is a slow non-closing one, for nothing.
-        raise InputError(f"{pr.meas.source}: the linear estimate puts {idf.base[far]} at {abs(x[far]):.3g} tolerances, "
-                         f"beyond {limit:g} (and the bounds, +/-{opts.bound_multiple:g}): these readings are no errors "
-                         "of this set-up (another set-up, a wrong registration, or data that do not follow the "
-                         "poses); no model written")
+        raise _far_estimate(pr, idf.base, A0, -ev0.r, lin, limit)
     if method != "linear":
         x, ev = _closing_start(pr, base, x, ev0)
     if method == "linear":
