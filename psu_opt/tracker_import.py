@@ -326,16 +326,17 @@ def _readings(source, encoding, header, keys, header_line, rows, sep, unit, comm
 def _name_column(keys: list[str], layout: str, table: list[list[str]]) -> tuple[int | None, str | None]:
     """(the point-name column or None, the reflector type a Target column holds or None). A Point or
     Name column is the name. A Target column is too, unless it holds the reflector type: one value
-    on every row, or values that all read as reflectors (``RRR 1.5in``); a Leica Target with empty
-    cells is no name either (SpatialAnalyzer's Target is its name column: an empty one is an error)."""
+    on every row (of two or more), or in a Leica CSV, whose Target is the reflector, values that all
+    read as reflectors (``RRR 1.5in``, ``CCR 0.5in``) or empty cells (SpatialAnalyzer's Target is
+    its name column: an empty one is an error)."""
     name_col = next((keys.index(k) for k in _NAME_COLUMNS if k in keys), None)
     if name_col is not None or "target" not in keys:
         return name_col, None
     col = keys.index("target")
     values = [cells[col] for cells in table]
-    if (len(values) > 1 and len(set(values)) == 1) or all(_REFLECTOR.fullmatch(v) for v in values) \
-            or (layout == _LEICA and not all(values)):
-        return None, values[0]
+    leica_reflector = layout == _LEICA and (not all(values) or all(_REFLECTOR.fullmatch(v) for v in values))
+    if (len(values) > 1 and len(set(values)) == 1) or leica_reflector:
+        return None, next((v for v in values if v), "")
     return col, None
 
 
