@@ -396,6 +396,9 @@ def _layout_cases() -> list[Case]:
     cases.append(case("layout SA one value in Target --order valid", sa(header="Target X Y Z",
                                                                         names=lambda p, t: "RRR1.5in"),
                       ["--order", "T1,T2,T3"], "valid", want=True, probes="refused_wrongly"))
+    cases.append(case("layout SA names that read like reflectors valid", sa(
+        header="Target X Y Z", names=lambda p, t: f'"RRR 1.5in {p} {t}"'),
+        names(r"RRR 1\.5in (?P<pose>\d+) (?P<target>T\d)"), "valid", want=True, probes="refused_wrongly"))
     cases.append(case("layout SA single row valid", sa(points=POINTS[:1], header="Target X Y Z"), names(REGEX),
                       "valid", want=POINTS[:1]))
     cases.append(case("layout SA an empty Target", sa(header="Target,X,Y,Z", sep=",", names=lambda p, t: ""
