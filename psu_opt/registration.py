@@ -188,6 +188,8 @@ def fit_lines(fit: RegistrationFit, noise_std_mm: float) -> list[str]:
 FAR_SIGMAS, FAR_MM = 100.0, 1.0
 BEYOND_SIGMAS = 10.0
 BETTER = 10.0
+#: Explanations within this factor of the best one's RMS fit alike (the simpler is named).
+ALIKE = 2.0
 #: Every pair of points is tried swapped up to this many points (n (n - 1) / 2 fits, batched).
 MAX_SWAP_POINTS = 80
 
@@ -276,6 +278,9 @@ def readings_misfit(fit: RegistrationFit, base_mm: np.ndarray, tracker_mm: np.nd
              if e.rms_mm * BETTER <= rms]
     if not far and not found:
         return None
-    order = {"units": 0, "mirror": 1, "swapped": 2, "outlier": 3}  # the simpler first, where they fit alike
-    found.sort(key=lambda e: (e.rms_mm, order[e.cause]))
+    # Where several fit alike (within ALIKE in RMS: four points mirrored fit as well with any one
+    # left out, since three points always fit their mirror image), the simpler is named first.
+    order = {"units": 0, "mirror": 1, "swapped": 2, "outlier": 3}
+    best = min((e.rms_mm for e in found), default=0.0)
+    found.sort(key=lambda e: (e.rms_mm > ALIKE * best, order[e.cause] if e.rms_mm <= ALIKE * best else e.rms_mm))
     return Misfit(rms, fit.chi2_per_dof, far, tuple(found), far or any(e.cause != "outlier" for e in found))

@@ -218,11 +218,17 @@ def test_swapped_names_are_refused(tmp_path, capsys):
     assert not out.exists()
 
 
-def test_mirrored_readings_are_refused(tmp_path, capsys):
-    config = _config(tmp_path)
+@pytest.mark.parametrize("names", ["B1 B2 B3 B4 B5", "B1 B2 B3 B4"])
+def test_mirrored_readings_are_refused(tmp_path, capsys, names):
+    """Named as a mirror image, also with four points, where any three left fit their mirror
+    image as well (three points always do): not as one point off."""
+    points = {k: BASE_POINTS[k] for k in names.split()}
+    config = _config(tmp_path, points)
     text = config.read_bytes()
-    assert main(["register", str(config), str(_readings(tmp_path, _points() * [1, -1, 1])), "--in-place"]) == 2
-    _one_line_refusal(capsys, "the points fit a mirror image")
+    readings = _readings(tmp_path, _points(points) * [1, -1, 1], points)
+    assert main(["register", str(config), str(readings), "--in-place"]) == 2
+    err = _one_line_refusal(capsys, "the points fit a mirror image")
+    assert "without" not in err.split("mirror image")[0]
     assert config.read_bytes() == text
 
 
