@@ -45,7 +45,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from psu_opt.config import Config, Registration, config_from_dict, config_to_dict, registration_from_dict
-from psu_opt.catalog import MAX_ERROR_VALUE, REGISTRATION_NAMES, Catalog
+from psu_opt.catalog import REGISTRATION_NAMES, Catalog
 from psu_opt.mechanisms import build_catalog, exact_chain, nominal_kinematics
 from psu_opt.exceptions import InputError
 from psu_opt.io import dump_yaml, load_yaml, plain_data, short_key, short_repr, write_text_atomic
@@ -72,6 +72,9 @@ _ACCURACY_KEY = "predicted_accuracy"
 COVARIANCE_RTOL = 1e-6
 #: Slack of the bounds check (relative): IPOPT meets a bound to within its relaxation (1e-8).
 BOUND_RTOL = 1e-6
+#: The most tolerances a value of an unbounded fit (iterated, linear) can be: calibrate refuses
+#: readings whose linear estimate puts a parameter further out (its LINEAR_FAR).
+UNBOUNDED_MULTIPLE = 1000.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -225,7 +228,7 @@ def model_from_dict(data: dict, source: str) -> ManipulatorModel:
     if not isinstance(stations, dict):
         raise InputError(f"{source}: stations: expected a mapping of station name to {{rotation, translation_mm}}")
     listed = _identified_set(data, cat, source, stations)
-    bound_multiple = _recorded_bound_multiple(data, config, source)
+    bound_multiple, why = _bound_multiple(data, config, source)
     errors, std = [], []
     for name, entry in ident.items():
         if name not in cat.index:
@@ -234,15 +237,11 @@ def model_from_dict(data: dict, source: str) -> ManipulatorModel:
             raise InputError(f"{source}: identified.{name}: expected a mapping with 'value'")
         unit = cat.entry(name).unit
         value = _finite(entry["value"], f"{source}: identified.{name}.value")
-        if bound_multiple is not None:
-            bound = bound_multiple * cat.identification_scale(name)
-            if abs(value) > bound * (1 + BOUND_RTOL):
-                raise InputError(f"{source}: identified.{name}.value: {value:g} {unit} is beyond the model's bounds "
-                                 f"(+/-{bound:g} {unit}, {bound_multiple:g} tolerances); a calibration cannot have "
-                                 "given it")
-        elif abs(value) > MAX_ERROR_VALUE:
-            raise InputError(f"{source}: identified.{name}.value: {value:g} {unit} is beyond any geometric error "
-                             f"(at most {MAX_ERROR_VALUE:g} in magnitude)")
+        bound = bound_multiple * cat.identification_scale(name)
+        if abs(value) > bound * (1 + BOUND_RTOL):
+            raise InputError(f"{source}: identified.{name}.value: {value:g} {unit} is beyond the model's bounds "
+                             f"(+/-{bound:g} {unit}, {bound_multiple:g} tolerances{why}); a calibration cannot have "
+                             "given it")
         errors.append((name, value))
         if listed is not None:  # calibrate writes both; a file cut inside the entry lacks them
             for key in ("std", "unit"):
@@ -257,9 +256,13 @@ def model_from_dict(data: dict, source: str) -> ManipulatorModel:
             std.append((name, sd))
         if entry.get("unit", unit) != unit:
             raise InputError(f"{source}: identified.{name}.unit: expected {unit}, got {short_repr(entry.get('unit'))}")
+    # identified is a mapping, whose order carries nothing (YAML tools may sort it); the record's
+    # list orders the covariance.
+    what = "the record's parameters less those under fixed"
     if listed is not None:
-        _same_names(list(ident), listed, f"{source}: identified", "the record's parameters less those under fixed")
-    _check_covariance(data.get(_ACCURACY_KEY), [n for n, _ in errors], dict(std), f"{source}: {_ACCURACY_KEY}")
+        _same_names(list(ident), listed, f"{source}: identified", what, ordered=False)
+    _check_covariance(data.get(_ACCURACY_KEY), (listed, what) if listed is not None else ([n for n, _ in errors], None),
+                      dict(std), f"{source}: {_ACCURACY_KEY}")
     record = {k: v for k, v in data.items() if k not in _MODEL_KEYS}
     regs = tuple((str(n), registration_from_dict(r, source, f"stations.{n}")[0]) for n, r in stations.items())
     base = _base_station(data, stations, source)
@@ -329,14 +332,16 @@ def _identified_set(data: dict, cat: Catalog, source: str, stations: dict) -> li
     return [n for n in params if n in cat.index and n not in fixed]
 
 
-def _same_names(have: list[str], want: list[str], where: str, what: str) -> None:
-    """Refuse ``have`` unless it is ``want`` in the same order: a name missing, extra or out of place."""
-    if have == want:
+def _same_names(have: list[str], want: list[str], where: str, what: str, ordered: bool = True) -> None:
+    """Refuse ``have`` unless it holds the names of ``want`` (in the same order where ``ordered``):
+    a name missing, extra or out of place."""
+    if have == want or (not ordered and sorted(have) == sorted(want)):
         return
-    extra = [n for n in have if n not in want]
+    have_set, want_set = set(have), set(want)
+    extra = [n for n in have if n not in want_set]
     if extra:
         raise InputError(f"{where}.{short_key(extra[0])}: not in {what}")
-    missing = [n for n in want if n not in have]
+    missing = [n for n in want if n not in have_set]
     if missing:
         raise InputError(f"{where}: {missing[0]} is missing ({len(missing)} of the {len(want)} names of {what}; "
                          "is the file cut short?)")
@@ -344,25 +349,29 @@ def _same_names(have: list[str], want: list[str], where: str, what: str) -> None
     raise InputError(f"{where}: {have[k]} is in place {k + 1}, where {what} have {want[k]}: the order differs")
 
 
-def _recorded_bound_multiple(data: dict, config: Config, source: str) -> float | None:
-    """The bounds (tolerances) of the fit where the record states them (the nonlinear method's
-    ``solver.bound_multiple``), which must be the config's; the config's for a nonlinear fit whose
-    record does not state them; None for the unbounded methods (iterated, linear)."""
+def _bound_multiple(data: dict, config: Config, source: str) -> tuple[float, str]:
+    """How many tolerances a value of this model can be, and why: the bounds of the nonlinear fit
+    (its record's ``solver.bound_multiple``, which must be the config's, or the config's where the
+    record does not state them); for the unbounded methods (iterated, linear), the most calibrate
+    takes from the linear estimate (:data:`UNBOUNDED_MULTIPLE`, or 10 bounds); the config's bounds
+    for a file without a record."""
     solver = data.get("solver")
-    if not isinstance(solver, dict) or solver.get("bound_multiple") is None:
-        return config.identification.bound_multiple if data.get("method") == "nonlinear" else None
-    bm = _finite(solver["bound_multiple"], f"{source}: solver.bound_multiple")
-    if bm != config.identification.bound_multiple:
-        raise InputError(f"{source}: solver.bound_multiple: {bm:g}, but the model's config says "
-                         f"{config.identification.bound_multiple:g} (config.identification.bound_multiple), the "
-                         "bounds the fit was solved within")
-    return bm
+    bm = config.identification.bound_multiple
+    if isinstance(solver, dict) and solver.get("bound_multiple") is not None:
+        recorded = _finite(solver["bound_multiple"], f"{source}: solver.bound_multiple")
+        if recorded != bm:
+            raise InputError(f"{source}: solver.bound_multiple: {recorded:g}, but the model's config says {bm:g} "
+                             "(config.identification.bound_multiple), the bounds the fit was solved within")
+    elif data.get("method") in ("iterated", "linear"):
+        return max(UNBOUNDED_MULTIPLE, 10 * bm), f", the most calibrate takes from a {data['method']} fit"
+    return bm, ""
 
 
-def _check_covariance(rec: Any, names: list[str], std: dict[str, float], where: str) -> None:
+def _check_covariance(rec: Any, order: tuple[list[str], str | None], std: dict[str, float], where: str) -> None:
     """The record's parameter covariance (``predicted_accuracy``: ``parameters``, ``covariance``),
-    where there is one: over the identified names in their order, a finite symmetric positive
-    semi-definite matrix (to :data:`COVARIANCE_RTOL` of its scale) whose diagonal is their sigma squared."""
+    where there is one: over the identified names (in the order of ``order``'s list, which its
+    text names; without one, in any order), a finite symmetric positive semi-definite matrix (to
+    :data:`COVARIANCE_RTOL` of its scale) whose diagonal is their sigma squared."""
     if rec is None:
         return
     if not isinstance(rec, dict):
@@ -374,10 +383,14 @@ def _check_covariance(rec: Any, names: list[str], std: dict[str, float], where: 
     given = rec["parameters"]
     if not isinstance(given, list) or not all(isinstance(n, str) for n in given):
         raise InputError(f"{where}.parameters: expected a list of error names, got {short_repr(given)}")
-    dup = next((n for k, n in enumerate(given) if n in given[:k]), None)
-    if dup is not None:
-        raise InputError(f"{where}.parameters: {short_repr(dup)} is listed twice")
-    _same_names(given, names, f"{where}.parameters", "identified")
+    seen: set[str] = set()
+    for k, name in enumerate(given):
+        if name in seen:
+            raise InputError(f"{where}.parameters[{k}]: {short_repr(name)} is listed twice")
+        seen.add(name)
+    want, what = order
+    _same_names(given, want, f"{where}.parameters", what or "identified", ordered=what is not None)
+    names = given
     n = len(names)
     raw = rec["covariance"]
     ok = isinstance(raw, list) and len(raw) == n and all(

@@ -102,6 +102,11 @@ def test_a_model_calibrate_wrote_loads_round_trips_and_predicts_the_same(written
     model.save(again)
     d = workspace_poses(model.config, 6, seed=5)
     assert np.array_equal(predict_rotations(model, d), predict_rotations(load_model(again), d))
+    # identified is a mapping: a YAML tool that sorts its keys changes nothing.
+    data["identified"] = dict(sorted(data["identified"].items()))
+    sorted_keys = tmp_path / "sorted.yaml"
+    sorted_keys.write_text(yaml.dump(data, Dumper=yaml.CSafeDumper, sort_keys=False))
+    assert np.array_equal(predict_rotations(model, d), predict_rotations(load_model(sorted_keys), d))
 
 
 # ---- the covariance --------------------------------------------------------------------------------
@@ -151,10 +156,9 @@ def test_a_sigma_that_is_not_its_covariance_diagonal_is_refused(written, tmp_pat
 
 # ---- the identified set ----------------------------------------------------------------------------
 
-def _swap_identified(data):
-    items = list(data["identified"].items())
-    items[0], items[1] = items[1], items[0]
-    data["identified"] = dict(items)
+def _swap_parameters(data):
+    p = data["parameters"]
+    p[0], p[1] = p[1], p[0]
 
 
 def _drop_identified(data):
@@ -182,13 +186,14 @@ def _fixed_identified(data):
 
 
 @pytest.mark.parametrize("change, pattern", [
-    (_swap_identified, r"identified: \w+ is in place 1, where the record's parameters less those under fixed have"),
+    (_swap_parameters, r"predicted_accuracy\.parameters: \w+ is in place 1, where the record's parameters less those "
+                       r"under fixed have \w+: the order differs"),
     (_drop_identified, r"identified: \w+ is missing \(1 of the \d+ names"),
     (_duplicate_parameter, r"parameters\[3\]: '\w+' is listed twice"),
-    (_swap_covariance_names, r"predicted_accuracy\.parameters: \w+ is in place 1, where identified have"),
-    (_duplicate_covariance_name, r"predicted_accuracy\.parameters: '\w+' is listed twice"),
+    (_swap_covariance_names, r"predicted_accuracy\.parameters: \w+ is in place 1, where the record's parameters"),
+    (_duplicate_covariance_name, r"predicted_accuracy\.parameters\[1\]: '\w+' is listed twice"),
     (_fixed_identified, r"identified\.\w+: not in the record's parameters less those under fixed"),
-], ids=["identified_reordered", "identified_missing", "parameters_duplicated", "covariance_names_reordered",
+], ids=["parameters_reordered", "identified_missing", "parameters_duplicated", "covariance_names_reordered",
         "covariance_names_duplicated", "a_fixed_error_identified"])
 def test_parameters_reordered_duplicated_missing_or_extra_are_refused(written, tmp_path, change, pattern):
     _refused(_tampered(tmp_path, written["plain"], change), pattern)
