@@ -39,6 +39,7 @@ import abc
 import dataclasses
 import functools
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
@@ -922,11 +923,83 @@ def read_station_files(paths, config: Config) -> Measurements:
     """The measurements of one or several files (``calibrate CONFIG DATA [DATA ...]``): one file as
     :func:`read_measurements` reads it; several, one record of their target readings, each file's
     poses read from its own stations (its ``station`` column, or one station named after the
-    file's stem)."""
+    file's stem). The same readings twice (one file under two names, a file whose readings are
+    all another's, a station whose readings are all another station's) are refused, naming both."""
     paths = [paths] if isinstance(paths, (str, Path)) else list(paths)
-    if len(paths) == 1:
-        return read_measurements(paths[0], config)
-    return combine_stations([read_measurements(p, config) for p in paths])
+    _refuse_same_file(paths)
+    records = [read_measurements(p, config) for p in paths]
+    _refuse_same_readings(records)
+    return records[0] if len(records) == 1 else combine_stations(records)
+
+
+# ---- the same readings twice ----------------------------------------------------------------------
+
+_TWICE = "those readings would count twice in one fit (every sigma too small by up to sqrt 2)"
+
+
+def _refuse_same_file(paths) -> None:
+    """Refuse two of ``paths`` that name one file: the same path twice, or another name (a
+    symbolic or hard link) of it."""
+    seen: dict[tuple[int, int], object] = {}
+    for p in paths:
+        try:
+            st = os.stat(p)
+        except (OSError, ValueError):
+            continue  # read_measurements says what is wrong with it
+        first = seen.get((st.st_dev, st.st_ino))
+        if first is not None:
+            how = "given twice" if str(first) == str(p) else "another path to it"
+            raise InputError(f"{p}: the same file as {first} ({how}): {_TWICE}; give each data file once")
+        seen[(st.st_dev, st.st_ino)] = p
+
+
+def _reading_keys(meas: Measurements) -> list[tuple]:
+    """One key per reading of ``meas``: what it measured, as parsed (its pose's actuator values,
+    the target and x, y, z with any uncertainties; an orientation's angles), without the pose
+    id, the line or the station, so a copy of a file (another station name, other line endings
+    or number spellings) has the same keys."""
+    if isinstance(meas, MixedMeasurements):
+        angles = meas.orientation.angles_deg[meas.points.reading_pose]
+        return [k + tuple(a) for k, a in zip(_reading_keys(meas.points), angles.tolist())]
+    if isinstance(meas, PointMeasurements):
+        cols = [meas.d_mm[meas.reading_pose], meas.reading_target[:, None].astype(float), meas.xyz_mm]
+        return list(map(tuple, np.hstack(cols + ([] if meas.u_mm is None else [meas.u_mm])).tolist()))
+    return list(map(tuple, np.hstack([meas.d_mm, meas.angles_deg]).tolist()))
+
+
+def _refuse_same_readings(records) -> None:
+    """Refuse a file whose readings are all another file's too (the same file again under another
+    name or with another layout; a file with a station column given twice), and, within a file, a
+    station whose readings are all another station's. Files that share some readings, and a pose
+    measured twice, are kept."""
+    keys = [_reading_keys(m) for m in records]
+    pair = _contained([set(k) for k in keys])
+    if pair is not None:
+        (a, b), same = pair
+        na, nb = len(set(keys[a])), len(set(keys[b]))
+        what = (f"the same {nb} readings as {records[a].source}" if same else
+                f"each of its {nb} readings is also one of the {na} of {records[a].source}")
+        raise InputError(f"{records[b].source}: {what}: {_TWICE}; give each reading once")
+    for meas, k in zip(records, keys):
+        if not isinstance(meas, PointMeasurements) or meas.pose_station is None or len(meas.stations) < 2:
+            continue
+        of = np.asarray(meas.pose_station)[meas.reading_pose].tolist()
+        pair = _contained([{key for key, s in zip(k, of) if s == n} for n in range(len(meas.stations))])
+        if pair is not None:
+            (a, b), _ = pair
+            raise InputError(f"{meas.source}: station {meas.stations[b]}'s readings are all station "
+                             f"{meas.stations[a]}'s too: {_TWICE}; give each reading once")
+
+
+def _contained(sets: list[set]) -> tuple[tuple[int, int], bool] | None:
+    """The first pair (a, b) of non-empty ``sets`` with b within a (b after a where they are
+    equal), and whether they are equal; None where there is none."""
+    for j in range(len(sets)):
+        for i in range(j):
+            a, b = (i, j) if len(sets[j]) <= len(sets[i]) else (j, i)
+            if sets[b] and sets[b] <= sets[a]:
+                return (a, b), sets[a] == sets[b]
+    return None
 
 
 def combine_stations(records) -> PointMeasurements:
