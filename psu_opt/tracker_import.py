@@ -395,6 +395,13 @@ def pose_key(pose: str, where: str) -> int | str:
     return int(pose)
 
 
+def _as_typed(pattern: str, limit: int = 80) -> str:
+    """``pattern`` in quotes as the user typed it (backslashes single), control characters escaped
+    so that the message stays one line, cut at ``limit`` characters."""
+    shown = "".join(c if c.isprintable() else repr(c)[1:-1] for c in pattern[:limit])
+    return f"'{shown}'" + (f"... ({len(pattern)} characters)" if len(pattern) > limit else "")
+
+
 def _shown(text: str | None, limit: int = 60) -> str:
     """``text`` quoted for a message, cut at ``limit`` characters (a hostile name may have 100,000)."""
     if text is None or len(text) <= limit:
@@ -462,7 +469,7 @@ def names_pattern(pattern: str) -> "regex.Pattern":
     missing = [g for g in ("pose", "target") if g not in rx.groupindex]
     if missing:
         raise InputError(f"--names: needs the named groups pose and target, e.g. P(?P<pose>\\d+)_(?P<target>T\\d); "
-                         f"{_shown(pattern)} has no group {missing[0]!r}")
+                         f"{_as_typed(pattern)} has no group {missing[0]!r}")
     return rx
 
 
@@ -561,7 +568,7 @@ def _by_names(export: Export, pattern: str, targets: Sequence[str], log: Actuato
             if skip_unmatched:
                 skipped += 1
                 continue
-            raise InputError(f"{where}: point name {_shown(r.name)} does not match --names {_shown(pattern)} "
+            raise InputError(f"{where}: point name {_shown(r.name)} does not match --names {_as_typed(pattern)} "
                              "(the whole name must match; --skip-unmatched reads past such points)")
         pose, target = m.group("pose"), m.group("target")
         idle = next((g for g, v in (("target", target), ("pose", pose)) if v is None), None)
@@ -577,7 +584,7 @@ def _by_names(export: Export, pattern: str, targets: Sequence[str], log: Actuato
                              f"actuator values in {log.source}")
         out.append((log.index[key], target, r))
     if not out:
-        raise InputError(f"{export.source}: no point name matches --names {_shown(pattern)} ({skipped} skipped)")
+        raise InputError(f"{export.source}: no point name matches --names {_as_typed(pattern)} ({skipped} skipped)")
     return out, skipped
 
 
