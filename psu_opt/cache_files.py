@@ -14,10 +14,10 @@ the process and run as the user, and arrays that seed the forward solves. What t
   begins with one header line, ``psu_opt-cache-1 NAME BYTES SHA256\\n``: the file's own name, the
   length and the SHA-256 of the payload after it (:func:`write_verified`). A read
   (:func:`read_verified`) opens only a regular file, without blocking and without following a
-  symbolic link (``O_NONBLOCK | O_NOFOLLOW``, then ``fstat``), reads it whole into memory, and
-  returns the payload only where the header, length and digest match: the bytes checked are the
-  bytes used. A truncated, flipped, renamed or foreign file is :class:`DamagedFile`, and the caller
-  builds it again.
+  symbolic link (``O_NONBLOCK | O_NOFOLLOW``, then ``fstat``), only the user's own and writable by
+  no one else, reads it whole into memory, and returns the payload only where the header, length
+  and digest match: the bytes checked are the bytes used. A truncated, flipped, renamed or foreign
+  file is :class:`DamagedFile`, and the caller builds it again.
 - **What is loaded.** A library's checked bytes are written to a file of the process's own
   (:func:`private_copy`: mode 0600, a name no other process has, in the checked folder) and the
   dynamic loader opens that copy, never the cache file.
@@ -74,8 +74,10 @@ def temp_prefix(kind: str) -> str:
     return f".{kind}-{_host_tag()}-{os.getpid()}-"
 
 
-def _mode(st: os.stat_result) -> str:
-    return f"{stat.S_IMODE(st.st_mode):04o}"
+def _writable_by(st: os.stat_result) -> str:
+    """Who besides the owner may write the entry of ``st``, and its mode: "group and others (mode 0777)"."""
+    who = " and ".join(w for bit, w in ((0o020, "group"), (0o002, "others")) if st.st_mode & bit)
+    return f"{who} (mode {stat.S_IMODE(st.st_mode):04o})"
 
 
 def _ancestor_problem(folder: str) -> str | None:
@@ -89,7 +91,7 @@ def _ancestor_problem(folder: str) -> str | None:
         if st.st_uid not in (uid, 0):
             return f"{path} is owned by uid {st.st_uid}"
         if not stat.S_ISLNK(st.st_mode) and st.st_mode & 0o022 and not st.st_mode & stat.S_ISVTX:
-            return f"{path} is writable by {'group' if st.st_mode & 0o020 else 'others'} (mode {_mode(st)})"
+            return f"{path} is writable by {_writable_by(st)}"
         parent = os.path.dirname(path)
         if parent == path:
             return None
@@ -117,7 +119,7 @@ def folder_problem(folder: Path | str) -> str | None:
     if st.st_uid != os.geteuid():
         return f"{real} is owned by uid {st.st_uid}, not by this user (uid {os.geteuid()})"
     if st.st_mode & 0o022:
-        return f"{real} is writable by {'group' if st.st_mode & 0o020 else 'others'} (mode {_mode(st)})"
+        return f"{real} is writable by {_writable_by(st)}"
     return _ancestor_problem(os.path.dirname(real))
 
 
@@ -187,12 +189,13 @@ def write_verified(path: Path, payload: bytes) -> None:
         raise
 
 
-def read_regular(path: Path | str, limit: int = MAX_FILE_BYTES, touch: bool = False) -> bytes | None:
+def read_regular(path: Path | str, limit: int = MAX_FILE_BYTES, touch: bool = False, own: bool = False) -> bytes | None:
     """The whole content of the regular file at ``path``; None where nothing is there. Raises
     :class:`DamagedFile` where the entry is no regular file (a link, a folder, a FIFO, a device:
     none is opened for reading, and the file is opened without blocking and without following a
-    link, then checked again on its descriptor), holds more than ``limit`` bytes or cannot be read.
-    ``touch``: mark the use (the file's modification time, for :func:`bound`)."""
+    link, then checked again on its descriptor), holds more than ``limit`` bytes or cannot be read,
+    or (``own``) is another user's or writable by group or others (someone else could have written
+    it, header and all). ``touch``: mark the use (the file's modification time, for :func:`bound`)."""
     try:
         if not stat.S_ISREG(os.lstat(path).st_mode):
             raise DamagedFile("is not a regular file")
@@ -205,6 +208,10 @@ def read_regular(path: Path | str, limit: int = MAX_FILE_BYTES, touch: bool = Fa
         st = os.fstat(fd)
         if not stat.S_ISREG(st.st_mode):
             raise DamagedFile("is not a regular file")
+        if own and st.st_uid != os.geteuid():
+            raise DamagedFile(f"is owned by uid {st.st_uid}")
+        if own and st.st_mode & 0o022:
+            raise DamagedFile(f"is writable by {_writable_by(st)}")
         if st.st_size > limit:
             raise DamagedFile(f"is too large ({st.st_size} bytes)")
         chunks, size = [], 0
@@ -229,9 +236,9 @@ def read_regular(path: Path | str, limit: int = MAX_FILE_BYTES, touch: bool = Fa
 def read_verified(path: Path, touch: bool = True) -> bytes | None:
     """The payload :func:`write_verified` kept at ``path``; None where nothing is there. Raises
     :class:`DamagedFile` where the entry is no regular file (a link, a folder, a FIFO, a device),
-    is too large, cannot be read, or its header, length or digest does not match
-    (:func:`read_regular`). ``touch``: mark the use (for :func:`bound`)."""
-    data = read_regular(path, MAX_FILE_BYTES + _HEADER_MAX, touch=touch)
+    is another user's or writable by others, is too large, cannot be read, or its header, length or
+    digest does not match (:func:`read_regular`). ``touch``: mark the use (for :func:`bound`)."""
+    data = read_regular(path, MAX_FILE_BYTES + _HEADER_MAX, touch=touch, own=True)
     if data is None:
         return None
     end = data.find(b"\n", 0, _HEADER_MAX)

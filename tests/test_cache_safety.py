@@ -176,6 +176,30 @@ def test_a_library_planted_where_others_can_write_is_never_loaded(kind, tmp_path
     assert len(notices) == 1 and "not used" in notices[0], notices
 
 
+@needs_cc
+@pytest.mark.parametrize("kind", ["mode 0666", "mode 0646", "another owner"])
+def test_a_library_file_others_could_write_is_not_loaded_even_in_a_private_folder(kind, tmp_path):
+    """The folder is the user's, but the file in it is not: someone else could have written it,
+    header and all. It is built again and replaced, never loaded."""
+    f = small_function(20.0)
+    own = _own_library(tmp_path / "mine", f)
+    marker = tmp_path / "constructor_ran"
+    evil = _evil_library(tmp_path, marker)
+    _replace(own, _as_cached(own.read_bytes(), own.name, evil))
+    if kind == "another owner":
+        if os.geteuid() != 0:
+            pytest.skip("only root can give a file to another user")
+        os.chown(own, 12345, 12345)
+    else:
+        own.chmod(int(kind.split()[1], 8))
+    r = _child(20.0, PSU_OPT_CACHE=str(tmp_path / "mine"))  # a process that has loaded nothing yet
+    assert not marker.exists(), "the planted library's constructor ran"
+    assert r.returncode == 0 and r.stdout.split() == ["SAME"], r.stderr[-800:]
+    assert not own.read_bytes().endswith(evil)  # replaced by psu_opt's own build
+    st = own.stat()
+    assert st.st_uid == os.geteuid() and not st.st_mode & 0o022
+
+
 # ---- (b) a damaged or swapped library ---------------------------------------------------------------
 
 def _truncated(data: bytes, other: bytes) -> bytes:
