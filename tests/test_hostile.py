@@ -133,8 +133,8 @@ def test_a_csv_line_longer_than_any_psu_opt_line_is_refused_by_number(tmp_path, 
 @pytest.mark.parametrize("value", ["-0.5", "-.inf", "-1e308"])
 @pytest.mark.parametrize("command", ["compensate", "export", "validate"])
 def test_a_model_whose_standard_deviation_is_negative_is_refused(tmp_path, capsys, monkeypatch, command, value):
-    """identified.NAME.std took any number, -inf too, where a standard deviation is 0 or more (inf:
-    not identified)."""
+    """identified.NAME.std took any number, -inf too, where a standard deviation is a finite number,
+    0 or more (calibrate never writes an infinite one)."""
     import yaml
 
     monkeypatch.chdir(tmp_path)
@@ -142,8 +142,9 @@ def test_a_model_whose_standard_deviation_is_negative_is_refused(tmp_path, capsy
     name = next(n for n, e in data["identified"].items() if "std" in e)
     data["identified"][name]["std"] = "SENTINEL"
     Path("m.yaml").write_text(yaml.safe_dump(data, sort_keys=False).replace("SENTINEL", value))
-    _refused(capsys, _argv(command, "MODEL", "m.yaml"), rf"m.yaml: identified.{name}.std: expected a standard "
-                                                         r"deviation \(0 or more, or .inf\), got -(0.5|inf|1e\+308)$")
+    _refused(capsys, _argv(command, "MODEL", "m.yaml"), rf"m.yaml: identified.{name}.std: expected a (standard "
+                                                         r"deviation \(finite, 0 or more\)|finite number), got "
+                                                         r"-(0.5|inf|1e\+308)$")
     assert sorted(os.listdir(tmp_path)) == ["m.yaml"]
 
 
