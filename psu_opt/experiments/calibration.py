@@ -338,6 +338,10 @@ def _repetition_stats(setup: _Setup, reps: list[list[float]], ref: CalibrationRe
     paper's machine (:func:`has_paper_values`): (results, text)."""
     if not reps:
         return {}, None
+    if len(reps) < 2:  # one fit has no spread (a standard deviation of one value is NaN, with warnings)
+        return ({"converged_repetitions": len(reps), "repetitions": setup.repetitions},
+                f"One noise repetition converged (of {setup.repetitions}): no spread to set against the stated σ; "
+                "two or more are needed.")
     base = ref.identifiability.base
     reps_a = np.array(reps)
     tv = np.array([truth[n] for n in base])

@@ -7,12 +7,15 @@ poses without k and predicts pose k, so the selection never sees it (as
 every fit succeeds). A fit on the poses without {k, j} serves outer fold k's inner fold j and
 outer fold j's inner fold k alike, so each is done once.
 
-A candidate whose fit, or whose prediction from it, fails on the poses of a fold (a
-:class:`~psu_opt.exceptions.NumericalFailure`: the readings cannot determine the set there, a
-chain that does not close) counts as failed in that outer fold: it is not chosen there, its
-inner score is None, and the reason is kept (:class:`FoldFailure`); the selection goes on with
-the other candidates. Only a fold where every candidate fails ends it. A mistake in the readings
-(an :class:`~psu_opt.exceptions.InputError`) is no candidate's failure and ends it at once.
+A candidate whose fit, or whose prediction from it, fails on the poses of a fold counts as
+failed in that outer fold: it is not chosen there, its inner score is NaN, and the reason is kept
+(:class:`FoldFailure`); the selection goes on with the other candidates. A fit fails with a
+:class:`~psu_opt.exceptions.NumericalFailure` (the readings cannot determine the set there, a
+chain that does not close) or an :class:`~psu_opt.exceptions.InputError` (too few poses left
+for the set once gross readings are rejected, readings that are no errors of the set's set-up):
+each is the candidate's, on those poses. Only a fold where every candidate fails ends it, in one
+line that gives each candidate's reason. (Readings that are wrong for every set fail the
+experiment's own fits, before any selection.)
 """
 
 from __future__ import annotations
@@ -22,7 +25,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from psu_opt.compensation import predict_frames, predict_rotations
-from psu_opt.exceptions import NumericalFailure
+from psu_opt.exceptions import InputError, NumericalFailure
+
+#: What a candidate's fit or prediction on a fold's poses may fail with.
+FIT_FAILURES = (NumericalFailure, InputError)
 from psu_opt.identification import identify
 from psu_opt.mechanisms import mechanism_of
 from psu_opt.rotation import geodesic_angle_np
@@ -77,7 +83,7 @@ class _Folds:
             try:
                 self.fits[si, out] = identify(self.config, self.meas.subset(keep), self.method,
                                               self.candidates[si]).model
-            except NumericalFailure as exc:
+            except FIT_FAILURES as exc:
                 self.fits[si, out] = exc
         found = self.fits[si, out]
         if isinstance(found, Exception):
@@ -95,7 +101,7 @@ class _Folds:
                 m = self.model(si, out)
                 R = measured_rotations(self.config, meas.subset(np.array([j])), m)
                 worst = max(worst, float(np.degrees(geodesic_angle_np(R, predict_rotations(m, meas.d_mm[j:j + 1])))[0]))
-            except NumericalFailure as exc:
+            except FIT_FAILURES as exc:
                 return FoldFailure(si, k, tuple(sorted(out)), failure_reason(exc, self.source))
         return worst
 
@@ -111,7 +117,7 @@ class _Folds:
                 m = self.model(best, frozenset((k,)))
                 return best, predict_frames(m, meas.d_mm[k:k + 1]), measured_frames(self.config,
                                                                                    meas.subset(np.array([k])), m)
-            except NumericalFailure as exc:
+            except FIT_FAILURES as exc:
                 failures.append(FoldFailure(best, k, (k,), failure_reason(exc, self.source)))
                 scores[k, best] = np.nan
                 open_.remove(best)
