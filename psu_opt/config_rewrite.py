@@ -15,10 +15,9 @@ What stays as it was:
 - The file's permission bits, and its owner and group where the process may set them.
 - A file the user does not mean to be written is refused, not replaced: one that is not writable
   by this process (``os.access``) or that has no write bit at all (mode 0444, 0000: checked by the
-  bits too, since for root ``os.access`` says yes to any file, and for root the owner's write bit:
-  0464 is read-only to its owner), one in a folder the process cannot
-  write or whose write bits are all off, and one with other hard links (a rename would leave them
-  holding the old text).
+  bits too, since for root ``os.access`` says yes to any file; for root, the owner's write bit:
+  0464 is read-only to its owner), one in a folder the process cannot write or whose write bits
+  are all off, and one with other hard links (a rename would leave them holding the old text).
 - A file that another program (one that does not take the lock) changes between the read and the
   rename is not overwritten: its bytes are compared just before the rename, and a change is an
   :class:`~psu_opt.exceptions.InputError` with nothing written.
@@ -26,7 +25,7 @@ What stays as it was:
 POSIX only: where there is no ``fcntl.flock`` the rewrite runs unlocked. So does one on a file
 system that takes no locks (some network and FUSE mounts answer ``ENOLCK`` or ``EOPNOTSUPP``),
 with a notice: a second run at once is then caught by the check before the rename (it is refused,
-never lost silently), not made to wait.
+not made to wait); only a write in the instant between that check and the rename can be lost.
 """
 
 from __future__ import annotations
