@@ -121,6 +121,14 @@ def check_rewritable(shown: str | Path, target: Path) -> os.stat_result:
     return st
 
 
+def utf8_text(shown: str, data: bytes) -> str:
+    """``data`` decoded as UTF-8, as the file has it (a byte-order mark and line endings kept)."""
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{shown}: not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
+
+
 @dataclass
 class Rewrite:
     """The file being rewritten, read inside the lock: ``text`` (UTF-8, as the file has it)."""
@@ -134,10 +142,7 @@ class Rewrite:
 
     @property
     def text(self) -> str:
-        try:
-            return self.data.decode("utf-8")
-        except UnicodeDecodeError as exc:
-            raise InputError(f"{self.shown}: not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
+        return utf8_text(self.shown, self.data)
 
     def write(self, text: str) -> None:
         """Replace the target with ``text`` (temporary file in its folder, then rename), its mode and

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from pathlib import Path
 
 from psu_opt.cli._common import _unless_interrupted
 
@@ -138,7 +137,7 @@ def _registered(args, text: str) -> _Registered:
 
 
 def _cmd_register(args) -> None:
-    from psu_opt.config_rewrite import Rewrite, locked_rewrite
+    from psu_opt.config_rewrite import locked_rewrite, utf8_text
     from psu_opt.exceptions import InputError
     from psu_opt.io import MAX_YAML_BYTES, check_outputs, read_bytes, same_file, write_text_atomic
     from psu_opt.registration import fit_lines, move_line, registration_move
@@ -156,8 +155,7 @@ def _cmd_register(args) -> None:
         out_path = args.out
         check_outputs({"CONFIG": args.config, "READINGS": args.readings}, {"--out": out_path})
         # The file's own characters (load_config read it as UTF-8): line endings and a byte-order mark stay.
-        done = _registered(args, Rewrite(str(args.config), Path(args.config), read_bytes(args.config, MAX_YAML_BYTES),
-                                         None).text)
+        done = _registered(args, utf8_text(str(args.config), read_bytes(args.config, MAX_YAML_BYTES)))
         _unless_interrupted(args)
         write_text_atomic(out_path, done.text)
     for line in fit_lines(done.fit, done.noise_std_mm):
