@@ -38,7 +38,10 @@ try:
     from psu_opt.cli.validate import validation_lines  # noqa: E402
     from psu_opt.exceptions import FitRefused, InputError, NumericalFailure  # noqa: E402
 except KeyboardInterrupt:
+    from psu_opt._interrupt import forget_unhandled_interrupt
+
     print(INTERRUPTED, file=sys.stderr)
+    forget_unhandled_interrupt()
     raise SystemExit(INTERRUPTED_STATUS) from None
 
 __all__ = ["EXAMPLE_FILES", "INTERRUPTED", "INTERRUPTED_STATUS", "PLAN_MEMORY_SHARE",
@@ -111,6 +114,10 @@ def entry() -> int:
         status = INTERRUPTED_STATUS
     if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if status == INTERRUPTED_STATUS:
+        from psu_opt._interrupt import forget_unhandled_interrupt
+
+        forget_unhandled_interrupt()
     return status
 
 
