@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -31,6 +32,12 @@ from psu_opt.mechanisms.psu_s.kinematics import kinematics_for  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_CONFIG = ROOT / "configs" / "paper_3psu_s.yaml"
+#: The shipped experiments' inputs that the command-line tests hand to psu-opt.
+TARGETS = ROOT / "experiments" / "targets_12.csv"
+POSES = ROOT / "experiments" / "poses_54.csv"
+ERRORS = ROOT / "experiments" / "table5_errors.yaml"
+#: The package's own data files.
+DATA = ROOT / "psu_opt" / "data"
 
 #: The compiled-library cache (psu_opt.compiled) this run made, removed at its end; None where the
 #: run was given one (PSU_OPT_CACHE set) or is an xdist worker (it inherits the controller's).
@@ -154,3 +161,60 @@ def tilt_defined(theta_deg):
 
     theta = np.radians(np.asarray(theta_deg, dtype=float))
     return PSU_S.coordinate_defined(np.column_stack([np.zeros_like(theta), theta, np.zeros_like(theta)]))
+
+
+def assert_one_line(capsys, code, match):
+    """A command's status ``code`` is 2 and its stderr one line in which ``match`` (a regular
+    expression) is found."""
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and re.search(match, err), (code, err)
+
+
+def paper_config_file(tmp_path, mutate=None, text=None):
+    """``tmp_path/cfg.yaml``: the paper's config with ``mutate(doc)`` applied to its dict, or
+    ``text`` (str or bytes) as it is."""
+    p = tmp_path / "cfg.yaml"
+    if text is not None:
+        p.write_bytes(text if isinstance(text, bytes) else text.encode())
+        return p
+    doc = yaml.safe_load(PAPER_CONFIG.read_text())
+    if mutate:
+        mutate(doc)
+    p.write_text(yaml.safe_dump(doc))
+    return p
+
+
+def assert_refused(capsys, argv, match, status=2):
+    """``psu-opt argv`` (paths allowed) exits ``status`` with one line on stderr, no traceback, in
+    which ``match`` (a regular expression) is found; that stderr."""
+    from psu_opt.cli import main
+
+    code = main([str(a) for a in argv])
+    err = capsys.readouterr().err
+    assert code == status and err.count("\n") == 1 and "Traceback" not in err and re.search(match, err), (code, err)
+    return err
+
+
+@pytest.fixture(scope="session")
+def readings(tmp_path_factory):
+    """Twelve poses of simulated 3-PSU&S readings (no noise) and their rows."""
+    import csv
+
+    from psu_opt.cli import main
+
+    d = tmp_path_factory.mktemp("readings")
+    poses = d / "poses.csv"
+    poses.write_text("".join((DATA / "poses_54.csv").read_text().splitlines(keepends=True)[:13]))
+    assert main(["-q", "simulate", str(PAPER_CONFIG), str(poses), "--errors", str(DATA / "table5_errors.yaml"),
+                 "--out", str(d / "data.csv")]) == 0
+    with open(d / "data.csv", newline="") as f:
+        return d, list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="session")
+def log(readings):
+    """The controller's log of ``readings``: pose,d1_mm,d2_mm,d3_mm."""
+    d, rows = readings
+    lines = {r["pose"]: f"{r['pose']},{r['d1_mm']},{r['d2_mm']},{r['d3_mm']}\n" for r in rows}
+    (d / "log.csv").write_text("pose,d1_mm,d2_mm,d3_mm\n" + "".join(lines.values()))
+    return d / "log.csv"

@@ -8,7 +8,7 @@ import pytest
 
 from psu_opt.cli import main
 from psu_opt.io import read_table
-from tests.conftest import PAPER_CONFIG
+from tests.conftest import ERRORS, PAPER_CONFIG, POSES, assert_one_line as _one_line
 
 
 def _write(path, text):
@@ -46,7 +46,7 @@ def test_compensate_predict_round_trip(tmp_path, capsys):
 def test_bad_targets_give_one_line_and_no_output(tmp_path, capsys, body, match):
     targets = _write(tmp_path / "targets.csv", body)
     out = tmp_path / "cmds.csv"
-    # Past the workspace guard (tests/test_inputs.py), to reach the reachability and singularity checks.
+    # Past the workspace guard (tests/test_compensation.py), to reach the reachability and singularity checks.
     assert main(["compensate", str(PAPER_CONFIG), str(targets), "--out", str(out), "--allow-outside-workspace"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("psu-opt: error: ")
@@ -241,3 +241,18 @@ def test_importing_psu_opt_loads_no_numpy_and_the_cli_sets_one_blas_thread_first
                           capture_output=True, text=True, check=True,
                           env={**os.environ, "OPENBLAS_NUM_THREADS": "2"}).stdout.strip()
     assert kept == "2"
+
+
+def test_a_negative_seed_is_refused(tmp_path, capsys):
+    _one_line(capsys, main(["simulate", str(PAPER_CONFIG), str(POSES), "--errors", str(ERRORS), "--out",
+                            str(tmp_path / "d.csv"), "--seed", "-1"]), r"--seed: expected a non-negative integer")
+
+
+def test_absurd_actuator_values_are_refused_by_row(tmp_path, capsys):
+    j = tmp_path / "j.csv"
+    j.write_text("d1_mm,d2_mm,d3_mm\n380,380,380\n1e308,380,380\n")
+    _one_line(capsys, main(["predict", str(PAPER_CONFIG), str(j), "--out", str(tmp_path / "p.csv")]),
+              r"j\.csv:3: column 'd1_mm': 1e308 is beyond any value psu-opt reads")
+    j.write_text("d1_mm,d2_mm,d3_mm\n380,380,380\n1e7,380,380\n")
+    _one_line(capsys, main(["predict", str(PAPER_CONFIG), str(j), "--out", str(tmp_path / "p.csv")]),
+              r"j\.csv:3 \(d = 1e\+07, 380, 380 mm\): slider readings beyond any reachable position")

@@ -14,7 +14,7 @@ from psu_opt.rotation import vee_np
 from psu_opt.measurement import simulate
 from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import compensation_errors, leave_one_out, measured_rotations
-from tests.conftest import random_angles, workspace_poses
+from tests.conftest import PAPER_CONFIG, assert_one_line as _one_line, random_angles, workspace_poses
 
 
 def _errors(cfg, names, scale, seed):
@@ -124,3 +124,35 @@ def test_leave_one_out_matches_the_deletion_formula(orientation_case):
         assert np.allclose(held[k], expected, rtol=2e-3, atol=2e-3 * np.abs(expected).max())
     # Held-out errors exceed in-sample ones: the honest figure is the larger.
     assert cv.held_out.geodesic_rms_deg > cv.in_sample.geodesic_rms_deg
+
+
+def test_targets_outside_the_workspace_are_refused_by_row(tmp_path, capsys):
+    t = tmp_path / "t.csv"
+    t.write_text("psi_deg,theta_deg,phi_deg\n10,10,-30\n30,21,0\n")
+    _one_line(capsys, main(["compensate", str(PAPER_CONFIG), str(t), "--out", str(tmp_path / "o.csv")]),
+              r"t\.csv:3 \(psi=30\.0000, theta=21\.0000, phi=0\.0000 deg\) is outside the configured workspace")
+    assert not (tmp_path / "o.csv").exists()
+
+
+@pytest.mark.parametrize("row", ["30,15,10", "30,21,0", "30,10,-1000000", "200,25,-30"])
+def test_outside_the_workspace_a_command_is_right_or_refused_never_another_branch(tmp_path, capsys, row):
+    """With --allow-outside-workspace, what is written goes where it was asked (predict brings the
+    command back to the target); a command of the mirror branch is an error instead."""
+    import numpy as np
+
+    from psu_opt.io import read_table
+
+    t, cmds, back = tmp_path / "t.csv", tmp_path / "c.csv", tmp_path / "p.csv"
+    t.write_text(f"psi_deg,theta_deg,phi_deg\n{row}\n")
+    code = main(["compensate", str(PAPER_CONFIG), str(t), "--out", str(cmds), "--allow-outside-workspace"])
+    err = capsys.readouterr().err
+    if code != 0:
+        assert code == 2 and err.count("\n") == 1 and not cmds.exists(), err
+        return
+    assert main(["predict", str(PAPER_CONFIG), str(cmds), "--out", str(back)]) == 0
+    want = np.radians(read_table(t, numeric=["psi_deg", "theta_deg", "phi_deg"]).matrix(["psi_deg", "theta_deg", "phi_deg"]))
+    got = np.radians(read_table(back, numeric=["d1_mm", "d2_mm", "d3_mm", "psi_deg", "theta_deg", "phi_deg"]).matrix(
+        ["psi_deg", "theta_deg", "phi_deg"]))
+    from psu_opt.rotation import geodesic_angle_np, matrix_from_angles_np
+
+    assert np.degrees(geodesic_angle_np(matrix_from_angles_np(want), matrix_from_angles_np(got))).max() < 1e-6

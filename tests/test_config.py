@@ -4,8 +4,11 @@ import copy
 
 import pytest
 
+from psu_opt.cli import main
 from psu_opt.config import config_from_dict, config_to_dict, load_config
 from psu_opt.exceptions import InputError
+from tests.conftest import (ERRORS, PAPER_CONFIG, POSES, TARGETS, assert_one_line as _one_line,
+                            paper_config_file as _config)
 
 
 def test_paper_config_carries_table3(cfg):
@@ -69,3 +72,59 @@ def test_malformed_yaml(tmp_path):
 def test_missing_file(tmp_path):
     with pytest.raises(InputError, match=r"nope\.yaml: cannot read file"):
         load_config(tmp_path / "nope.yaml")
+
+
+@pytest.mark.parametrize("where,value,match", [
+    (("geometry", "a_mm"), 10 ** 400, r"geometry\.a_mm: expected a finite number, got an integer of 401 digits"),
+    (("geometry", "l_mm"), 1e300, r"geometry\.l_mm: expected a value in \[0, 100000\]"),
+    (("tracker", "noise_std_mm"), 1e-300, r"tracker\.noise_std_mm: expected a value in"),
+])
+def test_huge_and_tiny_numbers_are_one_line_naming_the_key(tmp_path, capsys, where, value, match):
+    def mutate(doc):
+        doc[where[0]][where[1]] = value
+    cfg = _config(tmp_path, mutate)
+    _one_line(capsys, main(["compensate", str(cfg), str(TARGETS), "--out", str(tmp_path / "o.csv")]), match)
+
+
+def test_a_geometry_that_cannot_assemble_blames_the_geometry(tmp_path, capsys):
+    def mutate(doc):
+        doc["geometry"]["a_mm"] = 5000.0
+    cfg = _config(tmp_path, mutate)
+    for argv in (["simulate", str(cfg), str(POSES), "--errors", str(ERRORS), "--out", str(tmp_path / "d.csv")],
+                 ["compensate", str(cfg), str(TARGETS), "--out", str(tmp_path / "o.csv")]):
+        _one_line(capsys, main(argv), r"geometry \(a_mm 5000.*cannot assemble at any pose")
+
+
+def test_a_rank_rtol_out_of_its_range_is_refused(tmp_path, capsys):
+    def mutate(doc):
+        doc["identification"] = {"rank_rtol": 2}
+    cfg = _config(tmp_path, mutate)
+    _one_line(capsys, main(["compensate", str(cfg), str(TARGETS), "--out", str(tmp_path / "o.csv")]),
+              r"identification\.rank_rtol: expected a value in \[1e-16, 0\.1\]")
+
+
+def test_a_mistake_in_the_config_is_blamed_on_the_config_not_the_data(tmp_path, capsys):
+    def mutate(doc):
+        doc["identification"] = {"parameters": ["dl_1", "no_such_error"]}
+    cfg = _config(tmp_path, mutate)
+    data = tmp_path / "d.csv"
+    assert main(["simulate", str(PAPER_CONFIG), str(POSES), "--errors", str(ERRORS), "--out", str(data)]) == 0
+    capsys.readouterr()
+    _one_line(capsys, main(["calibrate", str(cfg), str(data), "--out", str(tmp_path / "m.yaml")]),
+              r"cfg\.yaml: identification\.parameters: unknown error name 'no_such_error'")
+    listed = _config(tmp_path, text="- just\n- a list\n")
+    _one_line(capsys, main(["compensate", str(listed), str(TARGETS), "--out", str(tmp_path / "c.csv")]),
+              r"cfg\.yaml: neither a calibrated model|cfg\.yaml: expected a mapping")
+
+
+@pytest.mark.parametrize("phi,ok", [([-60.0, -15.0], True), ([10.0, 50.0], True), ([-30.0, 30.0], False),
+                                    ([-60.0, -5.0], False), ([300.0, 345.0], True), ([300.0, 365.0], False)])
+def test_a_workspace_at_the_torsion_singularity_is_refused(tmp_path, capsys, phi, ok):
+    def mutate(doc):
+        doc["workspace_deg"]["phi"] = phi
+    cfg = _config(tmp_path, mutate)
+    code = main(["compensate", str(cfg), str(TARGETS), "--out", str(tmp_path / "o.csv"), "--allow-outside-workspace"])
+    if ok:
+        assert code in (0, 2) and "torsion singularity" not in capsys.readouterr().err
+    else:
+        _one_line(capsys, code, r"workspace_deg\.phi: .* of the torsion singularity at phi = -?\d+ deg")

@@ -7,7 +7,8 @@ from psu_opt.mechanisms.psu_s.screw_model import linear_model
 from psu_opt.numerics import inactive_errors, pose_error_twist
 from psu_opt.mechanisms.psu_s.chain import chain_of
 from psu_opt.exceptions import ChainNotClosed, InputError
-from tests.conftest import random_angles
+from psu_opt.cli import main
+from tests.conftest import PAPER_CONFIG, POSES, assert_one_line as _one_line, random_angles
 
 E_Z = np.array([0.0, 0.0, 1.0])
 
@@ -289,3 +290,13 @@ def test_only_dh0_enters_its_displacement_with_the_opposite_sign(cfg):
     signs = {e.name: e.sign for e in cat.entries}
     assert signs["dh0"] == -1.0
     assert {n for n, s in signs.items() if s != 1.0} == {"dh0"}
+
+
+def test_an_error_value_of_400_digits_or_beyond_any_geometric_error_is_refused(tmp_path, capsys):
+    errs = tmp_path / "e.yaml"
+    errs.write_text("errors: {dl_1: " + "9" * 400 + "}\n")
+    _one_line(capsys, main(["simulate", str(PAPER_CONFIG), str(POSES), "--errors", str(errs), "--out",
+                            str(tmp_path / "d.csv")]), r"dl_1: expected a finite number")
+    errs.write_text("errors: {dl_1: 1.0e+6}\n")
+    _one_line(capsys, main(["simulate", str(PAPER_CONFIG), str(POSES), "--errors", str(errs), "--out",
+                            str(tmp_path / "d.csv")]), r"dl_1: 1e\+06 mm is beyond any geometric error")

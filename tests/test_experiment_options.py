@@ -12,7 +12,7 @@ from psu_opt.cli import main
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.options import describe, options_dict, read_options
 from psu_opt.experiments.runner import _kinds, load_experiment
-from tests.conftest import ROOT
+from tests.conftest import ROOT, assert_one_line as _one_line
 
 PAPER_CONFIG = ROOT / "configs" / "paper_3psu_s.yaml"
 
@@ -205,3 +205,23 @@ def test_a_mistake_is_refused_when_the_file_is_read_before_any_work(tmp_path):
     with pytest.raises(InputError, match=re.escape("options.methods: the comparison needs linear and at least one "
                                                    "other method")):
         load_experiment(exp)
+
+
+@pytest.mark.parametrize("spec,match", [
+    ({"kind": ["x"]}, r"kind: unknown experiment kind"),
+    ({"kind": "verify_error_model", "options": {"poses_deg": [["a", "b", "c"]]}}, r"options\.poses_deg: expected list"),
+    ({"kind": "verify_error_model", "options": {"scales": []}}, r"options\.scales: expected a non-empty list"),
+    ({"kind": "verify_error_model", "options": {"scales": [-1]}}, r"options\.scales: expected numbers in"),
+    ({"kind": "verify_error_model", "options": {"limb": 7}}, r"options\.limb: expected numbers in \[1, 3\]"),
+    ({"kind": "verify_error_model", "options": {"poses_deg": [[0, 80, 0]]}}, r"options\.poses_deg \(theta\)"),
+    ({"kind": "sensitivity", "options": {"draws": 0}}, r"options\.draws: expected numbers in"),
+    ({"kind": "sensitivity", "options": {"threshold": -1}}, r"options\.threshold: expected numbers in \[0, 1\]"),
+    ({"kind": "workspace", "options": {"margin_deg": -100}}, r"options\.margin_deg"),
+    ({"kind": "workspace", "options": {"grid": {"psi": 100000, "theta": 4, "phi": 2}}}, r"options\.grid\.psi"),
+    ({"kind": "workspace", "options": {"random_poses": 0}}, r"options\.random_poses"),
+])
+def test_experiment_options_are_checked_for_type_and_range(tmp_path, capsys, spec, match):
+    exp = tmp_path / "e.yaml"
+    exp.write_text(yaml.safe_dump({"config": str(PAPER_CONFIG), **spec}))
+    _one_line(capsys, main(["run", str(exp), "--out", str(tmp_path / "out"), "-q"]), rf"e\.yaml: {match}")
+    assert not (tmp_path / "out").exists()

@@ -1,5 +1,5 @@
 """The model layer: one object for the nominal and calibrated machine, saved and reloaded exactly,
-old files still readable, caches keyed on what they depend on."""
+old files still readable, hand-edited ones checked, caches keyed on what they depend on."""
 
 import dataclasses
 import shutil
@@ -17,7 +17,8 @@ from psu_opt.identification import identify
 from psu_opt.identification.records import FlaggedReading, ResidualSummary, SolverStatus
 from psu_opt.measurement import measurement_model, simulate
 from psu_opt.manipulator import MODEL_SCHEMA, ManipulatorModel, load_model
-from tests.conftest import ROOT, TABLE5_GIVEN, random_angles, with_identification, workspace_poses
+from tests.conftest import (ROOT, TABLE5_GIVEN, TARGETS, assert_one_line as _one_line, random_angles,
+                            with_identification, workspace_poses)
 
 SCHEMA1 = ROOT / "tests" / "data" / "schema1"
 SCHEMA2 = ROOT / "tests" / "data" / "schema2"
@@ -137,3 +138,17 @@ def test_caches_are_keyed_on_what_they_depend_on(cfg):
     a = measurement_model(cfg).predict(d, eps)[0]
     b = measurement_model(moved).predict(d, eps)[0]
     assert np.allclose(b - a, np.array(cfg.tracker.registration_translation_mm), atol=1e-9)
+
+
+def test_a_hand_edited_model_value_beyond_its_bounds_or_an_unknown_key_is_refused(tmp_path, capsys):
+    model = tmp_path / "m.yaml"
+    doc = yaml.safe_load((ROOT / "tests" / "data" / "schema1" / "model_v1.yaml").read_text())
+    doc["identified"]["dl_1"]["value"] = 1000.0
+    model.write_text(yaml.safe_dump(doc))
+    _one_line(capsys, main(["compensate", str(model), str(TARGETS), "--out", str(tmp_path / "c.csv")]),
+              r"m\.yaml: identified\.dl_1\.value: 1000 mm is beyond the model's bounds")
+    doc = yaml.safe_load((ROOT / "tests" / "data" / "schema1" / "model_v1.yaml").read_text())
+    doc["notes_from_bob"] = "tweaked"
+    model.write_text(yaml.safe_dump(doc))
+    _one_line(capsys, main(["compensate", str(model), str(TARGETS), "--out", str(tmp_path / "c.csv")]),
+              r"m\.yaml: notes_from_bob: unknown key in a model file")

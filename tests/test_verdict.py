@@ -14,7 +14,8 @@ from psu_opt.identification.problem import identification_scales
 from psu_opt.measurement import simulate, write_measurements
 from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import compensation_errors
-from tests.conftest import TABLE5_GIVEN, random_angles, workspace_poses
+from tests.conftest import (ERRORS, PAPER_CONFIG, POSES, TABLE5_GIVEN, assert_one_line as _one_line, random_angles,
+                            workspace_poses)
 
 
 @pytest.fixture(scope="module")
@@ -184,3 +185,20 @@ def test_experiment_tables_mark_and_name_fits_that_did_not_converge():
     assert "b (1 of 2 fits)" in unconverged_text(fits)
     assert fit_status(fits["b"]) == {"status": "maximum iterations reached", "converged": False,
                                      "warnings": ["did not converge"], "rejected_readings": 0}
+
+
+def test_one_gross_reading_is_named_at_once_not_a_hang(tmp_path, capsys):
+    import time
+
+    data = tmp_path / "d.csv"
+    assert main(["simulate", str(PAPER_CONFIG), str(POSES), "--errors", str(ERRORS), "--out", str(data)]) == 0
+    lines = data.read_text().splitlines()
+    cells = lines[5].split(",")
+    cells[5] = "1.0"
+    lines[5] = ",".join(cells)
+    data.write_text("\n".join(lines) + "\n")
+    capsys.readouterr()
+    t = time.perf_counter()
+    code = main(["calibrate", str(PAPER_CONFIG), str(data), "--out", str(tmp_path / "m.yaml"), "--method", "linear"])
+    assert time.perf_counter() - t < 30
+    _one_line(capsys, code, r"d\.csv:6 \(pose 1, target T2\): this reading is \d+ mm from where the set-up puts it")

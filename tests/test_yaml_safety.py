@@ -1,6 +1,6 @@
-"""YAML that a person did not mean: alias bombs, recursive aliases and YAML 1.1 forms are refused
-in one line naming the file and line, in every file psu-opt reads (issue 24); and no message
-formats more of a user's value than it shows."""
+"""YAML that a person did not mean: alias bombs, recursive aliases, YAML 1.1 forms, nesting past 100
+levels and duplicate keys are refused in one line naming the file and line, in every file psu-opt
+reads (issue 24); and no message formats more of a user's value than it shows."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import yaml
 from psu_opt.cli import main
 from psu_opt.exceptions import InputError
 from psu_opt.io import MAX_YAML_ALIAS_NODES, dump_yaml, load_yaml, short_key, short_repr
-from tests.conftest import PAPER_CONFIG, ROOT
+from tests.conftest import PAPER_CONFIG, ROOT, assert_one_line as _one_line, paper_config_file as _config
 
 POSES = ROOT / "experiments" / "poses_54.csv"
 TARGETS = ROOT / "experiments" / "targets_12.csv"
@@ -270,3 +270,20 @@ def test_every_message_bounds_the_value_it_shows(counted, cfg):
         with pytest.raises(InputError) as err:
             case()
         assert Counted.calls <= 30 and len(str(err.value)) < 300 and "\n" not in str(err.value), str(err.value)
+
+
+def test_a_yaml_exponent_without_a_point_is_a_number(tmp_path):
+    cfg = _config(tmp_path, text=PAPER_CONFIG.read_text().replace("a_mm: 160.0", "a_mm: 1.6e2"))
+    assert main(["compensate", str(cfg), str(TARGETS), "--out", str(tmp_path / "o.csv")]) == 0
+
+
+def test_yaml_nested_more_than_100_levels_deep_is_refused(tmp_path, capsys):
+    cfg = _config(tmp_path, text="geometry: " + "[" * 20000 + "]" * 20000 + "\n")
+    _one_line(capsys, main(["compensate", str(cfg), str(TARGETS), "--out", str(tmp_path / "o.csv")]),
+              r"cfg\.yaml: nested more than 100 levels deep")
+
+
+def test_a_duplicate_yaml_key_is_refused_naming_its_line(tmp_path, capsys):
+    cfg = _config(tmp_path, text=PAPER_CONFIG.read_text().replace("  a_mm: 160.0", "  a_mm: 160.0\n  a_mm: 170.0"))
+    _one_line(capsys, main(["compensate", str(cfg), str(TARGETS), "--out", str(tmp_path / "o.csv")]),
+              r"cfg\.yaml: malformed YAML at line \d+.*duplicate key 'a_mm'")
