@@ -9,6 +9,7 @@ import csv
 import dataclasses
 import io
 import os
+import zipfile
 
 import numpy as np
 import pytest
@@ -18,7 +19,7 @@ from psu_opt.cli import main
 from psu_opt.config import load_config
 from psu_opt.measurement import read_measurements, write_measurements
 from psu_opt.tracker_import import TOTAL_U95_PER_SIGMA, decode
-from tests.conftest import PAPER_CONFIG, ROOT
+from tests.conftest import PAPER_CONFIG, ROOT, assert_refused as _refused
 
 HEX_CONFIG = ROOT / "configs" / "hexapod.yaml"
 DATA = ROOT / "psu_opt" / "data"
@@ -386,3 +387,101 @@ def test_an_export_that_is_no_regular_file_is_one_line_not_a_hang(lab, tmp_path,
     what = "is a directory; give a file" if special == "directory" else "not a regular file"
     assert status == 2 and err.count("\n") == 1 and f"{special}: {what}" in err, err
     assert not os.path.exists("data.csv")
+
+
+def _log(folder):
+    log = folder / "actuators.csv"
+    log.write_text("pose,d1_mm,d2_mm,d3_mm\n0,380.0,390.0,400.0\n")
+    return log
+
+
+@pytest.mark.parametrize("magic", ["xlsx", "xls"])
+def test_a_workbook_renamed_csv_is_named_as_a_workbook(tmp_path, capsys, magic):
+    book = tmp_path / "points.csv"
+    if magic == "xlsx":
+        with zipfile.ZipFile(book, "w") as z:
+            z.writestr("[Content_Types].xml", "<Types/>")
+            z.writestr("xl/workbook.xml", "<workbook/>")
+    else:
+        book.write_bytes(b"\xd0\xcf\x11\xe0\xa1\xb1\x1a\xe1" + b"\x00" * 504)
+    out = tmp_path / "data.csv"
+    status = main(["import", str(PAPER_CONFIG), str(book), "--names", r"P(?P<pose>\d+)_(?P<target>T\d)",
+                   "--actuators", str(_log(tmp_path)), "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 2 and not out.exists() and len(err) == 1
+    assert "workbook" in err[0] and "CSV" in err[0] and "UTF-16" not in err[0]
+
+
+def test_the_names_pattern_is_quoted_as_typed(tmp_path, capsys):
+    export = tmp_path / "points.csv"
+    export.write_text("Point,X [mm],Y [mm],Z [mm]\nP0_T1,1.0,2.0,3.0\n")
+    pattern = r"Pt(?P<pose>\d+)-(?P<target>T\d)"
+    status = main(["import", str(PAPER_CONFIG), str(export), "--names", pattern,
+                   "--actuators", str(_log(tmp_path)), "--out", str(tmp_path / "data.csv")])
+    err = capsys.readouterr().err
+    assert status == 2 and f"'{pattern}'" in err and "\\\\d" not in err
+
+
+@pytest.mark.parametrize("where", ["row", "header"])
+def test_an_export_with_a_field_over_the_csv_modules_limit_is_one_line(log, tmp_path, capsys, where):
+    """A 200,000-character field: import ended in _csv.Error ("field larger than field limit
+    (131072)") with a traceback."""
+    big = "1" * 200_000
+    text = ("X [mm],Y [mm],Z [mm]\n" + big + ",2,3\n") if where == "row" else ("X [mm],Y [mm],Z [mm]" + big + "\n1,2,3\n")
+    (tmp_path / "r.csv").write_text(text)
+    _refused(capsys, ["import", PAPER_CONFIG, tmp_path / "r.csv", "--order", "T1,T2,T3", "--actuators", log,
+                      "--out", tmp_path / "o.csv"],
+             rf"r\.csv:{2 if where == 'row' else 1}: not a line of fields we can read \(field larger than field limit")
+    assert not (tmp_path / "o.csv").exists()
+
+
+@pytest.mark.parametrize("u95", ["1e-200", "1e8"])
+def test_an_export_whose_uncertainty_the_measurements_file_cannot_hold_is_refused_at_import(readings, log, tmp_path,
+                                                                                         capsys, u95):
+    """U(95) X = 1e-200 mm: import wrote ux_mm = 0.000000000 with exit 0, a file that calibrate then
+    refused ("must be positive, got 0"); 1e8 wrote a sigma of 5e7 mm. Import holds each sigma to
+    the range the measurements reader holds it to, naming the export's line."""
+    d, rows = readings
+    lines = ["X [mm],Y [mm],Z [mm],U(95) X [mm],U(95) Y [mm],U(95) Z [mm],Point"]
+    lines += [f"{r['x_mm']},{r['y_mm']},{r['z_mm']},{u95 if i == 1 else '0.007'},0.002,0.006,P{r['pose']}_{r['target']}"
+              for i, r in enumerate(rows)]
+    (tmp_path / "leica.csv").write_text("\n".join(lines) + "\n")
+    _refused(capsys, ["import", PAPER_CONFIG, tmp_path / "leica.csv", "--names", r"P(?P<pose>\d+)_(?P<target>T\d)",
+                      "--actuators", log, "--out", tmp_path / "o.csv"],
+             r"leica\.csv:3: a reading's 1-sigma uncertainty \(from its U\(95\)\) must lie in \[1e-06, 100\] mm")
+    assert not (tmp_path / "o.csv").exists()
+
+
+@pytest.mark.slow
+def test_hypothesis_campaign_on_import_exports(readings, log, tmp_path_factory):
+    """A longer campaign: a valid Leica export with random cells replaced by hostile text, in a
+    random encoding; import either succeeds or refuses in one line (status 2), never a traceback,
+    nothing written on a refusal."""
+    import contextlib
+    import io
+
+    from hypothesis import HealthCheck, given, settings, strategies as st
+
+    d, rows = readings
+    lines = ["X [mm],Y [mm],Z [mm],U(95) X [mm],U(95) Y [mm],U(95) Z [mm],Point"]
+    lines += [f"{r['x_mm']},{r['y_mm']},{r['z_mm']},0.007,0.002,0.006,P{r['pose']}_{r['target']}" for r in rows]
+    cells = st.one_of(st.sampled_from(["", "nan", "inf", "-0", "1e-300", "1e300", "0", "-1", "P0_T1", "P99_T1", '"', ",",
+                                       "[m]", "X [ft]", "µ", "\ufeff", "1,5", "\x00"]), st.text(max_size=6))
+
+    @settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
+    @given(edits=st.lists(st.tuples(st.integers(0, len(lines) - 1), st.integers(0, 6), cells), max_size=4),
+           encoding=st.sampled_from(["utf-8", "utf-8-sig", "utf-16", "cp1252"]))
+    def case(edits, encoding):
+        table = [line.split(",") for line in lines]
+        for i, j, v in edits:
+            table[i][j] = v
+        folder = tmp_path_factory.mktemp("hyp")
+        (folder / "r.csv").write_bytes("\n".join(",".join(r) for r in table).encode(encoding, errors="replace"))
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            code = main(["import", str(PAPER_CONFIG), str(folder / "r.csv"), "--names", r"P(?P<pose>\d+)_(?P<target>T\d)",
+                         "--actuators", str(log), "--out", str(folder / "o.csv")])
+        assert code == 0 or (code == 2 and err.getvalue().count("\n") == 1 and not (folder / "o.csv").exists()), \
+            (code, err.getvalue())
+
+    case()

@@ -20,7 +20,8 @@ from psu_opt.measurement import simulate
 from psu_opt.manipulator import ManipulatorModel, load_model
 from psu_opt.registration import fit_registration
 from psu_opt.validation import held_out_errors, measured_errors
-from tests.conftest import PAPER_CONFIG, random_angles, with_identification, with_registration, workspace_poses
+from tests.conftest import (PAPER_CONFIG, assert_refused as _refused, random_angles, with_identification,
+                            with_registration, workspace_poses)
 
 ROTATION_ERROR_DEG = 0.05
 
@@ -281,3 +282,38 @@ def test_a_new_station_is_registered_from_its_own_readings_with_the_errors_held(
     # The errors themselves were held: only the registration entries changed.
     assert {n: v for n, v in station.errors if not n.startswith("reg_")} == \
         {n: v for n, v in fit.model.errors if not n.startswith("reg_")}
+
+
+def test_register_refuses_collinear_base_coordinates_naming_the_config(tmp_path, capsys):
+    """tracker.base_points_mm on one line, read at three non-collinear places: only the readings
+    were checked for collinearity, so register wrote a registration whose rotation about that line
+    is arbitrary (exit 0, 147 degrees from the given one). The refusal of collinear readings did not
+    name the file ("register: 4 points ...")."""
+    text = PAPER_CONFIG.read_text()
+    text = text.replace("  noise_std_mm:", "  base_points_mm:\n    B1: [0.0, 0.0, 0.0]\n    B2: [100.0, 0.0, 0.0]\n"
+                                           "    B3: [200.0, 0.0, 0.0]\n  noise_std_mm:", 1)
+    (tmp_path / "c.yaml").write_text(text)
+    (tmp_path / "r.csv").write_text("point,x_mm,y_mm,z_mm\nB1,2400,-770,245\nB2,2700,-770,245\nB3,2550,-510,245\n")
+    _refused(capsys, ["register", tmp_path / "c.yaml", tmp_path / "r.csv", "--out", tmp_path / "o.yaml"],
+             r"c\.yaml: tracker\.base_points_mm \(B1, B2, B3\): 3 base coordinates that are collinear")
+    (tmp_path / "r.csv").write_text("point,x_mm,y_mm,z_mm\nB1,2400,-770,245\nB2,2500,-770,245\nB3,2600,-770,245\n")
+    _refused(capsys, ["register", tmp_path / "c.yaml", tmp_path / "r.csv", "--out", tmp_path / "o.yaml"],
+             r"r\.csv: 3 points that are collinear")
+    assert not (tmp_path / "o.yaml").exists()
+
+
+@pytest.mark.parametrize("name", ["", " ", "\t", "a,b", " B", "a\nb"])
+def test_register_refuses_a_station_name_the_config_cannot_hold(tmp_path, capsys, name):
+    """register --station '' (or ' ', a tab, 'a,b') wrote tracker.stations with that key, exit 0:
+    a config that every later command refused ("station names must be non-empty text without
+    commas"); 'a\\nb' was refused as "an anchor or alias on it?"."""
+    text = PAPER_CONFIG.read_text().replace("  noise_std_mm:", "  base_points_mm:\n    B1: [300.0, 0.0, 0.0]\n"
+                                            "    B2: [-150.0, 259.8, 0.0]\n    B3: [-150.0, -259.8, 0.0]\n"
+                                            "  noise_std_mm:", 1)
+    (tmp_path / "c.yaml").write_text(text)
+    (tmp_path / "r.csv").write_text("point,x_mm,y_mm,z_mm\nB1,2700,-770,245\nB2,2250,-510.2,245\nB3,2250,-1029.8,245\n")
+    _refused(capsys, ["register", tmp_path / "c.yaml", tmp_path / "r.csv", "--out", tmp_path / "o.yaml",
+                      "--station", name], r"--station: expected a station name \(printable text without commas")
+    assert not (tmp_path / "o.yaml").exists()
+    assert main(["-q", "register", str(tmp_path / "c.yaml"), str(tmp_path / "r.csv"), "--out", str(tmp_path / "o.yaml"),
+                 "--station", "B"]) == 0

@@ -28,7 +28,8 @@ from psu_opt.measurement import PointMeasurements, read_measurements, simulate
 from psu_opt.mechanisms import build_catalog
 from psu_opt.rotation import frame_rotation_np
 from psu_opt.validation import held_out_errors
-from tests.conftest import PAPER_CONFIG, ROOT, TABLE5_GIVEN, random_angles, with_registration, workspace_poses
+from tests.conftest import (DATA, PAPER_CONFIG, ROOT, TABLE5_GIVEN, assert_refused as _refused, random_angles,
+                            with_registration, workspace_poses)
 
 HEXAPOD_CONFIG = ROOT / "configs" / "hexapod.yaml"
 #: Station B: the tracker on the other side of the machine, turned 150 deg about z.
@@ -359,3 +360,14 @@ def test_one_named_station_validates_with_an_estimated_registration(tmp_path, cl
     # The same figures as the same readings without the column (the file's name aside).
     strip = lambda text: [line.split(": ", 1)[-1] for line in text.splitlines()[1:]]  # noqa: E731
     assert strip(named) == strip(alone) and "RMS" in named
+
+
+@pytest.mark.parametrize("name", ["", " ", "a,b", "a\nb"])
+def test_simulate_refuses_a_station_name_no_reader_takes(readings, tmp_path, capsys, name):
+    """simulate --station '' wrote a station column of empty cells, exit 0: calibrate then refused
+    the file ("column 'station' is empty")."""
+    d, _ = readings
+    _refused(capsys, ["simulate", PAPER_CONFIG, d / "poses.csv", "--errors", DATA / "table5_errors.yaml",
+                      "--out", tmp_path / "o.csv", "--station", name],
+             r"--station: expected a station name \(printable text without commas")
+    assert not (tmp_path / "o.csv").exists()

@@ -6,6 +6,7 @@ tracker frame), ``simulate`` draws from it, ``plan`` whitens its candidates by i
 """
 
 import copy
+import csv
 import dataclasses
 
 import numpy as np
@@ -17,7 +18,8 @@ from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.measurement import TARGETS, read_measurements, simulate, write_measurements
 from psu_opt.mechanisms import build_catalog
-from tests.conftest import PAPER_CONFIG, TABLE5_GIVEN, with_identification, with_registration, workspace_poses
+from tests.conftest import (PAPER_CONFIG, ROOT, TABLE5_GIVEN, assert_refused as _refused, with_identification,
+                            with_registration, workspace_poses)
 
 #: A datasheet's MPE: transverse +/-(15 um + 6 um/m), radial +/-10 um, as 1 sigma (half the MPE).
 MODEL = {"radial_mm": 0.005, "transverse_mm": 0.0075, "transverse_per_m_mm": 0.003}
@@ -281,3 +283,30 @@ def test_validation_residuals_carry_each_readings_covariance():
     assert seen.sigma == pytest.approx(np.sqrt(np.mean(np.trace(want, axis1=1, axis2=2)) / 3), rel=1e-12)
     iso = load_config(PAPER_CONFIG)
     assert TARGETS.validation_residuals(meas, ManipulatorModel.nominal(iso), labels, None).covariances is None
+
+
+def _with_columns(path, rows, **columns):
+    """``rows`` written to ``path`` with ``columns`` (name -> function of the row index) added."""
+    head = list(rows[0]) + list(columns)
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(head)
+        for i, r in enumerate(rows):
+            w.writerow([r[h] for h in rows[0]] + [fn(i) for fn in columns.values()])
+    return path
+
+
+@pytest.mark.parametrize("value", ["1e-200", "5e-324", "1e-100"])
+@pytest.mark.parametrize("command", ["calibrate", "validate"])
+def test_a_vanishing_per_reading_uncertainty_is_refused_by_row(readings, tmp_path, capsys, command, value):
+    """ux_mm = 1e-200 is positive but squares to zero: calibrate and validate ended in numpy's
+    LinAlgError ("Matrix is not positive definite") with a traceback; 1e-100 gave a RuntimeWarning
+    and a fit on NaN. A per-reading sigma is held to the config's noise range, as noise_std_mm is."""
+    d, rows = readings
+    data = _with_columns(tmp_path / "u.csv", rows, ux_mm=lambda i: value if i == 0 else "0.003",
+                         uy_mm=lambda i: "0.003", uz_mm=lambda i: "0.003")
+    argv = (["calibrate", PAPER_CONFIG, data, "--out", tmp_path / "m.yaml"] if command == "calibrate"
+            else ["validate", ROOT / "tests" / "data" / "schema1" / "model_v1.yaml", data])
+    _refused(capsys, ["-q", *argv], r"u\.csv:2: column 'ux_mm': a reading's standard uncertainty must lie in "
+                                    r"\[1e-06, 100\] mm")
+    assert not (tmp_path / "m.yaml").exists()
