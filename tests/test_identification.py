@@ -258,3 +258,31 @@ def test_the_vectorised_alpha_searches_equal_the_scalar_formulas():
     assert np.allclose(system.log_evidence_grid(grid), [system.log_evidence(a) for a in grid], rtol=1e-12, atol=0)
     k = int(np.argmin([system.gcv(a) for a in grid]))
     assert grid[max(k - 1, 0)] <= system.alpha_gcv() <= grid[min(k + 1, len(grid) - 1)]
+
+
+def test_marginalised_evidence_equals_the_wide_prior_limit():
+    from psu_opt.identification.calibrate import _range_basis
+    from psu_opt.identification.linear import SVDSystem
+
+    rng = np.random.default_rng(1)
+    m = 40
+    J1, J2 = rng.normal(size=(m, 5)), rng.normal(size=(m, 3))
+    b = 0.3 * J1 @ rng.normal(size=5) + 5 * J2 @ rng.normal(size=3) + 0.1 * rng.normal(size=m)
+    Q = _range_basis(J2)
+    proj = lambda A: A - Q @ (Q.T @ A)
+    system = SVDSystem(proj(J1), proj(b), rows=m - Q.shape[1])
+
+    def brute(alpha, tau=1e4):  # b ~ N(0, s2 (I + J1 J1^T / alpha) + tau^2 J2 J2^T), maximised over s2
+        def neg(log_s2):
+            C = np.exp(log_s2) * (np.eye(m) + J1 @ J1.T / alpha) + tau ** 2 * J2 @ J2.T
+            return 0.5 * (b @ np.linalg.solve(C, b) + np.linalg.slogdet(C)[1])
+        grid = np.linspace(np.log(1e-4), np.log(10.0), 801)
+        k = int(np.argmin([neg(g) for g in grid]))
+        lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+        for _ in range(60):  # golden-section refinement
+            a, c = lo + 0.382 * (hi - lo), lo + 0.618 * (hi - lo)
+            lo, hi = (lo, c) if neg(a) < neg(c) else (a, hi)
+        return -neg(0.5 * (lo + hi))
+
+    diffs = [system.log_evidence_joint(a) - brute(a) for a in (0.1, 1.0, 10.0)]
+    assert np.ptp(diffs) < 1e-4, diffs

@@ -4,7 +4,8 @@
   ``--allow-outside-limits``; the rows it names are checked against the written commands here, in
   plain NumPy from the config's numbers;
 - ``predict`` gives notice of readings beyond them;
-- ``plan`` prints a per-limit summary whose counts are POSES.json's;
+- ``plan`` prints a per-limit summary whose counts are POSES.json's, and a line of sight that no
+  candidate pose meets is one line naming ``limits.line_of_sight``;
 - ``simulate`` of a planned set writes exactly the targets the plan says are seen.
 """
 
@@ -291,3 +292,26 @@ def test_simulate_of_a_plan_with_kept_poses_reads_their_sight_too(planned, tmp_p
     assert main(["simulate", str(cfg), str(out), *PLAN_LIMITS[mechanism][3], "--out", str(data)]) == 0
     expected = [(str(k), t) for k, s in enumerate(seen) for t in ("T1", "T2", "T3") if t in s]
     assert sorted(read_measurements(data)) == sorted(expected) and len(expected) < 3 * len(seen)
+
+
+def _one_line_error(capsys, argv, *match):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and all(m in err[0] for m in match), err
+
+
+@pytest.mark.parametrize("config, normals", [
+    ("hexapod.yaml", {"T1": [0, 0, 1], "T2": [0, 0, 1], "T3": [0, 0, 1]}),
+    ("paper_3psu_s.yaml", {"T1": [0, 0, -1], "T2": [0, 0, -1], "T3": [0, 0, -1]}),
+])
+def test_plan_with_no_target_in_sight_is_one_line_naming_the_line_of_sight(tmp_path, capsys, config, normals):
+    # Nests facing away from the tracker (a normal's sign flipped): no candidate pose sees a target.
+    # This was a traceback (NaN in the fast D path) for both mechanisms.
+    raw = yaml.safe_load((ROOT / "configs" / config).read_text())
+    raw["limits"] = {"line_of_sight": {"acceptance_deg": 5.0, "normals": normals}}
+    cfg = tmp_path / "los.yaml"
+    cfg.write_text(yaml.safe_dump(raw))
+    out = tmp_path / "plan.csv"
+    _one_line_error(capsys, ["-q", "plan", str(cfg), "--poses", "20", "--out", str(out)],
+                    str(cfg), "limits.line_of_sight", "no target is in sight")
+    assert not out.exists() and not Path(f"{out}.json").exists()

@@ -125,3 +125,20 @@ def test_measurements_text_lists_every_reading(cfg):
     meas = simulate(cfg, d, np.zeros(len(build_catalog(cfg))), np.random.default_rng(0), kind="orientation")
     lines = measurements_text(meas, cfg.tracker.target_names).strip().split("\n")
     assert lines[0] == "pose,d1_mm,d2_mm,d3_mm,psi_deg,theta_deg,phi_deg" and len(lines) == 4
+
+
+def test_chunked_jacobians_are_the_same_doubles(monkeypatch):
+    import psu_opt.measurement.tracker as tracker
+    from psu_opt.config import load_config
+    from psu_opt.measurement import measurement_model
+    from tests.conftest import PAPER_CONFIG, workspace_poses
+
+    cfg = load_config(PAPER_CONFIG)
+    model = measurement_model(cfg)
+    d = workspace_poses(cfg, 11, seed=1)
+    eps = np.zeros(model.chain.n)
+    z = model.predict(d, eps)[2]
+    whole = model.jacobians(z, d, eps)
+    monkeypatch.setattr(tracker, "JACOBIAN_CHUNK", 5)  # 5 + 5 + 1
+    parts = model.jacobians(z, d, eps)
+    assert all(np.array_equal(a, b) for a, b in zip(whole, parts))
