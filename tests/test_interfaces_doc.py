@@ -46,9 +46,11 @@ def test_the_doc_lists_every_flag_of_every_command_and_no_other():
 
 
 def test_the_shipped_contract_is_docs_interfaces_md():
-    assert SHIPPED.read_bytes() == DOC.read_bytes(), (
-        "psu_opt/data/interfaces.md (shipped) and docs/interfaces.md differ: edit both the same, e.g. "
-        "cp docs/interfaces.md psu_opt/data/interfaces.md")
+    """The contract is kept once: the package's copy is a link to docs/interfaces.md, which a wheel
+    takes as a file (setuptools follows the link)."""
+    assert SHIPPED.is_symlink() and SHIPPED.resolve() == DOC.resolve(), (
+        "psu_opt/data/interfaces.md should be a symbolic link to ../../docs/interfaces.md (the contract kept once)")
+    assert SHIPPED.read_bytes() == DOC.read_bytes()
 
 
 def test_the_wheel_takes_the_contract():
