@@ -127,10 +127,13 @@ _NOTICES: set = set()
 
 
 def notice_once(logger: logging.Logger, key, message: str, *args) -> None:
-    """``logger.warning(message, *args)`` the first time ``key`` is seen in this process."""
+    """``logger.warning(message, *args)`` the first time ``key`` is seen in this process (later
+    times at INFO)."""
     if key not in _NOTICES:
         _NOTICES.add(key)
         logger.warning(message, *args)
+    else:
+        logger.info(message, *args)
 
 
 def private_folder(folder: Path, create: bool) -> Path | None:
@@ -164,7 +167,7 @@ def private_folder(folder: Path, create: bool) -> Path | None:
         log.info("cache folder %s cannot be used (%s): nothing is kept", folder, exc)
         return None
     if problem is not None:
-        notice_once(log, ("folder", problem), "psu_opt's cache is not used: %s, so others could put files in "
+        notice_once(log, "untrusted folder", "psu_opt's cache is not used: %s, so others could put files in "
                     "it; CasADi's virtual machine evaluates everything (make the folder yours and not writable by "
                     "group or others, e.g. chmod go-w, or set PSU_OPT_CACHE to another)", problem)
         return None

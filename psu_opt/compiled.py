@@ -31,8 +31,9 @@ from a cache folder owned by the user and writable by no group or other user, be
 else may change (otherwise the VM is used, with one notice per process); each library file carries
 the length and SHA-256 of its bytes, recorded when it was built, and is read whole (a regular file
 only, opened without blocking or following a link), checked, and loaded from a private copy of
-the checked bytes, so that a truncated, flipped or swapped file is compiled again and never loaded.
-A compilation (and the compiler's ``--version``) is bounded in time (:data:`COMPILE_TIMEOUT_S`) and
+the checked bytes, so that a truncated, flipped or swapped file is compiled again and never loaded;
+each library also returns its own cache key (``psu_key()``), checked before it is used, so that no
+library serves another Function, however alike their inputs and outputs. A compilation (and the compiler's ``--version``) is bounded in time (:data:`COMPILE_TIMEOUT_S`) and
 its whole process group killed when it runs over; a compiler that ran over is not used again in
 the process. Build folders of compilations that were killed are removed by the next process that
 uses the folder, and the cache is bounded (:data:`psu_opt.cache_files.CACHE_MAX_BYTES`, least
@@ -91,7 +92,7 @@ CFLAGS = ("-O0", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-fn
 ROOTFINDER_CFLAGS = ("-O1",) + CFLAGS[1:]
 #: The layout of psu_opt's libraries (code generator options, entry points, the cache file's
 #: header); part of the cache key, raised whenever they change, so that no older library is loaded.
-LIBRARY_FORMAT = "psu_opt-compiled-3"
+LIBRARY_FORMAT = "psu_opt-compiled-4"
 #: Seconds a compilation (or the compiler's ``--version``) may take before its process group is
 #: killed and the virtual machine kept, for the rest of the process; ``PSU_OPT_COMPILE_TIMEOUT``
 #: sets another.
@@ -306,19 +307,21 @@ def _file_name(f: cs.Function, key: str, batch: bool) -> str:
 
 
 def _compile(f: cs.Function, compiler: list[str], target: Path, cflags: tuple[str, ...] = CFLAGS,
-             batch: bool = True) -> bytes:
+             batch: bool = True, key: str = "") -> bytes:
     """Generate and compile ``f``'s library, keep it at ``target`` (a checked file,
     :func:`psu_opt.cache_files.write_verified`) and return its bytes (raises on failure, and
     subprocess.TimeoutExpired where the compiler ran over); ``batch``: with the batch loop
-    (:func:`_wrapper`) beside CasADi's own entry points."""
+    (:func:`_wrapper`) beside CasADi's own entry points; ``key`` (:func:`cache_key`): what its
+    ``psu_key()`` returns, checked before every use (:func:`_open_checked`)."""
     with tempfile.TemporaryDirectory(dir=target.parent, prefix=cache_files.temp_prefix("build")) as tmp:
         src = os.path.join(tmp, "f.c")
         cg = cs.CodeGenerator("f.c", {"with_header": False, "verbose": False})
         cg.add(f)
         cg.generate(tmp + os.sep)
-        if batch:
-            with open(src, "a") as fh:
+        with open(src, "a") as fh:
+            if batch:
                 fh.write(_wrapper(f.name(), f.n_in(), f.n_out()))
+            fh.write(f'\nCASADI_SYMBOL_EXPORT const char* {_PREFIX}key(void) {{ return "{key}"; }}\n')
         lib = os.path.join(tmp, "f.so")
         status, out = _run_bounded([*compiler, *cflags, "-o", lib, src, "-lm"], compile_timeout_s(), cwd=tmp)
         if status != 0:
@@ -445,6 +448,23 @@ def external(f: cs.Function, cflags: tuple[str, ...] = ROOTFINDER_CFLAGS) -> cs.
     return _cached(f, cflags, open_external, batch=False)
 
 
+def _open_checked(name: str, path: Path, key: str, open_library):
+    """``open_library(name, path)`` where the library at ``name`` was built for ``key`` (its
+    ``psu_key()``), else None (another Function's library, whatever its arity, is never used)."""
+    probe = ctypes.CDLL(name)
+    try:
+        try:
+            own_key = probe[_PREFIX + "key"]
+        except AttributeError:
+            return None
+        own_key.restype, own_key.argtypes = ctypes.c_char_p, []
+        if own_key() != key.encode():
+            return None
+        return open_library(name, path)
+    finally:
+        _ctypes.dlclose(probe._handle)  # open_library's own handle keeps what it uses loaded
+
+
 #: Cache folders where a library compiled in this process could not be loaded (a noexec mount):
 #: nothing more is compiled into them.
 _UNLOADABLE: set[Path] = set()
@@ -492,7 +512,7 @@ def _cached(f: cs.Function, cflags: tuple[str, ...], open_library, batch: bool, 
                 log.info("%s is a folder, not a library: %s is evaluated by CasADi's virtual machine", path, f.name())
                 return None
             try:
-                payload, fresh = _compile(f, compiler, path, cflags, batch), True
+                payload, fresh = _compile(f, compiler, path, cflags, batch, key), True
                 log.debug("compiled %s into %s", f.name(), path)
                 cache_files.bound(folder.parent, keep=path)
             except subprocess.TimeoutExpired:
@@ -503,7 +523,7 @@ def _cached(f: cs.Function, cflags: tuple[str, ...], open_library, batch: bool, 
                 return None
         try:
             with cache_files.private_copy(payload, folder) as name:
-                got = open_library(name, path)
+                got = _open_checked(name, path, key, open_library)
         except (OSError, RuntimeError) as exc:  # RuntimeError: casadi.external's refusal
             if fresh:  # a library compiled just now: the folder's fault (noexec?), for the whole run
                 _UNLOADABLE.add(folder)

@@ -216,8 +216,15 @@ def _swapped(data: bytes, other: bytes) -> bytes:
     return other  # another Function's library (same inputs and outputs, another constant)
 
 
+def _swapped_behind_a_header_naming_this_one(data: bytes, other: bytes) -> bytes:
+    """Another Function's library whose file says it is this one's (its header rewritten)."""
+    name = data.split(b" ", 2)[1].decode() if not data.startswith(b"\x7fELF") else ""
+    return _as_cached(data, name, _payload(other))
+
+
 @needs_cc
-@pytest.mark.parametrize("damage", [_truncated, _text_flipped, _swapped], ids=["truncated", "flipped", "swapped"])
+@pytest.mark.parametrize("damage", [_truncated, _text_flipped, _swapped, _swapped_behind_a_header_naming_this_one],
+                         ids=["truncated", "flipped", "swapped", "swapped with its header rewritten"])
 def test_a_damaged_or_swapped_library_never_crashes_and_is_rebuilt(damage, tmp_path, monkeypatch):
     f_lib = _own_library(tmp_path / "c", small_function(22.0))
     other = _own_library(tmp_path / "o", small_function(23.0)).read_bytes()
