@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 from dataclasses import dataclass
@@ -14,7 +15,7 @@ from psu_opt import __version__
 from psu_opt.config import Config, config_from_dict, config_to_dict, load_yaml
 from psu_opt.exceptions import InputError
 from psu_opt.experiments.options import options_dict, read_options
-from psu_opt.experiments.sweep import (Engine, connect_scheduler, quiet_client, run_trials, scheduler_wait,
+from psu_opt.experiments.sweep import (Engine, connect_scheduler, quiet_distributed, run_trials, scheduler_wait,
                                       stream_temporary)
 from psu_opt.io import check_output_directory, check_private_folder, directory_lock, dump_yaml
 from psu_opt.mechanisms import DEFAULT_MECHANISM, mechanism_of
@@ -249,7 +250,10 @@ def run_experiment(path: str | Path, out_dir: str | Path, progress: bool = True,
     check_output_directory(out, force, inputs=inputs)
     trials_dir = out.parent / f".{out.name}{TRIALS_SUFFIX}"
     check_private_folder(trials_dir, "*.jsonl*")
-    with directory_lock(out):
+    # distributed's own log lines (a lost scheduler, each reconnect) are held back while a scheduler
+    # of this run's is in use: the run says what went wrong in its one line.
+    quiet = quiet_distributed() if isinstance(scheduler, str) else contextlib.nullcontext()
+    with directory_lock(out), quiet:
         check_output_directory(out, force, inputs=inputs)  # as it is now that it is ours
         check_private_folder(trials_dir, "*.jsonl*")
         client = connect_scheduler(scheduler, wait_s=wait_s) if isinstance(scheduler, str) else None
@@ -268,7 +272,6 @@ def run_experiment(path: str | Path, out_dir: str | Path, progress: bool = True,
             done = True
         finally:
             if client is not None:
-                with quiet_client():
-                    client.close()
+                client.close()
             _remove_own(trials_dir, streams, keep_records=not done)
     return written

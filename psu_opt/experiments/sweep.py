@@ -440,7 +440,8 @@ def probe_scheduler(address: str, timeout: float | None = None) -> None:
         for length in lengths:
             frames.append(body[at:at + length])
             at += length
-        message = loads(frames, deserialize=False)
+        with quiet_distributed():  # its decoder logs what it cannot decode, with a traceback
+            message = loads(frames, deserialize=False)
     except Exception:  # noqa: BLE001 - whatever the decoder makes of garbage
         raise _scheduler_error(f"{not_dask} (a first message that does not decode)") from None
     if not isinstance(message, dict) or "python" not in message:
@@ -469,8 +470,9 @@ def connect_scheduler(address: str, timeout: float | None = None, wait_s: float 
             box["error"] = exc
 
     worker = threading.Thread(target=connect, name="psu-opt dask connect", daemon=True)
-    worker.start()
-    worker.join(timeout + _GUARD_MARGIN_S)
+    with quiet_distributed():
+        worker.start()
+        worker.join(timeout + _GUARD_MARGIN_S)
     if worker.is_alive():
         raise _scheduler_error(f"the Dask scheduler at {address} answered its handshake but did not "
                                f"finish connecting within {timeout + _GUARD_MARGIN_S:g} s")
@@ -558,20 +560,34 @@ def _dask(scheduler, fn: Callable, todo, wait_s: float | None = None):
         yield from _watched(client, fn, todo, wait_s)
     finally:
         if own:
-            client.close()
+            with quiet_distributed():
+                client.close()
+
+
+#: The loggers held back while psu-opt talks to a Dask scheduler: distributed's and those of what it
+#: runs on. They log a lost scheduler, a handshake that does not decode or a closed connection on
+#: their own (lines and tracebacks of their own, before the run's); the run says each in one line.
+QUIET_LOGGERS = ("distributed", "tornado", "asyncio")
 
 
 @contextlib.contextmanager
-def quiet_client():
-    """distributed's client logs a scheduler it lost on its own (an ERROR line of its own, before the
-    run's): held back below CRITICAL while the trials run, since the run says it in its one line."""
-    logger = logging.getLogger("distributed.client")
-    before = logger.level
-    logger.setLevel(logging.CRITICAL)
+def quiet_distributed():
+    """The loggers of QUIET_LOGGERS (and every child already made, which may carry a level of its
+    own) above CRITICAL for the block, as they were after it. distributed is imported first: its
+    import sets its loggers' levels."""
+    with contextlib.suppress(ImportError):
+        import distributed  # noqa: F401
+    names = set(QUIET_LOGGERS) | {name for name in list(logging.root.manager.loggerDict)
+                                  if name.split(".")[0] in QUIET_LOGGERS}
+    loggers = [logging.getLogger(name) for name in sorted(names)]
+    before = [logger.level for logger in loggers]
+    for logger in loggers:
+        logger.setLevel(logging.CRITICAL + 1)
     try:
         yield
     finally:
-        logger.setLevel(before)
+        for logger, level in zip(loggers, before):
+            logger.setLevel(level)
 
 
 def _watched(client, fn: Callable, todo, wait_s: float | None):
@@ -579,7 +595,7 @@ def _watched(client, fn: Callable, todo, wait_s: float | None):
 
     from distributed import KilledWorker, wait
 
-    with quiet_client():
+    with quiet_distributed():
         futures = {client.submit(_call, fn, payload, pure=False): key for key, payload in todo}
         workers = _Workers(client, scheduler_wait(wait_s), len(futures))
         pending, finished = set(futures), 0
