@@ -233,14 +233,30 @@ def _goes_away(sig: int, after: str = "has no workers"):
 
 
 def _goes_away_mid_run(tmp: Path) -> Verdict:
-    """A scheduler with a worker killed while the trials run: done or one line, never a traceback."""
-    exp, out = _experiment(tmp, repetitions=6), tmp / "out"
+    """A scheduler with a worker killed while the trials run: one line, the finished trials kept in
+    the stream, and the same run again (in process) resumes to all of them."""
+    exp, out = _experiment(tmp, repetitions=20), tmp / "out"
     with _scheduler(1) as (proc, address):
         run = _Watched(["run", exp, "--out", out, "--scheduler", address, "-q"], tmp)
-        time.sleep(4.0)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and run.proc.poll() is None:  # until a trial of the 20 is done
+            found = list((tmp / ".out.psu_opt_trials").glob("*.jsonl"))
+            if found and found[0].read_text().count("\n"):
+                break
+            time.sleep(0.05)
         os.killpg(proc.pid, signal.SIGKILL)
         r = run.result(90)
-    return judge(r, "either", lambda: _one_line(r) or (None if r.rc == 0 else _no_output(out)()))
+    stream = list((tmp / ".out.psu_opt_trials").glob("*.jsonl"))
+    kept = stream[0].read_text().count("\n") if stream else 0
+    again = psu(["run", exp, "--out", out, "-q"], tmp, timeout=300) if r.rc == 2 else None
+
+    def check():
+        if r.rc == 2 and not kept:
+            return "partial: the trials finished before the scheduler went are not in the stream"
+        if again is not None and (again.rc != 0 or len(json.loads((out / "results.json").read_text())["trials"]) != 20):
+            return f"partial: the run again did not resume to 20 trials (status {again.rc})"
+        return _one_line(r)
+    return judge(r, "refused", check)
 
 
 def _with_workers(tmp: Path) -> Verdict:
