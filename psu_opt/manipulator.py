@@ -283,8 +283,11 @@ def _base_station(data: dict, stations: dict, source: str) -> str | None:
         raise InputError(f"{source}: stations.{base}: the base station (base_station), whose registration is "
                          "the model's registration; it is not another station")
     fit = data.get("station_fit")
-    if fit is None:
+    if fit is None and not stations:
         return base
+    if fit is None:
+        raise InputError(f"{source}: station_fit: missing (calibrate writes it beside stations: the fit of each "
+                         "station, whose registration stations holds)")
     others = fit.get("others") if isinstance(fit, dict) else None
     if not isinstance(others, dict) or fit.get("base") != base:
         raise InputError(f"{source}: station_fit: expected the base station ({short_repr(base)}) and the others' fit "

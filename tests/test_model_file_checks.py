@@ -248,6 +248,11 @@ def _no_base(data):
     del data["base_station"]
 
 
+def _no_fit_and_moved(data):
+    del data["station_fit"]
+    _moved_station(data)
+
+
 def _extra_station(data):
     data["stations"]["C"] = data["stations"]["B"]
 
@@ -256,6 +261,7 @@ def _extra_station(data):
     (_moved_station, r"stations\.B: not the registration the calibration estimated for that station"),
     (_no_base, r"base_station: missing \(the model has other stations, B"),
     (_extra_station, r"stations\.C: no registration entries of this station in the record's parameters"),
-], ids=["registration_moved", "base_station_missing", "station_added"])
+    (_no_fit_and_moved, r"station_fit: missing \(calibrate writes it beside stations"),
+], ids=["registration_moved", "base_station_missing", "station_added", "station_fit_removed"])
 def test_tampered_stations_are_refused(written, tmp_path, change, pattern):
     _refused(_tampered(tmp_path, written["stations"], change), pattern)
