@@ -188,3 +188,43 @@ def test_every_shipped_experiment_runs_whole(tmp_path, capsys, name):
     captured = capsys.readouterr()
     assert code == 0, captured.err[-2000:]
     assert (tmp_path / "out" / "results.json").is_file()
+
+
+def _table6(tmp_path, rows=None, **options) -> Path:
+    data = tmp_path / "t6.csv"
+    lines = (EXPERIMENTS / "paper_table6.csv").read_text().splitlines()
+    data.write_text("\n".join([lines[0]] + [lines[1 + k] for k in (rows or range(12))]) + "\n")
+    exp = tmp_path / "e.yaml"
+    exp.write_text(yaml.safe_dump({"kind": "paper_data", "config": str(ROOT / "configs" / "paper_3psu_s_table6.yaml"),
+                                   "options": {"data": str(data), **options}}))
+    return exp
+
+
+@pytest.mark.parametrize("make,match", [
+    (lambda t: _table6(t, compare=[FRAME, ["bogus_1"]]), r"e\.yaml: options\.compare\[1\]: unknown error name 'bogus_1'"),
+    (lambda t: _table6(t, compare=[["frame_a", "frame_a"]]), r"e\.yaml: options\.compare\[0\]: error name 'frame_a' listed twice"),
+    (lambda t: _table6(t, rows=[0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 0]),
+     r"t6\.csv:14: point 1 appears twice \(line 2\); the Table 6 layout has one row per test point"),
+    (lambda t: _table6(t, nested=True, compare=[NO_FRAME]),
+     r"nested leave-one-pose-out: no candidate parameter set can be fitted without pose 1 \(dd_1, dd_2, dd_3, dl_1, "
+     r"dl_2, dl_3: these readings cannot determine dd_1"),
+])
+def test_what_no_table6_experiment_can_run_is_one_line_naming_its_key(tmp_path, capsys, make, match):
+    """A compare set with a name the catalog lacks, or a name twice, is refused by its key in the
+    experiment (not as the config's identification.parameters); a test point given twice (counted
+    twice, every sigma too small); a selection whose only candidate fails in a fold."""
+    import re
+
+    code = main(["run", str(make(tmp_path)), "--out", str(tmp_path / "out"), "-q"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and re.search(match, err), err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_planning_criterion_that_does_not_exist_is_refused_by_its_key(tmp_path, capsys):
+    exp = tmp_path / "p.yaml"
+    exp.write_text(yaml.safe_dump({"kind": "pose_planning", "config": str(ROOT / "configs" / "paper_3psu_s.yaml"),
+                                   "options": {"errors": "tolerance", "criteria": ["D", "Z"], "poses": [16]}}))
+    assert main(["run", str(exp), "--out", str(tmp_path / "out"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "p.yaml: options.criteria: expected a list of distinct criteria among D, A, E, K, got ['D', 'Z']" in err, err

@@ -34,8 +34,8 @@ from psu_opt.measurement import Measurements, OrientationMeasurements, read_meas
 from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import (CrossValidation, PoseErrors, compensation_errors, leave_one_out, measured_rotations,
                                 pose_errors, rule_text)
-from psu_opt.exceptions import NumericalFailure
-from psu_opt.experiments.selection import failure_reason, nested_selection
+from psu_opt.exceptions import InputError
+from psu_opt.experiments.selection import FIT_FAILURES, failure_reason, nested_selection
 from psu_opt.experiments.selection_report import best_row, failures_text, nested_results
 
 
@@ -236,6 +236,12 @@ def read_paper_table6(path, config) -> tuple[OrientationMeasurements, np.ndarray
     cols = ["psi_cmd", "theta_cmd", "phi_cmd", "psi_before", "theta_before", "phi_before",
             "psi_after", "theta_after", "phi_after"]
     t = read_table(path, numeric=cols, text=["point"])
+    seen: dict[str, int] = {}
+    for k, point in enumerate(t.columns["point"]):  # as read_measurements: one row per pose
+        if point in seen:
+            raise InputError(f"{t.where(k)}: point {point} appears twice (line {int(t.lines[seen[point]])}); "
+                             "the Table 6 layout has one row per test point")
+        seen[point] = k
     cmd = t.matrix(cols[:3])
     labels = t.row_labels()
     d = nominal_kinematics(config).inverse_poses(np.radians(cmd), labels)
@@ -343,6 +349,14 @@ def _commands_text(meas: OrientationMeasurements, d_new: np.ndarray) -> str:
                            fmt="{:.4f}"))
 
 
+def _check_compare(ctx) -> None:
+    """Each set of options.compare names the catalog's errors, each once: refused by its key
+    before any fit (a fit would name the config's identification.parameters instead)."""
+    cat = build_catalog(ctx.config)
+    for i, names in enumerate(ctx.options.compare):
+        cat.subset(list(names), where=f"{ctx.source}: options.compare[{i}]")
+
+
 def _compare_sets(ctx, meas: OrientationMeasurements, method: str) -> tuple[list[list], dict[str, str]]:
     """Leave-one-pose-out figures of each parameter set in options.compare, one row each, and
     {set: why} of the sets that could not be fitted (their row's figures None)."""
@@ -350,7 +364,7 @@ def _compare_sets(ctx, meas: OrientationMeasurements, method: str) -> tuple[list
     for names in map(list, ctx.options.compare):
         try:
             c = leave_one_out(ctx.config, meas, names, method)
-        except NumericalFailure as exc:  # a set the readings cannot determine: failed, the others go on
+        except FIT_FAILURES as exc:  # a set the readings cannot determine: failed, the others go on
             failed[", ".join(names)] = failure_reason(exc, meas.source)
             compare.append([", ".join(names), None, len(names), None, None, None, None])
             continue
@@ -439,6 +453,7 @@ def _paper_figure(report: Report, meas: Measurements, before: PoseErrors, paper_
 
 def run_paper(ctx) -> Report:
     cfg, opt = ctx.config, ctx.options
+    _check_compare(ctx)
     meas, cmd, after_paper = read_orientation_data(ctx.path(opt.data), cfg)
     before, paper_after = _paper_errors(cfg, meas, cmd, after_paper)
     method = cfg.identification.method

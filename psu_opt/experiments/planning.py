@@ -20,7 +20,7 @@ import numpy as np
 
 from psu_opt import plots
 from psu_opt.config import Config
-from psu_opt.design import plan_poses
+from psu_opt.design import CRITERIA, plan_poses
 from psu_opt.design.criteria import percent_at_least
 from psu_opt.design.planner import candidate_rows, design_condition, workspace_candidates
 from psu_opt.catalog import Catalog
@@ -62,6 +62,10 @@ class PlanningOptions:
         if self.poses != AUTO and not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in sizes):
             shown = sizes if isinstance(self.poses, tuple) else self.poses
             raise fail("poses", f"expected \"auto\", a positive integer or a list of them, got {shown!r}")
+        unknown = [c for c in self.criteria if c not in CRITERIA]
+        if unknown or len(set(self.criteria)) != len(self.criteria):
+            raise fail("criteria", f"expected a list of distinct criteria among {', '.join(CRITERIA)}, "
+                       f"got {list(self.criteria)!r}"[:200])
         check_registration_estimate(self.registration_estimate, fail)
 
 
