@@ -250,8 +250,7 @@ def run_experiment(path: str | Path, out_dir: str | Path, progress: bool = True,
     check_output_directory(out, force, inputs=inputs)
     trials_dir = out.parent / f".{out.name}{TRIALS_SUFFIX}"
     check_private_folder(trials_dir, "*.jsonl*")
-    # distributed's own log lines (a lost scheduler, each reconnect) are held back while a scheduler
-    # of this run's is in use: the run says what went wrong in its one line.
+    # distributed's own log lines are held back while the run's scheduler is in use (sweep.QUIET_LOGGERS).
     quiet = quiet_distributed() if isinstance(scheduler, str) else contextlib.nullcontext()
     with directory_lock(out), quiet:
         check_output_directory(out, force, inputs=inputs)  # as it is now that it is ours
