@@ -199,9 +199,9 @@ def load_model(path: str | Path) -> ManipulatorModel:
 
 def model_from_dict(data: dict, source: str) -> ManipulatorModel:
     """Rebuild a model from a parsed model file, validating it as an input: what predictions use
-    (config, registration, the identified values and their sigma), and the record where it says
-    something they depend on (the identified set, the bounds, the covariance). Each refusal names
-    the file and the key."""
+    (config, registration, the identified values and their sigma, the stations), and the record
+    where it says something they depend on (the identified set, the bounds, the covariance, each
+    station's fit). Each refusal names the file and the key."""
     schema = data.get("psu_opt_model")
     if isinstance(schema, bool) or schema not in READABLE_SCHEMAS:
         raise InputError(f"{source}: psu_opt_model: unsupported model schema {short_repr(schema)} (this version reads "
@@ -270,9 +270,9 @@ def model_from_dict(data: dict, source: str) -> ManipulatorModel:
 
 
 def _base_station(data: dict, stations: dict, source: str) -> str | None:
-    """The model's ``base_station``, checked against its other ``stations`` and, where the record
-    has one, against ``station_fit`` (the calibration's estimate of each station: ``stations``
-    holds the same registrations)."""
+    """The model's ``base_station``, checked against its other ``stations`` and against the
+    record's ``station_fit`` (the calibration's estimate of each station, which calibrate writes
+    beside them: ``stations`` holds the same registrations)."""
     base = data.get("base_station")
     if base is not None and not isinstance(base, str):
         raise InputError(f"{source}: base_station: expected a station name, got {short_repr(base)}")
