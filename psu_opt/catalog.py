@@ -39,6 +39,10 @@ REGISTRATION_SCALE_MM = 1.0
 REGISTRATION_SCALE_DEG = 0.05
 #: No error value (mm or deg) is larger than this in magnitude.
 MAX_ERROR_VALUE = 1e3
+#: The most tolerances a geometric error's estimate may be before the readings are taken for no
+#: errors of a set-up (calibrate's refusal of a linear estimate further out, and the most a model
+#: file of an unbounded fit, iterated or linear, may hold).
+FAR_TOLERANCES = 1000.0
 #: The registration correction: translation (mm) then rotation (deg) of the base frame.
 REGISTRATION_NAMES = ("reg_x", "reg_y", "reg_z", "reg_a", "reg_b", "reg_g")
 

@@ -45,7 +45,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from psu_opt.config import Config, Registration, config_from_dict, config_to_dict, registration_from_dict
-from psu_opt.catalog import REGISTRATION_NAMES, Catalog
+from psu_opt.catalog import FAR_TOLERANCES, REGISTRATION_NAMES, Catalog
 from psu_opt.mechanisms import build_catalog, exact_chain, nominal_kinematics
 from psu_opt.exceptions import InputError
 from psu_opt.io import dump_yaml, load_yaml, plain_data, short_key, short_repr, write_text_atomic
@@ -73,8 +73,8 @@ COVARIANCE_RTOL = 1e-6
 #: Slack of the bounds check (relative): IPOPT meets a bound to within its relaxation (1e-8).
 BOUND_RTOL = 1e-6
 #: The most tolerances a value of an unbounded fit (iterated, linear) can be: calibrate refuses
-#: readings whose linear estimate puts a parameter further out (its LINEAR_FAR).
-UNBOUNDED_MULTIPLE = 1000.0
+#: readings whose linear estimate puts a parameter further out.
+UNBOUNDED_MULTIPLE = FAR_TOLERANCES
 
 
 @dataclass(frozen=True, eq=False)

@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from psu_opt.config import METHODS, Config, Registration
-from psu_opt.catalog import REGISTRATION_NAMES
+from psu_opt.catalog import FAR_TOLERANCES, REGISTRATION_NAMES
 from psu_opt.exceptions import ChainNotClosed, InputError, SingularDesign
 from psu_opt.identification.identifiability import Identifiability, analyse
 from psu_opt.identification.linear import SVDSystem, tikhonov
@@ -91,7 +91,7 @@ PRIOR_PASSES = 3
 POOR_SHOWN = 3
 #: A linear estimate beyond this many tolerances (or 10 times the bounds, if more) is refused
 #: before any exact solve: errors of a set-up are a few tolerances, data that fit no set-up thousands.
-LINEAR_FAR = 1000.0
+LINEAR_FAR = FAR_TOLERANCES
 #: Past LINEAR_FAR, readings whose residual at the linear estimate is beyond this many times the
 #: stated noise (RMS per row) fit no set-up; below it, and within LINEAR_FAR along the directions
 #: they determine, the parameter set is what they cannot determine (:func:`_far_estimate`).
