@@ -141,6 +141,9 @@ def private_folder(folder: Path, create: bool) -> Path | None:
     files may be trusted (:func:`folder_problem`); None where it is missing (and not ``create``),
     cannot be made (logged at INFO) or may not be trusted (one notice per process). The path
     returned is the one checked, every component of it a real folder (no link left to follow)."""
+    if os.name != "posix":
+        log.info("psu_opt's cache is POSIX only: nothing is kept or loaded from %s", folder)
+        return None
     try:
         lexical = os.path.abspath(folder)
         # The path as named (its links' owners) and as resolved; nothing is made in a folder that fails.
@@ -332,16 +335,20 @@ def bound(root: Path, keep: Path | None = None, max_bytes: int | None = None) ->
     limit = CACHE_MAX_BYTES if max_bytes is None else max_bytes
     files = []
     try:
-        for sub in os.scandir(root):
-            if not sub.is_dir(follow_symlinks=False) or folder_problem(sub.path) is not None:
+        subs = [sub for sub in os.scandir(root) if sub.is_dir(follow_symlinks=False)]
+    except OSError as exc:
+        log.info("cache folder %s cannot be listed (%s): not bounded", root, exc)
+        return
+    for sub in subs:
+        try:
+            if folder_problem(sub.path) is not None:
                 continue
             for entry in os.scandir(sub.path):
                 if OWN_NAME.fullmatch(entry.name) and entry.is_file(follow_symlinks=False):
                     st = entry.stat(follow_symlinks=False)
                     files.append((st.st_mtime_ns, st.st_size, entry.path))
-    except OSError as exc:
-        log.info("cache folder %s cannot be listed (%s): not bounded", root, exc)
-        return
+        except OSError as exc:  # a folder removed or changed meanwhile: left out
+            log.info("cache folder %s cannot be listed (%s): left out of the bound", sub.path, exc)
     total = sum(size for _, size, _ in files)
     keep_s = None if keep is None else os.fspath(keep)
     for _, size, path in sorted(files):

@@ -194,14 +194,18 @@ def _run_bounded(argv: list[str], timeout_s: float, cwd: str | None = None) -> t
                 if not chunk:
                     break
                 kept += chunk[:max(_OUTPUT_KEPT - len(kept), 0)]
-        # Its end awaited without reaping it (WNOWAIT), so that its pid, the group's id, is not
-        # handed to another process before the group is killed.
-        while os.waitid(os.P_PID, proc.pid, os.WEXITED | os.WNOWAIT | os.WNOHANG) is None:
-            if time.monotonic() > deadline:
-                raise subprocess.TimeoutExpired(argv, timeout_s)
-            time.sleep(0.005)
-        _kill_group(proc.pid)
-        status = proc.wait()
+        if hasattr(os, "waitid"):
+            # Its end awaited without reaping it (WNOWAIT), so that its pid, the group's id, is not
+            # handed to another process before the group is killed.
+            while os.waitid(os.P_PID, proc.pid, os.WEXITED | os.WNOWAIT | os.WNOHANG) is None:
+                if time.monotonic() > deadline:
+                    raise subprocess.TimeoutExpired(argv, timeout_s)
+                time.sleep(0.005)
+            _kill_group(proc.pid)
+            status = proc.wait()
+        else:  # no waitid (macOS): reaped first, its group killed just after
+            status = proc.wait(timeout=max(deadline - time.monotonic(), 1e-3))
+            _kill_group(proc.pid)
     except BaseException:
         _kill_group(proc.pid)  # the compiler's own children too (cc1, as, ld)
         proc.wait()
