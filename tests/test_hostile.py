@@ -118,9 +118,9 @@ def test_a_csv_line_longer_than_any_psu_opt_line_is_refused_by_number(tmp_path, 
                                                                        line):
     """A header of millions of columns, or a line of millions of commas, was split into a list of
     that many fields before any check (gigabytes of memory)."""
-    import psu_opt.io
+    import psu_opt.io.tables
 
-    monkeypatch.setattr(psu_opt.io, "MAX_LINE_CHARS", 5000)
+    monkeypatch.setattr(psu_opt.io.tables, "MAX_LINE_CHARS", 5000)
     monkeypatch.chdir(tmp_path)
     rows = ["psi_deg,theta_deg,phi_deg", "1,2,3", "4,5,6"]
     rows[line - 1] += "," * 6000
