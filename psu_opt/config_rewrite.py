@@ -44,6 +44,7 @@ from typing import Iterator
 
 from psu_opt.exceptions import InputError
 from psu_opt.io import LOCK_SUFFIX, MAX_YAML_BYTES, STALE_TEMP_AGE_S, glob_escape, read_bytes
+from psu_opt.io.locks import lock_holder
 
 log = logging.getLogger(__name__)
 
@@ -198,14 +199,6 @@ class Rewrite:
                              "nothing was written: run register again")
 
 
-def _holder(fd: int) -> int | None:
-    try:
-        text = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
-    except OSError:
-        return None
-    return int(text) if text.isdigit() else None
-
-
 #: What ``flock`` answers on a file system that takes no locks (rather than "held by another").
 _NO_LOCKS = frozenset({errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOTSUP, errno.ENOSYS, errno.EINVAL, errno.EBADF})
 
@@ -260,7 +253,7 @@ def _lock(shown: str, target: Path, wait_s: float) -> Iterator[bool]:
                             "refused before it writes, not made to wait", shown, exc.strerror)
                 yield False
                 return
-            holder = _holder(fd)
+            holder = lock_holder(fd)
             os.close(fd)
             who = f"pid {holder}" if holder is not None else "another process"
             if time.monotonic() >= deadline:

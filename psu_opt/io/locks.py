@@ -29,7 +29,8 @@ def _lock_exclusive(fd: int, wait: bool) -> bool:
 LOCK_SUFFIX = ".psu_opt_lock"
 
 
-def _lock_holder(fd: int) -> int | None:
+def lock_holder(fd: int) -> int | None:
+    """The pid written into the open lock file ``fd``, None where it holds none."""
     try:
         text = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
     except OSError:
@@ -59,7 +60,7 @@ def directory_lock(target: Path) -> Iterator[None]:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
-            holder = _lock_holder(fd)
+            holder = lock_holder(fd)
             os.close(fd)
             if holder != os.getpid():
                 who = f"pid {holder}" if holder is not None else "its pid not yet written"
