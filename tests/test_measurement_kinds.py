@@ -147,7 +147,7 @@ def test_each_kind_says_what_it_cannot_see(cfg):
 def test_no_module_outside_the_kinds_module_branches_on_the_kind():
     pattern = re.compile(r"isinstance\([^)]*(Point|Orientation|Mixed)Measurements|\.kind\s*(==|!=|in\b)|"
                          r"\.(orientation|mixed)\s+(and|or|else)\b|if\s+\w+\.(orientation|mixed)\b")
-    kinds = PACKAGE / "measurement" / "kinds.py"
+    kinds = PACKAGE / "measurement" / "kind_specs.py"
     offenders = [f"{f.relative_to(PACKAGE)}:{k + 1}: {line.strip()}"
                  for f in sorted(PACKAGE.rglob("*.py")) if f != kinds
                  for k, line in enumerate(f.read_text().splitlines()) if pattern.search(line)]

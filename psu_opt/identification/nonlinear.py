@@ -14,7 +14,7 @@ re-closed with the exact chain and checked.
 
 rho is the identity (least squares), a pseudo-Huber 2c^2 (sqrt(1 + s/c^2) - 1) or a Cauchy
 c^2 log(1 + s/c^2) on s = |r|^2 of one reading (sigma units), c the kink in sigma. The readings'
-whitened residuals r are the measurement kind's own Function (:mod:`psu_opt.measurement.kinds`),
+whitened residuals r are the measurement kind's own Function (:mod:`psu_opt.measurement.kind_specs`),
 the one Gauss-Newton maps in :mod:`.problem`.
 """
 

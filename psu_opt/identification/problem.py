@@ -1,7 +1,7 @@
 """One calibration problem: the data, the parameter set, the whitened residual and its Jacobians.
 
 Residuals are in units of sigma (whitened), so every row weighs by its noise; the measurement
-kind of the data writes them (:mod:`psu_opt.measurement.kinds`), once, as a CasADi Function per
+kind of the data writes them (:mod:`psu_opt.measurement.kind_specs`), once, as a CasADi Function per
 pose that is mapped over the poses here and put in the NLP by :mod:`.nonlinear`:
 
 - target readings: r = L^-1 (predicted - measured), three rows per reading (Eq. 29-30);
