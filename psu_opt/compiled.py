@@ -33,9 +33,10 @@ the length and SHA-256 of its bytes, recorded when it was built, and is read who
 only, opened without blocking or following a link), checked, and loaded from a private copy of
 the checked bytes, so that a truncated, flipped or swapped file is compiled again and never loaded;
 each library also returns its own cache key (``psu_key()``), checked before it is used, so that no
-library serves another Function, however alike their inputs and outputs. A compilation (and the compiler's ``--version``) is bounded in time (:data:`COMPILE_TIMEOUT_S`) and
-its whole process group killed when it runs over; a compiler that ran over is not used again in
-the process. Build folders of compilations that were killed are removed by the next process that
+library serves another Function, however alike their inputs and outputs. A compilation (and the
+compiler's ``--version``) is bounded in time (:data:`COMPILE_TIMEOUT_S`) and its whole process
+group killed when it runs over; a compiler that ran over is not used again in the process. Build
+folders of compilations that were killed are removed by the next process that
 uses the folder, and the cache is bounded (:data:`psu_opt.cache_files.CACHE_MAX_BYTES`, least
 recently used first).
 
