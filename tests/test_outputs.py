@@ -138,7 +138,10 @@ def test_a_killed_calibrate_leaves_the_old_model_or_the_new_and_no_stray_file(tm
     # removed by the next write.
     stray = tmp_path / ".m.yaml.abc.psu_opt.tmp"
     stray.write_text("half")
-    os.utime(stray, (time.time() - 60, time.time() - 60))
+    # Aged past STALE_TEMP_AGE_S, with any a kill above left mid-write (a fresh one may be a live
+    # writer's, and is kept).
+    for left in tmp_path.glob("*.psu_opt.tmp"):
+        os.utime(left, (time.time() - 60, time.time() - 60))
     assert main(["calibrate", str(PAPER_CONFIG), str(data), "--out", str(model)]) == 0
     assert yaml.safe_load(model.read_text())["identified"] == first  # the same fit, timings aside
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.csv", "m.yaml"]
