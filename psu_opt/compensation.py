@@ -25,7 +25,7 @@ from psu_opt.numerics import CLOSURE_TOL
 from psu_opt.exceptions import OptionError, UnreachablePose, raise_first_bad_row
 from psu_opt.mechanisms import mechanism_of, nominal_kinematics
 from psu_opt.mechanisms.interface import NominalKinematics, PoseFrames
-from psu_opt.rotation import geodesic_angle_np
+from psu_opt.rotation import numeric
 from psu_opt.manipulator import ManipulatorModel
 
 
@@ -70,7 +70,7 @@ def commands(model: ManipulatorModel, poses: np.ndarray, labels: list[str] | Non
         miss_mm = np.linalg.norm(p_reached - target.p, axis=1)
     else:
         R_reached, miss_mm = predict_rotations(model, d, labels), np.zeros(len(d))
-    miss = np.degrees(geodesic_angle_np(target.R, R_reached))
+    miss = np.degrees(numeric.geodesic_angle(target.R, R_reached))
 
     def branch(k: int, name: str) -> str:
         far = f"{miss[k]:.3g} deg" + (f" and {miss_mm[k]:.3g} mm" if miss_mm[k] else "")

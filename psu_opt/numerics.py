@@ -12,7 +12,7 @@ import casadi as cs
 import numpy as np
 
 from psu_opt.exceptions import ChainNotClosed, raise_first_bad_row
-from psu_opt.rotation import rotation_vector_np
+from psu_opt.rotation import numeric
 
 log = logging.getLogger(__name__)
 
@@ -235,7 +235,7 @@ def closure_functions(z, d, eps, residual, r9, origin) -> tuple[cs.Function, ...
 
 def pose_error_twist(R_nom: np.ndarray, p_nom: np.ndarray, R: np.ndarray, p: np.ndarray) -> np.ndarray:
     """(N, 6) finite pose error (dp; rotation vector of R R_nom^T), base axes, mm and rad."""
-    rv = rotation_vector_np(np.asarray(R) @ np.swapaxes(np.asarray(R_nom), 1, 2))
+    rv = numeric.rotation_vector_from_matrix(np.asarray(R) @ np.swapaxes(np.asarray(R_nom), 1, 2))
     return np.concatenate([np.asarray(p) - np.asarray(p_nom), rv], axis=1)
 
 

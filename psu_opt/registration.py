@@ -51,7 +51,7 @@ import numpy as np
 from psu_opt.config import Config, Registration
 from psu_opt.exceptions import InputError
 from psu_opt.io import read_table
-from psu_opt.rotation import rotation_vector_np, skew_np
+from psu_opt.rotation import numeric
 from psu_opt.measurement import POINT_COLUMNS, fit_rotation_np, orientation_noise_cov
 
 
@@ -96,7 +96,7 @@ def fit_registration(base_mm: np.ndarray, tracker_mm: np.ndarray, noise_std_mm: 
     t = base.mean(axis=0) - R @ trk.mean(axis=0)
     res = base - (trk @ R.T + t)
     cov_w = R @ orientation_noise_cov(trk, noise_std_mm) @ R.T
-    S = skew_np(R @ trk.mean(axis=0))
+    S = numeric.skew(R @ trk.mean(axis=0))
     cov_t = noise_std_mm ** 2 / len(trk) * np.eye(3) + S @ cov_w @ S.T
     cov = np.block([[cov_w, cov_w @ S.T], [S @ cov_w, cov_t]])
     dof = 3 * len(trk) - 6
@@ -131,7 +131,7 @@ def registration_move(fit: RegistrationFit, old: Registration) -> RegistrationMo
     """The change from ``old`` to the fitted registration (module docstring)."""
     R_new, R_old = np.array(fit.registration.rotation), np.array(old.rotation)
     dt = np.array(fit.registration.translation_mm) - np.array(old.translation_mm)
-    phi = rotation_vector_np(R_new @ R_old.T)[0]
+    phi = numeric.rotation_vector_from_matrix(R_new @ R_old.T)[0]
     return RegistrationMove(dt, float(np.linalg.norm(dt)), _std_along(dt, fit.covariance[3:, 3:]),
                             float(np.degrees(np.linalg.norm(phi))),
                             float(np.degrees(_std_along(phi, fit.covariance[:3, :3]))))

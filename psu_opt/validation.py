@@ -18,7 +18,7 @@ from psu_opt.identification import identify
 from psu_opt.identification.calibrate import CHI3_MEDIAN, identify_registration
 from psu_opt.manipulator import ManipulatorModel
 from psu_opt.mechanisms import mechanism_of
-from psu_opt.rotation import geodesic_angle_np
+from psu_opt.rotation import numeric
 
 #: validate's gross-reading threshold (sigma) where identification.flag_sigma is unset.
 VALIDATE_FLAG_SIGMA = 5.0
@@ -122,7 +122,7 @@ def pose_errors(mech, R_target: np.ndarray, R_reached: np.ndarray, p_target: np.
     position = None
     if mech.has_position and p_target is not None and p_reached is not None:
         position = np.linalg.norm(np.asarray(p_reached) - np.asarray(p_target), axis=1)
-    return PoseErrors(np.degrees(geodesic_angle_np(R_target, R_reached)),
+    return PoseErrors(np.degrees(numeric.geodesic_angle(R_target, R_reached)),
                       mech.coordinate_errors(R_target, p_target, R_reached, p_reached), np.asarray(R_reached),
                       tuple(mech.error_names), tuple(mech.error_units), position, dict(mech.coordinate_rules))
 
@@ -279,7 +279,7 @@ def nested_leave_one_out(config, meas, candidates: list, method: str = "iterated
     def error(si: int, out: frozenset, j: int) -> float:
         m = model(si, out)
         R = measured_rotations(config, meas.subset(np.array([j])), m)
-        return float(np.degrees(geodesic_angle_np(R, predict_rotations(m, meas.d_mm[j:j + 1])))[0])
+        return float(np.degrees(numeric.geodesic_angle(R, predict_rotations(m, meas.d_mm[j:j + 1])))[0])
 
     scores = np.zeros((P, len(candidates)))
     predicted, measured, chosen = [], [], []

@@ -10,7 +10,7 @@ from psu_opt.mechanisms import build_catalog
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.mechanisms.psu_s.kinematics import kinematics_for
-from psu_opt.rotation import vee_np
+from psu_opt.rotation import numeric
 from psu_opt.measurement import simulate
 from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import compensation_errors, leave_one_out, measured_rotations
@@ -116,7 +116,7 @@ def test_leave_one_out_matches_the_deletion_formula(orientation_case):
     from psu_opt.measurement.tracker import orientation_covariances
 
     L = np.linalg.cholesky(orientation_covariances(cfg, meas.d_mm)).reshape(meas.n_poses, 9)
-    held = whiten_np(L, vee_np(np.swapaxes(R_meas, 1, 2) @ R_pred))
+    held = whiten_np(L, numeric.vee(np.swapaxes(R_meas, 1, 2) @ R_pred))
     r = ev.r.reshape(-1, 3)
     for k in range(meas.n_poses):
         Hkk = H[3 * k: 3 * k + 3, 3 * k: 3 * k + 3]
@@ -153,6 +153,6 @@ def test_outside_the_workspace_a_command_is_right_or_refused_never_another_branc
     want = np.radians(read_table(t, numeric=["psi_deg", "theta_deg", "phi_deg"]).matrix(["psi_deg", "theta_deg", "phi_deg"]))
     got = np.radians(read_table(back, numeric=["d1_mm", "d2_mm", "d3_mm", "psi_deg", "theta_deg", "phi_deg"]).matrix(
         ["psi_deg", "theta_deg", "phi_deg"]))
-    from psu_opt.rotation import geodesic_angle_np, matrix_from_angles_np
+    from psu_opt.rotation import numeric
 
-    assert np.degrees(geodesic_angle_np(matrix_from_angles_np(want), matrix_from_angles_np(got))).max() < 1e-6
+    assert np.degrees(numeric.geodesic_angle(numeric.matrix_from_angles(want), numeric.matrix_from_angles(got))).max() < 1e-6

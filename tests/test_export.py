@@ -68,10 +68,10 @@ def test_the_export_is_the_machine(cfg, calibrated, exported):
     by_compensate = compensation_errors(truth, model, ang).geodesic_max_deg
     d = reference_commands(export, model.kinematics.rotations(ang))
     pts, _, _ = truth.measurement.predict(d, truth.eps)
-    from psu_opt.rotation import geodesic_angle_np
+    from psu_opt.rotation import numeric
 
     reached = truth.measurement.frame_of_readings(pts, truth.eps)
-    by_export = float(np.degrees(geodesic_angle_np(model.kinematics.rotations(ang), reached)).max())
+    by_export = float(np.degrees(numeric.geodesic_angle(model.kinematics.rotations(ang), reached)).max())
     print(f"held-out max: compensate {by_compensate:.4g} deg, export {by_export:.4g} deg, "
           f"stated deviation {export['max_deviation_deg']:.3g} deg")
     assert by_export <= max(1.1 * by_compensate, by_compensate + export["max_deviation_deg"])
@@ -104,9 +104,9 @@ def test_the_grid_of_corrections_stays_within_its_stated_deviation(cfg, calibrat
     R = model.kinematics.rotations(ang)
     d = grid_commands(grid, np.degrees(ang), model.kinematics.inverse(R))
     from psu_opt.compensation import predict_rotations
-    from psu_opt.rotation import geodesic_angle_np
+    from psu_opt.rotation import numeric
 
-    err = float(np.degrees(geodesic_angle_np(R, predict_rotations(model, d))).max())
+    err = float(np.degrees(numeric.geodesic_angle(R, predict_rotations(model, d))).max())
     assert err <= 1.1 * grid["max_deviation_deg"]
     # It carries what the geometric form cannot: the grid deviates less than the effective geometry.
     assert grid["max_deviation_deg"] < export["max_deviation_deg"]

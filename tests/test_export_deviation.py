@@ -14,7 +14,7 @@ from psu_opt.identification.problem import identification_scales
 from psu_opt.manipulator import ManipulatorModel
 from psu_opt.mechanisms import build_catalog
 from psu_opt.mechanisms.psu_s.export import max_deviation_deg, reference_commands
-from psu_opt.rotation import geodesic_angle_np
+from psu_opt.rotation import numeric
 from tests.conftest import PAPER_CONFIG, ROOT
 
 
@@ -24,7 +24,7 @@ def deviation_deg(model, export, angles_deg):
     R = model.kinematics.rotations(np.radians(angles_deg))
     assert model.kinematics.reachable(R).all()
     reached = MODEL_OPS.predict_rotations(model, reference_commands(export, R))
-    return np.degrees(geodesic_angle_np(R, reached))
+    return np.degrees(numeric.geodesic_angle(R, reached))
 
 
 def dense_boundary(ws, psi_step=4.0, step=1.5):
@@ -93,7 +93,7 @@ def test_the_grid_form_states_where_its_maximum_lies(cfg, offset_axes):
     pose = np.radians([list(at.values())])
     R = model.kinematics.rotations(pose)
     d = grid_commands(grid, np.degrees(pose), model.kinematics.inverse(R))
-    err = float(np.degrees(geodesic_angle_np(R, MODEL_OPS.predict_rotations(model, d)))[0])
+    err = float(np.degrees(numeric.geodesic_angle(R, MODEL_OPS.predict_rotations(model, d)))[0])
     np.testing.assert_allclose(err, grid["max_deviation_deg"], rtol=1e-9)
     assert not small.workspace.outside(pose).any() and "interpolation included" in grid["max_deviation_sample"]
     assert grid["max_deviation_deg"] > 1e-6

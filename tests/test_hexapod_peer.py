@@ -80,8 +80,8 @@ def test_target_offsets_are_absorbed_and_the_base_gauge_is_psu_opts(case):
     R_aim, p_aim = bp.rot_zyx(x_held[:, 3:]), x_held[:, :3].copy()
     # The true machine in the readings' frame: psu_opt's registration error moves the base frame
     # (seen = R_reg base + t_reg), so drive it there.
-    from psu_opt.rotation import frame_rotation_np
-    R_reg = frame_rotation_np(*np.radians([values["reg_a"], values["reg_b"], values["reg_g"]]))
+    from psu_opt.rotation import numeric
+    R_reg = numeric.matrix_from_euler_xyz(*np.radians([values["reg_a"], values["reg_b"], values["reg_g"]]))
     t_reg = np.array([values["reg_x"], values["reg_y"], values["reg_z"]])
     truth_seen = bp.LegMachine(truth.B @ R_reg.T + t_reg, truth.P, truth.dl)
     # The peer's pose in its base frame is, in the seen frame, (Rc R, Rc p + tc).

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from psu_opt.exceptions import ChainNotClosed, InputError, UnreachablePose
-from psu_opt.rotation import angles_from_matrix_np, geodesic_angle_np, matrix_from_angles_np
+from psu_opt.rotation import numeric
 from psu_opt.rotation import wrap_deg
 from tests.conftest import random_angles
 
@@ -23,7 +23,7 @@ def test_inverse_then_forward_is_identity(cfg, kin, margin):
     R = kin.rotations(ang)
     d = kin.inverse(R)
     R_back = kin.forward(d)
-    assert geodesic_angle_np(R, R_back).max() < 1e-9
+    assert numeric.geodesic_angle(R, R_back).max() < 1e-9
     # The angles too. psi's error is ill-conditioned at small tilt (1/sin(theta)), so what the
     # pose fixes is the azimuth error times sin(theta).
     a_back = kin.angles_of(R_back)
@@ -36,16 +36,16 @@ def test_inverse_then_forward_is_identity(cfg, kin, margin):
 def test_symbolic_and_numpy_rotations_agree(kin):
     rng = np.random.default_rng(5)
     ang = rng.uniform([-np.pi, 0, -np.pi], [np.pi, 1.5, np.pi], size=(200, 3))
-    assert np.abs(kin.rotations(ang) - matrix_from_angles_np(ang)).max() < 1e-14
-    R = matrix_from_angles_np(ang)
-    assert np.abs(kin.angles_of(R) - angles_from_matrix_np(R)).max() < 1e-12
+    assert np.abs(kin.rotations(ang) - numeric.matrix_from_angles(ang)).max() < 1e-14
+    R = numeric.matrix_from_angles(ang)
+    assert np.abs(kin.angles_of(R) - numeric.angles_from_matrix(R)).max() < 1e-12
 
 
 def test_eq38_inverts_eq1_except_at_zero_tilt():
     rng = np.random.default_rng(7)
     ang = rng.uniform([-np.pi, 1e-4, -np.pi], [np.pi, np.pi - 1e-3, np.pi], size=(2000, 3))
-    R = matrix_from_angles_np(ang)
-    back = angles_from_matrix_np(R)
+    R = numeric.matrix_from_angles(ang)
+    back = numeric.angles_from_matrix(R)
     diff = (back - ang + np.pi) % (2 * np.pi) - np.pi
     assert np.abs(diff).max() < 1e-9
     # The literal Eq. (38): theta = acos(R33), psi = atan(R23/R13), phi = psi - atan(R32 / R31)
@@ -57,11 +57,11 @@ def test_eq38_inverts_eq1_except_at_zero_tilt():
     # At theta = 0, R = Rz(phi): psi is undefined. We return psi = 0 and still recover phi,
     # so R is reproduced; the literal Eq. (38) would give phi = atan2(0, 0) = 0 there.
     phi = rng.uniform(-np.pi, np.pi, 50)
-    R0 = matrix_from_angles_np(np.stack([rng.uniform(-np.pi, np.pi, 50), np.zeros(50), phi], axis=1))
-    back0 = angles_from_matrix_np(R0)
+    R0 = numeric.matrix_from_angles(np.stack([rng.uniform(-np.pi, np.pi, 50), np.zeros(50), phi], axis=1))
+    back0 = numeric.angles_from_matrix(R0)
     assert np.all(back0[:, 0] == 0.0) and np.all(back0[:, 1] == 0.0)
     assert np.abs((back0[:, 2] - phi + np.pi) % (2 * np.pi) - np.pi).max() < 1e-12
-    assert np.abs(matrix_from_angles_np(back0) - R0).max() < 1e-14
+    assert np.abs(numeric.matrix_from_angles(back0) - R0).max() < 1e-14
 
 
 def test_inverse_matches_paper_closed_form(cfg, kin):
@@ -69,7 +69,7 @@ def test_inverse_matches_paper_closed_form(cfg, kin):
     a, b, l, h, h0 = 160.0, 216.0, 280.0, 567.0, 75.0
     s3 = math.sqrt(3)
     poses = np.radians([[35, 15, 60], [15, 10, 20], [345, 20, 40], [120, 25, -40], [0, 0, -30]])
-    R = matrix_from_angles_np(poses)
+    R = numeric.matrix_from_angles(poses)
     for Rk, d in zip(R, kin.inverse_poses(poses)):
         (R11, R12, R13), (R21, R22, R23), (R31, R32, R33) = Rk
         M1 = math.sqrt(l**2 - (h0 * R13 + a * R11 - b) ** 2 - (h0 * R23 + a * R21) ** 2)
@@ -89,7 +89,7 @@ def test_unreachable_pose_is_named(kin):
         kin.inverse_poses(np.radians([[45, 20, 120]]), labels=["row 7"])
     assert (err.value.pose, err.value.index) == ("row 7", 0) and not isinstance(err.value, InputError)
     assert np.allclose(np.degrees(err.value.values), [45, 20, 120])
-    assert not kin.reachable(matrix_from_angles_np(np.radians([[45, 20, 120]])))[0]
+    assert not kin.reachable(numeric.matrix_from_angles(np.radians([[45, 20, 120]])))[0]
 
 
 def test_forward_reports_non_convergence(kin):
@@ -161,7 +161,7 @@ def test_dd_from_twist_matches_inverse_automatic_differentiation(cfg, kin):
 
 
 def test_condition_number_flags_torsion_singularity(kin):
-    R = matrix_from_angles_np(np.radians([[30, 15, -40], [0, 0, 0.0]]))
+    R = numeric.matrix_from_angles(np.radians([[30, 15, -40], [0, 0, 0.0]]))
     c = kin.condition_number(R)
     assert c[0] < 20 and c[1] > 1e8
 
@@ -221,16 +221,6 @@ def test_the_symbolic_and_numeric_rotation_modules_carry_the_same_names_and_agre
         assert np.abs(_sx_value(symbolic.vee(M), (M, R)).ravel() - numeric.vee(R[None])[0]).max() < 1e-15
         assert np.abs(_sx_value(symbolic.angles_from_matrix(M), (M, R)).ravel()
                       - numeric.angles_from_matrix(R)[0]).max() < 1e-14
-
-
-def test_the_old_rotation_names_are_the_new_functions():
-    from psu_opt import rotation
-    from psu_opt.rotation import numeric
-    assert rotation.rot_np is numeric.matrix_from_angle
-    assert rotation.frame_rotation_np is numeric.matrix_from_euler_xyz
-    assert rotation.matrix_from_angles_np is numeric.matrix_from_angles
-    assert rotation.rotation_vector_np is numeric.rotation_vector_from_matrix
-    assert rotation.geodesic_angle_np is numeric.geodesic_angle
 
 
 def test_platform_origin_is_one_formula_for_sx_and_numpy(cfg, kin):

@@ -8,7 +8,7 @@ import pytest
 from psu_opt.mechanisms import build_catalog
 from psu_opt.exceptions import InputError
 from psu_opt.identification import CalibrationProblem
-from psu_opt.rotation import matrix_from_angles_np
+from psu_opt.rotation import numeric
 from psu_opt.mechanisms.psu_s.kinematics import platform_origin
 from psu_opt.measurement import (fit_rotation_np, measurement_model, measurements_text, orientation_noise_cov,
                                  read_measurements, simulate, write_measurements)
@@ -65,7 +65,7 @@ def test_exact_jacobian_matches_finite_differences_and_the_screw_model(cfg):
 def test_fit_rotation_recovers_a_rotation_and_the_noise_model_holds():
     rng = np.random.default_rng(4)
     targets = np.array([[120.0, 0, 20], [-60, 103.923, 20], [-60, -103.923, 20]])
-    R = matrix_from_angles_np(np.array([[0.7, 0.3, -0.5]]))[0]
+    R = numeric.matrix_from_angles(np.array([[0.7, 0.3, -0.5]]))[0]
     obs = (targets @ R.T + [10.0, -5.0, 300.0])[None]
     assert np.abs(fit_rotation_np(targets, obs)[0] - R).max() < 1e-12
     sigma = 0.015

@@ -11,7 +11,7 @@ import pytest
 
 from psu_opt.mechanisms import build_catalog
 from psu_opt.identification.problem import CalibrationProblem
-from psu_opt.rotation import frame_rotation_np, vee_np
+from psu_opt.rotation import numeric
 from psu_opt.measurement import (KINDS, MIXED, ORIENTATIONS, TARGETS, MixedMeasurements, OrientationMeasurements,
                                  PointMeasurements, measurements_text, orientation_noise_cov, orientation_std_rad, read_measurements, simulate,
                                  whiten_np, write_measurements)
@@ -40,10 +40,10 @@ def _numpy_residual(cfg, pr, eps_set):
     angles = pr.meas.orientation if isinstance(pr.meas, MixedMeasurements) else pr.meas
     if isinstance(angles, OrientationMeasurements):
         R_meas = pr.start.kinematics.rotations(np.radians(angles.angles_deg))
-        R_seen = R @ frame_rotation_np(*eps[pr.model.frame_index])
+        R_seen = R @ numeric.matrix_from_euler_xyz(*eps[pr.model.frame_index])
         # Whitened by the frame fit's covariance, sigma^2 (sum_t [c_t]x^T [c_t]x)^-1 (isotropic target noise).
         L = np.linalg.cholesky(orientation_noise_cov(cfg.tracker.targets_array(), cfg.tracker.noise_std_mm))
-        parts.append(np.linalg.solve(L, vee_np(np.swapaxes(R_meas, 1, 2) @ R_seen).T).T.ravel())
+        parts.append(np.linalg.solve(L, numeric.vee(np.swapaxes(R_meas, 1, 2) @ R_seen).T).T.ravel())
     return np.concatenate(parts)
 
 

@@ -10,7 +10,7 @@ from psu_opt.cli import main
 from psu_opt.mechanisms import build_catalog
 from psu_opt.exceptions import InputError
 from psu_opt.identification import identify
-from psu_opt.rotation import angles_deg_for_output, angles_from_matrix_np, rot_np
+from psu_opt.rotation import angles_deg_for_output, numeric
 from psu_opt.measurement import (MixedMeasurements, OrientationMeasurements, measurement_model, orientation_std_rad,
                                  read_measurements, simulate, write_measurements)
 from tests.conftest import workspace_poses
@@ -31,10 +31,10 @@ def _mixed(cfg, seed=2, n=30):
     _, R, _ = model.predict(d, eps)
     R_seen = R @ model.frame_rotation(eps)
     s = orientation_std_rad(cfg)
-    noisy = np.array([Rk @ rot_np("x", a) @ rot_np("y", b) @ rot_np("z", c)
+    noisy = np.array([Rk @ numeric.matrix_from_angle("x", a) @ numeric.matrix_from_angle("y", b) @ numeric.matrix_from_angle("z", c)
                       for Rk, (a, b, c) in zip(R_seen, rng.normal(0, s, (n, 3)))])
     orientation = OrientationMeasurements(source=points.source, pose_ids=points.pose_ids, pose_lines=points.pose_lines,
-                                          d_mm=points.d_mm, angles_deg=angles_deg_for_output(angles_from_matrix_np(noisy)),
+                                          d_mm=points.d_mm, angles_deg=angles_deg_for_output(numeric.angles_from_matrix(noisy)),
                                           actuator_columns=points.actuator_columns)
     return MixedMeasurements(points, orientation)
 

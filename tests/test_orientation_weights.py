@@ -15,7 +15,7 @@ from psu_opt.mechanisms import build_catalog
 from psu_opt.measurement import (ORIENTATIONS, MixedMeasurements, OrientationMeasurements, fit_rotation_np,
                                  measurement_model, orientation_std_rad, read_measurements, simulate,
                                  write_measurements)
-from psu_opt.rotation import angles_deg_for_output, angles_from_matrix_np, vee_np
+from psu_opt.rotation import angles_deg_for_output, numeric
 from psu_opt.setup_records import TrackerNoise
 from tests.conftest import workspace_poses
 
@@ -25,7 +25,7 @@ MIXED_TRUTH = {"dd_1": 0.4, "dd_2": -0.3, "dd_3": 0.2, "dl_1": -0.25, "dl_2": 0.
 
 
 def _vee(M):
-    return vee_np(M.reshape(-1, 3, 3)).reshape(M.shape[:-2] + (3,))
+    return numeric.vee(M.reshape(-1, 3, 3)).reshape(M.shape[:-2] + (3,))
 
 
 def _with(cfg, **ident):
@@ -78,7 +78,7 @@ def test_orientation_only_sigma_matches_the_repetition_spread_per_parameter(cfg)
     for r in range(reps):
         meas = OrientationMeasurements(source="<rep>", pose_ids=tuple(str(k) for k in range(len(d))),
                                        pose_lines=np.arange(len(d)) + 2, d_mm=d,
-                                       angles_deg=angles_deg_for_output(angles_from_matrix_np(fits[r])))
+                                       angles_deg=angles_deg_for_output(numeric.angles_from_matrix(fits[r])))
         fit = identify(c, meas, "iterated", reject=False)
         assert fit.solver.success
         z.append([(fit.values[n] - truth[n]) / fit.std[n] for n in truth])
@@ -135,7 +135,7 @@ def test_orientations_from_the_targets_add_no_information(cfg):
     model = measurement_model(c)
     Y, _ = own.points.points_array(3)
     seen = model.frame_of_readings(Y) @ model.frame_rotation(np.zeros(model.chain.n))
-    R_file = angles_deg_for_output(angles_from_matrix_np(seen))
+    R_file = angles_deg_for_output(numeric.angles_from_matrix(seen))
     np.testing.assert_allclose(own.orientation.angles_deg, R_file, atol=1e-9)
     alone = identify(c, own.points, "nonlinear")
     mixed = identify(c, own, "nonlinear")

@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from psu_opt.cli import main
-from psu_opt.rotation import frame_rotation_np
+from psu_opt.rotation import numeric
 from psu_opt.rotation.numeric import geodesic_angle
 from tests.conftest import ROOT
 
@@ -42,7 +42,7 @@ def _config(folder, points=BASE_POINTS, name="cfg.yaml"):
 def _points(points=BASE_POINTS, angles_deg=ANGLES_DEG, seed=1, sigma=SIGMA):
     """Tracker readings (n, 3) of ``points`` for the registration Rz.. of ``angles_deg``, TRANSLATION_MM."""
     base = np.array(list(points.values()))
-    R = frame_rotation_np(*np.radians(angles_deg))
+    R = numeric.matrix_from_euler_xyz(*np.radians(angles_deg))
     return (base - TRANSLATION_MM) @ R + sigma * np.random.default_rng(seed).standard_normal(base.shape)
 
 
@@ -60,7 +60,7 @@ def _stations(path) -> set:
 def _rotation_error_deg(path, angles_deg=ANGLES_DEG, key=None) -> float:
     tracker = yaml.safe_load(path.read_text())["tracker"]
     reg = tracker["registration"] if key is None else tracker["stations"][key]
-    return float(np.degrees(geodesic_angle(np.array(reg["rotation"]), frame_rotation_np(*np.radians(angles_deg))))[0])
+    return float(np.degrees(geodesic_angle(np.array(reg["rotation"]), numeric.matrix_from_euler_xyz(*np.radians(angles_deg))))[0])
 
 
 def _one_line_refusal(capsys, *says):

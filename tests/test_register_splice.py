@@ -15,7 +15,7 @@ from psu_opt.config import config_to_dict, load_config
 from psu_opt.exceptions import InputError
 from psu_opt.io import dump_yaml
 from psu_opt.registration import fit_registration, read_base_point_readings, registered_config, registration_move
-from psu_opt.rotation import frame_rotation_np
+from psu_opt.rotation import numeric
 from psu_opt.rotation.numeric import geodesic_angle
 from psu_opt.yaml_splice import set_entries
 
@@ -59,7 +59,7 @@ def _commented(mechanism: str, style: str = "flow", newline: str = "\n") -> str:
 
 def _readings(config: Path, tmp_path: Path, move=(1.5, -2.0, 0.7)) -> Path:
     cfg = load_config(config)
-    R = frame_rotation_np(*np.radians(ANGLES_DEG))
+    R = numeric.matrix_from_euler_xyz(*np.radians(ANGLES_DEG))
     t = np.array(cfg.tracker.registration_translation_mm) + move
     base = np.array(list(BASE_POINTS.values()))
     pts = (base - t) @ R + SIGMA * np.random.default_rng(1).standard_normal(base.shape)
@@ -164,7 +164,7 @@ def test_in_place_rewrites_the_config_and_an_out_naming_an_input_is_refused(tmp_
     new = config.read_bytes().decode("utf-8")
     assert new != text and _outside(new.splitlines(True)) == _outside(text.splitlines(True))
     R = np.array(load_config(config).tracker.registration_rotation)
-    assert np.degrees(geodesic_angle(R, frame_rotation_np(*np.radians(ANGLES_DEG))))[0] < 0.01
+    assert np.degrees(geodesic_angle(R, numeric.matrix_from_euler_xyz(*np.radians(ANGLES_DEG))))[0] < 0.01
     assert list(tmp_path.glob(".*")) == []  # no temporary file left behind
 
 
@@ -185,7 +185,7 @@ def test_station_writes_its_own_block_and_leaves_the_registration_alone(tmp_path
     doc = yaml.safe_load(new)  # config.py of this branch may not read tracker.stations yet
     station = doc["tracker"]["stations"]["S2"]
     assert set(station) == {"rotation", "translation_mm"}
-    assert np.degrees(geodesic_angle(np.array(station["rotation"]), frame_rotation_np(*np.radians(ANGLES_DEG))))[0] < 0.01
+    assert np.degrees(geodesic_angle(np.array(station["rotation"]), numeric.matrix_from_euler_xyz(*np.radians(ANGLES_DEG))))[0] < 0.01
     assert doc["tracker"]["registration"] == yaml.safe_load(text)["tracker"]["registration"]
     # Again, as S3: S2's block stays as it is.
     try:

@@ -15,7 +15,7 @@ from psu_opt.mechanisms import build_catalog
 from psu_opt.exceptions import InputError
 from psu_opt.identification import identify
 from psu_opt.identification.problem import identification_scales
-from psu_opt.rotation import frame_rotation_np, rot_np, rotation_vector_np
+from psu_opt.rotation import numeric
 from psu_opt.measurement import simulate
 from psu_opt.manipulator import ManipulatorModel, load_model
 from psu_opt.registration import fit_registration
@@ -64,7 +64,7 @@ def test_translation_leaves_only_the_registration_rotation(cfg, lab):
     """A registration off by 0.05 deg (the tracker turned about its own origin, 2.5 m away, which
     shifts the base about 2 mm sideways) and 0.5 mm: estimating the translation leaves the rotation
     as the floor, where keeping the registration fixed distorts the geometry to explain the shift."""
-    true_cfg = _moved(cfg, rot_np("z", np.radians(ROTATION_ERROR_DEG)), np.array([0.3, 0.4, 0.0]))
+    true_cfg = _moved(cfg, numeric.matrix_from_angle("z", np.radians(ROTATION_ERROR_DEG)), np.array([0.3, 0.4, 0.0]))
     scores = {}
     for estimate in ("fixed", "translation"):
         true_model, fit = _calibrate(cfg, true_cfg, lab, estimate)
@@ -82,7 +82,7 @@ def test_full_is_at_the_noise_floor_in_the_frame_its_gauge_defines(cfg, lab):
     the same estimator. The tolerance prior does better still in both cases, but less so with the
     gauge: the gauge moves base-side errors (rail 1's, onto the others) away from the prior's
     centre, so the comparison is made with plain least squares, and the prior must not hurt."""
-    R_delta = rot_np("x", np.radians(0.03)) @ rot_np("y", np.radians(-0.04)) @ rot_np("z", np.radians(0.05))
+    R_delta = numeric.matrix_from_angle("x", np.radians(0.03)) @ numeric.matrix_from_angle("y", np.radians(-0.04)) @ numeric.matrix_from_angle("z", np.radians(0.05))
     moved = _moved(cfg, R_delta, np.array([0.3, -0.4, 0.2]))
     seen = {}
     for prior in ("none", "tolerance"):
@@ -173,7 +173,7 @@ def _tracker_readings(R, t, rng, sigma, names=BASE_POINTS):
 
 
 def test_register_recovers_a_known_transform_within_its_sigma():
-    R = frame_rotation_np(*np.radians([1.0, -2.0, 30.0]))
+    R = numeric.matrix_from_euler_xyz(*np.radians([1.0, -2.0, 30.0]))
     t = np.array([-2400.0, 770.0, -245.0])
     base = np.array(list(BASE_POINTS.values()))
     sigma = 0.015
@@ -182,7 +182,7 @@ def test_register_recovers_a_known_transform_within_its_sigma():
     for _ in range(400):
         fit = fit_registration(base, _tracker_readings(R, t, rng, sigma), sigma, tuple(BASE_POINTS))
         R_fit = np.array(fit.registration.rotation)
-        rot_err.append(rotation_vector_np(R_fit @ R.T)[0])
+        rot_err.append(numeric.rotation_vector_from_matrix(R_fit @ R.T)[0])
         trans_err.append(np.array(fit.registration.translation_mm) - t)
         fits.append(fit)
     rot_err, trans_err = np.array(rot_err), np.array(trans_err)
@@ -201,7 +201,7 @@ def _register_files(tmp_path, cfg, names=BASE_POINTS, body=None):
     config.write_text(yaml.safe_dump(doc))
     readings = tmp_path / "base.csv"
     if body is None:
-        R = frame_rotation_np(*np.radians([0.2, -0.1, 5.0]))
+        R = numeric.matrix_from_euler_xyz(*np.radians([0.2, -0.1, 5.0]))
         pts = _tracker_readings(R, np.array([-2400.0, 770.0, -245.0]), np.random.default_rng(1), 0.015, names)
         body = "point,x_mm,y_mm,z_mm\n" + "".join(f"{n},{x:.4f},{y:.4f},{z:.4f}\n" for n, (x, y, z) in zip(names, pts))
     readings.write_text(body)
@@ -216,7 +216,7 @@ def test_register_writes_a_config_with_the_fitted_registration(cfg, tmp_path, ca
     assert "registration from 5 base points" in text and text.count("residual (") == 5
     new = load_config(out)
     R = np.array(new.tracker.registration_rotation)
-    assert np.degrees(np.abs(rotation_vector_np(R @ frame_rotation_np(*np.radians([0.2, -0.1, 5.0])).T))).max() < 0.01
+    assert np.degrees(np.abs(numeric.rotation_vector_from_matrix(R @ numeric.matrix_from_euler_xyz(*np.radians([0.2, -0.1, 5.0])).T))).max() < 0.01
     assert np.abs(np.array(new.tracker.registration_translation_mm) - [-2400.0, 770.0, -245.0]).max() < 0.1
     assert new.geometry == cfg.geometry and new.tracker.base_points_mm == load_config(config).tracker.base_points_mm
 
@@ -268,7 +268,7 @@ def test_a_new_station_is_registered_from_its_own_readings_with_the_errors_held(
 
     true_model, fit = _calibrate(cfg, cfg, lab, "translation")
     names, truth, d, ang = lab
-    R_delta = rot_np("x", np.radians(0.1)) @ rot_np("z", np.radians(-0.1))
+    R_delta = numeric.matrix_from_angle("x", np.radians(0.1)) @ numeric.matrix_from_angle("z", np.radians(-0.1))
     moved = ManipulatorModel(_moved(cfg, R_delta, np.array([5.0, -3.0, 2.0])), tuple(truth.items()))
     new = simulate(moved.config, workspace_poses(cfg, 20, seed=31), moved.eps, np.random.default_rng(32))
     station, solver, residuals = identify_registration(fit.model, new, "full")

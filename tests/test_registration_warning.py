@@ -24,7 +24,7 @@ from psu_opt.identification import identify
 from psu_opt.identification.verdict import FRAME_SCALES, FRAME_SIGMAS, frame_findings, frame_warning
 from psu_opt.measurement import simulate
 from psu_opt.mechanisms import build_catalog
-from psu_opt.rotation import rot_np
+from psu_opt.rotation import numeric
 from tests.conftest import PAPER_CONFIG, TABLE5_GIVEN, with_registration, workspace_poses
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -77,7 +77,7 @@ def test_a_rough_registration_warns_and_strict_exits_4(tmp_path, capsys):
     """The new user's case: rotation 0.4 deg off about z, the default estimate (translation)."""
     cfg = load_config(PAPER_CONFIG)
     status, captured, kept, results = _calibrate_cli(tmp_path, capsys, PAPER_CONFIG, POSES_54, TABLE5,
-                                                     _turned(cfg, rot_np("z", np.radians(OFF_DEG))), report=True)
+                                                     _turned(cfg, numeric.matrix_from_angle("z", np.radians(OFF_DEG))), report=True)
     lines = [line.removeprefix("WARNING: ") for line in captured.out.splitlines() if line.startswith("WARNING: ")]
     found = _frame_warnings(lines)
     print(found)
@@ -105,7 +105,7 @@ def test_the_hexapod_warns_for_a_rough_registration_and_not_for_a_good_one(tmp_p
     assert status == 0 and "WARNING" not in captured.out and kept == []
     (tmp_path / "rough").mkdir()
     status, captured, kept, _ = _calibrate_cli(tmp_path / "rough", capsys, HEXAPOD, HEXAPOD_POSES, HEXAPOD_ERRORS,
-                                               _turned(cfg, rot_np("x", np.radians(OFF_DEG))))
+                                               _turned(cfg, numeric.matrix_from_angle("x", np.radians(OFF_DEG))))
     found = _frame_warnings(kept)
     print(found)
     assert status == 4 and len(found) == 1 and all(w in found[0] for w in REMEDY_WORDS)
@@ -126,7 +126,7 @@ def test_a_tilt_about_the_base_origin_shows_in_the_base_side_errors(psu_case):
     """Turned about the base origin, the registration's translation hardly moves; the rails' errors
     take up the tilt, and those are named."""
     cfg, d, eps, _ = psu_case
-    fit = identify(cfg, simulate(_turned(cfg, rot_np("y", np.radians(OFF_DEG)), about_base=True), d, eps,
+    fit = identify(cfg, simulate(_turned(cfg, numeric.matrix_from_angle("y", np.radians(OFF_DEG)), about_base=True), d, eps,
                                  np.random.default_rng(271)))
     registration, side = frame_findings(fit)
     print(fit.residuals.chi2_per_dof, registration, side)
@@ -137,7 +137,7 @@ def test_a_tilt_about_the_base_origin_shows_in_the_base_side_errors(psu_case):
 def test_estimating_the_full_registration_says_the_stated_one_is_off_and_not_to_estimate_it(psu_case):
     cfg, d, eps, _ = psu_case
     full = with_registration(cfg, "full")
-    fit = identify(full, simulate(_turned(cfg, rot_np("z", np.radians(OFF_DEG))), d, eps, np.random.default_rng(271)))
+    fit = identify(full, simulate(_turned(cfg, numeric.matrix_from_angle("z", np.radians(OFF_DEG))), d, eps, np.random.default_rng(271)))
     registration, side = frame_findings(fit)
     text = frame_warning(fit)
     print(text)

@@ -10,8 +10,7 @@ from psu_opt.mechanisms.psu_s.screw_model import linear_model
 from psu_opt.catalog import Catalog
 from psu_opt.mechanisms.psu_s.catalog import SPEC
 from psu_opt.mechanisms.psu_s.chain import PsuSChain, chain_of
-from psu_opt.rotation import geodesic_angle_np
-from psu_opt.rotation import angle_errors_deg, cayley_np
+from psu_opt.rotation import angle_errors_deg, numeric
 from psu_opt.sensitivity import SIGMA_PER_TOLERANCE, paper_indices
 from tests.conftest import ROOT, random_angles
 
@@ -45,7 +44,7 @@ def test_indices_match_brute_force_exact_chain(cfg, kin, setup):
         for e in eps_draws:
             Rs, p, _ = chain.pose(d, cat.vector(dict(zip(names, e / cat.scales(names)))), z0=z0)
             mu_r = max(mu_r, np.linalg.norm(p - p0, axis=1).max())
-            mu_a = max(mu_a, geodesic_angle_np(R, Rs).max())
+            mu_a = max(mu_a, numeric.geodesic_angle(R, Rs).max())
         assert abs(ind.mu_r[k] - mu_r) <= 1e-2 * mu_r
         assert abs(ind.mu_alpha[k] - mu_a) <= 1e-2 * mu_a
 
@@ -77,14 +76,14 @@ def test_error_that_cannot_move_the_platform_has_zero_index(cfg, kin, setup):
 def test_rotation_about_platform_normal_is_torsion(cfg, kin):
     R = kin.rotations(random_angles(cfg, 50, np.random.default_rng(4)))
     k = 1e-3
-    R_err = cayley_np(k * R[:, :, 2]) @ R  # small rotation about w, in base axes
+    R_err = numeric.cayley(k * R[:, :, 2]) @ R  # small rotation about w, in base axes
     a = angle_errors_deg(R, R_err)
     assert np.abs(a[:, 1]).max() < 1e-10 and np.abs(a[:, 0]).max() < 1e-8
     assert np.allclose(a[:, 2], np.degrees(2 * np.arctan(k / 2)), rtol=1e-9)
     # And a rotation about a horizontal axis normal to w's azimuth is pure tilt.
     psi = np.radians(kin.angles_of(R)[:, 0])
     axis = np.stack([-np.sin(kin.angles_of(R)[:, 0]), np.cos(kin.angles_of(R)[:, 0]), 0 * psi], 1)
-    a2 = angle_errors_deg(R, cayley_np(k * axis) @ R)
+    a2 = angle_errors_deg(R, numeric.cayley(k * axis) @ R)
     assert np.abs(a2[:, 1] - np.degrees(2 * np.arctan(k / 2))).max() < 1e-6 * np.degrees(k)
 
 

@@ -26,14 +26,14 @@ from psu_opt.identification import identify
 from psu_opt.manipulator import ManipulatorModel, load_model
 from psu_opt.measurement import PointMeasurements, read_measurements, simulate
 from psu_opt.mechanisms import build_catalog
-from psu_opt.rotation import frame_rotation_np
+from psu_opt.rotation import numeric
 from psu_opt.validation import held_out_errors
 from tests.conftest import (DATA, PAPER_CONFIG, ROOT, TABLE5_GIVEN, assert_refused as _refused, random_angles,
                             with_registration, workspace_poses)
 
 HEXAPOD_CONFIG = ROOT / "configs" / "hexapod.yaml"
 #: Station B: the tracker on the other side of the machine, turned 150 deg about z.
-B_ROTATION = frame_rotation_np(0.0, 0.0, np.radians(150.0))
+B_ROTATION = numeric.matrix_from_euler_xyz(0.0, 0.0, np.radians(150.0))
 B_TRANSLATION = np.array([2100.0, 1300.0, -180.0])
 
 
@@ -43,7 +43,7 @@ def registration(R, t) -> Registration:
 
 def rough(reg: Registration) -> Registration:
     """``reg`` 0.3 deg and 5 mm off."""
-    R_off = frame_rotation_np(*np.radians([0.2, -0.15, 0.17]))
+    R_off = numeric.matrix_from_euler_xyz(*np.radians([0.2, -0.15, 0.17]))
     off = np.array([3.0, -3.5, 1.9])
     return registration(R_off @ reg.rotation_array(), reg.translation_array() + 5.0 * off / np.linalg.norm(off))
 

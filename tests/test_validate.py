@@ -11,7 +11,7 @@ import pytest
 
 from psu_opt.cli import main
 from psu_opt.identification import identify
-from psu_opt.rotation import rot_np
+from psu_opt.rotation import numeric
 from psu_opt.measurement import simulate, write_measurements
 from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import validate
@@ -55,7 +55,7 @@ def test_a_moved_tracker_needs_its_station_registration(cfg, fitted):
     truth, _, fit = fitted
     tr = cfg.tracker
     moved_cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(
-        tr, registration_rotation=tuple(map(tuple, (rot_np("z", np.radians(0.1)) @ np.array(tr.registration_rotation)).tolist())),
+        tr, registration_rotation=tuple(map(tuple, (numeric.matrix_from_angle("z", np.radians(0.1)) @ np.array(tr.registration_rotation)).tolist())),
         registration_translation_mm=tuple((np.array(tr.registration_translation_mm) + [4.0, -2.0, 1.0]).tolist())))
     moved = ManipulatorModel(moved_cfg, truth.errors)
     data = simulate(moved_cfg, workspace_poses(cfg, 30, seed=67), moved.eps, np.random.default_rng(68))

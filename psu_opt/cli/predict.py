@@ -37,12 +37,12 @@ def _cmd_predict(args) -> None:
               f"configured limits (at the predicted poses): {breaches_text(model.config, breaches, labels)}")
     if not model.is_nominal:
         from psu_opt.compensation import predict_frames
-        from psu_opt.rotation import geodesic_angle_np
+        from psu_opt.rotation import numeric
         from psu_opt.manipulator import ManipulatorModel
 
         (R_nom, p_nom), (R, p) = predict_frames(ManipulatorModel.nominal(model.config), d, labels), predict_frames(
             model, d, labels)
-        diff = np.degrees(geodesic_angle_np(R_nom, R))
+        diff = np.degrees(numeric.geodesic_angle(R_nom, R))
         print(f"against the nominal model's prediction: up to {diff.max():.4g} deg ({labels[int(np.argmax(diff))]}), "
               f"{np.sqrt(np.mean(diff ** 2)):.4g} deg RMS"
               + ("" if p is None else _position_text(np.linalg.norm(p - p_nom, axis=1), labels, "O'")))

@@ -29,7 +29,7 @@ from psu_opt.identification import CalibrationResult, identify
 from psu_opt.identification.problem import identification_scales
 from psu_opt.identification.records import readings_of
 from psu_opt.io import read_header, read_table
-from psu_opt.rotation import angles_deg_for_output, angles_from_matrix_np
+from psu_opt.rotation import angles_deg_for_output, numeric
 from psu_opt.measurement import Measurements, OrientationMeasurements, read_measurements, simulate
 from psu_opt.manipulator import ManipulatorModel
 from psu_opt.validation import (CrossValidation, PoseErrors, compensation_errors, leave_one_out, measured_rotations,
@@ -169,7 +169,7 @@ def _table7_form(held: _HeldOut) -> str:
 def _table6_form(held: _HeldOut, k: int) -> str:
     """The first ``k`` held-out poses: commanded, and reached with nominal and calibrated commands."""
     ang_deg = angles_deg_for_output(held.angles[:k])
-    reach_b, reach_a = (angles_deg_for_output(angles_from_matrix_np(e.reached[:k])) for e in (held.before, held.after))
+    reach_b, reach_a = (angles_deg_for_output(numeric.angles_from_matrix(e.reached[:k])) for e in (held.before, held.after))
     rows = [[j + 1, *ang_deg[j], *reach_b[j], *reach_a[j]] for j in range(k)]
     return (f"Table 6 form, the first {k} held-out poses (deg): commanded, measured before (nominal commands), "
             "measured after (calibrated commands):\n\n" +
@@ -265,7 +265,7 @@ def read_orientation_data(path, config) -> tuple[Measurements, np.ndarray, np.nd
         return meas, meas.commanded_deg, None
     kin = nominal_kinematics(config)
     labels = [meas.pose_where(k) for k in range(meas.n_poses)]
-    return meas, angles_deg_for_output(angles_from_matrix_np(kin.forward(meas.d_mm, labels))), None
+    return meas, angles_deg_for_output(numeric.angles_from_matrix(kin.forward(meas.d_mm, labels))), None
 
 
 def _paper_errors(cfg: Config, meas: Measurements, cmd: np.ndarray,
@@ -435,7 +435,7 @@ def _nested_text(ctx, nested, compare: list[list], paper_after: PoseErrors | Non
 def _measured_deg(meas: Measurements, before: PoseErrors) -> np.ndarray:
     """(P, 3) measured angles: as the file gives them, or those of the frames fitted to the targets."""
     given = meas.kind_spec.measured_angles_deg(meas)
-    return given if given is not None else angles_deg_for_output(angles_from_matrix_np(before.reached))
+    return given if given is not None else angles_deg_for_output(numeric.angles_from_matrix(before.reached))
 
 
 def _paper_figure(report: Report, meas: Measurements, before: PoseErrors, paper_after: PoseErrors | None,

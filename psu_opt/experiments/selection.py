@@ -31,7 +31,7 @@ from psu_opt.exceptions import InputError, NumericalFailure
 FIT_FAILURES = (NumericalFailure, InputError)
 from psu_opt.identification import identify
 from psu_opt.mechanisms import mechanism_of
-from psu_opt.rotation import geodesic_angle_np
+from psu_opt.rotation import numeric
 from psu_opt.validation import PoseErrors, measured_frames, measured_rotations, pose_errors
 
 
@@ -100,7 +100,7 @@ class _Folds:
             try:
                 m = self.model(si, out)
                 R = measured_rotations(self.config, meas.subset(np.array([j])), m)
-                worst = max(worst, float(np.degrees(geodesic_angle_np(R, predict_rotations(m, meas.d_mm[j:j + 1])))[0]))
+                worst = max(worst, float(np.degrees(numeric.geodesic_angle(R, predict_rotations(m, meas.d_mm[j:j + 1])))[0]))
             except FIT_FAILURES as exc:
                 return FoldFailure(si, k, tuple(sorted(out)), failure_reason(exc, self.source))
         return worst

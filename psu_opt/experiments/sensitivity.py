@@ -10,7 +10,7 @@ from psu_opt import plots
 from psu_opt.mechanisms import build_catalog, exact_chain, mechanism_of, nominal_kinematics, sample_poses
 from psu_opt.experiments.options import Fail, option
 from psu_opt.experiments.report import Report, markdown_table
-from psu_opt.rotation import angle_errors_deg, cayley_np, geodesic_angle_np
+from psu_opt.rotation import angle_errors_deg, numeric
 from psu_opt.sensitivity import SIGMA_PER_TOLERANCE, paper_indices, reproducing_thresholds, select, variance_shares
 
 @dataclasses.dataclass(frozen=True)
@@ -152,12 +152,12 @@ def _joint_draws(cfg, cat, kin, chain, lin, names: list[str], jopt: JointDraws, 
     eps = np.zeros((len(Rj), chain.n))
     eps[:, idx] = rng.normal(size=(len(Rj), len(idx))) * sigma
     omega = np.einsum("pij,pj->pi", Jj[:, 3:], eps)
-    R_lin = cayley_np(omega) @ Rj
-    geo_lin = np.degrees(geodesic_angle_np(Rj, R_lin))
+    R_lin = numeric.cayley(omega) @ Rj
+    geo_lin = np.degrees(numeric.geodesic_angle(Rj, R_lin))
     ang_lin = angle_errors_deg(Rj, R_lin)
     m = min(jopt.exact_subsample, len(Rj))
     R_ex, _, _ = chain.pose(kin.inverse(Rj[:m]), eps[:m], z0=chain.nominal_joints(Rj[:m]))
-    geo_ex = np.degrees(geodesic_angle_np(Rj[:m], R_ex))
+    geo_ex = np.degrees(numeric.geodesic_angle(Rj[:m], R_ex))
     return _Joint(len(Rj), m, geo_lin, ang_lin, geo_ex, variance_shares(cat, Jj, names))
 
 

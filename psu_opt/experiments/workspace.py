@@ -9,7 +9,7 @@ import numpy as np
 from psu_opt import plots
 from psu_opt.experiments.options import option
 from psu_opt.experiments.report import Report, markdown_table
-from psu_opt.rotation import geodesic_angle_np
+from psu_opt.rotation import numeric
 from psu_opt.mechanisms import nominal_kinematics, sample_poses
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +75,7 @@ def _round_trip(kin, cfg, opt: WorkspaceOptions, rng) -> _RoundTrip:
     R_r = kin.rotations(sample_poses(cfg, opt.random_poses, rng, opt.margin_deg))
     reach_r = kin.reachable(R_r)
     R_back = kin.forward(kin.inverse(R_r[reach_r]))
-    return _RoundTrip(len(R_r), reach_r, geodesic_angle_np(R_r[reach_r], R_back))
+    return _RoundTrip(len(R_r), reach_r, numeric.geodesic_angle(R_r[reach_r], R_back))
 
 
 def _workspace_tables(report: Report, ws, g: _GridStudy, rt: _RoundTrip, margin_deg: float) -> None:

@@ -482,10 +482,10 @@ class StationCorrection:
 def corrected_registration(start: Registration, correction) -> Registration:
     """The registration ``start`` corrected by (x, y, z mm, a, b, g deg): readings seen through it
     are R_s^T (Rc p + tc - t_s), i.e. p = Rc^T (R_s y + t_s - tc)."""
-    from psu_opt.rotation import frame_rotation_np
+    from psu_opt.rotation import numeric
 
     c = np.asarray(correction, dtype=float)
-    Rc = frame_rotation_np(*np.radians(c[3:]))
+    Rc = numeric.matrix_from_euler_xyz(*np.radians(c[3:]))
     R = Rc.T @ start.rotation_array()
     t = Rc.T @ (start.translation_array() - c[:3])
     return Registration(tuple(map(tuple, R.tolist())), tuple(t.tolist()))

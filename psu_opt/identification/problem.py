@@ -32,7 +32,7 @@ from psu_opt.catalog import REGISTRATION_NAMES
 from psu_opt.exceptions import InputError
 from psu_opt.mechanisms import mechanism_of
 from psu_opt.mechanisms.interface import PoseFrames
-from psu_opt.rotation import skew_np
+from psu_opt.rotation import numeric
 from psu_opt.measurement import (MeasurementKind, MeasurementModel, Measurements, ReadingBlocks, fit_rotation_np,
                                   measurement_model, whiten_np)
 from psu_opt.manipulator import ManipulatorModel
@@ -414,10 +414,10 @@ class CalibrationProblem:
             # The registration moves the base frame: by (x, y, z), and by a small rotation w about
             # its origin, which moves a base point p by w x p.
             dp[:, :, reg_t] += np.eye(3)
-            dp[:, :, reg_r] += -skew_np(origin + arm)
+            dp[:, :, reg_r] += -numeric.skew(origin + arm)
             J_read[:, 3 * t: 3 * t + 3, :] = Rt @ dp
         w_body = np.swapaxes(R, 1, 2) @ Jc[:, 3:, :]
-        J_R = np.einsum("pil,plkj->pikj", R, skew_np(np.swapaxes(w_body, 1, 2)).transpose(0, 2, 3, 1)).reshape(P, 9, n)
+        J_R = np.einsum("pil,plkj->pikj", R, numeric.skew(np.swapaxes(w_body, 1, 2)).transpose(0, 2, 3, 1)).reshape(P, 9, n)
         eps0 = self.full(np.zeros(len(self.names)))
         z0 = self.z_nominal
         readings = np.asarray(self.model.mapped(self.model.readings, P)(
@@ -450,13 +450,13 @@ class CalibrationProblem:
             dp[:, :, self.model.offset_index[t]] += R
             move = np.zeros((P, 3, 6))
             move[:, :, :3] = np.eye(3)
-            move[:, :, 3:] = -skew_np(origin + arm)
+            move[:, :, 3:] = -numeric.skew(origin + arm)
             for k in range(6):
                 dp[at[:, 0], :, cols[:, k]] += move[:, :, k]
             J_read[:, 3 * t: 3 * t + 3, :] = Rt @ dp
         w_body = np.swapaxes(R, 1, 2) @ Jc[:, 3:, :]
         J_R = np.zeros((P, 9, n + 6 * S))
-        J_R[:, :, :n] = np.einsum("pil,plkj->pikj", R, skew_np(np.swapaxes(w_body, 1, 2)).transpose(0, 2, 3, 1)).reshape(P, 9, n)
+        J_R[:, :, :n] = np.einsum("pil,plkj->pikj", R, numeric.skew(np.swapaxes(w_body, 1, 2)).transpose(0, 2, 3, 1)).reshape(P, 9, n)
         eps0 = self.full(np.zeros(len(self.names)))
         E0 = self.pose_eps(eps0)
         z0 = self.z_nominal

@@ -133,9 +133,9 @@ def _check_orientations(pr: CalibrationProblem) -> None:
     """Measured orientations as a whole far from the nominal model's at their actuator values (theta
     of the other sign, another angle convention, one psi for every pose) cannot be errors of a few
     tolerances, which turn the platform by a fraction of a degree."""
-    from psu_opt.rotation import geodesic_angle_np
+    from psu_opt.rotation import numeric
 
-    angle = np.degrees(geodesic_angle_np(pr.R_meas, pr.R_nominal))
+    angle = np.degrees(numeric.geodesic_angle(pr.R_meas, pr.R_nominal))
     if not np.all(np.isfinite(angle)):
         return
     if np.median(angle) > FAR_DEG:

@@ -48,7 +48,7 @@ import numpy as np
 from psu_opt.config import NOISE_RANGE_MM, Config
 from psu_opt.exceptions import InputError, OptionError
 from psu_opt.io import Table, format_rows, short_repr
-from psu_opt.rotation import (angles_deg_for_output, angles_from_matrix_np, matrix_from_euler_xyz, matrix_from_r9, vee, vee_np)
+from psu_opt.rotation import angles_deg_for_output, matrix_from_euler_xyz, matrix_from_r9, vee, numeric
 from psu_opt.measurement.records import (ANGLE_COLUMNS, ORIENTATION_SOURCE_COLUMN, ORIENTATION_SOURCES, POINT_COLUMNS,
                                          UNCERTAINTY_COLUMNS, Measurements, MixedMeasurements, OrientationMeasurements,
                                          PointMeasurements, PoseData, ReadingBlocks, ValidationResiduals)
@@ -383,14 +383,14 @@ class OrientationReadings(MeasurementKind):
 
     def validation_residuals(self, meas, model, labels, R_predicted):
         R_meas = self.measured_rotations(meas, model)
-        return ValidationResiduals(R_meas, np.degrees(vee_np(np.swapaxes(R_meas, 1, 2) @ R_predicted)), list(labels),
+        return ValidationResiduals(R_meas, np.degrees(numeric.vee(np.swapaxes(R_meas, 1, 2) @ R_predicted)), list(labels),
                                    ("pose",) * len(labels), self.unit, float(np.degrees(orientation_std_rad(model.config))),
                                    covariances=np.degrees(1.0) ** 2 * self.covariances(model.config, meas, 1)[:, 0])
 
     def simulate(self, model, clean, noisy, eps, rng, sigma, base):
         # Orientation-only data are referred to the base frame itself (as Sec. 6 reports them).
         R = model.frame_of_readings(noisy, eps) @ model.frame_rotation(eps)
-        return OrientationMeasurements(**base, angles_deg=angles_deg_for_output(angles_from_matrix_np(R)))
+        return OrientationMeasurements(**base, angles_deg=angles_deg_for_output(numeric.angles_from_matrix(R)))
 
     def from_table(self, table, config, base, order, first):
         return OrientationMeasurements(**base, angles_deg=table.matrix(ANGLE_COLUMNS))

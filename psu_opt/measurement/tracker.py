@@ -27,7 +27,7 @@ from psu_opt.catalog import REGISTRATION_NAMES
 from psu_opt.mechanisms import exact_chain
 from psu_opt.mechanisms.interface import ExactChain
 from psu_opt.numerics import MapCache
-from psu_opt.rotation import frame_rotation_np, matrix_from_euler_xyz, matrix_from_r9
+from psu_opt.rotation import matrix_from_euler_xyz, matrix_from_r9, numeric
 
 # ---- frame fits ---------------------------------------------------------------------------------
 
@@ -174,7 +174,7 @@ class MeasurementModel:
         for a catalog without a measured frame)."""
         if self.frame_index is None:
             return np.eye(3)
-        return frame_rotation_np(*np.asarray(eps, dtype=float)[self.frame_index])
+        return numeric.matrix_from_euler_xyz(*np.asarray(eps, dtype=float)[self.frame_index])
 
     def offset_tilt(self, eps: np.ndarray) -> np.ndarray:
         """R_off: the fixed tilt that the target offsets give the fitted frame (R_fit = R_P R_off)."""
@@ -207,7 +207,7 @@ class MeasurementModel:
         e = np.asarray(eps, dtype=float)[self.registration_index]
         if not np.any(e):
             return p
-        return (p - e[:3]) @ frame_rotation_np(*e[3:])
+        return (p - e[:3]) @ numeric.matrix_from_euler_xyz(*e[3:])
 
     def frame_of_readings(self, readings_mm: np.ndarray, eps: np.ndarray | None = None) -> np.ndarray:
         """(N, 3, 3) rotation fitted to (N, T, 3) tracker-frame target readings, in the base frame

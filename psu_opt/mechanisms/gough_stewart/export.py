@@ -27,7 +27,7 @@ from psu_opt.mechanisms.gough_stewart.chain import PPM
 from psu_opt.mechanisms.gough_stewart.kinematics import frames_from_poses
 from psu_opt.mechanisms.gough_stewart.setup import N_LEGS, POSE_KEYS
 from psu_opt.mechanisms.gough_stewart.workspace import uniform_workspace_poses
-from psu_opt.rotation import geodesic_angle_np
+from psu_opt.rotation import numeric
 from psu_opt.sampled_maximum import SampledMaximum, sampled_maximum
 
 SCHEMA = "psu_opt.export.gough_stewart/1"
@@ -123,7 +123,7 @@ def _deviations(model, export: dict, poses: np.ndarray) -> tuple[np.ndarray, np.
     R_T = R @ F.T
     p_T = p - R_T @ o
     R_goal, p_goal = frames_from_poses(poses)
-    return np.linalg.norm(p_T - p_goal, axis=1), np.degrees(geodesic_angle_np(R_goal, R_T))
+    return np.linalg.norm(p_T - p_goal, axis=1), np.degrees(numeric.geodesic_angle(R_goal, R_T))
 
 
 def search_deviation(model, export: dict, n: int = CHECK_POSES, seed: int = CHECK_SEED,

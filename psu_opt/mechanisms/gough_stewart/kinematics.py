@@ -33,7 +33,7 @@ from psu_opt.mechanisms.interface import PoseFrames, as_pose_frames
 from psu_opt.mechanisms.gough_stewart.setup import MAX_CONDITION, N_LEGS, Geometry, Workspace
 from psu_opt.numerics import MapCache, batch_evaluate
 from psu_opt.rotation import matrix_from_angle, matrix_from_r9, r9_from_matrix
-from psu_opt.rotation import rot_np
+from psu_opt.rotation import numeric
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +63,7 @@ def zyx_from_matrix(R):
 def matrix_from_zyx_np(r: np.ndarray) -> np.ndarray:
     """(N, 3) angles (rx, ry, rz) in rad -> (N, 3, 3) Rz Ry Rx: the numeric twin of :func:`matrix_from_zyx`."""
     r = np.atleast_2d(np.asarray(r, dtype=float))
-    return rot_np("z", r[:, 2]) @ rot_np("y", r[:, 1]) @ rot_np("x", r[:, 0])
+    return numeric.matrix_from_angle("z", r[:, 2]) @ numeric.matrix_from_angle("y", r[:, 1]) @ numeric.matrix_from_angle("x", r[:, 0])
 
 
 def zyx_from_matrix_np(R: np.ndarray) -> np.ndarray:

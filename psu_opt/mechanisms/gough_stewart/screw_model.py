@@ -23,7 +23,7 @@ import numpy as np
 from psu_opt.mechanisms.gough_stewart.chain import PPM, GoughStewartChain
 from psu_opt.mechanisms.gough_stewart.kinematics import as_poses, frames_from_poses, leg_jacobian, legs
 from psu_opt.mechanisms.gough_stewart.setup import N_LEGS
-from psu_opt.rotation import matrix_from_r9, vee_np
+from psu_opt.rotation import matrix_from_r9, numeric
 
 
 def linear_jc(chain: GoughStewartChain) -> cs.Function:
@@ -90,7 +90,7 @@ class LinearErrorModel:
         for k in range(len(d)):
             J, Rs = (np.asarray(v) for v in self._ad(z0[k], d[k], np.zeros(self.chain.n)))
             R0 = Rs.reshape(3, 3)
-            out[k, 3:, :] = vee_np(J[:9].T.reshape(-1, 3, 3) @ R0.T).T
+            out[k, 3:, :] = numeric.vee(J[:9].T.reshape(-1, 3, 3) @ R0.T).T
             out[k, :3, :] = J[9:]
         return out
 

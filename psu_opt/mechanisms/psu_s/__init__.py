@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from psu_opt.mechanisms.interface import CoordinateRule, Mechanism, PoseFrames
-from psu_opt.rotation import angle_errors_deg, angles_deg_for_output, angles_from_matrix_np
+from psu_opt.rotation import angle_errors_deg, angles_deg_for_output, numeric
 from psu_opt.mechanisms.psu_s import catalog, chain, export, kinematics, limits, screw_model, setup, workspace
 
 
@@ -94,7 +94,7 @@ class PsuS(Mechanism):
         return R, kinematics.platform_origin(kin.geometry, R)
 
     def poses_of(self, R, p_mm):
-        return angles_from_matrix_np(np.asarray(R, dtype=float))
+        return numeric.angles_from_matrix(np.asarray(R, dtype=float))
 
     def coordinate_errors(self, R_target, p_target, R_reached, p_reached):
         return angle_errors_deg(R_target, R_reached)

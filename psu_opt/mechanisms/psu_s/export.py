@@ -28,7 +28,7 @@ from psu_opt.exceptions import NoConvergence
 from psu_opt.mechanisms.interface import ModelOps
 from psu_opt.mechanisms.psu_s.kinematics import BETA
 from psu_opt.mechanisms.psu_s.workspace import uniform_workspace_angles
-from psu_opt.rotation import angles_deg_for_output, geodesic_angle_np
+from psu_opt.rotation import angles_deg_for_output, numeric
 from psu_opt.sampled_maximum import SampledMaximum, sampled_maximum
 
 SCHEMA = "psu_opt.export/1"
@@ -147,7 +147,7 @@ def _deviations_deg(model, command, ops: ModelOps, ang: np.ndarray) -> np.ndarra
     out = np.full(len(ang), np.nan)
     if ok.any():
         reached = ops.predict_rotations(model, command(R[ok], ang[ok]))
-        out[ok] = np.degrees(geodesic_angle_np(R[ok], reached))
+        out[ok] = np.degrees(numeric.geodesic_angle(R[ok], reached))
     return out
 
 

@@ -16,7 +16,7 @@ import numpy as np
 from psu_opt.exceptions import ChainNotClosed, InputError, UnreachablePose, raise_first_bad_row
 from psu_opt.mechanisms.interface import PoseFrames, as_pose_frames
 from psu_opt.numerics import MapCache, batch_evaluate
-from psu_opt.rotation import angles_from_matrix_np
+from psu_opt.rotation import numeric
 from psu_opt.rotation import (angles_from_matrix, angles_text, cayley, matrix_from_angles, matrix_from_r9, r9_from_matrix, skew)
 from psu_opt.mechanisms.psu_s.setup import MAX_CONDITION, Geometry, Workspace
 
@@ -178,7 +178,7 @@ class PsuSKinematics:
     def frames_of_rotations(self, R: np.ndarray) -> PoseFrames:
         """(N, 3, 3) rotations as poses: their angles and O' follow from R, which is kept as it is."""
         R = np.asarray(R, dtype=float).reshape(-1, 3, 3)
-        return PoseFrames(angles_from_matrix_np(R), R, platform_origin(self.geometry, R))
+        return PoseFrames(numeric.angles_from_matrix(R), R, platform_origin(self.geometry, R))
 
     def pose_frames(self, poses) -> PoseFrames:
         """(N, 3) angles (or a :class:`PoseFrames`, as it is) with their frames: R of Eq. (1) and O'."""

@@ -19,7 +19,7 @@ import numpy as np
 
 from psu_opt.mechanisms.psu_s.chain import S_BASE, PsuSChain, psu_base, psu_steps, s_steps
 from psu_opt.mechanisms.psu_s.kinematics import BETA, inverse_from_matrix, kinematics_for, platform_origin, screw_jacobians
-from psu_opt.rotation import matrix_from_angle, matrix_from_r9, vee_np
+from psu_opt.rotation import matrix_from_angle, matrix_from_r9, numeric
 
 def _limb_frames(chain: PsuSChain, R, z):
     """Nominal frames (rotation, origin) of every limb: {(limb, transform): (R_prev, o_frame)}.
@@ -133,7 +133,7 @@ class ScrewErrorModel:
             R0 = np.asarray(Rs).reshape(3, 3)
             # dR R0^T per column: (n, 3, 3), skew; its vee is the angular rate.
             W = J[:9].T.reshape(-1, 3, 3) @ R0.T
-            out[k, 3:, :] = vee_np(W).T
+            out[k, 3:, :] = numeric.vee(W).T
             out[k, :3, :] = J[9:]
         return out
 
