@@ -12,7 +12,7 @@ import time
 import numpy as np
 from paper_case import paper_case
 
-from psu_opt.rotation import geodesic_angle_np
+from psu_opt.rotation import numeric
 
 def best_of(f, repeats=3):
     best = np.inf
@@ -34,7 +34,7 @@ def figures(n: int = 10_000, loop_n: int = 1_000, verbose: bool = True) -> list[
     sub = r9[: args.loop_n]
     t_loop, _ = best_of(lambda: [kin.ik_matrix(x) for x in sub])
     t_fk, R_back = best_of(lambda: kin.forward(d))
-    err = geodesic_angle_np(R, R_back).max()
+    err = numeric.geodesic_angle(R, R_back).max()
     # Forward loop baseline: the same Newton iteration, one pose at a time through fk_step.
     def fk_loop():
         for k in range(args.loop_n // 10):

@@ -27,7 +27,7 @@ import yaml
 from paper_case import CONFIG, paper_case, physical_truth
 
 from psu_opt.config import config_to_dict
-from psu_opt.rotation import rot_np
+from psu_opt.rotation import numeric
 from psu_opt.mechanisms.psu_s.workspace import uniform_workspace_angles
 from psu_opt.measurement import simulate, write_measurements
 from psu_opt.manipulator import ManipulatorModel, load_model
@@ -45,7 +45,7 @@ def main() -> None:
     truth = physical_truth(cfg, rng)
     tr = cfg.tracker
     true_cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(
-        tr, registration_rotation=tuple(map(tuple, (rot_np("z", np.radians(0.05)) @ np.array(tr.registration_rotation)).tolist())),
+        tr, registration_rotation=tuple(map(tuple, (numeric.matrix_from_angle("z", np.radians(0.05)) @ np.array(tr.registration_rotation)).tolist())),
         registration_translation_mm=tuple((np.array(tr.registration_translation_mm) + [0.3, 0.4, 0.0]).tolist())))
     for label, case_cfg in (("0.05 deg and 0.5 mm off", true_cfg), ("exact", cfg)):
         _case(cfg, case_cfg, truth, kin.inverse(R), rng, args, label)
