@@ -11,6 +11,7 @@ import csv
 
 import pytest
 
+import psu_opt.names_pattern as npat
 import psu_opt.tracker_import as ti
 from psu_opt.cli import main
 from psu_opt.exceptions import InputError
@@ -66,7 +67,7 @@ def _sa(points=POINTS, header="Collection Group Target X Y Z", comments=("// Uni
 # ---- item 2: every user regex bounded --------------------------------------------------------------
 
 def test_a_pattern_that_backtracks_without_end_is_one_line_naming_names(capsys, tmp_path, monkeypatch):
-    monkeypatch.setattr(ti, "MATCH_TIMEOUT_S", 0.2)
+    monkeypatch.setattr(npat, "MATCH_TIMEOUT_S", 0.2)
     export = _sa([("a" * 5000 + "b", 1.0, 2.0, 3.0)] + POINTS)
     status, _, err = _run(capsys, tmp_path, export, "--names", r"(?P<pose>a|aa)+(?P<target>)$")
     _refused(status, err, tmp_path, "--names: matching the point name at ", "export.txt:3 (5001 characters)",
@@ -74,7 +75,7 @@ def test_a_pattern_that_backtracks_without_end_is_one_line_naming_names(capsys, 
 
 
 def test_the_names_matched_together_have_a_budget_too(capsys, tmp_path, monkeypatch):
-    monkeypatch.setattr(ti, "TOTAL_MATCH_S", 0.0)
+    monkeypatch.setattr(npat, "TOTAL_MATCH_S", 0.0)
     status, _, err = _run(capsys, tmp_path, _sa(), "--names", REGEX)
     _refused(status, err, tmp_path, "--names: matching the point names took more than 0 s in all (at ", "export.txt:3)")
 
@@ -105,7 +106,7 @@ def test_a_pattern_beyond_the_limits_is_one_line_before_it_is_compiled(capsys, t
                                      r"(?:(?:x{10}){999})?P(?P<pose>\d+)_(?P<target>T\d)",
                                      r"P(?P<pose>[0-9]+)[_\-](?P<target>T\d)\s*"])
 def test_ordinary_patterns_within_the_limits_still_work(capsys, tmp_path, pattern):
-    assert ti._pattern_problem(pattern) is None
+    assert npat._pattern_problem(pattern) is None
     status, _, err = _run(capsys, tmp_path, _sa(), "--names", pattern)
     assert status == 0, err
     _imported(tmp_path)
@@ -125,13 +126,13 @@ def test_a_name_of_100000_characters_is_matched_and_shown_cut(capsys, tmp_path):
 
 
 def test_the_pattern_checks_step_over_escapes_sets_and_comments():
-    assert ti._pattern_problem(r"\{99999}[{99999}](?#{99999})\N{DIGIT ONE}{3}") is None
-    assert ti._pattern_problem("[" * 999) is None  # a set never closed: the compiler's error, in no time
+    assert npat._pattern_problem(r"\{99999}[{99999}](?#{99999})\N{DIGIT ONE}{3}") is None
+    assert npat._pattern_problem("[" * 999) is None  # a set never closed: the compiler's error, in no time
     with pytest.raises(InputError, match="unterminated character set"):
-        ti.names_pattern("[" * 999)
+        npat.names_pattern("[" * 999)
     # Python's syntax only: the regex package's recursion is refused.
     with pytest.raises(InputError, match="--names: not a regular expression"):
-        ti.names_pattern(r"P(?P<pose>(?R)?\d)_(?P<target>T\d)")
+        npat.names_pattern(r"P(?P<pose>(?R)?\d)_(?P<target>T\d)")
 
 
 # ---- item 3: a pose id of any length --------------------------------------------------------------
