@@ -300,19 +300,26 @@ def _base_station(data: dict, stations: dict, source: str) -> str | None:
     return base
 
 
+def _name_list(value: Any, where: str) -> list[str]:
+    """``value`` as a list of error names, none twice; else an InputError at ``where`` (or its entry)."""
+    if not isinstance(value, list) or not all(isinstance(n, str) for n in value):
+        raise InputError(f"{where}: expected a list of error names, got {short_repr(value)}")
+    seen: set[str] = set()
+    for k, name in enumerate(value):
+        if name in seen:
+            raise InputError(f"{where}[{k}]: {short_repr(name)} is listed twice")
+        seen.add(name)
+    return value
+
+
 def _identified_set(data: dict, cat: Catalog, source: str, stations: dict) -> list[str] | None:
     """The names ``identified`` must hold, in order, by the record: its ``parameters`` less those
     under ``fixed`` and other stations' registrations (``reg_x@B``); None without a record."""
     if "parameters" not in data:
         return None
-    params = data["parameters"]
-    if not isinstance(params, list) or not all(isinstance(n, str) for n in params):
-        raise InputError(f"{source}: parameters: expected a list of error names, got {short_repr(params)}")
-    seen: set[str] = set()
+    params = _name_list(data["parameters"], f"{source}: parameters")
+    seen = set(params)
     for k, name in enumerate(params):
-        if name in seen:
-            raise InputError(f"{source}: parameters[{k}]: {short_repr(name)} is listed twice")
-        seen.add(name)
         own, _, station = name.partition("@")
         if station:
             if own not in REGISTRATION_NAMES or station not in stations:
@@ -383,14 +390,7 @@ def _check_covariance(rec: Any, order: tuple[list[str], str | None], std: dict[s
         if key not in rec:
             raise InputError(f"{where}.{key}: missing (calibrate writes parameters and covariance; is the file cut "
                              "short?)")
-    given = rec["parameters"]
-    if not isinstance(given, list) or not all(isinstance(n, str) for n in given):
-        raise InputError(f"{where}.parameters: expected a list of error names, got {short_repr(given)}")
-    seen: set[str] = set()
-    for k, name in enumerate(given):
-        if name in seen:
-            raise InputError(f"{where}.parameters[{k}]: {short_repr(name)} is listed twice")
-        seen.add(name)
+    given = _name_list(rec["parameters"], f"{where}.parameters")
     want, what = order
     _same_names(given, want, f"{where}.parameters", what or "identified", ordered=what is not None)
     names = given
