@@ -21,7 +21,7 @@ from typing import Callable
 
 import yaml
 
-from benchmarks.hostile.framework import REPO, Case, Result, Verdict, judge, psu
+from benchmarks.hostile.framework import REPO, Case, Result, Verdict, judge, psu, without_timings
 
 AREA = "experiments"
 EXPERIMENTS = REPO / "experiments"
@@ -118,12 +118,6 @@ def _same_on_two_workers(tmp: Path) -> Verdict:
     one = psu(["run", exp, "--out", tmp / "one", "-q"], tmp, timeout=600)
     two = psu(["run", exp, "--out", tmp / "two", "--workers", "2", "-q"], tmp, timeout=600)
 
-    def strip(x):
-        if isinstance(x, dict):
-            return {k: strip(v) for k, v in x.items() if k != "seconds"}
-        if isinstance(x, list):
-            return [strip(v) for v in x]
-        return x
 
     def check():
         if one.rc != 0:
@@ -132,7 +126,7 @@ def _same_on_two_workers(tmp: Path) -> Verdict:
             return None
         a, b = (json.loads((tmp / d / "results.json").read_text())["trials"] for d in ("one", "two"))
         key = lambda t: json.dumps(t["key"], sort_keys=True)  # noqa: E731
-        return None if {key(t): strip(t) for t in a} == {key(t): strip(t) for t in b} else \
+        return None if {key(t): without_timings(t) for t in a} == {key(t): without_timings(t) for t in b} else \
             "wrong_answer: the trials differ between one and two workers"
     return judge(two, "valid", check)
 

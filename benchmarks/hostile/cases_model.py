@@ -29,14 +29,11 @@ from typing import Callable
 import numpy as np
 import yaml
 
-from benchmarks.hostile.framework import Case, Result, Verdict, judge, psu
+from benchmarks.hostile.framework import STATION_B, Case, Result, Verdict, judge, psu
 
 AREA = "model"
 FILES = {"psu_s": ("paper_3psu_s.yaml", "poses_54.csv", "table5_errors.yaml", "targets_12.csv"),
          "gough_stewart": ("hexapod.yaml", "hexapod_poses_60.csv", "hexapod_errors.yaml", "hexapod_targets_12.csv")}
-#: Station B of the two-station model: the tracker across the machine, turned 150 deg about z.
-STATION_B = {"rotation": [[-0.8660254037844387, -0.5, 0.0], [0.5, -0.8660254037844387, 0.0], [0.0, 0.0, 1.0]],
-             "translation_mm": [2100.0, 1300.0, -180.0]}
 
 
 # ---- the untouched models, made once -----------------------------------------------------------

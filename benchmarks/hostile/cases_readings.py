@@ -26,12 +26,9 @@ from typing import Callable
 
 import yaml
 
-from benchmarks.hostile.framework import Case, Verdict, judge, psu
+from benchmarks.hostile.framework import STATION_B, Case, Verdict, judge, psu
 
 AREA = "readings"
-#: Station B: the tracker across the machine, turned 150 deg about z.
-STATION_B = {"rotation": [[-0.8660254037844387, -0.5, 0.0], [0.5, -0.8660254037844387, 0.0], [0.0, 0.0, 1.0]],
-             "translation_mm": [2100.0, 1300.0, -180.0]}
 
 
 @dataclass

@@ -27,7 +27,8 @@ from typing import Callable
 
 import yaml
 
-from benchmarks.hostile.framework import REPO, Case, Result, Verdict, env, generic, judge, kill_group, psu
+from benchmarks.hostile.framework import (REPO, Case, Result, Verdict, env, generic, judge, kill_group, psu,
+                                          without_timings)
 
 AREA = "scheduler"
 CONFIG = REPO / "configs" / "paper_3psu_s.yaml"
@@ -266,19 +267,13 @@ def _with_workers(tmp: Path) -> Verdict:
         r = psu(["run", exp, "--out", tmp / "dask", "--scheduler", address, "-q"], tmp, timeout=180)
     local = psu(["run", exp, "--out", tmp / "local", "-q"], tmp, timeout=180)
 
-    def strip(x):
-        if isinstance(x, dict):
-            return {k: strip(v) for k, v in x.items() if k != "seconds"}
-        if isinstance(x, list):
-            return [strip(v) for v in x]
-        return x
 
     def check():
         if r.rc != 0 or local.rc != 0:
             return None
         a, b = (json.loads((tmp / d / "results.json").read_text())["trials"] for d in ("dask", "local"))
         key = lambda t: json.dumps(t["key"], sort_keys=True)  # noqa: E731
-        if {key(t): strip(t) for t in a} != {key(t): strip(t) for t in b}:
+        if {key(t): without_timings(t) for t in a} != {key(t): without_timings(t) for t in b}:
             return "wrong_answer: the Dask trials differ from the in-process ones"
         return None
     return judge(r, "valid", check)
@@ -306,11 +301,17 @@ def _bad_timeout(value: str):
     return fn
 
 
+
+def _refused_saying(r: Result, text: str, out: Path) -> Verdict:
+    """``r`` judged a refusal whose line says ``text``, with nothing written at ``out``."""
+    return judge(r, "refused", _both(lambda: None if r.rc != 2 or text in r.stderr
+                                     else "wrong_answer: " + r.stderr.strip()[-160:], _no_output(out)))
+
+
 def _timeout_alone(tmp: Path) -> Verdict:
     exp, out = _experiment(tmp), tmp / "out"
     r = psu(["run", exp, "--out", out, "--scheduler-timeout", "3", "-q"], tmp, timeout=60)
-    return judge(r, "refused", _both(lambda: None if r.rc != 2 or "only with --scheduler" in r.stderr
-                                     else "wrong_answer: " + r.stderr.strip()[-160:], _no_output(out)))
+    return _refused_saying(r, "only with --scheduler", out)
 
 
 def _timeout_with_workers(tmp: Path) -> Verdict:
@@ -461,8 +462,7 @@ def _beyond_machine(tmp: Path) -> Verdict:
     exp, out = _experiment(tmp), tmp / "out"
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     r = psu(["run", exp, "--out", out, "--workers", str(8 * cpus + 1), "-q"], tmp, timeout=120)
-    return judge(r, "refused", _both(lambda: None if r.rc != 2 or "--workers: at most" in r.stderr
-                                     else "wrong_answer: " + r.stderr.strip()[-160:], _no_output(out)))
+    return _refused_saying(r, "--workers: at most", out)
 
 
 def _workers_and_scheduler(tmp: Path) -> Verdict:

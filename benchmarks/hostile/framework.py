@@ -186,3 +186,17 @@ def ensure(cases: Iterable[Case]) -> list[Case]:
     if dup:
         raise ValueError(f"duplicate case names: {sorted(dup)[:5]}")
     return out
+
+
+#: Station B of the two-station cases: the tracker across the machine, turned 150 deg about z.
+STATION_B = {"rotation": [[-0.8660254037844387, -0.5, 0.0], [0.5, -0.8660254037844387, 0.0], [0.0, 0.0, 1.0]],
+             "translation_mm": [2100.0, 1300.0, -180.0]}
+
+
+def without_timings(x):
+    """``x`` (parsed JSON) without its ``seconds`` entries, for comparing two runs' records."""
+    if isinstance(x, dict):
+        return {k: without_timings(v) for k, v in x.items() if k != "seconds"}
+    if isinstance(x, list):
+        return [without_timings(v) for v in x]
+    return x
